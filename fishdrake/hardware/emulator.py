@@ -1,0 +1,520 @@
+"""A Protocol 2.0 servo bus on a pseudo-terminal: XM430-W350-T servos without a rig.
+
+``ServoBusEmulator`` opens a pty, and a thread plays the servos on the master side, so
+the real ``dynamixel_sdk`` (or the Dynamixel Wizard) talks to ``emulator.device_path``
+as if to a U2D2. It answers PING, READ, WRITE, SYNC_READ, SYNC_WRITE, BULK_READ,
+BULK_WRITE, REBOOT and FACTORY_RESET with status packets carrying error bytes; other
+instructions get an Instruction Error. The control table holds the XM430 items in
+``control_table.py``; EEPROM writes while torque is on get an Access Error.
+
+Servo model (one per ID, integrated every ``physics_step_s`` in the emulator thread):
+the firmware's position PID of ``fishdrake.servo.pid_pwm`` with the gains in the
+control table (step input, Profile Velocity 0), clamped by Goal PWM and PWM Limit, then
+the torque–speed line ``fishdrake.servo.motor_torque`` driving a joint of inertia J and
+viscous damping b:
+
+    J·ω̇ = τ_stall·(PWM/885 − ω/ω_no_load) − b·ω,    θ̇ = ω
+
+with the back-EMF term taken implicitly (it is stiff for small J). Present Current is
+``fishdrake.servo.motor_current(τ)``. With torque off the motor output is zero and only
+b acts. The default J and b are rough estimates for the thesis tail in water (the
+inertia each servo carries outboard of it); they are documented choices, not
+identified values.
+
+Timing: each reply is sent when it would finish arriving on a real bus at the
+emulator's baud rate — request and reply bytes at 10 bits each, plus the Return Delay
+Time (register 9) per status packet, plus an optional USB latency (``usb_latency_s``,
+the FTDI latency timer of a U2D2, 16 ms by default on Linux). A pty itself moves bytes
+instantly, so without this model every baud rate would look the same.
+
+Bus watchdog (register 98): while torque is on, a servo that hears no instruction for
+value × 20 ms stops (Goal Position := Present Position), reads back −1 (0xFF), and
+answers goal writes with a Data Range Error until 0 is written.
+
+Fault injection (thread-safe; see the methods): dropped replies, corrupt CRCs, a
+silent ID, a hardware error (Hardware Error Status bits, torque off, Alert bit on every
+status until REBOOT), and the bus vanishing (the pty closes, as when a USB adapter is
+unplugged).
+"""
+
+import collections
+import os
+import select
+import termios
+import threading
+import time
+import tty
+
+import numpy as np
+
+from fishdrake import servo
+from fishdrake.hardware import control_table as ct
+from fishdrake.hardware import protocol as p
+
+# Rough per-joint inertia [kg·m²] and damping [N·m·s/rad] (water drag linearised)
+# seen by servos 1..3 of the thesis tail: each carries every link outboard of it.
+DEFAULT_INERTIA_KG_M2 = (6.0e-3, 2.0e-3, 6.0e-4)
+DEFAULT_DAMPING_NM_S = (0.02, 0.01, 0.005)
+
+_GOAL_ITEMS = range(100, 120)  # Goal PWM … Goal Position, locked by a watchdog trip
+
+
+class EmulatedServo:
+    """One XM430-W350-T: a control table and the servo model in the module docstring."""
+
+    def __init__(self, dxl_id, inertia_kg_m2, damping_nm_s, baud=57600, params=servo.ServoParams()):
+        self.inertia = float(inertia_kg_m2)
+        self.damping = float(damping_nm_s)
+        self.params = params
+        self.table = bytearray(ct.TABLE_SIZE)
+        self._load_defaults(eeprom=True)
+        self.set_item("id", dxl_id)
+        self.set_item("baud_rate", ct.BAUD_CODES[baud])
+        self.theta = 0.0  # [rad], 0 = pulse 2048
+        self.omega = 0.0  # [rad/s]
+        self.error_integral = 0.0  # [rad·s]
+        self.silent = False
+        self.watchdog_tripped = False
+        self.last_heard = time.monotonic()
+        self._update_present(0.0, 0.0)
+
+    # control table -------------------------------------------------------------
+    def _load_defaults(self, eeprom):
+        for item in ct.ITEMS.values():
+            if item.eeprom == eeprom or (eeprom and not item.eeprom):
+                self.table[item.address:item.address + item.size] = p.to_bytes(item.default, item.size)
+
+    def item(self, name):
+        item = ct.ITEMS[name]
+        return p.from_bytes(self.table[item.address:item.address + item.size], item.signed)
+
+    def set_item(self, name, value):
+        item = ct.ITEMS[name]
+        self.table[item.address:item.address + item.size] = p.to_bytes(value, item.size)
+
+    @property
+    def id(self):
+        return self.table[7]
+
+    @property
+    def torque_on(self):
+        return self.table[64] == 1
+
+    def error_byte(self, number=0):
+        return number | (p.ERR_ALERT if self.table[70] else 0)
+
+    def read(self, address, size):
+        """(error byte, data) for a READ."""
+        if size < 1 or address < 0 or address + size > ct.TABLE_SIZE:
+            return self.error_byte(p.ERR_ACCESS), b""
+        return self.error_byte(), bytes(self.table[address:address + size])
+
+    def check_write(self, address, data):
+        """Error number a WRITE of ``data`` at ``address`` earns (0 = accepted)."""
+        end = address + len(data)
+        a = address
+        while a < end:
+            item = ct.ITEM_AT.get(a)
+            if item is None:
+                return p.ERR_ACCESS  # undefined address, or the middle of an item
+            if a + item.size > end:
+                return p.ERR_DATA_LENGTH
+            if not item.writable:
+                return p.ERR_ACCESS
+            if item.eeprom and self.torque_on:
+                return p.ERR_ACCESS  # EEPROM is locked while torque is on
+            if self.watchdog_tripped and item.address in _GOAL_ITEMS:
+                return p.ERR_DATA_RANGE
+            value = p.from_bytes(data[a - address:a - address + item.size], item.signed)
+            low, high = item.low, item.high
+            if item.name == "goal_position" and self.item("operating_mode") == ct.MODE_POSITION:
+                low, high = self.item("min_position_limit"), self.item("max_position_limit")
+            if item.name == "bus_watchdog" and value == 0:
+                pass
+            elif low is not None and not low <= value <= high:
+                return p.ERR_DATA_LIMIT
+            a += item.size
+        return 0
+
+    def write(self, address, data):
+        """Applies a WRITE; returns the status error byte."""
+        number = self.check_write(address, data)
+        if number:
+            return self.error_byte(number)
+        for offset, b in enumerate(data):
+            self._write_byte(address + offset, b)
+        return self.error_byte()
+
+    def _write_byte(self, address, value):
+        if address == 64:
+            if value == 1 and self.table[70]:
+                return  # a shut-down servo cannot be re-enabled without a REBOOT
+            if value == 1 and not self.torque_on:
+                # Position mode: torque-on resets the goal to where the horn is.
+                self.table[116:120] = self.table[132:136]
+                self.error_integral = 0.0
+            self.table[64] = value
+        elif address == 11:
+            self.table[11] = value
+            self._reset_for_mode()
+        elif address == 98:
+            self.table[98] = value
+            if value == 0:
+                self.watchdog_tripped = False
+        else:
+            self.table[address] = value
+
+    def _reset_for_mode(self):
+        # A mode change resets the gains and profile (e-Manual operating mode note).
+        for name in ("velocity_i_gain", "velocity_p_gain", "position_d_gain", "position_i_gain",
+                     "position_p_gain", "feedforward_2nd_gain", "feedforward_1st_gain",
+                     "profile_acceleration", "profile_velocity"):
+            self.set_item(name, ct.ITEMS[name].default)
+        self.set_item("goal_pwm", self.item("pwm_limit"))
+        self.set_item("goal_current", self.item("current_limit"))
+
+    def reboot(self):
+        """REBOOT: RAM back to defaults, hardware error cleared, torque off."""
+        self._load_defaults(eeprom=False)
+        self.watchdog_tripped = False
+        self.omega = 0.0
+        self.error_integral = 0.0
+        self._update_present(0.0, 0.0)
+
+    def factory_reset(self, option):
+        keep_id, keep_baud = self.table[7], self.table[8]
+        self._load_defaults(eeprom=True)
+        if option in (0x01, 0x02):
+            self.table[7] = keep_id
+        if option == 0x02:
+            self.table[8] = keep_baud
+        self.reboot()
+
+    def inject_hardware_error(self, bits):
+        """A shutdown: Hardware Error Status := bits, torque off, Alert on every status."""
+        self.table[70] = bits
+        self.table[64] = 0
+
+    # motion ---------------------------------------------------------------------
+    def gains(self):
+        return servo.ServoGains(self.item("position_p_gain"), self.item("position_i_gain"),
+                                self.item("position_d_gain"))
+
+    def step(self, dt, now):
+        """Advances the servo model by ``dt`` [s]; ``now`` is the host clock [s]."""
+        watchdog = self.table[98]
+        if (self.torque_on and 0 < watchdog <= 127 and not self.watchdog_tripped
+                and now - self.last_heard > watchdog * ct.BUS_WATCHDOG_UNIT_S):
+            self.watchdog_tripped = True
+            self.table[98] = 0xFF  # reads back as −1
+            self.table[116:120] = self.table[132:136]  # stop where it is
+        stall = self.params.stall_torque_nm
+        emf = stall / self.params.no_load_speed_rad_s  # back-EMF damping [N·m·s/rad]
+        if self.torque_on and self.table[11] in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION):
+            goal = servo.pulses_to_radians(self.item("goal_position"))
+            error = goal - self.theta
+            gains = self.gains()
+            if gains.i:
+                self.error_integral += error * dt
+            pwm = float(servo.pid_pwm(error, -self.omega, self.error_integral, [gains], self.params)[0])
+            pwm_cap = min(abs(self.item("goal_pwm")), self.item("pwm_limit"))
+            pwm = float(np.clip(pwm, -pwm_cap, pwm_cap))
+            drive = float(servo.motor_torque(pwm, 0.0, self.params))
+            self.omega = (self.omega + dt / self.inertia * drive) / (1.0 + dt / self.inertia * (self.damping + emf))
+            torque = float(servo.motor_torque(pwm, self.omega, self.params))
+            current = float(servo.motor_current(torque, self.params))
+        else:
+            pwm = 0.0
+            self.omega = self.omega / (1.0 + dt / self.inertia * self.damping)
+            current = 0.0
+        self.theta += self.omega * dt
+        self._update_present(pwm, current)
+        self.set_item("realtime_tick", int(now * 1000) % 32768)
+
+    def _update_present(self, pwm, current):
+        pulses = int(round(float(servo.radians_to_pulses(self.theta))))
+        velocity = int(round(self.omega / servo.VELOCITY_UNIT_RAD_S))
+        self.set_item("present_position", pulses)
+        self.set_item("present_velocity", velocity)
+        self.set_item("present_current", int(round(current / servo.CURRENT_UNIT_A)))
+        self.set_item("present_pwm", int(round(pwm)))
+        self.set_item("moving", int(abs(velocity) > self.item("moving_threshold")))
+
+
+class ServoBusEmulator:
+    """Servos on one emulated half-duplex bus, reachable at ``device_path``.
+
+    Use as a context manager, or call ``start()`` and ``stop()``. ``ids`` are the servo
+    IDs; ``inertia_kg_m2`` and ``damping_nm_s`` give one value per ID (see the module
+    docstring for the model and the defaults' meaning).
+    """
+
+    def __init__(self, ids=(1, 2, 3), baud=57600, inertia_kg_m2=None, damping_nm_s=None,
+                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None):
+        if baud not in ct.BAUD_CODES:
+            raise ValueError(f"emulator baud {baud!r} is not an XM430 rate; allowed: {sorted(ct.BAUD_CODES)}")
+        ids = tuple(ids)
+        inertia = inertia_kg_m2 or [DEFAULT_INERTIA_KG_M2[min(k, 2)] for k in range(len(ids))]
+        damping = damping_nm_s or [DEFAULT_DAMPING_NM_S[min(k, 2)] for k in range(len(ids))]
+        self.baud = baud
+        self.servos = {i: EmulatedServo(i, j, b, baud) for i, j, b in zip(ids, inertia, damping)}
+        for k, angle in enumerate(initial_angles_rad or ()):
+            self.servos[ids[k]].theta = float(angle)
+            self.servos[ids[k]]._update_present(0.0, 0.0)
+        self.physics_step_s = physics_step_s
+        self.usb_latency_s = usb_latency_s
+        self.lock = threading.RLock()
+        self.received = collections.deque(maxlen=20000)  # raw instruction packets, in order
+        self.writes = collections.deque(maxlen=20000)  # (time, id, address, data) applied
+        self.transactions = 0
+        self._drop = collections.Counter()  # id (None = any) -> replies to drop
+        self._corrupt = collections.Counter()  # id (None = any) -> replies to corrupt
+        self._vanish_at = None
+        self._master = self._slave = None
+        self._thread = None
+        self._running = False
+        self.device_path = None
+        self.vanished = False
+
+    # lifecycle ------------------------------------------------------------------
+    def start(self):
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.device_path = os.ttyname(self._slave)
+        self._running = True
+        self._thread = threading.Thread(target=self._run, name="servo-bus-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self):
+        self._running = False
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        for fd in (self._master, self._slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+        self._master = self._slave = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # fault injection ------------------------------------------------------------
+    def drop_replies(self, count=1, dxl_id=None):
+        """The next ``count`` status packets (of ``dxl_id``, or of any servo) are not sent."""
+        with self.lock:
+            self._drop[dxl_id] += count
+
+    def corrupt_replies(self, count=1, dxl_id=None):
+        """The next ``count`` status packets are sent with a wrong CRC."""
+        with self.lock:
+            self._corrupt[dxl_id] += count
+
+    def set_silent(self, dxl_id, silent=True):
+        """A servo that hears but never answers (a cut daisy-chain wire, a wrong ID)."""
+        with self.lock:
+            self.servos[dxl_id].silent = silent
+
+    def inject_hardware_error(self, dxl_id, bits=ct.HW_OVERLOAD):
+        """Servo ``dxl_id`` shuts down with Hardware Error Status ``bits``."""
+        with self.lock:
+            self.servos[dxl_id].inject_hardware_error(bits)
+
+    def vanish(self, after_s=0.0):
+        """The bus disappears (the pty master closes) ``after_s`` seconds from now."""
+        with self.lock:
+            self._vanish_at = time.monotonic() + after_s
+
+    def table(self, dxl_id, name):
+        """Current value of control-table item ``name`` of servo ``dxl_id``."""
+        with self.lock:
+            return self.servos[dxl_id].item(name)
+
+    def angles_rad(self):
+        with self.lock:
+            return np.array([s.theta for s in self.servos.values()])
+
+    def velocities_rad_s(self):
+        with self.lock:
+            return np.array([s.omega for s in self.servos.values()])
+
+    # bus --------------------------------------------------------------------------
+    def _host_baud_matches(self):
+        try:
+            speed = termios.tcgetattr(self._slave)[4]
+        except termios.error:
+            return True
+        expected = getattr(termios, f"B{self.baud}", None)
+        return expected is None or speed == expected
+
+    def _run(self):
+        parser = p.PacketParser()
+        outbox = []  # (due time, bytes)
+        last = time.monotonic()
+        while self._running:
+            now = time.monotonic()
+            with self.lock:
+                if self._vanish_at is not None and now >= self._vanish_at:
+                    self._close_bus()
+                    return
+                # Catch up on physics (bounded, so a stalled thread does not spin).
+                steps = min(int((now - last) / self.physics_step_s), 200)
+                for _ in range(steps):
+                    last += self.physics_step_s
+                    for s in self.servos.values():
+                        s.step(self.physics_step_s, last)
+                if now - last > 0.2:
+                    last = now
+            while outbox and outbox[0][0] <= now:
+                _, data = outbox.pop(0)
+                try:
+                    os.write(self._master, data)
+                except OSError:
+                    pass
+            timeout = self.physics_step_s
+            if outbox:
+                timeout = max(0.0, min(timeout, outbox[0][0] - now))
+            try:
+                ready, _, _ = select.select([self._master], [], [], timeout)
+            except (OSError, ValueError):
+                return
+            if not ready:
+                continue
+            try:
+                data = os.read(self._master, 4096)
+            except OSError:
+                continue
+            received_at = time.monotonic()
+            if not self._host_baud_matches():
+                continue  # bytes at the wrong baud rate are noise to a servo
+            for packet, raw in parser.feed(data):
+                if packet.is_status:
+                    continue
+                with self.lock:
+                    self.received.append(raw)
+                    self.transactions += 1
+                    replies = self._handle(packet, received_at)
+                t = received_at + self._wire_time(len(raw))
+                if replies:
+                    t += self.usb_latency_s
+                for dxl_id, reply in replies:
+                    rdt = self.servos[dxl_id].table[9] * ct.RETURN_DELAY_UNIT_S
+                    t += rdt + self._wire_time(len(reply))
+                    outbox.append((t, reply))
+                outbox.sort(key=lambda item: item[0])
+
+    def _wire_time(self, n_bytes):
+        return n_bytes * 10.0 / self.baud
+
+    def _close_bus(self):
+        self.vanished = True
+        self._running = False
+        try:
+            os.close(self._master)
+        except OSError:
+            pass
+        self._master = None
+
+    def _status(self, servo_, error, params=b""):
+        """A status packet of ``servo_`` after the drop/corrupt faults; None if dropped."""
+        for key in (servo_.id, None):
+            if self._drop[key] > 0:
+                self._drop[key] -= 1
+                return None
+        data = bytearray(p.encode_status(servo_.id, error, params))
+        for key in (servo_.id, None):
+            if self._corrupt[key] > 0:
+                self._corrupt[key] -= 1
+                data[-1] ^= 0x5A
+                break
+        return bytes(data)
+
+    def _handle(self, packet, now):
+        """Executes one instruction; returns [(id, status bytes), …] in bus order."""
+        inst, params = packet.instruction, packet.params
+        out = []
+
+        def reply(servo_, error, data=b""):
+            if servo_.silent:
+                return
+            status = self._status(servo_, error, data)
+            if status is not None:
+                out.append((servo_.id, status))
+
+        def hear(ids):
+            for i in ids:
+                if i in self.servos:
+                    self.servos[i].last_heard = now
+
+        if packet.id == p.BROADCAST_ID:
+            hear(self.servos)
+            if inst == p.PING:
+                for s in sorted(self.servos.values(), key=lambda s: s.id):
+                    reply(s, s.error_byte(), p.u16(ct.MODEL_NUMBER_XM430_W350) + bytes((s.table[6],)))
+            elif inst in (p.SYNC_READ, p.SYNC_WRITE) and len(params) >= 4:
+                address, size = p.from_bytes(params[0:2]), p.from_bytes(params[2:4])
+                if inst == p.SYNC_READ:
+                    for i in params[4:]:
+                        if i in self.servos:
+                            error, data = self.servos[i].read(address, size)
+                            reply(self.servos[i], error, data)
+                else:
+                    body = params[4:]
+                    for k in range(0, len(body) - size + 1, size + 1):
+                        i = body[k]
+                        if i in self.servos:
+                            self._write(self.servos[i], address, body[k + 1:k + 1 + size], now)
+            elif inst in (p.BULK_READ, p.BULK_WRITE):
+                k = 0
+                while k + 5 <= len(params):
+                    i, address, size = params[k], p.from_bytes(params[k + 1:k + 3]), p.from_bytes(params[k + 3:k + 5])
+                    if inst == p.BULK_READ:
+                        k += 5
+                        if i in self.servos:
+                            error, data = self.servos[i].read(address, size)
+                            reply(self.servos[i], error, data)
+                    else:
+                        data = params[k + 5:k + 5 + size]
+                        k += 5 + size
+                        if i in self.servos:
+                            self._write(self.servos[i], address, data, now)
+            elif inst == p.REBOOT:
+                for s in self.servos.values():
+                    s.reboot()
+            return out
+
+        s = self.servos.get(packet.id)
+        if s is None:
+            return out
+        s.last_heard = now
+        if inst == p.PING:
+            reply(s, s.error_byte(), p.u16(s.item("model_number")) + bytes((s.table[6],)))
+        elif inst == p.READ and len(params) == 4:
+            error, data = s.read(p.from_bytes(params[0:2]), p.from_bytes(params[2:4]))
+            reply(s, error, data)
+        elif inst == p.WRITE and len(params) >= 3:
+            reply(s, self._write(s, p.from_bytes(params[0:2]), params[2:], now))
+        elif inst == p.REBOOT:
+            reply(s, s.error_byte())
+            s.reboot()
+        elif inst == p.FACTORY_RESET and len(params) == 1:
+            if s.torque_on:
+                reply(s, s.error_byte(p.ERR_ACCESS))
+            else:
+                reply(s, s.error_byte())
+                s.factory_reset(params[0])
+        else:
+            reply(s, s.error_byte(p.ERR_INSTRUCTION))
+        return out
+
+    def _write(self, s, address, data, now):
+        error = s.write(address, bytes(data))
+        if not error & 0x7F:
+            self.writes.append((now, s.id, address, bytes(data)))
+        return error

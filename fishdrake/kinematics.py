@@ -1,0 +1,265 @@
+"""Discretization of a body wave onto N rigid links (thesis §3.1.2, eq. 7–13), the
+planar chain, its Denavit–Hartenberg form (Table 3.2, eq. 18) and a first-harmonic fit.
+
+Choices the thesis leaves open, each a parameter:
+  * ``base``: "follow" (default) puts the first link's base on the wave,
+    (x_tail_start, h(x_tail_start, t)), as eq. (8) reads (h_Base is a point of the wave)
+    and as the thesis derived its drives; "pinned" puts it at the fixed rig base,
+    (x_tail_start, 0), which is what the rig, whose base cannot move, can realize.
+    The servo angles θ are the same kind of quantity either way; "pinned" fits the
+    whole lateral offset with the links, "follow" only the wave's shape.
+  * Which intersection of the circle (eq. 8) with the wave ends a link: the first one
+    downstream of the link's base. F(x) = (x − x_b)² + (h(x) − y_b)² − L² is −L² < 0 at
+    x = x_b and ≥ 0 at x = x_b + L, so a root always exists in (x_b, x_b + L] when the
+    wave is defined there; we scan that interval on ``scan_points`` samples for the first
+    sign change and bisect it to machine precision. The first root moves continuously
+    with t wherever the wave crosses the circle transversally.
+  * Link angles: γ_i = atan2(Δy, Δx) (eq. 9 prints tan(Δx/Δy)); servo angles
+    θ_1 = γ_1, θ_i = γ_i − γ_{i−1} (eq. 11–13), wrapped to (−π, π].
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+BASE_MODES = ("pinned", "follow")
+
+
+def _wrap(angle):
+    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+
+
+def validate_link_lengths(link_lengths, available_length_m=None):
+    """Returns the link lengths as a float array, or raises ValueError naming the link."""
+    lengths = np.asarray(link_lengths, dtype=float).ravel()
+    if lengths.size < 1:
+        raise ValueError("at least one link length is needed (N ≥ 1)")
+    for i, length in enumerate(lengths):
+        if not np.isfinite(length) or length <= 0:
+            raise ValueError(f"link {i + 1} has length {length!r} m; link lengths must be finite and > 0")
+    if available_length_m is not None and lengths.sum() > available_length_m * (1 + 1e-12):
+        raise ValueError(
+            f"the links total {lengths.sum()*1e3:.2f} mm but only {available_length_m*1e3:.2f} mm "
+            "of body lie between the tail's start and the body's end")
+    return lengths
+
+
+def _validate_times(times):
+    times = np.atleast_1d(np.asarray(times, dtype=float))
+    if times.ndim != 1:
+        raise ValueError(f"times must be a 1-D array, got shape {times.shape}")
+    bad = np.flatnonzero(~np.isfinite(times))
+    if bad.size:
+        raise ValueError(f"time sample {bad[0]} is {times[bad[0]]!r}; times must be finite")
+    return times
+
+
+@dataclass
+class DiscretizedChain:
+    """The chain fitted to a wave at each time sample. Shapes: T time samples, N links."""
+
+    times: np.ndarray  # (T,) [s]
+    link_lengths: np.ndarray  # (N,) [m]
+    points: np.ndarray  # (T, N+1, 2) base, joints and tip, world x/y [m]
+    point_velocities: np.ndarray  # (T, N+1, 2) [m/s]
+    gamma: np.ndarray  # (T, N) absolute link angles [rad], eq. (9) corrected
+    gamma_dot: np.ndarray  # (T, N) [rad/s]
+    theta: np.ndarray  # (T, N) relative servo angles [rad], eq. (11–13)
+    theta_dot: np.ndarray  # (T, N) [rad/s]
+    error_area: np.ndarray  # (T, N) ∫|h − g| dx per link [m²], eq. (7)
+    base: str
+
+    @property
+    def tip(self):
+        return self.points[:, -1, :]
+
+    @property
+    def tip_velocity(self):
+        return self.point_velocities[:, -1, :]
+
+    @property
+    def s_sum(self):
+        """S_sum per time sample [m²] (eq. 7)."""
+        return self.error_area.sum(axis=1)
+
+    @property
+    def mean_s_sum(self):
+        """S_sum averaged over the samples (a period when the samples span one) [m²]."""
+        return float(self.s_sum.mean())
+
+
+def period_times(wave, samples=200):
+    """``samples`` uniform instants over one period of ``wave``, endpoint excluded."""
+    if int(samples) != samples or samples < 1:
+        raise ValueError(f"samples must be a positive integer, got {samples!r}")
+    return np.arange(int(samples)) * wave.period_s / samples
+
+
+def discretize(wave, link_lengths, times, base="follow", scan_points=64, area_points=65):
+    """Fits N links of the given lengths to ``wave`` at each of ``times`` (eq. 8–13)
+    and measures the error area (eq. 7). See the module docstring for the choices."""
+    if base not in BASE_MODES:
+        raise ValueError(f"base must be one of {BASE_MODES}, got {base!r}")
+    if wave.frequency_hz <= 0 or not np.isfinite(wave.frequency_hz):
+        raise ValueError(f"the wave's frequency must be > 0 Hz, got {wave.frequency_hz!r}")
+    lengths = validate_link_lengths(link_lengths, wave.tail_length_m)
+    times = _validate_times(times)
+    T, N = times.size, lengths.size
+    x_end_domain = wave.domain_end_m
+
+    points = np.zeros((T, N + 1, 2))
+    velocities = np.zeros((T, N + 1, 2))
+    x0 = wave.tail_start_m
+    points[:, 0, 0] = x0
+    if base == "follow":
+        points[:, 0, 1] = wave.h(x0, times)
+        velocities[:, 0, 1] = wave.dh_dt(x0, times)
+
+    fractions = np.linspace(0.0, 1.0, scan_points + 1)[1:]
+    for i, length in enumerate(lengths):
+        xb, yb = points[:, i, 0], points[:, i, 1]
+
+        def residual(x):
+            return (x - xb[:, None]) ** 2 + (wave.h(x, times[:, None]) - yb[:, None]) ** 2 - length**2
+
+        xs = xb[:, None] + fractions[None, :] * length
+        inside = xs <= x_end_domain * (1 + 1e-12)
+        F = np.where(inside, residual(np.minimum(xs, x_end_domain)), -np.inf)
+        # A root exactly at x_b + L (a straight wave) can round to F = −1e-18: allow it.
+        crossed = F >= -1e-14 * length**2
+        found = crossed.any(axis=1)
+        if not found.all():
+            j = int(np.flatnonzero(~found)[0])
+            raise ValueError(
+                f"link {i + 1} (L = {length*1e3:.2f} mm) does not meet the wave at time sample {j} "
+                f"(t = {times[j]:.6g} s): the circle around its base at x = {xb[j]*1e3:.2f} mm leaves "
+                f"the body (which ends at x = {x_end_domain*1e3:.2f} mm) before crossing the wave; "
+                "shorten the links or lengthen the body")
+        k = np.argmax(crossed, axis=1)
+        lo = np.where(k == 0, xb, xs[np.arange(T), k - 1])
+        hi = xs[np.arange(T), k]
+        for _ in range(60):  # bisection: F(lo) < 0 ≤ F(hi)
+            mid = 0.5 * (lo + hi)
+            f_mid = residual(mid[:, None])[:, 0]
+            lo = np.where(f_mid < 0, mid, lo)
+            hi = np.where(f_mid < 0, hi, mid)
+            if np.max(hi - lo) < 1e-15:
+                break
+        x_end = 0.5 * (lo + hi)
+        y_end = wave.h(x_end, times)
+        points[:, i + 1, 0] = x_end
+        points[:, i + 1, 1] = y_end
+
+        # Velocity of the end from differentiating eq. (8) along the wave:
+        # Δx(ẋ_e − ẋ_b) + Δy(h_x ẋ_e + h_t − ẏ_b) = 0.
+        dx, dy = x_end - xb, y_end - yb
+        h_x, h_t = wave.dh_dx(x_end, times), wave.dh_dt(x_end, times)
+        xb_dot, yb_dot = velocities[:, i, 0], velocities[:, i, 1]
+        denom = dx + dy * h_x
+        x_dot = (dx * xb_dot + dy * (yb_dot - h_t)) / denom
+        velocities[:, i + 1, 0] = x_dot
+        velocities[:, i + 1, 1] = h_x * x_dot + h_t
+
+    deltas = np.diff(points, axis=1)
+    delta_dots = np.diff(velocities, axis=1)
+    gamma = np.arctan2(deltas[..., 1], deltas[..., 0])
+    gamma_dot = (deltas[..., 0] * delta_dots[..., 1] - deltas[..., 1] * delta_dots[..., 0]) / lengths**2
+    theta = np.concatenate([gamma[:, :1], _wrap(np.diff(gamma, axis=1))], axis=1)
+    theta_dot = np.concatenate([gamma_dot[:, :1], np.diff(gamma_dot, axis=1)], axis=1)
+
+    error_area = link_error_areas(wave, points, times, area_points)
+    return DiscretizedChain(times, lengths, points, velocities, gamma, gamma_dot, theta, theta_dot,
+                            error_area, base)
+
+
+def link_error_areas(wave, points, times, area_points=65):
+    """∫_{x_b}^{x_e} |h(x, t) − g(x)| dx for each link (eq. 7), g the straight link.
+
+    Composite trapezoid rule on ``area_points`` nodes per link. Returns (T, N) [m²]."""
+    s = np.linspace(0.0, 1.0, area_points)
+    base, end = points[:, :-1, :], points[:, 1:, :]  # (T, N, 2)
+    x = base[..., 0, None] + s * (end[..., 0, None] - base[..., 0, None])  # (T, N, P)
+    g = base[..., 1, None] + s * (end[..., 1, None] - base[..., 1, None])
+    gap = np.abs(wave.h(x, np.asarray(times)[:, None, None]) - g)
+    return np.trapezoid(gap, x, axis=-1)
+
+
+def planar_chain_points(theta, link_lengths, base_xy=(0.0, 0.0)):
+    """Joint and tip positions of the planar chain from relative angles (eq. 10).
+
+    ``theta`` has shape (..., N); returns (..., N+1, 2) [m], the base first."""
+    theta = np.asarray(theta, dtype=float)
+    lengths = np.asarray(link_lengths, dtype=float)
+    gamma = np.cumsum(theta, axis=-1)
+    steps = np.stack([lengths * np.cos(gamma), lengths * np.sin(gamma)], axis=-1)
+    points = np.concatenate([np.zeros(theta.shape[:-1] + (1, 2)), np.cumsum(steps, axis=-2)], axis=-2)
+    return points + np.asarray(base_xy, dtype=float)
+
+
+def planar_chain_velocities(theta, theta_dot, link_lengths):
+    """Velocities (..., N+1, 2) [m/s] of the base, joints and tip of the planar chain."""
+    gamma = np.cumsum(np.asarray(theta, dtype=float), axis=-1)
+    gamma_dot = np.cumsum(np.asarray(theta_dot, dtype=float), axis=-1)
+    lengths = np.asarray(link_lengths, dtype=float)
+    steps = np.stack([-lengths * np.sin(gamma) * gamma_dot, lengths * np.cos(gamma) * gamma_dot], axis=-1)
+    return np.concatenate([np.zeros(gamma.shape[:-1] + (1, 2)), np.cumsum(steps, axis=-2)], axis=-2)
+
+
+# Table 3.2: (d_j, a_j, α_j) for each row; a_j is the link length L_j.
+THESIS_DH_ALPHAS = (np.pi, 0.0, 0.0)
+
+
+def dh_transform(theta, d, a, alpha):
+    """Standard (distal) Denavit–Hartenberg transform RotZ(θ)·TransZ(d)·TransX(a)·RotX(α).
+
+    Table 3.2 lists a_j = L_j and α_j in the same row as θ_j, which is the distal form;
+    eq. (18) prints the proximal (Craig) matrix, which with that table would put every
+    link one row late."""
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array([[ct, -st * ca, st * sa, a * ct],
+                     [st, ct * ca, -ct * sa, a * st],
+                     [0.0, sa, ca, d],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+def dh_forward_kinematics(joint_variables, link_lengths, alphas=None, offsets_d=None):
+    """Frames of the chain from its DH table. Returns a list of N+1 4×4 transforms
+    X_0i (frame 0 is the fixed base; frame i sits at the end of link i)."""
+    q = np.asarray(joint_variables, dtype=float).ravel()
+    lengths = validate_link_lengths(link_lengths)
+    n = lengths.size
+    if q.size != n:
+        raise ValueError(f"{q.size} joint variables given for {n} links")
+    alphas = np.zeros(n) if alphas is None else np.asarray(alphas, dtype=float)
+    d = np.zeros(n) if offsets_d is None else np.asarray(offsets_d, dtype=float)
+    frames = [np.eye(4)]
+    for i in range(n):
+        frames.append(frames[-1] @ dh_transform(q[i], d[i], lengths[i], alphas[i]))
+    return frames
+
+
+def servo_to_dh(theta, alphas=THESIS_DH_ALPHAS):
+    """DH joint variables of Table 3.2 from the planar chain's servo angles.
+
+    α_1 = π turns frame 1 upside down, so every later joint turns about −z of the base:
+    its DH variable is the servo angle times the product of cos α of the rows before it."""
+    theta = np.asarray(theta, dtype=float)
+    signs = np.concatenate([[1.0], np.cumprod(np.round(np.cos(alphas)))[: theta.shape[-1] - 1]])
+    return theta * signs
+
+
+def fit_first_harmonic(times, signal, frequency_hz):
+    """Least-squares fit signal ≈ c + A·sin(2π f t + φ) per column.
+
+    Returns (offset, amplitude, phase [rad, in (−π, π]]) arrays of shape (N,), using the
+    same sine-with-phase form as eq. (3) and Table 5.1."""
+    times = np.asarray(times, dtype=float)
+    signal = np.asarray(signal, dtype=float)
+    if signal.ndim == 1:
+        signal = signal[:, None]
+    w = 2 * np.pi * frequency_hz * times
+    basis = np.stack([np.ones_like(w), np.sin(w), np.cos(w)], axis=1)
+    coeffs, *_ = np.linalg.lstsq(basis, signal, rcond=None)
+    offset, a_sin, a_cos = coeffs
+    # A sin(w + φ) = A cos φ sin w + A sin φ cos w
+    return offset, np.hypot(a_sin, a_cos), np.arctan2(a_cos, a_sin)

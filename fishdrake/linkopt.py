@@ -1,0 +1,140 @@
+"""Link-length optimization: minimize the period-averaged error area S_sum (eq. 7).
+
+    minimize   mean_t S_sum(L, t)
+    subject to Σ L_i = L_total,   L_i ≥ L_min
+
+Solver: scipy's SLSQP. Why not Drake's MathematicalProgram here: the cost is a
+black-box numeric function (a circle–wave root search per link and sample) with no
+AutoDiffXd path through numpy's bisection, so Drake's solvers would only see finite
+differences of the same function, and the problem is a small, smooth, equality- and
+bound-constrained NLP — exactly what SLSQP solves in a few dozen cost evaluations.
+(The servo-limit study, which adds dynamics, uses MathematicalProgram.)
+
+SLSQP is local. Starts: equal lengths, the thesis's Table 4.1 ratios stretched to N
+links, and the (N−1)-link optimum with a short link added at the tip, which makes the
+optimum non-increasing in N when the minimum length allows it. The best is kept.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from fishdrake.kinematics import discretize, period_times
+from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, MIN_LINK_LENGTH_M
+
+
+class InfeasibleDesign(ValueError):
+    """N links of at least L_min do not fit in the tail."""
+
+
+@dataclass
+class LinkOptimum:
+    species: str
+    num_links: int
+    total_length_m: float
+    min_link_length_m: float
+    lengths_m: np.ndarray
+    mean_s_sum_m2: float
+    equal_s_sum_m2: float  # equal-length chain, for comparison
+    evaluations: int
+    base: str
+
+    @property
+    def ratios(self):
+        return self.lengths_m / self.lengths_m.sum()
+
+
+def mean_s_sum(wave, lengths, samples=64, base="follow"):
+    """Period-averaged S_sum [m²] of a chain with these link lengths."""
+    return discretize(wave, lengths, period_times(wave, samples), base=base).mean_s_sum
+
+
+def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
+                          samples=64, base="follow", species_name="", warm_start=None):
+    """Optimal link lengths for ``wave`` (see the module docstring)."""
+    if int(num_links) != num_links or num_links < 1:
+        raise ValueError(f"num_links must be an integer ≥ 1, got {num_links!r}")
+    n = int(num_links)
+    total = wave.tail_length_m if total_length_m is None else float(total_length_m)
+    if not np.isfinite(total) or total <= 0:
+        raise ValueError(f"total_length_m must be finite and > 0, got {total_length_m!r}")
+    if total > wave.tail_length_m * (1 + 1e-12):
+        raise ValueError(f"total_length_m = {total*1e3:.2f} mm exceeds the tail's "
+                         f"{wave.tail_length_m*1e3:.2f} mm of body")
+    if not np.isfinite(min_link_length_m) or min_link_length_m < 0:
+        raise ValueError(f"min_link_length_m must be finite and ≥ 0, got {min_link_length_m!r}")
+    if n * min_link_length_m > total * (1 + 1e-12):
+        raise InfeasibleDesign(
+            f"{n} links of at least {min_link_length_m*1e3:.1f} mm need {n*min_link_length_m*1e3:.1f} mm "
+            f"but the tail is {total*1e3:.1f} mm long: at most {int(total // min_link_length_m)} links fit")
+
+    evaluations = [0]
+
+    def cost(lengths):
+        evaluations[0] += 1
+        lengths = np.maximum(lengths, 1e-9)  # SLSQP may step a hair outside the bounds
+        lengths = lengths * (total / lengths.sum())
+        return mean_s_sum(wave, lengths, samples, base) * 1e6  # mm²: well-scaled for SLSQP
+
+    equal = np.full(n, total / n)
+    equal_cost = cost(equal)
+    if n == 1:
+        return LinkOptimum(species_name, 1, total, min_link_length_m, equal, equal_cost * 1e-6,
+                           equal_cost * 1e-6, evaluations[0], base)
+
+    starts = [equal]
+    thesis = np.interp(np.linspace(0, 1, n), np.linspace(0, 1, 3), DEFAULT_LINK_LENGTHS_M)
+    starts.append(thesis * total / thesis.sum())
+    if warm_start is not None and len(warm_start) == n - 1:
+        tip = max(min_link_length_m, 1e-3 * total)
+        grown = np.append(np.asarray(warm_start, dtype=float), tip)
+        grown[:-1] *= (total - tip) / grown[:-1].sum()
+        starts.append(grown)
+
+    lower = min_link_length_m
+    best_x, best_f = equal, equal_cost
+    for start in starts:
+        start = np.clip(start, lower, None)
+        start = start * total / start.sum()
+        if np.any(start < lower - 1e-12):
+            continue
+        f0 = cost(start)
+        if f0 < best_f:
+            best_x, best_f = start, f0
+        result = minimize(cost, start, method="SLSQP",
+                          bounds=[(lower, total)] * n,
+                          constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
+                          options={"ftol": 1e-10, "maxiter": 200})
+        x = np.clip(result.x, lower, None)
+        x = x * total / x.sum()
+        f = cost(x)
+        if f < best_f:
+            best_x, best_f = x, f
+    return LinkOptimum(species_name, n, total, min_link_length_m, best_x, best_f * 1e-6,
+                       equal_cost * 1e-6, evaluations[0], base)
+
+
+@dataclass
+class StudyRow:
+    num_links: int
+    optimum: LinkOptimum = None
+    infeasible_reason: str = ""
+
+
+def link_count_study(wave, link_counts=range(1, 7), min_link_length_m=MIN_LINK_LENGTH_M,
+                     samples=64, base="follow", species_name="", progress=None):
+    """Optimum for each N. Rows whose N links cannot fit say so instead of a result."""
+    rows, previous = [], None
+    for n in link_counts:
+        try:
+            optimum = optimize_link_lengths(wave, n, None, min_link_length_m, samples, base,
+                                            species_name, warm_start=previous)
+            rows.append(StudyRow(n, optimum))
+            previous = optimum.lengths_m
+        except InfeasibleDesign as error:
+            rows.append(StudyRow(n, None, str(error)))
+            previous = None
+        if progress is not None:
+            progress.update(1)
+    return rows
