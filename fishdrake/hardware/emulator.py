@@ -80,8 +80,9 @@ class EmulatedServo:
 
     # control table -------------------------------------------------------------
     def _load_defaults(self, eeprom):
+        """RAM items to their defaults, and the EEPROM items too if ``eeprom``."""
         for item in ct.ITEMS.values():
-            if item.eeprom == eeprom or (eeprom and not item.eeprom):
+            if eeprom or not item.eeprom:
                 self.table[item.address:item.address + item.size] = p.to_bytes(item.default, item.size)
 
     def item(self, name):
