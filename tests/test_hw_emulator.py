@@ -1,0 +1,155 @@
+"""The servo-bus emulator as the real dynamixel_sdk sees it: control-table rules, the
+SDK quirks the reference documents, the servo model and the bus timing model."""
+
+import time
+
+import numpy as np
+import pytest
+from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead,
+                           PacketHandler, PortHandler)
+
+from fishdrake import servo
+from fishdrake.hardware import control_table as ct
+from fishdrake.hardware import protocol as p
+from fishdrake.hardware.emulator import ServoBusEmulator
+
+
+@pytest.fixture
+def bus():
+    with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
+        port = PortHandler(emu.device_path)
+        assert port.setBaudRate(1_000_000)
+        yield emu, port, PacketHandler(2.0)
+        port.closePort()
+
+
+def test_eeprom_locked_while_torque_on(bus):
+    emu, port, ph = bus
+    assert ph.write4ByteTxRx(port, 1, 48, 3000) == (COMM_SUCCESS, 0)
+    assert ph.write1ByteTxRx(port, 1, 64, 1) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 1, 48, 2500) == (COMM_SUCCESS, p.ERR_ACCESS)
+    assert ph.write1ByteTxRx(port, 1, 11, 1) == (COMM_SUCCESS, p.ERR_ACCESS)
+    assert emu.table(1, "max_position_limit") == 3000
+    assert ph.write2ByteTxRx(port, 1, 84, 1234) == (COMM_SUCCESS, 0)  # RAM stays writable
+
+
+def test_write_rules(bus):
+    emu, port, ph = bus
+    assert ph.write2ByteTxRx(port, 1, 0, 7)[1] == p.ERR_ACCESS  # model number is read-only
+    assert ph.write1ByteTxRx(port, 1, 84, 5)[1] == p.ERR_DATA_LENGTH  # 1 byte of a 2-byte gain
+    assert ph.write2ByteTxRx(port, 1, 85, 5)[1] == p.ERR_ACCESS  # middle of an item
+    assert ph.write2ByteTxRx(port, 1, 84, 20000)[1] == p.ERR_DATA_LIMIT  # gains are 0–16383
+    assert ph.write4ByteTxRx(port, 1, 116, 5000)[1] == p.ERR_DATA_LIMIT  # beyond Max Position Limit
+    assert emu.table(1, "position_p_gain") == 800
+
+
+def test_sdk_quirks_reproduced(bus):
+    emu, port, ph = bus
+    # An error status without data makes read4ByteTxRx raise IndexError (reference §0.5).
+    with pytest.raises(IndexError):
+        ph.read4ByteTxRx(port, 1, 700)
+    port.is_using = False
+    # Alert bit reaches a single read but not a sync read.
+    emu.inject_hardware_error(2, ct.HW_OVERLOAD)
+    value, result, error = ph.read1ByteTxRx(port, 2, 70)
+    assert (value, result, error) == (ct.HW_OVERLOAD, COMM_SUCCESS, p.ERR_ALERT)
+    gsr = GroupSyncRead(port, ph, 132, 4)
+    for i in (1, 2, 3):
+        gsr.addParam(i)
+    assert gsr.txRxPacket() == COMM_SUCCESS
+    # One silent servo fails the whole group.
+    emu.set_silent(3)
+    t0 = time.perf_counter()
+    assert gsr.txRxPacket() == COMM_RX_TIMEOUT
+    assert not gsr.isAvailable(1, 132, 4)
+    assert 0.030 < time.perf_counter() - t0 < 0.1  # the SDK's ~34–36 ms timeout
+    emu.corrupt_replies(1)
+    assert ph.read4ByteTxRx(port, 1, 132)[1] == COMM_RX_CORRUPT
+
+
+def test_reboot_clears_hardware_error_and_resets_ram(bus):
+    emu, port, ph = bus
+    ph.write2ByteTxRx(port, 1, 84, 3000)
+    emu.inject_hardware_error(1, ct.HW_ELECTRICAL_SHOCK)
+    assert ph.write1ByteTxRx(port, 1, 64, 1) == (COMM_SUCCESS, p.ERR_ALERT)
+    assert emu.table(1, "torque_enable") == 0  # cannot be re-enabled before a reboot
+    assert ph.reboot(port, 1) == (COMM_SUCCESS, p.ERR_ALERT)  # status sent before rebooting
+    assert ph.read1ByteTxRx(port, 1, 70) == (0, COMM_SUCCESS, 0)
+    assert emu.table(1, "position_p_gain") == 800
+
+
+def test_mode_change_resets_gains(bus):
+    emu, port, ph = bus
+    ph.write2ByteTxRx(port, 3, 84, 3000)
+    ph.write2ByteTxRx(port, 3, 80, 250)
+    ph.write1ByteTxRx(port, 3, 11, 3)
+    assert (emu.table(3, "position_p_gain"), emu.table(3, "position_d_gain")) == (800, 0)
+
+
+def test_ping_and_broadcast_ping(bus):
+    emu, port, ph = bus
+    assert ph.ping(port, 2) == (1020, COMM_SUCCESS, 0)
+    found, result = ph.broadcastPing(port)
+    assert result == COMM_SUCCESS and sorted(found) == [1, 2, 3]
+    assert found[1][0] == 1020
+
+
+def test_watchdog_trips_and_clears(bus):
+    emu, port, ph = bus
+    ph.write1ByteTxRx(port, 1, 98, 5)  # 100 ms
+    ph.write1ByteTxRx(port, 1, 64, 1)
+    time.sleep(0.25)
+    assert ph.read1ByteTxRx(port, 1, 98)[0] == 0xFF
+    assert ph.write4ByteTxRx(port, 1, 116, 2100) == (COMM_SUCCESS, p.ERR_DATA_RANGE)
+    assert ph.write1ByteTxRx(port, 1, 98, 0) == (COMM_SUCCESS, 0)
+    assert ph.write4ByteTxRx(port, 1, 116, 2100) == (COMM_SUCCESS, 0)
+
+
+def test_step_response_follows_servo_model(bus):
+    """Joint 3 with the thesis gains settles on a 0.3 rad step without exceeding the
+    no-load speed, and draws current in the direction of the step."""
+    emu, port, ph = bus
+    ph.write2ByteTxRx(port, 3, 84, 3000)
+    ph.write2ByteTxRx(port, 3, 80, 250)
+    ph.write1ByteTxRx(port, 3, 64, 1)
+    goal = 2048 + round(0.3 / servo.RAD_PER_PULSE)
+    ph.write4ByteTxRx(port, 3, 116, goal)
+    peak_speed, currents = 0.0, []
+    t_end = time.monotonic() + 0.8
+    while time.monotonic() < t_end:
+        velocity = ph.read4ByteTxRx(port, 3, 128)[0]
+        peak_speed = max(peak_speed, abs(np.int32(np.uint32(velocity))) * servo.VELOCITY_UNIT_RAD_S)
+        currents.append(np.int16(np.uint16(ph.read2ByteTxRx(port, 3, 126)[0])))
+        time.sleep(0.005)
+    position = ph.read4ByteTxRx(port, 3, 132)[0]
+    assert abs(position - goal) <= 3
+    assert 0.5 < peak_speed <= servo.NO_LOAD_SPEED_RAD_S
+    assert max(currents) * servo.CURRENT_UNIT_A > 0.1
+
+
+def test_reply_timing_follows_baud():
+    """A sync read of 3 × 10 bytes takes its wire time: (17 + 3·21) bytes × 10 bits at
+    57600 baud = 13.9 ms, plus 3 × 500 µs default return delay."""
+    with ServoBusEmulator(ids=(1, 2, 3), baud=57600) as emu:
+        port = PortHandler(emu.device_path)
+        assert port.setBaudRate(57600)
+        ph = PacketHandler(2.0)
+        gsr = GroupSyncRead(port, ph, 126, 10)
+        for i in (1, 2, 3):
+            gsr.addParam(i)
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            assert gsr.txRxPacket() == COMM_SUCCESS
+            times.append(time.perf_counter() - t0)
+        port.closePort()
+    wire = (17 + 3 * 21) * 10 / 57600 + 3 * 500e-6
+    assert wire <= min(times) < wire + 0.005
+
+
+def test_wrong_host_baud_gets_no_answer():
+    with ServoBusEmulator(ids=(1,), baud=57600) as emu:
+        port = PortHandler(emu.device_path)
+        assert port.setBaudRate(1_000_000)
+        assert PacketHandler(2.0).ping(port, 1)[1] == COMM_RX_TIMEOUT
+        port.closePort()
