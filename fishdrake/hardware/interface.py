@@ -1,0 +1,98 @@
+"""The Drake system that takes the simulated tail's place on the rig.
+
+``HardwareTailInterface`` exports the non-cheat tail-station ports of
+``fishdrake.ports`` over a ``TailBus`` (servos) and an optional ``LoadCellReader``.
+The bus I/O runs in a periodic discrete update at the rig's control period; outputs
+read the discrete state, so evaluating an output never touches the bus.
+"""
+
+import math
+import time
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from fishdrake import ports
+
+
+class HardwareTailInterface(LeafSystem):
+    """The rig's tail: three XM430 servos on a Dynamixel bus and the thrust load cell.
+
+    .. pydrake_system::
+
+        name: HardwareTailInterface
+        input_ports:
+        - tail.position
+        - tail.flow_velocity
+        output_ports:
+        - tail.position_commanded
+        - tail.position_measured
+        - tail.velocity_measured
+        - tail.current_measured
+        - tail.thrust_measured
+
+    Every ``period_s`` (the rig's control period) the update sends ``tail.position`` (N,
+    rad) as goal positions — clamped to the joint limits, the clamped value appearing on
+    ``tail.position_commanded`` — and reads present position [rad], velocity [rad/s] and
+    current [A] back; ``tail.thrust_measured`` (1, N) is the newest load-cell sample, or
+    NaN without a load cell. Outputs hold the values of the last update (zero-order hold,
+    one period of latency, as on the rig). ``tail.flow_velocity`` (2, m/s) is accepted for
+    port compatibility with the simulated station and ignored (the tank is still); it
+    may be left unconnected. ``tail.position`` must be connected.
+
+    The bus must be opened (``bus.open()``, the start-up sequence) before the simulation
+    starts; the system never opens or closes it. Run in real time with
+    ``Simulator.set_target_realtime_rate(1.0)`` (see ``MakeRealtimeSimulator``).
+    ``sample_listener(record)``, if given, is called after every update with a dict of
+    the sample, so a run script can log each one as it is measured.
+    """
+
+    def __init__(self, bus, load_cell=None, period_s=0.02, sample_listener=None):
+        super().__init__()
+        self.bus = bus
+        self.load_cell = load_cell
+        self.period_s = float(period_s)
+        self.sample_listener = sample_listener
+        n = len(bus.ids)
+        self.num_joints = n
+        self._desired = self.DeclareVectorInputPort(ports.POSITION, n)
+        self.DeclareVectorInputPort(ports.FLOW_VELOCITY, 2)
+        # state = [commanded (N), position (N), velocity (N), current (N), thrust (1)]
+        initial = np.concatenate([bus.commanded, bus.position, bus.velocity, bus.current, [math.nan]])
+        self._state = self.DeclareDiscreteState(initial)
+        for k, name in enumerate((ports.POSITION_COMMANDED, ports.POSITION_MEASURED,
+                                  ports.VELOCITY_MEASURED, ports.CURRENT_MEASURED)):
+            self.DeclareVectorOutputPort(name, n, self._make_output(k * n, n),
+                                         prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(ports.THRUST_MEASURED, 1, self._make_output(4 * n, 1),
+                                     prerequisites_of_calc={self.xd_ticket()})
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._update)
+
+    def _make_output(self, start, size):
+        def calc(context, output):
+            output.SetFromVector(context.get_discrete_state(self._state).value()[start:start + size])
+        return calc
+
+    def _update(self, context, discrete_state):
+        desired = self._desired.Eval(context)
+        fresh = self.bus.cycle(desired)
+        thrust = self.load_cell.thrust() if self.load_cell is not None else math.nan
+        bus = self.bus
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate([bus.commanded, bus.position, bus.velocity, bus.current, [thrust]]))
+        if self.sample_listener is not None:
+            self.sample_listener({
+                "t": context.get_time(), "host_time": time.monotonic(), "fresh": bool(fresh),
+                "desired": np.array(desired), "commanded": bus.commanded.copy(),
+                "position": bus.position.copy(), "velocity": bus.velocity.copy(),
+                "current": bus.current.copy(), "thrust": thrust,
+            })
+        return EventStatus.Succeeded()
+
+
+def MakeRealtimeSimulator(diagram, realtime_rate=1.0):
+    """A Simulator of ``diagram`` paced to the wall clock (rate 1 = real time)."""
+    from pydrake.systems.analysis import Simulator
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    return simulator
