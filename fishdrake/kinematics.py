@@ -10,9 +10,11 @@ Choices the thesis leaves open, each a parameter:
     whole lateral offset with the links, "follow" only the wave's shape.
   * Which intersection of the circle (eq. 8) with the wave ends a link: the first one
     downstream of the link's base. F(x) = (x − x_b)² + (h(x) − y_b)² − L² is −L² < 0 at
-    x = x_b and ≥ 0 at x = x_b + L, so a root always exists in (x_b, x_b + L] when the
-    wave is defined there; we scan that interval on ``scan_points`` samples for the first
-    sign change and bisect it to machine precision. The first root moves continuously
+    x = x_b for a base on the wave and ≥ 0 at x = x_b + L, so a root always exists in
+    (x_b, x_b + L] when the wave is defined there; we scan that interval on ``scan_points``
+    samples for the first sign change and bisect it to machine precision. A pinned base
+    can sit off the wave by more than L (F(x_b) ≥ 0): then the first root is where the
+    wave enters the circle, and if it never does, a ValueError names the link and sample. The first root moves continuously
     with t wherever the wave crosses the circle transversally.
   * Link angles: γ_i = atan2(Δy, Δx) (eq. 9 prints tan(Δx/Δy)); servo angles
     θ_1 = γ_1, θ_i = γ_i − γ_{i−1} (eq. 11–13), wrapped to (−π, π].
@@ -36,7 +38,7 @@ def validate_link_lengths(link_lengths, available_length_m=None):
         raise ValueError("at least one link length is needed (N ≥ 1)")
     for i, length in enumerate(lengths):
         if not np.isfinite(length) or length <= 0:
-            raise ValueError(f"link {i + 1} has length {length!r} m; link lengths must be finite and > 0")
+            raise ValueError(f"link {i + 1} has length {float(length)!r} m; link lengths must be finite and > 0")
     if available_length_m is not None and lengths.sum() > available_length_m * (1 + 1e-12):
         raise ValueError(
             f"the links total {lengths.sum()*1e3:.2f} mm but only {available_length_m*1e3:.2f} mm "
@@ -50,7 +52,7 @@ def _validate_times(times):
         raise ValueError(f"times must be a 1-D array, got shape {times.shape}")
     bad = np.flatnonzero(~np.isfinite(times))
     if bad.size:
-        raise ValueError(f"time sample {bad[0]} is {times[bad[0]]!r}; times must be finite")
+        raise ValueError(f"time sample {bad[0]} is {float(times[bad[0]])!r}; times must be finite")
     return times
 
 
@@ -126,23 +128,32 @@ def discretize(wave, link_lengths, times, base="follow", scan_points=64, area_po
         inside = xs <= x_end_domain * (1 + 1e-12)
         F = np.where(inside, residual(np.minimum(xs, x_end_domain)), -np.inf)
         # A root exactly at x_b + L (a straight wave) can round to F = −1e-18: allow it.
-        crossed = F >= -1e-14 * length**2
+        tolerance = -1e-14 * length**2
+        # F(x_b) < 0 unless a pinned base is off the wave by ≥ L; then the first root downstream
+        # is where the wave enters the circle, so look for the first change of sign either way.
+        outside_at_base = residual(xb[:, None])[:, 0] >= tolerance
+        crossed = np.isfinite(F) & ((F >= tolerance) != outside_at_base[:, None])
         found = crossed.any(axis=1)
         if not found.all():
             j = int(np.flatnonzero(~found)[0])
+            why = (f"the pinned base is {abs(wave.h(xb[j], times[j]) - yb[j])*1e3:.2f} mm from the wave, "
+                   "farther than L, and the circle never reaches the wave downstream; lengthen this link "
+                   "or let the base follow the wave" if outside_at_base[j] else
+                   f"the circle around its base at x = {xb[j]*1e3:.2f} mm leaves the body (which ends at "
+                   f"x = {x_end_domain*1e3:.2f} mm) or the wave's defined part before crossing the wave; "
+                   "shorten the links or lengthen the body")
             raise ValueError(
                 f"link {i + 1} (L = {length*1e3:.2f} mm) does not meet the wave at time sample {j} "
-                f"(t = {times[j]:.6g} s): the circle around its base at x = {xb[j]*1e3:.2f} mm leaves "
-                f"the body (which ends at x = {x_end_domain*1e3:.2f} mm) before crossing the wave; "
-                "shorten the links or lengthen the body")
+                f"(t = {times[j]:.6g} s): {why}")
         k = np.argmax(crossed, axis=1)
         lo = np.where(k == 0, xb, xs[np.arange(T), k - 1])
         hi = xs[np.arange(T), k]
-        for _ in range(60):  # bisection: F(lo) < 0 ≤ F(hi)
+        for _ in range(60):  # bisection: F(lo) on the base's side of 0, F(hi) on the other
             mid = 0.5 * (lo + hi)
             f_mid = residual(mid[:, None])[:, 0]
-            lo = np.where(f_mid < 0, mid, lo)
-            hi = np.where(f_mid < 0, hi, mid)
+            base_side = (f_mid >= 0) == outside_at_base
+            lo = np.where(base_side, mid, lo)
+            hi = np.where(base_side, hi, mid)
             if np.max(hi - lo) < 1e-15:
                 break
         x_end = 0.5 * (lo + hi)

@@ -347,10 +347,10 @@ class HarmonicDrive:
                           ("offsets_rad", offsets), ("frequency_hz", freqs)):
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
-                raise ValueError(f"{name}[{bad[0]}] = {arr[bad[0]]!r} is not finite")
+                raise ValueError(f"{name}[{bad[0]}] = {float(arr[bad[0]])!r} is not finite")
         bad = np.flatnonzero(freqs <= 0)
         if bad.size:
-            raise ValueError(f"frequency_hz of joint {bad[0] + 1} is {freqs[bad[0]]!r}; it must be > 0 Hz")
+            raise ValueError(f"frequency_hz of joint {bad[0] + 1} is {float(freqs[bad[0]])!r}; it must be > 0 Hz")
         object.__setattr__(self, "amplitudes_rad", amplitudes)
         object.__setattr__(self, "phases_rad", phases)
         object.__setattr__(self, "offsets_rad", offsets)
