@@ -190,8 +190,16 @@ def check_drive(drive, rig, samples_per_period=400):
     if drive.num_joints != len(rig.joints):
         raise ValueError(f"the drive has {drive.num_joints} joints; the rig has {len(rig.joints)}")
     t = np.linspace(0.0, drive.period_s, samples_per_period, endpoint=False)
-    q = drive.positions(t)
-    qd = drive.velocities(t)
+    return check_joint_trajectory(drive.positions(t), drive.velocities(t), rig)
+
+
+def check_joint_trajectory(positions_rad, velocities_rad_s, rig):
+    """Refuses (ValueError) sampled joint positions (T, N) [rad] and velocities (T, N)
+    [rad/s] that leave a joint's limits or exceed ``rig.max_joint_speed_rad_s``."""
+    q = np.atleast_2d(np.asarray(positions_rad, dtype=float))
+    qd = np.atleast_2d(np.asarray(velocities_rad_s, dtype=float))
+    if q.shape[1] != len(rig.joints):
+        raise ValueError(f"the trajectory has {q.shape[1]} joints; the rig has {len(rig.joints)}")
     for k, joint in enumerate(rig.joints):
         low, high = q[:, k].min(), q[:, k].max()
         if low < joint.lower_limit_rad - 1e-12 or high > joint.upper_limit_rad + 1e-12:

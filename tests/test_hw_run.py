@@ -1,0 +1,168 @@
+"""hw/run_tail.py end to end: a dry run against the emulators (real dynamixel_sdk on a
+pty), each injected fault's documented reaction with the log intact up to the fault,
+Ctrl-C, and bad configuration refused before any motion."""
+
+import _thread
+import csv
+import importlib.util
+import json
+import pathlib
+import threading
+
+import pytest
+
+from fishdrake.hardware.rig import save_rig
+
+from hw_support import ServoBusEmulator, make_rig
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("run_tail", REPO / "hw" / "run_tail.py")
+run_tail = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(run_tail)
+
+PERIOD = 0.01
+
+
+@pytest.fixture
+def rig_file(tmp_path):
+    def make(**changes):
+        path = tmp_path / f"rig{len(list(tmp_path.glob('rig*.yaml')))}.yaml"
+        rig = make_rig("/dev/null-not-used", control_period_s=PERIOD, **changes)
+        rig.load_cell.port = ""
+        save_rig(rig, path)
+        return path
+    return make
+
+
+def _run(tmp_path, rig, *extra):
+    out = tmp_path / "runs"
+    code = run_tail.main(["--species", "trevally", "--rig", str(rig), "--out", str(out), *extra])
+    folders = sorted(out.glob("*")) if out.exists() else []
+    return code, folders
+
+
+def _read_run(folder):
+    metadata = json.loads((folder / "metadata.json").read_text())
+    with open(folder / "samples.csv", newline="") as f:
+        rows = list(csv.reader(f))
+    summary = json.loads((folder / "summary.json").read_text())
+    return metadata, rows, summary
+
+
+def _check_rows_complete(metadata, rows, upto_s):
+    header, body = rows[0], rows[1:]
+    assert header == metadata["columns"]
+    assert len(header) == 3 + 5 * 3 + 1
+    times = [float(r[0]) for r in body]
+    assert all(len(r) == len(header) for r in body)  # no partial row
+    assert all(b > a for a, b in zip(times, times[1:]))
+    # one row per period from t = 0 up to the end (or the fault)
+    assert times[0] == 0.0
+    assert len(body) == pytest.approx(upto_s / PERIOD, abs=3)
+    return body
+
+
+def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
+    code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "2.5")
+    assert code == 0 and len(folders) == 1
+    metadata, rows, summary = _read_run(folders[0])
+    body = _check_rows_complete(metadata, rows, 2.5)
+    assert metadata["species"] == "trevally" and metadata["dry_run"] is True
+    assert all(r[2] == "1" for r in body)  # every cycle read fresh measurements
+    assert summary["status"] == "completed" and summary["samples"] == len(body)
+    assert summary["measured_mean_thrust_n"] > 0
+    assert summary["lighthill_mean_thrust_n"] > 0
+    assert set(summary["tracking_error"]) == {"joint1", "joint2", "joint3"}
+    assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
+    assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("fault", ["drop:2@1.2", "corrupt@1.2"])
+def test_transient_faults_are_retried_and_the_run_completes(tmp_path, rig_file, fault):
+    code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "1.6", "--inject", fault)
+    assert code == 0
+    metadata, rows, summary = _read_run(folders[0])
+    body = _check_rows_complete(metadata, rows, 1.6)
+    assert summary["status"] == "completed"
+    assert all(r[2] == "1" for r in body)  # retried within the cycle: no stale sample
+
+
+@pytest.mark.parametrize("fault,named", [
+    ("hwerror:3@1.2", r"servo ID 3 \(joint3\) reports a hardware error: Overload Error"),
+    ("silent:2@1.2", r"not answering: servo ID 2 \(joint2\)"),
+    ("vanish@1.2", r"failed during"),
+])
+def test_fatal_faults_stop_with_torque_off_and_log_intact(tmp_path, rig_file, capsys, fault, named):
+    code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "3", "--inject", fault)
+    assert code == 3
+    metadata, rows, summary = _read_run(folders[0])
+    assert summary["status"] == "fault"
+    assert pytest.approx(1.2, abs=0.7) == float(rows[-1][0])  # stopped soon after the fault
+    _check_rows_complete(metadata, rows, float(rows[-1][0]) + PERIOD)
+    import re
+    assert re.search(named, summary["message"])
+    err = capsys.readouterr().err
+    assert "torque off, port released" in err and re.search(named, err)
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_the_log(tmp_path, rig_file, capsys):
+    timer = threading.Timer(2.0, _thread.interrupt_main)  # Ctrl-C 2 s into the run
+    timer.start()
+    try:
+        code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "10")
+    finally:
+        timer.cancel()
+    assert code == 1
+    metadata, rows, summary = _read_run(folders[0])
+    assert summary["status"] == "interrupted"
+    assert 0.5 < float(rows[-1][0]) < 2.5
+    _check_rows_complete(metadata, rows, float(rows[-1][0]) + PERIOD)
+    assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
+
+
+def _refused(tmp_path, capsys, code, folders, pattern):
+    import re
+    assert code == 2
+    assert folders == []  # nothing started, no run folder
+    err = capsys.readouterr().err
+    assert "refused before any motion" in err and re.search(pattern, err), err
+
+
+def test_unknown_species_refused(tmp_path, rig_file, capsys):
+    out = tmp_path / "runs"
+    code = run_tail.main(["--species", "shark", "--rig", str(rig_file()), "--out", str(out), "--dry-run"])
+    _refused(tmp_path, capsys, code, [], r"unknown species 'shark'; choose one of trevally, butterfish, boxfish")
+    assert not out.exists()
+
+
+def test_unsupported_baud_refused(tmp_path, rig_file, capsys):
+    code, folders = _run(tmp_path, rig_file(baud=28800), "--dry-run")
+    _refused(tmp_path, capsys, code, folders, r"baud rate 28800 .*9600, 57600, 115200, 1000000")
+
+
+def test_joint_limits_exceeded_refused(tmp_path, rig_file, capsys):
+    rig = make_rig("/dev/x", control_period_s=PERIOD)
+    rig.joints[2].upper_limit_rad = 0.5  # trevally drives joint 3 to ±39° = ±0.68 rad
+    rig.load_cell.port = ""
+    path = tmp_path / "limits.yaml"
+    save_rig(rig, path)
+    code, folders = _run(tmp_path, path, "--dry-run")
+    _refused(tmp_path, capsys, code, folders,
+             r"joint 'joint3' \(ID 3\) would move over \[-0\.68\d+, 0\.68\d+\] rad, outside its limits "
+             r"\[-1\.0472, 0\.5000\]")
+
+
+def test_servo_speed_exceeded_refused(tmp_path, rig_file, capsys):
+    code, folders = _run(tmp_path, rig_file(max_joint_speed_rad_s=2.0), "--dry-run")
+    _refused(tmp_path, capsys, code, folders, r"joint 'joint\d' \(ID \d\) would need \d\.\d+ rad/s, "
+                                              r"above the servo speed limit 2\.000 rad/s")
+
+
+def test_missing_servo_refused_before_motion(tmp_path, rig_file, capsys):
+    with ServoBusEmulator(ids=(1, 2), baud=1_000_000) as emu:  # ID 3 is not there
+        code, folders = _run(tmp_path, rig_file(), "--port", emu.device_path, "--duration", "1")
+        assert all(a == 64 and d == b"\x00" for _, _, a, d in emu.writes)  # torque-off only
+    assert code == 3
+    metadata, rows, summary = _read_run(folders[0])
+    assert len(rows) == 1  # header only: nothing moved
+    assert "servo ID 3 (joint3) did not answer ping" in summary["message"]
