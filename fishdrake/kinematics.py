@@ -127,8 +127,9 @@ def discretize(wave, link_lengths, times, base="follow", scan_points=64, area_po
         xs = xb[:, None] + fractions[None, :] * length
         inside = xs <= x_end_domain * (1 + 1e-12)
         F = np.where(inside, residual(np.minimum(xs, x_end_domain)), -np.inf)
-        # A root exactly at x_b + L (a straight wave) can round to F = −1e-18: allow it.
-        tolerance = -1e-14 * length**2
+        # A root exactly at x_b + L (a straight wave, e.g. ending at the body's end) shows as
+        # F ≈ −2L·1e-15 from the joints' bisection error: allow it (a 5e-11·L length error).
+        tolerance = -1e-10 * length**2
         # F(x_b) < 0 unless a pinned base is off the wave by ≥ L; then the first root downstream
         # is where the wave enters the circle, so look for the first change of sign either way.
         outside_at_base = residual(xb[:, None])[:, 0] >= tolerance

@@ -69,13 +69,31 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
             f"{n} links of at least {min_link_length_m*1e3:.1f} mm need {n*min_link_length_m*1e3:.1f} mm "
             f"but the tail is {total*1e3:.1f} mm long: at most {int(total // min_link_length_m)} links fit")
 
+    # A pinned first link must reach the wave from the rig's axis: L_1 ≥ max_t |h(x_0, t)|.
+    lower = np.full(n, float(min_link_length_m))
+    if base == "pinned":
+        offset = np.max(np.abs(wave.h(wave.tail_start_m, period_times(wave, samples))))
+        lower[0] = max(lower[0], 1.001 * offset)
+        if lower.sum() > total * (1 + 1e-12):
+            raise InfeasibleDesign(
+                f"with a pinned base the first link must be ≥ {lower[0]*1e3:.1f} mm to reach the wave; "
+                f"with {n - 1} more of at least {min_link_length_m*1e3:.1f} mm the links need "
+                f"{lower.sum()*1e3:.1f} mm but the tail is {total*1e3:.1f} mm long")
+
     evaluations = [0]
+
+    floor = np.maximum(lower, 1e-9)
+
+    def project(lengths):
+        """Onto Σ L = total, L ≥ lower: SLSQP may step a hair outside the bounds. The cost and
+        the returned lengths both go through it, so the reported S_sum is that of the lengths."""
+        slack = np.maximum(np.asarray(lengths, dtype=float), floor) - floor
+        spare = total - floor.sum()
+        return floor + (slack * (spare / slack.sum()) if slack.sum() > 0 else spare / n)
 
     def cost(lengths):
         evaluations[0] += 1
-        lengths = np.maximum(lengths, 1e-9)  # SLSQP may step a hair outside the bounds
-        lengths = lengths * (total / lengths.sum())
-        return mean_s_sum(wave, lengths, samples, base) * 1e6  # mm²: well-scaled for SLSQP
+        return mean_s_sum(wave, project(lengths), samples, base) * 1e6  # mm²: well-scaled for SLSQP
 
     equal = np.full(n, total / n)
     equal_cost = cost(equal)
@@ -92,22 +110,17 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
         grown[:-1] *= (total - tip) / grown[:-1].sum()
         starts.append(grown)
 
-    lower = min_link_length_m
     best_x, best_f = equal, equal_cost
     for start in starts:
-        start = np.clip(start, lower, None)
-        start = start * total / start.sum()
-        if np.any(start < lower - 1e-12):
-            continue
+        start = project(start)
         f0 = cost(start)
         if f0 < best_f:
             best_x, best_f = start, f0
         result = minimize(cost, start, method="SLSQP",
-                          bounds=[(lower, total)] * n,
+                          bounds=[(low, total) for low in lower],
                           constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
                           options={"ftol": 1e-10, "maxiter": 200})
-        x = np.clip(result.x, lower, None)
-        x = x * total / x.sum()
+        x = project(result.x)
         f = cost(x)
         if f < best_f:
             best_x, best_f = x, f
