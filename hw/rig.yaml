@@ -6,7 +6,8 @@ port: /dev/ttyUSB0            # U2D2 serial device
 baud: 57600                   # servo bus [bit/s]; XM430 factory default (*). NOT 28800:
                               # allowed {9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000}
 operating_mode: 3             # register 11: Position Control
-control_period_s: 0.02        # one sync write + one sync read per period [s] (50 Hz)
+control_period_s: 0.025       # one sync write + one sync read per period [s] (40 Hz; the
+                              # 57600-baud cycle is ~19 ms on the wire, bench/bus.py)
 return_delay_time_us: 0       # register 9 [µs]; factory 500 µs costs 1.5 ms per cycle
 bus_watchdog_s: 0.2           # register 98: servos stop if the host is silent this long [s]
 max_joint_speed_rad_s: 4.817  # XM430-W350 no-load speed at 12 V (46 rpm) [rad/s]

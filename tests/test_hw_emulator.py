@@ -153,3 +153,23 @@ def test_wrong_host_baud_gets_no_answer():
         assert port.setBaudRate(1_000_000)
         assert PacketHandler(2.0).ping(port, 1)[1] == COMM_RX_TIMEOUT
         port.closePort()
+
+
+def test_emulate_bus_command_prints_a_working_device_path():
+    import signal
+    import subprocess
+    import sys
+    proc = subprocess.Popen([sys.executable, "-m", "fishdrake.cli", "emulate-bus", "--baud", "1000000",
+                             "--ids", "1,2"], stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("servo bus: /dev/")
+        path = line.split()[2]
+        port = PortHandler(path)
+        assert port.setBaudRate(1_000_000)
+        assert PacketHandler(2.0).ping(port, 2) == (1020, COMM_SUCCESS, 0)
+        port.closePort()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0 and "emulators stopped" in out

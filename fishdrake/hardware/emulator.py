@@ -358,6 +358,7 @@ class ServoBusEmulator:
         parser = p.PacketParser()
         outbox = []  # (due time, bytes)
         last = time.monotonic()
+        bus_free_at = last  # half duplex: a request waits until the previous traffic is over
         while self._running:
             now = time.monotonic()
             with self.lock:
@@ -401,13 +402,12 @@ class ServoBusEmulator:
                     self.received.append(raw)
                     self.transactions += 1
                     replies = self._handle(packet, received_at)
-                t = received_at + self._wire_time(len(raw))
-                if replies:
-                    t += self.usb_latency_s
+                t = max(received_at, bus_free_at) + self._wire_time(len(raw))
                 for dxl_id, reply in replies:
                     rdt = self.servos[dxl_id].table[9] * ct.RETURN_DELAY_UNIT_S
                     t += rdt + self._wire_time(len(reply))
-                    outbox.append((t, reply))
+                    outbox.append((t + self.usb_latency_s, reply))
+                bus_free_at = t
                 outbox.sort(key=lambda item: item[0])
 
     def _wire_time(self, n_bytes):

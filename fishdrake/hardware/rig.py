@@ -60,7 +60,7 @@ class RigConfig:
     baud: int = 57600  # servo bus rate [bit/s]; the XM430 factory default
     joints: List[JointConfig] = field(default_factory=_thesis_joints)
     operating_mode: int = ct.MODE_POSITION  # register 11: 3 = position control
-    control_period_s: float = 0.02  # one sync write + one sync read per period [s]
+    control_period_s: float = 0.025  # one sync write + one sync read per period [s] (40 Hz)
     return_delay_time_us: int = 0  # register 9 [µs, multiples of 2, 0–508]
     bus_watchdog_s: float = 0.2  # register 98: servos stop if the host is silent this long [s]; 0 = off
     max_joint_speed_rad_s: float = servo.NO_LOAD_SPEED_RAD_S  # XM430 no-load speed at 12 V [rad/s]
