@@ -1,0 +1,113 @@
+"""The servo's position controller as a Drake system (thesis §3.2.1, Table 3.3).
+
+``ServoPid`` runs the Dynamixel law of ``fishdrake.servo`` in the servo's own units, so
+the gains in a scenario are the numbers written to the real control table.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from fishdrake import servo
+
+
+class ServoPid(LeafSystem):
+    """Dynamixel XM430 position PID with PWM clamp and torque–speed line.
+
+    .. pydrake_system::
+
+        name: ServoPid
+        input_ports:
+        - estimated_state
+        - desired_state
+        output_ports:
+        - control
+        - pwm
+        - current
+
+    Per joint, with e = θ_d − θ in pulses (4096 per turn) and ė in pulses per
+    ``params.derivative_time_unit_s``:
+        PWM = clamp(P/128·e + I/65536·∫e + D/16·ė, ±885),  duty = PWM/885,
+        τ_motor = τ_stall·(duty − ω/ω_no_load).
+    ``control`` [N·m] is the duty part τ_stall·duty. The −τ_stall·ω/ω_no_load part is
+    the tail model's joint damping (``TailDesign.joint_damping_nm_s``), which Drake's
+    discrete solver integrates implicitly — the motor's back-EMF is far stiffer than an
+    explicit 1 ms step could carry on the light caudal link. ``current`` [A] is the
+    whole motor torque over K_t (``servo.motor_current``); ``pwm`` the clamped command.
+    ``estimated_state`` and ``desired_state`` are (θ, θ̇) of the N joints [rad, rad/s].
+    The integral ∫e is a discrete state advanced every ``integral_period_s``.
+    """
+
+    def __init__(self, gains, params=None, integral_period_s=1e-3):
+        super().__init__()
+        self.gains = tuple(gains)
+        self.params = servo.ServoParams() if params is None else params
+        n = len(self.gains)
+        self._n = n
+        kp, ki, kd = servo._gain_arrays(self.gains)
+        # PWM per radian (per rad/s, per rad·s): the servo's unit conversions folded in once.
+        self._kp_rad = kp / servo.RAD_PER_PULSE
+        self._kd_rad = kd / servo.RAD_PER_PULSE * self.params.derivative_time_unit_s
+        self._ki_rad = ki / servo.RAD_PER_PULSE / self.params.integral_time_unit_s
+        self._any_integral = bool(np.any(ki != 0))
+        self._pwm_limit = float(self.params.pwm_limit)
+        self._estimated = self.DeclareVectorInputPort("estimated_state", 2 * n)
+        self._desired = self.DeclareVectorInputPort("desired_state", 2 * n)
+        self._integral = self.DeclareDiscreteState(n)
+        if np.any(ki != 0):
+            self.DeclarePeriodicDiscreteUpdateEvent(integral_period_s, 0.0, self._update_integral)
+        self._integral_period = integral_period_s
+        self._pwm_cache = self.DeclareCacheEntry(
+            "pwm", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n)), calc=self._calc_pwm_cache),
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.xd_ticket()})
+        deps = {self._pwm_cache.ticket()}
+        self.DeclareVectorOutputPort("control", n, self._calc_control, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("pwm", n, self._calc_pwm, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("current", n, self._calc_current,
+                                     prerequisites_of_calc={self._pwm_cache.ticket(), self.all_input_ports_ticket()})
+
+    def _errors(self, context):
+        x = self._estimated.Eval(context)
+        error = self._desired.Eval(context) - x
+        n = self._n
+        return error[:n], error[n:], x[n:]
+
+    def _calc_pwm_cache(self, context, cache_value):
+        # Same law as servo.pid_pwm (a test holds them equal), with the conversions precomputed.
+        error = self._desired.Eval(context) - self._estimated.Eval(context)
+        n = self._n
+        pwm = self._kp_rad * error[:n] + self._kd_rad * error[n:]
+        if self._any_integral:
+            pwm += self._ki_rad * context.get_discrete_state(self._integral).get_value()
+        cache_value.set_value(np.clip(pwm, -self._pwm_limit, self._pwm_limit))
+
+    def _pwm(self, context):
+        return self._pwm_cache.Eval(context)
+
+    def _update_integral(self, context, discrete_state):
+        e, _, _ = self._errors(context)
+        integral = context.get_discrete_state(self._integral).get_value() + e * self._integral_period
+        discrete_state.get_mutable_vector(self._integral).SetFromVector(integral)
+
+    def _calc_control(self, context, output):
+        output.SetFromVector(self.params.stall_torque_nm * self._pwm(context) / servo.PWM_LIMIT)
+
+    def _calc_pwm(self, context, output):
+        output.SetFromVector(self._pwm(context))
+
+    def _calc_current(self, context, output):
+        _, _, omega = self._errors(context)
+        torque = servo.motor_torque(self._pwm(context), omega, self.params)
+        output.SetFromVector(servo.motor_current(torque, self.params))
+
+
+def dynamixel_to_si_gains(gains, params=None):
+    """(kp [N·m/rad], ki [N·m/(rad·s)], kd [N·m·s/rad]) equivalent to Dynamixel gains in the
+    unclamped range, for Drake's ``PidController`` option."""
+    params = servo.ServoParams() if params is None else params
+    kp, ki, kd = servo._gain_arrays(gains)
+    torque_per_pwm = params.stall_torque_nm / servo.PWM_LIMIT
+    per_rad = 1.0 / servo.RAD_PER_PULSE
+    return (kp * per_rad * torque_per_pwm,
+            ki * per_rad / params.integral_time_unit_s * torque_per_pwm,
+            kd * per_rad * params.derivative_time_unit_s * torque_per_pwm)

@@ -1,0 +1,255 @@
+"""Hydrodynamic force systems for the tail's MultibodyPlant, shaped like Drake's ``Wing``.
+
+Each reads the plant's ``body_poses`` and ``body_spatial_velocities`` and the
+oncoming flow, calls the pure functions of ``fishdrake.hydrodynamics``, and outputs a
+list of ``ExternallyAppliedSpatialForce`` for the plant (merge several with
+``ExternallyAppliedSpatialForceMultiplexer``), plus its own vector outputs for logging.
+
+Frames: the rig/world frame W has +x from head to tail and z up, so the swimming
+(forward) direction is −x_W; the tail swings in the x–y plane.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce, SpatialVelocity
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.multibody.tree import BodyIndex
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from fishdrake.hydrodynamics import (THRUST_FORMS, WATER_DENSITY_KG_M3, lighthill_thrust,
+                                     planar_panel_drag)
+
+
+@dataclass
+class DragPanel:
+    """A slender piece of a body that feels eq. (19)'s drag: it spans x ∈ [start, end] of
+    its body frame (the link's axis), with normal and axial areas and coefficients."""
+
+    body_name: str
+    start_m: float
+    end_m: float
+    normal_area_m2: float
+    axial_area_m2: float
+    normal_cd: float
+    axial_cd: float
+
+
+def _flow_W(port, context):
+    """Water velocity relative to the rig in W (3-vector); zero when unconnected."""
+    if not port.HasValue(context):
+        return np.zeros(3)
+    flow = port.Eval(context)
+    return np.array([flow[0], flow[1], 0.0])
+
+
+class LinkDrag(LeafSystem):
+    """Quadratic drag on each link and the fin, thesis eq. (19) in normal and axial parts.
+
+    .. pydrake_system::
+
+        name: LinkDrag
+        input_ports:
+        - body_poses
+        - body_spatial_velocities
+        - flow_velocity (optional)
+        output_ports:
+        - spatial_force
+        - drag
+        - power
+
+    Strip theory along each panel, integrated in closed form for the tail's planar
+    motion (``hydrodynamics.planar_panel_drag``): a rotating link's outer end drags more
+    than its root. Velocities are relative to the water (v_WQ − flow). ``flow_velocity``
+    (2) is the water's velocity relative to the rig in W [m/s]; zero (still water) when
+    unconnected. ``drag`` holds (f_x, f_y, τ_z) per panel in W, τ about the body origin
+    [N, N·m]; ``power`` the drag's power on the relative motion [W] (never positive).
+    """
+
+    def __init__(self, plant, panels, rho=WATER_DENSITY_KG_M3):
+        super().__init__()
+        self.panels = list(panels)
+        if not self.panels:
+            raise ValueError("LinkDrag needs at least one DragPanel")
+        for panel in self.panels:
+            if not panel.end_m > panel.start_m:
+                raise ValueError(f"panel on {panel.body_name}: end_m = {panel.end_m} must exceed "
+                                 f"start_m = {panel.start_m}")
+        self.rho = rho
+        self._body_indices = [int(plant.GetBodyByName(p.body_name).index()) for p in self.panels]
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+        self.DeclareVectorInputPort("flow_velocity", 2)
+        self._cache = self.DeclareCacheEntry(
+            "drag_loads",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros((len(self.panels), 4))),
+                          calc=self._calc_loads),
+            prerequisites_of_calc={self.all_input_ports_ticket()})
+        self.DeclareAbstractOutputPort(
+            "spatial_force", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc_spatial_force, prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("drag", 3 * len(self.panels), self._calc_drag,
+                                     prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("power", 1, self._calc_power,
+                                     prerequisites_of_calc={self._cache.ticket()})
+
+    def panel_loads(self, context):
+        """(P, 4) array: per panel (f_x, f_y, τ_z, power) in W [N, N, N·m, W]."""
+        return self._cache.Eval(context)
+
+    def _calc_loads(self, context, cache_value):
+        poses = self.get_input_port(0).Eval(context)
+        velocities = self.get_input_port(1).Eval(context)
+        flow = _flow_W(self.get_input_port(2), context)
+        loads = np.empty((len(self.panels), 4))
+        for k, (panel, body) in enumerate(zip(self.panels, self._body_indices)):
+            R = poses[body].rotation().matrix()
+            V = velocities[body]
+            v, w = V.translational(), V.rotational()
+            loads[k] = planar_panel_drag((v[0] - flow[0], v[1] - flow[1]), w[2], math.atan2(R[1, 0], R[0, 0]),
+                                         panel.start_m, panel.end_m, panel.normal_area_m2, panel.axial_area_m2,
+                                         panel.normal_cd, panel.axial_cd, self.rho)
+        cache_value.set_value(loads)
+
+    def _calc_spatial_force(self, context, output):
+        loads = self._cache.Eval(context)
+        forces = []
+        for body, (fx, fy, tau, _) in zip(self._body_indices, loads):
+            force = ExternallyAppliedSpatialForce()
+            force.body_index = BodyIndex(body)
+            force.p_BoBq_B = np.zeros(3)
+            force.F_Bq_W = SpatialForce([0.0, 0.0, tau], [fx, fy, 0.0])
+            forces.append(force)
+        output.set_value(forces)
+
+    def _calc_drag(self, context, output):
+        output.SetFromVector(self._cache.Eval(context)[:, :3].ravel())
+
+    def _calc_power(self, context, output):
+        output.SetAtIndex(0, self._cache.Eval(context)[:, 3].sum())
+
+    @staticmethod
+    def AddToBuilder(builder, plant, panels, rho=WATER_DENSITY_KG_M3, name="link_drag"):
+        system = builder.AddNamedSystem(name, LinkDrag(plant, panels, rho))
+        builder.Connect(plant.get_body_poses_output_port(), system.get_input_port(0))
+        builder.Connect(plant.get_body_spatial_velocities_output_port(), system.get_input_port(1))
+        return system
+
+
+class LighthillThrust(LeafSystem):
+    """Lighthill's elongated-body thrust at the tail's tip, thesis eq. (20)–(21).
+
+    .. pydrake_system::
+
+        name: LighthillThrust
+        input_ports:
+        - body_poses
+        - body_spatial_velocities
+        - flow_velocity (optional)
+        output_ports:
+        - spatial_force
+        - thrust
+        - tip_state
+
+    At the tip T (the trailing edge, (L_N, 0, 0) in the last link's frame):
+    ∂h/∂t = the tip's lateral (y_W) velocity relative to the water, ∂h/∂x = tan γ_N
+    (the last link's slope), U = the oncoming flow's x component, and the instantaneous
+    thrust T(t) = (m/2)(w² − U²(∂h/∂x)²) with w = ∂h/∂t (``form="thesis"``, default) or
+    w = ∂h/∂t + U ∂h/∂x (``form="full_w"``); see ``hydrodynamics.lighthill_thrust``.
+    Its period mean is eq. (20). It is applied at the tip along the swimming direction
+    (−x_W). m = πρb²β/4 (eq. 21) is a numeric parameter (index 0), so it can be
+    calibrated on a Context. ``flow_velocity`` (2) [m/s] is zero when unconnected
+    (the tethered rig, U = 0). Outputs: ``thrust`` T [N] (positive forward);
+    ``tip_state`` (x, y, ẋ, ẏ) of the tip in W [m, m/s].
+    """
+
+    def __init__(self, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis"):
+        super().__init__()
+        if form not in THRUST_FORMS:
+            raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
+        if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
+            raise ValueError(f"virtual mass must be finite and ≥ 0 kg/m, got {virtual_mass_kg_m!r}")
+        self.form = form
+        self._body = int(plant.GetBodyByName(body_name).index())
+        self._p_BT = np.asarray(p_BT, dtype=float)
+        self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
+        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
+        self.DeclareVectorInputPort("flow_velocity", 2)
+        self._cache = self.DeclareCacheEntry(
+            "tip", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(5)), calc=self._calc_tip),
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
+        self.DeclareAbstractOutputPort(
+            "spatial_force", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc_spatial_force, prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("thrust", 1, lambda c, o: o.SetAtIndex(0, self._cache.Eval(c)[4]),
+                                     prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("tip_state", 4, lambda c, o: o.SetFromVector(self._cache.Eval(c)[:4]),
+                                     prerequisites_of_calc={self._cache.ticket()})
+
+    def virtual_mass(self, context):
+        return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)
+
+    def set_virtual_mass(self, context, virtual_mass_kg_m):
+        context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
+
+    def _calc_tip(self, context, cache_value):
+        X_WB = self.get_input_port(0).Eval(context)[self._body]
+        V_WB = self.get_input_port(1).Eval(context)[self._body]
+        flow = _flow_W(self.get_input_port(2), context)
+        R = X_WB.rotation().matrix()
+        p, v, w = X_WB.translation(), V_WB.translational(), V_WB.rotational()[2]
+        # Planar: the tip at distance L along the link's x axis (the links turn about z).
+        rx, ry = R[0, 0] * self._p_BT[0], R[1, 0] * self._p_BT[0]
+        tip = (p[0] + rx, p[1] + ry, v[0] - w * ry, v[1] + w * rx)
+        dh_dt = tip[3] - flow[1]
+        dh_dx = R[1, 0] / max(R[0, 0], 1e-3)  # tan γ_N; the link never turns past ±90°
+        thrust = lighthill_thrust(dh_dt, dh_dx, flow[0], self.virtual_mass(context), self.form)
+        cache_value.set_value(np.array([tip[0], tip[1], tip[2], tip[3], float(thrust)]))
+
+    def _calc_spatial_force(self, context, output):
+        thrust = self._cache.Eval(context)[4]
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = BodyIndex(self._body)
+        force.p_BoBq_B = self._p_BT
+        force.F_Bq_W = SpatialForce(np.zeros(3), np.array([-thrust, 0.0, 0.0]))
+        output.set_value([force])
+
+    @staticmethod
+    def AddToBuilder(builder, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis",
+                     name="lighthill_thrust"):
+        system = builder.AddNamedSystem(name, LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form))
+        builder.Connect(plant.get_body_poses_output_port(), system.get_input_port(0))
+        builder.Connect(plant.get_body_spatial_velocities_output_port(), system.get_input_port(1))
+        return system
+
+
+class RigLoadCell(LeafSystem):
+    """The rig's load cell: the forward force the tail exerts on its base.
+
+    .. pydrake_system::
+
+        name: RigLoadCell
+        input_ports:
+        - reaction_forces
+        output_ports:
+        - thrust
+
+    Reads the plant's ``reaction_forces`` at the weld joint that holds the tail's base
+    (F_CJc_Jc on the base, whose joint frame is aligned with W) and reports its x
+    component: the world pushes the base toward +x exactly as hard as the tail pulls it
+    forward (−x). So ``thrust`` [N] is positive forward and includes the drag and the
+    links' inertial reactions, as a real load cell does.
+    """
+
+    def __init__(self, plant, weld_joint_index):
+        super().__init__()
+        self._joint = int(weld_joint_index)
+        self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
+        self.DeclareVectorOutputPort("thrust", 1, self._calc)
+
+    def _calc(self, context, output):
+        output.SetAtIndex(0, self.get_input_port(0).Eval(context)[self._joint].translational()[0])

@@ -1,0 +1,147 @@
+"""Hydrodynamic loads on the tail: pure functions, SI units (thesis §3.2.2, eq. 19–21).
+
+The Drake systems that apply them to the plant are in ``fishdrake.forces``.
+"""
+
+import math
+
+import numpy as np
+
+WATER_DENSITY_KG_M3 = 997.0  # Table 3.4
+
+
+def virtual_mass_per_length(fin_width_m=0.1886, rho=WATER_DENSITY_KG_M3, beta=1.0):
+    """Lighthill's virtual (added) mass per unit length at the tail's end, eq. (21):
+    m = π ρ b² β / 4 [kg/m], b the span of the trailing edge (the caudal fin's width,
+    Table 4.1) and β ≈ 1 the added-mass coefficient."""
+    for name, value in (("fin_width_m", fin_width_m), ("rho", rho), ("beta", beta)):
+        if not np.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return np.pi * rho * fin_width_m**2 * beta / 4.0
+
+
+def fin_width_for_virtual_mass(virtual_mass_kg_m, rho=WATER_DENSITY_KG_M3, beta=1.0):
+    """The trailing-edge span b that gives virtual mass ``virtual_mass_kg_m`` (eq. 21 inverted)."""
+    return np.sqrt(4.0 * np.asarray(virtual_mass_kg_m) / (np.pi * rho * beta))
+
+
+THRUST_FORMS = ("thesis", "full_w")
+
+
+def lighthill_thrust(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesis"):
+    """Instantaneous reactive thrust at the tail's end [N].
+
+    ``form="thesis"`` (default): the integrand of eq. (20),
+        T = (m/2)·((∂h/∂t)² − U²(∂h/∂x)²).
+    ``form="full_w"``: eq. (20) with the full lateral velocity of the water displaced,
+    w = ∂h/∂t + U ∂h/∂x, in place of ∂h/∂t:
+        T = (m/2)·(w² − U²(∂h/∂x)²).
+
+    Note for users choosing between them: Lighthill's reactive force m·w·∂h/∂t − (m/2)·w²
+    equals the thesis form identically (expand it), so the thesis form is Lighthill's
+    result; the full-w form adds m·U·∂h/∂t·∂h/∂x + (m/2)U²(∂h/∂x)², which for a wave
+    travelling at V moves the zero-thrust speed from U = V to U = V/2. Offered because the
+    design asks for the comparison; tethered (U = 0) the two agree."""
+    if form not in THRUST_FORMS:
+        raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
+    h_t = np.asarray(dh_dt, dtype=float)
+    h_x = np.asarray(dh_dx, dtype=float)
+    w = h_t if form == "thesis" else h_t + forward_speed * h_x
+    return 0.5 * virtual_mass_kg_m * (w**2 - forward_speed**2 * h_x**2)
+
+
+def lighthill_mean_thrust(tip_lateral_velocity, virtual_mass_per_length, forward_speed=0.0,
+                          tip_slope=None, form="thesis"):
+    """Mean thrust of eq. (20) from samples of the tip's lateral velocity ∂h/∂t [m/s]
+    (and slope ∂h/∂x, needed when U ≠ 0) taken uniformly over whole periods [N].
+
+    This is the thesis's semi-empirical method (§5.1) when the velocity comes from the
+    measured tip displacement."""
+    v = np.asarray(tip_lateral_velocity, dtype=float)
+    if v.size == 0:
+        raise ValueError("no tip-velocity samples given")
+    if tip_slope is None:
+        if forward_speed != 0.0:
+            raise ValueError("tip_slope is needed when forward_speed ≠ 0")
+        tip_slope = np.zeros_like(v)
+    return float(np.mean(lighthill_thrust(v, tip_slope, forward_speed, virtual_mass_per_length, form)))
+
+
+def traveling_wave_mean_thrust(virtual_mass_kg_m, amplitude_m, omega_rad_s, wave_number_rad_m,
+                               forward_speed):
+    """Closed-form mean thrust of eq. (20) for h = A cos(k x − ω t) at the tip:
+    the means of (∂h/∂t)² and (∂h/∂x)² are A²ω²/2 and A²k²/2, so
+    T = (m A²/4)(ω² − U² k²)."""
+    return virtual_mass_kg_m * amplitude_m**2 / 4.0 * (omega_rad_s**2 - forward_speed**2 * wave_number_rad_m**2)
+
+
+def quadratic_drag(v_rel_W, axis_W, normal_area_m2, axial_area_m2, normal_cd, axial_cd,
+                   rho=WATER_DENSITY_KG_M3):
+    """Drag of a slender panel, eq. (19) split into its normal and axial parts [N]:
+
+        F = −½ ρ (C_n S_n |v_n| v_n + C_a S_a |v_a| v_a)
+
+    ``v_rel_W`` (…, 3) is the panel's velocity relative to the water and ``axis_W``
+    (…, 3) its unit axial direction, both in the world frame; the normal part is the
+    rest of the relative velocity. Each part opposes its own component, so the force
+    never does positive work against the relative motion."""
+    v = np.asarray(v_rel_W, dtype=float)
+    axis = np.asarray(axis_W, dtype=float)
+    v_axial = np.sum(v * axis, axis=-1, keepdims=True) * axis
+    v_normal = v - v_axial
+    speed_n = np.linalg.norm(v_normal, axis=-1, keepdims=True)
+    speed_a = np.linalg.norm(v_axial, axis=-1, keepdims=True)
+    return -0.5 * rho * (normal_cd * normal_area_m2 * speed_n * v_normal
+                         + axial_cd * axial_area_m2 * speed_a * v_axial)
+
+
+def _poly_integrals(a, b, p, q):
+    """∫_p^q u² ds, ∫_p^q s·u² ds and ∫_p^q u³ ds for u = a + b·s."""
+    d1, d2, d3, d4 = q - p, (q * q - p * p), (q**3 - p**3), (q**4 - p**4)
+    u2 = a * a * d1 + a * b * d2 + b * b * d3 / 3.0
+    su2 = a * a * d2 / 2.0 + 2.0 * a * b * d3 / 3.0 + b * b * d4 / 4.0
+    u3 = a**3 * d1 + 1.5 * a * a * b * d2 + a * b * b * d3 + b**3 * d4 / 4.0
+    return u2, su2, u3
+
+
+def planar_panel_drag(v_o, omega, heading, start_m, end_m, normal_area_m2, axial_area_m2,
+                      normal_cd, axial_cd, rho=WATER_DENSITY_KG_M3):
+    """Eq. (19) integrated exactly along a straight panel moving in the plane.
+
+    The panel lies on its body's x axis from s = start to s = end (ℓ = end − start);
+    the body origin moves at ``v_o`` = (vx, vy) relative to the water and turns at
+    ``omega`` [rad/s]; ``heading`` is the body x axis' angle in W. Along the panel the
+    axial velocity v_a = v_o·e is constant and the normal velocity u(s) = v_o·n + ω s is
+    linear, so with strip theory (each length ds carries S/ℓ·ds of area)
+
+        F_n = −½ρ C_n (S_n/ℓ) ∫ |u| u ds,   τ_z = −½ρ C_n (S_n/ℓ) ∫ s |u| u ds,
+        F_a = −½ρ C_a S_a |v_a| v_a,
+
+    evaluated in closed form by splitting the span where u changes sign (on each piece
+    |u|u = ±u², a polynomial). Returns (f_x, f_y, τ_z about the body origin, power on the
+    relative motion) [N, N, N·m, W]; the power is −½ρ(C_n S_n/ℓ ∫|u|³ ds + C_a S_a |v_a|³) ≤ 0.
+    """
+    c, s = math.cos(heading), math.sin(heading)
+    vx, vy = v_o
+    v_axial = vx * c + vy * s
+    a = -vx * s + vy * c  # normal velocity at the body origin
+    length = end_m - start_m
+    cuts = [start_m, end_m]
+    if omega != 0.0:
+        root = -a / omega
+        if start_m < root < end_m:
+            cuts = [start_m, root, end_m]
+    int_u2 = int_su2 = int_u3 = 0.0
+    for p, q in zip(cuts[:-1], cuts[1:]):
+        sign = 1.0 if a + omega * 0.5 * (p + q) >= 0.0 else -1.0
+        u2, su2, u3 = _poly_integrals(a, omega, p, q)
+        int_u2 += sign * u2
+        int_su2 += sign * su2
+        int_u3 += sign * u3
+    kn = 0.5 * rho * normal_cd * normal_area_m2 / length
+    ka = 0.5 * rho * axial_cd * axial_area_m2
+    f_normal = -kn * int_u2
+    f_axial = -ka * abs(v_axial) * v_axial
+    torque = -kn * int_su2
+    power = -kn * int_u3 + f_axial * v_axial
+    return (f_axial * c - f_normal * s, f_axial * s + f_normal * c, torque, power)

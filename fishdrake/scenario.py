@@ -1,0 +1,193 @@
+"""The scenario schema: plain dataclasses loaded from YAML with Drake's ``yaml_load_typed``.
+
+A scenario is read from a file, then a named child of it, then override text::
+
+    scenario = load_scenario(scenario_name="butterfish", scenario_text="{duration_s: 10}")
+
+The shipped file ``fishdrake/scenarios/species.yaml`` holds one scenario per species.
+Every field's comment gives its unit; where the thesis is silent the default says why.
+"""
+
+import dataclasses
+from dataclasses import dataclass, field
+from importlib import resources
+from typing import List, Optional, Union
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+
+from fishdrake.hydrodynamics import THRUST_FORMS
+from fishdrake.kinematics import BASE_MODES
+from fishdrake.species import SPECIES_NAMES
+from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M
+from fishdrake.trajectory_source import TRAJECTORY_KINDS
+
+COUPLINGS = ("tethered", "free")
+THRUST_SOURCES = ("load_cell", "lighthill")
+CONTROLLERS = ("dynamixel", "pid")
+
+
+@dataclass
+class ServoConfig:
+    controller: str = "dynamixel"  # "dynamixel": ServoPid in servo units; "pid": Drake PidController
+    p_gains: List[int] = field(default_factory=lambda: [800, 800, 3000])  # Table 3.3 [Dynamixel units]
+    i_gains: List[int] = field(default_factory=lambda: [0, 0, 0])  # Table 3.3
+    d_gains: List[int] = field(default_factory=lambda: [0, 0, 250])  # Table 3.3
+    derivative_time_unit_s: float = 1e-3  # time unit of the servo's ė (see fishdrake.servo) [s]
+    # SI gains for controller "pid" [N·m/rad, N·m/(rad·s), N·m·s/rad]; empty → converted
+    # from the Dynamixel gains above.
+    pid_kp: List[float] = field(default_factory=list)
+    pid_ki: List[float] = field(default_factory=list)
+    pid_kd: List[float] = field(default_factory=list)
+
+
+@dataclass
+class HydroConfig:
+    enable_thrust: bool = True
+    enable_drag: bool = True
+    thrust_form: str = "thesis"  # "thesis" (eq. 20 with ∂h/∂t) or "full_w" (w = ∂h/∂t + U ∂h/∂x)
+    # Virtual mass per length m [kg/m]; unset → eq. (21) from the fin width and beta.
+    virtual_mass_kg_m: Optional[float] = None
+    beta: float = 1.0  # added-mass coefficient of eq. (21) ("close to unity")
+    water_density_kg_m3: float = 997.0  # Table 3.4
+    # Eq. (19) coefficients (the thesis gives none): a link shell broadside ~ a bluff box,
+    # the fin ~ a flat plate normal to the flow; axial parts are skin friction on the
+    # wetted area.
+    link_normal_cd: float = 1.2
+    link_axial_cd: float = 0.01
+    fin_normal_cd: float = 1.28
+    fin_axial_cd: float = 0.01
+
+
+@dataclass
+class SwimConfig:
+    body_mass_kg: float = 1.1876  # m_b: not in Table 3.4; the built tail's mass (Table 4.1)
+    X_am_kg: float = -0.0621  # Table 3.4
+    Y_am_kg: float = -0.2299
+    N_am_kg_m2: float = 1.0413e-4
+    J_bz_kg_m2: float = 5.0797e-4
+    drag_coefficient: float = 0.09
+    reference_area_m2: float = 0.0102
+    initial_speed_m_s: float = 0.0  # u at t = 0
+
+
+@dataclass
+class TailConfig:
+    link_lengths_m: List[float] = field(default_factory=lambda: list(DEFAULT_LINK_LENGTHS_M))  # Table 4.1
+    link_height_m: float = 0.05  # thesis silent
+    fin_chord_m: float = 0.05  # thesis silent
+    fin_width_m: float = 0.1886  # Table 4.1
+
+
+@dataclass
+class SimulatedTail:
+    """The MultibodyPlant tail in its simulated tank."""
+
+    time_step_s: float = 1e-3  # discrete plant step [s]
+
+
+@dataclass
+class HardwareTail:
+    """The rig: servos on a Dynamixel bus and the load cell (``fishdrake.hardware``)."""
+
+    rig_config: str = ""  # path of the rig YAML (hw/rig.yaml); empty → the shipped default
+    port: str = ""  # serial device of the servo bus; empty → the rig file's
+    control_period_s: float = 0.02  # one sync write + one sync read per period [s]
+
+
+@dataclass
+class Scenario:
+    species: str = "trevally"  # one of fishdrake.species.SPECIES_NAMES
+    trajectory: str = "harmonic"  # "harmonic": Table 5.1's drive; "wave": the discretized body wave
+    discretization_base: str = "follow"  # for trajectory "wave": "follow" or "pinned" (kinematics)
+    amplitude_scale: float = 1.0  # multiplies every drive amplitude
+    frequency_hz: Optional[float] = None  # replaces the drive's frequency when set [Hz]
+    duration_s: float = 60.0  # simulated time [s]; the swim speed needs ~3 time constants
+    ramp_s: float = 1.0  # smooth start of the drive [s]
+    coupling: str = "tethered"  # "tethered" (thesis: U = 0 at the tail) or "free" (U fed back)
+    thrust_source: str = "load_cell"  # what drives the swim dynamics: the rig's load cell or Lighthill's T
+    log_period_s: float = 0.005  # logger sampling [s]
+    driver: Union[SimulatedTail, HardwareTail] = field(default_factory=SimulatedTail)
+    tail: TailConfig = field(default_factory=TailConfig)
+    servo: ServoConfig = field(default_factory=ServoConfig)
+    hydro: HydroConfig = field(default_factory=HydroConfig)
+    swim: SwimConfig = field(default_factory=SwimConfig)
+
+
+def _choice(name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{name} = {value!r} is not allowed; choose one of {', '.join(map(str, allowed))}")
+
+
+def _positive(name, value):
+    if value is None or not np.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} = {value!r} must be a finite number > 0")
+
+
+def validate_scenario(scenario):
+    """Raises ValueError naming the first bad field, before anything is built or moved."""
+    _choice("species", scenario.species, SPECIES_NAMES)
+    _choice("trajectory", scenario.trajectory, TRAJECTORY_KINDS)
+    _choice("discretization_base", scenario.discretization_base, BASE_MODES)
+    _choice("coupling", scenario.coupling, COUPLINGS)
+    _choice("thrust_source", scenario.thrust_source, THRUST_SOURCES)
+    _choice("servo.controller", scenario.servo.controller, CONTROLLERS)
+    _choice("hydro.thrust_form", scenario.hydro.thrust_form, THRUST_FORMS)
+    _positive("duration_s", scenario.duration_s)
+    _positive("log_period_s", scenario.log_period_s)
+    if not np.isfinite(scenario.amplitude_scale) or scenario.amplitude_scale < 0:
+        raise ValueError(f"amplitude_scale = {scenario.amplitude_scale!r} must be finite and ≥ 0")
+    if scenario.frequency_hz is not None:
+        _positive("frequency_hz", scenario.frequency_hz)
+    if not np.isfinite(scenario.ramp_s) or scenario.ramp_s < 0:
+        raise ValueError(f"ramp_s = {scenario.ramp_s!r} must be finite and ≥ 0")
+    if isinstance(scenario.driver, SimulatedTail):
+        _positive("driver.time_step_s", scenario.driver.time_step_s)
+        if scenario.driver.time_step_s > 0.01:
+            raise ValueError(f"driver.time_step_s = {scenario.driver.time_step_s} s is too coarse for the "
+                             "servo loop; use ≤ 0.01 s")
+    n = len(scenario.tail.link_lengths_m)
+    for i, length in enumerate(scenario.tail.link_lengths_m):
+        _positive(f"tail.link_lengths_m[{i}] (link {i + 1})", length)
+    for name in ("p_gains", "i_gains", "d_gains"):
+        gains = getattr(scenario.servo, name)
+        if len(gains) != n:
+            raise ValueError(f"servo.{name} has {len(gains)} values for {n} links")
+    if scenario.hydro.virtual_mass_kg_m is not None and not scenario.hydro.virtual_mass_kg_m >= 0:
+        raise ValueError(f"hydro.virtual_mass_kg_m = {scenario.hydro.virtual_mass_kg_m!r} must be ≥ 0")
+    _positive("hydro.beta", scenario.hydro.beta)
+    _positive("hydro.water_density_kg_m3", scenario.hydro.water_density_kg_m3)
+    return scenario
+
+
+def default_scenarios_path():
+    return str(resources.files("fishdrake.scenarios").joinpath("species.yaml"))
+
+
+def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
+    """Scenario from ``filename`` (default: the shipped species file), its child
+    ``scenario_name`` (default: the whole document, or "trevally" for the shipped file),
+    then the YAML overrides in ``scenario_text``."""
+    if filename is None:
+        filename = default_scenarios_path()
+        scenario_name = scenario_name or "trevally"
+    if scenario_name is not None:
+        scenario = yaml_load_typed(schema=Scenario, filename=filename, child_name=scenario_name,
+                                   defaults=Scenario())
+    else:
+        scenario = yaml_load_typed(schema=Scenario, filename=filename, defaults=Scenario())
+    scenario = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
+    return validate_scenario(scenario)
+
+
+def scenario_names(filename=None):
+    import yaml
+
+    with open(filename or default_scenarios_path()) as f:
+        root = yaml.compose(f)  # node tree: the top-level keys without resolving tags
+    return [key.value for key, _ in root.value]
+
+
+def with_changes(scenario, **changes):
+    """A copy of ``scenario`` with top-level fields replaced, validated."""
+    return validate_scenario(dataclasses.replace(scenario, **changes))

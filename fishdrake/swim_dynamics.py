@@ -1,0 +1,151 @@
+"""Planar swim dynamics of the fish body: surge, sway, yaw (thesis §3.2.3, eq. 22–28).
+
+State s = (x, y, ψ, u, v, r): position [m] and heading [rad] of the body in the world,
+surge and sway velocity [m/s] in the body frame (x_b forward, toward the head) and yaw
+rate [rad/s]. Added mass stays inside these equations (the full mass matrix
+diag(m_b − X_am, m_b − Y_am, J_bz − N_am) multiplies the accelerations), not applied as
+a lagged force: Drake's MultibodyPlant has no added mass.
+
+    (m_b − X_am) u̇ =  (m_b − Y_am) v r + F_cx − F_D         (22), (25) with α = 0, F_L = 0
+    (m_b − Y_am) v̇ = −(m_b − X_am) u r + F_cy               (23), (26)
+    (J_bz − N_am) ṙ = (Y_am − X_am) u v + M_hz               (24), (27) with M_D = 0
+    F_D = ½ C_D ρ_w S_A u|u|                                  (28), signed to oppose u
+    ẋ = u cos ψ − v sin ψ,  ẏ = u sin ψ + v cos ψ,  ψ̇ = r
+
+Eq. (28) prints V_cx², which only opposes forward motion; u|u| keeps the drag
+dissipative when the body coasts backwards.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from fishdrake.hydrodynamics import WATER_DENSITY_KG_M3
+from fishdrake.tail_design import TOTAL_MASS_KG
+
+
+@dataclass
+class SwimParams:
+    """Table 3.4's constants and the body mass the thesis does not list."""
+
+    body_mass_kg: float = TOTAL_MASS_KG  # m_b: not in Table 3.4; the built tail's 1.1876 kg (Table 4.1)
+    X_am_kg: float = -0.0621
+    Y_am_kg: float = -0.2299
+    N_am_kg_m2: float = 1.0413e-4
+    J_bz_kg_m2: float = 5.0797e-4
+    drag_coefficient: float = 0.09  # C_D of an ellipsoid
+    reference_area_m2: float = 0.0102  # S_A
+    water_density_kg_m3: float = WATER_DENSITY_KG_M3
+
+    def __post_init__(self):
+        for name, value in (("body_mass_kg", self.body_mass_kg), ("drag_coefficient", self.drag_coefficient),
+                            ("reference_area_m2", self.reference_area_m2),
+                            ("water_density_kg_m3", self.water_density_kg_m3)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        for name, value in (("m_b − X_am", self.surge_mass), ("m_b − Y_am", self.sway_mass),
+                            ("J_bz − N_am", self.yaw_inertia)):
+            if value <= 0:
+                raise ValueError(f"{name} = {value!r} must be > 0 for the swim dynamics to be well posed")
+
+    @property
+    def surge_mass(self):
+        return self.body_mass_kg - self.X_am_kg
+
+    @property
+    def sway_mass(self):
+        return self.body_mass_kg - self.Y_am_kg
+
+    @property
+    def yaw_inertia(self):
+        return self.J_bz_kg_m2 - self.N_am_kg_m2
+
+    @property
+    def drag_factor(self):
+        """½ ρ C_D S_A [kg/m]: F_D = drag_factor · u|u|."""
+        return 0.5 * self.water_density_kg_m3 * self.drag_coefficient * self.reference_area_m2
+
+
+def body_drag(u, params):
+    """F_D of eq. (28) [N], signed like u."""
+    return params.drag_factor * u * np.abs(u)
+
+
+def steady_speed(thrust_n, params):
+    """Forward speed at which eq. (28)'s drag balances a constant thrust: √(2T/(ρ C_D S_A))."""
+    thrust_n = np.asarray(thrust_n, dtype=float)
+    return np.sign(thrust_n) * np.sqrt(np.abs(thrust_n) / params.drag_factor)
+
+
+def thrust_for_speed(speed_m_s, params):
+    """The constant thrust that holds ``speed_m_s`` against eq. (28)'s drag [N]."""
+    return params.drag_factor * np.asarray(speed_m_s) ** 2
+
+
+def swim_derivatives(state, force_x, force_y, moment_z, params):
+    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) and the tail's F_cx, F_cy, M_hz."""
+    x, y, psi, u, v, r = state
+    u_dot = (params.sway_mass * v * r + force_x - body_drag(u, params)) / params.surge_mass
+    v_dot = (-params.surge_mass * u * r + force_y) / params.sway_mass
+    r_dot = ((params.Y_am_kg - params.X_am_kg) * u * v + moment_z) / params.yaw_inertia
+    c, s = np.cos(psi), np.sin(psi)
+    return np.array([u * c - v * s, u * s + v * c, r, u_dot, v_dot, r_dot])
+
+
+class SwimDynamics(LeafSystem):
+    """Rigid-body surge–sway–yaw dynamics with added mass, thesis eq. (22)–(28).
+
+    .. pydrake_system::
+
+        name: SwimDynamics
+        input_ports:
+        - thrust
+        - lateral_force (optional)
+        - yaw_moment (optional)
+        output_ports:
+        - state
+        - forward_speed
+        - flow_velocity
+
+    Inputs: ``thrust`` F_cx [N] along the body's forward axis (the tail's thrust);
+    ``lateral_force`` F_cy [N] and ``yaw_moment`` M_hz [N·m] default to zero when
+    unconnected (the thesis neglects them, §3.2.3).
+    Outputs: ``state`` (x, y, ψ, u, v, r); ``forward_speed`` u [m/s];
+    ``flow_velocity`` (2) the water's velocity relative to the body in the rig frame
+    (x from head to tail, y = −y_body): (u, v) [m/s], for the tail's hydrodynamics.
+    Continuous state, so the simulator's integrator advances it.
+    """
+
+    def __init__(self, params=None, initial_state=None):
+        super().__init__()
+        self.params = SwimParams() if params is None else params
+        initial = np.zeros(6) if initial_state is None else np.asarray(initial_state, dtype=float)
+        if initial.shape != (6,) or not np.all(np.isfinite(initial)):
+            raise ValueError(f"initial_state must be 6 finite numbers (x, y, ψ, u, v, r), got {initial_state!r}")
+        self._state_index = self.DeclareContinuousState(BasicVector(initial), 3, 3, 0)
+        self._thrust = self.DeclareVectorInputPort("thrust", 1)
+        self._lateral = self.DeclareVectorInputPort("lateral_force", 1)
+        self._moment = self.DeclareVectorInputPort("yaw_moment", 1)
+        self.DeclareStateOutputPort("state", self._state_index)
+        self.DeclareVectorOutputPort("forward_speed", 1, self._calc_speed,
+                                     prerequisites_of_calc={self.xc_ticket()})
+        self.DeclareVectorOutputPort("flow_velocity", 2, self._calc_flow,
+                                     prerequisites_of_calc={self.xc_ticket()})
+
+    @staticmethod
+    def _optional(port, context):
+        return port.Eval(context)[0] if port.HasValue(context) else 0.0
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        state = context.get_continuous_state_vector().CopyToVector()
+        ds = swim_derivatives(state, self._thrust.Eval(context)[0], self._optional(self._lateral, context),
+                              self._optional(self._moment, context), self.params)
+        derivatives.get_mutable_vector().SetFromVector(ds)
+
+    def _calc_speed(self, context, output):
+        output.SetAtIndex(0, context.get_continuous_state_vector().GetAtIndex(3))
+
+    def _calc_flow(self, context, output):
+        state = context.get_continuous_state_vector()
+        output.SetFromVector([state.GetAtIndex(3), state.GetAtIndex(4)])

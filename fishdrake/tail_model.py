@@ -1,0 +1,186 @@
+"""The tail as a multibody model: design parameters, mass split and the URDF writer.
+
+``urdf/fish_tail.urdf`` is ``make_tail_urdf(TailDesign())``: the built tail of Table 4.1.
+Any link count and lengths give the same structure, for the design studies.
+
+Frames: the base ``tail_base`` is welded to the world (the rig). Link i's frame sits on
+joint i with +x along the link; joint i+1 is at (L_i, 0, 0). Joints turn about +z
+(vertical), so the tail swings in the world x–y plane with +x from head to tail.
+
+Mass split (Table 4.1's 1.1876 kg total; the thesis does not split it): servo 1 rides on
+the base, servo i+1 on the distal end of link i (82 g each, centred on its joint); the
+caudal fin is a Visijet M3 Crystal plate (1.02 g/cm³) on the last link; the rest — the
+printed shells, sealing gel and cables — is spread over the links in proportion to length.
+The fin's chord and thickness and the links' height are not in the thesis either; they
+are ``TailDesign`` fields with stated defaults.
+"""
+
+from dataclasses import dataclass, field
+import pathlib
+from importlib import resources
+
+import numpy as np
+
+from fishdrake import servo
+from fishdrake.tail_design import (CAUDAL_FIN_WIDTH_M, DEFAULT_LINK_LENGTHS_M, PRINT_DENSITY_KG_M3,
+                                   TOTAL_MASS_KG)
+
+
+@dataclass
+class TailDesign:
+    link_lengths_m: tuple = DEFAULT_LINK_LENGTHS_M  # Table 4.1
+    link_height_m: float = 0.05  # vertical extent of a link shell (thesis silent)
+    link_width_m: float = 0.034  # lateral thickness: the XM430's 34 mm
+    fin_width_m: float = CAUDAL_FIN_WIDTH_M  # vertical span of the caudal fin, Table 4.1
+    fin_chord_m: float = 0.05  # streamwise length of the fin on the last link (thesis silent)
+    fin_thickness_m: float = 0.003  # printed plate (thesis silent)
+    total_mass_kg: float = TOTAL_MASS_KG  # Table 4.1
+    servo_mass_kg: float = servo.SERVO_MASS_KG
+    material_density_kg_m3: float = PRINT_DENSITY_KG_M3
+    joint_limit_rad: float = np.pi / 2  # links would collide beyond ±90°
+    effort_limit_nm: float = servo.STALL_TORQUE_NM  # 4.1 N·m stall at 12 V
+    velocity_limit_rad_s: float = servo.NO_LOAD_SPEED_RAD_S  # 46 rpm at 12 V
+    # The motor's torque–speed slope τ_stall/ω_no_load, modelled as joint damping so that
+    # Drake's discrete solver treats it implicitly (see fishdrake.controllers.ServoPid).
+    joint_damping_nm_s: float = servo.STALL_TORQUE_NM / servo.NO_LOAD_SPEED_RAD_S
+
+    def __post_init__(self):
+        lengths = np.asarray(self.link_lengths_m, dtype=float).ravel()
+        if lengths.size < 1:
+            raise ValueError("a tail needs at least one link")
+        for i, length in enumerate(lengths):
+            if not np.isfinite(length) or length <= 0:
+                raise ValueError(f"link {i + 1} length {length!r} m must be finite and > 0")
+        self.link_lengths_m = tuple(float(v) for v in lengths)
+        if self.fin_chord_m > lengths[-1]:
+            raise ValueError(f"fin_chord_m = {self.fin_chord_m} m is longer than the last link "
+                             f"({lengths[-1]} m)")
+        if self.shell_mass_kg <= 0:
+            raise ValueError(
+                f"total_mass_kg = {self.total_mass_kg} kg leaves no mass for the links after "
+                f"{self.num_links} servos and the fin ({self.num_links * self.servo_mass_kg + self.fin_mass_kg:.4f} kg)")
+
+    @property
+    def num_links(self):
+        return len(self.link_lengths_m)
+
+    @property
+    def fin_mass_kg(self):
+        return self.material_density_kg_m3 * self.fin_width_m * self.fin_chord_m * self.fin_thickness_m
+
+    @property
+    def shell_mass_kg(self):
+        return self.total_mass_kg - self.num_links * self.servo_mass_kg - self.fin_mass_kg
+
+    def link_mass_parts(self, i):
+        """[(mass, center p_LoCm in the link frame, half extents of its box)] of link i (0-based)."""
+        lengths = np.asarray(self.link_lengths_m)
+        length = lengths[i]
+        shell = self.shell_mass_kg * length / lengths.sum()
+        parts = [(shell, np.array([length / 2, 0, 0]),
+                  np.array([length, self.link_width_m, self.link_height_m]) / 2)]
+        if i + 1 < self.num_links:  # the next joint's servo rides on this link's end
+            parts.append((self.servo_mass_kg, np.array([length, 0, 0]),
+                          np.array([servo.SERVO_LENGTH_M, 0.034, 0.0285]) / 2))
+        if i + 1 == self.num_links:
+            parts.append((self.fin_mass_kg, np.array([length - self.fin_chord_m / 2, 0, 0]),
+                          np.array([self.fin_chord_m, self.fin_thickness_m, self.fin_width_m]) / 2))
+        return parts
+
+    def link_inertial(self, i):
+        """(mass, p_LoLcm, I_Lcm 3×3) of link i by the parallel-axis theorem over its parts."""
+        parts = self.link_mass_parts(i)
+        mass = sum(m for m, _, _ in parts)
+        com = sum(m * c for m, c, _ in parts) / mass
+        inertia = np.zeros((3, 3))
+        for m, c, half in parts:
+            a, b, h = 2 * half
+            box = m / 12.0 * np.diag([b**2 + h**2, a**2 + h**2, a**2 + b**2])
+            r = c - com
+            inertia += box + m * (np.dot(r, r) * np.eye(3) - np.outer(r, r))
+        return mass, com, inertia
+
+
+def link_name(i):
+    return f"link_{i + 1}"
+
+
+def joint_name(i):
+    return f"joint_{i + 1}"
+
+
+def _fmt(values):
+    return " ".join(f"{v:.6g}" for v in np.atleast_1d(values))
+
+
+def make_tail_urdf(design=None):
+    """The URDF text of ``design`` (default: the built tail of Table 4.1)."""
+    design = TailDesign() if design is None else design
+    n = design.num_links
+    lines = [
+        '<?xml version="1.0"?>',
+        "<!-- Generated by fishdrake.tail_model.make_tail_urdf; do not edit by hand. -->",
+        f'<robot name="fish_tail">',
+        '  <material name="shell"><color rgba="0.75 0.85 0.95 0.8"/></material>',
+        '  <material name="servo"><color rgba="0.15 0.15 0.15 1"/></material>',
+        '  <material name="fin"><color rgba="0.95 0.55 0.15 0.9"/></material>',
+        '  <link name="tail_base">',
+        '    <inertial><mass value="0.5"/><inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>',
+        f'    <visual><origin xyz="{-servo.SERVO_LENGTH_M / 2:.6g} 0 0"/>'
+        f'<geometry><box size="{servo.SERVO_LENGTH_M:.6g} 0.034 0.0285"/></geometry><material name="servo"/></visual>',
+        f'    <visual><origin xyz="-0.06 0 0"/><geometry><box size="0.03 0.06 {design.link_height_m * 1.6:.6g}"/></geometry>'
+        '<material name="shell"/></visual>',
+        "  </link>",
+    ]
+    parent, parent_length = "tail_base", 0.0
+    for i in range(n):
+        length = design.link_lengths_m[i]
+        mass, com, inertia = design.link_inertial(i)
+        lines += [
+            f'  <link name="{link_name(i)}">',
+            f'    <inertial><origin xyz="{_fmt(com)}"/><mass value="{mass:.6g}"/>'
+            f'<inertia ixx="{inertia[0, 0]:.6g}" ixy="{inertia[0, 1]:.6g}" ixz="{inertia[0, 2]:.6g}" '
+            f'iyy="{inertia[1, 1]:.6g}" iyz="{inertia[1, 2]:.6g}" izz="{inertia[2, 2]:.6g}"/></inertial>',
+            f'    <visual><origin xyz="{length / 2:.6g} 0 0"/><geometry><box size="{length:.6g} '
+            f'{design.link_width_m * (1 - 0.3 * i / max(n, 1)):.6g} {design.link_height_m * (1 - 0.25 * i / max(n, 1)):.6g}"/>'
+            '</geometry><material name="shell"/></visual>',
+            '    <visual><geometry><cylinder radius="0.012" length="0.04"/></geometry><material name="servo"/></visual>',
+        ]
+        if i + 1 < n:
+            lines.append(f'    <visual><origin xyz="{length:.6g} 0 0"/><geometry><box size="{servo.SERVO_LENGTH_M:.6g} '
+                         '0.034 0.0285"/></geometry><material name="servo"/></visual>')
+        else:
+            lines.append(f'    <visual><origin xyz="{length - design.fin_chord_m / 2:.6g} 0 0"/><geometry><box size="'
+                         f'{design.fin_chord_m:.6g} {design.fin_thickness_m:.6g} {design.fin_width_m:.6g}"/></geometry>'
+                         '<material name="fin"/></visual>')
+        lines.append("  </link>")
+        lines += [
+            f'  <joint name="{joint_name(i)}" type="revolute">',
+            f'    <parent link="{parent}"/><child link="{link_name(i)}"/>',
+            f'    <origin xyz="{parent_length:.6g} 0 0"/><axis xyz="0 0 1"/>',
+            f'    <limit lower="{-design.joint_limit_rad:.6g}" upper="{design.joint_limit_rad:.6g}" '
+            f'effort="{design.effort_limit_nm:.6g}" velocity="{design.velocity_limit_rad_s:.6g}"/>',
+            f'    <dynamics damping="{design.joint_damping_nm_s:.6g}"/>',
+            "  </joint>",
+            f'  <transmission type="SimpleTransmission" name="{joint_name(i)}_transmission">',
+            f'    <actuator name="{joint_name(i)}_servo"/><joint name="{joint_name(i)}"/>'
+            "<mechanicalReduction>1</mechanicalReduction>",
+            "  </transmission>",
+        ]
+        parent, parent_length = link_name(i), length
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
+
+
+def default_urdf_path():
+    """Path of the shipped ``fish_tail.urdf`` (works from a wheel and from a checkout)."""
+    try:  # an installed wheel carries urdf/ as the package fishdrake.urdf
+        return str(resources.files("fishdrake.urdf").joinpath("fish_tail.urdf"))
+    except ModuleNotFoundError:  # a source checkout on sys.path: urdf/ sits beside fishdrake/
+        return str(pathlib.Path(__file__).resolve().parent.parent / "urdf" / "fish_tail.urdf")
+
+
+if __name__ == "__main__":  # regenerate the committed model: python -m fishdrake.tail_model
+    path = pathlib.Path(__file__).resolve().parent.parent / "urdf" / "fish_tail.urdf"
+    path.write_text(make_tail_urdf())
+    print(f"wrote {path}")

@@ -1,0 +1,104 @@
+"""The wave-trajectory source: a species' desired joint motion as a Drake system."""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
+
+from fishdrake.kinematics import discretize, period_times
+from fishdrake.waves import HarmonicDrive
+
+TRAJECTORY_KINDS = ("harmonic", "wave")
+
+
+class PeriodicJointTable:
+    """θ(t) and θ̇(t) of one period sampled uniformly, interpolated with cubic Hermite
+    splines (which use the samples' analytic θ̇, so the interpolant is C¹ and periodic)."""
+
+    def __init__(self, times, theta, theta_dot, period_s):
+        self.period_s = float(period_s)
+        self.times = np.asarray(times, dtype=float)
+        self.theta = np.asarray(theta, dtype=float)
+        self.theta_dot = np.asarray(theta_dot, dtype=float)
+        self.num_joints = self.theta.shape[1]
+        self._dt = self.period_s / len(self.times)
+
+    def _segment(self, t):
+        phase = np.mod(t, self.period_s) / self._dt
+        k = np.minimum(np.floor(phase).astype(int), len(self.times) - 1)
+        s = phase - k
+        return k, (k + 1) % len(self.times), s
+
+    def positions(self, t):
+        k, k1, s = self._segment(t)
+        h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
+        # Unwrapped step so a joint crossing ±π interpolates the short way.
+        step = (self.theta[k1] - self.theta[k] + np.pi) % (2 * np.pi) - np.pi
+        return (h00 * self.theta[k] + h10 * self._dt * self.theta_dot[k]
+                + h01 * (self.theta[k] + step) + h11 * self._dt * self.theta_dot[k1])
+
+    def velocities(self, t):
+        k, k1, s = self._segment(t)
+        d00, d10, d01, d11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
+        step = (self.theta[k1] - self.theta[k] + np.pi) % (2 * np.pi) - np.pi
+        return (d00 * self.theta[k] / self._dt + d10 * self.theta_dot[k]
+                + d01 * (self.theta[k] + step) / self._dt + d11 * self.theta_dot[k1])
+
+
+def wave_joint_table(wave, link_lengths, samples=200, base="follow"):
+    """The discretized wave's servo angles over one period, ready to interpolate."""
+    times = period_times(wave, samples)
+    chain = discretize(wave, link_lengths, times, base=base)
+    return PeriodicJointTable(times, chain.theta, chain.theta_dot, wave.period_s)
+
+
+class WaveTrajectorySource(LeafSystem):
+    """Desired joint motion of a species.
+
+    .. pydrake_system::
+
+        name: WaveTrajectorySource
+        output_ports:
+        - desired_state
+        - position
+
+    ``trajectory`` is a ``HarmonicDrive`` (eq. 3: Table 5.1's amplitudes, phases and
+    frequency) or a ``PeriodicJointTable`` (the body wave discretized onto the links,
+    eq. 7–13). ``desired_state`` is (θ, θ̇) [rad, rad/s] of the N joints; ``position``
+    θ alone (the command the servos receive). ``ramp_s`` > 0 fades the motion in with
+    a smooth-step over the first ramp_s seconds, so the servos do not start with a jump.
+    """
+
+    def __init__(self, trajectory, ramp_s=0.0):
+        super().__init__()
+        if ramp_s < 0 or not np.isfinite(ramp_s):
+            raise ValueError(f"ramp_s must be finite and ≥ 0 s, got {ramp_s!r}")
+        self.trajectory = trajectory
+        self.ramp_s = float(ramp_s)
+        n = trajectory.num_joints
+        self._n = n
+        self._cache = self.DeclareCacheEntry(
+            "state", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(2 * n)),
+                                   calc=lambda c, v: v.set_value(self.state_at(c.get_time()))),
+            prerequisites_of_calc={self.time_ticket()})
+        deps = {self._cache.ticket()}
+        self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_state, prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("position", n, self._calc_position, prerequisites_of_calc=deps)
+
+    def _ramp(self, t):
+        if self.ramp_s == 0.0 or t >= self.ramp_s:
+            return 1.0, 0.0
+        s = t / self.ramp_s
+        return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / self.ramp_s
+
+    def state_at(self, t):
+        theta, theta_dot = self.trajectory.positions(t), self.trajectory.velocities(t)
+        if self.ramp_s == 0.0 or t >= self.ramp_s:
+            return np.concatenate([theta, theta_dot])
+        scale, scale_dot = self._ramp(t)
+        return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta])
+
+    def _calc_state(self, context, output):
+        output.SetFromVector(self._cache.Eval(context))
+
+    def _calc_position(self, context, output):
+        output.SetFromVector(self._cache.Eval(context)[: self._n])
