@@ -162,3 +162,78 @@ def plot_wave_discretization(species, chain, path, instants=6, title=None, dpi=1
         figure.suptitle(title)
     figure.savefig(path, dpi=dpi)
     return path
+
+
+def plot_run(result, path, periods_shown=3, dpi=110):
+    """The four views of a simulated run: thrust over time with its mean (Fig. 5.5),
+    the joints' and tip's paths against the ideal wave (Fig. 3.10), commanded vs
+    measured joint angles (Fig. 3.8) and the forward speed over time."""
+    from fishdrake import ports
+    from fishdrake.kinematics import discretize, period_times, planar_chain_points
+    from fishdrake.species import get_species
+
+    scenario, logs, summary = result.scenario, result.logs, result.summary
+    species = get_species(scenario.species)
+    t = logs.time_s
+    figure = _new_figure(12, 8.5)
+    axes = figure.subplots(2, 2)
+    title = (f"{species.name}: {scenario.trajectory} drive, {scenario.coupling}, "
+             f"m = {summary.virtual_mass_kg_m:.2f} kg/m")
+    figure.suptitle(title)
+
+    ax = axes[0, 0]
+    thrust = logs[ports.THRUST_MEASURED][:, 0] * 1e3
+    ax.plot(t, thrust, lw=0.8, label="load cell (net force on the rig)")
+    if "sim.lighthill_thrust" in logs.signals:
+        ax.plot(t, logs["sim.lighthill_thrust"][:, 0] * 1e3, lw=0.6, alpha=0.7, label="Lighthill term")
+    ax.axhline(summary.mean_thrust_n * 1e3, color="k", ls="--", label=f"mean {summary.mean_thrust_n*1e3:.1f} mN")
+    ax.axvspan(*summary.window_s, color="0.9", zorder=-1, label="analysis window")
+    ref = species.reference
+    ax.axhline(ref.mean_thrust_mN, color="tab:red", ls=":", label=f"thesis mean {ref.mean_thrust_mN} mN")
+    ax.set(xlabel="time (s)", ylabel="thrust (mN)", title="thrust (cf. Fig. 5.5)")
+    ax.legend(fontsize=7, loc="upper right")
+
+    ax = axes[0, 1]
+    lengths = np.asarray(scenario.tail.link_lengths_m)
+    x0 = species.wave.tail_start_m
+    ideal_t = period_times(species.wave, 200)
+    try:
+        ideal = discretize(species.wave, lengths, ideal_t, base=scenario.discretization_base)
+        ideal_points = ideal.points
+    except ValueError:
+        ideal_points = None
+    last = t >= t[-1] - species.drive.period_s * 1.0
+    measured = planar_chain_points(logs[ports.POSITION_MEASURED][last], lengths, (x0, 0.0))
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
+    for j in range(1, lengths.size + 1):
+        c = colors[(j - 1) % len(colors)]
+        name = "tip" if j == lengths.size else f"joint {j + 1}"
+        ax.plot(measured[:, j, 0] * M_TO_MM, measured[:, j, 1] * M_TO_MM, color=c, lw=1.2,
+                label=f"{name}, simulated")
+        if ideal_points is not None:
+            ax.plot(ideal_points[:, j, 0] * M_TO_MM, ideal_points[:, j, 1] * M_TO_MM, color=c, ls="--", lw=0.9,
+                    label=f"{name}, ideal wave")
+    ax.set(xlabel="x along the body (mm)", ylabel="lateral h (mm)", title="joint and tip paths (cf. Fig. 3.10)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7, ncol=2)
+
+    ax = axes[1, 0]
+    shown = t >= t[-1] - periods_shown * species.drive.period_s
+    commanded = np.rad2deg(logs[ports.POSITION_COMMANDED][shown])
+    measured_q = np.rad2deg(logs[ports.POSITION_MEASURED][shown])
+    for j in range(commanded.shape[1]):
+        c = colors[j % len(colors)]
+        ax.plot(t[shown], commanded[:, j], color=c, ls="--", lw=1, label=f"θ{j + 1} commanded")
+        ax.plot(t[shown], measured_q[:, j], color=c, lw=1.2, label=f"θ{j + 1} measured")
+    ax.set(xlabel="time (s)", ylabel="joint angle (deg)", title="joint tracking (cf. Fig. 3.8)")
+    ax.legend(fontsize=7, ncol=2)
+
+    ax = axes[1, 1]
+    ax.plot(t, logs["swim_state"][:, 3] * 100, label="surge speed u")
+    ax.axhline(summary.speed_from_mean_thrust_m_s * 100, color="k", ls="--",
+               label=f"eq. (28) with the mean thrust: {summary.speed_from_mean_thrust_m_s*100:.1f} cm/s")
+    ax.axhline(ref.forward_speed_cm_s, color="tab:red", ls=":", label=f"thesis {ref.forward_speed_cm_s} cm/s")
+    ax.set(xlabel="time (s)", ylabel="forward speed (cm/s)", title="swim speed (eq. 22–28)")
+    ax.legend(fontsize=7)
+    figure.savefig(path, dpi=dpi)
+    return path

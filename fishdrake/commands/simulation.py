@@ -1,0 +1,160 @@
+"""``fishdrake simulate`` and ``fishdrake table``: the swim diagram against Table 5.1."""
+
+import dataclasses
+import datetime
+import json
+import pathlib
+
+import numpy as np
+
+from fishdrake.report import format_table
+from fishdrake.scenario import load_scenario
+from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
+from fishdrake.hydrodynamics import fin_width_for_virtual_mass
+
+
+def _relative(ours, theirs):
+    if theirs is None or theirs == 0 or not np.isfinite(ours):
+        return None
+    return 100.0 * (ours - theirs) / abs(theirs)
+
+
+def _load(args, species, child=None):
+    overrides = {}
+    if getattr(args, "duration", None) is not None:
+        overrides["duration_s"] = args.duration
+    if getattr(args, "virtual_mass", None) is not None:
+        overrides["hydro"] = {"virtual_mass_kg_m": args.virtual_mass}
+    text = json.dumps(overrides)
+    if args.scenario:
+        return load_scenario(args.scenario, child or args.scenario_name, text)
+    return load_scenario(scenario_name=species, scenario_text=text)
+
+
+def summary_rows(summary):
+    """(quantity, ours, thesis, difference %) in the thesis's units."""
+    ref = get_species(summary.species).reference
+    comparable = not ref.note  # the boxfish's printed max/min cannot be compared
+    rows = [
+        ("mean thrust (mN)", summary.mean_thrust_n * 1e3, ref.mean_thrust_mN,
+         _relative(summary.mean_thrust_n * 1e3, ref.mean_thrust_mN)),
+        ("max thrust (mN)", summary.max_thrust_n * 1e3, ref.max_thrust_mN if comparable else None,
+         _relative(summary.max_thrust_n * 1e3, ref.max_thrust_mN) if comparable else None),
+        ("min thrust (mN)", summary.min_thrust_n * 1e3, ref.min_thrust_mN if comparable else None,
+         _relative(summary.min_thrust_n * 1e3, ref.min_thrust_mN) if comparable else None),
+        ("Lighthill mean thrust (mN)", summary.mean_lighthill_thrust_n * 1e3, None, None),
+        ("steady forward speed (cm/s)", summary.steady_speed_m_s * 100, ref.forward_speed_cm_s,
+         _relative(summary.steady_speed_m_s * 100, ref.forward_speed_cm_s)),
+        ("  in body lengths/s", summary.speed_body_lengths_s, None, None),
+        ("  eq. (28) from the mean thrust (cm/s)", summary.speed_from_mean_thrust_m_s * 100, None, None),
+    ]
+    thesis_errors = (0.86, 1.76, 4.25)  # Fig. 3.8, trevally
+    for i, (amp, lag, rms) in enumerate(zip(summary.amplitude_error_percent, summary.phase_lag_deg,
+                                            summary.tracking_error_percent)):
+        thesis = thesis_errors[i] if i < 3 else None
+        rows.append((f"joint {i + 1} amplitude error (%)", amp, thesis, None))
+        rows.append((f"joint {i + 1} phase lag (deg) / RMS error (%)", f"{lag:.1f} / {rms:.1f}", None, None))
+    return rows
+
+
+def print_summary(result):
+    s, sc = result.summary, result.scenario
+    print(f"fishdrake simulate: {s.species}, {sc.trajectory} drive, {s.coupling} coupling, "
+          f"thrust form '{s.thrust_form}', virtual mass m = {s.virtual_mass_kg_m:.3f} kg/m")
+    print(f"simulated {s.duration_s:g} s in {s.wall_time_s:.1f} s wall ({s.duration_s / s.wall_time_s:.1f}× real time); "
+          f"window {s.window_s[0]:.2f}–{s.window_s[1]:.2f} s")
+    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s),
+                       float_format=".2f"))
+    ref = get_species(s.species).reference
+    if ref.note:
+        print(f"note: {ref.note}")
+    print("tracking: the thesis's Fig. 3.8 errors (0.86, 1.76, 4.25 %) are the trevally's.")
+
+
+def run_simulate(args):
+    from fishdrake.plotting import plot_run
+    from fishdrake.simulate import run
+
+    scenario = _load(args, args.species)
+    meshcat = None
+    if args.meshcat:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+    result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0)
+    print_summary(result)
+    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
+        f"simulate-{scenario.species}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+    out.mkdir(parents=True, exist_ok=True)
+    result.logs.write_csv(out / "timeseries.csv")
+    (out / "summary.json").write_text(json.dumps(dataclasses.asdict(result.summary), default=_jsonable, indent=2))
+    plot_run(result, out / "simulate.png")
+    print(f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}")
+    return 0
+
+
+def _jsonable(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    raise TypeError(type(value))
+
+
+def run_table(args):
+    from fishdrake.simulate import calibrate_virtual_mass, run
+
+    results = []
+    for name in SPECIES_NAMES:
+        results.append(run(_load(args, name, child=name), progress=not args.quiet))
+    headers = ["quantity"] + [f"{r.summary.species}: thesis / ours / diff %" for r in results]
+    rows = []
+    per = [summary_rows(r.summary) for r in results]
+    for k, label in enumerate(row[0] for row in per[0]):
+        if "joint" in label and "amplitude" not in label:
+            continue
+        cells = []
+        for species_rows in per:
+            _, ours, thesis, diff = species_rows[k] if k < len(species_rows) else (label, None, None, None)
+            cells.append(" / ".join(_cell(v) for v in (thesis, ours, diff)))
+        rows.append([label] + cells)
+    print("Table 5.1 side by side (thesis measured / fishdrake model / relative difference)")
+    print(format_table(headers, rows))
+    per_species, best = calibrate_virtual_mass(results)
+    m_now = results[0].summary.virtual_mass_kg_m
+    print(f"\nVirtual mass (eq. 21): this run used m = {m_now:.3f} kg/m "
+          f"(b = {fin_width_for_virtual_mass(m_now)*1e3:.1f} mm).")
+    cal_rows = [[name, m, fin_width_for_virtual_mass(m) * 1e3] for name, m in per_species.items()]
+    cal_rows.append(["best for all three", best, fin_width_for_virtual_mass(best) * 1e3])
+    print(format_table(["species", "m reproducing the measured mean thrust (kg/m)", "equivalent b (mm)"],
+                       cal_rows, float_format=".3f"))
+    print(f"Calibrate with: fishdrake table --virtual-mass {best:.3f}")
+    return 0
+
+
+def _cell(value):
+    if value is None:
+        return "—"
+    if isinstance(value, str):
+        return value
+    return f"{value:.2f}"
+
+
+def register(subparsers):
+    sim = subparsers.add_parser("simulate", help="simulate a species' tail and swim speed in Drake")
+    sim.add_argument("--species", default=DEFAULT_SPECIES, help=f"one of {', '.join(SPECIES_NAMES)}")
+    sim.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
+    sim.add_argument("--scenario-name", help="child of the scenario file to load")
+    sim.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's, 60 s)")
+    sim.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    sim.add_argument("--out", help="folder for the time series and plots (default runs/simulate-…)")
+    sim.add_argument("--meshcat", action="store_true", help="show the tail live in Meshcat (real time)")
+    sim.add_argument("--quiet", action="store_true", help="no progress bar")
+    sim.set_defaults(func=run_simulate)
+
+    table = subparsers.add_parser("table", help="all three species against the thesis's Table 5.1")
+    table.add_argument("--duration", type=float, help="simulated time per species [s]")
+    table.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    table.add_argument("--scenario", help="scenario YAML file with one child per species")
+    table.add_argument("--quiet", action="store_true", help="no progress bar")
+    table.set_defaults(func=run_table, scenario_name=None)
