@@ -84,9 +84,10 @@ def test_optimize_links_study_reports_rows_that_do_not_fit(capsys):
     code, out, err = run(capsys, "optimize-links", "--study", "--species", "boxfish", "--samples", "8")
     assert code == 0, err
     lines = out.splitlines()
-    assert sum(line.startswith("boxfish") for line in lines) == 6
+    assert sum(bool(re.match(r"boxfish\s+[1-6]\s", line)) for line in lines) == 6
     six = next(line for line in lines if re.match(r"boxfish\s+6\s", line))
-    assert "does not fit: 6 links of at least 46.5 mm need 279.0 mm" in six
+    assert "does not fit" in six and not re.search(r"\d+\.\d+", six.split("fit", 1)[1])
+    assert "boxfish, N = 6 does not fit: 6 links of at least 46.5 mm need 279.0 mm" in out
     assert "N-link study" in err  # the tqdm progress bar goes to stderr
 
 

@@ -195,7 +195,7 @@ def _print_single_optimization(args, species):
 def _print_study(args, species_list):
     from tqdm import tqdm
 
-    rows = []
+    rows, notes = [], []
     with tqdm(total=len(species_list) * len(STUDY_LINK_COUNTS), desc="N-link study", unit="opt",
               file=sys.stderr) as bar:
         for species in species_list:
@@ -204,7 +204,8 @@ def _print_study(args, species_list):
                                      args.base, species.name, progress=bar)
             for row in study:
                 if row.optimum is None:
-                    rows.append([species.name, row.num_links, f"does not fit: {row.infeasible_reason}"])
+                    rows.append([species.name, row.num_links, "does not fit (see below)"])
+                    notes.append(f"{species.name}, N = {row.num_links} does not fit: {row.infeasible_reason}")
                     continue
                 o = row.optimum
                 rows.append([species.name, o.num_links,
@@ -218,6 +219,8 @@ def _print_study(args, species_list):
         title=(f"N-link study: optimal lengths for N = 1…6, L_i ≥ {args.min_link:.1f} mm "
                f"(XM430: {MIN_LINK_LENGTH_M / MM:.1f} mm), {args.samples} samples per period, "
                f"first base: {args.base}")))
+    for note in notes:
+        print(note)
 
 
 def run_optimize_links(args):
