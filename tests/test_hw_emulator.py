@@ -105,26 +105,31 @@ def test_watchdog_trips_and_clears(bus):
     assert ph.write4ByteTxRx(port, 1, 116, 2100) == (COMM_SUCCESS, 0)
 
 
-def test_step_response_follows_servo_model(bus):
-    """Joint 3 with the thesis gains settles on a 0.3 rad step without exceeding the
-    no-load speed, and draws current in the direction of the step."""
-    emu, port, ph = bus
-    ph.write2ByteTxRx(port, 3, 84, 3000)
-    ph.write2ByteTxRx(port, 3, 80, 250)
-    ph.write1ByteTxRx(port, 3, 64, 1)
-    goal = 2048 + round(0.3 / servo.RAD_PER_PULSE)
-    ph.write4ByteTxRx(port, 3, 116, goal)
-    peak_speed, currents = 0.0, []
-    t_end = time.monotonic() + 0.8
-    while time.monotonic() < t_end:
-        velocity = ph.read4ByteTxRx(port, 3, 128)[0]
-        peak_speed = max(peak_speed, abs(np.int32(np.uint32(velocity))) * servo.VELOCITY_UNIT_RAD_S)
-        currents.append(np.int16(np.uint16(ph.read2ByteTxRx(port, 3, 126)[0])))
-        time.sleep(0.005)
-    position = ph.read4ByteTxRx(port, 3, 132)[0]
+def test_step_response_follows_servo_model():
+    """A servo with the thesis's joint-3 gains, on a joint of J = 0.02 kg·m² (slow enough
+    to sample), settles on a 0.3 rad step without exceeding the no-load speed, and draws
+    current in the direction of the step while it accelerates (PWM saturated: the
+    stall current 2.3 A at the start)."""
+    with ServoBusEmulator(ids=(3,), baud=1_000_000, inertia_kg_m2=[0.02], damping_nm_s=[0.0]) as emu:
+        port = PortHandler(emu.device_path)
+        assert port.setBaudRate(1_000_000)
+        ph = PacketHandler(2.0)
+        ph.write2ByteTxRx(port, 3, 84, 3000)
+        ph.write2ByteTxRx(port, 3, 80, 250)
+        ph.write1ByteTxRx(port, 3, 64, 1)
+        goal = 2048 + round(0.3 / servo.RAD_PER_PULSE)
+        ph.write4ByteTxRx(port, 3, 116, goal)
+        peak_speed, currents = 0.0, []
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:
+            velocity = ph.read4ByteTxRx(port, 3, 128)[0]
+            peak_speed = max(peak_speed, abs(np.int32(np.uint32(velocity))) * servo.VELOCITY_UNIT_RAD_S)
+            currents.append(np.int16(np.uint16(ph.read2ByteTxRx(port, 3, 126)[0])))
+        position = ph.read4ByteTxRx(port, 3, 132)[0]
+        port.closePort()
     assert abs(position - goal) <= 3
     assert 0.5 < peak_speed <= servo.NO_LOAD_SPEED_RAD_S
-    assert max(currents) * servo.CURRENT_UNIT_A > 0.1
+    assert max(currents) * servo.CURRENT_UNIT_A > 1.0
 
 
 def test_reply_timing_follows_baud():

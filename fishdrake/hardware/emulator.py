@@ -361,25 +361,27 @@ class ServoBusEmulator:
         bus_free_at = last  # half duplex: a request waits until the previous traffic is over
         while self._running:
             now = time.monotonic()
-            with self.lock:
-                if self._vanish_at is not None and now >= self._vanish_at:
-                    self._close_bus()
-                    return
-                # Catch up on physics (bounded, so a stalled thread does not spin).
-                steps = min(int((now - last) / self.physics_step_s), 200)
-                for _ in range(steps):
-                    last += self.physics_step_s
-                    for s in self.servos.values():
-                        s.step(self.physics_step_s, last)
-                if now - last > 0.2:
-                    last = now
+            # Replies first: the physics must never hold up a due status packet.
             while outbox and outbox[0][0] <= now:
                 _, data = outbox.pop(0)
                 try:
                     os.write(self._master, data)
                 except OSError:
                     pass
-            timeout = self.physics_step_s
+            with self.lock:
+                if self._vanish_at is not None and now >= self._vanish_at:
+                    self._close_bus()
+                    return
+                # Catch up on physics a few steps at a time, so a busy host (or CPU)
+                # delays the servo model, not the bus; far behind, drop the lost time.
+                steps = min(int((now - last) / self.physics_step_s), 10)
+                for _ in range(steps):
+                    last += self.physics_step_s
+                    for s in self.servos.values():
+                        s.step(self.physics_step_s, last)
+                if now - last > 0.2:
+                    last = now
+            timeout = self.physics_step_s if now - last < self.physics_step_s else 0.0
             if outbox:
                 timeout = max(0.0, min(timeout, outbox[0][0] - now))
             try:
