@@ -277,7 +277,7 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None):
                "swim_state": LogVectorOutput(swim.GetOutputPort("state"), builder, period)}
     for name in ports.STATION_OUTPUTS:
         loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
-    for name in ("sim.lighthill_thrust", "sim.tip_state", "sim.drag_power", "sim.pwm"):
+    for name in ("sim.lighthill_thrust", "sim.tip_state", "sim.drag", "sim.drag_power", "sim.pwm"):
         if station_sys.HasOutputPort(name):
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
     diagram = builder.Build()

@@ -110,7 +110,7 @@ def joint_name(i):
 
 
 def _fmt(values):
-    return " ".join(f"{v:.6g}" for v in np.atleast_1d(values))
+    return " ".join(f"{v:.9g}" for v in np.atleast_1d(values))
 
 
 def make_tail_urdf(design=None):
@@ -125,7 +125,9 @@ def make_tail_urdf(design=None):
         '  <material name="servo"><color rgba="0.15 0.15 0.15 1"/></material>',
         '  <material name="fin"><color rgba="0.95 0.55 0.15 0.9"/></material>',
         '  <link name="tail_base">',
-        '    <inertial><mass value="0.5"/><inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>',
+        # Servo 1 rides on the welded base; its mass completes Table 4.1's total.
+        f'    <inertial><origin xyz="{-servo.SERVO_LENGTH_M / 2:.6g} 0 0"/><mass value="{design.servo_mass_kg:.6g}"/>'
+        '<inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>',
         f'    <visual><origin xyz="{-servo.SERVO_LENGTH_M / 2:.6g} 0 0"/>'
         f'<geometry><box size="{servo.SERVO_LENGTH_M:.6g} 0.034 0.0285"/></geometry><material name="servo"/></visual>',
         f'    <visual><origin xyz="-0.06 0 0"/><geometry><box size="0.03 0.06 {design.link_height_m * 1.6:.6g}"/></geometry>'
@@ -138,9 +140,9 @@ def make_tail_urdf(design=None):
         mass, com, inertia = design.link_inertial(i)
         lines += [
             f'  <link name="{link_name(i)}">',
-            f'    <inertial><origin xyz="{_fmt(com)}"/><mass value="{mass:.6g}"/>'
-            f'<inertia ixx="{inertia[0, 0]:.6g}" ixy="{inertia[0, 1]:.6g}" ixz="{inertia[0, 2]:.6g}" '
-            f'iyy="{inertia[1, 1]:.6g}" iyz="{inertia[1, 2]:.6g}" izz="{inertia[2, 2]:.6g}"/></inertial>',
+            f'    <inertial><origin xyz="{_fmt(com)}"/><mass value="{mass:.9g}"/>'
+            f'<inertia ixx="{inertia[0, 0]:.9g}" ixy="{inertia[0, 1]:.9g}" ixz="{inertia[0, 2]:.9g}" '
+            f'iyy="{inertia[1, 1]:.9g}" iyz="{inertia[1, 2]:.9g}" izz="{inertia[2, 2]:.9g}"/></inertial>',
             f'    <visual><origin xyz="{length / 2:.6g} 0 0"/><geometry><box size="{length:.6g} '
             f'{design.link_width_m * (1 - 0.3 * i / max(n, 1)):.6g} {design.link_height_m * (1 - 0.25 * i / max(n, 1)):.6g}"/>'
             '</geometry><material name="shell"/></visual>',

@@ -5,12 +5,12 @@
   <material name="servo"><color rgba="0.15 0.15 0.15 1"/></material>
   <material name="fin"><color rgba="0.95 0.55 0.15 0.9"/></material>
   <link name="tail_base">
-    <inertial><mass value="0.5"/><inertia ixx="1e-3" ixy="0" ixz="0" iyy="1e-3" iyz="0" izz="1e-3"/></inertial>
+    <inertial><origin xyz="-0.02325 0 0"/><mass value="0.082"/><inertia ixx="1e-5" ixy="0" ixz="0" iyy="1e-5" iyz="0" izz="1e-5"/></inertial>
     <visual><origin xyz="-0.02325 0 0"/><geometry><box size="0.0465 0.034 0.0285"/></geometry><material name="servo"/></visual>
     <visual><origin xyz="-0.06 0 0"/><geometry><box size="0.03 0.06 0.08"/></geometry><material name="shell"/></visual>
   </link>
   <link name="link_1">
-    <inertial><origin xyz="0.0631274 0 0"/><mass value="0.470605"/><inertia ixx="0.000131845" ixy="0" ixz="0" iyy="0.000671356" iyz="0" izz="0.000630181"/></inertial>
+    <inertial><origin xyz="0.0631273503 0 0"/><mass value="0.470604801"/><inertia ixx="0.000131844638" ixy="0" ixz="0" iyy="0.000671355871" iyz="0" izz="0.000630181092"/></inertial>
     <visual><origin xyz="0.05376 0 0"/><geometry><box size="0.10752 0.034 0.05"/></geometry><material name="shell"/></visual>
     <visual><geometry><cylinder radius="0.012" length="0.04"/></geometry><material name="servo"/></visual>
     <visual><origin xyz="0.10752 0 0"/><geometry><box size="0.0465 0.034 0.0285"/></geometry><material name="servo"/></visual>
@@ -25,7 +25,7 @@
     <actuator name="joint_1_servo"/><joint name="joint_1"/><mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <link name="link_2">
-    <inertial><origin xyz="0.0475566 0 0"/><mass value="0.362322"/><inertia ixx="9.88544e-05" ixy="0" ixz="0" iyy="0.00031466" iyz="0" izz="0.000285613"/></inertial>
+    <inertial><origin xyz="0.0475566205 0 0"/><mass value="0.362321692"/><inertia ixx="9.88543839e-05" ixy="0" ixz="0" iyy="0.00031465983" iyz="0" izz="0.000285612758"/></inertial>
     <visual><origin xyz="0.03878 0 0"/><geometry><box size="0.07756 0.0306 0.0458333"/></geometry><material name="shell"/></visual>
     <visual><geometry><cylinder radius="0.012" length="0.04"/></geometry><material name="servo"/></visual>
     <visual><origin xyz="0.07756 0 0"/><geometry><box size="0.0465 0.034 0.0285"/></geometry><material name="servo"/></visual>
@@ -40,7 +40,7 @@
     <actuator name="joint_2_servo"/><joint name="joint_2"/><mechanicalReduction>1</mechanicalReduction>
   </transmission>
   <link name="link_3">
-    <inertial><origin xyz="0.0346539 0 0"/><mass value="0.272674"/><inertia ixx="0.000159838" ixy="0" ixz="0" iyy="0.000236772" iyz="0" izz="0.000123952"/></inertial>
+    <inertial><origin xyz="0.0346538563 0 0"/><mass value="0.272673507"/><inertia ixx="0.000159838074" ixy="0" ixz="0" iyy="0.00023677159" iyz="0" izz="0.000123952344"/></inertial>
     <visual><origin xyz="0.03373 0 0"/><geometry><box size="0.06746 0.0272 0.0416667"/></geometry><material name="shell"/></visual>
     <visual><geometry><cylinder radius="0.012" length="0.04"/></geometry><material name="servo"/></visual>
     <visual><origin xyz="0.04246 0 0"/><geometry><box size="0.05 0.003 0.1886"/></geometry><material name="fin"/></visual>

@@ -1,0 +1,102 @@
+"""Swim dynamics against thesis eq. (22)–(28) and Table 3.4."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from fishdrake.swim_dynamics import SwimDynamics, SwimParams, steady_speed, thrust_for_speed
+
+# Table 3.4, typed here independently of the module.
+X_AM, Y_AM, N_AM, J_BZ, C_D, S_A, RHO = -0.0621, -0.2299, 1.0413e-4, 5.0797e-4, 0.09, 0.0102, 997.0
+M_B = 1.1876
+
+
+def expected_derivatives(s, Fx, Fy, Mz):
+    x, y, psi, u, v, r = s
+    drag = 0.5 * C_D * RHO * u * abs(u) * S_A
+    return np.array([
+        u * np.cos(psi) - v * np.sin(psi),
+        u * np.sin(psi) + v * np.cos(psi),
+        r,
+        ((M_B - Y_AM) * v * r + Fx - drag) / (M_B - X_AM),
+        (-(M_B - X_AM) * u * r + Fy) / (M_B - Y_AM),
+        ((Y_AM - X_AM) * u * v + Mz) / (J_BZ - N_AM),
+    ])
+
+
+def test_ports():
+    system = SwimDynamics()
+    assert [system.get_input_port(i).get_name() for i in range(3)] == ["thrust", "lateral_force", "yaw_moment"]
+    assert [system.get_input_port(i).size() for i in range(3)] == [1, 1, 1]
+    assert [system.get_output_port(i).get_name() for i in range(3)] == ["state", "forward_speed", "flow_velocity"]
+    assert [system.get_output_port(i).size() for i in range(3)] == [6, 1, 2]
+    assert system.num_continuous_states() == 6
+
+
+@pytest.mark.parametrize("state,forces", [
+    ([0, 0, 0, 0.2, 0, 0], (0.03, 0, 0)),
+    ([1.0, -0.5, 0.4, 0.25, 0.03, 0.2], (0.02, 0.01, 1e-4)),
+    ([0, 0, -1.2, -0.1, -0.05, -0.3], (0.0, -0.02, -2e-4)),
+])
+def test_derivatives_equal_eq_22_to_28(state, forces):
+    system = SwimDynamics()
+    context = system.CreateDefaultContext()
+    context.SetContinuousState(state)
+    for port, value in zip(("thrust", "lateral_force", "yaw_moment"), forces):
+        system.GetInputPort(port).FixValue(context, [value])
+    derivatives = system.EvalTimeDerivatives(context).CopyToVector()
+    np.testing.assert_allclose(derivatives, expected_derivatives(state, *forces), rtol=1e-12, atol=1e-15)
+
+
+def test_optional_inputs_default_to_zero():
+    system = SwimDynamics()
+    context = system.CreateDefaultContext()
+    state = [0, 0, 0.1, 0.2, 0.02, 0.1]
+    context.SetContinuousState(state)
+    system.GetInputPort("thrust").FixValue(context, [0.01])
+    np.testing.assert_allclose(system.EvalTimeDerivatives(context).CopyToVector(),
+                               expected_derivatives(state, 0.01, 0, 0))
+
+
+def _simulate(thrust, duration, initial_speed=0.0):
+    builder = DiagramBuilder()
+    swim = builder.AddSystem(SwimDynamics(initial_state=[0, 0, 0, initial_speed, 0, 0]))
+    source = builder.AddSystem(ConstantVectorSource([thrust]))
+    builder.Connect(source.get_output_port(), swim.GetInputPort("thrust"))
+    logger = LogVectorOutput(swim.GetOutputPort("state"), builder, 0.05)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(duration)
+    return logger.FindLog(simulator.get_context()).data()
+
+
+def test_constant_thrust_settles_at_the_eq28_speed():
+    thrust = 0.0298  # the trevally's measured mean thrust (Table 5.1)
+    expected = np.sqrt(2 * thrust / (RHO * C_D * S_A))
+    assert expected == pytest.approx(0.2552, abs=1e-4)  # DESIGN.md: about 25.5 cm/s
+    assert steady_speed(thrust, SwimParams()) == pytest.approx(expected)
+    assert thrust_for_speed(expected, SwimParams()) == pytest.approx(thrust)
+    data = _simulate(thrust, 80.0)
+    assert data[3, -1] == pytest.approx(expected, rel=1e-4)
+    assert np.all(np.diff(data[3]) >= -1e-12)  # accelerating from rest never overshoots
+
+
+def test_coasting_only_slows_down():
+    data = _simulate(0.0, 20.0, initial_speed=0.3)
+    u = data[3]
+    assert np.all(np.diff(u) < 0)
+    assert np.all(u > 0)  # quadratic drag never reverses the motion
+    # Kinetic energy of the surge motion, with its added mass, only decreases.
+    energy = 0.5 * (M_B - X_AM) * u**2
+    assert np.all(np.diff(energy) < 0)
+
+
+def test_bad_params_are_refused():
+    with pytest.raises(ValueError, match="body_mass_kg"):
+        SwimParams(body_mass_kg=-1.0)
+    with pytest.raises(ValueError, match="J_bz − N_am"):
+        SwimParams(N_am_kg_m2=1.0)
+    with pytest.raises(ValueError, match="initial_state"):
+        SwimDynamics(initial_state=[0, 0, 0])
