@@ -53,3 +53,16 @@ def test_realtime_run_tracks_a_constant_command():
     np.testing.assert_allclose(measured, goal, atol=np.deg2rad(1.0))
     np.testing.assert_array_equal(measured, samples[-1]["position"])
     assert np.isnan(thrust[0])  # no load cell
+
+
+def test_same_non_cheat_ports_as_the_simulated_station():
+    from fishdrake.scenario import Scenario
+    from fishdrake.station import MakeTailStation
+    station, _ = MakeTailStation(Scenario())
+    with ServoBusEmulator(ids=(1, 2, 3), baud=FAST_BAUD) as emu:
+        bus = start_bus(emu)
+        try:
+            hardware = HardwareTailInterface(bus, period_s=0.01)
+        finally:
+            bus.close()
+    assert ports.non_cheat_ports(hardware) == ports.non_cheat_ports(station)
