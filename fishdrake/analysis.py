@@ -1,0 +1,336 @@
+"""Semi-empirical analysis of a rig run, thesis §5.1: from the measured tip motion and
+the load cell to thrust and forward speed.
+
+The thesis's method: the tail tip's lateral position is measured (the laser, §4.2),
+differentiated in time to the tip velocity ∂h/∂t|_{x=L}, and put into Lighthill's
+eq. (20) to give a mean thrust; it is compared with the load cell's mean thrust, and each
+mean thrust is turned into a forward speed through the swim dynamics eq. (22)–(28)
+("numerically integrated", §5.1). This module does each step as a function:
+
+  * ``tip_velocity``          the derivative, smoothed (see below);
+  * ``lighthill_from_tip``    eq. (20)'s mean over whole drive periods (U = 0, tethered);
+  * ``measured_mean_thrust``  the load-cell mean over the same window;
+  * ``implied_speed``         eq. (28)'s steady speed √(2T/ρC_D S_A) and the speed reached
+                              by integrating ``swim_derivatives`` from rest with that thrust;
+  * ``analyze_run``           all of it for a run folder written by ``hw/run_tail.py``.
+
+Smoothing (the thesis does not say how it differentiated): the series is resampled onto
+a uniform grid at its median sample interval (the rig's host-timed samples jitter), then
+differentiated with a Savitzky–Golay filter — a local least-squares cubic over a window
+of ``window_periods`` = 1/8 of the drive period (at least 5 samples). A cubic over 1/8
+period reproduces a sinusoid's derivative to better than 0.1 % in amplitude (the error
+is O((ωh)⁴)), so the Lighthill mean (∝ v²) is not biased, while white measurement noise
+on the displacement is averaged over the window instead of amplified by 1/Δt as a plain
+finite difference would.
+"""
+
+import csv
+import json
+import math
+import pathlib
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.signal import savgol_filter
+
+from fishdrake.hydrodynamics import lighthill_mean_thrust, virtual_mass_per_length
+from fishdrake.swim_dynamics import SwimParams, steady_speed, swim_derivatives
+
+DEFAULT_WINDOW_PERIODS = 1.0 / 8.0
+MIN_WINDOW_SAMPLES = 5
+
+
+def _series(times, values, name):
+    times = np.asarray(times, dtype=float).ravel()
+    values = np.asarray(values, dtype=float).ravel()
+    if times.size != values.size:
+        raise ValueError(f"{name}: {times.size} times but {values.size} values")
+    if times.size < MIN_WINDOW_SAMPLES:
+        raise ValueError(f"{name}: {times.size} samples; at least {MIN_WINDOW_SAMPLES} are needed")
+    if not np.all(np.isfinite(times)):
+        raise ValueError(f"{name}: the times contain a non-finite value")
+    if np.any(np.diff(times) <= 0):
+        k = int(np.flatnonzero(np.diff(times) <= 0)[0])
+        raise ValueError(f"{name}: times must increase strictly; sample {k + 1} (t = {times[k + 1]!r} s) "
+                         f"does not follow t = {times[k]!r} s")
+    return times, values
+
+
+def resample_uniform(times, values, dt=None):
+    """(t, y) on a uniform grid from the first to the last time, at ``dt`` (default: the
+    median sample interval), by linear interpolation. Non-finite values are bridged."""
+    times, values = _series(times, values, "resample_uniform")
+    finite = np.isfinite(values)
+    if finite.sum() < 2:
+        raise ValueError("resample_uniform: fewer than two finite values")
+    dt = float(np.median(np.diff(times))) if dt is None else float(dt)
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"resample_uniform: dt = {dt!r} s must be finite and > 0")
+    grid = times[0] + dt * np.arange(int(math.floor((times[-1] - times[0]) / dt + 1e-9)) + 1)
+    return grid, np.interp(grid, times[finite], values[finite])
+
+
+def dominant_period(times, values):
+    """The period [s] of the strongest Fourier component (mean removed) of a series."""
+    t, y = resample_uniform(times, values)
+    spectrum = np.abs(np.fft.rfft(y - y.mean()))
+    freqs = np.fft.rfftfreq(y.size, t[1] - t[0])
+    if spectrum.size < 2 or spectrum[1:].max() == 0:
+        raise ValueError("dominant_period: the series does not oscillate")
+    k = 1 + int(np.argmax(spectrum[1:]))
+    # The FFT bin is 1/record long; refine within the neighbouring bins by the frequency whose
+    # least-squares sinusoid (with offset) leaves the smallest residual.
+    from scipy.optimize import minimize_scalar
+
+    def residual(f):
+        w = 2 * np.pi * f * t
+        basis = np.stack([np.ones_like(w), np.sin(w), np.cos(w)], axis=1)
+        coeffs, *_ = np.linalg.lstsq(basis, y, rcond=None)
+        return float(np.sum((basis @ coeffs - y) ** 2))
+
+    low = freqs[k - 1] if k > 1 else 0.5 * freqs[1]
+    high = freqs[min(k + 1, freqs.size - 1)]
+    best = minimize_scalar(residual, bounds=(low, high), method="bounded", options={"xatol": 1e-9})
+    return 1.0 / best.x
+
+
+def tip_velocity(times, displacement_m, period_s=None, window_periods=DEFAULT_WINDOW_PERIODS,
+                 polyorder=3):
+    """The tip's lateral velocity [m/s] from its measured displacement [m].
+
+    Returns (t, y, v) on the uniform grid (see the module docstring for the smoothing):
+    a Savitzky–Golay derivative of order ``polyorder`` over ``window_periods`` of the
+    drive period ``period_s`` (default: the series' dominant period)."""
+    t, y = resample_uniform(times, displacement_m)
+    if period_s is None:
+        period_s = dominant_period(t, y)
+    if not np.isfinite(period_s) or period_s <= 0:
+        raise ValueError(f"period_s = {period_s!r} s must be finite and > 0")
+    if not np.isfinite(window_periods) or window_periods <= 0:
+        raise ValueError(f"window_periods = {window_periods!r} must be finite and > 0")
+    dt = t[1] - t[0]
+    window = max(int(round(window_periods * period_s / dt)), MIN_WINDOW_SAMPLES)
+    window += 1 - window % 2  # odd
+    if window > y.size:
+        raise ValueError(f"the smoothing window ({window} samples, {window_periods} of a {period_s:.3g} s "
+                         f"period) is longer than the series ({y.size} samples)")
+    if polyorder >= window:
+        raise ValueError(f"polyorder = {polyorder} must be below the window's {window} samples")
+    v = savgol_filter(y, window, polyorder, deriv=1, delta=dt, mode="interp")
+    return t, y, v
+
+
+def whole_periods(times, period_s, start_s=None):
+    """Boolean mask of the samples in the largest whole number of periods from ``start_s``
+    (default the first sample) and the number of periods; at least one is required."""
+    times = np.asarray(times, dtype=float)
+    start = times[0] if start_s is None else float(start_s)
+    count = int(math.floor((times[-1] - start) / period_s + 1e-9))
+    if count < 1:
+        raise ValueError(f"the series from t = {start:.3g} s to {times[-1]:.3g} s holds no whole "
+                         f"{period_s:.3g} s period")
+    return (times >= start - 1e-12) & (times < start + count * period_s - 1e-12), count
+
+
+def lighthill_from_tip(times, displacement_m, virtual_mass_kg_m, period_s=None, start_s=None,
+                       window_periods=DEFAULT_WINDOW_PERIODS):
+    """Semi-empirical Lighthill mean thrust [N] (eq. 20 with U = 0, the tethered rig) from a
+    measured tip displacement series; the mean is over whole periods from ``start_s``.
+
+    Returns a dict: thrust_n, periods, period_s, tip_amplitude_m (half peak-to-peak),
+    tip_velocity_rms_m_s, and the series t, y, v used."""
+    t, y, v = tip_velocity(times, displacement_m, period_s, window_periods)
+    period = dominant_period(t, y) if period_s is None else float(period_s)
+    mask, count = whole_periods(t, period, start_s)
+    return {"thrust_n": lighthill_mean_thrust(v[mask], virtual_mass_kg_m), "periods": count,
+            "period_s": period, "tip_amplitude_m": float((y[mask].max() - y[mask].min()) / 2),
+            "tip_velocity_rms_m_s": float(np.sqrt(np.mean(v[mask] ** 2))), "t": t, "y": y, "v": v,
+            "window": mask}
+
+
+def measured_mean_thrust(times, thrust_n, period_s, start_s=None):
+    """Mean of the load-cell thrust [N] over whole periods from ``start_s``; NaN samples
+    (an uncalibrated or missing reading) are left out. Returns (mean, max, min, periods)."""
+    times, thrust = _series(times, thrust_n, "measured_mean_thrust")
+    mask, count = whole_periods(times, period_s, start_s)
+    values = thrust[mask & np.isfinite(thrust)]
+    if values.size == 0:
+        return math.nan, math.nan, math.nan, count
+    return float(values.mean()), float(values.max()), float(values.min()), count
+
+
+@dataclass
+class ImpliedSpeed:
+    thrust_n: float
+    steady_m_s: float  # eq. (28) balance
+    integrated_m_s: float  # swim_derivatives integrated from rest to ``integrated_to_s``
+    integrated_to_s: float
+    time_to_95_percent_s: float  # when the integrated surge speed first reached 95 % of steady
+    t: np.ndarray = field(default=None, repr=False)
+    u: np.ndarray = field(default=None, repr=False)
+
+
+def implied_speed(thrust_n, params=None, time_constants=5.0, samples=400):
+    """The forward speed a constant thrust implies (the thesis's §5.1 step): the steady
+    balance of eq. (28) and the surge speed reached by integrating eq. (22)–(28) from rest.
+
+    With no lateral force the motion is pure surge, u̇ = (T − k u|u|)/(m_b − X_am), whose
+    solution is U·tanh(t/τ) with τ = (m_b − X_am)/(k U); it is integrated numerically over
+    ``time_constants``·τ (default 5: within 0.01 % of U) as the thesis did."""
+    params = SwimParams() if params is None else params
+    thrust = float(thrust_n)
+    if not np.isfinite(thrust):
+        return ImpliedSpeed(thrust, math.nan, math.nan, math.nan, math.nan)
+    steady = float(steady_speed(thrust, params))
+    if steady == 0.0:
+        return ImpliedSpeed(thrust, 0.0, 0.0, 0.0, 0.0, np.zeros(1), np.zeros(1))
+    tau = params.surge_mass / (params.drag_factor * abs(steady))
+    end = time_constants * tau
+    t_eval = np.linspace(0.0, end, samples)
+    solution = solve_ivp(lambda t, s: swim_derivatives(s, thrust, 0.0, 0.0, params), (0.0, end), np.zeros(6),
+                         t_eval=t_eval, rtol=1e-9, atol=1e-12, method="RK45")
+    u = solution.y[3]
+    reached = np.flatnonzero(np.abs(u) >= 0.95 * abs(steady))
+    t95 = float(t_eval[reached[0]]) if reached.size else math.nan
+    return ImpliedSpeed(thrust, steady, float(u[-1]), end, t95, t_eval, u)
+
+
+# ----------------------------------------------------------------------------- run folders
+
+
+@dataclass
+class RunAnalysis:
+    folder: str
+    species: str
+    tip_source: str  # "laser CSV <path>" or "measured joint angles through the planar chain"
+    period_s: float
+    start_s: float
+    periods: int
+    virtual_mass_kg_m: float
+    tip_amplitude_m: float
+    tip_velocity_rms_m_s: float
+    lighthill_mean_thrust_n: float
+    measured_mean_thrust_n: float
+    measured_max_thrust_n: float
+    measured_min_thrust_n: float
+    lighthill_speed: ImpliedSpeed
+    measured_speed: ImpliedSpeed
+    series: dict = field(default_factory=dict, repr=False)
+
+    def as_dict(self):
+        out = {k: v for k, v in asdict(self).items() if k not in ("series", "lighthill_speed", "measured_speed")}
+        for name in ("lighthill_speed", "measured_speed"):
+            s = getattr(self, name)
+            out[name] = {"thrust_n": s.thrust_n, "steady_m_s": s.steady_m_s, "integrated_m_s": s.integrated_m_s,
+                         "integrated_to_s": s.integrated_to_s, "time_to_95_percent_s": s.time_to_95_percent_s}
+        return out
+
+
+def read_samples_csv(path):
+    """The columns of a run's samples.csv as float arrays, keyed by header."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if len(rows) < 2:
+        raise ValueError(f"{path}: no samples")
+    header = rows[0]
+    body = [r for r in rows[1:] if len(r) == len(header)]  # a row cut by a crash is left out
+    data = np.array([[float(x) if x not in ("", "nan") else math.nan for x in r] for r in body], dtype=float)
+    return {name: data[:, k] for k, name in enumerate(header)}
+
+
+def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, params=None,
+                window_periods=DEFAULT_WINDOW_PERIODS, start_s=None):
+    """Semi-empirical analysis of a run folder of ``hw/run_tail.py`` (metadata.json,
+    samples.csv). The tip displacement comes from ``laser_csv`` (the laser's export, read
+    with ``fishdrake.hardware.laser``) when given, else from the measured joint angles
+    through the planar chain of the rig's link lengths (what run_tail.py's own summary
+    uses). The load-cell log is samples.csv's ``thrust_n``. The window is the whole drive
+    periods after the start-up ramp (or from ``start_s``). ``virtual_mass_kg_m`` defaults to eq. (21) with the
+    rig's fin width."""
+    from fishdrake.kinematics import planar_chain_points
+
+    folder = pathlib.Path(folder)
+    meta_path, samples_path = folder / "metadata.json", folder / "samples.csv"
+    for path in (meta_path, samples_path):
+        if not path.exists():
+            raise ValueError(f"{folder} is not a run folder of hw/run_tail.py: {path.name} is missing")
+    metadata = json.loads(meta_path.read_text())
+    columns = read_samples_csv(samples_path)
+    rig = metadata["rig"]
+    frequencies = np.atleast_1d(metadata["drive"]["frequency_hz"])
+    period = 1.0 / float(np.min(frequencies))
+    ramp = float(metadata.get("ramp_s", 0.0))
+    t = columns["t_s"]
+    if laser_csv is not None:
+        from fishdrake.hardware.laser import LaserMap, load_tip_displacement_csv
+
+        lt, ly = load_tip_displacement_csv(laser_csv, laser_map or LaserMap())
+        source = f"laser CSV {laser_csv}"
+        # The oscilloscope's clock is its own (it starts at its trigger): the window starts at
+        # its first sample unless ``start_s`` says otherwise.
+        tip_t, tip_y = lt, ly
+        start = lt[0] if start_s is None else float(start_s)
+    else:
+        names = [j["name"] for j in rig["joints"]]
+        measured = np.stack([columns[f"measured_{n}_rad"] for n in names], axis=1)
+        tip_t = t
+        tip_y = planar_chain_points(measured, rig["link_lengths_m"])[:, -1, 1]
+        source = "measured joint angles through the planar chain (eq. 10)"
+        start = ramp if start_s is None else float(start_s)
+    m = virtual_mass_per_length(rig["fin_width_m"]) if virtual_mass_kg_m is None else float(virtual_mass_kg_m)
+    lighthill = lighthill_from_tip(tip_t, tip_y, m, period, start, window_periods)
+    mean, high, low, _ = measured_mean_thrust(t, columns["thrust_n"], period, ramp if start_s is None else start_s)
+    params = SwimParams() if params is None else params
+    return RunAnalysis(str(folder), metadata.get("species", ""), source, period, start, lighthill["periods"], m,
+                       lighthill["tip_amplitude_m"], lighthill["tip_velocity_rms_m_s"], lighthill["thrust_n"],
+                       mean, high, low, implied_speed(lighthill["thrust_n"], params), implied_speed(mean, params),
+                       series={"tip_t": lighthill["t"], "tip_y": lighthill["y"], "tip_v": lighthill["v"],
+                               "window": lighthill["window"], "t": t, "thrust_n": columns["thrust_n"]})
+
+
+def analysis_rows(result):
+    """(quantity, value) rows in the thesis's units."""
+    ls, ms = result.lighthill_speed, result.measured_speed
+    return [
+        ("tip motion from", result.tip_source),
+        ("drive period (s)", f"{result.period_s:.3f}"),
+        ("window", f"{result.periods} whole periods from t = {result.start_s:.2f} s"),
+        ("virtual mass m (kg/m)", f"{result.virtual_mass_kg_m:.3f}"),
+        ("tip amplitude (mm, half peak-to-peak)", f"{result.tip_amplitude_m * 1e3:.1f}"),
+        ("tip velocity RMS (mm/s)", f"{result.tip_velocity_rms_m_s * 1e3:.1f}"),
+        ("Lighthill mean thrust (mN), eq. (20)", f"{result.lighthill_mean_thrust_n * 1e3:.2f}"),
+        ("measured mean thrust (mN), load cell", f"{result.measured_mean_thrust_n * 1e3:.2f}"),
+        ("measured max / min thrust (mN)",
+         f"{result.measured_max_thrust_n * 1e3:.2f} / {result.measured_min_thrust_n * 1e3:.2f}"),
+        ("speed from Lighthill: steady / integrated (cm/s)",
+         f"{ls.steady_m_s * 100:.2f} / {ls.integrated_m_s * 100:.2f} (95 % after {ls.time_to_95_percent_s:.1f} s)"),
+        ("speed from load cell: steady / integrated (cm/s)",
+         f"{ms.steady_m_s * 100:.2f} / {ms.integrated_m_s * 100:.2f} (95 % after {ms.time_to_95_percent_s:.1f} s)"),
+    ]
+
+
+def plot_analysis(result, path, dpi=110):
+    """Tip displacement and velocity, and the measured thrust with both means."""
+    from fishdrake.plotting import _new_figure
+
+    s = result.series
+    figure = _new_figure(10, 6)
+    axes = figure.subplots(2, 1, sharex=True)
+    ax = axes[0]
+    ax.plot(s["tip_t"], s["tip_y"] * 1e3, label="tip displacement (mm)")
+    ax.plot(s["tip_t"], s["tip_v"] * 1e3 / 10, label="tip velocity (cm/s)")
+    ax.axvspan(result.start_s, result.start_s + result.periods * result.period_s, color="0.92", zorder=-1,
+               label="analysis window")
+    ax.set(ylabel="tip", title=f"{result.species}: semi-empirical analysis (thesis §5.1)")
+    ax.legend(fontsize=8)
+    ax = axes[1]
+    ax.plot(s["t"], s["thrust_n"] * 1e3, lw=0.8, label="load cell")
+    ax.axhline(result.measured_mean_thrust_n * 1e3, color="k", ls="--",
+               label=f"measured mean {result.measured_mean_thrust_n * 1e3:.2f} mN")
+    ax.axhline(result.lighthill_mean_thrust_n * 1e3, color="tab:red", ls=":",
+               label=f"Lighthill from the tip {result.lighthill_mean_thrust_n * 1e3:.2f} mN")
+    ax.set(xlabel="time (s)", ylabel="thrust (mN)")
+    ax.legend(fontsize=8)
+    figure.savefig(path, dpi=dpi)
+    return path

@@ -1,0 +1,194 @@
+"""``fishdrake sweep``, ``fishdrake study links`` and ``fishdrake analyze``: the studies."""
+
+import datetime
+import json
+import pathlib
+import sys
+
+import numpy as np
+
+from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
+
+
+def _stamp():
+    return datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+
+
+def _positive_duration(value, flag="--duration"):
+    if value is not None and (not np.isfinite(value) or value <= 0):
+        raise ValueError(f"{flag} {value!r} must be a positive number of seconds")
+
+
+# ----------------------------------------------------------------------------- sweep
+
+
+def sweep_base_scenario(args):
+    from fishdrake.scenario import load_scenario
+    from fishdrake.sweep import caudal_only_scenario
+
+    _positive_duration(args.duration)
+    overrides = {}
+    if args.duration is not None:
+        overrides["duration_s"] = args.duration
+    if args.time_step is not None:
+        overrides["driver"] = {"time_step_s": args.time_step}
+    text = json.dumps(overrides)
+    if args.time_step is not None:  # the driver is a tagged union: name the simulated tail
+        text = text.replace('"driver": {', '"driver": !SimulatedTail {')
+    if args.scenario:
+        base = load_scenario(args.scenario, args.scenario_name, text)
+    else:
+        base = load_scenario(scenario_name=args.species, scenario_text=text)
+    if args.caudal_only:
+        base = caudal_only_scenario(base)
+    return base
+
+
+def run_sweep_command(args):
+    from fishdrake.sweep import format_sweep, parse_parameter, plot_sweep, run_sweep
+
+    if not args.param:
+        raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
+    parameters = [parse_parameter(text) for text in args.param]
+    base = sweep_base_scenario(args)
+    label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
+    names = "-".join(p.path.replace(".", "_") for p in parameters)
+    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}"
+    out.mkdir(parents=True, exist_ok=True)
+    results_path = out / "results.jsonl"
+    result = run_sweep(base, parameters, results_path, workers=args.workers, progress=not args.quiet)
+    title = (f"sweep of {', '.join(p.path for p in parameters)}: {label}, {base.duration_s:g} s per point, "
+             f"{base.coupling}, thrust form '{base.hydro.thrust_form}'")
+    print(format_sweep(result, title=title))
+    print(f"{len(result.computed)} points computed in {result.wall_time_s:.1f} s with {args.workers} worker "
+          f"process(es); {result.skipped} found in {results_path}")
+    plot = plot_sweep(result, out / "sweep.png", title=title)
+    print(f"wrote {results_path} and {plot}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- study
+
+
+def parse_link_range(text):
+    """'2:6' → (2, 3, 4, 5, 6); '3' → (3,); '2,4' → (2, 4)."""
+    try:
+        if ":" in text:
+            low, high = (int(v) for v in text.split(":"))
+            counts = tuple(range(low, high + 1))
+        else:
+            counts = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--links {text!r}: use LOW:HIGH (e.g. 2:6) or a list (e.g. 2,3,5)") from None
+    if not counts or min(counts) < 1:
+        raise ValueError(f"--links {text!r}: link counts must be integers ≥ 1")
+    return counts
+
+
+def run_study_links(args):
+    from tqdm import tqdm
+
+    from fishdrake.study import ServoLimits, format_study, link_study, plot_study
+
+    counts = parse_link_range(args.links)
+    names = SPECIES_NAMES if args.species is None else (args.species,)
+    for name in names:
+        if name not in SPECIES_NAMES:
+            raise ValueError(f"unknown species {name!r}; choose one of {', '.join(SPECIES_NAMES)}")
+    if args.frequency is not None and (not np.isfinite(args.frequency) or args.frequency <= 0):
+        raise ValueError(f"--frequency {args.frequency!r} must be a positive number of Hz")
+    if args.samples < 8:
+        raise ValueError(f"--samples {args.samples} must be ≥ 8 per period")
+    limits = ServoLimits()
+    with tqdm(total=len(names) * len(counts), desc="link study", unit="design", file=sys.stderr,
+              disable=args.quiet) as bar:
+        results = link_study(names, counts, progress=bar, limits=limits, frequency_hz=args.frequency,
+                             samples=args.samples, virtual_mass_kg_m=args.virtual_mass,
+                             max_iterations=args.iterations)
+    frequency = "each species' drive frequency" if args.frequency is None else f"{args.frequency:g} Hz"
+    title = (f"link-length study under the XM430-W350 limits (stall {limits.torque_nm} N·m, no-load "
+             f"{limits.speed_rad_s:.2f} rad/s) at {frequency}; pinned base, {args.samples} samples per period")
+    print(format_study(results, title=title))
+    for r in results:
+        if r.fits:
+            print(f"{r.species}, N = {r.num_links}: {r.solver} {r.solver_status}, {r.wall_time_s:.1f} s")
+    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}"
+    out.mkdir(parents=True, exist_ok=True)
+    plot = plot_study(results, out / "link_study.png", limits, title=title)
+    print(f"wrote {plot}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- analyze
+
+
+def run_analyze(args):
+    from fishdrake.analysis import analysis_rows, analyze_run, plot_analysis
+    from fishdrake.report import format_key_values
+
+    folder = pathlib.Path(args.run_folder)
+    if not folder.is_dir():
+        raise ValueError(f"{folder} is not a folder; give a run folder written by hw/run_tail.py")
+    result = analyze_run(folder, laser_csv=args.laser, virtual_mass_kg_m=args.virtual_mass)
+    print(f"fishdrake analyze: {folder} ({result.species}), semi-empirical method of thesis §5.1")
+    print(format_key_values(analysis_rows(result)))
+    if not args.no_write:
+        (folder / "analysis.json").write_text(json.dumps(result.as_dict(), indent=2, default=float))
+        plot_analysis(result, folder / "analysis.png")
+        print(f"wrote {folder / 'analysis.json'} and {folder / 'analysis.png'}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- register
+
+
+def register(subparsers):
+    sweep = subparsers.add_parser(
+        "sweep", help="sweep scenario parameters in parallel processes (thrust, speed, tracking)",
+        description="Run the swim diagram over a grid of scenario parameters, in parallel worker processes, "
+                    "resuming from the results file of an interrupted sweep.")
+    sweep.add_argument("--species", default=DEFAULT_SPECIES, help=f"one of {', '.join(SPECIES_NAMES)}")
+    sweep.add_argument("--param", action="append", default=[], metavar="PATH=START:STOP:COUNT",
+                       help="a scenario field by dotted path and its values: START:STOP:COUNT, V1,V2,... or a "
+                            "YAML list; repeat for a grid (e.g. frequency_hz=0.2:0.8:13, amplitude_scale=0.2:1.0:5, "
+                            "species=trevally,boxfish, caudal_amplitude_deg=10:40:7 with --caudal-only)")
+    sweep.add_argument("--caudal-only", action="store_true",
+                       help="the thesis's Fig. 5.2 set-up: θ3 alone at 30°, θ1 = θ2 = 0, 0.55 Hz")
+    sweep.add_argument("--workers", type=int, default=2, help="worker processes (0: in this process; default 2)")
+    sweep.add_argument("--duration", type=float, help="simulated time per point [s] (default: the scenario's)")
+    sweep.add_argument("--time-step", type=float, help="plant time step [s] (default: the scenario's)")
+    sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
+    sweep.add_argument("--scenario-name", help="child of the scenario file to load")
+    sweep.add_argument("--out", help="folder for results.jsonl and sweep.png (default runs/sweep-…); "
+                                     "rerun with the same folder to resume")
+    sweep.add_argument("--quiet", action="store_true", help="no progress bar")
+    sweep.set_defaults(func=run_sweep_command)
+
+    study = subparsers.add_parser("study", help="design studies (links: link lengths under the servo limits)")
+    study_sub = study.add_subparsers(dest="study", metavar="STUDY")
+    links = study_sub.add_parser(
+        "links", help="optimize link lengths and joint harmonics for N links under the servos' limits",
+        description="For each species and N: the S_sum-optimal wave-following chain and the best chain the "
+                    "XM430-W350 servos can drive (MathematicalProgram with SNOPT), with torques from "
+                    "MultibodyPlant inverse dynamics under the hydrodynamic loads.")
+    links.add_argument("--species", default=None, help=f"one of {', '.join(SPECIES_NAMES)} (default: all)")
+    links.add_argument("--links", default="2:6", help="link counts, LOW:HIGH or a list (default 2:6)")
+    links.add_argument("--frequency", type=float, help="drive frequency [Hz] (default: each species')")
+    links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
+    links.add_argument("--iterations", type=int, default=40, help="SNOPT major iterations (default 40)")
+    links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    links.add_argument("--out", help="folder for the plot (default runs/study-links-…)")
+    links.add_argument("--quiet", action="store_true", help="no progress bar")
+    links.set_defaults(func=run_study_links)
+    study.set_defaults(func=lambda args: (study.print_help(), 2)[1])
+
+    analyze = subparsers.add_parser(
+        "analyze", help="semi-empirical Lighthill thrust and speed of a rig run (thesis §5.1)",
+        description="From a run folder of hw/run_tail.py: the tip velocity, the Lighthill mean thrust from it, "
+                    "the measured mean thrust, and the forward speed each implies (eq. 22–28).")
+    analyze.add_argument("run_folder", metavar="RUN_FOLDER", help="a folder written by hw/run_tail.py")
+    analyze.add_argument("--laser", help="the laser's tip-displacement CSV (default: the tip from the measured "
+                                         "joint angles)")
+    analyze.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    analyze.add_argument("--no-write", action="store_true", help="print only; write no analysis.json / .png")
+    analyze.set_defaults(func=run_analyze)

@@ -1,0 +1,480 @@
+"""Parameter sweeps of the swim diagram: a grid in, a table of results out.
+
+A sweep varies one or more scenario fields, each named by its dotted path in the
+``fishdrake.scenario.Scenario`` tree (``frequency_hz``, ``amplitude_scale``, ``species``,
+``tail.link_lengths_m``, ``hydro.virtual_mass_kg_m``, ``servo.p_gains``, …), over the
+Cartesian product of their values. Each point is one ``simulate.run`` of the base
+scenario with those fields replaced, summarized as ``simulate.summarize`` does (mean,
+max and min load-cell thrust, the Lighthill mean, steady speed, tracking error).
+
+Parallelism: points run in separate worker *processes* (``ProcessPoolExecutor`` with the
+'spawn' start method: a fresh interpreter each, no forked Drake state). Drake's Python
+systems cannot run in parallel threads, and a diagram cannot cross a process boundary,
+so each worker receives the point's scenario as YAML text (``yaml_dump_typed``) and
+builds its own diagram. ``workers=0`` runs the points in this process, one by one.
+
+Resuming: every finished point is appended to the results file as one JSON line and
+flushed at once. A point's key is its parameter values plus a hash of the base scenario
+(its YAML text), so a rerun with the same base and grid skips every point already in the
+file and computes only the missing ones; a changed base scenario computes them all
+afresh (old lines stay in the file, ignored). A line cut short by a crash is ignored.
+
+The caudal-only preset (``caudal_only_scenario``) is the thesis's Fig. 5.2 set-up: θ3
+alone at 30°, θ1 = θ2 = 0, at 0.55 Hz. It needs no new scenario field: the boxfish's
+Table 5.1 drive is exactly that motion at 20° (θ3 only, zero phase), so the preset is
+the boxfish drive scaled by 30°/20°; the virtual parameter ``caudal_amplitude_deg``
+sweeps its amplitude in degrees.
+"""
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import pathlib
+import time
+import typing
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+
+import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+
+from fishdrake.scenario import Scenario, validate_scenario
+from fishdrake.waves import HarmonicDrive
+
+#: The result fields of one point (SI), in table order.
+RESULT_FIELDS = ("mean_thrust_n", "max_thrust_n", "min_thrust_n", "mean_lighthill_thrust_n",
+                 "steady_speed_m_s", "speed_from_mean_thrust_m_s", "max_tracking_error_percent")
+
+# Fig. 5.2: θ3 only, 30° for the frequency sweep, 0.55 Hz for the amplitude sweep.
+CAUDAL_ONLY_AMPLITUDE_DEG = 30.0
+CAUDAL_ONLY_FREQUENCY_HZ = 0.55
+_BOXFISH_CAUDAL_DEG = 20.0  # Table 5.1: the boxfish drive is θ3 alone at 20°
+CAUDAL_AMPLITUDE_PARAM = "caudal_amplitude_deg"
+
+
+# ----------------------------------------------------------------------------- caudal only
+
+
+def caudal_only_drive(amplitude_deg=CAUDAL_ONLY_AMPLITUDE_DEG, frequency_hz=CAUDAL_ONLY_FREQUENCY_HZ):
+    """The Fig. 5.2 drive: θ3 = A sin(2π f t), θ1 = θ2 = 0 (thesis §5.1)."""
+    return HarmonicDrive.from_degrees([0.0, 0.0, amplitude_deg], [0.0, 0.0, 0.0], frequency_hz)
+
+
+def caudal_only_scenario(base=None, amplitude_deg=CAUDAL_ONLY_AMPLITUDE_DEG,
+                         frequency_hz=CAUDAL_ONLY_FREQUENCY_HZ):
+    """``base`` (default: the schema's defaults) driven as in Fig. 5.2. Implemented as the
+    boxfish's Table 5.1 drive (θ3 alone, 20°, zero phase) scaled to ``amplitude_deg``, so
+    ``station.desired_trajectory`` of the result equals ``caudal_only_drive``."""
+    base = Scenario() if base is None else base
+    if len(base.tail.link_lengths_m) != 3:
+        raise ValueError(f"the caudal-only drive is for the 3-link tail; this tail has "
+                         f"{len(base.tail.link_lengths_m)} links")
+    if not np.isfinite(amplitude_deg) or amplitude_deg < 0:
+        raise ValueError(f"caudal amplitude {amplitude_deg!r}° must be finite and ≥ 0")
+    return validate_scenario(dataclasses.replace(
+        base, species="boxfish", trajectory="harmonic", amplitude_scale=float(amplitude_deg) / _BOXFISH_CAUDAL_DEG,
+        frequency_hz=float(frequency_hz)))
+
+
+# ----------------------------------------------------------------------------- parameters
+
+
+@dataclass
+class SweepParameter:
+    path: str  # dotted path into the Scenario, or "caudal_amplitude_deg"
+    values: list
+
+    def __post_init__(self):
+        if not self.values:
+            raise ValueError(f"sweep parameter {self.path!r} has no values")
+
+
+def _field_type(path):
+    """The annotated type of the Scenario field at ``path``; ValueError naming the allowed ones."""
+    cls = Scenario
+    parts = path.split(".")
+    for depth, name in enumerate(parts):
+        hints = typing.get_type_hints(cls)
+        if name not in hints:
+            prefix = ".".join(parts[:depth])
+            allowed = ", ".join(f"{prefix + '.' if prefix else ''}{n}" for n in hints)
+            raise ValueError(f"unknown scenario parameter {path!r}: {name!r} is not a field"
+                             f"{' of ' + prefix if prefix else ''}; allowed: {allowed}"
+                             f"{', ' + CAUDAL_AMPLITUDE_PARAM if not prefix else ''}")
+        kind = hints[name]
+        if depth < len(parts) - 1:
+            if not dataclasses.is_dataclass(kind):
+                raise ValueError(f"unknown scenario parameter {path!r}: {'.'.join(parts[:depth + 1])} "
+                                 "is not a group of fields")
+            cls = kind
+    return kind
+
+
+def _coerce(path, kind, value):
+    origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if origin is typing.Union and type(None) in args:
+        if value is None:
+            return None
+        kind = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(kind), typing.get_args(kind)
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValueError(f"{path} = {value!r}: a number is expected")
+        return float(value)
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+            raise ValueError(f"{path} = {value!r}: an integer is expected")
+        return int(value)
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{path} = {value!r}: true or false is expected")
+        return value
+    if kind is str:
+        return str(value)
+    if origin in (list, typing.List):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError(f"{path} = {value!r}: a list is expected, e.g. [0.1, 0.08, 0.07]")
+        return [_coerce(f"{path}[{i}]", args[0], v) for i, v in enumerate(value)]
+    raise ValueError(f"{path}: fields of type {kind} cannot be swept; sweep one of its numeric fields")
+
+
+def set_parameter(scenario, path, value):
+    """A copy of ``scenario`` with the field at dotted ``path`` set to ``value`` (coerced
+    to the field's type), validated. ``caudal_amplitude_deg`` sets the caudal-only drive's
+    amplitude (the scenario must be a caudal-only one, see ``caudal_only_scenario``)."""
+    if path == CAUDAL_AMPLITUDE_PARAM:
+        if scenario.species != "boxfish" or scenario.trajectory != "harmonic":
+            raise ValueError(f"{CAUDAL_AMPLITUDE_PARAM} is for the caudal-only drive (use caudal_only_scenario / "
+                             f"--caudal-only); this scenario drives the {scenario.species} {scenario.trajectory}")
+        value = _coerce(path, float, value)
+        if value < 0:
+            raise ValueError(f"{CAUDAL_AMPLITUDE_PARAM} = {value!r} must be ≥ 0°")
+        return validate_scenario(dataclasses.replace(scenario, amplitude_scale=value / _BOXFISH_CAUDAL_DEG))
+    value = _coerce(path, _field_type(path), value)
+    parts = path.split(".")
+
+    def replace(node, names):
+        if len(names) == 1:
+            return dataclasses.replace(node, **{names[0]: value})
+        return dataclasses.replace(node, **{names[0]: replace(getattr(node, names[0]), names[1:])})
+
+    return validate_scenario(replace(scenario, parts))
+
+
+def _yaml_value(text):
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ValueError(f"cannot read the value {text!r}: {error}") from None
+
+
+def parse_parameter(text):
+    """``PATH=START:STOP:COUNT`` (COUNT values from START to STOP inclusive), or
+    ``PATH=V1,V2,...`` (scalars), or ``PATH=[V1, V2, ...]`` (a YAML list, for list-valued
+    fields: ``tail.link_lengths_m=[[0.1,0.08,0.07],[0.12,0.07,0.06]]``)."""
+    path, sep, spec = text.partition("=")
+    path, spec = path.strip(), spec.strip()
+    if not sep or not path or not spec:
+        raise ValueError(f"--param {text!r}: use PATH=START:STOP:COUNT or PATH=V1,V2,... "
+                         "(e.g. frequency_hz=0.2:0.8:13, species=trevally,boxfish)")
+    if path != CAUDAL_AMPLITUDE_PARAM:
+        _field_type(path)
+    if spec.startswith("["):
+        values = _yaml_value(spec)
+        if not isinstance(values, list):
+            raise ValueError(f"--param {text!r}: {spec!r} is not a YAML list")
+    elif spec.count(":") == 2:
+        start, stop, count = (p.strip() for p in spec.split(":"))
+        try:
+            start, stop = float(start), float(stop)
+            count_f = float(count)
+        except ValueError:
+            raise ValueError(f"--param {text!r}: START:STOP:COUNT must be numbers") from None
+        if count_f != int(count_f) or count_f < 1:
+            raise ValueError(f"--param {text!r}: COUNT = {count!r} must be an integer ≥ 1")
+        if not (np.isfinite(start) and np.isfinite(stop)):
+            raise ValueError(f"--param {text!r}: START and STOP must be finite")
+        values = [float(round(v, 12)) for v in np.linspace(start, stop, int(count_f))]
+    else:
+        values = [_yaml_value(v.strip()) for v in spec.split(",") if v.strip()]
+    return SweepParameter(path, values)
+
+
+def grid_points(parameters):
+    """The Cartesian product of the parameters' values, as a list of {path: value}, the
+    last parameter varying fastest."""
+    points = [{}]
+    for p in parameters:
+        points = [dict(point, **{p.path: v}) for point in points for v in p.values]
+    return points
+
+
+# ----------------------------------------------------------------------------- keys, file
+
+
+def scenario_yaml(scenario):
+    return yaml_dump_typed(scenario)
+
+
+def base_hash(scenario):
+    """A short hash of the base scenario's YAML text (the whole configuration)."""
+    return hashlib.sha256(scenario_yaml(scenario).encode()).hexdigest()[:16]
+
+
+def point_key(values, base):
+    """The resume key of a point: its parameter values and the base scenario's hash."""
+    return json.dumps({"base": base, "params": values}, sort_keys=True, separators=(",", ":"))
+
+
+def read_results(path):
+    """{key: record} of the complete JSON lines of a results file (missing file → {})."""
+    out = {}
+    path = pathlib.Path(path)
+    if not path.exists():
+        return out
+    with open(path) as f:
+        for line in f:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                record = json.loads(line)
+            except json.JSONDecodeError:
+                continue  # a line cut short by an interrupted write
+            if isinstance(record, dict) and "params" in record and "base" in record and "result" in record:
+                out[point_key(record["params"], record["base"])] = record
+    return out
+
+
+# ----------------------------------------------------------------------------- one point
+
+
+def summary_record(summary):
+    """The JSON-able result of one run (SI units), from a ``simulate.RunSummary``."""
+    tracking = np.asarray(summary.tracking_error_percent, dtype=float)
+    moving = tracking[np.isfinite(tracking)]
+    return {
+        "mean_thrust_n": summary.mean_thrust_n,
+        "max_thrust_n": summary.max_thrust_n,
+        "min_thrust_n": summary.min_thrust_n,
+        "mean_lighthill_thrust_n": summary.mean_lighthill_thrust_n,
+        "steady_speed_m_s": summary.steady_speed_m_s,
+        "speed_from_mean_thrust_m_s": summary.speed_from_mean_thrust_m_s,
+        "max_tracking_error_percent": float(moving.max()) if moving.size else math.nan,
+        "tracking_error_percent": [float(v) for v in tracking],
+        "amplitude_error_percent": [float(v) for v in summary.amplitude_error_percent],
+        "virtual_mass_kg_m": summary.virtual_mass_kg_m,
+        "wall_time_s": summary.wall_time_s,
+    }
+
+
+def run_point(scenario_text):
+    """Worker entry point: builds the point's diagram from its YAML text, runs it and
+    returns its result record. A plain function of plain data, so it pickles to a
+    spawned process."""
+    from fishdrake.simulate import run
+
+    scenario = validate_scenario(yaml_load_typed(schema=Scenario, data=scenario_text, defaults=Scenario()))
+    return summary_record(run(scenario).summary)
+
+
+# ----------------------------------------------------------------------------- the sweep
+
+
+@dataclass
+class SweepResult:
+    parameters: list
+    base_hash: str
+    records: list  # one per grid point, in grid order (None where not computed)
+    computed: list = field(default_factory=list)  # keys computed by this call
+    skipped: int = 0  # points found in the results file
+    wall_time_s: float = 0.0
+    results_path: str = ""
+
+    @property
+    def complete(self):
+        return all(r is not None for r in self.records)
+
+
+def run_sweep(base, parameters, results_path, workers=1, progress=True, max_new_points=None,
+              on_point=None, point_function=run_point):
+    """Runs every grid point of ``parameters`` on ``base`` that ``results_path`` does not
+    already hold, appending each finished point to it as it completes.
+
+    ``workers``: processes to use (0: in this process). ``max_new_points``: compute at
+    most this many missing points (in grid order) and stop — a partial sweep that a later
+    call completes. ``on_point(record)`` is called in this process after each point is
+    written (an exception from it stops the sweep, the points written so far stay).
+    Returns a SweepResult with the records in grid order."""
+    if int(workers) != workers or workers < 0:
+        raise ValueError(f"workers = {workers!r} must be an integer ≥ 0 (0: run in this process)")
+    if max_new_points is not None and (int(max_new_points) != max_new_points or max_new_points < 0):
+        raise ValueError(f"max_new_points = {max_new_points!r} must be an integer ≥ 0")
+    base = validate_scenario(base)
+    parameters = list(parameters)
+    names = [p.path for p in parameters]
+    if len(set(names)) != len(names):
+        raise ValueError(f"a parameter is given twice: {names}")
+    points = grid_points(parameters)
+    scenarios = []
+    for values in points:  # every point is built and validated before anything runs
+        scenario = base
+        for path, value in values.items():
+            scenario = set_parameter(scenario, path, value)
+        scenarios.append(scenario)
+    digest = base_hash(base)
+    keys = [point_key(values, digest) for values in points]
+    results_path = pathlib.Path(results_path)
+    results_path.parent.mkdir(parents=True, exist_ok=True)
+    done = read_results(results_path)
+    missing = [i for i, key in enumerate(keys) if key not in done]
+    if len(set(keys)) != len(keys):
+        raise ValueError("the grid repeats a point; give each value once")
+    skipped = len(points) - len(missing)
+    if max_new_points is not None:
+        missing = missing[: int(max_new_points)]
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(points), initial=skipped, unit="point", desc="sweep", leave=False)
+    computed = []
+    start = time.perf_counter()
+
+    def finish(i, result, f):
+        record = {"base": digest, "params": points[i], "result": result}
+        f.write(json.dumps(record, sort_keys=True) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+        done[keys[i]] = record
+        computed.append(keys[i])
+        if bar is not None:
+            bar.update(1)
+        if on_point is not None:
+            on_point(record)
+
+    try:
+        with open(results_path, "a+") as f:
+            f.seek(0, os.SEEK_END)
+            if f.tell() > 0:  # a line a crash left half written must not swallow the next record
+                f.seek(f.tell() - 1)
+                if f.read(1) != "\n":
+                    f.write("\n")
+            if workers == 0 or len(missing) == 0:
+                for i in missing:
+                    finish(i, point_function(scenario_yaml(scenarios[i])), f)
+            else:
+                with ProcessPoolExecutor(max_workers=min(int(workers), len(missing)),
+                                         mp_context=get_context("spawn")) as pool:
+                    pending = {pool.submit(point_function, scenario_yaml(scenarios[i])): i for i in missing}
+                    try:
+                        while pending:
+                            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                            for future in finished:
+                                i = pending.pop(future)
+                                finish(i, future.result(), f)
+                    except BaseException:
+                        for future in pending:
+                            future.cancel()
+                        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    records = [done.get(key) for key in keys]
+    return SweepResult(parameters, digest, records, computed, skipped, time.perf_counter() - start,
+                       str(results_path))
+
+
+# ----------------------------------------------------------------------------- reporting
+
+
+def _value_text(value):
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_value_text(v) for v in value) + "]"
+    return str(value)
+
+
+def sweep_table(result):
+    """(headers, rows) in the thesis's units (mN, cm/s, %), in grid order; points not
+    computed show as missing. The wall time is left out: the table is the physics."""
+    headers = [p.path for p in result.parameters] + [
+        "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
+        "eq. 28 speed (cm/s)", "max tracking error (%)"]
+    scale = [1e3, 1e3, 1e3, 1e3, 100.0, 100.0, 1.0]
+    rows = []
+    for record, values in zip(result.records, grid_points(result.parameters)):
+        row = [_value_text(values[p.path]) for p in result.parameters]
+        if record is None:
+            row += [None] * len(RESULT_FIELDS)
+        else:
+            row += [record["result"][name] * k for name, k in zip(RESULT_FIELDS, scale)]
+        rows.append(row)
+    return headers, rows
+
+
+def format_sweep(result, title=None):
+    from fishdrake.report import format_table
+
+    headers, rows = sweep_table(result)
+    return format_table(headers, rows, float_format=".2f", title=title)
+
+
+def _numeric(values):
+    return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+
+
+def plot_sweep(result, path, title=None, dpi=110):
+    """Mean thrust (with the max–min band and the Lighthill mean) and forward speed against
+    the first parameter; one line per value of the second parameter, if any."""
+    from fishdrake.plotting import _new_figure
+
+    first = result.parameters[0]
+    second = result.parameters[1] if len(result.parameters) > 1 else None
+    points = grid_points(result.parameters)
+    x_values = first.values
+    numeric = _numeric(x_values)
+    xs = np.asarray(x_values, dtype=float) if numeric else np.arange(len(x_values))
+    figure = _new_figure(11, 4.5)
+    ax_thrust, ax_speed = figure.subplots(1, 2)
+    groups = second.values if second is not None else [None]
+    for g_index, g in enumerate(groups):
+        label = "" if second is None else f"{second.path} = {_value_text(g)}"
+        rows = []
+        for x in x_values:
+            record = next((r for r, v in zip(result.records, points)
+                           if r is not None and v[first.path] == x and (second is None or v[second.path] == g)), None)
+            rows.append([math.nan] * 6 if record is None else
+                        [record["result"][k] for k in ("mean_thrust_n", "max_thrust_n", "min_thrust_n",
+                                                       "mean_lighthill_thrust_n", "steady_speed_m_s",
+                                                       "speed_from_mean_thrust_m_s")])
+        data = np.asarray(rows, dtype=float)
+        color = f"C{g_index % 10}"
+        ax_thrust.plot(xs, data[:, 0] * 1e3, "o-", color=color, label=f"load cell mean {label}".strip())
+        ax_thrust.plot(xs, data[:, 3] * 1e3, "s--", color=color, mfc="none",
+                       label=f"Lighthill mean {label}".strip())
+        if second is None:
+            ax_thrust.fill_between(xs, data[:, 2] * 1e3, data[:, 1] * 1e3, color=color, alpha=0.12,
+                                   label="min–max")
+        ax_speed.plot(xs, data[:, 4] * 100, "o-", color=color, label=f"swim dynamics {label}".strip())
+        ax_speed.plot(xs, data[:, 5] * 100, "s--", color=color, mfc="none",
+                      label=f"eq. (28) from the mean {label}".strip())
+    for ax in (ax_thrust, ax_speed):
+        ax.set_xlabel(first.path)
+        if not numeric:
+            ax.set_xticks(xs, [_value_text(v) for v in x_values])
+        ax.legend(fontsize=7)
+    ax_thrust.set_ylabel("thrust (mN)")
+    ax_thrust.set_title("mean thrust (cf. Fig. 5.2)")
+    ax_speed.set_ylabel("forward speed (cm/s)")
+    ax_speed.set_title("forward speed (cf. Fig. 5.3)")
+    if title:
+        figure.suptitle(title)
+    figure.savefig(path, dpi=dpi)
+    return path

@@ -1,0 +1,129 @@
+"""Semi-empirical analysis (thesis §5.1): tip velocity, Lighthill mean thrust, measured
+thrust and the speeds they imply, against closed forms."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from fishdrake.analysis import (analyze_run, implied_speed, lighthill_from_tip, measured_mean_thrust,
+                                tip_velocity)
+from fishdrake.swim_dynamics import SwimParams
+
+A, F, M = 0.05, 0.75, 2.0  # tip amplitude [m], frequency [Hz], virtual mass [kg/m]
+W = 2 * np.pi * F
+
+
+@pytest.mark.parametrize("dt", [0.025, 0.01, 0.001])
+def test_sinusoidal_tip_thrust_equals_the_formula(dt):
+    t = np.arange(0.0, 10.0, dt)
+    y = A * np.sin(W * t + 0.4)
+    result = lighthill_from_tip(t, y, M, period_s=1 / F)
+    # mean of (m/2) v² for v = A ω cos(ω t + φ) over whole periods: m A² ω² / 4
+    assert result["thrust_n"] == pytest.approx(M * A**2 * W**2 / 4, rel=2e-3)
+    assert result["periods"] == 7
+    assert result["tip_amplitude_m"] == pytest.approx(A, rel=1e-3)
+
+
+def test_period_found_from_the_signal_when_not_given():
+    t = np.arange(0.0, 10.0, 0.01)
+    result = lighthill_from_tip(t, A * np.sin(W * t), M)
+    assert result["period_s"] == pytest.approx(1 / F, rel=1e-3)
+    assert result["thrust_n"] == pytest.approx(M * A**2 * W**2 / 4, rel=3e-3)
+
+
+def test_tip_velocity_of_a_jittered_noisy_series():
+    rng = np.random.default_rng(1)
+    t = np.cumsum(0.025 + rng.uniform(-0.002, 0.002, 400))  # host-timed samples jitter
+    y = A * np.sin(W * t) + rng.normal(0.0, 2e-4, t.size)
+    grid, _, v = tip_velocity(t, y, period_s=1 / F)
+    inner = slice(10, -10)
+    exact = A * W * np.cos(W * grid[inner])
+    assert np.sqrt(np.mean((v[inner] - exact) ** 2)) < 0.02 * A * W
+
+
+def test_speed_implied_by_a_thrust():
+    params = SwimParams()
+    thrust = 0.0298
+    speed = implied_speed(thrust, params)
+    steady = np.sqrt(2 * thrust / (997.0 * 0.09 * 0.0102))  # eq. (28), Table 3.4
+    assert speed.steady_m_s == pytest.approx(steady, rel=1e-12)
+    assert speed.integrated_m_s == pytest.approx(steady * np.tanh(5.0), rel=1e-6)
+    # u = U tanh(t/τ), τ = (m_b − X_am)/(k U): 95 % at τ·atanh(0.95)
+    tau = (1.1876 + 0.0621) / (0.5 * 997.0 * 0.09 * 0.0102 * steady)
+    assert speed.time_to_95_percent_s == pytest.approx(tau * np.arctanh(0.95), rel=0.02)
+
+
+def test_measured_thrust_ignores_missing_samples():
+    t = np.arange(0.0, 5.0, 0.1)
+    thrust = 0.02 + 0.01 * np.sin(2 * np.pi * t)
+    thrust[::7] = np.nan
+    mean, high, low, periods = measured_mean_thrust(t, thrust, 1.0, start_s=1.0)
+    assert periods == 3  # samples end at 4.9 s: 1.0–4.0 s
+    assert mean == pytest.approx(0.02, abs=2e-3)
+    assert high <= 0.03 + 1e-12 and low >= 0.01 - 1e-12
+
+
+def test_bad_series_are_refused():
+    with pytest.raises(ValueError, match="increase strictly"):
+        tip_velocity([0.0, 0.1, 0.1, 0.2, 0.3, 0.4], np.zeros(6), period_s=1.0)
+    with pytest.raises(ValueError, match="no whole"):
+        lighthill_from_tip(np.arange(0, 0.5, 0.01), np.sin(np.arange(0, 0.5, 0.01)), M, period_s=1.0)
+
+
+def _write_run(folder, lengths, amplitude, frequency, duration=6.0, dt=0.02, ramp=1.0):
+    folder.mkdir()
+    names = ["joint1", "joint2", "joint3"]
+    columns = (["t_s", "host_time_s", "fresh"]
+               + [f"{q}_{n}_{u}" for q, u in (("desired", "rad"), ("commanded", "rad"), ("measured", "rad"),
+                                              ("velocity", "rad_s"), ("current", "a")) for n in names]
+               + ["thrust_n"])
+    metadata = {"species": "boxfish", "ramp_s": ramp, "columns": columns,
+                "drive": {"frequency_hz": [frequency] * 3},
+                "rig": {"link_lengths_m": list(lengths), "fin_width_m": 0.1886,
+                        "joints": [{"name": n} for n in names]}}
+    (folder / "metadata.json").write_text(json.dumps(metadata))
+    t = np.arange(0.0, duration, dt)
+    theta3 = amplitude * np.sin(2 * np.pi * frequency * t)
+    with open(folder / "samples.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        for k, tk in enumerate(t):
+            angles = [0.0, 0.0, theta3[k]]
+            writer.writerow([tk, tk, 1] + angles * 3 + [0.0] * 6 + [0.015 if k % 5 else "nan"])
+    return t
+
+
+def test_analyze_run_folder(tmp_path):
+    lengths, amplitude, frequency = (0.10752, 0.07756, 0.06746), np.deg2rad(30), 0.5
+    folder = tmp_path / "run"
+    _write_run(folder, lengths, amplitude, frequency)
+    m = np.pi * 997.0 * 0.1886**2 / 4  # eq. (21), β = 1
+    result = analyze_run(folder, params=SwimParams())
+    # Tip y = L3 sin θ3 with θ3 = a sin ωt: v = L3 cos θ3 · a ω cos ωt; mean of (m/2) v² over a period.
+    s = np.linspace(0.0, 1.0, 200001)[:-1]
+    w = 2 * np.pi * frequency
+    v = lengths[2] * np.cos(amplitude * np.sin(2 * np.pi * s)) * amplitude * w * np.cos(2 * np.pi * s)
+    assert result.virtual_mass_kg_m == pytest.approx(m, rel=1e-12)
+    assert result.lighthill_mean_thrust_n == pytest.approx(m / 2 * np.mean(v**2), rel=5e-3)
+    assert result.periods == 2 and result.start_s == 1.0
+    assert result.measured_mean_thrust_n == pytest.approx(0.015, rel=1e-12)
+    assert result.measured_speed.steady_m_s == pytest.approx(np.sqrt(2 * 0.015 / (997 * 0.09 * 0.0102)), rel=1e-9)
+    assert result.tip_amplitude_m == pytest.approx(lengths[2] * np.sin(amplitude), rel=2e-3)
+
+
+def test_analyze_refuses_a_folder_that_is_not_a_run(tmp_path):
+    with pytest.raises(ValueError, match="metadata.json is missing"):
+        analyze_run(tmp_path)
+
+
+def test_analyze_command(tmp_path, capsys):
+    from fishdrake.cli import main
+
+    folder = tmp_path / "run"
+    _write_run(folder, (0.10752, 0.07756, 0.06746), np.deg2rad(20), 0.55)
+    assert main(["analyze", str(folder)]) == 0
+    out = capsys.readouterr().out
+    assert "Lighthill mean thrust" in out and "measured mean thrust (mN), load cell: 15.00" in out.replace("  ", "")
+    assert (folder / "analysis.json").exists() and (folder / "analysis.png").exists()

@@ -1,0 +1,105 @@
+"""The link study's torque check against hand-computed inverse dynamics, its servo-limit
+verdicts, and one small optimization."""
+
+import numpy as np
+import pytest
+
+from fishdrake.scenario import HydroConfig
+from fishdrake.study import (ServoLimits, TailLoads, check_drive, format_study, optimize_design)
+from fishdrake.tail_model import TailDesign
+from fishdrake.waves import HarmonicDrive
+
+RHO = 997.0
+L = 0.2  # one link [m]
+
+
+def _hand_inertia_about_joint(design):
+    """I_O,zz of the single link from its parts (box inertias + parallel axis), by hand."""
+    total = 0.0
+    for mass, center, half in design.link_mass_parts(0):
+        a, b, _ = 2 * half  # extents along x and y
+        total += mass * (a**2 + b**2) / 12.0 + mass * (center[0] ** 2 + center[1] ** 2)
+    return total
+
+
+def _drag_moment_coefficient(design, hydro):
+    """Σ ½ρ C_n (S_n/ℓ)(b⁴ − a⁴)/4 over the shell [0, L − c] and the fin [L − c, L]: a link
+    turning at ω about its joint in still water feels −K |ω| ω (strip theory, eq. 19)."""
+    c = design.fin_chord_m
+    shell = 0.5 * RHO * hydro.link_normal_cd * ((L - c) * design.link_height_m) / (L - c) * (L - c) ** 4 / 4
+    fin = 0.5 * RHO * hydro.fin_normal_cd * (c * design.fin_width_m) / c * (L**4 - (L - c) ** 4) / 4
+    return shell + fin
+
+
+def test_single_link_at_rest_needs_only_inertia():
+    loads = TailLoads([L], HydroConfig(), virtual_mass_kg_m=0.0)
+    i_o = _hand_inertia_about_joint(TailDesign(link_lengths_m=(L,)))
+    tau, _, _ = loads.joint_torques([[0.3]], [[0.0]], [[7.0]])
+    assert tau[0, 0] == pytest.approx(i_o * 7.0, rel=1e-5)  # the URDF prints 6 significant digits
+
+
+@pytest.mark.parametrize("omega", [2.0, -3.5])
+def test_single_link_in_still_water_inertia_plus_drag(omega):
+    hydro = HydroConfig()
+    loads = TailLoads([L], hydro, virtual_mass_kg_m=0.0)
+    design = TailDesign(link_lengths_m=(L,))
+    i_o = _hand_inertia_about_joint(design)
+    k = _drag_moment_coefficient(design, hydro)
+    tau, _, _ = loads.joint_torques([[0.4]], [[omega]], [[-5.0]])
+    # Pure rotation about a fixed axis: no Coriolis term; the axial velocity is zero.
+    assert tau[0, 0] == pytest.approx(i_o * -5.0 + k * abs(omega) * omega, rel=1e-5)  # URDF: 6 digits
+
+
+def test_single_link_tip_thrust_moment():
+    m, theta, omega = 3.0, 0.5, 2.0
+    hydro = HydroConfig(enable_drag=False)
+    loads = TailLoads([L], hydro, virtual_mass_kg_m=m)
+    tau, tip_v, thrust = loads.joint_torques([[theta]], [[omega]], [[0.0]])
+    v = omega * L * np.cos(theta)  # the tip's lateral velocity
+    assert tip_v[0] == pytest.approx(v, rel=1e-12)
+    assert thrust[0] == pytest.approx(m / 2 * v**2, rel=1e-12)
+    # The thrust (−T, 0) at the tip (L cos θ, L sin θ) turns the link by +L sin θ · T.
+    assert tau[0, 0] == pytest.approx(-L * np.sin(theta) * m / 2 * v**2, rel=1e-9)
+
+
+def test_torque_over_the_stall_limit_is_flagged():
+    # Small, fast motion: the speed stays below no-load, the acceleration's torque does not.
+    drive = HarmonicDrive([0.05, 0.0, 0.0], [0.0, 0.0, 0.0], 14.0)
+    check = check_drive((0.10752, 0.07756, 0.06746), drive)
+    assert not check.feasible
+    assert check.peak_speed_rad_s[0] == pytest.approx(0.05 * 2 * np.pi * 14.0, rel=1e-3)
+    assert check.peak_speed_rad_s.max() < 4.82
+    assert check.peak_torque_nm[0] > 4.1
+    assert "joint 1 torque" in check.reason and "speed" not in check.reason
+
+
+def test_speed_over_the_no_load_limit_is_flagged_and_the_thesis_drive_is_not():
+    fast = HarmonicDrive.from_degrees([0.0, 0.0, 40.0], [0.0, 0.0, 0.0], 3.0)
+    check = check_drive((0.10752, 0.07756, 0.06746), fast)
+    assert not check.feasible and "joint 3 speed" in check.reason
+    thesis = HarmonicDrive.from_degrees([17.6, 17.0, 39.0], [-23.0, -35.0, -30.0], 0.75)  # Table 5.1 trevally
+    ok = check_drive((0.10752, 0.07756, 0.06746), thesis)
+    assert ok.feasible and ok.reason == ""
+    assert ok.peak_speed_rad_s[2] == pytest.approx(np.deg2rad(39.0) * 2 * np.pi * 0.75, rel=1e-3)
+
+
+def test_limits_are_validated():
+    with pytest.raises(ValueError, match="torque_nm = -1"):
+        ServoLimits(torque_nm=-1)
+
+
+def test_small_optimization_finds_a_drivable_design_where_the_wave_is_not():
+    # At 1.6 Hz the 2-link wave-following trevally chain needs more than the no-load speed.
+    result = optimize_design("trevally", 2, frequency_hz=1.6, samples=16, max_iterations=8)
+    assert result.fits and result.solver in ("SNOPT", "IPOPT")
+    assert not result.kinematic.feasible and "speed" in result.kinematic.reason
+    assert result.drivable.feasible
+    assert result.drivable.peak_speed_rad_s.max() <= 4.82 * (1 + 1e-6)
+    assert result.drivable.lengths_m.sum() == pytest.approx(0.25254, rel=1e-9)
+    assert result.drivable.lengths_m.min() >= 0.0465 - 1e-12
+    assert "CANNOT DRIVE" in format_study([result])
+
+
+def test_six_links_do_not_fit():
+    result = optimize_design("trevally", 6)
+    assert not result.fits and "tail is 252.5 mm" in result.infeasible_reason
