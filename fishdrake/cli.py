@@ -10,6 +10,7 @@ _COMMAND_MODULES = (
     "fishdrake.commands.kinematics",  # waves, optimize-links
     "fishdrake.commands.simulation",  # simulate, table
     "fishdrake.hardware.cli",  # emulate-bus
+    "fishdrake.commands.studies",  # sweep, study links, analyze
 )
 
 
