@@ -92,7 +92,7 @@ class HardwareTail:
 
     rig_config: str = ""  # path of the rig YAML (hw/rig.yaml); empty → the shipped default
     port: str = ""  # serial device of the servo bus; empty → the rig file's
-    control_period_s: float = 0.02  # one sync write + one sync read per period [s]
+    control_period_s: float = 0.025  # one sync write + one sync read per period [s]; ~21 ms at 57600 baud
 
 
 @dataclass

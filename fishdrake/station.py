@@ -233,6 +233,33 @@ class _TorqueToCurrent(LeafSystem):
         output.SetFromVector(servo.motor_current(motor))
 
 
+def MakeHardwareStation(scenario, sample_listener=None, log=print):
+    """The rig in the station's place: a ``HardwareTailInterface`` over the servo bus and
+    load cell of the scenario's ``HardwareTail`` driver (its rig file, port and control
+    period). Opens the bus (the start-up sequence) and the load cell; returns
+    (interface, bus, reader) — close the bus and reader when done (``SwimDiagram.close``)."""
+    from fishdrake.hardware.device import TailBus
+    from fishdrake.hardware.interface import HardwareTailInterface
+    from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellReader
+    from fishdrake.hardware.rig import load_rig
+
+    driver = scenario.driver
+    rig = load_rig(driver.rig_config or None)
+    bus = TailBus.from_rig(rig, port_name=driver.port or None, log=log)
+    reader = None
+    try:
+        if rig.load_cell.port:
+            calibration = LoadCellCalibration.from_config(rig.load_cell) if rig.load_cell.counts_per_newton else None
+            reader = LoadCellReader(rig.load_cell.port, rig.load_cell.baud, calibration).open()
+        bus.open()
+    except BaseException:
+        bus.close()
+        if reader is not None:
+            reader.close()
+        raise
+    return HardwareTailInterface(bus, reader, driver.control_period_s, sample_listener), bus, reader
+
+
 @dataclass
 class SwimDiagram:
     diagram: object
@@ -242,19 +269,35 @@ class SwimDiagram:
     swim: object
     loggers: dict = field(default_factory=dict)
     scenario: object = None
+    hardware: tuple = ()  # (bus, load-cell reader) when MakeSwimDiagram opened them
+
+    def close(self):
+        """Releases hardware this diagram opened (torque off, ports closed)."""
+        for device in self.hardware:
+            if device is not None:
+                device.close()
 
 
 def MakeSwimDiagram(scenario, meshcat=None, station=None):
     """The whole swim diagram (see the module docstring), with loggers.
 
-    ``station``: a prebuilt station system exporting the ``fishdrake.ports`` contract
-    (e.g. the hardware interface); by default the simulated one from the scenario."""
+    The scenario's driver picks the tail: ``SimulatedTail`` builds ``MakeTailStation``;
+    ``HardwareTail`` swaps in the rig through ``MakeHardwareStation`` (which opens the
+    bus: call ``SwimDiagram.close()`` when done). ``station``: a prebuilt system
+    exporting the ``fishdrake.ports`` contract, used as it is."""
     validate_scenario(scenario)
     builder = DiagramBuilder()
-    if station is None:
-        station_diagram, parts = MakeTailStation(scenario, meshcat)
-    else:
+    hardware = ()
+    if station is not None:
         station_diagram, parts = station, TailStationParts()
+    elif isinstance(scenario.driver, HardwareTail):
+        station_diagram, bus, reader = MakeHardwareStation(scenario)
+        parts, hardware = TailStationParts(), (bus, reader)
+    else:
+        station_diagram, parts = MakeTailStation(scenario, meshcat)
+    if scenario.thrust_source == "lighthill" and not station_diagram.HasOutputPort("sim.lighthill_thrust"):
+        raise ValueError("thrust_source 'lighthill' needs the simulated tail; on the rig the swim dynamics "
+                         "take the load cell's thrust (thrust_source: load_cell)")
     station_sys = builder.AddNamedSystem("tail", station_diagram)
     source = builder.AddNamedSystem("wave_source", WaveTrajectorySource(desired_trajectory(scenario), scenario.ramp_s))
     builder.Connect(source.GetOutputPort("position"), station_sys.GetInputPort(ports.POSITION))
@@ -282,4 +325,4 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None):
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
     diagram = builder.Build()
     diagram.set_name("swim_diagram")
-    return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario)
+    return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware)

@@ -16,6 +16,7 @@ Eq. (28) prints V_cx², which only opposes forward motion; u|u| keeps the drag
 dissipative when the body coasts backwards.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,7 +111,8 @@ class SwimDynamics(LeafSystem):
 
     Inputs: ``thrust`` F_cx [N] along the body's forward axis (the tail's thrust);
     ``lateral_force`` F_cy [N] and ``yaw_moment`` M_hz [N·m] default to zero when
-    unconnected (the thesis neglects them, §3.2.3).
+    unconnected (the thesis neglects them, §3.2.3). A force that is not finite (the rig's
+    load cell before its first sample) counts as zero.
     Outputs: ``state`` (x, y, ψ, u, v, r); ``forward_speed`` u [m/s];
     ``flow_velocity`` (2) the water's velocity relative to the body in the rig frame
     (x from head to tail, y = −y_body): (u, v) [m/s], for the tail's hydrodynamics.
@@ -134,13 +136,18 @@ class SwimDynamics(LeafSystem):
                                      prerequisites_of_calc={self.xc_ticket()})
 
     @staticmethod
-    def _optional(port, context):
-        return port.Eval(context)[0] if port.HasValue(context) else 0.0
+    def _force(port, context):
+        # Unconnected → 0; not finite (the rig's load cell before its first sample) → 0,
+        # so a missing measurement neither poisons the state nor stalls an integrator.
+        if not port.HasValue(context):
+            return 0.0
+        value = port.Eval(context)[0]
+        return value if math.isfinite(value) else 0.0
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         state = context.get_continuous_state_vector().CopyToVector()
-        ds = swim_derivatives(state, self._thrust.Eval(context)[0], self._optional(self._lateral, context),
-                              self._optional(self._moment, context), self.params)
+        ds = swim_derivatives(state, self._force(self._thrust, context), self._force(self._lateral, context),
+                              self._force(self._moment, context), self.params)
         derivatives.get_mutable_vector().SetFromVector(ds)
 
     def _calc_speed(self, context, output):

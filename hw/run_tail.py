@@ -266,6 +266,10 @@ def _run_validated(args, rig, species, source, emulators):
     from fishdrake.hardware.device import BusFault, TailBus
     from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellReader
+    from pydrake.systems.analysis import ApplySimulatorConfig, SimulatorConfig
+
+    from fishdrake.scenario import HardwareTail, Scenario
+    from fishdrake.station import MakeSwimDiagram
 
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
     folder = pathlib.Path(args.out) / f"{stamp}_{species.name}{'_dry' if args.dry_run else ''}"
@@ -296,11 +300,16 @@ def _run_validated(args, rig, species, source, emulators):
                 print("load cell not calibrated: thrust is logged as NaN (see loadcell.calibrate)")
             reader = LoadCellReader(rig.load_cell.port, rig.load_cell.baud, calibration).open()
         bus.open()
-        builder = DiagramBuilder()
-        hw = builder.AddSystem(HardwareTailInterface(bus, reader, rig.control_period_s, log))
-        trajectory = builder.AddSystem(source)
-        builder.Connect(trajectory.GetOutputPort("position"), hw.GetInputPort(ports.POSITION))
-        simulator = MakeRealtimeSimulator(builder.Build())
+        # The same swim diagram as in simulation, with the rig in the tail station's place:
+        # the swim dynamics turn the load cell's thrust into a forward-speed estimate.
+        scenario = Scenario(species=species.name, trajectory="harmonic", duration_s=args.duration,
+                            ramp_s=RAMP_S, driver=HardwareTail(control_period_s=rig.control_period_s))
+        swim = MakeSwimDiagram(scenario, station=HardwareTailInterface(bus, reader, rig.control_period_s, log))
+        simulator = MakeRealtimeSimulator(swim.diagram)
+        # Fixed steps at the control period for the swim state: the load cell's thrust
+        # arrives as a staircase, which an error-controlled integrator would chase.
+        ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=rig.control_period_s,
+                                             use_error_control=False, target_realtime_rate=1.0), simulator)
         simulator.Initialize()
         if emulators:
             _arm_faults(emulators, emulators[0].scheduled_faults)

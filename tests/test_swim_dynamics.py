@@ -100,3 +100,13 @@ def test_bad_params_are_refused():
         SwimParams(N_am_kg_m2=1.0)
     with pytest.raises(ValueError, match="initial_state"):
         SwimDynamics(initial_state=[0, 0, 0])
+
+
+def test_a_missing_thrust_sample_counts_as_zero():
+    system = SwimDynamics()
+    context = system.CreateDefaultContext()
+    state = [0, 0, 0, 0.2, 0, 0]
+    context.SetContinuousState(state)
+    system.GetInputPort("thrust").FixValue(context, [float("nan")])
+    np.testing.assert_allclose(system.EvalTimeDerivatives(context).CopyToVector(),
+                               expected_derivatives(state, 0.0, 0, 0))
