@@ -36,10 +36,19 @@ class ServoPid(LeafSystem):
     whole motor torque over K_t (``servo.motor_current``); ``pwm`` the clamped command.
     ``estimated_state`` and ``desired_state`` are (θ, θ̇) of the N joints [rad, rad/s].
     The integral ∫e is a discrete state advanced every ``integral_period_s``.
+
+    ``pd_in_plant=True`` splits the same law between this system and the plant: the P
+    and D terms become the gains of the plant's PD-controlled actuators
+    (``plant_pd_gains``: the servo gains in SI, applied by Drake's discrete solver
+    implicitly at the next step, clamped at the stall torque = the ±885 PWM clamp), and
+    ``control`` carries only the I term as feed-forward. ``pwm`` and ``current`` still
+    report the whole law. Implicit, the stiff caudal servo (70 N·m/rad on a 4.5e-4 kg·m²
+    link) stays stable at 5 ms steps, where the explicit law needs ≤ 2 ms.
     """
 
-    def __init__(self, gains, params=None, integral_period_s=1e-3):
+    def __init__(self, gains, params=None, integral_period_s=1e-3, pd_in_plant=False):
         super().__init__()
+        self.pd_in_plant = bool(pd_in_plant)
         self.gains = tuple(gains)
         self.params = servo.ServoParams() if params is None else params
         n = len(self.gains)
@@ -90,7 +99,20 @@ class ServoPid(LeafSystem):
         discrete_state.get_mutable_vector(self._integral).SetFromVector(integral)
 
     def _calc_control(self, context, output):
+        if self.pd_in_plant:  # only the I term; the plant applies P and D
+            if self._any_integral:
+                integral = context.get_discrete_state(self._integral).get_value()
+                pwm = np.clip(self._ki_rad * integral, -self._pwm_limit, self._pwm_limit)
+                output.SetFromVector(self.params.stall_torque_nm * pwm / servo.PWM_LIMIT)
+            else:
+                output.SetFromVector(np.zeros(self._n))
+            return
         output.SetFromVector(self.params.stall_torque_nm * self._pwm(context) / servo.PWM_LIMIT)
+
+    def plant_pd_gains(self):
+        """[(Kp [N·m/rad], Kd [N·m·s/rad])] per joint for the plant's PD actuators."""
+        kp, _, kd = dynamixel_to_si_gains(self.gains, self.params)
+        return list(zip(kp, kd))
 
     def _calc_pwm(self, context, output):
         output.SetFromVector(self._pwm(context))

@@ -20,7 +20,7 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from fishdrake.hydrodynamics import (THRUST_FORMS, WATER_DENSITY_KG_M3, lighthill_thrust,
+from fishdrake.hydrodynamics import (THRUST_FORMS, WATER_DENSITY_KG_M3, lighthill_thrust_scalar,
                                      planar_panel_drag)
 
 
@@ -38,12 +38,12 @@ class DragPanel:
     axial_cd: float
 
 
-def _flow_W(port, context):
-    """Water velocity relative to the rig in W (3-vector); zero when unconnected."""
+def _flow_xy(port, context):
+    """Water velocity relative to the rig in W, (x, y) [m/s]; zero when unconnected."""
     if not port.HasValue(context):
-        return np.zeros(3)
+        return 0.0, 0.0
     flow = port.Eval(context)
-    return np.array([flow[0], flow[1], 0.0])
+    return float(flow[0]), float(flow[1])
 
 
 class LinkDrag(LeafSystem):
@@ -80,9 +80,17 @@ class LinkDrag(LeafSystem):
                                  f"start_m = {panel.start_m}")
         self.rho = rho
         self._body_indices = [int(plant.GetBodyByName(p.body_name).index()) for p in self.panels]
-        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-        self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        self.DeclareVectorInputPort("flow_velocity", 2)
+        self._bodies = sorted(set(self._body_indices))
+        self._panel_args = [(self._bodies.index(b), p.start_m, p.end_m, p.normal_area_m2, p.axial_area_m2,
+                             p.normal_cd, p.axial_cd) for p, b in zip(self.panels, self._body_indices)]
+        self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self._velocities = self.DeclareAbstractInputPort("body_spatial_velocities",
+                                                         AbstractValue.Make([SpatialVelocity()]))
+        self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
+        self._forces = [ExternallyAppliedSpatialForce() for _ in self.panels]
+        for force, body in zip(self._forces, self._body_indices):
+            force.body_index = BodyIndex(body)
+            force.p_BoBq_B = np.zeros(3)
         self._cache = self.DeclareCacheEntry(
             "drag_loads",
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros((len(self.panels), 4))),
@@ -101,29 +109,27 @@ class LinkDrag(LeafSystem):
         return self._cache.Eval(context)
 
     def _calc_loads(self, context, cache_value):
-        poses = self.get_input_port(0).Eval(context)
-        velocities = self.get_input_port(1).Eval(context)
-        flow = _flow_W(self.get_input_port(2), context)
-        loads = np.empty((len(self.panels), 4))
-        for k, (panel, body) in enumerate(zip(self.panels, self._body_indices)):
+        poses = self._poses.Eval(context)
+        velocities = self._velocities.Eval(context)
+        flow_x, flow_y = _flow_xy(self._flow, context)
+        kinematics = []  # (v relative to the water, ω, heading) once per body
+        for body in self._bodies:
             R = poses[body].rotation().matrix()
             V = velocities[body]
-            v, w = V.translational(), V.rotational()
-            loads[k] = planar_panel_drag((v[0] - flow[0], v[1] - flow[1]), w[2], math.atan2(R[1, 0], R[0, 0]),
-                                         panel.start_m, panel.end_m, panel.normal_area_m2, panel.axial_area_m2,
-                                         panel.normal_cd, panel.axial_cd, self.rho)
-        cache_value.set_value(loads)
+            v = V.translational()
+            kinematics.append(((v[0] - flow_x, v[1] - flow_y), V.rotational()[2], math.atan2(R[1, 0], R[0, 0])))
+        loads = []
+        for b, start, end, normal_area, axial_area, normal_cd, axial_cd in self._panel_args:
+            v_rel, omega, heading = kinematics[b]
+            loads.append(planar_panel_drag(v_rel, omega, heading, start, end, normal_area, axial_area,
+                                           normal_cd, axial_cd, self.rho))
+        cache_value.set_value(np.array(loads))
 
     def _calc_spatial_force(self, context, output):
         loads = self._cache.Eval(context)
-        forces = []
-        for body, (fx, fy, tau, _) in zip(self._body_indices, loads):
-            force = ExternallyAppliedSpatialForce()
-            force.body_index = BodyIndex(body)
-            force.p_BoBq_B = np.zeros(3)
+        for force, (fx, fy, tau, _) in zip(self._forces, loads):
             force.F_Bq_W = SpatialForce([0.0, 0.0, tau], [fx, fy, 0.0])
-            forces.append(force)
-        output.set_value(forces)
+        output.set_value(self._forces)
 
     def _calc_drag(self, context, output):
         output.SetFromVector(self._cache.Eval(context)[:, :3].ravel())
@@ -176,9 +182,13 @@ class LighthillThrust(LeafSystem):
         self._body = int(plant.GetBodyByName(body_name).index())
         self._p_BT = np.asarray(p_BT, dtype=float)
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
-        self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
-        self.DeclareAbstractInputPort("body_spatial_velocities", AbstractValue.Make([SpatialVelocity()]))
-        self.DeclareVectorInputPort("flow_velocity", 2)
+        self._poses = self.DeclareAbstractInputPort("body_poses", AbstractValue.Make([RigidTransform()]))
+        self._velocities = self.DeclareAbstractInputPort("body_spatial_velocities",
+                                                         AbstractValue.Make([SpatialVelocity()]))
+        self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
+        self._force = ExternallyAppliedSpatialForce()
+        self._force.body_index = BodyIndex(self._body)
+        self._force.p_BoBq_B = self._p_BT
         self._cache = self.DeclareCacheEntry(
             "tip", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(5)), calc=self._calc_tip),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
@@ -197,26 +207,23 @@ class LighthillThrust(LeafSystem):
         context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
 
     def _calc_tip(self, context, cache_value):
-        X_WB = self.get_input_port(0).Eval(context)[self._body]
-        V_WB = self.get_input_port(1).Eval(context)[self._body]
-        flow = _flow_W(self.get_input_port(2), context)
+        X_WB = self._poses.Eval(context)[self._body]
+        V_WB = self._velocities.Eval(context)[self._body]
+        flow_x, flow_y = _flow_xy(self._flow, context)
         R = X_WB.rotation().matrix()
         p, v, w = X_WB.translation(), V_WB.translational(), V_WB.rotational()[2]
         # Planar: the tip at distance L along the link's x axis (the links turn about z).
         rx, ry = R[0, 0] * self._p_BT[0], R[1, 0] * self._p_BT[0]
         tip = (p[0] + rx, p[1] + ry, v[0] - w * ry, v[1] + w * rx)
-        dh_dt = tip[3] - flow[1]
+        dh_dt = tip[3] - flow_y
         dh_dx = R[1, 0] / max(R[0, 0], 1e-3)  # tan γ_N; the link never turns past ±90°
-        thrust = lighthill_thrust(dh_dt, dh_dx, flow[0], self.virtual_mass(context), self.form)
-        cache_value.set_value(np.array([tip[0], tip[1], tip[2], tip[3], float(thrust)]))
+        thrust = lighthill_thrust_scalar(dh_dt, dh_dx, flow_x, self.virtual_mass(context), self.form)
+        cache_value.set_value(np.array([tip[0], tip[1], tip[2], tip[3], thrust]))
 
     def _calc_spatial_force(self, context, output):
         thrust = self._cache.Eval(context)[4]
-        force = ExternallyAppliedSpatialForce()
-        force.body_index = BodyIndex(self._body)
-        force.p_BoBq_B = self._p_BT
-        force.F_Bq_W = SpatialForce(np.zeros(3), np.array([-thrust, 0.0, 0.0]))
-        output.set_value([force])
+        self._force.F_Bq_W = SpatialForce([0.0, 0.0, 0.0], [-thrust, 0.0, 0.0])
+        output.set_value([self._force])
 
     @staticmethod
     def AddToBuilder(builder, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis",

@@ -50,6 +50,12 @@ def lighthill_thrust(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesi
     return 0.5 * virtual_mass_kg_m * (w**2 - forward_speed**2 * h_x**2)
 
 
+def lighthill_thrust_scalar(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesis"):
+    """``lighthill_thrust`` for one sample, in plain floats (the systems' hot path)."""
+    w = dh_dt if form == "thesis" else dh_dt + forward_speed * dh_dx
+    return 0.5 * virtual_mass_kg_m * (w * w - forward_speed * forward_speed * dh_dx * dh_dx)
+
+
 def lighthill_mean_thrust(tip_lateral_velocity, virtual_mass_per_length, forward_speed=0.0,
                           tip_slope=None, form="thesis"):
     """Mean thrust of eq. (20) from samples of the tip's lateral velocity ∂h/∂t [m/s]

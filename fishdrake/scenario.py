@@ -23,6 +23,10 @@ from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M
 from fishdrake.trajectory_source import TRAJECTORY_KINDS
 
 COUPLINGS = ("tethered", "free")
+# The caudal servo's stiffness (70 N·m/rad) on its 4.5e-4 kg·m² link: ω_n ≈ 400 rad/s,
+# so an explicit law is stable below ω_n·dt = 2 and accurate below ~1.
+EXPLICIT_SERVO_MAX_STEP_S = 2e-3
+IMPLICIT_SERVO_MAX_STEP_S = 1e-2
 THRUST_SOURCES = ("load_cell", "lighthill")
 CONTROLLERS = ("dynamixel", "pid")
 
@@ -34,6 +38,9 @@ class ServoConfig:
     i_gains: List[int] = field(default_factory=lambda: [0, 0, 0])  # Table 3.3
     d_gains: List[int] = field(default_factory=lambda: [0, 0, 250])  # Table 3.3
     derivative_time_unit_s: float = 1e-3  # time unit of the servo's ė (see fishdrake.servo) [s]
+    # For "dynamixel": true → the P and D terms run as the plant's implicit PD actuators
+    # (stable at 5 ms steps); false → ServoPid applies the whole law explicitly (≤ 2 ms).
+    pd_in_plant: bool = True
     # SI gains for controller "pid" [N·m/rad, N·m/(rad·s), N·m·s/rad]; empty → converted
     # from the Dynamixel gains above.
     pid_kp: List[float] = field(default_factory=list)
@@ -83,7 +90,7 @@ class TailConfig:
 class SimulatedTail:
     """The MultibodyPlant tail in its simulated tank."""
 
-    time_step_s: float = 1e-3  # discrete plant step [s]
+    time_step_s: float = 5e-3  # discrete plant step [s] (≤ 2 ms with servo.pd_in_plant false)
 
 
 @dataclass
@@ -106,7 +113,7 @@ class Scenario:
     ramp_s: float = 1.0  # smooth start of the drive [s]
     coupling: str = "tethered"  # "tethered" (thesis: U = 0 at the tail) or "free" (U fed back)
     thrust_source: str = "load_cell"  # what drives the swim dynamics: the rig's load cell or Lighthill's T
-    log_period_s: float = 0.005  # logger sampling [s]
+    log_period_s: float = 0.01  # logger sampling [s]; 100 Hz (the thesis's load cell gave 10 Hz)
     driver: Union[SimulatedTail, HardwareTail] = field(default_factory=SimulatedTail)
     tail: TailConfig = field(default_factory=TailConfig)
     servo: ServoConfig = field(default_factory=ServoConfig)
@@ -143,9 +150,12 @@ def validate_scenario(scenario):
         raise ValueError(f"ramp_s = {scenario.ramp_s!r} must be finite and ≥ 0")
     if isinstance(scenario.driver, SimulatedTail):
         _positive("driver.time_step_s", scenario.driver.time_step_s)
-        if scenario.driver.time_step_s > 0.01:
-            raise ValueError(f"driver.time_step_s = {scenario.driver.time_step_s} s is too coarse for the "
-                             "servo loop; use ≤ 0.01 s")
+        explicit = scenario.servo.controller == "pid" or not scenario.servo.pd_in_plant
+        limit = EXPLICIT_SERVO_MAX_STEP_S if explicit else IMPLICIT_SERVO_MAX_STEP_S
+        if scenario.driver.time_step_s > limit:
+            raise ValueError(
+                f"driver.time_step_s = {scenario.driver.time_step_s} s is too coarse for the "
+                f"{'explicit' if explicit else 'implicit'} servo loop; use ≤ {limit} s")
     n = len(scenario.tail.link_lengths_m)
     for i, length in enumerate(scenario.tail.link_lengths_m):
         _positive(f"tail.link_lengths_m[{i}] (link {i + 1})", length)

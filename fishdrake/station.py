@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.multibody.parsing import Parser
+from pydrake.multibody.tree import PdControllerGains
 from pydrake.multibody.plant import (AddMultibodyPlant, ExternallyAppliedSpatialForceMultiplexer,
                                      MultibodyPlantConfig)
 from pydrake.systems.controllers import PidController
@@ -121,9 +122,17 @@ def MakeTailStation(scenario, meshcat=None):
         MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap"),
         builder)
     plant.set_name("plant")
-    Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
+    (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
     weld = plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
+    dynamixel = scenario.servo.controller == "dynamixel"
+    if dynamixel:
+        params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
+        controller = ServoPid(servo_gains_from(scenario), params, scenario.driver.time_step_s,
+                              pd_in_plant=scenario.servo.pd_in_plant)
+        if controller.pd_in_plant:
+            for i, (kp, kd) in enumerate(controller.plant_pd_gains()):
+                plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(PdControllerGains(p=kp, d=kd))
     plant.Finalize()
     parts = TailStationParts(plant=plant)
 
@@ -138,10 +147,10 @@ def MakeTailStation(scenario, meshcat=None):
         StateInterpolatorWithDiscreteDerivative(n, scenario.driver.time_step_s, suppress_initial_transient=True))
     builder.Connect(command.get_output_port(), interpolator.get_input_port())
 
-    if scenario.servo.controller == "dynamixel":
-        params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
-        controller = builder.AddNamedSystem("servo_pid", ServoPid(servo_gains_from(scenario), params,
-                                                                   scenario.driver.time_step_s))
+    if dynamixel:
+        builder.AddNamedSystem("servo_pid", controller)
+        if controller.pd_in_plant:
+            builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(model))
         builder.Connect(plant.get_state_output_port(), controller.GetInputPort("estimated_state"))
         builder.Connect(interpolator.get_output_port(), controller.GetInputPort("desired_state"))
         builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port())

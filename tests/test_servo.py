@@ -65,6 +65,21 @@ def test_pwm_is_clamped_at_885():
     np.testing.assert_allclose(out["control"], [4.1, -4.1, 4.1])
 
 
+def test_pd_in_plant_leaves_only_the_integral_as_feedforward():
+    gains = [servo.ServoGains(800, 0, 0), servo.ServoGains(3000, 0, 250)]
+    system = ServoPid(gains, pd_in_plant=True)
+    context = system.CreateDefaultContext()
+    system.GetInputPort("desired_state").FixValue(context, [0.1, 0.05, 0.0, 0.2])
+    system.GetInputPort("estimated_state").FixValue(context, [0.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(system.GetOutputPort("control").Eval(context), [0.0, 0.0])
+    # The reported PWM is still the whole law, and the plant's gains are its SI form.
+    np.testing.assert_allclose(system.GetOutputPort("pwm").Eval(context),
+                               servo.pid_pwm([0.1, 0.05], [0.0, 0.2], [0, 0], gains))
+    (kp1, kd1), (kp3, kd3) = system.plant_pd_gains()
+    assert kp1 == pytest.approx(800 / 128 * 4096 / (2 * np.pi) * 4.1 / 885) and kd1 == 0.0
+    assert kd3 == pytest.approx(250 / 16 * 4096 / (2 * np.pi) * 1e-3 * 4.1 / 885)
+
+
 def test_integral_term_accumulates_the_error():
     gains = [servo.ServoGains(0, 6553, 0)]  # K_I = 0.1 PWM per pulse·ms
     system = ServoPid(gains, integral_period_s=1e-3)
@@ -86,13 +101,16 @@ def test_si_gains_for_drakes_pid():
     assert kp[0] == pytest.approx(18.876, abs=1e-3)  # N·m/rad: 6.25 · 651.9 · 4.1/885
 
 
-def test_single_joint_tracking_matches_linear_servo_theory():
+@pytest.mark.parametrize("pd_in_plant", [False, True])
+def test_single_joint_tracking_matches_linear_servo_theory(pd_in_plant):
     """One link in air (no drag, no thrust): θ/θ_d = k/(k − Iω² + jωc) with the servo's
-    stiffness k = K_P·(4096/2π)·τ_stall/885 and the motor line's damping c = τ_stall/ω_0."""
-    scenario = load_scenario(scenario_text="""{
-        tail: {link_lengths_m: [0.1], fin_chord_m: 0.05},
-        servo: {p_gains: [800], i_gains: [0], d_gains: [0]},
-        hydro: {enable_drag: false, enable_thrust: false}}""")
+    stiffness k = K_P·(4096/2π)·τ_stall/885 and the motor line's damping c = τ_stall/ω_0,
+    whether ServoPid applies the law or the plant's implicit PD actuators do."""
+    scenario = load_scenario(scenario_text=f"""{{
+        tail: {{link_lengths_m: [0.1], fin_chord_m: 0.05}},
+        servo: {{p_gains: [800], i_gains: [0], d_gains: [0], pd_in_plant: {str(pd_in_plant).lower()}}},
+        driver: !SimulatedTail {{time_step_s: 0.001}},
+        hydro: {{enable_drag: false, enable_thrust: false}}}}""")
     station, parts = MakeTailStation(scenario)
     builder = DiagramBuilder()
     tail = builder.AddSystem(station)

@@ -12,7 +12,7 @@ from fishdrake import ports
 from fishdrake.controllers import ServoPid
 from fishdrake.forces import RigLoadCell
 from fishdrake.kinematics import discretize
-from fishdrake.scenario import load_scenario, scenario_names
+from fishdrake.scenario import Scenario, load_scenario, scenario_names
 from fishdrake.servo import THESIS_GAINS
 from fishdrake.simulate import run
 from fishdrake.species import SPECIES_NAMES, get_species
@@ -138,6 +138,8 @@ def test_bad_scenarios_are_refused_before_building():
         load_scenario(scenario_text="{coupling: towed}")
     with pytest.raises(ValueError, match="time_step_s"):
         load_scenario(scenario_text="{driver: !SimulatedTail {time_step_s: 0.05}}")
+    with pytest.raises(ValueError, match="explicit servo loop; use ≤ 0.002 s"):
+        load_scenario(scenario_text="{servo: {pd_in_plant: false}, driver: !SimulatedTail {time_step_s: 0.005}}")
     with pytest.raises(ValueError, match="p_gains has 2 values for 3 links"):
         load_scenario(scenario_text="{servo: {p_gains: [800, 800]}}")
     with pytest.raises(ValueError, match="duration_s"):
@@ -176,10 +178,15 @@ def test_species_tracking_errors_are_bounded_and_reported(capsys):
             assert np.all(np.abs(result.logs[ports.POSITION_MEASURED][:, :2]) < np.deg2rad(0.5))
 
 
-def test_steady_speed_converges_with_the_time_step():
+@pytest.mark.parametrize("pd_in_plant", [True, False])
+def test_steady_speed_converges_with_the_time_step(pd_in_plant):
+    """Halving the default step (5 ms implicit servo; 1 ms for the explicit law) moves the
+    steady speed by less than 1 %."""
+    base = Scenario().driver.time_step_s if pd_in_plant else 1e-3
     speeds = []
-    for dt in (1e-3, 5e-4):
+    for dt in (base, base / 2):
         scenario = load_scenario(scenario_name="trevally", scenario_text=f"""{{
-            duration_s: 8.0, driver: !SimulatedTail {{time_step_s: {dt}}}}}""")
+            duration_s: 8.0, servo: {{pd_in_plant: {str(pd_in_plant).lower()}}},
+            driver: !SimulatedTail {{time_step_s: {dt}}}}}""")
         speeds.append(run(scenario).summary.steady_speed_m_s)
     assert speeds[1] == pytest.approx(speeds[0], rel=0.01)
