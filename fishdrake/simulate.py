@@ -13,6 +13,7 @@ Definitions used in the summary (the thesis does not spell them out):
 """
 
 import csv
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -158,22 +159,79 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0):
     return RunResult(scenario, logs, summarize(scenario, logs, wall))
 
 
-def calibrate_virtual_mass(results):
-    """Per species, the virtual mass that reproduces the thesis's measured mean thrust,
+def _with_virtual_mass(scenario, virtual_mass, duration_s=None):
+    return dataclasses.replace(
+        scenario, hydro=dataclasses.replace(scenario.hydro, virtual_mass_kg_m=float(virtual_mass)),
+        duration_s=scenario.duration_s if duration_s is None else duration_s)
+
+
+def _linearization(summary):
+    """(t_L, D) of T_cell ≈ m·t_L + D around the run's m: the Lighthill term is ∝ m, the
+    rest (drag, inertia) is taken as it was in that run."""
+    t_unit = summary.mean_lighthill_thrust_n / summary.virtual_mass_kg_m
+    return t_unit, summary.mean_thrust_n - summary.mean_lighthill_thrust_n
+
+
+def _measured_thrust(species):
+    return get_species(species).reference.mean_thrust_mN * 1e-3
+
+
+@dataclass
+class Calibration:
+    per_species: dict  # species → m reproducing its measured mean thrust [kg/m]
+    best: float  # the one m with the least squared relative error over all species [kg/m]
+    best_results: list  # runs of every species at ``best``
+    runs: int  # simulations it took
+
+
+def calibrate_virtual_mass(scenarios, iterations=4, tolerance=0.005, progress=None):
+    """The virtual mass that reproduces the thesis's measured mean thrust, per species,
     and the one value that fits all of them best (least squares in relative error).
 
-    Tethered, the Lighthill term is proportional to m (the tail's motion is imposed by
-    the servos), while drag and inertia are not: T_cell(m) = m·t_L + D with
-    t_L = T_L/m and D = T_cell − T_L taken from each run. Returns
-    ({species: m}, m_best) [kg/m]; a species whose drag alone exceeds its measured
-    thrust gets m = 0."""
-    per_species, num, den = {}, 0.0, 0.0
-    for result in results:
-        s = result.summary
-        measured = get_species(s.species).reference.mean_thrust_mN * 1e-3
-        t_unit = s.mean_lighthill_thrust_n / s.virtual_mass_kg_m
-        rest = s.mean_thrust_n - s.mean_lighthill_thrust_n
-        per_species[s.species] = max((measured - rest) / t_unit, 0.0)
-        num += t_unit * (measured - rest) / measured**2
-        den += t_unit**2 / measured**2
-    return per_species, max(num / den, 0.0)
+    Tethered, the Lighthill term is ∝ m while drag and the links' inertial reactions are
+    not — but the thrust loads the servos, so the tail's motion, and with it the rest,
+    shifts with m. Each iteration therefore re-linearizes T_cell(m) ≈ m·t_L + D from a
+    run at the current m and solves again, until m moves by less than ``tolerance``
+    (relative). A species whose drag alone exceeds its measured thrust gets m = 0.
+    Runs are shortened to the ramp plus eight drive periods: tethered, the thrust does
+    not depend on the swim speed."""
+    runs = 0
+
+    def simulate(scenario, m):
+        nonlocal runs
+        runs += 1
+        period = desired_trajectory(scenario).period_s
+        result = run(_with_virtual_mass(scenario, m, min(scenario.duration_s, scenario.ramp_s + 8 * period)))
+        if progress is not None:
+            progress.update(1)
+        return result
+
+    per_species = {}
+    for scenario in scenarios:
+        m = virtual_mass_from(scenario)
+        target = _measured_thrust(scenario.species)
+        for _ in range(iterations):
+            t_unit, rest = _linearization(simulate(scenario, m).summary)
+            m_new = max((target - rest) / t_unit, 0.0)
+            converged = abs(m_new - m) <= tolerance * max(m, 1e-9)
+            m = m_new
+            if converged or m == 0.0:
+                break
+        per_species[scenario.species] = m
+
+    best = float(np.median(list(per_species.values())))
+    for _ in range(iterations):
+        results = [simulate(scenario, best) for scenario in scenarios]
+        num = den = 0.0
+        for result in results:
+            t_unit, rest = _linearization(result.summary)
+            target = _measured_thrust(result.summary.species)
+            num += t_unit * (target - rest) / target**2
+            den += t_unit**2 / target**2
+        m_new = max(num / den, 0.0)
+        converged = abs(m_new - best) <= tolerance * max(best, 1e-9)
+        best = m_new
+        if converged:
+            break
+    best_results = [simulate(scenario, best) for scenario in scenarios]
+    return Calibration(per_species, best, best_results, runs)

@@ -48,10 +48,13 @@ def summary_rows(summary):
         ("  in body lengths/s", summary.speed_body_lengths_s, None, None),
         ("  eq. (28) from the mean thrust (cm/s)", summary.speed_from_mean_thrust_m_s * 100, None, None),
     ]
-    thesis_errors = (0.86, 1.76, 4.25)  # Fig. 3.8, trevally
+    thesis_errors = (0.86, 1.76, 4.25)  # §3.2.1, Fig. 3.8 (the thesis does not name the species)
     for i, (amp, lag, rms) in enumerate(zip(summary.amplitude_error_percent, summary.phase_lag_deg,
                                             summary.tracking_error_percent)):
         thesis = thesis_errors[i] if i < 3 else None
+        if not np.isfinite(amp):  # a joint the drive leaves still
+            rows.append((f"joint {i + 1} amplitude error (%)", "still", thesis, None))
+            continue
         rows.append((f"joint {i + 1} amplitude error (%)", amp, thesis, None))
         rows.append((f"joint {i + 1} phase lag (deg) / RMS error (%)", f"{lag:.1f} / {rms:.1f}", None, None))
     return rows
@@ -68,7 +71,8 @@ def print_summary(result):
     ref = get_species(s.species).reference
     if ref.note:
         print(f"note: {ref.note}")
-    print("tracking: the thesis's Fig. 3.8 errors (0.86, 1.76, 4.25 %) are the trevally's.")
+    print("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
+          " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
 
 
 def run_simulate(args):
@@ -101,34 +105,45 @@ def _jsonable(value):
     raise TypeError(type(value))
 
 
+def _side_by_side(results):
+    """One row per quantity, one 'thesis / ours / diff %' cell per species."""
+    per = [{row[0]: row[1:] for row in summary_rows(r.summary)} for r in results]
+    labels = []
+    for table in per:
+        labels += [label for label in table if label not in labels and "phase lag" not in label]
+    rows = [[label] + [" / ".join(_cell(v) for v in (t[label][1], t[label][0], t[label][2])) if label in t else "—"
+                       for t in per] for label in labels]
+    headers = ["quantity"] + [f"{r.summary.species}: thesis / ours / diff %" for r in results]
+    return format_table(headers, rows)
+
+
 def run_table(args):
+    from tqdm import tqdm
+
     from fishdrake.simulate import calibrate_virtual_mass, run
 
-    results = []
-    for name in SPECIES_NAMES:
-        results.append(run(_load(args, name, child=name), progress=not args.quiet))
-    headers = ["quantity"] + [f"{r.summary.species}: thesis / ours / diff %" for r in results]
-    rows = []
-    per = [summary_rows(r.summary) for r in results]
-    for k, label in enumerate(row[0] for row in per[0]):
-        if "joint" in label and "amplitude" not in label:
-            continue
-        cells = []
-        for species_rows in per:
-            _, ours, thesis, diff = species_rows[k] if k < len(species_rows) else (label, None, None, None)
-            cells.append(" / ".join(_cell(v) for v in (thesis, ours, diff)))
-        rows.append([label] + cells)
-    print("Table 5.1 side by side (thesis measured / fishdrake model / relative difference)")
-    print(format_table(headers, rows))
-    per_species, best = calibrate_virtual_mass(results)
+    scenarios = [_load(args, name, child=name) for name in SPECIES_NAMES]
+    results = [run(scenario, progress=not args.quiet) for scenario in scenarios]
     m_now = results[0].summary.virtual_mass_kg_m
-    print(f"\nVirtual mass (eq. 21): this run used m = {m_now:.3f} kg/m "
-          f"(b = {fin_width_for_virtual_mass(m_now)*1e3:.1f} mm).")
-    cal_rows = [[name, m, fin_width_for_virtual_mass(m) * 1e3] for name, m in per_species.items()]
-    cal_rows.append(["best for all three", best, fin_width_for_virtual_mass(best) * 1e3])
+    print(f"Table 5.1 side by side (thesis measured / fishdrake model / relative difference), "
+          f"virtual mass m = {m_now:.3f} kg/m (b = {fin_width_for_virtual_mass(m_now)*1e3:.1f} mm)")
+    print(_side_by_side(results))
+    for r in results:
+        if get_species(r.summary.species).reference.note:
+            print(f"note ({r.summary.species}): {get_species(r.summary.species).reference.note}")
+    if args.no_calibration:
+        return 0
+    with tqdm(desc="calibrating the virtual mass", unit="run", disable=args.quiet, leave=False) as bar:
+        calibration = calibrate_virtual_mass(scenarios, progress=bar)
+    print(f"\nThe virtual mass (eq. 21) is the model's least certain input. Fitted to the measured mean "
+          f"thrusts ({calibration.runs} short tethered runs):")
+    cal_rows = [[name, m, fin_width_for_virtual_mass(m) * 1e3] for name, m in calibration.per_species.items()]
+    cal_rows.append(["best for all three", calibration.best, fin_width_for_virtual_mass(calibration.best) * 1e3])
     print(format_table(["species", "m reproducing the measured mean thrust (kg/m)", "equivalent b (mm)"],
                        cal_rows, float_format=".3f"))
-    print(f"Calibrate with: fishdrake table --virtual-mass {best:.3f}")
+    print(f"\nWith m = {calibration.best:.3f} kg/m (short runs; speeds need the full duration):")
+    print(_side_by_side(calibration.best_results))
+    print(f"Use it: fishdrake simulate --virtual-mass {calibration.best:.3f}  (or hydro.virtual_mass_kg_m in a scenario)")
     return 0
 
 
@@ -156,5 +171,6 @@ def register(subparsers):
     table.add_argument("--duration", type=float, help="simulated time per species [s]")
     table.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
     table.add_argument("--scenario", help="scenario YAML file with one child per species")
+    table.add_argument("--no-calibration", action="store_true", help="skip fitting the virtual mass")
     table.add_argument("--quiet", action="store_true", help="no progress bar")
     table.set_defaults(func=run_table, scenario_name=None)
