@@ -38,6 +38,13 @@ class DragPanel:
     axial_cd: float
 
 
+def _connect_body_inputs(builder, plant, system):
+    """Wires the plant's body poses and velocities into a force system (Wing's pattern)."""
+    builder.Connect(plant.get_body_poses_output_port(), system.GetInputPort("body_poses"))
+    builder.Connect(plant.get_body_spatial_velocities_output_port(), system.GetInputPort("body_spatial_velocities"))
+    return system
+
+
 def _flow_xy(port, context):
     """Water velocity relative to the rig in W, (x, y) [m/s]; zero when unconnected."""
     if not port.HasValue(context):
@@ -139,10 +146,7 @@ class LinkDrag(LeafSystem):
 
     @staticmethod
     def AddToBuilder(builder, plant, panels, rho=WATER_DENSITY_KG_M3, name="link_drag"):
-        system = builder.AddNamedSystem(name, LinkDrag(plant, panels, rho))
-        builder.Connect(plant.get_body_poses_output_port(), system.get_input_port(0))
-        builder.Connect(plant.get_body_spatial_velocities_output_port(), system.get_input_port(1))
-        return system
+        return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, LinkDrag(plant, panels, rho)))
 
 
 class LighthillThrust(LeafSystem):
@@ -228,10 +232,8 @@ class LighthillThrust(LeafSystem):
     @staticmethod
     def AddToBuilder(builder, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis",
                      name="lighthill_thrust"):
-        system = builder.AddNamedSystem(name, LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form))
-        builder.Connect(plant.get_body_poses_output_port(), system.get_input_port(0))
-        builder.Connect(plant.get_body_spatial_velocities_output_port(), system.get_input_port(1))
-        return system
+        system = LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form)
+        return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, system))
 
 
 class RigLoadCell(LeafSystem):

@@ -182,15 +182,15 @@ def plot_run(result, path, periods_shown=3, dpi=110):
     figure.suptitle(title)
 
     ax = axes[0, 0]
-    thrust = logs[ports.THRUST_MEASURED][:, 0] * 1e3
-    ax.plot(t, thrust, lw=0.8, label="load cell (net force on the rig)")
+    window = t >= summary.window_s[0] - 1e-9  # the analysis window: whole periods at the end
+    thrust = logs[ports.THRUST_MEASURED][window, 0] * 1e3
+    ax.plot(t[window], thrust, lw=1.0, label="load cell (net force on the rig)")
     if "sim.lighthill_thrust" in logs.signals:
-        ax.plot(t, logs["sim.lighthill_thrust"][:, 0] * 1e3, lw=0.6, alpha=0.7, label="Lighthill term")
+        ax.plot(t[window], logs["sim.lighthill_thrust"][window, 0] * 1e3, lw=0.8, alpha=0.8, label="Lighthill term")
     ax.axhline(summary.mean_thrust_n * 1e3, color="k", ls="--", label=f"mean {summary.mean_thrust_n*1e3:.1f} mN")
-    ax.axvspan(*summary.window_s, color="0.9", zorder=-1, label="analysis window")
     ref = species.reference
     ax.axhline(ref.mean_thrust_mN, color="tab:red", ls=":", label=f"thesis mean {ref.mean_thrust_mN} mN")
-    ax.set(xlabel="time (s)", ylabel="thrust (mN)", title="thrust (cf. Fig. 5.5)")
+    ax.set(xlabel="time (s)", ylabel="thrust (mN)", title="thrust over the analysis window (cf. Fig. 5.5)")
     ax.legend(fontsize=7, loc="upper right")
 
     ax = axes[0, 1]

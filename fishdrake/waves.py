@@ -24,16 +24,29 @@ def _check_positive(name, value):
 class BodyWave:
     """Base class: subclasses implement h, dh_dt, dh_dx."""
 
-    #: streamwise x [m] where the robotic tail starts (the fixed rig base)
-    tail_start_m: float
-    #: last streamwise x [m] on which the wave is defined
-    domain_end_m: float
     #: temporal frequency of the wave [Hz]
     frequency_hz: float
+    # tail_start_m: streamwise x [m] where the robotic tail starts (the fixed rig base);
+    # domain_end_m: the last streamwise x [m] on which the wave is defined.
 
     @property
     def period_s(self):
         return 1.0 / self.frequency_hz
+
+    # Waves defined on the robot's body (``body_length_m``, ``tail_start_fraction``): the
+    # tail runs from the start fraction of the body to its end. BcfWave sets both directly.
+    @property
+    def tail_start_m(self):
+        return self.tail_start_fraction * self.body_length_m
+
+    @property
+    def domain_end_m(self):
+        return self.body_length_m
+
+    def _check_tail_start_fraction(self):
+        if not 0.0 <= self.tail_start_fraction < 1.0:
+            raise ValueError(
+                f"tail_start_fraction must be in [0, 1), got {self.tail_start_fraction!r}")
 
     @property
     def tail_length_m(self):
@@ -77,17 +90,7 @@ class CarangiformWave(BodyWave):
         _check_positive("frequency_hz", self.frequency_hz)
         if not np.isfinite(self.wave_number):
             raise ValueError(f"wave_number must be finite, got {self.wave_number!r}")
-        if not 0.0 <= self.tail_start_fraction < 1.0:
-            raise ValueError(
-                f"tail_start_fraction must be in [0, 1), got {self.tail_start_fraction!r}")
-
-    @property
-    def tail_start_m(self):
-        return self.tail_start_fraction * self.body_length_m
-
-    @property
-    def domain_end_m(self):
-        return self.body_length_m
+        self._check_tail_start_fraction()
 
     def envelope(self, x):
         xi = np.asarray(x, dtype=float) / self.body_length_m
@@ -149,21 +152,11 @@ class AnguilliformWave(BodyWave):
             _check_positive(name, getattr(self, name))
         if not np.isfinite(self.amplitude_rise_per_m):
             raise ValueError(f"amplitude_rise_per_m must be finite, got {self.amplitude_rise_per_m!r}")
-        if not 0.0 <= self.tail_start_fraction < 1.0:
-            raise ValueError(
-                f"tail_start_fraction must be in [0, 1), got {self.tail_start_fraction!r}")
+        self._check_tail_start_fraction()
 
     @property
     def biological_frequency_hz(self):
         return self.wave_speed_m_s / self.wavelength_m
-
-    @property
-    def tail_start_m(self):
-        return self.tail_start_fraction * self.body_length_m
-
-    @property
-    def domain_end_m(self):
-        return self.body_length_m
 
     @property
     def _space_scale(self):  # x_b per x
@@ -234,14 +227,6 @@ class OstraciiformWave(BodyWave):
                 f"[{self.tail_start_m}, {self.body_length_m}) m")
         if not (np.isfinite(self.amplitude_rad) and abs(self.amplitude_rad) < np.pi / 2):
             raise ValueError(f"amplitude_rad must be finite with |A| < π/2, got {self.amplitude_rad!r}")
-
-    @property
-    def tail_start_m(self):
-        return self.tail_start_fraction * self.body_length_m
-
-    @property
-    def domain_end_m(self):
-        return self.body_length_m
 
     def theta(self, t):
         return self.amplitude_rad * np.sin(2 * np.pi * self.frequency_hz * np.asarray(t, dtype=float) + self.phase_rad)

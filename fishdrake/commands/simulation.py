@@ -71,6 +71,10 @@ def print_summary(result):
     ref = get_species(s.species).reference
     if ref.note:
         print(f"note: {ref.note}")
+    if sc.hydro.virtual_mass_kg_m is None:
+        print(f"note: m = {s.virtual_mass_kg_m:.2f} kg/m is eq. (21) with the fin's {sc.tail.fin_width_m * 1e3:.1f} mm width "
+              "and β = 1, the model's least certain input; `fishdrake table` fits the value the rig's measured "
+              "thrusts imply (pass it with --virtual-mass).")
     print("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
           " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
 

@@ -242,6 +242,15 @@ class EmulatedServo:
         self.set_item("moving", int(abs(velocity) > self.item("moving_threshold")))
 
 
+def open_raw_pty():
+    """A pseudo-terminal pair in raw mode: (master fd, slave fd, slave device path).
+    The emulators serve the master; the SDK or a reader opens the path like a serial port."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    return master, slave, os.ttyname(slave)
+
+
 class ServoBusEmulator:
     """Servos on one emulated half-duplex bus, reachable at ``device_path``.
 
@@ -279,10 +288,7 @@ class ServoBusEmulator:
 
     # lifecycle ------------------------------------------------------------------
     def start(self):
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        self.device_path = os.ttyname(self._slave)
+        self._master, self._slave, self.device_path = open_raw_pty()
         self._running = True
         self._thread = threading.Thread(target=self._run, name="servo-bus-emulator", daemon=True)
         self._thread.start()

@@ -24,7 +24,6 @@ import os
 import re
 import threading
 import time
-import tty
 from dataclasses import dataclass
 
 import numpy as np
@@ -234,10 +233,9 @@ class LoadCellEmulator:
         self._running = False
 
     def start(self):
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        self.device_path = os.ttyname(self._slave)
+        from fishdrake.hardware.emulator import open_raw_pty
+
+        self._master, self._slave, self.device_path = open_raw_pty()
         self._running = True
         self._pending.append("\xff\x00boot" + "\r\n" + BANNER + "\r\n")
         self._thread = threading.Thread(target=self._run, name="load-cell-emulator", daemon=True)
