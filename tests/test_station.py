@@ -190,3 +190,22 @@ def test_steady_speed_converges_with_the_time_step(pd_in_plant):
             driver: !SimulatedTail {{time_step_s: {dt}}}}}""")
         speeds.append(run(scenario).summary.steady_speed_m_s)
     assert speeds[1] == pytest.approx(speeds[0], rel=0.01)
+
+
+def test_urdf_resolves_from_the_installed_package(tmp_path):
+    """Run from outside the checkout (isolated mode, so the working tree is not on
+    sys.path): the URDF comes from wherever fishdrake is installed — inside the package
+    for a wheel — and Drake parses it."""
+    import subprocess
+    import sys
+
+    code = ("import fishdrake, pathlib; from fishdrake.tail_model import default_urdf_path; "
+            "from pydrake.multibody.parsing import Parser; from pydrake.multibody.plant import MultibodyPlant; "
+            "p = default_urdf_path(); plant = MultibodyPlant(0.0); Parser(plant).AddModels(p); "
+            "print(pathlib.Path(fishdrake.__file__).parent); print(p)")
+    out = subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                         check=True).stdout.split("\n")
+    package_dir, urdf = pathlib.Path(out[0]), pathlib.Path(out[1])
+    assert urdf.is_file() and urdf.read_text() == make_tail_urdf(TailDesign())
+    if REPO not in package_dir.parents and package_dir.parent != REPO:  # a real (wheel) install
+        assert package_dir in urdf.parents
