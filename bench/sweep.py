@@ -1,7 +1,7 @@
 """Wall time of the link-length study (all species, N = 2…6) and of a 13-point frequency
 sweep with 1 and 2 worker processes.
 
-    python bench/sweep.py [--duration 20] [--time-step 0.001] [--skip-study]
+    python bench/sweep.py [--duration 20] [--time-step S] [--skip-study]
 
 Times are time.perf_counter() around one call each (no warm-up: a sweep's worker start-up
 and Drake import are part of what a user waits for). Each sweep writes a fresh results
@@ -13,7 +13,7 @@ import os
 import tempfile
 import time
 
-from fishdrake.scenario import load_scenario
+from fishdrake.scenario import Scenario, load_scenario
 from fishdrake.study import link_study
 from fishdrake.sweep import parse_parameter, run_sweep
 
@@ -21,7 +21,8 @@ from fishdrake.sweep import parse_parameter, run_sweep
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0, help="simulated seconds per sweep point (default 20)")
-    parser.add_argument("--time-step", type=float, default=1e-3, help="plant time step [s] (default 1 ms)")
+    parser.add_argument("--time-step", type=float, default=Scenario().driver.time_step_s,
+                        help="plant time step [s] (default: the scenario default)")
     parser.add_argument("--species", default="trevally", help="species of the sweep (default trevally)")
     parser.add_argument("--skip-study", action="store_true", help="time only the sweeps")
     parser.add_argument("--workers", default="1,2", help="worker counts to time (default 1,2)")
