@@ -18,7 +18,7 @@ XM430 has. We default to pulses per millisecond (one internal control tick) and 
 unit a parameter (``ServoParams.derivative_time_unit_s``) so it can be identified on a rig.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

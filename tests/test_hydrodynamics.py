@@ -10,6 +10,7 @@ from pydrake.multibody.plant import MultibodyPlant
 
 from fishdrake.forces import DragPanel, LighthillThrust, LinkDrag
 from fishdrake.hydrodynamics import (fin_width_for_virtual_mass, lighthill_mean_thrust, lighthill_thrust,
+                                     lighthill_thrust_scalar,
                                      planar_panel_drag, quadratic_drag, traveling_wave_mean_thrust,
                                      virtual_mass_per_length)
 from fishdrake.tail_model import make_tail_urdf
@@ -70,6 +71,14 @@ def test_full_w_form_zero_at_half_the_wave_speed_and_equal_when_tethered():
     assert mean_thrust(A, k, omega, 0.0, m, "full_w") == pytest.approx(mean_thrust(A, k, omega, 0.0, m))
     with pytest.raises(ValueError, match="thrust form"):
         lighthill_thrust(1.0, 0.0, 0.0, 1.0, form="lighthill1960")
+
+
+@pytest.mark.parametrize("form", ["thesis", "full_w"])
+def test_scalar_thrust_is_the_vector_formula(form):
+    rng = np.random.default_rng(5)
+    for h_t, h_x, U in rng.normal(size=(20, 3)):
+        assert lighthill_thrust_scalar(h_t, h_x, U, 2.5, form) == pytest.approx(
+            float(lighthill_thrust(h_t, h_x, U, 2.5, form)), rel=1e-14, abs=1e-15)
 
 
 def test_semi_empirical_mean_thrust_of_a_sine():

@@ -83,6 +83,16 @@ def test_constant_thrust_settles_at_the_eq28_speed():
     assert np.all(np.diff(data[3]) >= -1e-12)  # accelerating from rest never overshoots
 
 
+@pytest.mark.parametrize("thrust_mN,printed_cm_s,expected_cm_s", [
+    (29.8, 25.2, 25.5), (19.81, 20.7, 20.8), (6.46, 10.2, 11.9)])
+def test_table_5_1_speeds_from_its_thrusts(thrust_mN, printed_cm_s, expected_cm_s):
+    """DESIGN.md's check: eq. (28) with the measured thrusts gives about 25.5, 20.8 and
+    11.9 cm/s against the printed 25.2, 20.7 and 10.2 cm/s."""
+    speed = steady_speed(thrust_mN * 1e-3, SwimParams()) * 100
+    assert speed == pytest.approx(expected_cm_s, abs=0.05)
+    assert speed == pytest.approx(printed_cm_s, rel=0.17)  # the boxfish's printed speed is 14 % low
+
+
 def test_coasting_only_slows_down():
     data = _simulate(0.0, 20.0, initial_speed=0.3)
     u = data[3]
