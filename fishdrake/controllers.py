@@ -6,7 +6,7 @@ the gains in a scenario are the numbers written to the real control table.
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from fishdrake import servo
 

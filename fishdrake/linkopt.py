@@ -15,7 +15,7 @@ links, and the (N−1)-link optimum with a short link added at the tip, which ma
 optimum non-increasing in N when the minimum length allows it. The best is kept.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import minimize

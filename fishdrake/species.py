@@ -12,7 +12,7 @@ A user defines another species from the same pieces::
             drive=HarmonicDrive.from_degrees([10, 15, 30], [0, -40, -80], 1.0))
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 

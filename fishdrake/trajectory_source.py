@@ -5,7 +5,6 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from fishdrake.kinematics import discretize, period_times
-from fishdrake.waves import HarmonicDrive
 
 TRAJECTORY_KINDS = ("harmonic", "wave")
 

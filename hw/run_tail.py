@@ -40,7 +40,6 @@ import math
 import pathlib
 import sys
 import threading
-import time
 
 import numpy as np
 
@@ -260,9 +259,7 @@ def _arm_faults(emulators, faults):
 
 
 def _run_validated(args, rig, species, source, emulators):
-    from pydrake.systems.framework import DiagramBuilder
 
-    from fishdrake import ports
     from fishdrake.hardware.device import BusFault, TailBus
     from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellReader

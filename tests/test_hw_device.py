@@ -6,7 +6,6 @@ import time
 
 import numpy as np
 import pytest
-from dynamixel_sdk import COMM_SUCCESS
 
 from fishdrake.hardware import control_table as ct
 from fishdrake.hardware.device import BusFault, TailBus, decode_present_block, goal_pulses, to_signed

@@ -10,13 +10,12 @@ from pydrake.multibody.plant import MultibodyPlant
 
 from fishdrake import ports
 from fishdrake.controllers import ServoPid
-from fishdrake.forces import RigLoadCell
 from fishdrake.kinematics import discretize
 from fishdrake.scenario import Scenario, load_scenario, scenario_names
 from fishdrake.servo import THESIS_GAINS
 from fishdrake.simulate import run
 from fishdrake.species import SPECIES_NAMES, get_species
-from fishdrake.station import MakeSwimDiagram, MakeTailStation
+from fishdrake.station import MakeTailStation
 from fishdrake.tail_model import TailDesign, default_urdf_path, make_tail_urdf
 from fishdrake.trajectory_source import WaveTrajectorySource, wave_joint_table
 

@@ -10,7 +10,7 @@ import math
 import time
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from fishdrake import ports
 
