@@ -257,8 +257,10 @@ class RigLoadCell(LeafSystem):
     def __init__(self, plant, weld_joint_index):
         super().__init__()
         self._joint = int(weld_joint_index)
-        self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
-        self.DeclareVectorOutputPort("thrust", 1, self._calc)
+        port = self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
+        # Depends on the reaction forces only, not on time: the integrator's stages within
+        # one plant step reuse the cached value.
+        self.DeclareVectorOutputPort("thrust", 1, self._calc, prerequisites_of_calc={port.ticket()})
 
     def _calc(self, context, output):
         output.SetAtIndex(0, self.get_input_port(0).Eval(context)[self._joint].translational()[0])
