@@ -164,6 +164,13 @@ def plot_wave_discretization(species, chain, path, instants=6, title=None, dpi=1
     return path
 
 
+def species_period(scenario):
+    """The period of the scenario's drive [s]."""
+    from fishdrake.station import desired_trajectory
+
+    return desired_trajectory(scenario).period_s
+
+
 def plot_run(result, path, periods_shown=3, dpi=110):
     """The four views of a simulated run: thrust over time with its mean (Fig. 5.5),
     the joints' and tip's paths against the ideal wave (Fig. 3.10), commanded vs
@@ -187,6 +194,12 @@ def plot_run(result, path, periods_shown=3, dpi=110):
     ax.plot(t[window], thrust, lw=1.0, label="load cell (net force on the rig)")
     if "sim.lighthill_thrust" in logs.signals:
         ax.plot(t[window], logs["sim.lighthill_thrust"][window, 0] * 1e3, lw=0.8, alpha=0.8, label="Lighthill term")
+    if "sim.lighthill_thrust" in logs.signals and t.size > 1:
+        # Running mean of the Lighthill term over one drive period (eq. 20's mean, as it evolves).
+        per = max(1, int(round(species_period(scenario) / (t[1] - t[0]))))
+        running = np.convolve(logs["sim.lighthill_thrust"][:, 0], np.ones(per) / per, mode="full")[: t.size]
+        ax.plot(t[window], running[window] * 1e3, color="tab:orange", ls="-.", lw=1.2,
+                label="Lighthill running mean (1 period)")
     ax.axhline(summary.mean_thrust_n * 1e3, color="k", ls="--", label=f"mean {summary.mean_thrust_n*1e3:.1f} mN")
     ref = species.reference
     ax.axhline(ref.mean_thrust_mN, color="tab:red", ls=":", label=f"thesis mean {ref.mean_thrust_mN} mN")
