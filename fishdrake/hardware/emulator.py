@@ -242,6 +242,16 @@ class EmulatedServo:
         self.set_item("moving", int(abs(velocity) > self.item("moving_threshold")))
 
 
+def close_pty(*fds):
+    """Closes the pty's file descriptors, ignoring ones already closed or never opened."""
+    for fd in fds:
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
 def open_raw_pty():
     """A pseudo-terminal pair in raw mode: (master fd, slave fd, slave device path).
     The emulators serve the master; the SDK or a reader opens the path like a serial port."""
@@ -298,12 +308,7 @@ class ServoBusEmulator:
         self._running = False
         if self._thread is not None:
             self._thread.join(timeout=2.0)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        close_pty(self._master, self._slave)
         self._master = self._slave = None
 
     def __enter__(self):

@@ -275,12 +275,9 @@ class LoadCellEmulator:
         self._running = False
         if getattr(self, "_thread", None) is not None:
             self._thread.join(timeout=1.0)
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        from fishdrake.hardware.emulator import close_pty
+
+        close_pty(self._master, self._slave)
 
     def __enter__(self):
         return self.start()
