@@ -15,17 +15,15 @@ import time
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
-from pydrake.multibody.tree import PdControllerGains
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import StateInterpolatorWithDiscreteDerivative
 
-from fishdrake import servo
-from fishdrake.controllers import ServoPid
 from fishdrake.scenario import load_scenario
 from fishdrake.simulate import simulator_config
-from fishdrake.station import MakeSwimDiagram, desired_trajectory, servo_gains_from, tail_design_from
-from fishdrake.tail_model import joint_name, make_tail_urdf
+from fishdrake.station import (MakeSwimDiagram, desired_trajectory, servo_pid_from, set_plant_pd_gains,
+                               tail_design_from)
+from fishdrake.tail_model import make_tail_urdf
 from fishdrake.trajectory_source import WaveTrajectorySource
 
 
@@ -36,11 +34,8 @@ def bare_diagram(scenario):
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(tail_design_from(scenario)), "urdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0, 0, 0])
-    params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
-    pid = ServoPid(servo_gains_from(scenario), params, dt, pd_in_plant=scenario.servo.pd_in_plant)
-    if pid.pd_in_plant:
-        for i, (kp, kd) in enumerate(pid.plant_pd_gains()):
-            plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(PdControllerGains(p=kp, d=kd))
+    pid = servo_pid_from(scenario)
+    set_plant_pd_gains(plant, pid)
     plant.Finalize()
     n = plant.num_positions()
     source = builder.AddSystem(WaveTrajectorySource(desired_trajectory(scenario), scenario.ramp_s))

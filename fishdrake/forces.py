@@ -99,7 +99,7 @@ class LinkDrag(LeafSystem):
             force.body_index = BodyIndex(body)
             force.p_BoBq_B = np.zeros(3)
         self._cache = self.DeclareCacheEntry(
-            "drag_loads",
+            "drag_loads",  # (P, 4): per panel (f_x, f_y, τ_z, power) in W [N, N, N·m, W]
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros((len(self.panels), 4))),
                           calc=self._calc_loads),
             prerequisites_of_calc={self.all_input_ports_ticket()})
@@ -110,10 +110,6 @@ class LinkDrag(LeafSystem):
                                      prerequisites_of_calc={self._cache.ticket()})
         self.DeclareVectorOutputPort("power", 1, self._calc_power,
                                      prerequisites_of_calc={self._cache.ticket()})
-
-    def panel_loads(self, context):
-        """(P, 4) array: per panel (f_x, f_y, τ_z, power) in W [N, N, N·m, W]."""
-        return self._cache.Eval(context)
 
     def _calc_loads(self, context, cache_value):
         poses = self._poses.Eval(context)

@@ -23,8 +23,8 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from fishdrake import ports
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.species import get_species
-from fishdrake.station import MakeSwimDiagram, desired_trajectory, virtual_mass_from
-from fishdrake.swim_dynamics import SwimParams, steady_speed
+from fishdrake.station import MakeSwimDiagram, desired_trajectory, swim_params_from, virtual_mass_from
+from fishdrake.swim_dynamics import steady_speed
 from fishdrake.tail_design import BODY_LENGTH_M
 
 
@@ -116,9 +116,7 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=5):
         percent = np.where(moving, 100.0 * rms / amplitude, np.nan)
         amp_error = np.where(moving, 100.0 * np.abs(1.0 - a_meas / a_cmd), np.nan)
     lag = np.where(moving, np.rad2deg((ph_cmd - ph_meas + np.pi) % (2 * np.pi) - np.pi), np.nan)
-    s = scenario.swim
-    params = SwimParams(body_mass_kg=s.body_mass_kg, drag_coefficient=s.drag_coefficient,
-                        reference_area_m2=s.reference_area_m2, water_density_kg_m3=scenario.hydro.water_density_kg_m3)
+    params = swim_params_from(scenario)
     return RunSummary(scenario.species, scenario.duration_s, window, float(thrust.mean()), float(thrust.max()),
                       float(thrust.min()), float(lighthill.mean()), speed,
                       float(steady_speed(thrust.mean(), params)), percent, rms, amp_error, lag,

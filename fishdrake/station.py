@@ -72,6 +72,30 @@ def servo_gains_from(scenario):
     return tuple(servo.ServoGains(int(p), int(i), int(d)) for p, i, d in zip(s.p_gains, s.i_gains, s.d_gains))
 
 
+def servo_pid_from(scenario):
+    """The scenario's Dynamixel controller (gains, derivative unit, PD split, period)."""
+    params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
+    return ServoPid(servo_gains_from(scenario), params, scenario.driver.time_step_s,
+                    pd_in_plant=scenario.servo.pd_in_plant)
+
+
+def set_plant_pd_gains(plant, controller):
+    """Gives the plant's joint actuators the controller's P and D gains when it runs them
+    in the plant (``ServoPid.pd_in_plant``); call before ``plant.Finalize()``."""
+    if not controller.pd_in_plant:
+        return
+    for i, (kp, kd) in enumerate(controller.plant_pd_gains()):
+        plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(PdControllerGains(p=kp, d=kd))
+
+
+def swim_params_from(scenario):
+    """SwimParams of the scenario's swim block, with the hydro block's water density."""
+    s = scenario.swim
+    return SwimParams(body_mass_kg=s.body_mass_kg, X_am_kg=s.X_am_kg, Y_am_kg=s.Y_am_kg, N_am_kg_m2=s.N_am_kg_m2,
+                      J_bz_kg_m2=s.J_bz_kg_m2, drag_coefficient=s.drag_coefficient,
+                      reference_area_m2=s.reference_area_m2, water_density_kg_m3=scenario.hydro.water_density_kg_m3)
+
+
 def desired_trajectory(scenario):
     """The species' drive (harmonic, Table 5.1) or its discretized wave, with the
     scenario's amplitude scale and frequency applied."""
@@ -127,12 +151,8 @@ def MakeTailStation(scenario, meshcat=None):
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
     dynamixel = scenario.servo.controller == "dynamixel"
     if dynamixel:
-        params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
-        controller = ServoPid(servo_gains_from(scenario), params, scenario.driver.time_step_s,
-                              pd_in_plant=scenario.servo.pd_in_plant)
-        if controller.pd_in_plant:
-            for i, (kp, kd) in enumerate(controller.plant_pd_gains()):
-                plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(PdControllerGains(p=kp, d=kd))
+        controller = servo_pid_from(scenario)
+        set_plant_pd_gains(plant, controller)
     plant.Finalize()
     parts = TailStationParts(plant=plant)
 
@@ -311,12 +331,8 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None):
     source = builder.AddNamedSystem("wave_source", WaveTrajectorySource(desired_trajectory(scenario), scenario.ramp_s))
     builder.Connect(source.GetOutputPort("position"), station_sys.GetInputPort(ports.POSITION))
 
-    s = scenario.swim
-    params = SwimParams(body_mass_kg=s.body_mass_kg, X_am_kg=s.X_am_kg, Y_am_kg=s.Y_am_kg, N_am_kg_m2=s.N_am_kg_m2,
-                        J_bz_kg_m2=s.J_bz_kg_m2, drag_coefficient=s.drag_coefficient,
-                        reference_area_m2=s.reference_area_m2,
-                        water_density_kg_m3=scenario.hydro.water_density_kg_m3)
-    swim = builder.AddNamedSystem("swim_dynamics", SwimDynamics(params, [0, 0, 0, s.initial_speed_m_s, 0, 0]))
+    swim = builder.AddNamedSystem(
+        "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
     if scenario.thrust_source == "load_cell":
         builder.Connect(station_sys.GetOutputPort(ports.THRUST_MEASURED), swim.GetInputPort("thrust"))
     else:
