@@ -1,5 +1,6 @@
 # The thesis rig (chapter 4): three XM430-W350-T on a U2D2, an HX711 on an Arduino Uno.
 # Loaded by fishdrake.hardware.rig.load_rig (Drake yaml_load_typed into RigConfig).
+# port, baud, joints and each joint's name, id, limits and gains are required.
 # Confirm the starred items on the real tail (reference/hardware.md §7).
 
 port: /dev/ttyUSB0            # U2D2 serial device
@@ -13,7 +14,10 @@ bus_watchdog_s: 0.2           # register 98: servos stop if the host is silent t
 max_joint_speed_rad_s: 4.817  # XM430-W350 no-load speed at 12 V (46 rpm) [rad/s]
 max_retries: 2                # extra attempts per transaction
 error_budget_s: 0.5           # failing cycles tolerated this long, then torque off [s]
-health_check_every: 10        # read one servo's Hardware Error Status every N cycles
+health_check_every: 10        # read one servo's Hardware Error Status every N cycles [1–1000]
+reply_timeout_s: 0.034        # wait for a status packet beyond its wire time [s] (SDK's 2×16 ms + 2 ms)
+realtime_tolerance_s: 0.1     # lateness behind the drive's clock allowed [s] ...
+realtime_action: stop         # ... past it: stop (end the run) or flag (finish, marked degraded)
 link_lengths_m: [0.10752, 0.07756, 0.06746]   # Table 4.1 [m]
 fin_width_m: 0.1886           # caudal fin width b, Table 4.1 [m]
 

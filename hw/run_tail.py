@@ -11,10 +11,21 @@ real-time rate 1. Before any motion the rig configuration is validated and the d
 Each run writes a folder ``<out>/<UTC time>_<species>[_dry]/``:
   metadata.json  written first: arguments, rig, drive, versions, CSV columns;
   samples.csv    one row per control period, flushed as it is measured, so Ctrl-C or a
-                 fault loses nothing already measured;
-  summary.json   at the end (also printed): how the run ended, measured mean thrust,
-                 the semi-empirical Lighthill thrust (thesis eq. 20–21, §5.1) from the
-                 measured tip motion, and the joint tracking errors.
+                 fault loses nothing already measured (nothing is kept in memory: the
+                 summary is computed from this file afterwards);
+  summary.json   at the end (also printed): how the run ended, whether torque-off was
+                 acknowledged, the achieved control rate and lateness behind real time,
+                 measured mean thrust, the semi-empirical Lighthill thrust (thesis
+                 eq. 20–21, §5.1) from the measured tip motion, and the joint tracking
+                 errors.
+
+Stopping: SIGINT (Ctrl-C), SIGTERM and SIGHUP all stop the run the same way: torque off
+(each servo's write acknowledged, or named as not), ports closed, samples.csv complete
+up to the stop, summary.json written. Further signals during that shutdown are ignored.
+
+Real time: every control update measures how far it runs behind the drive's clock. Past
+the rig's ``realtime_tolerance_s`` the run stops (``realtime_action: stop``, status
+"late") or finishes marked "degraded" (``flag``).
 
 The Lighthill estimate uses the tip's lateral position computed from the measured joint
 angles through the planar chain (the thesis used the laser for the same quantity;
@@ -25,10 +36,12 @@ drive periods after the ramp.
 them. The emulated load cell reads the instantaneous reactive thrust (m/2)·v_tip² of
 the emulated servos' tip motion, plus noise — a stand-in so the pipeline can be tested,
 not a prediction. ``--inject KIND[:ID]@T`` (dry run only) injects a fault at T seconds:
-drop (2 replies lost), corrupt (1 bad CRC), silent, hwerror (overload), vanish.
+drop (2 replies lost), corrupt (1 bad CRC), late (the next reply 0.2 s late, past
+the reply timeout), silent, hwerror (overload), vanish.
 
-Exit status: 0 completed, 1 interrupted (Ctrl-C), 2 refused (bad configuration),
-3 fatal bus fault.
+Exit status: 0 completed in real time, 1 interrupted (SIGINT, SIGTERM, SIGHUP),
+2 refused (bad configuration, nothing moved), 3 fatal bus fault, 4 not kept in real
+time (stopped "late" or finished "degraded").
 """
 
 import argparse
@@ -38,6 +51,7 @@ import datetime
 import json
 import math
 import pathlib
+import signal
 import sys
 import threading
 
@@ -50,7 +64,9 @@ except ImportError:  # run from a checkout
     sys.path.insert(0, str(HERE.parent))
 DEFAULT_RIG = HERE / "rig.yaml"
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
-FAULT_KINDS = ("drop", "corrupt", "silent", "hwerror", "vanish")
+FAULT_KINDS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish")
+LATE_REPLY_S = 0.2  # --inject late: one reply this late (the reply timeout is ~35 ms)
+EXIT_CODES = {"completed": 0, "interrupted": 1, "refused": 2, "fault": 3, "late": 4, "degraded": 4}
 
 
 def parse_args(argv=None):
@@ -86,10 +102,11 @@ def parse_fault(text, ids):
 
 
 class SampleLog:
-    """samples.csv, one row per control update, flushed per row."""
+    """samples.csv, one row per control update, flushed per row; keeps no rows."""
 
     def __init__(self, path, joint_names):
-        self.columns = (["t_s", "host_time_s", "fresh"]
+        self.path = path
+        self.columns = (["t_s", "host_time_s", "lateness_s", "fresh"]
                         + [f"{q}_{n}_{u}" for q, u in (("desired", "rad"), ("commanded", "rad"),
                                                        ("measured", "rad"), ("velocity", "rad_s"),
                                                        ("current", "a")) for n in joint_names]
@@ -98,36 +115,61 @@ class SampleLog:
         self._writer = csv.writer(self._file)
         self._writer.writerow(self.columns)
         self._file.flush()
-        self.rows = []
+        self.count = 0
 
     def __call__(self, s):
-        row = ([f"{s['t']:.6f}", f"{s['host_time']:.6f}", int(s["fresh"])]
+        row = ([f"{s['t']:.6f}", f"{s['host_time']:.6f}", f"{s['lateness']:.6f}", int(s["fresh"])]
                + [f"{v:.6g}" for key in ("desired", "commanded", "position", "velocity", "current")
                   for v in s[key]]
                + [f"{s['thrust']:.6g}"])
         self._writer.writerow(row)
         self._file.flush()
-        self.rows.append(s)
+        self.count += 1
 
     def close(self):
-        self._file.close()
+        if not self._file.closed:
+            self._file.close()
 
 
-def summarize(rows, rig, drive_period_s, ramp_s, status, message):
-    """Measured mean thrust, Lighthill thrust from the measured tip motion, tracking errors."""
+def read_samples(path, joint_names):
+    """The columns of samples.csv as arrays: t, host_time, lateness, fresh (T,), desired,
+    measured (T, N), thrust (T,). Complete rows only."""
+    with open(path, newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        rows = [r for r in reader if len(r) == len(header)]
+    data = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    column = {name: data[:, k] for k, name in enumerate(header)}
+    return {"t": column["t_s"], "host_time": column["host_time_s"], "lateness": column["lateness_s"],
+            "fresh": column["fresh"],
+            "desired": np.stack([column[f"desired_{n}_rad"] for n in joint_names], axis=1),
+            "measured": np.stack([column[f"measured_{n}_rad"] for n in joint_names], axis=1),
+            "thrust": column["thrust_n"]}
+
+
+def summarize(samples_path, rig, drive_period_s, ramp_s, status, message):
+    """From samples.csv: real-time figures, measured mean thrust, Lighthill thrust from
+    the measured tip motion, tracking errors."""
     from fishdrake.hydrodynamics import lighthill_mean_thrust, virtual_mass_per_length
     from fishdrake.kinematics import planar_chain_points
-    summary = {"status": status, "message": message, "samples": len(rows)}
-    if not rows:
+    columns = read_samples(samples_path, rig.joint_names)
+    t, measured, desired, thrust = columns["t"], columns["measured"], columns["desired"], columns["thrust"]
+    summary = {"status": status, "message": message, "samples": int(len(t))}
+    if not len(t):
         return summary
-    t = np.array([r["t"] for r in rows])
-    desired = np.array([r["desired"] for r in rows])
-    measured = np.array([r["position"] for r in rows])
-    fresh = np.array([r["fresh"] for r in rows])
-    thrust = np.array([r["thrust"] for r in rows])
     summary["duration_s"] = float(t[-1] - t[0])
-    summary["fresh_fraction"] = float(fresh.mean())
-    summary["host_elapsed_s"] = float(rows[-1]["host_time"] - rows[0]["host_time"])
+    summary["fresh_fraction"] = float(columns["fresh"].mean())
+    summary["host_elapsed_s"] = float(columns["host_time"][-1] - columns["host_time"][0])
+    lateness = columns["lateness"]
+    summary["realtime"] = {
+        "target_rate_hz": 1.0 / rig.control_period_s,
+        "achieved_rate_hz": (float((len(t) - 1) / summary["host_elapsed_s"])
+                             if summary["host_elapsed_s"] > 0 else None),
+        "lateness_s": {"p50": float(np.percentile(lateness, 50)), "p95": float(np.percentile(lateness, 95)),
+                       "p99": float(np.percentile(lateness, 99)), "max": float(lateness.max()),
+                       "final": float(lateness[-1])},
+        "updates_past_tolerance": int((lateness > rig.realtime_tolerance_s).sum()),
+        "tolerance_s": rig.realtime_tolerance_s, "action": rig.realtime_action}
     # Whole drive periods after the ramp.
     start = ramp_s
     periods = math.floor((t[-1] - start) / drive_period_s) if t[-1] > start else 0
@@ -169,27 +211,37 @@ def _versions():
     return out
 
 
+def _say(text, err=False):
+    print(text, file=sys.stderr if err else sys.stdout, flush=True)
+
+
 def main(argv=None):
-    args = parse_args(argv)
-    try:
-        return run(args)
-    except ValueError as error:
-        print(f"run_tail: refused before any motion: {error}", file=sys.stderr)
-        return 2
+    from fishdrake.hardware.shutdown import StopRequested, StopSignals
+    stop = StopSignals(note=lambda text: _say(f"run_tail: {text}", err=True))
+    with stop:
+        try:
+            args = parse_args(argv)
+            return run(args, stop)
+        except StopRequested as signal_:
+            _say(f"run_tail: {signal_.name} before the run started: nothing moved", err=True)
+            return EXIT_CODES["interrupted"]
 
 
-def run(args):
-    from fishdrake.hardware.rig import check_joint_trajectory, load_rig
+def validate(args):
+    """Everything checked before anything opens: (rig, species, source, faults)."""
+    from fishdrake.hardware.rig import check_joint_trajectory, load_rig, validate_rig
     from fishdrake.species import get_species
     from fishdrake.trajectory_source import WaveTrajectorySource
 
-    # ---- validation: nothing moves until all of this passes -----------------------
     species = get_species(args.species)
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise ValueError(f"--duration {args.duration} must be a positive number of seconds")
     rig = load_rig(args.rig)
     if args.port:
-        rig = dataclasses.replace(rig, port=args.port)
+        try:
+            rig = validate_rig(dataclasses.replace(rig, port=args.port))
+        except ValueError as error:
+            raise ValueError(f"--port {args.port}: {error}") from None
     if args.inject and not args.dry_run:
         raise ValueError("--inject is for --dry-run only")
     faults = [parse_fault(text, rig.ids) for text in args.inject]
@@ -201,12 +253,20 @@ def run(args):
     states = np.array([source.state_at(t) for t in times])
     n = species.drive.num_joints
     check_joint_trajectory(states[:, :n], states[:, n:], rig)
+    return rig, species, source, faults
 
+
+def run(args, stop):
+    try:
+        rig, species, source, faults = validate(args)
+    except ValueError as error:
+        _say(f"run_tail: refused before any motion: {error}", err=True)
+        return EXIT_CODES["refused"]
     emulators = []
     try:
         if args.dry_run:
             rig = _start_emulators(rig, emulators, faults)
-        return _run_validated(args, rig, species, source, emulators)
+        return _run_validated(args, rig, species, source, emulators, stop)
     finally:
         for emulator in reversed(emulators):
             emulator.stop()
@@ -245,6 +305,7 @@ def _arm_faults(emulators, faults):
     actions = {
         "drop": lambda i: bus_emulator.drop_replies(2, i),
         "corrupt": lambda i: bus_emulator.corrupt_replies(1, i),
+        "late": lambda i: bus_emulator.delay_replies(1, LATE_REPLY_S, i),
         "silent": lambda i: bus_emulator.set_silent(i),
         "hwerror": lambda i: bus_emulator.inject_hardware_error(i),
         "vanish": lambda i: bus_emulator.vanish(),
@@ -258,11 +319,21 @@ def _arm_faults(emulators, faults):
     return timers
 
 
-def _run_validated(args, rig, species, source, emulators):
+def _torque_text(bus):
+    if bus.torque_off_acknowledged:
+        return f"torque off (acknowledged by servos {sorted(bus.torque_off_ids)}), port released"
+    if not bus.torque_on and not bus.torque_off_ids and not bus.is_open and bus.cycles == 0 and bus.port is None:
+        return "the bus never opened: torque was not switched on"
+    missing = [i for i in bus.ids if i not in bus.torque_off_ids]
+    return (f"torque off NOT acknowledged by servo(s) {missing}: their torque may still be on; "
+            f"switch off the servo power supply")
 
+
+def _run_validated(args, rig, species, source, emulators, stop):
     from fishdrake.hardware.device import BusFault, TailBus
-    from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator
+    from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator, RealtimeFault
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellReader
+    from fishdrake.hardware.shutdown import StopRequested
     from pydrake.systems.analysis import ApplySimulatorConfig, SimulatorConfig
 
     from fishdrake.scenario import HardwareTail, Scenario
@@ -284,53 +355,93 @@ def _run_validated(args, rig, species, source, emulators):
     }
     with open(folder / "metadata.json", "w") as f:
         json.dump(metadata, f, indent=2, default=str)
-    print(f"run folder: {folder}")
+    _say(f"run folder: {folder}")
 
-    bus = TailBus.from_rig(rig, log=lambda text: print(text))
+    bus = TailBus.from_rig(rig, log=_say)
     reader = None
+    interface = None
     status, message = "completed", ""
-    try:
-        if rig.load_cell.port:
-            calibration = (LoadCellCalibration.from_config(rig.load_cell)
-                           if rig.load_cell.counts_per_newton else None)
-            if calibration is None:
-                print("load cell not calibrated: thrust is logged as NaN (see loadcell.calibrate)")
-            reader = LoadCellReader(rig.load_cell.port, rig.load_cell.baud, calibration).open()
-        bus.open()
-        # The same swim diagram as in simulation, with the rig in the tail station's place:
-        # the swim dynamics turn the load cell's thrust into a forward-speed estimate.
-        scenario = Scenario(species=species.name, trajectory="harmonic", duration_s=args.duration,
-                            ramp_s=RAMP_S, driver=HardwareTail(control_period_s=rig.control_period_s))
-        swim = MakeSwimDiagram(scenario, station=HardwareTailInterface(bus, reader, rig.control_period_s, log))
-        simulator = MakeRealtimeSimulator(swim.diagram)
-        # Fixed steps at the control period for the swim state: the load cell's thrust
-        # arrives as a staircase, which an error-controlled integrator would chase.
-        ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=rig.control_period_s,
-                                             use_error_control=False, target_realtime_rate=1.0), simulator)
-        simulator.Initialize()
-        if emulators:
-            _arm_faults(emulators, emulators[0].scheduled_faults)
-        simulator.AdvanceTo(args.duration)
-    except KeyboardInterrupt:
-        status, message = "interrupted", "Ctrl-C: stopped by the user"
-    except BusFault as fault:
-        status, message = "fault", str(fault)
-    except RuntimeError as error:  # a BusFault raised inside a Drake callback may arrive wrapped
-        status, message = "fault", str(error)
-    finally:
+
+    def shut_down():
+        stop.stopping = True  # from here on a signal is noted, not raised
         bus.close()
         if reader is not None:
             reader.close()
         log.close()
+
+    def interrupted(signal_):
+        who = "Ctrl-C: stopped by the user" if signal_.name == "SIGINT" else f"{signal_.name}: stopped by a signal"
+        return "interrupted", who
+
+    try:
+        try:
+            if rig.load_cell.port:
+                calibration = (LoadCellCalibration.from_config(rig.load_cell)
+                               if rig.load_cell.counts_per_newton else None)
+                if calibration is None:
+                    _say("load cell not calibrated: thrust is logged as NaN (run fishdrake calibrate-load-cell)")
+                reader = LoadCellReader(rig.load_cell.port, rig.load_cell.baud, calibration).open()
+            bus.open()
+            # The same swim diagram as in simulation, with the rig in the tail station's place:
+            # the swim dynamics turn the load cell's thrust into a forward-speed estimate.
+            scenario = Scenario(species=species.name, trajectory="harmonic", duration_s=args.duration,
+                                ramp_s=RAMP_S, driver=HardwareTail(control_period_s=rig.control_period_s))
+            interface = HardwareTailInterface(bus, reader, rig.control_period_s, log,
+                                              rig.realtime_tolerance_s, rig.realtime_action)
+            swim = MakeSwimDiagram(scenario, station=interface)
+            simulator = MakeRealtimeSimulator(swim.diagram)
+            # Fixed steps at the control period for the swim state: the load cell's thrust
+            # arrives as a staircase, which an error-controlled integrator would chase.
+            ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2",
+                                                 max_step_size=rig.control_period_s,
+                                                 use_error_control=False, target_realtime_rate=1.0), simulator)
+            simulator.Initialize()
+            if emulators:
+                _arm_faults(emulators, emulators[0].scheduled_faults)
+            # In one-second chunks, emptying the diagram's loggers after each: samples.csv
+            # is the record, so memory stays flat however long the run.
+            context = simulator.get_mutable_context()
+            t = 0.0
+            while t < args.duration:
+                t = min(args.duration, t + 1.0)
+                simulator.AdvanceTo(t)
+                for logger in swim.loggers.values():
+                    logger.FindMutableLog(context).Clear()
+        except StopRequested as signal_:
+            status, message = interrupted(signal_)
+        except BusFault as fault:
+            status, message = "fault", str(fault)
+        except RealtimeFault as late:
+            status, message = "late", str(late)
+        except RuntimeError as error:  # a fault raised inside a Drake callback may arrive wrapped
+            status, message = "fault", str(error)
+        finally:
+            shut_down()
+    except StopRequested as signal_:  # the first signal landed as the shutdown began
+        status, message = interrupted(signal_)
+        shut_down()
+    if status == "completed" and interface is not None and interface.late_updates:
+        status = "degraded"
+        message = (f"{interface.late_updates} control updates ran more than {rig.realtime_tolerance_s} s "
+                   f"behind real time (worst {interface.max_lateness_s:.3f} s): the rig was driven slower "
+                   f"than the drive's frequency")
+    torque = _torque_text(bus)
     if status != "completed":
-        print(f"run_tail: {status}: {message}; torque off, port released; "
-              f"{len(log.rows)} samples kept in {folder / 'samples.csv'}", file=sys.stderr)
-    summary = summarize(log.rows, rig, drive.period_s, RAMP_S, status, message)
+        _say(f"run_tail: {status}: {message}; {torque}; {log.count} samples kept in "
+             f"{folder / 'samples.csv'}", err=True)
+    else:
+        _say(f"run_tail: {torque}")
+    summary = summarize(log.path, rig, drive.period_s, RAMP_S, status, message)
+    summary["torque_off"] = {"acknowledged_by": sorted(bus.torque_off_ids),
+                             "all_acknowledged": bus.torque_off_acknowledged}
+    summary["bus"] = {"cycles": bus.cycles, "failed_cycles": bus.failed_cycles, "retries": bus.retries,
+                      "stale_replies_discarded": bus.stale_replies}
+    summary["signals_received"] = [signal.Signals(s).name for s in stop.received]
     summary["run_folder"] = str(folder)
     with open(folder / "summary.json", "w") as f:
         json.dump(summary, f, indent=2)
     _print_summary(summary)
-    return {"completed": 0, "interrupted": 1, "fault": 3}[status]
+    return EXIT_CODES[status]
 
 
 def _print_summary(s):
@@ -339,10 +450,16 @@ def _print_summary(s):
     print(f"run {s['status']}: {s['samples']} samples"
           + (f" over {s['duration_s']:.2f} s, {s['periods_used']} whole periods" if s["samples"] else ""))
     if s["samples"]:
+        rt = s["realtime"]
+        late = rt["lateness_s"]
+        rate = "n/a" if rt["achieved_rate_hz"] is None else f"{rt['achieved_rate_hz']:.1f} Hz"
+        print(f"  control rate: {rate} of {rt['target_rate_hz']:.1f} Hz; behind real time: "
+              f"p50 {late['p50'] * 1e3:.1f} ms, p99 {late['p99'] * 1e3:.1f} ms, max {late['max'] * 1e3:.1f} ms")
         print(f"  measured mean thrust:           {mn(s['measured_mean_thrust_n'])}")
         print(f"  Lighthill (measured tip motion): {mn(s['lighthill_mean_thrust_n'])}")
         for name, e in s["tracking_error"].items():
             print(f"  tracking error {name}: RMS {e['rms_deg']:.2f}°, max {e['max_deg']:.2f}°")
+    sys.stdout.flush()
 
 
 if __name__ == "__main__":

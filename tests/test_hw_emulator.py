@@ -38,7 +38,10 @@ def test_write_rules(bus):
     assert ph.write2ByteTxRx(port, 1, 0, 7)[1] == p.ERR_ACCESS  # model number is read-only
     assert ph.write1ByteTxRx(port, 1, 84, 5)[1] == p.ERR_DATA_LENGTH  # 1 byte of a 2-byte gain
     assert ph.write2ByteTxRx(port, 1, 85, 5)[1] == p.ERR_ACCESS  # middle of an item
-    assert ph.write2ByteTxRx(port, 1, 84, 20000)[1] == p.ERR_DATA_LIMIT  # gains are 0–16383
+    # e-Manual protocol 2.0: Data Range Error (0x04) = outside the item's own range,
+    # Data Limit Error (0x06) = outside the limit register that bounds it.
+    assert ph.write2ByteTxRx(port, 1, 84, 20000)[1] == p.ERR_DATA_RANGE  # gains are 0–16383
+    assert ph.write1ByteTxRx(port, 1, 65, 5)[1] == p.ERR_DATA_RANGE  # LED is 0/1
     assert ph.write4ByteTxRx(port, 1, 116, 5000)[1] == p.ERR_DATA_LIMIT  # beyond Max Position Limit
     assert emu.table(1, "position_p_gain") == 800
 
@@ -178,3 +181,73 @@ def test_emulate_bus_command_prints_a_working_device_path():
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=10)
     assert proc.returncode == 0 and "emulators stopped" in out
+
+
+def _raw_exchange(emu, port, data, reply_bytes, timeout_s=5.0):
+    """Writes raw bytes to the bus, returns the status packets that come back (parsed
+    by our parser) once ``reply_bytes`` have arrived or the timeout passes."""
+    port.ser.reset_input_buffer()
+    port.ser.write(data)
+    got = b""
+    deadline = time.monotonic() + timeout_s
+    while len(got) < reply_bytes and time.monotonic() < deadline:
+        got += port.ser.read(reply_bytes - len(got))
+        time.sleep(0.001)
+    return [packet for packet, _ in p.PacketParser().feed(got)]
+
+
+def test_bad_crc_answered_with_crc_error(bus):
+    emu, port, ph = bus
+    packet = bytearray(p.encode_instruction(1, p.READ, p.u16(132) + p.u16(4)))
+    packet[-1] ^= 0xFF
+    (status,) = _raw_exchange(emu, port, bytes(packet), 11)
+    assert (status.id, status.error, status.params) == (1, p.ERR_CRC, b"")
+    broadcast = bytearray(p.encode_instruction(p.BROADCAST_ID, p.PING))
+    broadcast[-1] ^= 0xFF
+    assert _raw_exchange(emu, port, bytes(broadcast), 1, timeout_s=0.3) == []  # broadcast: no reply
+
+
+def test_operating_mode_must_be_an_xm430_mode(bus):
+    emu, port, ph = bus
+    for mode in (2, 6, 17):
+        assert ph.write1ByteTxRx(port, 1, 11, mode) == (COMM_SUCCESS, p.ERR_DATA_RANGE)
+    assert emu.table(1, "operating_mode") == 3
+    for mode in ct.OPERATING_MODES:
+        assert ph.write1ByteTxRx(port, 1, 11, mode) == (COMM_SUCCESS, 0)
+
+
+def test_truncated_packet_does_not_swallow_the_next_ones(bus):
+    emu, port, ph = bus
+    # A header whose LEN claims 1008 bytes, then ten real PINGs right behind it.
+    bogus = p.HEADER + bytes((0x00, 1)) + p.u16(1008) + bytes((p.READ,))
+    pings = b"".join(p.encode_instruction(i, p.PING) for i in (1, 2, 3, 1, 2, 3, 1, 2, 3, 1))
+    replies = _raw_exchange(emu, port, bogus + pings, 10 * 14)
+    assert [r.id for r in replies] == [1, 2, 3, 1, 2, 3, 1, 2, 3, 1]
+    assert all(r.error == 0 and p.from_bytes(r.params[:2]) == 1020 for r in replies)
+
+
+def test_reg_write_and_action(bus):
+    emu, port, ph = bus
+    assert ph.regWriteTxRx(port, 1, 65, 1, [1]) == (COMM_SUCCESS, 0)
+    assert emu.table(1, "led") == 0 and emu.table(1, "registered_instruction") == 1
+    # The SDK's action() sends without waiting for the status; the write applies.
+    assert ph.action(port, 1) == COMM_SUCCESS
+    deadline = time.monotonic() + 5.0
+    while emu.table(1, "led") != 1 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    assert emu.table(1, "led") == 1 and emu.table(1, "registered_instruction") == 0
+    # ACTION with nothing registered is an Instruction Error (e-Manual protocol 2.0).
+    (status,) = _raw_exchange(emu, port, p.encode_instruction(1, p.ACTION), 11)
+    assert status.error == p.ERR_INSTRUCTION
+    # REG_WRITE checks the value at once.
+    assert ph.regWriteTxRx(port, 2, 65, 1, [5]) == (COMM_SUCCESS, p.ERR_DATA_RANGE)
+
+
+def test_delayed_reply_holds_the_bus_behind_it(bus):
+    emu, port, ph = bus
+    emu.delay_replies(1, 0.3, dxl_id=1)
+    # The SDK gives up on the late reply (~34 ms timeout) ...
+    assert ph.read4ByteTxRx(port, 1, 132)[1] == COMM_RX_TIMEOUT
+    # ... and the reply still comes, before the answer to anything asked later.
+    replies = _raw_exchange(emu, port, p.encode_instruction(2, p.PING), 15 + 14)
+    assert [(r.id, len(r.params)) for r in replies] == [(1, 4), (2, 3)]

@@ -52,7 +52,7 @@ def _read_run(folder):
 def _check_rows_complete(metadata, rows, upto_s):
     header, body = rows[0], rows[1:]
     assert header == metadata["columns"]
-    assert len(header) == 3 + 5 * 3 + 1
+    assert len(header) == 4 + 5 * 3 + 1
     times = [float(r[0]) for r in body]
     assert all(len(r) == len(header) for r in body)  # no partial row
     assert all(b > a for a, b in zip(times, times[1:]))
@@ -68,7 +68,7 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     metadata, rows, summary = _read_run(folders[0])
     body = _check_rows_complete(metadata, rows, 2.5)
     assert metadata["species"] == "trevally" and metadata["dry_run"] is True
-    assert all(r[2] == "1" for r in body)  # every cycle read fresh measurements
+    assert all(r[3] == "1" for r in body)  # every cycle read fresh measurements
     assert summary["status"] == "completed" and summary["samples"] == len(body)
     assert summary["measured_mean_thrust_n"] > 0
     assert summary["lighthill_mean_thrust_n"] > 0
@@ -84,15 +84,16 @@ def test_transient_faults_are_retried_and_the_run_completes(tmp_path, rig_file, 
     metadata, rows, summary = _read_run(folders[0])
     body = _check_rows_complete(metadata, rows, 1.6)
     assert summary["status"] == "completed"
-    assert all(r[2] == "1" for r in body)  # retried within the cycle: no stale sample
+    assert all(r[3] == "1" for r in body)  # retried within the cycle: no stale sample
 
 
-@pytest.mark.parametrize("fault,named", [
-    ("hwerror:3@1.2", r"servo ID 3 \(joint3\) reports a hardware error: Overload Error"),
-    ("silent:2@1.2", r"not answering: servo ID 2 \(joint2\)"),
-    ("vanish@1.2", r"failed during"),
+@pytest.mark.parametrize("fault,named,acknowledged", [
+    # a shut-down servo still answers, so all three acknowledge torque off
+    ("hwerror:3@1.2", r"servo ID 3 \(joint3\) reports a hardware error: Overload Error", [1, 2, 3]),
+    ("silent:2@1.2", r"not answering: servo ID 2 \(joint2\)", [1, 3]),
+    ("vanish@1.2", r"failed during", []),
 ])
-def test_fatal_faults_stop_with_torque_off_and_log_intact(tmp_path, rig_file, capsys, fault, named):
+def test_fatal_faults_stop_with_torque_off_and_log_intact(tmp_path, rig_file, capsys, fault, named, acknowledged):
     code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "3", "--inject", fault)
     assert code == 3
     metadata, rows, summary = _read_run(folders[0])
@@ -102,7 +103,14 @@ def test_fatal_faults_stop_with_torque_off_and_log_intact(tmp_path, rig_file, ca
     import re
     assert re.search(named, summary["message"])
     err = capsys.readouterr().err
-    assert "torque off, port released" in err and re.search(named, err)
+    assert re.search(named, err)
+    assert summary["torque_off"] == {"acknowledged_by": acknowledged, "all_acknowledged": acknowledged == [1, 2, 3]}
+    if acknowledged == [1, 2, 3]:
+        assert "torque off (acknowledged by servos [1, 2, 3]), port released" in err
+    else:  # never claimed: the operator is told which servos and what to do
+        missing = sorted({1, 2, 3} - set(acknowledged))
+        assert f"torque off NOT acknowledged by servo(s) {missing}" in err and "switch off the servo power" in err
+        assert "torque off (" not in err
 
 
 def test_ctrl_c_stops_cleanly_and_keeps_the_log(tmp_path, rig_file, capsys):

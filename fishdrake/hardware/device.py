@@ -1,7 +1,9 @@
 """The XM430-W350-T servos of the tail on one bus, in SI units, through ``dynamixel_sdk``.
 
 ``TailBus`` is the device layer: it owns the SDK's PortHandler (the transport) and
-knows the control table and units; it knows nothing about Drake.
+knows the control table and units; it knows nothing about Drake. Packets are framed,
+stuffed, CRC-checked and parsed by the SDK's ``PacketHandler`` (``txPacket``,
+``rxPacket``); which reply belongs to which request is decided here (see "Replies").
 
 Start-up (``open``), in this order, each write checked and retried:
   1. the baud rate is validated (the XM430 ∩ SDK set; 28800 is refused), the port opened;
@@ -14,35 +16,65 @@ Start-up (``open``), in this order, each write checked and retried:
   8. Bus Watchdog (98) := 0 (clears a trip), then the configured value;
   9. Torque Enable := 1.
 
-Each cycle (``cycle``): one GroupSyncWrite of Goal Position (116, 4 B) — radians to
-pulses, 2048 = 0 rad, clamped to the joint limits — and one GroupSyncRead of the
-contiguous Present Current (126, 2 B, signed) · Velocity (128, 4 B, signed) · Position
-(132, 4 B, signed) block. Every ``health_check_every`` cycles one servo (round robin)
-has its Hardware Error Status (70) read with a single READ, because the SDK's sync read
-throws away each servo's error byte (reference §0.5).
+Each cycle (``cycle``): one sync write of Goal Position (116, 4 B) — radians to pulses,
+2048 = 0 rad, clamped to the joint limits — and one sync read of the contiguous Present
+Current (126, 2 B, signed) · Velocity (128, 4 B, signed) · Position (132, 4 B, signed)
+block. Every ``health_check_every`` cycles one servo (round robin) has its Hardware
+Error Status (70) read with a single READ.
+
+Replies. The bus carries no sequence numbers, so a reply that arrives after its
+request timed out would otherwise be taken as the answer to the next request with the
+same ID (one request old, or of another length: a 10-byte block read as a 1-byte error
+status). So:
+
+- every status packet is checked for the expected ID and parameter count (the SDK
+  checks neither); anything else is discarded and counted in ``stale_replies``;
+- after a failed attempt, and before the next request, ``_settle`` sends a barrier: a
+  READ of the model-number area whose length cycles through 4–7 bytes (no other
+  request here has those lengths) to a servo that answered lately, and waits for its
+  reply. Servos answer in bus order, so once the barrier's reply is in, every reply
+  still owed has arrived and been discarded — synchronised on the bus itself, not on
+  a guessed delay. Only if no servo answers a barrier does it fall back to waiting out
+  one reply timeout;
+- the Alert bit (0x80) of every status packet's error byte is watched, including the
+  sync read's (the SDK's GroupSyncRead drops it), so a shut-down servo is noticed on
+  the cycle it happens; a hardware error is declared fatal only after two fresh,
+  matched READs of Hardware Error Status agree on a non-zero value.
+
+Waiting for a reply blocks in ``select`` on the port instead of busy-polling, which
+leaves the CPU (and, against the emulator, the GIL) to the rest of the process.
 
 Faults: a failed transaction is retried up to ``max_retries`` times; a cycle whose
-transactions all fail keeps the last measurement, and failing cycles are tolerated for
-``error_budget_s`` (DHI's error_timeout_ms idea). Past the budget, on a hardware error,
-or if the port itself fails, ``BusFault`` is raised naming the servo(s). ``close()``
-(also on Ctrl-C through the context manager) turns torque off, releases the port and
-clears the SDK's ``port.is_using`` flag, which an interrupted transaction leaves set.
+reads all fail keeps the last measurement (``fresh`` False), and failing cycles are
+tolerated for ``error_budget_s`` (DHI's error_timeout_ms idea). Past the budget, on a
+confirmed hardware error, or if the port itself fails, ``BusFault`` is raised naming
+the servo(s). ``close()`` turns torque off on every servo (each write acknowledged or
+reported as not), releases the port and clears the SDK's ``port.is_using`` flag, which
+an interrupted transaction leaves set. It holds SIGINT/SIGTERM/SIGHUP back while it
+works, is safe to call again after an interruption (it finishes the servos not yet
+acknowledged), and runs at interpreter exit for a bus left open.
 """
 
+import atexit
+import select
 import time
 
 import numpy as np
-from dynamixel_sdk import (COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler,
-                           PortHandler)
+from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, COMM_TX_FAIL, PacketHandler, PortHandler
 
 from fishdrake import servo
 from fishdrake.hardware import control_table as ct
 from fishdrake.hardware import protocol as p
+from fishdrake.hardware.shutdown import deferred_signals
 
 ADDR_TORQUE_ENABLE = ct.ITEMS["torque_enable"].address
 ADDR_OPERATING_MODE = ct.ITEMS["operating_mode"].address
 ADDR_GOAL_POSITION = ct.ITEMS["goal_position"].address
 ADDR_HARDWARE_ERROR = ct.ITEMS["hardware_error_status"].address
+SDK_REPLY_TIMEOUT_S = 0.034  # the SDK's allowance beyond wire time: 2 × 16 ms latency timer + 2 ms
+_BARRIER_LENGTHS = (4, 5, 6, 7)  # READ lengths used by no other request of this module
+_STATUS_OVERHEAD = 11  # header 4, ID, LEN 2, INST, ERR, CRC 2
+_INSTRUCTION_OVERHEAD = 10  # header 4, ID, LEN 2, INST, CRC 2
 
 
 class BusFault(RuntimeError):
@@ -87,13 +119,23 @@ def validate_baud(baud):
             f"{{{', '.join(str(b) for b in ct.SUPPORTED_BAUDS)}}}")
 
 
+def _instruction_packet(dxl_id, instruction, params=b""):
+    """The SDK's txpacket list for one instruction (txPacket adds header, stuffing, CRC)."""
+    params = list(params)
+    packet = [0] * (_INSTRUCTION_OVERHEAD + len(params))
+    length = len(params) + 3
+    packet[4], packet[5], packet[6], packet[7] = dxl_id, length & 0xFF, length >> 8, instruction
+    packet[8:8 + len(params)] = params
+    return packet
+
+
 class TailBus:
     """The tail's servos on one port. Angles in rad, velocities in rad/s, currents in A."""
 
     def __init__(self, port_name, baud, joint_ids, gains, lower_limits_rad, upper_limits_rad,
                  joint_names=None, return_delay_time_us=0, bus_watchdog_s=0.2,
                  operating_mode=ct.MODE_POSITION, max_retries=2, error_budget_s=0.5,
-                 health_check_every=10, log=print):
+                 health_check_every=10, log=print, reply_timeout_s=SDK_REPLY_TIMEOUT_S):
         validate_baud(baud)
         self.port_name = port_name
         self.baud = baud
@@ -107,7 +149,8 @@ class TailBus:
         self.operating_mode = operating_mode
         self.max_retries = max_retries
         self.error_budget_s = error_budget_s
-        self.health_check_every = health_check_every
+        self.health_check_every = max(1, int(health_check_every))
+        self.reply_timeout_s = reply_timeout_s
         self.log = log or (lambda message: None)
         self.port = None
         self.packet_handler = PacketHandler(2.0)
@@ -121,27 +164,40 @@ class TailBus:
         self.cycles = 0
         self.retries = 0  # extra attempts made, all cycles
         self.failed_cycles = 0
+        self.stale_replies = 0  # status packets discarded: late, or not the one asked for
+        self.barriers = 0  # settles after a failed attempt
+        self.torque_off_ids = []  # servos whose torque-off write was acknowledged
         self._failing_since = None
         self._health_index = 0
-        self._sync_write = None
-        self._sync_read = None
+        self._barrier_count = 0
+        self._last_answered = None
+        self._alerts = set()  # IDs whose status carried the Alert bit, not yet checked
+        self._silent = []  # IDs that did not answer the last failed sync read
+        self._byte_time_s = 10.0 / baud
 
     @classmethod
     def from_rig(cls, rig, port_name=None, log=print):
         return cls(port_name or rig.port, rig.baud, rig.ids, [j.gains for j in rig.joints],
                    rig.lower_limits_rad, rig.upper_limits_rad, rig.joint_names,
                    rig.return_delay_time_us, rig.bus_watchdog_s, rig.operating_mode,
-                   rig.max_retries, rig.error_budget_s, rig.health_check_every, log)
+                   rig.max_retries, rig.error_budget_s, rig.health_check_every, log,
+                   rig.reply_timeout_s)
 
     def label(self, dxl_id):
         return f"servo ID {dxl_id} ({self.names[self.ids.index(dxl_id)]})"
 
+    @property
+    def torque_off_acknowledged(self):
+        """True once every servo has acknowledged its torque-off write."""
+        return set(self.torque_off_ids) == set(self.ids)
+
     # start-up -----------------------------------------------------------------
     def open(self):
-        """The start-up sequence in the module docstring. On any failure the port is
-        released and torque turned off before the exception propagates."""
+        """The start-up sequence in the module docstring. On any failure torque is turned
+        off and the port released before the exception propagates."""
         try:
             self._open_port()
+            atexit.register(self.close)
             for dxl_id in self.ids:
                 self._check_model(dxl_id)
             for dxl_id in self.ids:
@@ -161,18 +217,14 @@ class TailBus:
                 self._write(dxl_id, "bus_watchdog", 0)
                 self._write(dxl_id, "bus_watchdog",
                             int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
+            self.torque_off_ids = []
             for dxl_id in self.ids:
+                self.torque_on = True  # from the first torque-on write, close() must undo it
                 self._write(dxl_id, "torque_enable", 1)
-            self.torque_on = True
-            self._sync_write = GroupSyncWrite(self.port, self.packet_handler, ADDR_GOAL_POSITION, 4)
-            for dxl_id in self.ids:
-                self._sync_write.addParam(dxl_id, [0, 8, 0, 0])
-            self._sync_read = GroupSyncRead(self.port, self.packet_handler,
-                                            ct.PRESENT_BLOCK_ADDRESS, ct.PRESENT_BLOCK_SIZE)
-            for dxl_id in self.ids:
-                self._sync_read.addParam(dxl_id)
             if not self._read_state():
-                raise BusFault(f"first sync read on {self.port_name} failed", self.ids)
+                raise BusFault(f"first sync read on {self.port_name} failed; not answering: "
+                               f"{self._who(self._silent)}", self._silent or self.ids)
+            self._check_alerts()
             self.commanded = self.position.copy()  # torque-on holds the present position
             self.log(f"bus {self.port_name} @ {self.baud}: servos {self.ids} in position mode, "
                      f"torque on")
@@ -187,94 +239,165 @@ class TailBus:
             # setBaudRate opens the port at this rate (openPort() would open at 1 Mbps first).
             if not self.port.setBaudRate(self.baud):
                 raise ValueError(f"the SDK refused baud rate {self.baud}")
-        except (OSError, Exception) as error:
-            if isinstance(error, ValueError):
-                raise
+        except ValueError:
+            raise
+        except Exception as error:
             self.port = None
             raise BusFault(f"cannot open servo port {self.port_name!r}: {error}") from None
         self.is_open = True
 
-    def _transact(self, what, function, *args):
-        """Runs an SDK call with retries on COMM errors; returns its result tuple.
-        Raises BusFault if the port itself fails (e.g. the adapter was unplugged)."""
-        attempts = self.max_retries + 1
-        for attempt in range(attempts):
-            try:
-                out = function(*args)
-            except (OSError, Exception) as error:
-                if isinstance(error, IndexError):
-                    # SDK quirk: an error status with no data raises IndexError (reference §0.5)
-                    self.port.is_using = False
-                    out = None
-                else:
-                    self.port.is_using = False
-                    raise BusFault(f"servo bus {self.port_name} failed during {what}: "
-                                   f"{type(error).__name__}: {error}", self.ids) from error
-            if out is None:
-                continue
-            result = out if isinstance(out, int) else out[-2] if len(out) == 3 else out[0]
-            if result == COMM_SUCCESS:
-                return out
-            if attempt + 1 < attempts:
+    # transactions -------------------------------------------------------------
+    def _port_failed(self, what, error):
+        self.port.is_using = False
+        return BusFault(f"servo bus {self.port_name} failed during {what}: "
+                        f"{type(error).__name__}: {error}", self.ids)
+
+    def _send(self, packet, what):
+        """Transmits one instruction (the SDK clears stale input first). Raises BusFault
+        if the port itself fails."""
+        self.port.is_using = False
+        try:
+            result = self.packet_handler.txPacket(self.port, packet)
+        except Exception as error:
+            raise self._port_failed(what, error) from error
+        self.port.is_using = False
+        return result
+
+    def _receive(self, dxl_id, n_data, deadline, what):
+        """The next status packet from ``dxl_id`` carrying ``n_data`` bytes, before
+        ``deadline`` (time.monotonic): (result, error byte, data). Other status packets
+        are discarded (``stale_replies``); every packet's Alert bit is noted."""
+        ph, port = self.packet_handler, self.port
+        try:
+            while True:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return COMM_RX_TIMEOUT, 0, b""
+                if not port.ser.in_waiting:
+                    ready, _, _ = select.select([port.ser], [], [], remaining)
+                    if not ready:
+                        return COMM_RX_TIMEOUT, 0, b""
+                port.setPacketTimeoutMillis(max(deadline - time.monotonic(), 1e-3) * 1e3)
+                packet, result = ph.rxPacket(port, False)
+                if result != COMM_SUCCESS:
+                    return result, 0, b""
+                reply_id, error = packet[4], packet[8]
+                n = (packet[5] | (packet[6] << 8)) - 4
+                if error & p.ERR_ALERT and reply_id in self.ids:
+                    self._alerts.add(reply_id)
+                if reply_id == dxl_id and n == n_data:
+                    return COMM_SUCCESS, error, bytes(packet[9:9 + n])
+                self.stale_replies += 1
+        except Exception as error:
+            raise self._port_failed(what, error) from error
+        finally:
+            port.is_using = False
+
+    def _timeout(self, n_bytes):
+        return n_bytes * self._byte_time_s + self.reply_timeout_s
+
+    def _exchange(self, what, dxl_id, instruction, params, n_data):
+        """One request to one servo and its matched reply, retried up to ``max_retries``
+        times with a settle between: (result, error byte, data)."""
+        wire = _INSTRUCTION_OVERHEAD + len(params) + _STATUS_OVERHEAD + n_data
+        result = COMM_TX_FAIL
+        for attempt in range(self.max_retries + 1):
+            if attempt:
                 self.retries += 1
-        return out
+                self._settle(what)
+            result = self._send(_instruction_packet(dxl_id, instruction, params), what)
+            if result != COMM_SUCCESS:
+                continue
+            result, error, data = self._receive(dxl_id, n_data, time.monotonic() + self._timeout(wire), what)
+            if result == COMM_SUCCESS:
+                self._last_answered = dxl_id
+                return result, error, data
+        self._settle(what)  # the next request must not meet this one's late reply
+        return result, 0, b""
+
+    def _settle(self, what):
+        """After a failed attempt: waits until every reply still owed has arrived and
+        discards it (the barrier of the module docstring). False if no servo answered."""
+        self.barriers += 1
+        candidates = ([self._last_answered] if self._last_answered is not None else []) + self.ids
+        for dxl_id in candidates[:self.max_retries + 2]:
+            self._barrier_count += 1
+            n = _BARRIER_LENGTHS[self._barrier_count % len(_BARRIER_LENGTHS)]
+            packet = _instruction_packet(dxl_id, p.READ, p.u16(0) + p.u16(n))
+            if self._send(packet, what) != COMM_SUCCESS:
+                continue
+            deadline = time.monotonic() + self._timeout(_INSTRUCTION_OVERHEAD + 4 + _STATUS_OVERHEAD + n)
+            if self._receive(dxl_id, n, deadline, what)[0] == COMM_SUCCESS:
+                self._last_answered = dxl_id
+                return True
+        # Nobody answers: all that can be done is wait out one reply timeout, then drop.
+        self._receive(-1, 0, time.monotonic() + self._timeout(64), what)
+        return False
 
     def _check_model(self, dxl_id):
-        out = self._transact(f"ping of ID {dxl_id}", self.packet_handler.ping, self.port, dxl_id)
-        if out is None or out[1] != COMM_SUCCESS:
-            reason = self.packet_handler.getTxRxResult(out[1]) if out else "error status"
+        result, error, data = self._exchange(f"ping of ID {dxl_id}", dxl_id, p.PING, b"", 3)
+        if result != COMM_SUCCESS:
             raise BusFault(
                 f"{self.label(dxl_id)} did not answer ping on {self.port_name} at {self.baud} baud "
-                f"({reason}); check the wiring, the servo's ID and its baud rate", [dxl_id])
-        model, _, error = out
+                f"({self.packet_handler.getTxRxResult(result)}); check the wiring, the servo's ID "
+                f"and its baud rate", [dxl_id])
+        model = p.from_bytes(data[0:2])
         if model != ct.MODEL_NUMBER_XM430_W350:
             raise BusFault(f"{self.label(dxl_id)} reports model number {model}; expected "
                            f"{ct.MODEL_NUMBER_XM430_W350} (XM430-W350)", [dxl_id])
         if error & p.ERR_ALERT:
-            status = self.read_hardware_error(dxl_id)
-            raise BusFault(f"{self.label(dxl_id)} has a hardware error: "
-                           f"{', '.join(ct.decode_hardware_error(status)) or 'alert bit set'}; "
-                           f"power-cycle or REBOOT it (only a reboot clears it)", [dxl_id])
+            self._alerts.discard(dxl_id)
+            status = self._confirmed_hardware_error(dxl_id)
+            if status:
+                raise BusFault(f"{self.label(dxl_id)} has a hardware error: "
+                               f"{', '.join(ct.decode_hardware_error(status))} (Hardware Error Status "
+                               f"= 0x{status:02X}); power-cycle or REBOOT it (only a reboot clears it)",
+                               [dxl_id])
 
     def _write(self, dxl_id, item_name, value):
         item = ct.ITEMS[item_name]
-        ph = self.packet_handler
-        function = {1: ph.write1ByteTxRx, 2: ph.write2ByteTxRx, 4: ph.write4ByteTxRx}[item.size]
         raw = value & ((1 << (8 * item.size)) - 1)
-        result, error = self._transact(f"write of {item_name}", function, self.port, dxl_id,
-                                       item.address, raw)
+        result, error, _ = self._exchange(f"write of {item_name}", dxl_id, p.WRITE,
+                                          p.u16(item.address) + p.to_bytes(raw, item.size), 0)
         if result != COMM_SUCCESS:
             raise BusFault(f"{self.label(dxl_id)}: writing {item_name} ({item.address}) = {value} "
-                           f"failed: {ph.getTxRxResult(result)}", [dxl_id])
-        if error:
+                           f"failed: {self.packet_handler.getTxRxResult(result)}", [dxl_id])
+        if error & 0x7F:
             raise BusFault(f"{self.label(dxl_id)} refused {item_name} ({item.address}) = {value}: "
                            f"{p.describe_error(error)}", [dxl_id])
 
     def read_item(self, dxl_id, item_name):
         """(value, error byte) of one control-table item by a single READ (signed items
-        sign-converted)."""
+        sign-converted); (None, None) if no matching reply came."""
         item = ct.ITEMS[item_name]
-        ph = self.packet_handler
-        function = {1: ph.read1ByteTxRx, 2: ph.read2ByteTxRx, 4: ph.read4ByteTxRx}[item.size]
-        out = self._transact(f"read of {item_name}", function, self.port, dxl_id, item.address)
-        if out is None or out[1] != COMM_SUCCESS:
+        result, error, data = self._exchange(f"read of {item_name}", dxl_id, p.READ,
+                                             p.u16(item.address) + p.u16(item.size), item.size)
+        if result != COMM_SUCCESS:
             return None, None
-        value, _, error = out
+        value = p.from_bytes(data)
         return (to_signed(value, 8 * item.size) if item.signed else value), error
 
     def read_hardware_error(self, dxl_id):
         value, _ = self.read_item(dxl_id, "hardware_error_status")
         return value or 0
 
+    def _confirmed_hardware_error(self, dxl_id):
+        """Hardware Error Status if two matched READs agree on a non-zero value, else 0."""
+        first, _ = self.read_item(dxl_id, "hardware_error_status")
+        if not first:
+            return 0
+        second, _ = self.read_item(dxl_id, "hardware_error_status")
+        return first if second == first else 0
+
     # control cycle --------------------------------------------------------------
     def cycle(self, theta_desired_rad, now=None):
         """One control period: sync-write the goals, sync-read the state. Returns
-        True if fresh measurements were read. Raises BusFault past the error budget."""
+        True if fresh measurements were read. Raises BusFault past the error budget or
+        on a confirmed hardware error."""
         now = time.monotonic() if now is None else now
         pulses, self.commanded = goal_pulses(theta_desired_rad, self.lower, self.upper)
-        for dxl_id, value in zip(self.ids, pulses):
-            self._sync_write.changeParam(dxl_id, list(p.to_bytes(int(value), 4)))
-        self._transact("sync write", self._sync_write.txPacket)
+        params = p.sync_write_params(ADDR_GOAL_POSITION, 4, {i: int(v) for i, v in zip(self.ids, pulses)})
+        self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_WRITE, params), "sync write")
         fresh = self._read_state()
         self.cycles += 1
         if fresh:
@@ -283,80 +406,122 @@ class TailBus:
             self.failed_cycles += 1
             if self._failing_since is None:
                 self._failing_since = now
-            elif now - self._failing_since >= self.error_budget_s:
+            if now - self._failing_since >= self.error_budget_s:
                 self._raise_comm_fault(now - self._failing_since)
-        if fresh and self.health_check_every and self.cycles % self.health_check_every == 0:
+        self._check_alerts()
+        if fresh and self.cycles % self.health_check_every == 0:
             self._health_check()
         return fresh
 
     def _read_state(self):
-        result = self._transact("sync read", self._sync_read.txRxPacket)
-        if result != COMM_SUCCESS:
-            return False
-        for k, dxl_id in enumerate(self.ids):
-            if not self._sync_read.isAvailable(dxl_id, ct.PRESENT_BLOCK_ADDRESS, ct.PRESENT_BLOCK_SIZE):
-                return False
-            block = bytes(self._sync_read.data_dict[dxl_id][:ct.PRESENT_BLOCK_SIZE])
-            if len(block) < ct.PRESENT_BLOCK_SIZE:
-                return False
-            self.current[k], self.velocity[k], self.position[k] = decode_present_block(block)
-        return True
+        """Sync read of the present block, each servo's reply matched; False (and the
+        last measurement kept) if any servo's reply is missing after the retries."""
+        size = ct.PRESENT_BLOCK_SIZE
+        params = p.sync_read_params(ct.PRESENT_BLOCK_ADDRESS, size, self.ids)
+        wire = _INSTRUCTION_OVERHEAD + len(params) + len(self.ids) * (_STATUS_OVERHEAD + size)
+        for attempt in range(self.max_retries + 1):
+            if attempt:
+                self.retries += 1
+                self._settle("sync read")
+            if self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_READ, params), "sync read") != COMM_SUCCESS:
+                continue
+            deadline = time.monotonic() + self._timeout(wire)
+            blocks = {}
+            for dxl_id in self.ids:
+                result, error, data = self._receive(dxl_id, size, deadline, "sync read")
+                if result != COMM_SUCCESS or error & 0x7F:
+                    break
+                blocks[dxl_id] = data
+            if len(blocks) == len(self.ids):
+                for k, dxl_id in enumerate(self.ids):
+                    self.current[k], self.velocity[k], self.position[k] = decode_present_block(blocks[dxl_id])
+                self._last_answered = self.ids[-1]
+                self._silent = []
+                return True
+            self._silent = [i for i in self.ids if i not in blocks][:1]
+            if blocks:  # the barrier goes to a servo that just answered
+                self._last_answered = list(blocks)[-1]
+        self._settle("sync read")
+        return False
+
+    def _hardware_fault(self, dxl_id, status):
+        return BusFault(f"{self.label(dxl_id)} reports a hardware error: "
+                        f"{', '.join(ct.decode_hardware_error(status))} (Hardware Error Status = "
+                        f"0x{status:02X}, read twice); the servo has shut down", [dxl_id])
+
+    def _check_alerts(self):
+        """Confirms the hardware error of every servo whose status showed the Alert bit."""
+        while self._alerts:
+            dxl_id = min(self._alerts)
+            self._alerts.discard(dxl_id)
+            status = self._confirmed_hardware_error(dxl_id)
+            self._alerts.discard(dxl_id)
+            if status:
+                raise self._hardware_fault(dxl_id, status)
+            self.log(f"{self.label(dxl_id)}: Alert bit seen but Hardware Error Status is not "
+                     f"confirmed non-zero; not treated as a fault")
 
     def _health_check(self):
         dxl_id = self.ids[self._health_index % len(self.ids)]
         self._health_index += 1
-        value, error = self.read_item(dxl_id, "hardware_error_status")
-        if value is None:
-            return  # a comm failure here is counted by the next cycles
-        if value or (error & p.ERR_ALERT):
-            labels = ct.decode_hardware_error(value) or ["alert bit set"]
-            raise BusFault(f"{self.label(dxl_id)} reports a hardware error: {', '.join(labels)} "
-                           f"(Hardware Error Status = 0x{value:02X}); the servo has shut down", [dxl_id])
+        status = self._confirmed_hardware_error(dxl_id)
+        if status:
+            raise self._hardware_fault(dxl_id, status)
+
+    def _who(self, ids):
+        return ", ".join(self.label(i) for i in ids) if ids else "no single servo (all answer ping)"
 
     def _raise_comm_fault(self, duration):
         silent = []
         for dxl_id in self.ids:
-            out = self._transact(f"ping of ID {dxl_id}", self.packet_handler.ping, self.port, dxl_id)
-            if out is None or out[1] != COMM_SUCCESS:
+            if self._exchange(f"ping of ID {dxl_id}", dxl_id, p.PING, b"", 3)[0] != COMM_SUCCESS:
                 silent.append(dxl_id)
-        who = ", ".join(self.label(i) for i in silent) if silent else "no single servo (all answer ping)"
         raise BusFault(f"servo bus {self.port_name}: sync reads failed for {duration:.2f} s "
-                       f"(error budget {self.error_budget_s} s); not answering: {who}",
+                       f"(error budget {self.error_budget_s} s); not answering: {self._who(silent)}",
                        silent or self.ids)
 
     # shut-down --------------------------------------------------------------------
     def close(self):
-        """Torque off on every servo (best effort), port released, ``is_using`` cleared.
-        Returns the IDs whose torque-off was acknowledged. Safe to call twice."""
-        acknowledged = []
+        """Torque off on every servo, port released, ``is_using`` cleared. Returns the
+        IDs whose torque-off write was acknowledged (also in ``torque_off_ids``). Stop
+        signals wait until it is done; calling it again finishes what an interruption
+        left (servos not yet acknowledged)."""
         if self.port is None:
-            return acknowledged
-        self.port.is_using = False  # an interrupted transaction leaves it set (DSDK #247)
-        if self.is_open:
-            for dxl_id in self.ids:
+            return list(self.torque_off_ids)
+        with deferred_signals():
+            self.port.is_using = False  # an interrupted transaction leaves it set (DSDK #247)
+            if self.is_open:
+                for dxl_id in self.ids:
+                    if dxl_id in self.torque_off_ids:
+                        continue
+                    try:
+                        result, error, _ = self._exchange("torque off", dxl_id, p.WRITE,
+                                                          p.u16(ADDR_TORQUE_ENABLE) + b"\x00", 0)
+                    except BusFault:
+                        break  # the port itself is gone: nobody else can be reached either
+                    if result == COMM_SUCCESS and not error & 0x7F:
+                        self.torque_off_ids.append(dxl_id)
                 try:
-                    result, _ = self.packet_handler.write1ByteTxRx(self.port, dxl_id, ADDR_TORQUE_ENABLE, 0)
-                    if result == COMM_SUCCESS:
-                        acknowledged.append(dxl_id)
+                    self.port.closePort()
                 except Exception:
                     pass
-                finally:
-                    self.port.is_using = False
-            try:
-                self.port.closePort()
-            except Exception:
-                pass
-        self.port.is_using = False
-        self.is_open = False
-        self.torque_on = False
-        missing = [i for i in self.ids if i not in acknowledged]
-        if missing:
-            self.log(f"bus {self.port_name} released; torque-off NOT acknowledged by "
-                     f"{', '.join(self.label(i) for i in missing)} — their bus watchdog "
-                     f"({self.bus_watchdog_s} s) stops them")
-        else:
-            self.log(f"bus {self.port_name} released; torque off on servos {acknowledged}")
-        return acknowledged
+                was_open, self.is_open = True, False
+            else:
+                was_open = False
+            self.port.is_using = False
+            self.torque_on = False
+            atexit.unregister(self.close)
+        if was_open:
+            missing = [i for i in self.ids if i not in self.torque_off_ids]
+            if missing:
+                self.log(f"bus {self.port_name} released; torque-off NOT acknowledged by "
+                         f"{', '.join(self.label(i) for i in missing)}: their torque may still be on "
+                         f"(the bus watchdog, {self.bus_watchdog_s} s, only stops them in place); "
+                         f"switch off the servo power supply")
+            else:
+                self.log(f"bus {self.port_name} released; torque off on servos {self.torque_off_ids} "
+                         f"(acknowledged)")
+        return list(self.torque_off_ids)
 
     def __enter__(self):
         return self.open() if not self.is_open else self

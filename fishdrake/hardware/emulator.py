@@ -2,10 +2,18 @@
 
 ``ServoBusEmulator`` opens a pty, and a thread plays the servos on the master side, so
 the real ``dynamixel_sdk`` (or the Dynamixel Wizard) talks to ``emulator.device_path``
-as if to a U2D2. It answers PING, READ, WRITE, SYNC_READ, SYNC_WRITE, BULK_READ,
-BULK_WRITE, REBOOT and FACTORY_RESET with status packets carrying error bytes; other
-instructions get an Instruction Error. The control table holds the XM430 items in
-``control_table.py``; EEPROM writes while torque is on get an Access Error.
+as if to a U2D2. It answers PING, READ, WRITE, REG_WRITE, ACTION, SYNC_READ,
+SYNC_WRITE, BULK_READ, BULK_WRITE, REBOOT and FACTORY_RESET with status packets carrying
+error bytes; other instructions get an Instruction Error (so does ACTION with nothing
+registered). The control table holds the XM430 items in ``control_table.py``. Error
+numbers as the e-Manual's protocol page defines them: EEPROM writes while torque is on
+and writes to read-only or undefined addresses get an Access Error (0x07); a value
+outside an item's range (LED 5, Operating Mode 2, a gain of 20000) a Data Range Error
+(0x04); a goal beyond its limit register (Goal Position outside Min/Max Position Limit)
+a Data Limit Error (0x06); a unicast packet with a bad CRC a CRC Error (0x03). A packet
+whose bytes stop arriving before its LEN is complete is dropped after
+``packet_gap_s`` (a servo's receive timeout), and the bytes after its header are
+searched again, so a corrupt LEN field does not swallow the packets behind it.
 
 Servo model (one per ID, integrated every ``physics_step_s`` in the emulator thread):
 the firmware's position PID of ``fishdrake.servo.pid_pwm`` with the gains in the
@@ -31,8 +39,9 @@ Bus watchdog (register 98): while torque is on, a servo that hears no instructio
 value × 20 ms stops (Goal Position := Present Position), reads back −1 (0xFF), and
 answers goal writes with a Data Range Error until 0 is written.
 
-Fault injection (thread-safe; see the methods): dropped replies, corrupt CRCs, a
-silent ID, a hardware error (Hardware Error Status bits, torque off, Alert bit on every
+Fault injection (thread-safe; see the methods): dropped replies, corrupt CRCs, late
+replies (sent after a delay, holding up the bus behind them as a stalled USB adapter
+would), a silent ID, a hardware error (Hardware Error Status bits, torque off, Alert bit on every
 status until REBOOT), and the bus vanishing (the pty closes, as when a USB adapter is
 unplugged).
 """
@@ -74,6 +83,7 @@ class EmulatedServo:
         self.omega = 0.0  # [rad/s]
         self.error_integral = 0.0  # [rad·s]
         self.silent = False
+        self.registered = None  # (address, data) held by REG_WRITE until ACTION
         self.watchdog_tripped = False
         self.last_heard = time.monotonic()
         self._update_present(0.0, 0.0)
@@ -127,15 +137,45 @@ class EmulatedServo:
             if self.watchdog_tripped and item.address in _GOAL_ITEMS:
                 return p.ERR_DATA_RANGE
             value = p.from_bytes(data[a - address:a - address + item.size], item.signed)
-            low, high = item.low, item.high
-            if item.name == "goal_position" and self.item("operating_mode") == ct.MODE_POSITION:
-                low, high = self.item("min_position_limit"), self.item("max_position_limit")
-            if item.name == "bus_watchdog" and value == 0:
-                pass
-            elif low is not None and not low <= value <= high:
+            if item.name == "operating_mode" and value not in ct.OPERATING_MODES:
+                return p.ERR_DATA_RANGE
+            if item.low is not None and not item.low <= value <= item.high:
+                return p.ERR_DATA_RANGE
+            limit = self._limit_of(item.name)
+            if limit is not None and not limit[0] <= value <= limit[1]:
                 return p.ERR_DATA_LIMIT
             a += item.size
         return 0
+
+    def _limit_of(self, name):
+        """(low, high) a goal item is held to by its limit register, or None."""
+        if name == "goal_position" and self.item("operating_mode") == ct.MODE_POSITION:
+            return self.item("min_position_limit"), self.item("max_position_limit")
+        for goal, limit in (("goal_pwm", "pwm_limit"), ("goal_current", "current_limit"),
+                            ("goal_velocity", "velocity_limit")):
+            if name == goal:
+                return -self.item(limit), self.item(limit)
+        return None
+
+    def register(self, address, data):
+        """REG_WRITE: checks the write now, holds it until ACTION; the error byte."""
+        number = self.check_write(address, data)
+        if number:
+            return self.error_byte(number)
+        self.registered = (address, bytes(data))
+        self.table[69] = 1
+        return self.error_byte()
+
+    def action(self):
+        """ACTION: applies the registered write; False if none was registered."""
+        if self.registered is None:
+            return False
+        address, data = self.registered
+        self.registered = None
+        self.table[69] = 0
+        for offset, b in enumerate(data):
+            self._write_byte(address + offset, b)
+        return True
 
     def write(self, address, data):
         """Applies a WRITE; returns the status error byte."""
@@ -177,6 +217,7 @@ class EmulatedServo:
     def reboot(self):
         """REBOOT: RAM back to defaults, hardware error cleared, torque off."""
         self._load_defaults(eeprom=False)
+        self.registered = None
         self.watchdog_tripped = False
         self.omega = 0.0
         self.error_integral = 0.0
@@ -270,7 +311,7 @@ class ServoBusEmulator:
     """
 
     def __init__(self, ids=(1, 2, 3), baud=57600, inertia_kg_m2=None, damping_nm_s=None,
-                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None):
+                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None, packet_gap_s=0.02):
         if baud not in ct.BAUD_CODES:
             raise ValueError(f"emulator baud {baud!r} is not an XM430 rate; allowed: {sorted(ct.BAUD_CODES)}")
         ids = tuple(ids)
@@ -283,12 +324,15 @@ class ServoBusEmulator:
             self.servos[ids[k]]._update_present(0.0, 0.0)
         self.physics_step_s = physics_step_s
         self.usb_latency_s = usb_latency_s
+        self.packet_gap_s = packet_gap_s
         self.lock = threading.RLock()
         self.received = collections.deque(maxlen=20000)  # raw instruction packets, in order
         self.writes = collections.deque(maxlen=20000)  # (time, id, address, data) applied
         self.transactions = 0
         self._drop = collections.Counter()  # id (None = any) -> replies to drop
         self._corrupt = collections.Counter()  # id (None = any) -> replies to corrupt
+        self._delay = {}  # id (None = any) -> [replies left, delay [s], callback]
+        self.sent = collections.deque(maxlen=20000)  # (time due, id, status bytes) sent
         self._vanish_at = None
         self._master = self._slave = None
         self._thread = None
@@ -327,6 +371,15 @@ class ServoBusEmulator:
         """The next ``count`` status packets are sent with a wrong CRC."""
         with self.lock:
             self._corrupt[dxl_id] += count
+
+    def delay_replies(self, count=1, delay_s=0.2, dxl_id=None, then=None):
+        """The next ``count`` status packets (of ``dxl_id``, or of any servo) leave
+        ``delay_s`` late, and the bus waits for them (later replies come after). If
+        given, ``then()`` runs under the emulator's lock right after each delayed reply
+        is built, e.g. to change the servo's state so a test can tell the delayed
+        reading from a fresh one."""
+        with self.lock:
+            self._delay[dxl_id] = [count, float(delay_s), then]
 
     def set_silent(self, dxl_id, silent=True):
         """A servo that hears but never answers (a cut daisy-chain wire, a wrong ID)."""
@@ -370,6 +423,7 @@ class ServoBusEmulator:
         outbox = []  # (due time, bytes)
         last = time.monotonic()
         bus_free_at = last  # half duplex: a request waits until the previous traffic is over
+        last_byte_at = last
         while self._running:
             now = time.monotonic()
             # Replies first: the physics must never hold up a due status packet.
@@ -392,36 +446,52 @@ class ServoBusEmulator:
                         s.step(self.physics_step_s, last)
                 if now - last > 0.2:
                     last = now
-            timeout = self.physics_step_s if now - last < self.physics_step_s else 0.0
-            if outbox:
-                timeout = max(0.0, min(timeout, outbox[0][0] - now))
-            try:
-                ready, _, _ = select.select([self._master], [], [], timeout)
-            except (OSError, ValueError):
-                return
-            if not ready:
-                continue
-            try:
-                data = os.read(self._master, 4096)
-            except OSError:
-                continue
-            received_at = time.monotonic()
-            if not self._host_baud_matches():
-                continue  # bytes at the wrong baud rate are noise to a servo
-            for packet, raw in parser.feed(data):
-                if packet.is_status:
+            packets = []
+            if parser.pending and now - last_byte_at > self.packet_gap_s:
+                packets = parser.drop_partial()  # its bytes stopped coming: a receive timeout
+                received_at = now
+            else:
+                timeout = self.physics_step_s if now - last < self.physics_step_s else 0.0
+                if outbox:
+                    timeout = max(0.0, min(timeout, outbox[0][0] - now))
+                try:
+                    ready, _, _ = select.select([self._master], [], [], timeout)
+                except (OSError, ValueError):
+                    return
+                if not ready:
+                    continue
+                try:
+                    data = os.read(self._master, 4096)
+                except OSError:
+                    continue
+                received_at = last_byte_at = time.monotonic()
+                if not self._host_baud_matches():
+                    continue  # bytes at the wrong baud rate are noise to a servo
+                packets = parser.feed(data, report_bad_crc=True)
+            for packet, raw in packets:
+                if packet is not None and packet.is_status:
                     continue
                 with self.lock:
                     self.received.append(raw)
                     self.transactions += 1
-                    replies = self._handle(packet, received_at)
+                    replies = self._handle(packet, received_at) if packet is not None else self._crc_error(raw)
                 t = max(received_at, bus_free_at) + self._wire_time(len(raw))
-                for dxl_id, reply in replies:
+                for dxl_id, reply, extra_delay in replies:
                     rdt = self.servos[dxl_id].table[9] * ct.RETURN_DELAY_UNIT_S
-                    t += rdt + self._wire_time(len(reply))
+                    t += rdt + self._wire_time(len(reply)) + extra_delay
                     outbox.append((t + self.usb_latency_s, reply))
+                    self.sent.append((t + self.usb_latency_s, dxl_id, reply))
                 bus_free_at = t
                 outbox.sort(key=lambda item: item[0])
+
+    def _crc_error(self, raw):
+        """A unicast packet with a bad CRC: that servo answers CRC Error (0x03)."""
+        s = self.servos.get(raw[4])
+        if s is None or s.silent:
+            return []
+        s.last_heard = time.monotonic()
+        status = self._status(s, s.error_byte(p.ERR_CRC))
+        return [status] if status is not None else []
 
     def _wire_time(self, n_bytes):
         return n_bytes * 10.0 / self.baud
@@ -436,7 +506,8 @@ class ServoBusEmulator:
         self._master = None
 
     def _status(self, servo_, error, params=b""):
-        """A status packet of ``servo_`` after the drop/corrupt faults; None if dropped."""
+        """(id, status bytes, extra delay [s]) of ``servo_`` after the drop, corrupt
+        and delay faults; None if dropped."""
         for key in (servo_.id, None):
             if self._drop[key] > 0:
                 self._drop[key] -= 1
@@ -447,10 +518,19 @@ class ServoBusEmulator:
                 self._corrupt[key] -= 1
                 data[-1] ^= 0x5A
                 break
-        return bytes(data)
+        delay = 0.0
+        for key in (servo_.id, None):
+            pending = self._delay.get(key)
+            if pending and pending[0] > 0:
+                pending[0] -= 1
+                delay = pending[1]
+                if pending[2] is not None:
+                    pending[2]()
+                break
+        return servo_.id, bytes(data), delay
 
     def _handle(self, packet, now):
-        """Executes one instruction; returns [(id, status bytes), …] in bus order."""
+        """Executes one instruction; returns [(id, status bytes, extra delay), …] in bus order."""
         inst, params = packet.instruction, packet.params
         out = []
 
@@ -459,7 +539,7 @@ class ServoBusEmulator:
                 return
             status = self._status(servo_, error, data)
             if status is not None:
-                out.append((servo_.id, status))
+                out.append(status)
 
         def hear(ids):
             for i in ids:
@@ -501,6 +581,9 @@ class ServoBusEmulator:
             elif inst == p.REBOOT:
                 for s in self.servos.values():
                     s.reboot()
+            elif inst == p.ACTION:
+                for s in self.servos.values():
+                    s.action()
             return out
 
         s = self.servos.get(packet.id)
@@ -514,6 +597,10 @@ class ServoBusEmulator:
             reply(s, error, data)
         elif inst == p.WRITE and len(params) >= 3:
             reply(s, self._write(s, p.from_bytes(params[0:2]), params[2:], now))
+        elif inst == p.REG_WRITE and len(params) >= 3:
+            reply(s, s.register(p.from_bytes(params[0:2]), bytes(params[2:])))
+        elif inst == p.ACTION and not params:
+            reply(s, s.error_byte() if s.action() else s.error_byte(p.ERR_INSTRUCTION))
         elif inst == p.REBOOT:
             reply(s, s.error_byte())
             s.reboot()

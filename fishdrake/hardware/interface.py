@@ -15,6 +15,14 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 from fishdrake import ports
 
 
+class RealtimeFault(RuntimeError):
+    """The control loop fell further behind real time than the rig's tolerance."""
+
+    def __init__(self, message, lateness_s):
+        super().__init__(message)
+        self.lateness_s = lateness_s
+
+
 class HardwareTailInterface(LeafSystem):
     """The rig's tail: three XM430 servos on a Dynamixel bus and the thrust load cell.
 
@@ -45,14 +53,29 @@ class HardwareTailInterface(LeafSystem):
     ``Simulator.set_target_realtime_rate(1.0)`` (see ``MakeRealtimeSimulator``).
     ``sample_listener(record)``, if given, is called after every update with a dict of
     the sample, so a run script can log each one as it is measured.
+
+    Real time: each update measures its lateness, the host time elapsed since the first
+    update minus the simulated time elapsed (how far the rig runs behind the drive's
+    clock), and passes it to the listener as ``lateness``. With ``realtime_tolerance_s``
+    set, an update later than that raises ``RealtimeFault`` if ``realtime_action`` is
+    "stop"; with "flag" the run goes on and ``late_updates`` counts such updates. Without
+    a tolerance (the default) lateness is only measured.
     """
 
-    def __init__(self, bus, load_cell=None, period_s=0.02, sample_listener=None):
+    def __init__(self, bus, load_cell=None, period_s=0.02, sample_listener=None,
+                 realtime_tolerance_s=None, realtime_action="stop"):
         super().__init__()
+        if realtime_action not in ("stop", "flag"):
+            raise ValueError(f"realtime_action {realtime_action!r}: allowed 'stop' or 'flag'")
         self.bus = bus
         self.load_cell = load_cell
         self.period_s = float(period_s)
         self.sample_listener = sample_listener
+        self.realtime_tolerance_s = realtime_tolerance_s
+        self.realtime_action = realtime_action
+        self.late_updates = 0
+        self.max_lateness_s = 0.0
+        self._start = None  # (host time, simulated time) of the first update
         n = len(bus.ids)
         self.num_joints = n
         self._desired = self.DeclareVectorInputPort(ports.POSITION, n)
@@ -74,6 +97,19 @@ class HardwareTailInterface(LeafSystem):
         return calc
 
     def _update(self, context, discrete_state):
+        host = time.monotonic()
+        if self._start is None:
+            self._start = (host, context.get_time())
+        lateness = (host - self._start[0]) - (context.get_time() - self._start[1])
+        self.max_lateness_s = max(self.max_lateness_s, lateness)
+        tolerance = self.realtime_tolerance_s
+        if tolerance is not None and lateness > tolerance:
+            self.late_updates += 1
+            if self.realtime_action == "stop":
+                raise RealtimeFault(
+                    f"the control loop fell {lateness:.3f} s behind real time at t = {context.get_time():.3f} s "
+                    f"(tolerance {tolerance} s): the rig would be driven slower than the drive's frequency",
+                    lateness)
         desired = self._desired.Eval(context)
         fresh = self.bus.cycle(desired)
         thrust = self.load_cell.thrust() if self.load_cell is not None else math.nan
@@ -82,7 +118,7 @@ class HardwareTailInterface(LeafSystem):
             np.concatenate([bus.commanded, bus.position, bus.velocity, bus.current, [thrust]]))
         if self.sample_listener is not None:
             self.sample_listener({
-                "t": context.get_time(), "host_time": time.monotonic(), "fresh": bool(fresh),
+                "t": context.get_time(), "host_time": host, "lateness": lateness, "fresh": bool(fresh),
                 "desired": np.array(desired), "commanded": bus.commanded.copy(),
                 "position": bus.position.copy(), "velocity": bus.velocity.copy(),
                 "current": bus.current.copy(), "thrust": thrust,

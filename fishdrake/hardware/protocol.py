@@ -188,9 +188,12 @@ class PacketParser:
         self._buffer = bytearray()
         self.rejected = 0  # packets or byte runs thrown away
 
-    def feed(self, data):
+    def feed(self, data, report_bad_crc=False):
         """Adds bytes; returns the list of complete, valid packets, each as
-        (Packet, raw bytes)."""
+        (Packet, raw bytes). With ``report_bad_crc``, a complete frame whose CRC is
+        wrong is returned as (None, raw bytes) and dropped whole (a servo reads LEN
+        bytes, then checks the CRC); otherwise its first byte is dropped and the search
+        resumes."""
         self._buffer.extend(data)
         packets = []
         while True:
@@ -223,8 +226,25 @@ class PacketParser:
                 packets.append((decode_packet(raw), raw))
                 del self._buffer[:7 + length]
             except ProtocolError:
-                del self._buffer[:1]
                 self.rejected += 1
+                if report_bad_crc and crc16(raw[:-2]) != (raw[-2] | (raw[-1] << 8)):
+                    packets.append((None, raw))
+                    del self._buffer[:7 + length]
+                else:
+                    del self._buffer[:1]
+
+    @property
+    def pending(self):
+        """Bytes held while waiting for the rest of a packet."""
+        return len(self._buffer)
+
+    def drop_partial(self):
+        """Gives up on a packet that stopped arriving (a servo's receive timeout): drops
+        its first byte and returns whatever packets the rest of the buffer holds."""
+        if self._buffer:
+            del self._buffer[:1]
+            self.rejected += 1
+        return self.feed(b"", report_bad_crc=True)
 
     def _find_header(self):
         i = 0

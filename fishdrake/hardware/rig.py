@@ -2,17 +2,28 @@
 load-cell calibration. A dataclass tree loaded from YAML with Drake's
 ``yaml_load_typed`` (the default file is ``hw/rig.yaml``).
 
-``validate_rig(rig)`` runs before any motion and raises ValueError naming the bad value
-and the allowed range; ``check_drive(drive, rig)`` refuses a joint trajectory that
-leaves a joint's limits or exceeds the servo's no-load speed.
+``load_rig(file)`` refuses, before any motion, with one ValueError naming the file, the
+key, the bad value and what is allowed: a file that is missing, a directory or not
+YAML; duplicate keys; unknown keys; a value of the wrong type; a missing required key
+(``port``, ``baud``, ``joints`` and each joint's ``name``, ``id``, limits and gains
+are never defaulted: a wrong default there moves the wrong servo); and every value
+``validate_rig`` checks (ranges, finite numbers, the load cell on its own port).
+Other keys default to the values in the dataclasses below. ``check_drive(drive, rig)``
+refuses a joint trajectory that leaves a joint's limits or exceeds the servo's no-load
+speed.
 """
 
 import dataclasses
 import math
+import os
+import pathlib
+import typing
 from dataclasses import dataclass, field
 from typing import List
 
 import numpy as np
+
+import yaml
 
 from fishdrake import servo
 from fishdrake.hardware import control_table as ct
@@ -66,7 +77,10 @@ class RigConfig:
     max_joint_speed_rad_s: float = servo.NO_LOAD_SPEED_RAD_S  # XM430 no-load speed at 12 V [rad/s]
     max_retries: int = 2  # extra attempts per transaction before a cycle counts as failed
     error_budget_s: float = 0.5  # failing cycles tolerated for this long before a fatal fault [s]
-    health_check_every: int = 10  # read one servo's Hardware Error Status every this many cycles
+    health_check_every: int = 10  # read one servo's Hardware Error Status every this many cycles [1–1000]
+    reply_timeout_s: float = 0.034  # wait for a status packet beyond its wire time [s] (SDK: 2×16 ms + 2 ms)
+    realtime_tolerance_s: float = 0.1  # lateness behind the drive's clock allowed [s]
+    realtime_action: str = "stop"  # past the tolerance: "stop" the run, or "flag" it degraded
     link_lengths_m: List[float] = field(default_factory=lambda: [0.10752, 0.07756, 0.06746])  # Table 4.1 [m]
     fin_width_m: float = 0.1886  # caudal fin width b, Table 4.1 [m]
     load_cell: LoadCellConfig = field(default_factory=LoadCellConfig)
@@ -88,19 +102,126 @@ class RigConfig:
         return np.array([j.upper_limit_rad for j in self.joints])
 
 
+DEFAULT_RIG_FILE = pathlib.Path(__file__).resolve().parents[2] / "hw" / "rig.yaml"
+REQUIRED_KEYS = ("port", "baud", "joints")
+REQUIRED_JOINT_KEYS = ("name", "id", "lower_limit_rad", "upper_limit_rad", "p_gain", "i_gain", "d_gain")
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """SafeLoader that refuses a mapping with the same key twice."""
+
+
+def _strict_mapping(loader, node, deep=False):
+    seen = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicate key {key!r} (first at line {seen[key] + 1})", key_node.start_mark)
+        seen[key] = key_node.start_mark.line
+    return loader.construct_mapping(node, deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _strict_mapping)
+
+
+def _type_name(kind):
+    return {int: "an integer", float: "a number", str: "a string"}.get(kind, str(kind))
+
+
+def _check_shape(value, schema, where, source):
+    """Walks the parsed YAML against the dataclass ``schema``: unknown keys, missing
+    required keys, and value types, each named by its key path."""
+    def fail(key, message):
+        raise ValueError(f"rig config {source}: {key}: {message}")
+
+    if not isinstance(value, dict):
+        fail(where or "top level", f"must be a mapping of keys to values, got {type(value).__name__} "
+                                   f"{value!r:.60}")
+    fields = {f.name: f for f in dataclasses.fields(schema)}
+    prefix = f"{where}." if where else ""
+    for key in value:
+        if key not in fields:
+            fail(f"{prefix}{key}", f"unknown key; allowed keys: {', '.join(fields)}")
+    required = REQUIRED_KEYS if schema is RigConfig else REQUIRED_JOINT_KEYS if schema is JointConfig else ()
+    for key in required:
+        if key not in value:
+            fail(f"{prefix}{key}", "is required (never defaulted: a default here would drive the wrong "
+                                   "device); add it")
+    hints = typing.get_type_hints(schema)
+    for key, item in value.items():
+        kind, path = hints[key], f"{prefix}{key}"
+        if dataclasses.is_dataclass(kind):
+            _check_shape(item, kind, path, source)
+        elif typing.get_origin(kind) in (list, List):
+            (element,) = typing.get_args(kind)
+            if not isinstance(item, list):
+                fail(path, f"= {item!r:.60} must be a list of "
+                           f"{'joint mappings' if element is JointConfig else _type_name(element) + 's'}")
+            for k, entry in enumerate(item):
+                if dataclasses.is_dataclass(element):
+                    _check_shape(entry, element, f"{path}[{k}]", source)
+                elif not _is_type(entry, element):
+                    fail(f"{path}[{k}]", f"= {entry!r:.60} must be {_type_name(element)}")
+        elif not _is_type(item, kind):
+            fail(path, f"= {item!r:.60} must be {_type_name(kind)}")
+
+
+def _is_type(value, kind):
+    if isinstance(value, bool):
+        return False
+    if kind is float:
+        return isinstance(value, (int, float))
+    return isinstance(value, kind)
+
+
 def load_rig(filename=None, data=None, child_name=None):
-    """Loads a RigConfig from a YAML file (or text) and validates it."""
+    """Loads a RigConfig from a YAML file (default: the shipped hw/rig.yaml) or text,
+    and validates it; ValueError (see the module docstring) before anything opens."""
     from pydrake.common.yaml import yaml_load_typed
+    if data is None:
+        filename = DEFAULT_RIG_FILE if filename in (None, "") else filename
+        path = pathlib.Path(filename)
+        source = str(path)
+        if not path.exists():
+            raise ValueError(f"rig config {source}: file not found; give the rig YAML (e.g. hw/rig.yaml)")
+        if path.is_dir():
+            raise ValueError(f"rig config {source}: is a directory, not a rig YAML file")
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as error:
+            raise ValueError(f"rig config {source}: cannot be read: {error}") from None
+    else:
+        source, text = "(text)", data
     try:
-        rig = yaml_load_typed(schema=RigConfig, filename=filename, data=data, child_name=child_name)
+        document = yaml.load(text, Loader=_StrictLoader)
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(error, "problem", None) or str(error)
+        raise ValueError(f"rig config {source}: not valid YAML{at}: {problem}") from None
+    if child_name is not None:
+        if not isinstance(document, dict) or child_name not in document:
+            raise ValueError(f"rig config {source}: has no top-level key {child_name!r}")
+        document = document[child_name]
+    if document is None:
+        raise ValueError(f"rig config {source}: is empty; it needs at least {', '.join(REQUIRED_KEYS)}")
+    _check_shape(document, RigConfig, "", source)
+    if not document["joints"]:
+        raise ValueError(f"rig config {source}: joints: is empty; configure at least one servo")
+    try:
+        rig = yaml_load_typed(schema=RigConfig, data=yaml.safe_dump(document))
     except RuntimeError as error:
-        raise ValueError(f"rig config {filename or 'text'}: {error}") from None
-    validate_rig(rig)
+        raise ValueError(f"rig config {source}: {error}") from None
+    try:
+        validate_rig(rig)
+    except ValueError as error:
+        raise ValueError(f"rig config {source}: {error}") from None
     return rig
 
 
 def save_rig(rig, filename):
-    """Writes ``rig`` as YAML (e.g. after a load-cell calibration)."""
+    """Writes ``rig`` as YAML (every key, so it loads back without defaults)."""
     from pydrake.common.yaml import yaml_dump_typed
     with open(filename, "w") as f:
         f.write(yaml_dump_typed(rig))
@@ -120,67 +241,109 @@ def estimated_cycle_time_s(rig):
     return (write_bytes + read_bytes) * 10.0 / rig.baud + n * rig.return_delay_time_us * 1e-6
 
 
+def _finite(key, value, low, high, unit="", low_open=False, allowed=None):
+    """Raises ValueError unless low ≤ value ≤ high (low < value if ``low_open``) and finite."""
+    ok = isinstance(value, (int, float)) and math.isfinite(value) and (
+        low < value if low_open else low <= value) and value <= high
+    if not ok:
+        bracket = "(" if low_open else "["
+        raise ValueError(f"{key} = {value!r}{unit} is not allowed; allowed: "
+                         f"{allowed or f'a finite number in {bracket}{low:g}, {high:g}]{unit}'}")
+
+
+def _same_device(a, b):
+    try:
+        return os.path.realpath(a) == os.path.realpath(b)
+    except (OSError, ValueError):
+        return a == b
+
+
 def validate_rig(rig):
-    """Raises ValueError naming the first bad value and what is allowed."""
+    """Raises ValueError naming the first bad key, its value and what is allowed."""
     if rig.baud not in ct.SUPPORTED_BAUDS:
         hint = (" (28800 is an Arduino rate — the thesis's figure probably belongs to the"
                 " load-cell link — not an XM430 rate)") if rig.baud == 28800 else ""
         raise ValueError(
-            f"servo baud rate {rig.baud} is not supported{hint}; the XM430-W350 with the "
+            f"baud: servo baud rate {rig.baud} is not supported{hint}; the XM430-W350 with the "
             f"Python dynamixel_sdk accepts {{{', '.join(str(b) for b in ct.SUPPORTED_BAUDS)}}}")
     if not rig.port:
-        raise ValueError("rig port is empty; give the U2D2 device, e.g. /dev/ttyUSB0")
+        raise ValueError("port is empty; give the U2D2 device, e.g. /dev/ttyUSB0")
     if not rig.joints:
-        raise ValueError("rig has no joints; configure at least one servo")
+        raise ValueError("joints: the rig has no joints; configure at least one servo")
     names, ids = set(), set()
     for k, joint in enumerate(rig.joints):
-        where = f"joint {joint.name!r} (entry {k + 1})"
+        where = f"joints[{k}] ({joint.name!r})"
         if not joint.name or joint.name in names:
-            raise ValueError(f"{where}: joint names must be unique and non-empty")
+            raise ValueError(f"{where}.name: joint names must be unique and non-empty")
         if not 0 <= joint.id <= 252:
-            raise ValueError(f"{where}: Dynamixel ID {joint.id} is out of range 0–252")
+            raise ValueError(f"{where}.id = {joint.id}: Dynamixel ID out of range; allowed: 0–252")
         if joint.id in ids:
-            raise ValueError(f"{where}: Dynamixel ID {joint.id} is used twice; each joint needs its own ID")
+            raise ValueError(f"{where}.id = {joint.id}: Dynamixel ID used twice; each joint needs its own ID")
         names.add(joint.name)
         ids.add(joint.id)
         for attr in ("lower_limit_rad", "upper_limit_rad"):
-            value = getattr(joint, attr)
-            if not MIN_ANGLE_RAD <= value <= MAX_ANGLE_RAD:
-                raise ValueError(
-                    f"{where}: {attr} = {value!r} rad is outside the position-mode range "
-                    f"[{MIN_ANGLE_RAD:.4f}, {MAX_ANGLE_RAD:.4f}] rad (pulses 0–4095)")
+            _finite(f"{where}.{attr}", getattr(joint, attr), MIN_ANGLE_RAD, MAX_ANGLE_RAD, " rad",
+                    allowed=f"the position-mode range [{MIN_ANGLE_RAD:.4f}, {MAX_ANGLE_RAD:.4f}] rad "
+                            f"(pulses 0–4095)")
         if not joint.lower_limit_rad < joint.upper_limit_rad:
             raise ValueError(f"{where}: lower_limit_rad {joint.lower_limit_rad} must be below "
                              f"upper_limit_rad {joint.upper_limit_rad}")
-        joint.gains  # ServoGains raises for a gain outside 0–16383
+        for attr in ("p_gain", "i_gain", "d_gain"):
+            value = getattr(joint, attr)
+            if not 0 <= value <= 16383:
+                raise ValueError(f"{where}.{attr} = {value} is out of range; allowed: 0–16383")
     if rig.operating_mode not in (ct.MODE_POSITION,):
-        raise ValueError(f"operating_mode {rig.operating_mode} is not supported; the interface "
+        raise ValueError(f"operating_mode = {rig.operating_mode} is not supported; the interface "
                          f"commands positions: use {ct.MODE_POSITION} (Position Control)")
     if not 0 <= rig.return_delay_time_us <= 508:
-        raise ValueError(f"return_delay_time_us {rig.return_delay_time_us} is out of range 0–508 µs")
-    if rig.bus_watchdog_s != 0 and not 0.02 <= rig.bus_watchdog_s <= 127 * 0.02:
-        raise ValueError(f"bus_watchdog_s {rig.bus_watchdog_s} is out of range: 0 (off) or 0.02–2.54 s")
+        raise ValueError(f"return_delay_time_us = {rig.return_delay_time_us} is out of range; allowed: 0–508 µs")
+    _finite("control_period_s", rig.control_period_s, 0.0, 1.0, " s", low_open=True)
+    if not (math.isfinite(rig.bus_watchdog_s) and (rig.bus_watchdog_s == 0 or 0.02 <= rig.bus_watchdog_s <= 2.54)):
+        raise ValueError(f"bus_watchdog_s = {rig.bus_watchdog_s} is out of range; allowed: 0 (off) or 0.02–2.54 s")
     if rig.bus_watchdog_s and rig.bus_watchdog_s <= rig.control_period_s:
-        raise ValueError(f"bus_watchdog_s {rig.bus_watchdog_s} must exceed control_period_s "
+        raise ValueError(f"bus_watchdog_s = {rig.bus_watchdog_s} must exceed control_period_s "
                          f"{rig.control_period_s}, or the servos stop between cycles")
-    if not rig.control_period_s > 0:
-        raise ValueError(f"control_period_s {rig.control_period_s} must be > 0 s")
     minimum = estimated_cycle_time_s(rig)
     if rig.control_period_s < minimum:
         raise ValueError(
-            f"control_period_s {rig.control_period_s} s is shorter than one bus cycle at "
+            f"control_period_s = {rig.control_period_s} s is shorter than one bus cycle at "
             f"{rig.baud} baud ({minimum * 1e3:.1f} ms on the wire); allowed: ≥ {minimum:.4f} s")
-    if not 0 < rig.max_joint_speed_rad_s <= servo.NO_LOAD_SPEED_RAD_S * 1.2:
-        raise ValueError(f"max_joint_speed_rad_s {rig.max_joint_speed_rad_s} must be in "
-                         f"(0, {servo.NO_LOAD_SPEED_RAD_S * 1.2:.2f}] rad/s")
-    if rig.max_retries < 0 or rig.error_budget_s < 0 or rig.health_check_every < 0:
-        raise ValueError("max_retries, error_budget_s and health_check_every must be ≥ 0")
+    _finite("max_joint_speed_rad_s", rig.max_joint_speed_rad_s, 0.0, servo.NO_LOAD_SPEED_RAD_S * 1.2,
+            " rad/s", low_open=True)
+    if not 0 <= rig.max_retries <= 10:
+        raise ValueError(f"max_retries = {rig.max_retries} is out of range; allowed: 0–10 extra attempts")
+    _finite("error_budget_s", rig.error_budget_s, 0.0, 10.0, " s")
+    if not 1 <= rig.health_check_every <= 1000:
+        raise ValueError(f"health_check_every = {rig.health_check_every} is out of range; allowed: 1–1000 "
+                         f"cycles (0 would never read Hardware Error Status)")
+    _finite("reply_timeout_s", rig.reply_timeout_s, 0.001, 1.0, " s")
+    _finite("realtime_tolerance_s", rig.realtime_tolerance_s, 0.0, 10.0, " s", low_open=True)
+    if rig.realtime_action not in ("stop", "flag"):
+        raise ValueError(f"realtime_action = {rig.realtime_action!r} is not allowed; allowed: "
+                         f"'stop' (end the run) or 'flag' (finish, marked degraded)")
     if len(rig.link_lengths_m) != len(rig.joints):
         raise ValueError(f"link_lengths_m has {len(rig.link_lengths_m)} entries; the rig has "
                          f"{len(rig.joints)} joints")
+    for k, length in enumerate(rig.link_lengths_m):
+        _finite(f"link_lengths_m[{k}]", length, 0.0, 10.0, " m", low_open=True)
+    _finite("fin_width_m", rig.fin_width_m, 0.0, 10.0, " m", low_open=True)
     lc = rig.load_cell
-    if lc.port and lc.baud <= 0:
-        raise ValueError(f"load_cell.baud {lc.baud} must be a positive serial rate")
+    if lc.port:
+        if not 300 <= lc.baud <= 2_000_000:
+            raise ValueError(f"load_cell.baud = {lc.baud} is not a serial rate; allowed: 300–2000000 bit/s")
+        if _same_device(lc.port, rig.port):
+            raise ValueError(f"load_cell.port = {lc.port!r} is the servo port; the load-cell reader "
+                             f"would eat the servos' replies. Allowed: the Arduino's own device, or \"\" "
+                             f"for none")
+    _finite("load_cell.offset_counts", lc.offset_counts, -2.0 ** 24, 2.0 ** 24, " counts")
+    _finite("load_cell.counts_per_newton", lc.counts_per_newton, -1e12, 1e12, " counts/N")
+    if not (math.isnan(lc.residual_n) or (math.isfinite(lc.residual_n) and lc.residual_n >= 0)):
+        raise ValueError(f"load_cell.residual_n = {lc.residual_n} is not allowed; allowed: ≥ 0 N, "
+                         f"or .nan (not measured)")
+    for k, mass in enumerate(lc.calibration_masses_g):
+        _finite(f"load_cell.calibration_masses_g[{k}]", mass, 0.0, 1e5, " g", low_open=True)
+    if lc.thrust_sign not in (1.0, -1.0):
+        raise ValueError(f"load_cell.thrust_sign = {lc.thrust_sign} is not allowed; allowed: 1 or -1")
     return rig
 
 
