@@ -35,6 +35,7 @@ import os
 import pathlib
 import re
 import sys
+import threading
 import time
 import traceback
 import uuid
@@ -63,6 +64,16 @@ def parse_scheduler_address(text):
         raise ValueError(f"--scheduler {text!r} is not a Dask scheduler address; use HOST:PORT or "
                          "tcp://HOST:PORT as `dask scheduler` prints it (e.g. tcp://192.168.1.10:8786)")
     return f"{match['scheme'] or 'tcp'}://{match['host']}:{int(match['port'])}"
+
+
+# One item at a time per process, even on a worker started with several threads: Drake's
+# Python systems must not run in parallel threads of one interpreter.
+_ONE_ITEM_AT_A_TIME = threading.Lock()
+
+
+def _run_alone(function, item):
+    with _ONE_ITEM_AT_A_TIME:
+        return function(item)
 
 
 def check_workers(workers):
@@ -169,15 +180,15 @@ def installed_version(package="fishdrake"):
 
 @contextlib.contextmanager
 def _quiet_dask(enabled):
-    """Dask's INFO/WARNING chatter (nanny restarts, closed comms at shutdown) off while we
-    run; errors still show."""
+    """Dask's own logging off while we run (nanny restarts, closed comms at shutdown, a
+    task's "Compute Failed"): what matters is reported in fishdrake's results."""
     if not enabled:
         yield
         return
     loggers = [logging.getLogger(name) for name in ("distributed", "tornado", "bokeh")]
     levels = [logger.level for logger in loggers]
     for logger in loggers:
-        logger.setLevel(logging.ERROR)
+        logger.setLevel(logging.CRITICAL)
     try:
         yield
     finally:
@@ -214,11 +225,12 @@ class Executor:
         return self.scheduler is None and self.workers == 0
 
     def describe(self):
+        """Where the items run, as a phrase: "on 2 local Dask worker processes", …"""
         if self.in_process:
             return "in this process"
         if self.scheduler is not None:
-            return f"the Dask cluster at {self.scheduler}"
-        return f"{self.workers} local Dask worker process{'es' if self.workers != 1 else ''}"
+            return f"on the Dask cluster at {self.scheduler}"
+        return f"on {self.workers} local Dask worker process{'es' if self.workers != 1 else ''}"
 
     def __enter__(self):
         return self
@@ -257,7 +269,7 @@ class Executor:
             else:
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              host="127.0.0.1", dashboard_address=self.dashboard_address,
-                                             silence_logs=logging.ERROR if self.quiet else logging.WARNING)
+                                             silence_logs=logging.CRITICAL if self.quiet else logging.WARNING)
                 self._client = Client(self._cluster, set_as_default=False)
                 self.announce(f"Dask: local cluster of {self.workers} worker process(es); "
                               f"dashboard {self._dashboard_text()}")
@@ -290,6 +302,11 @@ class Executor:
             self.announce(f"Dask: warning: workers run fishdrake {', '.join(sorted(others))}, this is {here}")
         if not versions:
             self.announce(f"Dask: no workers at {self.scheduler} yet; the run waits for `dask worker {self.scheduler}`")
+        threaded = [w for w, info in self._client.scheduler_info(n_workers=-1).get("workers", {}).items()
+                    if info.get("nthreads", 1) > 1]
+        if threaded:
+            self.announce(f"Dask: {len(threaded)} worker(s) have several threads but run one fishdrake task at a "
+                          "time; start workers with --nthreads 1 --nworkers -1 (one process per core) instead")
 
     def close(self):
         client, cluster, self._client, self._cluster = self._client, self._cluster, None, None
@@ -344,7 +361,7 @@ class Executor:
 
             bar = tqdm(total=len(items), initial=len(items) - sum(o is None for o in outcomes),
                        desc=progress if isinstance(progress, str) else None, unit=unit, file=sys.stderr,
-                       dynamic_ncols=True, leave=False)
+                       dynamic_ncols=True)
 
         def finish(i, outcome, out):
             if out is not None:
@@ -377,11 +394,13 @@ class Executor:
         from distributed import as_completed
 
         client = self.client
-        name = getattr(function, "__name__", "item").strip("<>") or "item"
+        inner = getattr(function, "func", function)  # a functools.partial names its function
+        name = getattr(inner, "__name__", "item").strip("<>_") or "item"
         token = uuid.uuid4().hex[:8]  # two runs on one scheduler never share a task key
         futures = {}
         for i in missing:
-            future = client.submit(function, items[i], key=f"fishdrake-{name}-{token}-{i}", retries=0, pure=False)
+            future = client.submit(_run_alone, function, items[i], key=f"fishdrake-{name}-{token}-{i}", retries=0,
+                                   pure=False)
             futures[future] = i
         shown = time.monotonic()
         try:

@@ -502,19 +502,29 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     return result
 
 
-def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None, **options):
-    """``optimize_design`` for every species and N; ``progress`` (a tqdm bar) is updated
-    once per design."""
+def _design_task(task):
+    """One design of the link study, as an executor task: (species, N, options)."""
+    name, n, options = task
+    return optimize_design(name, n, **options)
+
+
+def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None, executor=None, **options):
+    """``optimize_design`` for every species and N, in that order; ``progress`` (a tqdm
+    bar) is updated once per design. ``executor`` (a ``fishdrake.executor.Executor``)
+    runs the designs, e.g. on Dask worker processes; default: one after the other in this
+    process. A design that raises stops the study with a RuntimeError naming it."""
+    from fishdrake.executor import Executor
     from fishdrake.species import SPECIES_NAMES
 
     names = SPECIES_NAMES if species_names is None else tuple(species_names)
-    results = []
-    for name in names:
-        for n in link_counts:
-            results.append(optimize_design(name, n, **options))
-            if progress is not None:
-                progress.update(1)
-    return results
+    tasks = [(name, n, options) for name in names for n in link_counts]
+    executor = Executor(workers=0) if executor is None else executor
+    outcomes = executor.map(_design_task, tasks, [f"{name}:{n}" for name, n, _ in tasks],
+                            on_result=None if progress is None else lambda i, outcome: progress.update(1))
+    for (name, n, _), outcome in zip(tasks, outcomes):
+        if not outcome.ok:
+            raise RuntimeError(f"link study: {name}, N = {n} failed: {outcome.error}")
+    return [outcome.result for outcome in outcomes]
 
 
 # ----------------------------------------------------------------------------- reporting

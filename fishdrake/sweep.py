@@ -7,17 +7,21 @@ Cartesian product of their values. Each point is one ``simulate.run`` of the bas
 scenario with those fields replaced, summarized as ``simulate.summarize`` does (mean,
 max and min load-cell thrust, the Lighthill mean, steady speed, tracking error).
 
-Parallelism: points run in separate worker *processes* (``ProcessPoolExecutor`` with the
-'spawn' start method: a fresh interpreter each, no forked Drake state). Drake's Python
-systems cannot run in parallel threads, and a diagram cannot cross a process boundary,
-so each worker receives the point's scenario as YAML text (``yaml_dump_typed``) and
-builds its own diagram. ``workers=0`` runs the points in this process, one by one.
+Where the points run: ``fishdrake.executor`` (Dask distributed) — an embedded local
+cluster of worker *processes*, one per core by default, or an existing Dask cluster at
+``scheduler``; ``workers=0`` runs the points in this process, one by one. Drake's Python
+systems cannot run in parallel threads and a diagram cannot cross a process boundary, so
+each point travels as its scenario's YAML text (``yaml_dump_typed``) and its worker builds
+its own diagram.
 
-Resuming: every finished point is appended to the results file as one JSON line and
-flushed at once. A point's key is its parameter values plus a hash of the base scenario
-(its YAML text), so a rerun with the same base and grid skips every point already in the
-file and computes only the missing ones; a changed base scenario computes them all
-afresh (old lines stay in the file, ignored). A line cut short by a crash is ignored.
+Resuming: every finished point is appended to the results file (JSON lines) and flushed
+at once. A point's key is its parameter values plus a hash of the base scenario (its YAML
+text), so a rerun with the same base and grid skips every point already finished in the
+file and runs only the missing ones (and those that raised); a changed base scenario
+computes them all afresh (old lines stay in the file, ignored). A line cut short by a
+crash is ignored. Beside the results file the sweep writes its table (CSV, and Parquet
+when pyarrow is installed: one row per point, columns named with their SI units) and a
+record of the run (the grid, the base scenario, the package versions).
 
 The caudal-only preset (``caudal_only_scenario``) is the thesis's Fig. 5.2 set-up: θ3
 alone at 30°, θ1 = θ2 = 0, at 0.55 Hz. It needs no new scenario field: the boxfish's
@@ -26,6 +30,8 @@ the boxfish drive scaled by 30°/20°; the virtual parameter ``caudal_amplitude_
 sweeps its amplitude in degrees.
 """
 
+import contextlib
+import csv
 import dataclasses
 import hashlib
 import json
@@ -34,14 +40,13 @@ import os
 import pathlib
 import time
 import typing
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 
 import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from fishdrake.executor import ResultStore
 from fishdrake.scenario import Scenario, validate_scenario
 from fishdrake.waves import HarmonicDrive
 
@@ -231,45 +236,46 @@ def point_key(values, base):
 
 
 def read_results(path):
-    """{key: record} of the complete JSON lines of a results file (missing file → {})."""
-    out = {}
-    path = pathlib.Path(path)
-    if not path.exists():
-        return out
-    with open(path) as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                record = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut short by an interrupted write
-            if isinstance(record, dict) and "params" in record and "base" in record and "result" in record:
-                out[point_key(record["params"], record["base"])] = record
-    return out
+    """{key: record} of the points a results file holds that finished without an error
+    (missing file → {}; a line cut short by a crash is ignored)."""
+    return ResultStore(path).records()[0]
 
 
 # ----------------------------------------------------------------------------- one point
 
 
+def _plain(value):
+    """JSON-able numbers, strings and lists from a summary field."""
+    if isinstance(value, np.ndarray):
+        return [_plain(v) for v in value.tolist()]
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value)
+    if isinstance(value, (np.integer, int)) and not isinstance(value, bool):
+        return int(value)
+    if isinstance(value, (str, bool)) or value is None:
+        return value
+    return str(value)
+
+
 def summary_record(summary):
-    """The JSON-able result of one run (SI units), from a ``simulate.RunSummary``."""
-    tracking = np.asarray(summary.tracking_error_percent, dtype=float)
+    """The JSON-able result of one run (SI units) from a ``simulate.RunSummary``: every
+    field of the summary (arrays as lists, the analysis window as ``window_start_s`` and
+    ``window_end_s``) plus the largest tracking error over the moving joints. Fields the
+    summary gains later come along; ``RESULT_FIELDS`` missing from it read as NaN."""
+    fields = (dataclasses.asdict(summary) if dataclasses.is_dataclass(summary)
+              else {k: v for k, v in vars(summary).items() if not k.startswith("_")})
+    record = {name: math.nan for name in RESULT_FIELDS}
+    for name, value in fields.items():
+        if name == "window_s":
+            record["window_start_s"], record["window_end_s"] = (float(v) for v in value)
+        else:
+            record[name] = _plain(value)
+    tracking = np.asarray(getattr(summary, "tracking_error_percent", []), dtype=float)
     moving = tracking[np.isfinite(tracking)]
-    return {
-        "mean_thrust_n": summary.mean_thrust_n,
-        "max_thrust_n": summary.max_thrust_n,
-        "min_thrust_n": summary.min_thrust_n,
-        "mean_lighthill_thrust_n": summary.mean_lighthill_thrust_n,
-        "steady_speed_m_s": summary.steady_speed_m_s,
-        "speed_from_mean_thrust_m_s": summary.speed_from_mean_thrust_m_s,
-        "max_tracking_error_percent": float(moving.max()) if moving.size else math.nan,
-        "tracking_error_percent": [float(v) for v in tracking],
-        "amplitude_error_percent": [float(v) for v in summary.amplitude_error_percent],
-        "virtual_mass_kg_m": summary.virtual_mass_kg_m,
-        "wall_time_s": summary.wall_time_s,
-    }
+    record["max_tracking_error_percent"] = float(moving.max()) if moving.size else math.nan
+    return record
 
 
 def run_point(scenario_text):
@@ -289,105 +295,198 @@ def run_point(scenario_text):
 class SweepResult:
     parameters: list
     base_hash: str
-    records: list  # one per grid point, in grid order (None where not computed)
-    computed: list = field(default_factory=list)  # keys computed by this call
-    skipped: int = 0  # points found in the results file
+    records: list  # one per grid point, in grid order: its results-file line, None where not run
+    computed: list = field(default_factory=list)  # keys run by this call (finished or failed)
+    skipped: int = 0  # points found finished in the results file
     wall_time_s: float = 0.0
     results_path: str = ""
+    table_paths: list = field(default_factory=list)  # the CSV (and Parquet) written
 
     @property
     def complete(self):
-        return all(r is not None for r in self.records)
+        """Every point has finished without an error."""
+        return all(r is not None and not r.get("error") for r in self.records)
+
+    @property
+    def failed(self):
+        """The records of the points whose run raised (``record["error"]`` says how)."""
+        return [r for r in self.records if r is not None and r.get("error")]
 
 
-def run_sweep(base, parameters, results_path, workers=1, progress=True, max_new_points=None,
-              on_point=None, point_function=run_point):
-    """Runs every grid point of ``parameters`` on ``base`` that ``results_path`` does not
-    already hold, appending each finished point to it as it completes.
+def grid_scenarios(base, parameters):
+    """(points, scenarios): the grid's {path: value} dicts and the validated scenario of
+    each. Every point is built before anything runs, so a bad value fails at once."""
+    points = grid_points(parameters)
+    scenarios = []
+    for values in points:
+        scenario = base
+        for path, value in values.items():
+            scenario = set_parameter(scenario, path, value)
+        scenarios.append(scenario)
+    return points, scenarios
 
-    ``workers``: processes to use (0: in this process). ``max_new_points``: compute at
-    most this many missing points (in grid order) and stop — a partial sweep that a later
-    call completes. ``on_point(record)`` is called in this process after each point is
-    written (an exception from it stops the sweep, the points written so far stay).
-    Returns a SweepResult with the records in grid order."""
-    if int(workers) != workers or workers < 0:
-        raise ValueError(f"workers = {workers!r} must be an integer ≥ 0 (0: run in this process)")
-    if max_new_points is not None and (int(max_new_points) != max_new_points or max_new_points < 0):
+
+def run_sweep(base, parameters, results_path, workers=None, progress=True, max_new_points=None,
+              on_point=None, point_function=run_point, scheduler=None, executor=None):
+    """Runs every grid point of ``parameters`` on ``base`` that ``results_path`` (a JSON-
+    lines file) does not already hold finished, appending each point to it as it
+    completes; then writes the table (``results_table_paths``) beside it. A point that
+    raises is written with its error and the others go on; a rerun tries it again.
+
+    Where the points run (``fishdrake.executor``): ``workers`` local Dask worker processes
+    (default one per core; 0: in this process), or the existing Dask cluster at
+    ``scheduler``, or an open ``executor`` (reused across sweeps; then neither of the two
+    others). ``max_new_points``: run at most this many missing points (in grid order) and
+    stop — a partial sweep that a later call completes. ``on_point(record)`` is called in
+    this process after each point is written (an exception from it stops the sweep; what
+    was written stays, and so does the table of it). Returns a SweepResult with the
+    records in grid order."""
+    from fishdrake.executor import Executor, check_workers
+
+    check_workers(workers)
+    if max_new_points is not None and (isinstance(max_new_points, bool) or int(max_new_points) != max_new_points
+                                       or max_new_points < 0):
         raise ValueError(f"max_new_points = {max_new_points!r} must be an integer ≥ 0")
+    if executor is not None and (workers is not None or scheduler is not None):
+        raise ValueError("give an executor or workers/scheduler, not both")
+    own = executor is None
+    if own:
+        executor = Executor(workers, scheduler)  # checks the scheduler address before any work
     base = validate_scenario(base)
     parameters = list(parameters)
     names = [p.path for p in parameters]
     if len(set(names)) != len(names):
         raise ValueError(f"a parameter is given twice: {names}")
-    points = grid_points(parameters)
-    scenarios = []
-    for values in points:  # every point is built and validated before anything runs
-        scenario = base
-        for path, value in values.items():
-            scenario = set_parameter(scenario, path, value)
-        scenarios.append(scenario)
+    points, scenarios = grid_scenarios(base, parameters)
     digest = base_hash(base)
     keys = [point_key(values, digest) for values in points]
-    results_path = pathlib.Path(results_path)
-    results_path.parent.mkdir(parents=True, exist_ok=True)
-    done = read_results(results_path)
-    missing = [i for i, key in enumerate(keys) if key not in done]
     if len(set(keys)) != len(keys):
         raise ValueError("the grid repeats a point; give each value once")
-    skipped = len(points) - len(missing)
-    if max_new_points is not None:
-        missing = missing[: int(max_new_points)]
-
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(points), initial=skipped, unit="point", desc="sweep", leave=False)
+    results_path = pathlib.Path(results_path)
+    store = ResultStore(results_path)
+    finished, failed = store.records()
+    records = [finished.get(key, failed.get(key)) for key in keys]
+    skipped = sum(key in finished for key in keys)
+    write_run_record(results_path, base, parameters, executor)
     computed = []
     start = time.perf_counter()
 
-    def finish(i, result, f):
-        record = {"base": digest, "params": points[i], "result": result}
-        f.write(json.dumps(record, sort_keys=True) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-        done[keys[i]] = record
+    def on_result(i, outcome):
+        records[i] = {"key": keys[i], "base": digest, "params": points[i], "result": outcome.result,
+                      "error": outcome.error or None}
         computed.append(keys[i])
-        if bar is not None:
-            bar.update(1)
         if on_point is not None:
-            on_point(record)
+            on_point(records[i])
 
+    result = SweepResult(parameters, digest, records, computed, skipped, 0.0, str(results_path))
     try:
-        with open(results_path, "a+") as f:
-            f.seek(0, os.SEEK_END)
-            if f.tell() > 0:  # a line a crash left half written must not swallow the next record
-                f.seek(f.tell() - 1)
-                if f.read(1) != "\n":
-                    f.write("\n")
-            if workers == 0 or len(missing) == 0:
-                for i in missing:
-                    finish(i, point_function(scenario_yaml(scenarios[i])), f)
-            else:
-                with ProcessPoolExecutor(max_workers=min(int(workers), len(missing)),
-                                         mp_context=get_context("spawn")) as pool:
-                    pending = {pool.submit(point_function, scenario_yaml(scenarios[i])): i for i in missing}
-                    try:
-                        while pending:
-                            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                            for future in finished:
-                                i = pending.pop(future)
-                                finish(i, future.result(), f)
-                    except BaseException:
-                        for future in pending:
-                            future.cancel()
-                        raise
+        with contextlib.ExitStack() as stack:
+            if own:
+                stack.enter_context(executor)
+            executor.map(point_function, [scenario_yaml(s) for s in scenarios], keys, store=store,
+                         extras=[{"base": digest, "params": values} for values in points],
+                         progress="sweep" if progress else False, unit="point", on_result=on_result, max_new=max_new_points)
     finally:
-        if bar is not None:
-            bar.close()
-    records = [done.get(key) for key in keys]
-    return SweepResult(parameters, digest, records, computed, skipped, time.perf_counter() - start,
-                       str(results_path))
+        result.wall_time_s = time.perf_counter() - start
+        result.table_paths = write_results_table(result, results_path)
+    return result
+
+
+# ----------------------------------------------------------------------------- run folder
+
+
+def _version(package):
+    from fishdrake.executor import installed_version
+
+    return installed_version(package) or "not installed"
+
+
+def write_run_record(results_path, base, parameters, executor=None):
+    """Beside the results file: ``<stem>.scenario.yaml`` (the base scenario) and
+    ``<stem>.run.json`` (the grid, the base's hash, the package versions, where it ran)."""
+    results_path = pathlib.Path(results_path)
+    results_path.parent.mkdir(parents=True, exist_ok=True)
+    scenario_path = results_path.with_name(results_path.stem + ".scenario.yaml")
+    scenario_path.write_text(scenario_yaml(base))
+    record = {
+        "grid": [{"path": p.path, "values": p.values} for p in parameters],
+        "points": math.prod(len(p.values) for p in parameters),
+        "base_scenario": scenario_path.name,
+        "base_hash": base_hash(base),
+        "results": results_path.name,
+        "versions": {name: _version(name) for name in ("fishdrake", "drake", "dask", "distributed")},
+        "executor": executor.describe() if executor is not None else "",
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    path = results_path.with_name(results_path.stem + ".run.json")
+    path.write_text(json.dumps(record, indent=2) + "\n")
+    return path
+
+
+def _cell(value):
+    """A CSV/Parquet cell: numbers and text as they are, lists as JSON text."""
+    if isinstance(value, (list, tuple, dict)):
+        return json.dumps(value)
+    return value
+
+
+def results_rows(result):
+    """One dict per grid point, in grid order: the swept parameters (by their dotted
+    paths), ``status`` (ok, failed, missing), every scalar result (SI, the unit in the
+    name: ``mean_thrust_n`` in N, ``steady_speed_m_s`` in m/s, ``wall_time_s`` in s, …),
+    per-joint lists as ``joint1_…``, ``joint2_…``, and the error of a failed point."""
+    names = [p.path for p in result.parameters]
+    rows = []
+    for record, values in zip(result.records, grid_points(result.parameters)):
+        row = {name: _cell(values[name]) for name in names}
+        status = "missing" if record is None else ("failed" if record.get("error") else "ok")
+        row["status"] = status
+        if status == "ok":
+            for name, value in record["result"].items():
+                if name in row:
+                    continue  # a swept field the summary repeats (species)
+                if isinstance(value, list) and all(isinstance(v, (int, float)) for v in value):
+                    row.update({f"joint{j + 1}_{name}": v for j, v in enumerate(value)})
+                else:
+                    row[name] = _cell(value)
+        row["error"] = record.get("error") if status == "failed" else None
+        rows.append(row)
+    return rows
+
+
+def results_table_paths(results_path):
+    """The CSV and Parquet paths beside a results file."""
+    results_path = pathlib.Path(results_path)
+    return results_path.with_suffix(".csv"), results_path.with_suffix(".parquet")
+
+
+def write_results_table(result, results_path):
+    """``<stem>.csv`` (and ``<stem>.parquet`` when pyarrow is installed) beside the results
+    file, written whole and renamed into place so an interruption never leaves half a
+    table. Columns: see ``results_rows``; every row has every column (empty where a
+    point has no value). Returns the paths written."""
+    rows = results_rows(result)
+    columns = list(dict.fromkeys(name for row in rows for name in row))
+    columns.remove("error")
+    columns.append("error")
+    csv_path, parquet_path = results_table_paths(results_path)
+    temporary = csv_path.with_name(csv_path.name + ".tmp")
+    with open(temporary, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns, restval="")
+        writer.writeheader()
+        writer.writerows({k: ("" if v is None else v) for k, v in row.items()} for row in rows)
+    os.replace(temporary, csv_path)
+    written = [csv_path]
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        return written
+    table = pa.Table.from_pylist([{name: row.get(name) for name in columns} for row in rows])
+    temporary = parquet_path.with_name(parquet_path.name + ".tmp")
+    pq.write_table(table, temporary)
+    os.replace(temporary, parquet_path)
+    return written + [parquet_path]
 
 
 # ----------------------------------------------------------------------------- reporting
@@ -403,7 +502,8 @@ def _value_text(value):
 
 def sweep_table(result):
     """(headers, rows) in the thesis's units (mN, cm/s, %), in grid order; points not
-    computed show as missing. The wall time is left out: the table is the physics."""
+    run, or whose run raised, show as missing. The wall time is left out: the table is
+    the physics."""
     headers = [p.path for p in result.parameters] + [
         "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
         "eq. 28 speed (cm/s)", "max tracking error (%)"]
@@ -411,7 +511,7 @@ def sweep_table(result):
     rows = []
     for record, values in zip(result.records, grid_points(result.parameters)):
         row = [_value_text(values[p.path]) for p in result.parameters]
-        if record is None:
+        if record is None or record.get("error"):
             row += [None] * len(RESULT_FIELDS)
         else:
             row += [record["result"][name] * k for name, k in zip(RESULT_FIELDS, scale)]
@@ -420,10 +520,14 @@ def sweep_table(result):
 
 
 def format_sweep(result, title=None):
+    """The table, then one line per failed point naming its parameters and error."""
     from fishdrake.report import format_table
 
     headers, rows = sweep_table(result)
-    return format_table(headers, rows, float_format=".2f", title=title)
+    text = format_table(headers, rows, float_format=".2f", title=title)
+    notes = [f"failed: {', '.join(f'{k} = {_value_text(v)}' for k, v in r['params'].items())}: {r['error']}"
+             for r in result.failed]
+    return text + ("\n" + "\n".join(notes) if notes else "")
 
 
 def _numeric(values):
@@ -449,7 +553,7 @@ def plot_sweep(result, path, title=None, dpi=110):
         rows = []
         for x in x_values:
             record = next((r for r, v in zip(result.records, points)
-                           if r is not None and v[first.path] == x and (second is None or v[second.path] == g)), None)
+                           if r is not None and not r.get("error") and v[first.path] == x and (second is None or v[second.path] == g)), None)
             rows.append([math.nan] * 6 if record is None else
                         [record["result"][k] for k in ("mean_thrust_n", "max_thrust_n", "min_thrust_n",
                                                        "mean_lighthill_thrust_n", "steady_speed_m_s",

@@ -44,11 +44,24 @@ def sweep_base_scenario(args):
     return base
 
 
+def sweep_executor(args):
+    """The executor the command's ``--workers`` / ``--scheduler`` name, both checked before
+    any work starts."""
+    from fishdrake.executor import Executor
+
+    if args.scheduler is not None and args.workers is not None:
+        raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers {args.workers} must be ≥ 0 (0: in this process; default: one per core)")
+    return Executor(args.workers, args.scheduler)
+
+
 def run_sweep_command(args):
-    from fishdrake.sweep import format_sweep, parse_parameter, plot_sweep, run_sweep
+    from fishdrake.sweep import format_sweep, parse_parameter, plot_sweep, read_results, run_sweep
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
+    executor = sweep_executor(args)
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
@@ -56,14 +69,26 @@ def run_sweep_command(args):
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}"
     out.mkdir(parents=True, exist_ok=True)
     results_path = out / "results.jsonl"
-    result = run_sweep(base, parameters, results_path, workers=args.workers, progress=not args.quiet)
+    try:
+        with executor:
+            result = run_sweep(base, parameters, results_path, progress=not args.quiet, executor=executor)
+    except KeyboardInterrupt:
+        done = len(read_results(results_path))
+        print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
+              "rerun the same command to compute the rest", file=sys.stderr)
+        return 130
     title = (f"sweep of {', '.join(p.path for p in parameters)}: {label}, {base.duration_s:g} s per point, "
              f"{base.coupling}, thrust form '{base.hydro.thrust_form}'")
     print(format_sweep(result, title=title))
-    print(f"{len(result.computed)} points computed in {result.wall_time_s:.1f} s with {args.workers} worker "
-          f"process(es); {result.skipped} found in {results_path}")
+    failed = len(result.failed)
+    print(f"{len(result.computed)} points computed{f' ({failed} failed)' if failed else ''} in "
+          f"{result.wall_time_s:.1f} s {executor.describe()}; {result.skipped} found in {results_path}")
     plot = plot_sweep(result, out / "sweep.png", title=title)
-    print(f"wrote {results_path} and {plot}")
+    print(f"wrote {', '.join(str(p) for p in [results_path, *result.table_paths, plot])}")
+    if failed:
+        print(f"fishdrake sweep: {failed} point(s) failed (see the table's error column); rerun the same "
+              "command to try them again", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -100,11 +125,11 @@ def run_study_links(args):
     if args.samples < 8:
         raise ValueError(f"--samples {args.samples} must be ≥ 8 per period")
     limits = ServoLimits()
-    with tqdm(total=len(names) * len(counts), desc="link study", unit="design", file=sys.stderr,
-              disable=args.quiet) as bar:
-        results = link_study(names, counts, progress=bar, limits=limits, frequency_hz=args.frequency,
-                             samples=args.samples, virtual_mass_kg_m=args.virtual_mass,
-                             max_iterations=args.iterations)
+    with sweep_executor(args) as executor, tqdm(total=len(names) * len(counts), desc="link study",
+                                                unit="design", file=sys.stderr, disable=args.quiet) as bar:
+        results = link_study(names, counts, progress=bar, executor=executor, limits=limits,
+                             frequency_hz=args.frequency, samples=args.samples,
+                             virtual_mass_kg_m=args.virtual_mass, max_iterations=args.iterations)
     frequency = "each species' drive frequency" if args.frequency is None else f"{args.frequency:g} Hz"
     title = (f"link-length study under the XM430-W350 limits (stall {limits.torque_nm} N·m, no-load "
              f"{limits.speed_rad_s:.2f} rad/s) at {frequency}; pinned base, {args.samples} samples per period")
@@ -142,11 +167,20 @@ def run_analyze(args):
 # ----------------------------------------------------------------------------- register
 
 
+def _add_executor_arguments(parser):
+    parser.add_argument("--workers", type=int, default=None,
+                        help="local Dask worker processes (default: one per core; 0: in this process)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run on an existing Dask cluster: the address `dask scheduler` prints "
+                             "(tcp://HOST:PORT); its workers need fishdrake installed")
+
+
 def register(subparsers):
     sweep = subparsers.add_parser(
-        "sweep", help="sweep scenario parameters in parallel processes (thrust, speed, tracking)",
-        description="Run the swim diagram over a grid of scenario parameters, in parallel worker processes, "
-                    "resuming from the results file of an interrupted sweep.")
+        "sweep", help="sweep scenario parameters on a Dask cluster (thrust, speed, tracking)",
+        description="Run the swim diagram over a grid of scenario parameters on Dask worker processes (a local "
+                    "cluster, one worker per core, or an existing cluster with --scheduler), resuming from the "
+                    "results file of an interrupted sweep.")
     sweep.add_argument("--species", default=DEFAULT_SPECIES, help=f"one of {', '.join(SPECIES_NAMES)}")
     sweep.add_argument("--param", action="append", default=[], metavar="PATH=START:STOP:COUNT",
                        help="a scenario field by dotted path and its values: START:STOP:COUNT, V1,V2,... or a "
@@ -154,13 +188,14 @@ def register(subparsers):
                             "species=trevally,boxfish, caudal_amplitude_deg=10:40:7 with --caudal-only)")
     sweep.add_argument("--caudal-only", action="store_true",
                        help="the thesis's Fig. 5.2 set-up: θ3 alone at 30°, θ1 = θ2 = 0, 0.55 Hz")
-    sweep.add_argument("--workers", type=int, default=2, help="worker processes (0: in this process; default 2)")
+    _add_executor_arguments(sweep)
     sweep.add_argument("--duration", type=float, help="simulated time per point [s] (default: the scenario's)")
     sweep.add_argument("--time-step", type=float, help="plant time step [s] (default: the scenario's)")
     sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
     sweep.add_argument("--scenario-name", help="child of the scenario file to load")
-    sweep.add_argument("--out", help="folder for results.jsonl and sweep.png (default runs/sweep-…); "
-                                     "rerun with the same folder to resume")
+    sweep.add_argument("--out", help="folder for results.jsonl, results.csv (.parquet with pyarrow), sweep.png "
+                                     "and the run record (default runs/sweep-…); rerun with the same folder to "
+                                     "resume")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=run_sweep_command)
 
@@ -177,6 +212,7 @@ def register(subparsers):
     links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
     links.add_argument("--iterations", type=int, default=40, help="SNOPT major iterations (default 40)")
     links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    _add_executor_arguments(links)
     links.add_argument("--out", help="folder for the plot (default runs/study-links-…)")
     links.add_argument("--quiet", action="store_true", help="no progress bar")
     links.set_defaults(func=run_study_links)
