@@ -16,7 +16,7 @@ max_retries: 2                # extra attempts per transaction
 error_budget_s: 0.5           # failing cycles tolerated this long, then torque off [s]
 health_check_every: 10        # read one servo's Hardware Error Status every N cycles [1–1000]
 reply_timeout_s: 0.034        # wait for a status packet beyond its wire time [s] (SDK's 2×16 ms + 2 ms)
-realtime_tolerance_s: 0.1     # lateness behind the drive's clock allowed [s] ...
+realtime_tolerance_s: 1.0     # lateness behind the drive's clock allowed [s], > error_budget_s ...
 realtime_action: stop         # ... past it: stop (end the run) or flag (finish, marked degraded)
 link_lengths_m: [0.10752, 0.07756, 0.06746]   # Table 4.1 [m]
 fin_width_m: 0.1886           # caudal fin width b, Table 4.1 [m]

@@ -187,6 +187,11 @@ class TailBus:
         return f"servo ID {dxl_id} ({self.names[self.ids.index(dxl_id)]})"
 
     @property
+    def failing(self):
+        """True while cycles fail inside the error budget."""
+        return self._failing_since is not None
+
+    @property
     def torque_off_acknowledged(self):
         """True once every servo has acknowledged its torque-off write."""
         return set(self.torque_off_ids) == set(self.ids)

@@ -58,8 +58,10 @@ class HardwareTailInterface(LeafSystem):
     update minus the simulated time elapsed (how far the rig runs behind the drive's
     clock), and passes it to the listener as ``lateness``. With ``realtime_tolerance_s``
     set, an update later than that raises ``RealtimeFault`` if ``realtime_action`` is
-    "stop"; with "flag" the run goes on and ``late_updates`` counts such updates. Without
-    a tolerance (the default) lateness is only measured.
+    "stop"; with "flag" the run goes on and ``late_updates`` counts such updates. While the bus is
+    failing (inside its error budget) lateness is not judged: the budget decides, and
+    its BusFault names the servo. Without a tolerance (the default) lateness is only
+    measured.
     """
 
     def __init__(self, bus, load_cell=None, period_s=0.02, sample_listener=None,
@@ -103,7 +105,8 @@ class HardwareTailInterface(LeafSystem):
         lateness = (host - self._start[0]) - (context.get_time() - self._start[1])
         self.max_lateness_s = max(self.max_lateness_s, lateness)
         tolerance = self.realtime_tolerance_s
-        if tolerance is not None and lateness > tolerance:
+        # During a bus outage the error budget decides (a BusFault names the servo).
+        if tolerance is not None and lateness > tolerance and not self.bus.failing:
             self.late_updates += 1
             if self.realtime_action == "stop":
                 raise RealtimeFault(

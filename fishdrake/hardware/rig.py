@@ -79,7 +79,7 @@ class RigConfig:
     error_budget_s: float = 0.5  # failing cycles tolerated for this long before a fatal fault [s]
     health_check_every: int = 10  # read one servo's Hardware Error Status every this many cycles [1–1000]
     reply_timeout_s: float = 0.034  # wait for a status packet beyond its wire time [s] (SDK: 2×16 ms + 2 ms)
-    realtime_tolerance_s: float = 0.1  # lateness behind the drive's clock allowed [s]
+    realtime_tolerance_s: float = 1.0  # lateness behind the drive's clock allowed [s]; > error_budget_s
     realtime_action: str = "stop"  # past the tolerance: "stop" the run, or "flag" it degraded
     link_lengths_m: List[float] = field(default_factory=lambda: [0.10752, 0.07756, 0.06746])  # Table 4.1 [m]
     fin_width_m: float = 0.1886  # caudal fin width b, Table 4.1 [m]
@@ -135,9 +135,11 @@ def _check_shape(value, schema, where, source):
     def fail(key, message):
         raise ValueError(f"rig config {source}: {key}: {message}")
 
+    def wrong(key, item, allowed):
+        raise ValueError(f"rig config {source}: {key} = {item!r:.60} is not allowed; allowed: {allowed}")
+
     if not isinstance(value, dict):
-        fail(where or "top level", f"must be a mapping of keys to values, got {type(value).__name__} "
-                                   f"{value!r:.60}")
+        wrong(where or "top level", value, "a mapping of keys to values")
     fields = {f.name: f for f in dataclasses.fields(schema)}
     prefix = f"{where}." if where else ""
     for key in value:
@@ -156,15 +158,15 @@ def _check_shape(value, schema, where, source):
         elif typing.get_origin(kind) in (list, List):
             (element,) = typing.get_args(kind)
             if not isinstance(item, list):
-                fail(path, f"= {item!r:.60} must be a list of "
-                           f"{'joint mappings' if element is JointConfig else _type_name(element) + 's'}")
+                wrong(path, item, f"a list of "
+                                  f"{'joint mappings' if element is JointConfig else _type_name(element) + 's'}")
             for k, entry in enumerate(item):
                 if dataclasses.is_dataclass(element):
                     _check_shape(entry, element, f"{path}[{k}]", source)
                 elif not _is_type(entry, element):
-                    fail(f"{path}[{k}]", f"= {entry!r:.60} must be {_type_name(element)}")
+                    wrong(f"{path}[{k}]", entry, _type_name(element))
         elif not _is_type(item, kind):
-            fail(path, f"= {item!r:.60} must be {_type_name(kind)}")
+            wrong(path, item, _type_name(kind))
 
 
 def _is_type(value, kind):
@@ -317,7 +319,11 @@ def validate_rig(rig):
         raise ValueError(f"health_check_every = {rig.health_check_every} is out of range; allowed: 1–1000 "
                          f"cycles (0 would never read Hardware Error Status)")
     _finite("reply_timeout_s", rig.reply_timeout_s, 0.001, 1.0, " s")
-    _finite("realtime_tolerance_s", rig.realtime_tolerance_s, 0.0, 10.0, " s", low_open=True)
+    _finite("realtime_tolerance_s", rig.realtime_tolerance_s, 0.0, 60.0, " s", low_open=True)
+    if not rig.realtime_tolerance_s > rig.error_budget_s:
+        raise ValueError(f"realtime_tolerance_s = {rig.realtime_tolerance_s} must exceed error_budget_s = "
+                         f"{rig.error_budget_s}: a bus outage the error budget tolerates leaves the loop "
+                         f"that far behind, and should not also stop the run as late")
     if rig.realtime_action not in ("stop", "flag"):
         raise ValueError(f"realtime_action = {rig.realtime_action!r} is not allowed; allowed: "
                          f"'stop' (end the run) or 'flag' (finish, marked degraded)")
