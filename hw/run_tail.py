@@ -50,6 +50,7 @@ import dataclasses
 import datetime
 import json
 import math
+import os
 import pathlib
 import signal
 import sys
@@ -215,9 +216,11 @@ def _say(text, err=False):
     print(text, file=sys.stderr if err else sys.stdout, flush=True)
 
 
-def main(argv=None):
+def main(argv=None, restore_signals=True):
+    """Runs the script; ``restore_signals=False`` (the command line) keeps ignoring stop
+    signals after the run, until the process has exited."""
     from fishdrake.hardware.shutdown import StopRequested, StopSignals
-    stop = StopSignals(note=lambda text: _say(f"run_tail: {text}", err=True))
+    stop = StopSignals(note=lambda text: _say(f"run_tail: {text}", err=True), restore=restore_signals)
     with stop:
         try:
             args = parse_args(argv)
@@ -463,4 +466,10 @@ def _print_summary(s):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    code = main(restore_signals=False)
+    # Exit at once: the interpreter's own teardown puts the default handlers back, and a
+    # late Ctrl-C landing then would turn a clean stop into a −2 exit. Everything the
+    # run opened is closed and flushed by now.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

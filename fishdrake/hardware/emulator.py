@@ -332,6 +332,8 @@ class ServoBusEmulator:
         self._drop = collections.Counter()  # id (None = any) -> replies to drop
         self._corrupt = collections.Counter()  # id (None = any) -> replies to corrupt
         self._delay = {}  # id (None = any) -> [replies left, delay [s], callback]
+        self._holds = []  # [match(packet), release event], one reply each
+        self._packet = None  # the instruction being answered
         self.sent = collections.deque(maxlen=20000)  # (time due, id, status bytes) sent
         self._vanish_at = None
         self._master = self._slave = None
@@ -381,6 +383,14 @@ class ServoBusEmulator:
         with self.lock:
             self._delay[dxl_id] = [count, float(delay_s), then]
 
+    def hold_replies(self, match):
+        """The reply to the next instruction packet for which ``match(packet)`` is true
+        is held, and the bus with it, until the returned event is set."""
+        release = threading.Event()
+        with self.lock:
+            self._holds.append([match, release])
+        return release
+
     def set_silent(self, dxl_id, silent=True):
         """A servo that hears but never answers (a cut daisy-chain wire, a wrong ID)."""
         with self.lock:
@@ -420,15 +430,15 @@ class ServoBusEmulator:
 
     def _run(self):
         parser = p.PacketParser()
-        outbox = []  # (due time, bytes)
+        outbox = []  # (due time, bytes, release event or None)
         last = time.monotonic()
         bus_free_at = last  # half duplex: a request waits until the previous traffic is over
         last_byte_at = last
         while self._running:
             now = time.monotonic()
             # Replies first: the physics must never hold up a due status packet.
-            while outbox and outbox[0][0] <= now:
-                _, data = outbox.pop(0)
+            while outbox and outbox[0][0] <= now and (outbox[0][2] is None or outbox[0][2].is_set()):
+                _, data, _ = outbox.pop(0)
                 try:
                     os.write(self._master, data)
                 except OSError:
@@ -452,7 +462,7 @@ class ServoBusEmulator:
                 received_at = now
             else:
                 timeout = self.physics_step_s if now - last < self.physics_step_s else 0.0
-                if outbox:
+                if outbox and (outbox[0][2] is None or outbox[0][2].is_set()):
                     timeout = max(0.0, min(timeout, outbox[0][0] - now))
                 try:
                     ready, _, _ = select.select([self._master], [], [], timeout)
@@ -474,12 +484,13 @@ class ServoBusEmulator:
                 with self.lock:
                     self.received.append(raw)
                     self.transactions += 1
+                    self._packet = packet
                     replies = self._handle(packet, received_at) if packet is not None else self._crc_error(raw)
                 t = max(received_at, bus_free_at) + self._wire_time(len(raw))
-                for dxl_id, reply, extra_delay in replies:
+                for dxl_id, reply, extra_delay, release in replies:
                     rdt = self.servos[dxl_id].table[9] * ct.RETURN_DELAY_UNIT_S
                     t += rdt + self._wire_time(len(reply)) + extra_delay
-                    outbox.append((t + self.usb_latency_s, reply))
+                    outbox.append((t + self.usb_latency_s, reply, release))
                     self.sent.append((t + self.usb_latency_s, dxl_id, reply))
                 bus_free_at = t
                 outbox.sort(key=lambda item: item[0])
@@ -506,8 +517,8 @@ class ServoBusEmulator:
         self._master = None
 
     def _status(self, servo_, error, params=b""):
-        """(id, status bytes, extra delay [s]) of ``servo_`` after the drop, corrupt
-        and delay faults; None if dropped."""
+        """(id, status bytes, extra delay [s], release event or None) of ``servo_``
+        after the drop, corrupt, delay and hold faults; None if dropped."""
         for key in (servo_.id, None):
             if self._drop[key] > 0:
                 self._drop[key] -= 1
@@ -527,10 +538,17 @@ class ServoBusEmulator:
                 if pending[2] is not None:
                     pending[2]()
                 break
-        return servo_.id, bytes(data), delay
+        release = None
+        for hold in self._holds:
+            if self._packet is not None and hold[0](self._packet):
+                self._holds.remove(hold)
+                release = hold[1]
+                break
+        return servo_.id, bytes(data), delay, release
 
     def _handle(self, packet, now):
-        """Executes one instruction; returns [(id, status bytes, extra delay), …] in bus order."""
+        """Executes one instruction; returns [(id, status bytes, extra delay, release), …]
+        in bus order."""
         inst, params = packet.instruction, packet.params
         out = []
 

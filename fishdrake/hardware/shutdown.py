@@ -7,8 +7,8 @@ milliseconds after the first, are noted and ignored, so the shutdown they interr
 (torque off, logs closed) runs to the end.
 
 ``deferred_signals()`` holds those signals back for the length of a block (used by
-``TailBus.close`` for the torque-off writes) and delivers the first one held back to
-the handler that was installed before, once the block is done.
+``TailBus.close`` for the torque-off writes) and delivers them to the handlers that
+were installed before, once the block is done.
 
 Python runs signal handlers in the main thread only, so both act only there; from
 another thread they do nothing.
@@ -45,9 +45,12 @@ class StopSignals:
     signal; set it yourself when the shutdown starts for another reason, so that a
     signal arriving during it no longer raises."""
 
-    def __init__(self, signums=SIGNALS, note=None):
+    def __init__(self, signums=SIGNALS, note=None, restore=True):
         self.signums = tuple(signums)
         self.note = note  # called with a message for each ignored signal
+        # restore=False (a script about to exit): leave the handlers in place, ignoring
+        # further signals, so one landing while the interpreter shuts down is harmless.
+        self.restore = restore
         self.received = []
         self.stopping = False
         self._previous = {}
@@ -69,15 +72,17 @@ class StopSignals:
         return self
 
     def __exit__(self, *exc):
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
+        self.stopping = True
+        if self.restore:
+            for signum, handler in self._previous.items():
+                signal.signal(signum, handler)
         self._previous.clear()
 
 
 @contextlib.contextmanager
 def deferred_signals(signums=SIGNALS):
-    """Holds stop signals back during the block; afterwards the first one held back
-    goes to the previously installed handler (a Python handler is called, the default
+    """Holds stop signals back during the block; afterwards each one held back goes,
+    in order, to the previously installed handler (a Python handler is called, the default
     action is re-raised on the process, an ignored signal stays ignored)."""
     if not _on_main_thread():
         yield []
@@ -91,8 +96,7 @@ def deferred_signals(signums=SIGNALS):
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
-        if held:
-            signum = held[0]
+        for signum in held:  # in order; a handler that raises ends the delivery
             handler = previous.get(signum)
             if callable(handler):
                 handler(signum, None)
