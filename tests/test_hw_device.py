@@ -255,3 +255,96 @@ def test_startup_clears_a_tripped_watchdog(emu):
         assert emu.table(1, "goal_position") == 2048 + round(0.2 / RAD_PER_PULSE)
     finally:
         bus.close()
+
+
+def _hold_still(bus, emu, angles):
+    """Torque off everywhere (goal writes still accepted) and the servos parked at
+    ``angles``, so the emulator's table is the truth a fresh reading must show."""
+    for dxl_id in (1, 2, 3):
+        bus._write(dxl_id, "torque_enable", 0)
+    with emu.lock:
+        for dxl_id, angle in zip((1, 2, 3), angles):
+            emu.servos[dxl_id].theta, emu.servos[dxl_id].omega = angle, 0.0
+
+
+def test_late_reply_is_not_taken_for_the_next_one(emu):
+    # A reply 0.3 s late: past the 0.2 s reply timeout, so the cycle's first attempt fails.
+    bus = start_bus(emu, reply_timeout_s=0.2)
+    try:
+        _hold_still(bus, emu, (0.1, 0.3, 0.2))
+
+        def move_servo_2():  # right after the late reply is built: it carries 0.3 rad
+            emu.servos[2].theta = -0.3
+
+        emu.delay_replies(1, 0.3, dxl_id=2, then=move_servo_2)
+        stale_before = bus.stale_replies
+        assert bus.cycle([0, 0, 0])
+        assert bus.retries >= 1 and bus.stale_replies > stale_before  # the late reply was thrown away
+        np.testing.assert_allclose(bus.position, [0.1, -0.3, 0.2], atol=RAD_PER_PULSE)
+        assert bus.cycle([0, 0, 0])
+        np.testing.assert_allclose(bus.position, [0.1, -0.3, 0.2], atol=RAD_PER_PULSE)
+    finally:
+        bus.close()
+    assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [0, 0, 0]
+
+
+def test_late_replies_never_give_stale_readings_or_false_faults(emu):
+    """Late replies on every kind of request (sync read, the Hardware Error Status
+    health check, which once read a stale 10-byte block as an error status): every
+    fresh reading equals the emulator's present angles, and no fault is raised."""
+    bus = start_bus(emu, reply_timeout_s=0.2, health_check_every=1, error_budget_s=5.0)
+    try:
+        angles = [0.1, 0.3, 0.2]
+        _hold_still(bus, emu, angles)
+        fresh_count = 0
+        for k in range(12):
+            dxl_id = 1 + k % 3
+            new_angle = 0.05 * (k + 1) * (-1) ** k
+
+            def move(dxl_id=dxl_id, new_angle=new_angle):
+                emu.servos[dxl_id].theta = new_angle
+                angles[dxl_id - 1] = new_angle
+
+            emu.delay_replies(1, 0.3, dxl_id=dxl_id, then=move)
+            if bus.cycle([0, 0, 0]):
+                fresh_count += 1
+                np.testing.assert_allclose(bus.position, angles, atol=RAD_PER_PULSE)
+        assert bus.cycle([0, 0, 0])
+        np.testing.assert_allclose(bus.position, angles, atol=RAD_PER_PULSE)
+        assert fresh_count >= 1 and bus.stale_replies >= 1
+    finally:
+        bus.close()
+    assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [0, 0, 0]
+
+
+def test_alert_bit_in_a_sync_read_is_noticed_on_that_cycle(emu):
+    bus = start_bus(emu, health_check_every=1000)  # no polling: only the Alert bit can tell
+    try:
+        assert bus.cycle([0, 0, 0])
+        emu.inject_hardware_error(3, ct.HW_ELECTRICAL_SHOCK)
+        with pytest.raises(BusFault, match=r"servo ID 3 \(joint3\) reports a hardware error: "
+                                           r"Electrical Shock Error \(Hardware Error Status = 0x10, read twice\)"):
+            bus.cycle([0, 0, 0])
+    finally:
+        bus.close()
+
+
+def test_alert_bit_without_a_confirmed_error_is_not_fatal(emu):
+    messages = []
+    bus = start_bus(emu, messages, health_check_every=1000)
+    try:
+        assert bus.cycle([0, 0, 0])
+        # One status packet with the Alert bit, while the servo's Hardware Error Status
+        # stays 0 (a bit flipped on the wire whose CRC still matched, say).
+        with emu.lock:
+            emu.servos[2].table[70] = ct.HW_OVERLOAD
+
+        def clear():
+            emu.servos[2].table[70] = 0
+
+        emu.delay_replies(1, 0.0, dxl_id=2, then=clear)
+        assert bus.cycle([0, 0, 0])  # the reply carries the Alert bit; the table no longer does
+        assert bus.cycle([0, 0, 0])
+    finally:
+        bus.close()
+    assert any("Alert bit seen but Hardware Error Status is not confirmed" in m for m in messages)
