@@ -31,6 +31,7 @@ import contextlib
 import dataclasses
 import json
 import logging
+import numbers
 import os
 import pathlib
 import re
@@ -77,7 +78,8 @@ def _run_alone(function, item):
 
 
 def check_workers(workers):
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int) or workers < 0):
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, numbers.Integral)
+                                or workers < 0):
         raise ValueError(f"workers = {workers!r} must be an integer ≥ 0 (0: run in this process; "
                          "default: one per core)")
     return workers
@@ -212,7 +214,8 @@ class Executor:
         if scheduler is not None and workers is not None:
             raise ValueError("give either workers (a local cluster) or scheduler (an existing one), not both")
         self.scheduler = parse_scheduler_address(scheduler) if scheduler is not None else None
-        self.workers = default_workers() if workers is None and scheduler is None else workers
+        self.workers = default_workers() if workers is None and scheduler is None else (
+            None if workers is None else int(workers))
         self.dashboard_address = dashboard_address
         self.quiet = quiet
         self.announce = announce if announce is not None else (lambda line: print(line, file=sys.stderr))

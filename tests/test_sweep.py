@@ -152,3 +152,27 @@ def test_sweep_command(tmp_path, capsys):
     assert main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "2",
                  "--time-step", "0.002", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 0
     assert "0 points computed" in capsys.readouterr().out
+
+
+def test_summary_record_follows_the_summary_fields():
+    import dataclasses
+    import math
+
+    from fishdrake.sweep import RESULT_FIELDS, summary_record
+
+    @dataclasses.dataclass
+    class Summary:  # a RunSummary with a field added later and one of the table's missing
+        mean_thrust_n: float
+        window_s: tuple
+        tracking_error_percent: np.ndarray
+        new_metric_w: np.float64
+
+    record = summary_record(Summary(0.02, (3.0, 8.0), np.array([np.nan, 1.5, 4.0]), np.float64(0.7)))
+    assert record["mean_thrust_n"] == 0.02 and record["new_metric_w"] == 0.7
+    assert type(record["new_metric_w"]) is float
+    assert (record["window_start_s"], record["window_end_s"]) == (3.0, 8.0) and "window_s" not in record
+    assert record["max_tracking_error_percent"] == 4.0
+    assert math.isnan(record["tracking_error_percent"][0]) and record["tracking_error_percent"][1:] == [1.5, 4.0]
+    assert all(math.isnan(record[name]) for name in RESULT_FIELDS
+               if name not in ("mean_thrust_n", "max_tracking_error_percent"))
+    json.dumps(record)  # JSON-able as the results file needs

@@ -44,9 +44,9 @@ def sweep_base_scenario(args):
     return base
 
 
-def sweep_executor(args):
-    """The executor the command's ``--workers`` / ``--scheduler`` name, both checked before
-    any work starts."""
+def executor_from_args(args):
+    """The ``fishdrake.executor.Executor`` that ``--workers`` / ``--scheduler`` name (see
+    ``add_executor_arguments``), both checked before any work starts."""
     from fishdrake.executor import Executor
 
     if args.scheduler is not None and args.workers is not None:
@@ -61,7 +61,7 @@ def run_sweep_command(args):
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
-    executor = sweep_executor(args)
+    executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
@@ -125,7 +125,7 @@ def run_study_links(args):
     if args.samples < 8:
         raise ValueError(f"--samples {args.samples} must be ≥ 8 per period")
     limits = ServoLimits()
-    with sweep_executor(args) as executor, tqdm(total=len(names) * len(counts), desc="link study",
+    with executor_from_args(args) as executor, tqdm(total=len(names) * len(counts), desc="link study",
                                                 unit="design", file=sys.stderr, disable=args.quiet) as bar:
         results = link_study(names, counts, progress=bar, executor=executor, limits=limits,
                              frequency_hz=args.frequency, samples=args.samples,
@@ -167,7 +167,9 @@ def run_analyze(args):
 # ----------------------------------------------------------------------------- register
 
 
-def _add_executor_arguments(parser):
+def add_executor_arguments(parser):
+    """``--workers`` and ``--scheduler``, for any command that runs batches on the executor
+    (read them back with ``executor_from_args``)."""
     parser.add_argument("--workers", type=int, default=None,
                         help="local Dask worker processes (default: one per core; 0: in this process)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
@@ -188,7 +190,7 @@ def register(subparsers):
                             "species=trevally,boxfish, caudal_amplitude_deg=10:40:7 with --caudal-only)")
     sweep.add_argument("--caudal-only", action="store_true",
                        help="the thesis's Fig. 5.2 set-up: θ3 alone at 30°, θ1 = θ2 = 0, 0.55 Hz")
-    _add_executor_arguments(sweep)
+    add_executor_arguments(sweep)
     sweep.add_argument("--duration", type=float, help="simulated time per point [s] (default: the scenario's)")
     sweep.add_argument("--time-step", type=float, help="plant time step [s] (default: the scenario's)")
     sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
@@ -212,7 +214,7 @@ def register(subparsers):
     links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
     links.add_argument("--iterations", type=int, default=40, help="SNOPT major iterations (default 40)")
     links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
-    _add_executor_arguments(links)
+    add_executor_arguments(links)
     links.add_argument("--out", help="folder for the plot (default runs/study-links-…)")
     links.add_argument("--quiet", action="store_true", help="no progress bar")
     links.set_defaults(func=run_study_links)
