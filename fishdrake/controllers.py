@@ -109,6 +109,11 @@ class ServoPid(LeafSystem):
             return
         output.SetFromVector(self.params.stall_torque_nm * self._pwm(context) / servo.PWM_LIMIT)
 
+    def needs_control_port(self):
+        """False when the plant runs P and D and there is no I term: ``control`` is then
+        identically zero and the plant need not pull it each step."""
+        return not self.pd_in_plant or self._any_integral
+
     def plant_pd_gains(self):
         """[(Kp [N·m/rad], Kd [N·m·s/rad])] per joint for the plant's PD actuators."""
         kp, _, kd = dynamixel_to_si_gains(self.gains, self.params)

@@ -21,7 +21,7 @@ from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from fishdrake.hydrodynamics import (THRUST_FORMS, WATER_DENSITY_KG_M3, lighthill_thrust_scalar,
-                                     planar_panel_drag)
+                                     planar_panel_drag, tail_loads)
 
 
 @dataclass
@@ -232,6 +232,131 @@ class LighthillThrust(LeafSystem):
         return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, system))
 
 
+class TailHydrodynamics(LeafSystem):
+    """Every hydrodynamic load on the planar tail from one evaluation per step: eq. (19)
+    drag on each ``DragPanel`` and eq. (20)–(21) Lighthill thrust at the trailing edge,
+    as joint torques for the plant's ``applied_generalized_force`` input.
+
+    .. pydrake_system::
+
+        name: TailHydrodynamics
+        input_ports:
+        - state
+        - state_previous (optional)
+        - flow_velocity (optional)
+        output_ports:
+        - generalized_force
+        - thrust
+        - tip_state
+        - drag
+        - power
+        - net_force
+
+    The same physics as ``LinkDrag`` and ``LighthillThrust`` together (a test holds them
+    equal through the plant), composed in ``hydrodynamics.tail_loads`` from the plant's
+    state (q, v) of the N joints instead of its body poses, so the hot loop pays for one
+    Python system with vector ports. The tail is the planar chain of ``TailDesign``:
+    joint 1 at the rig's origin, joints turning about z.
+
+    ``state_previous`` (2N): the plant state one step earlier. A discrete plant advances
+    q with the new v (symplectic Euler), so its v is the mean velocity of the step that
+    just ended, half a step behind q; when this port is connected the loads use the
+    velocity extrapolated to the state's instant, v + ``velocity_extrapolation``·(v − v_prev)
+    (½ for that scheme), so they are evaluated at one consistent instant — second order
+    in the step instead of first. Unconnected: v as it is (a continuous plant).
+    ``flow_velocity`` (2) [m/s]: the water's velocity relative to the rig in W; zero when
+    unconnected (the tethered rig). The virtual mass m [kg/m] is numeric parameter 0.
+
+    ``generalized_force`` (N) [N·m] is the only output the dynamics pulls each step; the
+    others come from the same cached evaluation, for loggers: ``thrust`` T [N] positive
+    forward, ``tip_state`` (x, y, ẋ, ẏ) [m, m/s], ``drag`` (f_x, f_y, τ_z) per panel in W
+    [N, N, N·m] (τ about the panel's link origin), ``power`` the drag's power [W] (≤ 0),
+    ``net_force`` (F_x, F_y) [N] the applied loads' resultant in W. Joint torques move the
+    links exactly as the forces would, but the weld holding the base no longer carries
+    the forces' resultant, so ``RigLoadCell`` takes ``net_force`` back in.
+    ``apply_drag`` = False keeps the drag out of ``generalized_force`` (still reported).
+    """
+
+    def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
+                 rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5):
+        super().__init__()
+        if form not in THRUST_FORMS:
+            raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
+        if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
+            raise ValueError(f"virtual mass must be finite and ≥ 0 kg/m, got {virtual_mass_kg_m!r}")
+        self.link_lengths = tuple(float(x) for x in link_lengths)
+        n = len(self.link_lengths)
+        self.panels = list(panels)
+        for panel, link in zip(self.panels, panel_links):
+            if not panel.end_m > panel.start_m:
+                raise ValueError(f"panel on {panel.body_name}: end_m = {panel.end_m} must exceed "
+                                 f"start_m = {panel.start_m}")
+            if not 0 <= link < n:
+                raise ValueError(f"panel on {panel.body_name}: link index {link} is not in 0…{n - 1}")
+        self._panel_args = [(int(link), p.start_m, p.end_m, p.normal_area_m2, p.axial_area_m2, p.normal_cd,
+                             p.axial_cd) for p, link in zip(self.panels, panel_links)]
+        self.form, self.rho, self.apply_drag = form, float(rho), bool(apply_drag)
+        self.velocity_extrapolation = float(velocity_extrapolation)
+        self._n = n
+        self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
+        self._state = self.DeclareVectorInputPort("state", 2 * n)
+        self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)
+        self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
+        p = len(self.panels)
+        self._cache = self.DeclareCacheEntry(
+            "loads",  # [τ (N) | thrust | tip (4) | per panel (f_x, f_y, τ_z) (3P) | power | net force (2)]
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n + 5 + 3 * p + 3)), calc=self._calc_loads),
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
+        deps = {self._cache.ticket()}
+        slices = {"generalized_force": slice(0, n), "thrust": slice(n, n + 1), "tip_state": slice(n + 1, n + 5),
+                  "drag": slice(n + 5, n + 5 + 3 * p), "power": slice(n + 5 + 3 * p, n + 6 + 3 * p),
+                  "net_force": slice(n + 6 + 3 * p, n + 8 + 3 * p)}
+        for name, part in slices.items():
+            self.DeclareVectorOutputPort(name, part.stop - part.start,
+                                         lambda c, o, part=part: o.SetFromVector(self._cache.Eval(c)[part]),
+                                         prerequisites_of_calc=deps)
+
+    def virtual_mass(self, context):
+        return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)
+
+    def set_virtual_mass(self, context, virtual_mass_kg_m):
+        context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
+
+    def _calc_loads(self, context, cache_value):
+        n = self._n
+        x = self._state.Eval(context)
+        q, v = x[:n], x[n:]
+        if self._previous.HasValue(context) and self.velocity_extrapolation:
+            v = v + self.velocity_extrapolation * (v - self._previous.Eval(context)[n:])
+        tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q.tolist(), v.tolist(), _flow_xy(self._flow, context),
+                                            self._panel_args, self.virtual_mass(context), self.form, self.rho,
+                                            self.apply_drag)
+        drag = np.asarray(drag)
+        cache_value.set_value(np.concatenate([tau, [thrust], tip, drag[:, :3].ravel(), [drag[:, 3].sum()], net]))
+
+    @staticmethod
+    def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
+                     rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
+                     connect_output=True):
+        """Adds the system, reads the plant's state and (``connect_output``) applies its
+        torques to the plant; a discrete plant's previous state comes through a
+        ``DiscreteTimeDelay`` of one step."""
+        from pydrake.systems.primitives import DiscreteTimeDelay
+
+        system = builder.AddNamedSystem(
+            name, TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
+                                    velocity_extrapolation))
+        builder.Connect(plant.get_state_output_port(), system.GetInputPort("state"))
+        if plant.time_step() > 0:
+            delay = builder.AddNamedSystem(f"{name}_state_previous",
+                                           DiscreteTimeDelay(plant.time_step(), 1, 2 * len(system.link_lengths)))
+            builder.Connect(plant.get_state_output_port(), delay.get_input_port())
+            builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
+        if connect_output:
+            builder.Connect(system.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+        return system
+
+
 class RigLoadCell(LeafSystem):
     """The rig's load cell: the forward force the tail exerts on its base.
 
@@ -240,6 +365,8 @@ class RigLoadCell(LeafSystem):
         name: RigLoadCell
         input_ports:
         - reaction_forces
+        - applied_force (optional)
+
         output_ports:
         - thrust
 
@@ -248,15 +375,25 @@ class RigLoadCell(LeafSystem):
     component: the world pushes the base toward +x exactly as hard as the tail pulls it
     forward (−x). So ``thrust`` [N] is positive forward and includes the drag and the
     links' inertial reactions, as a real load cell does.
+
+    ``applied_force`` (2): the resultant (F_x, F_y) in W [N] of external loads that reach
+    the plant as joint torques (``TailHydrodynamics``). Newton's law for the whole tail,
+    R + F = Σ m a, gives the weld's real reaction R = R_plant − F, since the plant's
+    weld then only carries Σ m a; unconnected, no loads are applied that way.
     """
 
     def __init__(self, plant, weld_joint_index):
         super().__init__()
         self._joint = int(weld_joint_index)
         port = self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
-        # Depends on the reaction forces only, not on time: the integrator's stages within
+        self._applied = self.DeclareVectorInputPort("applied_force", 2)
+        # Depends on the inputs only, not on time: the integrator's stages within
         # one plant step reuse the cached value.
-        self.DeclareVectorOutputPort("thrust", 1, self._calc, prerequisites_of_calc={port.ticket()})
+        self.DeclareVectorOutputPort("thrust", 1, self._calc,
+                                     prerequisites_of_calc={port.ticket(), self._applied.ticket()})
 
     def _calc(self, context, output):
-        output.SetAtIndex(0, self.get_input_port(0).Eval(context)[self._joint].translational()[0])
+        reaction = self.get_input_port(0).Eval(context)[self._joint].translational()[0]
+        if self._applied.HasValue(context):
+            reaction -= self._applied.Eval(context)[0]
+        output.SetAtIndex(0, reaction)

@@ -151,3 +151,79 @@ def planar_panel_drag(v_o, omega, heading, start_m, end_m, normal_area_m2, axial
     torque = -kn * int_su2
     power = -kn * int_u3 + f_axial * v_axial
     return (f_axial * c - f_normal * s, f_axial * s + f_normal * c, torque, power)
+
+
+def chain_link_motion(link_lengths, q, v):
+    """Planar kinematics of a serial chain of links turning about z (the tail's joints):
+    per link i its heading γ_i = Σ_{j≤i} q_j, its origin (joint i) o_i and that origin's
+    velocity, and its angular rate ω_i = Σ_{j≤i} v_j. Joint 0 sits at the origin.
+
+    Returns lists (γ, ω, o = [(x, y)], v_o = [(vx, vy)]) of plain floats [rad, rad/s, m,
+    m/s] — the hot path's form; ``kinematics.planar_chain_points`` is the array form."""
+    heading = omega = x = y = vx = vy = 0.0
+    gammas, omegas, origins, velocities = [], [], [], []
+    for length, qi, vi in zip(link_lengths, q, v):
+        heading += qi
+        omega += vi
+        gammas.append(heading)
+        omegas.append(omega)
+        origins.append((x, y))
+        velocities.append((vx, vy))
+        c, s = math.cos(heading), math.sin(heading)
+        x, y = x + length * c, y + length * s
+        vx, vy = vx - length * s * omega, vy + length * c * omega
+    return gammas, omegas, origins, velocities
+
+
+def chain_generalized_forces(origins, link_index, point, force, torque_z=0.0):
+    """Joint torques [N·m] of a planar force (f_x, f_y) [N] applied at ``point`` (x, y) of
+    link ``link_index``, plus a pure moment τ_z: τ_j = τ_z + ((p − o_j) × f)_z for every
+    joint j ≤ link_index (the transpose of the chain's planar Jacobian), 0 beyond."""
+    px, py = point
+    fx, fy = force
+    tau = [0.0] * len(origins)
+    for j in range(link_index + 1):
+        ox, oy = origins[j]
+        tau[j] = torque_z + (px - ox) * fy - (py - oy) * fx
+    return tau
+
+
+def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="thesis",
+               rho=WATER_DENSITY_KG_M3, apply_drag=True):
+    """All hydrodynamic loads on the planar tail in one evaluation: eq. (19) drag on each
+    panel (``planar_panel_drag``) and eq. (20) Lighthill thrust at the trailing edge
+    (``lighthill_thrust_scalar``), applied along the swimming direction −x_W, mapped onto
+    the joints.
+
+    ``panels``: (link index, start, end, normal area, axial area, C_n, C_a) per panel;
+    ``flow_xy``: the water's velocity relative to the rig in W [m/s]. Returns
+    (τ per joint [N·m] (without the drag when ``apply_drag`` is false), the net force of
+    those loads on the tail (F_x, F_y) in W [N], per-panel (f_x, f_y, τ_z about the link origin, power) [N, N,
+    N·m, W], T [N], tip (x, y, ẋ, ẏ) [m, m/s])."""
+    gammas, omegas, origins, velocities = chain_link_motion(link_lengths, q, v)
+    n = len(gammas)
+    flow_x, flow_y = flow_xy
+    tau = [0.0] * n
+    net_x = net_y = 0.0
+    drag = []
+    for i, start, end, normal_area, axial_area, normal_cd, axial_cd in panels:
+        vx, vy = velocities[i]
+        load = planar_panel_drag((vx - flow_x, vy - flow_y), omegas[i], gammas[i], start, end, normal_area,
+                                 axial_area, normal_cd, axial_cd, rho)
+        drag.append(load)
+        if not apply_drag:
+            continue
+        net_x += load[0]
+        net_y += load[1]
+        for j, t in enumerate(chain_generalized_forces(origins, i, origins[i], load[:2], load[2])):
+            tau[j] += t
+    last, length = n - 1, link_lengths[-1]
+    c, s = math.cos(gammas[last]), math.sin(gammas[last])
+    ox, oy = origins[last]
+    tip = (ox + length * c, oy + length * s,
+           velocities[last][0] - omegas[last] * length * s, velocities[last][1] + omegas[last] * length * c)
+    dh_dx = s / max(c, 1e-3)  # tan γ_N; the link never turns past ±90°
+    thrust = lighthill_thrust_scalar(tip[3] - flow_y, dh_dx, flow_x, virtual_mass_kg_m, form)
+    for j, t in enumerate(chain_generalized_forces(origins, last, tip[:2], (-thrust, 0.0))):
+        tau[j] += t
+    return tau, (net_x - thrust, net_y), drag, thrust, tip

@@ -91,6 +91,14 @@ class SimulatedTail:
     """The MultibodyPlant tail in its simulated tank."""
 
     time_step_s: float = 5e-3  # discrete plant step [s] (≤ 2 ms with servo.pd_in_plant false)
+    # Consistent instants in the discrete step (see station.command_lead_s and
+    # forces.TailHydrodynamics); 1, 0.5, 1 make the default step converged to < 1 %,
+    # 0, 0, 0 reproduce the first-order scheme (goal and loads half a step to a step late).
+    command_lead_steps: float = 1.0  # the goal position is read this many steps ahead
+    load_velocity_extrapolation: float = 0.5  # loads at v + c·(v − v_prev): the state's own instant
+    # Implicit PD's step-sized damper removed on joints with ω_n·h ≤ this (0 → off); see
+    # station.implicit_pd_compensation.
+    pd_compensation_max_omega_h: float = 1.0
 
 
 @dataclass

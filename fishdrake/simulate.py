@@ -20,18 +20,23 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
-from fishdrake import ports
+from fishdrake import ports, servo
 from fishdrake.kinematics import fit_first_harmonic
+from fishdrake.scenario import SimulatedTail
 from fishdrake.species import get_species
-from fishdrake.station import MakeSwimDiagram, desired_trajectory, swim_params_from, virtual_mass_from
-from fishdrake.swim_dynamics import steady_speed
+from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
+                               swim_params_from, swim_runs_in_loop, tail_design_from, thrust_port, virtual_mass_from)
+from fishdrake.swim_dynamics import simulate_swim, steady_speed
+from fishdrake.trajectory_source import ramped_state
 from fishdrake.tail_design import BODY_LENGTH_M
 
 
 def simulator_config(scenario):
-    """Fixed-step second-order integration of the continuous swim state, one step per
-    plant step; the plant and servo are discrete at the same period."""
-    dt = scenario.driver.time_step_s
+    """Fixed-step second-order integration of the continuous swim state (when it runs in
+    the loop), one step per plant step; the plant and servo are discrete at that period.
+    The rig has no plant step: its control period paces the loop."""
+    driver = scenario.driver
+    dt = driver.time_step_s if isinstance(driver, SimulatedTail) else driver.control_period_s
     return SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=dt, use_error_control=False,
                            target_realtime_rate=0.0, publish_every_time_step=False)
 
@@ -78,6 +83,8 @@ class RunSummary:
     wall_time_s: float
     thrust_form: str
     coupling: str
+    path: str = "full"  # "full": the tail simulated for duration_s; "periodic": until periodic, then repeated
+    tail_simulated_s: float = float("nan")  # how much of the run the tail was simulated for [s]
 
     @property
     def speed_body_lengths_s(self):
@@ -91,21 +98,62 @@ class RunResult:
     summary: RunSummary
 
 
-def _window(time_s, period_s, periods, duration_s):
-    start = max(duration_s - periods * period_s, 0.0)
-    return time_s >= start - 1e-9, (start, duration_s)
+PATHS = ("auto", "full", "periodic")
 
 
-def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=5):
+def window_mean(t, y, start_s, end_s):
+    """Time mean of samples y(t) over [start_s, end_s] (trapezoid, ends interpolated), so a
+    window of whole periods gives the period mean whatever the sampling phase."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    inside = (t > start_s) & (t < end_s)
+    tt = np.concatenate([[start_s], t[inside], [end_s]])
+    ends = np.array([np.interp(start_s, t, y), np.interp(end_s, t, y)]) if y.ndim == 1 else \
+        np.array([[np.interp(x, t, y[:, j]) for j in range(y.shape[1])] for x in (start_s, end_s)])
+    yy = np.concatenate([ends[:1], y[inside], ends[1:]])
+    return np.trapezoid(yy, tt, axis=0) / (end_s - start_s)
+
+
+def window_peak(t, y, start_s, end_s, sign=1.0):
+    """The largest (sign +1) or smallest (sign −1) value of samples y(t) in the window,
+    refined by the parabola through the extreme sample and its neighbours, so it does not
+    depend on where the samples fall on the peak."""
+    t = np.asarray(t, dtype=float)
+    values = sign * np.asarray(y, dtype=float)
+    index = np.flatnonzero((t >= start_s - 1e-12) & (t <= end_s + 1e-12))
+    k = index[np.argmax(values[index])]
+    if 0 < k < len(values) - 1:
+        a, b, c = values[k - 1], values[k], values[k + 1]
+        curvature = a - 2 * b + c
+        if curvature < 0:
+            return sign * (b - 0.125 * (c - a) ** 2 / curvature)
+    return sign * values[k]
+
+
+def reference_positions(scenario, times_s):
+    """The drive the servos track, θ_d(t) [rad] at ``times_s`` (faded in, clamped at the
+    joint limits as the station clamps its command) — not the lead-shifted goal."""
+    trajectory = desired_trajectory(scenario)
+    n = trajectory.num_joints
+    theta = np.array([ramped_state(trajectory, scenario.ramp_s, t)[:n] for t in times_s])
+    limit = tail_design_from(scenario).joint_limit_rad
+    return np.clip(theta, -limit, limit)
+
+
+def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=5, path="full",
+              tail_simulated_s=float("nan")):
     trajectory = desired_trajectory(scenario)
     period = trajectory.period_s
     t = logs.time_s
-    mask, window = _window(t, period, analysis_periods, scenario.duration_s)
-    thrust = logs[ports.THRUST_MEASURED][mask, 0]
-    lighthill = logs["sim.lighthill_thrust"][mask, 0] if "sim.lighthill_thrust" in logs.signals else np.full(1, np.nan)
-    last_period = t >= scenario.duration_s - period - 1e-9
-    speed = float(np.mean(logs["swim_state"][last_period, 3]))
-    commanded = logs[ports.POSITION_COMMANDED][mask]
+    end = scenario.duration_s
+    start = max(end - analysis_periods * period, 0.0)
+    window = (start, end)
+    thrust = logs[ports.THRUST_MEASURED][:, 0]
+    lighthill = (window_mean(t, logs["sim.lighthill_thrust"][:, 0], start, end)
+                 if "sim.lighthill_thrust" in logs.signals else float("nan"))
+    speed = float(window_mean(t, logs["swim_state"][:, 3], max(end - period, 0.0), end))
+    mask = t >= start - 1e-9
+    commanded = reference_positions(scenario, t[mask])
     measured = logs[ports.POSITION_MEASURED][mask]
     rms = np.sqrt(np.mean((commanded - measured) ** 2, axis=0))
     amplitude = 0.5 * (commanded.max(axis=0) - commanded.min(axis=0))
@@ -117,44 +165,180 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=5):
         amp_error = np.where(moving, 100.0 * np.abs(1.0 - a_meas / a_cmd), np.nan)
     lag = np.where(moving, np.rad2deg((ph_cmd - ph_meas + np.pi) % (2 * np.pi) - np.pi), np.nan)
     params = swim_params_from(scenario)
-    return RunSummary(scenario.species, scenario.duration_s, window, float(thrust.mean()), float(thrust.max()),
-                      float(thrust.min()), float(lighthill.mean()), speed,
-                      float(steady_speed(thrust.mean(), params)), percent, rms, amp_error, lag,
-                      virtual_mass_from(scenario),
-                      wall_time_s, scenario.hydro.thrust_form, scenario.coupling)
+    mean_thrust = float(window_mean(t, thrust, start, end))
+    return RunSummary(scenario.species, scenario.duration_s, window, mean_thrust,
+                      float(window_peak(t, thrust, start, end, 1.0)), float(window_peak(t, thrust, start, end, -1.0)),
+                      float(lighthill), speed, float(steady_speed(mean_thrust, params)), percent, rms, amp_error, lag,
+                      virtual_mass_from(scenario), wall_time_s, scenario.hydro.thrust_form, scenario.coupling, path,
+                      tail_simulated_s)
 
 
-def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0):
-    """Builds and simulates the swim diagram of ``scenario``; returns a RunResult."""
-    swim = MakeSwimDiagram(scenario, meshcat=meshcat)
-    simulator = Simulator(swim.diagram)
-    ApplySimulatorConfig(simulator_config(scenario), simulator)
-    simulator.set_target_realtime_rate(realtime_rate)
-    simulator.Initialize()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(scenario.duration_s, 3), unit="sim s", leave=False,
-                   desc=f"simulating {scenario.species}")
-    start = time.perf_counter()
-    t = 0.0
-    while t < scenario.duration_s - 1e-12:
-        t = min(t + chunk_s, scenario.duration_s)
-        simulator.AdvanceTo(t)
-        if bar is not None:
-            bar.update(round(t - bar.n, 3))
-    wall = time.perf_counter() - start
-    if bar is not None:
-        bar.close()
-    context = simulator.get_context()
+def _collect(swim, context, names=None):
     signals, time_s = {}, None
     for name, logger in swim.loggers.items():
+        if names is not None and name not in names:
+            continue
         log = logger.FindLog(context)
         signals[name] = log.data().T.copy()
         time_s = log.sample_times().copy()
-    logs = RunLogs(time_s, signals)
-    return RunResult(scenario, logs, summarize(scenario, logs, wall))
+    return RunLogs(time_s, signals)
+
+
+PERIOD_SIGNALS = (ports.THRUST_MEASURED, "sim.lighthill_thrust", ports.POSITION_MEASURED)
+
+
+def _period_figures(logs, period, end_s):
+    """Figures of the period ending at ``end_s`` that a summary reports, with the scale
+    each one's change is judged against: the load cell's mean (its own size, at least
+    0.1 % of its swing) and peaks (the swing), the Lighthill mean (its size), and the
+    joints' mean and RMS angle (the largest RMS)."""
+    t, a = logs.time_s, end_s - period
+    thrust = logs[ports.THRUST_MEASURED][:, 0]
+    mean, peak, trough = window_mean(t, thrust, a, end_s), window_peak(t, thrust, a, end_s, 1.0), \
+        window_peak(t, thrust, a, end_s, -1.0)
+    swing = max(peak - trough, 1e-12)
+    figures, scale = [mean, peak, trough], [max(abs(mean), 1e-3 * swing), swing, swing]
+    if "sim.lighthill_thrust" in logs.signals:
+        lighthill = window_mean(t, logs["sim.lighthill_thrust"][:, 0], a, end_s)
+        figures.append(lighthill)
+        scale.append(max(abs(lighthill), 1e-3 * swing))
+    q = logs[ports.POSITION_MEASURED]
+    rms = np.sqrt(window_mean(t, q**2, a, end_s))
+    figures += list(window_mean(t, q, a, end_s)) + list(rms)
+    scale += [max(float(rms.max()), 1e-9)] * 2 * q.shape[1]
+    return np.array(figures), np.array(scale)
+
+
+def periodic_extension(logs, period_s, end_s, times_s):
+    """Every signal of ``logs`` on ``times_s``: the logged samples up to ``end_s``, then
+    the last period [end_s − T, end_s] repeated. The repeats fall between the logged
+    samples, so each is read off a cubic spline through that period (and a few samples
+    before it): a linear one would bias window means by where the repeats start."""
+    from scipy.interpolate import CubicSpline
+
+    t = logs.time_s
+    times_s = np.asarray(times_s, dtype=float)
+    later = times_s > end_s
+    phase_t = end_s - period_s + np.mod(times_s[later] - end_s, period_s)
+    recent = t >= end_s - period_s - 4 * np.median(np.diff(t))
+    signals = {}
+    for name, data in logs.signals.items():
+        out = np.empty((times_s.size, data.shape[1]))
+        for j in range(data.shape[1]):
+            out[~later, j] = np.interp(times_s[~later], t, data[:, j])
+        out[later] = CubicSpline(t[recent], data[recent], axis=0)(phase_t)
+        signals[name] = out
+    return RunLogs(times_s, signals)
+
+
+def choose_path(scenario, path="auto"):
+    """"periodic" for a simulated tethered tail with a drive of one period, else "full"."""
+    if path not in PATHS:
+        raise ValueError(f"path = {path!r} is not allowed; choose one of {', '.join(PATHS)}")
+    periodic_ok = (not swim_runs_in_loop(scenario)) and np.size(np.unique(
+        np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))) == 1
+    if path == "periodic" and not periodic_ok:
+        raise ValueError("the periodic path needs a simulated, tethered tail with a single-frequency drive; "
+                         f"this scenario is {scenario.coupling} with a {type(scenario.driver).__name__} driver")
+    if path == "auto":
+        return "periodic" if periodic_ok else "full"
+    return path
+
+
+def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
+        periodic_tolerance=1e-4, min_periods=2):
+    """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
+
+    ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
+    for a simulated tethered tail) simulates the ramp and whole periods until every
+    reported figure of a period (load-cell mean, max and min, the Lighthill mean, the
+    joints' mean and RMS angle) changes from the period before by less than
+    ``periodic_tolerance`` of its scale (the thrust's swing, the joints' RMS), at least
+    ``min_periods`` periods after the ramp. Tethered, nothing feeds back into the tail, so
+    the rest of the run repeats that period exactly: the logs are extended periodically
+    and the swim dynamics integrated over the whole duration from them. The summary says
+    which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    path = choose_path(scenario, path)
+    if meshcat is not None or realtime_rate:
+        path = "full" if path == "periodic" and not swim_runs_in_loop(scenario) else path
+    period = desired_trajectory(scenario).period_s
+    swim = MakeSwimDiagram(scenario, meshcat=meshcat)
+    try:
+        simulator = Simulator(swim.diagram)
+        ApplySimulatorConfig(simulator_config(scenario), simulator)
+        simulator.set_target_realtime_rate(realtime_rate)
+        simulator.Initialize()
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(scenario.duration_s, 3), unit="sim s", leave=False,
+                       desc=f"simulating {scenario.species} ({path})")
+        start = time.perf_counter()
+        context = simulator.get_context()
+        if path == "full":
+            t = 0.0
+            while t < scenario.duration_s - 1e-12:
+                t = min(t + chunk_s, scenario.duration_s)
+                simulator.AdvanceTo(t)
+                if bar is not None:
+                    bar.update(round(t - bar.n, 3))
+            logs = _collect(swim, context)
+            tail_end = scenario.duration_s
+        else:
+            t = min(scenario.ramp_s + period, scenario.duration_s)
+            simulator.AdvanceTo(t)
+            previous, periods = None, 0
+            while t < scenario.duration_s - 1e-12:
+                t = min(t + period, scenario.duration_s)
+                simulator.AdvanceTo(t)
+                periods += 1
+                if bar is not None:
+                    bar.update(round(t - bar.n, 3))
+                recent = _collect(swim, context, PERIOD_SIGNALS)
+                figures, scale = _period_figures(recent, period, recent.time_s[-1])
+                if previous is not None and periods >= min_periods and \
+                        np.all(np.abs(figures - previous) <= periodic_tolerance * scale):
+                    break
+                previous = figures
+            logs = _collect(swim, context)
+            tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
+            if tail_end < scenario.duration_s:
+                count = int(round(scenario.duration_s / scenario.log_period_s)) + 1
+                logs = periodic_extension(logs, period, tail_end,
+                                          np.linspace(0.0, count - 1, count) * scenario.log_period_s)
+        if swim.swim is None:
+            logs.signals["swim_state"] = simulate_swim(
+                swim_params_from(scenario), logs.time_s, logs[thrust_port(scenario)][:, 0],
+                [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0], logs.time_s)
+        logs.signals.update(derived_signals(scenario, logs))
+        wall = time.perf_counter() - start
+        if bar is not None:
+            bar.update(round(scenario.duration_s - bar.n, 3))
+            bar.close()
+    finally:
+        swim.close()
+    return RunResult(scenario, logs, summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end))
+
+
+def derived_signals(scenario, logs):
+    """What a report shows that the loop need not compute: the servos' PWM and motor
+    current [A] by the Dynamixel law (``fishdrake.servo``) from the logged goal and
+    measured state, the goal's rate from the drive. Empty for the rig (it measures them)
+    or the "pid" controller."""
+    if not isinstance(scenario.driver, SimulatedTail) or scenario.servo.controller != "dynamixel":
+        return {}
+    trajectory = desired_trajectory(scenario)
+    n = trajectory.num_joints
+    lead = command_lead_s(scenario) - 0.5 * scenario.driver.time_step_s
+    goal_rate = np.array([[ramped_state(trajectory, scenario.ramp_s, t + lead[j])[n + j] for j in range(n)]
+                          for t in logs.time_s])
+    error = logs[ports.POSITION_COMMANDED] - logs[ports.POSITION_MEASURED]
+    omega = logs[ports.VELOCITY_MEASURED]
+    params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
+    pwm = servo.pid_pwm(error, goal_rate - omega, np.zeros_like(error), servo_gains_from(scenario), params)
+    current = servo.motor_current(servo.motor_torque(pwm, omega, params), params)
+    return {"sim.pwm": pwm, ports.CURRENT_MEASURED: current}
 
 
 def _with_virtual_mass(scenario, virtual_mass, duration_s=None):

@@ -22,18 +22,19 @@ from pydrake.multibody.plant import (AddMultibodyPlant, ExternallyAppliedSpatial
                                      MultibodyPlantConfig)
 from pydrake.systems.controllers import PidController
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import (Demultiplexer, LogVectorOutput, PassThrough, Saturation,
-                                        StateInterpolatorWithDiscreteDerivative)
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer, DiscreteTimeDelay, LogVectorOutput,
+                                        MatrixGain, Multiplexer, PassThrough, Saturation, TrajectorySource)
+from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
 from fishdrake.controllers import ServoPid, dynamixel_to_si_gains
-from fishdrake.forces import DragPanel, LighthillThrust, LinkDrag, RigLoadCell
+from fishdrake.forces import DragPanel, RigLoadCell, TailHydrodynamics
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
 from fishdrake.species import get_species
 from fishdrake.swim_dynamics import SwimDynamics, SwimParams
 from fishdrake.tail_model import TailDesign, joint_name, link_name, make_tail_urdf
-from fishdrake.trajectory_source import WaveTrajectorySource, wave_joint_table
+from fishdrake.trajectory_source import ramped_state, wave_joint_table
 
 
 def tail_design_from(scenario):
@@ -116,14 +117,118 @@ def desired_trajectory(scenario):
     return table
 
 
+def _add_desired_state(builder, position, n, time_step_s):
+    """(θ_d, θ̇_d) for the servos from the goal positions alone, all in C++ systems:
+    θ̇_d = (θ_d[k] − θ_d[k−1]) / h, the goal's change over the plant step h, which is
+    what the XM430's D term sees of a goal that moves between its ticks. With the wave
+    source leading the goal by one step (``command_lead_s``), θ_d[k] is the goal for the
+    end of the step the plant is taking and θ̇_d its mean rate over that step — the
+    same instants as the discrete plant's q[k+1] and v[k+1], so the implicit PD law
+    compares like with like."""
+    delay = builder.AddNamedSystem("goal_previous", DiscreteTimeDelay(time_step_s, 1, n))
+    builder.Connect(position, delay.get_input_port())
+    both = builder.AddNamedSystem("goal_pair", Multiplexer([n, n]))
+    builder.Connect(position, both.get_input_port(0))
+    builder.Connect(delay.get_output_port(), both.get_input_port(1))
+    eye = np.eye(n)
+    gain = builder.AddNamedSystem("desired_state_from_position",
+                                  MatrixGain(np.block([[eye, 0 * eye], [eye / time_step_s, -eye / time_step_s]])))
+    builder.Connect(both.get_output_port(0), gain.get_input_port())
+    return gain.get_output_port()
+
+
+def joint_inertias_kg_m2(design):
+    """Each joint's inertia about its axis with the chain straight: links i…N by the
+    parallel-axis theorem [kg·m²] (what sets the servo loop's natural frequency)."""
+    lengths = np.asarray(design.link_lengths_m)
+    inertias = []
+    for i in range(design.num_links):
+        total, offset = 0.0, 0.0
+        for k in range(i, design.num_links):
+            mass, com, inertia = design.link_inertial(k)
+            total += inertia[2, 2] + mass * (offset + com[0]) ** 2
+            offset += lengths[k]
+        inertias.append(total)
+    return np.array(inertias)
+
+
+def pd_compensation(scenario):
+    """Per joint, the coefficient b = Kp·h [N·m·s/rad] of the implicit PD law's first-order
+    error that the simulated station takes back out (0 where it keeps the plain implicit
+    law, or when there is nothing to compensate).
+
+    The plant's implicit PD evaluates Kp·(θ_d − q) at q[k+1] = q[k] + h·v[k+1]: beside the
+    law at q[k] it adds Kp·h·(θ̇_d − v[k+1]), an extra damper of Kp·h on the tracking
+    error that the step's own size sets — on joints 1–2 (Kp = 18.7 N·m/rad, h = 5 ms) it
+    shaves ~0.2 % off their amplitude, which the links' mean drag turns into a +5 %
+    thrust bias. Where the loop is slow against the step (ω_n·h ≤
+    ``driver.pd_compensation_max_omega_h``, ω_n = √(Kp/I)) the damper is taken back out:
+    joint damping c → c − b (implicit, on v[k+1]) and a feed-forward −b·θ̇_d. The law then
+    acts on q[k] with the goal at t_k, a step earlier than the uncompensated joints', so
+    their goal is read one more step ahead (``command_lead_s``). The stiffness is then
+    explicit in effect, so this is done only where an explicit law is stable with margin
+    (ω_n·h < 2 is the limit); the stiff caudal servo (ω_n·h ≈ 1.9 at 5 ms) keeps the
+    implicit law, whose error there is 0.03 % of amplitude."""
+    driver = scenario.driver
+    n = len(scenario.tail.link_lengths_m)
+    if (not isinstance(driver, SimulatedTail) or scenario.servo.controller != "dynamixel"
+            or not scenario.servo.pd_in_plant or driver.pd_compensation_max_omega_h <= 0.0):
+        return np.zeros(n)
+    design = tail_design_from(scenario)
+    h = driver.time_step_s
+    coefficients = np.zeros(n)
+    gains = dynamixel_to_si_gains(servo_gains_from(scenario),
+                                  servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s))[0]
+    for i, (kp, inertia) in enumerate(zip(gains, joint_inertias_kg_m2(design))):
+        if np.sqrt(kp / inertia) * h <= driver.pd_compensation_max_omega_h and kp * h < design.joint_damping_nm_s:
+            coefficients[i] = kp * h
+    return coefficients
+
+
+def command_lead_s(scenario):
+    """How far ahead of the plant's time each joint's goal position is sampled [s].
+
+    A discrete plant applies the goal read at t_k over the step to t_k+1 and its
+    implicit PD law holds q at t_k+1 to it; read at t_k, every goal would be a step late
+    (0.5° of phase at 5 ms and 0.75 Hz, a bias that shrinks only with the step). The
+    drive is known in advance, so the source hands the simulated station the goal for
+    t_k + h·``driver.command_lead_steps`` (1 by default). The rig has no such offset:
+    its servos take each goal when it arrives. Joints with ``pd_compensation`` read one
+    step further ahead."""
+    if isinstance(scenario.driver, SimulatedTail):
+        compensated = pd_compensation(scenario) > 0
+        return scenario.driver.time_step_s * (scenario.driver.command_lead_steps + compensated)
+    return np.zeros(len(scenario.tail.link_lengths_m))
+
+
+def drive_trajectory(scenario, lead_s=0.0, end_s=None, samples_per_period=64):
+    """The scenario's drive (``desired_trajectory``, faded in over ``ramp_s``) as a
+    cubic-Hermite ``PiecewisePolynomial`` of the joint angles [rad] over [0, end_s]
+    (default: the run plus one period), read ``lead_s`` ahead: its value at t is the
+    drive at t + lead_s (one lead, or one per joint). Knots carry the drive's analytic rates, so the spline's error
+    is O((2π/samples)⁴) — 1e-7 of the amplitude at 64 samples per period."""
+    trajectory = desired_trajectory(scenario)
+    period = trajectory.period_s
+    end_s = scenario.duration_s + period if end_s is None else end_s
+    count = max(int(np.ceil(end_s / period * samples_per_period)), 2) + 1
+    times = np.linspace(0.0, end_s, count)
+    n = trajectory.num_joints
+    leads = np.broadcast_to(np.asarray(lead_s, dtype=float), (n,))
+    states = np.empty((2 * n, count))
+    for lead in np.unique(leads):
+        joints = np.flatnonzero(leads == lead)
+        block = np.array([ramped_state(trajectory, scenario.ramp_s, t + lead) for t in times]).T
+        states[joints], states[n + joints] = block[joints], block[n + joints]
+    return PiecewisePolynomial.CubicHermite(times, states[:n], states[n:])
+
+
 @dataclass
 class TailStationParts:
     """Handles into a built station, for tests and loggers (not needed to run it)."""
 
     plant: object = None
     controller: object = None
-    drag: object = None
-    thrust: object = None
+    hydrodynamics: object = None  # TailHydrodynamics: drag and Lighthill thrust
     load_cell: object = None
 
 
@@ -150,9 +255,14 @@ def MakeTailStation(scenario, meshcat=None):
     weld = plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
     dynamixel = scenario.servo.controller == "dynamixel"
+    compensation = None
     if dynamixel:
         controller = servo_pid_from(scenario)
         set_plant_pd_gains(plant, controller)
+        compensation = pd_compensation(scenario)
+        for i, b in enumerate(compensation):
+            joint = plant.GetJointByName(joint_name(i))
+            joint.set_default_damping(joint.default_damping() - b)
     plant.Finalize()
     parts = TailStationParts(plant=plant)
 
@@ -161,19 +271,19 @@ def MakeTailStation(scenario, meshcat=None):
     command = builder.AddNamedSystem("command_limits", Saturation(np.full(n, -limit), np.full(n, limit)))
     builder.ExportInput(command.get_input_port(), ports.POSITION)
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
-    # The servo sees goal positions only; its desired velocity is their discrete derivative.
-    interpolator = builder.AddNamedSystem(
-        "desired_state_from_position",
-        StateInterpolatorWithDiscreteDerivative(n, scenario.driver.time_step_s, suppress_initial_transient=True))
-    builder.Connect(command.get_output_port(), interpolator.get_input_port())
+    desired = _add_desired_state(builder, command.get_output_port(), n, scenario.driver.time_step_s)
 
     if dynamixel:
         builder.AddNamedSystem("servo_pid", controller)
         if controller.pd_in_plant:
-            builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(model))
+            builder.Connect(desired, plant.get_desired_state_input_port(model))
         builder.Connect(plant.get_state_output_port(), controller.GetInputPort("estimated_state"))
-        builder.Connect(interpolator.get_output_port(), controller.GetInputPort("desired_state"))
-        builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port())
+        builder.Connect(desired, controller.GetInputPort("desired_state"))
+        if controller.needs_control_port():
+            builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port())
+        else:  # P and D in the plant, no I term: nothing for ServoPid to do per step
+            zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
+            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
         builder.ExportOutput(controller.GetOutputPort("current"), ports.CURRENT_MEASURED)
         builder.ExportOutput(controller.GetOutputPort("pwm"), "sim.pwm")
     else:
@@ -184,7 +294,7 @@ def MakeTailStation(scenario, meshcat=None):
         kd = np.array(s.pid_kd) if s.pid_kd else kd
         controller = builder.AddNamedSystem("pid", PidController(kp, ki, kd))
         builder.Connect(plant.get_state_output_port(), controller.get_input_port_estimated_state())
-        builder.Connect(interpolator.get_output_port(), controller.get_input_port_desired_state())
+        builder.Connect(desired, controller.get_input_port_desired_state())
         # The motor saturates at stall torque; Drake's PID does not know it.
         torque_limit = builder.AddNamedSystem(
             "torque_limit", Saturation(np.full(n, -design.effort_limit_nm), np.full(n, design.effort_limit_nm)))
@@ -197,29 +307,33 @@ def MakeTailStation(scenario, meshcat=None):
         builder.ExportOutput(torque_limit.get_output_port(), "sim.pwm")
     parts.controller = controller
 
-    # Hydrodynamics: each term its own Wing-like system, merged for the plant.
+    # Hydrodynamics: every term from one evaluation per step, as joint torques.
     flow = builder.AddNamedSystem("flow_velocity", PassThrough(2))
     builder.ExportInput(flow.get_input_port(), ports.FLOW_VELOCITY)
-    force_outputs = []
     hydro = scenario.hydro
-    thrust = LighthillThrust.AddToBuilder(builder, plant, link_name(n - 1), [design.link_lengths_m[-1], 0, 0],
-                                          virtual_mass_from(scenario) if hydro.enable_thrust else 0.0,
-                                          hydro.thrust_form)
-    builder.Connect(flow.get_output_port(), thrust.GetInputPort("flow_velocity"))
-    force_outputs.append(thrust.GetOutputPort("spatial_force"))
-    parts.thrust = thrust
-    drag = LinkDrag.AddToBuilder(builder, plant, drag_panels(design, hydro), hydro.water_density_kg_m3)
-    builder.Connect(flow.get_output_port(), drag.GetInputPort("flow_velocity"))
-    if hydro.enable_drag:
-        force_outputs.append(drag.GetOutputPort("spatial_force"))
-    parts.drag = drag
-    mux = builder.AddNamedSystem("hydro_forces", ExternallyAppliedSpatialForceMultiplexer(len(force_outputs)))
-    for i, port in enumerate(force_outputs):
-        builder.Connect(port, mux.get_input_port(i))
-    builder.Connect(mux.get_output_port(), plant.get_applied_spatial_force_input_port())
+    panels = drag_panels(design, hydro)
+    names = [link_name(i) for i in range(n)]
+    hydrodynamics = TailHydrodynamics.AddToBuilder(
+        builder, plant, design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
+        virtual_mass_from(scenario) if hydro.enable_thrust else 0.0, hydro.thrust_form,
+        hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
+        velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False)
+    builder.Connect(flow.get_output_port(), hydrodynamics.GetInputPort("flow_velocity"))
+    if compensation is None or not np.any(compensation):
+        builder.Connect(hydrodynamics.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+    else:  # the implicit PD's step-sized damper taken back out: −b·θ̇_d beside the water's loads
+        feedforward = builder.AddNamedSystem("pd_step_compensation",
+                                             MatrixGain(np.hstack([np.zeros((n, n)), -np.diag(compensation)])))
+        builder.Connect(desired, feedforward.get_input_port())
+        joint_loads = builder.AddNamedSystem("joint_loads", Adder(2, n))
+        builder.Connect(hydrodynamics.GetOutputPort("generalized_force"), joint_loads.get_input_port(0))
+        builder.Connect(feedforward.get_output_port(), joint_loads.get_input_port(1))
+        builder.Connect(joint_loads.get_output_port(), plant.get_applied_generalized_force_input_port())
+    parts.hydrodynamics = hydrodynamics
 
     load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
-    builder.Connect(plant.get_reaction_forces_output_port(), load_cell.get_input_port())
+    builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
+    builder.Connect(hydrodynamics.GetOutputPort("net_force"), load_cell.GetInputPort("applied_force"))
     builder.ExportOutput(load_cell.get_output_port(), ports.THRUST_MEASURED)
     parts.load_cell = load_cell
 
@@ -229,10 +343,10 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(demux.get_output_port(1), ports.VELOCITY_MEASURED)
 
     builder.ExportOutput(plant.get_state_output_port(), "sim.state")
-    builder.ExportOutput(thrust.GetOutputPort("thrust"), "sim.lighthill_thrust")
-    builder.ExportOutput(thrust.GetOutputPort("tip_state"), "sim.tip_state")
-    builder.ExportOutput(drag.GetOutputPort("drag"), "sim.drag")
-    builder.ExportOutput(drag.GetOutputPort("power"), "sim.drag_power")
+    builder.ExportOutput(hydrodynamics.GetOutputPort("thrust"), "sim.lighthill_thrust")
+    builder.ExportOutput(hydrodynamics.GetOutputPort("tip_state"), "sim.tip_state")
+    builder.ExportOutput(hydrodynamics.GetOutputPort("drag"), "sim.drag")
+    builder.ExportOutput(hydrodynamics.GetOutputPort("power"), "sim.drag_power")
     builder.ExportOutput(plant.get_body_poses_output_port(), "sim.body_poses")
 
     if meshcat is not None:
@@ -295,7 +409,7 @@ class SwimDiagram:
     station: object
     station_parts: TailStationParts
     source: object
-    swim: object
+    swim: object  # SwimDynamics in the loop, or None when it runs after the tail (tethered)
     loggers: dict = field(default_factory=dict)
     scenario: object = None
     hardware: tuple = ()  # (bus, load-cell reader) when MakeSwimDiagram opened them
@@ -307,14 +421,39 @@ class SwimDiagram:
                 device.close()
 
 
-def MakeSwimDiagram(scenario, meshcat=None, station=None):
+# Signals logged at the scenario's log period. The rest of what a report shows (servo
+# PWM and current) is derived from these after the run (``simulate.derived_signals``);
+# the ports stay on the station for a user who wants them live.
+LOGGED_STATION_OUTPUTS = (ports.POSITION_COMMANDED, ports.POSITION_MEASURED, ports.VELOCITY_MEASURED,
+                          ports.THRUST_MEASURED)
+LOGGED_SIM_OUTPUTS = ("sim.lighthill_thrust", "sim.tip_state", "sim.drag", "sim.drag_power")
+
+
+def swim_runs_in_loop(scenario):
+    """Whether SwimDynamics must run inside the diagram. Free swimming feeds the speed
+    back into the tail's hydrodynamics, and the rig runs in real time; a simulated
+    tethered tail never sees the swim state, so its swim dynamics are integrated after
+    the tail's run from the logged thrust (``simulate.integrate_swim``), exactly."""
+    return scenario.coupling == "free" or not isinstance(scenario.driver, SimulatedTail)
+
+
+def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end_s=None):
     """The whole swim diagram (see the module docstring), with loggers.
 
     The scenario's driver picks the tail: ``SimulatedTail`` builds ``MakeTailStation``;
     ``HardwareTail`` swaps in the rig through ``MakeHardwareStation`` (which opens the
     bus: call ``SwimDiagram.close()`` when done). ``station``: a prebuilt system
-    exporting the ``fishdrake.ports`` contract, used as it is."""
+    exporting the ``fishdrake.ports`` contract, used as it is.
+
+    The drive is known in advance, so it comes from Drake's C++ ``TrajectorySource``
+    (``drive_trajectory`` over [0, ``end_s``], default the run plus one period), read
+    ``command_lead_s`` ahead for the simulated tail. ``swim_in_loop`` (default
+    ``swim_runs_in_loop``) puts SwimDynamics in the diagram; tethered it may stay out."""
     validate_scenario(scenario)
+    if swim_in_loop is None:
+        swim_in_loop = swim_runs_in_loop(scenario)
+    if scenario.coupling == "free" and not swim_in_loop:
+        raise ValueError("coupling 'free' feeds the swim speed back to the tail: SwimDynamics must run in the loop")
     builder = DiagramBuilder()
     hardware = ()
     if station is not None:
@@ -328,26 +467,28 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None):
         raise ValueError("thrust_source 'lighthill' needs the simulated tail; on the rig the swim dynamics "
                          "take the load cell's thrust (thrust_source: load_cell)")
     station_sys = builder.AddNamedSystem("tail", station_diagram)
-    source = builder.AddNamedSystem("wave_source", WaveTrajectorySource(desired_trajectory(scenario), scenario.ramp_s))
-    builder.Connect(source.GetOutputPort("position"), station_sys.GetInputPort(ports.POSITION))
-
-    swim = builder.AddNamedSystem(
-        "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
-    if scenario.thrust_source == "load_cell":
-        builder.Connect(station_sys.GetOutputPort(ports.THRUST_MEASURED), swim.GetInputPort("thrust"))
-    else:
-        builder.Connect(station_sys.GetOutputPort("sim.lighthill_thrust"), swim.GetInputPort("thrust"))
-    if scenario.coupling == "free":
-        builder.Connect(swim.GetOutputPort("flow_velocity"), station_sys.GetInputPort(ports.FLOW_VELOCITY))
+    source = builder.AddNamedSystem(
+        "wave_source", TrajectorySource(drive_trajectory(scenario, command_lead_s(scenario), end_s)))
+    builder.Connect(source.get_output_port(), station_sys.GetInputPort(ports.POSITION))
 
     period = scenario.log_period_s
-    loggers = {"desired_state": LogVectorOutput(source.GetOutputPort("desired_state"), builder, period),
-               "swim_state": LogVectorOutput(swim.GetOutputPort("state"), builder, period)}
-    for name in ports.STATION_OUTPUTS:
-        loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
-    for name in ("sim.lighthill_thrust", "sim.tip_state", "sim.drag", "sim.drag_power", "sim.pwm"):
+    loggers = {}
+    swim = None
+    if swim_in_loop:
+        swim = builder.AddNamedSystem(
+            "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
+        builder.Connect(station_sys.GetOutputPort(thrust_port(scenario)), swim.GetInputPort("thrust"))
+        if scenario.coupling == "free":
+            builder.Connect(swim.GetOutputPort("flow_velocity"), station_sys.GetInputPort(ports.FLOW_VELOCITY))
+        loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, period)
+    for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
         if station_sys.HasOutputPort(name):
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
     diagram = builder.Build()
     diagram.set_name("swim_diagram")
     return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware)
+
+
+def thrust_port(scenario):
+    """The station output that drives the swim dynamics (``scenario.thrust_source``)."""
+    return ports.THRUST_MEASURED if scenario.thrust_source == "load_cell" else "sim.lighthill_thrust"

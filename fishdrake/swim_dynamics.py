@@ -156,3 +156,40 @@ class SwimDynamics(LeafSystem):
     def _calc_flow(self, context, output):
         state = context.get_continuous_state_vector()
         output.SetFromVector([state.GetAtIndex(3), state.GetAtIndex(4)])
+
+
+def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, accuracy=1e-7):
+    """Runs ``SwimDynamics`` alone, fed by a recorded thrust F_cx(t) (a first-order hold
+    through the samples, Drake's ``TrajectorySource``), and returns its state at
+    ``sample_times_s`` (samples, 6). For a tethered tail, whose motion never depends on
+    the swim state, this is the same system the in-loop diagram runs, integrated after
+    the tail's run: Drake's error-controlled RK3 at ``accuracy``, stepping no further
+    than one thrust sample so it never skips a swing of the signal."""
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    times_s = np.asarray(times_s, dtype=float)
+    thrust_n = np.asarray(thrust_n, dtype=float).reshape(1, -1)
+    sample_times_s = np.asarray(sample_times_s, dtype=float)
+    if times_s.size < 2 or thrust_n.shape[1] != times_s.size:
+        raise ValueError(f"simulate_swim needs ≥ 2 thrust samples with one time each, got {times_s.size} times "
+                         f"and {thrust_n.shape[1]} samples")
+    builder = DiagramBuilder()
+    source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(times_s, thrust_n)))
+    swim = builder.AddSystem(SwimDynamics(params, initial_state))
+    builder.Connect(source.get_output_port(), swim.GetInputPort("thrust"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", accuracy=accuracy,
+                                         max_step_size=float(np.min(np.diff(times_s))), use_error_control=True),
+                         simulator)
+    context = simulator.get_mutable_context()
+    swim_context = swim.GetMyContextFromRoot(context)
+    states = np.empty((sample_times_s.size, 6))
+    for k, t in enumerate(sample_times_s):
+        if t > context.get_time():
+            simulator.AdvanceTo(t)
+        states[k] = swim_context.get_continuous_state_vector().CopyToVector()
+    return states

@@ -50,6 +50,24 @@ def wave_joint_table(wave, link_lengths, samples=200, base="follow"):
     return PeriodicJointTable(times, chain.theta, chain.theta_dot, wave.period_s)
 
 
+def smooth_ramp(t, ramp_s):
+    """(s, ṡ) of the smooth-step 3τ² − 2τ³, τ = t/ramp_s, that fades a drive in; (1, 0)
+    from ramp_s on."""
+    if ramp_s == 0.0 or t >= ramp_s:
+        return 1.0, 0.0
+    s = t / ramp_s
+    return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / ramp_s
+
+
+def ramped_state(trajectory, ramp_s, t):
+    """(θ, θ̇) [rad, rad/s] of ``trajectory`` at t, faded in over the first ``ramp_s`` s."""
+    theta, theta_dot = np.asarray(trajectory.positions(t)), np.asarray(trajectory.velocities(t))
+    scale, scale_dot = smooth_ramp(t, ramp_s)
+    if scale_dot == 0.0 and scale == 1.0:
+        return np.concatenate([theta, theta_dot])
+    return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta])
+
+
 class WaveTrajectorySource(LeafSystem):
     """Desired joint motion of a species.
 
@@ -83,18 +101,8 @@ class WaveTrajectorySource(LeafSystem):
         self.DeclareVectorOutputPort("desired_state", 2 * n, self._calc_state, prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("position", n, self._calc_position, prerequisites_of_calc=deps)
 
-    def _ramp(self, t):
-        if self.ramp_s == 0.0 or t >= self.ramp_s:
-            return 1.0, 0.0
-        s = t / self.ramp_s
-        return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / self.ramp_s
-
     def state_at(self, t):
-        theta, theta_dot = self.trajectory.positions(t), self.trajectory.velocities(t)
-        if self.ramp_s == 0.0 or t >= self.ramp_s:
-            return np.concatenate([theta, theta_dot])
-        scale, scale_dot = self._ramp(t)
-        return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta])
+        return ramped_state(self.trajectory, self.ramp_s, t)
 
     def _calc_state(self, context, output):
         output.SetFromVector(self._cache.Eval(context))

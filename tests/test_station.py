@@ -13,7 +13,7 @@ from fishdrake.controllers import ServoPid
 from fishdrake.kinematics import discretize
 from fishdrake.scenario import Scenario, load_scenario, scenario_names
 from fishdrake.servo import THESIS_GAINS
-from fishdrake.simulate import run
+from fishdrake.simulate import run, window_mean
 from fishdrake.species import SPECIES_NAMES, get_species
 from fishdrake.station import MakeTailStation
 from fishdrake.tail_model import TailDesign, default_urdf_path, make_tail_urdf
@@ -155,10 +155,10 @@ def test_load_cell_mean_is_thrust_plus_drag(trevally_run):
     is periodic): the rig's mean forward force is the Lighthill thrust plus the forward
     (−x) component of the drag on the links and fin."""
     logs, summary = trevally_run.logs, trevally_run.summary
-    mask = logs.time_s >= summary.window_s[0] - 1e-9
-    lighthill = logs["sim.lighthill_thrust"][mask, 0].mean()
+    t, (start, end) = logs.time_s, summary.window_s
+    lighthill = window_mean(t, logs["sim.lighthill_thrust"][:, 0], start, end)
     assert summary.mean_lighthill_thrust_n == pytest.approx(lighthill)
-    drag_forward = -logs["sim.drag"][mask][:, 0::3].sum(axis=1).mean()
+    drag_forward = -window_mean(t, logs["sim.drag"][:, 0::3].sum(axis=1), start, end)
     assert drag_forward < 0  # drag holds the rig back
     assert summary.mean_thrust_n == pytest.approx(lighthill + drag_forward, rel=0.01)
 
