@@ -9,7 +9,7 @@ from pydrake.systems.primitives import LogVectorOutput, Sine
 from fishdrake import ports, servo
 from fishdrake.controllers import ServoPid, dynamixel_to_si_gains
 from fishdrake.scenario import load_scenario
-from fishdrake.station import MakeTailStation, tail_design_from
+from fishdrake.station import command_lead_s, MakeTailStation, tail_design_from
 
 DEG = np.pi / 180
 PULSE_DEG = 360 / 4096  # 0.08789°
@@ -101,22 +101,24 @@ def test_si_gains_for_drakes_pid():
     assert kp[0] == pytest.approx(18.876, abs=1e-3)  # N·m/rad: 6.25 · 651.9 · 4.1/885
 
 
-@pytest.mark.parametrize("pd_in_plant", [False, True])
-def test_single_joint_tracking_matches_linear_servo_theory(pd_in_plant):
+@pytest.mark.parametrize("pd_in_plant, time_step_s", [(False, 1e-3), (True, 1e-3), (True, 5e-3)])
+def test_single_joint_tracking_matches_linear_servo_theory(pd_in_plant, time_step_s):
     """One link in air (no drag, no thrust): θ/θ_d = k/(k − Iω² + jωc) with the servo's
     stiffness k = K_P·(4096/2π)·τ_stall/885 and the motor line's damping c = τ_stall/ω_0,
-    whether ServoPid applies the law or the plant's implicit PD actuators do."""
+    whether ServoPid applies the law or the plant's implicit PD actuators do — at the
+    shipped 5 ms step too, with the goal read ``command_lead_s`` ahead as the swim
+    diagram's source reads it."""
     scenario = load_scenario(scenario_text=f"""{{
         tail: {{link_lengths_m: [0.1], fin_chord_m: 0.05}},
         servo: {{p_gains: [800], i_gains: [0], d_gains: [0], pd_in_plant: {str(pd_in_plant).lower()}}},
-        driver: !SimulatedTail {{time_step_s: 0.001}},
+        driver: !SimulatedTail {{time_step_s: {time_step_s}}},
         hydro: {{enable_drag: false, enable_thrust: false}}}}""")
     station, parts = MakeTailStation(scenario)
     builder = DiagramBuilder()
     tail = builder.AddSystem(station)
     f, amplitude = 1.0, 0.2
     w = 2 * np.pi * f
-    sine = builder.AddSystem(Sine([amplitude], [w], [0.0]))
+    sine = builder.AddSystem(Sine([amplitude], [w], [w * command_lead_s(scenario)[0]]))
     builder.Connect(sine.get_output_port(0), tail.GetInputPort(ports.POSITION))
     logger = LogVectorOutput(tail.GetOutputPort(ports.POSITION_MEASURED), builder, 1e-3)
     diagram = builder.Build()

@@ -1,0 +1,137 @@
+"""The simulation core against its own step → 0 limit, and the periodic path against
+the full run (issue: "Simulation core: converged at its default step")."""
+
+import numpy as np
+import pytest
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from fishdrake.forces import LighthillThrust, LinkDrag, TailHydrodynamics
+from fishdrake.scenario import HydroConfig, Scenario, load_scenario
+from fishdrake.simulate import run
+from fishdrake.station import drag_panels
+from fishdrake.tail_model import TailDesign, link_name, make_tail_urdf
+
+# Virtual masses fitted to Table 5.1's mean thrusts (README): where the measured mean is a
+# small difference (Lighthill minus the links' mean drag) and a discretization's phase
+# errors show up tenfold.
+CALIBRATED = {"trevally": 0.741, "butterfish": 0.986, "boxfish": 4.0}
+
+
+def _summary(species, time_step_s, duration_s=30.0):
+    scenario = load_scenario(scenario_name=species, scenario_text=f"""{{duration_s: {duration_s},
+        hydro: {{virtual_mass_kg_m: {CALIBRATED[species]}}}, driver: !SimulatedTail {{time_step_s: {time_step_s}}}}}""")
+    return run(scenario).summary
+
+
+@pytest.mark.parametrize("species", sorted(CALIBRATED))
+def test_default_step_is_within_one_percent_of_the_step_to_zero_limit(species):
+    """The shipped 5 ms step against the limit extrapolated from 2.5 and 1.25 ms (the
+    residual error is first order in the step, so L ≈ 2·f(h/4) − f(h/2)): mean load-cell
+    thrust, Lighthill mean and steady speed within 1 %, phase lags within 0.5°."""
+    h = Scenario().driver.time_step_s
+    coarse, half, quarter = (_summary(species, step) for step in (h, h / 2, h / 4))
+    for name in ("mean_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
+        limit = 2 * getattr(quarter, name) - getattr(half, name)
+        assert getattr(coarse, name) == pytest.approx(limit, rel=0.01), name
+    moving = np.isfinite(coarse.phase_lag_deg)
+    lag_limit = 2 * quarter.phase_lag_deg - half.phase_lag_deg
+    np.testing.assert_allclose(coarse.phase_lag_deg[moving], lag_limit[moving], atol=0.5)
+
+
+def test_the_first_order_scheme_was_not_converged():
+    """The same check fails for the scheme the defaults replaced (goal and loads a step and
+    half a step late, the implicit PD's step-sized damper left in), so the test above can
+    fail: at the trevally's calibrated mass its 5 ms thrust is >10 % off the limit."""
+    old = "command_lead_steps: 0, load_velocity_extrapolation: 0, pd_compensation_max_omega_h: 0"
+
+    def thrust(step):
+        scenario = load_scenario(scenario_name="trevally", scenario_text=f"""{{duration_s: 8,
+            hydro: {{virtual_mass_kg_m: 0.741}}, driver: !SimulatedTail {{time_step_s: {step}, {old}}}}}""")
+        return run(scenario).summary.mean_thrust_n
+
+    coarse, half, quarter = thrust(5e-3), thrust(2.5e-3), thrust(1.25e-3)
+    assert abs(coarse / (2 * quarter - half) - 1) > 0.10
+
+
+def test_periodic_path_equals_the_full_run():
+    """Tethered, the tail's motion repeats once periodic: the periodic path's summary
+    equals a full run's to 0.1 % (thrust mean, max, min, Lighthill mean, speed, tracking)."""
+    scenario = load_scenario(scenario_name="trevally", scenario_text="{duration_s: 20}")
+    periodic, full = run(scenario, path="periodic").summary, run(scenario, path="full").summary
+    assert periodic.path == "periodic" and full.path == "full"
+    assert periodic.tail_simulated_s < 0.5 * scenario.duration_s
+    for name in ("mean_thrust_n", "max_thrust_n", "min_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
+        assert getattr(periodic, name) == pytest.approx(getattr(full, name), rel=1e-3), name
+    np.testing.assert_allclose(periodic.phase_lag_deg, full.phase_lag_deg, rtol=1e-3)
+    np.testing.assert_allclose(periodic.tracking_error_percent, full.tracking_error_percent, rtol=1e-3)
+
+
+def test_free_coupling_always_runs_in_full():
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 0.5}")
+    assert run(scenario).summary.path == "full"
+    with pytest.raises(ValueError, match="periodic path needs a simulated, tethered tail"):
+        run(scenario, path="periodic")
+
+
+def test_composed_hydrodynamics_equal_the_wing_shaped_systems_through_the_plant():
+    """TailHydrodynamics' joint torques are Jᵀ·F of LinkDrag's and LighthillThrust's
+    spatial forces (Jacobians from the MultibodyPlant), and its net force their sum."""
+    design, hydro = TailDesign(), HydroConfig()
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    panels = drag_panels(design, hydro)
+    names = [link_name(i) for i in range(design.num_links)]
+    rng = np.random.default_rng(7)
+    for form in ("thesis", "full_w"):
+        q, v, flow = rng.uniform(-0.8, 0.8, 3), rng.uniform(-2, 2, 3), rng.uniform(-0.3, 0.3, 2)
+        plant.SetPositions(context, q)
+        plant.SetVelocities(context, v)
+        poses = plant.get_body_poses_output_port().Eval(context)
+        velocities = plant.get_body_spatial_velocities_output_port().Eval(context)
+        tau, net = np.zeros(3), np.zeros(2)
+        for system in (LinkDrag(plant, panels), LighthillThrust(plant, names[-1], [design.link_lengths_m[-1], 0, 0],
+                                                                 0.741, form)):
+            c = system.CreateDefaultContext()
+            system.GetInputPort("body_poses").FixValue(c, poses)
+            system.GetInputPort("body_spatial_velocities").FixValue(c, velocities)
+            system.GetInputPort("flow_velocity").FixValue(c, flow)
+            for force in system.GetOutputPort("spatial_force").Eval(c):
+                J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV,
+                                                      plant.get_body(force.body_index).body_frame(), force.p_BoBq_B,
+                                                      plant.world_frame(), plant.world_frame())
+                tau += J.T @ force.F_Bq_W.get_coeffs()
+                net += force.F_Bq_W.translational()[:2]
+        composed = TailHydrodynamics(design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
+                                     0.741, form)
+        c = composed.CreateDefaultContext()
+        composed.GetInputPort("state").FixValue(c, np.concatenate([q, v]))
+        composed.GetInputPort("flow_velocity").FixValue(c, flow)
+        np.testing.assert_allclose(composed.GetOutputPort("generalized_force").Eval(c), tau, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(composed.GetOutputPort("net_force").Eval(c), net, rtol=1e-10, atol=1e-12)
+
+
+def test_composed_hydrodynamics_ports_and_velocity_extrapolation():
+    design, hydro = TailDesign(), HydroConfig()
+    panels = drag_panels(design, hydro)
+    names = [link_name(i) for i in range(design.num_links)]
+    system = TailHydrodynamics(design.link_lengths_m, panels, [names.index(p.body_name) for p in panels], 0.5)
+    inputs = {system.get_input_port(i).get_name(): system.get_input_port(i).size()
+              for i in range(system.num_input_ports())}
+    outputs = {system.get_output_port(i).get_name(): system.get_output_port(i).size()
+               for i in range(system.num_output_ports())}
+    assert inputs == {"state": 6, "state_previous": 6, "flow_velocity": 2}
+    assert outputs == {"generalized_force": 3, "thrust": 1, "tip_state": 4, "drag": 12, "power": 1, "net_force": 2}
+    # With the previous state connected, the loads see v + ½(v − v_prev).
+    q, v, v_prev = np.array([0.1, -0.2, 0.3]), np.array([0.5, -1.0, 2.0]), np.array([0.3, -0.6, 1.0])
+    c = system.CreateDefaultContext()
+    system.GetInputPort("state").FixValue(c, np.concatenate([q, v]))
+    system.GetInputPort("state_previous").FixValue(c, np.concatenate([q, v_prev]))
+    reference = system.CreateDefaultContext()
+    system.GetInputPort("state").FixValue(reference, np.concatenate([q, v + 0.5 * (v - v_prev)]))
+    np.testing.assert_allclose(system.GetOutputPort("generalized_force").Eval(c),
+                               system.GetOutputPort("generalized_force").Eval(reference))
