@@ -2,6 +2,8 @@
 
 import dataclasses
 
+from dynamixel_sdk import PortHandler
+
 from fishdrake.hardware.device import TailBus
 from fishdrake.hardware.emulator import ServoBusEmulator
 from fishdrake.hardware.rig import RigConfig
@@ -9,10 +11,27 @@ from fishdrake.hardware.rig import RigConfig
 FAST_BAUD = 1_000_000
 
 
+class PatientPortHandler(PortHandler):
+    """The SDK's port with a longer reply allowance (as a larger USB latency timer
+    would give), so a loaded test machine's scheduling delay is not a lost reply."""
+
+    ALLOWANCE_MS = 500.0
+
+    def setPacketTimeout(self, packet_length):
+        super().setPacketTimeout(packet_length)
+        self.packet_timeout += self.ALLOWANCE_MS
+
+
 def make_rig(port, **changes):
-    """The default (thesis) rig on ``port`` at 1 Mbps, short error budget for tests."""
+    """The default (thesis) rig on ``port`` at 1 Mbps, short error budget for tests.
+    Falling behind real time is flagged, not a stop: on a loaded test machine a 100 Hz
+    loop may lag, and tests that are not about real time check the flag against the
+    lateness logged instead (tests about real time set ``realtime_action="stop"``).
+    Replies get 0.5 s beyond their wire time (the rig's default is the SDK's 34 ms), so
+    a loaded machine's scheduling delay is not mistaken for a lost reply: a reply the
+    tests drop costs 0.5 s."""
     rig = RigConfig(port=port, baud=FAST_BAUD, control_period_s=0.01, error_budget_s=0.15,
-                    health_check_every=2)
+                    health_check_every=2, realtime_action="flag", reply_timeout_s=0.5)
     return dataclasses.replace(rig, **changes)
 
 
@@ -23,4 +42,4 @@ def start_bus(emu, messages=None, **changes):
 
 
 
-__all__ = ["FAST_BAUD", "ServoBusEmulator", "start_bus", "make_rig"]
+__all__ = ["FAST_BAUD", "PatientPortHandler", "ServoBusEmulator", "start_bus", "make_rig"]

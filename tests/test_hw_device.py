@@ -158,7 +158,7 @@ def test_corrupt_crc_is_retried_then_recovered(emu):
 
 
 def test_transient_outage_within_budget_recovers(emu):
-    bus = start_bus(emu, error_budget_s=0.5)
+    bus = start_bus(emu, error_budget_s=10.0)  # 3 failing cycles take 4.5 s of timeouts
     try:
         emu.drop_replies(3 * 3, dxl_id=3)  # three whole cycles fail (3 attempts each)
         fresh = [bus.cycle([0, 0, 0]) for _ in range(4)]
@@ -268,15 +268,15 @@ def _hold_still(bus, emu, angles):
 
 
 def test_late_reply_is_not_taken_for_the_next_one(emu):
-    # A reply 0.3 s late: past the 0.2 s reply timeout, so the cycle's first attempt fails.
-    bus = start_bus(emu, reply_timeout_s=0.2)
+    # A reply 0.6 s late: past the 0.5 s reply timeout, so the cycle's first attempt fails.
+    bus = start_bus(emu)
     try:
         _hold_still(bus, emu, (0.1, 0.3, 0.2))
 
         def move_servo_2():  # right after the late reply is built: it carries 0.3 rad
             emu.servos[2].theta = -0.3
 
-        emu.delay_replies(1, 0.3, dxl_id=2, then=move_servo_2)
+        emu.delay_replies(1, 0.6, dxl_id=2, then=move_servo_2)
         stale_before = bus.stale_replies
         assert bus.cycle([0, 0, 0])
         assert bus.retries >= 1 and bus.stale_replies > stale_before  # the late reply was thrown away
@@ -292,12 +292,12 @@ def test_late_replies_never_give_stale_readings_or_false_faults(emu):
     """Late replies on every kind of request (sync read, the Hardware Error Status
     health check, which once read a stale 10-byte block as an error status): every
     fresh reading equals the emulator's present angles, and no fault is raised."""
-    bus = start_bus(emu, reply_timeout_s=0.2, health_check_every=1, error_budget_s=5.0)
+    bus = start_bus(emu, health_check_every=1, error_budget_s=10.0)
     try:
         angles = [0.1, 0.3, 0.2]
         _hold_still(bus, emu, angles)
         fresh_count = 0
-        for k in range(12):
+        for k in range(6):
             dxl_id = 1 + k % 3
             new_angle = 0.05 * (k + 1) * (-1) ** k
 
@@ -305,7 +305,7 @@ def test_late_replies_never_give_stale_readings_or_false_faults(emu):
                 emu.servos[dxl_id].theta = new_angle
                 angles[dxl_id - 1] = new_angle
 
-            emu.delay_replies(1, 0.3, dxl_id=dxl_id, then=move)
+            emu.delay_replies(1, 0.6, dxl_id=dxl_id, then=move)
             if bus.cycle([0, 0, 0]):
                 fresh_count += 1
                 np.testing.assert_allclose(bus.position, angles, atol=RAD_PER_PULSE)

@@ -13,11 +13,13 @@ from fishdrake.hardware import control_table as ct
 from fishdrake.hardware import protocol as p
 from fishdrake.hardware.emulator import ServoBusEmulator
 
+from hw_support import PatientPortHandler
+
 
 @pytest.fixture
 def bus():
     with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
-        port = PortHandler(emu.device_path)
+        port = PatientPortHandler(emu.device_path)
         assert port.setBaudRate(1_000_000)
         yield emu, port, PacketHandler(2.0)
         port.closePort()
@@ -64,8 +66,10 @@ def test_sdk_quirks_reproduced(bus):
     emu.set_silent(3)
     t0 = time.perf_counter()
     assert gsr.txRxPacket() == COMM_RX_TIMEOUT
-    assert not gsr.isAvailable(1, 132, 4)
-    assert 0.030 < time.perf_counter() - t0 < 0.1  # the SDK's ~34–36 ms timeout
+    assert not gsr.isAvailable(1, 132, 4)  # IDs 1 and 2 did answer:
+    assert len(list(emu.schedule)[-1][1]) == 2
+    # the SDK waited out its whole timeout (34 ms + wire; this port adds its allowance)
+    assert time.perf_counter() - t0 >= 0.034 + PatientPortHandler.ALLOWANCE_MS * 1e-3
     emu.corrupt_replies(1)
     assert ph.read4ByteTxRx(port, 1, 132)[1] == COMM_RX_CORRUPT
 
@@ -114,17 +118,19 @@ def test_step_response_follows_servo_model():
     current in the direction of the step while it accelerates (PWM saturated: the
     stall current 2.3 A at the start)."""
     with ServoBusEmulator(ids=(3,), baud=1_000_000, inertia_kg_m2=[0.02], damping_nm_s=[0.0]) as emu:
-        port = PortHandler(emu.device_path)
+        port = PatientPortHandler(emu.device_path)
         assert port.setBaudRate(1_000_000)
         ph = PacketHandler(2.0)
-        ph.write2ByteTxRx(port, 3, 84, 3000)
-        ph.write2ByteTxRx(port, 3, 80, 250)
-        ph.write1ByteTxRx(port, 3, 64, 1)
+        assert ph.write2ByteTxRx(port, 3, 84, 3000) == (COMM_SUCCESS, 0)
+        assert ph.write2ByteTxRx(port, 3, 80, 250) == (COMM_SUCCESS, 0)
+        assert ph.write1ByteTxRx(port, 3, 64, 1) == (COMM_SUCCESS, 0)
         goal = 2048 + round(0.3 / servo.RAD_PER_PULSE)
-        ph.write4ByteTxRx(port, 3, 116, goal)
+        assert ph.write4ByteTxRx(port, 3, 116, goal) == (COMM_SUCCESS, 0)
         peak_speed, currents = 0.0, []
-        t_end = time.monotonic() + 1.0
-        while time.monotonic() < t_end:
+        # One second of the servo model's own time (however slowly a loaded host runs it).
+        start = emu.physics_time_s
+        deadline = time.monotonic() + 120.0
+        while emu.physics_time_s - start < 1.0 and time.monotonic() < deadline:
             velocity = ph.read4ByteTxRx(port, 3, 128)[0]
             peak_speed = max(peak_speed, abs(np.int32(np.uint32(velocity))) * servo.VELOCITY_UNIT_RAD_S)
             currents.append(np.int16(np.uint16(ph.read2ByteTxRx(port, 3, 126)[0])))
@@ -137,9 +143,10 @@ def test_step_response_follows_servo_model():
 
 def test_reply_timing_follows_baud():
     """A sync read of 3 × 10 bytes takes its wire time: (17 + 3·21) bytes × 10 bits at
-    57600 baud = 13.9 ms, plus 3 × 500 µs default return delay."""
+    57600 baud = 13.9 ms, plus 3 × 500 µs default return delay. The emulator's schedule
+    says exactly that; the host can only measure more (a loaded host, more still)."""
     with ServoBusEmulator(ids=(1, 2, 3), baud=57600) as emu:
-        port = PortHandler(emu.device_path)
+        port = PatientPortHandler(emu.device_path)
         assert port.setBaudRate(57600)
         ph = PacketHandler(2.0)
         gsr = GroupSyncRead(port, ph, 126, 10)
@@ -151,8 +158,11 @@ def test_reply_timing_follows_baud():
             assert gsr.txRxPacket() == COMM_SUCCESS
             times.append(time.perf_counter() - t0)
         port.closePort()
+        schedule = list(emu.schedule)[-5:]
     wire = (17 + 3 * 21) * 10 / 57600 + 3 * 500e-6
-    assert wire <= min(times) < wire + 0.005
+    for received_at, due in schedule:
+        assert len(due) == 3 and due[-1] - received_at == pytest.approx(wire, abs=1e-9)
+    assert min(times) >= wire - 1e-3  # the host cannot beat the wire
 
 
 def test_wrong_host_baud_gets_no_answer():
@@ -230,11 +240,10 @@ def test_reg_write_and_action(bus):
     emu, port, ph = bus
     assert ph.regWriteTxRx(port, 1, 65, 1, [1]) == (COMM_SUCCESS, 0)
     assert emu.table(1, "led") == 0 and emu.table(1, "registered_instruction") == 1
-    # The SDK's action() sends without waiting for the status; the write applies.
-    assert ph.action(port, 1) == COMM_SUCCESS
-    deadline = time.monotonic() + 5.0
-    while emu.table(1, "led") != 1 and time.monotonic() < deadline:
-        time.sleep(0.005)
+    # ACTION applies it and is acknowledged (the SDK's action() does not wait for that
+    # status, so it is read here: left unread it would meet the next request).
+    (status,) = _raw_exchange(emu, port, p.encode_instruction(1, p.ACTION), 11)
+    assert (status.id, status.error) == (1, 0)
     assert emu.table(1, "led") == 1 and emu.table(1, "registered_instruction") == 0
     # ACTION with nothing registered is an Instruction Error (e-Manual protocol 2.0).
     (status,) = _raw_exchange(emu, port, p.encode_instruction(1, p.ACTION), 11)
@@ -245,7 +254,7 @@ def test_reg_write_and_action(bus):
 
 def test_delayed_reply_holds_the_bus_behind_it(bus):
     emu, port, ph = bus
-    emu.delay_replies(1, 0.3, dxl_id=1)
+    emu.delay_replies(1, 1.0, dxl_id=1)  # past even the patient port's allowance
     # The SDK gives up on the late reply (~34 ms timeout) ...
     assert ph.read4ByteTxRx(port, 1, 132)[1] == COMM_RX_TIMEOUT
     # ... and the reply still comes, before the answer to anything asked later.

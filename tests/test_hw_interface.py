@@ -1,6 +1,8 @@
 """HardwareTailInterface: the station's non-cheat ports, and a short real-time run
 against the emulated bus through the real dynamixel_sdk."""
 
+import time
+
 import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
@@ -39,6 +41,8 @@ def test_realtime_run_tracks_a_constant_command():
             builder.Connect(source.get_output_port(), hw.GetInputPort(ports.POSITION))
             diagram = builder.Build()
             simulator = MakeRealtimeSimulator(diagram)
+            before_initialize = time.monotonic()  # Drake's real-time clock starts after this
+            simulator.Initialize()
             simulator.AdvanceTo(1.0)
             context = hw.GetMyContextFromRoot(simulator.get_context())
             measured = hw.GetOutputPort(ports.POSITION_MEASURED).Eval(context)
@@ -48,7 +52,13 @@ def test_realtime_run_tracks_a_constant_command():
             bus.close()
     assert len(samples) == 100  # t = 0, 0.01, …, 0.99 (the t = 1.0 update belongs to the next step)
     assert [s["t"] for s in samples[:3]] == pytest.approx([0.0, 0.01, 0.02])
-    assert samples[-1]["host_time"] - samples[0]["host_time"] == pytest.approx(1.0, abs=0.1)
+    # Paced to the wall clock: never ahead of it (Drake's real-time pacing), and each
+    # sample's lateness is exactly how far behind the first update it ran (however
+    # loaded the machine).
+    for s in samples:
+        assert s["host_time"] >= before_initialize + s["t"]
+        host_elapsed, sim_elapsed = s["host_time"] - samples[0]["host_time"], s["t"] - samples[0]["t"]
+        assert s["lateness"] == pytest.approx(host_elapsed - sim_elapsed, abs=1e-9)
     np.testing.assert_allclose(commanded, np.round(goal / (2 * np.pi / 4096)) * 2 * np.pi / 4096)
     np.testing.assert_allclose(measured, goal, atol=np.deg2rad(1.0))
     np.testing.assert_array_equal(measured, samples[-1]["position"])

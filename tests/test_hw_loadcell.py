@@ -66,7 +66,8 @@ def test_reader_on_emulated_stream_with_banner_and_garbage():
             assert reader.thrust() == pytest.approx(6.5e-3 * lc.G, abs=2e-5)
             assert reader.skipped >= 3 and reader.banners >= 2
             times = np.array([t for t, _ in reader.samples])
-            assert np.all(np.diff(times) > 0) and times[-1] <= time.monotonic()
+            # stamped on arrival: lines that arrive in one read share a stamp
+            assert np.all(np.diff(times) >= 0) and times[-1] <= time.monotonic()
 
 
 def test_calibration_is_stored_in_rig_config(tmp_path):

@@ -10,6 +10,8 @@ from dynamixel_sdk import (COMM_SUCCESS, GroupBulkRead, GroupBulkWrite, GroupSyn
 from fishdrake.hardware import protocol as p
 from fishdrake.hardware.emulator import ServoBusEmulator
 
+from hw_support import PatientPortHandler
+
 # (name, full packet hex incl. CRC, id, instruction, params hex, error or None)
 GOLDEN = [
     ("ping_id1", "FF FF FD 00 01 03 00 01 19 4E", 1, p.PING, "", None),
@@ -168,7 +170,7 @@ def test_sdk_sends_the_golden_instruction_bytes():
 
 def test_sdk_decodes_emulator_status_packets():
     with ServoBusEmulator(ids=(1,), baud=1_000_000) as emu:
-        port = PortHandler(emu.device_path)
+        port = PatientPortHandler(emu.device_path)
         ph = PacketHandler(2.0)
         assert port.openPort()
         try:

@@ -327,6 +327,9 @@ class ServoBusEmulator:
         self.packet_gap_s = packet_gap_s
         self.lock = threading.RLock()
         self.received = collections.deque(maxlen=20000)  # raw instruction packets, in order
+        # (received at, [due time of each reply]) per instruction, on the emulator's clock
+        self.schedule = collections.deque(maxlen=20000)
+        self.physics_time_s = 0.0  # servo-model time integrated so far (lost catch-up excluded)
         self.writes = collections.deque(maxlen=20000)  # (time, id, address, data) applied
         self.transactions = 0
         self._drop = collections.Counter()  # id (None = any) -> replies to drop
@@ -452,6 +455,7 @@ class ServoBusEmulator:
                 steps = min(int((now - last) / self.physics_step_s), 10)
                 for _ in range(steps):
                     last += self.physics_step_s
+                    self.physics_time_s += self.physics_step_s
                     for s in self.servos.values():
                         s.step(self.physics_step_s, last)
                 if now - last > 0.2:
@@ -487,10 +491,13 @@ class ServoBusEmulator:
                     self._packet = packet
                     replies = self._handle(packet, received_at) if packet is not None else self._crc_error(raw)
                 t = max(received_at, bus_free_at) + self._wire_time(len(raw))
+                due = []
+                self.schedule.append((received_at, due))
                 for dxl_id, reply, extra_delay, release in replies:
                     rdt = self.servos[dxl_id].table[9] * ct.RETURN_DELAY_UNIT_S
                     t += rdt + self._wire_time(len(reply)) + extra_delay
                     outbox.append((t + self.usb_latency_s, reply, release))
+                    due.append(t + self.usb_latency_s)
                     self.sent.append((t + self.usb_latency_s, dxl_id, reply))
                 bus_free_at = t
                 outbox.sort(key=lambda item: item[0])
