@@ -1,15 +1,31 @@
-"""Real-time factor of the full trevally swim diagram against the bare plant and servo.
+"""The simulation core side by side, in one process: bare plant + servo PD, the full swim
+diagram, the periodic path, a fine-step reference and, when ``mujoco`` is importable (it
+is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
 
-    python bench/simulate.py [--duration 20] [--repeats 3]
+    python bench/simulate.py [--duration 20] [--repeats 3] [--links 2:6]
 
-"Full": MakeSwimDiagram of the shipped trevally scenario (source, servo, plant, drag,
-Lighthill thrust, load cell, swim dynamics, loggers). "Bare": the same wave source,
-command interpolation, ServoPid and MultibodyPlant tail with the same time step and
-servo mode, and nothing else. Each figure is the best of ``repeats`` runs of
-``Simulator.AdvanceTo(duration)`` timed with time.perf_counter (build excluded).
+* bare: the trevally's MultibodyPlant tail with the servos' P and D as its implicit PD
+  actuators, fed by the same C++ drive source and desired-state path as the station,
+  nothing else (no water, no load cell, no loggers).
+* full: ``MakeSwimDiagram`` of the shipped trevally scenario (tethered), simulated for
+  the whole duration; ``run(path="full")`` end to end (logs, swim dynamics, summary)
+  beside it.
+* periodic: ``run(path="periodic")`` end to end: the tail until periodic, the rest repeated.
+* accuracy: the default step's mean thrust and steady speed against the step → 0 limit
+  extrapolated from h/2 and h/4 (2·f(h/4) − f(h/2), the residual error being first order),
+  at the trevally's calibrated virtual mass (0.673 kg/m).
+* mujoco: the three links as capsule-like boxes with MuJoCo's ellipsoid fluid model, the
+  same joint stiffness and damping as position actuators, ``implicitfast`` at 1 ms; a run
+  counts only if MuJoCo's time reached the end (its Euler integrator diverges on this
+  chain and MuJoCo then silently resets the state).
+
+Each timing is the best of ``repeats`` (time.perf_counter). The last line is one JSON
+object: bare_rt, full_rt, periodic_rt, mujoco_rt (real-time factors; null when not run),
+full_over_bare_cost, thrust_error_percent, speed_error_percent.
 """
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -17,14 +33,16 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import StateInterpolatorWithDiscreteDerivative
+from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 
 from fishdrake.scenario import load_scenario
-from fishdrake.simulate import simulator_config
-from fishdrake.station import (MakeSwimDiagram, desired_trajectory, servo_pid_from, set_plant_pd_gains,
-                               tail_design_from)
-from fishdrake.tail_model import make_tail_urdf
-from fishdrake.trajectory_source import WaveTrajectorySource
+from fishdrake.simulate import run, simulator_config
+from fishdrake.station import (MakeSwimDiagram, _add_desired_state, command_lead_s, drive_trajectory, pd_compensation,
+                               servo_pid_from, set_plant_pd_gains, tail_design_from)
+from fishdrake.tail_design import TAIL_LENGTH_M
+from fishdrake.tail_model import joint_name, make_tail_urdf
+
+CALIBRATED_TREVALLY_KG_M = 0.673  # fishdrake table, at the converged defaults
 
 
 def bare_diagram(scenario):
@@ -34,23 +52,21 @@ def bare_diagram(scenario):
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(tail_design_from(scenario)), "urdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0, 0, 0])
-    pid = servo_pid_from(scenario)
-    set_plant_pd_gains(plant, pid)
+    set_plant_pd_gains(plant, servo_pid_from(scenario))
+    for i, b in enumerate(pd_compensation(scenario)):
+        joint = plant.GetJointByName(joint_name(i))
+        joint.set_default_damping(joint.default_damping() - b)
     plant.Finalize()
     n = plant.num_positions()
-    source = builder.AddSystem(WaveTrajectorySource(desired_trajectory(scenario), scenario.ramp_s))
-    interpolator = builder.AddSystem(StateInterpolatorWithDiscreteDerivative(n, dt, True))
-    builder.AddSystem(pid)
-    builder.Connect(source.GetOutputPort("position"), interpolator.get_input_port())
-    builder.Connect(interpolator.get_output_port(), pid.GetInputPort("desired_state"))
-    builder.Connect(plant.get_state_output_port(), pid.GetInputPort("estimated_state"))
-    builder.Connect(pid.GetOutputPort("control"), plant.get_actuation_input_port())
-    if pid.pd_in_plant:
-        builder.Connect(interpolator.get_output_port(), plant.get_desired_state_input_port(model))
+    source = builder.AddSystem(TrajectorySource(drive_trajectory(scenario, command_lead_s(scenario))))
+    desired = _add_desired_state(builder, source.get_output_port(), n, dt)
+    builder.Connect(desired, plant.get_desired_state_input_port(model))
+    zero = builder.AddSystem(ConstantVectorSource(np.zeros(n)))
+    builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
     return builder.Build()
 
 
-def realtime_factor(diagram, scenario, duration, repeats):
+def advance_rtf(diagram, scenario, duration, repeats):
     best = np.inf
     for _ in range(repeats):
         simulator = Simulator(diagram)
@@ -62,25 +78,118 @@ def realtime_factor(diagram, scenario, duration, repeats):
     return duration / best, best
 
 
+def run_rtf(scenario, path, repeats):
+    best, summary = np.inf, None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        summary = run(scenario, path=path).summary
+        best = min(best, time.perf_counter() - start)
+    return scenario.duration_s / best, best, summary
+
+
+def links_scenario(num_links, duration):
+    lengths = [TAIL_LENGTH_M / num_links] * num_links
+    p = [800] * (num_links - 1) + [3000]
+    d = [0] * (num_links - 1) + [250]
+    return load_scenario(scenario_name="trevally", scenario_text=json.dumps({
+        "duration_s": duration, "trajectory": "wave", "tail": {"link_lengths_m": lengths, "fin_chord_m": 0.04},
+        "servo": {"p_gains": p, "i_gains": [0] * num_links, "d_gains": d}}))
+
+
+MJCF = """<mujoco model="fish_tail">
+  <option timestep="0.001" integrator="implicitfast" density="997" viscosity="0.00089"/>
+  <worldbody>{bodies}</worldbody>
+  <actuator>{actuators}</actuator>
+</mujoco>"""
+
+
+def mujoco_rtf(scenario, duration):
+    """Real-time factor of the tail chain in MuJoCo's ellipsoid fluid model, or None."""
+    try:
+        import mujoco
+    except ImportError:
+        return None
+    design = tail_design_from(scenario)
+    controller = servo_pid_from(scenario)
+    body, close = "", ""
+    for i, length in enumerate(design.link_lengths_m):
+        mass, com, inertia = design.link_inertial(i)
+        height = design.fin_width_m if i == design.num_links - 1 else design.link_height_m
+        body += (f'<body name="link_{i + 1}" pos="{0 if i == 0 else design.link_lengths_m[i - 1]} 0 0">'
+                 f'<joint name="j{i}" type="hinge" axis="0 0 1" damping="{design.joint_damping_nm_s}" '
+                 f'range="-1.57 1.57"/>'
+                 f'<inertial pos="{com[0]} 0 0" mass="{mass}" diaginertia="{inertia[0, 0]} {inertia[1, 1]} {inertia[2, 2]}"/>'
+                 f'<geom type="box" size="{length / 2} {design.link_width_m / 2} {height / 2}" pos="{length / 2} 0 0" '
+                 f'fluidshape="ellipsoid" contype="0" conaffinity="0" mass="0"/>')
+        close += "</body>"
+    actuators = "".join(f'<position joint="j{i}" kp="{kp}" kv="{kd}"/>'
+                        for i, (kp, kd) in enumerate(controller.plant_pd_gains()))
+    model = mujoco.MjModel.from_xml_string(MJCF.format(bodies=body + close, actuators=actuators))
+    data = mujoco.MjData(model)
+    drive = drive_trajectory(scenario)
+    steps = int(round(duration / model.opt.timestep))
+    start = time.perf_counter()
+    for _ in range(steps):
+        data.ctrl[:] = drive.value(data.time).ravel()
+        mujoco.mj_step(model, data)
+    wall = time.perf_counter() - start
+    if not data.time >= duration - 1e-6 or not np.all(np.isfinite(data.qpos)):
+        print(f"mujoco: did not reach the end (time {data.time:.3f} s of {duration:g} s): not timed")
+        return None
+    return duration / wall
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--links", default="2:6", help="link counts for the cost-against-N table, A:B")
     args = parser.parse_args()
-    scenario = load_scenario(scenario_name="trevally", scenario_text=f"{{duration_s: {args.duration}}}")
-    full = MakeSwimDiagram(scenario).diagram
-    bare = bare_diagram(scenario)
-    rtf_full, wall_full = realtime_factor(full, scenario, args.duration, args.repeats)
-    rtf_bare, wall_bare = realtime_factor(bare, scenario, args.duration, args.repeats)
+    text = f"{{duration_s: {args.duration}, hydro: {{virtual_mass_kg_m: {CALIBRATED_TREVALLY_KG_M}}}}}"
+    scenario = load_scenario(scenario_name="trevally", scenario_text=text)
     dt = scenario.driver.time_step_s
-    mode = "implicit PD in the plant" if scenario.servo.pd_in_plant else "explicit ServoPid"
-    print(f"trevally, {args.duration:g} s simulated, time step {dt * 1e3:g} ms, servo: {mode}, "
+    bare_rt, bare_wall = advance_rtf(bare_diagram(scenario), scenario, args.duration, args.repeats)
+    full_rt, full_wall = advance_rtf(MakeSwimDiagram(scenario).diagram, scenario, args.duration, args.repeats)
+    full_run_rt, _, full = run_rtf(scenario, "full", args.repeats)
+    periodic_rt, periodic_wall, periodic = run_rtf(scenario, "periodic", args.repeats)
+    steps = args.duration / dt
+    print(f"trevally at m = {CALIBRATED_TREVALLY_KG_M} kg/m, {args.duration:g} s simulated, step {dt * 1e3:g} ms, "
           f"log period {scenario.log_period_s * 1e3:g} ms; best of {args.repeats}")
-    print(f"full swim diagram : {rtf_full:7.1f}× real time ({wall_full:.2f} s wall, "
-          f"{wall_full / (args.duration / dt) * 1e6:.0f} µs per step)")
-    print(f"plant + servo PID : {rtf_bare:7.1f}× real time ({wall_bare:.2f} s wall, "
-          f"{wall_bare / (args.duration / dt) * 1e6:.0f} µs per step)")
-    print(f"cost ratio full / bare: {wall_full / wall_bare:.2f}")
+    print(f"bare plant + servo PD      : {bare_rt:7.1f}× real time ({bare_wall / steps * 1e6:5.0f} µs per step)")
+    print(f"full swim diagram          : {full_rt:7.1f}× real time ({full_wall / steps * 1e6:5.0f} µs per step); "
+          f"cost full / bare {full_wall / bare_wall:.2f}")
+    print(f"run(path='full') end to end: {full_run_rt:7.1f}× real time")
+    print(f"run(path='periodic')       : {periodic_rt:7.1f}× real time (tail simulated {periodic.tail_simulated_s:.2f} s)"
+          f"; mean thrust {periodic.mean_thrust_n * 1e3:.3f} mN vs full {full.mean_thrust_n * 1e3:.3f} mN")
+
+    fine = {}
+    for factor in (2, 4):
+        fine_scenario = load_scenario(scenario_name="trevally", scenario_text=text[:-1] +
+                                      f", driver: !SimulatedTail {{time_step_s: {dt / factor}}}}}")
+        fine[factor] = run(fine_scenario).summary
+    errors = {}
+    for name in ("mean_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
+        limit = 2 * getattr(fine[4], name) - getattr(fine[2], name)
+        errors[name] = 100 * (getattr(periodic, name) / limit - 1)
+        print(f"{name:24s}: {getattr(periodic, name):.6g} at {dt * 1e3:g} ms, limit {limit:.6g} "
+              f"({errors[name]:+.2f} %)")
+    lag_limit = 2 * fine[4].phase_lag_deg - fine[2].phase_lag_deg
+    print(f"phase lags (deg)          : {np.round(periodic.phase_lag_deg, 3)} vs limit {np.round(lag_limit, 3)}")
+
+    mujoco_rt = mujoco_rtf(scenario, args.duration)
+    print(f"mujoco ellipsoid fluid 1 ms: {'not run (mujoco not importable)' if mujoco_rt is None else f'{mujoco_rt:7.1f}× real time'}")
+    first, last = (int(v) for v in args.links.split(":"))
+    print("links  bare ×RT  full ×RT  cost full/bare")
+    for num_links in range(first, last + 1):
+        s = links_scenario(num_links, min(args.duration, 10.0))
+        b, bw = advance_rtf(bare_diagram(s), s, s.duration_s, 1)
+        f, fw = advance_rtf(MakeSwimDiagram(s).diagram, s, s.duration_s, 1)
+        print(f"{num_links:5d}  {b:8.1f}  {f:8.1f}  {fw / bw:14.2f}")
+    print(json.dumps({"bare_rt": round(bare_rt, 2), "full_rt": round(full_rt, 2), "periodic_rt": round(periodic_rt, 2),
+                      "mujoco_rt": None if mujoco_rt is None else round(mujoco_rt, 2),
+                      "full_over_bare_cost": round(full_wall / bare_wall, 3),
+                      "thrust_error_percent": round(errors["mean_thrust_n"], 3),
+                      "speed_error_percent": round(errors["steady_speed_m_s"], 3)}))
 
 
 if __name__ == "__main__":

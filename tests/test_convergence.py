@@ -13,10 +13,10 @@ from fishdrake.simulate import run
 from fishdrake.station import drag_panels
 from fishdrake.tail_model import TailDesign, link_name, make_tail_urdf
 
-# Virtual masses fitted to Table 5.1's mean thrusts (README): where the measured mean is a
+# Virtual masses fitted to Table 5.1's mean thrusts at the converged defaults (README): where the measured mean is a
 # small difference (Lighthill minus the links' mean drag) and a discretization's phase
 # errors show up tenfold.
-CALIBRATED = {"trevally": 0.741, "butterfish": 0.986, "boxfish": 4.0}
+CALIBRATED = {"trevally": 0.673, "butterfish": 0.932, "boxfish": 3.988}
 
 
 def _summary(species, time_step_s, duration_s=30.0):
@@ -43,12 +43,12 @@ def test_default_step_is_within_one_percent_of_the_step_to_zero_limit(species):
 def test_the_first_order_scheme_was_not_converged():
     """The same check fails for the scheme the defaults replaced (goal and loads a step and
     half a step late, the implicit PD's step-sized damper left in), so the test above can
-    fail: at the trevally's calibrated mass its 5 ms thrust is >10 % off the limit."""
+    fail: at the trevally's old calibrated mass (0.741 kg/m) its 5 ms thrust is >10 % off the limit."""
     old = "command_lead_steps: 0, load_velocity_extrapolation: 0, pd_compensation_max_omega_h: 0"
 
     def thrust(step):
         scenario = load_scenario(scenario_name="trevally", scenario_text=f"""{{duration_s: 8,
-            hydro: {{virtual_mass_kg_m: 0.741}}, driver: !SimulatedTail {{time_step_s: {step}, {old}}}}}""")
+            hydro: {{virtual_mass_kg_m: 0.673}}, driver: !SimulatedTail {{time_step_s: {step}, {old}}}}}""")
         return run(scenario).summary.mean_thrust_n
 
     coarse, half, quarter = thrust(5e-3), thrust(2.5e-3), thrust(1.25e-3)

@@ -8,7 +8,7 @@ import pathlib
 import numpy as np
 
 from fishdrake.report import format_table
-from fishdrake.scenario import load_scenario
+from fishdrake.scenario import HardwareTail, load_scenario
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
 from fishdrake.hydrodynamics import fin_width_for_virtual_mass
 
@@ -66,6 +66,10 @@ def print_summary(result):
           f"thrust form '{s.thrust_form}', virtual mass m = {s.virtual_mass_kg_m:.3f} kg/m")
     print(f"simulated {s.duration_s:g} s in {s.wall_time_s:.1f} s wall ({s.duration_s / s.wall_time_s:.1f}× real time); "
           f"window {s.window_s[0]:.2f}–{s.window_s[1]:.2f} s")
+    if s.path == "periodic":
+        print(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated the "
+              "one before it; the rest of the run is that period repeated and the swim dynamics are integrated "
+              "over all of it (--full simulates every second)")
     print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s),
                        float_format=".2f"))
     ref = get_species(s.species).reference
@@ -84,12 +88,20 @@ def run_simulate(args):
     from fishdrake.simulate import run
 
     scenario = _load(args, args.species)
+    if isinstance(scenario.driver, HardwareTail):
+        # The rig needs run_tail's drive checks, real-time pacing, streamed log and
+        # torque-off on every way out; simulate has none of them, so it never opens the bus.
+        raise ValueError(f"the scenario's driver is !HardwareTail (the rig): `fishdrake simulate` only "
+                           "simulates. Drive the rig with `python hw/run_tail.py --rig RIG.yaml` "
+                           "(or --dry-run against the emulators)")
     meshcat = None
     if args.meshcat:
-        from pydrake.geometry import StartMeshcat
+        from pydrake.geometry import Meshcat, MeshcatParams
 
-        meshcat = StartMeshcat()
-    result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0)
+        meshcat = Meshcat(MeshcatParams(host=args.meshcat_host))
+        print(f"Meshcat listening on {meshcat.web_url()} (--meshcat-host to serve another interface)")
+    result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
+                 path="full" if args.full else "auto")
     print_summary(result)
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
         f"simulate-{scenario.species}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
@@ -168,6 +180,10 @@ def register(subparsers):
     sim.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
     sim.add_argument("--out", help="folder for the time series and plots (default runs/simulate-…)")
     sim.add_argument("--meshcat", action="store_true", help="show the tail live in Meshcat (real time)")
+    sim.add_argument("--meshcat-host", default="localhost",
+                     help="interface Meshcat listens on (default localhost; 0.0.0.0 for all)")
+    sim.add_argument("--full", action="store_true",
+                     help="simulate the tail for the whole duration (tethered runs otherwise stop once periodic)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=run_simulate)
 
