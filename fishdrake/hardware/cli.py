@@ -1,9 +1,12 @@
-"""``fishdrake emulate-bus``: an emulated servo bus (and load cell) for dry runs."""
+"""``fishdrake emulate-bus``: an emulated servo bus (and load cell) for dry runs;
+``fishdrake calibrate-load-cell``: the load-cell calibration (``calibrate.py``)."""
 
 import time
 
 
 def register(subparsers):
+    from fishdrake.hardware import calibrate
+    calibrate.register(subparsers)
     parser = subparsers.add_parser(
         "emulate-bus",
         help="start an emulated XM430 servo bus (and HX711 load cell) on pseudo-terminals",

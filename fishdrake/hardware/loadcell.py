@@ -19,6 +19,7 @@ used 6.5 g and 4 g, plus the empty pan) and reports the RMS residual in newtons.
 ``LoadCellEmulator`` streams such lines on a pty for dry runs and tests.
 """
 
+import collections
 import math
 import os
 import re
@@ -94,16 +95,19 @@ class LoadCellReader:
     """Reads the Arduino's stream in a background thread.
 
     ``latest()`` gives (host time [s, time.monotonic], raw) of the newest sample;
-    ``thrust()`` the newest force [N] (NaN before the first sample). Samples are also
-    kept in ``samples`` for tare and calibration. ``skipped`` counts rejected lines.
+    ``thrust()`` the newest force [N] (NaN before the first sample). The newest ``keep``
+    samples are also kept in ``samples`` for tare and calibration (bounded, so a long
+    run's memory stays flat); ``total`` counts every sample. ``skipped`` counts
+    rejected lines.
     """
 
-    def __init__(self, port, baud=57600, calibration=None, open_timeout_s=3.0, keep=100000):
+    def __init__(self, port, baud=57600, calibration=None, open_timeout_s=3.0, keep=2000):
         self.port_name = port
         self.baud = baud
         self.calibration = calibration
         self.open_timeout_s = open_timeout_s
-        self.samples = []  # (host time, raw)
+        self.samples = collections.deque(maxlen=keep)  # (host time, raw)
+        self.total = 0
         self.keep = keep
         self.skipped = 0
         self.banners = 0
@@ -155,8 +159,7 @@ class LoadCellReader:
                     continue
                 with self._lock:
                     self.samples.append((now, raw))
-                    if len(self.samples) > self.keep:
-                        del self.samples[: len(self.samples) - self.keep]
+                    self.total += 1
 
     def close(self):
         self._running = False
@@ -186,13 +189,17 @@ class LoadCellReader:
 
     def wait_for_samples(self, count, timeout_s=5.0):
         """Blocks until ``count`` new samples have arrived; returns their raw values."""
+        if count > self.keep:
+            raise ValueError(f"cannot wait for {count} samples: the reader keeps {self.keep}")
         with self._lock:
-            start = len(self.samples)
+            start = self.total
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:
-                if len(self.samples) - start >= count:
-                    return [raw for _, raw in self.samples[start:start + count]]
+                new = self.total - start
+                if new >= count:
+                    recent = list(self.samples)[max(0, len(self.samples) - new):]
+                    return [raw for _, raw in recent[:count]]
             if self.error is not None:
                 raise ValueError(f"load-cell port {self.port_name} failed: {self.error}")
             time.sleep(0.01)
