@@ -83,7 +83,10 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     assert summary["measured_mean_thrust_n"] > 0
     assert summary["lighthill_mean_thrust_n"] > 0
     assert set(summary["tracking_error"]) == {"joint1", "joint2", "joint3"}
-    assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
+    if summary["status"] == "completed":  # tracking means something only in real time
+        assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
+    else:  # degraded (checked against the logged lateness above): reported as such
+        assert summary["realtime"]["updates_past_tolerance"] > 0 and "behind real time" in summary["message"]
     assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
 
 
