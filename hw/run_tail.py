@@ -434,7 +434,12 @@ def _run_validated(args, rig, species, source, emulators, stop):
              f"{folder / 'samples.csv'}", err=True)
     else:
         _say(f"run_tail: {torque}")
-    summary = summarize(log.path, rig, drive.period_s, RAMP_S, status, message)
+    try:
+        summary = summarize(log.path, rig, drive.period_s, RAMP_S, status, message)
+    except Exception as error:  # the samples are on disk; say why the figures are missing
+        summary = {"status": status, "message": message, "samples": log.count,
+                   "summary_error": f"{type(error).__name__}: {error}"}
+        _say(f"run_tail: could not summarize {log.path}: {error}", err=True)
     summary["torque_off"] = {"acknowledged_by": sorted(bus.torque_off_ids),
                              "all_acknowledged": bus.torque_off_acknowledged}
     summary["bus"] = {"cycles": bus.cycles, "failed_cycles": bus.failed_cycles, "retries": bus.retries,
@@ -451,8 +456,8 @@ def _print_summary(s):
     def mn(value):
         return "n/a" if value is None else f"{value * 1e3:.2f} mN"
     print(f"run {s['status']}: {s['samples']} samples"
-          + (f" over {s['duration_s']:.2f} s, {s['periods_used']} whole periods" if s["samples"] else ""))
-    if s["samples"]:
+          + (f" over {s['duration_s']:.2f} s, {s['periods_used']} whole periods" if "duration_s" in s else ""))
+    if "realtime" in s:
         rt = s["realtime"]
         late = rt["lateness_s"]
         rate = "n/a" if rt["achieved_rate_hz"] is None else f"{rt['achieved_rate_hz']:.1f} Hz"

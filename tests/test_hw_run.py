@@ -205,3 +205,38 @@ def test_missing_servo_refused_before_motion(tmp_path, rig_file, capsys):
     metadata, rows, summary = _read_run(folders[0])
     assert len(rows) == 1  # header only: nothing moved
     assert "servo ID 3 (joint3) did not answer ping" in summary["message"]
+
+
+@pytest.mark.parametrize("action,status", [("stop", "late"), ("flag", "degraded")])
+def test_falling_behind_real_time_stops_or_flags_the_run(tmp_path, capsys, action, status):
+    """Every reply 50 ms late (inside the reply timeout, so no fault): each 10 ms cycle
+    takes over 150 ms, and the run falls behind real time past the 0.3 s tolerance."""
+    with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
+        rig = make_rig(emu.device_path, control_period_s=PERIOD, realtime_tolerance_s=0.3,
+                       realtime_action=action)
+        rig.load_cell.port = ""
+        save_rig(rig, tmp_path / "rig.yaml")
+
+        def slow_bus_once_moving():  # start-up at full speed; from torque on, every reply late
+            deadline = time.monotonic() + 120.0
+            while emu.table(3, "torque_enable") != 1 and time.monotonic() < deadline:
+                time.sleep(0.001)
+            emu.delay_replies(10 ** 6, 0.05)
+
+        threading.Thread(target=slow_bus_once_moving, daemon=True).start()
+        code, folders = _run(tmp_path, tmp_path / "rig.yaml", "--duration", "0.1")
+        torque = [emu.table(i, "torque_enable") for i in (1, 2, 3)]
+    assert torque == [0, 0, 0]
+    metadata, rows, summary = _read_run(folders[0])
+    assert (summary["status"], code) == (status, 4)
+    lateness = [float(r[2]) for r in rows[1:]]
+    assert summary["realtime"]["lateness_s"]["max"] == pytest.approx(max(lateness), abs=1e-6)
+    assert summary["realtime"]["achieved_rate_hz"] < 1.0 / PERIOD
+    if action == "stop":  # stopped at the first update past the tolerance, which is not logged
+        assert max(lateness) <= 0.3
+        assert "fell" in summary["message"] and "behind real time" in summary["message"]
+        assert float(rows[-1][0]) < 0.1 - PERIOD
+    else:  # ran to the end, every update logged, the late ones counted
+        assert len(rows) - 1 == pytest.approx(0.1 / PERIOD, abs=1)
+        assert summary["realtime"]["updates_past_tolerance"] == sum(x > 0.3 for x in lateness) > 0
+    assert summary["torque_off"]["all_acknowledged"]
