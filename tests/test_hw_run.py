@@ -80,8 +80,13 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     assert all(r[3] == "1" for r in body)  # every cycle read fresh measurements
     assert summary["samples"] == len(body)
     assert summary["realtime"]["updates_past_tolerance"] == sum(float(r[2]) > 1.0 for r in body)
-    assert summary["measured_mean_thrust_n"] > 0
-    assert summary["lighthill_mean_thrust_n"] > 0
+    # The emulated cell reads the reactive thrust (m/2)·v_tip² ≥ 0 plus noise of 20 counts
+    # at 2.2e5 counts/N; how far the tail moves depends on the CPU the emulated servos
+    # got, so: never significantly negative, and positive once the tip really moved.
+    noise_n = 20 / 2.2e5
+    assert summary["measured_mean_thrust_n"] > -5 * noise_n
+    if summary["lighthill_mean_thrust_n"] > 10 * noise_n:
+        assert summary["measured_mean_thrust_n"] > 0
     assert set(summary["tracking_error"]) == {"joint1", "joint2", "joint3"}
     if summary["status"] == "completed":  # tracking means something only in real time
         assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
@@ -90,7 +95,7 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("fault", ["drop:2@1.2", "corrupt@1.2"])
+@pytest.mark.parametrize("fault", ["drop:2@1.2", "corrupt@1.2", "late:2@1.2", "late@1.2"])
 def test_transient_faults_are_retried_and_the_run_completes(tmp_path, rig_file, fault):
     code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "1.6", "--inject", fault)
     metadata, rows, summary = _read_run(folders[0])

@@ -275,14 +275,18 @@ class TailBus:
         ph, port = self.packet_handler, self.port
         try:
             while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return COMM_RX_TIMEOUT, 0, b""
+                # Bytes already waiting are read even past the deadline: a host that was
+                # not scheduled in time has not lost the reply.
                 if not port.ser.in_waiting:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        return COMM_RX_TIMEOUT, 0, b""
                     ready, _, _ = select.select([port.ser], [], [], remaining)
                     if not ready:
                         return COMM_RX_TIMEOUT, 0, b""
-                port.setPacketTimeoutMillis(max(deadline - time.monotonic(), 1e-3) * 1e3)
+                # The rest of a packet whose first bytes are in: its wire time at least.
+                floor = self._timeout(_STATUS_OVERHEAD + 16) - self.reply_timeout_s + 0.01
+                port.setPacketTimeoutMillis(max(deadline - time.monotonic(), floor) * 1e3)
                 packet, result = ph.rxPacket(port, False)
                 if result != COMM_SUCCESS:
                     return result, 0, b""
