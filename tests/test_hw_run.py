@@ -95,7 +95,7 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("fault", ["drop:2@1.2", "corrupt@1.2", "late:2@1.2", "late@1.2"])
+@pytest.mark.parametrize("fault", ["drop:2@1.2", "drop@1.2", "corrupt@1.2", "late:2@1.2", "late@1.2"])
 def test_transient_faults_are_retried_and_the_run_completes(tmp_path, rig_file, fault):
     code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "1.6", "--inject", fault)
     metadata, rows, summary = _read_run(folders[0])
@@ -106,8 +106,10 @@ def test_transient_faults_are_retried_and_the_run_completes(tmp_path, rig_file, 
 
 @pytest.mark.parametrize("fault,named,acknowledged", [
     # a shut-down servo still answers, so all three acknowledge torque off
-    ("hwerror:3@1.2", r"servo ID 3 \(joint3\) reports a hardware error: Overload Error", [1, 2, 3]),
-    ("silent:2@1.2", r"not answering: servo ID 2 \(joint2\)", [1, 3]),
+    *[(f"hwerror:{i}@1.2", rf"servo ID {i} \(joint{i}\) reports a hardware error: Overload Error", [1, 2, 3])
+      for i in (1, 2, 3)],
+    *[(f"silent:{i}@1.2", rf"not answering: servo ID {i} \(joint{i}\)(;|$)", sorted({1, 2, 3} - {i}))
+      for i in (1, 2, 3)],
     ("vanish@1.2", r"failed during", []),
 ])
 def test_fatal_faults_stop_with_torque_off_and_log_intact(tmp_path, rig_file, capsys, fault, named, acknowledged):
