@@ -326,18 +326,18 @@ class ServoBusEmulator:
         self.usb_latency_s = usb_latency_s
         self.packet_gap_s = packet_gap_s
         self.lock = threading.RLock()
-        self.received = collections.deque(maxlen=20000)  # raw instruction packets, in order
+        self.received = collections.deque(maxlen=4096)  # raw instruction packets, in order
         # (received at, [due time of each reply]) per instruction, on the emulator's clock
-        self.schedule = collections.deque(maxlen=20000)
+        self.schedule = collections.deque(maxlen=4096)
         self.physics_time_s = 0.0  # servo-model time integrated so far (lost catch-up excluded)
-        self.writes = collections.deque(maxlen=20000)  # (time, id, address, data) applied
+        self.writes = collections.deque(maxlen=4096)  # (time, id, address, data) applied
         self.transactions = 0
         self._drop = collections.Counter()  # id (None = any) -> replies to drop
         self._corrupt = collections.Counter()  # id (None = any) -> replies to corrupt
         self._delay = {}  # id (None = any) -> [replies left, delay [s], callback]
         self._holds = []  # [match(packet), release event], one reply each
         self._packet = None  # the instruction being answered
-        self.sent = collections.deque(maxlen=20000)  # (time due, id, status bytes) sent
+        self.sent = collections.deque(maxlen=4096)  # (time due, id, status bytes) sent
         self._vanish_at = None
         self._master = self._slave = None
         self._thread = None
