@@ -244,6 +244,7 @@ class TailHydrodynamics(LeafSystem):
         - state
         - state_previous (optional)
         - flow_velocity (optional)
+        - yaw_rate (optional)
         output_ports:
         - generalized_force
         - thrust
@@ -265,13 +266,16 @@ class TailHydrodynamics(LeafSystem):
     (½ for that scheme), so they are evaluated at one consistent instant — second order
     in the step instead of first. Unconnected: v as it is (a continuous plant).
     ``flow_velocity`` (2) [m/s]: the water's velocity relative to the rig in W; zero when
-    unconnected (the tethered rig). The virtual mass m [kg/m] is numeric parameter 0.
+    unconnected (the tethered rig). ``yaw_rate`` (1) [rad/s]: the swimming body's turn
+    rate about joint 1's axis (free swimming), which moves every point of the tail through
+    the water; zero when unconnected. The virtual mass m [kg/m] is numeric parameter 0.
 
     ``generalized_force`` (N) [N·m] is the only output the dynamics pulls each step; the
     others come from the same cached evaluation, for loggers: ``thrust`` T [N] positive
     forward, ``tip_state`` (x, y, ẋ, ẏ) [m, m/s], ``drag`` (f_x, f_y, τ_z) per panel in W
     [N, N, N·m] (τ about the panel's link origin), ``power`` the drag's power [W] (≤ 0),
-    ``net_force`` (F_x, F_y) [N] the applied loads' resultant in W. Joint torques move the
+    ``net_force`` (F_x, F_y, M_z) [N, N, N·m] the applied loads' resultant in W, the moment
+    about joint 1's axis (the rig's origin). Joint torques move the
     links exactly as the forces would, but the weld holding the base no longer carries
     the forces' resultant, so ``RigLoadCell`` takes ``net_force`` back in.
     ``apply_drag`` = False keeps the drag out of ``generalized_force`` (still reported).
@@ -302,15 +306,16 @@ class TailHydrodynamics(LeafSystem):
         self._state = self.DeclareVectorInputPort("state", 2 * n)
         self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)
         self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
+        self._yaw_rate = self.DeclareVectorInputPort("yaw_rate", 1)
         p = len(self.panels)
         self._cache = self.DeclareCacheEntry(
-            "loads",  # [τ (N) | thrust | tip (4) | per panel (f_x, f_y, τ_z) (3P) | power | net force (2)]
-            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n + 5 + 3 * p + 3)), calc=self._calc_loads),
+            "loads",  # [τ (N) | thrust | tip (4) | per panel (f_x, f_y, τ_z) (3P) | power | resultant (3)]
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n + 5 + 3 * p + 4)), calc=self._calc_loads),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
         deps = {self._cache.ticket()}
         slices = {"generalized_force": slice(0, n), "thrust": slice(n, n + 1), "tip_state": slice(n + 1, n + 5),
                   "drag": slice(n + 5, n + 5 + 3 * p), "power": slice(n + 5 + 3 * p, n + 6 + 3 * p),
-                  "net_force": slice(n + 6 + 3 * p, n + 8 + 3 * p)}
+                  "net_force": slice(n + 6 + 3 * p, n + 9 + 3 * p)}
         for name, part in slices.items():
             self.DeclareVectorOutputPort(name, part.stop - part.start,
                                          lambda c, o, part=part: o.SetFromVector(self._cache.Eval(c)[part]),
@@ -330,7 +335,8 @@ class TailHydrodynamics(LeafSystem):
             v = v + self.velocity_extrapolation * (v - self._previous.Eval(context)[n:])
         tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q.tolist(), v.tolist(), _flow_xy(self._flow, context),
                                             self._panel_args, self.virtual_mass(context), self.form, self.rho,
-                                            self.apply_drag)
+                                            self.apply_drag,
+                                            self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0)
         drag = np.asarray(drag)
         cache_value.set_value(np.concatenate([tau, [thrust], tip, drag[:, :3].ravel(), [drag[:, 3].sum()], net]))
 
@@ -366,9 +372,10 @@ class RigLoadCell(LeafSystem):
         input_ports:
         - reaction_forces
         - applied_force (optional)
-
         output_ports:
         - thrust
+        - lateral_force
+        - yaw_moment
 
     Reads the plant's ``reaction_forces`` at the weld joint that holds the tail's base
     (F_CJc_Jc on the base, whose joint frame is aligned with W) and reports its x
@@ -376,24 +383,37 @@ class RigLoadCell(LeafSystem):
     forward (−x). So ``thrust`` [N] is positive forward and includes the drag and the
     links' inertial reactions, as a real load cell does.
 
-    ``applied_force`` (2): the resultant (F_x, F_y) in W [N] of external loads that reach
-    the plant as joint torques (``TailHydrodynamics``). Newton's law for the whole tail,
-    R + F = Σ m a, gives the weld's real reaction R = R_plant − F, since the plant's
-    weld then only carries Σ m a; unconnected, no loads are applied that way.
+    ``lateral_force`` and ``yaw_moment`` (simulation only: the rig measures x alone) are
+    the rest of the tail's load on the body, in the swimming body's frame (x_b forward
+    = −x_W, y_b = −y_W, z up): F_cy = R_y [N] and M_hz = −R_τz [N·m] about joint 1's axis,
+    taken as the body's yaw axis — what eq. (23)–(24) need in free swimming.
+
+    ``applied_force`` (3): the resultant (F_x, F_y, M_z about joint 1) in W [N, N, N·m] of
+    external loads that reach the plant as joint torques (``TailHydrodynamics``). Newton's
+    law for the whole tail, R + F = Σ m a, gives the weld's real reaction R = R_plant − F,
+    since the plant's weld then only carries Σ m a; unconnected, no loads are applied that
+    way.
     """
 
     def __init__(self, plant, weld_joint_index):
         super().__init__()
         self._joint = int(weld_joint_index)
         port = self.DeclareAbstractInputPort("reaction_forces", AbstractValue.Make([SpatialForce()]))
-        self._applied = self.DeclareVectorInputPort("applied_force", 2)
+        self._applied = self.DeclareVectorInputPort("applied_force", 3)
         # Depends on the inputs only, not on time: the integrator's stages within
         # one plant step reuse the cached value.
-        self.DeclareVectorOutputPort("thrust", 1, self._calc,
-                                     prerequisites_of_calc={port.ticket(), self._applied.ticket()})
+        deps = {port.ticket(), self._applied.ticket()}
+        self.DeclareVectorOutputPort("thrust", 1, lambda c, o: o.SetAtIndex(0, self._reaction(c)[0]),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("lateral_force", 1, lambda c, o: o.SetAtIndex(0, self._reaction(c)[1]),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("yaw_moment", 1, lambda c, o: o.SetAtIndex(0, -self._reaction(c)[2]),
+                                     prerequisites_of_calc=deps)
 
-    def _calc(self, context, output):
-        reaction = self.get_input_port(0).Eval(context)[self._joint].translational()[0]
+    def _reaction(self, context):
+        """(R_x, R_y, R_τz) of the world on the base, with joint-torque loads added back."""
+        F = self.get_input_port(0).Eval(context)[self._joint]
+        reaction = np.array([F.translational()[0], F.translational()[1], F.rotational()[2]])
         if self._applied.HasValue(context):
-            reaction -= self._applied.Eval(context)[0]
-        output.SetAtIndex(0, reaction)
+            reaction -= self._applied.Eval(context)
+        return reaction

@@ -189,32 +189,38 @@ def chain_generalized_forces(origins, link_index, point, force, torque_z=0.0):
 
 
 def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="thesis",
-               rho=WATER_DENSITY_KG_M3, apply_drag=True):
+               rho=WATER_DENSITY_KG_M3, apply_drag=True, yaw_rate=0.0):
     """All hydrodynamic loads on the planar tail in one evaluation: eq. (19) drag on each
     panel (``planar_panel_drag``) and eq. (20) Lighthill thrust at the trailing edge
     (``lighthill_thrust_scalar``), applied along the swimming direction −x_W, mapped onto
     the joints.
 
     ``panels``: (link index, start, end, normal area, axial area, C_n, C_a) per panel;
-    ``flow_xy``: the water's velocity relative to the rig in W [m/s]. Returns
-    (τ per joint [N·m] (without the drag when ``apply_drag`` is false), the net force of
-    those loads on the tail (F_x, F_y) in W [N], per-panel (f_x, f_y, τ_z about the link origin, power) [N, N,
+    ``flow_xy``: the water's velocity relative to the rig in W [m/s]; ``yaw_rate`` r
+    [rad/s]: the rig (the swimming body) turning about joint 1's axis, so a point p of
+    the tail moves through the water at r ẑ × p on top of its motion in the rig (the
+    rig is treated as inertial otherwise: no fictitious forces on the links). Returns
+    (τ per joint [N·m] (without the drag when ``apply_drag`` is false), the resultant of
+    those loads on the tail (F_x, F_y, M_z about joint 1's axis) in W [N, N, N·m], per-panel (f_x, f_y, τ_z about the link origin, power) [N, N,
     N·m, W], T [N], tip (x, y, ẋ, ẏ) [m, m/s])."""
     gammas, omegas, origins, velocities = chain_link_motion(link_lengths, q, v)
     n = len(gammas)
     flow_x, flow_y = flow_xy
     tau = [0.0] * n
-    net_x = net_y = 0.0
+    net_x = net_y = net_mz = 0.0
     drag = []
     for i, start, end, normal_area, axial_area, normal_cd, axial_cd in panels:
         vx, vy = velocities[i]
-        load = planar_panel_drag((vx - flow_x, vy - flow_y), omegas[i], gammas[i], start, end, normal_area,
+        ox, oy = origins[i]
+        load = planar_panel_drag((vx - yaw_rate * oy - flow_x, vy + yaw_rate * ox - flow_y), omegas[i] + yaw_rate,
+                                 gammas[i], start, end, normal_area,
                                  axial_area, normal_cd, axial_cd, rho)
         drag.append(load)
         if not apply_drag:
             continue
         net_x += load[0]
         net_y += load[1]
+        net_mz += load[2] + origins[i][0] * load[1] - origins[i][1] * load[0]
         for j, t in enumerate(chain_generalized_forces(origins, i, origins[i], load[:2], load[2])):
             tau[j] += t
     last, length = n - 1, link_lengths[-1]
@@ -223,7 +229,8 @@ def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="the
     tip = (ox + length * c, oy + length * s,
            velocities[last][0] - omegas[last] * length * s, velocities[last][1] + omegas[last] * length * c)
     dh_dx = s / max(c, 1e-3)  # tan γ_N; the link never turns past ±90°
-    thrust = lighthill_thrust_scalar(tip[3] - flow_y, dh_dx, flow_x, virtual_mass_kg_m, form)
+    thrust = lighthill_thrust_scalar(tip[3] + yaw_rate * tip[0] - flow_y, dh_dx, flow_x, virtual_mass_kg_m, form)
     for j, t in enumerate(chain_generalized_forces(origins, last, tip[:2], (-thrust, 0.0))):
         tau[j] += t
-    return tau, (net_x - thrust, net_y), drag, thrust, tip
+    net_mz += tip[1] * thrust  # (p_T × (−T, 0))_z
+    return tau, (net_x - thrust, net_y, net_mz), drag, thrust, tip

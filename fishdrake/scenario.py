@@ -18,6 +18,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from fishdrake.hydrodynamics import THRUST_FORMS
 from fishdrake.kinematics import BASE_MODES
+from fishdrake.sensors import LoadCellSensor, validate_sensor
 from fishdrake.species import SPECIES_NAMES
 from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M
 from fishdrake.trajectory_source import TRAJECTORY_KINDS
@@ -76,6 +77,11 @@ class SwimConfig:
     drag_coefficient: float = 0.09
     reference_area_m2: float = 0.0102
     initial_speed_m_s: float = 0.0  # u at t = 0
+    # Free coupling: let the tail's lateral force and yaw moment drive sway and yaw
+    # (eq. 23-24). Off by default: with Table 3.4's added masses the body's Munk moment
+    # (Y_am − X_am)·u·v turns it, and the thesis's model has no body lift or yaw damping to
+    # hold a course (a 40 s trevally run spins at ~4 rad/s); the thesis neglects them too.
+    lateral_dynamics: bool = False
 
 
 @dataclass
@@ -127,6 +133,9 @@ class Scenario:
     servo: ServoConfig = field(default_factory=ServoConfig)
     hydro: HydroConfig = field(default_factory=HydroConfig)
     swim: SwimConfig = field(default_factory=SwimConfig)
+    # How the rig's load cell reports the reaction (fishdrake.sensors): Table 5.1's
+    # max/min are compared with this sensed signal.
+    load_cell: LoadCellSensor = field(default_factory=LoadCellSensor)
 
 
 def _choice(name, value, allowed):
@@ -173,6 +182,7 @@ def validate_scenario(scenario):
             raise ValueError(f"servo.{name} has {len(gains)} values for {n} links")
     if scenario.hydro.virtual_mass_kg_m is not None and not scenario.hydro.virtual_mass_kg_m >= 0:
         raise ValueError(f"hydro.virtual_mass_kg_m = {scenario.hydro.virtual_mass_kg_m!r} must be ≥ 0")
+    validate_sensor(scenario.load_cell)
     _positive("hydro.beta", scenario.hydro.beta)
     _positive("hydro.water_density_kg_m3", scenario.hydro.water_density_kg_m3)
     return scenario

@@ -26,6 +26,8 @@ from fishdrake.scenario import SimulatedTail
 from fishdrake.species import get_species
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
                                swim_params_from, swim_runs_in_loop, tail_design_from, thrust_port, virtual_mass_from)
+from fishdrake.sensors import describe as describe_sensor
+from fishdrake.sensors import sense_load_cell
 from fishdrake.swim_dynamics import simulate_swim, steady_speed
 from fishdrake.trajectory_source import ramped_state
 from fishdrake.tail_design import BODY_LENGTH_M
@@ -85,6 +87,15 @@ class RunSummary:
     coupling: str
     path: str = "full"  # "full": the tail simulated for duration_s; "periodic": until periodic, then repeated
     tail_simulated_s: float = float("nan")  # how much of the run the tail was simulated for [s]
+    window_periods: int = 0  # whole drive periods after the ramp in the analysis window
+    sensor: str = ""  # the load-cell chain the sensed figures went through (fishdrake.sensors)
+    sensed_mean_thrust_n: float = float("nan")
+    sensed_max_thrust_n: float = float("nan")
+    sensed_min_thrust_n: float = float("nan")
+    speed_oscillation_m_s: float = float("nan")  # peak-to-peak surge speed over the last period
+    tip_excursion_m: float = float("nan")  # peak-to-peak lateral tip motion A_pp over the window
+    strouhal_number: float = float("nan")  # St = f·A_pp/U with U the steady speed
+    virtual_mass_source: str = ""  # "scenario" (fitted or set) or "eq. (21)" (first principles)
 
     @property
     def speed_body_lengths_s(self):
@@ -140,13 +151,39 @@ def reference_positions(scenario, times_s):
     return np.clip(theta, -limit, limit)
 
 
-def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=5, path="full",
+ANALYSIS_PERIODS = 5  # whole drive periods a summary averages over
+
+
+def minimum_duration_s(scenario, analysis_periods=ANALYSIS_PERIODS):
+    """The shortest run whose analysis window holds ``analysis_periods`` whole periods
+    after the ramp [s]."""
+    return scenario.ramp_s + analysis_periods * desired_trajectory(scenario).period_s
+
+
+def check_window(scenario, analysis_periods=ANALYSIS_PERIODS):
+    """Refuses a run too short for an honest summary, naming the minimum duration."""
+    needed = minimum_duration_s(scenario, analysis_periods)
+    if scenario.duration_s < needed - 1e-9:
+        period = desired_trajectory(scenario).period_s
+        raise ValueError(f"duration_s = {scenario.duration_s:g} s is too short for a summary: it needs the "
+                         f"{scenario.ramp_s:g} s ramp plus {analysis_periods} whole periods of "
+                         f"{period:.4g} s, at least {needed:.2f} s")
+    return scenario
+
+
+def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSIS_PERIODS, path="full",
               tail_simulated_s=float("nan")):
+    """The run's Table 5.1 figures over the last ``analysis_periods`` whole periods after
+    the ramp (fewer when the run is shorter: ``window_periods`` says how many; a run with
+    none after the ramp falls back to the span after it, and ``check_window`` refuses such
+    runs where a summary is the product)."""
     trajectory = desired_trajectory(scenario)
     period = trajectory.period_s
     t = logs.time_s
     end = scenario.duration_s
-    start = max(end - analysis_periods * period, 0.0)
+    whole = int(np.floor((end - scenario.ramp_s) / period + 1e-9))
+    periods = max(min(analysis_periods, whole), 0)
+    start = end - periods * period if periods else min(scenario.ramp_s, 0.5 * end)
     window = (start, end)
     thrust = logs[ports.THRUST_MEASURED][:, 0]
     lighthill = (window_mean(t, logs["sim.lighthill_thrust"][:, 0], start, end)
@@ -166,11 +203,22 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=5, path
     lag = np.where(moving, np.rad2deg((ph_cmd - ph_meas + np.pi) % (2 * np.pi) - np.pi), np.nan)
     params = swim_params_from(scenario)
     mean_thrust = float(window_mean(t, thrust, start, end))
+    # The rig's sensed figures over every whole period after the ramp: its 10 samples/s
+    # alias the load's 2f swing, so a 5-period window of samples is a poor mean.
+    sensed_t, sensed = sense_load_cell(t, thrust, scenario.load_cell)
+    inside = sensed_t >= end - max(whole, 1) * period - 1e-9
+    sensed_figures = (float(sensed[inside].mean()), float(sensed[inside].max()), float(sensed[inside].min())) \
+        if inside.any() else (float("nan"),) * 3
+    last = t >= end - period - 1e-9
+    oscillation = float(np.ptp(logs["swim_state"][last, 3]))
+    excursion = float(np.ptp(logs["sim.tip_state"][mask, 1])) if "sim.tip_state" in logs.signals else float("nan")
+    strouhal = 1.0 / period * excursion / speed if speed > 0 else float("nan")
     return RunSummary(scenario.species, scenario.duration_s, window, mean_thrust,
                       float(window_peak(t, thrust, start, end, 1.0)), float(window_peak(t, thrust, start, end, -1.0)),
                       float(lighthill), speed, float(steady_speed(mean_thrust, params)), percent, rms, amp_error, lag,
                       virtual_mass_from(scenario), wall_time_s, scenario.hydro.thrust_form, scenario.coupling, path,
-                      tail_simulated_s)
+                      tail_simulated_s, periods, describe_sensor(scenario.load_cell), *sensed_figures, oscillation,
+                      excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario")
 
 
 def _collect(swim, context, names=None):

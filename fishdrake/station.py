@@ -319,6 +319,9 @@ def MakeTailStation(scenario, meshcat=None):
         hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False)
     builder.Connect(flow.get_output_port(), hydrodynamics.GetInputPort("flow_velocity"))
+    yaw_rate = builder.AddNamedSystem("yaw_rate", PassThrough(1))
+    builder.ExportInput(yaw_rate.get_input_port(), "sim.yaw_rate")
+    builder.Connect(yaw_rate.get_output_port(), hydrodynamics.GetInputPort("yaw_rate"))
     if compensation is None or not np.any(compensation):
         builder.Connect(hydrodynamics.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
     else:  # the implicit PD's step-sized damper taken back out: −b·θ̇_d beside the water's loads
@@ -334,7 +337,9 @@ def MakeTailStation(scenario, meshcat=None):
     load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
     builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
     builder.Connect(hydrodynamics.GetOutputPort("net_force"), load_cell.GetInputPort("applied_force"))
-    builder.ExportOutput(load_cell.get_output_port(), ports.THRUST_MEASURED)
+    builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
+    builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
+    builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
     parts.load_cell = load_cell
 
     demux = builder.AddNamedSystem("state_split", Demultiplexer([n, n]))
@@ -480,6 +485,12 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
         builder.Connect(station_sys.GetOutputPort(thrust_port(scenario)), swim.GetInputPort("thrust"))
         if scenario.coupling == "free":
             builder.Connect(swim.GetOutputPort("flow_velocity"), station_sys.GetInputPort(ports.FLOW_VELOCITY))
+            if scenario.swim.lateral_dynamics:  # eq. (23)-(24): the tail drives sway and yaw
+                for station_port, swim_port in (("sim.lateral_force", "lateral_force"), ("sim.yaw_moment", "yaw_moment")):
+                    if station_sys.HasOutputPort(station_port):
+                        builder.Connect(station_sys.GetOutputPort(station_port), swim.GetInputPort(swim_port))
+                if station_sys.HasInputPort("sim.yaw_rate"):  # the turning body sweeps the tail through the water
+                    builder.Connect(swim.GetOutputPort("yaw_rate"), station_sys.GetInputPort("sim.yaw_rate"))
         loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, period)
     for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
         if station_sys.HasOutputPort(name):

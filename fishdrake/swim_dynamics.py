@@ -108,6 +108,7 @@ class SwimDynamics(LeafSystem):
         - state
         - forward_speed
         - flow_velocity
+        - yaw_rate
 
     Inputs: ``thrust`` F_cx [N] along the body's forward axis (the tail's thrust);
     ``lateral_force`` F_cy [N] and ``yaw_moment`` M_hz [N·m] default to zero when
@@ -115,7 +116,8 @@ class SwimDynamics(LeafSystem):
     load cell before its first sample) counts as zero.
     Outputs: ``state`` (x, y, ψ, u, v, r); ``forward_speed`` u [m/s];
     ``flow_velocity`` (2) the water's velocity relative to the body in the rig frame
-    (x from head to tail, y = −y_body): (u, v) [m/s], for the tail's hydrodynamics.
+    (x from head to tail, y = −y_body): (u, v) [m/s], for the tail's hydrodynamics;
+    ``yaw_rate`` r [rad/s] (z is shared by the body and rig frames).
     Continuous state, so the simulator's integrator advances it.
     """
 
@@ -133,6 +135,9 @@ class SwimDynamics(LeafSystem):
         self.DeclareVectorOutputPort("forward_speed", 1, self._calc_speed,
                                      prerequisites_of_calc={self.xc_ticket()})
         self.DeclareVectorOutputPort("flow_velocity", 2, self._calc_flow,
+                                     prerequisites_of_calc={self.xc_ticket()})
+        self.DeclareVectorOutputPort("yaw_rate", 1,
+                                     lambda c, o: o.SetAtIndex(0, c.get_continuous_state_vector().GetAtIndex(5)),
                                      prerequisites_of_calc={self.xc_ticket()})
 
     @staticmethod

@@ -77,7 +77,8 @@ def test_free_coupling_always_runs_in_full():
 
 def test_composed_hydrodynamics_equal_the_wing_shaped_systems_through_the_plant():
     """TailHydrodynamics' joint torques are Jᵀ·F of LinkDrag's and LighthillThrust's
-    spatial forces (Jacobians from the MultibodyPlant), and its net force their sum."""
+    spatial forces (Jacobians from the MultibodyPlant), and its resultant their sum (the
+    moment about the rig's origin, with the points placed by the plant)."""
     design, hydro = TailDesign(), HydroConfig()
     plant = MultibodyPlant(0.0)
     Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
@@ -93,7 +94,7 @@ def test_composed_hydrodynamics_equal_the_wing_shaped_systems_through_the_plant(
         plant.SetVelocities(context, v)
         poses = plant.get_body_poses_output_port().Eval(context)
         velocities = plant.get_body_spatial_velocities_output_port().Eval(context)
-        tau, net = np.zeros(3), np.zeros(2)
+        tau, net = np.zeros(3), np.zeros(3)
         for system in (LinkDrag(plant, panels), LighthillThrust(plant, names[-1], [design.link_lengths_m[-1], 0, 0],
                                                                  0.741, form)):
             c = system.CreateDefaultContext()
@@ -105,7 +106,9 @@ def test_composed_hydrodynamics_equal_the_wing_shaped_systems_through_the_plant(
                                                       plant.get_body(force.body_index).body_frame(), force.p_BoBq_B,
                                                       plant.world_frame(), plant.world_frame())
                 tau += J.T @ force.F_Bq_W.get_coeffs()
-                net += force.F_Bq_W.translational()[:2]
+                p_WBq = poses[int(force.body_index)].multiply(force.p_BoBq_B)
+                f = force.F_Bq_W.translational()
+                net += [f[0], f[1], force.F_Bq_W.rotational()[2] + p_WBq[0] * f[1] - p_WBq[1] * f[0]]
         composed = TailHydrodynamics(design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
                                      0.741, form)
         c = composed.CreateDefaultContext()
@@ -124,8 +127,8 @@ def test_composed_hydrodynamics_ports_and_velocity_extrapolation():
               for i in range(system.num_input_ports())}
     outputs = {system.get_output_port(i).get_name(): system.get_output_port(i).size()
                for i in range(system.num_output_ports())}
-    assert inputs == {"state": 6, "state_previous": 6, "flow_velocity": 2}
-    assert outputs == {"generalized_force": 3, "thrust": 1, "tip_state": 4, "drag": 12, "power": 1, "net_force": 2}
+    assert inputs == {"state": 6, "state_previous": 6, "flow_velocity": 2, "yaw_rate": 1}
+    assert outputs == {"generalized_force": 3, "thrust": 1, "tip_state": 4, "drag": 12, "power": 1, "net_force": 3}
     # With the previous state connected, the loads see v + ½(v − v_prev).
     q, v, v_prev = np.array([0.1, -0.2, 0.3]), np.array([0.5, -1.0, 2.0]), np.array([0.3, -0.6, 1.0])
     c = system.CreateDefaultContext()

@@ -10,6 +10,7 @@ import numpy as np
 from fishdrake.report import format_table
 from fishdrake.scenario import HardwareTail, load_scenario
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
+from fishdrake.tail_design import BODY_LENGTH_M
 from fishdrake.hydrodynamics import fin_width_for_virtual_mass
 
 
@@ -32,21 +33,28 @@ def _load(args, species, child=None):
 
 
 def summary_rows(summary):
-    """(quantity, ours, thesis, difference %) in the thesis's units."""
+    """(quantity, ours, thesis, difference %) in the thesis's units. "[fitted]" marks the
+    figure the scenario's virtual mass was fitted to; every other figure is predicted."""
     ref = get_species(summary.species).reference
     comparable = not ref.note  # the boxfish's printed max/min cannot be compared
+    fitted = " [fitted]" if summary.virtual_mass_source == "scenario" else ""
     rows = [
-        ("mean thrust (mN)", summary.mean_thrust_n * 1e3, ref.mean_thrust_mN,
+        (f"mean thrust (mN){fitted}", summary.mean_thrust_n * 1e3, ref.mean_thrust_mN,
          _relative(summary.mean_thrust_n * 1e3, ref.mean_thrust_mN)),
-        ("max thrust (mN)", summary.max_thrust_n * 1e3, ref.max_thrust_mN if comparable else None,
-         _relative(summary.max_thrust_n * 1e3, ref.max_thrust_mN) if comparable else None),
-        ("min thrust (mN)", summary.min_thrust_n * 1e3, ref.min_thrust_mN if comparable else None,
-         _relative(summary.min_thrust_n * 1e3, ref.min_thrust_mN) if comparable else None),
+        ("sensed max thrust (mN)", summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN if comparable else None,
+         _relative(summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN) if comparable else None),
+        ("sensed min thrust (mN)", summary.sensed_min_thrust_n * 1e3, ref.min_thrust_mN if comparable else None,
+         _relative(summary.sensed_min_thrust_n * 1e3, ref.min_thrust_mN) if comparable else None),
+        ("  raw reaction max / min (mN)", f"{summary.max_thrust_n * 1e3:.1f} / {summary.min_thrust_n * 1e3:.1f}",
+         None, None),
+        ("  sensed mean (mN)", summary.sensed_mean_thrust_n * 1e3, None, None),
         ("Lighthill mean thrust (mN)", summary.mean_lighthill_thrust_n * 1e3, None, None),
         ("steady forward speed (cm/s)", summary.steady_speed_m_s * 100, ref.forward_speed_cm_s,
          _relative(summary.steady_speed_m_s * 100, ref.forward_speed_cm_s)),
-        ("  in body lengths/s", summary.speed_body_lengths_s, None, None),
+        (f"  in body lengths/s (L = {BODY_LENGTH_M * 1e3:.0f} mm)", summary.speed_body_lengths_s, None, None),
+        ("  within-cycle swing, peak to peak (cm/s)", summary.speed_oscillation_m_s * 100, None, None),
         ("  eq. (28) from the mean thrust (cm/s)", summary.speed_from_mean_thrust_m_s * 100, None, None),
+        ("Strouhal number St = f·A_pp/U", summary.strouhal_number, None, None),
     ]
     thesis_errors = (0.86, 1.76, 4.25)  # §3.2.1, Fig. 3.8 (the thesis does not name the species)
     for i, (amp, lag, rms) in enumerate(zip(summary.amplitude_error_percent, summary.phase_lag_deg,
@@ -60,7 +68,7 @@ def summary_rows(summary):
     return rows
 
 
-def print_summary(result):
+def print_summary(result, first_principles=None):
     s, sc = result.summary, result.scenario
     print(f"fishdrake simulate: {s.species}, {sc.trajectory} drive, {s.coupling} coupling, "
           f"thrust form '{s.thrust_form}', virtual mass m = {s.virtual_mass_kg_m:.3f} kg/m")
@@ -72,9 +80,19 @@ def print_summary(result):
               "over all of it (--full simulates every second)")
     print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s),
                        float_format=".2f"))
+    print(f"load cell: {s.sensor} (scenario load_cell); the raw reaction includes the links' inertial swing "
+          "at twice the tail frequency, which the sensor averages")
+    print(f"St: A_pp = {s.tip_excursion_m * 1e3:.0f} mm peak-to-peak tip excursion, f = the drive frequency, "
+          "U = the steady speed")
     ref = get_species(s.species).reference
     if ref.note:
         print(f"note: {ref.note}")
+    if s.virtual_mass_source == "scenario" and first_principles is not None:
+        print(f"m = {s.virtual_mass_kg_m:.4g} kg/m is set in the scenario (the shipped species' values are fitted to "
+              "Table 5.1's mean thrust; see fishdrake/scenarios/species.yaml). First principles, eq. (21) with the "
+              f"fin's width: m = {first_principles.virtual_mass_kg_m:.2f} kg/m predicts "
+              f"{first_principles.mean_thrust_n * 1e3:.1f} mN and {first_principles.steady_speed_m_s * 100:.1f} cm/s "
+              "(--first-principles runs that model).")
     if sc.hydro.virtual_mass_kg_m is None:
         print(f"note: m = {s.virtual_mass_kg_m:.2f} kg/m is eq. (21) with the fin's {sc.tail.fin_width_m * 1e3:.1f} mm width "
               "and β = 1, the model's least certain input; `fishdrake table` fits the value the rig's measured "
@@ -85,9 +103,12 @@ def print_summary(result):
 
 def run_simulate(args):
     from fishdrake.plotting import plot_run
-    from fishdrake.simulate import run
+    from fishdrake.simulate import check_window, run
 
     scenario = _load(args, args.species)
+    if args.first_principles:
+        scenario = dataclasses.replace(scenario, hydro=dataclasses.replace(scenario.hydro, virtual_mass_kg_m=None))
+    check_window(scenario)
     if isinstance(scenario.driver, HardwareTail):
         # The rig needs run_tail's drive checks, real-time pacing, streamed log and
         # torque-off on every way out; simulate has none of them, so it never opens the bus.
@@ -100,9 +121,14 @@ def run_simulate(args):
 
         meshcat = Meshcat(MeshcatParams(host=args.meshcat_host))
         print(f"Meshcat listening on {meshcat.web_url()} (--meshcat-host to serve another interface)")
+    path = "full" if args.full else "auto"
     result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
-                 path="full" if args.full else "auto")
-    print_summary(result)
+                 path=path)
+    first_principles = None
+    if scenario.hydro.virtual_mass_kg_m is not None:  # the eq. (21) prediction beside the fitted run
+        first_principles = run(dataclasses.replace(scenario, hydro=dataclasses.replace(
+            scenario.hydro, virtual_mass_kg_m=None)), path=path).summary
+    print_summary(result, first_principles)
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
         f"simulate-{scenario.species}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
@@ -177,7 +203,10 @@ def register(subparsers):
     sim.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
     sim.add_argument("--scenario-name", help="child of the scenario file to load")
     sim.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's, 60 s)")
-    sim.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    sim.add_argument("--virtual-mass", type=float,
+                     help="Lighthill virtual mass m [kg/m] (default: the species' value fitted to Table 5.1)")
+    sim.add_argument("--first-principles", action="store_true",
+                     help="run with eq. (21)'s virtual mass from the fin's width instead of the fitted one")
     sim.add_argument("--out", help="folder for the time series and plots (default runs/simulate-…)")
     sim.add_argument("--meshcat", action="store_true", help="show the tail live in Meshcat (real time)")
     sim.add_argument("--meshcat-host", default="localhost",
