@@ -51,7 +51,7 @@ def main(argv=None):
           f"{args.time_step * 1e3:g} ms")
     sweep_medians, study_times = {}, {}
     for workers in counts:
-        with Executor(workers, dashboard_address=":0", announce=lambda line: None) as executor:
+        with Executor(workers, dashboard_address="127.0.0.1:0", announce=lambda line: None) as executor:
             start = time.perf_counter()
             executor.start()
             startup = time.perf_counter() - start

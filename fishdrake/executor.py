@@ -40,6 +40,7 @@ import threading
 import time
 import traceback
 import uuid
+import warnings
 from dataclasses import dataclass
 
 #: Seconds to wait for an existing scheduler to answer.
@@ -206,10 +207,13 @@ class Executor:
     ``workers``: local worker processes (default one per core; 0 runs in this process).
     ``scheduler``: the address of an existing Dask scheduler instead (``workers`` must
     then be left out). ``dashboard_address``: where the local cluster serves its dashboard
-    (``":0"``: any free port). ``announce``: called with one line when a cluster is
-    started or connected (the dashboard link), default ``print`` to stderr."""
+    (default 127.0.0.1:8787, this machine only, or the next free port; ``"127.0.0.1:0"``:
+    any free port). ``quiet``: Dask's own logging off. ``announce``: called with one line
+    when a cluster is started or connected (the dashboard link), default ``print`` to
+    stderr."""
 
-    def __init__(self, workers=None, scheduler=None, *, dashboard_address=":8787", quiet=True, announce=None):
+    def __init__(self, workers=None, scheduler=None, *, dashboard_address="127.0.0.1:8787", quiet=True,
+                 announce=None):
         check_workers(workers)
         if scheduler is not None and workers is not None:
             raise ValueError("give either workers (a local cluster) or scheduler (an existing one), not both")
@@ -270,9 +274,11 @@ class Executor:
                 self.announce(f"Dask: connected to {self.scheduler}, {self._worker_count()} worker(s); "
                               f"dashboard {self._client.dashboard_link}")
             else:
-                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             host="127.0.0.1", dashboard_address=self.dashboard_address,
-                                             silence_logs=logging.CRITICAL if self.quiet else logging.WARNING)
+                with warnings.catch_warnings():  # a busy dashboard port moves elsewhere: the link says where
+                    warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                 host="127.0.0.1", dashboard_address=self.dashboard_address,
+                                                 silence_logs=logging.CRITICAL if self.quiet else logging.WARNING)
                 self._client = Client(self._cluster, set_as_default=False)
                 self.announce(f"Dask: local cluster of {self.workers} worker process(es); "
                               f"dashboard {self._dashboard_text()}")

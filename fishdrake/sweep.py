@@ -367,9 +367,8 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     finished, failed = store.records()
     records = [finished.get(key, failed.get(key)) for key in keys]
     skipped = sum(key in finished for key in keys)
-    write_run_record(results_path, base, parameters, executor)
     computed = []
-    start = time.perf_counter()
+    result = SweepResult(parameters, digest, records, computed, skipped, 0.0, str(results_path))
 
     def on_result(i, outcome):
         records[i] = {"key": keys[i], "base": digest, "params": points[i], "result": outcome.result,
@@ -378,17 +377,21 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
         if on_point is not None:
             on_point(records[i])
 
-    result = SweepResult(parameters, digest, records, computed, skipped, 0.0, str(results_path))
-    try:
-        with contextlib.ExitStack() as stack:
-            if own:
-                stack.enter_context(executor)
+    start = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        if own:
+            stack.enter_context(executor)
+        if skipped < len(keys) and max_new_points != 0:
+            executor.start()  # a cluster that cannot start, or a scheduler that does not answer, fails here
+        write_run_record(results_path, base, parameters, executor)
+        try:
             executor.map(point_function, [scenario_yaml(s) for s in scenarios], keys, store=store,
                          extras=[{"base": digest, "params": values} for values in points],
-                         progress="sweep" if progress else False, unit="point", on_result=on_result, max_new=max_new_points)
-    finally:
-        result.wall_time_s = time.perf_counter() - start
-        result.table_paths = write_results_table(result, results_path)
+                         progress="sweep" if progress else False, unit="point", on_result=on_result,
+                         max_new=max_new_points)
+        finally:  # also on Ctrl-C: the table of what finished
+            result.wall_time_s = time.perf_counter() - start
+            result.table_paths = write_results_table(result, results_path)
     return result
 
 

@@ -54,7 +54,7 @@ def serial(base, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cluster():
-    with Executor(workers=2, dashboard_address=":0", announce=lambda line: None) as executor:
+    with Executor(workers=2, dashboard_address="127.0.0.1:0", announce=lambda line: None) as executor:
         yield executor
 
 
@@ -85,7 +85,7 @@ def test_two_local_workers_run_the_grid_and_equal_the_serial_run(base, serial, c
 
 def test_progress_bar_and_dashboard_link(base, tmp_path, capsys):
     lines = []
-    with Executor(workers=2, dashboard_address=":0", announce=lines.append) as executor:
+    with Executor(workers=2, dashboard_address="127.0.0.1:0", announce=lines.append) as executor:
         run_sweep(base, [parse_parameter("frequency_hz=0.5,0.6")], tmp_path / "results.jsonl",
                   executor=executor, progress=True)
     assert len(lines) == 1 and "2 worker" in lines[0] and "dashboard http://127.0.0.1:" in lines[0]
@@ -177,19 +177,22 @@ def test_ctrl_c_keeps_the_finished_points_and_a_rerun_computes_the_rest(base, se
                "--param", GRID[0], "--param", GRID[1], "--workers", "1", "--out", str(out), "--quiet"]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     results = out / "results.jsonl"
-    process = subprocess.Popen(command, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as stderr:
+        process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
     try:
         deadline = time.monotonic() + HANG_S
         while not (results.exists() and results.read_text().count("\n") >= 1):
-            assert process.poll() is None, process.communicate()
+            assert process.poll() is None, log.read_text()
             assert time.monotonic() < deadline, "no point finished"
             time.sleep(0.05)
         process.send_signal(signal.SIGINT)  # Ctrl-C, with the other points still to run on the one worker
-        _, err = process.communicate(timeout=HANG_S)
+        process.wait(timeout=HANG_S)
     finally:
         if process.poll() is None:
             process.kill()
             process.wait()
+    err = log.read_text()
     assert process.returncode == 130, err
     assert "interrupted" in err and "rerun the same command" in err
     finished = read_results(results)
@@ -279,11 +282,12 @@ def test_bad_scheduler_and_worker_arguments_fail_before_any_work(tmp_path, capsy
     assert main(args + ["--scheduler", "127.0.0.1:9"]) == 2  # nothing listens on the discard port
     err = capsys.readouterr().err
     assert "--scheduler tcp://127.0.0.1:9: no Dask scheduler answered within 1 s" in err
-    assert not (tmp_path / "x" / "results.jsonl").exists() or not read_results(tmp_path / "x" / "results.jsonl")
+    assert not any((tmp_path / "x").glob("results.*"))  # nothing was written, nothing ran
 
 
-def _start(command, env):
-    return subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+def _start(command, env, log):
+    with open(log, "w") as f:  # a file, not a pipe nobody reads: Dask's logging can never block on it
+        return subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=f)
 
 
 def _stop(processes):
@@ -306,13 +310,14 @@ def test_sweep_on_a_scheduler_and_workers_started_as_separate_processes(base, se
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     scheduler_file = tmp_path / "scheduler.json"
     processes = [_start([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
-                         "--no-dashboard", "--scheduler-file", str(scheduler_file)], env)]
+                         "--no-dashboard", "--scheduler-file", str(scheduler_file)], env, tmp_path / "scheduler.log")]
     try:
         address = json.loads(_wait_for(scheduler_file))["address"]
         assert address.startswith("tcp://127.0.0.1:")
-        for _ in range(2):  # two "machines", one single-threaded worker process each
+        for n in range(2):  # two "machines", one single-threaded worker process each
             processes.append(_start([sys.executable, "-m", "dask", "worker", address, "--host", "127.0.0.1",
-                                     "--nthreads", "1", "--nworkers", "1", "--no-dashboard"], env))
+                                     "--nthreads", "1", "--nworkers", "1", "--no-dashboard"], env,
+                                    tmp_path / f"worker{n}.log"))
         with Client(address, timeout="60s", set_as_default=False) as client:
             client.wait_for_workers(2, timeout=HANG_S)
         out = tmp_path / "run"
