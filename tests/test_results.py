@@ -143,3 +143,22 @@ def test_yaw_rate_sweeps_the_tail_through_the_water():
     swinging = tail_loads(design.link_lengths_m, [0, 0, 0], [r, 0, 0], (0.0, 0.0), args, 0.5)
     np.testing.assert_allclose(turning[2], swinging[2], rtol=1e-12)  # per-panel drag
     assert turning[3] == pytest.approx(swinging[3])  # Lighthill thrust
+
+
+def test_calibration_fits_the_measured_mean_from_first_principles():
+    """Started from eq. (21)'s 27.85 kg/m, the fit lands on the shipped trevally value and
+    reproduces Table 5.1's 29.8 mN; the Lighthill term alone would need far less m,
+    because the fit also pays for the links' mean drag."""
+    from fishdrake.calibration import calibration_study, fit_virtual_mass
+
+    scenario = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: null}}")
+    fit = fit_virtual_mass(scenario)
+    assert fit["mean_thrust_n"] == pytest.approx(29.8e-3, rel=2e-3)
+    shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
+    assert fit["m_kg_m"] == pytest.approx(shipped, rel=5e-3)
+    assert fit["m_lighthill_only_kg_m"] < 0.5 * fit["m_kg_m"] and fit["drag_and_inertia_n"] < 0
+    study = calibration_study([load_scenario(scenario_name="boxfish")], drag_coefficients=(0.8, 2.0),
+                              derivative_units_s=(), workers=0, progress=False)
+    # One joint: no mean link drag by symmetry, so C_D barely moves the boxfish's fit.
+    assert study.drag["boxfish"][0.8] == pytest.approx(study.drag["boxfish"][2.0], rel=0.01)
+    assert study.fits["boxfish"]["m_kg_m"] == pytest.approx(study.fits["boxfish"]["m_lighthill_only_kg_m"], rel=0.01)

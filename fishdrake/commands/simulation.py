@@ -160,32 +160,54 @@ def _side_by_side(results):
 
 
 def run_table(args):
-    from tqdm import tqdm
+    from fishdrake.calibration import calibration_study, plot_study
+    from fishdrake.simulate import check_window, run
 
-    from fishdrake.simulate import calibrate_virtual_mass, run
-
-    scenarios = [_load(args, name, child=name) for name in SPECIES_NAMES]
-    results = [run(scenario, progress=not args.quiet) for scenario in scenarios]
-    m_now = results[0].summary.virtual_mass_kg_m
-    print(f"Table 5.1 side by side (thesis measured / fishdrake model / relative difference), "
-          f"virtual mass m = {m_now:.3f} kg/m (b = {fin_width_for_virtual_mass(m_now)*1e3:.1f} mm)")
+    species = list(SPECIES_NAMES)
+    scenarios = [_load(args, name, name) for name in species]
+    for scenario in scenarios:
+        check_window(scenario)
+    results = [run(s) for s in scenarios]
+    m_now = ", ".join(f"{r.summary.species} {r.summary.virtual_mass_kg_m:.4g}" for r in results)
+    print(f"Table 5.1 side by side (thesis / fishdrake / difference %), virtual mass m [kg/m]: {m_now}")
     print(_side_by_side(results))
     for r in results:
         if get_species(r.summary.species).reference.note:
             print(f"note ({r.summary.species}): {get_species(r.summary.species).reference.note}")
     if args.no_calibration:
         return 0
-    with tqdm(desc="calibrating the virtual mass", unit="run", disable=args.quiet, leave=False) as bar:
-        calibration = calibrate_virtual_mass(scenarios, progress=bar)
-    print(f"\nThe virtual mass (eq. 21) is the model's least certain input. Fitted to the measured mean "
-          f"thrusts ({calibration.runs} short tethered runs):")
-    cal_rows = [[name, m, fin_width_for_virtual_mass(m) * 1e3] for name, m in calibration.per_species.items()]
-    cal_rows.append(["best for all three", calibration.best, fin_width_for_virtual_mass(calibration.best) * 1e3])
-    print(format_table(["species", "m reproducing the measured mean thrust (kg/m)", "equivalent b (mm)"],
-                       cal_rows, float_format=".3f"))
-    print(f"\nWith m = {calibration.best:.3f} kg/m (short runs; speeds need the full duration):")
-    print(_side_by_side(calibration.best_results))
-    print(f"Use it: fishdrake simulate --virtual-mass {calibration.best:.3f}  (or hydro.virtual_mass_kg_m in a scenario)")
+    options = {} if args.study else {"drag_coefficients": (), "derivative_units_s": ()}
+    # Three fits are quicker here than a cluster's start; the study's 24 go to the executor.
+    workers = args.workers if args.workers is not None or args.study or args.scheduler else 0
+    study = calibration_study(scenarios, workers=workers, scheduler=args.scheduler, progress=not args.quiet,
+                              **options)
+    rows = []
+    for name, fit in study.fits.items():
+        row = [name, fit["m_kg_m"], fin_width_for_virtual_mass(fit["m_kg_m"]) * 1e3, fit["m_lighthill_only_kg_m"],
+               fit["drag_and_inertia_n"] * 1e3]
+        if args.study:
+            row += [" / ".join(f"{study.drag[name][cd]:.3g}" for cd in sorted(study.drag[name])),
+                    " / ".join(f"{study.derivative[name][u]:.3g}" for u in sorted(study.derivative[name]))]
+        rows.append(row)
+    headers = ["species", "m fitted (kg/m)", "equivalent b (mm)", "m, Lighthill term alone", "drag + inertia mean (mN)"]
+    if args.study:
+        headers += [f"m at C_D = {' / '.join(f'{c:g}' for c in sorted(next(iter(study.drag.values()))))}",
+                    f"m at ė unit = {' / '.join(f'{u * 1e3:g}' for u in sorted(next(iter(study.derivative.values()))))} ms"]
+    print("\nThe virtual mass each species' measured mean thrust implies, fitted with the full model (eq. 21 "
+          "with the fin's 188.6 mm width gives 27.85 kg/m):")
+    print(format_table(headers, rows, float_format=".4g"))
+    print(f"No single m fits: the fitted values span {study.spread:.1f}×. The fitted m absorbs the links' mean "
+          "drag (the 'drag + inertia' column, which depends on drag coefficients the thesis does not give and on "
+          "the tracking phase) and whatever the elongated-body thrust misses for each gait; the boxfish's one-joint "
+          "drive has no mean link drag by symmetry, so its fit equals the Lighthill term's alone. Each species' "
+          "shipped scenario carries its own fitted m; none is recommended for all.")
+    if args.study:
+        out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
+            f"table-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "calibration.json").write_text(json.dumps(dataclasses.asdict(study), indent=2))
+        plot_study(study, out / "calibration.png")
+        print(f"wrote {out / 'calibration.json'} and {out / 'calibration.png'}")
     return 0
 
 
@@ -221,5 +243,11 @@ def register(subparsers):
     table.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
     table.add_argument("--scenario", help="scenario YAML file with one child per species")
     table.add_argument("--no-calibration", action="store_true", help="skip fitting the virtual mass")
+    table.add_argument("--study", action="store_true",
+                       help="also refit with the drag coefficients at 0.8-2.0 and the servo's derivative unit at "
+                            "0.5-2 ms, with a plot")
+    table.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    table.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://HOST:PORT)")
+    table.add_argument("--out", help="folder for the study's table and plot (default runs/table-…)")
     table.add_argument("--quiet", action="store_true", help="no progress bar")
     table.set_defaults(func=run_table, scenario_name=None)
