@@ -14,10 +14,20 @@ _COMMAND_MODULES = (
 )
 
 
+def _version():
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("fishdrake")
+    except PackageNotFoundError:  # a checkout on sys.path, not installed
+        return "(not installed)"
+
+
 def make_parser():
     parser = argparse.ArgumentParser(
         prog="fishdrake",
         description="Model, simulate, optimize and drive a bio-inspired robotic fish tail with Drake.")
+    parser.add_argument("--version", action="version", version=f"fishdrake {_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMAND_MODULES:
         try:

@@ -20,7 +20,7 @@ from fishdrake.hydrodynamics import THRUST_FORMS
 from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
 from fishdrake.species import SPECIES_NAMES
-from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M
+from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, TAIL_LENGTH_M
 from fishdrake.trajectory_source import TRAJECTORY_KINDS
 
 COUPLINGS = ("tethered", "free")
@@ -173,9 +173,27 @@ def validate_scenario(scenario):
             raise ValueError(
                 f"driver.time_step_s = {scenario.driver.time_step_s} s is too coarse for the "
                 f"{'explicit' if explicit else 'implicit'} servo loop; use ≤ {limit} s")
+    if scenario.log_period_s > scenario.duration_s:
+        raise ValueError(f"log_period_s = {scenario.log_period_s:g} s is longer than the run "
+                         f"(duration_s = {scenario.duration_s:g} s): nothing would be logged; use ≤ duration_s")
     n = len(scenario.tail.link_lengths_m)
+    if n == 0:
+        raise ValueError("tail.link_lengths_m is empty: the tail needs at least one link")
     for i, length in enumerate(scenario.tail.link_lengths_m):
         _positive(f"tail.link_lengths_m[{i}] (link {i + 1})", length)
+    total = float(sum(scenario.tail.link_lengths_m))
+    if total > TAIL_LENGTH_M * (1 + 1e-9):
+        raise ValueError(f"tail.link_lengths_m add up to {total * 1e3:.2f} mm: they must fit the "
+                         f"{TAIL_LENGTH_M * 1e3:.2f} mm tail (Table 4.1)")
+    for name in ("link_height_m", "fin_chord_m", "fin_width_m"):
+        _positive(f"tail.{name}", getattr(scenario.tail, name))
+    if scenario.tail.fin_chord_m > scenario.tail.link_lengths_m[-1]:
+        raise ValueError(f"tail.fin_chord_m = {scenario.tail.fin_chord_m} m is longer than the last link "
+                         f"({scenario.tail.link_lengths_m[-1]} m); use ≤ {scenario.tail.link_lengths_m[-1]}")
+    for name in ("link_normal_cd", "link_axial_cd", "fin_normal_cd", "fin_axial_cd"):
+        value = getattr(scenario.hydro, name)
+        if not np.isfinite(value) or value < 0:
+            raise ValueError(f"hydro.{name} = {value!r} must be a finite number ≥ 0")
     for name in ("p_gains", "i_gains", "d_gains"):
         gains = getattr(scenario.servo, name)
         if len(gains) != n:
@@ -195,17 +213,49 @@ def default_scenarios_path():
 def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
     """Scenario from ``filename`` (default: the shipped species file), its child
     ``scenario_name`` (default: the whole document, or "trevally" for the shipped file),
-    then the YAML overrides in ``scenario_text``."""
+    then the YAML overrides in ``scenario_text``. Every mistake — a missing file, bad YAML,
+    an unknown scenario name or field, a duplicate key, a value of the wrong type or not
+    finite — raises ValueError naming the file, the key and what is allowed, before
+    anything is built."""
+    import pathlib
+
+    from fishdrake.schema_check import check, read_yaml
+
     if filename is None:
         filename = default_scenarios_path()
         scenario_name = scenario_name or "trevally"
+    path = pathlib.Path(filename)
+    if not path.is_file():
+        raise ValueError(f"{filename}: {'is a directory, not' if path.is_dir() else 'there is no'} scenario file")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as error:
+        raise ValueError(f"{filename}: cannot be read as a scenario file ({error})") from None
+    root = read_yaml(text, filename)
+    fields = [f.name for f in dataclasses.fields(Scenario)]
+    if scenario_name is not None:
+        if not isinstance(root, dict) or scenario_name not in root:
+            available = ", ".join(map(str, root)) if isinstance(root, dict) else "none (the file is not a mapping)"
+            raise ValueError(f"{filename}: no scenario named {scenario_name!r}; available: {available}")
+        check(root[scenario_name] or {}, Scenario, f"{filename} [{scenario_name}]")
+    else:
+        if isinstance(root, dict) and root and not set(root) & set(fields) and all(
+                isinstance(v, dict) or v is None for v in root.values()):
+            raise ValueError(f"{filename} holds the scenarios {', '.join(map(str, root))}: choose one "
+                             "(--scenario-name NAME)")
+        check(root or {}, Scenario, filename)
+    check(read_yaml(scenario_text, "the overrides") or {}, Scenario, "the overrides")
     if scenario_name is not None:
         scenario = yaml_load_typed(schema=Scenario, filename=filename, child_name=scenario_name,
                                    defaults=Scenario())
     else:
         scenario = yaml_load_typed(schema=Scenario, filename=filename, defaults=Scenario())
     scenario = yaml_load_typed(schema=Scenario, data=scenario_text, defaults=scenario)
-    return validate_scenario(scenario)
+    try:
+        return validate_scenario(scenario)
+    except ValueError as error:
+        where = f"{filename} [{scenario_name}]" if scenario_name is not None else str(filename)
+        raise ValueError(f"{where}: {error}") from None
 
 
 def scenario_names(filename=None):

@@ -54,16 +54,40 @@ class RunLogs:
         return self.signals[name]
 
     def write_csv(self, path):
-        """One row per sample; columns named ``signal[i]``."""
+        """One row per sample; each column named for its quantity with its SI unit
+        (``column_names``): e.g. ``time_s``, ``joint1_position_rad``, ``thrust_measured_n``,
+        ``panel4_fin_drag_fx_n``, ``surge_u_m_s``."""
         header, columns = ["time_s"], [self.time_s[:, None]]
         for name, data in self.signals.items():
-            header += [f"{name}[{i}]" for i in range(data.shape[1])]
+            header += column_names(name, data.shape[1])
             columns.append(data)
         table = np.concatenate(columns, axis=1)
         with open(path, "w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(header)
             writer.writerows(np.round(table, 9).tolist())
+
+
+_PER_JOINT = {ports.POSITION_COMMANDED: "goal_rad", ports.POSITION_MEASURED: "position_rad",
+              ports.VELOCITY_MEASURED: "velocity_rad_s", ports.CURRENT_MEASURED: "current_a", "sim.pwm": "pwm_units"}
+_FIXED = {ports.THRUST_MEASURED: ["thrust_measured_n"], "sim.lighthill_thrust": ["lighthill_thrust_n"],
+          "sim.tip_state": ["tip_x_m", "tip_y_m", "tip_vx_m_s", "tip_vy_m_s"], "sim.drag_power": ["drag_power_w"],
+          "swim_state": ["swim_x_m", "swim_y_m", "heading_psi_rad", "surge_u_m_s", "sway_v_m_s", "yaw_rate_r_rad_s"]}
+
+
+def column_names(signal, width):
+    """The CSV columns of a logged signal, named with units. Joint signals are per joint
+    (joint1…); ``sim.drag`` is (f_x, f_y, τ_z) per panel in W — one panel per link shell,
+    then the fin; PWM is in the servo's units (885 = 100 % duty)."""
+    if signal in _PER_JOINT:
+        return [f"joint{i + 1}_{_PER_JOINT[signal]}" for i in range(width)]
+    if signal in _FIXED and len(_FIXED[signal]) == width:
+        return list(_FIXED[signal])
+    if signal == "sim.drag":
+        panels = width // 3
+        names = [f"panel{k + 1}_link{k + 1}" for k in range(panels - 1)] + [f"panel{panels}_fin"]
+        return [f"{p}_drag_{c}" for p in names for c in ("fx_n", "fy_n", "tz_nm")]
+    return [f"{signal}[{i}]" for i in range(width)]
 
 
 @dataclass

@@ -106,7 +106,9 @@ def desired_trajectory(scenario):
         if drive.num_joints != len(scenario.tail.link_lengths_m):
             raise ValueError(f"the {species.name} drive has {drive.num_joints} joints but the tail has "
                              f"{len(scenario.tail.link_lengths_m)} links; use trajectory: wave")
-        return drive.scaled(scenario.amplitude_scale, scenario.frequency_hz)
+        drive = drive.scaled(scenario.amplitude_scale, scenario.frequency_hz)
+        _check_joint_range(np.abs(drive.offsets_rad) + np.abs(drive.amplitudes_rad), scenario)
+        return drive
     wave = species.wave
     if scenario.frequency_hz is not None:
         import dataclasses
@@ -114,7 +116,19 @@ def desired_trajectory(scenario):
     table = wave_joint_table(wave, scenario.tail.link_lengths_m, base=scenario.discretization_base)
     table.theta = table.theta * scenario.amplitude_scale
     table.theta_dot = table.theta_dot * scenario.amplitude_scale
+    _check_joint_range(np.abs(table.theta).max(axis=0), scenario)
     return table
+
+
+def _check_joint_range(peaks_rad, scenario):
+    """Refuses a drive the ±90° joint limits would clip (it would be run clamped)."""
+    limit = np.pi / 2
+    worst = int(np.argmax(peaks_rad))
+    if peaks_rad[worst] > limit + 1e-9:
+        largest = scenario.amplitude_scale * limit / peaks_rad[worst]
+        raise ValueError(f"amplitude_scale = {scenario.amplitude_scale:g} drives joint {worst + 1} to "
+                         f"{np.rad2deg(peaks_rad[worst]):.0f}°, beyond the ±90° joint limit; the largest "
+                         f"scale for this drive is {largest:.2f}")
 
 
 def _add_desired_state(builder, position, n, time_step_s):

@@ -8,7 +8,7 @@ import pathlib
 import numpy as np
 
 from fishdrake.report import format_table
-from fishdrake.scenario import HardwareTail, load_scenario
+from fishdrake.scenario import HardwareTail, default_scenarios_path, load_scenario, scenario_names
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
 from fishdrake.tail_design import BODY_LENGTH_M
 from fishdrake.hydrodynamics import fin_width_for_virtual_mass
@@ -29,7 +29,8 @@ def _load(args, species, child=None):
     text = json.dumps(overrides)
     if args.scenario:
         return load_scenario(args.scenario, child or args.scenario_name, text)
-    return load_scenario(scenario_name=species, scenario_text=text)
+    # Without --scenario, --scenario-name (or --species) picks a shipped scenario.
+    return load_scenario(scenario_name=child or getattr(args, "scenario_name", None) or species, scenario_text=text)
 
 
 def summary_rows(summary):
@@ -163,6 +164,10 @@ def run_table(args):
     from fishdrake.calibration import calibration_study, plot_study
     from fishdrake.simulate import check_window, run
 
+    from fishdrake.executor import parse_scheduler_address
+
+    if args.scheduler is not None:  # checked before any run
+        parse_scheduler_address(args.scheduler)
     species = list(SPECIES_NAMES)
     scenarios = [_load(args, name, name) for name in species]
     for scenario in scenarios:
@@ -219,11 +224,30 @@ def _cell(value):
     return f"{value:.2f}"
 
 
+def run_scenarios(args):
+    """One line per shipped scenario: name, species, drive, coupling, virtual mass."""
+    rows = []
+    for name in scenario_names():
+        s = load_scenario(scenario_name=name)
+        m = "eq. (21)" if s.hydro.virtual_mass_kg_m is None else f"{s.hydro.virtual_mass_kg_m:g} kg/m"
+        rows.append([name, s.species, s.trajectory, s.coupling, m, f"{s.duration_s:g} s"])
+    print(format_table(["scenario", "species", "drive", "coupling", "virtual mass", "duration"], rows))
+    print(f"from {default_scenarios_path()}; run one with `fishdrake simulate --scenario-name NAME`, or copy the "
+          "file and pass --scenario FILE --scenario-name NAME")
+    return 0
+
+
 def register(subparsers):
+    from fishdrake.commands.studies import add_executor_arguments
+
+    scenarios = subparsers.add_parser("scenarios", help="list the shipped scenarios")
+    scenarios.set_defaults(func=run_scenarios)
+
     sim = subparsers.add_parser("simulate", help="simulate a species' tail and swim speed in Drake")
-    sim.add_argument("--species", default=DEFAULT_SPECIES, help=f"one of {', '.join(SPECIES_NAMES)}")
+    sim.add_argument("--species", default=DEFAULT_SPECIES,
+                     help=f"a shipped scenario: {', '.join(scenario_names())} (`fishdrake scenarios` lists them)")
     sim.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
-    sim.add_argument("--scenario-name", help="child of the scenario file to load")
+    sim.add_argument("--scenario-name", help="child of the scenario file to load (without --scenario: a shipped one)")
     sim.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's, 60 s)")
     sim.add_argument("--virtual-mass", type=float,
                      help="Lighthill virtual mass m [kg/m] (default: the species' value fitted to Table 5.1)")
@@ -246,8 +270,7 @@ def register(subparsers):
     table.add_argument("--study", action="store_true",
                        help="also refit with the drag coefficients at 0.8-2.0 and the servo's derivative unit at "
                             "0.5-2 ms, with a plot")
-    table.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
-    table.add_argument("--scheduler", help="address of an existing Dask scheduler (tcp://HOST:PORT)")
+    add_executor_arguments(table)
     table.add_argument("--out", help="folder for the study's table and plot (default runs/table-…)")
     table.add_argument("--quiet", action="store_true", help="no progress bar")
     table.set_defaults(func=run_table, scenario_name=None)
