@@ -10,13 +10,13 @@ Every field's comment gives its unit; where the thesis is silent the default say
 
 import dataclasses
 from dataclasses import dataclass, field
-from importlib import resources
 from typing import List, Optional, Union
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from fishdrake.hydrodynamics import THRUST_FORMS
+from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
 from fishdrake.species import SPECIES_NAMES
@@ -207,7 +207,7 @@ def validate_scenario(scenario):
 
 
 def default_scenarios_path():
-    return str(resources.files("fishdrake.scenarios").joinpath("species.yaml"))
+    return scenarios_package.default_path()
 
 
 def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
@@ -259,11 +259,7 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
 
 
 def scenario_names(filename=None):
-    import yaml
-
-    with open(filename or default_scenarios_path()) as f:
-        root = yaml.compose(f)  # node tree: the top-level keys without resolving tags
-    return [key.value for key, _ in root.value]
+    return scenarios_package.names(filename)
 
 
 def with_changes(scenario, **changes):

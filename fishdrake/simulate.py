@@ -13,7 +13,6 @@ Definitions used in the summary (the thesis does not spell them out):
 """
 
 import csv
-import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -23,7 +22,6 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 from fishdrake import ports, servo
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import SimulatedTail
-from fishdrake.species import get_species
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
                                swim_params_from, swim_runs_in_loop, tail_design_from, thrust_port, virtual_mass_from)
 from fishdrake.sensors import describe as describe_sensor

@@ -18,8 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.tree import PdControllerGains
-from pydrake.multibody.plant import (AddMultibodyPlant, ExternallyAppliedSpatialForceMultiplexer,
-                                     MultibodyPlantConfig)
+from pydrake.multibody.plant import (AddMultibodyPlant, MultibodyPlantConfig)
 from pydrake.systems.controllers import PidController
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer, DiscreteTimeDelay, LogVectorOutput,

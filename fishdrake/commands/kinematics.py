@@ -11,7 +11,6 @@ import time
 import numpy as np
 
 from fishdrake.kinematics import BASE_MODES, discretize, fit_first_harmonic, period_times
-from fishdrake.linkopt import link_count_study, mean_s_sum, optimize_link_lengths
 from fishdrake.report import format_key_values, format_table
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
 from fishdrake.tail_design import (DEFAULT_LINK_LENGTHS_M, MIN_LINK_LENGTH_M,
@@ -159,6 +158,8 @@ def thesis_comparison_rows(lengths_m):
 
 
 def _print_single_optimization(args, species):
+    from fishdrake.linkopt import mean_s_sum, optimize_link_lengths  # scipy: only when a command runs
+
     wave = species.wave
     start = time.perf_counter()
     optimum = optimize_link_lengths(wave, args.links, None, args.min_link * MM, args.samples,
@@ -193,6 +194,8 @@ def _print_single_optimization(args, species):
 
 
 def _print_study(args, species_list):
+    from fishdrake.linkopt import link_count_study
+
     from tqdm import tqdm
 
     rows, notes = [], []

@@ -8,16 +8,22 @@ import pathlib
 import numpy as np
 
 from fishdrake.report import format_table
-from fishdrake.scenario import HardwareTail, default_scenarios_path, load_scenario, scenario_names
+from fishdrake.scenarios import default_path as default_scenarios_path
+from fishdrake.scenarios import names as scenario_names
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
 from fishdrake.tail_design import BODY_LENGTH_M
-from fishdrake.hydrodynamics import fin_width_for_virtual_mass
 
 
 def _relative(ours, theirs):
     if theirs is None or theirs == 0 or not np.isfinite(ours):
         return None
     return 100.0 * (ours - theirs) / abs(theirs)
+
+
+def load_scenario(*args, **kwargs):
+    from fishdrake.scenario import load_scenario as load  # pydrake: only when a command runs
+
+    return load(*args, **kwargs)
 
 
 def _load(args, species, child=None):
@@ -110,10 +116,12 @@ def run_simulate(args):
     if args.first_principles:
         scenario = dataclasses.replace(scenario, hydro=dataclasses.replace(scenario.hydro, virtual_mass_kg_m=None))
     check_window(scenario)
+    from fishdrake.scenario import HardwareTail
+
     if isinstance(scenario.driver, HardwareTail):
         # The rig needs run_tail's drive checks, real-time pacing, streamed log and
         # torque-off on every way out; simulate has none of them, so it never opens the bus.
-        raise ValueError(f"the scenario's driver is !HardwareTail (the rig): `fishdrake simulate` only "
+        raise ValueError("the scenario's driver is !HardwareTail (the rig): `fishdrake simulate` only "
                            "simulates. Drive the rig with `python hw/run_tail.py --rig RIG.yaml` "
                            "(or --dry-run against the emulators)")
     meshcat = None
@@ -162,6 +170,7 @@ def _side_by_side(results):
 
 def run_table(args):
     from fishdrake.calibration import calibration_study, plot_study
+    from fishdrake.hydrodynamics import fin_width_for_virtual_mass
     from fishdrake.simulate import check_window, run
 
     from fishdrake.executor import parse_scheduler_address
