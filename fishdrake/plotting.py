@@ -200,11 +200,24 @@ def plot_run(result, path, periods_shown=3, dpi=110):
         running = np.convolve(logs["sim.lighthill_thrust"][:, 0], np.ones(per) / per, mode="full")[: t.size]
         ax.plot(t[window], running[window] * 1e3, color="tab:orange", ls="-.", lw=1.2,
                 label="Lighthill running mean (1 period)")
+    from fishdrake.sensors import sense_load_cell
+
+    sensed_t, sensed = sense_load_cell(t, logs[ports.THRUST_MEASURED][:, 0], scenario.load_cell)
+    inside = sensed_t >= summary.window_s[0] - 1e-9
+    ax.step(sensed_t[inside], sensed[inside] * 1e3, where="post", color="tab:purple", lw=1.0,
+            label=f"sensed: {summary.sensor}")
     ax.axhline(summary.mean_thrust_n * 1e3, color="k", ls="--", label=f"mean {summary.mean_thrust_n*1e3:.1f} mN")
     ref = species.reference
     ax.axhline(ref.mean_thrust_mN, color="tab:red", ls=":", label=f"thesis mean {ref.mean_thrust_mN} mN")
-    ax.set(xlabel="time (s)", ylabel="thrust (mN)", title="thrust over the analysis window (cf. Fig. 5.5)")
-    ax.legend(fontsize=7, loc="upper right")
+    if not ref.note:  # Table 5.1's max/min, where they can be compared
+        for value in (ref.max_thrust_mN, ref.min_thrust_mN):
+            ax.axhline(value, color="tab:red", ls="-.", lw=0.8)
+        ax.plot([], [], color="tab:red", ls="-.", lw=0.8,
+                label=f"thesis max/min {ref.max_thrust_mN:g} / {ref.min_thrust_mN:g} mN")
+    ax.set(xlabel="time (s)", ylabel="thrust (mN)",
+           title=f"thrust, analysis window {summary.window_s[0]:.1f}–{summary.window_s[1]:.1f} s (cf. Fig. 5.5)")
+    # Below the axes: the legend never covers the peaks.
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
 
     ax = axes[0, 1]
     lengths = np.asarray(scenario.tail.link_lengths_m)
@@ -226,27 +239,37 @@ def plot_run(result, path, periods_shown=3, dpi=110):
         if ideal_points is not None:
             ax.plot(ideal_points[:, j, 0] * M_TO_MM, ideal_points[:, j, 1] * M_TO_MM, color=c, ls="--", lw=0.9,
                     label=f"{name}, ideal wave")
-    ax.set(xlabel="x along the body (mm)", ylabel="lateral h (mm)", title="joint and tip paths (cf. Fig. 3.10)")
+    ax.set(xlabel="x along the body (mm)", ylabel="lateral h (mm)",
+           title=f"joint and tip paths, last period {t[last][0]:.1f}–{t[-1]:.1f} s (cf. Fig. 3.10)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7, ncol=2)
 
     ax = axes[1, 0]
     shown = t >= t[-1] - periods_shown * species.drive.period_s
-    commanded = np.rad2deg(logs[ports.POSITION_COMMANDED][shown])
+    from fishdrake.simulate import reference_positions
+
+    commanded = np.rad2deg(reference_positions(scenario, t[shown]))  # the drive itself, not the lead-shifted goal
     measured_q = np.rad2deg(logs[ports.POSITION_MEASURED][shown])
     for j in range(commanded.shape[1]):
         c = colors[j % len(colors)]
         ax.plot(t[shown], commanded[:, j], color=c, ls="--", lw=1, label=f"θ{j + 1} commanded")
         ax.plot(t[shown], measured_q[:, j], color=c, lw=1.2, label=f"θ{j + 1} measured")
-    ax.set(xlabel="time (s)", ylabel="joint angle (deg)", title="joint tracking (cf. Fig. 3.8)")
+    ax.set(xlabel="time (s)", ylabel="joint angle (deg)",
+           title=f"joint tracking, last {periods_shown} periods {t[shown][0]:.1f}–{t[-1]:.1f} s (cf. Fig. 3.8)")
     ax.legend(fontsize=7, ncol=2)
 
     ax = axes[1, 1]
-    ax.plot(t, logs["swim_state"][:, 3] * 100, label="surge speed u")
+    ax.plot(t, logs["swim_state"][:, 3] * 100, lw=0.6, alpha=0.7, label="surge speed u")
+    if t.size > 1:
+        per = max(1, int(round(species_period(scenario) / (t[1] - t[0]))))
+        mean_u = np.convolve(logs["swim_state"][:, 3], np.ones(per) / per, mode="valid")
+        ax.plot(t[per - 1:], mean_u * 100, color="tab:blue", lw=1.6, label="period mean of u")
+    ax.axhline(summary.steady_speed_m_s * 100, color="tab:blue", ls="--", lw=0.8,
+               label=f"steady speed (last period's mean): {summary.steady_speed_m_s*100:.1f} cm/s")
     ax.axhline(summary.speed_from_mean_thrust_m_s * 100, color="k", ls="--",
                label=f"eq. (28) with the mean thrust: {summary.speed_from_mean_thrust_m_s*100:.1f} cm/s")
     ax.axhline(ref.forward_speed_cm_s, color="tab:red", ls=":", label=f"thesis {ref.forward_speed_cm_s} cm/s")
-    ax.set(xlabel="time (s)", ylabel="forward speed (cm/s)", title="swim speed (eq. 22–28)")
-    ax.legend(fontsize=7)
+    ax.set(xlabel="time (s)", ylabel="forward speed (cm/s)", title=f"swim speed (eq. 22–28), whole run 0–{t[-1]:.0f} s")
+    ax.legend(fontsize=7, loc="lower right")
     figure.savefig(path, dpi=dpi)
     return path
