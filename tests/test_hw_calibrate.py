@@ -70,7 +70,8 @@ def test_calibration_recovers_the_cell_and_writes_the_rig_file(rig_with_cell):
     ("noisy", dict(noise_counts=3000.0), 1.0, r"reading is too noisy: spread \d+ counts over 20 samples, "
                                                r"above the allowed 500"),
     ("wrong way round", dict(counts_per_newton=-2.2e5), 1.0, r"the reading does not increase with the mass"),
-    ("mass not on the cell", dict(), 0.0, r"the reading does not increase with the mass: 0 g gave"),
+    # pure noise at every point: whichever neighbouring pair fails first is named
+    ("mass not on the cell", dict(), 0.0, r"the reading does not increase with the mass: (0|4) g gave"),
 ])
 def test_bad_readings_are_refused_and_the_rig_file_kept(rig_with_cell, case, emulator_args, scale, pattern):
     force = {"N": 0.0}
