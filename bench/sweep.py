@@ -11,8 +11,8 @@ repeat includes the workers' Drake import, so the median is the steady figure. S
 efficiency is T(1 worker) / (N × T(N workers)) from the medians: 100 % is perfect
 scaling. On a machine shared with other work the cores, not the executor, often set the
 pace; the bench therefore also prints the load average after each sweep and the
-executor's concurrency, Σ(the points' own run times) / wall time: N when N workers were
-busy all the time, whatever the points' speed.
+executor's concurrency, Σ(each point's run time in its worker, diagram build included) /
+wall time: N when N workers were busy all the time, whatever the points' speed.
 """
 
 import argparse
@@ -64,9 +64,9 @@ def main(argv=None):
                                        executor=executor)
                     times.append(time.perf_counter() - start)
                 assert result.complete, [r["error"] for r in result.failed]
-                inside = sum(r["result"]["wall_time_s"] for r in result.records)
+                inside = sum(r["run_time_s"] for r in result.records)
                 concurrency.append(inside / times[-1])
-                print(f"    sweep {repeat + 1}: {times[-1]:.1f} s wall, points' own run times {inside:.1f} s, "
+                print(f"    sweep {repeat + 1}: {times[-1]:.1f} s wall, points' run times in the workers {inside:.1f} s, "
                       f"concurrency {concurrency[-1]:.2f}, load average {os.getloadavg()[0]:.2f}", flush=True)
             sweep_medians[workers] = statistics.median(times)
             print(f"  {workers} worker(s): median {sweep_medians[workers]:.1f} s ({24 / sweep_medians[workers]:.2f} "

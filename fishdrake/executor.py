@@ -70,12 +70,15 @@ def parse_scheduler_address(text):
 
 # One item at a time per process, even on a worker started with several threads: Drake's
 # Python systems must not run in parallel threads of one interpreter.
-_ONE_ITEM_AT_A_TIME = threading.Lock()
+_ONE_ITEM_AT_A_TIME = threading.RLock()  # re-entrant: an item may map items of its own in-process
 
 
 def _run_alone(function, item):
+    """The task a worker runs: ``function(item)`` and the seconds it took there."""
     with _ONE_ITEM_AT_A_TIME:
-        return function(item)
+        start = time.perf_counter()
+        result = function(item)
+        return result, time.perf_counter() - start
 
 
 def check_workers(workers):
@@ -95,6 +98,7 @@ class Outcome:
     result: object = None  # the function's return value (None when it raised)
     error: str = ""  # "ExceptionType: message" when it raised, "" otherwise
     stored: bool = False  # read back from the store, not computed by this call
+    run_time_s: float = float("nan")  # the function's own wall time where it ran (NaN when it raised)
     traceback: str = dataclasses.field(default="", repr=False)  # the remote traceback's tail, when it raised
 
     @property
@@ -356,7 +360,8 @@ class Executor:
         if store is not None and not isinstance(store, ResultStore):
             store = ResultStore(store)
         finished = store.records()[0] if store is not None else {}
-        outcomes = [Outcome(key, finished[key].get("result"), stored=True) if key in finished else None
+        outcomes = [Outcome(key, finished[key].get("result"), stored=True,
+                            run_time_s=finished[key].get("run_time_s", float("nan"))) if key in finished else None
                     for key in keys]
         missing = [i for i, key in enumerate(keys) if key not in finished]
         if max_new is not None:
@@ -375,7 +380,8 @@ class Executor:
         def finish(i, outcome, out):
             if out is not None:
                 record = dict(extras[i]) if extras is not None else {}
-                record.update(key=outcome.key, result=outcome.result, error=outcome.error or None)
+                record.update(key=outcome.key, result=outcome.result, error=outcome.error or None,
+                              run_time_s=outcome.run_time_s)
                 if outcome.traceback:
                     record["traceback"] = outcome.traceback
                 out.write(record)
@@ -416,7 +422,8 @@ class Executor:
             for future in as_completed(list(futures), loop=client.loop):
                 i = futures.pop(future)
                 try:
-                    outcome = Outcome(keys[i], future.result())
+                    value, seconds = future.result()
+                    outcome = Outcome(keys[i], value, run_time_s=seconds)
                 except Exception as error:  # the item's own exception, or KilledWorker / cancellation
                     outcome = _failed(keys[i], error)
                 future.release()
@@ -432,7 +439,8 @@ class Executor:
 
 def _call_here(function, item, key):
     try:
-        return Outcome(key, function(item))
+        value, seconds = _run_alone(function, item)
+        return Outcome(key, value, run_time_s=seconds)
     except Exception as error:
         return _failed(key, error)
 

@@ -38,6 +38,7 @@ import json
 import math
 import os
 import pathlib
+import re
 import time
 import typing
 from dataclasses import dataclass, field
@@ -222,7 +223,22 @@ def grid_points(parameters):
 
 
 def scenario_yaml(scenario):
+    """The scenario as ``yaml_dump_typed`` writes it: what a point sends its worker, and
+    what the base hash is taken over."""
     return yaml_dump_typed(scenario)
+
+
+def scenario_file_text(scenario):
+    """``scenario_yaml`` with the tag of every top-level union field spelled out (the dump
+    leaves out the first alternative's, ``!SimulatedTail``, which ``load_scenario``
+    asks for), so the text loads back with ``load_scenario`` / ``--scenario``."""
+    text = scenario_yaml(scenario)
+    hints = typing.get_type_hints(Scenario)
+    for f in dataclasses.fields(Scenario):
+        if typing.get_origin(hints[f.name]) is typing.Union:
+            tag = type(getattr(scenario, f.name)).__name__
+            text = re.sub(rf"^{f.name}:(?! !)", f"{f.name}: !{tag}", text, flags=re.MULTILINE)
+    return text
 
 
 def base_hash(scenario):
@@ -372,7 +388,7 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
 
     def on_result(i, outcome):
         records[i] = {"key": keys[i], "base": digest, "params": points[i], "result": outcome.result,
-                      "error": outcome.error or None}
+                      "error": outcome.error or None, "run_time_s": outcome.run_time_s}
         computed.append(keys[i])
         if on_point is not None:
             on_point(records[i])
@@ -405,12 +421,13 @@ def _version(package):
 
 
 def write_run_record(results_path, base, parameters, executor=None):
-    """Beside the results file: ``<stem>.scenario.yaml`` (the base scenario) and
+    """Beside the results file: ``<stem>.scenario.yaml`` (the base scenario, loadable with
+    ``--scenario``) and
     ``<stem>.run.json`` (the grid, the base's hash, the package versions, where it ran)."""
     results_path = pathlib.Path(results_path)
     results_path.parent.mkdir(parents=True, exist_ok=True)
     scenario_path = results_path.with_name(results_path.stem + ".scenario.yaml")
-    scenario_path.write_text(scenario_yaml(base))
+    scenario_path.write_text(scenario_file_text(base))
     record = {
         "grid": [{"path": p.path, "values": p.values} for p in parameters],
         "points": math.prod(len(p.values) for p in parameters),
@@ -437,7 +454,8 @@ def results_rows(result):
     """One dict per grid point, in grid order: the swept parameters (by their dotted
     paths), ``status`` (ok, failed, missing), every scalar result (SI, the unit in the
     name: ``mean_thrust_n`` in N, ``steady_speed_m_s`` in m/s, ``wall_time_s`` in s, …),
-    per-joint lists as ``joint1_…``, ``joint2_…``, and the error of a failed point."""
+    per-joint lists as ``joint1_…``, ``joint2_…``, ``run_time_s`` (the point's wall time in
+    its worker, diagram build included), and the error of a failed point."""
     names = [p.path for p in result.parameters]
     rows = []
     for record, values in zip(result.records, grid_points(result.parameters)):
@@ -452,6 +470,8 @@ def results_rows(result):
                     row.update({f"joint{j + 1}_{name}": v for j, v in enumerate(value)})
                 else:
                     row[name] = _cell(value)
+        if record is not None:
+            row["run_time_s"] = record.get("run_time_s")  # the point's wall time in its worker
         row["error"] = record.get("error") if status == "failed" else None
         rows.append(row)
     return rows

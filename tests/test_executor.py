@@ -3,6 +3,7 @@ id, failures recorded and retried, the store's line discipline. (Dask clusters:
 test_sweep_distributed.py.)"""
 
 import json
+import math
 
 import pytest
 
@@ -30,6 +31,7 @@ def test_map_keeps_the_order_and_records_a_raising_item():
     assert [o.ok for o in outcomes] == [True, True, False, True]
     assert outcomes[2].error == "ValueError: three is not allowed"
     assert "square" in outcomes[2].traceback
+    assert all(o.run_time_s >= 0 for o in outcomes if o.ok) and math.isnan(outcomes[2].run_time_s)
 
 
 def test_resume_by_key_runs_only_the_missing_and_the_failed(tmp_path):

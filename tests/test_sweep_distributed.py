@@ -18,10 +18,9 @@ import time
 import cloudpickle
 import numpy as np
 import pytest
-from pydrake.common.yaml import yaml_load_typed
 
 from fishdrake.executor import Executor, ResultStore, parse_scheduler_address
-from fishdrake.scenario import Scenario, load_scenario
+from fishdrake.scenario import load_scenario
 from fishdrake.study import link_study
 from fishdrake.sweep import (base_hash, format_sweep, parse_parameter, read_results, run_point, run_sweep,
                              results_table_paths)
@@ -225,7 +224,7 @@ def test_results_table_run_record_and_parquet(base, serial):
     assert columns[:3] == ["frequency_hz", "amplitude_scale", "status"]
     for name in ("mean_thrust_n", "max_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s",
                  "speed_from_mean_thrust_m_s", "max_tracking_error_percent", "joint3_tracking_error_percent",
-                 "joint1_phase_lag_deg", "virtual_mass_kg_m", "wall_time_s", "error"):
+                 "joint1_phase_lag_deg", "virtual_mass_kg_m", "wall_time_s", "run_time_s", "error"):
         assert name in columns
     for row, record in zip(rows, serial.records):
         assert float(row["frequency_hz"]) == record["params"]["frequency_hz"]
@@ -235,8 +234,7 @@ def test_results_table_run_record_and_parquet(base, serial):
     assert run["grid"] == [{"path": "frequency_hz", "values": [0.5, 0.7]},
                            {"path": "amplitude_scale", "values": [0.6, 1.0]}]
     assert run["versions"]["fishdrake"] not in ("", "not installed") and run["versions"]["dask"]
-    stored = yaml_load_typed(schema=Scenario, data=path.with_name(run["base_scenario"]).read_text(),
-                             defaults=Scenario())
+    stored = load_scenario(path.with_name(run["base_scenario"]))  # as `fishdrake sweep --scenario` loads it
     assert base_hash(stored) == base_hash(base) == run["base_hash"]
 
     pq = pytest.importorskip("pyarrow.parquet")
@@ -338,8 +336,8 @@ def test_sweep_on_a_scheduler_and_workers_started_as_separate_processes(base, se
 
 def base_scenario_file(folder, base):
     """The base scenario as a YAML file a command can load."""
-    from fishdrake.sweep import scenario_yaml
+    from fishdrake.sweep import scenario_file_text
 
     path = folder / "base.yaml"
-    path.write_text(scenario_yaml(base))
+    path.write_text(scenario_file_text(base))
     return path
