@@ -252,6 +252,7 @@ class TailHydrodynamics(LeafSystem):
         - drag
         - power
         - net_force
+        - loads
 
     The same physics as ``LinkDrag`` and ``LighthillThrust`` together (a test holds them
     equal through the plant), composed in ``hydrodynamics.tail_loads`` from the plant's
@@ -313,13 +314,20 @@ class TailHydrodynamics(LeafSystem):
             ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n + 5 + 3 * p + 4)), calc=self._calc_loads),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
         deps = {self._cache.ticket()}
-        slices = {"generalized_force": slice(0, n), "thrust": slice(n, n + 1), "tip_state": slice(n + 1, n + 5),
-                  "drag": slice(n + 5, n + 5 + 3 * p), "power": slice(n + 5 + 3 * p, n + 6 + 3 * p),
-                  "net_force": slice(n + 6 + 3 * p, n + 9 + 3 * p)}
+        slices = self.layout()
+        slices["loads"] = slice(0, n + 9 + 3 * p)
         for name, part in slices.items():
             self.DeclareVectorOutputPort(name, part.stop - part.start,
                                          lambda c, o, part=part: o.SetFromVector(self._cache.Eval(c)[part]),
                                          prerequisites_of_calc=deps)
+
+    def layout(self):
+        """{output name: slice of the ``loads`` vector} — ``loads`` is every output in one
+        vector, for a single logger (split it back with these slices)."""
+        n, p = self._n, len(self.panels)
+        return {"generalized_force": slice(0, n), "thrust": slice(n, n + 1), "tip_state": slice(n + 1, n + 5),
+                "drag": slice(n + 5, n + 5 + 3 * p), "power": slice(n + 5 + 3 * p, n + 6 + 3 * p),
+                "net_force": slice(n + 6 + 3 * p, n + 9 + 3 * p)}
 
     def virtual_mass(self, context):
         return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)

@@ -27,6 +27,7 @@ from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajecto
 from fishdrake.sensors import describe as describe_sensor
 from fishdrake.sensors import sense_load_cell
 from fishdrake.swim_dynamics import simulate_swim, steady_speed
+from fishdrake.tail_model import linear_momentum
 from fishdrake.trajectory_source import ramped_state
 from fishdrake.tail_design import BODY_LENGTH_M
 
@@ -245,13 +246,54 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSI
 
 def _collect(swim, context, names=None):
     signals, time_s = {}, None
+    raw = swim.raw_layout is not None
     for name, logger in swim.loggers.items():
-        if names is not None and name not in names:
+        if names is not None and not raw and name not in names:
             continue
         log = logger.FindLog(context)
         signals[name] = log.data().T.copy()
         time_s = log.sample_times().copy()
-    return RunLogs(time_s, signals)
+    logs = RunLogs(time_s, signals)
+    return signals_from_raw(swim.scenario, logs, swim.raw_layout) if raw else logs
+
+
+def rig_reaction_from_state(design, time_s, q, v, applied_force_x):
+    """The load cell's reading [N] from a discrete plant's state logged at every step:
+    the weld's reaction R = dP/dt − F with P the chain's linear momentum
+    (``tail_model.linear_momentum``) and F the applied loads' resultant. The plant moves q
+    with the step's new v, so P is formed at each step's middle, P[k+½] = P(½(q[k] +
+    q[k+1]), v[k+1]), and differenced across t_k: second order in the step, where the
+    plant's own weld reaction is first order (+4 % on the trevally's peaks at 5 ms).
+    Returns the times it holds for (all but the first and last sample) and R_x."""
+    h = np.diff(time_s)
+    momentum = linear_momentum(design, 0.5 * (q[1:] + q[:-1]), v[1:])[:, 0]
+    rate = np.diff(momentum) / (0.5 * (h[1:] + h[:-1]))
+    return time_s[1:-1], rate - applied_force_x[1:-1]
+
+
+def signals_from_raw(scenario, raw, layout):
+    """The standard signals (station and ``sim.*`` names) from the every-step raw log of a
+    tethered simulated run: joint angles and rates from the plant state, the load cell
+    by ``rig_reaction_from_state``, the hydrodynamic terms from the loads vector."""
+    n = len(scenario.tail.link_lengths_m)
+    state, loads = raw["sim.state"], raw["sim.hydrodynamics"]
+    times, thrust = rig_reaction_from_state(tail_design_from(scenario), raw.time_s, state[:, :n], state[:, n:],
+                                            loads[:, layout["net_force"]][:, 0])
+    keep = slice(1, -1)
+    signals = {ports.POSITION_COMMANDED: raw[ports.POSITION_COMMANDED][keep],
+               ports.POSITION_MEASURED: state[keep, :n], ports.VELOCITY_MEASURED: state[keep, n:],
+               ports.THRUST_MEASURED: thrust[:, None]}
+    for name, part in (("sim.lighthill_thrust", "thrust"), ("sim.tip_state", "tip_state"), ("sim.drag", "drag"),
+                       ("sim.drag_power", "power")):
+        signals[name] = loads[keep, layout[part]]
+    return RunLogs(times, signals)
+
+
+def resample(logs, times_s):
+    """``logs`` on ``times_s`` (linear interpolation; ends held)."""
+    return RunLogs(np.asarray(times_s, dtype=float), {
+        name: np.stack([np.interp(times_s, logs.time_s, data[:, j]) for j in range(data.shape[1])], axis=1)
+        for name, data in logs.signals.items()})
 
 
 PERIOD_SIGNALS = (ports.THRUST_MEASURED, "sim.lighthill_thrust", ports.POSITION_MEASURED)
@@ -301,6 +343,12 @@ def periodic_extension(logs, period_s, end_s, times_s):
     return RunLogs(times_s, signals)
 
 
+def _log_grid(scenario):
+    """The sample times of a run's logs: every ``log_period_s`` from 0 to ``duration_s``."""
+    count = int(np.floor(scenario.duration_s / scenario.log_period_s + 1e-9)) + 1
+    return np.arange(count) * scenario.log_period_s
+
+
 def choose_path(scenario, path="auto"):
     """"periodic" for a simulated tethered tail with a drive of one period, else "full"."""
     if path not in PATHS:
@@ -346,14 +394,19 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                        desc=f"simulating {scenario.species} ({path})")
         start = time.perf_counter()
         context = simulator.get_context()
+        grid = _log_grid(scenario)
         if path == "full":
             t = 0.0
-            while t < scenario.duration_s - 1e-12:
-                t = min(t + chunk_s, scenario.duration_s)
+            # A step beyond the end: the derived load cell needs the sample after the last.
+            end = scenario.duration_s + (scenario.driver.time_step_s if swim.raw_layout is not None else 0.0)
+            while t < end - 1e-12:
+                t = min(t + chunk_s, end)
                 simulator.AdvanceTo(t)
                 if bar is not None:
-                    bar.update(round(t - bar.n, 3))
+                    bar.update(round(min(t, scenario.duration_s) - bar.n, 3))
             logs = _collect(swim, context)
+            if swim.raw_layout is not None:
+                logs = resample(logs, grid)
             tail_end = scenario.duration_s
         else:
             t = min(scenario.ramp_s + period, scenario.duration_s)
@@ -373,10 +426,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                 previous = figures
             logs = _collect(swim, context)
             tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
-            if tail_end < scenario.duration_s:
-                count = int(round(scenario.duration_s / scenario.log_period_s)) + 1
-                logs = periodic_extension(logs, period, tail_end,
-                                          np.linspace(0.0, count - 1, count) * scenario.log_period_s)
+            logs = periodic_extension(logs, period, tail_end, grid)
         if swim.swim is None:
             logs.signals["swim_state"] = simulate_swim(
                 swim_params_from(scenario), logs.time_s, logs[thrust_port(scenario)][:, 0],

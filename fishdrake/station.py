@@ -365,6 +365,7 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(hydrodynamics.GetOutputPort("tip_state"), "sim.tip_state")
     builder.ExportOutput(hydrodynamics.GetOutputPort("drag"), "sim.drag")
     builder.ExportOutput(hydrodynamics.GetOutputPort("power"), "sim.drag_power")
+    builder.ExportOutput(hydrodynamics.GetOutputPort("loads"), "sim.hydrodynamics")
     builder.ExportOutput(plant.get_body_poses_output_port(), "sim.body_poses")
 
     if meshcat is not None:
@@ -431,6 +432,9 @@ class SwimDiagram:
     loggers: dict = field(default_factory=dict)
     scenario: object = None
     hardware: tuple = ()  # (bus, load-cell reader) when MakeSwimDiagram opened them
+    # Set when the loggers record the plant's raw state and loads at every step, for the
+    # load cell to be derived after the run (``simulate.signals_from_raw``); else None.
+    raw_layout: dict = None
 
     def close(self):
         """Releases hardware this diagram opened (torque off, ports closed)."""
@@ -492,6 +496,7 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     period = scenario.log_period_s
     loggers = {}
     swim = None
+    raw_layout = None
     if swim_in_loop:
         swim = builder.AddNamedSystem(
             "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
@@ -505,12 +510,21 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
                 if station_sys.HasInputPort("sim.yaw_rate"):  # the turning body sweeps the tail through the water
                     builder.Connect(swim.GetOutputPort("yaw_rate"), station_sys.GetInputPort("sim.yaw_rate"))
         loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, period)
-    for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
-        if station_sys.HasOutputPort(name):
-            loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
+    if not swim_in_loop and parts.hydrodynamics is not None and station_sys.HasOutputPort("sim.hydrodynamics"):
+        # Tethered: nothing in the loop needs the load cell, so log the plant state and the
+        # loads at every step (C++ logger; the loads come from the step's cache) and derive
+        # the load cell afterwards from the momentum, centred in time.
+        step = scenario.driver.time_step_s
+        for name in (ports.POSITION_COMMANDED, "sim.state", "sim.hydrodynamics"):
+            loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, step)
+        raw_layout = parts.hydrodynamics.layout()
+    else:
+        for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
+            if station_sys.HasOutputPort(name):
+                loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
     diagram = builder.Build()
     diagram.set_name("swim_diagram")
-    return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware)
+    return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware, raw_layout)
 
 
 def thrust_port(scenario):

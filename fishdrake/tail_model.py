@@ -186,3 +186,25 @@ if __name__ == "__main__":  # regenerate the committed model: python -m fishdrak
     path = pathlib.Path(__file__).resolve().parent.parent / "urdf" / "fish_tail.urdf"
     path.write_text(make_tail_urdf())
     print(f"wrote {path}")
+
+
+def linear_momentum(design, q, v):
+    """The planar chain's linear momentum P = Σ m_i v_Cm,i (x, y) in W [kg·m/s] for joint
+    angles ``q`` and rates ``v`` of shape (..., N): links turn about z from the rig's
+    origin, link i's centre of mass at ``link_inertial(i)``'s p_LoLcm along its axis."""
+    q = np.asarray(q, dtype=float)
+    v = np.asarray(v, dtype=float)
+    heading = np.cumsum(q, axis=-1)
+    rate = np.cumsum(v, axis=-1)
+    px = np.zeros(q.shape[:-1])
+    py = np.zeros(q.shape[:-1])
+    origin_vx = np.zeros(q.shape[:-1])
+    origin_vy = np.zeros(q.shape[:-1])
+    for i, length in enumerate(design.link_lengths_m):
+        mass, com, _ = design.link_inertial(i)
+        c, s = np.cos(heading[..., i]), np.sin(heading[..., i])
+        px += mass * (origin_vx - rate[..., i] * (com[0] * s + com[1] * c))
+        py += mass * (origin_vy + rate[..., i] * (com[0] * c - com[1] * s))
+        origin_vx = origin_vx - rate[..., i] * length * s
+        origin_vy = origin_vy + rate[..., i] * length * c
+    return np.stack([px, py], axis=-1)

@@ -128,7 +128,14 @@ def test_composed_hydrodynamics_ports_and_velocity_extrapolation():
     outputs = {system.get_output_port(i).get_name(): system.get_output_port(i).size()
                for i in range(system.num_output_ports())}
     assert inputs == {"state": 6, "state_previous": 6, "flow_velocity": 2, "yaw_rate": 1}
-    assert outputs == {"generalized_force": 3, "thrust": 1, "tip_state": 4, "drag": 12, "power": 1, "net_force": 3}
+    assert outputs == {"generalized_force": 3, "thrust": 1, "tip_state": 4, "drag": 12, "power": 1, "net_force": 3,
+                       "loads": 24}
+    # ``loads`` is every other output in one vector, at the offsets ``layout`` gives.
+    c = system.CreateDefaultContext()
+    system.GetInputPort("state").FixValue(c, np.array([0.1, -0.2, 0.3, 0.5, -1.0, 2.0]))
+    loads = system.GetOutputPort("loads").Eval(c)
+    for name, part in system.layout().items():
+        np.testing.assert_array_equal(loads[part], system.GetOutputPort(name).Eval(c))
     # With the previous state connected, the loads see v + ½(v − v_prev).
     q, v, v_prev = np.array([0.1, -0.2, 0.3]), np.array([0.5, -1.0, 2.0]), np.array([0.3, -0.6, 1.0])
     c = system.CreateDefaultContext()
@@ -138,3 +145,35 @@ def test_composed_hydrodynamics_ports_and_velocity_extrapolation():
     system.GetInputPort("state").FixValue(reference, np.concatenate([q, v + 0.5 * (v - v_prev)]))
     np.testing.assert_allclose(system.GetOutputPort("generalized_force").Eval(c),
                                system.GetOutputPort("generalized_force").Eval(reference))
+
+
+def test_load_cell_from_the_momentum_equals_the_plants_weld_reaction():
+    """Tethered runs derive the load cell after the run, R = dP/dt − F (momentum centred
+    in time); a run that keeps the swim dynamics in the loop reads the plant's weld
+    reaction (``RigLoadCell``). At 1 ms they agree to 1 % of the swing, and at the
+    shipped 5 ms the derived peaks are within 0.5 % of a 1.25 ms run's."""
+    from pydrake.systems.analysis import Simulator
+
+    from fishdrake import ports
+    from fishdrake.station import MakeSwimDiagram
+
+    text = "{duration_s: 6, log_period_s: 0.002, driver: !SimulatedTail {time_step_s: 0.001}}"
+    scenario = load_scenario(scenario_name="trevally", scenario_text=text)
+    derived = run(scenario, path="full").logs
+    swim = MakeSwimDiagram(scenario, swim_in_loop=True)
+    simulator = Simulator(swim.diagram)
+    simulator.AdvanceTo(scenario.duration_s)
+    log = swim.loggers[ports.THRUST_MEASURED].FindLog(simulator.get_context())
+    t, weld = log.sample_times(), log.data()[0]
+    late = (t > 3.0) & (t < 5.9)
+    ours = np.interp(t[late], derived.time_s, derived[ports.THRUST_MEASURED][:, 0])
+    swing = np.ptp(weld[late])
+    assert np.max(np.abs(ours - weld[late])) < 0.01 * swing
+
+    peaks = {}
+    for step in (5e-3, 1.25e-3):
+        s = run(load_scenario(scenario_name="trevally", scenario_text=f"""{{duration_s: 9,
+            driver: !SimulatedTail {{time_step_s: {step}}}}}""")).summary
+        peaks[step] = (s.max_thrust_n, s.min_thrust_n)
+    for coarse, fine in zip(peaks[5e-3], peaks[1.25e-3]):
+        assert coarse == pytest.approx(fine, rel=5e-3)
