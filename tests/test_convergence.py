@@ -177,3 +177,24 @@ def test_load_cell_from_the_momentum_equals_the_plants_weld_reaction():
         peaks[step] = (s.max_thrust_n, s.min_thrust_n)
     for coarse, fine in zip(peaks[5e-3], peaks[1.25e-3]):
         assert coarse == pytest.approx(fine, rel=5e-3)
+
+
+def test_chain_momentum_equals_the_plants():
+    """``tail_model.linear_momentum`` against MultibodyPlant's spatial momentum, for any
+    link count."""
+    from fishdrake.tail_model import linear_momentum
+
+    rng = np.random.default_rng(3)
+    for lengths in ((0.25,), (0.12, 0.1), (0.06, 0.05, 0.05, 0.05, 0.04)):
+        design = TailDesign(link_lengths_m=lengths, fin_chord_m=0.03)
+        plant = MultibodyPlant(0.0)
+        Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
+        plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
+        plant.Finalize()
+        context = plant.CreateDefaultContext()
+        q, v = rng.uniform(-1, 1, len(lengths)), rng.uniform(-3, 3, len(lengths))
+        plant.SetPositions(context, q)
+        plant.SetVelocities(context, v)
+        expected = plant.CalcSpatialMomentumInWorldAboutPoint(context, np.zeros(3)).translational()[:2]
+        np.testing.assert_allclose(linear_momentum(design, q, v), expected, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(linear_momentum(design, q[None], v[None])[0], expected, rtol=1e-12, atol=1e-15)
