@@ -196,5 +196,6 @@ def test_chain_momentum_equals_the_plants():
         plant.SetPositions(context, q)
         plant.SetVelocities(context, v)
         expected = plant.CalcSpatialMomentumInWorldAboutPoint(context, np.zeros(3)).translational()[:2]
-        np.testing.assert_allclose(linear_momentum(design, q, v), expected, rtol=1e-12, atol=1e-15)
-        np.testing.assert_allclose(linear_momentum(design, q[None], v[None])[0], expected, rtol=1e-12, atol=1e-15)
+        # The URDF carries masses and centres to 9 significant digits.
+        np.testing.assert_allclose(linear_momentum(design, q, v), expected, rtol=1e-7)
+        np.testing.assert_allclose(linear_momentum(design, q[None], v[None])[0], expected, rtol=1e-7)
