@@ -405,8 +405,10 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
                          extras=[{"base": digest, "params": values} for values in points],
                          progress="sweep" if progress else False, unit="point", on_result=on_result,
                          max_new=max_new_points)
-        finally:  # also on Ctrl-C: the table of what finished
+        finally:  # also on Ctrl-C: the table of what the file holds (a point may be written, not yet reported)
             result.wall_time_s = time.perf_counter() - start
+            finished, failed = store.records()
+            records[:] = [finished.get(key, failed.get(key)) for key in keys]
             result.table_paths = write_results_table(result, results_path)
     return result
 
@@ -548,8 +550,8 @@ def format_sweep(result, title=None):
 
     headers, rows = sweep_table(result)
     text = format_table(headers, rows, float_format=".2f", title=title)
-    notes = [f"failed: {', '.join(f'{k} = {_value_text(v)}' for k, v in r['params'].items())}: {r['error']}"
-             for r in result.failed]
+    notes = [f"failed: {', '.join(f'{k} = {_value_text(v)}' for k, v in values.items())}: {r['error']}"
+             for r, values in zip(result.records, grid_points(result.parameters)) if r is not None and r.get("error")]
     return text + ("\n" + "\n".join(notes) if notes else "")
 
 

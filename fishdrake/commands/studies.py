@@ -57,13 +57,14 @@ def executor_from_args(args):
 
 
 def run_sweep_command(args):
-    from fishdrake.sweep import format_sweep, parse_parameter, plot_sweep, read_results, run_sweep
+    from fishdrake.sweep import format_sweep, grid_scenarios, parse_parameter, plot_sweep, read_results, run_sweep
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
     executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
+    grid_scenarios(base, parameters)  # every point's value checked before anything is written
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}"
