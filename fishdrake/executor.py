@@ -393,12 +393,10 @@ class Executor:
 
         try:
             with (store if store is not None else contextlib.nullcontext()) as out:
-                if not missing:
-                    pass
-                elif self.in_process:
+                if self.in_process:
                     for i in missing:
                         finish(i, _call_here(function, items[i], keys[i]), out)
-                else:
+                elif missing:
                     self._map_on_cluster(function, items, keys, missing, finish, out, bar)
         finally:
             if bar is not None:
