@@ -38,8 +38,8 @@ the emulated servos' tip motion, plus noise — a stand-in so the pipeline can b
 not a prediction. ``--inject KIND[:ID]@T`` (dry run only) injects a fault at T seconds:
 drop (2 replies lost), corrupt (1 bad CRC), late (the next reply 0.6 s late, past
 the reply timeout), silent, hwerror (overload), vanish. A dry run waits up to 0.5 s for
-a reply (the rig file's reply_timeout_s if longer): the emulated servos share the host's
-CPU.
+a reply and sets the bus watchdog to 2 s (the rig file's values if longer): the
+emulated servos share the host's CPU.
 
 Exit status: 0 completed in real time, 1 interrupted (SIGINT, SIGTERM, SIGHUP),
 2 refused (bad configuration, nothing moved), 3 fatal bus fault, 4 not kept in real
@@ -69,6 +69,7 @@ DEFAULT_RIG = HERE / "rig.yaml"
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 FAULT_KINDS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish")
 DRY_RUN_REPLY_TIMEOUT_S = 0.5  # the emulated servos share the host's CPU (see _start_emulators)
+DRY_RUN_WATCHDOG_S = 2.0  # > (max_retries + 1) × DRY_RUN_REPLY_TIMEOUT_S
 LATE_REPLY_S = 0.6  # --inject late: one reply this late, past the dry run's reply timeout
 EXIT_CODES = {"completed": 0, "interrupted": 1, "refused": 2, "fault": 3, "late": 4, "degraded": 4}
 
@@ -306,9 +307,11 @@ def _start_emulators(rig, emulators, faults):
     # The emulated servos are a thread of this process: on a busy host they answer when
     # they get the CPU, which a real servo does not need. Give them time, so that a
     # dry run's faults are the injected ones, not the host's load.
+    # The bus watchdog then has to outlast those waits (the rig file's value if longer).
     reply_timeout_s = max(rig.reply_timeout_s, DRY_RUN_REPLY_TIMEOUT_S)
+    watchdog_s = max(rig.bus_watchdog_s, DRY_RUN_WATCHDOG_S) if rig.bus_watchdog_s else 0.0
     return dataclasses.replace(rig, port=bus_emulator.device_path, load_cell=load_cell,
-                               reply_timeout_s=reply_timeout_s)
+                               reply_timeout_s=reply_timeout_s, bus_watchdog_s=watchdog_s)
 
 
 def _arm_faults(emulators, faults):

@@ -22,6 +22,14 @@ def emu():
         yield e
 
 
+def _wait_for_table(emu, dxl_id, name, value, timeout_s=60.0):
+    """Bounded wait for the emulator thread (it may be starved on a loaded machine)."""
+    deadline = time.monotonic() + timeout_s
+    while emu.table(dxl_id, name) != value:
+        assert time.monotonic() < deadline, f"servo {dxl_id} {name} never became {value}"
+        time.sleep(0.005)
+
+
 def _writes_by_servo(emu):
     out = {}
     for _, dxl_id, address, _ in emu.writes:
@@ -51,7 +59,7 @@ def test_startup_writes_gains_after_mode_and_table_holds_them(emu):
             assert emu.table(dxl_id, "min_position_limit") == 1366
             assert emu.table(dxl_id, "max_position_limit") == 2730
             assert emu.table(dxl_id, "return_delay_time") == 0
-            assert emu.table(dxl_id, "bus_watchdog") == 10  # 0.2 s / 20 ms
+            assert emu.table(dxl_id, "bus_watchdog") == 100  # the test rig's 2 s / 20 ms
             assert emu.table(dxl_id, "torque_enable") == 1
     finally:
         bus.close()
@@ -97,7 +105,10 @@ def test_negative_present_values_read_signed_through_the_sdk(emu):
         with emu.lock:
             emu.servos[3].theta = -3.5  # 2048 − 2281.7 = −234 pulses
             emu.servos[3].omega = -1.0
-        time.sleep(0.01)
+            start = emu.physics_time_s
+        deadline = time.monotonic() + 60.0  # a few physics steps, on the emulator's clock
+        while emu.physics_time_s - start < 0.005 and time.monotonic() < deadline:
+            time.sleep(0.001)
         with emu.lock:
             expected = emu.servos[3].item("present_position")
         assert expected < 0
@@ -242,13 +253,13 @@ def test_ctrl_c_mid_transaction_releases_port_and_torque(emu):
 
 
 def test_startup_clears_a_tripped_watchdog(emu):
-    bus = start_bus(emu)
+    bus = start_bus(emu, bus_watchdog_s=0.2)
     time.sleep(0.35)  # host silent past the 0.2 s watchdog
-    assert emu.table(1, "bus_watchdog") == 0xFF
+    _wait_for_table(emu, 1, "bus_watchdog", 0xFF)
     value, error = bus.read_item(1, "bus_watchdog")
     assert value == 0xFF
     bus.close()
-    bus = start_bus(emu)
+    bus = start_bus(emu, bus_watchdog_s=0.2)
     try:
         assert emu.table(1, "bus_watchdog") == 10
         assert bus.cycle([0.2, 0, 0])
@@ -348,3 +359,18 @@ def test_alert_bit_without_a_confirmed_error_is_not_fatal(emu):
     finally:
         bus.close()
     assert any("Alert bit seen but Hardware Error Status is not confirmed" in m for m in messages)
+
+
+def test_tripped_watchdog_mid_run_is_a_named_fault(emu):
+    bus = start_bus(emu, health_check_every=1, bus_watchdog_s=0.2)
+    try:
+        assert bus.cycle([0.1, 0.1, 0.1])
+        time.sleep(0.35)  # the host silent for longer than the 0.2 s watchdog
+        for dxl_id in (1, 2, 3):  # the servos stopped ...
+            _wait_for_table(emu, dxl_id, "bus_watchdog", 0xFF)
+        with pytest.raises(BusFault, match=r"servo ID \d \(joint\d\): its bus watchdog tripped .* more than 0.2 s"):
+            for _ in range(3):  # ... and each one's health check finds it
+                bus.cycle([0.3, 0.3, 0.3])
+    finally:
+        bus.close()
+    assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [0, 0, 0]

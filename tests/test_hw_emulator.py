@@ -116,7 +116,9 @@ def test_step_response_follows_servo_model():
     """A servo with the thesis's joint-3 gains, on a joint of J = 0.02 kg·m² (slow enough
     to sample), settles on a 0.3 rad step without exceeding the no-load speed, and draws
     current in the direction of the step while it accelerates (PWM saturated: the
-    stall current 2.3 A at the start)."""
+    stall current 2.3 A at the start). Judged on the servo model's own steps (its
+    trace), so a loaded host sampling the bus sparsely cannot miss the peak; the
+    settled position is read through the SDK."""
     with ServoBusEmulator(ids=(3,), baud=1_000_000, inertia_kg_m2=[0.02], damping_nm_s=[0.0]) as emu:
         port = PatientPortHandler(emu.device_path)
         assert port.setBaudRate(1_000_000)
@@ -125,20 +127,22 @@ def test_step_response_follows_servo_model():
         assert ph.write2ByteTxRx(port, 3, 80, 250) == (COMM_SUCCESS, 0)
         assert ph.write1ByteTxRx(port, 3, 64, 1) == (COMM_SUCCESS, 0)
         goal = 2048 + round(0.3 / servo.RAD_PER_PULSE)
+        with emu.lock:
+            emu.servos[3].trace.clear()
         assert ph.write4ByteTxRx(port, 3, 116, goal) == (COMM_SUCCESS, 0)
-        peak_speed, currents = 0.0, []
         # One second of the servo model's own time (however slowly a loaded host runs it).
         start = emu.physics_time_s
         deadline = time.monotonic() + 120.0
         while emu.physics_time_s - start < 1.0 and time.monotonic() < deadline:
-            velocity = ph.read4ByteTxRx(port, 3, 128)[0]
-            peak_speed = max(peak_speed, abs(np.int32(np.uint32(velocity))) * servo.VELOCITY_UNIT_RAD_S)
-            currents.append(np.int16(np.uint16(ph.read2ByteTxRx(port, 3, 126)[0])))
-        position = ph.read4ByteTxRx(port, 3, 132)[0]
+            time.sleep(0.01)
+        position, result, _ = ph.read4ByteTxRx(port, 3, 132)
+        with emu.lock:
+            trace = np.array(emu.servos[3].trace)
         port.closePort()
-    assert abs(position - goal) <= 3
-    assert 0.5 < peak_speed <= servo.NO_LOAD_SPEED_RAD_S
-    assert max(currents) * servo.CURRENT_UNIT_A > 1.0
+    assert result == COMM_SUCCESS and abs(position - goal) <= 3
+    speeds, currents = np.abs(trace[:, 2]), trace[:, 3]
+    assert 0.5 < speeds.max() <= servo.NO_LOAD_SPEED_RAD_S
+    assert currents.max() > 1.0
 
 
 def test_reply_timing_follows_baud():

@@ -95,6 +95,8 @@ BAD_TEXT = [
      r"joints\[2\] \('joint3'\)\.id = 2: Dynamixel ID used twice"),
     ("gain out of range", _replace("p_gain: 3000", "p_gain: 20000"), r"joints\[2\] \('joint3'\)\.p_gain = 20000 is out of range; allowed: 0–16383"),
     ("operating mode", _replace("max_retries: 2", "max_retries: 2\noperating_mode: 2"), r"operating_mode = 2 is not supported"),
+    ("watchdog shorter than the retries", _replace("max_retries: 2", "max_retries: 2\nreply_timeout_s: 0.5"),
+     r"bus_watchdog_s = 0.2 must exceed \(max_retries \+ 1\) × reply_timeout_s \+ control_period_s = 1.510 s"),
     ("thrust sign", _replace('load_cell: {port: ""}', 'load_cell: {port: "", thrust_sign: 0.5}'),
      r"load_cell\.thrust_sign = 0.5 is not allowed; allowed: 1 or -1"),
 ]

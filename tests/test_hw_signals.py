@@ -55,7 +55,7 @@ def running_tail(tmp_path):
     """Starts run_tail on an emulated bus; yields (emu, process, run folder) once the
     tail is moving (torque on, samples being logged)."""
     with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
-        rig = make_rig(emu.device_path, reply_timeout_s=1.0)
+        rig = make_rig(emu.device_path)
         rig.load_cell.port = ""
         save_rig(rig, tmp_path / "rig.yaml")
         out = tmp_path / "runs"

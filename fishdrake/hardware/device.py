@@ -20,7 +20,8 @@ Each cycle (``cycle``): one sync write of Goal Position (116, 4 B) — radians t
 2048 = 0 rad, clamped to the joint limits — and one sync read of the contiguous Present
 Current (126, 2 B, signed) · Velocity (128, 4 B, signed) · Position (132, 4 B, signed)
 block. Every ``health_check_every`` cycles one servo (round robin) has its Hardware
-Error Status (70) read with a single READ.
+Error Status (70) and its Bus Watchdog (98) read with single READs: a tripped watchdog
+(−1) means the servo stopped and ignores goal writes, which is a fault.
 
 Replies. The bus carries no sequence numbers, so a reply that arrives after its
 request timed out would otherwise be taken as the answer to the next request with the
@@ -476,6 +477,15 @@ class TailBus:
         status = self._confirmed_hardware_error(dxl_id)
         if status:
             raise self._hardware_fault(dxl_id, status)
+        if self.bus_watchdog_s:
+            # A tripped watchdog (host silent too long) stops the servo and makes it ignore
+            # goal writes, which a sync write cannot report: the tail would stand still
+            # while the reads stay fresh.
+            value, _ = self.read_item(dxl_id, "bus_watchdog")
+            if value == 0xFF:
+                raise BusFault(f"{self.label(dxl_id)}: its bus watchdog tripped (Bus Watchdog reads -1): "
+                               f"the host sent nothing for more than {self.bus_watchdog_s} s, so the servo "
+                               f"stopped and ignores goal positions; check the host's load", [dxl_id])
 
     def _who(self, ids):
         return ", ".join(self.label(i) for i in ids) if ids else "no single servo (all answer ping)"

@@ -84,6 +84,8 @@ class EmulatedServo:
         self.error_integral = 0.0  # [rad·s]
         self.silent = False
         self.registered = None  # (address, data) held by REG_WRITE until ACTION
+        # (time, θ [rad], ω [rad/s], current [A]) of the last physics steps, for tests
+        self.trace = collections.deque(maxlen=5000)
         self.watchdog_tripped = False
         self.last_heard = time.monotonic()
         self._update_present(0.0, 0.0)
@@ -271,6 +273,7 @@ class EmulatedServo:
             current = 0.0
         self.theta += self.omega * dt
         self._update_present(pwm, current)
+        self.trace.append((now, self.theta, self.omega, current))
         self.set_item("realtime_tick", int(now * 1000) % 32768)
 
     def _update_present(self, pwm, current):
@@ -450,16 +453,6 @@ class ServoBusEmulator:
                 if self._vanish_at is not None and now >= self._vanish_at:
                     self._close_bus()
                     return
-                # Catch up on physics a few steps at a time, so a busy host (or CPU)
-                # delays the servo model, not the bus; far behind, drop the lost time.
-                steps = min(int((now - last) / self.physics_step_s), 10)
-                for _ in range(steps):
-                    last += self.physics_step_s
-                    self.physics_time_s += self.physics_step_s
-                    for s in self.servos.values():
-                        s.step(self.physics_step_s, last)
-                if now - last > 0.2:
-                    last = now
             packets = []
             if parser.pending and now - last_byte_at > self.packet_gap_s:
                 packets = parser.drop_partial()  # its bytes stopped coming: a receive timeout
@@ -472,16 +465,17 @@ class ServoBusEmulator:
                     ready, _, _ = select.select([self._master], [], [], timeout)
                 except (OSError, ValueError):
                     return
-                if not ready:
-                    continue
-                try:
-                    data = os.read(self._master, 4096)
-                except OSError:
-                    continue
-                received_at = last_byte_at = time.monotonic()
-                if not self._host_baud_matches():
-                    continue  # bytes at the wrong baud rate are noise to a servo
-                packets = parser.feed(data, report_bad_crc=True)
+                if ready:
+                    try:
+                        data = os.read(self._master, 4096)
+                    except OSError:
+                        data = b""
+                    received_at = last_byte_at = time.monotonic()
+                    if data and self._host_baud_matches():  # wrong-baud bytes are noise to a servo
+                        packets = parser.feed(data, report_bad_crc=True)
+            # Requests before physics: bytes that waited in the pty while this thread was
+            # not scheduled were sent by then, and a real servo would have heard them
+            # (its watchdog must not trip on the emulator's own lateness).
             for packet, raw in packets:
                 if packet is not None and packet.is_status:
                     continue
@@ -498,9 +492,20 @@ class ServoBusEmulator:
                     t += rdt + self._wire_time(len(reply)) + extra_delay
                     outbox.append((t + self.usb_latency_s, reply, release))
                     due.append(t + self.usb_latency_s)
-                    self.sent.append((t + self.usb_latency_s, dxl_id, reply))
                 bus_free_at = t
                 outbox.sort(key=lambda item: item[0])
+            with self.lock:
+                # Catch up on physics a few steps at a time, so a busy host (or CPU)
+                # delays the servo model, not the bus; far behind, drop the lost time.
+                now = time.monotonic()
+                steps = min(int((now - last) / self.physics_step_s), 10)
+                for _ in range(steps):
+                    last += self.physics_step_s
+                    self.physics_time_s += self.physics_step_s
+                    for s in self.servos.values():
+                        s.step(self.physics_step_s, last)
+                if now - last > 0.2:
+                    last = now
 
     def _crc_error(self, raw):
         """A unicast packet with a bad CRC: that servo answers CRC Error (0x03)."""

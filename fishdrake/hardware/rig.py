@@ -319,6 +319,11 @@ def validate_rig(rig):
         raise ValueError(f"health_check_every = {rig.health_check_every} is out of range; allowed: 1–1000 "
                          f"cycles (0 would never read Hardware Error Status)")
     _finite("reply_timeout_s", rig.reply_timeout_s, 0.001, 1.0, " s")
+    silent_s = (rig.max_retries + 1) * rig.reply_timeout_s + rig.control_period_s
+    if rig.bus_watchdog_s and rig.bus_watchdog_s <= silent_s:
+        raise ValueError(f"bus_watchdog_s = {rig.bus_watchdog_s} must exceed (max_retries + 1) × "
+                         f"reply_timeout_s + control_period_s = {silent_s:.3f} s, or one lost reply "
+                         f"(the host waiting out its retries) stops the servos")
     _finite("realtime_tolerance_s", rig.realtime_tolerance_s, 0.0, 60.0, " s", low_open=True)
     if not rig.realtime_tolerance_s > rig.error_budget_s:
         raise ValueError(f"realtime_tolerance_s = {rig.realtime_tolerance_s} must exceed error_budget_s = "
