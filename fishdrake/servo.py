@@ -4,7 +4,7 @@ Pure functions (numpy in, numpy out). The Drake system that wraps them is
 ``fishdrake.controllers.ServoPid``; the bus emulator uses the same functions, so a
 gain written to an emulated servo means what it means in the simulated tail.
 
-Model (thesis Table 3.3 gains; reference/hardware.md §2.1, §2.5, §2.6):
+Model (thesis Table 3.3 gains; ROBOTIS e-Manual, XM430-W350: specifications, unit conversions, position PID gains):
   e     = (θ_desired − θ) in encoder pulses (4096 per turn)
   ė     = (θ̇_desired − θ̇) in pulses per ``derivative_time_unit_s``
   PWM   = clamp(K_P·e + K_I·∫e dt_ms + K_D·ė, ±885), K_P = P/128, K_I = I/65536, K_D = D/16
@@ -24,12 +24,12 @@ import numpy as np
 
 PULSES_PER_REV = 4096
 RAD_PER_PULSE = 2.0 * np.pi / PULSES_PER_REV
-CENTER_PULSE = 2048  # 0 rad in Position mode (hardware.md §2.5)
+CENTER_PULSE = 2048  # 0 rad in Position mode (e-Manual: 2048 = 180°, the middle of 0–4095)
 PWM_LIMIT = 885  # 100 % duty
 VELOCITY_UNIT_RAD_S = 0.229 * 2.0 * np.pi / 60.0  # 0.229 rpm per unit
 CURRENT_UNIT_A = 2.69e-3
 
-# XM430-W350-T at 12 V (hardware.md §2.1).
+# XM430-W350-T at 12 V (ROBOTIS e-Manual specifications: 4.1 N·m stall at 2.3 A, 46 rpm no load).
 STALL_TORQUE_NM = 4.1
 STALL_CURRENT_A = 2.3
 NO_LOAD_SPEED_RAD_S = 46.0 * 2.0 * np.pi / 60.0  # 4.82 rad/s

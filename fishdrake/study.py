@@ -94,7 +94,7 @@ LENGTH_UNIT_M = 0.1  # decision-variable unit of the link lengths
 
 @dataclass(frozen=True)
 class ServoLimits:
-    """The XM430-W350-T's limits at 12 V (reference/hardware.md §2.1)."""
+    """The XM430-W350-T's limits at 12 V (ROBOTIS e-Manual specifications)."""
 
     torque_nm: float = servo.STALL_TORQUE_NM  # stall torque [N·m]
     speed_rad_s: float = servo.NO_LOAD_SPEED_RAD_S  # no-load speed [rad/s]
