@@ -59,8 +59,10 @@ def test_startup_writes_gains_after_mode_and_table_holds_them(emu):
             assert emu.table(dxl_id, "min_position_limit") == 1366
             assert emu.table(dxl_id, "max_position_limit") == 2730
             assert emu.table(dxl_id, "return_delay_time") == 0
-            assert emu.table(dxl_id, "bus_watchdog") == 100  # the test rig's 2 s / 20 ms
+            assert emu.table(dxl_id, "bus_watchdog") == 0  # armed by the first cycle ...
             assert emu.table(dxl_id, "torque_enable") == 1
+        assert bus.cycle([0, 0, 0])
+        assert [emu.table(i, "bus_watchdog") for i in (1, 2, 3)] == [100] * 3  # ... 2 s / 20 ms
     finally:
         bus.close()
     assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [0, 0, 0]
@@ -150,9 +152,11 @@ def test_wrong_model_number_refused(emu):
 def test_dropped_replies_are_retried_then_recovered(emu):
     bus = start_bus(emu)
     try:
+        assert bus.cycle([0.1, 0.1, 0.1])  # the first cycle arms the watchdog
+        retries_before = bus.retries
         emu.drop_replies(2, dxl_id=2)
         assert bus.cycle([0.1, 0.1, 0.1])  # attempt 1 and 2 lose ID 2's reply, attempt 3 works
-        assert bus.retries == 2 and bus.failed_cycles == 0
+        assert bus.retries - retries_before == 2 and bus.failed_cycles == 0
         assert bus.cycle([0.1, 0.1, 0.1])
     finally:
         bus.close()
@@ -161,9 +165,11 @@ def test_dropped_replies_are_retried_then_recovered(emu):
 def test_corrupt_crc_is_retried_then_recovered(emu):
     bus = start_bus(emu)
     try:
+        assert bus.cycle([0.0, 0.0, 0.0])  # the first cycle arms the watchdog
+        retries_before = bus.retries
         emu.corrupt_replies(1, dxl_id=1)
         assert bus.cycle([0.0, 0.0, 0.0])
-        assert bus.retries == 1 and bus.failed_cycles == 0
+        assert bus.retries - retries_before == 1 and bus.failed_cycles == 0
     finally:
         bus.close()
 
@@ -171,6 +177,7 @@ def test_corrupt_crc_is_retried_then_recovered(emu):
 def test_transient_outage_within_budget_recovers(emu):
     bus = start_bus(emu, error_budget_s=10.0)  # 3 failing cycles take 4.5 s of timeouts
     try:
+        assert bus.cycle([0, 0, 0])  # the first cycle arms the watchdog
         emu.drop_replies(3 * 3, dxl_id=3)  # three whole cycles fail (3 attempts each)
         fresh = [bus.cycle([0, 0, 0]) for _ in range(4)]
         assert fresh == [False, False, False, True]
@@ -254,6 +261,9 @@ def test_ctrl_c_mid_transaction_releases_port_and_torque(emu):
 
 def test_startup_clears_a_tripped_watchdog(emu):
     bus = start_bus(emu, bus_watchdog_s=0.2)
+    time.sleep(0.35)  # however long the host takes before its first cycle ...
+    assert emu.table(1, "bus_watchdog") == 0  # ... the watchdog is not armed yet
+    assert bus.cycle([0, 0, 0])
     time.sleep(0.35)  # host silent past the 0.2 s watchdog
     _wait_for_table(emu, 1, "bus_watchdog", 0xFF)
     value, error = bus.read_item(1, "bus_watchdog")
@@ -261,8 +271,9 @@ def test_startup_clears_a_tripped_watchdog(emu):
     bus.close()
     bus = start_bus(emu, bus_watchdog_s=0.2)
     try:
-        assert emu.table(1, "bus_watchdog") == 10
+        assert emu.table(1, "bus_watchdog") == 0  # the trip cleared by start-up
         assert bus.cycle([0.2, 0, 0])
+        assert emu.table(1, "bus_watchdog") == 10
         assert emu.table(1, "goal_position") == 2048 + round(0.2 / RAD_PER_PULSE)
     finally:
         bus.close()

@@ -238,7 +238,8 @@ def test_falling_behind_real_time_stops_or_flags_the_run(tmp_path, capsys, actio
     assert (summary["status"], code) == (status, 4)
     lateness = [float(r[2]) for r in rows[1:]]
     assert summary["realtime"]["lateness_s"]["max"] == pytest.approx(max(lateness), abs=1e-6)
-    assert summary["realtime"]["achieved_rate_hz"] < 1.0 / PERIOD
+    rate = summary["realtime"]["achieved_rate_hz"]
+    assert rate < 1.0 / PERIOD if len(rows) - 1 >= 2 else rate is None  # one sample has no rate
     if action == "stop":  # stopped at the first update past the tolerance, which is not logged
         assert max(lateness) <= 0.3
         assert "fell" in summary["message"] and "behind real time" in summary["message"]

@@ -13,8 +13,10 @@ Start-up (``open``), in this order, each write checked and retried:
   5. Position D/I/P Gains (80/82/84) := the rig's (thesis Table 3.3);
   6. Max/Min Position Limit (48/52) := the joint limits in pulses;
   7. Return Delay Time (9);
-  8. Bus Watchdog (98) := 0 (clears a trip), then the configured value;
+  8. Bus Watchdog (98) := 0 (clears a trip);
   9. Torque Enable := 1.
+The watchdog gets its configured value at the first ``cycle``, so that the time the
+host needs between start-up and the control loop (building the diagram) cannot trip it.
 
 Each cycle (``cycle``): one sync write of Goal Position (116, 4 B) — radians to pulses,
 2048 = 0 rad, clamped to the joint limits — and one sync read of the contiguous Present
@@ -173,6 +175,7 @@ class TailBus:
         self._barrier_count = 0
         self._last_answered = None
         self._alerts = set()  # IDs whose status carried the Alert bit, not yet checked
+        self._watchdog_armed = False
         self._silent = []  # IDs that did not answer the last failed sync read
         self._byte_time_s = 10.0 / baud
 
@@ -220,10 +223,9 @@ class TailBus:
                 self._write(dxl_id, "max_position_limit", int(pulses_high[k]))
                 self._write(dxl_id, "min_position_limit", int(pulses_low[k]))
                 self._write(dxl_id, "return_delay_time", int(round(self.return_delay_time_us / 2)))
-                self._write(dxl_id, "bus_watchdog", 0)
-                self._write(dxl_id, "bus_watchdog",
-                            int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
+                self._write(dxl_id, "bus_watchdog", 0)  # clears a trip; armed by the first cycle
             self.torque_off_ids = []
+            self._watchdog_armed = False
             for dxl_id in self.ids:
                 self.torque_on = True  # from the first torque-on write, close() must undo it
                 self._write(dxl_id, "torque_enable", 1)
@@ -405,6 +407,13 @@ class TailBus:
         True if fresh measurements were read. Raises BusFault past the error budget or
         on a confirmed hardware error."""
         now = time.monotonic() if now is None else now
+        if not self._watchdog_armed:
+            # Armed here, not in open(): whatever the host does between start-up and the
+            # first cycle (building a diagram takes seconds on a busy machine) must not
+            # trip it. Until then torque is on and the servos hold their position.
+            for dxl_id in self.ids:
+                self._write(dxl_id, "bus_watchdog", int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
+            self._watchdog_armed = True
         pulses, self.commanded = goal_pulses(theta_desired_rad, self.lower, self.upper)
         params = p.sync_write_params(ADDR_GOAL_POSITION, 4, {i: int(v) for i, v in zip(self.ids, pulses)})
         self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_WRITE, params), "sync write")
