@@ -196,6 +196,83 @@ def link_error_areas(wave, points, times, area_points=65):
     return np.trapezoid(gap, x, axis=-1)
 
 
+def _trapezoid_weights(area_points):
+    """Weights w_k on the unit interval's uniform nodes: ∫₀¹ f ds ≈ Σ w_k f(s_k)."""
+    w = np.full(area_points, 1.0 / (area_points - 1))
+    w[[0, -1]] *= 0.5
+    return w
+
+
+def link_error_area_gradients(wave, points, point_derivatives, times, area_points=65):
+    """``link_error_areas`` and their derivatives with respect to M parameters.
+
+    ``point_derivatives`` (T, N+1, 2, M) holds ∂p/∂z of the chain's points. Each area is
+    the trapezoid rule A = (x_e − x_b) Σ_k w_k |h(x_k, t) − g_k| on the nodes
+    x_k = x_b + s_k (x_e − x_b), g_k = y_b + s_k (y_e − y_b), so its exact derivative is
+    ∂A = ∂(x_e − x_b) Σ w_k |·| + (x_e − x_b) Σ w_k sign(h − g)_k (h_x(x_k) ∂x_k − ∂g_k)
+    (the derivative of the same discretized area, defined wherever no node's gap is
+    exactly zero). Returns ((T, N) [m²], (T, N, M) [m²/unit of z])."""
+    points = np.asarray(points, dtype=float)
+    dpoints = np.asarray(point_derivatives, dtype=float)
+    times = np.asarray(times, dtype=float)
+    s = np.linspace(0.0, 1.0, area_points)
+    w = _trapezoid_weights(area_points)
+    base, end = points[:, :-1, :], points[:, 1:, :]  # (T, N, 2)
+    dbase, dend = dpoints[:, :-1], dpoints[:, 1:]  # (T, N, 2, M)
+    span = end[..., 0] - base[..., 0]  # (T, N)
+    x = base[..., 0, None] + s * span[..., None]  # (T, N, P)
+    g = base[..., 1, None] + s * (end[..., 1, None] - base[..., 1, None])
+    t = times[:, None, None]
+    gap = wave.h(x, t) - g
+    areas = span * np.tensordot(np.abs(gap), w, axes=([-1], [0]))
+    h_x = wave.dh_dx(x, t)
+    # ∂x_k, ∂g_k: (T, N, P, M)
+    dx = dbase[..., 0, None, :] + s[:, None] * (dend[..., 0, None, :] - dbase[..., 0, None, :])
+    dg = dbase[..., 1, None, :] + s[:, None] * (dend[..., 1, None, :] - dbase[..., 1, None, :])
+    dgap = np.sign(gap)[..., None] * (h_x[..., None] * dx - dg)
+    dspan = dend[..., 0, :] - dbase[..., 0, :]  # (T, N, M)
+    gradients = (dspan * np.tensordot(np.abs(gap), w, axes=([-1], [0]))[..., None]
+                 + span[..., None] * np.einsum("tnpm,p->tnm", dgap, w))
+    return areas, gradients
+
+
+def joint_length_derivatives(wave, chain):
+    """∂p/∂L (T, N+1, 2, N) of a ``discretize``d chain's base, joints and tip, by implicit
+    differentiation of the circle–wave intersection (eq. 8).
+
+    Joint i+1 = (x_e, h(x_e, t)) solves (x_e − x_b)² + (h(x_e, t) − y_b)² = L_i², so
+    Δx (∂x_e − ∂x_b) + Δy (h_x(x_e) ∂x_e − ∂y_b) = L_i ∂L_i, i.e.
+    ∂x_e = (L_i e_i + Δx ∂x_b + Δy ∂y_b) / (Δx + Δy h_x(x_e)),  ∂y_e = h_x(x_e) ∂x_e.
+    The base is fixed (on the wave at x_0 or at the rig's axis), so ∂p_0 = 0. The
+    denominator is the one of the joints' velocities: zero only where the circle touches
+    the wave tangentially, where the joint does not move continuously with L either."""
+    points, lengths, times = chain.points, chain.link_lengths, chain.times
+    T, N = times.size, lengths.size
+    derivatives = np.zeros((T, N + 1, 2, N))
+    for i in range(N):
+        xb, yb = points[:, i, 0], points[:, i, 1]
+        xe, ye = points[:, i + 1, 0], points[:, i + 1, 1]
+        dxb, dyb = derivatives[:, i, 0, :], derivatives[:, i, 1, :]
+        delta_x, delta_y = xe - xb, ye - yb
+        h_x = wave.dh_dx(xe, times)
+        numerator = delta_x[:, None] * dxb + delta_y[:, None] * dyb
+        numerator[:, i] += lengths[i]
+        dxe = numerator / (delta_x + delta_y * h_x)[:, None]
+        derivatives[:, i + 1, 0, :] = dxe
+        derivatives[:, i + 1, 1, :] = h_x[:, None] * dxe
+    return derivatives
+
+
+def s_sum_length_gradient(wave, link_lengths, times, base="follow", scan_points=64, area_points=65):
+    """Mean S_sum [m²] over ``times`` of the chain ``discretize`` fits to ``wave``, and its
+    exact gradient d(mean S_sum)/dL (N,) [m] (``joint_length_derivatives`` through
+    ``link_error_area_gradients``). The value equals ``discretize(...).mean_s_sum``."""
+    chain = discretize(wave, link_lengths, times, base, scan_points, area_points)
+    areas, gradients = link_error_area_gradients(wave, chain.points, joint_length_derivatives(wave, chain),
+                                                 chain.times, area_points)
+    return float(areas.sum(axis=1).mean()), gradients.sum(axis=1).mean(axis=0)
+
+
 def planar_chain_points(theta, link_lengths, base_xy=(0.0, 0.0)):
     """Joint and tip positions of the planar chain from relative angles (eq. 10).
 

@@ -70,8 +70,8 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, Solve
 
 from fishdrake import servo
 from fishdrake.hydrodynamics import lighthill_mean_thrust, lighthill_thrust, planar_panel_drag
-from fishdrake.kinematics import (discretize, fit_first_harmonic, link_error_areas, period_times,
-                                  planar_chain_points)
+from fishdrake.kinematics import (discretize, fit_first_harmonic, link_error_area_gradients, link_error_areas,
+                                  period_times, planar_chain_points)
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.scenario import HydroConfig, Scenario
 from fishdrake.species import get_species
@@ -249,6 +249,38 @@ def driven_s_sum(wave, lengths, theta, times, base="pinned", area_points=33):
     if base == "follow":
         points = points + np.stack([np.zeros_like(times), wave.h(x0, times)], axis=-1)[:, None, :]
     return float(link_error_areas(wave, points, times, area_points).sum(axis=1).mean())
+
+
+
+def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_points=33):
+    """``driven_s_sum`` of the chain driven by the harmonic ``drive`` (θ_i = A_i sin(2π f t + φ_i)),
+    and its exact gradient with respect to (L (N,) [m], A (N,) [rad], φ (N,) [rad]): (3N,).
+
+    The chain's points are p_k = p_0 + Σ_{m<k} L_m (cos γ_m, sin γ_m), γ_m = Σ_{j≤m} θ_j, so
+    ∂p_k/∂L_m = (cos γ_m, sin γ_m) for m < k and ∂p_k/∂θ_j = (−(y_k − y_j), x_k − x_j) for j < k
+    (a turn about joint j); θ's derivatives are sin(·) for A and A cos(·) for φ. These go
+    through ``kinematics.link_error_area_gradients``; the base p_0 does not depend on z."""
+    lengths = np.asarray(lengths, dtype=float)
+    n, times = lengths.size, np.asarray(times, dtype=float)
+    arg = 2 * np.pi * drive.frequency_hz * times[:, None] + drive.phases_rad  # (T, N)
+    theta = drive.offsets_rad + drive.amplitudes_rad * np.sin(arg)
+    x0 = wave.tail_start_m
+    points = planar_chain_points(theta, lengths, (x0, 0.0))
+    if base == "follow":
+        points = points + np.stack([np.zeros_like(times), wave.h(x0, times)], axis=-1)[:, None, :]
+    gamma = np.cumsum(theta, axis=-1)
+    T = times.size
+    later = (np.arange(n + 1)[:, None] > np.arange(n)[None, :]).astype(float)  # (N+1, N): point k after link/joint m
+    d_length = np.zeros((T, n + 1, 2, n))
+    d_length[:, :, 0, :] = later * np.cos(gamma)[:, None, :]
+    d_length[:, :, 1, :] = later * np.sin(gamma)[:, None, :]
+    d_theta = np.zeros((T, n + 1, 2, n))
+    d_theta[:, :, 0, :] = -later * (points[:, :, None, 1] - points[:, None, :n, 1])
+    d_theta[:, :, 1, :] = later * (points[:, :, None, 0] - points[:, None, :n, 0])
+    d_points = np.concatenate([d_length, d_theta * np.sin(arg)[:, None, None, :],
+                               d_theta * (drive.amplitudes_rad * np.cos(arg))[:, None, None, :]], axis=-1)
+    areas, gradients = link_error_area_gradients(wave, points, d_points, times, area_points)
+    return float(areas.sum(axis=1).mean()), gradients.sum(axis=1).mean(axis=0)
 
 
 # ----------------------------------------------------------------------------- checks
@@ -443,10 +475,17 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         z = np.asarray(z, dtype=float)
         return np.maximum(z[:n] * unit, 1e-4), np.maximum(z[n:2 * n], 0.0), z[2 * n:]
 
+    scale = np.concatenate([np.full(n, unit), np.ones(2 * n)])  # ∂(L, A, φ)/∂z
+
     def cost(z):
-        lengths, amps, phases = unpack(z)
-        theta = HarmonicDrive(amps, phases, f).positions(times)
-        return np.array([driven_s_sum(wave, lengths, theta, times, base) / s_ref])
+        """S_sum / s_ref; on AutoDiffXd with its exact gradient (``driven_s_sum_gradient``)."""
+        z = np.asarray(z)
+        values = ExtractValue(z).ravel() if z.dtype == object else z
+        lengths, amps, phases = unpack(values)
+        value, gradient = driven_s_sum_gradient(wave, lengths, HarmonicDrive(amps, phases, f), times, base)
+        if z.dtype != object:
+            return value / s_ref
+        return AutoDiffXd(value / s_ref, (gradient * scale / s_ref) @ ExtractGradient(z))
 
     def torque(z):
         lengths, amps, phases = unpack(z)
@@ -465,8 +504,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         prog.AddLinearEqualityConstraint(np.ones((1, n)), [total / unit], lengths_v)
         prog.AddBoundingBoxConstraint(np.zeros(n), np.full(n, amp_max), amps_v)
         prog.AddBoundingBoxConstraint(phase0 - np.pi, phase0 + np.pi, phases_v)
-        cost_ad = _finite_difference_function(cost)
-        prog.AddCost(lambda x: cost_ad(x)[0], vars=z)
+        prog.AddCost(cost, vars=z)
         prog.AddConstraint(_finite_difference_function(torque), np.full(n * samples, -1.0),
                            np.full(n * samples, 1.0), z)
         prog.SetInitialGuess(z, z0)
@@ -481,6 +519,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         solution = solver.Solve(prog, z0, options)
         result.solver = name
         result.solver_status = str(solution.get_solution_result()).split(".")[-1]
+        if name == "SNOPT" and not solution.is_success():
+            result.solver_status += f" (SNOPT info {solution.get_solver_details().info})"
         # Keep the better of the solution and the start (feasible by construction when its
         # torques are), both judged on the fine check, so a stalled solve never reports worse.
         candidates.insert(0, solution.GetSolution(z))

@@ -1,0 +1,72 @@
+"""Exact gradients of S_sum (eq. 7) against central finite differences of the same
+discretized functions: the wave-following chain's d(S_sum)/dL by implicit
+differentiation of the circle–wave intersection (eq. 8), and the driven chain's
+gradient in (L, A, φ) used by the link study."""
+
+import numpy as np
+import pytest
+
+from fishdrake.kinematics import discretize, period_times, s_sum_length_gradient
+from fishdrake.species import get_species
+from fishdrake.study import driven_s_sum, driven_s_sum_gradient
+from fishdrake.waves import HarmonicDrive
+
+
+def _times(wave, samples=16):
+    # Off the instants where a symmetric wave is flat (h ≡ 0 there): a link lying on it has
+    # every node's gap at zero, a kink of |h − g| where only one-sided derivatives exist.
+    return period_times(wave, samples) + 0.0137 * wave.period_s
+
+
+def _lengths(wave, n, fraction=0.95):
+    ratios = np.linspace(1.2, 0.8, n)
+    return ratios / ratios.sum() * wave.tail_length_m * fraction
+
+
+@pytest.mark.parametrize("species", ["trevally", "butterfish", "boxfish"])
+@pytest.mark.parametrize("base", ["follow", "pinned"])
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_s_sum_length_gradient_matches_central_differences(species, base, n):
+    wave = get_species(species).wave
+    lengths, times = _lengths(wave, n), _times(wave)
+    value, gradient = s_sum_length_gradient(wave, lengths, times, base)
+    assert value == pytest.approx(discretize(wave, lengths, times, base).mean_s_sum, rel=1e-14)
+    step = 1e-6  # m; the joints are bisected to 1e-15 m
+    central = np.array([(discretize(wave, lengths + step * e, times, base).mean_s_sum
+                         - discretize(wave, lengths - step * e, times, base).mean_s_sum) / (2 * step)
+                        for e in np.eye(n)])
+    assert np.max(np.abs(gradient - central)) <= 1e-7 * np.max(np.abs(central))
+
+
+def test_one_link_gradient_by_hand_on_a_straight_wave():
+    # A wave that is a straight line y = c x through the base: the link lies on it for any L,
+    # S_sum = 0 and its gradient is 0; the joint moves along the line, ∂x_e/∂L = 1/√(1 + c²).
+    from fishdrake.kinematics import joint_length_derivatives
+
+    wave = get_species("trevally").wave
+    lengths, times = np.array([0.1]), _times(wave, 4)
+    chain = discretize(wave, lengths, times, "follow")
+    d = joint_length_derivatives(wave, chain)
+    # d|p_e − p_b|/dL = 1 whatever the wave: the joint stays on the circle of radius L.
+    delta = chain.points[:, 1] - chain.points[:, 0]
+    assert np.allclose(np.einsum("tk,tk->t", delta, d[:, 1, :, 0]) / lengths[0], 1.0, rtol=1e-12)
+    assert np.allclose(d[:, 0], 0.0)
+
+
+@pytest.mark.parametrize("species", ["trevally", "butterfish", "boxfish"])
+@pytest.mark.parametrize("base", ["follow", "pinned"])
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_driven_s_sum_gradient_matches_central_differences(species, base, n):
+    wave = get_species(species).wave
+    f = wave.frequency_hz
+    z = np.concatenate([_lengths(wave, n, 1.0), np.linspace(0.2, 0.5, n), np.linspace(-0.5, 0.3, n)])
+    times = (np.arange(16) + 0.37) / (16 * f)
+
+    def s_sum(v):
+        return driven_s_sum(wave, v[:n], HarmonicDrive(v[n:2 * n], v[2 * n:], f).positions(times), times, base)
+
+    value, gradient = driven_s_sum_gradient(wave, z[:n], HarmonicDrive(z[n:2 * n], z[2 * n:], f), times, base)
+    assert value == pytest.approx(s_sum(z), rel=1e-14)
+    step = 1e-7
+    central = np.array([(s_sum(z + step * e) - s_sum(z - step * e)) / (2 * step) for e in np.eye(3 * n)])
+    assert np.max(np.abs(gradient - central)) <= 1e-7 * np.max(np.abs(central))
