@@ -203,8 +203,29 @@ def _trapezoid_weights(area_points):
     return w
 
 
-def link_error_area_gradients(wave, points, point_derivatives, times, area_points=65):
+def _interpolated_abs_segments(a, b):
+    """∫₀¹ |(1 − s) a + s b| ds and its partial derivatives in a and b (elementwise).
+
+    Where a and b differ in sign the line crosses zero inside the segment:
+    (a² + b²) / (2(|a| + |b|)); else (|a| + |b|)/2. The two agree, with their first
+    derivatives, where a or b is 0, so the sum over segments is C¹ in the nodes' values
+    (unlike the trapezoid rule on |·|, which has a kink wherever a node's gap is 0)."""
+    total = np.abs(a) + np.abs(b)
+    crossing = (a * b < 0)
+    safe = np.where(crossing, total, 1.0)
+    value = np.where(crossing, (a**2 + b**2) / (2 * safe), 0.5 * total)
+    d_a = np.where(crossing, (2 * a * safe - (a**2 + b**2) * np.sign(a)) / (2 * safe**2), 0.5 * np.sign(a))
+    d_b = np.where(crossing, (2 * b * safe - (a**2 + b**2) * np.sign(b)) / (2 * safe**2), 0.5 * np.sign(b))
+    return value, d_a, d_b
+
+
+def link_error_area_gradients(wave, points, point_derivatives, times, area_points=65, quadrature="trapezoid"):
     """``link_error_areas`` and their derivatives with respect to M parameters.
+
+    ``quadrature="linear"`` integrates |·| of the gap's piecewise-linear interpolant on the
+    same nodes exactly instead (``_interpolated_abs_segments``): within the quadrature error
+    of the trapezoid rule, and continuously differentiable, which a gradient-based solver
+    needs to certify an optimum where links cross the wave.
 
     ``point_derivatives`` (T, N+1, 2, M) holds ∂p/∂z of the chain's points. Each area is
     the trapezoid rule A = (x_e − x_b) Σ_k w_k |h(x_k, t) − g_k| on the nodes
@@ -224,16 +245,23 @@ def link_error_area_gradients(wave, points, point_derivatives, times, area_point
     g = base[..., 1, None] + s * (end[..., 1, None] - base[..., 1, None])
     t = times[:, None, None]
     gap = wave.h(x, t) - g
-    areas = span * np.tensordot(np.abs(gap), w, axes=([-1], [0]))
     h_x = wave.dh_dx(x, t)
     # ∂x_k, ∂g_k: (T, N, P, M)
     dx = dbase[..., 0, None, :] + s[:, None] * (dend[..., 0, None, :] - dbase[..., 0, None, :])
     dg = dbase[..., 1, None, :] + s[:, None] * (dend[..., 1, None, :] - dbase[..., 1, None, :])
-    dgap = np.sign(gap)[..., None] * (h_x[..., None] * dx - dg)
+    d_signed_gap = h_x[..., None] * dx - dg
     dspan = dend[..., 0, :] - dbase[..., 0, :]  # (T, N, M)
-    gradients = (dspan * np.tensordot(np.abs(gap), w, axes=([-1], [0]))[..., None]
-                 + span[..., None] * np.einsum("tnpm,p->tnm", dgap, w))
-    return areas, gradients
+    if quadrature == "trapezoid":
+        mean_gap = np.tensordot(np.abs(gap), w, axes=([-1], [0]))
+        d_mean_gap = np.einsum("tnpm,p->tnm", np.sign(gap)[..., None] * d_signed_gap, w)
+    elif quadrature == "linear":
+        segments, d_a, d_b = _interpolated_abs_segments(gap[..., :-1], gap[..., 1:])
+        mean_gap = segments.sum(axis=-1) / (area_points - 1)
+        d_mean_gap = (np.einsum("tnpm,tnp->tnm", d_signed_gap[..., :-1, :], d_a)
+                      + np.einsum("tnpm,tnp->tnm", d_signed_gap[..., 1:, :], d_b)) / (area_points - 1)
+    else:
+        raise ValueError(f"quadrature must be 'trapezoid' or 'linear', got {quadrature!r}")
+    return span * mean_gap, dspan * mean_gap[..., None] + span[..., None] * d_mean_gap
 
 
 def joint_length_derivatives(wave, chain):

@@ -44,15 +44,17 @@ Choices where the thesis is silent:
     feasibility verdict use 4 K samples.
 
 Solver: SNOPT (``pydrake.solvers.SnoptSolver``, shipped with Drake's wheels) when it is
-available, else IPOPT. The cost and the torque constraints are Python functions of
-floats (a root search and a plant rebuild per link-length change have no AutoDiffXd
-path), so their gradients are forward differences, supplied to the solver through
-AutoDiffXd; SNOPT's SQP method needs few function evaluations on such a small, dense,
-smooth problem (3N ≤ 15 variables), which is what matters when each Jacobian costs N
-plant builds. The major-iteration limit (default 40) usually ends the solve: with
-finite-difference gradients SNOPT rarely certifies optimality at 1e-4, while S_sum has
-stopped changing in its fourth digit well before (checked at 40 vs 60 iterations); the
-status is reported with each design.
+available, else IPOPT. The cost's gradient is exact (``driven_s_sum_gradient``: the chain's
+points differentiated in L, A and φ through the error area). The area integrates |h − g| of
+the gap's piecewise-linear interpolant on the nodes exactly (``quadrature="linear"``), which
+is C¹ in the design; the trapezoid rule on |h − g| has a kink wherever a node's gap is zero,
+and there SNOPT stopped with info 41 ("current point cannot be improved"). Both designs of
+a row are scored with this one measure (``chain_s_sum``) at the same K samples and base.
+The torque constraints are Python functions of floats through a plant rebuilt per link
+length, so their gradients are still forward differences (supplied through AutoDiffXd).
+With the exact cost, SNOPT ends with a solution status within the major-iteration limit
+(default 300); any other status is kept in the result (``DesignResult.warning``) and
+printed as a warning by ``fishdrake study links`` and ``format_study``.
 """
 
 import dataclasses
@@ -70,8 +72,8 @@ from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, Solve
 
 from fishdrake import servo
 from fishdrake.hydrodynamics import lighthill_mean_thrust, lighthill_thrust, planar_panel_drag
-from fishdrake.kinematics import (discretize, fit_first_harmonic, link_error_area_gradients, link_error_areas,
-                                  period_times, planar_chain_points)
+from fishdrake.kinematics import (discretize, fit_first_harmonic, link_error_area_gradients, period_times,
+                                  planar_chain_points)
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.scenario import HydroConfig, Scenario
 from fishdrake.species import get_species
@@ -90,6 +92,8 @@ CONSTRAINT_TORQUE_FRACTION = 0.99
 LAST_LINK_SHELL_M = 0.0015
 CHECK_OVERSAMPLING = 4
 LENGTH_UNIT_M = 0.1  # decision-variable unit of the link lengths
+#: SNOPT's major-iteration limit: with exact cost gradients the solves end in 10–200 iterations.
+DEFAULT_MAJOR_ITERATIONS = 300
 
 
 @dataclass(frozen=True)
@@ -241,18 +245,27 @@ def wave_trajectory(wave, lengths, samples, base="pinned"):
                            wave.period_s), chain
 
 
-def driven_s_sum(wave, lengths, theta, times, base="pinned", area_points=33):
+def chain_s_sum(wave, points, times, area_points=33, quadrature="linear"):
+    """Period-mean S_sum [m²] (eq. 7) of a chain at ``points`` (K, N+1, 2): the study's one
+    measure for every design it compares (see ``kinematics.link_error_area_gradients``)."""
+    points = np.asarray(points, dtype=float)
+    areas, _ = link_error_area_gradients(wave, points, np.zeros(points.shape + (0,)), times, area_points,
+                                         quadrature)
+    return float(areas.sum(axis=1).mean())
+
+
+def driven_s_sum(wave, lengths, theta, times, base="pinned", area_points=33, quadrature="linear"):
     """Period-mean S_sum [m²] (eq. 7) of the chain driven at joint angles ``theta`` (K, N):
     the area between each straight link and the wave over the link's x span."""
     x0 = wave.tail_start_m
     points = planar_chain_points(theta, lengths, (x0, 0.0))
     if base == "follow":
         points = points + np.stack([np.zeros_like(times), wave.h(x0, times)], axis=-1)[:, None, :]
-    return float(link_error_areas(wave, points, times, area_points).sum(axis=1).mean())
+    return chain_s_sum(wave, points, times, area_points, quadrature)
 
 
 
-def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_points=33):
+def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_points=33, quadrature="linear"):
     """``driven_s_sum`` of the chain driven by the harmonic ``drive`` (θ_i = A_i sin(2π f t + φ_i)),
     and its exact gradient with respect to (L (N,) [m], A (N,) [rad], φ (N,) [rad]): (3N,).
 
@@ -279,7 +292,7 @@ def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_point
     d_theta[:, :, 1, :] = later * (points[:, :, None, 0] - points[:, None, :n, 0])
     d_points = np.concatenate([d_length, d_theta * np.sin(arg)[:, None, None, :],
                                d_theta * (drive.amplitudes_rad * np.cos(arg))[:, None, None, :]], axis=-1)
-    areas, gradients = link_error_area_gradients(wave, points, d_points, times, area_points)
+    areas, gradients = link_error_area_gradients(wave, points, d_points, times, area_points, quadrature)
     return float(areas.sum(axis=1).mean()), gradients.sum(axis=1).mean(axis=0)
 
 
@@ -414,10 +427,21 @@ class DesignResult:
     solver_status: str = ""
     wall_time_s: float = 0.0
     infeasible_reason: str = ""  # N links do not fit in the tail
+    base: str = "pinned"  # the one base convention both designs are scored with
+    lower_bounds_m: np.ndarray = None  # per-link minimum lengths [m]
+    solver_success: bool = True  # False: the solver ended without a solution status
 
     @property
     def fits(self):
         return not self.infeasible_reason
+
+    @property
+    def warning(self):
+        """One line naming the solver's status when it is not a solution, else ""."""
+        if self.solver_success:
+            return ""
+        return (f"{self.species}, N = {self.num_links}: {self.solver} ended with {self.solver_status}, not a "
+                f"solution; the drivable design is the best of its last iterate and its start")
 
 
 def _solver():
@@ -432,7 +456,8 @@ def _solver():
 
 def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
                     hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
-                    joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True, max_iterations=40):
+                    joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
+                    max_iterations=DEFAULT_MAJOR_ITERATIONS):
     """Both optima of the study for one species and N (see the module docstring)."""
     species = get_species(species) if isinstance(species, str) else species
     if int(num_links) != num_links or num_links < 1:
@@ -448,10 +473,10 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
             raise ValueError(f"frequency_hz = {frequency_hz!r} must be a finite number > 0 Hz")
         wave = dataclasses.replace(wave, frequency_hz=float(frequency_hz))
     f = wave.frequency_hz
-    result = DesignResult(species.name, n, f)
+    result = DesignResult(species.name, n, f, base=base)
     start = time.perf_counter()
     try:
-        lower = lower_link_bounds(n, min_link_length_m)
+        lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
         kinematic_lengths, kinematic_s_sum = kinematic_optimum(wave, lower, samples, base, species.name)
     except InfeasibleDesign as error:
         result.infeasible_reason = str(error)
@@ -460,6 +485,9 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     cache = _LoadsCache(hydro, virtual_mass_kg_m)
     fine = samples * CHECK_OVERSAMPLING
     wave_traj, chain = wave_trajectory(wave, kinematic_lengths, fine, base)
+    # Both designs are scored with one measure: chain_s_sum at the same K samples and base.
+    kinematic_chain = discretize(wave, kinematic_lengths, period_times(wave, samples), base=base)
+    kinematic_s_sum = chain_s_sum(wave, kinematic_chain.points, kinematic_chain.times)
     result.kinematic = check_trajectory(cache(kinematic_lengths), wave_traj, limits, kinematic_s_sum)
     _, amp0, phase0 = fit_first_harmonic(chain.times, chain.theta, f)
     omega = 2 * np.pi * f
@@ -519,6 +547,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         solution = solver.Solve(prog, z0, options)
         result.solver = name
         result.solver_status = str(solution.get_solution_result()).split(".")[-1]
+        result.solver_success = bool(solution.is_success())
         if name == "SNOPT" and not solution.is_success():
             result.solver_status += f" (SNOPT info {solution.get_solver_details().info})"
         # Keep the better of the solution and the start (feasible by construction when its
@@ -579,6 +608,22 @@ def study_table(results):
     headers = ["species", "N", "design", "lengths (mm)", "S_sum (mm²)", "peak τ (N·m)", "peak ω (rad/s)",
                "motor duty", "thrust (mN)", "speed (cm/s)", "servos"]
     rows, notes = [], []
+    bases = sorted({r.base for r in results})
+    if bases:
+        notes.append(f"both designs of every row scored with the {' and '.join(bases)} base: the wave-following "
+                     f"chain has its joints on the wave (eq. 8), the drivable optimum's joints are free, so its "
+                     f"S_sum can be lower")
+    bounds = [r.lower_bounds_m for r in results if r.fits and r.lower_bounds_m is not None]
+    if bounds:
+        servo_min, fin_min = min(float(b[:-1].min()) if b.size > 1 else np.inf for b in bounds), \
+            max(float(b[-1]) for b in bounds)
+        if np.isfinite(servo_min):
+            notes.append(f"links ≥ {servo_min * 1e3:.1f} mm (the servo, as optimize-links) and the fin link ≥ "
+                         f"{fin_min * 1e3:.1f} mm (50 mm fin chord + {LAST_LINK_SHELL_M * 1e3:.1f} mm shell, "
+                         f"which optimize-links does not require)")
+    for r in results:
+        if r.fits and r.warning:
+            notes.append("WARNING: " + r.warning)
     for r in results:
         if not r.fits:
             rows.append([r.species, r.num_links, "—", "does not fit (see below)"])

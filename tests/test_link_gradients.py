@@ -70,3 +70,32 @@ def test_driven_s_sum_gradient_matches_central_differences(species, base, n):
     step = 1e-7
     central = np.array([(s_sum(z + step * e) - s_sum(z - step * e)) / (2 * step) for e in np.eye(3 * n)])
     assert np.max(np.abs(gradient - central)) <= 1e-7 * np.max(np.abs(central))
+
+
+@pytest.mark.parametrize("a, b, expected", [(1.0, -1.0, 0.5), (2.0, -1.0, 5.0 / 6.0), (0.3, 0.7, 0.5),
+                                            (-0.4, -0.2, 0.3), (0.0, 0.0, 0.0)])
+def test_interpolated_abs_segment_by_hand(a, b, expected):
+    # ∫₀¹ |(1 − s) a + s b| ds: e.g. a = 2, b = −1 crosses at s = 2/3: 2·(2/3)/2 + 1·(1/3)/2 = 5/6.
+    from fishdrake.kinematics import _interpolated_abs_segments
+
+    value, d_a, d_b = _interpolated_abs_segments(np.array(a), np.array(b))
+    assert value == pytest.approx(expected, abs=1e-15)
+    if a * b != 0 or a != b:
+        step = 1e-7
+        for d, bump in ((d_a, (step, 0.0)), (d_b, (0.0, step))):
+            plus = _interpolated_abs_segments(np.array(a + bump[0]), np.array(b + bump[1]))[0]
+            minus = _interpolated_abs_segments(np.array(a - bump[0]), np.array(b - bump[1]))[0]
+            assert d == pytest.approx((plus - minus) / (2 * step), rel=1e-7, abs=1e-9)
+
+
+def test_linear_quadrature_agrees_with_the_trapezoid_rule_to_quadrature_error():
+    from fishdrake.kinematics import link_error_area_gradients, link_error_areas
+
+    wave = get_species("trevally").wave
+    chain = discretize(wave, _lengths(wave, 3), _times(wave), "pinned")
+    fine = link_error_areas(wave, chain.points, chain.times, 1025).sum()
+    linear, _ = link_error_area_gradients(wave, chain.points, np.zeros(chain.points.shape + (0,)), chain.times,
+                                          65, "linear")
+    trapezoid = link_error_areas(wave, chain.points, chain.times, 65).sum()
+    assert abs(linear.sum() - fine) < 2e-3 * fine
+    assert abs(trapezoid - fine) < 2e-3 * fine

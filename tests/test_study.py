@@ -103,3 +103,31 @@ def test_small_optimization_finds_a_drivable_design_where_the_wave_is_not():
 def test_six_links_do_not_fit():
     result = optimize_design("trevally", 6)
     assert not result.fits and "tail is 252.5 mm" in result.infeasible_reason
+
+
+def test_trevally_three_links_reaches_a_solution_status():
+    # Exact cost gradients on a C¹ error area: SNOPT certifies the optimum (it stopped at the
+    # iteration limit or with info 41 on forward differences of the trapezoid rule on |h − g|).
+    result = optimize_design("trevally", 3)
+    if result.solver != "SNOPT":
+        pytest.skip("SNOPT is not available in this pydrake build")
+    assert result.solver_status == "kSolutionFound" and result.solver_success
+    assert result.warning == ""
+    assert result.drivable.feasible
+    # The free-jointed chain can only do as well as or better than the one with its joints on the wave.
+    assert result.drivable.s_sum_m2 <= result.kinematic.s_sum_m2
+    text = format_study([result])
+    assert "WARNING" not in text and "pinned base" in text
+
+
+def test_a_non_solution_status_is_a_visible_warning():
+    result = optimize_design("trevally", 2, samples=16, max_iterations=2)
+    assert not result.solver_success and result.solver_status.startswith("kIterationLimit")
+    assert "kIterationLimit" in result.warning and "trevally, N = 2" in result.warning
+    assert "WARNING: " + result.warning in format_study([result])
+
+
+def test_the_table_states_the_fin_link_minimum_beside_optimize_links():
+    result = optimize_design("trevally", 2, samples=16, max_iterations=8)
+    text = format_study([result])
+    assert "links ≥ 46.5 mm" in text and "fin link ≥ 51.5 mm" in text

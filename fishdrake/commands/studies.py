@@ -114,7 +114,7 @@ def parse_link_range(text):
 def run_study_links(args):
     from tqdm import tqdm
 
-    from fishdrake.study import ServoLimits, format_study, link_study, plot_study
+    from fishdrake.study import DEFAULT_MAJOR_ITERATIONS, ServoLimits, format_study, link_study, plot_study
 
     counts = parse_link_range(args.links)
     names = SPECIES_NAMES if args.species is None else (args.species,)
@@ -125,12 +125,15 @@ def run_study_links(args):
         raise ValueError(f"--frequency {args.frequency!r} must be a positive number of Hz")
     if args.samples < 8:
         raise ValueError(f"--samples {args.samples} must be ≥ 8 per period")
+    if args.iterations is not None and args.iterations < 1:
+        raise ValueError(f"--iterations {args.iterations} must be ≥ 1")
     limits = ServoLimits()
     with executor_from_args(args) as executor, tqdm(total=len(names) * len(counts), desc="link study",
                                                 unit="design", file=sys.stderr, disable=args.quiet) as bar:
         results = link_study(names, counts, progress=bar, executor=executor, limits=limits,
                              frequency_hz=args.frequency, samples=args.samples,
-                             virtual_mass_kg_m=args.virtual_mass, max_iterations=args.iterations)
+                             virtual_mass_kg_m=args.virtual_mass,
+                             max_iterations=DEFAULT_MAJOR_ITERATIONS if args.iterations is None else args.iterations)
     frequency = "each species' drive frequency" if args.frequency is None else f"{args.frequency:g} Hz"
     title = (f"link-length study under the XM430-W350 limits (stall {limits.torque_nm} N·m, no-load "
              f"{limits.speed_rad_s:.2f} rad/s) at {frequency}; pinned base, {args.samples} samples per period")
@@ -138,6 +141,9 @@ def run_study_links(args):
     for r in results:
         if r.fits:
             print(f"{r.species}, N = {r.num_links}: {r.solver} {r.solver_status}, {r.wall_time_s:.1f} s")
+    for r in results:
+        if r.fits and r.warning:
+            print(f"warning: {r.warning}", file=sys.stderr)
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}"
     out.mkdir(parents=True, exist_ok=True)
     plot = plot_study(results, out / "link_study.png", limits, title=title)
@@ -213,7 +219,8 @@ def register(subparsers):
     links.add_argument("--links", default="2:6", help="link counts, LOW:HIGH or a list (default 2:6)")
     links.add_argument("--frequency", type=float, help="drive frequency [Hz] (default: each species')")
     links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
-    links.add_argument("--iterations", type=int, default=40, help="SNOPT major iterations (default 40)")
+    links.add_argument("--iterations", type=int, default=None,
+                       help="SNOPT major-iteration limit (default: fishdrake.study.DEFAULT_MAJOR_ITERATIONS, 300)")
     links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
     add_executor_arguments(links)
     links.add_argument("--out", help="folder for the plot (default runs/study-links-…)")
