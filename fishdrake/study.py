@@ -51,7 +51,7 @@ is C¹ in the design; the trapezoid rule on |h − g| has a kink wherever a node
 and there SNOPT stopped with info 41 ("current point cannot be improved"). Both designs of
 a row are scored with this one measure (``chain_s_sum``) at the same K samples and base.
 The torque constraints are Python functions of floats through a plant rebuilt per link
-length, so their gradients are still forward differences (supplied through AutoDiffXd).
+length, so their gradients are still finite differences (central, supplied through AutoDiffXd).
 With the exact cost, SNOPT ends with a solution status within the major-iteration limit
 (default 300); any other status is kept in the result (``DesignResult.warning``) and
 printed as a warning by ``fishdrake study links`` and ``format_study``.
@@ -94,6 +94,8 @@ CHECK_OVERSAMPLING = 4
 LENGTH_UNIT_M = 0.1  # decision-variable unit of the link lengths
 #: SNOPT's major-iteration limit: with exact cost gradients the solves end in 10–200 iterations.
 DEFAULT_MAJOR_ITERATIONS = 300
+#: Below this S_sum [m²] (10⁻³ mm²) a chain matches its wave (the boxfish's rigid peduncle).
+EXACT_MATCH_S_SUM_M2 = 1e-9
 
 
 @dataclass(frozen=True)
@@ -345,10 +347,11 @@ def check_drive(link_lengths_m, drive, limits=ServoLimits(), wave=None, samples=
 # ----------------------------------------------------------------------------- optimization
 
 
-def _finite_difference_function(fun, relative_step=1e-6, absolute_step=1e-7):
+def _finite_difference_function(fun, relative_step=1e-5, absolute_step=1e-6):
     """Wraps ``fun`` (float array → float array) for MathematicalProgram: on floats it is
-    ``fun``; on AutoDiffXd it returns values with forward-difference gradients chained
-    through the input's gradient."""
+    ``fun``; on AutoDiffXd it returns values with central-difference gradients chained
+    through the input's gradient. Central, not forward: with forward differences' O(step)
+    error in the torque Jacobian SNOPT stopped with info 41 (butterfish, N = 4 and 5)."""
 
     def wrapped(z):
         z = np.asarray(z)
@@ -360,9 +363,10 @@ def _finite_difference_function(fun, relative_step=1e-6, absolute_step=1e-7):
         jac = np.empty((f0.size, values.size))
         for j in range(values.size):
             step = relative_step * max(abs(values[j]), 1.0) + absolute_step
-            bumped = values.copy()
-            bumped[j] += step
-            jac[:, j] = (np.atleast_1d(fun(bumped)) - f0) / step
+            plus, minus = values.copy(), values.copy()
+            plus[j] += step
+            minus[j] -= step
+            jac[:, j] = (np.atleast_1d(fun(plus)) - np.atleast_1d(fun(minus))) / (2 * step)
         out = jac @ dz
         return np.array([AutoDiffXd(f0[i], out[i]) for i in range(f0.size)])
 
@@ -440,8 +444,12 @@ class DesignResult:
         """One line naming the solver's status when it is not a solution, else ""."""
         if self.solver_success:
             return ""
+        why = ""
+        if self.drivable is not None and self.drivable.s_sum_m2 < EXACT_MATCH_S_SUM_M2:
+            why = (" (the chain matches the wave, S_sum ≈ 0: |h − g| has a kink there, not a stationary point "
+                   "SNOPT can certify)")
         return (f"{self.species}, N = {self.num_links}: {self.solver} ended with {self.solver_status}, not a "
-                f"solution; the drivable design is the best of its last iterate and its start")
+                f"solution{why}; the drivable design is the best of its last iterate and its start")
 
 
 def _solver():
