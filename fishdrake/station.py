@@ -419,7 +419,10 @@ def MakeHardwareStation(scenario, sample_listener=None, log=print):
         if reader is not None:
             reader.close()
         raise
-    return HardwareTailInterface(bus, reader, driver.control_period_s, sample_listener), bus, reader
+    # Lateness past the rig file's tolerance stops the run or flags it (realtime_action).
+    interface = HardwareTailInterface(bus, reader, driver.control_period_s, sample_listener,
+                                      rig.realtime_tolerance_s, rig.realtime_action)
+    return interface, bus, reader
 
 
 @dataclass
