@@ -377,8 +377,8 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
     path = choose_path(scenario, path)
-    if meshcat is not None or realtime_rate:
-        path = "full" if path == "periodic" and not swim_runs_in_loop(scenario) else path
+    if (meshcat is not None or realtime_rate) and path == "periodic":
+        path = "full"  # a live view wants every second of the motion
     period = desired_trajectory(scenario).period_s
     swim = MakeSwimDiagram(scenario, meshcat=meshcat)
     try:

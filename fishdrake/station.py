@@ -6,7 +6,7 @@ station ports of ``fishdrake.ports`` (the hardware interface exports the same on
 
 ``MakeSwimDiagram(scenario)`` wires::
 
-    WaveTrajectorySource ──position──► tail station ──thrust_measured──► SwimDynamics
+    drive (TrajectorySource) ──position──► tail station ──thrust_measured──► SwimDynamics
                                           ▲                                   │
                                           └──── flow_velocity (coupling "free") ┘
 
