@@ -63,7 +63,7 @@ def test_waves_plot_writes_a_png(capsys, tmp_path):
 
 
 def test_optimize_links_prints_lengths_ratios_s_sum_and_the_thesis_values(capsys):
-    code, out, err = run(capsys, "optimize-links", "--species", "trevally", "--links", "3", "--samples", "16")
+    code, out, err = run(capsys, "optimize-links", "--species", "trevally", "--n-links", "3", "--samples", "16")
     assert code == 0, err
     # Table 3.1 and Table 4.1 values, and their ratios of the total (%).
     for value in ("13.50", "9.72", "8.77", "107.52", "77.56", "67.46", "42.20", "30.38", "27.41",
@@ -78,6 +78,16 @@ def test_optimize_links_prints_lengths_ratios_s_sum_and_the_thesis_values(capsys
     # Δ columns: ours − thesis in percentage points.
     np.testing.assert_allclose([float(r[5]) for r in rows], ratios - [42.20, 30.38, 27.41], atol=0.011)
     np.testing.assert_allclose([float(r[8]) for r in rows], ratios - [42.58, 30.71, 26.71], atol=0.011)
+
+
+def test_optimize_links_takes_the_number_of_links_from_n_links(capsys):
+    code, out, err = run(capsys, "optimize-links", "--species", "butterfish", "--n-links", "4", "--samples", "8")
+    assert code == 0, err
+    assert "over 4 link lengths" in out
+    rows = [line.split() for line in out.splitlines() if re.match(r"\s+[1-9]\s+\d+\.\d+\s+\d", line)]
+    assert [int(r[0]) for r in rows] == [1, 2, 3, 4]
+    assert sum(float(r[1]) for r in rows) == pytest.approx(252.54, abs=0.02)
+    assert all(float(r[1]) >= 46.5 - 0.01 for r in rows)
 
 
 def test_optimize_links_study_reports_rows_that_do_not_fit(capsys):
@@ -100,8 +110,12 @@ def test_optimize_links_study_reports_rows_that_do_not_fit(capsys):
     (["waves", "--links", "200,100"], r"the links total 300\.00 mm but only 252\.54 mm of body"),
     (["waves", "--base", "free"], r"--base must be one of pinned, follow, got 'free'"),
     (["waves", "--samples", "1"], r"--samples must be at least 2"),
-    (["optimize-links", "--links", "0"], r"--links must be a number of links ≥ 1, got 0"),
-    (["optimize-links", "--links", "6"], r"6 links of at least 46\.5 mm need 279\.0 mm"),
+    (["optimize-links", "--n-links", "0"], r"--n-links must be a number of links ≥ 1, got 0"),
+    (["optimize-links", "--n-links", "6"], r"6 links of at least 46\.5 mm need 279\.0 mm"),
+    # --links means link lengths in mm in every command; a count goes in --n-links.
+    (["optimize-links", "--links", "3"], r"^fishdrake optimize-links: error: --links 3: --links takes link "
+                                         r"lengths in mm .*--n-links"),
+    (["optimize-links", "--study", "--links", "100,80,70"], r"--links 100,80,70: .*--n-links"),
     (["optimize-links", "--min-link", "-1"], r"--min-link must be a finite length ≥ 0 mm, got -1\.0"),
 ])
 def test_bad_input_exits_2_with_a_message(capsys, argv, message):
@@ -109,6 +123,7 @@ def test_bad_input_exits_2_with_a_message(capsys, argv, message):
     assert code == 2
     assert re.search(message, err), err
     assert err.startswith(f"fishdrake {argv[0]}: error:")
+    assert len(err.strip().splitlines()) == 1 and out == ""  # one line, before any work
 
 
 def test_format_table_aligns_numbers_right_and_text_left():

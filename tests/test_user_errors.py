@@ -121,7 +121,9 @@ CASES = [
     ("waves word in the links", ["waves", "--links", "100,abc"], None, ["link 2 is 'abc'", "mm"]),
     ("waves links that do not fit", ["waves", "--links", "200,100,100"], None, ["400.00 mm", "252.54 mm"]),
     ("waves unknown base", ["waves", "--base", "floating"], None, ["floating"]),
-    ("optimize zero links", ["optimize-links", "--links", "0"], None, ["--links", "got 0"]),
+    ("optimize zero links", ["optimize-links", "--n-links", "0"], None, ["--n-links", "got 0"]),
+    ("optimize a count in --links", ["optimize-links", "--links", "3"], None,
+     ["--links 3", "link lengths in mm", "--n-links"]),
     ("optimize unknown species", ["optimize-links", "--species", "salmon"], None, ["'salmon'"]),
     # -- sweeps and studies
     ("sweep unknown field", ["sweep", "--param", "nope=1", "--quiet"], None, ["'nope'", "allowed: species"]),

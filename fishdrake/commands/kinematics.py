@@ -5,6 +5,7 @@ Reports are in the thesis's units (mm, degrees, mm²); the library underneath is
 Bad input raises ValueError, which ``fishdrake.cli.main`` prints before exiting with 2.
 """
 
+import argparse
 import sys
 import time
 
@@ -162,11 +163,11 @@ def _print_single_optimization(args, species):
 
     wave = species.wave
     start = time.perf_counter()
-    optimum = optimize_link_lengths(wave, args.links, None, args.min_link * MM, args.samples,
+    optimum = optimize_link_lengths(wave, args.n_links, None, args.min_link * MM, args.samples,
                                     args.base, species.name)
     elapsed = time.perf_counter() - start
     print(format_key_values(_species_lines(species) + [
-        ("problem", f"minimize the period-mean S_sum over {args.links} link lengths, "
+        ("problem", f"minimize the period-mean S_sum over {args.n_links} link lengths, "
                     f"Σ L = {optimum.total_length_m / MM:.2f} mm, L_i ≥ {args.min_link:.2f} mm"),
         ("sampling", f"{args.samples} samples per period; first base: {args.base}"),
         ("solver", f"scipy SLSQP, {optimum.evaluations} cost evaluations, {elapsed:.2f} s"),
@@ -227,6 +228,10 @@ def _print_study(args, species_list):
 
 
 def run_optimize_links(args):
+    if args.links_mm is not None:  # one meaning per flag: --links is lengths in mm everywhere
+        raise ValueError(f"--links {args.links_mm}: --links takes link lengths in mm (as in "
+                         "`fishdrake waves --links 107.52,77.56,67.46`); give a number of links "
+                         f"with --n-links, e.g. --n-links 3")
     _check_base(args.base)
     _check_samples(args.samples)
     if not np.isfinite(args.min_link) or args.min_link < 0:
@@ -235,8 +240,8 @@ def run_optimize_links(args):
         names = SPECIES_NAMES if args.species is None else (args.species,)
         _print_study(args, [get_species(name) for name in names])
         return 0
-    if args.links < 1:
-        raise ValueError(f"--links must be a number of links ≥ 1, got {args.links}")
+    if args.n_links < 1:
+        raise ValueError(f"--n-links must be a number of links ≥ 1, got {args.n_links}")
     _print_single_optimization(args, get_species(args.species or DEFAULT_SPECIES))
     return 0
 
@@ -268,7 +273,9 @@ def register(subparsers):
     optimize.add_argument("--species", default=None,
                           help=f"one of {', '.join(SPECIES_NAMES)} (default {DEFAULT_SPECIES}; "
                                "with --study, default all)")
-    optimize.add_argument("--links", type=int, default=3, help="number of links N (default 3)")
+    optimize.add_argument("--n-links", type=int, default=3, metavar="N", help="number of links N (default 3)")
+    # --links is link lengths in mm in every command; here it only earns a pointer to --n-links.
+    optimize.add_argument("--links", dest="links_mm", default=None, help=argparse.SUPPRESS)
     optimize.add_argument("--min-link", type=float, default=MIN_LINK_LENGTH_M / MM, metavar="MM",
                           help=f"minimum link length in mm (default {MIN_LINK_LENGTH_M / MM}: the XM430 servo)")
     optimize.add_argument("--base", default="follow", metavar="|".join(reversed(BASE_MODES)),
