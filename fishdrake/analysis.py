@@ -12,7 +12,13 @@ mean thrust is turned into a forward speed through the swim dynamics eq. (22)–
   * ``measured_mean_thrust``  the load-cell mean over the same window;
   * ``implied_speed``         eq. (28)'s steady speed √(2T/ρC_D S_A) and the speed reached
                               by integrating ``swim_derivatives`` from rest with that thrust;
-  * ``analyze_run``           all of it for a run folder written by ``hw/run_tail.py``.
+  * ``analyze_run``           all of it for a run folder written by ``hw/run_tail.py``;
+  * ``run_record``            how that run was made and how it ended: whether its servo
+                              bus and load cell were emulators, and whether it stopped
+                              on a fault, an interruption or behind real time. The printed
+                              rows and the plot say so, since an emulated run checks the
+                              pipeline, not the physics, and a faulted run's figures cover
+                              only the samples before the stop.
 
 Smoothing (the thesis does not say how it differentiated): the series is resampled onto
 a uniform grid at its median sample interval (the rig's host-timed samples jitter), then
@@ -199,6 +205,70 @@ def implied_speed(thrust_n, params=None, time_constants=5.0, samples=400):
 # ----------------------------------------------------------------------------- run folders
 
 
+# How run_tail.py ends a run (summary.json "status"); anything but "completed" is labelled.
+RUN_ENDINGS = {
+    "completed": "completed in real time",
+    "degraded": "DEGRADED: finished, but fell behind real time",
+    "late": "STOPPED LATE: fell behind real time",
+    "interrupted": "INTERRUPTED",
+    "fault": "FAULT",
+    "refused": "REFUSED before any motion",
+}
+
+
+def _pseudo_terminal(port):
+    return bool(port) and str(port).startswith(("/dev/pts/", "/dev/ttys"))
+
+
+def run_record(folder, metadata=None):
+    """How a run_tail.py run was made and ended, from its metadata.json and summary.json.
+
+    Returns a dict: ``emulated`` (bool: the servo bus was an emulator), ``emulation``
+    (text: which devices, and how that is known), ``status``, ``message``, ``exit_code``
+    (None when unknown) and ``ended_normally`` (status "completed"). Emulation comes from
+    metadata's ``emulated`` record (written by run_tail.py), else its ``dry_run`` flag,
+    else a servo port that is a pseudo-terminal. A folder without summary.json has status
+    "unknown": the run was killed or crashed before writing it."""
+    folder = pathlib.Path(folder)
+    if metadata is None:
+        metadata = json.loads((folder / "metadata.json").read_text())
+    record = metadata.get("emulated")
+    if isinstance(record, dict):
+        emulated = bool(record.get("servo_bus"))
+        devices = [name for key, name in (("servo_bus", "servo bus"), ("load_cell", "load cell"))
+                   if record.get(key)]
+        emulation = (f"EMULATED {' and '.join(devices)}: {record.get('how', 'metadata.json emulated')}"
+                     if devices else f"real hardware: {record.get('how', 'serial devices')}")
+        emulated = emulated or bool(devices)
+    elif metadata.get("dry_run"):
+        emulated, emulation = True, "EMULATED servo bus and load cell: a dry run (metadata.json dry_run: true)"
+    elif _pseudo_terminal(metadata.get("rig", {}).get("port")):
+        emulated = True
+        emulation = f"EMULATED servo bus: its port {metadata['rig']['port']} is a pseudo-terminal"
+    else:
+        emulated, emulation = False, "real hardware: no emulator recorded in metadata.json"
+    summary_path = folder / "summary.json"
+    if summary_path.exists():
+        summary = json.loads(summary_path.read_text())
+        status, message = summary.get("status", "unknown"), summary.get("message", "")
+        exit_code = summary.get("exit_code")
+    else:
+        status, exit_code = "unknown", None
+        message = "no summary.json: the run was killed or crashed before writing it"
+    return {"emulated": emulated, "emulation": emulation, "status": status, "message": message,
+            "exit_code": exit_code, "ended_normally": status == "completed"}
+
+
+def run_ending_text(record):
+    """One line: how the run ended (upper case when it did not complete normally)."""
+    text = RUN_ENDINGS.get(record["status"], f"UNKNOWN ENDING ({record['status']})")
+    if record["exit_code"] is not None and not record["ended_normally"]:
+        text += f", exit status {record['exit_code']}"
+    if record["message"] and not record["ended_normally"]:
+        text += f": {record['message']}"
+    return text
+
+
 @dataclass
 class RunAnalysis:
     folder: str
@@ -217,6 +287,27 @@ class RunAnalysis:
     lighthill_speed: ImpliedSpeed
     measured_speed: ImpliedSpeed
     series: dict = field(default_factory=dict, repr=False)
+    emulated: bool = False  # the servo bus (and load cell) were emulators: see run_record
+    emulation: str = ""
+    run_status: str = "unknown"  # summary.json "status" of run_tail.py
+    run_message: str = ""
+    run_exit_code: int | None = None
+
+    @property
+    def record(self):
+        return {"emulated": self.emulated, "emulation": self.emulation, "status": self.run_status,
+                "message": self.run_message, "exit_code": self.run_exit_code,
+                "ended_normally": self.run_status == "completed"}
+
+    @property
+    def labels(self):
+        """The warnings a reader must see with the figures: emulated, not completed."""
+        out = []
+        if self.emulated:
+            out.append(f"{self.emulation}. A check of the pipeline, not a measurement.")
+        if self.run_status != "completed":
+            out.append(f"run ended: {run_ending_text(self.record)}")
+        return out
 
     def as_dict(self):
         out = {k: v for k, v in asdict(self).items() if k not in ("series", "lighthill_speed", "measured_speed")}
@@ -256,6 +347,10 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
         if not path.exists():
             raise ValueError(f"{folder} is not a run folder of hw/run_tail.py: {path.name} is missing")
     metadata = json.loads(meta_path.read_text())
+    record = run_record(folder, metadata)
+    if record["status"] == "refused":
+        raise ValueError(f"{folder}: the run was refused before any motion ({record['message']}); "
+                         "there is nothing to analyze")
     columns = read_samples_csv(samples_path)
     rig = metadata["rig"]
     frequencies = np.atleast_1d(metadata["drive"]["frequency_hz"])
@@ -286,13 +381,18 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
                        lighthill["tip_amplitude_m"], lighthill["tip_velocity_rms_m_s"], lighthill["thrust_n"],
                        mean, high, low, implied_speed(lighthill["thrust_n"], params), implied_speed(mean, params),
                        series={"tip_t": lighthill["t"], "tip_y": lighthill["y"], "tip_v": lighthill["v"],
-                               "window": lighthill["window"], "t": t, "thrust_n": columns["thrust_n"]})
+                               "window": lighthill["window"], "t": t, "thrust_n": columns["thrust_n"]},
+                       emulated=record["emulated"], emulation=record["emulation"], run_status=record["status"],
+                       run_message=record["message"], run_exit_code=record["exit_code"])
 
 
 def analysis_rows(result):
     """(quantity, value) rows in the thesis's units."""
     ls, ms = result.lighthill_speed, result.measured_speed
     return [
+        ("run made on", result.emulation + (". A check of the pipeline, not a measurement."
+                                            if result.emulated else "")),
+        ("run ended", run_ending_text(result.record)),
         ("tip motion from", result.tip_source),
         ("drive period (s)", f"{result.period_s:.3f}"),
         ("window", f"{result.periods} whole periods from t = {result.start_s:.2f} s"),
@@ -311,19 +411,39 @@ def analysis_rows(result):
 
 
 def plot_analysis(result, path, dpi=110):
-    """Tip displacement and velocity, and the measured thrust with both means."""
+    """Writes ``analysis_figure(result)`` to ``path``; returns the path."""
+    analysis_figure(result).savefig(path, dpi=dpi)
+    return path
+
+
+def analysis_figure(result):
+    """Tip displacement and velocity, and the measured thrust with both means. An emulated
+    or not-completed run says so in the title and in red above the panels."""
     from fishdrake.plotting import _new_figure
 
     s = result.series
     figure = _new_figure(10, 6)
     axes = figure.subplots(2, 1, sharex=True)
     ax = axes[0]
-    ax.plot(s["tip_t"], s["tip_y"] * 1e3, label="tip displacement (mm)")
-    ax.plot(s["tip_t"], s["tip_v"] * 1e3 / 10, label="tip velocity (cm/s)")
-    ax.axvspan(result.start_s, result.start_s + result.periods * result.period_s, color="0.92", zorder=-1,
-               label="analysis window")
-    ax.set(ylabel="tip", title=f"{result.species}: semi-empirical analysis (thesis §5.1)")
-    ax.legend(fontsize=8)
+    lines = ax.plot(s["tip_t"], s["tip_y"] * 1e3, label="tip displacement (mm, left)")
+    ax.set_ylabel("tip displacement (mm)")
+    speed_axis = ax.twinx()  # one unit per axis: displacement left, velocity right
+    lines += speed_axis.plot(s["tip_t"], s["tip_v"] * 100, color="tab:orange", lw=0.8,
+                             label="tip velocity (cm/s, right)")
+    speed_axis.set_ylabel("tip velocity (cm/s)")
+    lines.append(ax.axvspan(result.start_s, result.start_s + result.periods * result.period_s, color="0.92",
+                            zorder=-1, label="analysis window"))
+    prefix = "".join(f"[{word}] " for word, on in (("EMULATED", result.emulated),
+                                                     (result.run_status.upper(), result.run_status != "completed"))
+                     if on)
+    ax.set(title=f"{prefix}{result.species}: semi-empirical analysis (thesis §5.1)")
+    if result.labels:  # said on the figure itself, so a copied plot keeps it
+        import textwrap
+
+        figure.suptitle("\n".join(textwrap.fill(line, 110) for line in result.labels), color="tab:red",
+                        fontsize=8, ha="left", x=0.01)
+    ax.legend(lines, [line.get_label() for line in lines], fontsize=8, loc="upper left",
+              bbox_to_anchor=(1.08, 1.0))
     ax = axes[1]
     ax.plot(s["t"], s["thrust_n"] * 1e3, lw=0.8, label="load cell")
     ax.axhline(result.measured_mean_thrust_n * 1e3, color="k", ls="--",
@@ -331,6 +451,5 @@ def plot_analysis(result, path, dpi=110):
     ax.axhline(result.lighthill_mean_thrust_n * 1e3, color="tab:red", ls=":",
                label=f"Lighthill from the tip {result.lighthill_mean_thrust_n * 1e3:.2f} mN")
     ax.set(xlabel="time (s)", ylabel="thrust (mN)")
-    ax.legend(fontsize=8)
-    figure.savefig(path, dpi=dpi)
-    return path
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.08, 1.0))
+    return figure

@@ -3,17 +3,29 @@
 
     python hw/run_tail.py --species trevally --rig hw/rig.yaml              # the rig
     python hw/run_tail.py --species boxfish --duration 5 --dry-run          # no hardware
+    python hw/run_tail.py --species trevally --port /dev/pts/3 --load-cell-port /dev/pts/4
+                                         # the emulators `fishdrake emulate-bus --load-cell` started
 
 The diagram is WaveTrajectorySource(species drive) → HardwareTailInterface, run at
 real-time rate 1. Before any motion the rig configuration is validated and the drive
 (with its start-up ramp) is checked against the joint limits and the servo speed.
 
+Before a run folder is made, the ports must exist: a missing servo port or load-cell
+port is refused (exit 2) naming which of the two it is, and no run folder is made.
+``--load-cell-port`` overrides the rig file's load-cell device; ``--no-load-cell`` runs
+without one (thrust logged as NaN).
+
 Each run writes a folder ``<out>/<UTC time>_<species>[_dry]/``:
-  metadata.json  written first: arguments, rig, drive, versions, CSV columns;
+  metadata.json  written first: arguments, rig, drive, versions, CSV columns, and
+                 ``emulated``: whether the servo bus and the load cell were emulators
+                 (a dry run's own, or a pseudo-terminal such as ``fishdrake emulate-bus``
+                 opens; a real U2D2 or Arduino is a USB serial device);
   samples.csv    one row per control period, flushed as it is measured, so Ctrl-C or a
                  fault loses nothing already measured (nothing is kept in memory: the
                  summary is computed from this file afterwards);
-  summary.json   at the end (also printed): how the run ended, whether torque-off was
+  summary.json   at the end (also printed): how the run ended (``status``, ``message``,
+                 ``exit_code``; a port that exists but cannot be opened is "refused"
+                 here, with nothing moved), ``emulated`` as above, whether torque-off was
                  acknowledged, the achieved control rate and lateness behind real time,
                  measured mean thrust, the semi-empirical Lighthill thrust (thesis
                  eq. 20–21, §5.1) from the measured tip motion, and the joint tracking
@@ -82,6 +94,12 @@ def parse_args(argv=None):
     parser.add_argument("--port", help="servo bus device (overrides the rig config)")
     parser.add_argument("--rig", default=str(DEFAULT_RIG), metavar="CONFIG", help="rig YAML (default hw/rig.yaml)")
     parser.add_argument("--dry-run", action="store_true", help="run against the emulated bus and load cell")
+    cell = parser.add_mutually_exclusive_group()
+    cell.add_argument("--load-cell-port", metavar="DEVICE",
+                      help="load-cell serial device (overrides the rig config's load_cell.port), e.g. the "
+                           "one `fishdrake emulate-bus --load-cell` prints")
+    cell.add_argument("--no-load-cell", action="store_true",
+                      help="run without a load cell: thrust is logged as NaN")
     parser.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
     parser.add_argument("--inject", action="append", default=[], metavar="KIND[:ID]@T",
                         help=f"dry run only: inject a fault ({', '.join(FAULT_KINDS)}) at T s")
@@ -251,6 +269,21 @@ def validate(args):
             raise ValueError(f"--port {args.port}: {error}") from None
     if args.inject and not args.dry_run:
         raise ValueError("--inject is for --dry-run only")
+    if args.load_cell_port is not None:
+        if args.dry_run:
+            raise ValueError(f"--load-cell-port {args.load_cell_port}: a dry run starts its own load-cell "
+                             "emulator; leave --load-cell-port out (or use --no-load-cell)")
+        if not args.load_cell_port:
+            raise ValueError("--load-cell-port is empty; give the device, or use --no-load-cell")
+        try:
+            rig = validate_rig(dataclasses.replace(
+                rig, load_cell=dataclasses.replace(rig.load_cell, port=args.load_cell_port)))
+        except ValueError as error:
+            raise ValueError(f"--load-cell-port {args.load_cell_port}: {error}") from None
+    if args.no_load_cell:
+        rig = dataclasses.replace(rig, load_cell=dataclasses.replace(rig.load_cell, port=""))
+    if not args.dry_run:
+        check_ports_exist(rig, args)
     faults = [parse_fault(text, rig.ids) for text in args.inject]
     source = WaveTrajectorySource(species.drive, ramp_s=RAMP_S)
     if species.drive.num_joints != len(rig.joints):
@@ -263,6 +296,49 @@ def validate(args):
     return rig, species, source, faults
 
 
+def _missing_device(port):
+    """True for a device path that is not there (a name that is not a path, such as
+    Windows' COM3, is left to the port's own open)."""
+    return port.startswith("/") and not os.path.exists(port)
+
+
+def check_ports_exist(rig, args):
+    """Refuses a servo or load-cell port that does not exist, naming which it is and
+    where it came from, before a run folder is made."""
+    if _missing_device(rig.port):
+        where = "--port" if args.port else f"port in {args.rig}"
+        raise ValueError(f"servo port {rig.port!r} ({where}) does not exist; give the U2D2's device "
+                         "(ls /dev/ttyUSB*) or the servo-bus path that `fishdrake emulate-bus` prints")
+    port = rig.load_cell.port
+    if port and _missing_device(port):
+        where = "--load-cell-port" if args.load_cell_port else f"load_cell.port in {args.rig}"
+        raise ValueError(f"load-cell port {port!r} ({where}) does not exist; give the Arduino's device "
+                         "(ls /dev/ttyACM*) or the load-cell path that `fishdrake emulate-bus --load-cell` "
+                         "prints with --load-cell-port DEVICE, or run without one with --no-load-cell")
+
+
+def _is_pseudo_terminal(port):
+    """A pty (/dev/pts/N, or a link to one): what the emulators open; a U2D2 or an
+    Arduino Uno is a USB serial device (/dev/ttyUSB*, /dev/ttyACM*)."""
+    if not port:
+        return False
+    real = os.path.realpath(port)
+    return real.startswith("/dev/pts/") or real.startswith("/dev/ttys") or real == "/dev/ptmx"
+
+
+def emulation_record(rig, dry_run):
+    """metadata/summary ``emulated``: which devices were emulators, and how that is known."""
+    if dry_run:
+        return {"servo_bus": True, "load_cell": bool(rig.load_cell.port),
+                "how": "run_tail.py --dry-run started its own emulators"}
+    bus, cell = _is_pseudo_terminal(rig.port), _is_pseudo_terminal(rig.load_cell.port)
+    ptys = [f"{what} {port}" for what, port, flag in (("servo bus", rig.port, bus),
+                                                       ("load cell", rig.load_cell.port, cell)) if flag]
+    how = (f"{' and '.join(ptys)} {'is a pseudo-terminal' if len(ptys) == 1 else 'are pseudo-terminals'}, "
+           "as the emulators of fishdrake emulate-bus open" if ptys else "serial devices, not pseudo-terminals")
+    return {"servo_bus": bus, "load_cell": cell, "how": how}
+
+
 def run(args, stop):
     try:
         rig, species, source, faults = validate(args)
@@ -272,14 +348,14 @@ def run(args, stop):
     emulators = []
     try:
         if args.dry_run:
-            rig = _start_emulators(rig, emulators, faults)
+            rig = _start_emulators(rig, emulators, faults, with_load_cell=not args.no_load_cell)
         return _run_validated(args, rig, species, source, emulators, stop)
     finally:
         for emulator in reversed(emulators):
             emulator.stop()
 
 
-def _start_emulators(rig, emulators, faults):
+def _start_emulators(rig, emulators, faults, with_load_cell=True):
     from fishdrake.hardware.emulator import ServoBusEmulator
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellEmulator
     from fishdrake.hydrodynamics import virtual_mass_per_length
@@ -295,15 +371,19 @@ def _start_emulators(rig, emulators, faults):
         return 0.5 * m * v * v
 
     load_cell = rig.load_cell
-    if not load_cell.counts_per_newton:
-        load_cell = LoadCellCalibration(84000.0, 2.2e5, math.nan).to_config(load_cell)
-    cell_emulator = LoadCellEmulator(reactive_thrust, load_cell.offset_counts,
-                                     load_cell.counts_per_newton * load_cell.thrust_sign).start()
-    emulators.append(cell_emulator)
-    load_cell = dataclasses.replace(load_cell, port=cell_emulator.device_path)
+    if with_load_cell:
+        if not load_cell.counts_per_newton:
+            load_cell = LoadCellCalibration(84000.0, 2.2e5, math.nan).to_config(load_cell)
+        cell_emulator = LoadCellEmulator(reactive_thrust, load_cell.offset_counts,
+                                         load_cell.counts_per_newton * load_cell.thrust_sign).start()
+        emulators.append(cell_emulator)
+        load_cell = dataclasses.replace(load_cell, port=cell_emulator.device_path)
+        cell_text = f"load-cell emulator on {cell_emulator.device_path}"
+    else:
+        load_cell = dataclasses.replace(load_cell, port="")
+        cell_text = "no load cell (--no-load-cell)"
     bus_emulator.scheduled_faults = faults
-    print(f"dry run: servo bus emulator on {bus_emulator.device_path}, "
-          f"load-cell emulator on {cell_emulator.device_path}")
+    print(f"dry run: servo bus emulator on {bus_emulator.device_path}, {cell_text}")
     # The emulated servos are a thread of this process: on a busy host they answer when
     # they get the CPU, which a real servo does not need. Give them time, so that a
     # dry run's faults are the injected ones, not the host's load.
@@ -360,6 +440,7 @@ def _run_validated(args, rig, species, source, emulators, stop):
     drive = species.drive
     metadata = {
         "species": species.name, "started_utc": stamp, "dry_run": args.dry_run,
+        "emulated": emulation_record(rig, args.dry_run),
         "duration_s": args.duration, "ramp_s": RAMP_S, "argv": sys.argv,
         "injected_faults": [list(f) for f in getattr(emulators[0], "scheduled_faults", [])] if emulators else [],
         "drive": {"amplitudes_rad": drive.amplitudes_rad.tolist(), "phases_rad": drive.phases_rad.tolist(),
@@ -427,6 +508,8 @@ def _run_validated(args, rig, species, source, emulators, stop):
             status, message = "fault", str(fault)
         except RealtimeFault as late:
             status, message = "late", str(late)
+        except ValueError as error:  # a port that exists but does not open, a refused baud: nothing moved
+            status, message = "refused", f"{error}; nothing moved"
         except RuntimeError as error:  # a fault raised inside a Drake callback may arrive wrapped
             status, message = "fault", str(error)
         finally:
@@ -451,6 +534,8 @@ def _run_validated(args, rig, species, source, emulators, stop):
         summary = {"status": status, "message": message, "samples": log.count,
                    "summary_error": f"{type(error).__name__}: {error}"}
         _say(f"run_tail: could not summarize {log.path}: {error}", err=True)
+    summary["exit_code"] = EXIT_CODES[status]
+    summary["emulated"] = metadata["emulated"]
     summary["torque_off"] = {"acknowledged_by": sorted(bus.torque_off_ids),
                              "all_acknowledged": bus.torque_off_acknowledged}
     summary["bus"] = {"cycles": bus.cycles, "failed_cycles": bus.failed_cycles, "retries": bus.retries,

@@ -127,3 +127,109 @@ def test_analyze_command(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "Lighthill mean thrust" in out and "measured mean thrust (mN), load cell: 15.00" in out.replace("  ", "")
     assert (folder / "analysis.json").exists() and (folder / "analysis.png").exists()
+
+
+# ------------------------------------------------------ emulated and faulted runs are labelled
+
+def _write_summary(folder, status, message="", exit_code=None, emulated=None):
+    """summary.json with the keys hw/run_tail.py writes (the figures are not read here)."""
+    summary = {"status": status, "message": message, "samples": 300,
+               "exit_code": {"completed": 0, "interrupted": 1, "refused": 2, "fault": 3, "late": 4,
+                             "degraded": 4}[status] if exit_code is None else exit_code}
+    if emulated is not None:
+        summary["emulated"] = emulated
+    (folder / "summary.json").write_text(json.dumps(summary))
+
+
+def _set_metadata(folder, **changes):
+    path = folder / "metadata.json"
+    metadata = json.loads(path.read_text())
+    metadata.update(changes)
+    path.write_text(json.dumps(metadata))
+
+
+PTY_RECORD = {"servo_bus": True, "load_cell": True,
+              "how": "servo bus /dev/pts/3 and load cell /dev/pts/4 are pseudo-terminals"}
+REAL_RECORD = {"servo_bus": False, "load_cell": False, "how": "serial devices, not pseudo-terminals"}
+
+
+def _analyzed(tmp_path, capsys, metadata_changes, summary):
+    from fishdrake.analysis import analysis_figure
+    from fishdrake.cli import main
+
+    folder = tmp_path / "run"
+    _write_run(folder, (0.10752, 0.07756, 0.06746), np.deg2rad(20), 0.55)
+    _set_metadata(folder, **metadata_changes)
+    if summary is not None:
+        _write_summary(folder, *summary)
+    assert main(["analyze", str(folder), "--no-write"]) == 0
+    rows = dict(line.split(" : ", 1) if " : " in line else line.split(": ", 1)
+                for line in capsys.readouterr().out.splitlines()[1:] if ":" in line)
+    rows = {key.strip(): value.strip() for key, value in rows.items()}
+    figure = analysis_figure(analyze_run(folder))
+    title = figure.axes[0].get_title()
+    banner = figure._suptitle.get_text() if figure._suptitle is not None else ""
+    return rows, title, banner
+
+
+def test_a_completed_run_on_real_hardware_carries_no_warning(tmp_path, capsys):
+    rows, title, banner = _analyzed(tmp_path, capsys, {"dry_run": False, "emulated": REAL_RECORD},
+                                    ("completed",))
+    assert rows["run made on"].startswith("real hardware")
+    assert rows["run ended"] == "completed in real time"
+    assert "EMULATED" not in title and banner == ""
+
+
+def test_an_emulated_run_is_labelled_in_the_rows_and_on_the_plot(tmp_path, capsys):
+    rows, title, banner = _analyzed(tmp_path, capsys, {"dry_run": False, "emulated": PTY_RECORD},
+                                    ("completed",))
+    assert rows["run made on"].startswith("EMULATED servo bus and load cell")
+    assert "/dev/pts/3" in rows["run made on"] and "not a measurement" in rows["run made on"]
+    assert title.startswith("[EMULATED] ")
+    assert "EMULATED servo bus and load cell" in banner and "COMPLETED" not in title
+
+
+@pytest.mark.parametrize("status, message, shown", [
+    ("fault", "servo ID 3 (joint3) reports a hardware error: Overload Error", "FAULT, exit status 3"),
+    ("interrupted", "Ctrl-C: stopped by the user", "INTERRUPTED, exit status 1"),
+    ("late", "the control loop fell 1.2 s behind real time", "STOPPED LATE: fell behind real time, exit status 4"),
+    ("degraded", "12 control updates ran more than 1.0 s behind real time", "DEGRADED"),
+])
+def test_a_run_that_did_not_complete_says_how_it_ended(tmp_path, capsys, status, message, shown):
+    rows, title, banner = _analyzed(tmp_path, capsys, {"dry_run": False, "emulated": REAL_RECORD},
+                                    (status, message))
+    assert rows["run ended"].startswith(shown) and rows["run ended"].endswith(message)
+    assert title.startswith(f"[{status.upper()}] ") and "EMULATED" not in title
+    assert f"run ended: {shown}" in banner.replace("\n", " ") and message in banner.replace("\n", " ")
+
+
+def test_a_run_without_a_summary_is_labelled_unfinished(tmp_path, capsys):
+    rows, title, banner = _analyzed(tmp_path, capsys, {"dry_run": False, "emulated": REAL_RECORD}, None)
+    assert rows["run ended"].startswith("UNKNOWN ENDING (unknown)")
+    assert "no summary.json" in rows["run ended"] and "no summary.json" in banner
+    assert title.startswith("[UNKNOWN] ")
+
+
+def test_older_folders_fall_back_to_the_dry_run_flag_and_the_port(tmp_path):
+    from fishdrake.analysis import run_record
+
+    folder = tmp_path / "run"
+    _write_run(folder, (0.10752, 0.07756, 0.06746), np.deg2rad(20), 0.55)
+    _set_metadata(folder, dry_run=True)
+    assert run_record(folder)["emulated"] and "dry run" in run_record(folder)["emulation"]
+    metadata = json.loads((folder / "metadata.json").read_text())
+    metadata["dry_run"] = False
+    metadata["rig"]["port"] = "/dev/pts/7"
+    (folder / "metadata.json").write_text(json.dumps(metadata))
+    assert run_record(folder)["emulated"] and "/dev/pts/7" in run_record(folder)["emulation"]
+    metadata["rig"]["port"] = "/dev/ttyUSB0"
+    (folder / "metadata.json").write_text(json.dumps(metadata))
+    assert not run_record(folder)["emulated"]
+
+
+def test_a_refused_run_is_not_analyzed(tmp_path):
+    folder = tmp_path / "run"
+    _write_run(folder, (0.10752, 0.07756, 0.06746), np.deg2rad(20), 0.55)
+    _write_summary(folder, "refused", "cannot open load-cell port '/dev/null': not a tty; nothing moved")
+    with pytest.raises(ValueError, match=r"refused before any motion \(cannot open load-cell port '/dev/null'"):
+        analyze_run(folder)
