@@ -63,7 +63,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
@@ -75,6 +75,7 @@ from fishdrake.hydrodynamics import lighthill_mean_thrust, lighthill_thrust, pla
 from fishdrake.kinematics import (discretize, fit_first_harmonic, link_error_area_gradients, period_times,
                                   planar_chain_points)
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
+from fishdrake.planar_dynamics import Dual, PlanarTailParams, chain_inverse_dynamics, cumsum, harmonic_motion, mean
 from fishdrake.scenario import HydroConfig, Scenario
 from fishdrake.species import get_species
 from fishdrake.station import drag_panels, virtual_mass_from
@@ -96,6 +97,21 @@ LENGTH_UNIT_M = 0.1  # decision-variable unit of the link lengths
 DEFAULT_MAJOR_ITERATIONS = 300
 #: Below this S_sum [m²] (10⁻³ mm²) a chain matches its wave (the boxfish's rigid peduncle).
 EXACT_MATCH_S_SUM_M2 = 1e-9
+#: The thrust front's ε-constraints: S_sum ≤ S_min + w (S_∞ − S_min) for each fraction w, with
+#: S_min the S_sum optimum's and S_∞ that of the thrust optimum without a bound (also on the front).
+DEFAULT_PARETO_FRACTIONS = (0.02, 0.05, 0.1, 0.25, 0.5)
+#: The drive frequency's range in the thrust and speed problems, × the species' frequency.
+DEFAULT_FREQUENCY_FACTORS = (0.5, 2.0)
+#: A constraint binds when it is within this fraction of its bound at the solution.
+ACTIVE_TOLERANCE = 1e-3
+#: The fine check's allowance on the motor line (the solver holds 0.99 of it at K samples).
+LINE_TOLERANCE = 1e-6
+#: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
+LINE_RETRIES = 2
+#: Every link's heading γ_i = θ_1 + … + θ_i stays within ±this of the body axis [rad]: the
+#: links run downstream (S_sum measures the area over each link's x span, which vanishes
+#: and then turns negative as a link turns through 90°); 75° leaves a margin below that.
+DEFAULT_MAX_HEADING_RAD = np.deg2rad(75.0)
 
 
 @dataclass(frozen=True)
@@ -115,23 +131,28 @@ class ServoLimits:
 # ----------------------------------------------------------------------------- loads
 
 
+def _tail_setup(link_lengths_m, hydro, virtual_mass_kg_m, design):
+    """(hydro, TailDesign with these lengths and zero joint damping, m [kg/m]; 0 with the
+    thrust off): what TailLoads and PlanarTail share."""
+    hydro = HydroConfig() if hydro is None else hydro
+    base = TailDesign() if design is None else design
+    design = dataclasses.replace(base, link_lengths_m=tuple(float(v) for v in link_lengths_m), joint_damping_nm_s=0.0)
+    if virtual_mass_kg_m is None:
+        scenario = Scenario(hydro=hydro)
+        scenario.tail.fin_width_m = design.fin_width_m
+        virtual_mass_kg_m = virtual_mass_from(scenario)
+    if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
+        raise ValueError(f"virtual_mass_kg_m = {virtual_mass_kg_m!r} must be finite and ≥ 0")
+    return hydro, design, float(virtual_mass_kg_m) if hydro.enable_thrust else 0.0
+
+
 class TailLoads:
     """Inverse dynamics of one tail design in water: the joint torques [N·m] that make the
     welded tail follow (q, v, v̇) while the drag panels and the tip's Lighthill thrust act
     on it (see the module docstring)."""
 
     def __init__(self, link_lengths_m, hydro=None, virtual_mass_kg_m=None, design=None):
-        self.hydro = HydroConfig() if hydro is None else hydro
-        base = TailDesign() if design is None else design
-        self.design = dataclasses.replace(base, link_lengths_m=tuple(float(v) for v in link_lengths_m),
-                                          joint_damping_nm_s=0.0)
-        if virtual_mass_kg_m is None:
-            scenario = Scenario(hydro=self.hydro)
-            scenario.tail.fin_width_m = self.design.fin_width_m
-            virtual_mass_kg_m = virtual_mass_from(scenario)
-        if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
-            raise ValueError(f"virtual_mass_kg_m = {virtual_mass_kg_m!r} must be finite and ≥ 0")
-        self.virtual_mass_kg_m = float(virtual_mass_kg_m) if self.hydro.enable_thrust else 0.0
+        self.hydro, self.design, self.virtual_mass_kg_m = _tail_setup(link_lengths_m, hydro, virtual_mass_kg_m, design)
         n = self.design.num_links
         plant = MultibodyPlant(0.0)
         Parser(plant).AddModelsFromString(make_tail_urdf(self.design), "urdf")
@@ -191,8 +212,31 @@ class TailLoads:
         return tau, tip_v, thrust
 
 
+class PlanarTail:
+    """TailLoads' interface on the closed-form planar model (``fishdrake.planar_dynamics``):
+    the study's torque model, checked against TailLoads' plant in the tests."""
+
+    def __init__(self, link_lengths_m, hydro=None, virtual_mass_kg_m=None, design=None):
+        self.hydro, self.design, self.virtual_mass_kg_m = _tail_setup(link_lengths_m, hydro, virtual_mass_kg_m, design)
+        self.params = PlanarTailParams.from_design(self.design, self.hydro, self.virtual_mass_kg_m)
+        self.lengths = np.asarray(self.design.link_lengths_m, dtype=float)
+        self.num_links = self.lengths.size
+
+    def chain_loads(self, q, v, vdot):
+        q, v, vdot = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, v, vdot))
+        if not (q.shape == v.shape == vdot.shape) or q.shape[1] != self.num_links:
+            raise ValueError(f"q, v, v̇ must each be (samples, {self.num_links}); got {q.shape}, {v.shape}, "
+                             f"{vdot.shape}")
+        return chain_inverse_dynamics(self.lengths, q, v, vdot, self.params)
+
+    def joint_torques(self, q, v, vdot):
+        """(τ (K, N) [N·m], tip lateral velocity (K,) [m/s], thrust (K,) [N]), as TailLoads."""
+        loads = self.chain_loads(q, v, vdot)
+        return loads.tau, loads.tip_lateral_velocity, loads.thrust
+
+
 class _LoadsCache:
-    """TailLoads per link-length vector (finite differences revisit the same ones)."""
+    """PlanarTail per link-length vector."""
 
     def __init__(self, hydro, virtual_mass_kg_m, size=64):
         self.hydro, self.virtual_mass_kg_m, self.size = hydro, virtual_mass_kg_m, size
@@ -204,7 +248,7 @@ class _LoadsCache:
         if loads is None:
             if len(self._items) >= self.size:
                 self._items.pop(next(iter(self._items)))
-            loads = self._items[key] = TailLoads(lengths, self.hydro, self.virtual_mass_kg_m)
+            loads = self._items[key] = PlanarTail(lengths, self.hydro, self.virtual_mass_kg_m)
         return loads
 
 
@@ -307,70 +351,60 @@ class DesignCheck:
     s_sum_m2: float
     peak_torque_nm: np.ndarray  # per joint
     peak_speed_rad_s: np.ndarray  # per joint
-    peak_motor_duty: np.ndarray  # per joint: max (|τ| + τ_stall |ω|/ω_no-load)/τ_stall
-    mean_thrust_n: float  # eq. (20), U = 0
-    speed_m_s: float  # eq. (28) steady speed with that thrust
+    peak_motor_duty: np.ndarray  # per joint: max (|τ| + τ_stall |ω|/ω_no-load)/τ_stall (> 1: off the line)
+    mean_thrust_n: float  # eq. (20), U = 0: Lighthill's mean thrust
+    speed_m_s: float  # eq. (28) steady speed with the net thrust
     feasible: bool
     reason: str = ""  # why the servos cannot drive it ("" when feasible)
+    net_thrust_n: float = math.nan  # Lighthill's mean minus the panels' mean drag along x (the load cell's mean)
 
 
 def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan, swim=None):
-    """Peak joint torque and speed of ``trajectory`` on the design of ``loads``, against
-    ``limits``; predicted thrust and speed. The verdict names the first limit exceeded."""
-    tau, tip_v, _ = loads.joint_torques(trajectory.q, trajectory.v, trajectory.vdot)
+    """Peak joint torque and speed of ``trajectory`` on the design of ``loads`` (a
+    PlanarTail), against ``limits`` and the motor's torque–speed line; predicted thrust
+    and speed. The verdict names every limit exceeded."""
+    chain = loads.chain_loads(trajectory.q, trajectory.v, trajectory.vdot)
+    tau = chain.tau
     peak_tau = np.max(np.abs(tau), axis=0)
     peak_speed = np.max(np.abs(trajectory.v), axis=0)
     duty = np.max((np.abs(tau) + limits.torque_nm * np.abs(trajectory.v) / limits.speed_rad_s)
                   / limits.torque_nm, axis=0)
-    thrust = lighthill_mean_thrust(tip_v, loads.virtual_mass_kg_m)
-    speed = float(steady_speed(thrust, SwimParams() if swim is None else swim))
+    thrust = lighthill_mean_thrust(chain.tip_lateral_velocity, loads.virtual_mass_kg_m)
+    net = float(thrust - np.mean(chain.drag_x))
+    speed = float(steady_speed(net, SwimParams() if swim is None else swim))
     reasons = []
     for i in range(loads.num_links):
         if peak_tau[i] > limits.torque_nm:
             reasons.append(f"joint {i + 1} torque {peak_tau[i]:.2f} N·m > {limits.torque_nm:.2f} N·m stall")
         if peak_speed[i] > limits.speed_rad_s:
             reasons.append(f"joint {i + 1} speed {peak_speed[i]:.2f} rad/s > {limits.speed_rad_s:.2f} rad/s no-load")
+        if peak_tau[i] <= limits.torque_nm and peak_speed[i] <= limits.speed_rad_s and duty[i] > 1 + LINE_TOLERANCE:
+            reasons.append(f"joint {i + 1} beyond the motor line: |τ|/τ_stall + |ω|/ω₀ = {duty[i]:.3f} > 1")
     return DesignCheck(np.asarray(loads.design.link_lengths_m), s_sum_m2, peak_tau, peak_speed, duty, thrust, speed,
-                       not reasons, "; ".join(reasons))
+                       not reasons, "; ".join(reasons), net)
+
+
+def _shape_drive(drive, wave):
+    """The drive at the wave's frequency: S_sum compares shapes at equal phase of the
+    beat, so a chain beating at f is scored against the wave run at f (eq. 4–6 depend on
+    t only through 2π f t)."""
+    return HarmonicDrive(drive.amplitudes_rad, drive.phases_rad, wave.frequency_hz, drive.offsets_rad)
 
 
 def check_drive(link_lengths_m, drive, limits=ServoLimits(), wave=None, samples=128, hydro=None,
                 virtual_mass_kg_m=None, base="pinned"):
     """``check_trajectory`` for a harmonic drive on a tail with these link lengths (S_sum
-    against ``wave`` when given)."""
+    against ``wave`` when given, at equal phase of the beat)."""
     trajectory = harmonic_trajectory(drive, samples)
-    loads = TailLoads(link_lengths_m, hydro, virtual_mass_kg_m)
-    s = driven_s_sum(wave, link_lengths_m, trajectory.q, trajectory.times, base) if wave is not None else math.nan
+    loads = PlanarTail(link_lengths_m, hydro, virtual_mass_kg_m)
+    s = math.nan
+    if wave is not None:
+        times = period_times(wave, samples)
+        s = driven_s_sum(wave, link_lengths_m, _shape_drive(drive, wave).positions(times), times, base)
     return check_trajectory(loads, trajectory, limits, s)
 
 
 # ----------------------------------------------------------------------------- optimization
-
-
-def _finite_difference_function(fun, relative_step=1e-5, absolute_step=1e-6):
-    """Wraps ``fun`` (float array → float array) for MathematicalProgram: on floats it is
-    ``fun``; on AutoDiffXd it returns values with central-difference gradients chained
-    through the input's gradient. Central, not forward: with forward differences' O(step)
-    error in the torque Jacobian SNOPT stopped with info 41 (butterfish, N = 4 and 5)."""
-
-    def wrapped(z):
-        z = np.asarray(z)
-        if z.dtype != object:
-            return fun(z)
-        values = ExtractValue(z).ravel()
-        dz = ExtractGradient(z)
-        f0 = np.atleast_1d(fun(values))
-        jac = np.empty((f0.size, values.size))
-        for j in range(values.size):
-            step = relative_step * max(abs(values[j]), 1.0) + absolute_step
-            plus, minus = values.copy(), values.copy()
-            plus[j] += step
-            minus[j] -= step
-            jac[:, j] = (np.atleast_1d(fun(plus)) - np.atleast_1d(fun(minus))) / (2 * step)
-        out = jac @ dz
-        return np.array([AutoDiffXd(f0[i], out[i]) for i in range(f0.size)])
-
-    return wrapped
 
 
 def lower_link_bounds(num_links, min_link_length_m=MIN_LINK_LENGTH_M):
@@ -419,13 +453,173 @@ def kinematic_optimum(wave, lower, samples=32, base="pinned", species_name=""):
     return best[1], best[0]
 
 
+class DesignProblem:
+    """The study's functions of the decision vector z = (L / 0.1 m (N), A [rad] (N),
+    φ [rad] (N), f / f_ref (1)), each with its exact Jacobian dz: S_sum (eq. 7) against
+    the wave at equal phase of the beat (``driven_s_sum_gradient``; independent of f),
+    Lighthill's mean thrust and the net mean thrust (``planar_dynamics``), and the motor
+    line's two faces τ/τ_stall ± ω/ω₀ at K samples of one period (in [−1, 1] on the line
+    |τ|/τ_stall + |ω|/ω₀ ≤ 1). Evaluations are cached by z: the cost and the constraints
+    of one SNOPT iterate share one."""
+
+    def __init__(self, wave, num_links, params, limits, samples, reference_frequency_hz, base="pinned",
+                 max_heading_rad=DEFAULT_MAX_HEADING_RAD):
+        self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
+        self.max_heading_rad = float(max_heading_rad)
+        self.samples, self.f_ref, self.base = int(samples), float(reference_frequency_hz), base
+        self.size = 3 * self.n + 1
+        self.psi = 2 * np.pi * np.arange(self.samples) / self.samples
+        self.times = self.psi / (2 * np.pi * wave.frequency_hz)  # the wave's instants at these phases
+        scale = np.concatenate([np.full(self.n, LENGTH_UNIT_M), np.ones(2 * self.n)])
+        self._s_sum_scale = scale  # ∂(L, A, φ)/∂z
+        self._key, self._value = None, None
+
+    def unpack(self, z):
+        """(L [m], A [rad], φ [rad], f [Hz]) of z (floats)."""
+        z = np.asarray(z, dtype=float)
+        n = self.n
+        return z[:n] * LENGTH_UNIT_M, z[n:2 * n], z[2 * n:3 * n], float(z[3 * n]) * self.f_ref
+
+    def pack(self, lengths, amplitudes, phases, frequency_hz):
+        return np.concatenate([np.asarray(lengths) / LENGTH_UNIT_M, amplitudes, phases,
+                               [frequency_hz / self.f_ref]])
+
+    def evaluate(self, z):
+        z = np.asarray(z, dtype=float)
+        key = z.tobytes()
+        if key == self._key:
+            return self._value
+        n, m = self.n, self.size
+        zd = Dual.seed(z, 0, m)
+        lengths, amps, phases = zd[:n] * LENGTH_UNIT_M, zd[n:2 * n], zd[2 * n:3 * n]
+        frequency = zd[3 * n] * self.f_ref
+        q, v, vdot = harmonic_motion(amps, phases, frequency, self.psi)
+        chain = chain_inverse_dynamics(lengths, q, v, vdot, self.params)
+        torque = chain.tau * (1.0 / self.limits.torque_nm)
+        speed = v * (1.0 / self.limits.speed_rad_s)
+        line = [torque + speed, torque - speed]  # (K, N) each
+        heading = cumsum(q, 1) * (1.0 / self.max_heading_rad)  # γ_i / γ_max, (K, N)
+        thrust = mean(chain.thrust, 0)
+        net = mean(chain.thrust - chain.drag_x, 0)
+        L, A, phi, _ = self.unpack(z)
+        s_sum, s_grad = driven_s_sum_gradient(self.wave, np.maximum(L, 1e-4), HarmonicDrive(
+            np.maximum(A, 0.0), phi, self.wave.frequency_hz), self.times, self.base)
+        value = dict(
+            line=np.concatenate([f.value.ravel() for f in line]),
+            line_jacobian=np.concatenate([f.deriv.reshape(-1, m) for f in line]),
+            thrust=(float(thrust.value), thrust.deriv.ravel()),
+            net_thrust=(float(net.value), net.deriv.ravel()),
+            s_sum=(s_sum, np.append(s_grad * self._s_sum_scale, 0.0)),
+            duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): |τ|/τs + |ω|/ω₀
+            heading=heading.value.ravel(), heading_jacobian=heading.deriv.reshape(-1, m),
+        )
+        self._key, self._value = key, value
+        return value
+
+
+def _autodiff(fun):
+    """``fun(z floats) → (values (m,), Jacobian (m, M))`` as a MathematicalProgram function:
+    floats in, values out; AutoDiffXd in, AutoDiffXd with the Jacobian chained through z's."""
+
+    def wrapped(z):
+        z = np.asarray(z)
+        if z.dtype != object:
+            return fun(z)[0]
+        values, jacobian = fun(ExtractValue(z).ravel())
+        return InitializeAutoDiff(np.asarray(values, dtype=float).reshape(-1, 1),
+                                  np.asarray(jacobian).reshape(-1, z.size) @ ExtractGradient(z)).ravel()
+
+    return wrapped
+
+
+def _scalar_autodiff(fun):
+    wrapped = _autodiff(fun)
+
+    def scalar(z):
+        out = wrapped(z)
+        return out[0] if np.ndim(out) else out
+
+    return scalar
+
+
+@dataclass
+class OptimalDesign:
+    """One optimum of the design question: its objective, bound and the constraints that bind."""
+
+    objective: str  # "S_sum" (min), "thrust" (max Lighthill mean), "speed" (max eq. 28 speed)
+    s_sum_bound_m2: float  # ε of the ε-constraint S_sum ≤ ε (inf: none)
+    drive: HarmonicDrive
+    check: DesignCheck  # the fine check (CHECK_OVERSAMPLING × samples)
+    binding: tuple  # the active constraints at the solution (see ``binding_constraints``)
+    solver_status: str = ""
+    solver_success: bool = True
+    validation: object = None  # a Validation once run in the swim diagram
+
+    @property
+    def lengths_m(self):
+        return self.check.lengths_m
+
+    @property
+    def frequency_hz(self):
+        return float(self.drive.frequency_hz[0])
+
+    @property
+    def label(self):
+        if self.objective == "S_sum":
+            return "min S_sum"
+        if self.objective == "speed":
+            return "max speed"
+        return "max thrust" + ("" if not np.isfinite(self.s_sum_bound_m2) else
+                               f", S_sum ≤ {self.s_sum_bound_m2 * 1e6:.0f} mm²")
+
+
+def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, tolerance=None, fixed=()):
+    """Names of the constraints active at z: within ``tolerance`` (relative to each bound;
+    default ACTIVE_TOLERANCE) of the motor line (per joint, at the constraint's
+    ``CONSTRAINT_TORQUE_FRACTION``), the joint range, an idle joint (A = 0), the frequency
+    bounds, a link's minimum length and the S_sum bound. ``fixed``: indices of z held fixed
+    by equal bounds (not reported)."""
+    tol = ACTIVE_TOLERANCE if tolerance is None else tolerance
+    value = problem.evaluate(z)
+    n = problem.n
+    names = []
+    duty = value["duty"].max(axis=0)
+    for j in range(n):
+        if duty[j] >= CONSTRAINT_TORQUE_FRACTION * (1 - tol):
+            names.append(f"motor line, joint {j + 1}")
+    headings = np.abs(value["heading"].reshape(problem.samples, n)).max(axis=0)
+    for j in range(n):
+        if headings[j] >= 1 - tol:
+            names.append(f"heading, link {j + 1}")
+    for j in range(n):
+        a = n + j
+        if a in fixed:
+            continue
+        if z[a] >= upper[a] * (1 - tol):
+            names.append(f"joint range, joint {j + 1}")
+        elif z[a] <= tol * upper[a]:
+            names.append(f"joint {j + 1} idle (A = 0)")
+    f = 3 * n
+    if f not in fixed:
+        if z[f] >= upper[f] * (1 - tol):
+            names.append("frequency max")
+        elif z[f] <= lower[f] * (1 + tol):
+            names.append("frequency min")
+    for j in range(n):
+        if z[j] <= lower[j] * (1 + tol):
+            names.append(f"link {j + 1} minimum")
+    if np.isfinite(s_sum_bound) and value["s_sum"][0] >= s_sum_bound * (1 - tol):
+        names.append("S_sum bound")
+    return tuple(names)
+
+
 @dataclass
 class DesignResult:
     species: str
     num_links: int
     frequency_hz: float
     kinematic: DesignCheck = None  # the thesis's wave-following optimum
-    drivable: DesignCheck = None  # the MathematicalProgram optimum
+    drivable: DesignCheck = None  # the S_sum optimum at the species' frequency under the servos
     drive: HarmonicDrive = None  # its joint drive
     solver: str = ""
     solver_status: str = ""
@@ -434,22 +628,37 @@ class DesignResult:
     base: str = "pinned"  # the one base convention both designs are scored with
     lower_bounds_m: np.ndarray = None  # per-link minimum lengths [m]
     solver_success: bool = True  # False: the solver ended without a solution status
+    s_sum_design: OptimalDesign = None  # the drivable optimum with its binding constraints
+    front: list = dataclasses.field(default_factory=list)  # max thrust for S_sum ≤ ε, ε ascending
+    speed_design: OptimalDesign = None  # max eq. (28) speed
+    frequency_bounds_hz: tuple = ()
 
     @property
     def fits(self):
         return not self.infeasible_reason
 
     @property
+    def designs(self):
+        """Every optimum of this row: the S_sum optimum, the thrust front, the speed optimum."""
+        return [d for d in [self.s_sum_design, *self.front, self.speed_design] if d is not None]
+
+    @property
     def warning(self):
-        """One line naming the solver's status when it is not a solution, else ""."""
-        if self.solver_success:
+        """One line naming every solve that ended without a solution status, else ""."""
+        parts = []
+        if not self.solver_success:
+            why = ""
+            if self.drivable is not None and self.drivable.s_sum_m2 < EXACT_MATCH_S_SUM_M2:
+                why = (" (the chain matches the wave, S_sum ≈ 0: |h − g| has a kink there, not a stationary point "
+                       "SNOPT can certify)")
+            parts.append(f"the S_sum optimum ended with {self.solver_status}, not a solution{why}; the drivable "
+                         f"design is the best of its last iterate and its start")
+        for d in [*self.front, self.speed_design]:
+            if d is not None and not d.solver_success:
+                parts.append(f"'{d.label}' ended with {d.solver_status}, not a solution (its last iterate is shown)")
+        if not parts:
             return ""
-        why = ""
-        if self.drivable is not None and self.drivable.s_sum_m2 < EXACT_MATCH_S_SUM_M2:
-            why = (" (the chain matches the wave, S_sum ≈ 0: |h − g| has a kink there, not a stationary point "
-                   "SNOPT can certify)")
-        return (f"{self.species}, N = {self.num_links}: {self.solver} ended with {self.solver_status}, not a "
-                f"solution{why}; the drivable design is the best of its last iterate and its start")
+        return f"{self.species}, N = {self.num_links}: {self.solver}: " + "; ".join(parts)
 
 
 def _solver():
@@ -462,18 +671,111 @@ def _solver():
     raise RuntimeError("neither SNOPT nor IPOPT is available in this pydrake build")
 
 
-def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
-                    hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
-                    joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
-                    max_iterations=DEFAULT_MAJOR_ITERATIONS):
-    """Both optima of the study for one species and N (see the module docstring)."""
-    species = get_species(species) if isinstance(species, str) else species
+def _solve(problem, objective, z0, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
+           max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION):
+    """One SNOPT (or IPOPT) solve of ``problem``: minimize S_sum / s_ref ("S_sum"), or
+    maximize the mean thrust ("thrust": Lighthill's; "speed": the net thrust, whose eq. (28)
+    speed is monotone in it) over z in [lower, upper] with Σ L = total, the motor line at
+    ``line_bound`` at every sample and S_sum ≤ ``s_sum_bound``. Returns
+    (z, status, success, solver name)."""
+    n, m = problem.n, problem.size
+    prog = MathematicalProgram()
+    z = prog.NewContinuousVariables(m, "z")
+    prog.AddBoundingBoxConstraint(lower, upper, z)
+    prog.AddLinearEqualityConstraint(np.concatenate([np.ones(n), np.zeros(m - n)])[None, :],
+                                     [total / LENGTH_UNIT_M], z)
+    if objective == "S_sum":
+        def cost(values):
+            s, g = problem.evaluate(values)["s_sum"]
+            return np.array([s / s_ref]), g[None, :] / s_ref
+    else:
+        key = "thrust" if objective == "thrust" else "net_thrust"
+
+        def cost(values):
+            t, g = problem.evaluate(values)[key]
+            return np.array([-t / thrust_ref]), -g[None, :] / thrust_ref
+    prog.AddCost(_scalar_autodiff(cost), vars=z)
+
+    def line(values):
+        out = problem.evaluate(values)
+        return out["line"], out["line_jacobian"]
+
+    bound = line_bound
+    prog.AddConstraint(_autodiff(line), np.full(2 * n * problem.samples, -bound),
+                       np.full(2 * n * problem.samples, bound), z)
+    def heading(values):
+        out = problem.evaluate(values)
+        return out["heading"], out["heading_jacobian"]
+
+    prog.AddConstraint(_autodiff(heading), np.full(n * problem.samples, -1.0), np.full(n * problem.samples, 1.0), z)
+    if np.isfinite(s_sum_bound):
+        def s_sum(values):
+            s, g = problem.evaluate(values)["s_sum"]
+            return np.array([s / s_ref]), g[None, :] / s_ref
+        prog.AddConstraint(_autodiff(s_sum), [-np.inf], [s_sum_bound / s_ref], z)
+    solver, name = _solver()
+    options = SolverOptions()
+    if name == "SNOPT":
+        options.SetOption(solver.solver_id(), "Major iterations limit", int(max_iterations))
+        options.SetOption(solver.solver_id(), "Major optimality tolerance", 1e-4)
+        options.SetOption(solver.solver_id(), "Major feasibility tolerance", 1e-6)
+    else:
+        options.SetOption(solver.solver_id(), "max_iter", int(max_iterations))
+    solution = solver.Solve(prog, np.clip(z0, lower, upper), options)
+    status = str(solution.get_solution_result()).split(".")[-1]
+    if name == "SNOPT" and not solution.is_success():
+        status += f" (SNOPT info {solution.get_solver_details().info})"
+    return np.asarray(solution.GetSolution(z)), status, bool(solution.is_success()), name
+
+
+def _time_shifted(problem, z, phase_1):
+    """z with every phase shifted so that φ₁ = ``phase_1`` (the same motion, later or earlier)."""
+    z = np.array(z, dtype=float)
+    n = problem.n
+    z[2 * n:3 * n] += phase_1 - z[2 * n]
+    return z
+
+
+def _better(a, b, objective):
+    """Whether design a beats b: feasible first, then the higher thrust (net for "speed")."""
+    key = (lambda d: d.check.net_thrust_n) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
+    return (a.check.feasible, key(a)) > (b.check.feasible, key(b))
+
+
+def _validate_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad):
     if int(num_links) != num_links or num_links < 1:
         raise ValueError(f"num_links = {num_links!r} must be an integer ≥ 1")
     if int(samples) != samples or samples < 8:
         raise ValueError(f"samples = {samples!r} must be an integer ≥ 8 per period")
     if not np.isfinite(joint_range_rad) or not 0 < joint_range_rad <= np.pi / 2:
         raise ValueError(f"joint_range_rad = {joint_range_rad!r} must be in (0, π/2]")
+    if not np.isfinite(max_heading_rad) or not 0 < max_heading_rad < np.pi / 2:
+        raise ValueError(f"max_heading_rad = {max_heading_rad!r} must be in (0, π/2)")
+    low, high = frequency_factors
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= 1 <= high):
+        raise ValueError(f"frequency_factors = {frequency_factors!r}: need 0 < low ≤ 1 ≤ high (multiples of the "
+                         f"species' frequency)")
+    for fraction in pareto_fractions:
+        if not 0 < fraction < 1:
+            raise ValueError(f"pareto_fractions = {tuple(pareto_fractions)!r}: each must be in (0, 1), the share of "
+                             f"the S_sum range between the front's ends")
+
+
+def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
+                    hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
+                    joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
+                    max_iterations=DEFAULT_MAJOR_ITERATIONS, pareto_fractions=DEFAULT_PARETO_FRACTIONS,
+                    frequency_factors=DEFAULT_FREQUENCY_FACTORS, speed_design=True,
+                    max_heading_rad=DEFAULT_MAX_HEADING_RAD):
+    """The study's optima for one species and N (see the module docstring): the
+    wave-following chain, the S_sum optimum under the servos at the species' frequency,
+    the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
+    that optimum's S_sum and the unbounded thrust optimum's) and the speed optimum, these
+    with the frequency free in ``frequency_factors`` × the species' frequency; every link
+    within ±``max_heading_rad`` of the body axis. ``pareto_fractions=()`` and
+    ``speed_design=False`` leave out the drive-and-thrust half."""
+    species = get_species(species) if isinstance(species, str) else species
+    _validate_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
     n, samples = int(num_links), int(samples)
     wave = species.wave
     if frequency_hz is not None:
@@ -485,7 +787,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     start = time.perf_counter()
     try:
         lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
-        kinematic_lengths, kinematic_s_sum = kinematic_optimum(wave, lower, samples, base, species.name)
+        kinematic_lengths, _ = kinematic_optimum(wave, lower, samples, base, species.name)
     except InfeasibleDesign as error:
         result.infeasible_reason = str(error)
         return result
@@ -498,85 +800,242 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     kinematic_s_sum = chain_s_sum(wave, kinematic_chain.points, kinematic_chain.times)
     result.kinematic = check_trajectory(cache(kinematic_lengths), wave_traj, limits, kinematic_s_sum)
     _, amp0, phase0 = fit_first_harmonic(chain.times, chain.theta, f)
-    omega = 2 * np.pi * f
-    amp_max = min(joint_range_rad, limits.speed_rad_s / omega)
-    times = np.arange(samples) / (samples * f)
+    amp_max = joint_range_rad
+    # The start: the wave's first harmonics, slowed onto the motor line if they are off it.
+    speed_share = np.max(amp0) * 2 * np.pi * f / limits.speed_rad_s
+    amp0 = np.clip(amp0, 0.0, amp_max) * (min(1.0, 0.8 / speed_share) if speed_share > 0 else 1.0)
 
-    # Decision variables z = (L / 0.1 m, A [rad], φ [rad]): all of order one; the cost is S_sum
-    # relative to the kinematic optimum's, also of order one, which keeps SNOPT's tolerances meaningful.
-    unit = LENGTH_UNIT_M
+    params = cache(kinematic_lengths).params
+    problem = DesignProblem(wave, n, params, limits, samples, f, base, max_heading_rad)
+    f_low, f_high = frequency_factors
+    result.frequency_bounds_hz = (f_low * f, f_high * f)
+    length_low, length_high = lower / LENGTH_UNIT_M, np.full(n, total / LENGTH_UNIT_M)
+    lower_z = np.concatenate([length_low, np.zeros(n), phase0 - np.pi, [1.0]])
+    upper_z = np.concatenate([length_high, np.full(n, amp_max), phase0 + np.pi, [1.0]])
     s_ref = max(kinematic_s_sum, 1e-6)  # 1 mm² floor: the boxfish's chain can match its wave exactly
+    z0 = problem.pack(kinematic_lengths, amp0, phase0, f)
 
-    def unpack(z):
-        z = np.asarray(z, dtype=float)
-        return np.maximum(z[:n] * unit, 1e-4), np.maximum(z[n:2 * n], 0.0), z[2 * n:]
-
-    scale = np.concatenate([np.full(n, unit), np.ones(2 * n)])  # ∂(L, A, φ)/∂z
-
-    def cost(z):
-        """S_sum / s_ref; on AutoDiffXd with its exact gradient (``driven_s_sum_gradient``)."""
-        z = np.asarray(z)
-        values = ExtractValue(z).ravel() if z.dtype == object else z
-        lengths, amps, phases = unpack(values)
-        value, gradient = driven_s_sum_gradient(wave, lengths, HarmonicDrive(amps, phases, f), times, base)
-        if z.dtype != object:
-            return value / s_ref
-        return AutoDiffXd(value / s_ref, (gradient * scale / s_ref) @ ExtractGradient(z))
-
-    def torque(z):
-        lengths, amps, phases = unpack(z)
-        drive = HarmonicDrive(amps, phases, f)
-        tau, _, _ = cache(lengths).joint_torques(drive.positions(times), drive.velocities(times),
-                                                 drive.accelerations(times))
-        return tau.ravel() / (CONSTRAINT_TORQUE_FRACTION * limits.torque_nm)
-
-    z0 = np.concatenate([kinematic_lengths / unit, np.clip(amp0, 0.0, amp_max), phase0])
-    candidates = [z0]
-    if optimize_drive:
-        prog = MathematicalProgram()
-        z = prog.NewContinuousVariables(3 * n, "z")
-        lengths_v, amps_v, phases_v = z[:n], z[n:2 * n], z[2 * n:]
-        prog.AddBoundingBoxConstraint(lower / unit, np.full(n, total / unit), lengths_v)
-        prog.AddLinearEqualityConstraint(np.ones((1, n)), [total / unit], lengths_v)
-        prog.AddBoundingBoxConstraint(np.zeros(n), np.full(n, amp_max), amps_v)
-        prog.AddBoundingBoxConstraint(phase0 - np.pi, phase0 + np.pi, phases_v)
-        prog.AddCost(cost, vars=z)
-        prog.AddConstraint(_finite_difference_function(torque), np.full(n * samples, -1.0),
-                           np.full(n * samples, 1.0), z)
-        prog.SetInitialGuess(z, z0)
-        solver, name = _solver()
-        options = SolverOptions()
-        if name == "SNOPT":
-            options.SetOption(solver.solver_id(), "Major iterations limit", int(max_iterations))
-            options.SetOption(solver.solver_id(), "Major optimality tolerance", 1e-4)
-            options.SetOption(solver.solver_id(), "Major feasibility tolerance", 1e-6)
-        else:
-            options.SetOption(solver.solver_id(), "max_iter", int(max_iterations))
-        solution = solver.Solve(prog, z0, options)
-        result.solver = name
-        result.solver_status = str(solution.get_solution_result()).split(".")[-1]
-        result.solver_success = bool(solution.is_success())
-        if name == "SNOPT" and not solution.is_success():
-            result.solver_status += f" (SNOPT info {solution.get_solver_details().info})"
-        # Keep the better of the solution and the start (feasible by construction when its
-        # torques are), both judged on the fine check, so a stalled solve never reports worse.
-        candidates.insert(0, solution.GetSolution(z))
-    else:
-        result.solver, result.solver_status = "none (harmonic fit only)", ""
-
-    best = None
-    for z_c in candidates:
-        lengths, amps, phases = unpack(z_c)
+    def finish(z, objective, bound, status, success, fixed):
+        lengths, amps, phases, frequency = problem.unpack(z)
         lengths = _project(lengths, lower, total)
-        drive = HarmonicDrive(np.clip(amps, 0.0, amp_max), phases, f)
-        check = check_trajectory(cache(lengths), harmonic_trajectory(drive, fine), limits,
-                                 driven_s_sum(wave, lengths, drive.positions(times), times, base))
-        key = (not check.feasible, check.s_sum_m2)
-        if best is None or key < best[0]:
-            best = (key, check, drive)
-    result.drivable, result.drive = best[1], best[2]
+        drive = HarmonicDrive(np.clip(amps, 0.0, amp_max), phases, frequency)
+        z = problem.pack(lengths, drive.amplitudes_rad, phases, frequency)
+        times = problem.times
+        s = driven_s_sum(wave, lengths, _shape_drive(drive, wave).positions(times), times, base)
+        check = check_trajectory(cache(lengths), harmonic_trajectory(drive, fine), limits, s)
+        return OptimalDesign(objective, bound, drive, check,
+                             binding_constraints(problem, z, lower_z_of(objective), upper_z_of(objective), bound,
+                                                 fixed=fixed), status, success)
+
+    def lower_z_of(objective):
+        return lower_z if objective == "S_sum" else free_lower
+
+    def upper_z_of(objective):
+        return upper_z if objective == "S_sum" else free_upper
+
+    def solve(objective, z_start, lo, hi, bound, fixed):
+        """_solve, then the fine check; while the line is exceeded between the K samples,
+        tighten the sampled line by the excess and solve again from there (at most
+        LINE_RETRIES times)."""
+        line_bound = CONSTRAINT_TORQUE_FRACTION
+        for attempt in range(LINE_RETRIES + 1):
+            z, status, success, name = _solve(problem, objective, z_start, lo, hi, total, bound, s_ref, thrust_ref,
+                                              max_iterations, line_bound)
+            design = finish(z, objective, bound, status, success, fixed)
+            peak = float(design.check.peak_motor_duty.max())
+            if peak <= 1 + LINE_TOLERANCE or attempt == LINE_RETRIES:
+                return design, z, name
+            line_bound *= (1 - 2e-3) / peak
+            z_start = z
+
+    thrust_ref = 1.0
+    free_lower, free_upper = lower_z.copy(), upper_z.copy()
+    free_lower[3 * n], free_upper[3 * n] = f_low, f_high
+    frequency_index = 3 * n
+
+    if not optimize_drive:
+        result.solver, result.solver_status = "none (harmonic fit only)", ""
+        result.s_sum_design = finish(z0, "S_sum", math.inf, "", True, (frequency_index,))
+    else:
+        solved, _, name = solve("S_sum", z0, lower_z, upper_z, math.inf, (frequency_index,))
+        status, success = solved.solver_status, solved.solver_success
+        result.solver, result.solver_status, result.solver_success = name, status, success
+        # Keep the better of the solution and the start, both judged on the fine check, so a
+        # stalled solve never reports worse (the start is drivable when it is on the line).
+        candidates = [solved, finish(z0, "S_sum", math.inf, status, success, (frequency_index,))]
+        result.s_sum_design = min(candidates, key=lambda d: (not d.check.feasible, d.check.s_sum_m2))
+    result.drivable, result.drive = result.s_sum_design.check, result.s_sum_design.drive
+
+    if optimize_drive and (pareto_fractions or speed_design):
+        base_design = result.s_sum_design
+        s_min = base_design.check.s_sum_m2
+        z_base = problem.pack(base_design.lengths_m, base_design.drive.amplitudes_rad, base_design.drive.phases_rad, f)
+        thrust_ref = max(base_design.check.mean_thrust_n, 1e-3)  # the costs' scale: of order one
+        # Time shifts leave the thrust unchanged: without an S_sum bound, φ₁ is held.
+        lo, hi = free_lower.copy(), free_upper.copy()
+        lo[2 * n] = hi[2 * n] = z_base[2 * n]
+        unbounded, z_free, _ = solve("thrust", z_base, lo, hi, math.inf, (2 * n,))
+        if pareto_fractions:
+            # ε between the front's two ends: S_sum ≤ S_min + w (S_sum of the unbounded optimum − S_min).
+            span = unbounded.check.s_sum_m2 - s_min
+            z_start = z_base
+            for fraction in sorted(pareto_fractions):
+                bound = s_min + fraction * span
+                design, z_start, _ = solve("thrust", z_start, free_lower, free_upper, bound, ())
+                result.front.append(design)
+            # SNOPT is local: the unbounded optimum is also sought from the loosest bounded one,
+            # and the better kept, so the front's end is at least as good as any point on it.
+            again, z_again, _ = solve("thrust", _time_shifted(problem, z_start, z_base[2 * n]), lo, hi, math.inf,
+                                      (2 * n,))
+            if _better(again, unbounded, "thrust"):
+                unbounded, z_free = again, z_again
+            result.front.append(unbounded)
+        if speed_design:
+            best = max([unbounded, *result.front], key=lambda d: d.check.net_thrust_n)
+            z_v = problem.pack(best.lengths_m, best.drive.amplitudes_rad,
+                               best.drive.phases_rad, best.frequency_hz)
+            result.speed_design, _, _ = solve("speed", _time_shifted(problem, z_v, z_base[2 * n]), lo, hi, math.inf,
+                                              (2 * n,))
+            if _better(best, result.speed_design, "speed") and best.check.feasible:
+                result.speed_design = dataclasses.replace(best, objective="speed", s_sum_bound_m2=math.inf)
     result.wall_time_s = time.perf_counter() - start
     return result
+
+
+# ----------------------------------------------------------------------------- validation
+
+#: The swim diagram's servo gains for an N-link tail (Dynamixel units): Table 3.3's motor
+#: 1 and 2 gains (P 800) on every joint but the last, motor 3's (P 3000, D 250) on the last.
+VALIDATION_BODY_GAINS = (800, 0, 0)
+VALIDATION_TIP_GAINS = (3000, 0, 250)
+#: Simulated time of a validation run [s]: the periodic path repeats the converged period,
+#: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
+DEFAULT_VALIDATION_DURATION_S = 60.0
+#: Within this relative difference the study's prediction counts as confirmed.
+VALIDATION_TOLERANCE = 0.10
+
+
+@dataclass
+class Validation:
+    """An optimum run in the swim diagram (``simulate.run``) against the study's prediction.
+
+    ``*_tracked`` re-evaluates the study's model on the first harmonics the simulated
+    servos actually reached (amplitude and phase fitted to the measured joint angles),
+    which separates the servos' tracking from the rest of the model."""
+
+    lighthill_thrust_n: float  # simulated mean of eq. (20) at the tip
+    net_thrust_n: float  # simulated mean load-cell thrust
+    speed_m_s: float  # simulated steady speed (eq. 22–28 driven by the load cell)
+    predicted_lighthill_thrust_n: float
+    predicted_net_thrust_n: float
+    predicted_speed_m_s: float
+    tracked_lighthill_thrust_n: float
+    tracked_net_thrust_n: float
+    amplitude_ratio: np.ndarray  # measured / commanded first-harmonic amplitude per joint
+    phase_lag_deg: np.ndarray  # per joint
+    wall_time_s: float
+
+    @staticmethod
+    def _difference(simulated, predicted):
+        return (simulated - predicted) / abs(predicted) if predicted else math.nan
+
+    @property
+    def thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.predicted_lighthill_thrust_n)
+
+    @property
+    def net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.predicted_net_thrust_n)
+
+    @property
+    def speed_difference(self):
+        return self._difference(self.speed_m_s, self.predicted_speed_m_s)
+
+    @property
+    def within_tolerance(self):
+        return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
+
+    @property
+    def reason(self):
+        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when it does not)."""
+        if self.within_tolerance:
+            return ""
+        tracked = self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
+        worst = int(np.argmax(np.abs(1 - self.amplitude_ratio)))
+        text = (f"servo tracking: joint {worst + 1} reaches {self.amplitude_ratio[worst] * 100:.0f} % of its "
+                f"amplitude, lags {self.phase_lag_deg[worst]:.0f}°; the study's model on the tracked motion "
+                f"predicts the simulated Lighthill thrust within {abs(tracked) * 100:.1f} %")
+        return text
+
+
+class _SpeciesWithDrive:
+    """Within the block, ``species.get_species(name)`` returns the preset with ``drive`` in
+    place of its Table 5.1 drive: the scenario schema takes a harmonic drive only from
+    the species preset, so this is how an optimum reaches the swim diagram unchanged."""
+
+    def __init__(self, name, drive):
+        self.name, self.drive = name, drive
+
+    def __enter__(self):
+        from fishdrake import species as species_module
+
+        self._module = species_module
+        self._saved = species_module._PRESETS[self.name]
+        preset = self._saved()
+        drive = self.drive
+        species_module._PRESETS[self.name] = lambda: dataclasses.replace(preset, drive=drive)
+        return self
+
+    def __exit__(self, *exc):
+        self._module._PRESETS[self.name] = self._saved
+        return False
+
+
+def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
+                        duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """The tethered Scenario of an optimum: its link lengths, the study's hydrodynamics and
+    virtual mass, VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
+    driving the swim dynamics (the schema's default)."""
+    from fishdrake.scenario import SimulatedTail, validate_scenario
+
+    hydro = HydroConfig() if hydro is None else hydro
+    n = len(design.lengths_m)
+    scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s))
+    scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
+    _, tail, m = _tail_setup(design.lengths_m, hydro, virtual_mass_kg_m, None)
+    scenario.tail.fin_width_m = tail.fin_width_m
+    scenario.hydro = dataclasses.replace(hydro, virtual_mass_kg_m=m)
+    gains = [VALIDATION_BODY_GAINS] * (n - 1) + [VALIDATION_TIP_GAINS]
+    scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
+    if time_step_s is not None:
+        scenario.driver = SimulatedTail(time_step_s=float(time_step_s))
+    return scenario, validate_scenario
+
+
+def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
+                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """Runs ``design`` (an OptimalDesign) in the swim diagram and compares (``Validation``)."""
+    from fishdrake import ports
+    from fishdrake.simulate import run
+
+    scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
+                                                      time_step_s)
+    start = time.perf_counter()
+    with _SpeciesWithDrive(species_name, design.drive):
+        validate_scenario(scenario)
+        result = run(scenario)
+    summary, logs = result.summary, result.logs
+    t = logs.time_s
+    window = t >= summary.window_s[0] - 1e-9
+    _, amps, phases = fit_first_harmonic(t[window], logs[ports.POSITION_MEASURED][window], design.frequency_hz)
+    tracked = HarmonicDrive(amps, phases, design.frequency_hz)
+    loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
+    tracked_check = check_trajectory(loads, harmonic_trajectory(tracked, 256))
+    return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
+                      design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
+                      tracked_check.mean_thrust_n, tracked_check.net_thrust_n,
+                      amps / np.maximum(design.drive.amplitudes_rad, 1e-12), np.asarray(summary.phase_lag_deg),
+                      time.perf_counter() - start)
 
 
 def _design_task(task):
