@@ -1,7 +1,7 @@
 # The thesis rig (chapter 4): three XM430-W350-T on a U2D2, an HX711 on an Arduino Uno.
 # Loaded by fishdrake.hardware.rig.load_rig (Drake yaml_load_typed into RigConfig).
 # port, baud, joints and each joint's name, id, limits and gains are required.
-# Confirm the starred items on the real tail (reference/hardware.md §7).
+# Confirm the starred items on the real tail (docs/hardware.md#to-confirm-on-the-rig).
 
 port: /dev/ttyUSB0            # U2D2 serial device
 baud: 57600                   # servo bus [bit/s]; XM430 factory default (*). NOT 28800:

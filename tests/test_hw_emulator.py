@@ -1,5 +1,5 @@
 """The servo-bus emulator as the real dynamixel_sdk sees it: control-table rules, the
-SDK quirks the reference documents, the servo model and the bus timing model."""
+SDK behaviour docs/hardware.md#the-dynamixel-sdk describes, the servo model and the bus timing model."""
 
 import time
 
@@ -50,7 +50,7 @@ def test_write_rules(bus):
 
 def test_sdk_quirks_reproduced(bus):
     emu, port, ph = bus
-    # An error status without data makes read4ByteTxRx raise IndexError (reference §0.5).
+    # An error status without data makes read4ByteTxRx raise IndexError (docs/hardware.md#the-dynamixel-sdk).
     with pytest.raises(IndexError):
         ph.read4ByteTxRx(port, 1, 700)
     port.is_using = False

@@ -1,4 +1,4 @@
-"""Protocol 2.0 packets against the e-Manual's golden examples (reference/hardware.md §1.2),
+"""Protocol 2.0 packets against the e-Manual's golden examples (docs/hardware.md#crc),
 and the real dynamixel_sdk emitting exactly those bytes onto the emulated bus."""
 
 import random
@@ -45,7 +45,7 @@ def _hex(text):
 
 
 def test_crc_check_value():
-    # CRC-16/BUYPASS check value (reference §1.2).
+    # CRC-16/BUYPASS check value (docs/hardware.md#crc).
     assert p.crc16(b"123456789") == 0xFEE8
 
 
@@ -95,7 +95,7 @@ def test_byte_stuffing_round_trip_and_length():
 
 
 def test_stuffed_status_decodes_to_sdk_value():
-    # reference §1.3: a stuffed status carrying FF FF FD 00 decodes to 0x00FDFFFF.
+    # docs/hardware.md#byte-stuffing: a stuffed status carrying FF FF FD 00 decodes to 0x00FDFFFF.
     status = p.encode_status(1, 0, _hex("FF FF FD 00"))
     assert p.from_bytes(p.decode_packet(status).params) == 0x00FDFFFF
 

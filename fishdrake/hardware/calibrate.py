@@ -18,7 +18,7 @@ the cell is overloaded or miswired), if its spread exceeds ``max_noise_counts``
 (something touches the cell, or the tank sloshes), or if the readings do not increase
 with the mass by more than their noise allows (a mass that did not load the cell, or a
 cell read the wrong way round). The first ``settle`` samples after each prompt are
-thrown away, as the HX711 needs a few conversions to settle (reference §5.1).
+thrown away, as the HX711 needs a few conversions to settle (docs/hardware.md#hx711).
 """
 
 import dataclasses

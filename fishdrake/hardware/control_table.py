@@ -1,7 +1,7 @@
 """The XM430-W350-T control table: the items fishdrake reads, writes or emulates.
 
 Addresses, sizes, access, defaults and ranges from the e-Manual XM430-W350 page
-(reference/hardware.md §2.2–2.3). EEPROM items (address < 64) are writable only while
+(docs/hardware.md#control-table). EEPROM items (address < 64) are writable only while
 Torque Enable is 0. Shared by the device layer (what the host writes) and the bus
 emulator (what the servo accepts), so the two cannot disagree on an address.
 """
@@ -105,7 +105,7 @@ MODE_PWM = 16
 OPERATING_MODES = (MODE_CURRENT, MODE_VELOCITY, MODE_POSITION, MODE_EXTENDED_POSITION,
                    MODE_CURRENT_BASED_POSITION, MODE_PWM)
 
-# Hardware Error Status (70) / Shutdown (63) bits on the X series (§2.3).
+# Hardware Error Status (70) / Shutdown (63) bits on the X series (docs/hardware.md#hardware-error-status).
 HW_INPUT_VOLTAGE = 1 << 0
 HW_OVERHEATING = 1 << 2
 HW_MOTOR_ENCODER = 1 << 3
@@ -130,7 +130,7 @@ def decode_hardware_error(status):
     return labels
 
 
-# Baud Rate register (8) codes, X430 family (§2.4).
+# Baud Rate register (8) codes, X430 family (docs/hardware.md#baud-rates).
 BAUD_CODES = {9600: 0, 57600: 1, 115200: 2, 1_000_000: 3, 2_000_000: 4, 3_000_000: 5,
               4_000_000: 6, 4_500_000: 7}
 # The XM430 rates that the Python SDK can also set (4.5 M is not in its list).

@@ -5,7 +5,7 @@ The sensor maps its taught measuring range linearly to a voltage, so displacemen
 
     d = d_0 + (V − V_0)/(V_1 − V_0) · (d_1 − d_0)        [mm]
 
-with the two calibration points (V_0, d_0), (V_1, d_1) of the rig (reference §6; check
+with the two calibration points (V_0, d_0), (V_1, d_1) of the rig (docs/hardware.md#the-laser; check
 the OM70 variant's range and span on the rig). The CSV may carry header or metadata
 cells (a Tektronix TDS 1002B export puts five columns per row, the time and the voltage
 last); by default the last two numeric cells of each row are time [s] and voltage [V].

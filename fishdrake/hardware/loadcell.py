@@ -1,7 +1,7 @@
 """The thrust load cell: an HX711 read by an Arduino Uno that streams over USB serial.
 
 Line protocol of ``hw/hx711_loadcell/hx711_loadcell.ino`` (one line per conversion,
-10 SPS with the RATE pin low; reference §5.1)::
+10 SPS with the RATE pin low; docs/hardware.md#load-cell-stream)::
 
     fishdrake-hx711 ready gain=128      (banner, after each reset)
     HX711,<raw>                         (raw 24-bit two's-complement reading, decimal)

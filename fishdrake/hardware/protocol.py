@@ -2,7 +2,7 @@
 
 The layer under the device and above the transport, as in DynamixelSDK. The bus
 emulator builds and parses every packet with these functions, and the golden-packet
-tests check them byte for byte against the e-Manual examples (reference/hardware.md §1).
+tests check them byte for byte against the e-Manual examples (docs/hardware.md#protocol-20).
 
 Instruction packet::
 
@@ -50,7 +50,7 @@ INSTRUCTION_NAMES = {
     FAST_BULK_READ: "FAST_BULK_READ",
 }
 
-# Status error byte: bit 7 is the Alert bit, bits 6–0 an error number (§1.4).
+# Status error byte: bit 7 is the Alert bit, bits 6–0 an error number (docs/hardware.md#status-error-byte).
 ERR_ALERT = 0x80
 ERR_RESULT_FAIL = 0x01
 ERR_INSTRUCTION = 0x02

@@ -1,6 +1,6 @@
 // fishdrake: HX711 load-cell amplifier on an Arduino Uno, streaming raw readings.
 //
-// Written from the HX711 datasheet facts (reference/hardware.md §5.1), no library:
+// Written from the HX711 datasheet facts (docs/hardware.md#hx711), no library:
 //  - DOUT goes low when a conversion is ready;
 //  - 24 clock pulses on PD_SCK shift the result out, MSB first, 24-bit two's complement;
 //  - 1 extra pulse (25 in total) selects channel A, gain 128 for the NEXT conversion
