@@ -207,3 +207,19 @@ def test_an_interrupted_dry_run_is_analyzed_as_emulated_and_interrupted(tmp_path
     assert rows["run made on"].startswith("EMULATED servo bus and load cell: run_tail.py --dry-run")
     assert rows["run ended"] == "INTERRUPTED, exit status 1: Ctrl-C: stopped by the user"
     assert result.periods >= 1 and result.labels[1].startswith("run ended: INTERRUPTED")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--baud", "28800"], "emulator baud 28800 is not an XM430 rate"),
+    (["--usb-latency-ms", "-5"], "--usb-latency-ms -5.0: must be a finite number of milliseconds ≥ 0"),
+    (["--seconds", "nan"], "--seconds nan: must be a finite number of seconds > 0"),
+    (["--seconds", "0"], "--seconds 0.0: must be a finite number of seconds > 0"),
+    (["--ids", "1,300"], "--ids '1,300': IDs must be 0–252"),
+])
+def test_emulate_bus_refuses_bad_flags_in_one_line(capsys, argv, message):
+    from fishdrake.cli import main
+
+    assert main(["emulate-bus", *argv]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.strip().count("\n") == 0  # one line, no emulator started
+    assert err.startswith("fishdrake emulate-bus: error: ") and message in err, err

@@ -1,6 +1,7 @@
 """``fishdrake emulate-bus``: an emulated servo bus (and load cell) for dry runs;
 ``fishdrake calibrate-load-cell``: the load-cell calibration (``calibrate.py``)."""
 
+import math
 import time
 
 
@@ -32,6 +33,11 @@ def run(args):
     bad = [i for i in ids if not 0 <= i <= 252]
     if bad or not ids:
         raise ValueError(f"--ids {args.ids!r}: IDs must be 0–252, at least one")
+    if not (math.isfinite(args.usb_latency_ms) and args.usb_latency_ms >= 0):
+        raise ValueError(f"--usb-latency-ms {args.usb_latency_ms}: must be a finite number of milliseconds ≥ 0")
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise ValueError(f"--seconds {args.seconds}: must be a finite number of seconds > 0 (or left out: "
+                         "run until Ctrl-C)")
     emulators = [ServoBusEmulator(ids=ids, baud=args.baud, usb_latency_s=args.usb_latency_ms * 1e-3).start()]
     print(f"servo bus: {emulators[0].device_path}  (IDs {ids}, {args.baud} baud, XM430-W350 model 1020)",
           flush=True)
