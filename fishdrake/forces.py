@@ -309,17 +309,16 @@ class TailHydrodynamics(LeafSystem):
         self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
         self._yaw_rate = self.DeclareVectorInputPort("yaw_rate", 1)
         p = len(self.panels)
-        self._cache = self.DeclareCacheEntry(
-            "loads",  # [τ (N) | thrust | tip (4) | per panel (f_x, f_y, τ_z) (3P) | power | resultant (3)]
-            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n + 5 + 3 * p + 4)), calc=self._calc_loads),
+        # One Python evaluation per step: ``loads`` is computed (and cached by its port);
+        # the named outputs are slices of it. ``AddToBuilder`` splits it with a C++
+        # Demultiplexer so the plant pulls its torques without a second Python call.
+        self._loads = self.DeclareVectorOutputPort(
+            "loads", n + 9 + 3 * p, self._calc_loads,  # [τ (N) | T | tip (4) | drag (3P) | power | resultant (3)]
             prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
-        deps = {self._cache.ticket()}
-        slices = self.layout()
-        slices["loads"] = slice(0, n + 9 + 3 * p)
-        for name, part in slices.items():
+        for name, part in self.layout().items():
             self.DeclareVectorOutputPort(name, part.stop - part.start,
-                                         lambda c, o, part=part: o.SetFromVector(self._cache.Eval(c)[part]),
-                                         prerequisites_of_calc=deps)
+                                         lambda c, o, part=part: o.SetFromVector(self._loads.Eval(c)[part]),
+                                         prerequisites_of_calc={self._loads.cache_entry().ticket()})
 
     def layout(self):
         """{output name: slice of the ``loads`` vector} — ``loads`` is every output in one
@@ -335,18 +334,28 @@ class TailHydrodynamics(LeafSystem):
     def set_virtual_mass(self, context, virtual_mass_kg_m):
         context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
 
-    def _calc_loads(self, context, cache_value):
+    def _calc_loads(self, context, output):
+        # The hot path: plain floats throughout, one array built at the end.
         n = self._n
-        x = self._state.Eval(context)
+        x = self._state.Eval(context).tolist()
         q, v = x[:n], x[n:]
-        if self._previous.HasValue(context) and self.velocity_extrapolation:
-            v = v + self.velocity_extrapolation * (v - self._previous.Eval(context)[n:])
-        tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q.tolist(), v.tolist(), _flow_xy(self._flow, context),
-                                            self._panel_args, self.virtual_mass(context), self.form, self.rho,
-                                            self.apply_drag,
-                                            self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0)
-        drag = np.asarray(drag)
-        cache_value.set_value(np.concatenate([tau, [thrust], tip, drag[:, :3].ravel(), [drag[:, 3].sum()], net]))
+        k = self.velocity_extrapolation
+        if k and self._previous.HasValue(context):
+            v_prev = self._previous.Eval(context).tolist()[n:]
+            v = [vi + k * (vi - pi) for vi, pi in zip(v, v_prev)]
+        yaw_rate = self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0
+        tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q, v, _flow_xy(self._flow, context),
+                                                 self._panel_args, self.virtual_mass(context), self.form, self.rho,
+                                                 self.apply_drag, yaw_rate)
+        values = tau + [thrust]
+        values += tip
+        power = 0.0
+        for fx, fy, tz, p in drag:
+            values += (fx, fy, tz)
+            power += p
+        values.append(power)
+        values += net
+        output.SetFromVector(values)
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
@@ -354,8 +363,10 @@ class TailHydrodynamics(LeafSystem):
                      connect_output=True):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
         torques to the plant; a discrete plant's previous state comes through a
-        ``DiscreteTimeDelay`` of one step."""
-        from pydrake.systems.primitives import DiscreteTimeDelay
+        ``DiscreteTimeDelay`` of one step. Also adds ``{name}_split``, a C++
+        ``Demultiplexer`` of ``loads`` into the parts of ``layout()``: read the outputs
+        through ``split_port(builder, system, part)`` and each step costs one Python call."""
+        from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay
 
         system = builder.AddNamedSystem(
             name, TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
@@ -366,9 +377,20 @@ class TailHydrodynamics(LeafSystem):
                                            DiscreteTimeDelay(plant.time_step(), 1, 2 * len(system.link_lengths)))
             builder.Connect(plant.get_state_output_port(), delay.get_input_port())
             builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
+        split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(
+            [part.stop - part.start for part in system.layout().values()]))
+        builder.Connect(system.GetOutputPort("loads"), split.get_input_port())
+        system.split = split
         if connect_output:
-            builder.Connect(system.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+            builder.Connect(split_port(system, "generalized_force"), plant.get_applied_generalized_force_input_port())
         return system
+
+
+def split_port(system, part):
+    """The C++ output port of ``TailHydrodynamics.AddToBuilder``'s Demultiplexer that
+    carries ``part`` (a key of ``system.layout()``): the same values as the system's own
+    port of that name, without a Python call per read."""
+    return system.split.get_output_port(list(system.layout()).index(part))
 
 
 class RigLoadCell(LeafSystem):

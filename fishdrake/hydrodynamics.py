@@ -132,18 +132,17 @@ def planar_panel_drag(v_o, omega, heading, start_m, end_m, normal_area_m2, axial
     v_axial = vx * c + vy * s
     a = -vx * s + vy * c  # normal velocity at the body origin
     length = end_m - start_m
-    cuts = [start_m, end_m]
-    if omega != 0.0:
-        root = -a / omega
-        if start_m < root < end_m:
-            cuts = [start_m, root, end_m]
-    int_u2 = int_su2 = int_u3 = 0.0
-    for p, q in zip(cuts[:-1], cuts[1:]):
-        sign = 1.0 if a + omega * 0.5 * (p + q) >= 0.0 else -1.0
-        u2, su2, u3 = _poly_integrals(a, omega, p, q)
-        int_u2 += sign * u2
-        int_su2 += sign * su2
-        int_u3 += sign * u3
+    root = -a / omega if omega != 0.0 else start_m
+    if start_m < root < end_m:  # u changes sign inside: |u|u = ±u² on each side of the root
+        inner_u2, inner_su2, inner_u3 = _poly_integrals(a, omega, start_m, root)
+        outer_u2, outer_su2, outer_u3 = _poly_integrals(a, omega, root, end_m)
+        sign = 1.0 if a + omega * 0.5 * (start_m + root) >= 0.0 else -1.0
+        int_u2, int_su2, int_u3 = (sign * (inner_u2 - outer_u2), sign * (inner_su2 - outer_su2),
+                                   sign * (inner_u3 - outer_u3))
+    else:
+        sign = 1.0 if a + omega * 0.5 * (start_m + end_m) >= 0.0 else -1.0
+        int_u2, int_su2, int_u3 = _poly_integrals(a, omega, start_m, end_m)
+        int_u2, int_su2, int_u3 = sign * int_u2, sign * int_su2, sign * int_u3
     kn = 0.5 * rho * normal_cd * normal_area_m2 / length
     ka = 0.5 * rho * axial_cd * axial_area_m2
     f_normal = -kn * int_u2
@@ -175,19 +174,6 @@ def chain_link_motion(link_lengths, q, v):
     return gammas, omegas, origins, velocities
 
 
-def chain_generalized_forces(origins, link_index, point, force, torque_z=0.0):
-    """Joint torques [N·m] of a planar force (f_x, f_y) [N] applied at ``point`` (x, y) of
-    link ``link_index``, plus a pure moment τ_z: τ_j = τ_z + ((p − o_j) × f)_z for every
-    joint j ≤ link_index (the transpose of the chain's planar Jacobian), 0 beyond."""
-    px, py = point
-    fx, fy = force
-    tau = [0.0] * len(origins)
-    for j in range(link_index + 1):
-        ox, oy = origins[j]
-        tau[j] = torque_z + (px - ox) * fy - (py - oy) * fx
-    return tau
-
-
 def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="thesis",
                rho=WATER_DENSITY_KG_M3, apply_drag=True, yaw_rate=0.0):
     """All hydrodynamic loads on the planar tail in one evaluation: eq. (19) drag on each
@@ -201,28 +187,31 @@ def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="the
     the tail moves through the water at r ẑ × p on top of its motion in the rig (the
     rig is treated as inertial otherwise: no fictitious forces on the links). Returns
     (τ per joint [N·m] (without the drag when ``apply_drag`` is false), the resultant of
-    those loads on the tail (F_x, F_y, M_z about joint 1's axis) in W [N, N, N·m], per-panel (f_x, f_y, τ_z about the link origin, power) [N, N,
-    N·m, W], T [N], tip (x, y, ẋ, ẏ) [m, m/s])."""
+    those loads on the tail (F_x, F_y, M_z about joint 1's axis) in W [N, N, N·m],
+    per-panel (f_x, f_y, τ_z about the link origin, power) [N, N, N·m, W], T [N], tip
+    (x, y, ẋ, ẏ) [m, m/s]).
+
+    The joint torques are the transpose of the chain's planar Jacobian applied to every
+    load: a force f at p on link i gives joint j ≤ i the torque ((p − o_j) × f)_z, and a
+    moment τ_z gives it τ_z. Summed from the tip inwards, with F_{≥j} and M_{≥j} the force
+    and the moment about the origin of all loads on links j…N−1,
+    τ_j = M_{≥j} − (o_j × F_{≥j})_z — O(N + P) for N joints and P panels."""
     gammas, omegas, origins, velocities = chain_link_motion(link_lengths, q, v)
     n = len(gammas)
     flow_x, flow_y = flow_xy
-    tau = [0.0] * n
-    net_x = net_y = net_mz = 0.0
+    link_fx, link_fy, link_mz = [0.0] * n, [0.0] * n, [0.0] * n  # per link, moment about the origin
     drag = []
     for i, start, end, normal_area, axial_area, normal_cd, axial_cd in panels:
         vx, vy = velocities[i]
         ox, oy = origins[i]
         load = planar_panel_drag((vx - yaw_rate * oy - flow_x, vy + yaw_rate * ox - flow_y), omegas[i] + yaw_rate,
-                                 gammas[i], start, end, normal_area,
-                                 axial_area, normal_cd, axial_cd, rho)
+                                 gammas[i], start, end, normal_area, axial_area, normal_cd, axial_cd, rho)
         drag.append(load)
-        if not apply_drag:
-            continue
-        net_x += load[0]
-        net_y += load[1]
-        net_mz += load[2] + origins[i][0] * load[1] - origins[i][1] * load[0]
-        for j, t in enumerate(chain_generalized_forces(origins, i, origins[i], load[:2], load[2])):
-            tau[j] += t
+        if apply_drag:
+            fx, fy = load[0], load[1]
+            link_fx[i] += fx
+            link_fy[i] += fy
+            link_mz[i] += load[2] + ox * fy - oy * fx
     last, length = n - 1, link_lengths[-1]
     c, s = math.cos(gammas[last]), math.sin(gammas[last])
     ox, oy = origins[last]
@@ -230,7 +219,14 @@ def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="the
            velocities[last][0] - omegas[last] * length * s, velocities[last][1] + omegas[last] * length * c)
     dh_dx = s / max(c, 1e-3)  # tan γ_N; the link never turns past ±90°
     thrust = lighthill_thrust_scalar(tip[3] + yaw_rate * tip[0] - flow_y, dh_dx, flow_x, virtual_mass_kg_m, form)
-    for j, t in enumerate(chain_generalized_forces(origins, last, tip[:2], (-thrust, 0.0))):
-        tau[j] += t
-    net_mz += tip[1] * thrust  # (p_T × (−T, 0))_z
-    return tau, (net_x - thrust, net_y, net_mz), drag, thrust, tip
+    link_fx[last] -= thrust  # (−T, 0) at the tip
+    link_mz[last] += tip[1] * thrust  # (p_T × (−T, 0))_z
+    tau = [0.0] * n
+    fx = fy = mz = 0.0
+    for j in range(last, -1, -1):
+        fx += link_fx[j]
+        fy += link_fy[j]
+        mz += link_mz[j]
+        ox, oy = origins[j]
+        tau[j] = mz - (ox * fy - oy * fx)
+    return tau, (fx, fy, mz), drag, thrust, tip

@@ -169,7 +169,7 @@ def reference_positions(scenario, times_s):
     joint limits as the station clamps its command) — not the lead-shifted goal."""
     trajectory = desired_trajectory(scenario)
     n = trajectory.num_joints
-    theta = np.array([ramped_state(trajectory, scenario.ramp_s, t)[:n] for t in times_s])
+    theta = ramped_state(trajectory, scenario.ramp_s, np.asarray(times_s, dtype=float))[:, :n]
     limit = tail_design_from(scenario).joint_limit_rad
     return np.clip(theta, -limit, limit)
 
@@ -451,8 +451,8 @@ def derived_signals(scenario, logs):
     trajectory = desired_trajectory(scenario)
     n = trajectory.num_joints
     lead = command_lead_s(scenario) - 0.5 * scenario.driver.time_step_s
-    goal_rate = np.array([[ramped_state(trajectory, scenario.ramp_s, t + lead[j])[n + j] for j in range(n)]
-                          for t in logs.time_s])
+    goal_rate = np.stack([ramped_state(trajectory, scenario.ramp_s, logs.time_s + lead[j])[:, n + j]
+                          for j in range(n)], axis=1)
     error = logs[ports.POSITION_COMMANDED] - logs[ports.POSITION_MEASURED]
     omega = logs[ports.VELOCITY_MEASURED]
     params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)

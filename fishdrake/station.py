@@ -27,7 +27,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
 from fishdrake.controllers import ServoPid, dynamixel_to_si_gains
-from fishdrake.forces import DragPanel, RigLoadCell, TailHydrodynamics
+from fishdrake.forces import DragPanel, RigLoadCell, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
 from fishdrake.species import get_species
@@ -230,7 +230,7 @@ def drive_trajectory(scenario, lead_s=0.0, end_s=None, samples_per_period=64):
     states = np.empty((2 * n, count))
     for lead in np.unique(leads):
         joints = np.flatnonzero(leads == lead)
-        block = np.array([ramped_state(trajectory, scenario.ramp_s, t + lead) for t in times]).T
+        block = ramped_state(trajectory, scenario.ramp_s, times + lead).T
         states[joints], states[n + joints] = block[joints], block[n + joints]
     return PiecewisePolynomial.CubicHermite(times, states[:n], states[n:])
 
@@ -336,20 +336,20 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportInput(yaw_rate.get_input_port(), "sim.yaw_rate")
     builder.Connect(yaw_rate.get_output_port(), hydrodynamics.GetInputPort("yaw_rate"))
     if compensation is None or not np.any(compensation):
-        builder.Connect(hydrodynamics.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+        builder.Connect(split_port(hydrodynamics, "generalized_force"), plant.get_applied_generalized_force_input_port())
     else:  # the implicit PD's step-sized damper taken back out: −b·θ̇_d beside the water's loads
         feedforward = builder.AddNamedSystem("pd_step_compensation",
                                              MatrixGain(np.hstack([np.zeros((n, n)), -np.diag(compensation)])))
         builder.Connect(desired, feedforward.get_input_port())
         joint_loads = builder.AddNamedSystem("joint_loads", Adder(2, n))
-        builder.Connect(hydrodynamics.GetOutputPort("generalized_force"), joint_loads.get_input_port(0))
+        builder.Connect(split_port(hydrodynamics, "generalized_force"), joint_loads.get_input_port(0))
         builder.Connect(feedforward.get_output_port(), joint_loads.get_input_port(1))
         builder.Connect(joint_loads.get_output_port(), plant.get_applied_generalized_force_input_port())
     parts.hydrodynamics = hydrodynamics
 
     load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
     builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
-    builder.Connect(hydrodynamics.GetOutputPort("net_force"), load_cell.GetInputPort("applied_force"))
+    builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
     builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
     builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
     builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
@@ -361,10 +361,10 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(demux.get_output_port(1), ports.VELOCITY_MEASURED)
 
     builder.ExportOutput(plant.get_state_output_port(), "sim.state")
-    builder.ExportOutput(hydrodynamics.GetOutputPort("thrust"), "sim.lighthill_thrust")
-    builder.ExportOutput(hydrodynamics.GetOutputPort("tip_state"), "sim.tip_state")
-    builder.ExportOutput(hydrodynamics.GetOutputPort("drag"), "sim.drag")
-    builder.ExportOutput(hydrodynamics.GetOutputPort("power"), "sim.drag_power")
+    builder.ExportOutput(split_port(hydrodynamics, "thrust"), "sim.lighthill_thrust")
+    builder.ExportOutput(split_port(hydrodynamics, "tip_state"), "sim.tip_state")
+    builder.ExportOutput(split_port(hydrodynamics, "drag"), "sim.drag")
+    builder.ExportOutput(split_port(hydrodynamics, "power"), "sim.drag_power")
     builder.ExportOutput(hydrodynamics.GetOutputPort("loads"), "sim.hydrodynamics")
     builder.ExportOutput(plant.get_body_poses_output_port(), "sim.body_poses")
 

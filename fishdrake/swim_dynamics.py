@@ -85,12 +85,14 @@ def thrust_for_speed(speed_m_s, params):
 
 
 def swim_derivatives(state, force_x, force_y, moment_z, params):
-    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) and the tail's F_cx, F_cy, M_hz."""
-    x, y, psi, u, v, r = state
-    u_dot = (params.sway_mass * v * r + force_x - body_drag(u, params)) / params.surge_mass
-    v_dot = (-params.surge_mass * u * r + force_y) / params.sway_mass
+    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) and the tail's F_cx, F_cy, M_hz
+    (one sample, plain floats: the integrator's hot path)."""
+    x, y, psi, u, v, r = (float(value) for value in state)
+    surge_mass, sway_mass = params.surge_mass, params.sway_mass
+    u_dot = (sway_mass * v * r + force_x - params.drag_factor * u * abs(u)) / surge_mass
+    v_dot = (-surge_mass * u * r + force_y) / sway_mass
     r_dot = ((params.Y_am_kg - params.X_am_kg) * u * v + moment_z) / params.yaw_inertia
-    c, s = np.cos(psi), np.sin(psi)
+    c, s = math.cos(psi), math.sin(psi)
     return np.array([u * c - v * s, u * s + v * c, r, u_dot, v_dot, r_dot])
 
 
@@ -163,13 +165,19 @@ class SwimDynamics(LeafSystem):
         output.SetFromVector([state.GetAtIndex(3), state.GetAtIndex(4)])
 
 
-def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, accuracy=1e-7):
+def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step_s=None):
     """Runs ``SwimDynamics`` alone, fed by a recorded thrust F_cx(t) (a first-order hold
     through the samples, Drake's ``TrajectorySource``), and returns its state at
     ``sample_times_s`` (samples, 6). For a tethered tail, whose motion never depends on
     the swim state, this is the same system the in-loop diagram runs, integrated after
-    the tail's run: Drake's error-controlled RK3 at ``accuracy``, stepping no further
-    than one thrust sample so it never skips a swing of the signal."""
+    the tail's run.
+
+    Integrator: Drake's third-order Runge–Kutta at a fixed step, by default the thrust's
+    sample spacing (``step_s``), so each step sees one linear piece of the hold. The body
+    responds on a time scale m/(2 k u) of seconds, against a step of milliseconds:
+    ``tests/test_swim_dynamics.py`` holds it to the closed-form tanh response and to a
+    tight reference. (An error-controlled integrator at 10⁻⁷ took 3× the derivative
+    evaluations for the same figures: the hold's kinks at every sample cap its steps.)"""
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import TrajectorySource
@@ -181,15 +189,19 @@ def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, accu
     if times_s.size < 2 or thrust_n.shape[1] != times_s.size:
         raise ValueError(f"simulate_swim needs ≥ 2 thrust samples with one time each, got {times_s.size} times "
                          f"and {thrust_n.shape[1]} samples")
+    if step_s is None:
+        step_s = float(np.min(np.diff(times_s)))
+    if not np.isfinite(step_s) or step_s <= 0:
+        raise ValueError(f"simulate_swim: step_s = {step_s!r} must be finite and > 0 s (the thrust's times must "
+                         "increase)")
     builder = DiagramBuilder()
     source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(times_s, thrust_n)))
     swim = builder.AddSystem(SwimDynamics(params, initial_state))
     builder.Connect(source.get_output_port(), swim.GetInputPort("thrust"))
     diagram = builder.Build()
     simulator = Simulator(diagram)
-    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", accuracy=accuracy,
-                                         max_step_size=float(np.min(np.diff(times_s))), use_error_control=True),
-                         simulator)
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=step_s,
+                                         use_error_control=False), simulator)
     context = simulator.get_mutable_context()
     swim_context = swim.GetMyContextFromRoot(context)
     states = np.empty((sample_times_s.size, 6))

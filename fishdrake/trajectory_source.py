@@ -24,7 +24,7 @@ class PeriodicJointTable:
     def _segment(self, t):
         phase = np.mod(t, self.period_s) / self._dt
         k = np.minimum(np.floor(phase).astype(int), len(self.times) - 1)
-        s = phase - k
+        s = (phase - k)[..., None]  # one column for the joints, so t may be an array of times
         return k, (k + 1) % len(self.times), s
 
     def positions(self, t):
@@ -51,21 +51,31 @@ def wave_joint_table(wave, link_lengths, samples=200, base="follow"):
 
 
 def smooth_ramp(t, ramp_s):
-    """(s, ṡ) of the smooth-step 3τ² − 2τ³, τ = t/ramp_s, that fades a drive in; (1, 0)
-    from ramp_s on."""
-    if ramp_s == 0.0 or t >= ramp_s:
-        return 1.0, 0.0
-    s = t / ramp_s
+    """(s, ṡ) of the smooth-step 3τ² − 2τ³, τ = t/ramp_s, that fades a drive in; (0, 0)
+    before t = 0, (1, 0) from ramp_s on. ``t`` may be an array of times."""
+    if np.ndim(t) == 0:
+        if ramp_s == 0.0 or t >= ramp_s:
+            return 1.0, 0.0
+        s = max(t / ramp_s, 0.0)  # at rest before the start
+        return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / ramp_s
+    t = np.asarray(t, dtype=float)
+    if ramp_s == 0.0:
+        return np.ones_like(t), np.zeros_like(t)
+    s = np.clip(t / ramp_s, 0.0, 1.0)
     return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / ramp_s
 
 
 def ramped_state(trajectory, ramp_s, t):
-    """(θ, θ̇) [rad, rad/s] of ``trajectory`` at t, faded in over the first ``ramp_s`` s."""
+    """(θ, θ̇) [rad, rad/s] of ``trajectory`` at t, faded in over the first ``ramp_s`` s;
+    for an array of K times, a (K, 2N) array."""
     theta, theta_dot = np.asarray(trajectory.positions(t)), np.asarray(trajectory.velocities(t))
     scale, scale_dot = smooth_ramp(t, ramp_s)
-    if scale_dot == 0.0 and scale == 1.0:
-        return np.concatenate([theta, theta_dot])
-    return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta])
+    if np.ndim(t) == 0:
+        if scale_dot == 0.0 and scale == 1.0:
+            return np.concatenate([theta, theta_dot])
+        return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta])
+    scale, scale_dot = scale[:, None], scale_dot[:, None]
+    return np.hstack([scale * theta, scale * theta_dot + scale_dot * theta])
 
 
 class WaveTrajectorySource(LeafSystem):

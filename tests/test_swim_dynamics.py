@@ -120,3 +120,42 @@ def test_a_missing_thrust_sample_counts_as_zero():
     system.GetInputPort("thrust").FixValue(context, [float("nan")])
     np.testing.assert_allclose(system.EvalTimeDerivatives(context).CopyToVector(),
                                expected_derivatives(state, 0.0, 0, 0))
+
+
+def test_simulate_swim_follows_the_closed_form_surge_response():
+    # Constant thrust T from rest, no sway: m u̇ = T − k u², whose solution is
+    # u(t) = U tanh(t √(T k) / m) with U = √(T/k).
+    from fishdrake.swim_dynamics import simulate_swim
+
+    params = SwimParams()
+    thrust, k, m = 0.03, params.drag_factor, params.surge_mass
+    times = np.arange(0.0, 20.0 + 1e-9, 0.01)
+    states = simulate_swim(params, times, np.full(times.size, thrust), np.zeros(6), times)
+    expected = np.sqrt(thrust / k) * np.tanh(times * np.sqrt(thrust * k) / m)
+    np.testing.assert_allclose(states[:, 3], expected, rtol=0, atol=1e-7 * expected.max())
+    # x is the integral of u: (m/k) ln cosh(t √(T k) / m)
+    np.testing.assert_allclose(states[:, 0], m / k * np.log(np.cosh(times * np.sqrt(thrust * k) / m)),
+                               rtol=0, atol=1e-6 * states[-1, 0])
+
+
+def test_simulate_swim_matches_a_tight_reference_under_a_swinging_thrust():
+    # The tethered tail's thrust swings at twice the beat; the fixed-step integrator must
+    # agree with SciPy's adaptive solver at 1e-11 on the same piecewise-linear input.
+    from scipy.integrate import solve_ivp
+
+    from fishdrake.swim_dynamics import simulate_swim, swim_derivatives
+
+    params = SwimParams()
+    times = np.arange(0.0, 10.0 + 1e-9, 0.01)
+    thrust = 0.03 * (1.0 + np.cos(2 * np.pi * 1.2 * times)) * np.minimum(times, 1.0)
+    states = simulate_swim(params, times, thrust, np.zeros(6), times)
+    reference = solve_ivp(lambda t, s: swim_derivatives(s, np.interp(t, times, thrust), 0.0, 0.0, params),
+                          (0.0, times[-1]), np.zeros(6), t_eval=times, rtol=1e-11, atol=1e-13, max_step=0.01)
+    np.testing.assert_allclose(states[:, 3], reference.y[3], rtol=0, atol=1e-6 * reference.y[3].max())
+
+
+def test_simulate_swim_refuses_times_that_do_not_increase():
+    from fishdrake.swim_dynamics import simulate_swim
+
+    with pytest.raises(ValueError, match="step_s"):
+        simulate_swim(SwimParams(), [0.0, 0.0, 0.1], [0.0, 0.0, 0.0], np.zeros(6), [0.0])
