@@ -116,6 +116,7 @@ def test_optimize_links_study_reports_rows_that_do_not_fit(capsys):
     (["optimize-links", "--links", "3"], r"^fishdrake optimize-links: error: --links 3: --links takes link "
                                          r"lengths in mm .*--n-links"),
     (["optimize-links", "--study", "--links", "100,80,70"], r"--links 100,80,70: .*--n-links"),
+    (["optimize-links", "--study", "--n-links", "4"], r"--n-links 4 does not apply with --study, which runs N = 1…6"),
     (["optimize-links", "--min-link", "-1"], r"--min-link must be a finite length ≥ 0 mm, got -1\.0"),
 ])
 def test_bad_input_exits_2_with_a_message(capsys, argv, message):

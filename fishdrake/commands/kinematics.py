@@ -20,6 +20,7 @@ from fishdrake.tail_design import (DEFAULT_LINK_LENGTHS_M, MIN_LINK_LENGTH_M,
 MM = 1e-3  # m per mm
 MM2 = 1e-6  # m² per mm²
 STUDY_LINK_COUNTS = range(1, 7)
+DEFAULT_LINK_COUNT = 3  # the built tail
 
 
 def _wrap_deg(angle_deg):
@@ -237,9 +238,14 @@ def run_optimize_links(args):
     if not np.isfinite(args.min_link) or args.min_link < 0:
         raise ValueError(f"--min-link must be a finite length ≥ 0 mm, got {args.min_link}")
     if args.study:
+        if args.n_links is not None:
+            raise ValueError(f"--n-links {args.n_links} does not apply with --study, which runs "
+                             f"N = {STUDY_LINK_COUNTS.start}…{STUDY_LINK_COUNTS.stop - 1}; leave one of them out")
         names = SPECIES_NAMES if args.species is None else (args.species,)
         _print_study(args, [get_species(name) for name in names])
         return 0
+    if args.n_links is None:
+        args.n_links = DEFAULT_LINK_COUNT
     if args.n_links < 1:
         raise ValueError(f"--n-links must be a number of links ≥ 1, got {args.n_links}")
     _print_single_optimization(args, get_species(args.species or DEFAULT_SPECIES))
@@ -273,7 +279,8 @@ def register(subparsers):
     optimize.add_argument("--species", default=None,
                           help=f"one of {', '.join(SPECIES_NAMES)} (default {DEFAULT_SPECIES}; "
                                "with --study, default all)")
-    optimize.add_argument("--n-links", type=int, default=3, metavar="N", help="number of links N (default 3)")
+    optimize.add_argument("--n-links", type=int, default=None, metavar="N",
+                          help=f"number of links N (default {DEFAULT_LINK_COUNT}; not with --study)")
     # --links is link lengths in mm in every command; here it only earns a pointer to --n-links.
     optimize.add_argument("--links", dest="links_mm", default=None, help=argparse.SUPPRESS)
     optimize.add_argument("--min-link", type=float, default=MIN_LINK_LENGTH_M / MM, metavar="MM",
