@@ -210,3 +210,37 @@ def test_urdf_resolves_from_the_installed_package(tmp_path):
     assert urdf.is_file() and urdf.read_text() == make_tail_urdf(TailDesign())
     if REPO not in package_dir.parents and package_dir.parent != REPO:  # a real (wheel) install
         assert package_dir in urdf.parents
+
+
+def test_the_water_costs_one_python_call_per_plant_step():
+    # The hot loop's contract (issue 8): every hydrodynamic load of a step, for the plant
+    # and for every logged output, comes from one Python call into the force systems.
+    import sys
+
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+    import fishdrake.forces
+    from fishdrake.simulate import simulator_config
+    from fishdrake.station import MakeSwimDiagram
+
+    scenario = load_scenario(scenario_name="trevally")
+    swim = MakeSwimDiagram(scenario)
+    simulator = Simulator(swim.diagram)
+    ApplySimulatorConfig(simulator_config(scenario), simulator)
+    simulator.Initialize()
+    entries = []  # Python frames entered from C++ in forces.py: (time, function)
+
+    def profile(frame, event, arg):
+        here = fishdrake.forces.__file__
+        caller = frame.f_back
+        if event == "call" and frame.f_code.co_filename == here and (caller is None or caller.f_code.co_filename != here):
+            entries.append(frame.f_code.co_name)
+
+    steps = 200
+    sys.setprofile(profile)
+    try:
+        simulator.AdvanceTo(steps * scenario.driver.time_step_s)
+    finally:
+        sys.setprofile(None)
+    assert set(entries) == {"_calc_loads"}, f"other Python callbacks per step: {set(entries)}"
+    assert steps <= len(entries) <= steps + 1  # one per step (and one at the first publish)
