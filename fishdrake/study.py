@@ -554,6 +554,7 @@ class OptimalDesign:
     solver_status: str = ""
     solver_success: bool = True
     validation: object = None  # a Validation once run in the swim diagram
+    links_on_wave: tuple = ()  # links whose period-mean error area is ≈ 0 (1-based)
 
     @property
     def lengths_m(self):
@@ -655,7 +656,12 @@ class DesignResult:
                          f"design is the best of its last iterate and its start")
         for d in [*self.front, self.speed_design]:
             if d is not None and not d.solver_success:
-                parts.append(f"'{d.label}' ended with {d.solver_status}, not a solution (its last iterate is shown)")
+                why = ""
+                if d.links_on_wave:
+                    why = (f" (link {', '.join(map(str, d.links_on_wave))} lies exactly on the wave, |h − g| ≡ 0: "
+                           f"a kink SNOPT cannot certify)")
+                parts.append(f"'{d.label}' ended with {d.solver_status}, not a solution{why}; its last iterate is "
+                             f"shown")
         if not parts:
             return ""
         return f"{self.species}, N = {self.num_links}: {self.solver}: " + "; ".join(parts)
@@ -823,9 +829,12 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         times = problem.times
         s = driven_s_sum(wave, lengths, _shape_drive(drive, wave).positions(times), times, base)
         check = check_trajectory(cache(lengths), harmonic_trajectory(drive, fine), limits, s)
+        points = planar_chain_points(_shape_drive(drive, wave).positions(times), lengths, (wave.tail_start_m, 0.0))
+        areas, _ = link_error_area_gradients(wave, points, np.zeros(points.shape + (0,)), times, 33, "linear")
+        on_wave = tuple(int(i) + 1 for i in np.flatnonzero(areas.mean(axis=0) < EXACT_MATCH_S_SUM_M2))
         return OptimalDesign(objective, bound, drive, check,
                              binding_constraints(problem, z, lower_z_of(objective), upper_z_of(objective), bound,
-                                                 fixed=fixed), status, success)
+                                                 fixed=fixed), status, success, links_on_wave=on_wave)
 
     def lower_z_of(objective):
         return lower_z if objective == "S_sum" else free_lower
@@ -1063,6 +1072,35 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     return [outcome.result for outcome in outcomes]
 
 
+
+
+def _validation_task(task):
+    species_name, design, options = task
+    return validate_design(species_name, design, **options)
+
+
+def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
+                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
+    ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
+    per run. Returns the number of runs."""
+    from fishdrake.executor import Executor
+
+    options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s)
+    targets = [(r, d) for r in results if r.fits for d in r.designs]
+    tasks = [(r.species, d, options) for r, d in targets]
+    executor = Executor(workers=0) if executor is None else executor
+    keys = [f"{r.species}:{r.num_links}:{i}" for i, (r, _) in enumerate(targets)]
+    outcomes = executor.map(_validation_task, tasks, keys,
+                            on_result=None if progress is None else lambda i, outcome: progress.update(1))
+    for (r, d), outcome in zip(targets, outcomes):
+        if not outcome.ok:
+            raise RuntimeError(f"link study validation: {r.species}, N = {r.num_links}, '{d.label}' failed: "
+                               f"{outcome.error}")
+        d.validation = outcome.result
+    return len(targets)
+
+
 # ----------------------------------------------------------------------------- reporting
 
 
@@ -1070,8 +1108,13 @@ def _list(values, scale=1.0, fmt=".1f"):
     return ", ".join(format(v * scale, fmt) for v in values)
 
 
+def _warnings(results):
+    return [r.warning for r in results if r.fits and r.warning]
+
+
 def study_table(results):
-    """(headers, rows, notes) in the thesis's units."""
+    """(headers, rows, notes) in the thesis's units: the wave-following chain and the S_sum
+    optimum under the servos at the species' frequency."""
     headers = ["species", "N", "design", "lengths (mm)", "S_sum (mm²)", "peak τ (N·m)", "peak ω (rad/s)",
                "motor duty", "thrust (mN)", "speed (cm/s)", "servos"]
     rows, notes = [], []
@@ -1088,9 +1131,10 @@ def study_table(results):
             notes.append(f"links ≥ {servo_min * 1e3:.1f} mm (the servo, as optimize-links) and the fin link ≥ "
                          f"{fin_min * 1e3:.1f} mm (50 mm fin chord + {LAST_LINK_SHELL_M * 1e3:.1f} mm shell, "
                          f"which optimize-links does not require)")
-    for r in results:
-        if r.fits and r.warning:
-            notes.append("WARNING: " + r.warning)
+    notes.append("motor duty: the peak of |τ|/τ_stall + |ω|/ω₀ (the XM430's torque–speed line; > 1: the servo "
+                 "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: eq. (28) with the net thrust")
+    for warning in _warnings(results):
+        notes.append("WARNING: " + warning)
     for r in results:
         if not r.fits:
             rows.append([r.species, r.num_links, "—", "does not fit (see below)"])
@@ -1107,12 +1151,110 @@ def study_table(results):
     return headers, rows, notes
 
 
+_SHORT_BINDING = (("motor line, joint ", "line "), ("joint range, joint ", "range "), ("heading, link ", "heading "),
+                  ("frequency max", "f max"), ("frequency min", "f min"), (" idle (A = 0)", " idle"),
+                  ("link ", "L"), (" minimum", " min"), ("S_sum bound", "ε"))
+
+
+def short_binding(names):
+    """The binding constraints in a table cell's words ("line 2, f max, L1 min, ε")."""
+    out = []
+    for name in names:
+        for long, short in _SHORT_BINDING:
+            name = name.replace(long, short)
+        out.append(name)
+    return ", ".join(out) if out else "none"
+
+
+def front_table(results):
+    """(headers, rows, notes): every optimum of the design question per species and N."""
+    headers = ["species", "N", "design", "lengths (mm)", "f (Hz)", "amplitudes (°)", "S_sum (mm²)", "thrust (mN)",
+               "net thrust (mN)", "speed (cm/s)", "motor duty", "binds", "status"]
+    rows, notes = [], []
+    for r in results:
+        if not r.fits or not r.designs:
+            continue
+        for d in r.designs:
+            c = d.check
+            status = "ok" if d.solver_success else "WARNING " + d.solver_status
+            if not c.feasible:
+                status += "; CANNOT DRIVE"
+            rows.append([r.species, r.num_links, d.label, _list(c.lengths_m, 1e3), d.frequency_hz,
+                         _list(np.rad2deg(d.drive.amplitudes_rad), 1.0, ".0f"), c.s_sum_m2 * 1e6,
+                         c.mean_thrust_n * 1e3, c.net_thrust_n * 1e3, c.speed_m_s * 100,
+                         float(c.peak_motor_duty.max()), short_binding(d.binding), status])
+    if rows:
+        ranges = sorted({(round(lo, 3), round(hi, 3)) for r in results if r.frequency_bounds_hz
+                         for lo, hi in [r.frequency_bounds_hz]})
+        notes.append("the front: max thrust subject to S_sum ≤ ε (ε-constraint; ε spread between the S_sum optimum "
+                     "and the unbounded thrust optimum), lengths, amplitudes, phases and frequency free; "
+                     f"frequency within {', '.join(f'{lo:g}–{hi:g} Hz' for lo, hi in ranges)}")
+        notes.append(f"binds: constraints within {ACTIVE_TOLERANCE:g} of their bound at the solution — line j: "
+                     f"the motor line |τ|/τ_stall + |ω|/ω₀ ≤ {CONSTRAINT_TORQUE_FRACTION} on joint j; range j: "
+                     f"|θ_j| ≤ the joint range; heading j: |γ_j| ≤ the heading limit; f max/min: the frequency "
+                     f"bounds; Lj min: link j at its minimum; ε: the S_sum bound; j idle: A_j = 0")
+        notes.append("max speed: eq. (28)'s steady speed is monotone in the net thrust (Lighthill's minus the "
+                     "panels' drag along x, what the load cell reads), so it is that thrust's maximum")
+    return headers, rows, notes
+
+
+def validation_table(results):
+    """(headers, rows, notes) of the optimum runs in the swim diagram, where validated."""
+    headers = ["species", "N", "design", "thrust study (mN)", "thrust sim (mN)", "Δ thrust", "net study (mN)",
+               "net sim (mN)", "speed study (cm/s)", "speed sim (cm/s)", "Δ speed", "Δ thrust, tracked motion",
+               "verdict"]
+    rows, notes = [], []
+    for r in results:
+        for d in (r.designs if r.fits else []):
+            v = d.validation
+            if v is None:
+                continue
+            tracked = Validation._difference(v.lighthill_thrust_n, v.tracked_lighthill_thrust_n)
+            rows.append([r.species, r.num_links, d.label, v.predicted_lighthill_thrust_n * 1e3,
+                         v.lighthill_thrust_n * 1e3, f"{v.thrust_difference * 100:+.1f} %",
+                         v.predicted_net_thrust_n * 1e3, v.net_thrust_n * 1e3, v.predicted_speed_m_s * 100,
+                         v.speed_m_s * 100, f"{v.speed_difference * 100:+.1f} %", f"{tracked * 100:+.1f} %",
+                         "within 10 %" if v.within_tolerance else "see note"])
+            if not v.within_tolerance:
+                notes.append(f"{r.species}, N = {r.num_links}, {d.label}: {v.reason}")
+    if rows:
+        notes.insert(0, "sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, 5 ms steps) with the "
+                        "optimum's lengths and harmonic drive; the study assumes the joints follow the drive exactly. "
+                        "'tracked motion': the study's model on the first harmonics the simulated joints reached")
+    return headers, rows, notes
+
+
 def format_study(results, title=None):
     from fishdrake.report import format_table
 
     headers, rows, notes = study_table(results)
     text = format_table(headers, rows, float_format=".2f", title=title)
-    return text + ("\n" + "\n".join(notes) if notes else "")
+    text += ("\n" + "\n".join(notes) if notes else "")
+    headers, rows, notes = front_table(results)
+    if rows:
+        text += "\n\n" + format_table(headers, rows, float_format=".3g",
+                                      title="the design question: S_sum against thrust where the servos bind")
+        text += "\n" + "\n".join(notes)
+    headers, rows, notes = validation_table(results)
+    if rows:
+        text += "\n\n" + format_table(headers, rows, float_format=".1f", title="the optima in the swim diagram")
+        text += "\n" + "\n".join(notes)
+    return text
+
+
+def _wrapped_title(figure, title, width_in):
+    """The title wrapped to the figure's width (a long single line is cut at the edges)."""
+    import textwrap
+
+    characters = max(40, int(width_in * 11))  # ~11 characters per inch at the suptitle's 12 pt
+    figure.suptitle("\n".join(textwrap.wrap(title, characters)), fontsize=11)
+
+
+def _warning_text(figure, results):
+    warnings = _warnings(results)
+    if warnings:
+        figure.text(0.01, 0.005, f"WARNING: {len(warnings)} row(s) have solves without a solution status (hollow "
+                                 f"red markers); see the table", color="tab:red", fontsize=8, ha="left", va="bottom")
 
 
 def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
@@ -1121,7 +1263,8 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
     where the servos cannot drive it."""
     from fishdrake.plotting import _new_figure
 
-    figure = _new_figure(13, 7.5)
+    width = 13
+    figure = _new_figure(width, 8)
     axes = figure.subplots(2, 3).ravel()
     quantities = [("S_sum (mm²)", lambda c: c.s_sum_m2 * 1e6),
                   ("peak joint torque (N·m)", lambda c: float(c.peak_torque_nm.max())),
@@ -1142,22 +1285,91 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
             if bad:
                 ax.plot([r.num_links for r in bad], [get(r.kinematic) for r in bad], "x", color="k", ms=10,
                         mew=2, label="servos cannot drive" if s_index == 0 else None)
+            failed = [r for r in rows if not r.solver_success]
+            if failed:
+                ax.plot([r.num_links for r in failed], [get(r.drivable) for r in failed], "o", mfc="none",
+                        mec="tab:red", ms=12, mew=1.5, label="no solution status" if s_index == 0 else None)
         if "torque (N" in label:
             ax.axhline(limits.torque_nm, color="tab:red", ls=":", label="stall torque")
         if "speed (rad" in label:
             ax.axhline(limits.speed_rad_s, color="tab:red", ls=":", label="no-load speed")
         if "duty" in label:
-            ax.axhline(1.0, color="tab:red", ls=":")
+            ax.axhline(1.0, color="tab:red", ls=":", label="motor line")
         ax.set(xlabel="number of links N", ylabel=label)
         ax.set_xticks(sorted({r.num_links for r in results}))
-    handles, labels = axes[0].get_legend_handles_labels()
-    for ax in axes[1:3]:
+    handles, labels = [], []
+    for ax in axes:
         for h, l in zip(*ax.get_legend_handles_labels()):
             if l not in labels:
                 handles.append(h)
                 labels.append(l)
-    figure.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=7)
+    figure.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     if title:
-        figure.suptitle(title)
+        _wrapped_title(figure, title, width)
+    _warning_text(figure, results)
+    figure.savefig(path, dpi=dpi)
+    return path
+
+
+_MARKERS = (("motor line", "^", "motor line binds"), ("joint range", "D", "joint range binds"),
+            ("heading", "v", "heading limit binds"), ("frequency", "s", "frequency bound binds"))
+
+
+def _marker(binding):
+    for key, marker, _ in _MARKERS:
+        if any(name.startswith(key) for name in binding):
+            return marker
+    return "o"
+
+
+def plot_front(results, path, title=None, dpi=110):
+    """Per species: S_sum against Lighthill's mean thrust for each N — the thrust front
+    (max thrust for S_sum ≤ ε), the S_sum optimum at its left end and the speed optimum —
+    with the marker naming the first servo-side constraint that binds (the motor line
+    before the joint range, the heading and the frequency bound). Crosses: the swim
+    diagram's thrust where validated; hollow red rings: no solution status."""
+    from matplotlib.lines import Line2D
+
+    from fishdrake.plotting import _new_figure
+
+    species = list(dict.fromkeys(r.species for r in results if r.fits and r.designs))
+    width = max(5.0 * len(species), 7.0)
+    figure = _new_figure(width, 5.6)
+    axes = np.atleast_1d(figure.subplots(1, max(len(species), 1), squeeze=False).ravel())
+    counts = sorted({r.num_links for r in results if r.fits and r.designs})
+    for ax, name in zip(axes, species):
+        for r in [r for r in results if r.species == name and r.fits and r.designs]:
+            color = f"C{counts.index(r.num_links)}"
+            chain = [r.s_sum_design, *r.front]
+            ax.plot([d.check.mean_thrust_n * 1e3 for d in chain], [d.check.s_sum_m2 * 1e6 for d in chain], "-",
+                    color=color, lw=1.2, label=f"N = {r.num_links}")
+            for d in r.designs:
+                x, y = d.check.mean_thrust_n * 1e3, d.check.s_sum_m2 * 1e6
+                face = "white" if d.objective == "speed" else color
+                ax.plot([x], [y], _marker(d.binding), color=color, mfc=face, ms=7)
+                if not d.solver_success or not d.check.feasible:
+                    ax.plot([x], [y], "o", mfc="none", mec="tab:red", ms=13, mew=1.5)
+                if d.validation is not None:
+                    ax.plot([d.validation.lighthill_thrust_n * 1e3], [y], "x", color=color, ms=7, mew=1.5)
+        ax.set(xlabel="predicted mean thrust, eq. (20) at U = 0 (mN)", ylabel="S_sum (mm²)", title=name)
+        ax.set_xscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    handles, labels = [], []
+    for ax in axes:
+        for h, l in zip(*ax.get_legend_handles_labels()):
+            if l not in labels:
+                handles.append(h)
+                labels.append(l)
+    gray = dict(color="0.3", ls="none")
+    handles += [Line2D([], [], marker=m, **gray, label=text) for _, m, text in _MARKERS]
+    handles += [Line2D([], [], marker="o", **gray, label="no servo-side bind"),
+                Line2D([], [], marker="o", mfc="white", **gray, label="max-speed design (open)"),
+                Line2D([], [], marker="x", **gray, label="swim diagram (validated)"),
+                Line2D([], [], marker="o", mfc="none", mec="tab:red", ls="none", ms=11,
+                       label="no solution status / cannot drive")]
+    figure.legend(handles=handles, loc="outside lower center", ncol=max(2, min(6, int(width // 2.4))), fontsize=8)
+    if title:
+        _wrapped_title(figure, title, width)
+    _warning_text(figure, results)
     figure.savefig(path, dpi=dpi)
     return path

@@ -1,11 +1,12 @@
-"""The link study's torque check against hand-computed inverse dynamics, its servo-limit
-verdicts, and one small optimization."""
+"""The link study's torque models (the MultibodyPlant and the closed-form planar tail)
+against hand-computed inverse dynamics, its servo-limit verdicts, small optimizations,
+the thrust front's invariants and binding constraints, and one optimum in the swim diagram."""
 
 import numpy as np
 import pytest
 
 from fishdrake.scenario import HydroConfig
-from fishdrake.study import (ServoLimits, TailLoads, check_drive, format_study, optimize_design)
+from fishdrake.study import (PlanarTail, ServoLimits, TailLoads, check_drive, format_study, optimize_design)
 from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
 
@@ -31,17 +32,22 @@ def _drag_moment_coefficient(design, hydro):
     return shell + fin
 
 
-def test_single_link_at_rest_needs_only_inertia():
-    loads = TailLoads([L], HydroConfig(), virtual_mass_kg_m=0.0)
+MODELS = [TailLoads, PlanarTail]
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_single_link_at_rest_needs_only_inertia(model):
+    loads = model([L], HydroConfig(), virtual_mass_kg_m=0.0)
     i_o = _hand_inertia_about_joint(TailDesign(link_lengths_m=(L,)))
     tau, _, _ = loads.joint_torques([[0.3]], [[0.0]], [[7.0]])
     assert tau[0, 0] == pytest.approx(i_o * 7.0, rel=1e-5)  # the URDF prints 6 significant digits
 
 
+@pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("omega", [2.0, -3.5])
-def test_single_link_in_still_water_inertia_plus_drag(omega):
+def test_single_link_in_still_water_inertia_plus_drag(omega, model):
     hydro = HydroConfig()
-    loads = TailLoads([L], hydro, virtual_mass_kg_m=0.0)
+    loads = model([L], hydro, virtual_mass_kg_m=0.0)
     design = TailDesign(link_lengths_m=(L,))
     i_o = _hand_inertia_about_joint(design)
     k = _drag_moment_coefficient(design, hydro)
@@ -50,10 +56,11 @@ def test_single_link_in_still_water_inertia_plus_drag(omega):
     assert tau[0, 0] == pytest.approx(i_o * -5.0 + k * abs(omega) * omega, rel=1e-5)  # URDF: 6 digits
 
 
-def test_single_link_tip_thrust_moment():
+@pytest.mark.parametrize("model", MODELS)
+def test_single_link_tip_thrust_moment(model):
     m, theta, omega = 3.0, 0.5, 2.0
     hydro = HydroConfig(enable_drag=False)
-    loads = TailLoads([L], hydro, virtual_mass_kg_m=m)
+    loads = model([L], hydro, virtual_mass_kg_m=m)
     tau, tip_v, thrust = loads.joint_torques([[theta]], [[omega]], [[0.0]])
     v = omega * L * np.cos(theta)  # the tip's lateral velocity
     assert tip_v[0] == pytest.approx(v, rel=1e-12)
@@ -90,7 +97,8 @@ def test_limits_are_validated():
 
 def test_small_optimization_finds_a_drivable_design_where_the_wave_is_not():
     # At 1.6 Hz the 2-link wave-following trevally chain needs more than the no-load speed.
-    result = optimize_design("trevally", 2, frequency_hz=1.6, samples=16, max_iterations=8)
+    result = optimize_design("trevally", 2, frequency_hz=1.6, samples=16, max_iterations=8, pareto_fractions=(),
+                             speed_design=False)
     assert result.fits and result.solver in ("SNOPT", "IPOPT")
     assert not result.kinematic.feasible and "speed" in result.kinematic.reason
     assert result.drivable.feasible
@@ -108,7 +116,7 @@ def test_six_links_do_not_fit():
 def test_trevally_three_links_reaches_a_solution_status():
     # Exact cost gradients on a C¹ error area: SNOPT certifies the optimum (it stopped at the
     # iteration limit or with info 41 on forward differences of the trapezoid rule on |h − g|).
-    result = optimize_design("trevally", 3)
+    result = optimize_design("trevally", 3, pareto_fractions=(), speed_design=False)
     if result.solver != "SNOPT":
         pytest.skip("SNOPT is not available in this pydrake build")
     assert result.solver_status == "kSolutionFound" and result.solver_success
@@ -121,13 +129,90 @@ def test_trevally_three_links_reaches_a_solution_status():
 
 
 def test_a_non_solution_status_is_a_visible_warning():
-    result = optimize_design("trevally", 2, samples=16, max_iterations=2)
+    result = optimize_design("trevally", 2, samples=16, max_iterations=2, pareto_fractions=(0.5,),
+                             speed_design=False)
     assert not result.solver_success and result.solver_status.startswith("kIterationLimit")
     assert "kIterationLimit" in result.warning and "trevally, N = 2" in result.warning
     assert "WARNING: " + result.warning in format_study([result])
+    assert any(not d.solver_success for d in result.front)
+    assert "WARNING kIterationLimit" in format_study([result])  # the front table's status column
 
 
 def test_the_table_states_the_fin_link_minimum_beside_optimize_links():
-    result = optimize_design("trevally", 2, samples=16, max_iterations=8)
+    result = optimize_design("trevally", 2, samples=16, max_iterations=8, pareto_fractions=(), speed_design=False)
     text = format_study([result])
     assert "links ≥ 46.5 mm" in text and "fin link ≥ 51.5 mm" in text
+
+
+@pytest.fixture(scope="module")
+def two_link_front():
+    return optimize_design("trevally", 2, samples=16, pareto_fractions=(0.25, 0.5))
+
+
+def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
+    r = two_link_front
+    low, high = r.frequency_bounds_hz
+    assert (low, high) == pytest.approx((0.5 * 0.75, 2.0 * 0.75))
+    for d in r.designs:
+        assert d.lengths_m.sum() == pytest.approx(0.25254, rel=1e-9)
+        assert np.all(d.lengths_m >= r.lower_bounds_m - 1e-12)
+        assert np.all(d.drive.amplitudes_rad <= np.deg2rad(60.0) + 1e-9)
+        assert low * (1 - 1e-9) <= d.frequency_hz <= high * (1 + 1e-9)
+        assert d.check.feasible and d.check.peak_motor_duty.max() <= 1 + 1e-6
+    bounded = [d for d in r.front if np.isfinite(d.s_sum_bound_m2)]
+    assert len(bounded) == 2 and not np.isfinite(r.front[-1].s_sum_bound_m2)
+    for d in bounded:
+        assert d.check.s_sum_m2 <= d.s_sum_bound_m2 * (1 + 1e-6)
+    thrusts = [d.check.mean_thrust_n for d in [r.s_sum_design, *r.front]]
+    # A looser bound can only allow more thrust: the front rises with ε, the unbounded end highest.
+    assert np.all(np.diff(thrusts) >= -1e-6 * max(thrusts))
+    # The speed optimum maximizes the net thrust (eq. 28's speed is monotone in it).
+    assert r.speed_design.check.net_thrust_n >= max(d.check.net_thrust_n for d in r.designs) * (1 - 1e-3)
+
+
+def test_what_binds_is_what_is_at_its_bound(two_link_front):
+    r = two_link_front
+    for d in r.designs:
+        duty = check_drive(d.lengths_m, d.drive, samples=256).peak_motor_duty  # independent sampling
+        for j in range(2):
+            if f"motor line, joint {j + 1}" in d.binding:
+                assert duty[j] >= 0.98
+            if duty[j] < 0.95:
+                assert f"motor line, joint {j + 1}" not in d.binding
+        at_max = abs(d.frequency_hz - r.frequency_bounds_hz[1]) <= 1e-3 * r.frequency_bounds_hz[1]
+        assert ("frequency max" in d.binding) == (at_max and d.objective != "S_sum")
+        if "S_sum bound" in d.binding:
+            assert d.check.s_sum_m2 == pytest.approx(d.s_sum_bound_m2, rel=2e-3)
+    # Thrust grows with the tip's speed, so the unbounded optimum must be stopped by a limit of the drive.
+    assert any(name.startswith(("motor line", "frequency max", "joint range", "heading"))
+               for name in r.front[-1].binding)
+    text = format_study([r])
+    assert "the design question" in text and "binds" in text
+
+
+def test_the_optimum_is_drivable_on_the_multibody_plant_too(two_link_front):
+    # The study's solver saw the planar model only; the plant's inverse dynamics must agree at the optimum.
+    from fishdrake.study import harmonic_trajectory
+
+    d = two_link_front.front[-1]
+    trajectory = harmonic_trajectory(d.drive, 64)
+    tau_plant, _, _ = TailLoads(d.lengths_m).joint_torques(trajectory.q, trajectory.v, trajectory.vdot)
+    tau_planar, _, _ = PlanarTail(d.lengths_m).joint_torques(trajectory.q, trajectory.v, trajectory.vdot)
+    # Lengths are rounded to 6 digits in the URDF's joint origins: 1e-5 of the peak torque.
+    assert np.max(np.abs(tau_plant - tau_planar)) <= 1e-5 * np.max(np.abs(tau_plant))
+    duty = np.max(np.abs(tau_plant) / 4.1 + np.abs(trajectory.v) / 4.82, axis=0)
+    assert duty.max() <= 1 + 1e-4
+
+
+def test_one_optimum_in_the_swim_diagram(two_link_front):
+    # Short run: thrust only (the swim speed needs a minute of simulated time). The study's model
+    # on the joint motion the simulated servos reached reproduces the simulated Lighthill thrust.
+    from fishdrake.study import validate_design
+
+    d = two_link_front.s_sum_design
+    v = validate_design("trevally", d, duration_s=8.0)
+    assert v.tracked_lighthill_thrust_n == pytest.approx(v.lighthill_thrust_n, rel=0.03)
+    assert np.all(v.amplitude_ratio > 0.5) and np.all(v.amplitude_ratio < 1.1)
+    assert v.predicted_lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n)
+    if not v.within_tolerance:
+        assert "servo tracking" in v.reason

@@ -137,7 +137,11 @@ CASES = [
      ["'salmon'", "available"]),
     ("sweep bad scheduler", ["sweep", "--scheduler", "nohost", "--param", "frequency_hz=0.5", "--quiet"], None,
      ["--scheduler 'nohost'"]),
-    ("study reversed link counts", ["study", "links", "--links", "9:3"], None, ["--links '9:3'"]),
+    ("study reversed link counts", ["study", "links", "--n-links", "9:3"], None, ["--n-links '9:3'", "LOW ≤ HIGH"]),
+    ("study --links is lengths", ["study", "links", "--links", "2:6"], None,
+     ["--links is link lengths in mm", "--n-links"]),
+    ("study bad frequency factors", ["study", "links", "--frequency-factors", "2:4"], None,
+     ["--frequency-factors '2:4'", "0 < LOW ≤ 1 ≤ HIGH"]),
     ("analyze a missing folder", ["analyze", "{dir}/no_run"], None, ["no_run is not a folder"]),
 ]
 

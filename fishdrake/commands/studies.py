@@ -1,5 +1,6 @@
 """``fishdrake sweep``, ``fishdrake study links`` and ``fishdrake analyze``: the studies."""
 
+import argparse
 import datetime
 import json
 import pathlib
@@ -96,8 +97,8 @@ def run_sweep_command(args):
 # ----------------------------------------------------------------------------- study
 
 
-def parse_link_range(text):
-    """'2:6' → (2, 3, 4, 5, 6); '3' → (3,); '2,4' → (2, 4)."""
+def parse_link_range(text, flag="--n-links"):
+    """'2:6' → (2, 3, 4, 5, 6); '3' → (3,); '2,4' → (2, 4): link counts."""
     try:
         if ":" in text:
             low, high = (int(v) for v in text.split(":"))
@@ -105,18 +106,33 @@ def parse_link_range(text):
         else:
             counts = tuple(int(v) for v in text.split(","))
     except ValueError:
-        raise ValueError(f"--links {text!r}: use LOW:HIGH (e.g. 2:6) or a list (e.g. 2,3,5)") from None
+        raise ValueError(f"{flag} {text!r}: use LOW:HIGH (e.g. 2:6) or a list (e.g. 2,3,5)") from None
     if not counts or min(counts) < 1:
-        raise ValueError(f"--links {text!r}: link counts must be integers ≥ 1")
+        raise ValueError(f"{flag} {text!r}: link counts must be integers ≥ 1 (LOW:HIGH with LOW ≤ HIGH)")
     return counts
+
+
+def parse_factor_range(text, flag="--frequency-factors"):
+    """'0.5:2' → (0.5, 2.0): multiples of the species' frequency, 0 < LOW ≤ 1 ≤ HIGH."""
+    try:
+        low, high = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise ValueError(f"{flag} {text!r}: use LOW:HIGH, multiples of the species' frequency (e.g. 0.5:2)") from None
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= 1 <= high):
+        raise ValueError(f"{flag} {text!r}: need 0 < LOW ≤ 1 ≤ HIGH (multiples of the species' frequency)")
+    return low, high
 
 
 def run_study_links(args):
     from tqdm import tqdm
 
-    from fishdrake.study import DEFAULT_MAJOR_ITERATIONS, ServoLimits, format_study, link_study, plot_study
+    from fishdrake.study import (DEFAULT_MAJOR_ITERATIONS, ServoLimits, format_study, link_study, plot_front,
+                                 plot_study, validate_study)
 
-    counts = parse_link_range(args.links)
+    if args.links is not None:
+        raise ValueError(f"--links {args.links!r}: --links is link lengths in mm (as in `fishdrake waves`); give "
+                         f"link counts with --n-links (e.g. --n-links 2:6)")
+    counts = parse_link_range(args.n_links)
     names = SPECIES_NAMES if args.species is None else (args.species,)
     for name in names:
         if name not in SPECIES_NAMES:
@@ -127,27 +143,47 @@ def run_study_links(args):
         raise ValueError(f"--samples {args.samples} must be ≥ 8 per period")
     if args.iterations is not None and args.iterations < 1:
         raise ValueError(f"--iterations {args.iterations} must be ≥ 1")
+    factors = parse_factor_range(args.frequency_factors)
+    if not np.isfinite(args.max_heading) or not 0 < args.max_heading < 90:
+        raise ValueError(f"--max-heading {args.max_heading!r}: must be in (0, 90) degrees")
+    _positive_duration(args.validation_duration, "--validation-duration")
     limits = ServoLimits()
-    with executor_from_args(args) as executor, tqdm(total=len(names) * len(counts), desc="link study",
-                                                unit="design", file=sys.stderr, disable=args.quiet) as bar:
-        results = link_study(names, counts, progress=bar, executor=executor, limits=limits,
-                             frequency_hz=args.frequency, samples=args.samples,
-                             virtual_mass_kg_m=args.virtual_mass,
-                             max_iterations=DEFAULT_MAJOR_ITERATIONS if args.iterations is None else args.iterations)
+    options = dict(limits=limits, frequency_hz=args.frequency, samples=args.samples,
+                   virtual_mass_kg_m=args.virtual_mass, frequency_factors=factors,
+                   max_heading_rad=float(np.deg2rad(args.max_heading)),
+                   max_iterations=DEFAULT_MAJOR_ITERATIONS if args.iterations is None else args.iterations)
+    if args.no_front:
+        options.update(pareto_fractions=(), speed_design=False)
+    with executor_from_args(args) as executor:
+        with tqdm(total=len(names) * len(counts), desc="link study", unit="design", file=sys.stderr,
+                  disable=args.quiet) as bar:
+            results = link_study(names, counts, progress=bar, executor=executor, **options)
+        if args.validate:
+            total = sum(len(r.designs) for r in results if r.fits)
+            with tqdm(total=total, desc="swim-diagram validation", unit="run", file=sys.stderr,
+                      disable=args.quiet) as bar:
+                validate_study(results, progress=bar, executor=executor, virtual_mass_kg_m=args.virtual_mass,
+                               duration_s=args.validation_duration)
     frequency = "each species' drive frequency" if args.frequency is None else f"{args.frequency:g} Hz"
     title = (f"link-length study under the XM430-W350 limits (stall {limits.torque_nm} N·m, no-load "
              f"{limits.speed_rad_s:.2f} rad/s) at {frequency}; pinned base, {args.samples} samples per period")
     print(format_study(results, title=title))
     for r in results:
         if r.fits:
-            print(f"{r.species}, N = {r.num_links}: {r.solver} {r.solver_status}, {r.wall_time_s:.1f} s")
+            print(f"{r.species}, N = {r.num_links}: {r.solver} {r.solver_status}, "
+                  f"{sum(d.solver_success for d in r.designs)}/{len(r.designs)} solves with a solution status, "
+                  f"{r.wall_time_s:.1f} s")
     for r in results:
         if r.fits and r.warning:
             print(f"warning: {r.warning}", file=sys.stderr)
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}"
     out.mkdir(parents=True, exist_ok=True)
-    plot = plot_study(results, out / "link_study.png", limits, title=title)
-    print(f"wrote {plot}")
+    plots = [plot_study(results, out / "link_study.png", limits, title=title)]
+    if any(r.front for r in results if r.fits):
+        plots.append(plot_front(results, out / "link_front.png",
+                                title=f"S_sum against thrust where the servos bind ({frequency} × "
+                                      f"{factors[0]:g}–{factors[1]:g} allowed)"))
+    print(f"wrote {', '.join(str(p) for p in plots)}")
     return 0
 
 
@@ -212,18 +248,32 @@ def register(subparsers):
     study_sub = study.add_subparsers(dest="study", metavar="STUDY")
     links = study_sub.add_parser(
         "links", help="optimize link lengths and joint harmonics for N links under the servos' limits",
-        description="For each species and N: the S_sum-optimal wave-following chain and the best chain the "
-                    "XM430-W350 servos can drive (MathematicalProgram with SNOPT), with torques from "
-                    "MultibodyPlant inverse dynamics under the hydrodynamic loads.")
+        description="For each species and N: the S_sum-optimal wave-following chain, the best chain the "
+                    "XM430-W350 servos can drive, and the front of S_sum against thrust with the drive (amplitudes, "
+                    "phases, frequency) free, each with the constraints that bind (MathematicalProgram with SNOPT; "
+                    "torques from the closed-form planar inverse dynamics under the hydrodynamic loads, checked "
+                    "against MultibodyPlant in the tests).")
     links.add_argument("--species", default=None, help=f"one of {', '.join(SPECIES_NAMES)} (default: all)")
-    links.add_argument("--links", default="2:6", help="link counts, LOW:HIGH or a list (default 2:6)")
+    links.add_argument("--n-links", default="2:6", metavar="COUNTS",
+                       help="numbers of links N, LOW:HIGH or a list (default 2:6)")
+    links.add_argument("--links", default=None, help=argparse.SUPPRESS)  # lengths in mm elsewhere: refused here
     links.add_argument("--frequency", type=float, help="drive frequency [Hz] (default: each species')")
+    links.add_argument("--frequency-factors", default="0.5:2", metavar="LOW:HIGH",
+                       help="the thrust and speed designs' frequency range, × the species' frequency (default 0.5:2)")
+    links.add_argument("--max-heading", type=float, default=75.0,
+                       help="every link within ± this angle of the body axis [deg] (default 75)")
     links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
     links.add_argument("--iterations", type=int, default=None,
                        help="SNOPT major-iteration limit (default: fishdrake.study.DEFAULT_MAJOR_ITERATIONS, 300)")
     links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    links.add_argument("--no-front", action="store_true",
+                       help="only the S_sum designs (no thrust front, no speed optimum)")
+    links.add_argument("--validate", action="store_true",
+                       help="run every optimum in the swim diagram (simulate.run) and compare thrust and speed")
+    links.add_argument("--validation-duration", type=float, default=60.0,
+                       help="simulated time of each validation run [s] (default 60)")
     add_executor_arguments(links)
-    links.add_argument("--out", help="folder for the plot (default runs/study-links-…)")
+    links.add_argument("--out", help="folder for the plots (default runs/study-links-…)")
     links.add_argument("--quiet", action="store_true", help="no progress bar")
     links.set_defaults(func=run_study_links)
     study.set_defaults(func=lambda args: (study.print_help(), 2)[1])
