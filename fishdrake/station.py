@@ -22,7 +22,7 @@ from pydrake.multibody.plant import (AddMultibodyPlant, MultibodyPlantConfig)
 from pydrake.systems.controllers import PidController
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer, DiscreteTimeDelay, LogVectorOutput,
-                                        MatrixGain, Multiplexer, PassThrough, Saturation, TrajectorySource)
+                                        MatrixGain, Multiplexer, Saturation, TrajectorySource)
 from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
@@ -321,8 +321,6 @@ def MakeTailStation(scenario, meshcat=None):
     parts.controller = controller
 
     # Hydrodynamics: every term from one evaluation per step, as joint torques.
-    flow = builder.AddNamedSystem("flow_velocity", PassThrough(2))
-    builder.ExportInput(flow.get_input_port(), ports.FLOW_VELOCITY)
     hydro = scenario.hydro
     panels = drag_panels(design, hydro)
     names = [link_name(i) for i in range(n)]
@@ -331,10 +329,10 @@ def MakeTailStation(scenario, meshcat=None):
         virtual_mass_from(scenario) if hydro.enable_thrust else 0.0, hydro.thrust_form,
         hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False)
-    builder.Connect(flow.get_output_port(), hydrodynamics.GetInputPort("flow_velocity"))
-    yaw_rate = builder.AddNamedSystem("yaw_rate", PassThrough(1))
-    builder.ExportInput(yaw_rate.get_input_port(), "sim.yaw_rate")
-    builder.Connect(yaw_rate.get_output_port(), hydrodynamics.GetInputPort("yaw_rate"))
+    # Exported directly: unconnected (the tethered rig) they have no value, and the loads
+    # take still water and a body that does not turn without evaluating anything.
+    builder.ExportInput(hydrodynamics.GetInputPort("flow_velocity"), ports.FLOW_VELOCITY)
+    builder.ExportInput(hydrodynamics.GetInputPort("yaw_rate"), "sim.yaw_rate")
     if compensation is None or not np.any(compensation):
         builder.Connect(split_port(hydrodynamics, "generalized_force"), plant.get_applied_generalized_force_input_port())
     else:  # the implicit PD's step-sized damper taken back out: −b·θ̇_d beside the water's loads
