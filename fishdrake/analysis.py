@@ -237,14 +237,15 @@ def run_record(folder, metadata=None):
         emulated = bool(record.get("servo_bus"))
         devices = [name for key, name in (("servo_bus", "servo bus"), ("load_cell", "load cell"))
                    if record.get(key)]
-        emulation = (f"EMULATED {' and '.join(devices)}: {record.get('how', 'metadata.json emulated')}"
+        emulation = (f"EMULATED {' and '.join(devices)}; known because "
+                     f"{record.get('how', 'metadata.json says so')}"
                      if devices else f"real hardware: {record.get('how', 'serial devices')}")
         emulated = emulated or bool(devices)
     elif metadata.get("dry_run"):
-        emulated, emulation = True, "EMULATED servo bus and load cell: a dry run (metadata.json dry_run: true)"
+        emulated, emulation = True, "EMULATED servo bus and load cell; known because it was a dry run (metadata.json dry_run: true)"
     elif _pseudo_terminal(metadata.get("rig", {}).get("port")):
         emulated = True
-        emulation = f"EMULATED servo bus: its port {metadata['rig']['port']} is a pseudo-terminal"
+        emulation = f"EMULATED servo bus; known because its port {metadata['rig']['port']} is a pseudo-terminal"
     else:
         emulated, emulation = False, "real hardware: no emulator recorded in metadata.json"
     summary_path = folder / "summary.json"
@@ -445,9 +446,12 @@ def analysis_figure(result):
     ax.legend(lines, [line.get_label() for line in lines], fontsize=8, loc="upper left",
               bbox_to_anchor=(1.08, 1.0))
     ax = axes[1]
-    ax.plot(s["t"], s["thrust_n"] * 1e3, lw=0.8, label="load cell")
-    ax.axhline(result.measured_mean_thrust_n * 1e3, color="k", ls="--",
-               label=f"measured mean {result.measured_mean_thrust_n * 1e3:.2f} mN")
+    if np.isfinite(result.measured_mean_thrust_n):
+        ax.plot(s["t"], s["thrust_n"] * 1e3, lw=0.8, label="load cell")
+        ax.axhline(result.measured_mean_thrust_n * 1e3, color="k", ls="--",
+                   label=f"measured mean {result.measured_mean_thrust_n * 1e3:.2f} mN")
+    else:  # no load cell, or one not calibrated: say so rather than plot NaN
+        ax.plot([], [], " ", label="load cell: no thrust logged (none, or not calibrated)")
     ax.axhline(result.lighthill_mean_thrust_n * 1e3, color="tab:red", ls=":",
                label=f"Lighthill from the tip {result.lighthill_mean_thrust_n * 1e3:.2f} mN")
     ax.set(xlabel="time (s)", ylabel="thrust (mN)")

@@ -204,7 +204,7 @@ def test_an_interrupted_dry_run_is_analyzed_as_emulated_and_interrupted(tmp_path
     assert code == 1
     result = analyze_run(folders[0])
     rows = dict(analysis_rows(result))
-    assert rows["run made on"].startswith("EMULATED servo bus and load cell: run_tail.py --dry-run")
+    assert rows["run made on"].startswith("EMULATED servo bus and load cell; known because run_tail.py --dry-run")
     assert rows["run ended"] == "INTERRUPTED, exit status 1: Ctrl-C: stopped by the user"
     assert result.periods >= 1 and result.labels[1].startswith("run ended: INTERRUPTED")
 
