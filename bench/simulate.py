@@ -7,6 +7,8 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
 * bare: the trevally's MultibodyPlant tail with the servos' P and D as its implicit PD
   actuators, fed by the same C++ drive source and desired-state path as the station,
   nothing else (no water, no load cell, no loggers).
+* empty Python force: bare plus one Python LeafSystem that reads the state and applies
+  zero torques — what any load written in Python costs at the least.
 * full: ``MakeSwimDiagram`` of the shipped trevally scenario (tethered), simulated for
   the whole duration; ``run(path="full")`` end to end (logs, swim dynamics, summary)
   beside it.
@@ -19,7 +21,8 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
   counts only if MuJoCo's time reached the end (its Euler integrator diverges on this
   chain and MuJoCo then silently resets the state).
 
-Each timing is the best of ``repeats`` (time.perf_counter). The last line is one JSON
+Each timing is the best of ``repeats``, the cases run round-robin (time.perf_counter) so they meet
+the same load on a shared machine. The last line is one JSON
 object: bare_rt, full_rt, periodic_rt, mujoco_rt (real-time factors; null when not run),
 full_over_bare_cost, thrust_error_percent, speed_error_percent.
 """
@@ -32,7 +35,7 @@ import numpy as np
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 
 from fishdrake.scenario import load_scenario
@@ -45,7 +48,17 @@ from fishdrake.tail_model import joint_name, make_tail_urdf
 CALIBRATED_TREVALLY_KG_M = 0.673  # fishdrake table, at the converged defaults
 
 
-def bare_diagram(scenario):
+class EmptyForce(LeafSystem):
+    """The cheapest force a Python system can apply: it reads the plant state and returns
+    zero joint torques. Its cost over the bare plant is the floor of any Python load."""
+
+    def __init__(self, n):
+        super().__init__()
+        state = self.DeclareVectorInputPort("state", 2 * n)
+        self.DeclareVectorOutputPort("generalized_force", n, lambda c, o: (state.Eval(c), o.SetZero()))
+
+
+def bare_diagram(scenario, empty_python_force=False):
     dt = scenario.driver.time_step_s
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=dt, discrete_contact_approximation="sap"), builder)
@@ -63,28 +76,40 @@ def bare_diagram(scenario):
     builder.Connect(desired, plant.get_desired_state_input_port(model))
     zero = builder.AddSystem(ConstantVectorSource(np.zeros(n)))
     builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
+    if empty_python_force:
+        force = builder.AddSystem(EmptyForce(n))
+        builder.Connect(plant.get_state_output_port(), force.get_input_port())
+        builder.Connect(force.get_output_port(), plant.get_applied_generalized_force_input_port())
     return builder.Build()
 
 
-def advance_rtf(diagram, scenario, duration, repeats):
-    best = np.inf
-    for _ in range(repeats):
-        simulator = Simulator(diagram)
-        ApplySimulatorConfig(simulator_config(scenario), simulator)
-        simulator.Initialize()
-        start = time.perf_counter()
-        simulator.AdvanceTo(duration)
-        best = min(best, time.perf_counter() - start)
-    return duration / best, best
+def advance_wall(diagram, scenario, duration):
+    """Wall time [s] of one ``AdvanceTo(duration)`` of ``diagram`` from its initial state."""
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(simulator_config(scenario), simulator)
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(duration)
+    return time.perf_counter() - start
 
 
-def run_rtf(scenario, path, repeats):
-    best, summary = np.inf, None
+def run_wall(scenario, path, results):
+    start = time.perf_counter()
+    results[path] = run(scenario, path=path).summary
+    return time.perf_counter() - start
+
+
+def best_interleaved(timers, repeats):
+    """{name: best wall time} of each timer, run round-robin ``repeats`` times so that
+    every case meets the same load on a shared machine (a ratio of two bests taken minutes
+    apart says more about the neighbours than about the code)."""
+    best = {name: np.inf for name in timers}
     for _ in range(repeats):
-        start = time.perf_counter()
-        summary = run(scenario, path=path).summary
-        best = min(best, time.perf_counter() - start)
-    return scenario.duration_s / best, best, summary
+        for name, timer in timers.items():
+            wall = timer()
+            if wall is not None:
+                best[name] = min(best[name], wall)
+    return {name: (None if not np.isfinite(wall) else wall) for name, wall in best.items()}
 
 
 def links_scenario(num_links, duration):
@@ -103,8 +128,8 @@ MJCF = """<mujoco model="fish_tail">
 </mujoco>"""
 
 
-def mujoco_rtf(scenario, duration):
-    """Real-time factor of the tail chain in MuJoCo's ellipsoid fluid model, or None."""
+def mujoco_wall(scenario, duration):
+    """Wall time [s] of the tail chain in MuJoCo's ellipsoid fluid model at 1 ms, or None."""
     try:
         import mujoco
     except ImportError:
@@ -136,7 +161,7 @@ def mujoco_rtf(scenario, duration):
     if not data.time >= duration - 1e-6 or not np.all(np.isfinite(data.qpos)):
         print(f"mujoco: did not reach the end (time {data.time:.3f} s of {duration:g} s): not timed")
         return None
-    return duration / wall
+    return wall
 
 
 def main():
@@ -148,19 +173,33 @@ def main():
     text = f"{{duration_s: {args.duration}, hydro: {{virtual_mass_kg_m: {CALIBRATED_TREVALLY_KG_M}}}}}"
     scenario = load_scenario(scenario_name="trevally", scenario_text=text)
     dt = scenario.driver.time_step_s
-    bare_rt, bare_wall = advance_rtf(bare_diagram(scenario), scenario, args.duration, args.repeats)
-    full_rt, full_wall = advance_rtf(MakeSwimDiagram(scenario).diagram, scenario, args.duration, args.repeats)
-    full_run_rt, _, full = run_rtf(scenario, "full", args.repeats)
-    periodic_rt, periodic_wall, periodic = run_rtf(scenario, "periodic", args.repeats)
+    diagrams = {"bare": bare_diagram(scenario), "empty": bare_diagram(scenario, empty_python_force=True),
+                "full": MakeSwimDiagram(scenario).diagram}
+    results = {}
+    timers = {name: (lambda d=d: advance_wall(d, scenario, args.duration)) for name, d in diagrams.items()}
+    timers["run_full"] = lambda: run_wall(scenario, "full", results)
+    timers["run_periodic"] = lambda: run_wall(scenario, "periodic", results)
+    timers["mujoco"] = lambda: mujoco_wall(scenario, args.duration)
+    wall = best_interleaved(timers, args.repeats)
+    bare_wall, empty_wall, full_wall = wall["bare"], wall["empty"], wall["full"]
+    bare_rt, full_rt = args.duration / bare_wall, args.duration / full_wall
+    full_run_rt, periodic_rt = args.duration / wall["run_full"], args.duration / wall["run_periodic"]
+    mujoco_rt = None if wall["mujoco"] is None else args.duration / wall["mujoco"]
+    full, periodic = results["full"], results["periodic"]
     steps = args.duration / dt
     print(f"trevally at m = {CALIBRATED_TREVALLY_KG_M} kg/m, {args.duration:g} s simulated, step {dt * 1e3:g} ms, "
-          f"log period {scenario.log_period_s * 1e3:g} ms; best of {args.repeats}")
+          f"log period {scenario.log_period_s * 1e3:g} ms; best of {args.repeats}, interleaved")
     print(f"bare plant + servo PD      : {bare_rt:7.1f}× real time ({bare_wall / steps * 1e6:5.0f} µs per step)")
+    print(f"bare + empty Python force  : {args.duration / empty_wall:7.1f}× real time ({empty_wall / steps * 1e6:5.0f} µs "
+          f"per step); cost / bare {empty_wall / bare_wall:.2f}: the floor of any load computed in Python")
     print(f"full swim diagram          : {full_rt:7.1f}× real time ({full_wall / steps * 1e6:5.0f} µs per step); "
           f"cost full / bare {full_wall / bare_wall:.2f}")
-    print(f"run(path='full') end to end: {full_run_rt:7.1f}× real time")
-    print(f"run(path='periodic')       : {periodic_rt:7.1f}× real time (tail simulated {periodic.tail_simulated_s:.2f} s)"
-          f"; mean thrust {periodic.mean_thrust_n * 1e3:.3f} mN vs full {full.mean_thrust_n * 1e3:.3f} mN")
+    print(f"run(path='full') end to end: {full_run_rt:7.1f}× real time ({wall['run_full']:.3f} s)")
+    print(f"run(path='periodic')       : {periodic_rt:7.1f}× real time ({wall['run_periodic']:.3f} s; tail simulated "
+          f"{periodic.tail_simulated_s:.2f} s); mean thrust {periodic.mean_thrust_n * 1e3:.3f} mN vs full "
+          f"{full.mean_thrust_n * 1e3:.3f} mN")
+    print("mujoco ellipsoid fluid 1 ms: " + ("not run (mujoco not importable or not at the end)" if mujoco_rt is None
+                                          else f"{mujoco_rt:7.1f}× real time ({wall['mujoco']:.3f} s)"))
 
     fine = {}
     for factor in (2, 4):
@@ -176,15 +215,15 @@ def main():
     lag_limit = 2 * fine[4].phase_lag_deg - fine[2].phase_lag_deg
     print(f"phase lags (deg)          : {np.round(periodic.phase_lag_deg, 3)} vs limit {np.round(lag_limit, 3)}")
 
-    mujoco_rt = mujoco_rtf(scenario, args.duration)
-    print(f"mujoco ellipsoid fluid 1 ms: {'not run (mujoco not importable)' if mujoco_rt is None else f'{mujoco_rt:7.1f}× real time'}")
     first, last = (int(v) for v in args.links.split(":"))
     print("links  bare ×RT  full ×RT  cost full/bare")
     for num_links in range(first, last + 1):
         s = links_scenario(num_links, min(args.duration, 10.0))
-        b, bw = advance_rtf(bare_diagram(s), s, s.duration_s, 1)
-        f, fw = advance_rtf(MakeSwimDiagram(s).diagram, s, s.duration_s, 1)
-        print(f"{num_links:5d}  {b:8.1f}  {f:8.1f}  {fw / bw:14.2f}")
+        walls = best_interleaved({"bare": lambda d=bare_diagram(s): advance_wall(d, s, s.duration_s),
+                                  "full": lambda d=MakeSwimDiagram(s).diagram: advance_wall(d, s, s.duration_s)},
+                                 args.repeats)
+        bw, fw = walls["bare"], walls["full"]
+        print(f"{num_links:5d}  {s.duration_s / bw:8.1f}  {s.duration_s / fw:8.1f}  {fw / bw:14.2f}")
     print(json.dumps({"bare_rt": round(bare_rt, 2), "full_rt": round(full_rt, 2), "periodic_rt": round(periodic_rt, 2),
                       "mujoco_rt": None if mujoco_rt is None else round(mujoco_rt, 2),
                       "full_over_bare_cost": round(full_wall / bare_wall, 3),

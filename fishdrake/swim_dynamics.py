@@ -84,16 +84,36 @@ def thrust_for_speed(speed_m_s, params):
     return params.drag_factor * np.asarray(speed_m_s) ** 2
 
 
-def swim_derivatives(state, force_x, force_y, moment_z, params):
-    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) and the tail's F_cx, F_cy, M_hz
-    (one sample, plain floats: the integrator's hot path)."""
-    x, y, psi, u, v, r = (float(value) for value in state)
+def swim_derivatives(state, force_x, force_y, moment_z, params, cos=math.cos, sin=math.sin):
+    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) and the tail's F_cx, F_cy, M_hz.
+
+    One sample in plain floats (the integrator's hot path); with ``pydrake.symbolic``'s
+    ``cos`` and ``sin`` the same lines build the symbolic dynamics of
+    ``symbolic_swim_dynamics``."""
+    _, _, psi, u, v, r = state
     surge_mass, sway_mass = params.surge_mass, params.sway_mass
     u_dot = (sway_mass * v * r + force_x - params.drag_factor * u * abs(u)) / surge_mass
     v_dot = (-surge_mass * u * r + force_y) / sway_mass
     r_dot = ((params.Y_am_kg - params.X_am_kg) * u * v + moment_z) / params.yaw_inertia
-    c, s = math.cos(psi), math.sin(psi)
+    c, s = cos(psi), sin(psi)
     return np.array([u * c - v * s, u * s + v * c, r, u_dot, v_dot, r_dot])
+
+
+def symbolic_swim_dynamics(params):
+    """Eq. (22)–(28) driven by the thrust alone (F_cy = M_hz = 0, the tethered case) as
+    Drake's C++ ``SymbolicVectorSystem``: input F_cx [N], state and output
+    s = (x, y, ψ, u, v, r). The expressions come from ``swim_derivatives`` itself, so they
+    are the Python ``SwimDynamics``' equations; the simulator evaluates them without a
+    Python call per derivative (about 3× faster after a tethered run)."""
+    from pydrake.symbolic import MakeVectorVariable, Variable
+    from pydrake.symbolic import cos as symbolic_cos
+    from pydrake.symbolic import sin as symbolic_sin
+    from pydrake.systems.primitives import SymbolicVectorSystem
+
+    state = MakeVectorVariable(6, "s")
+    thrust = Variable("F_cx")
+    dynamics = swim_derivatives(state, thrust, 0.0, 0.0, params, symbolic_cos, symbolic_sin)
+    return SymbolicVectorSystem(state=state, input=[thrust], dynamics=dynamics, output=state)
 
 
 class SwimDynamics(LeafSystem):
@@ -166,11 +186,11 @@ class SwimDynamics(LeafSystem):
 
 
 def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step_s=None):
-    """Runs ``SwimDynamics`` alone, fed by a recorded thrust F_cx(t) (a first-order hold
-    through the samples, Drake's ``TrajectorySource``), and returns its state at
+    """Integrates the swim dynamics alone, fed by a recorded thrust F_cx(t) (a first-order
+    hold through the samples, Drake's ``TrajectorySource``), and returns the state at
     ``sample_times_s`` (samples, 6). For a tethered tail, whose motion never depends on
-    the swim state, this is the same system the in-loop diagram runs, integrated after
-    the tail's run.
+    the swim state, these are the in-loop ``SwimDynamics``' equations (as
+    ``symbolic_swim_dynamics``), integrated after the tail's run.
 
     Integrator: Drake's third-order Runge–Kutta at a fixed step, by default the thrust's
     sample spacing (``step_s``), so each step sees one linear piece of the hold. The body
@@ -185,6 +205,10 @@ def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step
 
     times_s = np.asarray(times_s, dtype=float)
     thrust_n = np.asarray(thrust_n, dtype=float).reshape(1, -1)
+    thrust_n = np.where(np.isfinite(thrust_n), thrust_n, 0.0)  # a missing sample counts as zero, as in SwimDynamics
+    initial = np.asarray(initial_state, dtype=float)
+    if initial.shape != (6,) or not np.all(np.isfinite(initial)):
+        raise ValueError(f"initial_state must be 6 finite numbers (x, y, ψ, u, v, r), got {initial_state!r}")
     sample_times_s = np.asarray(sample_times_s, dtype=float)
     if times_s.size < 2 or thrust_n.shape[1] != times_s.size:
         raise ValueError(f"simulate_swim needs ≥ 2 thrust samples with one time each, got {times_s.size} times "
@@ -196,14 +220,15 @@ def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step
                          "increase)")
     builder = DiagramBuilder()
     source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(times_s, thrust_n)))
-    swim = builder.AddSystem(SwimDynamics(params, initial_state))
-    builder.Connect(source.get_output_port(), swim.GetInputPort("thrust"))
+    swim = builder.AddSystem(symbolic_swim_dynamics(params))
+    builder.Connect(source.get_output_port(), swim.get_input_port())
     diagram = builder.Build()
     simulator = Simulator(diagram)
     ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=step_s,
                                          use_error_control=False), simulator)
     context = simulator.get_mutable_context()
     swim_context = swim.GetMyContextFromRoot(context)
+    swim_context.SetContinuousState(initial)
     states = np.empty((sample_times_s.size, 6))
     for k, t in enumerate(sample_times_s):
         if t > context.get_time():

@@ -159,3 +159,24 @@ def test_simulate_swim_refuses_times_that_do_not_increase():
 
     with pytest.raises(ValueError, match="step_s"):
         simulate_swim(SwimParams(), [0.0, 0.0, 0.1], [0.0, 0.0, 0.0], np.zeros(6), [0.0])
+
+
+def test_symbolic_swim_dynamics_are_swim_dynamics():
+    # The tethered path integrates the C++ symbolic form; it must be the same equations
+    # as the LeafSystem the free-swimming diagram runs.
+    from fishdrake.swim_dynamics import symbolic_swim_dynamics
+
+    params = SwimParams()
+    symbolic = symbolic_swim_dynamics(params)
+    python = SwimDynamics(params)
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        state = rng.normal(scale=[1, 1, 2, 0.3, 0.1, 0.5])
+        thrust = rng.normal(scale=0.05)
+        derivatives = []
+        for system in (symbolic, python):
+            context = system.CreateDefaultContext()
+            context.SetContinuousState(state)
+            system.get_input_port(0).FixValue(context, [thrust])
+            derivatives.append(system.EvalTimeDerivatives(context).CopyToVector())
+        np.testing.assert_allclose(derivatives[0], derivatives[1], rtol=1e-14, atol=1e-15)
