@@ -4,57 +4,58 @@ The thesis optimized the link lengths of its 3-link tail for the error area S_su
 alone and remarked that more links follow the wave better but load the servos more. This
 study answers that for N = 2…6 and each species:
 
-1. Kinematic optimum (the thesis's method, ``fishdrake.linkopt``): the lengths that
-   minimize S_sum for a chain whose joints lie on the wave, Σ L = the tail, L_i ≥ the
-   servo's 46.5 mm. Its joint trajectory (the discretized wave) is then checked against
-   the servos: is it drivable?
-2. Drivable optimum (``MathematicalProgram``): the link lengths L *and* the joints'
-   harmonic amplitudes A_i and phases φ_i of eq. (3), θ_i = A_i sin(2π f t + φ_i), that
-   minimize the period-mean S_sum of the driven chain against the wave, subject to
+1. Wave-following chain (the thesis's method, ``fishdrake.linkopt``): the lengths that
+   minimize S_sum for a chain whose joints lie on the wave; its joint motion (the
+   discretized wave) is checked against the servos.
+2. S_sum optimum under the servos (``MathematicalProgram``, "drivable opt."): lengths L
+   and the joints' harmonic amplitudes A_i and phases φ_i of eq. (3),
+   θ_i = A_i sin(2π f t + φ_i), at the species' frequency f, minimizing S_sum.
+3. The design question where the servos bind: with the frequency free as well, the most
+   Lighthill mean thrust (eq. 20, U = 0: the tethered rig) subject to S_sum ≤ ε, for ε
+   spread between the S_sum optimum's and the unbounded thrust optimum's S_sum
+   (an ε-constraint Pareto front), and the highest eq. (28) steady speed.
 
-       Σ L_i = L_tail,  L_i ≥ L_min,  0 ≤ A_i ≤ joint range,
-       |θ̇_i| ≤ ω_no-load   ⇔  A_i·2π f ≤ 4.82 rad/s         (exact for a harmonic: a bound on A_i)
-       |τ_i(t_k)| ≤ τ_stall = 4.1 N·m at K samples t_k of one period,
+Every optimum is subject to
 
-   with τ(t) = the joint torques from ``MultibodyPlant.CalcInverseDynamics`` of the plant
-   built from ``make_tail_urdf(TailDesign(link_lengths_m=L))`` with the hydrodynamic loads
-   along the trajectory applied as external forces: each link's and the fin's quadratic
-   drag (``hydrodynamics.planar_panel_drag`` on the simulation's panels,
-   ``station.drag_panels``) and Lighthill's thrust at the tip (eq. 20, U = 0 as on the
-   rig), as the simulation applies them. Started from the first-harmonic fit of the
-   kinematic optimum's joint motion.
+    Σ L_i = L_tail,  L_i ≥ L_min,i,  0 ≤ A_i ≤ joint range,  f in [f_lo, f_hi],
+    |γ_i(t_k)| ≤ γ_max (γ_i = θ_1 + … + θ_i, every link heading downstream),
+    |τ_i(t_k)|/τ_stall + |θ̇_i(t_k)|/ω_no-load ≤ 0.99 at K samples t_k of a period
+    (the XM430's torque–speed line, as its two smooth faces τ/τ_stall ± θ̇/ω₀ ∈ [−0.99, 0.99]),
 
-Predicted thrust: eq. (20)'s period mean from the tip's lateral velocity (U = 0, the
-tethered rig); predicted speed: eq. (28)'s steady balance with that thrust.
+with τ(t) the joint torques of the pinned tail in water from ``planar_dynamics``: the
+closed-form planar inverse dynamics of the tail of ``make_tail_urdf`` (zero joint
+damping), each link's and the fin's quadratic drag (eq. 19 on the simulation's panels)
+and Lighthill's thrust at the tip (eq. 20, U = 0). ``TailLoads`` computes the same
+torques with ``MultibodyPlant.CalcInverseDynamics``; the tests hold the two to 1e-8.
+The planar model carries forward-mode derivatives, so SNOPT gets exact Jacobians of the
+torques, the thrust and S_sum (``driven_s_sum_gradient``). For each optimum,
+``binding_constraints`` lists the constraints within ACTIVE_TOLERANCE of their bound.
 
-Choices where the thesis is silent:
-  * Base: "pinned" (default) — the chain's base is the rig's fixed axis, so the trajectory
-    whose S_sum is scored is the one whose torques are checked on the welded plant.
-  * Joint torque is the load the servo must deliver at its output: the plant is built
-    with zero joint damping (the simulation's damping stands for the motor's own
-    torque–speed slope, which is the servo's, not the load's). The motor's torque–speed
-    line τ ≤ τ_stall(1 − |ω|/ω_no-load) is stricter than the two separate limits; its peak
-    duty (τ + τ_stall ω/ω_no-load)/τ_stall is reported beside them (>1: the servo would
-    saturate) but the feasibility test is the two limits as the study was posed.
+Predicted thrust: eq. (20)'s period mean of the tip's lateral velocity squared (U = 0);
+net thrust: that minus the panels' mean drag along x (what the tethered load cell reads
+over a period); predicted speed: eq. (28)'s steady balance with the net thrust. Since
+that speed is monotone in the net thrust, the speed optimum is the net-thrust optimum.
+``validate_design`` runs an optimum through ``simulate.run`` and compares.
+
+Choices where the thesis is silent (parameters with defaults):
+  * Base: "pinned" (the rig's fixed axis) for every design and S_sum.
+  * S_sum of a chain beating at f is measured against the wave at equal phase of the beat
+    (the wave run at f: eq. 4–6 depend on t only through 2π f t), so S_sum is a shape
+    measure and does not depend on f.
+  * Joint torque is the load the servo must deliver at its output: zero joint damping (the
+    simulation's damping stands for the motor's own torque–speed slope).
   * Link lengths: every link ≥ the servo's 46.5 mm, and the last ≥ the simulated fin's 50 mm
-    chord + 1.5 mm of shell (``lower_link_bounds``). The kinematic optimum is
-    ``linkopt.optimize_link_lengths`` (46.5 mm for all) polished by SLSQP with these bounds.
-  * Samples: K = ``samples`` per period for the torque constraints, which hold at 0.99 τ_stall
-    so that a peak between samples stays below the limit; the reported peaks and the
-    feasibility verdict use 4 K samples.
+    chord + 1.5 mm of shell (``lower_link_bounds``).
+  * Frequency bounds: DEFAULT_FREQUENCY_FACTORS = 0.5–2 × the species' frequency.
+  * Headings: DEFAULT_MAX_HEADING_RAD = 75° (S_sum's x span vanishes at 90°).
+  * Front: DEFAULT_PARETO_FRACTIONS of the S_sum range between the front's ends.
+  * Samples: K = ``samples`` per period for the constraints, at 0.99 of the line so a peak
+    between samples stays on it; the verdicts use 4 K samples, and where the line is still
+    exceeded there the solve is repeated with the sampled bound tightened (LINE_RETRIES).
 
-Solver: SNOPT (``pydrake.solvers.SnoptSolver``, shipped with Drake's wheels) when it is
-available, else IPOPT. The cost's gradient is exact (``driven_s_sum_gradient``: the chain's
-points differentiated in L, A and φ through the error area). The area integrates |h − g| of
-the gap's piecewise-linear interpolant on the nodes exactly (``quadrature="linear"``), which
-is C¹ in the design; the trapezoid rule on |h − g| has a kink wherever a node's gap is zero,
-and there SNOPT stopped with info 41 ("current point cannot be improved"). Both designs of
-a row are scored with this one measure (``chain_s_sum``) at the same K samples and base.
-The torque constraints are Python functions of floats through a plant rebuilt per link
-length, so their gradients are still finite differences (central, supplied through AutoDiffXd).
-With the exact cost, SNOPT ends with a solution status within the major-iteration limit
-(default 300); any other status is kept in the result (``DesignResult.warning``) and
-printed as a warning by ``fishdrake study links`` and ``format_study``.
+Solver: SNOPT (``pydrake.solvers.SnoptSolver``) when available, else IPOPT. Any status
+other than a solution is kept with its design and printed as a warning by
+``fishdrake study links`` and ``format_study``.
 """
 
 import dataclasses
@@ -555,6 +556,7 @@ class OptimalDesign:
     solver_success: bool = True
     validation: object = None  # a Validation once run in the swim diagram
     links_on_wave: tuple = ()  # links whose period-mean error area is ≈ 0 (1-based)
+    line_bound: float = CONSTRAINT_TORQUE_FRACTION  # the sampled motor line's bound in the last solve
 
     @property
     def lengths_m(self):
@@ -574,10 +576,11 @@ class OptimalDesign:
                                f", S_sum ≤ {self.s_sum_bound_m2 * 1e6:.0f} mm²")
 
 
-def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, tolerance=None, fixed=()):
+def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, tolerance=None, fixed=(),
+                        line_bound=CONSTRAINT_TORQUE_FRACTION):
     """Names of the constraints active at z: within ``tolerance`` (relative to each bound;
     default ACTIVE_TOLERANCE) of the motor line (per joint, at the constraint's
-    ``CONSTRAINT_TORQUE_FRACTION``), the joint range, an idle joint (A = 0), the frequency
+    ``line_bound``, CONSTRAINT_TORQUE_FRACTION unless a re-solve tightened it), the joint range, an idle joint (A = 0), the frequency
     bounds, a link's minimum length and the S_sum bound. ``fixed``: indices of z held fixed
     by equal bounds (not reported)."""
     tol = ACTIVE_TOLERANCE if tolerance is None else tolerance
@@ -586,7 +589,7 @@ def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, toleranc
     names = []
     duty = value["duty"].max(axis=0)
     for j in range(n):
-        if duty[j] >= CONSTRAINT_TORQUE_FRACTION * (1 - tol):
+        if duty[j] >= line_bound * (1 - tol):
             names.append(f"motor line, joint {j + 1}")
     headings = np.abs(value["heading"].reshape(problem.samples, n)).max(axis=0)
     for j in range(n):
@@ -821,7 +824,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     s_ref = max(kinematic_s_sum, 1e-6)  # 1 mm² floor: the boxfish's chain can match its wave exactly
     z0 = problem.pack(kinematic_lengths, amp0, phase0, f)
 
-    def finish(z, objective, bound, status, success, fixed):
+    def finish(z, objective, bound, status, success, fixed, line_bound=CONSTRAINT_TORQUE_FRACTION):
         lengths, amps, phases, frequency = problem.unpack(z)
         lengths = _project(lengths, lower, total)
         drive = HarmonicDrive(np.clip(amps, 0.0, amp_max), phases, frequency)
@@ -834,7 +837,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         on_wave = tuple(int(i) + 1 for i in np.flatnonzero(areas.mean(axis=0) < EXACT_MATCH_S_SUM_M2))
         return OptimalDesign(objective, bound, drive, check,
                              binding_constraints(problem, z, lower_z_of(objective), upper_z_of(objective), bound,
-                                                 fixed=fixed), status, success, links_on_wave=on_wave)
+                                                 fixed=fixed, line_bound=line_bound), status, success,
+                             links_on_wave=on_wave, line_bound=line_bound)
 
     def lower_z_of(objective):
         return lower_z if objective == "S_sum" else free_lower
@@ -847,10 +851,14 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         tighten the sampled line by the excess and solve again from there (at most
         LINE_RETRIES times)."""
         line_bound = CONSTRAINT_TORQUE_FRACTION
+        z_start = np.array(z_start, dtype=float)
+        free = slice(2 * n, 3 * n)
+        wrapped = lo[free] + np.mod(z_start[free] - lo[free], 2 * np.pi)  # same motion, inside [lo, lo + 2π)
+        z_start[free] = np.where(hi[free] > lo[free], wrapped, z_start[free])
         for attempt in range(LINE_RETRIES + 1):
             z, status, success, name = _solve(problem, objective, z_start, lo, hi, total, bound, s_ref, thrust_ref,
                                               max_iterations, line_bound)
-            design = finish(z, objective, bound, status, success, fixed)
+            design = finish(z, objective, bound, status, success, fixed, line_bound)
             peak = float(design.check.peak_motor_duty.max())
             if peak <= 1 + LINE_TOLERANCE or attempt == LINE_RETRIES:
                 return design, z, name

@@ -173,11 +173,12 @@ def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
 def test_what_binds_is_what_is_at_its_bound(two_link_front):
     r = two_link_front
     for d in r.designs:
-        duty = check_drive(d.lengths_m, d.drive, samples=256).peak_motor_duty  # independent sampling
+        # 256 samples hold the solver's 16 (both start at t = 0): the peak there is at least theirs.
+        duty = check_drive(d.lengths_m, d.drive, samples=256).peak_motor_duty
         for j in range(2):
             if f"motor line, joint {j + 1}" in d.binding:
-                assert duty[j] >= 0.98
-            if duty[j] < 0.95:
+                assert duty[j] >= d.line_bound * (1 - 1e-3) - 1e-9
+            if duty[j] < 0.9 * d.line_bound:
                 assert f"motor line, joint {j + 1}" not in d.binding
         at_max = abs(d.frequency_hz - r.frequency_bounds_hz[1]) <= 1e-3 * r.frequency_bounds_hz[1]
         assert ("frequency max" in d.binding) == (at_max and d.objective != "S_sum")
