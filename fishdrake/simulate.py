@@ -411,7 +411,10 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         else:
             t = min(scenario.ramp_s + period, scenario.duration_s)
             simulator.AdvanceTo(t)
-            previous, periods = None, 0
+            previous, periods = None, 1
+            if t > period:  # the first whole period after the ramp is the first to compare
+                recent = _collect(swim, context, PERIOD_SIGNALS)
+                previous = _period_figures(recent, period, recent.time_s[-1])[0]
             while t < scenario.duration_s - 1e-12:
                 t = min(t + period, scenario.duration_s)
                 simulator.AdvanceTo(t)
