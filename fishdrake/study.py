@@ -1250,19 +1250,19 @@ def format_study(results, title=None):
     return text
 
 
-def _wrapped_title(figure, title, width_in):
-    """The title wrapped to the figure's width (a long single line is cut at the edges)."""
+def _wrapped_title(figure, title, width_in, results=()):
+    """The title wrapped to the figure's width (a long single line is cut at the edges),
+    with a WARNING line when any solve of ``results`` ended without a solution status."""
     import textwrap
 
-    characters = max(40, int(width_in * 11))  # ~11 characters per inch at the suptitle's 12 pt
-    figure.suptitle("\n".join(textwrap.wrap(title, characters)), fontsize=11)
-
-
-def _warning_text(figure, results):
+    characters = max(40, int(width_in * 11))  # ~11 characters per inch at the suptitle's 11 pt
+    lines = textwrap.wrap(title or "", characters)
     warnings = _warnings(results)
     if warnings:
-        figure.text(0.01, 0.005, f"WARNING: {len(warnings)} row(s) have solves without a solution status (hollow "
-                                 f"red markers); see the table", color="tab:red", fontsize=8, ha="left", va="bottom")
+        lines.append(f"WARNING: {len(warnings)} row(s) have solves without a solution status (red rings); "
+                     f"see the table")
+    if lines:
+        figure.suptitle("\n".join(lines), fontsize=11)
 
 
 def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
@@ -1312,9 +1312,7 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
                 handles.append(h)
                 labels.append(l)
     figure.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
-    if title:
-        _wrapped_title(figure, title, width)
-    _warning_text(figure, results)
+    _wrapped_title(figure, title, width, results)
     figure.savefig(path, dpi=dpi)
     return path
 
@@ -1376,8 +1374,6 @@ def plot_front(results, path, title=None, dpi=110):
                 Line2D([], [], marker="o", mfc="none", mec="tab:red", ls="none", ms=11,
                        label="no solution status / cannot drive")]
     figure.legend(handles=handles, loc="outside lower center", ncol=max(2, min(6, int(width // 2.4))), fontsize=8)
-    if title:
-        _wrapped_title(figure, title, width)
-    _warning_text(figure, results)
+    _wrapped_title(figure, title, width, results)
     figure.savefig(path, dpi=dpi)
     return path
