@@ -207,7 +207,7 @@ def main():
                                       f", driver: !SimulatedTail {{time_step_s: {dt / factor}}}}}")
         fine[factor] = run(fine_scenario).summary
     errors = {}
-    for name in ("mean_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
+    for name in ("mean_thrust_n", "max_thrust_n", "min_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
         limit = 2 * getattr(fine[4], name) - getattr(fine[2], name)
         errors[name] = 100 * (getattr(periodic, name) / limit - 1)
         print(f"{name:24s}: {getattr(periodic, name):.6g} at {dt * 1e3:g} ms, limit {limit:.6g} "
