@@ -745,6 +745,11 @@ def _time_shifted(problem, z, phase_1):
     return z
 
 
+def _within(design, s_sum_bound):
+    """Whether a design meets its S_sum bound and the motor line on the fine check."""
+    return bool(design.check.feasible and design.check.s_sum_m2 <= s_sum_bound * (1 + 1e-6))
+
+
 def _better(a, b, objective):
     """Whether design a beats b: feasible first, then the higher thrust (net for "speed")."""
     key = (lambda d: d.check.net_thrust_n) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
@@ -895,10 +900,22 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         if pareto_fractions:
             # ε between the front's two ends: S_sum ≤ S_min + w (S_sum of the unbounded optimum − S_min).
             span = unbounded.check.s_sum_m2 - s_min
-            z_start = z_base
+            z_start, previous = z_base, base_design
             for fraction in sorted(pareto_fractions):
                 bound = s_min + fraction * span
-                design, z_start, _ = solve("thrust", z_start, free_lower, free_upper, bound, ())
+                design, z_next, _ = solve("thrust", z_start, free_lower, free_upper, bound, ())
+                if not (design.solver_success and _within(design, bound)):
+                    # A stalled or infeasible end: try again from the unbounded optimum (another path
+                    # in), and fall back on the previous point of the front (it meets this looser
+                    # bound), whichever is best.
+                    retry, z_retry, _ = solve("thrust", z_free, free_lower, free_upper, bound, ())
+                    z_prev = problem.pack(previous.lengths_m, previous.drive.amplitudes_rad,
+                                          previous.drive.phases_rad, previous.frequency_hz)
+                    held = finish(z_prev, "thrust", bound, design.solver_status, False, ())
+                    options = [(design, z_next), (retry, z_retry), (held, z_prev)]
+                    design, z_next = max(options, key=lambda o: (_within(o[0], bound), o[0].solver_success,
+                                                                 o[0].check.mean_thrust_n))
+                z_start, previous = z_next, design
                 result.front.append(design)
             # SNOPT is local: the unbounded optimum is also sought from the loosest bounded one,
             # and the better kept, so the front's end is at least as good as any point on it.
@@ -936,9 +953,10 @@ VALIDATION_TOLERANCE = 0.10
 class Validation:
     """An optimum run in the swim diagram (``simulate.run``) against the study's prediction.
 
-    ``*_tracked`` re-evaluates the study's model on the first harmonics the simulated
-    servos actually reached (amplitude and phase fitted to the measured joint angles),
-    which separates the servos' tracking from the rest of the model."""
+    ``tracked_*`` re-evaluates the study's model on the joint motion the simulated servos
+    actually produced (their measured angles and rates over the analysis window), which
+    separates the servos' tracking from the rest of the model; ``amplitude_ratio``,
+    ``phase_lag_deg`` and ``harmonic_distortion`` describe that tracking per joint."""
 
     lighthill_thrust_n: float  # simulated mean of eq. (20) at the tip
     net_thrust_n: float  # simulated mean load-cell thrust
@@ -948,8 +966,9 @@ class Validation:
     predicted_speed_m_s: float
     tracked_lighthill_thrust_n: float
     tracked_net_thrust_n: float
-    amplitude_ratio: np.ndarray  # measured / commanded first-harmonic amplitude per joint
+    amplitude_ratio: np.ndarray  # measured / commanded first-harmonic amplitude per joint (nan: idle joint)
     phase_lag_deg: np.ndarray  # per joint
+    harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
     wall_time_s: float
 
     @staticmethod
@@ -969,6 +988,10 @@ class Validation:
         return self._difference(self.speed_m_s, self.predicted_speed_m_s)
 
     @property
+    def tracked_thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
+
+    @property
     def within_tolerance(self):
         return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
 
@@ -977,12 +1000,16 @@ class Validation:
         """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when it does not)."""
         if self.within_tolerance:
             return ""
-        tracked = self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
-        worst = int(np.argmax(np.abs(1 - self.amplitude_ratio)))
-        text = (f"servo tracking: joint {worst + 1} reaches {self.amplitude_ratio[worst] * 100:.0f} % of its "
-                f"amplitude, lags {self.phase_lag_deg[worst]:.0f}°; the study's model on the tracked motion "
-                f"predicts the simulated Lighthill thrust within {abs(tracked) * 100:.1f} %")
-        return text
+        moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
+        if moving.size == 0:
+            return "no joint moves"
+        tracking = ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.0f} %, lag {self.phase_lag_deg[j]:.0f}°"
+                             for j in moving)
+        distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
+        return (f"servo tracking (amplitude reached, phase): {tracking}; joint {distorted + 1} has "
+                f"{self.harmonic_distortion[distorted] * 100:.0f} % of its motion beyond the first harmonic; the "
+                f"study's model on the simulated joint motion gives the simulated Lighthill thrust within "
+                f"{abs(self.tracked_thrust_difference) * 100:.1f} %")
 
 
 class _SpeciesWithDrive:
@@ -1044,15 +1071,22 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     summary, logs = result.summary, result.logs
     t = logs.time_s
     window = t >= summary.window_s[0] - 1e-9
-    _, amps, phases = fit_first_harmonic(t[window], logs[ports.POSITION_MEASURED][window], design.frequency_hz)
-    tracked = HarmonicDrive(amps, phases, design.frequency_hz)
+    q = logs[ports.POSITION_MEASURED][window]
+    v = logs[ports.VELOCITY_MEASURED][window]
+    offsets, amps, phases = fit_first_harmonic(t[window], q, design.frequency_hz)
+    first = offsets + amps * np.sin(2 * np.pi * design.frequency_hz * t[window][:, None] + phases)
+    distortion = np.sqrt(np.mean((q - first) ** 2, axis=0)) / np.maximum(amps / np.sqrt(2), 1e-12)
+    moving = design.drive.amplitudes_rad > 1e-6
     loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
-    tracked_check = check_trajectory(loads, harmonic_trajectory(tracked, 256))
+    # The thrust and the drag depend on the motion's q and v alone (v̇ only enters the torques).
+    chain = loads.chain_loads(q, v, np.zeros_like(q))
+    tracked_thrust = float(np.mean(chain.thrust))
     return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
                       design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
-                      tracked_check.mean_thrust_n, tracked_check.net_thrust_n,
-                      amps / np.maximum(design.drive.amplitudes_rad, 1e-12), np.asarray(summary.phase_lag_deg),
-                      time.perf_counter() - start)
+                      tracked_thrust, float(tracked_thrust - np.mean(chain.drag_x)),
+                      np.where(moving, amps / np.where(moving, design.drive.amplitudes_rad, 1.0), np.nan),
+                      np.where(moving, np.asarray(summary.phase_lag_deg, dtype=float), np.nan),
+                      np.where(moving, distortion, np.nan), time.perf_counter() - start)
 
 
 def _design_task(task):
@@ -1217,7 +1251,7 @@ def validation_table(results):
             v = d.validation
             if v is None:
                 continue
-            tracked = Validation._difference(v.lighthill_thrust_n, v.tracked_lighthill_thrust_n)
+            tracked = v.tracked_thrust_difference
             rows.append([r.species, r.num_links, d.label, v.predicted_lighthill_thrust_n * 1e3,
                          v.lighthill_thrust_n * 1e3, f"{v.thrust_difference * 100:+.1f} %",
                          v.predicted_net_thrust_n * 1e3, v.net_thrust_n * 1e3, v.predicted_speed_m_s * 100,
@@ -1228,7 +1262,7 @@ def validation_table(results):
     if rows:
         notes.insert(0, "sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, 5 ms steps) with the "
                         "optimum's lengths and harmonic drive; the study assumes the joints follow the drive exactly. "
-                        "'tracked motion': the study's model on the first harmonics the simulated joints reached")
+                        "'tracked motion': the study's model on the joint motion the simulated servos produced")
     return headers, rows, notes
 
 

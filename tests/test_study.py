@@ -207,12 +207,14 @@ def test_the_optimum_is_drivable_on_the_multibody_plant_too(two_link_front):
 
 def test_one_optimum_in_the_swim_diagram(two_link_front):
     # Short run: thrust only (the swim speed needs a minute of simulated time). The study's model
-    # on the joint motion the simulated servos reached reproduces the simulated Lighthill thrust.
+    # on the joint motion the simulated servos produced reproduces the simulated Lighthill thrust and
+    # the load cell's mean (the plant's dynamics and loads, integrated in 5 ms steps).
     from fishdrake.study import validate_design
 
     d = two_link_front.s_sum_design
     v = validate_design("trevally", d, duration_s=8.0)
-    assert v.tracked_lighthill_thrust_n == pytest.approx(v.lighthill_thrust_n, rel=0.03)
+    assert v.tracked_lighthill_thrust_n == pytest.approx(v.lighthill_thrust_n, rel=0.02)
+    assert v.tracked_net_thrust_n == pytest.approx(v.net_thrust_n, rel=0.03)
     assert np.all(v.amplitude_ratio > 0.5) and np.all(v.amplitude_ratio < 1.1)
     assert v.predicted_lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n)
     if not v.within_tolerance:
