@@ -900,7 +900,9 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         if pareto_fractions:
             # ε between the front's two ends: S_sum ≤ S_min + w (S_sum of the unbounded optimum − S_min).
             span = unbounded.check.s_sum_m2 - s_min
-            z_start, previous = z_base, base_design
+            # From the S_sum optimum, unless a link of it lies exactly on the wave: |h − g| ≡ 0 there
+            # is a kink where SNOPT cannot move (the boxfish), so start from the unbounded optimum.
+            z_start, previous = (z_free if base_design.links_on_wave else z_base), base_design
             for fraction in sorted(pareto_fractions):
                 bound = s_min + fraction * span
                 design, z_next, _ = solve("thrust", z_start, free_lower, free_upper, bound, ())
@@ -913,8 +915,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
                                           previous.drive.phases_rad, previous.frequency_hz)
                     held = finish(z_prev, "thrust", bound, design.solver_status, False, ())
                     options = [(design, z_next), (retry, z_retry), (held, z_prev)]
-                    design, z_next = max(options, key=lambda o: (_within(o[0], bound), o[0].solver_success,
-                                                                 o[0].check.mean_thrust_n))
+                    design, z_next = max(options, key=lambda o: (_within(o[0], bound), o[0].check.mean_thrust_n,
+                                                                 o[0].solver_success))
                 z_start, previous = z_next, design
                 result.front.append(design)
             # SNOPT is local: the unbounded optimum is also sought from the loosest bounded one,
