@@ -293,6 +293,7 @@ class RunAnalysis:
     run_status: str = "unknown"  # summary.json "status" of run_tail.py
     run_message: str = ""
     run_exit_code: int | None = None
+    virtual_mass_source: str = ""  # lighthill_virtual_mass: given, the species' fitted value, or eq. (21)
 
     @property
     def record(self):
@@ -338,8 +339,9 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
     with ``fishdrake.hardware.laser``) when given, else from the measured joint angles
     through the planar chain of the rig's link lengths (what run_tail.py's own summary
     uses). The load-cell log is samples.csv's ``thrust_n``. The window is the whole drive
-    periods after the start-up ramp (or from ``start_s``). ``virtual_mass_kg_m`` defaults to eq. (21) with the
-    rig's fin width."""
+    periods after the start-up ramp (or from ``start_s``). ``virtual_mass_kg_m`` defaults to the
+    species' shipped (fitted) value, as ``fishdrake simulate`` uses it, else eq. (21) with the
+    rig's fin width (``lighthill_virtual_mass``)."""
     from fishdrake.kinematics import planar_chain_points
 
     folder = pathlib.Path(folder)
@@ -374,7 +376,7 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
         tip_y = planar_chain_points(measured, rig["link_lengths_m"])[:, -1, 1]
         source = "measured joint angles through the planar chain (eq. 10)"
         start = ramp if start_s is None else float(start_s)
-    m = virtual_mass_per_length(rig["fin_width_m"]) if virtual_mass_kg_m is None else float(virtual_mass_kg_m)
+    m, m_source = lighthill_virtual_mass(metadata.get("species", ""), rig["fin_width_m"], virtual_mass_kg_m)
     lighthill = lighthill_from_tip(tip_t, tip_y, m, period, start, window_periods)
     mean, high, low, _ = measured_mean_thrust(t, columns["thrust_n"], period, ramp if start_s is None else start_s)
     params = SwimParams() if params is None else params
@@ -384,7 +386,29 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
                        series={"tip_t": lighthill["t"], "tip_y": lighthill["y"], "tip_v": lighthill["v"],
                                "window": lighthill["window"], "t": t, "thrust_n": columns["thrust_n"]},
                        emulated=record["emulated"], emulation=record["emulation"], run_status=record["status"],
-                       run_message=record["message"], run_exit_code=record["exit_code"])
+                       run_message=record["message"], run_exit_code=record["exit_code"],
+                       virtual_mass_source=m_source)
+
+
+def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None):
+    """(m [kg/m], where it came from) for the semi-empirical Lighthill thrust of a rig run.
+
+    Given: that value. Else the species' shipped scenario value, fitted to Table 5.1's
+    measured mean thrust, so a rig run is read with the m ``fishdrake simulate`` uses;
+    else eq. (21) with the fin's width. Eq. (21) with the built fin's 188.6 mm gives
+    27.85 kg/m and thrusts about 100× the rig's measured ones (see species.yaml), which is
+    why it is not the default when a fitted value exists."""
+    from fishdrake.scenarios import shipped_virtual_mass
+
+    if virtual_mass_kg_m is not None:
+        value = float(virtual_mass_kg_m)
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"virtual mass {virtual_mass_kg_m!r} kg/m must be finite and ≥ 0")
+        return value, "given"
+    fitted = shipped_virtual_mass(species) if species else None
+    if fitted is not None:
+        return fitted, f"the shipped {species} scenario (fitted to Table 5.1's mean thrust)"
+    return float(virtual_mass_per_length(fin_width_m)), f"eq. (21) with the fin's {fin_width_m * 1e3:.1f} mm width"
 
 
 def analysis_rows(result):
@@ -397,7 +421,8 @@ def analysis_rows(result):
         ("tip motion from", result.tip_source),
         ("drive period (s)", f"{result.period_s:.3f}"),
         ("window", f"{result.periods} whole periods from t = {result.start_s:.2f} s"),
-        ("virtual mass m (kg/m)", f"{result.virtual_mass_kg_m:.3f}"),
+        ("virtual mass m (kg/m)", f"{result.virtual_mass_kg_m:.4g}, from {result.virtual_mass_source}"
+         if result.virtual_mass_source else f"{result.virtual_mass_kg_m:.4g}"),
         ("tip amplitude (mm, half peak-to-peak)", f"{result.tip_amplitude_m * 1e3:.1f}"),
         ("tip velocity RMS (mm/s)", f"{result.tip_velocity_rms_m_s * 1e3:.1f}"),
         ("Lighthill mean thrust (mN), eq. (20)", f"{result.lighthill_mean_thrust_n * 1e3:.2f}"),

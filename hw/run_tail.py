@@ -170,10 +170,12 @@ def read_samples(path, joint_names):
             "thrust": column["thrust_n"]}
 
 
-def summarize(samples_path, rig, drive_period_s, ramp_s, status, message):
+def summarize(samples_path, rig, drive_period_s, ramp_s, status, message, species_name=""):
     """From samples.csv: real-time figures, measured mean thrust, Lighthill thrust from
-    the measured tip motion, tracking errors."""
-    from fishdrake.hydrodynamics import lighthill_mean_thrust, virtual_mass_per_length
+    the measured tip motion (with ``analysis.lighthill_virtual_mass``: the species'
+    fitted m, as ``fishdrake simulate`` and ``fishdrake analyze`` use it), tracking errors."""
+    from fishdrake.analysis import lighthill_virtual_mass
+    from fishdrake.hydrodynamics import lighthill_mean_thrust
     from fishdrake.kinematics import planar_chain_points
     columns = read_samples(samples_path, rig.joint_names)
     t, measured, desired, thrust = columns["t"], columns["measured"], columns["desired"], columns["thrust"]
@@ -203,9 +205,10 @@ def summarize(samples_path, rig, drive_period_s, ramp_s, status, message):
     if window.sum() >= 3:
         tip_y = planar_chain_points(measured[window], rig.link_lengths_m)[:, -1, 1]
         tip_v = np.gradient(tip_y, t[window])
-        m = virtual_mass_per_length(rig.fin_width_m)
+        m, source = lighthill_virtual_mass(species_name, rig.fin_width_m)
         summary["lighthill_mean_thrust_n"] = lighthill_mean_thrust(tip_v, m)
         summary["virtual_mass_per_length_kg_m"] = float(m)
+        summary["virtual_mass_source"] = source
         summary["tip_amplitude_m"] = float((tip_y.max() - tip_y.min()) / 2)
     else:
         summary["lighthill_mean_thrust_n"] = None
@@ -348,22 +351,25 @@ def run(args, stop):
     emulators = []
     try:
         if args.dry_run:
-            rig = _start_emulators(rig, emulators, faults, with_load_cell=not args.no_load_cell)
+            rig = _start_emulators(rig, emulators, faults, with_load_cell=not args.no_load_cell,
+                                   species_name=species.name)
         return _run_validated(args, rig, species, source, emulators, stop)
     finally:
         for emulator in reversed(emulators):
             emulator.stop()
 
 
-def _start_emulators(rig, emulators, faults, with_load_cell=True):
+def _start_emulators(rig, emulators, faults, with_load_cell=True, species_name=""):
+    from fishdrake.analysis import lighthill_virtual_mass
     from fishdrake.hardware.emulator import ServoBusEmulator
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellEmulator
-    from fishdrake.hydrodynamics import virtual_mass_per_length
     from fishdrake.kinematics import planar_chain_velocities
 
     bus_emulator = ServoBusEmulator(ids=rig.ids, baud=rig.baud).start()
     emulators.append(bus_emulator)
-    m = virtual_mass_per_length(rig.fin_width_m)
+    # The emulated load cell reads the tip's reactive thrust (m/2)·ẏ² with the m the
+    # summary and `fishdrake analyze` use, so a dry run's figures are on the rig's scale.
+    m, _ = lighthill_virtual_mass(species_name, rig.fin_width_m)
 
     def reactive_thrust():
         v = planar_chain_velocities(bus_emulator.angles_rad(), bus_emulator.velocities_rad_s(),
@@ -529,7 +535,7 @@ def _run_validated(args, rig, species, source, emulators, stop):
     else:
         _say(f"run_tail: {torque}")
     try:
-        summary = summarize(log.path, rig, drive.period_s, RAMP_S, status, message)
+        summary = summarize(log.path, rig, drive.period_s, RAMP_S, status, message, species.name)
     except Exception as error:  # the samples are on disk; say why the figures are missing
         summary = {"status": status, "message": message, "samples": log.count,
                    "summary_error": f"{type(error).__name__}: {error}"}

@@ -9,6 +9,7 @@ import pytest
 
 from fishdrake.analysis import (analyze_run, implied_speed, lighthill_from_tip, measured_mean_thrust,
                                 tip_velocity)
+from fishdrake.scenario import load_scenario
 from fishdrake.swim_dynamics import SwimParams
 
 A, F, M = 0.05, 0.75, 2.0  # tip amplitude [m], frequency [Hz], virtual mass [kg/m]
@@ -99,8 +100,11 @@ def test_analyze_run_folder(tmp_path):
     lengths, amplitude, frequency = (0.10752, 0.07756, 0.06746), np.deg2rad(30), 0.5
     folder = tmp_path / "run"
     _write_run(folder, lengths, amplitude, frequency)
-    m = np.pi * 997.0 * 0.1886**2 / 4  # eq. (21), β = 1
+    # The default m is the species' shipped value (the one `fishdrake simulate` uses), read
+    # here through the typed scenario loader.
+    m = load_scenario(scenario_name="boxfish").hydro.virtual_mass_kg_m
     result = analyze_run(folder, params=SwimParams())
+    assert "shipped boxfish scenario" in result.virtual_mass_source
     # Tip y = L3 sin θ3 with θ3 = a sin ωt: v = L3 cos θ3 · a ω cos ωt; mean of (m/2) v² over a period.
     s = np.linspace(0.0, 1.0, 200001)[:-1]
     w = 2 * np.pi * frequency
@@ -233,3 +237,22 @@ def test_a_refused_run_is_not_analyzed(tmp_path):
     _write_summary(folder, "refused", "cannot open load-cell port '/dev/null': not a tty; nothing moved")
     with pytest.raises(ValueError, match=r"refused before any motion \(cannot open load-cell port '/dev/null'"):
         analyze_run(folder)
+
+
+def test_analyze_run_virtual_mass_given_or_eq_21_without_a_fitted_value(tmp_path):
+    lengths = (0.10752, 0.07756, 0.06746)
+    folder = tmp_path / "run"
+    _write_run(folder, lengths, np.deg2rad(30), 0.5)
+    given = analyze_run(folder, virtual_mass_kg_m=1.5, params=SwimParams())
+    assert (given.virtual_mass_kg_m, given.virtual_mass_source) == (1.5, "given")
+    metadata = json.loads((folder / "metadata.json").read_text())
+    metadata["species"] = "a fish with no shipped scenario"
+    (folder / "metadata.json").write_text(json.dumps(metadata))
+    first_principles = analyze_run(folder, params=SwimParams())
+    assert first_principles.virtual_mass_kg_m == pytest.approx(np.pi * 997.0 * 0.1886**2 / 4, rel=1e-12)  # eq. (21)
+    assert first_principles.virtual_mass_source.startswith("eq. (21)")
+    # Lighthill's mean scales with m exactly (same motion)
+    assert first_principles.lighthill_mean_thrust_n / given.lighthill_mean_thrust_n == pytest.approx(
+        first_principles.virtual_mass_kg_m / 1.5, rel=1e-12)
+    with pytest.raises(ValueError, match="-1"):
+        analyze_run(folder, virtual_mass_kg_m=-1.0)
