@@ -297,6 +297,8 @@ def resample(logs, times_s):
 
 
 PERIOD_SIGNALS = (ports.THRUST_MEASURED, "sim.lighthill_thrust", ports.POSITION_MEASURED)
+#: The periodic path checks for periodicity every this many periods (see ``run``).
+PERIODIC_CHECK_FRACTION = 0.5
 
 
 def _period_figures(logs, period, end_s):
@@ -368,11 +370,12 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
 
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
-    for a simulated tethered tail) simulates the ramp and whole periods until every
-    reported figure of a period (load-cell mean, max and min, the Lighthill mean, the
-    joints' mean and RMS angle) changes from the period before by less than
-    ``periodic_tolerance`` of its scale (the thrust's swing, the joints' RMS), at least
-    ``min_periods`` periods after the ramp. Tethered, nothing feeds back into the tail, so
+    for a simulated tethered tail) simulates the ramp and then the tail until every
+    reported figure of the last period (load-cell mean, max and min, the Lighthill mean,
+    the joints' mean and RMS angle) differs from the same figure one period earlier by less
+    than ``periodic_tolerance`` of its scale (the thrust's swing, the joints' RMS), checked
+    every half period (``PERIODIC_CHECK_FRACTION``), at least ``min_periods`` periods after
+    the ramp. Tethered, nothing feeds back into the tail, so
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
@@ -409,24 +412,27 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                 logs = resample(logs, grid)
             tail_end = scenario.duration_s
         else:
+            # Checked every half period: the window [t − T, t] against the one a whole
+            # period earlier, so a transient left by the ramp is judged over a full period
+            # but the run can stop half a period sooner than on a whole-period cadence.
+            step = period * PERIODIC_CHECK_FRACTION
             t = min(scenario.ramp_s + period, scenario.duration_s)
             simulator.AdvanceTo(t)
-            previous, periods = None, 1
-            if t > period:  # the first whole period after the ramp is the first to compare
-                recent = _collect(swim, context, PERIOD_SIGNALS)
-                previous = _period_figures(recent, period, recent.time_s[-1])[0]
-            while t < scenario.duration_s - 1e-12:
-                t = min(t + period, scenario.duration_s)
-                simulator.AdvanceTo(t)
-                periods += 1
-                if bar is not None:
-                    bar.update(round(t - bar.n, 3))
+            checks = []  # (t, figures of [t − T, t])
+            lag = int(round(1.0 / PERIODIC_CHECK_FRACTION))
+            while True:
                 recent = _collect(swim, context, PERIOD_SIGNALS)
                 figures, scale = _period_figures(recent, period, recent.time_s[-1])
-                if previous is not None and periods >= min_periods and \
-                        np.all(np.abs(figures - previous) <= periodic_tolerance * scale):
+                checks.append(figures)
+                if len(checks) > lag and t - scenario.ramp_s >= min_periods * period - 1e-9 and \
+                        np.all(np.abs(figures - checks[-1 - lag]) <= periodic_tolerance * scale):
                     break
-                previous = figures
+                if t >= scenario.duration_s - 1e-12:
+                    break
+                t = min(t + step, scenario.duration_s)
+                simulator.AdvanceTo(t)
+                if bar is not None:
+                    bar.update(round(t - bar.n, 3))
             logs = _collect(swim, context)
             tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
             logs = periodic_extension(logs, period, tail_end, grid)

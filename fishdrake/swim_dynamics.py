@@ -200,7 +200,7 @@ def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step
     evaluations for the same figures: the hold's kinks at every sample cap its steps.)"""
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import TrajectorySource
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
     times_s = np.asarray(times_s, dtype=float)
@@ -222,6 +222,13 @@ def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step
     source = builder.AddSystem(TrajectorySource(PiecewisePolynomial.FirstOrderHold(times_s, thrust_n)))
     swim = builder.AddSystem(symbolic_swim_dynamics(params))
     builder.Connect(source.get_output_port(), swim.get_input_port())
+    # A grid that starts at 0 and is uniform is logged by Drake's VectorLogSink in the same
+    # run; any other set of times is stepped to one by one.
+    spacing = np.diff(sample_times_s)
+    uniform = sample_times_s.size >= 2 and abs(sample_times_s[0]) < 1e-12 and spacing.min() > 0 and \
+        np.allclose(sample_times_s, np.arange(sample_times_s.size) * spacing[0], rtol=0, atol=1e-9)
+    if uniform:
+        logger = LogVectorOutput(swim.get_output_port(), builder, float(spacing[0]))
     diagram = builder.Build()
     simulator = Simulator(diagram)
     ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta3", max_step_size=step_s,
@@ -229,6 +236,13 @@ def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step
     context = simulator.get_mutable_context()
     swim_context = swim.GetMyContextFromRoot(context)
     swim_context.SetContinuousState(initial)
+    if uniform:  # one AdvanceTo; the C++ logger samples the state on the grid
+        simulator.AdvanceTo(sample_times_s[-1])
+        log = logger.FindLog(context)
+        if log.num_samples() == sample_times_s.size:
+            return log.data().T.copy()
+        raise RuntimeError(f"simulate_swim: the logger kept {log.num_samples()} samples for a grid of "
+                           f"{sample_times_s.size}")
     states = np.empty((sample_times_s.size, 6))
     for k, t in enumerate(sample_times_s):
         if t > context.get_time():

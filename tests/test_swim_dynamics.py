@@ -136,6 +136,11 @@ def test_simulate_swim_follows_the_closed_form_surge_response():
     # x is the integral of u: (m/k) ln cosh(t √(T k) / m)
     np.testing.assert_allclose(states[:, 0], m / k * np.log(np.cosh(times * np.sqrt(thrust * k) / m)),
                                rtol=0, atol=1e-6 * states[-1, 0])
+    # Samples off a uniform grid are stepped to one by one: the same response
+    irregular = np.sort(np.random.default_rng(0).uniform(0.0, 20.0, 50))
+    some = simulate_swim(params, times, np.full(times.size, thrust), np.zeros(6), irregular)
+    np.testing.assert_allclose(some[:, 3], np.sqrt(thrust / k) * np.tanh(irregular * np.sqrt(thrust * k) / m),
+                               rtol=0, atol=1e-7 * expected.max())
 
 
 def test_simulate_swim_matches_a_tight_reference_under_a_swinging_thrust():
