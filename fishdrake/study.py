@@ -107,6 +107,13 @@ DEFAULT_FREQUENCY_FACTORS = (0.5, 2.0)
 ACTIVE_TOLERANCE = 1e-3
 #: The fine check's allowance on the motor line (the solver holds 0.99 of it at K samples).
 LINE_TOLERANCE = 1e-6
+#: The amplitudes' lower bound [rad]: a joint at exactly 0 leaves a link lying on a straight
+#: stretch of the wave (the boxfish's rigid front), where |h − g| ≡ 0 is a kink and SNOPT
+#: sees a zero gradient; 1e-6 rad is an idle joint with a one-sided derivative (its link's
+#: error area is ~0.01 mm²).
+MIN_AMPLITUDE_RAD = 1e-6
+#: Below this S_sum [m²] (0.1 mm²) a chain matches its wave but for the idle joints' 1e-6 rad.
+MATCH_S_SUM_M2 = 1e-7
 #: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
 LINE_RETRIES = 2
 #: Every link's heading γ_i = θ_1 + … + θ_i stays within ±this of the body axis [rad]: the
@@ -652,7 +659,7 @@ class DesignResult:
         parts = []
         if not self.solver_success:
             why = ""
-            if self.drivable is not None and self.drivable.s_sum_m2 < EXACT_MATCH_S_SUM_M2:
+            if self.drivable is not None and self.drivable.s_sum_m2 < MATCH_S_SUM_M2:
                 why = (" (the chain matches the wave, S_sum ≈ 0: |h − g| has a kink there, not a stationary point "
                        "SNOPT can certify)")
             parts.append(f"the S_sum optimum ended with {self.solver_status}, not a solution{why}; the drivable "
@@ -661,7 +668,7 @@ class DesignResult:
             if d is not None and not d.solver_success:
                 why = ""
                 if d.links_on_wave:
-                    why = (f" (link {', '.join(map(str, d.links_on_wave))} lies exactly on the wave, |h − g| ≡ 0: "
+                    why = (f" (link {', '.join(map(str, d.links_on_wave))} lies on the wave, |h − g| ≈ 0: "
                            f"a kink SNOPT cannot certify)")
                 parts.append(f"'{d.label}' ended with {d.solver_status}, not a solution{why}; its last iterate is "
                              f"shown")
@@ -817,14 +824,14 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     amp_max = joint_range_rad
     # The start: the wave's first harmonics, slowed onto the motor line if they are off it.
     speed_share = np.max(amp0) * 2 * np.pi * f / limits.speed_rad_s
-    amp0 = np.clip(amp0, 0.0, amp_max) * (min(1.0, 0.8 / speed_share) if speed_share > 0 else 1.0)
+    amp0 = np.clip(amp0 * (min(1.0, 0.8 / speed_share) if speed_share > 0 else 1.0), MIN_AMPLITUDE_RAD, amp_max)
 
     params = cache(kinematic_lengths).params
     problem = DesignProblem(wave, n, params, limits, samples, f, base, max_heading_rad)
     f_low, f_high = frequency_factors
     result.frequency_bounds_hz = (f_low * f, f_high * f)
     length_low, length_high = lower / LENGTH_UNIT_M, np.full(n, total / LENGTH_UNIT_M)
-    lower_z = np.concatenate([length_low, np.zeros(n), phase0 - np.pi, [1.0]])
+    lower_z = np.concatenate([length_low, np.full(n, MIN_AMPLITUDE_RAD), phase0 - np.pi, [1.0]])
     upper_z = np.concatenate([length_high, np.full(n, amp_max), phase0 + np.pi, [1.0]])
     s_ref = max(kinematic_s_sum, 1e-6)  # 1 mm² floor: the boxfish's chain can match its wave exactly
     z0 = problem.pack(kinematic_lengths, amp0, phase0, f)
@@ -839,7 +846,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         check = check_trajectory(cache(lengths), harmonic_trajectory(drive, fine), limits, s)
         points = planar_chain_points(_shape_drive(drive, wave).positions(times), lengths, (wave.tail_start_m, 0.0))
         areas, _ = link_error_area_gradients(wave, points, np.zeros(points.shape + (0,)), times, 33, "linear")
-        on_wave = tuple(int(i) + 1 for i in np.flatnonzero(areas.mean(axis=0) < EXACT_MATCH_S_SUM_M2))
+        on_wave = tuple(int(i) + 1 for i in np.flatnonzero(areas.mean(axis=0) < MATCH_S_SUM_M2))
         return OptimalDesign(objective, bound, drive, check,
                              binding_constraints(problem, z, lower_z_of(objective), upper_z_of(objective), bound,
                                                  fixed=fixed, line_bound=line_bound), status, success,
