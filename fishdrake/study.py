@@ -48,6 +48,8 @@ Choices where the thesis is silent (parameters with defaults):
     chord + 1.5 mm of shell (``lower_link_bounds``).
   * Frequency bounds: DEFAULT_FREQUENCY_FACTORS = 0.5–2 × the species' frequency.
   * Headings: DEFAULT_MAX_HEADING_RAD = 75° (S_sum's x span vanishes at 90°).
+  * Amplitudes ≥ MIN_AMPLITUDE_RAD = 1e-6 rad: an idle joint's link lying exactly on a
+    straight stretch of the wave would put |h − g| at its kink.
   * Front: DEFAULT_PARETO_FRACTIONS of the S_sum range between the front's ends.
   * Samples: K = ``samples`` per period for the constraints, at 0.99 of the line so a peak
     between samples stays on it; the verdicts use 4 K samples, and where the line is still
@@ -912,18 +914,18 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
             z_start, previous = (z_free if base_design.links_on_wave else z_base), base_design
             for fraction in sorted(pareto_fractions):
                 bound = s_min + fraction * span
+                # SNOPT is local: each bound is solved from the previous point of the front and
+                # from the unbounded optimum (the front's two neighbours), and the previous point
+                # itself (it meets this looser bound) is the fallback; the most thrust within the
+                # bound wins.
                 design, z_next, _ = solve("thrust", z_start, free_lower, free_upper, bound, ())
-                if not (design.solver_success and _within(design, bound)):
-                    # A stalled or infeasible end: try again from the unbounded optimum (another path
-                    # in), and fall back on the previous point of the front (it meets this looser
-                    # bound), whichever is best.
-                    retry, z_retry, _ = solve("thrust", z_free, free_lower, free_upper, bound, ())
-                    z_prev = problem.pack(previous.lengths_m, previous.drive.amplitudes_rad,
-                                          previous.drive.phases_rad, previous.frequency_hz)
-                    held = finish(z_prev, "thrust", bound, design.solver_status, False, ())
-                    options = [(design, z_next), (retry, z_retry), (held, z_prev)]
-                    design, z_next = max(options, key=lambda o: (_within(o[0], bound), o[0].check.mean_thrust_n,
-                                                                 o[0].solver_success))
+                retry, z_retry, _ = solve("thrust", z_free, free_lower, free_upper, bound, ())
+                z_prev = problem.pack(previous.lengths_m, previous.drive.amplitudes_rad,
+                                      previous.drive.phases_rad, previous.frequency_hz)
+                held = finish(z_prev, "thrust", bound, design.solver_status, False, ())
+                options = [(design, z_next), (retry, z_retry), (held, z_prev)]
+                design, z_next = max(options, key=lambda o: (_within(o[0], bound), o[0].check.mean_thrust_n * (
+                    1 + 1e-6 * o[0].solver_success)))
                 z_start, previous = z_next, design
                 result.front.append(design)
             # SNOPT is local: the unbounded optimum is also sought from the loosest bounded one,
