@@ -645,6 +645,8 @@ class DesignResult:
     front: list = dataclasses.field(default_factory=list)  # max thrust for S_sum ≤ ε, ε ascending
     speed_design: OptimalDesign = None  # max eq. (28) speed
     frequency_bounds_hz: tuple = ()
+    virtual_mass_kg_m: float = math.nan  # the Lighthill m the thrust and torques used
+    virtual_mass_source: str = ""  # study_virtual_mass: given, the species' fitted value, or eq. (21)
 
     @property
     def fits(self):
@@ -784,6 +786,22 @@ def _validate_options(num_links, samples, joint_range_rad, frequency_factors, pa
                              f"the S_sum range between the front's ends")
 
 
+def study_virtual_mass(species_name, virtual_mass_kg_m=None, hydro=None):
+    """(m [kg/m], where it came from) for the study's Lighthill thrust: the value given;
+    else the species' shipped scenario value, fitted to Table 5.1's measured mean thrust,
+    the m ``fishdrake simulate`` uses, so the study's thrusts and speeds are on the rig's
+    scale; else eq. (21) with the fin's width (about 100× the rig's thrust)."""
+    from fishdrake.scenarios import shipped_virtual_mass
+
+    if virtual_mass_kg_m is not None:
+        return float(virtual_mass_kg_m), "given"
+    fitted = shipped_virtual_mass(species_name)
+    if fitted is not None:
+        return fitted, f"the shipped {species_name} scenario (fitted to Table 5.1's mean thrust)"
+    _, _, m = _tail_setup([TailDesign().link_lengths_m[0]], hydro, None, None)
+    return m, "eq. (21) with the fin's width"
+
+
 def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
                     hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
                     joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
@@ -807,6 +825,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         wave = dataclasses.replace(wave, frequency_hz=float(frequency_hz))
     f = wave.frequency_hz
     result = DesignResult(species.name, n, f, base=base)
+    virtual_mass_kg_m, result.virtual_mass_source = study_virtual_mass(species.name, virtual_mass_kg_m, hydro)
+    result.virtual_mass_kg_m = virtual_mass_kg_m
     start = time.perf_counter()
     try:
         lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
@@ -1049,7 +1069,7 @@ class _SpeciesWithDrive:
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
                         duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
     """The tethered Scenario of an optimum: its link lengths, the study's hydrodynamics and
-    virtual mass, VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
+    virtual mass (``study_virtual_mass``), VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
     driving the swim dynamics (the schema's default)."""
     from fishdrake.scenario import SimulatedTail, validate_scenario
 
@@ -1057,7 +1077,8 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     n = len(design.lengths_m)
     scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s))
     scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
-    _, tail, m = _tail_setup(design.lengths_m, hydro, virtual_mass_kg_m, None)
+    m, _ = study_virtual_mass(species_name, virtual_mass_kg_m, hydro)
+    _, tail, m = _tail_setup(design.lengths_m, hydro, m, None)
     scenario.tail.fin_width_m = tail.fin_width_m
     scenario.hydro = dataclasses.replace(hydro, virtual_mass_kg_m=m)
     gains = [VALIDATION_BODY_GAINS] * (n - 1) + [VALIDATION_TIP_GAINS]
@@ -1176,6 +1197,11 @@ def study_table(results):
         notes.append(f"both designs of every row scored with the {' and '.join(bases)} base: the wave-following "
                      f"chain has its joints on the wave (eq. 8), the drivable optimum's joints are free, so its "
                      f"S_sum can be lower")
+    masses = {(r.species, r.virtual_mass_kg_m, r.virtual_mass_source) for r in results
+              if r.virtual_mass_source}
+    if masses:
+        notes.append("Lighthill's virtual mass m: " + "; ".join(
+            f"{name} {m:.4g} kg/m from {source}" for name, m, source in sorted(masses)))
     bounds = [r.lower_bounds_m for r in results if r.fits and r.lower_bounds_m is not None]
     if bounds:
         servo_min, fin_min = min(float(b[:-1].min()) if b.size > 1 else np.inf for b in bounds), \

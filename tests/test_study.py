@@ -149,6 +149,15 @@ def two_link_front():
     return optimize_design("trevally", 2, samples=16, pareto_fractions=(0.25, 0.5))
 
 
+def test_the_study_reads_thrust_with_the_species_fitted_virtual_mass(two_link_front):
+    # The m `fishdrake simulate` uses for the species (its shipped scenario), not eq. (21)'s
+    from fishdrake.scenario import load_scenario
+
+    assert two_link_front.virtual_mass_kg_m == load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
+    assert "shipped trevally scenario" in two_link_front.virtual_mass_source
+    assert "trevally 0.6732 kg/m" in format_study([two_link_front])
+
+
 def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
     r = two_link_front
     low, high = r.frequency_bounds_hz
@@ -195,10 +204,12 @@ def test_the_optimum_is_drivable_on_the_multibody_plant_too(two_link_front):
     # The study's solver saw the planar model only; the plant's inverse dynamics must agree at the optimum.
     from fishdrake.study import harmonic_trajectory
 
-    d = two_link_front.front[-1]
+    d, m = two_link_front.front[-1], two_link_front.virtual_mass_kg_m  # the m the design was optimized with
     trajectory = harmonic_trajectory(d.drive, 64)
-    tau_plant, _, _ = TailLoads(d.lengths_m).joint_torques(trajectory.q, trajectory.v, trajectory.vdot)
-    tau_planar, _, _ = PlanarTail(d.lengths_m).joint_torques(trajectory.q, trajectory.v, trajectory.vdot)
+    tau_plant, _, _ = TailLoads(d.lengths_m, virtual_mass_kg_m=m).joint_torques(trajectory.q, trajectory.v,
+                                                                               trajectory.vdot)
+    tau_planar, _, _ = PlanarTail(d.lengths_m, virtual_mass_kg_m=m).joint_torques(trajectory.q, trajectory.v,
+                                                                                 trajectory.vdot)
     # Lengths are rounded to 6 digits in the URDF's joint origins: 1e-5 of the peak torque.
     assert np.max(np.abs(tau_plant - tau_planar)) <= 1e-5 * np.max(np.abs(tau_plant))
     duty = np.max(np.abs(tau_plant) / 4.1 + np.abs(trajectory.v) / 4.82, axis=0)

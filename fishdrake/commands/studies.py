@@ -265,7 +265,8 @@ def register(subparsers):
     links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
     links.add_argument("--iterations", type=int, default=None,
                        help="SNOPT major-iteration limit (default: fishdrake.study.DEFAULT_MAJOR_ITERATIONS, 300)")
-    links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: the species' "
+                       "fitted value, as simulate uses; eq. 21 if it has none)")
     links.add_argument("--no-front", action="store_true",
                        help="only the S_sum designs (no thrust front, no speed optimum)")
     links.add_argument("--validate", action="store_true",
@@ -285,6 +286,7 @@ def register(subparsers):
     analyze.add_argument("run_folder", metavar="RUN_FOLDER", help="a folder written by hw/run_tail.py")
     analyze.add_argument("--laser", help="the laser's tip-displacement CSV (default: the tip from the measured "
                                          "joint angles)")
-    analyze.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    analyze.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: the "
+                         "species' fitted value, as simulate uses; eq. 21 if it has none)")
     analyze.add_argument("--no-write", action="store_true", help="print only; write no analysis.json / .png")
     analyze.set_defaults(func=run_analyze)
