@@ -117,12 +117,25 @@ class HardwareTail:
 
 
 @dataclass
+class HarmonicDriveConfig:
+    """A harmonic drive of eq. (3), θ_i = offset_i + A_i sin(2π f t + φ_i), in place of the
+    species' Table 5.1 drive (``trajectory: harmonic``): one amplitude and phase per joint
+    [deg], one frequency [Hz]; ``offsets_deg`` empty means zero."""
+
+    amplitudes_deg: List[float] = field(default_factory=list)
+    phases_deg: List[float] = field(default_factory=list)
+    frequency_hz: float = float("nan")  # must be given
+    offsets_deg: List[float] = field(default_factory=list)
+
+
+@dataclass
 class Scenario:
     species: str = "trevally"  # one of fishdrake.species.SPECIES_NAMES
     trajectory: str = "harmonic"  # "harmonic": Table 5.1's drive; "wave": the discretized body wave
     discretization_base: str = "follow"  # for trajectory "wave": "follow" or "pinned" (kinematics)
     amplitude_scale: float = 1.0  # multiplies every drive amplitude
     frequency_hz: Optional[float] = None  # replaces the drive's frequency when set [Hz]
+    drive: Optional[HarmonicDriveConfig] = None  # a drive of your own instead of Table 5.1's (harmonic only)
     duration_s: float = 60.0  # simulated time [s]; the swim speed needs ~3 time constants
     ramp_s: float = 1.0  # smooth start of the drive [s]
     coupling: str = "tethered"  # "tethered" (thesis: U = 0 at the tail) or "free" (U fed back)
@@ -148,6 +161,23 @@ def _positive(name, value):
         raise ValueError(f"{name} = {value!r} must be a finite number > 0")
 
 
+def _validate_drive(scenario):
+    drive, n = scenario.drive, len(scenario.tail.link_lengths_m)
+    if scenario.trajectory != "harmonic":
+        raise ValueError(f"drive is a harmonic drive: it needs trajectory: harmonic, not {scenario.trajectory!r}")
+    _positive("drive.frequency_hz", drive.frequency_hz)
+    for name in ("amplitudes_deg", "phases_deg", "offsets_deg"):
+        values = getattr(drive, name)
+        if name == "offsets_deg" and not values:
+            continue
+        if len(values) != n:
+            raise ValueError(f"drive.{name} has {len(values)} values for {n} links; give one per joint")
+        for i, value in enumerate(values):
+            if not np.isfinite(value) or (name == "amplitudes_deg" and value < 0):
+                raise ValueError(f"drive.{name}[{i}] = {value!r} must be a finite number"
+                                 f"{' ≥ 0' if name == 'amplitudes_deg' else ''}")
+
+
 def validate_scenario(scenario):
     """Raises ValueError naming the first bad field, before anything is built or moved."""
     _choice("species", scenario.species, SPECIES_NAMES)
@@ -163,6 +193,8 @@ def validate_scenario(scenario):
         raise ValueError(f"amplitude_scale = {scenario.amplitude_scale!r} must be finite and ≥ 0")
     if scenario.frequency_hz is not None:
         _positive("frequency_hz", scenario.frequency_hz)
+    if scenario.drive is not None:
+        _validate_drive(scenario)
     if not np.isfinite(scenario.ramp_s) or scenario.ramp_s < 0:
         raise ValueError(f"ramp_s = {scenario.ramp_s!r} must be finite and ≥ 0")
     if isinstance(scenario.driver, SimulatedTail):

@@ -98,7 +98,7 @@ def _check_value(item, kind, where, path):
             if type(None) in args:
                 return
             raise ValueError(f"{where}: {path} = null is not allowed; give {_type_name(options[0])}")
-        if all(dataclasses.is_dataclass(a) for a in options):
+        if len(options) > 1 and all(dataclasses.is_dataclass(a) for a in options):
             tags = {a.__name__: a for a in options}
             tag = getattr(item, "tag", None)
             if tag not in tags:

@@ -34,6 +34,7 @@ from fishdrake.species import get_species
 from fishdrake.swim_dynamics import SwimDynamics, SwimParams
 from fishdrake.tail_model import TailDesign, joint_name, link_name, make_tail_urdf
 from fishdrake.trajectory_source import ramped_state, wave_joint_table
+from fishdrake.waves import HarmonicDrive
 
 
 def tail_design_from(scenario):
@@ -97,11 +98,15 @@ def swim_params_from(scenario):
 
 
 def desired_trajectory(scenario):
-    """The species' drive (harmonic, Table 5.1) or its discretized wave, with the
-    scenario's amplitude scale and frequency applied."""
+    """The species' drive (harmonic, Table 5.1; or the scenario's own ``drive``) or its
+    discretized wave, with the scenario's amplitude scale and frequency applied."""
     species = get_species(scenario.species)
     if scenario.trajectory == "harmonic":
         drive = species.drive
+        if scenario.drive is not None:  # the scenario's own drive (validate_scenario checks it)
+            d = scenario.drive
+            drive = HarmonicDrive.from_degrees(d.amplitudes_deg, d.phases_deg, d.frequency_hz,
+                                               d.offsets_deg or None)
         if drive.num_joints != len(scenario.tail.link_lengths_m):
             raise ValueError(f"the {species.name} drive has {drive.num_joints} joints but the tail has "
                              f"{len(scenario.tail.link_lengths_m)} links; use trajectory: wave")

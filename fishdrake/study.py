@@ -1043,35 +1043,13 @@ class Validation:
                 f"{abs(self.tracked_thrust_difference) * 100:.1f} %")
 
 
-class _SpeciesWithDrive:
-    """Within the block, ``species.get_species(name)`` returns the preset with ``drive`` in
-    place of its Table 5.1 drive: the scenario schema takes a harmonic drive only from
-    the species preset, so this is how an optimum reaches the swim diagram unchanged."""
-
-    def __init__(self, name, drive):
-        self.name, self.drive = name, drive
-
-    def __enter__(self):
-        from fishdrake import species as species_module
-
-        self._module = species_module
-        self._saved = species_module._PRESETS[self.name]
-        preset = self._saved()
-        drive = self.drive
-        species_module._PRESETS[self.name] = lambda: dataclasses.replace(preset, drive=drive)
-        return self
-
-    def __exit__(self, *exc):
-        self._module._PRESETS[self.name] = self._saved
-        return False
-
-
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
                         duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
-    """The tethered Scenario of an optimum: its link lengths, the study's hydrodynamics and
-    virtual mass (``study_virtual_mass``), VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
+    """The tethered Scenario of an optimum: its link lengths and harmonic drive (the
+    scenario's ``drive``), the study's hydrodynamics and virtual mass (``study_virtual_mass``),
+    VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
     driving the swim dynamics (the schema's default)."""
-    from fishdrake.scenario import SimulatedTail, validate_scenario
+    from fishdrake.scenario import HarmonicDriveConfig, SimulatedTail, validate_scenario
 
     hydro = HydroConfig() if hydro is None else hydro
     n = len(design.lengths_m)
@@ -1081,6 +1059,12 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     _, tail, m = _tail_setup(design.lengths_m, hydro, m, None)
     scenario.tail.fin_width_m = tail.fin_width_m
     scenario.hydro = dataclasses.replace(hydro, virtual_mass_kg_m=m)
+    drive = design.drive
+    frequencies = np.unique(np.atleast_1d(drive.frequency_hz))
+    if frequencies.size != 1:
+        raise ValueError(f"validation runs a drive of one frequency; this one has {frequencies.tolist()} Hz")
+    scenario.drive = HarmonicDriveConfig(np.rad2deg(drive.amplitudes_rad).tolist(), np.rad2deg(drive.phases_rad).tolist(),
+                                         float(frequencies[0]), np.rad2deg(drive.offsets_rad).tolist())
     gains = [VALIDATION_BODY_GAINS] * (n - 1) + [VALIDATION_TIP_GAINS]
     scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
     if time_step_s is not None:
@@ -1097,9 +1081,8 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
                                                       time_step_s)
     start = time.perf_counter()
-    with _SpeciesWithDrive(species_name, design.drive):
-        validate_scenario(scenario)
-        result = run(scenario)
+    validate_scenario(scenario)
+    result = run(scenario)
     summary, logs = result.summary, result.logs
     t = logs.time_s
     window = t >= summary.window_s[0] - 1e-9

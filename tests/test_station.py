@@ -244,3 +244,17 @@ def test_the_water_costs_one_python_call_per_plant_step():
         sys.setprofile(None)
     assert set(entries) == {"_calc_loads"}, f"other Python callbacks per step: {set(entries)}"
     assert steps <= len(entries) <= steps + 1  # one per step (and one at the first publish)
+
+
+def test_a_scenario_drive_replaces_the_species_drive():
+    # eq. (3) with the scenario's own amplitudes, phases, offsets and frequency
+    from fishdrake.station import desired_trajectory
+
+    text = ("{drive: {amplitudes_deg: [5, 10, 20], phases_deg: [0, 45, 90], frequency_hz: 0.8, "
+            "offsets_deg: [0, 0, 2]}, amplitude_scale: 0.5}")
+    trajectory = desired_trajectory(load_scenario(scenario_name="trevally", scenario_text=text))
+    t = np.linspace(0.0, 2.5, 11)
+    expected = np.deg2rad([0, 0, 2]) + 0.5 * np.deg2rad([5, 10, 20]) * np.sin(
+        2 * np.pi * 0.8 * t[:, None] + np.deg2rad([0, 45, 90]))
+    np.testing.assert_allclose(trajectory.positions(t), expected, rtol=0, atol=1e-15)
+    assert trajectory.period_s == pytest.approx(1 / 0.8)
