@@ -40,7 +40,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.signal import savgol_filter
 
-from fishdrake.hydrodynamics import lighthill_mean_thrust, virtual_mass_per_length
+from fishdrake.hydrodynamics import lighthill_mean_thrust
+from fishdrake.scenarios import lighthill_virtual_mass
 from fishdrake.swim_dynamics import SwimParams, steady_speed, swim_derivatives
 
 DEFAULT_WINDOW_PERIODS = 1.0 / 8.0
@@ -293,7 +294,7 @@ class RunAnalysis:
     run_status: str = "unknown"  # summary.json "status" of run_tail.py
     run_message: str = ""
     run_exit_code: int | None = None
-    virtual_mass_source: str = ""  # lighthill_virtual_mass: given, the species' fitted value, or eq. (21)
+    virtual_mass_source: str = ""  # scenarios.lighthill_virtual_mass: given, the species' fitted value, or eq. (21)
 
     @property
     def record(self):
@@ -341,7 +342,7 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
     uses). The load-cell log is samples.csv's ``thrust_n``. The window is the whole drive
     periods after the start-up ramp (or from ``start_s``). ``virtual_mass_kg_m`` defaults to the
     species' shipped (fitted) value, as ``fishdrake simulate`` uses it, else eq. (21) with the
-    rig's fin width (``lighthill_virtual_mass``)."""
+    rig's fin width (``scenarios.lighthill_virtual_mass``)."""
     from fishdrake.kinematics import planar_chain_points
 
     folder = pathlib.Path(folder)
@@ -388,27 +389,6 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
                        emulated=record["emulated"], emulation=record["emulation"], run_status=record["status"],
                        run_message=record["message"], run_exit_code=record["exit_code"],
                        virtual_mass_source=m_source)
-
-
-def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None):
-    """(m [kg/m], where it came from) for the semi-empirical Lighthill thrust of a rig run.
-
-    Given: that value. Else the species' shipped scenario value, fitted to Table 5.1's
-    measured mean thrust, so a rig run is read with the m ``fishdrake simulate`` uses;
-    else eq. (21) with the fin's width. Eq. (21) with the built fin's 188.6 mm gives
-    27.85 kg/m and thrusts about 100× the rig's measured ones (see species.yaml), which is
-    why it is not the default when a fitted value exists."""
-    from fishdrake.scenarios import shipped_virtual_mass
-
-    if virtual_mass_kg_m is not None:
-        value = float(virtual_mass_kg_m)
-        if not math.isfinite(value) or value < 0:
-            raise ValueError(f"virtual mass {virtual_mass_kg_m!r} kg/m must be finite and ≥ 0")
-        return value, "given"
-    fitted = shipped_virtual_mass(species) if species else None
-    if fitted is not None:
-        return fitted, f"the shipped {species} scenario (fitted to Table 5.1's mean thrust)"
-    return float(virtual_mass_per_length(fin_width_m)), f"eq. (21) with the fin's {fin_width_m * 1e3:.1f} mm width"
 
 
 def analysis_rows(result):

@@ -787,19 +787,15 @@ def _validate_options(num_links, samples, joint_range_rad, frequency_factors, pa
 
 
 def study_virtual_mass(species_name, virtual_mass_kg_m=None, hydro=None):
-    """(m [kg/m], where it came from) for the study's Lighthill thrust: the value given;
-    else the species' shipped scenario value, fitted to Table 5.1's measured mean thrust,
-    the m ``fishdrake simulate`` uses, so the study's thrusts and speeds are on the rig's
-    scale; else eq. (21) with the fin's width (about 100× the rig's thrust)."""
-    from fishdrake.scenarios import shipped_virtual_mass
+    """(m [kg/m], where it came from) for the study's Lighthill thrust
+    (``scenarios.lighthill_virtual_mass`` on the built tail's fin and ``hydro``'s water):
+    by default the species' fitted value, the m ``fishdrake simulate`` uses, so the study's
+    thrusts and speeds are on the rig's scale."""
+    from fishdrake.scenarios import lighthill_virtual_mass
 
-    if virtual_mass_kg_m is not None:
-        return float(virtual_mass_kg_m), "given"
-    fitted = shipped_virtual_mass(species_name)
-    if fitted is not None:
-        return fitted, f"the shipped {species_name} scenario (fitted to Table 5.1's mean thrust)"
-    _, _, m = _tail_setup([TailDesign().link_lengths_m[0]], hydro, None, None)
-    return m, "eq. (21) with the fin's width"
+    hydro = HydroConfig() if hydro is None else hydro
+    return lighthill_virtual_mass(species_name, TailDesign().fin_width_m, virtual_mass_kg_m,
+                                  hydro.water_density_kg_m3, hydro.beta)
 
 
 def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",

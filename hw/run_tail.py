@@ -172,9 +172,9 @@ def read_samples(path, joint_names):
 
 def summarize(samples_path, rig, drive_period_s, ramp_s, status, message, species_name=""):
     """From samples.csv: real-time figures, measured mean thrust, Lighthill thrust from
-    the measured tip motion (with ``analysis.lighthill_virtual_mass``: the species'
+    the measured tip motion (with ``scenarios.lighthill_virtual_mass``: the species'
     fitted m, as ``fishdrake simulate`` and ``fishdrake analyze`` use it), tracking errors."""
-    from fishdrake.analysis import lighthill_virtual_mass
+    from fishdrake.scenarios import lighthill_virtual_mass
     from fishdrake.hydrodynamics import lighthill_mean_thrust
     from fishdrake.kinematics import planar_chain_points
     columns = read_samples(samples_path, rig.joint_names)
@@ -360,7 +360,7 @@ def run(args, stop):
 
 
 def _start_emulators(rig, emulators, faults, with_load_cell=True, species_name=""):
-    from fishdrake.analysis import lighthill_virtual_mass
+    from fishdrake.scenarios import lighthill_virtual_mass
     from fishdrake.hardware.emulator import ServoBusEmulator
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellEmulator
     from fishdrake.kinematics import planar_chain_velocities

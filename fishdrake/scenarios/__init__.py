@@ -39,3 +39,29 @@ def shipped_virtual_mass(scenario_name, filename=None):
     if value is None or value.value in ("", "null", "~"):
         return None
     return float(value.value)
+
+
+def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None, rho=997.0, beta=1.0):
+    """(m [kg/m], where it came from) for Lighthill's thrust outside ``simulate``: the rig's
+    semi-empirical analysis (``analysis``, ``hw/run_tail.py``) and the link study.
+
+    Given: that value. Else the species' shipped scenario value (``shipped_virtual_mass``),
+    fitted to Table 5.1's measured mean thrust, so every path reads thrust with the m
+    ``fishdrake simulate`` uses; else eq. (21) with the fin's width, water density ``rho``
+    and added-mass coefficient ``beta``. Eq. (21) with the built fin's 188.6 mm gives
+    27.85 kg/m and thrusts about 100× the rig's measured ones (see species.yaml), which is
+    why it is not the default when a fitted value exists."""
+    import math
+
+    if virtual_mass_kg_m is not None:
+        value = float(virtual_mass_kg_m)
+        if not math.isfinite(value) or value < 0:
+            raise ValueError(f"virtual mass {virtual_mass_kg_m!r} kg/m must be finite and ≥ 0")
+        return value, "given"
+    fitted = shipped_virtual_mass(species) if species else None
+    if fitted is not None:
+        return fitted, f"the shipped {species} scenario (fitted to Table 5.1's mean thrust)"
+    from fishdrake.hydrodynamics import virtual_mass_per_length
+
+    return (float(virtual_mass_per_length(fin_width_m, rho, beta)),
+            f"eq. (21) with the fin's {fin_width_m * 1e3:.1f} mm width")
