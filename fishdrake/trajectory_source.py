@@ -52,30 +52,22 @@ def wave_joint_table(wave, link_lengths, samples=200, base="follow"):
 
 def smooth_ramp(t, ramp_s):
     """(s, ṡ) of the smooth-step 3τ² − 2τ³, τ = t/ramp_s, that fades a drive in; (0, 0)
-    before t = 0, (1, 0) from ramp_s on. ``t`` may be an array of times."""
-    if np.ndim(t) == 0:
-        if ramp_s == 0.0 or t >= ramp_s:
-            return 1.0, 0.0
-        s = max(t / ramp_s, 0.0)  # at rest before the start
-        return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / ramp_s
+    before t = 0, (1, 0) from ramp_s on. ``t`` may be an array of times (floats for one)."""
     t = np.asarray(t, dtype=float)
     if ramp_s == 0.0:
-        return np.ones_like(t), np.zeros_like(t)
-    s = np.clip(t / ramp_s, 0.0, 1.0)
-    return 3 * s**2 - 2 * s**3, (6 * s - 6 * s**2) / ramp_s
+        s, s_dot = np.ones_like(t), np.zeros_like(t)
+    else:
+        tau = np.clip(t / ramp_s, 0.0, 1.0)
+        s, s_dot = 3 * tau**2 - 2 * tau**3, (6 * tau - 6 * tau**2) / ramp_s
+    return (float(s), float(s_dot)) if t.ndim == 0 else (s, s_dot)
 
 
 def ramped_state(trajectory, ramp_s, t):
     """(θ, θ̇) [rad, rad/s] of ``trajectory`` at t, faded in over the first ``ramp_s`` s;
     for an array of K times, a (K, 2N) array."""
     theta, theta_dot = np.asarray(trajectory.positions(t)), np.asarray(trajectory.velocities(t))
-    scale, scale_dot = smooth_ramp(t, ramp_s)
-    if np.ndim(t) == 0:
-        if scale_dot == 0.0 and scale == 1.0:
-            return np.concatenate([theta, theta_dot])
-        return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta])
-    scale, scale_dot = scale[:, None], scale_dot[:, None]
-    return np.hstack([scale * theta, scale * theta_dot + scale_dot * theta])
+    scale, scale_dot = (np.asarray(x)[..., None] for x in smooth_ramp(t, ramp_s))  # one column for the joints
+    return np.concatenate([scale * theta, scale * theta_dot + scale_dot * theta], axis=-1)
 
 
 class WaveTrajectorySource(LeafSystem):
