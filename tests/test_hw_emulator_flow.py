@@ -19,7 +19,6 @@ import time
 import pytest
 
 from fishdrake.analysis import analysis_rows, analyze_run, run_record
-from fishdrake.hardware.loadcell import LoadCellEmulator
 from fishdrake.hardware.rig import load_rig, save_rig
 
 from hw_support import ServoBusEmulator, make_rig

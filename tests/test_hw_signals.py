@@ -4,7 +4,6 @@ complete and a summary written, whatever the signal and however many arrive."""
 
 import csv
 import json
-import os
 import pathlib
 import signal
 import subprocess
