@@ -20,8 +20,9 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from fishdrake.hydrodynamics import (THRUST_FORMS, WATER_DENSITY_KG_M3, lighthill_thrust_scalar,
-                                     planar_panel_drag, tail_loads)
+from fishdrake.swim_dynamics import body_loads, rig_flow, swim_step, tail_momentum
+from fishdrake.hydrodynamics import (DH_DT_READINGS, THRUST_FORMS, WATER_DENSITY_KG_M3, planar_panel_drag,
+                                     tail_loads, trailing_edge_thrust)
 
 
 @dataclass
@@ -36,6 +37,15 @@ class DragPanel:
     axial_area_m2: float
     normal_cd: float
     axial_cd: float
+
+
+def _check_model(form, reading, virtual_mass_kg_m):
+    if form not in THRUST_FORMS:
+        raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
+    if reading not in DH_DT_READINGS:
+        raise ValueError(f"dh_dt reading must be one of {DH_DT_READINGS}, got {reading!r}")
+    if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
+        raise ValueError(f"virtual mass must be finite and ≥ 0 kg/m, got {virtual_mass_kg_m!r}")
 
 
 def _connect_body_inputs(builder, plant, system):
@@ -164,7 +174,9 @@ class LighthillThrust(LeafSystem):
     ∂h/∂t = the tip's lateral (y_W) velocity relative to the water, ∂h/∂x = tan γ_N
     (the last link's slope), U = the oncoming flow's x component, and the instantaneous
     thrust T(t) = (m/2)(w² − U²(∂h/∂x)²) with w = ∂h/∂t (``form="thesis"``, default) or
-    w = ∂h/∂t + U ∂h/∂x (``form="full_w"``); see ``hydrodynamics.lighthill_thrust``.
+    w = ∂h/∂t + U ∂h/∂x (``form="full_w"``); see ``hydrodynamics.lighthill_thrust``;
+    ``form="large_amplitude"``: Lighthill's 1971 form (``large_amplitude_thrust``);
+    ``reading``: how ∂h/∂t is read (``hydrodynamics.DH_DT_READINGS``).
     Its period mean is eq. (20). It is applied at the tip along the swimming direction
     (−x_W). m = πρb²β/4 (eq. 21) is a numeric parameter (index 0), so it can be
     calibrated on a Context. ``flow_velocity`` (2) [m/s] is zero when unconnected
@@ -172,13 +184,10 @@ class LighthillThrust(LeafSystem):
     ``tip_state`` (x, y, ẋ, ẏ) of the tip in W [m, m/s].
     """
 
-    def __init__(self, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis"):
+    def __init__(self, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis", reading="material"):
         super().__init__()
-        if form not in THRUST_FORMS:
-            raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
-        if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
-            raise ValueError(f"virtual mass must be finite and ≥ 0 kg/m, got {virtual_mass_kg_m!r}")
-        self.form = form
+        _check_model(form, reading, virtual_mass_kg_m)
+        self.form, self.reading = form, reading
         self._body = int(plant.GetBodyByName(body_name).index())
         self._p_BT = np.asarray(p_BT, dtype=float)
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
@@ -215,9 +224,9 @@ class LighthillThrust(LeafSystem):
         # Planar: the tip at distance L along the link's x axis (the links turn about z).
         rx, ry = R[0, 0] * self._p_BT[0], R[1, 0] * self._p_BT[0]
         tip = (p[0] + rx, p[1] + ry, v[0] - w * ry, v[1] + w * rx)
-        dh_dt = tip[3] - flow_y
-        dh_dx = R[1, 0] / max(R[0, 0], 1e-3)  # tan γ_N; the link never turns past ±90°
-        thrust = lighthill_thrust_scalar(dh_dt, dh_dx, flow_x, self.virtual_mass(context), self.form)
+        heading = math.atan2(R[1, 0], R[0, 0])
+        thrust = trailing_edge_thrust((tip[2] - flow_x, tip[3] - flow_y), heading, flow_x,
+                                      self.virtual_mass(context), self.form, self.reading)[0]
         cache_value.set_value(np.array([tip[0], tip[1], tip[2], tip[3], thrust]))
 
     def _calc_spatial_force(self, context, output):
@@ -227,8 +236,8 @@ class LighthillThrust(LeafSystem):
 
     @staticmethod
     def AddToBuilder(builder, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis",
-                     name="lighthill_thrust"):
-        system = LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form)
+                     name="lighthill_thrust", reading="material"):
+        system = LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form, reading)
         return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, system))
 
 
@@ -283,12 +292,10 @@ class TailHydrodynamics(LeafSystem):
     """
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
-                 rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5):
+                 rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, reading="material"):
         super().__init__()
-        if form not in THRUST_FORMS:
-            raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
-        if not np.isfinite(virtual_mass_kg_m) or virtual_mass_kg_m < 0:
-            raise ValueError(f"virtual mass must be finite and ≥ 0 kg/m, got {virtual_mass_kg_m!r}")
+        _check_model(form, reading, virtual_mass_kg_m)
+        self.reading = reading
         self.link_lengths = tuple(float(x) for x in link_lengths)
         n = len(self.link_lengths)
         self.panels = list(panels)
@@ -308,13 +315,14 @@ class TailHydrodynamics(LeafSystem):
         self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)
         self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
         self._yaw_rate = self.DeclareVectorInputPort("yaw_rate", 1)
-        p = len(self.panels)
         # One Python evaluation per step: ``loads`` is computed (and cached by its port);
         # the named outputs are slices of it. ``AddToBuilder`` splits it with a C++
         # Demultiplexer so the plant pulls its torques without a second Python call.
+        self._declare_swim_state()
         self._loads = self.DeclareVectorOutputPort(
-            "loads", n + 9 + 3 * p, self._calc_loads,  # [τ (N) | T | tip (4) | drag (3P) | power | resultant (3)]
-            prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
+            "loads", max(part.stop for part in self.layout().values()), self._calc_loads,
+            # [τ (N) | T | tip (4) | drag (3P) | power | resultant (3)] (+ the swimming body's parts)
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket(), self.xd_ticket()})
         for name, part in self.layout().items():
             self.DeclareVectorOutputPort(name, part.stop - part.start,
                                          lambda c, o, part=part: o.SetFromVector(self._loads.Eval(c)[part]),
@@ -328,14 +336,23 @@ class TailHydrodynamics(LeafSystem):
                 "drag": slice(n + 5, n + 5 + 3 * p), "power": slice(n + 5 + 3 * p, n + 6 + 3 * p),
                 "net_force": slice(n + 6 + 3 * p, n + 9 + 3 * p)}
 
+    def _declare_swim_state(self):
+        """Hook for ``SwimmingTailHydrodynamics``: nothing to declare here."""
+
     def virtual_mass(self, context):
         return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)
 
     def set_virtual_mass(self, context, virtual_mass_kg_m):
         context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
 
-    def _calc_loads(self, context, output):
-        # The hot path: plain floats throughout, one array built at the end.
+    def _flow_and_yaw_rate(self, context):
+        """The water's velocity relative to the rig (x, y) [m/s] and the body's turn rate
+        [rad/s] the loads see: from the optional inputs (zero when unconnected)."""
+        yaw_rate = self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0
+        return _flow_xy(self._flow, context), yaw_rate
+
+    def _joint_state(self, context):
+        """(q, v) of the joints as lists, v at q's instant (``velocity_extrapolation``)."""
         n = self._n
         x = self._state.Eval(context).tolist()
         q, v = x[:n], x[n:]
@@ -343,10 +360,14 @@ class TailHydrodynamics(LeafSystem):
         if k and self._previous.HasValue(context):
             v_prev = self._previous.Eval(context).tolist()[n:]
             v = [vi + k * (vi - pi) for vi, pi in zip(v, v_prev)]
-        yaw_rate = self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0
-        tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q, v, _flow_xy(self._flow, context),
+        return q, v
+
+    def _load_values(self, context, q, v):
+        # The hot path: plain floats throughout, one list built for the output.
+        flow, yaw_rate = self._flow_and_yaw_rate(context)
+        tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q, v, flow,
                                                  self._panel_args, self.virtual_mass(context), self.form, self.rho,
-                                                 self.apply_drag, yaw_rate)
+                                                 self.apply_drag, yaw_rate, self.reading)
         values = tau + [thrust]
         values += tip
         power = 0.0
@@ -355,35 +376,174 @@ class TailHydrodynamics(LeafSystem):
             power += p
         values.append(power)
         values += net
-        output.SetFromVector(values)
+        return values
+
+    def _calc_loads(self, context, output):
+        q, v = self._joint_state(context)
+        output.SetFromVector(self._load_values(context, q, v))
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                      rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
-                     connect_output=True):
+                     connect_output=True, reading="material"):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
         torques to the plant; a discrete plant's previous state comes through a
         ``DiscreteTimeDelay`` of one step. Also adds ``{name}_split``, a C++
         ``Demultiplexer`` of ``loads`` into the parts of ``layout()``: read the outputs
         through ``split_port(builder, system, part)`` and each step costs one Python call."""
-        from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay
+        system = TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
+                                   velocity_extrapolation, reading)
+        return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output)
 
-        system = builder.AddNamedSystem(
-            name, TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                                    velocity_extrapolation))
-        builder.Connect(plant.get_state_output_port(), system.GetInputPort("state"))
-        if plant.time_step() > 0:
-            delay = builder.AddNamedSystem(f"{name}_state_previous",
-                                           DiscreteTimeDelay(plant.time_step(), 1, 2 * len(system.link_lengths)))
-            builder.Connect(plant.get_state_output_port(), delay.get_input_port())
-            builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
-        split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(
-            [part.stop - part.start for part in system.layout().values()]))
-        builder.Connect(system.GetOutputPort("loads"), split.get_input_port())
-        system.split = split
-        if connect_output:
-            builder.Connect(split_port(system, "generalized_force"), plant.get_applied_generalized_force_input_port())
-        return system
+
+def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output):
+    """Adds ``system`` (a TailHydrodynamics) to the builder, reading the plant's state (and,
+    for a discrete plant, its state one step earlier through a ``DiscreteTimeDelay``), with
+    the C++ Demultiplexer ``{name}_split`` of ``loads``; applies its torques to the plant
+    when ``connect_output``."""
+    from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay
+
+    builder.AddNamedSystem(name, system)
+    builder.Connect(plant.get_state_output_port(), system.GetInputPort("state"))
+    if plant.time_step() > 0:
+        delay = builder.AddNamedSystem(f"{name}_state_previous",
+                                       DiscreteTimeDelay(plant.time_step(), 1, 2 * len(system.link_lengths)))
+        builder.Connect(plant.get_state_output_port(), delay.get_input_port())
+        builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
+    split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(
+        [part.stop - part.start for part in system.layout().values()]))
+    builder.Connect(system.GetOutputPort("loads"), split.get_input_port())
+    system.split = split
+    if connect_output:
+        builder.Connect(split_port(system, "generalized_force"), plant.get_applied_generalized_force_input_port())
+    return system
+
+
+class SwimmingTailHydrodynamics(TailHydrodynamics):
+    """``TailHydrodynamics`` with the free-swimming body inside: the swim state of
+    eq. (22)–(28) (``swim_dynamics``) is this system's discrete state, advanced at the
+    plant's step from the same evaluation of the loads that the plant applies — one
+    Python evaluation of the water's loads per step, where a continuous swim state made an
+    integrator evaluate them at each of its stages.
+
+    .. pydrake_system::
+
+        name: SwimmingTailHydrodynamics
+        input_ports:
+        - state
+        - state_previous (optional)
+        - flow_velocity (optional, ignored)
+        - yaw_rate (optional, ignored)
+        output_ports:
+        - generalized_force
+        - thrust
+        - tip_state
+        - drag
+        - power
+        - net_force
+        - body_force
+        - momentum
+        - loads
+        - swim_state
+
+    The loads see the body's own motion: the flow past the tail's base (``rig_flow``: (u,
+    v − x_g·r) in the rig frame, x from head to tail, y = −y_body) and its turn rate r, from
+    the swim state s[k] = (x, y, ψ, u, v, r) of the body's centre of mass.
+    The tail's load on the body over the step (``body_force``: F_cx, F_cy, M_hz in the
+    body frame, ``swim_dynamics.body_loads``) is the water's resultant on the tail minus
+    the rate of the tail's momentum (``momentum``: P_x, P_y, L_z about joint 1 in the rig,
+    ``swim_dynamics.tail_momentum`` at the loads' instant), differenced over the step
+    just ended — the rig's load-cell reading, so the tethered and free models are the same
+    loads. The momentum is part of the discrete state (the last step's value), so the
+    difference telescopes: over a run the body's momentum changes by exactly the water's
+    impulse, whatever the step. ``surge`` = "lighthill" drives surge with the reactive
+    thrust alone (``thrust_source: lighthill``); ``lateral_dynamics`` false holds v = r = 0.
+    At each step s[k+1] = ``swim_step``(s[k], body_force[k], h) (semi-implicit Euler).
+    ``swim_state`` (6) is a state output (no Python call when logged).
+    """
+
+    def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params, time_step_s,
+                 link_inertials, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5,
+                 reading="material", initial_state=None, lateral_dynamics=True, surge="net"):
+        if not np.isfinite(time_step_s) or time_step_s <= 0:
+            raise ValueError(f"time_step_s = {time_step_s!r} must be finite and > 0 s")
+        if surge not in ("net", "lighthill"):
+            raise ValueError(f"surge must be 'net' or 'lighthill', got {surge!r}")
+        initial = np.zeros(6) if initial_state is None else np.asarray(initial_state, dtype=float)
+        if initial.shape != (6,) or not np.all(np.isfinite(initial)):
+            raise ValueError(f"initial_state must be 6 finite numbers (x, y, ψ, u, v, r), got {initial_state!r}")
+        if len(link_inertials) != len(link_lengths):
+            raise ValueError(f"{len(link_inertials)} link inertials for {len(link_lengths)} links")
+        self.swim_params, self.time_step_s = swim_params, float(time_step_s)
+        self.link_inertials = [tuple(float(x) for x in inertial) for inertial in link_inertials]
+        self.lateral_dynamics, self.surge = bool(lateral_dynamics), surge
+        self._initial = initial
+        super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
+                         velocity_extrapolation, reading)
+        self.DeclareStateOutputPort("swim_state", self._swim_index)
+        # An unrestricted update, like the discrete plant's own step (its sampled output
+        # ports): both read the same context at t_k, so the loads evaluated for the plant's
+        # step are the cached ones this update reads (a discrete update runs after the plant's
+        # step and would see its next state, evaluating the loads a second time).
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.time_step_s, 0.0, self._update)
+
+    def _declare_swim_state(self):
+        self._swim_index = self.DeclareDiscreteState(BasicVector(self._initial))
+        self._momentum_index = self.DeclareDiscreteState(3)  # Π of the last step; the tail starts at rest
+
+    def layout(self):
+        parts = super().layout()
+        end = max(part.stop for part in parts.values())
+        parts["body_force"] = slice(end, end + 3)
+        parts["momentum"] = slice(end + 3, end + 6)
+        return parts
+
+    def _swim(self, context):
+        return context.get_discrete_state(self._swim_index).get_value()
+
+    def _flow_and_yaw_rate(self, context):
+        s = self._swim(context)
+        return rig_flow(s, self.swim_params), s[5]
+
+    def _calc_loads(self, context, output):
+        q, v = self._joint_state(context)
+        values = self._load_values(context, q, v)
+        momentum = tail_momentum(self.link_lengths, self.link_inertials, q, v)
+        n, p = self._n, len(self.panels)
+        net = values[n + 6 + 3 * p:n + 9 + 3 * p]
+        values += body_loads(net, momentum, context.get_discrete_state(self._momentum_index).get_value(),
+                             self.time_step_s)
+        if self.surge == "lighthill":
+            values[-3] = values[n]
+        values += momentum
+        output.SetFromVector(values)
+
+    def _update(self, context, state):
+        loads = self._loads.Eval(context)
+        parts = self.layout()
+        fx, fy, mz = loads[parts["body_force"]]
+        if not self.lateral_dynamics:
+            fy = mz = 0.0
+        swim = swim_step(self._swim(context), fx, fy, mz, self.swim_params, self.time_step_s)
+        if not self.lateral_dynamics:
+            swim[4] = swim[5] = 0.0
+        state.get_mutable_discrete_state(self._swim_index).SetFromVector(swim)
+        state.get_mutable_discrete_state(self._momentum_index).SetFromVector(loads[parts["momentum"]])
+
+    @staticmethod
+    def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
+                     link_inertials, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True,
+                     velocity_extrapolation=0.5, name="hydrodynamics", connect_output=True, reading="material",
+                     initial_state=None, lateral_dynamics=True, surge="net"):
+        """As ``TailHydrodynamics.AddToBuilder``, for a discrete plant (its step is the swim
+        state's)."""
+        if not plant.time_step() > 0:
+            raise ValueError("SwimmingTailHydrodynamics advances the swim state at the plant's step: the plant must "
+                             "be discrete (time_step > 0)")
+        system = SwimmingTailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
+                                           plant.time_step(), link_inertials, form, rho, apply_drag,
+                                           velocity_extrapolation, reading, initial_state, lateral_dynamics, surge)
+        return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output)
 
 
 def split_port(system, part):

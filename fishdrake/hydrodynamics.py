@@ -25,11 +25,18 @@ def fin_width_for_virtual_mass(virtual_mass_kg_m, rho=WATER_DENSITY_KG_M3, beta=
     return np.sqrt(4.0 * np.asarray(virtual_mass_kg_m) / (np.pi * rho * beta))
 
 
-THRUST_FORMS = ("thesis", "full_w")
+THRUST_FORMS = ("thesis", "full_w", "large_amplitude")
+#: How eq. (20)'s ∂h/∂t is read on the moving tail (the thesis does not say): "material",
+#: the lateral velocity of the trailing edge itself (the tip as a material point), or
+#: "eulerian", the rate of change of the body curve's lateral displacement at the fixed
+#: abscissa where the trailing edge is, ∂h/∂t|_x = ẏ_tip − tan γ·ẋ_tip (the tip's own motion
+#: along x taken out). On Table 5.1's drives their mean squares differ 2.2× (trevally),
+#: 4.2× (butterfish) and 1.06× (boxfish).
+DH_DT_READINGS = ("material", "eulerian")
 
 
 def lighthill_thrust(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesis"):
-    """Instantaneous reactive thrust at the tail's end [N].
+    """Instantaneous reactive thrust at the tail's end [N], small-amplitude forms.
 
     ``form="thesis"`` (default): the integrand of eq. (20),
         T = (m/2)·((∂h/∂t)² − U²(∂h/∂x)²).
@@ -41,9 +48,11 @@ def lighthill_thrust(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesi
     equals the thesis form identically (expand it), so the thesis form is Lighthill's
     result; the full-w form adds m·U·∂h/∂t·∂h/∂x + (m/2)U²(∂h/∂x)², which for a wave
     travelling at V moves the zero-thrust speed from U = V to U = V/2. Offered because the
-    design asks for the comparison; tethered (U = 0) the two agree."""
-    if form not in THRUST_FORMS:
-        raise ValueError(f"thrust form must be one of {THRUST_FORMS}, got {form!r}")
+    design asks for the comparison; tethered (U = 0) the two agree. The large-amplitude
+    form is ``large_amplitude_thrust`` (it needs the trailing edge's angle)."""
+    if form not in THRUST_FORMS[:2]:
+        raise ValueError(f"thrust form must be one of {THRUST_FORMS[:2]} here (large_amplitude: "
+                         f"large_amplitude_thrust), got {form!r}")
     h_t = np.asarray(dh_dt, dtype=float)
     h_x = np.asarray(dh_dx, dtype=float)
     w = h_t if form == "thesis" else h_t + forward_speed * h_x
@@ -54,6 +63,43 @@ def lighthill_thrust_scalar(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form
     """``lighthill_thrust`` for one sample, in plain floats (the systems' hot path)."""
     w = dh_dt if form == "thesis" else dh_dt + forward_speed * dh_dx
     return 0.5 * virtual_mass_kg_m * (w * w - forward_speed * forward_speed * dh_dx * dh_dx)
+
+
+def large_amplitude_thrust(normal_velocity, lateral_velocity, heading, virtual_mass_kg_m):
+    """Lighthill's (1971) large-amplitude reactive thrust at the trailing edge [N]:
+
+        T = m·[w·ẏ_e − ½·w²·cos γ]
+
+    with w the trailing edge's velocity normal to the tail relative to the water, ẏ_e its
+    lateral velocity relative to the water and γ the tail's angle to the swimming axis.
+    For γ → 0 (w → ∂h/∂t + U ∂h/∂x, ẏ_e → ∂h/∂t) it is the thesis's eq. (20) exactly."""
+    return virtual_mass_kg_m * (normal_velocity * lateral_velocity
+                                - 0.5 * normal_velocity * normal_velocity * math.cos(heading))
+
+
+def trailing_edge_thrust(tip_velocity_rel, heading, flow_x, virtual_mass_kg_m, form="thesis",
+                         reading="material"):
+    """The reactive thrust at the trailing edge from its velocity relative to the water
+    ``tip_velocity_rel`` (v_x, v_y) in the rig frame (x from head to tail) [m/s], the last
+    link's angle γ = ``heading`` [rad] and the oncoming flow U = ``flow_x`` [m/s].
+
+    ``reading`` (``DH_DT_READINGS``) picks the trailing-edge point whose lateral velocity
+    is ∂h/∂t: the material tip, or the point of the body curve at the tip's abscissa held
+    fixed (it slides along the tail, so its x velocity in the rig is zero and its lateral
+    velocity is v_y − tan γ·(v_x + U)). The normal velocity w is the same for both (a
+    sliding point moves along the tail, not across it). ∂h/∂x = tan γ. ``form``:
+    ``THRUST_FORMS``. Returns (T [N], ∂h/∂t [m/s], w [m/s])."""
+    c, s = math.cos(heading), math.sin(heading)
+    vx, vy = tip_velocity_rel
+    if reading == "eulerian":
+        vy = vy - s / max(c, 1e-3) * (vx + flow_x)  # the tip's own speed along x, ẋ = v_x + U, taken out
+    elif reading != "material":
+        raise ValueError(f"dh_dt reading must be one of {DH_DT_READINGS}, got {reading!r}")
+    w = -vx * s + tip_velocity_rel[1] * c
+    if form == "large_amplitude":
+        return large_amplitude_thrust(w, vy, heading, virtual_mass_kg_m), vy, w
+    dh_dx = s / max(c, 1e-3)  # tan γ_N; the link never turns past ±90°
+    return lighthill_thrust_scalar(vy, dh_dx, flow_x, virtual_mass_kg_m, form), vy, w
 
 
 def lighthill_mean_thrust(tip_lateral_velocity, virtual_mass_per_length, forward_speed=0.0,
@@ -175,11 +221,15 @@ def chain_link_motion(link_lengths, q, v):
 
 
 def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="thesis",
-               rho=WATER_DENSITY_KG_M3, apply_drag=True, yaw_rate=0.0):
+               rho=WATER_DENSITY_KG_M3, apply_drag=True, yaw_rate=0.0, reading="material"):
     """All hydrodynamic loads on the planar tail in one evaluation: eq. (19) drag on each
-    panel (``planar_panel_drag``) and eq. (20) Lighthill thrust at the trailing edge
-    (``lighthill_thrust_scalar``), applied along the swimming direction −x_W, mapped onto
-    the joints.
+    panel (``planar_panel_drag``) and the reactive (Lighthill) thrust at the trailing edge
+    (``trailing_edge_thrust``: eq. 20's small-amplitude form or Lighthill's large-amplitude
+    one, ∂h/∂t read as ``reading``), applied along the swimming direction −x_W, mapped onto
+    the joints. The reactive term is the fin's normal force on the water: the fin's panel
+    should carry no eq. (19) normal drag (``HydroConfig.fin_normal_cd`` 0), only its skin
+    friction. Lighthill's lateral reactive force (zero in the mean) is not applied, as in
+    the thesis.
 
     ``panels``: (link index, start, end, normal area, axial area, C_n, C_a) per panel;
     ``flow_xy``: the water's velocity relative to the rig in W [m/s]; ``yaw_rate`` r
@@ -217,8 +267,9 @@ def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="the
     ox, oy = origins[last]
     tip = (ox + length * c, oy + length * s,
            velocities[last][0] - omegas[last] * length * s, velocities[last][1] + omegas[last] * length * c)
-    dh_dx = s / max(c, 1e-3)  # tan γ_N; the link never turns past ±90°
-    thrust = lighthill_thrust_scalar(tip[3] + yaw_rate * tip[0] - flow_y, dh_dx, flow_x, virtual_mass_kg_m, form)
+    # The tip through the water: its motion in the rig, the body's turn r ẑ × p, the flow.
+    thrust = trailing_edge_thrust((tip[2] - yaw_rate * tip[1] - flow_x, tip[3] + yaw_rate * tip[0] - flow_y),
+                                  gammas[last], flow_x, virtual_mass_kg_m, form, reading)[0]
     link_fx[last] -= thrust  # (−T, 0) at the tip
     link_mz[last] += tip[1] * thrust  # (p_T × (−T, 0))_z
     tau = [0.0] * n

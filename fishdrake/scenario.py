@@ -15,7 +15,7 @@ from typing import List, Optional, Union
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
-from fishdrake.hydrodynamics import THRUST_FORMS
+from fishdrake.hydrodynamics import DH_DT_READINGS, THRUST_FORMS
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
@@ -53,17 +53,23 @@ class ServoConfig:
 class HydroConfig:
     enable_thrust: bool = True
     enable_drag: bool = True
-    thrust_form: str = "thesis"  # "thesis" (eq. 20 with ∂h/∂t) or "full_w" (w = ∂h/∂t + U ∂h/∂x)
+    # "thesis" (eq. 20, small amplitude, with ∂h/∂t), "full_w" (w = ∂h/∂t + U ∂h/∂x) or
+    # "large_amplitude" (Lighthill 1971, T = m[w·ẏ_e − ½w² cos γ]; the tail reaches γ = 73°).
+    thrust_form: str = "thesis"
+    # How eq. (20)'s ∂h/∂t is read: "material" (the tip's own lateral velocity) or
+    # "eulerian" (the rate at the tip's fixed abscissa, ẏ − tan γ·ẋ); hydrodynamics.DH_DT_READINGS.
+    dh_dt_reading: str = "material"
     # Virtual mass per length m [kg/m]; unset → eq. (21) from the fin width and beta.
     virtual_mass_kg_m: Optional[float] = None
     beta: float = 1.0  # added-mass coefficient of eq. (21) ("close to unity")
     water_density_kg_m3: float = 997.0  # Table 3.4
-    # Eq. (19) coefficients (the thesis gives none): a link shell broadside ~ a bluff box,
-    # the fin ~ a flat plate normal to the flow; axial parts are skin friction on the
-    # wetted area.
+    # Eq. (19) coefficients (the thesis gives none): a link shell broadside ~ a bluff box;
+    # axial parts are skin friction on the wetted area. The fin's normal force is the
+    # reactive (Lighthill) term: an eq. (19) normal drag on the fin (a flat plate's 1.28)
+    # would count it twice, and in an oncoming flow act as a large in-line damper; 0.
     link_normal_cd: float = 1.2
     link_axial_cd: float = 0.01
-    fin_normal_cd: float = 1.28
+    fin_normal_cd: float = 0.0
     fin_axial_cd: float = 0.01
 
 
@@ -72,16 +78,32 @@ class SwimConfig:
     body_mass_kg: float = 1.1876  # m_b: not in Table 3.4; the built tail's mass (Table 4.1)
     X_am_kg: float = -0.0621  # Table 3.4
     Y_am_kg: float = -0.2299
-    N_am_kg_m2: float = 1.0413e-4
+    # Table 3.4 prints +1.0413e-4, the opposite sign to X_am and Y_am: added inertia would
+    # then reduce J_bz. Taken with the sign of the added-mass convention (J_bz − N_am > J_bz).
+    N_am_kg_m2: float = -1.0413e-4
     J_bz_kg_m2: float = 5.0797e-4
     drag_coefficient: float = 0.09
     reference_area_m2: float = 0.0102
     initial_speed_m_s: float = 0.0  # u at t = 0
     # Free coupling: let the tail's lateral force and yaw moment drive sway and yaw
-    # (eq. 23-24). Off by default: with Table 3.4's added masses the body's Munk moment
-    # (Y_am − X_am)·u·v turns it, and the thesis's model has no body lift or yaw damping to
-    # hold a course (a 40 s trevally run spins at ~4 rad/s); the thesis neglects them too.
+    # (eq. 23-24), against the body's cross-flow damping below (swim_dynamics). Off by
+    # default, as in the thesis (§3.2.3): Table 3.4's body (1.19 kg, sway added mass
+    # 0.23 kg) recoils from the tail's lateral momentum swing by ±0.17 m/s and, at the
+    # trevally_free J_bz, ±0.6 rad in yaw, and the recoil takes the thrust away (README).
     lateral_dynamics: bool = False
+    # Sway and yaw damping the thesis does not give (Fossen's linear-plus-quadratic form):
+    # the body ahead of the tail as a strip of length lateral_length_m and side area
+    # lateral_area_m2 (an ellipse outline of eq. 28's ellipsoid: depth √(4 S_A/π)) centred
+    # on the yaw axis, cross-flow drag coefficient cross_flow_cd (0 → no damping, the
+    # thesis's model); the linear term equals the quadratic one at a cross-flow of
+    # linear_damping_speed_m_s.
+    cross_flow_cd: float = 1.0
+    lateral_area_m2: float = 0.0226035
+    lateral_length_m: float = 0.25254  # the body ahead of the tail: half the 505 mm fish
+    linear_damping_speed_m_s: float = 0.25
+    # Where eq. (22)-(24) hold, the body's centre of mass: this far ahead of the tail's base
+    # (joint 1) [m]; the thesis is silent. The middle of the body ahead of the tail.
+    center_of_mass_ahead_m: float = 0.12627
 
 
 @dataclass
@@ -187,6 +209,7 @@ def validate_scenario(scenario):
     _choice("thrust_source", scenario.thrust_source, THRUST_SOURCES)
     _choice("servo.controller", scenario.servo.controller, CONTROLLERS)
     _choice("hydro.thrust_form", scenario.hydro.thrust_form, THRUST_FORMS)
+    _choice("hydro.dh_dt_reading", scenario.hydro.dh_dt_reading, DH_DT_READINGS)
     _positive("duration_s", scenario.duration_s)
     _positive("log_period_s", scenario.log_period_s)
     if not np.isfinite(scenario.amplitude_scale) or scenario.amplitude_scale < 0:

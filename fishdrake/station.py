@@ -27,7 +27,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
 from fishdrake.controllers import ServoPid, dynamixel_to_si_gains
-from fishdrake.forces import DragPanel, RigLoadCell, TailHydrodynamics, split_port
+from fishdrake.forces import DragPanel, RigLoadCell, SwimmingTailHydrodynamics, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
 from fishdrake.species import get_species
@@ -51,8 +51,20 @@ def virtual_mass_from(scenario):
     return virtual_mass_per_length(scenario.tail.fin_width_m, hydro.water_density_kg_m3, hydro.beta)
 
 
+def link_inertials(design):
+    """Per link (mass [kg], centre of mass x, y in the link frame [m], I_zz about it
+    [kg·m²]): what ``swim_dynamics.tail_momentum`` needs of the URDF's links."""
+    inertials = []
+    for i in range(design.num_links):
+        mass, com, inertia = design.link_inertial(i)
+        inertials.append((mass, com[0], com[1], inertia[2, 2]))
+    return inertials
+
+
 def drag_panels(design, hydro):
-    """One panel per link shell and one for the caudal fin (on the last link)."""
+    """One panel per link shell and one for the caudal fin (on the last link). The fin's
+    normal coefficient is ``hydro.fin_normal_cd`` (0 by default: the reactive term is the
+    fin's normal force), so by default its panel carries the skin friction alone."""
     panels = []
     for i, length in enumerate(design.link_lengths_m):
         last = i == design.num_links - 1
@@ -94,7 +106,10 @@ def swim_params_from(scenario):
     s = scenario.swim
     return SwimParams(body_mass_kg=s.body_mass_kg, X_am_kg=s.X_am_kg, Y_am_kg=s.Y_am_kg, N_am_kg_m2=s.N_am_kg_m2,
                       J_bz_kg_m2=s.J_bz_kg_m2, drag_coefficient=s.drag_coefficient,
-                      reference_area_m2=s.reference_area_m2, water_density_kg_m3=scenario.hydro.water_density_kg_m3)
+                      reference_area_m2=s.reference_area_m2, water_density_kg_m3=scenario.hydro.water_density_kg_m3,
+                      cross_flow_cd=s.cross_flow_cd, lateral_area_m2=s.lateral_area_m2,
+                      lateral_length_m=s.lateral_length_m, linear_damping_speed_m_s=s.linear_damping_speed_m_s,
+                      center_of_mass_ahead_m=s.center_of_mass_ahead_m)
 
 
 def desired_trajectory(scenario):
@@ -329,11 +344,21 @@ def MakeTailStation(scenario, meshcat=None):
     hydro = scenario.hydro
     panels = drag_panels(design, hydro)
     names = [link_name(i) for i in range(n)]
-    hydrodynamics = TailHydrodynamics.AddToBuilder(
-        builder, plant, design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
-        virtual_mass_from(scenario) if hydro.enable_thrust else 0.0, hydro.thrust_form,
-        hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
-        velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False)
+    hydro_args = (builder, plant, design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
+                  virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
+    hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
+                         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False,
+                         reading=hydro.dh_dt_reading)
+    if scenario.coupling == "free":  # the swimming body's state lives with the loads (one evaluation per step)
+        hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
+            *hydro_args, swim_params_from(scenario), link_inertials(design),
+            initial_state=[0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0],
+            lateral_dynamics=scenario.swim.lateral_dynamics,
+            surge="lighthill" if scenario.thrust_source == "lighthill" else "net", **hydro_options)
+        builder.ExportOutput(hydrodynamics.GetOutputPort("swim_state"), "sim.swim_state")
+        builder.ExportOutput(split_port(hydrodynamics, "body_force"), "sim.body_force")
+    else:
+        hydrodynamics = TailHydrodynamics.AddToBuilder(*hydro_args, **hydro_options)
     # Exported directly: unconnected (the tethered rig) they have no value, and the loads
     # take still water and a body that does not turn without evaluating anything.
     builder.ExportInput(hydrodynamics.GetInputPort("flow_velocity"), ports.FLOW_VELOCITY)
@@ -434,7 +459,7 @@ class SwimDiagram:
     station: object
     station_parts: TailStationParts
     source: object
-    swim: object  # SwimDynamics in the loop, or None when it runs after the tail (tethered)
+    swim: object  # SwimDynamics in the loop (the rig), the SwimmingTailHydrodynamics (simulated free), or None (tethered)
     loggers: dict = field(default_factory=dict)
     scenario: object = None
     hardware: tuple = ()  # (bus, load-cell reader) when MakeSwimDiagram opened them
@@ -503,7 +528,12 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     loggers = {}
     swim = None
     raw_layout = None
-    if swim_in_loop:
+    if swim_in_loop and station_sys.HasOutputPort("sim.swim_state"):
+        # The simulated free swimmer: its swim state is the station's (SwimmingTailHydrodynamics).
+        swim = parts.hydrodynamics
+        loggers["swim_state"] = LogVectorOutput(station_sys.GetOutputPort("sim.swim_state"), builder, period)
+        loggers["sim.body_force"] = LogVectorOutput(station_sys.GetOutputPort("sim.body_force"), builder, period)
+    elif swim_in_loop:
         swim = builder.AddNamedSystem(
             "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
         builder.Connect(station_sys.GetOutputPort(thrust_port(scenario)), swim.GetInputPort("thrust"))

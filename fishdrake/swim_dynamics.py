@@ -7,13 +7,38 @@ diag(m_b − X_am, m_b − Y_am, J_bz − N_am) multiplies the accelerations), n
 a lagged force: Drake's MultibodyPlant has no added mass.
 
     (m_b − X_am) u̇ =  (m_b − Y_am) v r + F_cx − F_D         (22), (25) with α = 0, F_L = 0
-    (m_b − Y_am) v̇ = −(m_b − X_am) u r + F_cy               (23), (26)
-    (J_bz − N_am) ṙ = (Y_am − X_am) u v + M_hz               (24), (27) with M_D = 0
+    (m_b − Y_am) v̇ = −(m_b − X_am) u r + F_cy + Y_d(v)      (23), (26)
+    (J_bz − N_am) ṙ = (Y_am − X_am) u v + M_hz + N_d(r)      (24), (27)
     F_D = ½ C_D ρ_w S_A u|u|                                  (28), signed to oppose u
     ẋ = u cos ψ − v sin ψ,  ẏ = u sin ψ + v cos ψ,  ψ̇ = r
 
 Eq. (28) prints V_cx², which only opposes forward motion; u|u| keeps the drag
 dissipative when the body coasts backwards.
+
+Y_d and N_d (``lateral_damping``) are not in the thesis, which has no body lift or yaw
+damping (M_D = 0): without them the Munk moment (Y_am − X_am)·u·v turns a free swimmer
+broadside (a 40 s trevally run spun at ~4 rad/s). They are Fossen's diagonal
+linear-plus-quadratic cross-flow damping of the body ahead of the tail, seen as a strip
+of side area S_L and length l centred on the yaw axis with cross-flow coefficient C_L:
+
+    Y_d = −q (U_0 + |v|) v,        N_d = −q (U_0 l²/12 + l³/32 |r|) r,   q = ½ ρ C_L S_L
+
+(strip theory for pure sway and pure yaw; the cross terms, zero for the linear part of a
+centred strip, are dropped for the quadratic one). U_0 sets the linear part: it equals
+the quadratic one at a cross-flow of U_0. The linearised sway–yaw motion about a straight
+course at speed u is stable while q²U_0² l²/12 > (m_b − X_am)(X_am − Y_am)·u²
+(u < 0.45 m/s at the defaults), before the tail's own damping.
+
+Eq. (22)–(24) are a rigid body's equations at its centre of mass G (no x_g terms), which
+``SwimParams.center_of_mass_ahead_m`` (x_g) puts ahead of the tail's base (joint 1, the
+rig's origin): the tail's moment about joint 1 reaches G as M_hz − x_g·F_cy
+(``moment_about_center_of_mass``), and the tail's base moves through the water at
+(u, v − x_g·r) (``rig_flow``). Written at joint 1 instead, the same equations would miss the
+centripetal term m·x_g·r², and a tail's yaw recoil would push the body backwards through
+(m_b − Y_am)·v·r.
+
+Table 3.4's N_am is printed with the opposite sign to X_am and Y_am (added inertia
+reducing J_bz); ``SwimParams`` takes it with the added-mass sign, −1.0413e−4 kg·m².
 """
 
 import math
@@ -23,7 +48,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from fishdrake.hydrodynamics import WATER_DENSITY_KG_M3
-from fishdrake.tail_design import TOTAL_MASS_KG
+from fishdrake.tail_design import TAIL_LENGTH_M, TOTAL_MASS_KG
 
 
 @dataclass
@@ -33,16 +58,31 @@ class SwimParams:
     body_mass_kg: float = TOTAL_MASS_KG  # m_b: not in Table 3.4; the built tail's 1.1876 kg (Table 4.1)
     X_am_kg: float = -0.0621
     Y_am_kg: float = -0.2299
-    N_am_kg_m2: float = 1.0413e-4
+    N_am_kg_m2: float = -1.0413e-4  # Table 3.4's magnitude with the added-mass sign (module docstring)
     J_bz_kg_m2: float = 5.0797e-4
     drag_coefficient: float = 0.09  # C_D of an ellipsoid
     reference_area_m2: float = 0.0102  # S_A
     water_density_kg_m3: float = WATER_DENSITY_KG_M3
+    # Sway and yaw damping (module docstring); cross_flow_cd = 0 is the thesis's model.
+    cross_flow_cd: float = 1.0
+    lateral_area_m2: float = math.pi / 4 * TAIL_LENGTH_M * math.sqrt(4 * 0.0102 / math.pi)  # outline of eq. (28)'s ellipsoid
+    lateral_length_m: float = TAIL_LENGTH_M  # the body ahead of the tail: half the 505 mm fish
+    linear_damping_speed_m_s: float = 0.25  # U_0: about Table 5.1's trevally speed
+    # Where eq. (22)-(24) hold: the body's centre of mass, this far ahead of the tail's base
+    # (joint 1) [m]; the thesis does not say. The middle of the body ahead of the tail.
+    center_of_mass_ahead_m: float = TAIL_LENGTH_M / 2
 
     def __post_init__(self):
         for name, value in (("body_mass_kg", self.body_mass_kg), ("drag_coefficient", self.drag_coefficient),
                             ("reference_area_m2", self.reference_area_m2),
                             ("water_density_kg_m3", self.water_density_kg_m3)):
+            if not np.isfinite(value) or value <= 0:
+                raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+        for name, value in (("cross_flow_cd", self.cross_flow_cd), ("center_of_mass_ahead_m", self.center_of_mass_ahead_m),
+                            ("linear_damping_speed_m_s", self.linear_damping_speed_m_s)):
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
+        for name, value in (("lateral_area_m2", self.lateral_area_m2), ("lateral_length_m", self.lateral_length_m)):
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be finite and > 0, got {value!r}")
         for name, value in (("m_b − X_am", self.surge_mass), ("m_b − Y_am", self.sway_mass),
@@ -67,6 +107,14 @@ class SwimParams:
         """½ ρ C_D S_A [kg/m]: F_D = drag_factor · u|u|."""
         return 0.5 * self.water_density_kg_m3 * self.drag_coefficient * self.reference_area_m2
 
+    @property
+    def damping_coefficients(self):
+        """(Y_v [N·s/m], Y_vv [kg/m], N_r [N·m·s], N_rr [kg·m²]) of ``lateral_damping``:
+        Y_d = −(Y_v + Y_vv|v|) v, N_d = −(N_r + N_rr|r|) r."""
+        q = 0.5 * self.water_density_kg_m3 * self.cross_flow_cd * self.lateral_area_m2
+        l, u0 = self.lateral_length_m, self.linear_damping_speed_m_s
+        return q * u0, q, q * u0 * l * l / 12.0, q * l**3 / 32.0
+
 
 def body_drag(u, params):
     """F_D of eq. (28) [N], signed like u."""
@@ -84,19 +132,101 @@ def thrust_for_speed(speed_m_s, params):
     return params.drag_factor * np.asarray(speed_m_s) ** 2
 
 
+def lateral_damping(v, r, params):
+    """(Y_d [N], N_d [N·m]): the body's sway force and yaw moment of cross-flow damping
+    (module docstring), each opposing its own rate, so they never add energy."""
+    y_v, y_vv, n_r, n_rr = params.damping_coefficients
+    return -(y_v + y_vv * abs(v)) * v, -(n_r + n_rr * abs(r)) * r
+
+
+def moment_about_center_of_mass(force_y, moment_z, params):
+    """The tail's yaw moment about the body's centre of mass [N·m] from its lateral force
+    F_cy [N] and its moment M_hz about joint 1 [N·m]: joint 1 lies x_g behind G."""
+    return moment_z - params.center_of_mass_ahead_m * force_y
+
+
+def rig_flow(state, params):
+    """The water's velocity relative to the tail's base in the rig frame (x from head to
+    tail, y = −y_body) [m/s]: the base (joint 1) moves at (u, v − x_g·r) in the body frame."""
+    return state[3], state[4] - params.center_of_mass_ahead_m * state[5]
+
+
 def swim_derivatives(state, force_x, force_y, moment_z, params, cos=math.cos, sin=math.sin):
-    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) and the tail's F_cx, F_cy, M_hz.
+    """ṡ of eq. (22)–(28) for s = (x, y, ψ, u, v, r) of the centre of mass and the tail's
+    F_cx, F_cy and M_hz about joint 1 (``moment_about_center_of_mass``), with the body's
+    sway and yaw damping (``lateral_damping``).
 
     One sample in plain floats (the integrator's hot path); with ``pydrake.symbolic``'s
     ``cos`` and ``sin`` the same lines build the symbolic dynamics of
     ``symbolic_swim_dynamics``."""
     _, _, psi, u, v, r = state
     surge_mass, sway_mass = params.surge_mass, params.sway_mass
+    sway_damping, yaw_damping = lateral_damping(v, r, params)
+    moment = moment_z - params.center_of_mass_ahead_m * force_y
     u_dot = (sway_mass * v * r + force_x - params.drag_factor * u * abs(u)) / surge_mass
-    v_dot = (-surge_mass * u * r + force_y) / sway_mass
-    r_dot = ((params.Y_am_kg - params.X_am_kg) * u * v + moment_z) / params.yaw_inertia
+    v_dot = (-surge_mass * u * r + force_y + sway_damping) / sway_mass
+    r_dot = ((params.Y_am_kg - params.X_am_kg) * u * v + moment + yaw_damping) / params.yaw_inertia
     c, s = cos(psi), sin(psi)
     return np.array([u * c - v * s, u * s + v * c, r, u_dot, v_dot, r_dot])
+
+
+def swim_step(state, force_x, force_y, moment_z, params, h):
+    """The swim state one step h [s] later under forces held over the step (F_cx, F_cy,
+    M_hz about joint 1, as ``swim_derivatives``): eq. (22)–(28) with the damping, semi-implicit Euler — the velocities (u, v, r) first, each with its
+    own drag or damping implicit to first order (its slope on the diagonal), then the pose
+    with the new velocities (ψ at the step's middle). First order in h; the body's time
+    constants (seconds in surge, ~0.1 s in yaw) are long against the plant's 5 ms step.
+    Returns a list (x, y, ψ, u, v, r) of floats."""
+    x, y, psi, u, v, r = state
+    surge_mass, sway_mass, yaw_inertia = params.surge_mass, params.sway_mass, params.yaw_inertia
+    k = params.drag_factor
+    y_v, y_vv, n_r, n_rr = params.damping_coefficients
+    sway_damping, yaw_damping = -(y_v + y_vv * abs(v)) * v, -(n_r + n_rr * abs(r)) * r
+    f_u = sway_mass * v * r + force_x - k * u * abs(u)
+    f_v = -surge_mass * u * r + force_y + sway_damping
+    f_r = (params.Y_am_kg - params.X_am_kg) * u * v + moment_z - params.center_of_mass_ahead_m * force_y + yaw_damping
+    u_new = u + h * f_u / (surge_mass + 2.0 * h * k * abs(u))
+    v_new = v + h * f_v / (sway_mass + h * (y_v + 2.0 * y_vv * abs(v)))
+    r_new = r + h * f_r / (yaw_inertia + h * (n_r + 2.0 * n_rr * abs(r)))
+    psi_new = psi + h * r_new
+    middle = 0.5 * (psi + psi_new)
+    c, s = math.cos(middle), math.sin(middle)
+    return [x + h * (u_new * c - v_new * s), y + h * (u_new * s + v_new * c), psi_new, u_new, v_new, r_new]
+
+
+def tail_momentum(link_lengths, inertials, q, v):
+    """The planar tail's linear momentum (P_x, P_y) [kg·m/s] and angular momentum L_z about
+    joint 1's axis [kg·m²/s] in the rig frame, for joint angles ``q`` and rates ``v`` (plain
+    floats). ``inertials``: per link (mass [kg], centre of mass (x, y) in the link frame
+    [m], I_zz about the centre of mass [kg·m²]). The links turn about z from the rig's
+    origin (``tail_model``'s chain)."""
+    heading = omega = ox = oy = vx = vy = 0.0
+    px = py = lz = 0.0
+    for length, (mass, cx, cy, izz), qi, vi in zip(link_lengths, inertials, q, v):
+        heading += qi
+        omega += vi
+        c, s = math.cos(heading), math.sin(heading)
+        gx, gy = ox + cx * c - cy * s, oy + cx * s + cy * c  # centre of mass in the rig
+        gvx, gvy = vx - omega * (gy - oy), vy + omega * (gx - ox)
+        px += mass * gvx
+        py += mass * gvy
+        lz += izz * omega + mass * (gx * gvy - gy * gvx)
+        ox, oy = ox + length * c, oy + length * s
+        vx, vy = vx - omega * length * s, vy + omega * length * c
+    return px, py, lz
+
+
+def body_loads(net_force, momentum, momentum_previous, h):
+    """The tail's load on the swimming body over a step, in the body frame (x_b forward =
+    −x_W, y_b = −y_W, z up): (F_cx, F_cy, M_hz) [N, N, N·m]. Newton for the tail: the body
+    pushes it with dΠ/dt − F (Π its momentum (P_x, P_y, L_z) in the rig frame, F the water's
+    loads' resultant ``net_force`` (F_x, F_y, M_z about joint 1) in W), so the tail loads
+    the body with F − dΠ/dt; dΠ/dt is (Π − Π_previous)/h over the step just ended. These
+    are the rig's load-cell reading and its lateral and yaw parts (``RigLoadCell``)."""
+    rx = (momentum[0] - momentum_previous[0]) / h - net_force[0]
+    ry = (momentum[1] - momentum_previous[1]) / h - net_force[1]
+    rz = (momentum[2] - momentum_previous[2]) / h - net_force[2]
+    return rx, ry, -rz
 
 
 def symbolic_swim_dynamics(params):
@@ -137,8 +267,9 @@ class SwimDynamics(LeafSystem):
     unconnected (the thesis neglects them, §3.2.3). A force that is not finite (the rig's
     load cell before its first sample) counts as zero.
     Outputs: ``state`` (x, y, ψ, u, v, r); ``forward_speed`` u [m/s];
-    ``flow_velocity`` (2) the water's velocity relative to the body in the rig frame
-    (x from head to tail, y = −y_body): (u, v) [m/s], for the tail's hydrodynamics;
+    ``flow_velocity`` (2) the water's velocity relative to the tail's base in the rig frame
+    (x from head to tail, y = −y_body): (u, v − x_g·r) [m/s] (``rig_flow``), for the tail's
+    hydrodynamics; ``yaw_moment`` is about joint 1;
     ``yaw_rate`` r [rad/s] (z is shared by the body and rig frames).
     Continuous state, so the simulator's integrator advances it.
     """
@@ -181,8 +312,7 @@ class SwimDynamics(LeafSystem):
         output.SetAtIndex(0, context.get_continuous_state_vector().GetAtIndex(3))
 
     def _calc_flow(self, context, output):
-        state = context.get_continuous_state_vector()
-        output.SetFromVector([state.GetAtIndex(3), state.GetAtIndex(4)])
+        output.SetFromVector(rig_flow(context.get_continuous_state_vector().CopyToVector(), self.params))
 
 
 def simulate_swim(params, times_s, thrust_n, initial_state, sample_times_s, step_s=None):

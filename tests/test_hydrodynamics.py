@@ -194,3 +194,71 @@ def test_link_drag_system_matches_panel_function_and_reports_power():
     (force,) = system.GetOutputPort("spatial_force").Eval(context)
     np.testing.assert_allclose(force.F_Bq_W.translational(), [expected[0], expected[1], 0])
     np.testing.assert_allclose(force.F_Bq_W.rotational(), [0, 0, expected[2]])
+
+
+def test_large_amplitude_form_is_the_thesis_form_at_small_angles():
+    """Lighthill 1971, T = m[w ẏ_e − ½ w² cos γ]: at γ → 0 it is eq. (20); at a finite
+    angle it differs at O(γ²)."""
+    from fishdrake.hydrodynamics import trailing_edge_thrust
+
+    m, U = 0.7, 0.2
+    rng = np.random.default_rng(11)
+    for vx, vy in rng.normal(scale=0.3, size=(10, 2)):
+        for gamma in (1e-4, 0.3):
+            rel = (vx - U, vy)  # the tip's velocity through the water, flow U along +x
+            large, _, w = trailing_edge_thrust(rel, gamma, U, m, "large_amplitude")
+            small, _, _ = trailing_edge_thrust(rel, gamma, U, m, "thesis")
+            assert w == pytest.approx(-(vx - U) * np.sin(gamma) + vy * np.cos(gamma))
+            assert large == pytest.approx(m * (w * vy - 0.5 * w * w * np.cos(gamma)))
+            if gamma < 1e-3:
+                assert large == pytest.approx(small, rel=1e-3, abs=1e-6)
+    # On a rigid tail (ẋ = 0) with no flow the two differ by the angle's cosines alone.
+    large = trailing_edge_thrust((0.0, 0.4), 0.5, 0.0, m, "large_amplitude")[0]
+    assert large == pytest.approx(m * 0.4**2 * (np.cos(0.5) - 0.5 * np.cos(0.5) ** 3))
+    assert trailing_edge_thrust((0.0, 0.4), 0.5, 0.0, m, "thesis")[0] == pytest.approx(m / 2 * 0.4**2)
+
+
+def test_eulerian_reading_is_the_rate_at_the_fixed_abscissa():
+    """∂h/∂t at fixed x of the tail's line h(x, t) = y_e + tan γ (x − x_e), by finite
+    differences, equals the Eulerian reading at the tip; the normal velocity w does not
+    depend on the reading (the point slides along the tail)."""
+    from fishdrake.hydrodynamics import trailing_edge_thrust
+
+    def edge(t):  # a moving, turning trailing edge
+        return 0.25 + 0.01 * np.sin(3 * t), 0.06 * np.sin(2 * t), 0.9 * np.sin(2 * t + 0.4)
+
+    t0, dt = 0.7, 1e-6
+    x0, y0, g0 = edge(t0)
+    h = [edge(t)[1] + np.tan(edge(t)[2]) * (x0 - edge(t)[0]) for t in (t0 - dt, t0 + dt)]
+    eulerian = (h[1] - h[0]) / (2 * dt)
+    (xa, ya, _), (xb, yb, _) = edge(t0 - dt), edge(t0 + dt)
+    xd, yd = (xb - xa) / (2 * dt), (yb - ya) / (2 * dt)
+    m = 1.0
+    _, read, w_e = trailing_edge_thrust((xd, yd), g0, 0.0, m, "thesis", "eulerian")
+    _, material, w_m = trailing_edge_thrust((xd, yd), g0, 0.0, m, "thesis", "material")
+    assert read == pytest.approx(eulerian, rel=1e-6)
+    assert material == pytest.approx(yd)
+    assert w_e == pytest.approx(w_m)
+    with pytest.raises(ValueError, match="dh_dt reading"):
+        trailing_edge_thrust((xd, yd), g0, 0.0, m, "thesis", "lagrangian")
+
+
+@pytest.mark.parametrize("species,ratio", [("trevally", 2.16), ("butterfish", 4.20), ("boxfish", 1.063)])
+def test_the_two_readings_of_dh_dt_on_table_5_1_drives(species, ratio):
+    """The mean squares of ∂h/∂t read at the fixed abscissa and on the material tip, over
+    a period of the ideal drive (the chain's tip computed here from the joint angles)."""
+    from fishdrake.species import get_species
+    from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M
+
+    drive = get_species(species).drive
+    f = float(np.atleast_1d(drive.frequency_hz)[0])
+    t = np.arange(2000) / 2000 / f
+    phase = 2 * np.pi * f * t[:, None] + np.asarray(drive.phases_rad)
+    q = np.asarray(drive.amplitudes_rad) * np.sin(phase)
+    v = np.asarray(drive.amplitudes_rad) * 2 * np.pi * f * np.cos(phase)
+    heading, rate = np.cumsum(q, axis=1), np.cumsum(v, axis=1)
+    L = np.asarray(DEFAULT_LINK_LENGTHS_M)
+    xd = np.sum(-L * rate * np.sin(heading), axis=1)
+    yd = np.sum(L * rate * np.cos(heading), axis=1)
+    eulerian = yd - np.tan(heading[:, -1]) * xd
+    assert np.mean(eulerian**2) / np.mean(yd**2) == pytest.approx(ratio, abs=0.01)

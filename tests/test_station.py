@@ -161,7 +161,9 @@ def test_load_cell_mean_is_thrust_plus_drag(trevally_run):
     lighthill = window_mean(t, logs["sim.lighthill_thrust"][:, 0], start, end)
     assert summary.mean_lighthill_thrust_n == pytest.approx(lighthill)
     drag_forward = -window_mean(t, logs["sim.drag"][:, 0::3].sum(axis=1), start, end)
-    assert drag_forward < 0  # drag holds the rig back
+    # No sign is asserted for the drag: with the fin's normal force the reactive term alone
+    # (hydro.fin_normal_cd 0), what is left is the link shells' resistive drag, whose mean
+    # over a travelling wave has a forward part (resistive thrust).
     assert summary.mean_thrust_n == pytest.approx(lighthill + drag_forward, rel=0.01)
 
 

@@ -8,21 +8,31 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from fishdrake.swim_dynamics import SwimDynamics, SwimParams, steady_speed, thrust_for_speed
 
-# Table 3.4, typed here independently of the module.
-X_AM, Y_AM, N_AM, J_BZ, C_D, S_A, RHO = -0.0621, -0.2299, 1.0413e-4, 5.0797e-4, 0.09, 0.0102, 997.0
+# Table 3.4, typed here independently of the module; N_am with the added-mass sign (the
+# table prints +1.0413e-4: added inertia would reduce J_bz).
+X_AM, Y_AM, N_AM, J_BZ, C_D, S_A, RHO = -0.0621, -0.2299, -1.0413e-4, 5.0797e-4, 0.09, 0.0102, 997.0
 M_B = 1.1876
+# The documented sway/yaw damping: a strip of the body ahead of the tail (252.54 mm, side
+# area π/4·l·√(4 S_A/π)) centred on the centre of mass, C = 1, linear part equal to the
+# quadratic one at 0.25 m/s; the centre of mass half that strip ahead of joint 1.
+L_B = 0.25254
+S_L = np.pi / 4 * L_B * np.sqrt(4 * S_A / np.pi)
+Q = 0.5 * RHO * 1.0 * S_L
+X_G = L_B / 2
 
 
 def expected_derivatives(s, Fx, Fy, Mz):
     x, y, psi, u, v, r = s
     drag = 0.5 * C_D * RHO * u * abs(u) * S_A
+    sway_damping = -Q * (0.25 + abs(v)) * v
+    yaw_damping = -Q * (0.25 * L_B**2 / 12 + L_B**3 / 32 * abs(r)) * r
     return np.array([
         u * np.cos(psi) - v * np.sin(psi),
         u * np.sin(psi) + v * np.cos(psi),
         r,
         ((M_B - Y_AM) * v * r + Fx - drag) / (M_B - X_AM),
-        (-(M_B - X_AM) * u * r + Fy) / (M_B - Y_AM),
-        ((Y_AM - X_AM) * u * v + Mz) / (J_BZ - N_AM),
+        (-(M_B - X_AM) * u * r + Fy + sway_damping) / (M_B - Y_AM),
+        ((Y_AM - X_AM) * u * v + Mz - X_G * Fy + yaw_damping) / (J_BZ - N_AM),
     ])
 
 
@@ -103,11 +113,95 @@ def test_coasting_only_slows_down():
     assert np.all(np.diff(energy) < 0)
 
 
+def test_thesis_model_without_damping_or_offset():
+    """cross_flow_cd = 0 and x_g = 0 are eq. (22)–(24) as printed (M_D = 0, at joint 1)."""
+    from fishdrake.swim_dynamics import swim_derivatives
+
+    params = SwimParams(cross_flow_cd=0.0, center_of_mass_ahead_m=0.0)
+    state, (fx, fy, mz) = [0.3, -0.2, 0.5, 0.2, 0.05, 0.4], (0.02, 0.01, 1e-3)
+    _, _, _, u, v, r = state
+    np.testing.assert_allclose(swim_derivatives(state, fx, fy, mz, params)[3:], [
+        ((M_B - Y_AM) * v * r + fx - 0.5 * C_D * RHO * S_A * u * abs(u)) / (M_B - X_AM),
+        (-(M_B - X_AM) * u * r + fy) / (M_B - Y_AM),
+        ((Y_AM - X_AM) * u * v + mz) / (J_BZ - N_AM)], rtol=1e-13)
+
+
+def test_damping_never_adds_energy_and_keeps_a_straight_course_stable():
+    from fishdrake.swim_dynamics import lateral_damping
+
+    params = SwimParams()
+    rng = np.random.default_rng(7)
+    for v, r in rng.normal(scale=[0.3, 3.0], size=(200, 2)):
+        sway, yaw = lateral_damping(v, r, params)
+        assert sway * v <= 0 and yaw * r <= 0
+    # Linearised sway–yaw about a straight course at u: stable (both eigenvalues in the
+    # left half plane) below the speed the module docstring states, unstable above it.
+    y_v, _, n_r, _ = params.damping_coefficients
+    critical = np.sqrt(y_v * n_r / ((M_B - X_AM) * (X_AM - Y_AM)))
+    assert critical == pytest.approx(0.45, abs=0.01)
+    for u, stable in ((0.9 * critical, True), (1.1 * critical, False)):
+        K = np.array([[y_v, (M_B - X_AM) * u], [(X_AM - Y_AM) * u, n_r]])
+        A = -np.diag([1 / (M_B - Y_AM), 1 / (J_BZ - N_AM)]) @ K
+        assert (np.linalg.eigvals(A).real.max() < 0) == stable
+
+
+def test_swim_step_is_first_order_and_converges_to_the_continuous_equations():
+    """The discrete update of the free swimmer against a tight integration of
+    swim_derivatives under the same smooth forcing: the error halves with the step."""
+    from scipy.integrate import solve_ivp
+
+    from fishdrake.swim_dynamics import swim_derivatives, swim_step
+
+    params = SwimParams(J_bz_kg_m2=0.0154)
+
+    def forces(t):
+        w = 2 * np.pi * 0.75
+        return 0.03 + 0.2 * np.sin(2 * w * t), 0.5 * np.sin(w * t), 0.1 * np.cos(w * t)
+
+    reference = solve_ivp(lambda t, s: swim_derivatives(s, *forces(t), params), (0, 4.0), np.zeros(6),
+                          rtol=1e-11, atol=1e-13, max_step=0.002).y[:, -1]
+    errors = []
+    for h in (0.005, 0.0025):
+        state = np.zeros(6)
+        for k in range(int(round(4.0 / h))):
+            state = swim_step(state, *forces((k + 0.5) * h), params, h)  # forces held over the step
+        errors.append(np.abs(np.array(state) - reference).max())
+    assert errors[0] < 0.01 * np.abs(reference).max()  # 0.4 % at 5 ms (yaw rate ~1.2 rad/s)
+    assert errors[1] == pytest.approx(errors[0] / 2, rel=0.05)  # first order
+
+
+def test_tail_momentum_is_drakes():
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from fishdrake.station import link_inertials
+    from fishdrake.swim_dynamics import tail_momentum
+    from fishdrake.tail_model import TailDesign, make_tail_urdf
+
+    design = TailDesign()
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
+    plant.Finalize()
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        q, v = rng.normal(scale=0.6, size=3), rng.normal(size=3)
+        plant.SetPositions(context, q)
+        plant.SetVelocities(context, v)
+        h = plant.CalcSpatialMomentumInWorldAboutPoint(context, [0, 0, 0])
+        np.testing.assert_allclose(tail_momentum(design.link_lengths_m, link_inertials(design), q, v),
+                                   [h.translational()[0], h.translational()[1], h.rotational()[2]],
+                                   rtol=1e-8, atol=1e-15)  # the URDF prints its inertias to ~10 digits
+
+
 def test_bad_params_are_refused():
     with pytest.raises(ValueError, match="body_mass_kg"):
         SwimParams(body_mass_kg=-1.0)
     with pytest.raises(ValueError, match="J_bz − N_am"):
         SwimParams(N_am_kg_m2=1.0)
+    with pytest.raises(ValueError, match="cross_flow_cd"):
+        SwimParams(cross_flow_cd=-1.0)
     with pytest.raises(ValueError, match="initial_state"):
         SwimDynamics(initial_state=[0, 0, 0])
 
