@@ -16,6 +16,10 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
 * accuracy: the default step's mean thrust and steady speed against the step → 0 limit
   extrapolated from h/2 and h/4 (2·f(h/4) − f(h/2), the residual error being first order),
   at the trevally's calibrated virtual mass (0.673 kg/m).
+* free: ``run()`` of the shipped ``trevally_free`` scenario (the swim state advanced at the
+  plant's step inside the loads system) end to end; mujoco free: the same chain behind a
+  body that slides in x and y and turns about z, MuJoCo's ellipsoid fluid model on body
+  and links, ``implicitfast`` at 1 ms, end time checked.
 * mujoco: the three links as capsule-like boxes with MuJoCo's ellipsoid fluid model, the
   same joint stiffness and damping as position actuators, ``implicitfast`` at 1 ms; a run
   counts only if MuJoCo's time reached the end (its Euler integrator diverges on this
@@ -23,7 +27,8 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
 
 Each timing is the best of ``repeats``, the cases run round-robin (time.perf_counter) so they meet
 the same load on a shared machine. The last line is one JSON
-object: bare_rt, full_rt, periodic_rt, mujoco_rt (real-time factors; null when not run),
+object: bare_rt, full_rt, periodic_rt, mujoco_rt, free_rt (``run`` of the shipped
+trevally_free scenario end to end), mujoco_free_rt (real-time factors; null when not run),
 full_over_bare_cost, thrust_error_percent, speed_error_percent.
 """
 
@@ -164,6 +169,69 @@ def mujoco_wall(scenario, duration):
     return wall
 
 
+MJCF_FREE_BODY = """<body name="fish" pos="0 0 0">
+      <joint name="surge" type="slide" axis="1 0 0"/>
+      <joint name="sway" type="slide" axis="0 1 0"/>
+      <joint name="yaw" type="hinge" axis="0 0 1"/>
+      <inertial pos="{com} 0 0" mass="{mass}" diaginertia="{inertia} {inertia} {inertia}"/>
+      <geom type="ellipsoid" size="{a} {b} {b}" pos="{com} 0 0" fluidshape="ellipsoid" contype="0" conaffinity="0"
+            mass="0"/>
+      {tail}
+    </body>"""
+
+
+def mujoco_free_wall(scenario, duration):
+    """Wall time [s] of the same chain on a free base in MuJoCo's ellipsoid fluid model at
+    1 ms (``implicitfast``), or None: the body (the scenario's m_b and J_bz, an ellipsoid of
+    the body ahead of the tail with eq. (28)'s frontal area) slides in x, y and turns about
+    z, the tail hangs behind it as in ``mujoco_wall``. Counted only if MuJoCo's time
+    reached the end with a finite state."""
+    try:
+        import mujoco
+    except ImportError:
+        return None
+    design = tail_design_from(scenario)
+    controller = servo_pid_from(scenario)
+    swim = scenario.swim
+    body, close = "", ""
+    for i, length in enumerate(design.link_lengths_m):
+        mass, com, inertia = design.link_inertial(i)
+        height = design.fin_width_m if i == design.num_links - 1 else design.link_height_m
+        # The tail points backwards (−x) from the body's rear; MuJoCo's x is forward.
+        body += (f'<body name="link_{i + 1}" pos="{0 if i == 0 else -design.link_lengths_m[i - 1]} 0 0">'
+                 f'<joint name="j{i}" type="hinge" axis="0 0 1" damping="{design.joint_damping_nm_s}" '
+                 f'range="-1.57 1.57"/>'
+                 f'<inertial pos="{-com[0]} 0 0" mass="{mass}" diaginertia="{inertia[0, 0]} {inertia[1, 1]} {inertia[2, 2]}"/>'
+                 f'<geom type="box" size="{length / 2} {design.link_width_m / 2} {height / 2}" pos="{-length / 2} 0 0" '
+                 f'fluidshape="ellipsoid" contype="0" conaffinity="0" mass="0"/>')
+        close += "</body>"
+    radius = float(np.sqrt(swim.reference_area_m2 / np.pi))
+    free = MJCF_FREE_BODY.format(com=swim.center_of_mass_ahead_m, mass=swim.body_mass_kg, inertia=swim.J_bz_kg_m2,
+                                 a=swim.lateral_length_m / 2, b=radius, tail=body + close)
+    actuators = "".join(f'<position joint="j{i}" kp="{kp}" kv="{kd}"/>'
+                        for i, (kp, kd) in enumerate(controller.plant_pd_gains()))
+    model = mujoco.MjModel.from_xml_string(MJCF.format(bodies=free, actuators=actuators))
+    data = mujoco.MjData(model)
+    drive = drive_trajectory(scenario)
+    steps = int(round(duration / model.opt.timestep))
+    start = time.perf_counter()
+    for _ in range(steps):
+        data.ctrl[:] = drive.value(data.time).ravel()
+        mujoco.mj_step(model, data)
+    wall = time.perf_counter() - start
+    if not data.time >= duration - 1e-6 or not np.all(np.isfinite(data.qpos)):
+        print(f"mujoco free: did not reach the end (time {data.time:.3f} s of {duration:g} s): not timed")
+        return None
+    mujoco_free_wall.speed = -float(data.qvel[0])  # for the printout: its swim speed at the end
+    return wall
+
+
+def free_run_wall(scenario, results):
+    start = time.perf_counter()
+    results["free"] = run(scenario).summary
+    return time.perf_counter() - start
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=20.0)
@@ -180,6 +248,9 @@ def main():
     timers["run_full"] = lambda: run_wall(scenario, "full", results)
     timers["run_periodic"] = lambda: run_wall(scenario, "periodic", results)
     timers["mujoco"] = lambda: mujoco_wall(scenario, args.duration)
+    free_scenario = load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: {args.duration}}}")
+    timers["free"] = lambda: free_run_wall(free_scenario, results)
+    timers["mujoco_free"] = lambda: mujoco_free_wall(free_scenario, args.duration)
     wall = best_interleaved(timers, args.repeats)
     bare_wall, empty_wall, full_wall = wall["bare"], wall["empty"], wall["full"]
     bare_rt, full_rt = args.duration / bare_wall, args.duration / full_wall
@@ -200,6 +271,15 @@ def main():
           f"{full.mean_thrust_n * 1e3:.3f} mN")
     print("mujoco ellipsoid fluid 1 ms: " + ("not run (mujoco not importable or not at the end)" if mujoco_rt is None
                                           else f"{mujoco_rt:7.1f}× real time ({wall['mujoco']:.3f} s)"))
+    free_rt = args.duration / wall["free"]
+    mujoco_free_rt = None if wall["mujoco_free"] is None else args.duration / wall["mujoco_free"]
+    free = results["free"]
+    print(f"free trevally, run() end to end: {free_rt:7.1f}× real time ({wall['free']:.3f} s); mean speed "
+          f"{free.steady_speed_m_s * 100:.2f} cm/s at m = {free.virtual_mass_kg_m:.4g} kg/m")
+    print("mujoco free base, 1 ms     : " + ("not run (mujoco not importable or not at the end)"
+                                          if mujoco_free_rt is None else
+                                          f"{mujoco_free_rt:7.1f}× real time ({wall['mujoco_free']:.3f} s; its "
+                                          f"speed at the end {mujoco_free_wall.speed * 100:.1f} cm/s)"))
 
     fine = {}
     for factor in (2, 4):
@@ -226,6 +306,8 @@ def main():
         print(f"{num_links:5d}  {s.duration_s / bw:8.1f}  {s.duration_s / fw:8.1f}  {fw / bw:14.2f}")
     print(json.dumps({"bare_rt": round(bare_rt, 2), "full_rt": round(full_rt, 2), "periodic_rt": round(periodic_rt, 2),
                       "mujoco_rt": None if mujoco_rt is None else round(mujoco_rt, 2),
+                      "free_rt": round(free_rt, 2),
+                      "mujoco_free_rt": None if mujoco_free_rt is None else round(mujoco_free_rt, 2),
                       "full_over_bare_cost": round(full_wall / bare_wall, 3),
                       "thrust_error_percent": round(errors["mean_thrust_n"], 3),
                       "speed_error_percent": round(errors["steady_speed_m_s"], 3)}))

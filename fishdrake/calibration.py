@@ -4,7 +4,7 @@ Eq. (21) with the fin's 188.6 mm width gives m = 27.85 kg/m and thrusts about 10
 rig's. ``fit_virtual_mass`` finds, for one scenario, the m whose simulated mean load-cell
 thrust equals the species' measured mean; ``calibration_study`` does it for every species
 and for variations of the two model inputs the thesis does not give and that the fit
-leans on — the drag coefficients (the links' and fin's normal C_D) and the servo's
+leans on — the drag coefficients (the link shells' normal C_D) and the servo's
 derivative time unit — on the one executor (``fishdrake.executor``).
 
 What it shows (measured here, see ``fishdrake table``): no single m fits the three species.
@@ -23,7 +23,7 @@ import numpy as np
 from fishdrake.scenario import Scenario
 from fishdrake.species import get_species
 
-DRAG_COEFFICIENTS = (0.8, 1.2, 1.6, 2.0)  # normal C_D of the links and the fin, the study's range
+DRAG_COEFFICIENTS = (0.8, 1.2, 1.6, 2.0)  # normal C_D of the link shells, the study's range
 DERIVATIVE_UNITS_S = (0.5e-3, 1e-3, 2e-3)  # the servo's ė time unit (fishdrake.servo)
 SETTLING_PERIODS = 2  # whole periods between the ramp and a fit's analysis window
 
@@ -88,7 +88,7 @@ class CalibrationStudy:
 
 def calibration_study(scenarios, drag_coefficients=DRAG_COEFFICIENTS, derivative_units_s=DERIVATIVE_UNITS_S,
                       workers=None, scheduler=None, progress=True):
-    """Fits m for each scenario, then again with the normal C_D of links and fin set to
+    """Fits m for each scenario, then again with the link shells' normal C_D set to
     each of ``drag_coefficients`` and the servo's derivative unit to each of
     ``derivative_units_s`` (empty tuples: just the fits), every fit one task on the
     executor."""
@@ -101,8 +101,9 @@ def calibration_study(scenarios, drag_coefficients=DRAG_COEFFICIENTS, derivative
         items.append(scenario)
         keys.append((scenario.species, "base", 0.0))
         for cd in drag_coefficients:
-            items.append(dataclasses.replace(scenario, hydro=dataclasses.replace(
-                scenario.hydro, link_normal_cd=cd, fin_normal_cd=cd)))
+            # The links' shells only: the fin's normal force is the reactive term (its eq. 19
+            # normal coefficient stays the scenario's, 0 by default).
+            items.append(dataclasses.replace(scenario, hydro=dataclasses.replace(scenario.hydro, link_normal_cd=cd)))
             keys.append((scenario.species, "drag", cd))
         for unit in derivative_units_s:
             items.append(dataclasses.replace(scenario, servo=dataclasses.replace(
@@ -153,7 +154,7 @@ def plot_study(study, path, dpi=110):
         ax.set_yscale("log")
         ax.set_ylabel("virtual mass m (kg/m)")
         ax.grid(True, which="both", alpha=0.3)
-    axes[0].set_xlabel("normal drag coefficient C_D of links and fin")
+    axes[0].set_xlabel("normal drag coefficient C_D of the link shells")
     axes[0].set_title("m fitted to Table 5.1's mean thrust vs C_D")
     axes[1].set_xlabel("servo derivative time unit (ms)")
     axes[1].set_title("m fitted vs the servo's derivative unit")

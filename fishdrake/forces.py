@@ -481,6 +481,9 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
                          velocity_extrapolation, reading)
         self.DeclareStateOutputPort("swim_state", self._swim_index)
+        parts = self.layout()
+        self._net_slice, self._body_slice, self._momentum_slice = parts["net_force"], parts["body_force"], \
+            parts["momentum"]
         # An unrestricted update, like the discrete plant's own step (its sampled output
         # ports): both read the same context at t_k, so the loads evaluated for the plant's
         # step are the cached ones this update reads (a discrete update runs after the plant's
@@ -509,26 +512,23 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         q, v = self._joint_state(context)
         values = self._load_values(context, q, v)
         momentum = tail_momentum(self.link_lengths, self.link_inertials, q, v)
-        n, p = self._n, len(self.panels)
-        net = values[n + 6 + 3 * p:n + 9 + 3 * p]
-        values += body_loads(net, momentum, context.get_discrete_state(self._momentum_index).get_value(),
-                             self.time_step_s)
+        values += body_loads(values[self._net_slice], momentum,
+                             context.get_discrete_state(self._momentum_index).get_value(), self.time_step_s)
         if self.surge == "lighthill":
-            values[-3] = values[n]
+            values[-3] = values[self._n]
         values += momentum
         output.SetFromVector(values)
 
     def _update(self, context, state):
         loads = self._loads.Eval(context)
-        parts = self.layout()
-        fx, fy, mz = loads[parts["body_force"]]
+        fx, fy, mz = loads[self._body_slice]
         if not self.lateral_dynamics:
             fy = mz = 0.0
         swim = swim_step(self._swim(context), fx, fy, mz, self.swim_params, self.time_step_s)
         if not self.lateral_dynamics:
             swim[4] = swim[5] = 0.0
         state.get_mutable_discrete_state(self._swim_index).SetFromVector(swim)
-        state.get_mutable_discrete_state(self._momentum_index).SetFromVector(loads[parts["momentum"]])
+        state.get_mutable_discrete_state(self._momentum_index).SetFromVector(loads[self._momentum_slice])
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,

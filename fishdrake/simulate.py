@@ -13,6 +13,7 @@ Definitions used in the summary (the thesis does not spell them out):
 """
 
 import csv
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -119,6 +120,10 @@ class RunSummary:
     tip_excursion_m: float = float("nan")  # peak-to-peak lateral tip motion A_pp over the window
     strouhal_number: float = float("nan")  # St = f·A_pp/U with U the steady speed
     virtual_mass_source: str = ""  # "scenario" (fitted or set) or "eq. (21)" (first principles)
+    # Mean surge speed over the last period minus that over the window's first period: a
+    # free run that has not settled says so (the body's time constant is ~10 s).
+    speed_drift_m_s: float = float("nan")
+    dh_dt_reading: str = "material"
 
     @property
     def speed_body_lengths_s(self):
@@ -236,12 +241,14 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSI
     oscillation = float(np.ptp(logs["swim_state"][last, 3]))
     excursion = float(np.ptp(logs["sim.tip_state"][mask, 1])) if "sim.tip_state" in logs.signals else float("nan")
     strouhal = 1.0 / period * excursion / speed if speed > 0 else float("nan")
+    drift = speed - float(window_mean(t, logs["swim_state"][:, 3], start, start + period)) if periods else float("nan")
     return RunSummary(scenario.species, scenario.duration_s, window, mean_thrust,
                       float(window_peak(t, thrust, start, end, 1.0)), float(window_peak(t, thrust, start, end, -1.0)),
                       float(lighthill), speed, float(steady_speed(mean_thrust, params)), percent, rms, amp_error, lag,
                       virtual_mass_from(scenario), wall_time_s, scenario.hydro.thrust_form, scenario.coupling, path,
                       tail_simulated_s, periods, describe_sensor(scenario.load_cell), *sensed_figures, oscillation,
-                      excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario")
+                      excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario",
+                      drift, scenario.hydro.dh_dt_reading)
 
 
 def _collect(swim, context, names=None):
@@ -468,3 +475,73 @@ def derived_signals(scenario, logs):
     pwm = servo.pid_pwm(error, goal_rate - omega, np.zeros_like(error), servo_gains_from(scenario), params)
     current = servo.motor_current(servo.motor_torque(pwm, omega, params), params)
     return {"sim.pwm": pwm, ports.CURRENT_MEASURED: current}
+
+
+#: The model choices the thesis leaves open that move a free swimmer's speed most: the
+#: reactive thrust's form (small-amplitude eq. 20 or Lighthill's large-amplitude 1971 form)
+#: × the reading of ∂h/∂t (``hydrodynamics.DH_DT_READINGS``).
+FREE_MODEL_CHOICES = (("thesis", "material"), ("thesis", "eulerian"), ("large_amplitude", "material"),
+                      ("large_amplitude", "eulerian"))
+
+
+@dataclass
+class FreeModelRow:
+    """One model choice's free run, its virtual mass refitted to Table 5.1's tethered mean."""
+
+    thrust_form: str
+    dh_dt_reading: str
+    virtual_mass_kg_m: float
+    fitted_here: bool  # refitted for this row (False: the scenario's own m, for its own choice)
+    tethered_mean_thrust_n: float  # the fit's target: the species' measured mean
+    thesis_method_speed_m_s: float  # eq. (28) from that tethered mean (the thesis's §5.1 method)
+    speed_m_s: float
+    speed_oscillation_m_s: float
+    strouhal_number: float
+    speed_drift_m_s: float
+
+
+def with_model(scenario, thrust_form, dh_dt_reading, virtual_mass_kg_m=None):
+    """``scenario`` with the reactive thrust's form and ∂h/∂t reading (and m) replaced."""
+    hydro = dataclasses.replace(scenario.hydro, thrust_form=thrust_form, dh_dt_reading=dh_dt_reading)
+    if virtual_mass_kg_m is not None:
+        hydro = dataclasses.replace(hydro, virtual_mass_kg_m=float(virtual_mass_kg_m))
+    return dataclasses.replace(scenario, hydro=hydro)
+
+
+def tethered_mean_thrust(scenario):
+    """The scenario's mean load-cell thrust on the rig (coupling tethered, U = 0) [N]."""
+    return run(dataclasses.replace(scenario, coupling="tethered")).summary.mean_thrust_n
+
+
+def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False):
+    """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading) of ``choices``,
+    each with the virtual mass refitted (``calibration.fit_virtual_mass``, tethered) so
+    that its tethered mean thrust is Table 5.1's: the tethered datum fixes the thrust at
+    U = 0, not its slope in U, so the spread of these speeds is what the thesis leaves open.
+    The scenario's own choice keeps its m (fitted once and shipped). Returns FreeModelRow's."""
+    from fishdrake.calibration import fit_virtual_mass
+
+    params = swim_params_from(scenario)
+    own = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(choices), unit="model", leave=False, desc="free swimming under each model choice")
+    rows = []
+    for form, reading in choices:
+        model = with_model(scenario, form, reading)
+        if (form, reading) == own and scenario.hydro.virtual_mass_kg_m is not None:
+            m, fitted, thrust = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario)
+        else:
+            fit = fit_virtual_mass(dataclasses.replace(model, coupling="tethered"))
+            m, fitted, thrust = fit["m_kg_m"], True, fit["mean_thrust_n"]
+        free = run(with_model(scenario, form, reading, m)).summary
+        rows.append(FreeModelRow(form, reading, m, fitted, thrust, float(steady_speed(thrust, params)),
+                                 free.steady_speed_m_s, free.speed_oscillation_m_s, free.strouhal_number,
+                                 free.speed_drift_m_s))
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    return rows

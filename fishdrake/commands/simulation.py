@@ -108,6 +108,43 @@ def print_summary(result, first_principles=None):
           " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
 
 
+def print_free_summary(result, tethered_thrust_n=None, rows=None):
+    """What a free run is: its mean speed, swing, St and whether it settled, beside the
+    thesis's method (eq. 28 from the tethered mean thrust), and the range the model choices
+    the thesis leaves open span (``simulate.free_model_range``)."""
+    from fishdrake.station import swim_params_from
+    from fishdrake.swim_dynamics import steady_speed
+
+    s, sc = result.summary, result.scenario
+    ref = get_species(s.species).reference
+    if rows is not None:
+        own = [r for r in rows if (r.thrust_form, r.dh_dt_reading) == (s.thrust_form, s.dh_dt_reading)]
+        tethered_thrust_n = own[0].tethered_mean_thrust_n if own else tethered_thrust_n
+    print(f"\nfree swimming ({s.thrust_form} thrust form, ∂h/∂t read {s.dh_dt_reading}, fin normal force: the "
+          f"reactive term{'' if sc.hydro.fin_normal_cd == 0 else f' plus eq. (19) drag C_n {sc.hydro.fin_normal_cd:g}'}"
+          f", sway/yaw {'on' if sc.swim.lateral_dynamics else 'off (surge only, as the thesis)'}):")
+    settled = abs(s.speed_drift_m_s) <= 0.01 * abs(s.steady_speed_m_s)
+    print(f"  mean speed {s.steady_speed_m_s * 100:.2f} cm/s over the last period, within-cycle swing "
+          f"{s.speed_oscillation_m_s * 100:.2f} cm/s peak to peak, St = {s.strouhal_number:.2f}; across the window "
+          f"the mean speed changed by {s.speed_drift_m_s * 100:+.2f} cm/s "
+          f"({'settled' if settled else 'NOT settled: run longer, --duration'})")
+    if tethered_thrust_n is not None:
+        thesis = float(steady_speed(tethered_thrust_n, swim_params_from(sc)))
+        print(f"  the thesis's method (§5.1): eq. (28) with the tethered mean thrust {tethered_thrust_n * 1e3:.2f} mN "
+              f"gives {thesis * 100:.1f} cm/s (Table 5.1 prints {ref.forward_speed_cm_s:g} cm/s); a free swimmer of "
+              "this size cruises at St 0.2-0.4")
+    if rows:
+        table = [[r.thrust_form, r.dh_dt_reading, r.virtual_mass_kg_m, "refitted" if r.fitted_here else "scenario",
+                  r.tethered_mean_thrust_n * 1e3, r.speed_m_s * 100, r.speed_oscillation_m_s * 100, r.strouhal_number,
+                  r.speed_drift_m_s * 100] for r in rows]
+        print("  the range the thesis leaves open: each row's m fitted so the tethered mean is Table 5.1's "
+              "(the datum fixes the thrust at U = 0, not its slope in U):")
+        print(format_table(["thrust form", "∂h/∂t reading", "m (kg/m)", "m from", "tethered mean (mN)",
+                            "free speed (cm/s)", "swing (cm/s)", "St", "drift (cm/s)"], table, float_format=".3g"))
+        speeds = [r.speed_m_s * 100 for r in rows]
+        print(f"  free speeds span {min(speeds):.1f}-{max(speeds):.1f} cm/s across these choices")
+
+
 def run_simulate(args):
     from fishdrake.plotting import plot_run
     from fishdrake.simulate import check_window, run
@@ -138,6 +175,11 @@ def run_simulate(args):
         first_principles = run(dataclasses.replace(scenario, hydro=dataclasses.replace(
             scenario.hydro, virtual_mass_kg_m=None)), path=path).summary
     print_summary(result, first_principles)
+    if scenario.coupling == "free":
+        from fishdrake.simulate import free_model_range, tethered_mean_thrust
+
+        rows = None if args.no_range else free_model_range(scenario, progress=not args.quiet)
+        print_free_summary(result, tethered_mean_thrust(scenario) if rows is None else None, rows)
     out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
         f"simulate-{scenario.species}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
@@ -268,6 +310,9 @@ def register(subparsers):
                      help="interface Meshcat listens on (default localhost; 0.0.0.0 for all)")
     sim.add_argument("--full", action="store_true",
                      help="simulate the tail for the whole duration (tethered runs otherwise stop once periodic)")
+    sim.add_argument("--no-range", action="store_true",
+                     help="free scenarios: skip the table of the speed under each thrust form × ∂h/∂t reading "
+                          "(each refitted to Table 5.1; ~4 free runs and their fits)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=run_simulate)
 
