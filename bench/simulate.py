@@ -15,7 +15,7 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
 * periodic: ``run(path="periodic")`` end to end: the tail until periodic, the rest repeated.
 * accuracy: the default step's mean thrust and steady speed against the step → 0 limit
   extrapolated from h/2 and h/4 (2·f(h/4) − f(h/2), the residual error being first order),
-  at the trevally's calibrated virtual mass (0.673 kg/m).
+  at the trevally's calibrated virtual mass (0.2333 kg/m, species.yaml).
 * free: ``run()`` of the shipped ``trevally_free`` scenario (the swim state advanced at the
   plant's step inside the loads system) end to end; mujoco free: the same chain behind a
   body that slides in x and y and turns about z, MuJoCo's ellipsoid fluid model on body
@@ -50,7 +50,7 @@ from fishdrake.station import (MakeSwimDiagram, _add_desired_state, command_lead
 from fishdrake.tail_design import TAIL_LENGTH_M
 from fishdrake.tail_model import joint_name, make_tail_urdf
 
-CALIBRATED_TREVALLY_KG_M = 0.673  # fishdrake table, at the converged defaults
+CALIBRATED_TREVALLY_KG_M = 0.2333  # tools/refit_virtual_masses.py (species.yaml), at the converged defaults
 
 
 class EmptyForce(LeafSystem):

@@ -147,8 +147,9 @@ def test_yaw_rate_sweeps_the_tail_through_the_water():
 
 def test_calibration_fits_the_measured_mean_from_first_principles():
     """Started from eq. (21)'s 27.85 kg/m, the fit lands on the shipped trevally value and
-    reproduces Table 5.1's 29.8 mN; the Lighthill term alone would need far less m,
-    because the fit also pays for the links' mean drag."""
+    reproduces Table 5.1's 29.8 mN. With the fin's normal force the reactive term alone,
+    the links' mean drag is a small part of the mean (it was ~60 % with an eq. 19 bluff
+    drag on the fin), so the Lighthill term alone would need within 10 % of the same m."""
     from fishdrake.calibration import calibration_study, fit_virtual_mass
 
     scenario = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: null}}")
@@ -156,7 +157,8 @@ def test_calibration_fits_the_measured_mean_from_first_principles():
     assert fit["mean_thrust_n"] == pytest.approx(29.8e-3, rel=2e-3)
     shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
     assert fit["m_kg_m"] == pytest.approx(shipped, rel=5e-3)
-    assert fit["m_lighthill_only_kg_m"] < 0.5 * fit["m_kg_m"] and fit["drag_and_inertia_n"] < 0
+    assert fit["m_lighthill_only_kg_m"] == pytest.approx(fit["m_kg_m"], rel=0.1)
+    assert abs(fit["drag_and_inertia_n"]) < 0.1 * fit["target_thrust_n"]
     study = calibration_study([load_scenario(scenario_name="boxfish")], drag_coefficients=(0.8, 2.0),
                               derivative_units_s=(), workers=0, progress=False)
     # One joint: no mean link drag by symmetry, so C_D barely moves the boxfish's fit.

@@ -5,29 +5,32 @@
 # simulated mean load-cell thrust equals Table 5.1's measured mean (trevally 29.8 mN,
 # butterfish 19.81 mN, boxfish 6.46 mN). Eq. (21) with the fin's 188.6 mm width gives
 # 27.85 kg/m and thrusts about 100x the rig's; no single m fits all three species (see
-# `fishdrake table`). Provenance: fishdrake 0.1.0 at the shipped defaults (5 ms step,
-# command_lead_steps 1, load_velocity_extrapolation 0.5, pd_compensation_max_omega_h 1,
-# link_normal_cd 1.2, derivative unit 1 ms, periodic path), calibrate_virtual_mass with
-# tolerance 1e-4, measured 2026-12-13. Refit after changing any model setting:
-#     fishdrake table            (prints the per-species fit)
+# `fishdrake table`). The force model (issue 18): the fin's normal force is the reactive
+# term alone (fin_normal_cd 0, its skin friction kept), the link shells' eq. (19) drag,
+# thesis thrust form, dh/dt read on the material tip. Provenance: at the shipped defaults
+# (5 ms step, command_lead_steps 1, load_velocity_extrapolation 0.5,
+# pd_compensation_max_omega_h 1, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
+# calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 863357b, BEFORE the
+# issue-17 servo fix. Refit after changing any model setting, with one command:
+#     python tools/refit_virtual_masses.py      (rewrites the values and this line)
 # Everything else a run reports (max/min, speed, tracking, the Lighthill term) is predicted.
 trevally:
   species: trevally
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 0.6732
+    virtual_mass_kg_m: 0.2333
 
 butterfish:
   species: butterfish
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 0.9317
+    virtual_mass_kg_m: 0.2822
 
 boxfish:
   species: boxfish
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 3.988
+    virtual_mass_kg_m: 3.976
 
 # The discretized body wave instead of Table 5.1's harmonic drive (m: the trevally's fit,
 # made with the harmonic drive).
@@ -36,11 +39,14 @@ trevally_wave:
   trajectory: wave
   discretization_base: follow
   hydro:
-    virtual_mass_kg_m: 0.6732
+    virtual_mass_kg_m: 0.2333
 
-# Free swimming: the swim speed feeds back into the tail's flow, the tail's net force on
-# the body (thrust minus its drag in the flow: the load cell's reading) drives surge, and
-# its lateral force and yaw moment drive sway and yaw (eq. 23-24). Thesis thrust form.
+# Free swimming: the swim speed feeds back into the tail's flow and the tail's net force on
+# the body (thrust minus its drag in the flow and its momentum's rate: the load cell's
+# reading) drives surge; the swim state advances at the plant's step with the loads. Sway
+# and yaw (eq. 23-24) are swim.lateral_dynamics, off as in the thesis. Thesis thrust form;
+# m is the trevally's (`fishdrake simulate` on this scenario shows the other model choices,
+# each refitted).
 # The body's yaw inertia is a whole fish body's, not Table 3.4's 5.08e-4 kg m^2 (about
 # 30x below a 1.19 kg, 0.505 m body's): a slender ellipsoid m (L^2 + w^2)/20 with
 # L = 0.505 m, w = 0.06 m gives 0.0154 kg m^2.
@@ -48,7 +54,7 @@ trevally_free:
   species: trevally
   coupling: free
   hydro:
-    virtual_mass_kg_m: 0.6732
+    virtual_mass_kg_m: 0.2333
   swim:
     J_bz_kg_m2: 0.0154
 
