@@ -45,9 +45,13 @@ def summary_rows(summary):
     ref = get_species(summary.species).reference
     comparable = not ref.note  # the boxfish's printed max/min cannot be compared
     fitted = " [fitted]" if summary.virtual_mass_source == "scenario" else ""
+    if summary.coupling == "free":  # the fit is tethered; a free body's mean force balances its drag
+        first = ("mean force on the body (mN), free: balances its drag", summary.mean_thrust_n * 1e3, None, None)
+    else:
+        first = (f"mean thrust (mN){fitted}", summary.mean_thrust_n * 1e3, ref.mean_thrust_mN,
+                 _relative(summary.mean_thrust_n * 1e3, ref.mean_thrust_mN))
     rows = [
-        (f"mean thrust (mN){fitted}", summary.mean_thrust_n * 1e3, ref.mean_thrust_mN,
-         _relative(summary.mean_thrust_n * 1e3, ref.mean_thrust_mN)),
+        first,
         ("sensed max thrust (mN)", summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN if comparable else None,
          _relative(summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN) if comparable else None),
         ("sensed min thrust (mN)", summary.sensed_min_thrust_n * 1e3, ref.min_thrust_mN if comparable else None,
