@@ -7,6 +7,7 @@ the gains in a scenario are the numbers written to the real control table.
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
+from pydrake.systems.primitives import MatrixGain, Multiplexer, ZeroOrderHold
 
 from fishdrake import servo
 
@@ -138,3 +139,94 @@ def dynamixel_to_si_gains(gains, params=None):
     return (kp * per_rad * torque_per_pwm,
             ki * per_rad / params.integral_time_unit_s * torque_per_pwm,
             kd * per_rad * params.derivative_time_unit_s * torque_per_pwm)
+
+
+# --- How the servo law meets Drake's discrete plant ---------------------------------
+#
+# The XM430 law, τ = clamp(K_p(θ_d − θ) + K_d(θ̇_d − θ̇) + K_i∫e, ±τ_stall) − c·θ̇ (the
+# back-EMF c = τ_stall/ω_no-load acts beyond the PWM clamp), is what the simulated station
+# must reproduce as its step h → 0 (tests/test_reference_chain.py holds it to a separately
+# written continuous-time model). With ``ServoPid.pd_in_plant`` the P and D terms are the
+# plant's PD actuators: Drake's SAP solver applies clamp(K_p(q_d − q[k+1]) + K_d'(v_d −
+# v[k+1]), ±effort) implicitly, inside the effort clamp, with q[k+1] = q[k] + h·v[k+1]; the
+# back-EMF is joint damping (implicit, on v[k+1]) plus, optionally, an explicit part.
+#
+# The plant's v[k+1] is the mean velocity of the step, the velocity at t_k+½, so the step's
+# velocity change spans t_k−½ … t_k+½ and the law belongs at t_k. Scheme "trapezoidal"
+# (the default; ``SERVO_SCHEMES``) feeds the solver
+#     q_d = g(t_k) + h·v[k],   v_d = 2·ġ(t_k) − v[k],   K_d' = K_d/2,   joint damping c/2,
+# and applies −(c/2)·v[k] beside the water's loads, which makes the clamped expression
+#     K_p(g − q[k]) + K_d(ġ − ½(v[k] + v[k+1])) − K_p·h·(v[k+1] − v[k])
+# — the law at t_k with the velocity averaged over the step (trapezoidal), less a damper on
+# the step's velocity *change*, O(h²), that keeps the stiff caudal servo stable at any step
+# (it acts as an added inertia K_p·h²). The back-EMF is c·½(v[k] + v[k+1]) outside the
+# clamp. Everything that the clamp should see is inside it, the same at every step size,
+# and the scheme is second order. Scheme "implicit" is plain backward Euler (goal for t_k+1,
+# θ̇_d at t_k+1, K_d' = K_d, damping c implicit): first order, its K_p·h damper on the
+# tracking error left in; kept for comparison. The explicit ``ServoPid`` (pd_in_plant
+# false) evaluates the law at the step's start.
+#
+# The goal's rate θ̇_d is formed from the goal samples alone (a real servo receives only
+# goal positions): "bdf2" (3g_k − 4g_k−1 + g_k−2)/(2h), the rate at g_k's own instant to
+# O(h²); "backward" (g_k − g_k−1)/h, half a step earlier (first order).
+
+SERVO_SCHEMES = ("trapezoidal", "implicit")
+GOAL_RATE_RULES = ("bdf2", "backward")
+
+
+def goal_lead_steps(pd_in_plant, scheme="trapezoidal"):
+    """How many plant steps ahead the goal is read [steps]: the "implicit" scheme holds
+    q[k+1] (one step on) to its goal; the trapezoidal and explicit forms apply the law at
+    t_k."""
+    return 1.0 if (pd_in_plant and scheme == "implicit") else 0.0
+
+
+def plant_pd_split(kp, kd, damping, scheme="trapezoidal"):
+    """(K_p', K_d', implicit joint damping, explicit damping) [N·m/rad, N·m·s/rad, N·m·s/rad,
+    N·m·s/rad] that the plant's PD actuators and joints take for a servo of stiffness K_p,
+    derivative gain K_d and back-EMF damping c under ``scheme`` (see above)."""
+    if scheme not in SERVO_SCHEMES:
+        raise ValueError(f"servo scheme {scheme!r} is not allowed; choose one of {', '.join(SERVO_SCHEMES)}")
+    if scheme == "implicit":
+        return kp, kd, damping, 0.0
+    return kp, 0.5 * kd, 0.5 * damping, 0.5 * damping
+
+
+def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="trapezoidal", rate_rule="bdf2"):
+    """Adds, in C++ systems, the servos' desired state formed from the goal positions and
+    returns (servo_desired, plant_desired): (g, ġ) at the goal's instant for the servo's
+    own reports, and the (q_d, v_d) the plant's PD actuators take under ``scheme``.
+
+    ``goal`` is an output port of N goal positions [rad] that the plant samples at t_k;
+    ``plant_state`` the plant's state (q, v) output (the trapezoidal scheme reads v[k]).
+    Two ``ZeroOrderHold``s at the plant's period hand the update at t_k the goals of t_k−1
+    and t_k−2 (a hold's value at t_k is its sample of t_k−1; a one-step
+    ``DiscreteTimeDelay`` would hand over t_k−2's, which once doubled θ̇_d)."""
+    if rate_rule not in GOAL_RATE_RULES:
+        raise ValueError(f"goal rate rule {rate_rule!r} is not allowed; choose one of {', '.join(GOAL_RATE_RULES)}")
+    if scheme not in SERVO_SCHEMES:
+        raise ValueError(f"servo scheme {scheme!r} is not allowed; choose one of {', '.join(SERVO_SCHEMES)}")
+    if not time_step_s > 0:
+        raise ValueError(f"the servo's desired state needs a discrete plant step > 0 s, got {time_step_s!r}")
+    one = builder.AddNamedSystem("goal_one_step_back", ZeroOrderHold(time_step_s, n))
+    two = builder.AddNamedSystem("goal_two_steps_back", ZeroOrderHold(time_step_s, n))
+    builder.Connect(goal, one.get_input_port())
+    builder.Connect(one.get_output_port(), two.get_input_port())
+    history = builder.AddNamedSystem("goal_history", Multiplexer([n, n, n, 2 * n]))
+    builder.Connect(goal, history.get_input_port(0))
+    builder.Connect(one.get_output_port(), history.get_input_port(1))
+    builder.Connect(two.get_output_port(), history.get_input_port(2))
+    builder.Connect(plant_state, history.get_input_port(3))
+    eye, zero = np.eye(n), np.zeros((n, n))
+    h = float(time_step_s)
+    rate = [1.5 * eye / h, -2.0 * eye / h, 0.5 * eye / h] if rate_rule == "bdf2" else [eye / h, -eye / h, zero]
+    servo_rows = np.block([[eye, zero, zero, zero, zero], rate + [zero, zero]])
+    if scheme == "trapezoidal":  # q_d = g + h·v[k], v_d = 2ġ − v[k]
+        plant_rows = np.block([[eye, zero, zero, zero, h * eye], [2 * r for r in rate] + [zero, -eye]])
+    else:
+        plant_rows = servo_rows
+    servo_desired = builder.AddNamedSystem("servo_desired_state", MatrixGain(servo_rows))
+    plant_desired = builder.AddNamedSystem("plant_desired_state", MatrixGain(plant_rows))
+    for gain in (servo_desired, plant_desired):
+        builder.Connect(history.get_output_port(0), gain.get_input_port())
+    return servo_desired.get_output_port(), plant_desired.get_output_port()

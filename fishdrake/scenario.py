@@ -15,6 +15,7 @@ from typing import List, Optional, Union
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
+from fishdrake.controllers import GOAL_RATE_RULES, SERVO_SCHEMES
 from fishdrake.hydrodynamics import THRUST_FORMS
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
@@ -97,14 +98,13 @@ class SimulatedTail:
     """The MultibodyPlant tail in its simulated tank."""
 
     time_step_s: float = 5e-3  # discrete plant step [s] (≤ 2 ms with servo.pd_in_plant false)
-    # Consistent instants in the discrete step (see station.command_lead_s and
-    # forces.TailHydrodynamics); 1, 0.5, 1 make the default step converged to < 1 %,
-    # 0, 0, 0 reproduce the first-order scheme (goal and loads half a step to a step late).
-    command_lead_steps: float = 1.0  # the goal position is read this many steps ahead
+    # How the servo law meets the discrete step (fishdrake.controllers, "How the servo law
+    # meets Drake's discrete plant"): the goal is read this many steps ahead; unset → 1 for
+    # the plant's implicit PD (it holds q[k+1] to the goal), 0 for an explicit controller.
+    command_lead_steps: Optional[float] = None
+    servo_scheme: str = "trapezoidal"  # "trapezoidal" (2nd order, the default) or "implicit" (backward Euler)
+    goal_rate: str = "bdf2"  # the servo's θ̇_d from the goals: "bdf2" (2nd order, same instant) or "backward"
     load_velocity_extrapolation: float = 0.5  # loads at v + c·(v − v_prev): the state's own instant
-    # Implicit PD's step-sized damper removed on joints with ω_n·h ≤ this (0 → off); see
-    # station.implicit_pd_compensation.
-    pd_compensation_max_omega_h: float = 1.0
 
 
 @dataclass
@@ -199,6 +199,12 @@ def validate_scenario(scenario):
         raise ValueError(f"ramp_s = {scenario.ramp_s!r} must be finite and ≥ 0")
     if isinstance(scenario.driver, SimulatedTail):
         _positive("driver.time_step_s", scenario.driver.time_step_s)
+        _choice("driver.goal_rate", scenario.driver.goal_rate, GOAL_RATE_RULES)
+        _choice("driver.servo_scheme", scenario.driver.servo_scheme, SERVO_SCHEMES)
+        lead = scenario.driver.command_lead_steps
+        if lead is not None and not (np.isfinite(lead) and 0 <= lead <= 4):
+            raise ValueError(f"driver.command_lead_steps = {lead!r} must be a number of steps in 0…4 "
+                             "(or unset for the controller's own lead)")
         explicit = scenario.servo.controller == "pid" or not scenario.servo.pd_in_plant
         limit = EXPLICIT_SERVO_MAX_STEP_S if explicit else IMPLICIT_SERVO_MAX_STEP_S
         if scenario.driver.time_step_s > limit:

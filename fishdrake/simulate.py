@@ -459,7 +459,7 @@ def derived_signals(scenario, logs):
         return {}
     trajectory = desired_trajectory(scenario)
     n = trajectory.num_joints
-    lead = command_lead_s(scenario) - 0.5 * scenario.driver.time_step_s
+    lead = command_lead_s(scenario)  # the goal rate the servo sees is formed at the goal's own instant
     goal_rate = np.stack([ramped_state(trajectory, scenario.ramp_s, logs.time_s + lead[j])[:, n + j]
                           for j in range(n)], axis=1)
     error = logs[ports.POSITION_COMMANDED] - logs[ports.POSITION_MEASURED]

@@ -21,12 +21,13 @@ from pydrake.multibody.tree import PdControllerGains
 from pydrake.multibody.plant import (AddMultibodyPlant, MultibodyPlantConfig)
 from pydrake.systems.controllers import PidController
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import (Adder, ConstantVectorSource, Demultiplexer, DiscreteTimeDelay, LogVectorOutput,
-                                        MatrixGain, Multiplexer, Saturation, TrajectorySource)
+from pydrake.systems.primitives import (Adder, ConstantVectorSource, MatrixGain, Demultiplexer, LogVectorOutput,
+                                        Saturation, TrajectorySource)
 from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
-from fishdrake.controllers import ServoPid, dynamixel_to_si_gains
+from fishdrake.controllers import (AddServoDesiredState, ServoPid, dynamixel_to_si_gains, goal_lead_steps,
+                                  plant_pd_split)
 from fishdrake.forces import DragPanel, RigLoadCell, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
@@ -80,13 +81,24 @@ def servo_pid_from(scenario):
                     pd_in_plant=scenario.servo.pd_in_plant)
 
 
-def set_plant_pd_gains(plant, controller):
-    """Gives the plant's joint actuators the controller's P and D gains when it runs them
-    in the plant (``ServoPid.pd_in_plant``); call before ``plant.Finalize()``."""
+def set_plant_pd_gains(plant, controller, scheme="trapezoidal"):
+    """Gives the plant's joint actuators the controller's P and D gains, and its joints
+    their implicit share of the back-EMF damping, when the plant runs the PD law
+    (``ServoPid.pd_in_plant``; the split is ``controllers.plant_pd_split``'s for
+    ``scheme``). Returns the explicit damping per joint [N·m·s/rad] the station applies
+    beside the water's loads (zeros when the plant does not run the law). Call before
+    ``plant.Finalize()``."""
+    n = len(controller.gains)
+    explicit = np.zeros(n)
     if not controller.pd_in_plant:
-        return
+        return explicit
     for i, (kp, kd) in enumerate(controller.plant_pd_gains()):
-        plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(PdControllerGains(p=kp, d=kd))
+        joint = plant.GetJointByName(joint_name(i))
+        kp_plant, kd_plant, implicit, explicit[i] = plant_pd_split(kp, kd, joint.default_damping(), scheme)
+        plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(
+            PdControllerGains(p=kp_plant, d=kd_plant))
+        joint.set_default_damping(implicit)
+    return explicit
 
 
 def swim_params_from(scenario):
@@ -135,26 +147,6 @@ def _check_joint_range(peaks_rad, scenario):
                          f"scale for this drive is {largest:.2f}")
 
 
-def _add_desired_state(builder, position, n, time_step_s):
-    """(θ_d, θ̇_d) for the servos from the goal positions alone, all in C++ systems:
-    θ̇_d = (θ_d[k] − θ_d[k−1]) / h, the goal's change over the plant step h, which is
-    what the XM430's D term sees of a goal that moves between its ticks. With the wave
-    source leading the goal by one step (``command_lead_s``), θ_d[k] is the goal for the
-    end of the step the plant is taking and θ̇_d its mean rate over that step — the
-    same instants as the discrete plant's q[k+1] and v[k+1], so the implicit PD law
-    compares like with like."""
-    delay = builder.AddNamedSystem("goal_previous", DiscreteTimeDelay(time_step_s, 1, n))
-    builder.Connect(position, delay.get_input_port())
-    both = builder.AddNamedSystem("goal_pair", Multiplexer([n, n]))
-    builder.Connect(position, both.get_input_port(0))
-    builder.Connect(delay.get_output_port(), both.get_input_port(1))
-    eye = np.eye(n)
-    gain = builder.AddNamedSystem("desired_state_from_position",
-                                  MatrixGain(np.block([[eye, 0 * eye], [eye / time_step_s, -eye / time_step_s]])))
-    builder.Connect(both.get_output_port(0), gain.get_input_port())
-    return gain.get_output_port()
-
-
 def joint_inertias_kg_m2(design):
     """Each joint's inertia about its axis with the chain straight: links i…N by the
     parallel-axis theorem [kg·m²] (what sets the servo loop's natural frequency)."""
@@ -170,53 +162,26 @@ def joint_inertias_kg_m2(design):
     return np.array(inertias)
 
 
-def pd_compensation(scenario):
-    """Per joint, the coefficient b = Kp·h [N·m·s/rad] of the implicit PD law's first-order
-    error that the simulated station takes back out (0 where it keeps the plain implicit
-    law, or when there is nothing to compensate).
-
-    The plant's implicit PD evaluates Kp·(θ_d − q) at q[k+1] = q[k] + h·v[k+1]: beside the
-    law at q[k] it adds Kp·h·(θ̇_d − v[k+1]), an extra damper of Kp·h on the tracking
-    error that the step's own size sets — on joints 1–2 (Kp = 18.7 N·m/rad, h = 5 ms) it
-    shaves ~0.2 % off their amplitude, which the links' mean drag turns into a +5 %
-    thrust bias. Where the loop is slow against the step (ω_n·h ≤
-    ``driver.pd_compensation_max_omega_h``, ω_n = √(Kp/I)) the damper is taken back out:
-    joint damping c → c − b (implicit, on v[k+1]) and a feed-forward −b·θ̇_d. The law then
-    acts on q[k] with the goal at t_k, a step earlier than the uncompensated joints', so
-    their goal is read one more step ahead (``command_lead_s``). The stiffness is then
-    explicit in effect, so this is done only where an explicit law is stable with margin
-    (ω_n·h < 2 is the limit); the stiff caudal servo (ω_n·h ≈ 1.9 at 5 ms) keeps the
-    implicit law, whose error there is 0.03 % of amplitude."""
-    driver = scenario.driver
-    n = len(scenario.tail.link_lengths_m)
-    if (not isinstance(driver, SimulatedTail) or scenario.servo.controller != "dynamixel"
-            or not scenario.servo.pd_in_plant or driver.pd_compensation_max_omega_h <= 0.0):
-        return np.zeros(n)
-    design = tail_design_from(scenario)
-    h = driver.time_step_s
-    coefficients = np.zeros(n)
-    gains = dynamixel_to_si_gains(servo_gains_from(scenario),
-                                  servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s))[0]
-    for i, (kp, inertia) in enumerate(zip(gains, joint_inertias_kg_m2(design))):
-        if np.sqrt(kp / inertia) * h <= driver.pd_compensation_max_omega_h and kp * h < design.joint_damping_nm_s:
-            coefficients[i] = kp * h
-    return coefficients
-
-
 def command_lead_s(scenario):
     """How far ahead of the plant's time each joint's goal position is sampled [s].
 
-    A discrete plant applies the goal read at t_k over the step to t_k+1 and its
+    A discrete plant applies the goal read at t_k over the step to t_k+1, and its
     implicit PD law holds q at t_k+1 to it; read at t_k, every goal would be a step late
     (0.5° of phase at 5 ms and 0.75 Hz, a bias that shrinks only with the step). The
     drive is known in advance, so the source hands the simulated station the goal for
-    t_k + h·``driver.command_lead_steps`` (1 by default). The rig has no such offset:
-    its servos take each goal when it arrives. Joints with ``pd_compensation`` read one
-    step further ahead."""
-    if isinstance(scenario.driver, SimulatedTail):
-        compensated = pd_compensation(scenario) > 0
-        return scenario.driver.time_step_s * (scenario.driver.command_lead_steps + compensated)
-    return np.zeros(len(scenario.tail.link_lengths_m))
+    t_k + h·lead, the lead in steps being ``driver.command_lead_steps`` or, unset, the
+    controller's own (``controllers.goal_lead_steps``: 1 for the plant's implicit PD, 0
+    for an explicit law). The rig has no such offset: its servos take each goal when it
+    arrives."""
+    n = len(scenario.tail.link_lengths_m)
+    driver = scenario.driver
+    if not isinstance(driver, SimulatedTail):
+        return np.zeros(n)
+    steps = driver.command_lead_steps
+    if steps is None:
+        steps = goal_lead_steps(scenario.servo.controller == "dynamixel" and scenario.servo.pd_in_plant,
+                                driver.servo_scheme)
+    return np.full(n, driver.time_step_s * steps)
 
 
 def drive_trajectory(scenario, lead_s=0.0, end_s=None, samples_per_period=64):
@@ -273,14 +238,11 @@ def MakeTailStation(scenario, meshcat=None):
     weld = plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
     dynamixel = scenario.servo.controller == "dynamixel"
-    compensation = None
+    scheme = scenario.driver.servo_scheme
+    explicit_damping = np.zeros(n)
     if dynamixel:
         controller = servo_pid_from(scenario)
-        set_plant_pd_gains(plant, controller)
-        compensation = pd_compensation(scenario)
-        for i, b in enumerate(compensation):
-            joint = plant.GetJointByName(joint_name(i))
-            joint.set_default_damping(joint.default_damping() - b)
+        explicit_damping = set_plant_pd_gains(plant, controller, scheme)
     plant.Finalize()
     parts = TailStationParts(plant=plant)
 
@@ -289,12 +251,15 @@ def MakeTailStation(scenario, meshcat=None):
     command = builder.AddNamedSystem("command_limits", Saturation(np.full(n, -limit), np.full(n, limit)))
     builder.ExportInput(command.get_input_port(), ports.POSITION)
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
-    desired = _add_desired_state(builder, command.get_output_port(), n, scenario.driver.time_step_s)
+    # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
+    # servo law meets Drake's discrete plant").
+    desired, plant_desired = AddServoDesiredState(builder, command.get_output_port(), plant.get_state_output_port(),
+                                                  n, scenario.driver.time_step_s, scheme, scenario.driver.goal_rate)
 
     if dynamixel:
         builder.AddNamedSystem("servo_pid", controller)
         if controller.pd_in_plant:
-            builder.Connect(desired, plant.get_desired_state_input_port(model))
+            builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
         builder.Connect(plant.get_state_output_port(), controller.GetInputPort("estimated_state"))
         builder.Connect(desired, controller.GetInputPort("desired_state"))
         if controller.needs_control_port():
@@ -338,15 +303,15 @@ def MakeTailStation(scenario, meshcat=None):
     # take still water and a body that does not turn without evaluating anything.
     builder.ExportInput(hydrodynamics.GetInputPort("flow_velocity"), ports.FLOW_VELOCITY)
     builder.ExportInput(hydrodynamics.GetInputPort("yaw_rate"), "sim.yaw_rate")
-    if compensation is None or not np.any(compensation):
+    if not np.any(explicit_damping):
         builder.Connect(split_port(hydrodynamics, "generalized_force"), plant.get_applied_generalized_force_input_port())
-    else:  # the implicit PD's step-sized damper taken back out: −b·θ̇_d beside the water's loads
-        feedforward = builder.AddNamedSystem("pd_step_compensation",
-                                             MatrixGain(np.hstack([np.zeros((n, n)), -np.diag(compensation)])))
-        builder.Connect(desired, feedforward.get_input_port())
+    else:  # the back-EMF's explicit share, −c_e·v[k], beside the water's loads
+        back_emf = builder.AddNamedSystem("back_emf_explicit",
+                                          MatrixGain(np.hstack([np.zeros((n, n)), -np.diag(explicit_damping)])))
+        builder.Connect(plant.get_state_output_port(), back_emf.get_input_port())
         joint_loads = builder.AddNamedSystem("joint_loads", Adder(2, n))
         builder.Connect(split_port(hydrodynamics, "generalized_force"), joint_loads.get_input_port(0))
-        builder.Connect(feedforward.get_output_port(), joint_loads.get_input_port(1))
+        builder.Connect(back_emf.get_output_port(), joint_loads.get_input_port(1))
         builder.Connect(joint_loads.get_output_port(), plant.get_applied_generalized_force_input_port())
     parts.hydrodynamics = hydrodynamics
 
