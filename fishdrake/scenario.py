@@ -103,6 +103,14 @@ class SimulatedTail:
     # the plant's implicit PD (it holds q[k+1] to the goal), 0 for an explicit controller.
     command_lead_steps: Optional[float] = None
     servo_scheme: str = "trapezoidal"  # "trapezoidal" (2nd order, the default) or "implicit" (backward Euler)
+    # true → ``simulate.run`` shortens the step to the nearest whole fraction of the drive's
+    # period (T/⌈T/h⌉, at most 1/M shorter for M steps per period), so every period is
+    # sampled at the same phases and a periodic motion repeats sample for sample.
+    commensurate_step: bool = True
+    # The step is also shortened so that a period holds at least this many steps (0 → no
+    # floor): the load cell's mean is a small difference (Lighthill − the links' drag) that
+    # magnifies the motion's discretization error, which grows with ω·h (tests/test_convergence.py).
+    min_steps_per_period: int = 400
     goal_rate: str = "bdf2"  # the servo's θ̇_d from the goals: "bdf2" (2nd order, same instant) or "backward"
     load_velocity_extrapolation: float = 0.5  # loads at v + c·(v − v_prev): the state's own instant
 
@@ -201,6 +209,9 @@ def validate_scenario(scenario):
         _positive("driver.time_step_s", scenario.driver.time_step_s)
         _choice("driver.goal_rate", scenario.driver.goal_rate, GOAL_RATE_RULES)
         _choice("driver.servo_scheme", scenario.driver.servo_scheme, SERVO_SCHEMES)
+        steps = scenario.driver.min_steps_per_period
+        if int(steps) != steps or not 0 <= steps <= 100000:
+            raise ValueError(f"driver.min_steps_per_period = {steps!r} must be a whole number in 0…100000")
         lead = scenario.driver.command_lead_steps
         if lead is not None and not (np.isfinite(lead) and 0 <= lead <= 4):
             raise ValueError(f"driver.command_lead_steps = {lead!r} must be a number of steps in 0…4 "

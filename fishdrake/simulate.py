@@ -13,6 +13,7 @@ Definitions used in the summary (the thesis does not spell them out):
 """
 
 import csv
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -119,6 +120,11 @@ class RunSummary:
     tip_excursion_m: float = float("nan")  # peak-to-peak lateral tip motion A_pp over the window
     strouhal_number: float = float("nan")  # St = f·A_pp/U with U the steady speed
     virtual_mass_source: str = ""  # "scenario" (fitted or set) or "eq. (21)" (first principles)
+    time_step_s: float = float("nan")  # the plant step that ran [s] (``commensurate_scenario``)
+    # Periodic path: whether the motion settled to a periodic steady state within the
+    # tolerance ("" for the full path); a motion that did not was simulated in full.
+    periodic_settled: str = ""
+    notes: list = field(default_factory=list)  # what a reader must know about these figures
 
     @property
     def speed_body_lengths_s(self):
@@ -351,6 +357,24 @@ def _log_grid(scenario):
     return np.arange(count) * scenario.log_period_s
 
 
+def commensurate_scenario(scenario):
+    """``scenario`` with its plant step shortened to T/M for a single-period drive of
+    period T, M = max(⌈T/h⌉, ``min_steps_per_period``) (``SimulatedTail.commensurate_step``),
+    else ``scenario`` itself. The summary reports the step that ran (``RunSummary.time_step_s``)."""
+    driver = scenario.driver
+    if not isinstance(driver, SimulatedTail) or not driver.commensurate_step:
+        return scenario
+    frequencies = np.unique(np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))
+    if frequencies.size != 1 or not frequencies[0] > 0:
+        return scenario
+    period = 1.0 / float(frequencies[0])
+    steps = max(int(np.ceil(period / driver.time_step_s - 1e-9)), int(driver.min_steps_per_period))
+    step = period / steps
+    if abs(step - driver.time_step_s) <= 1e-12 * driver.time_step_s:
+        return scenario
+    return dataclasses.replace(scenario, driver=dataclasses.replace(driver, time_step_s=step))
+
+
 def choose_path(scenario, path="auto"):
     """"periodic" for a simulated tethered tail with a drive of one period, else "full"."""
     if path not in PATHS:
@@ -379,6 +403,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    scenario = commensurate_scenario(scenario)
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
         path = "full"  # a live view wants every second of the motion
@@ -398,6 +423,9 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         start = time.perf_counter()
         context = simulator.get_context()
         grid = _log_grid(scenario)
+        notes = []
+        settled_text = ""
+        fine = None  # the every-step log of a tethered run, for the window means
         if path == "full":
             t = 0.0
             # A step beyond the end: the derived load cell needs the sample after the last.
@@ -409,6 +437,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                     bar.update(round(min(t, scenario.duration_s) - bar.n, 3))
             logs = _collect(swim, context)
             if swim.raw_layout is not None:
+                fine = logs
                 logs = resample(logs, grid)
             tail_end = scenario.duration_s
         else:
@@ -420,12 +449,14 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
             simulator.AdvanceTo(t)
             checks = []  # (t, figures of [t − T, t])
             lag = int(round(1.0 / PERIODIC_CHECK_FRACTION))
+            settled = False
             while True:
                 recent = _collect(swim, context, PERIOD_SIGNALS)
                 figures, scale = _period_figures(recent, period, recent.time_s[-1])
                 checks.append(figures)
                 if len(checks) > lag and t - scenario.ramp_s >= min_periods * period - 1e-9 and \
                         np.all(np.abs(figures - checks[-1 - lag]) <= periodic_tolerance * scale):
+                    settled = True
                     break
                 if t >= scenario.duration_s - 1e-12:
                     break
@@ -435,7 +466,15 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                     bar.update(round(t - bar.n, 3))
             logs = _collect(swim, context)
             tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
-            logs = periodic_extension(logs, period, tail_end, grid)
+            fine = logs if swim.raw_layout is not None else None
+            if settled:
+                logs = periodic_extension(logs, period, tail_end, grid)
+            else:  # ran to the end: nothing to repeat
+                logs = resample(logs, grid) if swim.raw_layout is not None else logs
+                tail_end = scenario.duration_s
+                periods_run = (scenario.duration_s - scenario.ramp_s) / period
+                notes.append(f"no periodic steady state within tolerance {periodic_tolerance:g} after "
+                             f"{periods_run:.0f} periods; ran in full")
         if swim.swim is None:
             logs.signals["swim_state"] = simulate_swim(
                 swim_params_from(scenario), logs.time_s, logs[thrust_port(scenario)][:, 0],
@@ -445,9 +484,33 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         if bar is not None:
             bar.update(round(scenario.duration_s - bar.n, 3))
             bar.close()
+        if path == "periodic":
+            settled_text = "yes" if settled else "no"
     finally:
         swim.close()
-    return RunResult(scenario, logs, summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end))
+    summary = summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end)
+    if fine is not None:
+        _means_from_every_step(summary, scenario, fine, period, settled_text == "yes", tail_end)
+    if isinstance(scenario.driver, SimulatedTail):
+        summary.time_step_s = scenario.driver.time_step_s
+    summary.periodic_settled = settled_text
+    summary.notes.extend(notes)
+    return RunResult(scenario, logs, summary)
+
+
+def _means_from_every_step(summary, scenario, fine, period, repeated, tail_end):
+    """The summary's mean load cell and Lighthill mean from the every-step log rather than
+    the log grid: the load cell swings by up to 10⁴ times its mean (the links' inertia at
+    high frequency, the clamp's kinks), and a grid that is not commensurate with the
+    period aliases that swing into the mean. With the step commensurate
+    (``commensurate_scenario``) the window holds whole periods of steps. ``repeated``: the
+    periodic path's last simulated period stands for the whole window."""
+    start, end = (tail_end - period, tail_end) if repeated else summary.window_s
+    thrust = window_mean(fine.time_s, fine[ports.THRUST_MEASURED][:, 0], start, end)
+    summary.mean_thrust_n = float(thrust)
+    summary.speed_from_mean_thrust_m_s = float(steady_speed(thrust, swim_params_from(scenario)))
+    if "sim.lighthill_thrust" in fine.signals:
+        summary.mean_lighthill_thrust_n = float(window_mean(fine.time_s, fine["sim.lighthill_thrust"][:, 0], start, end))
 
 
 def derived_signals(scenario, logs):
