@@ -13,46 +13,72 @@ from fishdrake.simulate import run
 from fishdrake.station import drag_panels
 from fishdrake.tail_model import TailDesign, link_name, make_tail_urdf
 
-# Virtual masses fitted to Table 5.1's mean thrusts at the converged defaults (README): where the measured mean is a
-# small difference (Lighthill minus the links' mean drag) and a discretization's phase
-# errors show up tenfold.
-CALIBRATED = {"trevally": 0.673, "butterfish": 0.932, "boxfish": 3.988}
+# Virtual masses fitted to Table 5.1's mean thrusts at the converged defaults (species.yaml): where the measured
+# mean is a small difference (Lighthill minus the links' mean drag) and a discretization's phase errors show up tenfold.
+CALIBRATED = {"trevally": 0.6670, "butterfish": 0.9277, "boxfish": 3.984}
+
+# Drives nobody tuned the step for: the trevally's at 1.3× amplitude (the caudal servo at its clamp) and 1.6×
+# frequency, a 2-link tail whose caudal joint swings 45°, a 5-link tail of 50 mm links.
+TWO_LINK = ("tail: {link_lengths_m: [0.13, 0.12]}, servo: {p_gains: [800, 3000], i_gains: [0, 0], d_gains: [0, 250]}, "
+            "drive: {amplitudes_deg: [20, 45], phases_deg: [0, -30], frequency_hz: 0.75}")
+FIVE_LINK = ("tail: {link_lengths_m: [0.05, 0.05, 0.05, 0.05, 0.05], fin_chord_m: 0.03}, "
+             "servo: {p_gains: [800, 800, 800, 800, 3000], i_gains: [0, 0, 0, 0, 0], d_gains: [0, 0, 0, 0, 250]}, "
+             "drive: {amplitudes_deg: [8, 10, 12, 15, 25], phases_deg: [0, -20, -40, -60, -80], frequency_hz: 0.75}")
+CASES = {**{species: (species, f"hydro: {{virtual_mass_kg_m: {m}}}") for species, m in CALIBRATED.items()},
+         "trevally_amplitude_1.3": ("trevally", "amplitude_scale: 1.3"),
+         "trevally_frequency_1.6": ("trevally", "frequency_hz: 1.2"),
+         "two_link_45deg": ("trevally", TWO_LINK), "five_link": ("trevally", FIVE_LINK)}
 
 
-def _summary(species, time_step_s, duration_s=30.0):
-    scenario = load_scenario(scenario_name=species, scenario_text=f"""{{duration_s: {duration_s},
-        hydro: {{virtual_mass_kg_m: {CALIBRATED[species]}}}, driver: !SimulatedTail {{time_step_s: {time_step_s}}}}}""")
+def _summary(species, extra, time_step_s=None, duration_s=20.0):
+    step = "" if time_step_s is None else f"driver: !SimulatedTail {{time_step_s: {time_step_s}, min_steps_per_period: 0}}, "
+    scenario = load_scenario(scenario_name=species, scenario_text=f"{{duration_s: {duration_s}, {step}{extra}}}")
     return run(scenario).summary
 
 
-@pytest.mark.parametrize("species", sorted(CALIBRATED))
-def test_default_step_is_within_one_percent_of_the_step_to_zero_limit(species):
-    """The shipped 5 ms step against the limit extrapolated from 2.5 and 1.25 ms (the
-    residual error is first order in the step, so L ≈ 2·f(h/4) − f(h/2)): mean load-cell
-    thrust, Lighthill mean and steady speed within 1 %, phase lags within 0.5°."""
-    h = Scenario().driver.time_step_s
-    coarse, half, quarter = (_summary(species, step) for step in (h, h / 2, h / 4))
-    for name in ("mean_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
-        limit = 2 * getattr(quarter, name) - getattr(half, name)
-        assert getattr(coarse, name) == pytest.approx(limit, rel=0.01), name
-    moving = np.isfinite(coarse.phase_lag_deg)
-    lag_limit = 2 * quarter.phase_lag_deg - half.phase_lag_deg
-    np.testing.assert_allclose(coarse.phase_lag_deg[moving], lag_limit[moving], atol=0.5)
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_shipped_step_is_within_one_percent_of_the_step_to_zero_limit(case):
+    """The shipped step (5 ms, shortened to a whole fraction of the period with ≥ 400 steps
+    per period) against the limit extrapolated from two finer steps with the order they
+    show: mean load-cell thrust and Lighthill mean within 1 %, phase lags within 0.05°,
+    amplitude errors within 0.05 points. Where the load cell's mean is a near-cancellation
+    (at 1.6× frequency −1 mN between Lighthill's +198 mN and the drag), its error is judged
+    against the Lighthill mean it is the difference of. The estimated order is printed."""
+    species, extra = CASES[case]
+    shipped = _summary(species, extra)
+    h = shipped.time_step_s
+    half, quarter, eighth = (_summary(species, extra, h / k) for k in (2, 4, 8))
+    for name in ("mean_thrust_n", "mean_lighthill_thrust_n"):
+        f2, f4, f8 = (getattr(s, name) for s in (half, quarter, eighth))
+        order = np.log2(abs(f2 - f4) / max(abs(f4 - f8), 1e-15))
+        limit = f8 + (f8 - f4) / (2 ** max(order, 1.0) - 1)
+        scale = abs(limit)
+        if name == "mean_thrust_n" and abs(limit) < 0.1 * abs(eighth.mean_lighthill_thrust_n):
+            scale = abs(eighth.mean_lighthill_thrust_n)
+        error = getattr(shipped, name) - limit
+        print(f"{case} {name}: h = {h * 1e3:.3f} ms, error {100 * error / scale:+.3f} % of {scale * 1e3:.2f} mN, "
+              f"order {order:.2f}")
+        assert abs(error) <= 0.01 * scale, name
+    moving = np.isfinite(shipped.phase_lag_deg)
+    lag_limit = 2 * eighth.phase_lag_deg - quarter.phase_lag_deg
+    np.testing.assert_allclose(shipped.phase_lag_deg[moving], lag_limit[moving], atol=0.05)
+    amp_limit = 2 * eighth.amplitude_error_percent - quarter.amplitude_error_percent
+    np.testing.assert_allclose(shipped.amplitude_error_percent[moving], amp_limit[moving], atol=0.05)
 
 
-def test_the_first_order_scheme_was_not_converged():
-    """The same check fails for the scheme the defaults replaced (goal and loads a step and
-    half a step late, the implicit PD's step-sized damper left in), so the test above can
-    fail: at the trevally's old calibrated mass (0.741 kg/m) its 5 ms thrust is >10 % off the limit."""
-    old = "command_lead_steps: 0, load_velocity_extrapolation: 0, pd_compensation_max_omega_h: 0"
+def test_the_backward_euler_servo_was_not_converged():
+    """The same check fails for the plain backward-Euler servo (goal for the step's end, its
+    rate a backward difference, the back-EMF wholly implicit): at the trevally's drive its
+    5 ms load-cell mean is > 3 % off the limit, so the test above can fail."""
+    old = "servo_scheme: implicit, goal_rate: backward, min_steps_per_period: 0"
 
     def thrust(step):
         scenario = load_scenario(scenario_name="trevally", scenario_text=f"""{{duration_s: 8,
-            hydro: {{virtual_mass_kg_m: 0.673}}, driver: !SimulatedTail {{time_step_s: {step}, {old}}}}}""")
+            driver: !SimulatedTail {{time_step_s: {step}, {old}}}}}""")
         return run(scenario).summary.mean_thrust_n
 
     coarse, half, quarter = thrust(5e-3), thrust(2.5e-3), thrust(1.25e-3)
-    assert abs(coarse / (2 * quarter - half) - 1) > 0.10
+    assert abs(coarse / (2 * quarter - half) - 1) > 0.03
 
 
 def test_periodic_path_equals_the_full_run():

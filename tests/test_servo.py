@@ -101,6 +101,58 @@ def test_si_gains_for_drakes_pid():
     assert kp[0] == pytest.approx(18.876, abs=1e-3)  # N·m/rad: 6.25 · 651.9 · 4.1/885
 
 
+def _single_joint_response(gains, pd_in_plant, time_step_s, frequency_hz=0.75, amplitude=np.deg2rad(20)):
+    """One 100 mm link in air (no drag, no thrust) driven by a sine through the station:
+    (measured amplitude ratio, lag [rad]) of its first harmonic, and the closed-form
+    response of the XM430 law on the link's inertia I,
+        θ/θ_d = (K_p + jωK_d + K_i/jω) / (K_p + jωK_d + K_i/jω − Iω² + jωc),
+    c = τ_stall/ω_no-load the back-EMF."""
+    p, i, d = gains
+    scenario = load_scenario(scenario_text=f"""{{
+        tail: {{link_lengths_m: [0.1], fin_chord_m: 0.05}},
+        servo: {{p_gains: [{p}], i_gains: [{i}], d_gains: [{d}], pd_in_plant: {str(pd_in_plant).lower()}}},
+        driver: !SimulatedTail {{time_step_s: {time_step_s}}},
+        hydro: {{enable_drag: false, enable_thrust: false}}}}""")
+    station, parts = MakeTailStation(scenario)
+    builder = DiagramBuilder()
+    tail = builder.AddSystem(station)
+    w = 2 * np.pi * frequency_hz
+    sine = builder.AddSystem(Sine([amplitude], [w], [w * command_lead_s(scenario)[0]]))
+    builder.Connect(sine.get_output_port(0), tail.GetInputPort(ports.POSITION))
+    logger = LogVectorOutput(tail.GetOutputPort(ports.POSITION_MEASURED), builder, time_step_s)
+    simulator = Simulator(builder.Build())
+    period = 1 / frequency_hz
+    settle = 12 * period if i else 4 * period  # the integral's slow pole needs longer
+    simulator.AdvanceTo(settle + 2 * period)
+    log = logger.FindLog(simulator.get_context())
+    t, q = log.sample_times(), log.data()[0]
+    last = t >= settle - 1e-9
+    basis = np.stack([np.sin(w * t[last]), np.cos(w * t[last])], axis=1)
+    (a_sin, a_cos), *_ = np.linalg.lstsq(basis, q[last], rcond=None)
+    design = tail_design_from(scenario)
+    mass, com, inertia = design.link_inertial(0)
+    I = inertia[2, 2] + mass * (com[0] ** 2 + com[1] ** 2)
+    kp, ki, kd = (g[0] for g in dynamixel_to_si_gains([servo.ServoGains(p, i, d)]))
+    c = 4.1 / servo.NO_LOAD_SPEED_RAD_S
+    law = kp + 1j * w * kd + ki / (1j * w)
+    response = law / (law - I * w**2 + 1j * w * c)
+    return np.hypot(a_sin, a_cos) / amplitude, np.arctan2(a_cos, a_sin), response
+
+
+@pytest.mark.parametrize("gains", [(800, 0, 2000), (800, 400, 0)], ids=["D", "I"])
+def test_single_joint_with_d_or_i_follows_the_xm430_law_as_the_step_shrinks(gains):
+    """The issue's case, P 800 / D 2000 at 20° and 0.75 Hz (lag 11.742°, amplitude 0.96428
+    by the law; the doubled desired velocity gave 6.45°), and one with I ≠ 0: at 0.25 ms
+    within 0.05° and 0.05 %, at the shipped 5 ms within 1 % and 1°."""
+    for step, rel, lag_deg in ((2.5e-4, 5e-4, 0.05), (5e-3, 1e-2, 1.0)):
+        ratio, phase, response = _single_joint_response(gains, True, step)
+        assert ratio == pytest.approx(abs(response), rel=rel), step
+        assert np.rad2deg(phase) == pytest.approx(np.rad2deg(np.angle(response)), abs=lag_deg), step
+    if gains == (800, 0, 2000):
+        assert abs(response) == pytest.approx(0.96428, abs=1e-5)
+        assert -np.rad2deg(np.angle(response)) == pytest.approx(11.742, abs=1e-3)
+
+
 @pytest.mark.parametrize("pd_in_plant, time_step_s", [(False, 1e-3), (True, 1e-3), (True, 5e-3)])
 def test_single_joint_tracking_matches_linear_servo_theory(pd_in_plant, time_step_s):
     """One link in air (no drag, no thrust): θ/θ_d = k/(k − Iω² + jωc) with the servo's

@@ -5,29 +5,32 @@
 # simulated mean load-cell thrust equals Table 5.1's measured mean (trevally 29.8 mN,
 # butterfish 19.81 mN, boxfish 6.46 mN). Eq. (21) with the fin's 188.6 mm width gives
 # 27.85 kg/m and thrusts about 100x the rig's; no single m fits all three species (see
-# `fishdrake table`). Provenance: fishdrake 0.1.0 at the shipped defaults (5 ms step,
-# command_lead_steps 1, load_velocity_extrapolation 0.5, pd_compensation_max_omega_h 1,
-# link_normal_cd 1.2, derivative unit 1 ms, periodic path), calibrate_virtual_mass with
-# tolerance 1e-4, measured 2026-12-13. Refit after changing any model setting:
+# `fishdrake table`). Provenance: fishdrake 0.1.0 at the shipped defaults (the servo's
+# trapezoidal scheme with the goal and its BDF2 rate at one instant, the step 5 ms shortened
+# to a whole fraction of the period with at least 400 steps per period,
+# load_velocity_extrapolation 0.5, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
+# calibrate_virtual_mass with tolerance 1e-4, measured 2026-12-17 (the corrected servo law
+# moved them from 0.6732 / 0.9317 / 3.988: -0.92 %, -0.43 %, -0.10 %). Refit after changing
+# any model setting:
 #     fishdrake table            (prints the per-species fit)
 # Everything else a run reports (max/min, speed, tracking, the Lighthill term) is predicted.
 trevally:
   species: trevally
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 0.6732
+    virtual_mass_kg_m: 0.6670
 
 butterfish:
   species: butterfish
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 0.9317
+    virtual_mass_kg_m: 0.9277
 
 boxfish:
   species: boxfish
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 3.988
+    virtual_mass_kg_m: 3.984
 
 # The discretized body wave instead of Table 5.1's harmonic drive (m: the trevally's fit,
 # made with the harmonic drive).
@@ -36,7 +39,7 @@ trevally_wave:
   trajectory: wave
   discretization_base: follow
   hydro:
-    virtual_mass_kg_m: 0.6732
+    virtual_mass_kg_m: 0.6670
 
 # Free swimming: the swim speed feeds back into the tail's flow, the tail's net force on
 # the body (thrust minus its drag in the flow: the load cell's reading) drives surge, and
@@ -48,7 +51,7 @@ trevally_free:
   species: trevally
   coupling: free
   hydro:
-    virtual_mass_kg_m: 0.6732
+    virtual_mass_kg_m: 0.6670
   swim:
     J_bz_kg_m2: 0.0154
 
