@@ -14,8 +14,9 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
   beside it.
 * periodic: ``run(path="periodic")`` end to end: the tail until periodic, the rest repeated.
 * accuracy: the default step's mean thrust and steady speed against the step → 0 limit
-  extrapolated from h/2 and h/4 (2·f(h/4) − f(h/2), the residual error being first order),
-  at the trevally's calibrated virtual mass (0.673 kg/m).
+  extrapolated from h/2 and h/4 (f(h/4) + (f(h/4) − f(h/2))/3: the servo scheme is second
+  order, tests/test_convergence.py prints the order), at the trevally's calibrated virtual
+  mass (0.6670 kg/m).
 * mujoco: the three links as capsule-like boxes with MuJoCo's ellipsoid fluid model, the
   same joint stiffness and damping as position actuators, ``implicitfast`` at 1 ms; a run
   counts only if MuJoCo's time reached the end (its Euler integrator diverges on this
@@ -36,16 +37,18 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+from pydrake.systems.primitives import Adder, ConstantVectorSource, MatrixGain, TrajectorySource
 
 from fishdrake.scenario import load_scenario
 from fishdrake.simulate import run, simulator_config
-from fishdrake.station import (MakeSwimDiagram, _add_desired_state, command_lead_s, drive_trajectory, pd_compensation,
-                               servo_pid_from, set_plant_pd_gains, tail_design_from)
+from fishdrake.controllers import AddServoDesiredState
+from fishdrake.simulate import commensurate_scenario
+from fishdrake.station import (MakeSwimDiagram, command_lead_s, drive_trajectory, servo_pid_from, set_plant_pd_gains,
+                               tail_design_from)
 from fishdrake.tail_design import TAIL_LENGTH_M
-from fishdrake.tail_model import joint_name, make_tail_urdf
+from fishdrake.tail_model import make_tail_urdf
 
-CALIBRATED_TREVALLY_KG_M = 0.673  # fishdrake table, at the converged defaults
+CALIBRATED_TREVALLY_KG_M = 0.6670  # fishdrake table, at the converged defaults (species.yaml)
 
 
 class EmptyForce(LeafSystem):
@@ -65,21 +68,27 @@ def bare_diagram(scenario, empty_python_force=False):
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(tail_design_from(scenario)), "urdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0, 0, 0])
-    set_plant_pd_gains(plant, servo_pid_from(scenario))
-    for i, b in enumerate(pd_compensation(scenario)):
-        joint = plant.GetJointByName(joint_name(i))
-        joint.set_default_damping(joint.default_damping() - b)
+    explicit = set_plant_pd_gains(plant, servo_pid_from(scenario), scenario.driver.servo_scheme)
     plant.Finalize()
     n = plant.num_positions()
     source = builder.AddSystem(TrajectorySource(drive_trajectory(scenario, command_lead_s(scenario))))
-    desired = _add_desired_state(builder, source.get_output_port(), n, dt)
+    _, desired = AddServoDesiredState(builder, source.get_output_port(), plant.get_state_output_port(), n, dt,
+                                      scenario.driver.servo_scheme, scenario.driver.goal_rate)
     builder.Connect(desired, plant.get_desired_state_input_port(model))
     zero = builder.AddSystem(ConstantVectorSource(np.zeros(n)))
     builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
+    back_emf = builder.AddSystem(MatrixGain(np.hstack([np.zeros((n, n)), -np.diag(explicit)])))
+    builder.Connect(plant.get_state_output_port(), back_emf.get_input_port())
+    loads = builder.AddSystem(Adder(2, n))
+    builder.Connect(back_emf.get_output_port(), loads.get_input_port(0))
+    builder.Connect(loads.get_output_port(), plant.get_applied_generalized_force_input_port())
     if empty_python_force:
         force = builder.AddSystem(EmptyForce(n))
         builder.Connect(plant.get_state_output_port(), force.get_input_port())
-        builder.Connect(force.get_output_port(), plant.get_applied_generalized_force_input_port())
+        builder.Connect(force.get_output_port(), loads.get_input_port(1))
+    else:
+        idle = builder.AddSystem(ConstantVectorSource(np.zeros(n)))
+        builder.Connect(idle.get_output_port(), loads.get_input_port(1))
     return builder.Build()
 
 
@@ -171,8 +180,8 @@ def main():
     parser.add_argument("--links", default="2:6", help="link counts for the cost-against-N table, A:B")
     args = parser.parse_args()
     text = f"{{duration_s: {args.duration}, hydro: {{virtual_mass_kg_m: {CALIBRATED_TREVALLY_KG_M}}}}}"
-    scenario = load_scenario(scenario_name="trevally", scenario_text=text)
-    dt = scenario.driver.time_step_s
+    scenario = commensurate_scenario(load_scenario(scenario_name="trevally", scenario_text=text))
+    dt = scenario.driver.time_step_s  # the shipped step as run: 5 ms shortened to ≥ 400 steps per period
     diagrams = {"bare": bare_diagram(scenario), "empty": bare_diagram(scenario, empty_python_force=True),
                 "full": MakeSwimDiagram(scenario).diagram}
     results = {}
@@ -204,15 +213,15 @@ def main():
     fine = {}
     for factor in (2, 4):
         fine_scenario = load_scenario(scenario_name="trevally", scenario_text=text[:-1] +
-                                      f", driver: !SimulatedTail {{time_step_s: {dt / factor}}}}}")
+                                      f", driver: !SimulatedTail {{time_step_s: {dt / factor}, min_steps_per_period: 0}}}}")
         fine[factor] = run(fine_scenario).summary
     errors = {}
     for name in ("mean_thrust_n", "max_thrust_n", "min_thrust_n", "mean_lighthill_thrust_n", "steady_speed_m_s"):
-        limit = 2 * getattr(fine[4], name) - getattr(fine[2], name)
+        limit = getattr(fine[4], name) + (getattr(fine[4], name) - getattr(fine[2], name)) / 3  # second order
         errors[name] = 100 * (getattr(periodic, name) / limit - 1)
         print(f"{name:24s}: {getattr(periodic, name):.6g} at {dt * 1e3:g} ms, limit {limit:.6g} "
               f"({errors[name]:+.2f} %)")
-    lag_limit = 2 * fine[4].phase_lag_deg - fine[2].phase_lag_deg
+    lag_limit = fine[4].phase_lag_deg + (fine[4].phase_lag_deg - fine[2].phase_lag_deg) / 3
     print(f"phase lags (deg)          : {np.round(periodic.phase_lag_deg, 3)} vs limit {np.round(lag_limit, 3)}")
 
     first, last = (int(v) for v in args.links.split(":"))
