@@ -87,9 +87,9 @@ def test_free_mean_speed_is_converged_at_the_default_step():
     order: L ≈ 2·U(h/4) − U(h/2)): the mean speed of the last period within 1 %. Started
     near its cruise so 20 s is enough for every step to settle alike."""
     speeds = {}
-    for step in (5e-3, 2.5e-3, 1.25e-3):
+    for step in (5e-3, 2.5e-3, 1.25e-3):  # exactly these steps (not shortened to a fraction of the period)
         scenario = _free(f"duration_s: 20.0, swim: {{initial_speed_m_s: 0.1}}, "
-                         f"driver: !SimulatedTail {{time_step_s: {step}}}")
+                         f"driver: !SimulatedTail {{time_step_s: {step}, commensurate_step: false}}")
         speeds[step] = run(scenario).summary.steady_speed_m_s
     limit = 2 * speeds[1.25e-3] - speeds[2.5e-3]
     assert speeds[5e-3] == pytest.approx(limit, rel=0.01)

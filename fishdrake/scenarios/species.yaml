@@ -8,10 +8,11 @@
 # `fishdrake table`). The force model (issue 18): the fin's normal force is the reactive
 # term alone (fin_normal_cd 0, its skin friction kept), the link shells' eq. (19) drag,
 # thesis thrust form, dh/dt read on the material tip. Provenance: at the shipped defaults
-# (5 ms step, command_lead_steps 1, load_velocity_extrapolation 0.5,
-# pd_compensation_max_omega_h 1, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
-# calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 863357b, BEFORE the
-# issue-17 servo fix. Refit after changing any model setting, with one command:
+# (the servo's trapezoidal scheme with the goal and its BDF2 rate at one instant, the step
+# 5 ms shortened to a whole fraction of the period with at least 400 steps per period,
+# load_velocity_extrapolation 0.5, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
+# calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 0000000.
+# Refit after changing any model setting, with one command:
 #     python tools/refit_virtual_masses.py      (rewrites the values and this line)
 # Everything else a run reports (max/min, speed, tracking, the Lighthill term) is predicted.
 trevally:
