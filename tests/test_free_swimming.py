@@ -65,7 +65,7 @@ def test_one_load_evaluation_per_step(monkeypatch):
     monkeypatch.setattr(forces, "tail_loads", lambda *a, **k: calls.append(1) or original(*a, **k))
     scenario = _free("duration_s: 2.0")
     result = run(scenario)
-    steps = round(scenario.duration_s / scenario.driver.time_step_s)
+    steps = round(scenario.duration_s / result.summary.time_step_s)  # the step that ran
     assert steps <= len(calls) <= steps + 2
     assert np.all(np.isfinite(result.logs["swim_state"]))
 

@@ -11,7 +11,7 @@
 # (the servo's trapezoidal scheme with the goal and its BDF2 rate at one instant, the step
 # 5 ms shortened to a whole fraction of the period with at least 400 steps per period,
 # load_velocity_extrapolation 0.5, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
-# calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 0000000.
+# calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 49be6e7.
 # Refit after changing any model setting, with one command:
 #     python tools/refit_virtual_masses.py      (rewrites the values and this line)
 # Everything else a run reports (max/min, speed, tracking, the Lighthill term) is predicted.
@@ -19,19 +19,19 @@ trevally:
   species: trevally
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 0.2333
+    virtual_mass_kg_m: 0.2335
 
 butterfish:
   species: butterfish
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 0.2822
+    virtual_mass_kg_m: 0.2823
 
 boxfish:
   species: boxfish
   trajectory: harmonic
   hydro:
-    virtual_mass_kg_m: 3.976
+    virtual_mass_kg_m: 3.972
 
 # The discretized body wave instead of Table 5.1's harmonic drive (m: the trevally's fit,
 # made with the harmonic drive).
@@ -40,7 +40,7 @@ trevally_wave:
   trajectory: wave
   discretization_base: follow
   hydro:
-    virtual_mass_kg_m: 0.2333
+    virtual_mass_kg_m: 0.2335
 
 # Free swimming: the swim speed feeds back into the tail's flow and the tail's net force on
 # the body (thrust minus its drag in the flow and its momentum's rate: the load cell's
@@ -55,7 +55,7 @@ trevally_free:
   species: trevally
   coupling: free
   hydro:
-    virtual_mass_kg_m: 0.2333
+    virtual_mass_kg_m: 0.2335
   swim:
     J_bz_kg_m2: 0.0154
 
