@@ -8,10 +8,11 @@ leans on — the drag coefficients (the link shells' normal C_D) and the servo's
 derivative time unit — on the one executor (``fishdrake.executor``).
 
 What it shows (measured here, see ``fishdrake table``): no single m fits the three species.
-The fitted m absorbs the links' mean drag (about 60 % of the Lighthill term for the
-trevally, which depends on C_D and on the tracking phase) and whatever the thesis's
-elongated-body thrust misses for each gait; the boxfish's one-joint drive has no mean
-link drag by symmetry, so its fit is the Lighthill term's alone. So the tool fits and
+The fitted m absorbs the link shells' mean drag (small since the fin's normal force is
+the reactive term alone: +0.93 mN of the trevally's 29.8, −1.79 of the butterfish's 19.81;
+it depends on C_D and on the tracking phase) and whatever the thesis's elongated-body
+thrust misses for each gait; the boxfish's one-joint drive has no mean link drag by
+symmetry, so its fit is the Lighthill term's alone. So the tool fits and
 ships one m per species (``fishdrake/scenarios/species.yaml``) and recommends none for all.
 """
 

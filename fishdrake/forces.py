@@ -484,11 +484,17 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         parts = self.layout()
         self._net_slice, self._body_slice, self._momentum_slice = parts["net_force"], parts["body_force"], \
             parts["momentum"]
-        # An unrestricted update, like the discrete plant's own step (its sampled output
-        # ports): both read the same context at t_k, so the loads evaluated for the plant's
-        # step are the cached ones this update reads (a discrete update runs after the plant's
-        # step and would see its next state, evaluating the loads a second time).
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.time_step_s, 0.0, self._update)
+        # A discrete update at the plant's step. The discrete plant's sampled state port
+        # already shows the step's result x[k+1] when discrete updates are computed, so
+        # evaluating the loads port here would evaluate the loads a second time, at
+        # (x[k+1], s[k]). The update instead takes the last evaluation ``_calc_loads`` made:
+        # the one the plant's step used at t_k (or a logger's at the same state, which the step
+        # then read from the cache), since nothing reads the loads between the plant's step and
+        # this update. (An unrestricted update sees x[k] too, but makes the simulator copy the
+        # whole state, the plant's sampled results included, every step: 2.5× the cost.) So
+        # one simulator at a time per instance: build a diagram per run, as ``run`` does.
+        self._last_loads = None
+        self.DeclarePeriodicDiscreteUpdateEvent(self.time_step_s, 0.0, self._update)
 
     def _declare_swim_state(self):
         self._swim_index = self.DeclareDiscreteState(BasicVector(self._initial))
@@ -518,17 +524,20 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
             values[-3] = values[self._n]
         values += momentum
         output.SetFromVector(values)
+        self._last_loads = values
 
-    def _update(self, context, state):
-        loads = self._loads.Eval(context)
+    def _update(self, context, discrete_state):
+        loads = self._last_loads
+        if loads is None:  # never evaluated (no plant reading them): evaluate now
+            loads = self._loads.Eval(context).tolist()
         fx, fy, mz = loads[self._body_slice]
         if not self.lateral_dynamics:
             fy = mz = 0.0
         swim = swim_step(self._swim(context), fx, fy, mz, self.swim_params, self.time_step_s)
         if not self.lateral_dynamics:
             swim[4] = swim[5] = 0.0
-        state.get_mutable_discrete_state(self._swim_index).SetFromVector(swim)
-        state.get_mutable_discrete_state(self._momentum_index).SetFromVector(loads[self._momentum_slice])
+        discrete_state.get_mutable_vector(self._swim_index).SetFromVector(swim)
+        discrete_state.get_mutable_vector(self._momentum_index).SetFromVector(loads[self._momentum_slice])
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
