@@ -102,29 +102,25 @@ def test_every_shipped_scenario_runs_to_its_end_finite(name):
 
 
 def test_free_swimming_surge_is_driven_by_the_tails_net_force():
-    """Free coupling: the swim dynamics' surge force is the load cell's reading — the
-    tail's thrust minus its drag in the flow — so (m_b − X_am)·u̇ = F_cell − F_D(u) holds
-    sample by sample (eq. 22 with v = r = 0)."""
-    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 6, log_period_s: 0.005}")
+    """Free coupling: the body's surge force is the tail's net load on it (thrust, drag in
+    the flow, minus its momentum's rate: the load cell's reading), and the swim state
+    advances at the plant's step by eq. (22) with the drag implicit to first order, so
+    (m_b − X_am + 2hk|u_k|)(u_{k+1} − u_k) = h·(F_k − k u_k|u_k|) holds step by step
+    (v = r = 0), with F_k the logged body force."""
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text="""{duration_s: 6, log_period_s: 0.005,
+        driver: !SimulatedTail {time_step_s: 0.005, commensurate_step: false}}""")
     result = run(scenario)
     assert result.summary.path == "full"
     logs = result.logs
-    t, u = logs.time_s, logs["swim_state"][:, 3]
-    cell = logs[ports.THRUST_MEASURED][:, 0]
+    u = logs["swim_state"][:, 3]
+    force = logs["sim.body_force"][:, 0]
     swim = scenario.swim
     surge_mass = swim.body_mass_kg - swim.X_am_kg
-    drag = 0.5 * scenario.hydro.water_density_kg_m3 * swim.drag_coefficient * swim.reference_area_m2 * u * np.abs(u)
-    # The force balance over about one period against the change in momentum: the
-    # simulator updates the plant at t_k, then integrates the swim state over [t_k, t_k+1]
-    # with that new plant state — the load cell logged at t_k+1.
-    h = scenario.driver.time_step_s
-    steps = (t > 3.0 + 1e-9) & (t < 3.0 + 267 * h + 1e-9)
-    impulse = h * np.sum((cell - drag)[steps])
-    change = surge_mass * (np.interp(3.0 + 267 * h, t, u) - np.interp(3.0, t, u))
-    # The net is a small difference of ±0.9 N swings: judge it against the force that
-    # passed through (the integrator's stages see u between the logged samples).
-    assert abs(change - impulse) <= 1e-3 * h * np.sum(np.abs(cell - drag)[steps])
-    assert np.corrcoef(surge_mass * np.diff(u)[1:], (cell - drag)[2:])[0, 1] > 0.9999
+    k = 0.5 * scenario.hydro.water_density_kg_m3 * swim.drag_coefficient * swim.reference_area_m2
+    h = 0.005
+    lhs = (surge_mass + 2 * h * k * np.abs(u[:-1])) * np.diff(u)
+    rhs = h * (force[:-1] - k * u[:-1] * np.abs(u[:-1]))
+    np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-12 * np.abs(rhs).max())
     assert np.allclose(logs["swim_state"][:, 4:], 0.0)  # sway and yaw off by default (swim.lateral_dynamics)
 
 
