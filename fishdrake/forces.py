@@ -491,8 +491,9 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         # the one the plant's step used at t_k (or a logger's at the same state, which the step
         # then read from the cache), since nothing reads the loads between the plant's step and
         # this update. (An unrestricted update sees x[k] too, but makes the simulator copy the
-        # whole state, the plant's sampled results included, every step: 2.5× the cost.) So
-        # one simulator at a time per instance: build a diagram per run, as ``run`` does.
+        # whole state, the plant's sampled results included, every step: +20 % on the free
+        # diagram, round-robin best of 4.) So one simulator at a time per instance: build a
+        # diagram per run, as ``run`` does.
         self._last_loads = None
         self.DeclarePeriodicDiscreteUpdateEvent(self.time_step_s, 0.0, self._update)
 

@@ -69,11 +69,16 @@ def test_shipped_step_is_within_one_percent_of_the_step_to_zero_limit(case):
 def test_the_backward_euler_servo_was_not_converged():
     """The same check fails for the plain backward-Euler servo (goal for the step's end, its
     rate a backward difference, the back-EMF wholly implicit): at the trevally's drive its
-    5 ms load-cell mean is > 3 % off the limit, so the test above can fail."""
+    5 ms load-cell mean is > 3 % off the limit, so the test above can fail. Judged with the
+    fin's eq. (19) flat-plate drag back on (fin_normal_cd 1.28, m 0.6670 kg/m fitted with
+    it), where the measured mean is a small difference (Lighthill minus the drag) and a phase
+    error shows tenfold; with the fin's normal force the reactive term alone (issue 18) the
+    same scheme is 0.4 % off."""
     old = "servo_scheme: implicit, goal_rate: backward, min_steps_per_period: 0"
 
     def thrust(step):
         scenario = load_scenario(scenario_name="trevally", scenario_text=f"""{{duration_s: 8,
+            hydro: {{fin_normal_cd: 1.28, virtual_mass_kg_m: 0.6670}},
             driver: !SimulatedTail {{time_step_s: {step}, {old}}}}}""")
         return run(scenario).summary.mean_thrust_n
 
