@@ -225,3 +225,28 @@ def test_chain_momentum_equals_the_plants():
         # The URDF carries masses and centres to 9 significant digits.
         np.testing.assert_allclose(linear_momentum(design, q, v), expected, rtol=1e-7)
         np.testing.assert_allclose(linear_momentum(design, q[None], v[None])[0], expected, rtol=1e-7)
+
+
+@pytest.mark.parametrize("extra", ["frequency_hz: 1.2", TWO_LINK], ids=["frequency_1.6", "two_link_45deg"])
+def test_periodic_path_settles_away_from_the_shipped_drives(extra):
+    """At 1.2 Hz and on the saturating 2-link drive the periodic path once never declared
+    periodicity (a 10 ms grid not commensurate with the period aliased the saturation's
+    kinks into each period's figures) and silently ran all 60 s. With whole periods of
+    steps it settles within a few periods, and equals the full run."""
+    scenario = load_scenario(scenario_name="trevally", scenario_text=f"{{duration_s: 20, {extra}}}")
+    periodic, full = run(scenario, path="periodic").summary, run(scenario, path="full").summary
+    assert periodic.periodic_settled == "yes" and not periodic.notes
+    assert periodic.tail_simulated_s < scenario.ramp_s + 6 / (periodic.window_periods / (periodic.window_s[1] -
+                                                                                          periodic.window_s[0]))
+    swing = full.max_thrust_n - full.min_thrust_n
+    assert abs(periodic.mean_thrust_n - full.mean_thrust_n) <= 1e-4 * swing
+    assert periodic.mean_lighthill_thrust_n == pytest.approx(full.mean_lighthill_thrust_n, rel=1e-4)
+
+
+def test_a_motion_that_does_not_settle_is_reported_and_run_in_full():
+    scenario = load_scenario(scenario_name="trevally", scenario_text="{duration_s: 8}")
+    summary = run(scenario, path="periodic", periodic_tolerance=0.0).summary
+    assert summary.periodic_settled == "no"
+    assert summary.tail_simulated_s == pytest.approx(scenario.duration_s)
+    assert any("no periodic steady state within tolerance" in note and "ran in full" in note
+               for note in summary.notes)

@@ -105,9 +105,11 @@ def test_free_swimming_surge_is_driven_by_the_tails_net_force():
     """Free coupling: the swim dynamics' surge force is the load cell's reading — the
     tail's thrust minus its drag in the flow — so (m_b − X_am)·u̇ = F_cell − F_D(u) holds
     sample by sample (eq. 22 with v = r = 0)."""
-    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 6, log_period_s: 0.005}")
+    # The step pinned at the logger's 5 ms so the balance can be read sample by sample.
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text="""{duration_s: 6, log_period_s: 0.005,
+        driver: !SimulatedTail {commensurate_step: false, min_steps_per_period: 0}}""")
     result = run(scenario)
-    assert result.summary.path == "full"
+    assert result.summary.path == "full" and result.summary.time_step_s == 0.005
     logs = result.logs
     t, u = logs.time_s, logs["swim_state"][:, 3]
     cell = logs[ports.THRUST_MEASURED][:, 0]
