@@ -159,7 +159,9 @@ def test_load_cell_mean_is_thrust_plus_drag(trevally_run):
     logs, summary = trevally_run.logs, trevally_run.summary
     t, (start, end) = logs.time_s, summary.window_s
     lighthill = window_mean(t, logs["sim.lighthill_thrust"][:, 0], start, end)
-    assert summary.mean_lighthill_thrust_n == pytest.approx(lighthill)
+    # The summary's means come from the every-step log (simulate._means_from_every_step);
+    # the 10 ms grid's differ from them by its aliasing alone.
+    assert summary.mean_lighthill_thrust_n == pytest.approx(lighthill, rel=1e-4)
     drag_forward = -window_mean(t, logs["sim.drag"][:, 0::3].sum(axis=1), start, end)
     assert drag_forward < 0  # drag holds the rig back
     assert summary.mean_thrust_n == pytest.approx(lighthill + drag_forward, rel=0.01)
