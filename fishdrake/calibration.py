@@ -87,11 +87,15 @@ class CalibrationStudy:
 
 
 def calibration_study(scenarios, drag_coefficients=DRAG_COEFFICIENTS, derivative_units_s=DERIVATIVE_UNITS_S,
-                      workers=None, scheduler=None, progress=True):
+                      workers=None, scheduler=None, progress=True, store=None):
     """Fits m for each scenario, then again with the normal C_D of links and fin set to
     each of ``drag_coefficients`` and the servo's derivative unit to each of
     ``derivative_units_s`` (empty tuples: just the fits), every fit one task on the
-    executor."""
+    executor. ``store``: a JSON-lines file (``executor.ResultStore``) each finished fit is
+    written to at once; a later call with the same file runs only the fits it lacks (a
+    fit's key holds a hash of its scenario, so a changed model is fitted afresh)."""
+    import hashlib
+
     from pydrake.common.yaml import yaml_dump_typed
 
     from fishdrake.executor import map_items
@@ -109,9 +113,10 @@ def calibration_study(scenarios, drag_coefficients=DRAG_COEFFICIENTS, derivative
                 scenario.servo, derivative_time_unit_s=unit)))
             keys.append((scenario.species, "derivative", unit))
     texts = [yaml_dump_typed(item, schema=Scenario) for item in items]
-    outcomes = map_items(_fit_from_text, texts, [f"{s}-{kind}-{value:g}" for s, kind, value in keys],
-                         workers=workers, scheduler=scheduler, progress=progress and "calibrating the virtual mass",
-                         unit="fit")
+    names = [f"{s}-{kind}-{value:g}-{hashlib.sha256(text.encode()).hexdigest()[:12]}"
+             for (s, kind, value), text in zip(keys, texts)]
+    outcomes = map_items(_fit_from_text, texts, names, workers=workers, scheduler=scheduler,
+                         progress=progress and "calibrating the virtual mass", unit="fit", store=store)
     study = CalibrationStudy({})
     for (species, kind, value), outcome in zip(keys, outcomes):
         result = _outcome_value(outcome)

@@ -4,8 +4,11 @@ Reports print in the thesis's units (mm, degrees, mN, cm/s); the code underneath
 SI. These helpers only format: they never convert units on their own.
 """
 
+import contextlib
 import math
 import numbers
+import pathlib
+import tempfile
 
 #: What an empty cell (``None``) prints as.
 MISSING = "—"
@@ -79,3 +82,55 @@ def format_key_values(pairs, separator=": "):
         return ""
     width = max(len(k) for k, _ in pairs)
     return "\n".join(f"{k.ljust(width)}{separator}{v}" for k, v in pairs)
+
+
+def prepare_output_folder(path, flag="--out"):
+    """Creates the folder ``path`` (and its parents) and checks that a file can be written
+    in it, so a run never finds out after its work that it cannot save it. ValueError
+    naming ``flag`` and the reason otherwise. Returns the folder as a Path."""
+    folder = pathlib.Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"{flag} {path}: is a file, not a folder; give a folder (created if missing)")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".fishdrake-write-check-"):
+            pass
+    except OSError as error:
+        raise ValueError(f"{flag} {path}: cannot write there ({error.strerror or error})") from None
+    return folder
+
+
+@contextlib.contextmanager
+def output_folder(path, flag="--out"):
+    """``prepare_output_folder`` as a context: the folders it created are removed again if
+    the block raises a ValueError (a refusal) before anything was written into them."""
+    folder = pathlib.Path(path)
+    missing = [p for p in [folder, *folder.parents] if not p.exists()]
+    prepare_output_folder(folder, flag)
+    try:
+        yield folder
+    except ValueError:
+        for created in missing:  # innermost first
+            try:
+                created.rmdir()  # only if still empty
+            except OSError:
+                break
+        raise
+
+
+def check_output_file(path, flag):
+    """Checks, before any work, that the file ``path`` can be written: its folder exists or
+    can be made, it is not a folder, and (for a figure) matplotlib knows its extension.
+    ValueError naming ``flag`` otherwise. Returns the path."""
+    target = pathlib.Path(path)
+    if target.is_dir():
+        raise ValueError(f"{flag} {path}: is a folder; give a file name, e.g. {target / 'figure.png'}")
+    from matplotlib.figure import Figure
+
+    formats = Figure().canvas.get_supported_filetypes()
+    suffix = target.suffix.lstrip(".").lower()
+    if suffix not in formats:
+        raise ValueError(f"{flag} {path}: {'no extension' if not suffix else repr('.' + suffix) + ' is not a figure format'}; "
+                         f"use one of {', '.join('.' + f for f in sorted(formats))}")
+    prepare_output_folder(target.parent if str(target.parent) else ".", flag=f"{flag} {path}: its folder")
+    return target

@@ -238,6 +238,72 @@ def validate_scenario(scenario):
     return scenario
 
 
+# What a simulated run holds in memory, measured (peak RSS of `fishdrake simulate` at 60 s
+# and 600 s, the defaults): ~3.9 kB per logged sample (the loggers, their copies, the
+# derived signals and the summary's arrays) plus ~0.25 kB per plant step of the
+# every-step log of a tethered run simulated in full.
+BYTES_PER_LOG_SAMPLE = 4000
+BYTES_PER_RAW_STEP = 250
+#: The most a run's logs may take [bytes]; a longer run is refused before it starts.
+RUN_MEMORY_BUDGET_BYTES = 4 * 2**30
+
+
+def run_memory_bytes(scenario, full=True):
+    """The memory [bytes] a simulated run of ``scenario`` needs for its logs (an estimate
+    from ``BYTES_PER_LOG_SAMPLE`` and ``BYTES_PER_RAW_STEP``); ``full``: the tail simulated
+    for the whole duration (the periodic path logs only until periodic)."""
+    samples = scenario.duration_s / scenario.log_period_s
+    steps = scenario.duration_s / scenario.driver.time_step_s if (
+        full and isinstance(scenario.driver, SimulatedTail)) else 0.0
+    return samples * BYTES_PER_LOG_SAMPLE + steps * BYTES_PER_RAW_STEP
+
+
+def peak_joint_speeds_rad_s(trajectory):
+    """Each joint's peak commanded speed [rad/s] of a drive (``station.desired_trajectory``):
+    2π f_i A_i for a harmonic drive, the sampled peak of θ̇ for a discretized wave."""
+    if hasattr(trajectory, "amplitudes_rad"):
+        return 2 * np.pi * np.asarray(trajectory.frequency_hz, dtype=float) * np.abs(trajectory.amplitudes_rad)
+    return np.abs(trajectory.theta_dot).max(axis=0)
+
+
+def check_run_limits(scenario, max_joint_speed_rad_s=None, memory_budget_bytes=RUN_MEMORY_BUDGET_BYTES,
+                     full=True):
+    """Refuses, before anything is built, a simulated run the servos or the memory cannot
+    hold, naming the bound:
+
+    * a drive that asks a joint for more than the XM430-W350's no-load speed
+      (``servo.NO_LOAD_SPEED_RAD_S``, 4.82 rad/s = 46 rpm at 12 V; the servo cannot follow
+      it, and the run's thrust and speed would be those of a tail that lags its command),
+      with the highest frequency at the drive's amplitudes;
+    * a run whose logs need more than ``memory_budget_bytes`` (``run_memory_bytes``),
+      with the longest duration at its log period.
+
+    Returns the scenario."""
+    from fishdrake import servo
+    from fishdrake.station import desired_trajectory
+
+    limit = servo.NO_LOAD_SPEED_RAD_S if max_joint_speed_rad_s is None else max_joint_speed_rad_s
+    trajectory = desired_trajectory(scenario)
+    peaks = peak_joint_speeds_rad_s(trajectory)
+    worst = int(np.argmax(peaks))
+    if peaks[worst] > limit * (1 + 1e-9):
+        frequency = 1.0 / trajectory.period_s
+        raise ValueError(
+            f"the drive asks joint {worst + 1} for {peaks[worst]:.3g} rad/s at its peak ({frequency:g} Hz); the "
+            f"XM430-W350 turns at most {limit:.2f} rad/s (no-load speed, 46 rpm at 12 V), so it could not follow "
+            f"and the figures would be a lagging tail's; at these amplitudes use frequency_hz ≤ "
+            f"{frequency * limit / peaks[worst]:.3g} Hz (or a smaller amplitude_scale)")
+    need = run_memory_bytes(scenario, full)
+    if need > memory_budget_bytes:
+        per_second = need / scenario.duration_s
+        raise ValueError(
+            f"duration_s = {scenario.duration_s:g} s would need ~{need / 2**30:.3g} GiB of logs at log_period_s = "
+            f"{scenario.log_period_s:g} s; the limit is {memory_budget_bytes / 2**30:g} GiB "
+            f"(fishdrake.scenario.RUN_MEMORY_BUDGET_BYTES), so use duration_s ≤ "
+            f"{memory_budget_bytes / per_second:.0f} s or a longer log_period_s")
+    return scenario
+
+
 def default_scenarios_path():
     return scenarios_package.default_path()
 
@@ -264,6 +330,9 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"{filename}: cannot be read as a scenario file ({error})") from None
     root = read_yaml(text, filename)
+    if root is None:
+        raise ValueError(f"{filename}: the file is empty (or only comments); a scenario file holds the fields "
+                         "of one scenario (e.g. `species: trevally`) or named scenarios, each a mapping of fields")
     fields = [f.name for f in dataclasses.fields(Scenario)]
     if scenario_name is not None:
         if not isinstance(root, dict) or scenario_name not in root:
@@ -288,6 +357,33 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
     except ValueError as error:
         where = f"{filename} [{scenario_name}]" if scenario_name is not None else str(filename)
         raise ValueError(f"{where}: {error}") from None
+
+
+#: Fields that leave a tethered run's periodic mean thrust as it is (how long it runs and
+#: is logged, what the load cell and the swim model make of it); any other difference from
+#: the shipped species scenario is a different model than the one its m was fitted for.
+FIT_NEUTRAL_FIELDS = ("duration_s", "ramp_s", "log_period_s", "thrust_source", "swim", "load_cell")
+
+
+def virtual_mass_fit_differences(scenario):
+    """Why ``scenario``'s virtual mass is not the one fitted for its model: a list of
+    phrases, empty when it is. The shipped species scenarios (``trevally``, ``butterfish``,
+    ``boxfish`` in species.yaml) carry m fitted so that their tethered Table 5.1 run
+    reproduces the measured mean thrust; the value is "fitted" for a run only when the
+    run's m is that value and every field but ``FIT_NEUTRAL_FIELDS`` equals the shipped
+    scenario's (another drive, coupling, tail, servo, hydrodynamics or step is another
+    model, for which the same m is a guess)."""
+    m = scenario.hydro.virtual_mass_kg_m
+    if m is None:
+        return ["m is eq. (21)'s, from first principles"]
+    try:
+        shipped = load_scenario(scenario_name=scenario.species)
+    except ValueError:
+        return [f"no shipped {scenario.species} scenario to compare with"]
+    if shipped.hydro.virtual_mass_kg_m is None or not np.isclose(m, shipped.hydro.virtual_mass_kg_m, rtol=1e-9):
+        return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped.hydro.virtual_mass_kg_m:g} kg/m"]
+    return [f"{f.name} differs" for f in dataclasses.fields(Scenario)
+            if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(shipped, f.name)]
 
 
 def scenario_names(filename=None):

@@ -10,9 +10,23 @@ Checked: unknown keys (the allowed ones listed), duplicate keys, the type of eve
 
 import dataclasses
 import math
+import re
 import typing
 
 import yaml
+
+
+# YAML 1.2 (Drake's reader) takes 2e1 and 1e-7 as numbers; PyYAML follows YAML 1.1,
+# whose floats need a dot, and hands them over as strings.
+_YAML12_FLOAT = re.compile(r"^[-+]?(\.[0-9]+|[0-9]+(\.[0-9]*)?)[eE][-+]?[0-9]+$")
+
+
+def yaml12_number(value):
+    """``value`` as YAML 1.2 reads it: a string such as "2e1" or "1e-7" (a number
+    there, a string to PyYAML) becomes the float; anything else is returned as it is."""
+    if isinstance(value, str) and _YAML12_FLOAT.match(value.strip()):
+        return float(value)
+    return value
 
 
 class _Tagged(dict):
@@ -126,6 +140,7 @@ def _check_value(item, kind, where, path):
             raise ValueError(f"{where}: {path} = {item!r} must be an integer")
         return
     if kind is float:
+        item = yaml12_number(item)
         if isinstance(item, bool) or not isinstance(item, (int, float)):
             raise ValueError(f"{where}: {path} = {item!r} must be a number")
         if not math.isfinite(item):

@@ -119,6 +119,9 @@ class RunSummary:
     tip_excursion_m: float = float("nan")  # peak-to-peak lateral tip motion A_pp over the window
     strouhal_number: float = float("nan")  # St = f·A_pp/U with U the steady speed
     virtual_mass_source: str = ""  # "scenario" (fitted or set) or "eq. (21)" (first principles)
+    # Change of the mean surge speed from the period before the last to the last [% of the
+    # last]: how far the steady speed still is from settled (NaN: fewer than two periods).
+    speed_change_percent: float = float("nan")
 
     @property
     def speed_body_lengths_s(self):
@@ -212,6 +215,9 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSI
     lighthill = (window_mean(t, logs["sim.lighthill_thrust"][:, 0], start, end)
                  if "sim.lighthill_thrust" in logs.signals else float("nan"))
     speed = float(window_mean(t, logs["swim_state"][:, 3], max(end - period, 0.0), end))
+    before = float(window_mean(t, logs["swim_state"][:, 3], end - 2 * period, end - period)) \
+        if end - 2 * period >= t[0] else float("nan")
+    speed_change = 100.0 * (speed - before) / abs(speed) if speed != 0 else float("nan")
     mask = t >= start - 1e-9
     commanded = reference_positions(scenario, t[mask])
     measured = logs[ports.POSITION_MEASURED][mask]
@@ -241,7 +247,8 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSI
                       float(lighthill), speed, float(steady_speed(mean_thrust, params)), percent, rms, amp_error, lag,
                       virtual_mass_from(scenario), wall_time_s, scenario.hydro.thrust_form, scenario.coupling, path,
                       tail_simulated_s, periods, describe_sensor(scenario.load_cell), *sensed_figures, oscillation,
-                      excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario")
+                      excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario",
+                      speed_change)
 
 
 def _collect(swim, context, names=None):
@@ -365,6 +372,30 @@ def choose_path(scenario, path="auto"):
     return path
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C inside ``run``: ``logs`` (a RunLogs, or None if nothing could be read back)
+    hold every sample logged up to ``time_s`` of the scenario's ``duration_s``, as the
+    loggers recorded them (no swim integration, no derived signals, no summary)."""
+
+    def __init__(self, logs, time_s, duration_s):
+        super().__init__(f"interrupted at t = {time_s:g} s of {duration_s:g} s")
+        self.logs, self.time_s, self.duration_s = logs, time_s, duration_s
+
+
+def _advance_keeping_logs_on_interrupt(simulator, swim, t):
+    """``simulator.AdvanceTo(t)``; on Ctrl-C, ``RunInterrupted`` with the logs up to where
+    the simulator stopped, so an interrupted run loses nothing it computed."""
+    try:
+        simulator.AdvanceTo(t)
+    except KeyboardInterrupt:
+        context = simulator.get_context()
+        try:
+            logs = _collect(swim, context)
+        except Exception:  # too few samples to read back (interrupted in the first steps)
+            logs = None
+        raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s) from None
+
+
 def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
         periodic_tolerance=1e-4, min_periods=2):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
@@ -404,7 +435,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
             end = scenario.duration_s + (scenario.driver.time_step_s if swim.raw_layout is not None else 0.0)
             while t < end - 1e-12:
                 t = min(t + chunk_s, end)
-                simulator.AdvanceTo(t)
+                _advance_keeping_logs_on_interrupt(simulator, swim, t)
                 if bar is not None:
                     bar.update(round(min(t, scenario.duration_s) - bar.n, 3))
             logs = _collect(swim, context)
@@ -417,7 +448,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
             # but the run can stop half a period sooner than on a whole-period cadence.
             step = period * PERIODIC_CHECK_FRACTION
             t = min(scenario.ramp_s + period, scenario.duration_s)
-            simulator.AdvanceTo(t)
+            _advance_keeping_logs_on_interrupt(simulator, swim, t)
             checks = []  # (t, figures of [t − T, t])
             lag = int(round(1.0 / PERIODIC_CHECK_FRACTION))
             while True:
@@ -430,7 +461,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                 if t >= scenario.duration_s - 1e-12:
                     break
                 t = min(t + step, scenario.duration_s)
-                simulator.AdvanceTo(t)
+                _advance_keeping_logs_on_interrupt(simulator, swim, t)
                 if bar is not None:
                     bar.update(round(t - bar.n, 3))
             logs = _collect(swim, context)

@@ -235,7 +235,10 @@ def scenario_file_text(scenario):
     text = scenario_yaml(scenario)
     hints = typing.get_type_hints(Scenario)
     for f in dataclasses.fields(Scenario):
-        if typing.get_origin(hints[f.name]) is typing.Union:
+        options = [a for a in typing.get_args(hints[f.name]) if a is not type(None)]
+        # Only a choice between dataclasses carries a tag; an Optional one (drive) is plain.
+        if typing.get_origin(hints[f.name]) is typing.Union and len(options) > 1 and \
+                all(dataclasses.is_dataclass(a) for a in options):
             tag = type(getattr(scenario, f.name)).__name__
             text = re.sub(rf"^{f.name}:(?! !)", f"{f.name}: !{tag}", text, flags=re.MULTILINE)
     return text

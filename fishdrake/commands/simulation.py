@@ -4,6 +4,7 @@ import dataclasses
 import datetime
 import json
 import pathlib
+import sys
 
 import numpy as np
 
@@ -26,6 +27,20 @@ def load_scenario(*args, **kwargs):
     return load(*args, **kwargs)
 
 
+def _check_flag_conflicts(args):
+    """Refuses flags that would silently override one another (before anything loads)."""
+    if getattr(args, "first_principles", False) and args.virtual_mass is not None:
+        raise ValueError(f"--first-principles runs eq. (21)'s virtual mass, --virtual-mass {args.virtual_mass:g} sets "
+                         "one: give one of them")
+    species = getattr(args, "species", None)
+    if species is not None and getattr(args, "scenario", None):
+        raise ValueError(f"--species {species} picks a shipped scenario; with --scenario FILE the species is the "
+                         "file's `species` field: leave out --species (pick the file's child with --scenario-name)")
+    if species is not None and getattr(args, "scenario_name", None):
+        raise ValueError(f"--species {species} and --scenario-name {args.scenario_name} both pick a shipped "
+                         "scenario: give one of them")
+
+
 def _load(args, species, child=None):
     overrides = {}
     if getattr(args, "duration", None) is not None:
@@ -39,12 +54,32 @@ def _load(args, species, child=None):
     return load_scenario(scenario_name=child or getattr(args, "scenario_name", None) or species, scenario_text=text)
 
 
-def summary_rows(summary):
+def _fitted(scenario):
+    from fishdrake.scenario import virtual_mass_fit_differences
+
+    return scenario is not None and not virtual_mass_fit_differences(scenario)
+
+
+#: A steady speed whose period mean still changes by more than this over the last period
+#: [% of it] is labelled unsettled (a 60 s trevally run: 0.2 %; 26 s: 1.2 %, 4 % below
+#: the 60 s speed; 20 s: 3.3 %, 11 % below).
+SPEED_SETTLED_PERCENT = 1.0
+
+
+def speed_unsettled(summary):
+    change = getattr(summary, "speed_change_percent", float("nan"))
+    return bool(np.isfinite(change) and abs(change) > SPEED_SETTLED_PERCENT)
+
+
+def summary_rows(summary, scenario=None):
     """(quantity, ours, thesis, difference %) in the thesis's units. "[fitted]" marks the
-    figure the scenario's virtual mass was fitted to; every other figure is predicted."""
+    mean thrust when the run's virtual mass was fitted for the run's model, which needs
+    the ``scenario`` (``scenario.virtual_mass_fit_differences``); every other figure is
+    predicted. A steady speed still changing over the last period is marked unsettled."""
     ref = get_species(summary.species).reference
     comparable = not ref.note  # the boxfish's printed max/min cannot be compared
-    fitted = " [fitted]" if summary.virtual_mass_source == "scenario" else ""
+    fitted = " [fitted]" if _fitted(scenario) else ""
+    unsettled = " [unsettled]" if speed_unsettled(summary) else ""
     rows = [
         (f"mean thrust (mN){fitted}", summary.mean_thrust_n * 1e3, ref.mean_thrust_mN,
          _relative(summary.mean_thrust_n * 1e3, ref.mean_thrust_mN)),
@@ -56,7 +91,7 @@ def summary_rows(summary):
          None, None),
         ("  sensed mean (mN)", summary.sensed_mean_thrust_n * 1e3, None, None),
         ("Lighthill mean thrust (mN)", summary.mean_lighthill_thrust_n * 1e3, None, None),
-        ("steady forward speed (cm/s)", summary.steady_speed_m_s * 100, ref.forward_speed_cm_s,
+        (f"steady forward speed (cm/s){unsettled}", summary.steady_speed_m_s * 100, ref.forward_speed_cm_s,
          _relative(summary.steady_speed_m_s * 100, ref.forward_speed_cm_s)),
         (f"  in body lengths/s (L = {BODY_LENGTH_M * 1e3:.0f} mm)", summary.speed_body_lengths_s, None, None),
         ("  within-cycle swing, peak to peak (cm/s)", summary.speed_oscillation_m_s * 100, None, None),
@@ -75,6 +110,28 @@ def summary_rows(summary):
     return rows
 
 
+def _virtual_mass_line(result, first_principles):
+    s, sc = result.summary, result.scenario
+    from fishdrake.scenario import virtual_mass_fit_differences
+
+    if sc.hydro.virtual_mass_kg_m is None:
+        return (f"note: m = {s.virtual_mass_kg_m:.2f} kg/m is eq. (21) with the fin's {sc.tail.fin_width_m * 1e3:.1f} "
+                "mm width and β = 1, the model's least certain input; `fishdrake table` fits the value the rig's "
+                "measured thrusts imply (pass it with --virtual-mass).")
+    differences = virtual_mass_fit_differences(sc)
+    if not differences:
+        where = (f"m = {s.virtual_mass_kg_m:.4g} kg/m is the {s.species}'s value fitted to Table 5.1's mean thrust "
+                 "for this model (fishdrake/scenarios/species.yaml), so the mean thrust matches by construction")
+    else:
+        where = (f"m = {s.virtual_mass_kg_m:.4g} kg/m is set, not fitted for this run's model "
+                 f"({'; '.join(differences)}), so the mean thrust is a prediction too")
+    if first_principles is None:
+        return where + "."
+    return (where + f". First principles, eq. (21) with the fin's width: m = {first_principles.virtual_mass_kg_m:.2f} "
+            f"kg/m predicts {first_principles.mean_thrust_n * 1e3:.1f} mN and "
+            f"{first_principles.steady_speed_m_s * 100:.1f} cm/s (--first-principles runs that model).")
+
+
 def print_summary(result, first_principles=None):
     s, sc = result.summary, result.scenario
     print(f"fishdrake simulate: {s.species}, {sc.trajectory} drive, {s.coupling} coupling, "
@@ -85,45 +142,89 @@ def print_summary(result, first_principles=None):
         print(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated the "
               "one before it; the rest of the run is that period repeated and the swim dynamics are integrated "
               "over all of it (--full simulates every second)")
-    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s),
+    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s, sc),
                        float_format=".2f"))
     print(f"load cell: {s.sensor} (scenario load_cell); the raw reaction includes the links' inertial swing "
           "at twice the tail frequency, which the sensor averages")
+    ref = get_species(s.species).reference
+    if not ref.note and sc.load_cell.lowpass_hz == 0:
+        print("max/min: the model's sensed extremes swing far wider than Table 5.1's because a 10 samples/s "
+              "average passes the links' inertial swing at 2f; the thesis's printed extremes need a strong low-pass "
+              "it does not document, so only the means are comparable (a filter: load_cell: {lowpass_hz: 0.5} "
+              "in a scenario)")
     print(f"St: A_pp = {s.tip_excursion_m * 1e3:.0f} mm peak-to-peak tip excursion, f = the drive frequency, "
           "U = the steady speed")
-    ref = get_species(s.species).reference
     if ref.note:
         print(f"note: {ref.note}")
-    if s.virtual_mass_source == "scenario" and first_principles is not None:
-        print(f"m = {s.virtual_mass_kg_m:.4g} kg/m is set in the scenario (the shipped species' values are fitted to "
-              "Table 5.1's mean thrust; see fishdrake/scenarios/species.yaml). First principles, eq. (21) with the "
-              f"fin's width: m = {first_principles.virtual_mass_kg_m:.2f} kg/m predicts "
-              f"{first_principles.mean_thrust_n * 1e3:.1f} mN and {first_principles.steady_speed_m_s * 100:.1f} cm/s "
-              "(--first-principles runs that model).")
-    if sc.hydro.virtual_mass_kg_m is None:
-        print(f"note: m = {s.virtual_mass_kg_m:.2f} kg/m is eq. (21) with the fin's {sc.tail.fin_width_m * 1e3:.1f} mm width "
-              "and β = 1, the model's least certain input; `fishdrake table` fits the value the rig's measured "
-              "thrusts imply (pass it with --virtual-mass).")
+    print(_virtual_mass_line(result, first_principles))
+    if speed_unsettled(s):
+        print(f"warning: the steady speed is not settled: its period mean changed {s.speed_change_percent:+.1f} % over "
+              f"the last period (settled: within ±{SPEED_SETTLED_PERCENT:g} %); simulate longer (--duration, the "
+              "default 60 s settles the shipped species)")
     print("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
           " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
 
 
-def run_simulate(args):
-    from fishdrake.plotting import plot_run
-    from fishdrake.simulate import check_window, run
+def check_meshcat_host(host):
+    """Refuses a --meshcat-host this machine cannot listen on (before Meshcat tries)."""
+    import socket
 
-    scenario = _load(args, args.species)
+    try:
+        family, _, _, _, address = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0]
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.bind((address[0], 0))
+    except (OSError, UnicodeError) as error:
+        raise ValueError(f"--meshcat-host {host!r}: this machine cannot listen there ({getattr(error, 'strerror', None) or error}); "
+                         "use localhost, 0.0.0.0 (every interface) or one of this machine's addresses") from None
+
+
+def _default_out(kind, species=None):
+    stamp = datetime.datetime.now().strftime('%Y%m%d-%H%M%S')
+    return pathlib.Path("runs") / (f"{kind}-{species}-{stamp}" if species else f"{kind}-{stamp}")
+
+
+def write_partial_run(out, stop, scenario):
+    """What an interrupted ``simulate`` computed: the logs up to the interrupt in
+    ``timeseries.csv`` and a ``summary.json`` that says ``partial: true`` and where it stopped."""
+    written = []
+    if stop.logs is not None and stop.logs.time_s is not None and len(stop.logs.time_s):
+        stop.logs.write_csv(out / "timeseries.csv")
+        written.append(out / "timeseries.csv")
+    (out / "summary.json").write_text(json.dumps({
+        "partial": True, "reason": "interrupted (Ctrl-C)", "species": scenario.species,
+        "simulated_s": float(stop.time_s), "duration_s": scenario.duration_s,
+        "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2))
+    written.append(out / "summary.json")
+    return written
+
+
+def run_simulate(args):
+    from fishdrake.report import output_folder
+    from fishdrake.scenario import HardwareTail, check_run_limits
+    from fishdrake.simulate import check_window
+
+    _check_flag_conflicts(args)
+    scenario = _load(args, args.species or DEFAULT_SPECIES)
     if args.first_principles:
         scenario = dataclasses.replace(scenario, hydro=dataclasses.replace(scenario.hydro, virtual_mass_kg_m=None))
-    check_window(scenario)
-    from fishdrake.scenario import HardwareTail
-
     if isinstance(scenario.driver, HardwareTail):
         # The rig needs run_tail's drive checks, real-time pacing, streamed log and
         # torque-off on every way out; simulate has none of them, so it never opens the bus.
         raise ValueError("the scenario's driver is !HardwareTail (the rig): `fishdrake simulate` only "
                            "simulates. Drive the rig with `python hw/run_tail.py --rig RIG.yaml` "
                            "(or --dry-run against the emulators)")
+    check_window(scenario)
+    check_run_limits(scenario)
+    if args.meshcat:
+        check_meshcat_host(args.meshcat_host)
+    with output_folder(args.out if args.out else _default_out("simulate", scenario.species)) as out:
+        return _simulate_into(args, scenario, out)
+
+
+def _simulate_into(args, scenario, out):
+    from fishdrake.plotting import plot_run
+    from fishdrake.simulate import RunInterrupted, run
+
     meshcat = None
     if args.meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams
@@ -131,20 +232,35 @@ def run_simulate(args):
         meshcat = Meshcat(MeshcatParams(host=args.meshcat_host))
         print(f"Meshcat listening on {meshcat.web_url()} (--meshcat-host to serve another interface)")
     path = "full" if args.full else "auto"
-    result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
-                 path=path)
-    first_principles = None
-    if scenario.hydro.virtual_mass_kg_m is not None:  # the eq. (21) prediction beside the fitted run
-        first_principles = run(dataclasses.replace(scenario, hydro=dataclasses.replace(
-            scenario.hydro, virtual_mass_kg_m=None)), path=path).summary
-    print_summary(result, first_principles)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
-        f"simulate-{scenario.species}-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
+                     path=path)
+    except RunInterrupted as stop:
+        written = write_partial_run(out, stop, scenario)
+        print(f"fishdrake simulate: interrupted at t = {stop.time_s:.2f} s of {scenario.duration_s:g} s; "
+              f"wrote what was computed, marked partial: {', '.join(map(str, written))}", file=sys.stderr)
+        return 130
     result.logs.write_csv(out / "timeseries.csv")
-    (out / "summary.json").write_text(json.dumps(dataclasses.asdict(result.summary), default=_jsonable, indent=2))
+    (out / "summary.json").write_text(json.dumps(dict(dataclasses.asdict(result.summary), partial=False),
+                                                 default=_jsonable, indent=2))
     plot_run(result, out / "simulate.png")
-    print(f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}")
+    written = f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}"
+    first_principles = None
+    if scenario.hydro.virtual_mass_kg_m is not None:  # the eq. (21) prediction beside the run
+        if not args.quiet:
+            print("the same run with eq. (21)'s first-principles virtual mass, for comparison "
+                  "(--first-principles runs it alone)", file=sys.stderr)
+        try:
+            first_principles = run(dataclasses.replace(scenario, hydro=dataclasses.replace(
+                scenario.hydro, virtual_mass_kg_m=None)), path=path, progress=not args.quiet).summary
+        except RunInterrupted:
+            print_summary(result)
+            print(written)
+            print("fishdrake simulate: interrupted during the first-principles comparison run; the run itself is "
+                  f"complete in {out}", file=sys.stderr)
+            return 130
+    print_summary(result, first_principles)
+    print(written)
     return 0
 
 
@@ -158,22 +274,29 @@ def _jsonable(value):
 
 def _side_by_side(results):
     """One row per quantity, one 'thesis / ours / diff %' cell per species."""
-    per = [{row[0]: row[1:] for row in summary_rows(r.summary)} for r in results]
+    per = [{row[0]: row[1:] for row in summary_rows(r.summary, r.scenario)} for r in results]
     labels = []
     for table in per:
         labels += [label for label in table if label not in labels and "phase lag" not in label]
     rows = [[label] + [" / ".join(_cell(v) for v in (t[label][1], t[label][0], t[label][2])) if label in t else "—"
                        for t in per] for label in labels]
     headers = ["quantity"] + [f"{r.summary.species}: thesis / ours / diff %" for r in results]
-    return format_table(headers, rows)
+    return headers, rows
+
+
+def _write_table(out, headers, rows, partial, note=""):
+    """``table.json``: the side-by-side rows, ``partial`` true when the run was cut short."""
+    path = out / "table.json"
+    path.write_text(json.dumps({"partial": partial, "note": note, "headers": headers, "rows": rows}, indent=2,
+                               default=str))
+    return path
 
 
 def run_table(args):
-    from fishdrake.calibration import calibration_study, plot_study
-    from fishdrake.hydrodynamics import fin_width_for_virtual_mass
-    from fishdrake.simulate import check_window, run
-
     from fishdrake.executor import parse_scheduler_address
+    from fishdrake.report import output_folder
+    from fishdrake.scenario import check_run_limits
+    from fishdrake.simulate import check_window
 
     if args.scheduler is not None:  # checked before any run
         parse_scheduler_address(args.scheduler)
@@ -181,20 +304,55 @@ def run_table(args):
     scenarios = [_load(args, name, name) for name in species]
     for scenario in scenarios:
         check_window(scenario)
-    results = [run(s) for s in scenarios]
+        check_run_limits(scenario)
+    with output_folder(args.out if args.out else _default_out("table")) as out:
+        return _table_into(args, scenarios, out)
+
+
+def _table_into(args, scenarios, out):
+    from fishdrake.calibration import calibration_study, plot_study
+    from fishdrake.hydrodynamics import fin_width_for_virtual_mass
+    from fishdrake.simulate import run
+
+    results = []
+    try:
+        for s in scenarios:
+            results.append(run(s, progress=not args.quiet))
+    except KeyboardInterrupt:
+        done = ", ".join(r.summary.species for r in results) or "none"
+        if results:
+            print(format_table(*_side_by_side(results)))
+        path = _write_table(out, *_side_by_side(results) if results else ([], []), partial=True,
+                            note=f"interrupted (Ctrl-C) after {len(results)} of {len(scenarios)} species")
+        print(f"fishdrake table: interrupted after {len(results)} of {len(scenarios)} species ({done}); "
+              f"the finished rows are in {path} (partial: true)", file=sys.stderr)
+        return 130
     m_now = ", ".join(f"{r.summary.species} {r.summary.virtual_mass_kg_m:.4g}" for r in results)
     print(f"Table 5.1 side by side (thesis / fishdrake / difference %), virtual mass m [kg/m]: {m_now}")
-    print(_side_by_side(results))
+    headers, rows = _side_by_side(results)
+    print(format_table(headers, rows))
     for r in results:
         if get_species(r.summary.species).reference.note:
             print(f"note ({r.summary.species}): {get_species(r.summary.species).reference.note}")
+    table_path = _write_table(out, headers, rows, partial=False)
     if args.no_calibration:
+        print(f"wrote {table_path}")
         return 0
     options = {} if args.study else {"drag_coefficients": (), "derivative_units_s": ()}
     # Three fits are quicker here than a cluster's start; the study's 24 go to the executor.
     workers = args.workers if args.workers is not None or args.study or args.scheduler else 0
-    study = calibration_study(scenarios, workers=workers, scheduler=args.scheduler, progress=not args.quiet,
-                              **options)
+    store = out / "calibration.jsonl"
+    try:
+        study = calibration_study(scenarios, workers=workers, scheduler=args.scheduler, progress=not args.quiet,
+                                  store=store, **options)
+    except KeyboardInterrupt:
+        from fishdrake.executor import ResultStore
+
+        done = len(ResultStore(store).records()[0])
+        print(f"fishdrake table: interrupted during the calibration; the table is complete in {table_path}, and "
+              f"{done} finished fit(s) are in {store} (rerun with --out {out} to compute only the rest)",
+              file=sys.stderr)
+        return 130
     rows = []
     for name, fit in study.fits.items():
         row = [name, fit["m_kg_m"], fin_width_for_virtual_mass(fit["m_kg_m"]) * 1e3, fit["m_lighthill_only_kg_m"],
@@ -215,13 +373,12 @@ def run_table(args):
           "the tracking phase) and whatever the elongated-body thrust misses for each gait; the boxfish's one-joint "
           "drive has no mean link drag by symmetry, so its fit equals the Lighthill term's alone. Each species' "
           "shipped scenario carries its own fitted m; none is recommended for all.")
+    written = [table_path, store]
     if args.study:
-        out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / (
-            f"table-{datetime.datetime.now().strftime('%Y%m%d-%H%M%S')}")
-        out.mkdir(parents=True, exist_ok=True)
         (out / "calibration.json").write_text(json.dumps(dataclasses.asdict(study), indent=2))
         plot_study(study, out / "calibration.png")
-        print(f"wrote {out / 'calibration.json'} and {out / 'calibration.png'}")
+        written += [out / "calibration.json", out / "calibration.png"]
+    print(f"wrote {', '.join(map(str, written))}")
     return 0
 
 
@@ -253,8 +410,9 @@ def register(subparsers):
     scenarios.set_defaults(func=run_scenarios)
 
     sim = subparsers.add_parser("simulate", help="simulate a species' tail and swim speed in Drake")
-    sim.add_argument("--species", default=DEFAULT_SPECIES,
-                     help=f"a shipped scenario: {', '.join(scenario_names())} (`fishdrake scenarios` lists them)")
+    sim.add_argument("--species", default=None,
+                     help=f"a shipped scenario: {', '.join(scenario_names())} (`fishdrake scenarios` lists them; "
+                          f"default {DEFAULT_SPECIES}; not with --scenario or --scenario-name)")
     sim.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
     sim.add_argument("--scenario-name", help="child of the scenario file to load (without --scenario: a shipped one)")
     sim.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's, 60 s)")
@@ -280,6 +438,7 @@ def register(subparsers):
                        help="also refit with the drag coefficients at 0.8-2.0 and the servo's derivative unit at "
                             "0.5-2 ms, with a plot")
     add_executor_arguments(table)
-    table.add_argument("--out", help="folder for the study's table and plot (default runs/table-…)")
+    table.add_argument("--out", help="folder for table.json, the fits (calibration.jsonl; a rerun with the same "
+                                     "folder reuses them) and the study's table and plot (default runs/table-…)")
     table.add_argument("--quiet", action="store_true", help="no progress bar")
     table.set_defaults(func=run_table, scenario_name=None)
