@@ -389,9 +389,15 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
         simulator.AdvanceTo(t)
     except KeyboardInterrupt:
         context = simulator.get_context()
+        signals = {name: logger.FindLog(context) for name, logger in swim.loggers.items()}
+        # Stopped inside a step, some loggers may hold one sample more than others.
+        count = min(log.num_samples() for log in signals.values())
+        logs = RunLogs(next(iter(signals.values())).sample_times()[:count].copy(),
+                       {name: log.data()[:, :count].T.copy() for name, log in signals.items()})
         try:
-            logs = _collect(swim, context)
-        except Exception:  # too few samples to read back (interrupted in the first steps)
+            if swim.raw_layout is not None:
+                logs = signals_from_raw(swim.scenario, logs, swim.raw_layout)
+        except Exception:  # too few samples to derive from (interrupted in the first steps)
             logs = None
         raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s) from None
 
@@ -415,12 +421,12 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         path = "full"  # a live view wants every second of the motion
     period = desired_trajectory(scenario).period_s
     swim = MakeSwimDiagram(scenario, meshcat=meshcat)
+    bar = None
     try:
         simulator = Simulator(swim.diagram)
         ApplySimulatorConfig(simulator_config(scenario), simulator)
         simulator.set_target_realtime_rate(realtime_rate)
         simulator.Initialize()
-        bar = None
         if progress:
             from tqdm import tqdm
 
@@ -477,6 +483,8 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
             bar.update(round(scenario.duration_s - bar.n, 3))
             bar.close()
     finally:
+        if bar is not None:
+            bar.close()  # also on Ctrl-C: the bar's line is cleared before anything else prints
         swim.close()
     return RunResult(scenario, logs, summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end))
 
