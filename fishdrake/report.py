@@ -13,6 +13,11 @@ import tempfile
 #: What an empty cell (``None``) prints as.
 MISSING = "—"
 
+#: A steady speed whose period mean still changes by more than this over a run's last
+#: period [% of it] is reported unsettled (``simulate``'s summary, a sweep's table). A 60 s
+#: trevally run changes 0.2 %; 26 s: 1.2 % (4 % below the 60 s speed); 20 s: 3.3 % (11 %).
+SPEED_SETTLED_PERCENT = 1.0
+
 
 def format_cell(value, float_format=".2f"):
     """One cell as text: None → "—", floats with ``float_format``, the rest with str()."""

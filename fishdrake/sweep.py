@@ -48,6 +48,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from fishdrake.executor import ResultStore
+from fishdrake.report import SPEED_SETTLED_PERCENT
 from fishdrake.scenario import Scenario, validate_scenario
 from fishdrake.waves import HarmonicDrive
 
@@ -60,6 +61,9 @@ CAUDAL_ONLY_AMPLITUDE_DEG = 30.0
 CAUDAL_ONLY_FREQUENCY_HZ = 0.55
 _BOXFISH_CAUDAL_DEG = 20.0  # Table 5.1: the boxfish drive is θ3 alone at 20°
 CAUDAL_AMPLITUDE_PARAM = "caudal_amplitude_deg"
+#: The most points a sweep's grid may hold (each is a whole simulation): a larger grid, or
+#: a COUNT above it, is refused before anything is built.
+MAX_POINTS = 100_000
 
 
 # ----------------------------------------------------------------------------- caudal only
@@ -172,10 +176,15 @@ def set_parameter(scenario, path, value):
 
 
 def _yaml_value(text):
+    from fishdrake.schema_check import yaml12_number
+
     try:
-        return yaml.safe_load(text)
+        value = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise ValueError(f"cannot read the value {text!r}: {error}") from None
+    if isinstance(value, list):
+        return [yaml12_number(v) for v in value]
+    return yaml12_number(value)  # 2e1 and 1e-7 are numbers, as in a scenario file
 
 
 def parse_parameter(text):
@@ -200,19 +209,30 @@ def parse_parameter(text):
             count_f = float(count)
         except ValueError:
             raise ValueError(f"--param {text!r}: START:STOP:COUNT must be numbers") from None
-        if count_f != int(count_f) or count_f < 1:
+        if not np.isfinite(count_f) or count_f != int(count_f) or count_f < 1:
             raise ValueError(f"--param {text!r}: COUNT = {count!r} must be an integer ≥ 1")
+        if count_f > MAX_POINTS:
+            raise ValueError(f"--param {text!r}: COUNT = {count} points is more than a sweep may hold "
+                             f"({MAX_POINTS}, fishdrake.sweep.MAX_POINTS; each point is a whole simulation)")
         if not (np.isfinite(start) and np.isfinite(stop)):
             raise ValueError(f"--param {text!r}: START and STOP must be finite")
         values = [float(round(v, 12)) for v in np.linspace(start, stop, int(count_f))]
     else:
-        values = [_yaml_value(v.strip()) for v in spec.split(",") if v.strip()]
+        items = [v.strip() for v in spec.split(",")]
+        if "" in items:
+            raise ValueError(f"--param {text!r}: value {items.index('') + 1} is empty; give V1,V2,... without "
+                             "empty entries")
+        values = [_yaml_value(v) for v in items]
     return SweepParameter(path, values)
 
 
 def grid_points(parameters):
     """The Cartesian product of the parameters' values, as a list of {path: value}, the
     last parameter varying fastest."""
+    total = math.prod(len(p.values) for p in parameters)
+    if total > MAX_POINTS:
+        raise ValueError(f"the grid holds {total} points ({' × '.join(str(len(p.values)) for p in parameters)}); "
+                         f"a sweep may hold at most {MAX_POINTS} (fishdrake.sweep.MAX_POINTS)")
     points = [{}]
     for p in parameters:
         points = [dict(point, **{p.path: v}) for point in points for v in p.values]
@@ -555,6 +575,14 @@ def format_sweep(result, title=None):
     text = format_table(headers, rows, float_format=".2f", title=title)
     notes = [f"failed: {', '.join(f'{k} = {_value_text(v)}' for k, v in values.items())}: {r['error']}"
              for r, values in zip(result.records, grid_points(result.parameters)) if r is not None and r.get("error")]
+    unsettled = [values for r, values in zip(result.records, grid_points(result.parameters))
+                 if r is not None and not r.get("error") and abs(r["result"].get("speed_change_percent", 0.0) or 0.0)
+                 > SPEED_SETTLED_PERCENT]
+    if unsettled:
+        notes.append(f"warning: the speed of {len(unsettled)} point(s) is not settled (its period mean still changed "
+                     f"by more than {SPEED_SETTLED_PERCENT:g} % over the last period; a longer --duration settles it): "
+                     + "; ".join(", ".join(f"{k} = {_value_text(v)}" for k, v in values.items())
+                                 for values in unsettled))
     return text + ("\n" + "\n".join(notes) if notes else "")
 
 

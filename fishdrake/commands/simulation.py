@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from fishdrake.report import format_table
+from fishdrake.report import SPEED_SETTLED_PERCENT, format_table
 from fishdrake.scenarios import default_path as default_scenarios_path
 from fishdrake.scenarios import names as scenario_names
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES, get_species
@@ -58,12 +58,6 @@ def _fitted(scenario):
     from fishdrake.scenario import virtual_mass_fit_differences
 
     return scenario is not None and not virtual_mass_fit_differences(scenario)
-
-
-#: A steady speed whose period mean still changes by more than this over the last period
-#: [% of it] is labelled unsettled (a 60 s trevally run: 0.2 %; 26 s: 1.2 %, 4 % below
-#: the 60 s speed; 20 s: 3.3 %, 11 % below).
-SPEED_SETTLED_PERCENT = 1.0
 
 
 def speed_unsettled(summary):

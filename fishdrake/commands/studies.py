@@ -62,14 +62,23 @@ def run_sweep_command(args):
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
+    from fishdrake.report import prepare_output_folder
+    from fishdrake.scenario import check_run_limits
+    from fishdrake.simulate import check_window
+
     executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
-    grid_scenarios(base, parameters)  # every point's value checked before anything is written
+    points, scenarios = grid_scenarios(base, parameters)  # every point's value checked before anything is written
+    for values, scenario in zip(points, scenarios):  # and every point's run, as simulate checks it
+        try:
+            check_window(scenario)
+            check_run_limits(scenario)
+        except ValueError as error:
+            raise ValueError(f"the point {', '.join(f'{k} = {v}' for k, v in values.items())}: {error}") from None
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}"
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}")
     results_path = out / "results.jsonl"
     try:
         with executor:
@@ -79,7 +88,9 @@ def run_sweep_command(args):
         print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
               "rerun the same command to compute the rest", file=sys.stderr)
         return 130
-    title = (f"sweep of {', '.join(p.path for p in parameters)}: {label}, {base.duration_s:g} s per point, "
+    durations = sorted({s.duration_s for s in scenarios})
+    per_point = f"{durations[0]:g} s" if len(durations) == 1 else f"{durations[0]:g}–{durations[-1]:g} s"
+    title = (f"sweep of {', '.join(p.path for p in parameters)}: {label}, {per_point} per point, "
              f"{base.coupling}, thrust form '{base.hydro.thrust_form}'")
     print(format_sweep(result, title=title))
     failed = len(result.failed)
