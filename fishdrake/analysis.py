@@ -333,6 +333,26 @@ def read_samples_csv(path):
     return {name: data[:, k] for k, name in enumerate(header)}
 
 
+#: A laser record's dominant period may differ from the run's drive period by this
+#: fraction (the oscilloscope's clock and the rig's differ by far less).
+LASER_PERIOD_TOLERANCE = 0.05
+
+
+def check_laser_period(where, times, displacement_m, period_s, tolerance=LASER_PERIOD_TOLERANCE):
+    """Refuses a laser record that is not this run's tip motion: the tip moves at the
+    drive's period, so the record's dominant period (``dominant_period``) must be the
+    drive's within ``tolerance``. A CSV of another kind (a run's samples.csv, another
+    run's record) fails here instead of giving a Lighthill thrust of something else."""
+    try:
+        found = dominant_period(times, displacement_m)
+    except ValueError:
+        raise ValueError(f"--laser {where}: its (time, voltage) rows do not oscillate; give the laser's record "
+                         "of this run's tip") from None
+    if not abs(found - period_s) <= tolerance * period_s:
+        raise ValueError(f"--laser {where}: its signal repeats every {found:.4g} s, not at the run's drive period "
+                         f"{period_s:.4g} s (±{tolerance:.0%}); is it the laser's (time, voltage) export of this run?")
+
+
 def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, params=None,
                 window_periods=DEFAULT_WINDOW_PERIODS, start_s=None):
     """Semi-empirical analysis of a run folder of ``hw/run_tail.py`` (metadata.json,
@@ -364,7 +384,15 @@ def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, 
     if laser_csv is not None:
         from fishdrake.hardware.laser import LaserMap, load_tip_displacement_csv
 
-        lt, ly = load_tip_displacement_csv(laser_csv, laser_map or LaserMap())
+        laser_path = pathlib.Path(laser_csv)
+        if not laser_path.is_file():
+            raise ValueError(f"--laser {laser_csv}: {'is a folder, not' if laser_path.is_dir() else 'there is no'} "
+                             "file; give the laser's CSV export (time [s], voltage [V] per row)")
+        try:
+            lt, ly = load_tip_displacement_csv(laser_csv, laser_map or LaserMap())
+        except (OSError, UnicodeDecodeError) as error:
+            raise ValueError(f"--laser {laser_csv}: cannot be read as a CSV ({error})") from None
+        check_laser_period(laser_csv, lt, ly, period)
         source = f"laser CSV {laser_csv}"
         # The oscilloscope's clock is its own (it starts at its trigger): the window starts at
         # its first sample unless ``start_s`` says otherwise.

@@ -415,24 +415,61 @@ class Executor:
             future = client.submit(_run_alone, function, items[i], key=f"fishdrake-{name}-{token}-{i}", retries=0,
                                    pure=False)
             futures[future] = i
-        shown = time.monotonic()
+        completed = as_completed(list(futures), loop=client.loop)
+        watch = _WorkerWatch(self, bar, len(missing))
         try:
-            for future in as_completed(list(futures), loop=client.loop):
-                i = futures.pop(future)
-                try:
-                    value, seconds = future.result()
-                    outcome = Outcome(keys[i], value, run_time_s=seconds)
-                except Exception as error:  # the item's own exception, or KilledWorker / cancellation
-                    outcome = _failed(keys[i], error)
-                future.release()
-                finish(i, outcome, out)
-                if bar is not None and time.monotonic() - shown > 2.0:
-                    bar.set_postfix_str(f"{self._worker_count()} workers", refresh=False)
-                    shown = time.monotonic()
+            while futures:
+                done = completed.next_batch(block=False)
+                if not done:
+                    watch.check()
+                    time.sleep(_POLL_S)
+                    continue
+                for future in done:
+                    i = futures.pop(future)
+                    try:
+                        value, seconds = future.result()
+                        outcome = Outcome(keys[i], value, run_time_s=seconds)
+                    except Exception as error:  # the item's own exception, or KilledWorker / cancellation
+                        outcome = _failed(keys[i], error)
+                    future.release()
+                    finish(i, outcome, out)
+                watch.check()
         except BaseException:
             if futures:
                 client.cancel(list(futures))
             raise
+
+
+_POLL_S = 0.2  # how often a map on a cluster looks for finished items while none is ready
+WORKER_CHECK_S = 2.0  # how often it counts the cluster's workers
+
+
+class _WorkerWatch:
+    """Counts a cluster's workers every ``WORKER_CHECK_S`` while a map waits: the bar shows
+    the count, and a cluster that has lost every worker says so once (and again when
+    workers are back), so a sweep never waits silently on nobody."""
+
+    def __init__(self, executor, bar, items):
+        self.executor, self.bar, self.items = executor, bar, items
+        self.checked = -float("inf")
+        self.lost = False
+
+    def check(self):
+        if time.monotonic() - self.checked < WORKER_CHECK_S:
+            return
+        self.checked = time.monotonic()
+        count = self.executor._worker_count()
+        if self.bar is not None:
+            self.bar.set_postfix_str(f"{count} workers" if count else "no workers: waiting", refresh=True)
+        if count == 0 and not self.lost:
+            self.lost = True
+            where = (f"start `dask worker {self.executor.scheduler}`" if self.executor.scheduler is not None
+                     else "the local cluster has none left")
+            self.executor.announce(f"Dask: every worker is gone; the unfinished items wait for a worker ({where}). "
+                                   "What finished is kept; Ctrl-C stops")
+        elif count and self.lost:
+            self.lost = False
+            self.executor.announce(f"Dask: {count} worker(s) back; the items go on")
 
 
 def _call_here(function, item, key):

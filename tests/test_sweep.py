@@ -143,13 +143,13 @@ def test_caudal_only_preset_is_the_fig_5_2_drive(base):
 def test_sweep_command(tmp_path, capsys):
     from fishdrake.cli import main
 
-    code = main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "2",
+    code = main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "10.1",
                  "--time-step", "0.002", "--workers", "0", "--out", str(tmp_path), "--quiet"])
     assert code == 0
     out = capsys.readouterr().out
     assert "caudal-only" in out and "2 points computed" in out
     assert (tmp_path / "sweep.png").exists()
-    assert main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "2",
+    assert main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "10.1",
                  "--time-step", "0.002", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 0
     assert "0 points computed" in capsys.readouterr().out
 

@@ -173,7 +173,8 @@ def test_a_worker_killed_mid_point_has_its_point_run_again(base, serial, cluster
 def test_ctrl_c_keeps_the_finished_points_and_a_rerun_computes_the_rest(base, serial, tmp_path):
     out = tmp_path / "run"
     command = [sys.executable, "-m", "fishdrake.cli", "sweep", "--scenario", str(base_scenario_file(tmp_path, base)),
-               "--param", GRID[0], "--param", GRID[1], "--workers", "1", "--out", str(out), "--quiet"]
+               "--param", GRID[0], "--param", GRID[1], "--workers", "1", "--out", str(out), "--quiet",
+               "--min-periods", "0"]  # the 2 s base holds no whole period after its ramp: a mechanism test
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
     results = out / "results.jsonl"
     log = tmp_path / "stderr.txt"
@@ -267,7 +268,7 @@ def test_bad_scheduler_and_worker_arguments_fail_before_any_work(tmp_path, capsy
     for bad in ("localhost", "http://127.0.0.1:8786", "127.0.0.1:99999", ""):
         with pytest.raises(ValueError, match="is not a Dask scheduler address; use HOST:PORT"):
             parse_scheduler_address(bad)
-    args = ["sweep", "--param", "frequency_hz=0.5", "--duration", "1", "--out", str(tmp_path / "x"), "--quiet"]
+    args = ["sweep", "--param", "frequency_hz=0.5", "--duration", "11", "--out", str(tmp_path / "x"), "--quiet"]
     assert main(args + ["--scheduler", "nowhere"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["fishdrake sweep: error: --scheduler 'nowhere' is not a Dask scheduler address; use HOST:PORT "
@@ -321,7 +322,7 @@ def test_sweep_on_a_scheduler_and_workers_started_as_separate_processes(base, se
         out = tmp_path / "run"
         text = base_scenario_file(tmp_path, base)
         code = main(["sweep", "--scenario", str(text), "--param", GRID[0], "--param", GRID[1], "--scheduler",
-                     address, "--out", str(out), "--quiet"])
+                     address, "--out", str(out), "--quiet", "--min-periods", "0"])
         assert code == 0
         captured = capsys.readouterr()
         assert f"on the Dask cluster at {address}" in captured.out
@@ -341,3 +342,36 @@ def base_scenario_file(folder, base):
     path = folder / "base.yaml"
     path.write_text(scenario_file_text(base))
     return path
+
+
+def _slow_square(x):
+    import time
+
+    time.sleep(0.3)
+    return x * x
+
+
+def test_a_cluster_that_loses_every_worker_says_so_and_goes_on_when_one_is_back():
+    """Every worker retired mid-map: the map announces it (once) instead of waiting
+    silently, and finishes once a worker joins again. Driven by the announcements, not
+    by a wall-clock margin."""
+    lines = []
+    with Executor(workers=1, dashboard_address="127.0.0.1:0", announce=lines.append) as executor:
+        def on_announce(line):
+            lines.append(line)
+            if "every worker is gone" in line:
+                executor._cluster.scale(1)  # a worker joins again
+
+        executor.announce = on_announce
+        scaled = []
+
+        def on_result(i, outcome):
+            if not scaled:
+                scaled.append(i)
+                executor._cluster.scale(0)  # every worker goes after the first item
+                executor._cluster.sync(executor._cluster._correct_state)
+
+        outcomes = executor.map(_slow_square, [1, 2, 3], on_result=on_result)
+    assert [o.result for o in outcomes] == [1, 4, 9]
+    gone = [line for line in lines if "every worker is gone" in line]
+    assert len(gone) == 1 and "Ctrl-C stops" in gone[0]

@@ -100,10 +100,24 @@ def run_waves(args):
     _check_base(args.base)
     _check_samples(args.samples)
     wave = species.wave
+    if not np.isfinite(args.min_link) or args.min_link < 0:
+        raise ValueError(f"--min-link must be a finite length ≥ 0 mm, got {args.min_link}")
     if args.links is None:
         lengths, lengths_source = np.array(DEFAULT_LINK_LENGTHS_M), "Table 4.1 (the built tail)"
     else:
         lengths, lengths_source = parse_link_lengths_mm(args.links), "--links"
+        short = np.flatnonzero(lengths < args.min_link * MM * (1 - 1e-12))
+        if short.size:
+            i = int(short[0])
+            metres = (f"; lengths are in mm, and {lengths[i] / MM:g} looks like metres ({lengths[i] / MM * 1e3:g} mm)"
+                      if lengths.max() < 1.0 * MM else "")
+            raise ValueError(f"--links: link {i + 1} is {lengths[i] / MM:g} mm, shorter than --min-link "
+                             f"{args.min_link:g} mm (the XM430-W350 servo's length){metres}; --min-link 0 allows "
+                             "any length")
+    if args.plot:
+        from fishdrake.report import check_output_file
+
+        check_output_file(args.plot, "--plot")
     times = period_times(wave, args.samples)
     chain = discretize(wave, lengths, times, base=args.base)
 
@@ -268,6 +282,9 @@ def register(subparsers):
     waves.add_argument("--base", default="follow", metavar="|".join(reversed(BASE_MODES)),
                        help="the first link's base follows the wave (default) or is pinned at the rig base")
     waves.add_argument("--samples", type=int, default=200, help="time samples over one period (default 200)")
+    waves.add_argument("--min-link", type=float, default=MIN_LINK_LENGTH_M / MM, metavar="MM",
+                       help=f"shortest link --links may give, in mm (default {MIN_LINK_LENGTH_M / MM}: the XM430 "
+                            "servo; 0: any)")
     waves.add_argument("--plot", default=None, metavar="FILE.png",
                        help="also draw the wave, the chain at several instants, the envelope and S_sum")
     waves.set_defaults(func=run_waves)

@@ -70,9 +70,11 @@ def run_sweep_command(args):
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
     points, scenarios = grid_scenarios(base, parameters)  # every point's value checked before anything is written
+    if args.min_periods < 0:
+        raise ValueError(f"--min-periods {args.min_periods} must be ≥ 0 whole periods")
     for values, scenario in zip(points, scenarios):  # and every point's run, as simulate checks it
         try:
-            check_window(scenario)
+            check_window(scenario, args.min_periods)
             check_run_limits(scenario)
         except ValueError as error:
             raise ValueError(f"the point {', '.join(f'{k} = {v}' for k, v in values.items())}: {error}") from None
@@ -247,6 +249,10 @@ def register(subparsers):
     add_executor_arguments(sweep)
     sweep.add_argument("--duration", type=float, help="simulated time per point [s] (default: the scenario's)")
     sweep.add_argument("--time-step", type=float, help="plant time step [s] (default: the scenario's)")
+    sweep.add_argument("--min-periods", type=int, default=5, metavar="N",
+                       help="whole drive periods after the ramp every point's duration must hold (default 5: what "
+                            "a summary averages over, as simulate requires; a point with fewer averages fewer, and "
+                            "its record's window_periods says how many)")
     sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
     sweep.add_argument("--scenario-name", help="child of the scenario file to load")
     sweep.add_argument("--out", help="folder for results.jsonl, results.csv (.parquet with pyarrow), sweep.png "
