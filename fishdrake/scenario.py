@@ -346,7 +346,9 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
                              "(--scenario-name NAME)")
         check(root or {}, Scenario, filename)
     check(read_yaml(scenario_text, "the overrides") or {}, Scenario, "the overrides")
-    if scenario_name is not None:
+    if scenario_name is not None and root[scenario_name] is None:
+        scenario = Scenario()  # `name:` with nothing under it: the defaults
+    elif scenario_name is not None:
         scenario = yaml_load_typed(schema=Scenario, filename=filename, child_name=scenario_name,
                                    defaults=Scenario())
     else:

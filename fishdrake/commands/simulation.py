@@ -42,6 +42,10 @@ def _check_flag_conflicts(args):
 
 
 def _load(args, species, child=None):
+    for flag, value in (("--duration", getattr(args, "duration", None)),
+                        ("--virtual-mass", getattr(args, "virtual_mass", None))):
+        if value is not None and not np.isfinite(value):
+            raise ValueError(f"{flag} {value} must be a finite number")
     overrides = {}
     if getattr(args, "duration", None) is not None:
         overrides["duration_s"] = args.duration
@@ -161,8 +165,16 @@ def print_summary(result, first_principles=None):
 
 def check_meshcat_host(host):
     """Refuses a --meshcat-host this machine cannot listen on (before Meshcat tries)."""
+    import ipaddress
+    import re
     import socket
 
+    if re.fullmatch(r"[0-9.]+", host):  # an IPv4 address: parsed here, never looked up as a name
+        try:
+            ipaddress.IPv4Address(host)
+        except ValueError:
+            raise ValueError(f"--meshcat-host {host!r} is not an IPv4 address (four numbers 0-255); use localhost, "
+                             "0.0.0.0 (every interface) or one of this machine's addresses") from None
     try:
         family, _, _, _, address = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)[0]
         with socket.socket(family, socket.SOCK_STREAM) as probe:
@@ -292,8 +304,13 @@ def run_table(args):
     from fishdrake.scenario import check_run_limits
     from fishdrake.simulate import check_window
 
+    from fishdrake.executor import check_workers
+
     if args.scheduler is not None:  # checked before any run
         parse_scheduler_address(args.scheduler)
+    if args.workers is not None and args.scheduler is not None:
+        raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
+    check_workers(args.workers)
     species = list(SPECIES_NAMES)
     scenarios = [_load(args, name, name) for name in species]
     for scenario in scenarios:

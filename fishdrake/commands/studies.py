@@ -58,11 +58,11 @@ def executor_from_args(args):
 
 
 def run_sweep_command(args):
-    from fishdrake.sweep import format_sweep, grid_scenarios, parse_parameter, plot_sweep, read_results, run_sweep
+    from fishdrake.sweep import grid_scenarios, parse_parameter
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
-    from fishdrake.report import prepare_output_folder
+    from fishdrake.report import output_folder
     from fishdrake.scenario import check_run_limits
     from fishdrake.simulate import check_window
 
@@ -80,7 +80,13 @@ def run_sweep_command(args):
             raise ValueError(f"the point {', '.join(f'{k} = {v}' for k, v in values.items())}: {error}") from None
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
-    out = prepare_output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}")
+    with output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}") as out:
+        return _sweep_into(args, executor, base, parameters, scenarios, label, out)
+
+
+def _sweep_into(args, executor, base, parameters, scenarios, label, out):
+    from fishdrake.sweep import format_sweep, plot_sweep, read_results, run_sweep
+
     results_path = out / "results.jsonl"
     try:
         with executor:
