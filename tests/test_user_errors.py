@@ -156,7 +156,203 @@ CASES = [
     ("study bad frequency factors", ["study", "links", "--frequency-factors", "2:4"], None,
      ["--frequency-factors '2:4'", "0 < LOW ≤ 1 ≤ HIGH"]),
     ("analyze a missing folder", ["analyze", "{dir}/no_run"], None, ["no_run is not a folder"]),
+    # -- issue 21: scenario files
+    ("empty scenario file", ["simulate", "--scenario", "{file}"], "", ["the file is empty", "species: trevally"]),
+    ("scenario file of comments only", ["simulate", "--scenario", "{file}"], "# nothing yet\n",
+     ["the file is empty"]),
+    ("2e0 read as a number", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {duration_s: 2e0}\n",
+     ["duration_s = 2 s is too short", "7.67 s"]),
+    ("1e-7 read as a number", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {duration_s: 1e-7}\n", ["log_period_s = 0.01 s is longer than the run"]),
+    ("list for a number", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {duration_s: [1, 2]}\n",
+     ["duration_s = [1, 2] must be a number"]),
+    ("bool for a number", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {duration_s: true}\n",
+     ["duration_s = True must be a number"]),
+    ("mapping for a list", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {servo: {p_gains: {a: 1}}}\n", ["servo.p_gains", "must be a list"]),
+    ("word for the drive frequency", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {drive: {amplitudes_deg: [1, 2, 3], phases_deg: [0, 0, 0], frequency_hz: fast}}\n",
+     ["drive.frequency_hz = 'fast' must be a number"]),
+    ("drive offsets for the wrong link count", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {drive: {amplitudes_deg: [1, 2, 3], phases_deg: [0, 0, 0], frequency_hz: 0.5, offsets_deg: [1, 2]}}\n",
+     ["drive.offsets_deg has 2 values for 3 links"]),
+    ("nan drive phase", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {drive: {amplitudes_deg: [1, 2, 3], phases_deg: [0, .nan, 0], frequency_hz: 0.5}}\n",
+     ["drive.phases_deg[1] = nan must be a finite number"]),
+    ("unknown discretization base", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {trajectory: wave, discretization_base: floating}\n", ["discretization_base = 'floating'", "follow"]),
+    ("unknown thrust source", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {thrust_source: magic}\n", ["thrust_source = 'magic'", "load_cell, lighthill"]),
+    ("unknown controller", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {servo: {controller: bang}}\n", ["servo.controller = 'bang'", "dynamixel, pid"]),
+    ("negative ramp", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {ramp_s: -1}\n",
+     ["ramp_s = -1", "≥ 0"]),
+    ("zero log period", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {log_period_s: 0}\n",
+     ["log_period_s = 0", "> 0"]),
+    ("negative amplitude scale", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {amplitude_scale: -1}\n", ["amplitude_scale = -1", "≥ 0"]),
+    ("zero frequency", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {frequency_hz: 0}\n",
+     ["frequency_hz = 0", "> 0"]),
+    ("no links", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {tail: {link_lengths_m: []}}\n",
+     ["tail.link_lengths_m is empty", "at least one link"]),
+    ("negative added-mass coefficient", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {hydro: {beta: -1}}\n", ["hydro.beta = -1", "> 0"]),
+    ("negative virtual mass in the file", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {hydro: {virtual_mass_kg_m: -1}}\n", ["hydro.virtual_mass_kg_m = -1", "≥ 0"]),
+    ("zero water density", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {hydro: {water_density_kg_m3: 0}}\n", ["hydro.water_density_kg_m3 = 0", "> 0"]),
+    ("coarse implicit step", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {driver: !SimulatedTail {time_step_s: 0.05}}\n", ["driver.time_step_s = 0.05", "use ≤ 0.01 s"]),
+    ("zero time step", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {driver: !SimulatedTail {time_step_s: 0}}\n", ["driver.time_step_s = 0", "> 0"]),
+    ("low-pass order out of range", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {load_cell: {lowpass_order: 9}}\n", ["load_cell.lowpass_order = 9", "1-8"]),
+    ("negative load-cell counts", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {load_cell: {counts_per_newton: -1}}\n", ["load_cell.counts_per_newton = -1", ">= 0"]),
+    ("zero link height", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {tail: {link_height_m: 0}}\n", ["tail.link_height_m = 0", "> 0"]),
+    ("misspelled top key, one scenario per file", ["simulate", "--scenario", "{file}"], "duraton_s: 5\n",
+     ["duraton_s: unknown field", "duration_s"]),
+    # -- issue 21: what the servos and the memory allow
+    ("a 40 Hz drive", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {frequency_hz: 40}\n",
+     ["joint 3", "171 rad/s", "4.82 rad/s", "no-load speed", "frequency_hz ≤ 1.13 Hz"]),
+    ("a 2 Hz drive", ["simulate", "--scenario", "{file}", "--scenario-name", "t"], "t: {frequency_hz: 2}\n",
+     ["XM430-W350", "4.82 rad/s", "frequency_hz ≤ 1.13 Hz"]),
+    ("amplitude past the servo's speed", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {amplitude_scale: 1.6}\n", ["joint 3", "4.82 rad/s", "amplitude_scale"]),
+    ("own drive past the servo's speed", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {drive: {amplitudes_deg: [10, 20, 30], phases_deg: [0, 30, 60], frequency_hz: 5}}\n",
+     ["joint 3", "16.4 rad/s", "no-load speed", "frequency_hz ≤ 1.46 Hz"]),
+    ("wave drive past the servo's speed", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {trajectory: wave, frequency_hz: 10}\n", ["rad/s at its peak (10 Hz)", "4.82 rad/s"]),
+    ("a duration past the memory", ["simulate", "--duration", "1e9"], None,
+     ["duration_s = 1e+09 s", "GiB of logs", "RUN_MEMORY_BUDGET_BYTES", "duration_s ≤ 9544 s"]),
+    ("a log period past the memory", ["simulate", "--scenario", "{file}", "--scenario-name", "t"],
+     "t: {log_period_s: 1e-6}\n", ["GiB of logs at log_period_s = 1e-06 s", "a longer log_period_s"]),
+    ("table duration past the memory", ["table", "--duration", "1e9", "--no-calibration"], None, ["GiB of logs"]),
+    # -- issue 21: flags that would override one another
+    ("first principles with a virtual mass", ["simulate", "--first-principles", "--virtual-mass", "0.5"], None,
+     ["--first-principles", "--virtual-mass 0.5", "give one of them"]),
+    ("species with a shipped scenario name", ["simulate", "--species", "boxfish", "--scenario-name", "butterfish"],
+     None, ["--species boxfish and --scenario-name butterfish", "give one of them"]),
+    ("species with a scenario file", ["simulate", "--species", "boxfish", "--scenario", "{file}"], GOOD,
+     ["--species boxfish", "leave out --species"]),
+    ("nan duration", ["simulate", "--duration", "nan"], None, ["--duration nan must be a finite number"]),
+    ("infinite virtual mass", ["simulate", "--virtual-mass", "inf"], None,
+     ["--virtual-mass inf must be a finite number"]),
+    ("zero duration", ["simulate", "--duration", "0"], None, ["duration_s = 0", "> 0"]),
+    # -- issue 21: output paths, checked before the run
+    ("--out is a file", ["simulate", "--out", "{file}"], GOOD, ["--out", "is a file, not a folder"]),
+    ("--out under a file", ["simulate", "--out", "{file}/sub"], GOOD, ["--out", "cannot write there"]),
+    ("--out not permitted", ["simulate", "--out", "/proc/fishdrake-out"], None, ["--out /proc/fishdrake-out",
+                                                                               "cannot write there"]),
+    ("table --out is a file", ["table", "--no-calibration", "--out", "{file}"], GOOD, ["is a file, not a folder"]),
+    ("sweep --out is a file", ["sweep", "--param", "frequency_hz=0.5", "--out", "{file}", "--quiet"], GOOD,
+     ["--out", "is a file, not a folder"]),
+    ("malformed Meshcat host", ["simulate", "--meshcat", "--meshcat-host", "999.1.1.1"], None,
+     ["--meshcat-host '999.1.1.1' is not an IPv4 address"]),
+    ("Meshcat host of another machine", ["simulate", "--meshcat", "--meshcat-host", "192.0.2.1"], None,
+     ["--meshcat-host '192.0.2.1'", "cannot listen there"]),
+    ("waves plot with no figure extension", ["waves", "--plot", "{dir}/w.xyz"], None,
+     ["'.xyz' is not a figure format", ".png"]),
+    ("waves plot under a file", ["waves", "--plot", "{file}/w.png"], GOOD, ["is a file, not a folder"]),
+    ("waves plot is a folder", ["waves", "--plot", "{dir}"], None, ["is a folder; give a file name"]),
+    # -- issue 21: waves and optimize-links
+    ("waves links in metres", ["waves", "--links", "0.10752,0.07756,0.06746"], None,
+     ["link 1 is 0.10752 mm", "46.5 mm", "looks like metres (107.52 mm)", "--min-link 0"]),
+    ("waves link shorter than the servo", ["waves", "--links", "30,100,100"], None,
+     ["link 1 is 30 mm", "shorter than --min-link 46.5 mm"]),
+    ("waves negative link", ["waves", "--links", "100,-5"], None, ["link 2 is -5 mm", "> 0 mm"]),
+    ("waves nan link", ["waves", "--links", "100,nan"], None, ["link 2 is nan mm"]),
+    ("waves one sample", ["waves", "--samples", "1"], None, ["--samples must be at least 2", "got 1"]),
+    ("waves negative minimum link", ["waves", "--min-link", "-1"], None, ["--min-link must be", "-1"]),
+    ("optimize negative minimum link", ["optimize-links", "--min-link", "-1"], None, ["--min-link must be", "-1"]),
+    ("optimize one sample", ["optimize-links", "--samples", "1"], None, ["--samples must be at least 2"]),
+    ("optimize study with a link count", ["optimize-links", "--study", "--n-links", "3"], None,
+     ["--n-links 3 does not apply with --study"]),
+    ("optimize unknown base", ["optimize-links", "--base", "floating"], None, ["--base must be one of", "floating"]),
+    # -- issue 21: sweeps
+    ("sweep COUNT of 1e9", ["sweep", "--param", "frequency_hz=0.2:0.8:1e9", "--quiet"], None,
+     ["COUNT = 1e9", "MAX_POINTS", "100000"]),
+    ("sweep empty value", ["sweep", "--param", "frequency_hz=0.5,,0.7", "--quiet"], None,
+     ["value 2 is empty", "V1,V2"]),
+    ("sweep durations below the window", ["sweep", "--param", "duration_s=2,3", "--quiet"], None,
+     ["the point duration_s = 2", "too short", "at least 7.67 s"]),
+    ("sweep README's old 20 s at 0.2 Hz", ["sweep", "--param", "frequency_hz=0.2:0.8:13", "--duration", "20",
+                                           "--quiet"], None,
+     ["the point frequency_hz = 0.2", "5 whole periods of 5 s", "at least 26.00 s"]),
+    ("sweep a 40 Hz point", ["sweep", "--param", "frequency_hz=0.5,40", "--quiet"], None,
+     ["the point frequency_hz = 40", "4.82 rad/s"]),
+    ("sweep grid past the limit", ["sweep", "--param", "frequency_hz=0.2:0.8:1000", "--param",
+                                   "amplitude_scale=0.1:1:1000", "--quiet"], None,
+     ["the grid holds 1000000 points", "MAX_POINTS"]),
+    ("sweep COUNT of zero", ["sweep", "--param", "frequency_hz=0.2:0.8:0", "--quiet"], None,
+     ["COUNT = '0' must be an integer ≥ 1"]),
+    ("sweep fractional COUNT", ["sweep", "--param", "frequency_hz=0.2:0.8:2.5", "--quiet"], None,
+     ["COUNT = '2.5' must be an integer ≥ 1"]),
+    ("sweep nan COUNT", ["sweep", "--param", "frequency_hz=0.2:0.8:nan", "--quiet"], None,
+     ["COUNT = 'nan' must be an integer ≥ 1"]),
+    ("sweep infinite START", ["sweep", "--param", "frequency_hz=inf:1:3", "--quiet"], None,
+     ["START and STOP must be finite"]),
+    ("sweep without a parameter", ["sweep", "--quiet"], None, ["give at least one --param"]),
+    ("sweep parameter without a value", ["sweep", "--param", "frequency_hz", "--quiet"], None,
+     ["use PATH=START:STOP:COUNT"]),
+    ("sweep parameter given twice", ["sweep", "--param", "frequency_hz=0.5", "--param", "frequency_hz=0.6",
+                                     "--quiet"], None, ["a parameter is given twice"]),
+    ("sweep workers and scheduler", ["sweep", "--param", "frequency_hz=0.5", "--workers", "2", "--scheduler",
+                                     "127.0.0.1:8786", "--quiet"], None, ["not both"]),
+    ("sweep caudal amplitude without the preset", ["sweep", "--param", "caudal_amplitude_deg=10,20", "--quiet"], None,
+     ["caudal_amplitude_deg is for the caudal-only drive", "--caudal-only"]),
+    ("sweep coarse time step", ["sweep", "--param", "frequency_hz=0.5", "--time-step", "0.05", "--quiet"], None,
+     ["driver.time_step_s = 0.05", "use ≤ 0.01 s"]),
+    ("sweep negative duration", ["sweep", "--param", "frequency_hz=0.5", "--duration", "-1", "--quiet"], None,
+     ["--duration -1", "positive number of seconds"]),
+    ("sweep scalar for a list field", ["sweep", "--param", "tail.link_lengths_m=0.1", "--quiet"], None,
+     ["tail.link_lengths_m = 0.1: a list is expected"]),
+    ("sweep negative minimum periods", ["sweep", "--param", "frequency_hz=0.5", "--min-periods", "-1", "--quiet"],
+     None, ["--min-periods -1 must be ≥ 0"]),
+    ("table negative workers", ["table", "--workers", "-1"], None, ["workers = -1 must be an integer ≥ 0"]),
+    ("table workers and scheduler", ["table", "--workers", "2", "--scheduler", "127.0.0.1:8786"], None,
+     ["not both"]),
+    ("table scenario file without the species", ["table", "--scenario", "{file}", "--no-calibration"], GOOD,
+     ["no scenario named 'butterfish'", "available: trevally"]),
+    # -- issue 21: analyze (a run folder written by the case)
+    ("analyze missing laser file", ["analyze", "{run}", "--laser", "{dir}/nosuch.csv"], None,
+     ["--laser", "nosuch.csv: there is no file"]),
+    ("analyze laser that is a folder", ["analyze", "{run}", "--laser", "{dir}"], None, ["is a folder, not file"]),
+    ("analyze laser CSV of another signal", ["analyze", "{run}", "--laser", "{file}"],
+     "t_s,volts\n" + "".join(f"{k * 0.01:.2f},{5 + __import__('math').sin(2 * 3.14159265 * 3 * k * 0.01):.4f}\n"
+                             for k in range(600)),
+     ["its signal repeats every 0.3333 s", "drive period 1.818 s", "laser's (time, voltage) export"]),
+    ("analyze laser CSV that does not move", ["analyze", "{run}", "--laser", "{file}"],
+     "t_s,volts\n" + "".join(f"{k * 0.01:.2f},5.0\n" for k in range(600)), ["do not oscillate"]),
+    ("analyze laser CSV without numbers", ["analyze", "{run}", "--laser", "{file}"], "time,volts\nx,y\n",
+     ["fewer than two (time, voltage) rows"]),
+    ("analyze negative virtual mass", ["analyze", "{run}", "--virtual-mass", "-1", "--no-write"], None,
+     ["virtual mass -1", "≥ 0"]),
+    ("analyze a folder that is not a run", ["analyze", "{dir}"], None, ["metadata.json is missing"]),
 ]
+
+
+def _write_run(folder, frequency=0.55, duration=8.0, dt=0.02):
+    """A minimal run folder of hw/run_tail.py: θ3 = 20° sin(2πft), a steady 15 mN."""
+    import csv
+    import json
+    import math
+
+    folder.mkdir()
+    names = ["joint1", "joint2", "joint3"]
+    columns = ["t_s"] + [f"measured_{n}_rad" for n in names] + ["thrust_n"]
+    (folder / "metadata.json").write_text(json.dumps({
+        "species": "boxfish", "ramp_s": 1.0, "columns": columns, "drive": {"frequency_hz": [frequency] * 3},
+        "rig": {"link_lengths_m": [0.10752, 0.07756, 0.06746], "fin_width_m": 0.1886,
+                "joints": [{"name": n} for n in names]}}))
+    with open(folder / "samples.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        for k in range(int(duration / dt)):
+            t = k * dt
+            writer.writerow([t, 0.0, 0.0, math.radians(20) * math.sin(2 * math.pi * frequency * t), 0.015])
 
 
 @pytest.mark.parametrize("case, argv, text, expected", CASES, ids=[c[0] for c in CASES])
@@ -165,7 +361,10 @@ def test_bad_input_gets_one_clear_line(case, argv, text, expected, tmp_path, cap
     scenario = tmp_path / "scenario.yaml"
     if text is not None:
         scenario.write_text(text)
-    args = [a.replace("{file}", str(scenario)).replace("{dir}", str(tmp_path)) for a in argv]
+    if "{run}" in argv:
+        _write_run(tmp_path / "run")
+    args = [a.replace("{file}", str(scenario)).replace("{dir}", str(tmp_path)).replace("{run}", str(tmp_path / "run"))
+            for a in argv]
     try:
         code = main(args)
     except SystemExit as exit_:  # argparse's own errors
@@ -179,5 +378,6 @@ def test_bad_input_gets_one_clear_line(case, argv, text, expected, tmp_path, cap
     assert not (tmp_path / "runs").exists()  # refused before any work
 
 
-def test_the_table_holds_at_least_sixty_cases():
-    assert len(CASES) >= 60
+def test_the_table_holds_at_least_a_hundred_and_twenty_cases():
+    assert len(CASES) >= 120
+    assert len({case[0] for case in CASES}) == len(CASES)  # every case its own id
