@@ -176,3 +176,25 @@ def test_summary_record_follows_the_summary_fields():
     assert all(math.isnan(record[name]) for name in RESULT_FIELDS
                if name not in ("mean_thrust_n", "max_tracking_error_percent"))
     json.dumps(record)  # JSON-able as the results file needs
+
+
+@pytest.mark.parametrize("driver", ["!SimulatedTail {time_step_s: 0.002}", "!HardwareTail {port: /dev/ttyUSB0}"])
+@pytest.mark.parametrize("trajectory, drive", [
+    ("harmonic", None),
+    ("harmonic", "{amplitudes_deg: [5, 10, 20], phases_deg: [0, 45, 90], frequency_hz: 0.8, offsets_deg: [0, 0, 2]}"),
+    ("wave", None)])
+def test_the_scenario_file_a_sweep_writes_loads_back(driver, trajectory, drive, tmp_path):
+    """results.scenario.yaml (``write_run_record``) is the base scenario, and it loads
+    back as it was, for every driver, drive and trajectory kind, through the loader
+    that `simulate --scenario` and `sweep --scenario` use."""
+    from fishdrake.sweep import write_run_record
+
+    text = f"{{trajectory: {trajectory}, driver: {driver}, duration_s: 12.5, amplitude_scale: 0.8"
+    text += f", drive: {drive}}}" if drive else "}"
+    base = load_scenario(scenario_name="butterfish", scenario_text=text)
+    write_run_record(tmp_path / "results.jsonl", base, [parse_parameter("amplitude_scale=0.5,1")])
+    written = tmp_path / "results.scenario.yaml"
+    assert ("\ndrive:" in written.read_text()) == (drive is not None) and "_tag" not in written.read_text()
+    again = load_scenario(str(written))
+    assert again == base
+    assert type(again.driver) is type(base.driver) and again.drive == base.drive

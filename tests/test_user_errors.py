@@ -381,3 +381,96 @@ def test_bad_input_gets_one_clear_line(case, argv, text, expected, tmp_path, cap
 def test_the_table_holds_at_least_a_hundred_and_twenty_cases():
     assert len(CASES) >= 120
     assert len({case[0] for case in CASES}) == len(CASES)  # every case its own id
+
+
+# ----------------------------------------------------------------------------- Ctrl-C
+
+
+def _interrupt_after(monkeypatch, seconds):
+    """Ctrl-C arrives once a simulator is asked to go past ``seconds`` of simulated time."""
+    import fishdrake.simulate as simulate
+
+    class Interrupted(simulate.Simulator):
+        def AdvanceTo(self, t):
+            if t > seconds:
+                super().AdvanceTo(seconds)
+                raise KeyboardInterrupt
+            return super().AdvanceTo(t)
+
+    monkeypatch.setattr(simulate, "Simulator", Interrupted)
+
+
+def test_ctrl_c_in_simulate_writes_the_logs_up_to_it_marked_partial(tmp_path, capsys, monkeypatch):
+    import csv
+    import json
+
+    _interrupt_after(monkeypatch, 3.0)
+    out = tmp_path / "run"
+    code = main(["simulate", "--duration", "20", "--full", "--quiet", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 130 and len(err) == 1 and "Traceback" not in err[0]
+    assert "interrupted at t = 3.00 s of 20 s" in err[0] and "marked partial" in err[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is True and summary["simulated_s"] == 3.0
+    with open(out / "timeseries.csv") as f:
+        rows = list(csv.DictReader(f))
+    times = [float(r["time_s"]) for r in rows]
+    assert times[0] < 0.01 and 2.9 < times[-1] <= 3.0  # every sample up to the interrupt, none after
+    assert "joint3_position_rad" in rows[0] and "thrust_measured_n" in rows[0]
+
+
+def test_ctrl_c_in_table_writes_the_finished_rows_marked_partial(tmp_path, capsys, monkeypatch):
+    import json
+
+    import fishdrake.simulate as simulate
+
+    runs = []
+    real_run = simulate.run
+
+    def run_twice_then_interrupt(scenario, **options):
+        if len(runs) == 2:
+            raise KeyboardInterrupt
+        runs.append(scenario.species)
+        return real_run(scenario, **options)
+
+    monkeypatch.setattr(simulate, "run", run_twice_then_interrupt)
+    out = tmp_path / "table"
+    code = main(["table", "--duration", "11", "--no-calibration", "--quiet", "--out", str(out)])
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert code == 130 and len(err) == 1
+    assert "interrupted after 2 of 3 species (trevally, butterfish)" in err[0]
+    table = json.loads((out / "table.json").read_text())
+    assert table["partial"] is True and len(table["headers"]) == 3  # the quantity and the two finished species
+    assert "trevally" in table["headers"][1] and "butterfish" in table["headers"][2]
+    assert "trevally: thesis / ours / diff %" in captured.out  # the finished rows are printed too
+
+
+# ----------------------------------------------------------------------------- labels
+
+
+def test_fitted_only_where_the_virtual_mass_was_fitted_for_the_runs_model():
+    from fishdrake.scenario import load_scenario, virtual_mass_fit_differences
+
+    for name in ("trevally", "butterfish", "boxfish"):  # the shipped fits, and what leaves them as they are
+        assert virtual_mass_fit_differences(load_scenario(scenario_name=name)) == []
+        assert virtual_mass_fit_differences(load_scenario(
+            scenario_name=name, scenario_text="{duration_s: 20, load_cell: {lowpass_hz: 0.5}}")) == []
+    assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_wave")) == ["trajectory differs"]
+    assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_free")) == ["coupling differs"]
+    given = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: 5}}")
+    assert virtual_mass_fit_differences(given) == ["m = 5 kg/m is not the trevally's fitted 0.6732 kg/m"]
+    faster = load_scenario(scenario_name="trevally", scenario_text="{frequency_hz: 0.9}")
+    assert virtual_mass_fit_differences(faster) == ["frequency_hz differs"]
+
+
+def test_a_short_run_labels_its_speed_unsettled_and_a_given_mass_is_not_fitted(tmp_path, capsys):
+    assert main(["simulate", "--duration", "20", "--quiet", "--out", str(tmp_path / "a")]) == 0
+    out = capsys.readouterr().out
+    assert "mean thrust (mN) [fitted]" in out
+    assert "steady forward speed (cm/s) [unsettled]" in out and "warning: the steady speed is not settled" in out
+    assert "only the means are comparable" in out and "lowpass_hz" in out  # the max/min caveat
+    assert main(["simulate", "--duration", "60", "--virtual-mass", "5", "--quiet", "--out", str(tmp_path / "b")]) == 0
+    out = capsys.readouterr().out
+    assert "[fitted]" not in out and "[unsettled]" not in out
+    assert "m = 5 kg/m is set, not fitted for this run's model" in out
