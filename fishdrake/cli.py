@@ -51,6 +51,9 @@ def main(argv=None):
     except ValueError as error:
         print(f"fishdrake {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:  # a command that keeps its partial results says so itself and returns 130
+        print(f"fishdrake {args.command}: interrupted (Ctrl-C)", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -474,3 +474,14 @@ def test_a_short_run_labels_its_speed_unsettled_and_a_given_mass_is_not_fitted(t
     out = capsys.readouterr().out
     assert "[fitted]" not in out and "[unsettled]" not in out
     assert "m = 5 kg/m is set, not fitted for this run's model" in out
+
+
+def test_ctrl_c_anywhere_else_is_one_line_and_exit_130(capsys, monkeypatch):
+    import fishdrake.commands.kinematics as kinematics
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(kinematics, "discretize", interrupted)
+    assert main(["waves"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["fishdrake waves: interrupted (Ctrl-C)"]
