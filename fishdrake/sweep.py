@@ -352,15 +352,24 @@ class SweepResult:
         return [r for r in self.records if r is not None and r.get("error")]
 
 
-def grid_scenarios(base, parameters):
+def grid_scenarios(base, parameters, check=None, progress=False):
     """(points, scenarios): the grid's {path: value} dicts and the validated scenario of
-    each. Every point is built before anything runs, so a bad value fails at once."""
+    each. Every point is built before anything runs, so a bad value fails at once.
+    ``check(scenario)``: a further test of each point's scenario (raising ValueError,
+    which then names the point). ``progress``: a bar on stderr if building takes > 2 s."""
+    from tqdm import tqdm
+
     points = grid_points(parameters)
     scenarios = []
-    for values in points:
+    for values in tqdm(points, desc="checking the grid", unit="point", delay=2.0, disable=not progress):
         scenario = base
         for path, value in values.items():
             scenario = set_parameter(scenario, path, value)
+        if check is not None:
+            try:
+                check(scenario)
+            except ValueError as error:
+                raise ValueError(f"the point {', '.join(f'{k} = {v}' for k, v in values.items())}: {error}") from None
         scenarios.append(scenario)
     return points, scenarios
 

@@ -69,15 +69,14 @@ def run_sweep_command(args):
     executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
-    points, scenarios = grid_scenarios(base, parameters)  # every point's value checked before anything is written
     if args.min_periods < 0:
         raise ValueError(f"--min-periods {args.min_periods} must be ≥ 0 whole periods")
-    for values, scenario in zip(points, scenarios):  # and every point's run, as simulate checks it
-        try:
-            check_window(scenario, args.min_periods)
-            check_run_limits(scenario)
-        except ValueError as error:
-            raise ValueError(f"the point {', '.join(f'{k} = {v}' for k, v in values.items())}: {error}") from None
+
+    def check(scenario):  # every point's run, as simulate checks it
+        check_run_limits(check_window(scenario, args.min_periods))
+
+    # Every point's value and run checked before anything is written.
+    points, scenarios = grid_scenarios(base, parameters, check, progress=not args.quiet)
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
     with output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}") as out:
