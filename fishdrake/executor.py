@@ -416,7 +416,7 @@ class Executor:
                                    pure=False)
             futures[future] = i
         completed = as_completed(list(futures), loop=client.loop)
-        watch = _WorkerWatch(self, bar, len(missing))
+        watch = _WorkerWatch(self, bar)
         try:
             while futures:
                 done = completed.next_batch(block=False)
@@ -449,8 +449,8 @@ class _WorkerWatch:
     the count, and a cluster that has lost every worker says so once (and again when
     workers are back), so a sweep never waits silently on nobody."""
 
-    def __init__(self, executor, bar, items):
-        self.executor, self.bar, self.items = executor, bar, items
+    def __init__(self, executor, bar):
+        self.executor, self.bar = executor, bar
         self.checked = -float("inf")
         self.lost = False
 
