@@ -138,3 +138,11 @@ def test_format_table_aligns_numbers_right_and_text_left():
     ]
     with pytest.raises(ValueError, match=r"row 0 has 3 cells for 2 columns"):
         format_table(["a", "b"], [[1, 2, 3]])
+
+
+def test_waves_plot_makes_its_folder_before_any_work(tmp_path, capsys):
+    from fishdrake.cli import main
+
+    target = tmp_path / "nodir" / "sub" / "w.png"
+    assert main(["waves", "--plot", str(target)]) == 0
+    assert target.stat().st_size > 0 and f"figure written to {target}" in capsys.readouterr().out

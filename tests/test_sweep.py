@@ -198,3 +198,15 @@ def test_the_scenario_file_a_sweep_writes_loads_back(driver, trajectory, drive, 
     again = load_scenario(str(written))
     assert again == base
     assert type(again.driver) is type(base.driver) and again.drive == base.drive
+
+
+def test_sweep_title_names_the_swept_durations_and_lists_unsettled_speeds(tmp_path, capsys):
+    """duration_s swept: the title says what each point ran for (not the base's 60 s), and
+    the trevally's speed, still rising after 8 s and 9 s (3 % per period at 20 s), is
+    listed as unsettled."""
+    from fishdrake.cli import main
+
+    assert main(["sweep", "--param", "duration_s=8,9", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "sweep of duration_s: trevally, 8–9 s per point" in out and "60 s per point" not in out
+    assert "warning: the speed of 2 point(s) is not settled" in out and "duration_s = 8; duration_s = 9" in out
