@@ -485,3 +485,17 @@ def test_ctrl_c_anywhere_else_is_one_line_and_exit_130(capsys, monkeypatch):
     monkeypatch.setattr(kinematics, "discretize", interrupted)
     assert main(["waves"]) == 130
     assert capsys.readouterr().err.strip().splitlines() == ["fishdrake waves: interrupted (Ctrl-C)"]
+
+
+def test_an_output_folder_that_cannot_be_written_is_refused_before_the_run(tmp_path, monkeypatch, capsys):
+    """A read-only folder (as root, chmod does not stop writes: the probe's failure is
+    what matters, so it is made to fail as a read-only disk fails)."""
+    import tempfile
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", read_only)
+    assert main(["simulate", "--out", str(tmp_path / "ro")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"fishdrake simulate: error: --out {tmp_path / 'ro'}: cannot write there (Permission denied)"]
