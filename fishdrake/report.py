@@ -96,13 +96,28 @@ def prepare_output_folder(path, flag="--out"):
     folder = pathlib.Path(path)
     if folder.exists() and not folder.is_dir():
         raise ValueError(f"{flag} {path}: is a file, not a folder; give a folder (created if missing)")
+    missing = _missing_folders(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".fishdrake-write-check-"):
             pass
     except OSError as error:
+        _remove_if_empty(missing)
         raise ValueError(f"{flag} {path}: cannot write there ({error.strerror or error})") from None
     return folder
+
+
+def _missing_folders(folder):
+    """The folders a mkdir of ``folder`` would create, innermost first."""
+    return [p for p in [folder, *folder.parents] if not p.exists()]
+
+
+def _remove_if_empty(folders):
+    for created in folders:  # innermost first
+        try:
+            created.rmdir()  # only if still empty
+        except OSError:
+            break
 
 
 @contextlib.contextmanager
@@ -110,16 +125,12 @@ def output_folder(path, flag="--out"):
     """``prepare_output_folder`` as a context: the folders it created are removed again if
     the block raises a ValueError (a refusal) before anything was written into them."""
     folder = pathlib.Path(path)
-    missing = [p for p in [folder, *folder.parents] if not p.exists()]
+    missing = _missing_folders(folder)
     prepare_output_folder(folder, flag)
     try:
         yield folder
     except ValueError:
-        for created in missing:  # innermost first
-            try:
-                created.rmdir()  # only if still empty
-            except OSError:
-                break
+        _remove_if_empty(missing)
         raise
 
 

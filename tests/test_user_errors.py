@@ -499,3 +499,4 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_the_run(tmp_p
     assert main(["simulate", "--out", str(tmp_path / "ro")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"fishdrake simulate: error: --out {tmp_path / 'ro'}: cannot write there (Permission denied)"]
+    assert not (tmp_path / "ro").exists()  # the folder made for the probe is gone again
