@@ -278,6 +278,7 @@ class Executor:
                 self.announce(f"Dask: connected to {self.scheduler}, {self._worker_count()} worker(s); "
                               f"dashboard {self._client.dashboard_link}")
             else:
+                self.announce(f"Dask: starting a local cluster of {self.workers} worker process(es)…")
                 with warnings.catch_warnings():  # a busy dashboard port moves elsewhere: the link says where
                     warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
                     self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,

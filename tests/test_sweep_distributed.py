@@ -87,7 +87,14 @@ def test_progress_bar_and_dashboard_link(base, tmp_path, capsys):
     with Executor(workers=2, dashboard_address="127.0.0.1:0", announce=lines.append) as executor:
         run_sweep(base, [parse_parameter("frequency_hz=0.5,0.6")], tmp_path / "results.jsonl",
                   executor=executor, progress=True)
-    assert len(lines) == 1 and "2 worker" in lines[0] and "dashboard http://127.0.0.1:" in lines[0]
+        import urllib.request
+
+        with urllib.request.urlopen(executor.client.dashboard_link, timeout=HANG_S) as page:  # 127.0.0.1
+            body = page.read()
+    # bokeh installed (dask[diagnostics]): the dashboard serves its page, not the 181-byte "install bokeh" note
+    assert page.status == 200 and len(body) > 2000 and b"bokeh" in body.lower()
+    assert len(lines) == 2 and lines[0] == "Dask: starting a local cluster of 2 worker process(es)…"  # ~2.5 s here
+    assert "2 worker" in lines[1] and "dashboard http://127.0.0.1:" in lines[1]
     err = capsys.readouterr().err
     assert re.search(r"sweep: 100%.*2/2 \[\d\d:\d\d<00:00, .*point", err)  # done/total [elapsed<ETA]
     assert "distributed." not in err  # Dask's own logging stays quiet
