@@ -500,3 +500,32 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_the_run(tmp_p
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"fishdrake simulate: error: --out {tmp_path / 'ro'}: cannot write there (Permission denied)"]
     assert not (tmp_path / "ro").exists()  # the folder made for the probe is gone again
+
+
+def test_ctrl_c_in_the_comparison_run_keeps_the_finished_run(tmp_path, capsys, monkeypatch):
+    import json
+
+    import fishdrake.simulate as simulate
+
+    made = []
+
+    class SecondInterrupted(simulate.Simulator):  # the first run completes; Ctrl-C in the second
+        def __init__(self, *args):
+            super().__init__(*args)
+            made.append(self)
+
+        def AdvanceTo(self, t):
+            if len(made) == 2:
+                raise KeyboardInterrupt
+            return super().AdvanceTo(t)
+
+    monkeypatch.setattr(simulate, "Simulator", SecondInterrupted)
+    out = tmp_path / "run"
+    assert main(["simulate", "--duration", "20", "--quiet", "--out", str(out)]) == 130
+    captured = capsys.readouterr()
+    assert captured.err.strip().splitlines() == [
+        f"fishdrake simulate: interrupted during the first-principles comparison run; the run itself is complete "
+        f"in {out}"]
+    assert "mean thrust (mN) [fitted]" in captured.out  # its summary is printed
+    assert json.loads((out / "summary.json").read_text())["partial"] is False
+    assert (out / "timeseries.csv").exists() and (out / "simulate.png").exists()
