@@ -401,8 +401,12 @@ def virtual_mass_fit_differences(scenario):
         return [f"no shipped {scenario.species} scenario to compare with"]
     if shipped.hydro.virtual_mass_kg_m is None or not np.isclose(m, shipped.hydro.virtual_mass_kg_m, rtol=1e-9):
         return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped.hydro.virtual_mass_kg_m:g} kg/m"]
+    from fishdrake.simulate import commensurate_scenario  # the step a run of the shipped scenario takes
+
+    as_run = commensurate_scenario(shipped)
     return [f"{f.name} differs" for f in dataclasses.fields(Scenario)
-            if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(shipped, f.name)]
+            if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(shipped, f.name)
+            and getattr(scenario, f.name) != getattr(as_run, f.name)]
 
 
 def scenario_names(filename=None):

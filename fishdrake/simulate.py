@@ -254,7 +254,7 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSI
                       virtual_mass_from(scenario), wall_time_s, scenario.hydro.thrust_form, scenario.coupling, path,
                       tail_simulated_s, periods, describe_sensor(scenario.load_cell), *sensed_figures, oscillation,
                       excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario",
-                      speed_change)
+                      speed_change_percent=speed_change)
 
 
 def _collect(swim, context, names=None):

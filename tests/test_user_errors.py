@@ -459,7 +459,7 @@ def test_fitted_only_where_the_virtual_mass_was_fitted_for_the_runs_model():
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_wave")) == ["trajectory differs"]
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_free")) == ["coupling differs"]
     given = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: 5}}")
-    assert virtual_mass_fit_differences(given) == ["m = 5 kg/m is not the trevally's fitted 0.6732 kg/m"]
+    assert virtual_mass_fit_differences(given) == ["m = 5 kg/m is not the trevally's fitted 0.667 kg/m"]
     faster = load_scenario(scenario_name="trevally", scenario_text="{frequency_hz: 0.9}")
     assert virtual_mass_fit_differences(faster) == ["frequency_hz differs"]
 
