@@ -110,7 +110,7 @@ def test_free_swimming_surge_is_driven_by_the_tails_net_force():
     scenario = load_scenario(scenario_name="trevally_free", scenario_text="""{duration_s: 6, log_period_s: 0.005,
         driver: !SimulatedTail {time_step_s: 0.005, commensurate_step: false}}""")
     result = run(scenario)
-    assert result.summary.path == "full"
+    assert result.summary.path == "full" and result.summary.time_step_s == 0.005
     logs = result.logs
     u = logs["swim_state"][:, 3]
     force = logs["sim.body_force"][:, 0]

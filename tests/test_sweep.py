@@ -143,13 +143,13 @@ def test_caudal_only_preset_is_the_fig_5_2_drive(base):
 def test_sweep_command(tmp_path, capsys):
     from fishdrake.cli import main
 
-    code = main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "2",
+    code = main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "10.1",
                  "--time-step", "0.002", "--workers", "0", "--out", str(tmp_path), "--quiet"])
     assert code == 0
     out = capsys.readouterr().out
     assert "caudal-only" in out and "2 points computed" in out
     assert (tmp_path / "sweep.png").exists()
-    assert main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "2",
+    assert main(["sweep", "--caudal-only", "--param", "caudal_amplitude_deg=15,30", "--duration", "10.1",
                  "--time-step", "0.002", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 0
     assert "0 points computed" in capsys.readouterr().out
 
@@ -176,3 +176,37 @@ def test_summary_record_follows_the_summary_fields():
     assert all(math.isnan(record[name]) for name in RESULT_FIELDS
                if name not in ("mean_thrust_n", "max_tracking_error_percent"))
     json.dumps(record)  # JSON-able as the results file needs
+
+
+@pytest.mark.parametrize("driver", ["!SimulatedTail {time_step_s: 0.002}", "!HardwareTail {port: /dev/ttyUSB0}"])
+@pytest.mark.parametrize("trajectory, drive", [
+    ("harmonic", None),
+    ("harmonic", "{amplitudes_deg: [5, 10, 20], phases_deg: [0, 45, 90], frequency_hz: 0.8, offsets_deg: [0, 0, 2]}"),
+    ("wave", None)])
+def test_the_scenario_file_a_sweep_writes_loads_back(driver, trajectory, drive, tmp_path):
+    """results.scenario.yaml (``write_run_record``) is the base scenario, and it loads
+    back as it was, for every driver, drive and trajectory kind, through the loader
+    that `simulate --scenario` and `sweep --scenario` use."""
+    from fishdrake.sweep import write_run_record
+
+    text = f"{{trajectory: {trajectory}, driver: {driver}, duration_s: 12.5, amplitude_scale: 0.8"
+    text += f", drive: {drive}}}" if drive else "}"
+    base = load_scenario(scenario_name="butterfish", scenario_text=text)
+    write_run_record(tmp_path / "results.jsonl", base, [parse_parameter("amplitude_scale=0.5,1")])
+    written = tmp_path / "results.scenario.yaml"
+    assert ("\ndrive:" in written.read_text()) == (drive is not None) and "_tag" not in written.read_text()
+    again = load_scenario(str(written))
+    assert again == base
+    assert type(again.driver) is type(base.driver) and again.drive == base.drive
+
+
+def test_sweep_title_names_the_swept_durations_and_lists_unsettled_speeds(tmp_path, capsys):
+    """duration_s swept: the title says what each point ran for (not the base's 60 s), and
+    the trevally's speed, still rising after 8 s and 9 s (3 % per period at 20 s), is
+    listed as unsettled."""
+    from fishdrake.cli import main
+
+    assert main(["sweep", "--param", "duration_s=8,9", "--workers", "0", "--out", str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "sweep of duration_s: trevally, 8–9 s per point" in out and "60 s per point" not in out
+    assert "warning: the speed of 2 point(s) is not settled" in out and "duration_s = 8; duration_s = 9" in out

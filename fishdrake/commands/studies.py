@@ -58,18 +58,34 @@ def executor_from_args(args):
 
 
 def run_sweep_command(args):
-    from fishdrake.sweep import format_sweep, grid_scenarios, parse_parameter, plot_sweep, read_results, run_sweep
+    from fishdrake.sweep import grid_scenarios, parse_parameter
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
+    from fishdrake.report import output_folder
+    from fishdrake.scenario import check_run_limits
+    from fishdrake.simulate import check_window
+
     executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
     base = sweep_base_scenario(args)
-    grid_scenarios(base, parameters)  # every point's value checked before anything is written
+    if args.min_periods < 0:
+        raise ValueError(f"--min-periods {args.min_periods} must be ≥ 0 whole periods")
+
+    def check(scenario):  # every point's run, as simulate checks it
+        check_run_limits(check_window(scenario, args.min_periods))
+
+    # Every point's value and run checked before anything is written.
+    points, scenarios = grid_scenarios(base, parameters, check, progress=not args.quiet)
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}"
-    out.mkdir(parents=True, exist_ok=True)
+    with output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}") as out:
+        return _sweep_into(args, executor, base, parameters, scenarios, label, out)
+
+
+def _sweep_into(args, executor, base, parameters, scenarios, label, out):
+    from fishdrake.sweep import format_sweep, plot_sweep, read_results, run_sweep
+
     results_path = out / "results.jsonl"
     try:
         with executor:
@@ -79,7 +95,9 @@ def run_sweep_command(args):
         print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
               "rerun the same command to compute the rest", file=sys.stderr)
         return 130
-    title = (f"sweep of {', '.join(p.path for p in parameters)}: {label}, {base.duration_s:g} s per point, "
+    durations = sorted({s.duration_s for s in scenarios})
+    per_point = f"{durations[0]:g} s" if len(durations) == 1 else f"{durations[0]:g}–{durations[-1]:g} s"
+    title = (f"sweep of {', '.join(p.path for p in parameters)}: {label}, {per_point} per point, "
              f"{base.coupling}, thrust form '{base.hydro.thrust_form}'")
     print(format_sweep(result, title=title))
     failed = len(result.failed)
@@ -236,6 +254,10 @@ def register(subparsers):
     add_executor_arguments(sweep)
     sweep.add_argument("--duration", type=float, help="simulated time per point [s] (default: the scenario's)")
     sweep.add_argument("--time-step", type=float, help="plant time step [s] (default: the scenario's)")
+    sweep.add_argument("--min-periods", type=int, default=5, metavar="N",
+                       help="whole drive periods after the ramp every point's duration must hold (default 5: what "
+                            "a summary averages over, as simulate requires; a point with fewer averages fewer, and "
+                            "its record's window_periods says how many)")
     sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
     sweep.add_argument("--scenario-name", help="child of the scenario file to load")
     sweep.add_argument("--out", help="folder for results.jsonl, results.csv (.parquet with pyarrow), sweep.png "
