@@ -13,9 +13,8 @@ from fishdrake.simulate import run
 from fishdrake.station import drag_panels
 from fishdrake.tail_model import TailDesign, link_name, make_tail_urdf
 
-# Virtual masses fitted to Table 5.1's mean thrusts at the converged defaults (species.yaml): where the measured
-# mean is a small difference (Lighthill minus the links' mean drag) and a discretization's phase errors show up tenfold.
-CALIBRATED = {"trevally": 0.6670, "butterfish": 0.9277, "boxfish": 3.984}
+# The shipped species scenarios carry the virtual masses fitted to Table 5.1's mean thrusts (species.yaml).
+SPECIES = ("trevally", "butterfish", "boxfish")
 
 # Drives nobody tuned the step for: the trevally's at 1.3× amplitude (the caudal servo at its clamp) and 1.6×
 # frequency, a 2-link tail whose caudal joint swings 45°, a 5-link tail of 50 mm links.
@@ -24,7 +23,7 @@ TWO_LINK = ("tail: {link_lengths_m: [0.13, 0.12]}, servo: {p_gains: [800, 3000],
 FIVE_LINK = ("tail: {link_lengths_m: [0.05, 0.05, 0.05, 0.05, 0.05], fin_chord_m: 0.03}, "
              "servo: {p_gains: [800, 800, 800, 800, 3000], i_gains: [0, 0, 0, 0, 0], d_gains: [0, 0, 0, 0, 250]}, "
              "drive: {amplitudes_deg: [8, 10, 12, 15, 25], phases_deg: [0, -20, -40, -60, -80], frequency_hz: 0.75}")
-CASES = {**{species: (species, f"hydro: {{virtual_mass_kg_m: {m}}}") for species, m in CALIBRATED.items()},
+CASES = {**{species: (species, "") for species in SPECIES},
          "trevally_amplitude_1.3": ("trevally", "amplitude_scale: 1.3"),
          "trevally_frequency_1.6": ("trevally", "frequency_hz: 1.2"),
          "two_link_45deg": ("trevally", TWO_LINK), "five_link": ("trevally", FIVE_LINK)}
@@ -42,7 +41,8 @@ def test_shipped_step_is_within_one_percent_of_the_step_to_zero_limit(case):
     per period) against the limit extrapolated from two finer steps with the order they
     show: mean load-cell thrust and Lighthill mean within 1 %, phase lags within 0.05°,
     amplitude errors within 0.05 points. Where the load cell's mean is a near-cancellation
-    (at 1.6× frequency −1 mN between Lighthill's +198 mN and the drag), its error is judged
+    (under a tenth of the Lighthill mean: with the fin's old bluff-plate drag the 1.6×
+    frequency drive gave −1 mN between Lighthill's +198 mN and the drag), its error is judged
     against the Lighthill mean it is the difference of. The estimated order is printed."""
     species, extra = CASES[case]
     shipped = _summary(species, extra)
