@@ -1,0 +1,162 @@
+"""What the study measures on a design: the joint motion over one period, the error area
+S_sum (eq. 7) against the wave with its exact gradient, and the servo check (peak torque,
+speed and motor duty against the XM430's limits, the predicted thrust and speed)."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fishdrake.hydrodynamics import lighthill_mean_thrust
+from fishdrake.kinematics import discretize, link_error_area_gradients, period_times, planar_chain_points
+from fishdrake.study.models import PlanarTail, ServoLimits
+from fishdrake.swim_dynamics import SwimParams, steady_speed
+from fishdrake.waves import HarmonicDrive
+
+#: The fine check's allowance on the motor line (the solver holds 0.99 of it at K samples).
+LINE_TOLERANCE = 1e-6
+
+
+@dataclass
+class JointTrajectory:
+    """Joint motion over one period at uniform samples: (K,) times and (K, N) θ, θ̇, θ̈."""
+
+    times: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    vdot: np.ndarray
+    period_s: float
+
+
+def harmonic_trajectory(drive, samples):
+    times = np.arange(samples) * drive.period_s / samples
+    return JointTrajectory(times, drive.positions(times), drive.velocities(times), drive.accelerations(times),
+                           drive.period_s)
+
+
+def _spectral_derivative(values, period_s):
+    """d/dt of periodic samples (K, N) over one period, by FFT."""
+    k = values.shape[0]
+    freqs = np.fft.fftfreq(k, d=period_s / k)
+    spectrum = np.fft.fft(values, axis=0) * (2j * np.pi * freqs)[:, None]
+    if k % 2 == 0:
+        spectrum[k // 2] = 0.0  # the Nyquist term has no well-defined derivative
+    return np.real(np.fft.ifft(spectrum, axis=0))
+
+
+def wave_trajectory(wave, lengths, samples, base="pinned"):
+    """The discretized wave's joint motion (eq. 8–13): θ and the analytic θ̇ of
+    ``kinematics.discretize``; θ̈ by spectral differentiation of θ̇ over the period."""
+    times = period_times(wave, samples)
+    chain = discretize(wave, lengths, times, base=base)
+    return JointTrajectory(times, chain.theta, chain.theta_dot, _spectral_derivative(chain.theta_dot, wave.period_s),
+                           wave.period_s), chain
+
+
+def chain_s_sum(wave, points, times, area_points=33, quadrature="linear"):
+    """Period-mean S_sum [m²] (eq. 7) of a chain at ``points`` (K, N+1, 2): the study's one
+    measure for every design it compares (see ``kinematics.link_error_area_gradients``)."""
+    points = np.asarray(points, dtype=float)
+    areas, _ = link_error_area_gradients(wave, points, np.zeros(points.shape + (0,)), times, area_points,
+                                         quadrature)
+    return float(areas.sum(axis=1).mean())
+
+
+def driven_s_sum(wave, lengths, theta, times, base="pinned", area_points=33, quadrature="linear"):
+    """Period-mean S_sum [m²] (eq. 7) of the chain driven at joint angles ``theta`` (K, N):
+    the area between each straight link and the wave over the link's x span."""
+    x0 = wave.tail_start_m
+    points = planar_chain_points(theta, lengths, (x0, 0.0))
+    if base == "follow":
+        points = points + np.stack([np.zeros_like(times), wave.h(x0, times)], axis=-1)[:, None, :]
+    return chain_s_sum(wave, points, times, area_points, quadrature)
+
+
+def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_points=33, quadrature="linear"):
+    """``driven_s_sum`` of the chain driven by the harmonic ``drive`` (θ_i = A_i sin(2π f t + φ_i)),
+    and its exact gradient with respect to (L (N,) [m], A (N,) [rad], φ (N,) [rad]): (3N,).
+
+    The chain's points are p_k = p_0 + Σ_{m<k} L_m (cos γ_m, sin γ_m), γ_m = Σ_{j≤m} θ_j, so
+    ∂p_k/∂L_m = (cos γ_m, sin γ_m) for m < k and ∂p_k/∂θ_j = (−(y_k − y_j), x_k − x_j) for j < k
+    (a turn about joint j); θ's derivatives are sin(·) for A and A cos(·) for φ. These go
+    through ``kinematics.link_error_area_gradients``; the base p_0 does not depend on z."""
+    lengths = np.asarray(lengths, dtype=float)
+    n, times = lengths.size, np.asarray(times, dtype=float)
+    arg = 2 * np.pi * drive.frequency_hz * times[:, None] + drive.phases_rad  # (T, N)
+    theta = drive.offsets_rad + drive.amplitudes_rad * np.sin(arg)
+    x0 = wave.tail_start_m
+    points = planar_chain_points(theta, lengths, (x0, 0.0))
+    if base == "follow":
+        points = points + np.stack([np.zeros_like(times), wave.h(x0, times)], axis=-1)[:, None, :]
+    gamma = np.cumsum(theta, axis=-1)
+    T = times.size
+    later = (np.arange(n + 1)[:, None] > np.arange(n)[None, :]).astype(float)  # (N+1, N): point k after link/joint m
+    d_length = np.zeros((T, n + 1, 2, n))
+    d_length[:, :, 0, :] = later * np.cos(gamma)[:, None, :]
+    d_length[:, :, 1, :] = later * np.sin(gamma)[:, None, :]
+    d_theta = np.zeros((T, n + 1, 2, n))
+    d_theta[:, :, 0, :] = -later * (points[:, :, None, 1] - points[:, None, :n, 1])
+    d_theta[:, :, 1, :] = later * (points[:, :, None, 0] - points[:, None, :n, 0])
+    d_points = np.concatenate([d_length, d_theta * np.sin(arg)[:, None, None, :],
+                               d_theta * (drive.amplitudes_rad * np.cos(arg))[:, None, None, :]], axis=-1)
+    areas, gradients = link_error_area_gradients(wave, points, d_points, times, area_points, quadrature)
+    return float(areas.sum(axis=1).mean()), gradients.sum(axis=1).mean(axis=0)
+
+
+@dataclass
+class DesignCheck:
+    lengths_m: np.ndarray
+    s_sum_m2: float
+    peak_torque_nm: np.ndarray  # per joint
+    peak_speed_rad_s: np.ndarray  # per joint
+    peak_motor_duty: np.ndarray  # per joint: max (|τ| + τ_stall |ω|/ω_no-load)/τ_stall (> 1: off the line)
+    mean_thrust_n: float  # eq. (20), U = 0: Lighthill's mean thrust
+    speed_m_s: float  # eq. (28) steady speed with the net thrust
+    feasible: bool
+    reason: str = ""  # why the servos cannot drive it ("" when feasible)
+    net_thrust_n: float = math.nan  # Lighthill's mean minus the panels' mean drag along x (the load cell's mean)
+
+
+def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan, swim=None):
+    """Peak joint torque and speed of ``trajectory`` on the design of ``loads`` (a
+    PlanarTail), against ``limits`` and the motor's torque–speed line; predicted thrust
+    and speed. The verdict names every limit exceeded."""
+    chain = loads.chain_loads(trajectory.q, trajectory.v, trajectory.vdot)
+    tau = chain.tau
+    peak_tau = np.max(np.abs(tau), axis=0)
+    peak_speed = np.max(np.abs(trajectory.v), axis=0)
+    duty = np.max((np.abs(tau) + limits.torque_nm * np.abs(trajectory.v) / limits.speed_rad_s)
+                  / limits.torque_nm, axis=0)
+    thrust = lighthill_mean_thrust(chain.tip_lateral_velocity, loads.virtual_mass_kg_m)
+    net = float(thrust - np.mean(chain.drag_x))
+    speed = float(steady_speed(net, SwimParams() if swim is None else swim))
+    reasons = []
+    for i in range(loads.num_links):
+        if peak_tau[i] > limits.torque_nm:
+            reasons.append(f"joint {i + 1} torque {peak_tau[i]:.2f} N·m > {limits.torque_nm:.2f} N·m stall")
+        if peak_speed[i] > limits.speed_rad_s:
+            reasons.append(f"joint {i + 1} speed {peak_speed[i]:.2f} rad/s > {limits.speed_rad_s:.2f} rad/s no-load")
+        if peak_tau[i] <= limits.torque_nm and peak_speed[i] <= limits.speed_rad_s and duty[i] > 1 + LINE_TOLERANCE:
+            reasons.append(f"joint {i + 1} beyond the motor line: |τ|/τ_stall + |ω|/ω₀ = {duty[i]:.3f} > 1")
+    return DesignCheck(np.asarray(loads.design.link_lengths_m), s_sum_m2, peak_tau, peak_speed, duty, thrust, speed,
+                       not reasons, "; ".join(reasons), net)
+
+
+def shape_drive(drive, wave):
+    """The drive at the wave's frequency: S_sum compares shapes at equal phase of the
+    beat, so a chain beating at f is scored against the wave run at f (eq. 4–6 depend on
+    t only through 2π f t)."""
+    return HarmonicDrive(drive.amplitudes_rad, drive.phases_rad, wave.frequency_hz, drive.offsets_rad)
+
+
+def check_drive(link_lengths_m, drive, limits=ServoLimits(), wave=None, samples=128, hydro=None,
+                virtual_mass_kg_m=None, base="pinned"):
+    """``check_trajectory`` for a harmonic drive on a tail with these link lengths (S_sum
+    against ``wave`` when given, at equal phase of the beat)."""
+    trajectory = harmonic_trajectory(drive, samples)
+    loads = PlanarTail(link_lengths_m, hydro, virtual_mass_kg_m)
+    s = math.nan
+    if wave is not None:
+        times = period_times(wave, samples)
+        s = driven_s_sum(wave, link_lengths_m, shape_drive(drive, wave).positions(times), times, base)
+    return check_trajectory(loads, trajectory, limits, s)

@@ -1,0 +1,238 @@
+"""The design problem: the decision vector z = (L / 0.1 m, A, φ, f / f_ref), its bounds,
+and the functions of z the solves use — S_sum (eq. 7), Lighthill's mean thrust, the net
+thrust, the motor line's two faces and the links' headings, each with its exact Jacobian
+(``DesignProblem``) — and which constraints bind at a solution (``binding_constraints``).
+The wave-following chain that starts every solve is ``kinematic_optimum``."""
+
+import math
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
+from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
+from fishdrake.study.measures import driven_s_sum_gradient
+from fishdrake.tail_design import MIN_LINK_LENGTH_M
+from fishdrake.tail_model import TailDesign
+from fishdrake.waves import HarmonicDrive
+
+#: The rig's configured joint range (hw/rig.yaml: ±60°); the URDF's ±90° is where links collide.
+DEFAULT_JOINT_RANGE_RAD = np.deg2rad(60.0)
+#: The sampled motor line's bound: |τ|/τ_stall + |ω|/ω₀ ≤ this at the K samples.
+CONSTRAINT_TORQUE_FRACTION = 0.99
+#: The last link holds the caudal fin (the simulation's 50 mm chord, TailDesign.fin_chord_m)
+#: and a shell in front of it: it must be longer than the chord by this much [m].
+LAST_LINK_SHELL_M = 0.0015
+LENGTH_UNIT_M = 0.1  # decision-variable unit of the link lengths
+#: The drive frequency's range in the thrust and speed problems, × the species' frequency.
+DEFAULT_FREQUENCY_FACTORS = (0.5, 2.0)
+#: A constraint binds when it is within this fraction of its bound at the solution.
+ACTIVE_TOLERANCE = 1e-3
+#: The amplitudes' lower bound [rad]: a joint at exactly 0 leaves a link lying on a straight
+#: stretch of the wave (the boxfish's rigid front), where |h − g| ≡ 0 is a kink and SNOPT
+#: sees a zero gradient; 1e-6 rad is an idle joint with a one-sided derivative (its link's
+#: error area is ~0.01 mm²).
+MIN_AMPLITUDE_RAD = 1e-6
+#: Every link's heading γ_i = θ_1 + … + θ_i stays within ±this of the body axis [rad]: the
+#: links run downstream (S_sum measures the area over each link's x span, which vanishes
+#: and then turns negative as a link turns through 90°); 75° leaves a margin below that.
+DEFAULT_MAX_HEADING_RAD = np.deg2rad(75.0)
+
+
+def lower_link_bounds(num_links, min_link_length_m=MIN_LINK_LENGTH_M):
+    """Per-link lower bounds [m]: the servo's length, and for the last link the fin's chord
+    plus a shell (see the module docstring)."""
+    lower = np.full(int(num_links), float(min_link_length_m))
+    lower[-1] = max(lower[-1], TailDesign().fin_chord_m + LAST_LINK_SHELL_M)
+    return lower
+
+
+def project_lengths(lengths, lower, total):
+    """Onto Σ L = total, L ≥ lower (shares the spare length in proportion to the slack)."""
+    slack = np.maximum(np.asarray(lengths, dtype=float) - lower, 0.0)
+    spare = total - lower.sum()
+    return lower + (slack * spare / slack.sum() if slack.sum() > 0 else spare / lower.size)
+
+
+def kinematic_optimum(wave, lower, samples=32, base="pinned", species_name=""):
+    """The S_sum-optimal lengths of a wave-following chain with per-link lower bounds:
+    ``linkopt.optimize_link_lengths`` with the smallest bound for all links, then SLSQP
+    from its (projected) result with the per-link bounds. Returns (lengths, mean S_sum)."""
+    from scipy.optimize import minimize
+
+    from fishdrake.linkopt import mean_s_sum
+
+    total = wave.tail_length_m
+    n = lower.size
+    if lower.sum() > total * (1 + 1e-12):
+        raise InfeasibleDesign(
+            f"{n} links need at least {lower.sum() * 1e3:.1f} mm ({n - 1} × {lower[0] * 1e3:.1f} mm servos and a "
+            f"{lower[-1] * 1e3:.1f} mm fin link) but the tail is {total * 1e3:.1f} mm long")
+    first = optimize_link_lengths(wave, n, None, float(lower.min()), samples, base, species_name)
+    start = project_lengths(first.lengths_m, lower, total)
+    best = (mean_s_sum(wave, start, samples, base), start)
+    if np.any(first.lengths_m < lower - 1e-12):
+        def cost(lengths):
+            return mean_s_sum(wave, project_lengths(lengths, lower, total), samples, base) * 1e6
+
+        solution = minimize(cost, start, method="SLSQP", bounds=[(lo, total) for lo in lower],
+                            constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
+                            options={"ftol": 1e-10, "maxiter": 200})
+        polished = project_lengths(solution.x, lower, total)
+        s = mean_s_sum(wave, polished, samples, base)
+        if s < best[0]:
+            best = (s, polished)
+    return best[1], best[0]
+
+
+class DesignProblem:
+    """The study's functions of the decision vector z = (L / 0.1 m (N), A [rad] (N),
+    φ [rad] (N), f / f_ref (1)), each with its exact Jacobian dz: S_sum (eq. 7) against
+    the wave at equal phase of the beat (``driven_s_sum_gradient``; independent of f),
+    Lighthill's mean thrust and the net mean thrust (``planar_dynamics``), and the motor
+    line's two faces τ/τ_stall ± ω/ω₀ at K samples of one period (in [−1, 1] on the line
+    |τ|/τ_stall + |ω|/ω₀ ≤ 1). Evaluations are cached by z: the cost and the constraints
+    of one SNOPT iterate share one."""
+
+    def __init__(self, wave, num_links, params, limits, samples, reference_frequency_hz, base="pinned",
+                 max_heading_rad=DEFAULT_MAX_HEADING_RAD):
+        self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
+        self.max_heading_rad = float(max_heading_rad)
+        self.samples, self.f_ref, self.base = int(samples), float(reference_frequency_hz), base
+        self.size = 3 * self.n + 1
+        self.psi = 2 * np.pi * np.arange(self.samples) / self.samples
+        self.times = self.psi / (2 * np.pi * wave.frequency_hz)  # the wave's instants at these phases
+        scale = np.concatenate([np.full(self.n, LENGTH_UNIT_M), np.ones(2 * self.n)])
+        self._s_sum_scale = scale  # ∂(L, A, φ)/∂z
+        self._key, self._value = None, None
+
+    def unpack(self, z):
+        """(L [m], A [rad], φ [rad], f [Hz]) of z (floats)."""
+        z = np.asarray(z, dtype=float)
+        n = self.n
+        return z[:n] * LENGTH_UNIT_M, z[n:2 * n], z[2 * n:3 * n], float(z[3 * n]) * self.f_ref
+
+    def pack(self, lengths, amplitudes, phases, frequency_hz):
+        return np.concatenate([np.asarray(lengths) / LENGTH_UNIT_M, amplitudes, phases,
+                               [frequency_hz / self.f_ref]])
+
+    def evaluate(self, z):
+        z = np.asarray(z, dtype=float)
+        key = z.tobytes()
+        if key == self._key:
+            return self._value
+        n, m = self.n, self.size
+        zd = Dual.seed(z, 0, m)
+        lengths, amps, phases = zd[:n] * LENGTH_UNIT_M, zd[n:2 * n], zd[2 * n:3 * n]
+        frequency = zd[3 * n] * self.f_ref
+        q, v, vdot = harmonic_motion(amps, phases, frequency, self.psi)
+        chain = chain_inverse_dynamics(lengths, q, v, vdot, self.params)
+        torque = chain.tau * (1.0 / self.limits.torque_nm)
+        speed = v * (1.0 / self.limits.speed_rad_s)
+        line = [torque + speed, torque - speed]  # (K, N) each
+        heading = cumsum(q, 1) * (1.0 / self.max_heading_rad)  # γ_i / γ_max, (K, N)
+        thrust = mean(chain.thrust, 0)
+        net = mean(chain.thrust - chain.drag_x, 0)
+        L, A, phi, _ = self.unpack(z)
+        s_sum, s_grad = driven_s_sum_gradient(self.wave, np.maximum(L, 1e-4), HarmonicDrive(
+            np.maximum(A, 0.0), phi, self.wave.frequency_hz), self.times, self.base)
+        value = dict(
+            line=np.concatenate([f.value.ravel() for f in line]),
+            line_jacobian=np.concatenate([f.deriv.reshape(-1, m) for f in line]),
+            thrust=(float(thrust.value), thrust.deriv.ravel()),
+            net_thrust=(float(net.value), net.deriv.ravel()),
+            s_sum=(s_sum, np.append(s_grad * self._s_sum_scale, 0.0)),
+            duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): |τ|/τs + |ω|/ω₀
+            heading=heading.value.ravel(), heading_jacobian=heading.deriv.reshape(-1, m),
+        )
+        self._key, self._value = key, value
+        return value
+
+
+def autodiff_function(fun):
+    """``fun(z floats) → (values (m,), Jacobian (m, M))`` as a MathematicalProgram function:
+    floats in, values out; AutoDiffXd in, AutoDiffXd with the Jacobian chained through z's."""
+
+    def wrapped(z):
+        z = np.asarray(z)
+        if z.dtype != object:
+            return fun(z)[0]
+        values, jacobian = fun(ExtractValue(z).ravel())
+        return InitializeAutoDiff(np.asarray(values, dtype=float).reshape(-1, 1),
+                                  np.asarray(jacobian).reshape(-1, z.size) @ ExtractGradient(z)).ravel()
+
+    return wrapped
+
+
+def scalar_autodiff_function(fun):
+    wrapped = autodiff_function(fun)
+
+    def scalar(z):
+        out = wrapped(z)
+        return out[0] if np.ndim(out) else out
+
+    return scalar
+
+
+
+
+def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, tolerance=None, fixed=(),
+                        line_bound=CONSTRAINT_TORQUE_FRACTION):
+    """Names of the constraints active at z: within ``tolerance`` (relative to each bound;
+    default ACTIVE_TOLERANCE) of the motor line (per joint, at the constraint's
+    ``line_bound``, CONSTRAINT_TORQUE_FRACTION unless a re-solve tightened it), the joint range, an idle joint (A = 0), the frequency
+    bounds, a link's minimum length and the S_sum bound. ``fixed``: indices of z held fixed
+    by equal bounds (not reported)."""
+    tol = ACTIVE_TOLERANCE if tolerance is None else tolerance
+    value = problem.evaluate(z)
+    n = problem.n
+    names = []
+    duty = value["duty"].max(axis=0)
+    for j in range(n):
+        if duty[j] >= line_bound * (1 - tol):
+            names.append(f"motor line, joint {j + 1}")
+    headings = np.abs(value["heading"].reshape(problem.samples, n)).max(axis=0)
+    for j in range(n):
+        if headings[j] >= 1 - tol:
+            names.append(f"heading, link {j + 1}")
+    for j in range(n):
+        a = n + j
+        if a in fixed:
+            continue
+        if z[a] >= upper[a] * (1 - tol):
+            names.append(f"joint range, joint {j + 1}")
+        elif z[a] <= tol * upper[a]:
+            names.append(f"joint {j + 1} idle (A = 0)")
+    f = 3 * n
+    if f not in fixed:
+        if z[f] >= upper[f] * (1 - tol):
+            names.append("frequency max")
+        elif z[f] <= lower[f] * (1 + tol):
+            names.append("frequency min")
+    for j in range(n):
+        if z[j] <= lower[j] * (1 + tol):
+            names.append(f"link {j + 1} minimum")
+    if np.isfinite(s_sum_bound) and value["s_sum"][0] >= s_sum_bound * (1 - tol):
+        names.append("S_sum bound")
+    return tuple(names)
+
+
+
+
+def check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad):
+    if int(num_links) != num_links or num_links < 1:
+        raise ValueError(f"num_links = {num_links!r} must be an integer ≥ 1")
+    if int(samples) != samples or samples < 8:
+        raise ValueError(f"samples = {samples!r} must be an integer ≥ 8 per period")
+    if not np.isfinite(joint_range_rad) or not 0 < joint_range_rad <= np.pi / 2:
+        raise ValueError(f"joint_range_rad = {joint_range_rad!r} must be in (0, π/2]")
+    if not np.isfinite(max_heading_rad) or not 0 < max_heading_rad < np.pi / 2:
+        raise ValueError(f"max_heading_rad = {max_heading_rad!r} must be in (0, π/2)")
+    low, high = frequency_factors
+    if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= 1 <= high):
+        raise ValueError(f"frequency_factors = {frequency_factors!r}: need 0 < low ≤ 1 ≤ high (multiples of the "
+                         f"species' frequency)")
+    for fraction in pareto_fractions:
+        if not 0 < fraction < 1:
+            raise ValueError(f"pareto_fractions = {tuple(pareto_fractions)!r}: each must be in (0, 1), the share of "
+                             f"the S_sum range between the front's ends")

@@ -1,0 +1,150 @@
+"""The study's report in the thesis's units: the S_sum designs (``study_table``), the design
+question's optima with what binds (``front_table``), the swim-diagram check
+(``validation_table``), all three as text (``format_study``)."""
+
+import numpy as np
+
+from fishdrake.study.problem import ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTION, LAST_LINK_SHELL_M
+
+
+def _list(values, scale=1.0, fmt=".1f"):
+    return ", ".join(format(v * scale, fmt) for v in values)
+
+
+def warnings_of(results):
+    return [r.warning for r in results if r.fits and r.warning]
+
+
+def study_table(results):
+    """(headers, rows, notes) in the thesis's units: the wave-following chain and the S_sum
+    optimum under the servos at the species' frequency."""
+    headers = ["species", "N", "design", "lengths (mm)", "S_sum (mm²)", "peak τ (N·m)", "peak ω (rad/s)",
+               "motor duty", "thrust (mN)", "speed (cm/s)", "servos"]
+    rows, notes = [], []
+    bases = sorted({r.base for r in results})
+    if bases:
+        notes.append(f"both designs of every row scored with the {' and '.join(bases)} base: the wave-following "
+                     f"chain has its joints on the wave (eq. 8), the drivable optimum's joints are free, so its "
+                     f"S_sum can be lower")
+    masses = {(r.species, r.virtual_mass_kg_m, r.virtual_mass_source) for r in results
+              if r.virtual_mass_source}
+    if masses:
+        notes.append("Lighthill's virtual mass m: " + "; ".join(
+            f"{name} {m:.4g} kg/m from {source}" for name, m, source in sorted(masses)))
+    bounds = [r.lower_bounds_m for r in results if r.fits and r.lower_bounds_m is not None]
+    if bounds:
+        servo_min, fin_min = min(float(b[:-1].min()) if b.size > 1 else np.inf for b in bounds), \
+            max(float(b[-1]) for b in bounds)
+        if np.isfinite(servo_min):
+            notes.append(f"links ≥ {servo_min * 1e3:.1f} mm (the servo, as optimize-links) and the fin link ≥ "
+                         f"{fin_min * 1e3:.1f} mm (50 mm fin chord + {LAST_LINK_SHELL_M * 1e3:.1f} mm shell, "
+                         f"which optimize-links does not require)")
+    notes.append("motor duty: the peak of |τ|/τ_stall + |ω|/ω₀ (the XM430's torque–speed line; > 1: the servo "
+                 "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: eq. (28) with the net thrust")
+    for warning in warnings_of(results):
+        notes.append("WARNING: " + warning)
+    for r in results:
+        if not r.fits:
+            rows.append([r.species, r.num_links, "—", "does not fit (see below)"])
+            notes.append(f"{r.species}, N = {r.num_links}: {r.infeasible_reason}")
+            continue
+        for label, check in (("wave-following", r.kinematic), ("drivable opt.", r.drivable)):
+            verdict = "ok" if check.feasible else "CANNOT DRIVE"
+            rows.append([r.species, r.num_links, label, _list(check.lengths_m, 1e3), check.s_sum_m2 * 1e6,
+                         float(check.peak_torque_nm.max()), float(check.peak_speed_rad_s.max()),
+                         float(check.peak_motor_duty.max()), check.mean_thrust_n * 1e3, check.speed_m_s * 100,
+                         verdict])
+            if not check.feasible:
+                notes.append(f"{r.species}, N = {r.num_links}, {label}: {check.reason}")
+    return headers, rows, notes
+
+
+_SHORT_BINDING = (("motor line, joint ", "line "), ("joint range, joint ", "range "), ("heading, link ", "heading "),
+                  ("frequency max", "f max"), ("frequency min", "f min"), (" idle (A = 0)", " idle"),
+                  ("link ", "L"), (" minimum", " min"), ("S_sum bound", "ε"))
+
+
+def short_binding(names):
+    """The binding constraints in a table cell's words ("line 2, f max, L1 min, ε")."""
+    out = []
+    for name in names:
+        for long, short in _SHORT_BINDING:
+            name = name.replace(long, short)
+        out.append(name)
+    return ", ".join(out) if out else "none"
+
+
+def front_table(results):
+    """(headers, rows, notes): every optimum of the design question per species and N."""
+    headers = ["species", "N", "design", "lengths (mm)", "f (Hz)", "amplitudes (°)", "S_sum (mm²)", "thrust (mN)",
+               "net thrust (mN)", "speed (cm/s)", "motor duty", "binds", "status"]
+    rows, notes = [], []
+    for r in results:
+        if not r.fits or not r.designs:
+            continue
+        for d in r.designs:
+            c = d.check
+            status = "ok" if d.solver_success else "WARNING " + d.solver_status
+            if not c.feasible:
+                status += "; CANNOT DRIVE"
+            rows.append([r.species, r.num_links, d.label, _list(c.lengths_m, 1e3), d.frequency_hz,
+                         _list(np.rad2deg(d.drive.amplitudes_rad), 1.0, ".0f"), c.s_sum_m2 * 1e6,
+                         c.mean_thrust_n * 1e3, c.net_thrust_n * 1e3, c.speed_m_s * 100,
+                         float(c.peak_motor_duty.max()), short_binding(d.binding), status])
+    if rows:
+        ranges = sorted({(round(lo, 3), round(hi, 3)) for r in results if r.frequency_bounds_hz
+                         for lo, hi in [r.frequency_bounds_hz]})
+        notes.append("the front: max thrust subject to S_sum ≤ ε (ε-constraint; ε spread between the S_sum optimum "
+                     "and the unbounded thrust optimum), lengths, amplitudes, phases and frequency free; "
+                     f"frequency within {', '.join(f'{lo:g}–{hi:g} Hz' for lo, hi in ranges)}")
+        notes.append(f"binds: constraints within {ACTIVE_TOLERANCE:g} of their bound at the solution — line j: "
+                     f"the motor line |τ|/τ_stall + |ω|/ω₀ ≤ {CONSTRAINT_TORQUE_FRACTION} on joint j; range j: "
+                     f"|θ_j| ≤ the joint range; heading j: |γ_j| ≤ the heading limit; f max/min: the frequency "
+                     f"bounds; Lj min: link j at its minimum; ε: the S_sum bound; j idle: A_j = 0")
+        notes.append("max speed: eq. (28)'s steady speed is monotone in the net thrust (Lighthill's minus the "
+                     "panels' drag along x, what the load cell reads), so it is that thrust's maximum")
+    return headers, rows, notes
+
+
+def validation_table(results):
+    """(headers, rows, notes) of the optimum runs in the swim diagram, where validated."""
+    headers = ["species", "N", "design", "thrust study (mN)", "thrust sim (mN)", "Δ thrust", "net study (mN)",
+               "net sim (mN)", "speed study (cm/s)", "speed sim (cm/s)", "Δ speed", "Δ thrust, tracked motion",
+               "verdict"]
+    rows, notes = [], []
+    for r in results:
+        for d in (r.designs if r.fits else []):
+            v = d.validation
+            if v is None:
+                continue
+            tracked = v.tracked_thrust_difference
+            rows.append([r.species, r.num_links, d.label, v.predicted_lighthill_thrust_n * 1e3,
+                         v.lighthill_thrust_n * 1e3, f"{v.thrust_difference * 100:+.1f} %",
+                         v.predicted_net_thrust_n * 1e3, v.net_thrust_n * 1e3, v.predicted_speed_m_s * 100,
+                         v.speed_m_s * 100, f"{v.speed_difference * 100:+.1f} %", f"{tracked * 100:+.1f} %",
+                         "within 10 %" if v.within_tolerance else "see note"])
+            if not v.within_tolerance:
+                notes.append(f"{r.species}, N = {r.num_links}, {d.label}: {v.reason}")
+    if rows:
+        notes.insert(0, "sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, 5 ms steps) with the "
+                        "optimum's lengths and harmonic drive; the study assumes the joints follow the drive exactly. "
+                        "'tracked motion': the study's model on the joint motion the simulated servos produced")
+    return headers, rows, notes
+
+
+def format_study(results, title=None):
+    from fishdrake.report import format_table
+
+    headers, rows, notes = study_table(results)
+    text = format_table(headers, rows, float_format=".2f", title=title)
+    text += ("\n" + "\n".join(notes) if notes else "")
+    headers, rows, notes = front_table(results)
+    if rows:
+        text += "\n\n" + format_table(headers, rows, float_format=".3g",
+                                      title="the design question: S_sum against thrust where the servos bind")
+        text += "\n" + "\n".join(notes)
+    headers, rows, notes = validation_table(results)
+    if rows:
+        text += "\n\n" + format_table(headers, rows, float_format=".1f", title="the optima in the swim diagram")
+        text += "\n" + "\n".join(notes)
+    return text

@@ -1,0 +1,430 @@
+"""The solve strategy: one ``MathematicalProgram`` per objective and bound (``solve_once``),
+the fine check after each solve with the sampled motor line tightened where it is exceeded
+between samples (``StudySetup.solve``), and the order of the solves of one species × N
+(``optimize_design``): the S_sum optimum at the species' frequency, the unbounded thrust
+optimum, the ε-constraint front from both of its neighbours (warm starts), and the speed
+optimum from the front's best net thrust."""
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
+
+from fishdrake.kinematics import discretize, fit_first_harmonic, link_error_area_gradients, period_times, \
+    planar_chain_points
+from fishdrake.linkopt import InfeasibleDesign
+from fishdrake.species import get_species
+from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
+from fishdrake.study.measures import (LINE_TOLERANCE, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
+                                      wave_trajectory)
+from fishdrake.study.models import PlanarTail, ServoLimits, study_virtual_mass
+from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
+                                     DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
+                                     autodiff_function, binding_constraints, check_options, kinematic_optimum,
+                                     lower_link_bounds, project_lengths, scalar_autodiff_function)
+from fishdrake.tail_design import MIN_LINK_LENGTH_M
+from fishdrake.waves import HarmonicDrive
+
+STUDY_LINK_COUNTS = (2, 3, 4, 5, 6)
+#: SNOPT's major-iteration limit: with exact cost gradients the solves end in 10–200 iterations.
+DEFAULT_MAJOR_ITERATIONS = 300
+#: The thrust front's ε-constraints: S_sum ≤ S_min + w (S_∞ − S_min) for each fraction w, with
+#: S_min the S_sum optimum's and S_∞ that of the thrust optimum without a bound (also on the front).
+DEFAULT_PARETO_FRACTIONS = (0.02, 0.05, 0.1, 0.25, 0.5)
+#: The fine check's samples per period, × the solver's.
+CHECK_OVERSAMPLING = 4
+#: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
+LINE_RETRIES = 2
+
+
+def _solver():
+    snopt = SnoptSolver()
+    if snopt.available() and snopt.enabled():
+        return snopt, "SNOPT"
+    ipopt = IpoptSolver()
+    if ipopt.available():
+        return ipopt, "IPOPT"
+    raise RuntimeError("neither SNOPT nor IPOPT is available in this pydrake build")
+
+
+def _add_bounded(prog, z, problem, key, lower, upper):
+    """problem.evaluate(z)[key] (values) with its "<key>_jacobian" as lower ≤ · ≤ upper."""
+
+    def function(values):
+        out = problem.evaluate(values)
+        return out[key], out[key + "_jacobian"]
+
+    prog.AddConstraint(autodiff_function(function), lower, upper, z)
+
+
+def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
+                  line_bound=CONSTRAINT_TORQUE_FRACTION):
+    """(MathematicalProgram, z): minimize S_sum / s_ref ("S_sum"), or maximize the mean thrust
+    ("thrust": Lighthill's; "speed": the net thrust, whose eq. (28) speed is monotone in it)
+    over z in [lower, upper] with Σ L = total, the motor line within ±``line_bound`` at every
+    sample, every heading within its limit and S_sum ≤ ``s_sum_bound``."""
+    n, m, k = problem.n, problem.size, problem.samples
+    prog = MathematicalProgram()
+    z = prog.NewContinuousVariables(m, "z")
+    prog.AddBoundingBoxConstraint(lower, upper, z)
+    prog.AddLinearEqualityConstraint(np.concatenate([np.ones(n), np.zeros(m - n)])[None, :],
+                                     [total / LENGTH_UNIT_M], z)
+    key, sign, scale = ("s_sum", 1.0, s_ref) if objective == "S_sum" else (
+        "thrust" if objective == "thrust" else "net_thrust", -1.0, thrust_ref)
+
+    def cost(values):
+        value, gradient = problem.evaluate(values)[key]
+        return np.array([sign * value / scale]), sign * gradient[None, :] / scale
+
+    prog.AddCost(scalar_autodiff_function(cost), vars=z)
+    _add_bounded(prog, z, problem, "line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound))
+    _add_bounded(prog, z, problem, "heading", np.full(n * k, -1.0), np.full(n * k, 1.0))
+    if np.isfinite(s_sum_bound):
+        def s_sum(values):
+            s, g = problem.evaluate(values)["s_sum"]
+            return np.array([s / s_ref]), g[None, :] / s_ref
+
+        prog.AddConstraint(autodiff_function(s_sum), [-np.inf], [s_sum_bound / s_ref], z)
+    return prog, z
+
+
+def solve_once(problem, objective, z0, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
+               max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION):
+    """One SNOPT (or IPOPT) solve of ``build_program``'s program from z0. Returns
+    (z, status, success, solver name)."""
+    prog, z = build_program(problem, objective, lower, upper, total, s_sum_bound, s_ref, thrust_ref, line_bound)
+    solver, name = _solver()
+    options = SolverOptions()
+    if name == "SNOPT":
+        options.SetOption(solver.solver_id(), "Major iterations limit", int(max_iterations))
+        options.SetOption(solver.solver_id(), "Major optimality tolerance", 1e-4)
+        options.SetOption(solver.solver_id(), "Major feasibility tolerance", 1e-6)
+    else:
+        options.SetOption(solver.solver_id(), "max_iter", int(max_iterations))
+    solution = solver.Solve(prog, np.clip(z0, lower, upper), options)
+    status = str(solution.get_solution_result()).split(".")[-1]
+    if name == "SNOPT" and not solution.is_success():
+        status += f" (SNOPT info {solution.get_solver_details().info})"
+    return np.asarray(solution.GetSolution(z)), status, bool(solution.is_success()), name
+
+
+def _time_shifted(problem, z, phase_1):
+    """z with every phase shifted so that φ₁ = ``phase_1`` (the same motion, later or earlier)."""
+    z = np.array(z, dtype=float)
+    n = problem.n
+    z[2 * n:3 * n] += phase_1 - z[2 * n]
+    return z
+
+
+def _within(design, s_sum_bound):
+    """Whether a design meets its S_sum bound and the motor line on the fine check."""
+    return bool(design.check.feasible and design.check.s_sum_m2 <= s_sum_bound * (1 + 1e-6))
+
+
+def _better(a, b, objective):
+    """Whether design a beats b: feasible first, then the higher thrust (net for "speed")."""
+    key = (lambda d: d.check.net_thrust_n) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
+    return (a.check.feasible, key(a)) > (b.check.feasible, key(b))
+
+
+class _LoadsCache:
+    """PlanarTail per link-length vector."""
+
+    def __init__(self, hydro, virtual_mass_kg_m, size=64):
+        self.hydro, self.virtual_mass_kg_m, self.size = hydro, virtual_mass_kg_m, size
+        self._items = {}
+
+    def __call__(self, lengths):
+        key = np.asarray(lengths, dtype=float).tobytes()
+        loads = self._items.get(key)
+        if loads is None:
+            if len(self._items) >= self.size:
+                self._items.pop(next(iter(self._items)))
+            loads = self._items[key] = PlanarTail(lengths, self.hydro, self.virtual_mass_kg_m)
+        return loads
+
+
+@dataclass
+class StudySetup:
+    """What every solve of one species × N shares: the wave, the problem, the bounds of z for
+    the S_sum problem (frequency fixed) and the free-frequency problems, the scales."""
+
+    wave: object
+    problem: DesignProblem
+    lower: np.ndarray  # per-link minimum lengths [m]
+    limits: ServoLimits
+    base: str
+    cache: _LoadsCache
+    amp_max: float
+    lower_z: np.ndarray
+    upper_z: np.ndarray
+    free_lower: np.ndarray
+    free_upper: np.ndarray
+    s_ref: float
+    max_iterations: int
+    thrust_ref: float = 1.0
+    on_solve: object = None  # called with no arguments after each solve (a progress bar's tick)
+
+    @property
+    def n(self):
+        return self.problem.n
+
+    @property
+    def total(self):
+        return self.wave.tail_length_m
+
+    @property
+    def fine(self):
+        return self.problem.samples * CHECK_OVERSAMPLING
+
+    def bounds_of(self, objective):
+        return (self.lower_z, self.upper_z) if objective == "S_sum" else (self.free_lower, self.free_upper)
+
+    def pack_design(self, design, frequency_hz=None):
+        d = design.drive
+        return self.problem.pack(design.lengths_m, d.amplitudes_rad, d.phases_rad,
+                                 design.frequency_hz if frequency_hz is None else frequency_hz)
+
+    def finish(self, z, objective, bound, status, success, fixed, line_bound=CONSTRAINT_TORQUE_FRACTION):
+        """The OptimalDesign at z: lengths projected onto the tail, the fine check, the links
+        lying on the wave and the binding constraints."""
+        problem, wave = self.problem, self.wave
+        lengths, amps, phases, frequency = problem.unpack(z)
+        lengths = project_lengths(lengths, self.lower, self.total)
+        drive = HarmonicDrive(np.clip(amps, 0.0, self.amp_max), phases, frequency)
+        z = problem.pack(lengths, drive.amplitudes_rad, phases, frequency)
+        times = problem.times
+        shape = shape_drive(drive, wave).positions(times)
+        s = driven_s_sum(wave, lengths, shape, times, self.base)
+        check = check_trajectory(self.cache(lengths), harmonic_trajectory(drive, self.fine), self.limits, s)
+        points = planar_chain_points(shape, lengths, (wave.tail_start_m, 0.0))
+        areas, _ = link_error_area_gradients(wave, points, np.zeros(points.shape + (0,)), times, 33, "linear")
+        on_wave = tuple(int(i) + 1 for i in np.flatnonzero(areas.mean(axis=0) < MATCH_S_SUM_M2))
+        lower_z, upper_z = self.bounds_of(objective)
+        binding = binding_constraints(problem, z, lower_z, upper_z, bound, fixed=fixed, line_bound=line_bound)
+        return OptimalDesign(objective, bound, drive, check, binding, status, success, links_on_wave=on_wave,
+                             line_bound=line_bound)
+
+    def solve(self, objective, z_start, lo, hi, bound, fixed):
+        """solve_once, then the fine check; while the line is exceeded between the K samples,
+        tighten the sampled line by the excess and solve again from there (at most
+        LINE_RETRIES times). Returns (design, z, solver name)."""
+        n, line_bound = self.n, CONSTRAINT_TORQUE_FRACTION
+        z_start = np.array(z_start, dtype=float)
+        free = slice(2 * n, 3 * n)
+        wrapped = lo[free] + np.mod(z_start[free] - lo[free], 2 * np.pi)  # same motion, inside [lo, lo + 2π)
+        z_start[free] = np.where(hi[free] > lo[free], wrapped, z_start[free])
+        for attempt in range(LINE_RETRIES + 1):
+            z, status, success, name = solve_once(self.problem, objective, z_start, lo, hi, self.total, bound,
+                                                  self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
+            design = self.finish(z, objective, bound, status, success, fixed, line_bound)
+            peak = float(design.check.peak_motor_duty.max())
+            if peak <= 1 + LINE_TOLERANCE or attempt == LINE_RETRIES:
+                break
+            line_bound *= (1 - 2e-3) / peak
+            z_start = z
+        if self.on_solve is not None:
+            self.on_solve()
+        return design, z, name
+
+
+def _start_drive(chain, frequency_hz, limits, amp_max):
+    """(A₀, φ₀): the wave's first harmonics, slowed onto the motor line if they are off it."""
+    _, amp0, phase0 = fit_first_harmonic(chain.times, chain.theta, frequency_hz)
+    speed_share = np.max(amp0) * 2 * np.pi * frequency_hz / limits.speed_rad_s
+    amp0 = np.clip(amp0 * (min(1.0, 0.8 / speed_share) if speed_share > 0 else 1.0), MIN_AMPLITUDE_RAD, amp_max)
+    return amp0, phase0
+
+
+def _setup(result, wave, lower, options):
+    """The kinematic optimum (stored in ``result``), the StudySetup of the drivable solves and
+    their start z0."""
+    n, samples, base, limits = result.num_links, options["samples"], result.base, options["limits"]
+    f = wave.frequency_hz
+    kinematic_lengths, _ = kinematic_optimum(wave, lower, samples, base, result.species)
+    cache = _LoadsCache(options["hydro"], result.virtual_mass_kg_m)
+    wave_traj, chain = wave_trajectory(wave, kinematic_lengths, samples * CHECK_OVERSAMPLING, base)
+    # Both designs are scored with one measure: chain_s_sum at the same K samples and base.
+    kinematic_chain = discretize(wave, kinematic_lengths, period_times(wave, samples), base=base)
+    kinematic_s_sum = chain_s_sum(wave, kinematic_chain.points, kinematic_chain.times)
+    result.kinematic = check_trajectory(cache(kinematic_lengths), wave_traj, limits, kinematic_s_sum)
+    amp_max = options["joint_range_rad"]
+    amp0, phase0 = _start_drive(chain, f, limits, amp_max)
+    problem = DesignProblem(wave, n, cache(kinematic_lengths).params, limits, samples, f, base,
+                            options["max_heading_rad"])
+    f_low, f_high = options["frequency_factors"]
+    result.frequency_bounds_hz = (f_low * f, f_high * f)
+    total = wave.tail_length_m
+    lower_z = np.concatenate([lower / LENGTH_UNIT_M, np.full(n, MIN_AMPLITUDE_RAD), phase0 - np.pi, [1.0]])
+    upper_z = np.concatenate([np.full(n, total / LENGTH_UNIT_M), np.full(n, amp_max), phase0 + np.pi, [1.0]])
+    free_lower, free_upper = lower_z.copy(), upper_z.copy()
+    free_lower[3 * n], free_upper[3 * n] = f_low, f_high
+    setup = StudySetup(wave, problem, lower, limits, base, cache, amp_max, lower_z, upper_z, free_lower, free_upper,
+                       s_ref=max(kinematic_s_sum, 1e-6),  # 1 mm² floor: the boxfish's chain can match its wave
+                       max_iterations=options["max_iterations"], on_solve=options.get("on_solve"))
+    return setup, problem.pack(kinematic_lengths, amp0, phase0, f)
+
+
+def _s_sum_optimum(setup, result, z0, optimize_drive):
+    """The S_sum optimum at the species' frequency (or the start itself without a solve)."""
+    frequency_index = 3 * setup.n
+    if not optimize_drive:
+        result.solver, result.solver_status = "none (harmonic fit only)", ""
+        result.s_sum_design = setup.finish(z0, "S_sum", math.inf, "", True, (frequency_index,))
+    else:
+        solved, _, name = setup.solve("S_sum", z0, setup.lower_z, setup.upper_z, math.inf, (frequency_index,))
+        status, success = solved.solver_status, solved.solver_success
+        result.solver, result.solver_status, result.solver_success = name, status, success
+        # Keep the better of the solution and the start, both judged on the fine check, so a
+        # stalled solve never reports worse (the start is drivable when it is on the line).
+        candidates = [solved, setup.finish(z0, "S_sum", math.inf, status, success, (frequency_index,))]
+        result.s_sum_design = min(candidates, key=lambda d: (not d.check.feasible, d.check.s_sum_m2))
+    result.drivable, result.drive = result.s_sum_design.check, result.s_sum_design.drive
+
+
+def _phase_held_bounds(setup, z_base):
+    """The free-frequency bounds with φ₁ held at z_base's (time shifts leave the thrust unchanged)."""
+    n = setup.n
+    lo, hi = setup.free_lower.copy(), setup.free_upper.copy()
+    lo[2 * n] = hi[2 * n] = z_base[2 * n]
+    return lo, hi
+
+
+def _front_point(setup, bound, z_start, z_free, previous):
+    """Max thrust within S_sum ≤ bound. SNOPT is local: the bound is solved from the previous
+    point of the front and from the unbounded optimum (the front's two neighbours), and the
+    previous point itself (it meets this looser bound) is the fallback; the most thrust within
+    the bound wins. Returns (design, z)."""
+    design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, ())
+    retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, ())
+    z_prev = setup.pack_design(previous)
+    held = setup.finish(z_prev, "thrust", bound, design.solver_status, False, ())
+    options = [(design, z_next), (retry, z_retry), (held, z_prev)]
+    return max(options, key=lambda o: (_within(o[0], bound), o[0].check.mean_thrust_n * (1 + 1e-6 * o[0].solver_success)))
+
+
+def _thrust_front(setup, result, fractions):
+    """The unbounded thrust optimum and the ε-constraint front between it and the S_sum
+    optimum (stored in ``result.front``, ε ascending, the unbounded end last)."""
+    n = setup.n
+    base_design = result.s_sum_design
+    s_min = base_design.check.s_sum_m2
+    z_base = setup.pack_design(base_design, result.frequency_hz)
+    setup.thrust_ref = max(base_design.check.mean_thrust_n, 1e-3)  # the costs' scale: of order one
+    lo, hi = _phase_held_bounds(setup, z_base)
+    unbounded, z_free, _ = setup.solve("thrust", z_base, lo, hi, math.inf, (2 * n,))
+    if not fractions:
+        return unbounded, z_base
+    span = unbounded.check.s_sum_m2 - s_min
+    # From the S_sum optimum, unless a link of it lies exactly on the wave: |h − g| ≡ 0 there
+    # is a kink where SNOPT cannot move (the boxfish), so start from the unbounded optimum.
+    z_start, previous = (z_free if base_design.links_on_wave else z_base), base_design
+    for fraction in sorted(fractions):
+        design, z_start = _front_point(setup, s_min + fraction * span, z_start, z_free, previous)
+        previous = design
+        result.front.append(design)
+    # The unbounded optimum is also sought from the loosest bounded one, and the better kept,
+    # so the front's end is at least as good as any point on it.
+    again, _, _ = setup.solve("thrust", _time_shifted(setup.problem, z_start, z_base[2 * n]), lo, hi, math.inf,
+                              (2 * n,))
+    if _better(again, unbounded, "thrust"):
+        unbounded = again
+    result.front.append(unbounded)
+    return unbounded, z_base
+
+
+def _speed_optimum(setup, result, unbounded, z_base):
+    """Max net thrust (eq. 28's speed is monotone in it) from the best net thrust so far."""
+    n = setup.n
+    best = max([unbounded, *result.front], key=lambda d: d.check.net_thrust_n)
+    lo, hi = _phase_held_bounds(setup, z_base)
+    z_v = _time_shifted(setup.problem, setup.pack_design(best), z_base[2 * n])
+    result.speed_design, _, _ = setup.solve("speed", z_v, lo, hi, math.inf, (2 * n,))
+    if _better(best, result.speed_design, "speed") and best.check.feasible:
+        result.speed_design = dataclasses.replace(best, objective="speed", s_sum_bound_m2=math.inf)
+
+
+def _species_wave(species, frequency_hz):
+    wave = species.wave
+    if frequency_hz is not None:
+        if not np.isfinite(frequency_hz) or frequency_hz <= 0:
+            raise ValueError(f"frequency_hz = {frequency_hz!r} must be a finite number > 0 Hz")
+        wave = dataclasses.replace(wave, frequency_hz=float(frequency_hz))
+    return wave
+
+
+def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
+                    hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
+                    joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
+                    max_iterations=DEFAULT_MAJOR_ITERATIONS, pareto_fractions=DEFAULT_PARETO_FRACTIONS,
+                    frequency_factors=DEFAULT_FREQUENCY_FACTORS, speed_design=True,
+                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, on_solve=None):
+    """The study's optima for one species and N (see the package docstring): the
+    wave-following chain, the S_sum optimum under the servos at the species' frequency,
+    the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
+    that optimum's S_sum and the unbounded thrust optimum's) and the speed optimum, these
+    with the frequency free in ``frequency_factors`` × the species' frequency; every link
+    within ±``max_heading_rad`` of the body axis. ``pareto_fractions=()`` and
+    ``speed_design=False`` leave out the drive-and-thrust half. ``on_solve``: called after
+    each solve (progress)."""
+    species = get_species(species) if isinstance(species, str) else species
+    check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
+    n, samples = int(num_links), int(samples)
+    wave = _species_wave(species, frequency_hz)
+    result = DesignResult(species.name, n, wave.frequency_hz, base=base)
+    result.virtual_mass_kg_m, result.virtual_mass_source = study_virtual_mass(species.name, virtual_mass_kg_m, hydro)
+    start = time.perf_counter()
+    lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
+    options = dict(samples=samples, limits=limits, hydro=hydro, joint_range_rad=joint_range_rad,
+                   max_heading_rad=max_heading_rad, frequency_factors=frequency_factors,
+                   max_iterations=max_iterations, on_solve=on_solve)
+    try:
+        setup, z0 = _setup(result, wave, lower, options)
+    except InfeasibleDesign as error:
+        result.infeasible_reason = str(error)
+        return result
+    _s_sum_optimum(setup, result, z0, optimize_drive)
+    if optimize_drive and (pareto_fractions or speed_design):
+        unbounded, z_base = _thrust_front(setup, result, pareto_fractions)
+        if speed_design:
+            _speed_optimum(setup, result, unbounded, z_base)
+    result.wall_time_s = time.perf_counter() - start
+    return result
+
+
+def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True):
+    """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves)."""
+    if not optimize_drive:
+        return 0
+    count = 1
+    if pareto_fractions or speed_design:
+        count += 1 + (2 * len(pareto_fractions) + 1 if pareto_fractions else 0) + (1 if speed_design else 0)
+    return count
+
+
+def _design_task(task):
+    """One design of the link study, as an executor task: (species, N, options)."""
+    name, n, options = task
+    return optimize_design(name, n, **options)
+
+
+def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None, executor=None, **options):
+    """``optimize_design`` for every species and N, in that order; ``progress`` (a tqdm
+    bar) is updated once per design. ``executor`` (a ``fishdrake.executor.Executor``)
+    runs the designs, e.g. on Dask worker processes; default: one after the other in this
+    process. A design that raises stops the study with a RuntimeError naming it."""
+    from fishdrake.executor import Executor
+    from fishdrake.species import SPECIES_NAMES
+
+    names = SPECIES_NAMES if species_names is None else tuple(species_names)
+    tasks = [(name, n, options) for name in names for n in link_counts]
+    executor = Executor(workers=0) if executor is None else executor
+    outcomes = executor.map(_design_task, tasks, [f"{name}:{n}" for name, n, _ in tasks],
+                            on_result=None if progress is None else lambda i, outcome: progress.update(1))
+    for (name, n, _), outcome in zip(tasks, outcomes):
+        if not outcome.ok:
+            raise RuntimeError(f"link study: {name}, N = {n} failed: {outcome.error}")
+    return [outcome.result for outcome in outcomes]

@@ -1,0 +1,176 @@
+"""Validation in the swim diagram: each optimum's lengths and drive run through
+``fishdrake.simulate.run`` (the same diagram ``fishdrake simulate`` runs, tethered, the
+servos' PID on the MultibodyPlant), compared with the study's prediction (``Validation``),
+with the study's model re-evaluated on the joint motion the simulated servos produced."""
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fishdrake.kinematics import fit_first_harmonic
+from fishdrake.scenario import HydroConfig, Scenario
+from fishdrake.study.models import PlanarTail, tail_setup, study_virtual_mass
+
+#: The swim diagram's servo gains for an N-link tail (Dynamixel units): Table 3.3's motor
+#: 1 and 2 gains (P 800) on every joint but the last, motor 3's (P 3000, D 250) on the last.
+VALIDATION_BODY_GAINS = (800, 0, 0)
+VALIDATION_TIP_GAINS = (3000, 0, 250)
+#: Simulated time of a validation run [s]: the periodic path repeats the converged period,
+#: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
+DEFAULT_VALIDATION_DURATION_S = 60.0
+#: Within this relative difference the study's prediction counts as confirmed.
+VALIDATION_TOLERANCE = 0.10
+
+
+@dataclass
+class Validation:
+    """An optimum run in the swim diagram (``simulate.run``) against the study's prediction.
+
+    ``tracked_*`` re-evaluates the study's model on the joint motion the simulated servos
+    actually produced (their measured angles and rates over the analysis window), which
+    separates the servos' tracking from the rest of the model; ``amplitude_ratio``,
+    ``phase_lag_deg`` and ``harmonic_distortion`` describe that tracking per joint."""
+
+    lighthill_thrust_n: float  # simulated mean of eq. (20) at the tip
+    net_thrust_n: float  # simulated mean load-cell thrust
+    speed_m_s: float  # simulated steady speed (eq. 22–28 driven by the load cell)
+    predicted_lighthill_thrust_n: float
+    predicted_net_thrust_n: float
+    predicted_speed_m_s: float
+    tracked_lighthill_thrust_n: float
+    tracked_net_thrust_n: float
+    amplitude_ratio: np.ndarray  # measured / commanded first-harmonic amplitude per joint (nan: idle joint)
+    phase_lag_deg: np.ndarray  # per joint
+    harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
+    wall_time_s: float
+
+    @staticmethod
+    def _difference(simulated, predicted):
+        return (simulated - predicted) / abs(predicted) if predicted else math.nan
+
+    @property
+    def thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.predicted_lighthill_thrust_n)
+
+    @property
+    def net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.predicted_net_thrust_n)
+
+    @property
+    def speed_difference(self):
+        return self._difference(self.speed_m_s, self.predicted_speed_m_s)
+
+    @property
+    def tracked_thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
+
+    @property
+    def within_tolerance(self):
+        return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
+
+    @property
+    def reason(self):
+        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when it does not)."""
+        if self.within_tolerance:
+            return ""
+        moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
+        if moving.size == 0:
+            return "no joint moves"
+        tracking = ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.0f} %, lag {self.phase_lag_deg[j]:.0f}°"
+                             for j in moving)
+        distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
+        return (f"servo tracking (amplitude reached, phase): {tracking}; joint {distorted + 1} has "
+                f"{self.harmonic_distortion[distorted] * 100:.0f} % of its motion beyond the first harmonic; the "
+                f"study's model on the simulated joint motion gives the simulated Lighthill thrust within "
+                f"{abs(self.tracked_thrust_difference) * 100:.1f} %")
+
+
+def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
+                        duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """The tethered Scenario of an optimum: its link lengths and harmonic drive (the
+    scenario's ``drive``), the study's hydrodynamics and virtual mass (``study_virtual_mass``),
+    VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
+    driving the swim dynamics (the schema's default)."""
+    from fishdrake.scenario import HarmonicDriveConfig, SimulatedTail, validate_scenario
+
+    hydro = HydroConfig() if hydro is None else hydro
+    n = len(design.lengths_m)
+    scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s))
+    scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
+    m, _ = study_virtual_mass(species_name, virtual_mass_kg_m, hydro)
+    _, tail, m = tail_setup(design.lengths_m, hydro, m, None)
+    scenario.tail.fin_width_m = tail.fin_width_m
+    scenario.hydro = dataclasses.replace(hydro, virtual_mass_kg_m=m)
+    drive = design.drive
+    frequencies = np.unique(np.atleast_1d(drive.frequency_hz))
+    if frequencies.size != 1:
+        raise ValueError(f"validation runs a drive of one frequency; this one has {frequencies.tolist()} Hz")
+    scenario.drive = HarmonicDriveConfig(np.rad2deg(drive.amplitudes_rad).tolist(), np.rad2deg(drive.phases_rad).tolist(),
+                                         float(frequencies[0]), np.rad2deg(drive.offsets_rad).tolist())
+    gains = [VALIDATION_BODY_GAINS] * (n - 1) + [VALIDATION_TIP_GAINS]
+    scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
+    if time_step_s is not None:
+        scenario.driver = SimulatedTail(time_step_s=float(time_step_s))
+    return scenario, validate_scenario
+
+
+def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
+                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """Runs ``design`` (an OptimalDesign) in the swim diagram and compares (``Validation``)."""
+    from fishdrake import ports
+    from fishdrake.simulate import run
+
+    scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
+                                                      time_step_s)
+    start = time.perf_counter()
+    validate_scenario(scenario)
+    result = run(scenario)
+    summary, logs = result.summary, result.logs
+    t = logs.time_s
+    window = t >= summary.window_s[0] - 1e-9
+    q = logs[ports.POSITION_MEASURED][window]
+    v = logs[ports.VELOCITY_MEASURED][window]
+    offsets, amps, phases = fit_first_harmonic(t[window], q, design.frequency_hz)
+    first = offsets + amps * np.sin(2 * np.pi * design.frequency_hz * t[window][:, None] + phases)
+    distortion = np.sqrt(np.mean((q - first) ** 2, axis=0)) / np.maximum(amps / np.sqrt(2), 1e-12)
+    moving = design.drive.amplitudes_rad > 1e-6
+    loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
+    # The thrust and the drag depend on the motion's q and v alone (v̇ only enters the torques).
+    chain = loads.chain_loads(q, v, np.zeros_like(q))
+    tracked_thrust = float(np.mean(chain.thrust))
+    return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
+                      design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
+                      tracked_thrust, float(tracked_thrust - np.mean(chain.drag_x)),
+                      np.where(moving, amps / np.where(moving, design.drive.amplitudes_rad, 1.0), np.nan),
+                      np.where(moving, np.asarray(summary.phase_lag_deg, dtype=float), np.nan),
+                      np.where(moving, distortion, np.nan), time.perf_counter() - start)
+
+
+def _validation_task(task):
+    species_name, design, options = task
+    return validate_design(species_name, design, **options)
+
+
+def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
+                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
+    ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
+    per run. Returns the number of runs."""
+    from fishdrake.executor import Executor
+
+    options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s)
+    targets = [(r, d) for r in results if r.fits for d in r.designs]
+    tasks = [(r.species, d, options) for r, d in targets]
+    executor = Executor(workers=0) if executor is None else executor
+    keys = [f"{r.species}:{r.num_links}:{i}" for i, (r, _) in enumerate(targets)]
+    outcomes = executor.map(_validation_task, tasks, keys,
+                            on_result=None if progress is None else lambda i, outcome: progress.update(1))
+    for (r, d), outcome in zip(targets, outcomes):
+        if not outcome.ok:
+            raise RuntimeError(f"link study validation: {r.species}, N = {r.num_links}, '{d.label}' failed: "
+                               f"{outcome.error}")
+        d.validation = outcome.result
+    return len(targets)
