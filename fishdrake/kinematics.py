@@ -219,8 +219,14 @@ def _interpolated_abs_segments(a, b):
     return value, d_a, d_b
 
 
-def link_error_area_gradients(wave, points, point_derivatives, times, area_points=65, quadrature="trapezoid"):
+def link_error_area_gradients(wave, points, point_derivatives, times, area_points=65, quadrature="trapezoid",
+                              smoothing_m=0.0):
     """``link_error_areas`` and their derivatives with respect to M parameters.
+
+    ``quadrature="smooth"``: the trapezoid rule on the smoothed gap √((h − g)² + δ²),
+    δ = ``smoothing_m`` > 0: infinitely differentiable even where a link lies exactly on the
+    wave (|h − g| ≡ 0 is a kink there), and an upper bound of both other rules (at most δ
+    × the link's x span above the trapezoid's).
 
     ``quadrature="linear"`` integrates |·| of the gap's piecewise-linear interpolant on the
     same nodes exactly instead (``_interpolated_abs_segments``): within the quadrature error
@@ -259,8 +265,14 @@ def link_error_area_gradients(wave, points, point_derivatives, times, area_point
         mean_gap = segments.sum(axis=-1) / (area_points - 1)
         d_mean_gap = (np.einsum("tnpm,tnp->tnm", d_signed_gap[..., :-1, :], d_a)
                       + np.einsum("tnpm,tnp->tnm", d_signed_gap[..., 1:, :], d_b)) / (area_points - 1)
+    elif quadrature == "smooth":
+        if not smoothing_m > 0:
+            raise ValueError(f"smoothing_m = {smoothing_m!r}: quadrature 'smooth' needs a smoothing length > 0 m")
+        soft = np.sqrt(gap**2 + smoothing_m**2)
+        mean_gap = np.tensordot(soft, w, axes=([-1], [0]))
+        d_mean_gap = np.einsum("tnpm,p->tnm", (gap / soft)[..., None] * d_signed_gap, w)
     else:
-        raise ValueError(f"quadrature must be 'trapezoid' or 'linear', got {quadrature!r}")
+        raise ValueError(f"quadrature must be 'trapezoid', 'linear' or 'smooth', got {quadrature!r}")
     return span * mean_gap, dspan * mean_gap[..., None] + span[..., None] * d_mean_gap
 
 

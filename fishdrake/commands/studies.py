@@ -123,11 +123,9 @@ def parse_factor_range(text, flag="--frequency-factors"):
     return low, high
 
 
-def run_study_links(args):
-    from tqdm import tqdm
-
-    from fishdrake.study import (DEFAULT_MAJOR_ITERATIONS, ServoLimits, format_study, link_study, plot_front,
-                                 plot_study, validate_study)
+def _study_links_options(args):
+    """The link study's options from the command line, every value checked before any work."""
+    from fishdrake.study import DEFAULT_MAJOR_ITERATIONS, ServoLimits
 
     if args.links is not None:
         raise ValueError(f"--links {args.links!r}: --links is link lengths in mm (as in `fishdrake waves`); give "
@@ -147,26 +145,47 @@ def run_study_links(args):
     if not np.isfinite(args.max_heading) or not 0 < args.max_heading < 90:
         raise ValueError(f"--max-heading {args.max_heading!r}: must be in (0, 90) degrees")
     _positive_duration(args.validation_duration, "--validation-duration")
-    limits = ServoLimits()
-    options = dict(limits=limits, frequency_hz=args.frequency, samples=args.samples,
+    options = dict(limits=ServoLimits(), frequency_hz=args.frequency, samples=args.samples,
                    virtual_mass_kg_m=args.virtual_mass, frequency_factors=factors,
                    max_heading_rad=float(np.deg2rad(args.max_heading)),
                    max_iterations=DEFAULT_MAJOR_ITERATIONS if args.iterations is None else args.iterations)
     if args.no_front:
         options.update(pareto_fractions=(), speed_design=False)
-    with executor_from_args(args) as executor:
-        with tqdm(total=len(names) * len(counts), desc="link study", unit="design", file=sys.stderr,
+    return names, counts, options
+
+
+def _study_links_run(args, names, counts, options, out, executor):
+    """The solves (a bar in solves) and the validation runs, each stored in ``out`` as it
+    finishes. Returns the results (validated where asked)."""
+    from tqdm import tqdm
+
+    from fishdrake.study import DEFAULT_PARETO_FRACTIONS, link_study, solve_count, validate_study
+
+    per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
+                             options.get("speed_design", True))
+    with tqdm(total=len(names) * len(counts) * per_design, desc="link study", unit="solve", file=sys.stderr,
+              disable=args.quiet, dynamic_ncols=True) as bar:
+        results = link_study(names, counts, solve_progress=bar, executor=executor, store=out / "designs.jsonl",
+                             **options)
+    if args.validate:
+        total = sum(len(r.designs) for r in results if r.fits)
+        with tqdm(total=total, desc="swim-diagram validation", unit="run", file=sys.stderr,
                   disable=args.quiet) as bar:
-            results = link_study(names, counts, progress=bar, executor=executor, **options)
-        if args.validate:
-            total = sum(len(r.designs) for r in results if r.fits)
-            with tqdm(total=total, desc="swim-diagram validation", unit="run", file=sys.stderr,
-                      disable=args.quiet) as bar:
-                validate_study(results, progress=bar, executor=executor, virtual_mass_kg_m=args.virtual_mass,
-                               duration_s=args.validation_duration)
+            validate_study(results, progress=bar, executor=executor, virtual_mass_kg_m=args.virtual_mass,
+                           duration_s=args.validation_duration, store=out / "validations.jsonl")
+    return results
+
+
+def _study_links_report(args, results, out, options, partial=False):
+    """Tables on stdout, the plots and the designs' files in ``out``."""
+    from fishdrake.study import format_study, plot_front, plot_study, write_outputs
+
+    limits, factors = options["limits"], options["frequency_factors"]
     frequency = "each species' drive frequency" if args.frequency is None else f"{args.frequency:g} Hz"
     title = (f"link-length study under the XM430-W350 limits (stall {limits.torque_nm} N·m, no-load "
              f"{limits.speed_rad_s:.2f} rad/s) at {frequency}; pinned base, {args.samples} samples per period")
+    if partial:
+        title = "PARTIAL (interrupted: finished designs only) " + title
     print(format_study(results, title=title))
     for r in results:
         if r.fits:
@@ -176,14 +195,36 @@ def run_study_links(args):
     for r in results:
         if r.fits and r.warning:
             print(f"warning: {r.warning}", file=sys.stderr)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}"
-    out.mkdir(parents=True, exist_ok=True)
-    plots = [plot_study(results, out / "link_study.png", limits, title=title)]
+    files = write_outputs(results, out, partial=partial)
+    if results:
+        files.append(plot_study(results, out / "link_study.png", limits, title=title))
     if any(r.front for r in results if r.fits):
-        plots.append(plot_front(results, out / "link_front.png",
+        files.append(plot_front(results, out / "link_front.png",
                                 title=f"S_sum against thrust where the servos bind ({frequency} × "
                                       f"{factors[0]:g}–{factors[1]:g} allowed)"))
-    print(f"wrote {', '.join(str(p) for p in plots)}")
+    print(f"wrote {', '.join(str(p) for p in files)}")
+
+
+def run_study_links(args):
+    from fishdrake.executor import ResultStore
+    from fishdrake.study import from_record
+
+    names, counts, options = _study_links_options(args)
+    executor = executor_from_args(args)
+    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}"
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        with executor:
+            results = _study_links_run(args, names, counts, options, out, executor)
+    except KeyboardInterrupt:
+        results = [from_record(record["result"]) for record in ResultStore(out / "designs.jsonl").records()[0].values()]
+        validations = ResultStore(out / "validations.jsonl").records()[0]
+        print(f"fishdrake study links: interrupted; {len(results)} finished design(s) are in "
+              f"{out / 'designs.jsonl'} and {len(validations)} validation run(s) in {out / 'validations.jsonl'}; "
+              f"rerun the same command with --out {out} to compute the rest", file=sys.stderr)
+        _study_links_report(args, results, out, options, partial=True)
+        return 130
+    _study_links_report(args, results, out, options)
     return 0
 
 
@@ -274,7 +315,9 @@ def register(subparsers):
     links.add_argument("--validation-duration", type=float, default=60.0,
                        help="simulated time of each validation run [s] (default 60)")
     add_executor_arguments(links)
-    links.add_argument("--out", help="folder for the plots (default runs/study-links-…)")
+    links.add_argument("--out", help="folder for designs.csv/.json, validation.json, the plots and the stores of "
+                                     "finished solves and runs (default runs/study-links-…); rerun with the same "
+                                     "folder to resume")
     links.add_argument("--quiet", action="store_true", help="no progress bar")
     links.set_defaults(func=run_study_links)
     study.set_defaults(func=lambda args: (study.print_help(), 2)[1])

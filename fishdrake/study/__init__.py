@@ -82,23 +82,26 @@ from fishdrake.study.problem import (ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTIO
                                      DEFAULT_JOINT_RANGE_RAD, DEFAULT_MAX_HEADING_RAD, LAST_LINK_SHELL_M,
                                      LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem, binding_constraints,
                                      kinematic_optimum, lower_link_bounds)
-from fishdrake.study.report import format_study, front_table, short_binding, study_table, validation_table
+from fishdrake.study.report import format_answer, format_study, front_table, short_binding, study_table, validation_table
 from fishdrake.study.solve import (CHECK_OVERSAMPLING, DEFAULT_MAJOR_ITERATIONS, DEFAULT_PARETO_FRACTIONS,
                                    LINE_RETRIES, STUDY_LINK_COUNTS, link_study, optimize_design, solve_count)
-from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, VALIDATION_BODY_GAINS, VALIDATION_TIP_GAINS,
+from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validation_gains, VALIDATION_BODY_GAINS, VALIDATION_TIP_GAINS,
                                         VALIDATION_TOLERANCE, Validation, validate_design, validate_study,
                                         validation_scenario)
+from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, recommended_designs, recommended_table
+from fishdrake.study.records import (design_rows, from_record, to_record, validation_rows, write_outputs)
 
 __all__ = [
     "ACTIVE_TOLERANCE", "CHECK_OVERSAMPLING", "CONSTRAINT_TORQUE_FRACTION", "DEFAULT_FREQUENCY_FACTORS",
     "DEFAULT_JOINT_RANGE_RAD", "DEFAULT_MAJOR_ITERATIONS", "DEFAULT_MAX_HEADING_RAD", "DEFAULT_PARETO_FRACTIONS",
-    "DEFAULT_VALIDATION_DURATION_S", "DesignCheck", "DesignProblem", "DesignResult", "JointTrajectory",
-    "LAST_LINK_SHELL_M", "LENGTH_UNIT_M", "LINE_RETRIES", "LINE_TOLERANCE", "MATCH_S_SUM_M2", "MIN_AMPLITUDE_RAD",
-    "OptimalDesign", "PlanarTail", "STUDY_LINK_COUNTS", "ServoLimits", "TailLoads", "VALIDATION_BODY_GAINS",
-    "VALIDATION_TIP_GAINS", "VALIDATION_TOLERANCE", "Validation", "binding_constraints", "chain_s_sum",
-    "check_drive", "check_trajectory", "driven_s_sum", "driven_s_sum_gradient", "format_study", "front_table",
-    "harmonic_trajectory", "kinematic_optimum", "link_study", "lower_link_bounds", "optimize_design", "plot_front",
-    "plot_study", "shape_drive", "short_binding", "solve_count", "study_table", "study_virtual_mass",
-    "validate_design", "validate_study", "validation_scenario", "validation_table", "water_params",
-    "wave_trajectory"
+    "DEFAULT_RECOMMENDATION", "DEFAULT_VALIDATION_DURATION_S", "DesignCheck", "DesignProblem", "DesignResult",
+    "JointTrajectory", "LAST_LINK_SHELL_M", "LENGTH_UNIT_M", "LINE_RETRIES", "LINE_TOLERANCE", "MATCH_S_SUM_M2",
+    "MIN_AMPLITUDE_RAD", "OptimalDesign", "PlanarTail", "STUDY_LINK_COUNTS", "ServoLimits", "TailLoads",
+    "VALIDATION_BODY_GAINS", "VALIDATION_TIP_GAINS", "VALIDATION_TOLERANCE", "Validation", "binding_constraints",
+    "chain_s_sum", "check_drive", "check_trajectory", "design_rows", "driven_s_sum", "driven_s_sum_gradient",
+    "format_answer", "format_study", "from_record", "front_table", "harmonic_trajectory", "kinematic_optimum",
+    "link_study", "links_paragraph", "lower_link_bounds", "optimize_design", "plot_front", "plot_study",
+    "recommended_designs", "recommended_table", "shape_drive", "short_binding", "solve_count", "study_table",
+    "study_virtual_mass", "to_record", "validate_design", "validate_study", "validation_gains", "validation_rows",
+    "validation_scenario", "validation_table", "water_params", "wave_trajectory", "write_outputs"
 ]

@@ -16,6 +16,15 @@ from fishdrake.waves import HarmonicDrive
 MATCH_S_SUM_M2 = 1e-7
 
 
+def check_flags(check):
+    """A DesignCheck's flags: the servos cannot drive it, or its net thrust (the load cell's
+    mean) is not positive, so the tail would not swim forward."""
+    flags = [] if check.feasible else ["CANNOT DRIVE"]
+    if not check.net_thrust_n > 0:
+        flags.append(f"NET THRUST {check.net_thrust_n * 1e3:.3g} mN ≤ 0")
+    return flags
+
+
 @dataclass
 class OptimalDesign:
     """One optimum of the design question: its objective, bound and the constraints that bind."""
@@ -38,6 +47,16 @@ class OptimalDesign:
     @property
     def frequency_hz(self):
         return float(self.drive.frequency_hz[0])
+
+    @property
+    def flags(self):
+        """What keeps this optimum from being buildable as it stands ([] when nothing does)."""
+        return ([] if self.solver_success else [f"WARNING {self.solver_status}"]) + check_flags(self.check)
+
+    @property
+    def verdict(self):
+        """"ok", or its flags joined by "; "."""
+        return "; ".join(self.flags) or "ok"
 
     @property
     def label(self):

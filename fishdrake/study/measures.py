@@ -72,7 +72,8 @@ def driven_s_sum(wave, lengths, theta, times, base="pinned", area_points=33, qua
     return chain_s_sum(wave, points, times, area_points, quadrature)
 
 
-def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_points=33, quadrature="linear"):
+def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_points=33, quadrature="linear",
+                          smoothing_m=0.0):
     """``driven_s_sum`` of the chain driven by the harmonic ``drive`` (θ_i = A_i sin(2π f t + φ_i)),
     and its exact gradient with respect to (L (N,) [m], A (N,) [rad], φ (N,) [rad]): (3N,).
 
@@ -99,7 +100,7 @@ def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_point
     d_theta[:, :, 1, :] = later * (points[:, :, None, 0] - points[:, None, :n, 0])
     d_points = np.concatenate([d_length, d_theta * np.sin(arg)[:, None, None, :],
                                d_theta * (drive.amplitudes_rad * np.cos(arg))[:, None, None, :]], axis=-1)
-    areas, gradients = link_error_area_gradients(wave, points, d_points, times, area_points, quadrature)
+    areas, gradients = link_error_area_gradients(wave, points, d_points, times, area_points, quadrature, smoothing_m)
     return float(areas.sum(axis=1).mean()), gradients.sum(axis=1).mean(axis=0)
 
 

@@ -33,6 +33,13 @@ ACTIVE_TOLERANCE = 1e-3
 #: sees a zero gradient; 1e-6 rad is an idle joint with a one-sided derivative (its link's
 #: error area is ~0.01 mm²).
 MIN_AMPLITUDE_RAD = 1e-6
+#: The solver's S_sum is the trapezoid rule on √((h − g)² + δ²) with this δ [m]
+#: (``kinematics.link_error_area_gradients``, quadrature "smooth"): smooth where a link lies
+#: exactly on the wave (the boxfish's rigid front, where |h − g| has a kink SNOPT cannot
+#: certify) and never below the reported S_sum, so S_sum ≤ ε in the solve holds for the
+#: reported value too. Every S_sum the study reports is the exact one (quadrature "linear").
+#: 0: the solver sees the exact S_sum as well.
+S_SUM_SMOOTHING_M = 1e-5
 #: Every link's heading γ_i = θ_1 + … + θ_i stays within ±this of the body axis [rad]: the
 #: links run downstream (S_sum measures the area over each link's x span, which vanishes
 #: and then turns negative as a link turns through 90°); 75° leaves a margin below that.
@@ -95,8 +102,9 @@ class DesignProblem:
     of one SNOPT iterate share one."""
 
     def __init__(self, wave, num_links, params, limits, samples, reference_frequency_hz, base="pinned",
-                 max_heading_rad=DEFAULT_MAX_HEADING_RAD):
+                 max_heading_rad=DEFAULT_MAX_HEADING_RAD, s_sum_smoothing_m=None):
         self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
+        self.s_sum_smoothing_m = S_SUM_SMOOTHING_M if s_sum_smoothing_m is None else float(s_sum_smoothing_m)
         self.max_heading_rad = float(max_heading_rad)
         self.samples, self.f_ref, self.base = int(samples), float(reference_frequency_hz), base
         self.size = 3 * self.n + 1
@@ -105,6 +113,11 @@ class DesignProblem:
         scale = np.concatenate([np.full(self.n, LENGTH_UNIT_M), np.ones(2 * self.n)])
         self._s_sum_scale = scale  # ∂(L, A, φ)/∂z
         self._key, self._value = None, None
+
+    def _s_sum_quadrature(self):
+        if self.s_sum_smoothing_m > 0:
+            return dict(quadrature="smooth", smoothing_m=self.s_sum_smoothing_m)
+        return dict(quadrature="linear")
 
     def unpack(self, z):
         """(L [m], A [rad], φ [rad], f [Hz]) of z (floats)."""
@@ -135,7 +148,8 @@ class DesignProblem:
         net = mean(chain.thrust - chain.drag_x, 0)
         L, A, phi, _ = self.unpack(z)
         s_sum, s_grad = driven_s_sum_gradient(self.wave, np.maximum(L, 1e-4), HarmonicDrive(
-            np.maximum(A, 0.0), phi, self.wave.frequency_hz), self.times, self.base)
+            np.maximum(A, 0.0), phi, self.wave.frequency_hz), self.times, self.base,
+            **self._s_sum_quadrature())
         value = dict(
             line=np.concatenate([f.value.ravel() for f in line]),
             line_jacobian=np.concatenate([f.deriv.reshape(-1, m) for f in line]),

@@ -4,6 +4,8 @@ question's optima with what binds (``front_table``), the swim-diagram check
 
 import numpy as np
 
+from fishdrake.study.designs import check_flags
+from fishdrake.study.validation import VALIDATION_TOLERANCE
 from fishdrake.study.problem import ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTION, LAST_LINK_SHELL_M
 
 
@@ -49,7 +51,7 @@ def study_table(results):
             notes.append(f"{r.species}, N = {r.num_links}: {r.infeasible_reason}")
             continue
         for label, check in (("wave-following", r.kinematic), ("drivable opt.", r.drivable)):
-            verdict = "ok" if check.feasible else "CANNOT DRIVE"
+            verdict = "; ".join(check_flags(check)) or "ok"
             rows.append([r.species, r.num_links, label, _list(check.lengths_m, 1e3), check.s_sum_m2 * 1e6,
                          float(check.peak_torque_nm.max()), float(check.peak_speed_rad_s.max()),
                          float(check.peak_motor_duty.max()), check.mean_thrust_n * 1e3, check.speed_m_s * 100,
@@ -84,9 +86,7 @@ def front_table(results):
             continue
         for d in r.designs:
             c = d.check
-            status = "ok" if d.solver_success else "WARNING " + d.solver_status
-            if not c.feasible:
-                status += "; CANNOT DRIVE"
+            status = "; ".join(([] if d.solver_success else ["WARNING " + d.solver_status]) + check_flags(c)) or "ok"
             rows.append([r.species, r.num_links, d.label, _list(c.lengths_m, 1e3), d.frequency_hz,
                          _list(np.rad2deg(d.drive.amplitudes_rad), 1.0, ".0f"), c.s_sum_m2 * 1e6,
                          c.mean_thrust_n * 1e3, c.net_thrust_n * 1e3, c.speed_m_s * 100,
@@ -122,7 +122,7 @@ def validation_table(results):
                          v.lighthill_thrust_n * 1e3, f"{v.thrust_difference * 100:+.1f} %",
                          v.predicted_net_thrust_n * 1e3, v.net_thrust_n * 1e3, v.predicted_speed_m_s * 100,
                          v.speed_m_s * 100, f"{v.speed_difference * 100:+.1f} %", f"{tracked * 100:+.1f} %",
-                         "within 10 %" if v.within_tolerance else "see note"])
+                         f"within {VALIDATION_TOLERANCE * 100:g} %" if v.within_tolerance else "see note"])
             if not v.within_tolerance:
                 notes.append(f"{r.species}, N = {r.num_links}, {d.label}: {v.reason}")
     if rows:
@@ -147,4 +147,20 @@ def format_study(results, title=None):
     if rows:
         text += "\n\n" + format_table(headers, rows, float_format=".1f", title="the optima in the swim diagram")
         text += "\n" + "\n".join(notes)
+    return text + format_answer(results)
+
+
+def format_answer(results, objective=None):
+    """The "Recommended designs" section: the table and the paragraph on N ("" without optima)."""
+    from fishdrake.report import format_table
+    from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, recommended_table
+
+    objective = DEFAULT_RECOMMENDATION if objective is None else objective
+    headers, rows, notes = recommended_table(results, objective)
+    if not rows and not notes[1:]:
+        return ""
+    text = "\n\nRecommended designs\n" + format_table(headers, rows, float_format=".3g") + "\n" + "\n".join(notes)
+    paragraph = links_paragraph(results, objective)
+    if paragraph:
+        text += "\n\nHow many links?\n" + "\n".join(paragraph)
     return text

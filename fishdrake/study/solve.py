@@ -405,26 +405,69 @@ def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, op
     return count
 
 
+SOLVE_TOPIC = "fishdrake-study-solve"
+
+
+def _tick_solve():
+    """One solve finished: on a Dask worker an event on SOLVE_TOPIC for the client's bar."""
+    from distributed import get_worker
+
+    get_worker().log_event(SOLVE_TOPIC, 1)
+
+
 def _design_task(task):
-    """One design of the link study, as an executor task: (species, N, options)."""
-    name, n, options = task
-    return optimize_design(name, n, **options)
+    """One design of the link study, as an executor task: (species, N, options, as_record)."""
+    from fishdrake.study.records import to_record
+
+    name, n, options, as_record = task
+    result = optimize_design(name, n, **options)
+    return to_record(result) if as_record else result
 
 
-def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None, executor=None, **options):
+def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None, executor=None, store=None,
+               solve_progress=None, **options):
     """``optimize_design`` for every species and N, in that order; ``progress`` (a tqdm
-    bar) is updated once per design. ``executor`` (a ``fishdrake.executor.Executor``)
-    runs the designs, e.g. on Dask worker processes; default: one after the other in this
-    process. A design that raises stops the study with a RuntimeError naming it."""
-    from fishdrake.executor import Executor
+    bar) is updated once per design, ``solve_progress`` once per solve (total:
+    ``solve_count`` per design). ``executor`` (a ``fishdrake.executor.Executor``) runs the
+    designs, e.g. on Dask worker processes; default: one after the other in this process.
+    ``store`` (a path or ``ResultStore``): every finished design is written there at once,
+    and designs it already holds (same species, N and options) are read back, not solved
+    again. A design that raises stops the study with a RuntimeError naming it."""
+    from fishdrake.executor import Executor, ResultStore
     from fishdrake.species import SPECIES_NAMES
+    from fishdrake.study.records import from_record, options_key
 
     names = SPECIES_NAMES if species_names is None else tuple(species_names)
-    tasks = [(name, n, options) for name in names for n in link_counts]
     executor = Executor(workers=0) if executor is None else executor
-    outcomes = executor.map(_design_task, tasks, [f"{name}:{n}" for name, n, _ in tasks],
-                            on_result=None if progress is None else lambda i, outcome: progress.update(1))
-    for (name, n, _), outcome in zip(tasks, outcomes):
+    client = None if executor.in_process or solve_progress is None else executor.client
+    task_options = dict(options)
+    if solve_progress is not None:
+        task_options["on_solve"] = (lambda: solve_progress.update(1)) if client is None else _tick_solve
+    tasks = [(name, n, task_options, store is not None) for name in names for n in link_counts]
+    suffix = options_key(options)
+    keys = [f"{name}:{n}:{suffix}" for name, n, _, _ in tasks]
+    per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
+                             options.get("speed_design", True), options.get("optimize_drive", True))
+    if store is not None and solve_progress is not None:  # designs solved before (a resumed study)
+        stored = ResultStore(store).records()[0] if not isinstance(store, ResultStore) else store.records()[0]
+        solve_progress.update(per_design * sum(key in stored for key in keys))
+
+    def on_result(i, outcome):
+        if progress is not None:
+            progress.update(1)
+        result = outcome.result
+        fits = result.get("infeasible_reason") == "" if isinstance(result, dict) else getattr(result, "fits", False)
+        if solve_progress is not None and not (outcome.ok and fits):  # it made no solves (or failed mid-way)
+            solve_progress.update(per_design)
+
+    if client is not None:
+        client.subscribe_topic(SOLVE_TOPIC, lambda event: solve_progress.update(1))
+    try:
+        outcomes = executor.map(_design_task, tasks, keys, store=store, on_result=on_result)
+    finally:
+        if client is not None:
+            client.unsubscribe_topic(SOLVE_TOPIC)
+    for (name, n, _, _), outcome in zip(tasks, outcomes):
         if not outcome.ok:
             raise RuntimeError(f"link study: {name}, N = {n} failed: {outcome.error}")
-    return [outcome.result for outcome in outcomes]
+    return [from_record(o.result) if store is not None else o.result for o in outcomes]

@@ -22,7 +22,12 @@ VALIDATION_TIP_GAINS = (3000, 0, 250)
 #: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
 DEFAULT_VALIDATION_DURATION_S = 60.0
 #: Within this relative difference the study's prediction counts as confirmed.
-VALIDATION_TOLERANCE = 0.10
+VALIDATION_TOLERANCE = 0.05
+
+
+def validation_gains(num_links):
+    """(P, I, D) per joint of an N-link tail in the swim diagram (Dynamixel units)."""
+    return [VALIDATION_BODY_GAINS] * (int(num_links) - 1) + [VALIDATION_TIP_GAINS]
 
 
 @dataclass
@@ -110,7 +115,7 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
         raise ValueError(f"validation runs a drive of one frequency; this one has {frequencies.tolist()} Hz")
     scenario.drive = HarmonicDriveConfig(np.rad2deg(drive.amplitudes_rad).tolist(), np.rad2deg(drive.phases_rad).tolist(),
                                          float(frequencies[0]), np.rad2deg(drive.offsets_rad).tolist())
-    gains = [VALIDATION_BODY_GAINS] * (n - 1) + [VALIDATION_TIP_GAINS]
+    gains = validation_gains(n)
     scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
     if time_step_s is not None:
         scenario.driver = SimulatedTail(time_step_s=float(time_step_s))
@@ -150,27 +155,43 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
 
 
 def _validation_task(task):
-    species_name, design, options = task
-    return validate_design(species_name, design, **options)
+    species_name, design, options, as_record = task
+    validation = validate_design(species_name, design, **options)
+    if as_record:
+        from fishdrake.study.records import to_record
+
+        return to_record(validation)
+    return validation
 
 
 def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
-                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None):
     """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
     ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
-    per run. Returns the number of runs."""
+    per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
+    once, and runs it already holds (same species, design and options) are read back, not
+    run again. Returns the number of runs."""
     from fishdrake.executor import Executor
+    from fishdrake.study.records import design_key, from_record, options_key
 
     options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s)
     targets = [(r, d) for r in results if r.fits for d in r.designs]
-    tasks = [(r.species, d, options) for r, d in targets]
+    tasks = [(r.species, d, options, store is not None) for r, d in targets]
     executor = Executor(workers=0) if executor is None else executor
-    keys = [f"{r.species}:{r.num_links}:{i}" for i, (r, _) in enumerate(targets)]
-    outcomes = executor.map(_validation_task, tasks, keys,
+    suffix = options_key(options)
+    keys = [f"{design_key(r.species, d)}:{suffix}" for r, d in targets]
+    if len(set(keys)) != len(keys):  # the same optimum twice in one row (e.g. the speed optimum kept the front's)
+        keys = [f"{key}:{i}" for i, key in enumerate(keys)]
+    if store is not None and progress is not None:  # runs finished before (a resumed study)
+        from fishdrake.executor import ResultStore
+
+        stored = (store if isinstance(store, ResultStore) else ResultStore(store)).records()[0]
+        progress.update(sum(key in stored for key in keys))
+    outcomes = executor.map(_validation_task, tasks, keys, store=store,
                             on_result=None if progress is None else lambda i, outcome: progress.update(1))
     for (r, d), outcome in zip(targets, outcomes):
         if not outcome.ok:
             raise RuntimeError(f"link study validation: {r.species}, N = {r.num_links}, '{d.label}' failed: "
                                f"{outcome.error}")
-        d.validation = outcome.result
+        d.validation = from_record(outcome.result) if store is not None else outcome.result
     return len(targets)

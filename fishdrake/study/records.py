@@ -1,0 +1,180 @@
+"""The study's results as plain JSON-able data and back: what a resumed study reads from its
+store (``fishdrake.executor.ResultStore``), and what ``--out`` writes for a builder
+(``design_rows``: one row per optimum, every number unrounded in SI units or the unit its
+name says)."""
+
+import dataclasses
+import hashlib
+import json
+import math
+
+import numpy as np
+
+from fishdrake.study.designs import DesignResult, OptimalDesign
+from fishdrake.study.measures import DesignCheck
+from fishdrake.study.validation import Validation
+from fishdrake.waves import HarmonicDrive
+
+_TYPES = {cls.__name__: cls for cls in (DesignResult, OptimalDesign, DesignCheck, HarmonicDrive, Validation)}
+
+
+def to_record(value):
+    """``value`` (a study result, a list of them, arrays, numbers) as JSON-able data: every
+    dataclass of the study becomes {"type": name, field: …}, every array {"array": list}."""
+    if dataclasses.is_dataclass(value) and type(value).__name__ in _TYPES:
+        record = {"type": type(value).__name__}
+        for field in dataclasses.fields(value):
+            record[field.name] = to_record(getattr(value, field.name))
+        return record
+    if isinstance(value, np.ndarray):
+        return {"array": value.tolist()}
+    if isinstance(value, (list, tuple)):
+        return [to_record(v) for v in value]
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return value
+    raise TypeError(f"a study record cannot hold {type(value).__name__} ({value!r})")
+
+
+def from_record(record):
+    """The inverse of ``to_record``. Tuples come back as lists, except the fields the
+    dataclasses declare as tuples."""
+    if isinstance(record, list):
+        return [from_record(v) for v in record]
+    if not isinstance(record, dict):
+        return record
+    if set(record) == {"array"}:
+        return np.asarray(record["array"], dtype=float)
+    cls = _TYPES.get(record.get("type"))
+    if cls is None:
+        raise ValueError(f"not a study record: type {record.get('type')!r}")
+    values = {}
+    for field in dataclasses.fields(cls):
+        if field.name in record:
+            value = from_record(record[field.name])
+            values[field.name] = tuple(value) if field.type in ("tuple", tuple) and isinstance(value, list) else value
+    result = cls(**values)
+    if isinstance(result, DesignResult) and result.s_sum_design is not None:
+        result.drivable, result.drive = result.s_sum_design.check, result.s_sum_design.drive  # one object, as solved
+    return result
+
+
+def options_key(options):
+    """A short stable hash of a study's options (what a stored design was solved with)."""
+    text = json.dumps({k: repr(v) for k, v in sorted(options.items()) if k != "on_solve"}, sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:10]
+
+
+def design_key(species, design):
+    """The identity of one optimum for the validation store: species, lengths and drive."""
+    d = design.drive
+    text = json.dumps([species, design.objective, repr(design.s_sum_bound_m2), design.lengths_m.tolist(),
+                       d.amplitudes_rad.tolist(), d.phases_rad.tolist(), float(d.frequency_hz[0])])
+    return f"{species}:{len(design.lengths_m)}:{design.objective}:{hashlib.sha1(text.encode()).hexdigest()[:12]}"
+
+
+def _finite(value):
+    return float(value) if value is not None and math.isfinite(value) else None
+
+
+def design_rows(results, gains=None):
+    """One dict per optimum of ``results``: species, n_links, design, the lengths [m], the
+    command (amplitudes and phases [rad] and [deg], frequency [Hz]), the servo gains, the
+    figures and the verdict. ``gains``: (P, I, D) per joint by N (default: the validation's)."""
+    from fishdrake.study.validation import validation_gains
+
+    rows = []
+    for r in results:
+        for d in (r.designs if r.fits else []):
+            c, drive = d.check, d.drive
+            p, i, dd = (list(g) for g in zip(*(validation_gains(r.num_links) if gains is None else gains(r.num_links))))
+            row = dict(species=r.species, n_links=r.num_links, design=d.label, objective=d.objective,
+                       s_sum_bound_m2=_finite(d.s_sum_bound_m2), lengths_m=c.lengths_m.tolist(),
+                       amplitudes_rad=drive.amplitudes_rad.tolist(), phases_rad=drive.phases_rad.tolist(),
+                       amplitudes_deg=np.rad2deg(drive.amplitudes_rad).tolist(),
+                       phases_deg=np.rad2deg(drive.phases_rad).tolist(), offsets_rad=drive.offsets_rad.tolist(),
+                       frequency_hz=d.frequency_hz, p_gains=p, i_gains=i, d_gains=dd, s_sum_m2=c.s_sum_m2,
+                       mean_thrust_n=c.mean_thrust_n, net_thrust_n=c.net_thrust_n, speed_m_s=c.speed_m_s,
+                       peak_torque_nm=c.peak_torque_nm.tolist(), peak_speed_rad_s=c.peak_speed_rad_s.tolist(),
+                       peak_motor_duty=c.peak_motor_duty.tolist(), binding=list(d.binding),
+                       solver_status=d.solver_status, solver_success=d.solver_success, verdict=d.verdict,
+                       virtual_mass_kg_m=r.virtual_mass_kg_m)
+            rows.append(row)
+    return rows
+
+
+#: The per-joint lists of ``design_rows`` and their CSV columns ({j}: the joint or link, 1-based).
+_JOINT_COLUMNS = dict(lengths_m="length_{j}_m", amplitudes_rad="amplitude_{j}_rad", phases_rad="phase_{j}_rad",
+                      amplitudes_deg="amplitude_{j}_deg", phases_deg="phase_{j}_deg", offsets_rad="offset_{j}_rad",
+                      p_gains="p_gain_{j}", i_gains="i_gain_{j}", d_gains="d_gain_{j}",
+                      peak_torque_nm="peak_torque_{j}_nm", peak_speed_rad_s="peak_speed_{j}_rad_s",
+                      peak_motor_duty="peak_motor_duty_{j}")
+
+
+def csv_columns(rows):
+    """The rows flattened for a CSV file: per-joint lists become one column per joint
+    (``_JOINT_COLUMNS``; empty beyond a design's N), the binding constraints one "; " list."""
+    width = max((len(r["lengths_m"]) for r in rows), default=0)
+    flat = []
+    for row in rows:
+        out = {}
+        for key, value in row.items():
+            if key in _JOINT_COLUMNS:
+                for j in range(width):
+                    out[_JOINT_COLUMNS[key].format(j=j + 1)] = value[j] if j < len(value) else None
+            elif key == "binding":
+                out[key] = "; ".join(value)
+            else:
+                out[key] = value
+        flat.append(out)
+    return flat
+
+
+def validation_rows(results):
+    """One dict per validated optimum for ``validation.json``: species, n_links, design, the
+    thrust's and speed's errors of the swim diagram against the study [%] and the cause of a
+    miss ("" within tolerance)."""
+    rows = []
+    for r in results:
+        for d in (r.designs if r.fits else []):
+            v = d.validation
+            if v is None:
+                continue
+            rows.append(dict(species=r.species, n_links=r.num_links, design=d.label, objective=d.objective,
+                             thrust_error_percent=v.thrust_difference * 100,
+                             net_thrust_error_percent=v.net_thrust_difference * 100,
+                             speed_error_percent=v.speed_difference * 100,
+                             tracked_thrust_error_percent=v.tracked_thrust_difference * 100,
+                             predicted_thrust_n=v.predicted_lighthill_thrust_n, simulated_thrust_n=v.lighthill_thrust_n,
+                             predicted_net_thrust_n=v.predicted_net_thrust_n, simulated_net_thrust_n=v.net_thrust_n,
+                             predicted_speed_m_s=v.predicted_speed_m_s, simulated_speed_m_s=v.speed_m_s,
+                             amplitude_ratio=[_finite(a) for a in v.amplitude_ratio],
+                             phase_lag_deg=[_finite(a) for a in v.phase_lag_deg],
+                             within_tolerance=v.within_tolerance, cause=v.reason, wall_time_s=v.wall_time_s))
+    return rows
+
+
+def write_outputs(results, folder, partial=False):
+    """designs.json and designs.csv (every optimum, unrounded), and validation.json where any
+    optimum was validated, in ``folder``; each JSON file says whether the study is
+    ``partial`` (interrupted: only the finished designs). Returns the paths written."""
+    import csv
+    import pathlib
+
+    folder = pathlib.Path(folder)
+    rows = design_rows(results)
+    paths = [folder / "designs.json", folder / "designs.csv"]
+    paths[0].write_text(json.dumps(dict(partial=bool(partial), designs=rows), indent=1, allow_nan=True))
+    flat = csv_columns(rows)
+    with open(paths[1], "w", newline="") as f:
+        fields = list(dict.fromkeys(k for row in flat for k in row))
+        writer = csv.DictWriter(f, fieldnames=fields)
+        writer.writeheader()
+        for row in flat:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    checked = validation_rows(results)
+    if checked:
+        paths.append(folder / "validation.json")
+        paths[-1].write_text(json.dumps(dict(partial=bool(partial), validations=checked), indent=1, allow_nan=True))
+    return paths
