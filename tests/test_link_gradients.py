@@ -104,7 +104,7 @@ def test_linear_quadrature_agrees_with_the_trapezoid_rule_to_quadrature_error():
 @pytest.mark.parametrize("species, n", [("trevally", 3), ("butterfish", 4)])
 def test_design_problem_jacobians_match_central_differences(species, n):
     # Every function SNOPT sees in the thrust front: S_sum, Lighthill's and the net mean thrust,
-    # the motor line's faces and the headings, in z = (L / 0.1 m, A, φ, f / f_ref).
+    # the motor line's faces, the headings and the command's amplitude, in z = (L / 0.1 m, A, φ, f / f_ref).
     from fishdrake.planar_dynamics import PlanarTailParams
     from fishdrake.scenario import HydroConfig
     from fishdrake.study import DesignProblem, ServoLimits
@@ -113,7 +113,9 @@ def test_design_problem_jacobians_match_central_differences(species, n):
     wave = get_species(species).wave
     lengths = _lengths(wave, n, 1.0)
     params = PlanarTailParams.from_design(TailDesign(link_lengths_m=tuple(lengths)), HydroConfig(), 27.85)
-    problem = DesignProblem(wave, n, params, ServoLimits(), 12, wave.frequency_hz)
+    # The servo loop too: the command's amplitude² (servo_model), one joint with an I gain.
+    gains = [(800, 120, 0)] + [(800, 0, 0)] * (n - 2) + [(3000, 0, 250)]
+    problem = DesignProblem(wave, n, params, ServoLimits(), 12, wave.frequency_hz, gains=gains)
     z = problem.pack(lengths, np.linspace(0.2, 0.5, n), np.linspace(-0.5, 0.3, n) + 0.037, 1.3 * wave.frequency_hz)
     exact = problem.evaluate(z)
     step = 1e-7
@@ -124,7 +126,7 @@ def test_design_problem_jacobians_match_central_differences(species, n):
         for key in ("s_sum", "thrust", "net_thrust"):
             central = (plus[key][0] - minus[key][0]) / (2 * step)
             assert exact[key][1][j] == pytest.approx(central, rel=1e-6, abs=1e-9 * abs(exact[key][0])), (key, j)
-        for key in ("line", "heading"):
+        for key in ("line", "heading", "command"):
             central = (plus[key] - minus[key]) / (2 * step)
             assert np.max(np.abs(exact[key + "_jacobian"][:, j] - central)) <= 1e-6 * max(np.max(np.abs(central)),
                                                                                           1e-3), (key, j)

@@ -217,16 +217,74 @@ def test_the_optimum_is_drivable_on_the_multibody_plant_too(two_link_front):
 
 
 def test_one_optimum_in_the_swim_diagram(two_link_front):
-    # Short run: thrust only (the swim speed needs a minute of simulated time). The study's model
-    # on the joint motion the simulated servos produced reproduces the simulated Lighthill thrust and
-    # the load cell's mean (the plant's dynamics and loads, integrated in 5 ms steps).
+    # Short run: thrust only (the swim speed needs a minute of simulated time). The servos, sent the
+    # study's command, produce the motion the study predicts (servo_model), and the study's model on
+    # the motion they produced reproduces the simulated Lighthill thrust and the load cell's mean.
     from fishdrake.study import validate_design
 
     d = two_link_front.s_sum_design
+    assert d.command is not None and d.gains == ((800, 0, 0), (3000, 0, 250))
     v = validate_design("trevally", d, duration_s=8.0)
     assert v.tracked_lighthill_thrust_n == pytest.approx(v.lighthill_thrust_n, rel=0.02)
     assert v.tracked_net_thrust_n == pytest.approx(v.net_thrust_n, rel=0.03)
-    assert np.all(v.amplitude_ratio > 0.5) and np.all(v.amplitude_ratio < 1.1)
+    assert np.all(np.abs(v.amplitude_ratio - 1) < 0.01) and np.all(np.abs(v.phase_lag_deg) < 1.0)
     assert v.predicted_lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n)
-    if not v.within_tolerance:
-        assert "servo tracking" in v.reason
+    # The inner servos (P 800) lag their goal: the command leads the motion it produces.
+    lead = np.rad2deg(np.angle(np.exp(1j * (d.command.phases_rad - d.drive.phases_rad))))
+    assert lead[0] > 5.0 and d.command.amplitudes_rad[0] > d.drive.amplitudes_rad[0]
+
+
+def test_the_command_produces_the_motion_in_a_closed_loop_integrated_from_the_law():
+    # One link in still water, drag and thrust off: I θ̈ = k_p e + k_i ∫e + k_d ė − c θ̇, e = g − θ,
+    # integrated by solve_ivp from the XM430 law, driven by the study's command for A sin(ωt + φ).
+    from scipy.integrate import solve_ivp
+
+    from fishdrake.study import harmonic_trajectory, servo_command, si_gains
+
+    hydro = HydroConfig(enable_drag=False, enable_thrust=False)
+    loads = PlanarTail([L], hydro, virtual_mass_kg_m=0.0)
+    inertia = _hand_inertia_about_joint(TailDesign(link_lengths_m=(L,)))
+    gains = [(800, 300, 120)]
+    motion = HarmonicDrive([0.4], [0.3], 1.1)
+    trajectory = harmonic_trajectory(motion, 64)
+    tau, _, _ = loads.joint_torques(trajectory.q, trajectory.v, trajectory.vdot)
+    c = 4.1 / (46.0 * 2 * np.pi / 60.0)
+    psi = 2 * np.pi * 1.1 * trajectory.times
+    command = servo_command(motion, tau + c * trajectory.v, psi, gains)
+    kp, ki, kd = (float(g[0]) for g in si_gains(gains))
+
+    def rhs(t, y):
+        theta, omega, integral = y
+        g, g_dot = command.positions(t)[0], command.velocities(t)[0]
+        effort = kp * (g - theta) + ki * integral + kd * (g_dot - omega)
+        return [omega, (effort - c * omega) / inertia, g - theta]
+
+    # Start on the periodic solution's state (the integral's constant is the loop's, not the command's).
+    theta0, omega0 = motion.positions(0.0)[0], motion.velocities(0.0)[0]
+    integral0 = (inertia * motion.accelerations(0.0)[0] + c * omega0 - kp * (command.positions(0.0)[0] - theta0)
+                 - kd * (command.velocities(0.0)[0] - omega0)) / ki
+    period = 1 / 1.1
+    t_eval = np.linspace(10 * period, 12 * period, 401)
+    sol = solve_ivp(rhs, (0, 12 * period), [theta0, omega0, integral0], t_eval=t_eval, rtol=1e-10, atol=1e-12)
+    assert np.max(np.abs(sol.y[0] - motion.positions(t_eval)[:, 0])) < 1e-6 * 0.4
+
+
+@pytest.fixture(scope="module", params=["trevally", "butterfish", "boxfish"])
+def species_speed_optimum(request):
+    result = optimize_design(request.param, 2, samples=16, pareto_fractions=(0.5,))
+    return request.param, result.speed_design
+
+
+def test_one_optimum_per_species_holds_in_the_swim_diagram(species_speed_optimum):
+    # The issue's bar: the study's mean thrust and speed within 5 % of the swim diagram's (the
+    # diagram simulate runs, a minute of swimming at the converged 1 ms step), the command
+    # sent, the servos' response predicted.
+    from fishdrake.study import VALIDATION_TOLERANCE, validate_design
+
+    name, d = species_speed_optimum
+    assert d.verdict == "ok"
+    v = validate_design(name, d)
+    assert VALIDATION_TOLERANCE == 0.05
+    assert abs(v.thrust_difference) <= 0.05, v.reason
+    assert abs(v.speed_difference) <= 0.05, v.reason
+    assert v.within_tolerance and v.reason == ""

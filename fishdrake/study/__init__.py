@@ -67,6 +67,7 @@ The package, in the order of the design:
   * ``problem``: the decision vector, its bounds, the functions of it with exact
     Jacobians (``DesignProblem``) and what binds at a solution.
   * ``designs``: what a solve returns (``OptimalDesign``, ``DesignResult``).
+  * ``servo_model``: the servos' closed loop: the command that produces a motion.
   * ``solve``: the programs and the order of the solves (fronts, warm starts, retries).
   * ``validation``: the optima in the swim diagram.
   * ``report`` and ``plots``: tables and figures.
@@ -90,18 +91,22 @@ from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validatio
                                         validation_scenario)
 from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, recommended_designs, recommended_table
 from fishdrake.study.records import (design_rows, from_record, to_record, validation_rows, write_outputs)
+from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, command_phasor,
+                                        default_gains, effort_harmonic_residual, servo_command, si_gains)
 
 __all__ = [
-    "ACTIVE_TOLERANCE", "CHECK_OVERSAMPLING", "CONSTRAINT_TORQUE_FRACTION", "DEFAULT_FREQUENCY_FACTORS",
-    "DEFAULT_JOINT_RANGE_RAD", "DEFAULT_MAJOR_ITERATIONS", "DEFAULT_MAX_HEADING_RAD", "DEFAULT_PARETO_FRACTIONS",
-    "DEFAULT_RECOMMENDATION", "DEFAULT_VALIDATION_DURATION_S", "DesignCheck", "DesignProblem", "DesignResult",
-    "JointTrajectory", "LAST_LINK_SHELL_M", "LENGTH_UNIT_M", "LINE_RETRIES", "LINE_TOLERANCE", "MATCH_S_SUM_M2",
-    "MIN_AMPLITUDE_RAD", "OptimalDesign", "PlanarTail", "STUDY_LINK_COUNTS", "ServoLimits", "TailLoads",
-    "VALIDATION_BODY_GAINS", "VALIDATION_TIP_GAINS", "VALIDATION_TOLERANCE", "Validation", "binding_constraints",
-    "chain_s_sum", "check_drive", "check_trajectory", "design_rows", "driven_s_sum", "driven_s_sum_gradient",
-    "format_answer", "format_study", "from_record", "front_table", "harmonic_trajectory", "kinematic_optimum",
-    "link_study", "links_paragraph", "lower_link_bounds", "optimize_design", "plot_front", "plot_study",
-    "recommended_designs", "recommended_table", "shape_drive", "short_binding", "solve_count", "study_table",
-    "study_virtual_mass", "to_record", "validate_design", "validate_study", "validation_gains", "validation_rows",
-    "validation_scenario", "validation_table", "water_params", "wave_trajectory", "write_outputs"
+    "ACTIVE_TOLERANCE", "BACK_EMF_NM_S", "CHECK_OVERSAMPLING", "CONSTRAINT_TORQUE_FRACTION", "DEFAULT_BODY_GAINS",
+    "DEFAULT_FREQUENCY_FACTORS", "DEFAULT_JOINT_RANGE_RAD", "DEFAULT_MAJOR_ITERATIONS", "DEFAULT_MAX_HEADING_RAD",
+    "DEFAULT_PARETO_FRACTIONS", "DEFAULT_RECOMMENDATION", "DEFAULT_TIP_GAINS", "DEFAULT_VALIDATION_DURATION_S",
+    "DesignCheck", "DesignProblem", "DesignResult", "JointTrajectory", "LAST_LINK_SHELL_M", "LENGTH_UNIT_M",
+    "LINE_RETRIES", "LINE_TOLERANCE", "MATCH_S_SUM_M2", "MIN_AMPLITUDE_RAD", "OptimalDesign", "PlanarTail",
+    "STUDY_LINK_COUNTS", "ServoLimits", "TailLoads", "VALIDATION_BODY_GAINS", "VALIDATION_TIP_GAINS",
+    "VALIDATION_TOLERANCE", "Validation", "binding_constraints", "chain_s_sum", "check_drive", "check_trajectory",
+    "command_phasor", "default_gains", "design_rows", "driven_s_sum", "driven_s_sum_gradient",
+    "effort_harmonic_residual", "format_answer", "format_study", "from_record", "front_table",
+    "harmonic_trajectory", "kinematic_optimum", "link_study", "links_paragraph", "lower_link_bounds",
+    "optimize_design", "plot_front", "plot_study", "recommended_designs", "recommended_table", "servo_command",
+    "shape_drive", "short_binding", "si_gains", "solve_count", "study_table", "study_virtual_mass", "to_record",
+    "validate_design", "validate_study", "validation_gains", "validation_rows", "validation_scenario",
+    "validation_table", "water_params", "wave_trajectory", "write_outputs"
 ]

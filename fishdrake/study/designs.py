@@ -39,6 +39,14 @@ class OptimalDesign:
     validation: object = None  # a Validation once run in the swim diagram
     links_on_wave: tuple = ()  # links whose period-mean error area is ≈ 0 (1-based)
     line_bound: float = CONSTRAINT_TORQUE_FRACTION  # the sampled motor line's bound in the last solve
+    command: HarmonicDrive = None  # the goal positions sent to the servos (None: the motion itself, no servo model)
+    gains: tuple = ()  # (P, I, D) per joint the command is for (Dynamixel units)
+    command_residual: np.ndarray = None  # per joint: the effort's harmonics the one-harmonic command leaves out
+
+    @property
+    def sent(self):
+        """What the servos receive: the command, or the motion where the study has no servo model."""
+        return self.drive if self.command is None else self.command
 
     @property
     def lengths_m(self):

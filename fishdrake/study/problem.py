@@ -12,6 +12,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
 from fishdrake.study.measures import driven_s_sum_gradient
+from fishdrake.study.servo_model import command_phasor
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
@@ -102,8 +103,11 @@ class DesignProblem:
     of one SNOPT iterate share one."""
 
     def __init__(self, wave, num_links, params, limits, samples, reference_frequency_hz, base="pinned",
-                 max_heading_rad=DEFAULT_MAX_HEADING_RAD, s_sum_smoothing_m=None):
+                 max_heading_rad=DEFAULT_MAX_HEADING_RAD, s_sum_smoothing_m=None, gains=None,
+                 command_range_rad=DEFAULT_JOINT_RANGE_RAD):
         self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
+        self.gains = None if gains is None else [tuple(g) for g in gains]  # (P, I, D) per joint: the servo loop
+        self.command_range_rad = float(command_range_rad)
         self.s_sum_smoothing_m = S_SUM_SMOOTHING_M if s_sum_smoothing_m is None else float(s_sum_smoothing_m)
         self.max_heading_rad = float(max_heading_rad)
         self.samples, self.f_ref, self.base = int(samples), float(reference_frequency_hz), base
@@ -159,6 +163,12 @@ class DesignProblem:
             duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): |τ|/τs + |ω|/ω₀
             heading=heading.value.ravel(), heading_jacobian=heading.deriv.reshape(-1, m),
         )
+        if self.gains is not None:
+            # The command's amplitude² / range² per joint (servo_model: the servo law's inverse).
+            effort = chain.tau + v * (self.limits.torque_nm / self.limits.speed_rad_s)
+            g_re, g_im, _ = command_phasor(effort, self.psi, amps, phases, frequency, self.gains)
+            command = (g_re * g_re + g_im * g_im) * (1.0 / self.command_range_rad**2)
+            value.update(command=command.value.ravel(), command_jacobian=command.deriv.reshape(-1, m))
         self._key, self._value = key, value
         return value
 
@@ -205,6 +215,9 @@ def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, toleranc
     for j in range(n):
         if duty[j] >= line_bound * (1 - tol):
             names.append(f"motor line, joint {j + 1}")
+    if "command" in value:
+        for j in np.flatnonzero(value["command"] >= (1 - tol) ** 2):
+            names.append(f"command range, joint {j + 1}")
     headings = np.abs(value["heading"].reshape(problem.samples, n)).max(axis=0)
     for j in range(n):
         if headings[j] >= 1 - tol:

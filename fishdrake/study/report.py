@@ -5,7 +5,7 @@ question's optima with what binds (``front_table``), the swim-diagram check
 import numpy as np
 
 from fishdrake.study.designs import check_flags
-from fishdrake.study.validation import VALIDATION_TOLERANCE
+from fishdrake.study.validation import DEFAULT_VALIDATION_TIME_STEP_S, VALIDATION_TOLERANCE
 from fishdrake.study.problem import ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTION, LAST_LINK_SHELL_M
 
 
@@ -61,7 +61,7 @@ def study_table(results):
     return headers, rows, notes
 
 
-_SHORT_BINDING = (("motor line, joint ", "line "), ("joint range, joint ", "range "), ("heading, link ", "heading "),
+_SHORT_BINDING = (("motor line, joint ", "line "), ("command range, joint ", "command "), ("joint range, joint ", "range "), ("heading, link ", "heading "),
                   ("frequency max", "f max"), ("frequency min", "f min"), (" idle (A = 0)", " idle"),
                   ("link ", "L"), (" minimum", " min"), ("S_sum bound", "ε"))
 
@@ -126,9 +126,10 @@ def validation_table(results):
             if not v.within_tolerance:
                 notes.append(f"{r.species}, N = {r.num_links}, {d.label}: {v.reason}")
     if rows:
-        notes.insert(0, "sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, 5 ms steps) with the "
-                        "optimum's lengths and harmonic drive; the study assumes the joints follow the drive exactly. "
-                        "'tracked motion': the study's model on the joint motion the simulated servos produced")
+        notes.insert(0, f"sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, "
+                        f"{DEFAULT_VALIDATION_TIME_STEP_S * 1e3:g} ms steps) with the optimum's lengths and its command "
+                        f"to the servos; the study predicts the motion the servos produce from it (servo_model). "
+                        f"'tracked motion': the study's model on the joint motion the simulated servos produced")
     return headers, rows, notes
 
 

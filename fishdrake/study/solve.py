@@ -21,6 +21,7 @@ from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
 from fishdrake.study.measures import (LINE_TOLERANCE, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
                                       wave_trajectory)
 from fishdrake.study.models import PlanarTail, ServoLimits, study_virtual_mass
+from fishdrake.study.servo_model import default_gains, effort_harmonic_residual, servo_command
 from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
                                      DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
                                      autodiff_function, binding_constraints, check_options, kinematic_optimum,
@@ -82,6 +83,8 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
     prog.AddCost(scalar_autodiff_function(cost), vars=z)
     _add_bounded(prog, z, problem, "line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound))
     _add_bounded(prog, z, problem, "heading", np.full(n * k, -1.0), np.full(n * k, 1.0))
+    if problem.gains is not None:  # the command the servos receive stays within the joint range
+        _add_bounded(prog, z, problem, "command", np.full(n, -np.inf), np.ones(n))
     if np.isfinite(s_sum_bound):
         def s_sum(values):
             s, g = problem.evaluate(values)["s_sum"]
@@ -199,14 +202,28 @@ class StudySetup:
         times = problem.times
         shape = shape_drive(drive, wave).positions(times)
         s = driven_s_sum(wave, lengths, shape, times, self.base)
-        check = check_trajectory(self.cache(lengths), harmonic_trajectory(drive, self.fine), self.limits, s)
+        trajectory = harmonic_trajectory(drive, self.fine)
+        check = check_trajectory(self.cache(lengths), trajectory, self.limits, s)
+        command, residual = self.command_of(lengths, drive, trajectory)
         points = planar_chain_points(shape, lengths, (wave.tail_start_m, 0.0))
         areas, _ = link_error_area_gradients(wave, points, np.zeros(points.shape + (0,)), times, 33, "linear")
         on_wave = tuple(int(i) + 1 for i in np.flatnonzero(areas.mean(axis=0) < MATCH_S_SUM_M2))
         lower_z, upper_z = self.bounds_of(objective)
         binding = binding_constraints(problem, z, lower_z, upper_z, bound, fixed=fixed, line_bound=line_bound)
         return OptimalDesign(objective, bound, drive, check, binding, status, success, links_on_wave=on_wave,
-                             line_bound=line_bound)
+                             line_bound=line_bound, command=command, gains=tuple(self.problem.gains or ()),
+                             command_residual=residual)
+
+    def command_of(self, lengths, drive, trajectory):
+        """(command, effort residual per joint) that make the servos produce ``drive``
+        (``servo_model``); (None, None) without a servo model."""
+        if self.problem.gains is None:
+            return None, None
+        chain = self.cache(lengths).chain_loads(trajectory.q, trajectory.v, trajectory.vdot)
+        effort = chain.tau + trajectory.v * (self.limits.torque_nm / self.limits.speed_rad_s)
+        psi = 2 * np.pi * drive.frequency_hz[0] * trajectory.times
+        return (servo_command(drive, effort, psi, self.problem.gains),
+                effort_harmonic_residual(effort, psi))
 
     def solve(self, objective, z_start, lo, hi, bound, fixed):
         """solve_once, then the fine check; while the line is exceeded between the K samples,
@@ -253,8 +270,12 @@ def _setup(result, wave, lower, options):
     result.kinematic = check_trajectory(cache(kinematic_lengths), wave_traj, limits, kinematic_s_sum)
     amp_max = options["joint_range_rad"]
     amp0, phase0 = _start_drive(chain, f, limits, amp_max)
+    gains = options.get("gains")
+    gains = (default_gains(n) if gains is None else [tuple(g) for g in gains]) if options["servo_loop"] else None
+    if gains is not None and len(gains) != n:
+        raise ValueError(f"gains: {len(gains)} (P, I, D) triples for {n} joints; give one per joint")
     problem = DesignProblem(wave, n, cache(kinematic_lengths).params, limits, samples, f, base,
-                            options["max_heading_rad"])
+                            options["max_heading_rad"], gains=gains, command_range_rad=amp_max)
     f_low, f_high = options["frequency_factors"]
     result.frequency_bounds_hz = (f_low * f, f_high * f)
     total = wave.tail_length_m
@@ -361,15 +382,18 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
                     joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
                     max_iterations=DEFAULT_MAJOR_ITERATIONS, pareto_fractions=DEFAULT_PARETO_FRACTIONS,
                     frequency_factors=DEFAULT_FREQUENCY_FACTORS, speed_design=True,
-                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, on_solve=None):
+                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None):
     """The study's optima for one species and N (see the package docstring): the
     wave-following chain, the S_sum optimum under the servos at the species' frequency,
     the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
     that optimum's S_sum and the unbounded thrust optimum's) and the speed optimum, these
     with the frequency free in ``frequency_factors`` × the species' frequency; every link
     within ±``max_heading_rad`` of the body axis. ``pareto_fractions=()`` and
-    ``speed_design=False`` leave out the drive-and-thrust half. ``on_solve``: called after
-    each solve (progress)."""
+    ``speed_design=False`` leave out the drive-and-thrust half. ``servo_loop``: the joint
+    motion is the servos' response to a command (``servo_model``, with ``gains`` (P, I, D)
+    per joint, default ``servo_model.default_gains``), the command within the joint range;
+    False: the motion is the command (no servo model). ``on_solve``: called after each
+    solve (progress)."""
     species = get_species(species) if isinstance(species, str) else species
     check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
     n, samples = int(num_links), int(samples)
@@ -380,7 +404,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
     options = dict(samples=samples, limits=limits, hydro=hydro, joint_range_rad=joint_range_rad,
                    max_heading_rad=max_heading_rad, frequency_factors=frequency_factors,
-                   max_iterations=max_iterations, on_solve=on_solve)
+                   max_iterations=max_iterations, on_solve=on_solve, servo_loop=servo_loop, gains=gains)
     try:
         setup, z0 = _setup(result, wave, lower, options)
     except InfeasibleDesign as error:

@@ -12,22 +12,28 @@ import numpy as np
 
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import HydroConfig, Scenario
-from fishdrake.study.models import PlanarTail, tail_setup, study_virtual_mass
+from fishdrake.study.models import PlanarTail, study_virtual_mass, tail_setup
+from fishdrake.study.servo_model import DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, default_gains
 
-#: The swim diagram's servo gains for an N-link tail (Dynamixel units): Table 3.3's motor
-#: 1 and 2 gains (P 800) on every joint but the last, motor 3's (P 3000, D 250) on the last.
-VALIDATION_BODY_GAINS = (800, 0, 0)
-VALIDATION_TIP_GAINS = (3000, 0, 250)
+#: The swim diagram's servo gains for an N-link tail (Dynamixel units), unless a design
+#: carries its own (``OptimalDesign.gains``): see ``servo_model.default_gains``.
+VALIDATION_BODY_GAINS = DEFAULT_BODY_GAINS
+VALIDATION_TIP_GAINS = DEFAULT_TIP_GAINS
 #: Simulated time of a validation run [s]: the periodic path repeats the converged period,
 #: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
 DEFAULT_VALIDATION_DURATION_S = 60.0
+#: The plant step of a validation run [s]: converged on the study's designs (the shipped 5 ms
+#: is not near the motor line on the stiff caudal servo until the servo law's fix: trevally
+#: N = 2 at 1.5 Hz, duty 0.99, its lag 31° at 5 ms, 6.3° at 1 ms, 6.1° at 0.25 ms, the law's
+#: 6.4°; mean thrust +0.9 % at 1 ms, +1.5 % at 0.25 ms).
+DEFAULT_VALIDATION_TIME_STEP_S = 1e-3
 #: Within this relative difference the study's prediction counts as confirmed.
 VALIDATION_TOLERANCE = 0.05
 
 
 def validation_gains(num_links):
     """(P, I, D) per joint of an N-link tail in the swim diagram (Dynamixel units)."""
-    return [VALIDATION_BODY_GAINS] * (int(num_links) - 1) + [VALIDATION_TIP_GAINS]
+    return default_gains(num_links)
 
 
 @dataclass
@@ -47,8 +53,8 @@ class Validation:
     predicted_speed_m_s: float
     tracked_lighthill_thrust_n: float
     tracked_net_thrust_n: float
-    amplitude_ratio: np.ndarray  # measured / commanded first-harmonic amplitude per joint (nan: idle joint)
-    phase_lag_deg: np.ndarray  # per joint
+    amplitude_ratio: np.ndarray  # measured / predicted first-harmonic amplitude per joint (nan: idle joint)
+    phase_lag_deg: np.ndarray  # per joint: the measured motion's lag behind the predicted one
     harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
     wall_time_s: float
 
@@ -84,13 +90,13 @@ class Validation:
         moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
         if moving.size == 0:
             return "no joint moves"
-        tracking = ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.0f} %, lag {self.phase_lag_deg[j]:.0f}°"
+        tracking = ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.0f} %, lag {self.phase_lag_deg[j]:+.1f}°"
                              for j in moving)
         distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
-        return (f"servo tracking (amplitude reached, phase): {tracking}; joint {distorted + 1} has "
-                f"{self.harmonic_distortion[distorted] * 100:.0f} % of its motion beyond the first harmonic; the "
-                f"study's model on the simulated joint motion gives the simulated Lighthill thrust within "
-                f"{abs(self.tracked_thrust_difference) * 100:.1f} %")
+        return (f"the servos' motion against the study's predicted response (amplitude, lag): {tracking}; joint "
+                f"{distorted + 1} has {self.harmonic_distortion[distorted] * 100:.0f} % of its motion beyond the first "
+                f"harmonic; the study's model on the simulated joint motion gives the simulated Lighthill thrust "
+                f"within {abs(self.tracked_thrust_difference) * 100:.1f} %")
 
 
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
@@ -109,16 +115,16 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     _, tail, m = tail_setup(design.lengths_m, hydro, m, None)
     scenario.tail.fin_width_m = tail.fin_width_m
     scenario.hydro = dataclasses.replace(hydro, virtual_mass_kg_m=m)
-    drive = design.drive
+    drive = design.sent
     frequencies = np.unique(np.atleast_1d(drive.frequency_hz))
     if frequencies.size != 1:
         raise ValueError(f"validation runs a drive of one frequency; this one has {frequencies.tolist()} Hz")
     scenario.drive = HarmonicDriveConfig(np.rad2deg(drive.amplitudes_rad).tolist(), np.rad2deg(drive.phases_rad).tolist(),
                                          float(frequencies[0]), np.rad2deg(drive.offsets_rad).tolist())
-    gains = validation_gains(n)
+    gains = list(design.gains) if design.gains else validation_gains(n)
     scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
-    if time_step_s is not None:
-        scenario.driver = SimulatedTail(time_step_s=float(time_step_s))
+    scenario.driver = SimulatedTail(time_step_s=DEFAULT_VALIDATION_TIME_STEP_S if time_step_s is None
+                                    else float(time_step_s))
     return scenario, validate_scenario
 
 
@@ -141,7 +147,9 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     offsets, amps, phases = fit_first_harmonic(t[window], q, design.frequency_hz)
     first = offsets + amps * np.sin(2 * np.pi * design.frequency_hz * t[window][:, None] + phases)
     distortion = np.sqrt(np.mean((q - first) ** 2, axis=0)) / np.maximum(amps / np.sqrt(2), 1e-12)
-    moving = design.drive.amplitudes_rad > 1e-6
+    predicted = design.drive  # the motion the study predicts the servos produce
+    moving = predicted.amplitudes_rad > 1e-6
+    lag = np.rad2deg(np.angle(np.exp(1j * (predicted.phases_rad - phases))))
     loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
     # The thrust and the drag depend on the motion's q and v alone (v̇ only enters the torques).
     chain = loads.chain_loads(q, v, np.zeros_like(q))
@@ -149,8 +157,8 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
                       design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
                       tracked_thrust, float(tracked_thrust - np.mean(chain.drag_x)),
-                      np.where(moving, amps / np.where(moving, design.drive.amplitudes_rad, 1.0), np.nan),
-                      np.where(moving, np.asarray(summary.phase_lag_deg, dtype=float), np.nan),
+                      np.where(moving, amps / np.where(moving, predicted.amplitudes_rad, 1.0), np.nan),
+                      np.where(moving, lag, np.nan),
                       np.where(moving, distortion, np.nan), time.perf_counter() - start)
 
 
