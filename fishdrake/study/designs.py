@@ -114,18 +114,16 @@ class DesignResult:
         if not self.solver_success:
             why = ""
             if self.drivable is not None and self.drivable.s_sum_m2 < MATCH_S_SUM_M2:
-                why = (" (the chain matches the wave, S_sum ≈ 0: |h − g| has a kink there, not a stationary point "
-                       "SNOPT can certify)")
+                why = " (the chain matches the wave, S_sum ≈ 0)"
             parts.append(f"the S_sum optimum ended with {self.solver_status}, not a solution{why}; the drivable "
                          f"design is the best of its last iterate and its start")
         for d in [*self.front, self.speed_design]:
             if d is not None and not d.solver_success:
                 why = ""
                 if d.links_on_wave:
-                    why = (f" (link {', '.join(map(str, d.links_on_wave))} lies on the wave, |h − g| ≈ 0: "
-                           f"a kink SNOPT cannot certify)")
-                parts.append(f"'{d.label}' ended with {d.solver_status}, not a solution{why}; its last iterate is "
-                             f"shown")
+                    why = f" (link {', '.join(map(str, d.links_on_wave))} lies on the wave)"
+                parts.append(f"'{d.label}' ended with {d.solver_status}, not a solution{why}; shown: the best "
+                             f"within its bound of its last iterate and its neighbours on the front")
         if not parts:
             return ""
         return f"{self.species}, N = {self.num_links}: {self.solver}: " + "; ".join(parts)

@@ -32,13 +32,16 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
     figure = _new_figure(width, 8)
     axes = figure.subplots(2, 3).ravel()
     quantities = [("S_sum (mm²)", lambda c: c.s_sum_m2 * 1e6),
-                  ("peak joint torque (N·m)", lambda c: float(c.peak_torque_nm.max())),
+                  ("peak joint torque (N·m)", None),
                   ("peak joint speed (rad/s)", lambda c: float(c.peak_speed_rad_s.max())),
                   ("predicted mean thrust (mN)", lambda c: c.mean_thrust_n * 1e3),
                   ("predicted speed (cm/s)", lambda c: c.speed_m_s * 100),
                   ("peak motor duty (torque–speed line)", lambda c: float(c.peak_motor_duty.max()))]
     species = list(dict.fromkeys(r.species for r in results))
     for ax, (label, get) in zip(axes, quantities):
+        if get is None:
+            _joint_torque_panel(ax, results, species, limits)
+            continue
         for s_index, name in enumerate(species):
             color = f"C{s_index}"
             rows = [r for r in results if r.species == name and r.fits]
@@ -54,8 +57,6 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
             if failed:
                 ax.plot([r.num_links for r in failed], [get(r.drivable) for r in failed], "o", mfc="none",
                         mec="tab:red", ms=12, mew=1.5, label="no solution status" if s_index == 0 else None)
-        if "torque (N" in label:
-            ax.axhline(limits.torque_nm, color="tab:red", ls=":", label="stall torque")
         if "speed (rad" in label:
             ax.axhline(limits.speed_rad_s, color="tab:red", ls=":", label="no-load speed")
         if "duty" in label:
@@ -72,6 +73,29 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
     _wrapped_title(figure, title, width, results)
     figure.savefig(path, dpi=dpi)
     return path
+
+
+def _joint_torque_panel(ax, results, species, limits):
+    """Each joint's peak torque of the drivable optimum against its own limit, the stall
+    torque, in per cent on a log scale: one digit marker per joint (1 at the base), the
+    species side by side at each N."""
+    width = 0.8 / max(len(species), 1)
+    for s_index, name in enumerate(species):
+        color = f"C{s_index}"
+        for r in [r for r in results if r.species == name and r.fits]:
+            share = r.drivable.peak_torque_nm / limits.torque_nm * 100
+            n = share.size
+            xs = r.num_links - 0.4 + width * (s_index + 0.5) + width * 0.8 * (np.arange(n) - (n - 1) / 2) / max(n, 1)
+            ax.plot(xs, share, "-", color=color, lw=0.8, alpha=0.6,
+                    label=f"{name}, drivable optimum" if r is not None else None)
+            for j, (x, y) in enumerate(zip(xs, share)):
+                ax.plot([x], [y], marker=f"${j + 1}$", color=color, ms=7, ls="none")
+    ax.axhline(100.0, color="tab:red", ls=":", label="stall torque")
+    ax.set_yscale("log")
+    ax.set(xlabel="number of links N (digits: joint 1 at the base … N)",
+           ylabel=f"peak torque per joint, % of stall ({limits.torque_nm:g} N·m)")
+    ax.set_xticks(sorted({r.num_links for r in results}))
+    ax.grid(True, which="both", alpha=0.3)
 
 
 _MARKERS = (("motor line", "^", "motor line binds"), ("joint range", "D", "joint range binds"),

@@ -37,6 +37,8 @@ DEFAULT_MAJOR_ITERATIONS = 300
 DEFAULT_PARETO_FRACTIONS = (0.02, 0.05, 0.1, 0.25, 0.5)
 #: The fine check's samples per period, × the solver's.
 CHECK_OVERSAMPLING = 4
+#: Restarts of a solve that ended without a solution status, from its last iterate.
+RESTARTS = 1
 #: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
 LINE_RETRIES = 2
 
@@ -237,6 +239,11 @@ class StudySetup:
         for attempt in range(LINE_RETRIES + 1):
             z, status, success, name = solve_once(self.problem, objective, z_start, lo, hi, self.total, bound,
                                                   self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
+            for _ in range(RESTARTS if not success else 0):  # SNOPT again from where it stopped
+                z, status, success, name = solve_once(self.problem, objective, z, lo, hi, self.total, bound,
+                                                      self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
+                if success:
+                    break
             design = self.finish(z, objective, bound, status, success, fixed, line_bound)
             peak = float(design.check.peak_motor_duty.max())
             if peak <= 1 + LINE_TOLERANCE or attempt == LINE_RETRIES:
