@@ -288,3 +288,80 @@ def test_one_optimum_per_species_holds_in_the_swim_diagram(species_speed_optimum
     assert abs(v.thrust_difference) <= 0.05, v.reason
     assert abs(v.speed_difference) <= 0.05, v.reason
     assert v.within_tolerance and v.reason == ""
+
+
+def _cli(capsys, *argv):
+    from fishdrake.cli import main
+
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_study_links_writes_the_designs_unrounded_and_resumes_after_ctrl_c(tmp_path, capsys, monkeypatch):
+    import csv
+    import json
+
+    import fishdrake.study
+    import fishdrake.study.solve
+
+    args = ["study", "links", "--species", "trevally", "--n-links", "2", "--samples", "16", "--no-front", "--validate",
+            "--validation-duration", "8", "--workers", "0", "--quiet", "--out", str(tmp_path)]
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(fishdrake.study, "validate_study", interrupted)
+    code, out, err = _cli(capsys, *args)
+    assert code == 130 and "interrupted" in err and "1 finished design(s)" in err
+    written = json.loads((tmp_path / "designs.json").read_text())
+    assert written["partial"] is True and len(written["designs"]) == 1 and "PARTIAL" in out
+    # Rerun: the stored design is read back (no solve), the validation runs now.
+    monkeypatch.undo()
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("a stored design was solved again")
+
+    monkeypatch.setattr(fishdrake.study.solve, "optimize_design", no_solve)
+    code, out, err = _cli(capsys, *args)
+    assert code == 0, err
+    written = json.loads((tmp_path / "designs.json").read_text())
+    assert written["partial"] is False
+    row = written["designs"][0]
+    validation = json.loads((tmp_path / "validation.json").read_text())["validations"]
+    assert len(validation) == 1 and {"species", "n_links", "thrust_error_percent",
+                                     "speed_error_percent"} <= set(validation[0])
+    assert validation[0]["species"] == "trevally" and validation[0]["n_links"] == 2
+    # The CSV holds the JSON's numbers to the last digit: lengths, the command, the gains.
+    with open(tmp_path / "designs.csv") as f:
+        (line,) = list(csv.DictReader(f))
+    assert float(line["length_1_m"]) == row["lengths_m"][0] and float(line["length_2_m"]) == row["lengths_m"][1]
+    assert float(line["command_amplitude_1_rad"]) == row["command_amplitudes_rad"][0]
+    assert float(line["frequency_hz"]) == row["frequency_hz"] and line["p_gain_2"] == "3000"
+    assert sum(row["lengths_m"]) == pytest.approx(0.25254, rel=1e-12)
+
+
+def test_a_design_whose_net_thrust_is_negative_is_never_ok(two_link_front):
+    import dataclasses
+
+    from fishdrake.study import design_rows, front_table
+
+    d = two_link_front.s_sum_design
+    backward = dataclasses.replace(d, check=dataclasses.replace(d.check, net_thrust_n=-0.004))
+    assert backward.verdict.startswith("NET THRUST") and d.verdict == "ok"
+    row = dataclasses.replace(two_link_front, front=[backward], speed_design=None)
+    _, rows, _ = front_table([row])
+    assert rows[1][-1] == backward.verdict and "ok" not in rows[1][-1]
+    assert design_rows([row])[1]["verdict"] == backward.verdict
+
+
+def test_the_wave_following_row_is_optimize_links_with_the_pinned_base(two_link_front):
+    # `fishdrake optimize-links --n-links N --base pinned` and the study's wave-following chain pose one problem
+    # (the study adds the fin link's minimum, inactive here); optimize-links' default base follows the wave.
+    from fishdrake.linkopt import optimize_link_lengths
+    from fishdrake.species import get_species
+
+    wave = get_species("trevally").wave
+    kinematic = optimize_design("trevally", 3, samples=32, optimize_drive=False).kinematic
+    alone = optimize_link_lengths(wave, 3, None, 0.0465, 32, "pinned", "trevally")
+    assert np.allclose(kinematic.lengths_m, alone.lengths_m, atol=2e-4)

@@ -42,11 +42,12 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION):
     servos (amplitudes, phases, frequency), thrust, speed, motor duty and what binds."""
     from fishdrake.study.report import short_binding
 
-    headers = ["species", "N", "design", "lengths (mm)", "amplitudes (°)", "phases (°)", "f (Hz)", "thrust (mN)",
+    headers = ["species", "N", "design", "lengths (mm)", "command amplitudes (°)", "command phases (°)", "f (Hz)",
+               "thrust (mN)",
                "net thrust (mN)", "speed (cm/s)", "motor duty", "binds", "swim diagram"]
     rows = []
     for r, d in recommended_designs(results, objective):
-        c, drive, v = d.check, d.drive, d.validation
+        c, drive, v = d.check, d.sent, d.validation
         check = "not run" if v is None else (f"{v.thrust_difference * 100:+.1f} % thrust, "
                                              f"{v.speed_difference * 100:+.1f} % speed"
                                              + ("" if v.within_tolerance else ": MISS, see the validation notes"))
@@ -57,7 +58,8 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION):
                      ", ".join(f"{x:.2f}" for x in c.peak_motor_duty), short_binding(d.binding), check])
     notes = [f"per species and N the {objective} optimum among those with a solution status, drivable and with net "
              f"thrust > 0, preferring those the swim diagram confirmed (designs.csv holds every optimum unrounded); "
-             f"phases of θ_i = A_i sin(2π f t + φ_i); motor duty per joint"]
+             f"command: the goal positions g_i = B_i sin(2π f t + ψ_i) sent to the servos with the gains of the "
+             f"swim diagram (designs.csv: gains, offsets, the motion they produce); motor duty per joint"]
     missing = sorted({(r.species, r.num_links) for r in results if r.fits} - {(r.species, r.num_links)
                                                                                for r, _ in recommended_designs(results, objective)})
     for species, n in missing:

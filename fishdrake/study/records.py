@@ -78,35 +78,39 @@ def _finite(value):
     return float(value) if value is not None and math.isfinite(value) else None
 
 
-def design_rows(results, gains=None):
+def design_rows(results):
     """One dict per optimum of ``results``: species, n_links, design, the lengths [m], the
-    command (amplitudes and phases [rad] and [deg], frequency [Hz]), the servo gains, the
-    figures and the verdict. ``gains``: (P, I, D) per joint by N (default: the validation's)."""
-    from fishdrake.study.validation import validation_gains
+    command sent to the servos (amplitudes and phases [rad] and [deg], offsets, frequency
+    [Hz]) and the motion it produces, the servo gains (Dynamixel P, I, D), the figures and the
+    verdict."""
+    from fishdrake.study.servo_model import default_gains
 
     rows = []
     for r in results:
         for d in (r.designs if r.fits else []):
-            c, drive = d.check, d.drive
-            p, i, dd = (list(g) for g in zip(*(validation_gains(r.num_links) if gains is None else gains(r.num_links))))
-            row = dict(species=r.species, n_links=r.num_links, design=d.label, objective=d.objective,
-                       s_sum_bound_m2=_finite(d.s_sum_bound_m2), lengths_m=c.lengths_m.tolist(),
-                       amplitudes_rad=drive.amplitudes_rad.tolist(), phases_rad=drive.phases_rad.tolist(),
-                       amplitudes_deg=np.rad2deg(drive.amplitudes_rad).tolist(),
-                       phases_deg=np.rad2deg(drive.phases_rad).tolist(), offsets_rad=drive.offsets_rad.tolist(),
-                       frequency_hz=d.frequency_hz, p_gains=p, i_gains=i, d_gains=dd, s_sum_m2=c.s_sum_m2,
-                       mean_thrust_n=c.mean_thrust_n, net_thrust_n=c.net_thrust_n, speed_m_s=c.speed_m_s,
-                       peak_torque_nm=c.peak_torque_nm.tolist(), peak_speed_rad_s=c.peak_speed_rad_s.tolist(),
-                       peak_motor_duty=c.peak_motor_duty.tolist(), binding=list(d.binding),
-                       solver_status=d.solver_status, solver_success=d.solver_success, verdict=d.verdict,
-                       virtual_mass_kg_m=r.virtual_mass_kg_m)
-            rows.append(row)
+            c, motion, sent = d.check, d.drive, d.sent
+            p, i, dd = (list(g) for g in zip(*(d.gains or default_gains(r.num_links))))
+            rows.append(dict(
+                species=r.species, n_links=r.num_links, design=d.label, objective=d.objective,
+                s_sum_bound_m2=_finite(d.s_sum_bound_m2), lengths_m=c.lengths_m.tolist(), frequency_hz=d.frequency_hz,
+                command_amplitudes_rad=sent.amplitudes_rad.tolist(), command_phases_rad=sent.phases_rad.tolist(),
+                command_offsets_rad=sent.offsets_rad.tolist(),
+                command_amplitudes_deg=np.rad2deg(sent.amplitudes_rad).tolist(),
+                command_phases_deg=np.rad2deg(sent.phases_rad).tolist(),
+                motion_amplitudes_rad=motion.amplitudes_rad.tolist(), motion_phases_rad=motion.phases_rad.tolist(),
+                p_gains=p, i_gains=i, d_gains=dd, s_sum_m2=c.s_sum_m2, mean_thrust_n=c.mean_thrust_n,
+                net_thrust_n=c.net_thrust_n, speed_m_s=c.speed_m_s, peak_torque_nm=c.peak_torque_nm.tolist(),
+                peak_speed_rad_s=c.peak_speed_rad_s.tolist(), peak_motor_duty=c.peak_motor_duty.tolist(),
+                binding=list(d.binding), solver_status=d.solver_status, solver_success=d.solver_success,
+                verdict=d.verdict, virtual_mass_kg_m=r.virtual_mass_kg_m))
     return rows
 
 
 #: The per-joint lists of ``design_rows`` and their CSV columns ({j}: the joint or link, 1-based).
-_JOINT_COLUMNS = dict(lengths_m="length_{j}_m", amplitudes_rad="amplitude_{j}_rad", phases_rad="phase_{j}_rad",
-                      amplitudes_deg="amplitude_{j}_deg", phases_deg="phase_{j}_deg", offsets_rad="offset_{j}_rad",
+_JOINT_COLUMNS = dict(lengths_m="length_{j}_m", command_amplitudes_rad="command_amplitude_{j}_rad",
+                      command_phases_rad="command_phase_{j}_rad", command_offsets_rad="command_offset_{j}_rad",
+                      command_amplitudes_deg="command_amplitude_{j}_deg", command_phases_deg="command_phase_{j}_deg",
+                      motion_amplitudes_rad="motion_amplitude_{j}_rad", motion_phases_rad="motion_phase_{j}_rad",
                       p_gains="p_gain_{j}", i_gains="i_gain_{j}", d_gains="d_gain_{j}",
                       peak_torque_nm="peak_torque_{j}_nm", peak_speed_rad_s="peak_speed_{j}_rad_s",
                       peak_motor_duty="peak_motor_duty_{j}")

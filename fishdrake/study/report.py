@@ -41,6 +41,10 @@ def study_table(results):
             notes.append(f"links ≥ {servo_min * 1e3:.1f} mm (the servo, as optimize-links) and the fin link ≥ "
                          f"{fin_min * 1e3:.1f} mm (50 mm fin chord + {LAST_LINK_SHELL_M * 1e3:.1f} mm shell, "
                          f"which optimize-links does not require)")
+    notes.append("wave-following: the lengths `fishdrake optimize-links --n-links N --base pinned` finds (joints "
+                 "on the wave, S_sum-optimal; optimize-links' default base follows the wave, which the rig's pinned "
+                 "first joint cannot); drivable opt.: the joints free to leave the wave under the servos' limits, a "
+                 "different question, so shorter first links")
     notes.append("motor duty: the peak of |τ|/τ_stall + |ω|/ω₀ (the XM430's torque–speed line; > 1: the servo "
                  "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: eq. (28) with the net thrust")
     for warning in warnings_of(results):
@@ -78,7 +82,7 @@ def short_binding(names):
 
 def front_table(results):
     """(headers, rows, notes): every optimum of the design question per species and N."""
-    headers = ["species", "N", "design", "lengths (mm)", "f (Hz)", "amplitudes (°)", "S_sum (mm²)", "thrust (mN)",
+    headers = ["species", "N", "design", "lengths (mm)", "f (Hz)", "joint amplitudes (°)", "S_sum (mm²)", "thrust (mN)",
                "net thrust (mN)", "speed (cm/s)", "motor duty", "binds", "status"]
     rows, notes = [], []
     for r in results:
