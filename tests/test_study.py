@@ -155,7 +155,7 @@ def test_the_study_reads_thrust_with_the_species_fitted_virtual_mass(two_link_fr
 
     assert two_link_front.virtual_mass_kg_m == load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
     assert "shipped trevally scenario" in two_link_front.virtual_mass_source
-    assert "trevally 0.6670 kg/m" in format_study([two_link_front])
+    assert "trevally 0.667 kg/m" in format_study([two_link_front])  # 0.6670 to 4 significant digits
 
 
 def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):

@@ -130,8 +130,10 @@ def validation_table(results):
             if not v.within_tolerance:
                 notes.append(f"{r.species}, N = {r.num_links}, {d.label}: {v.reason}")
     if rows:
-        notes.insert(0, f"sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, "
-                        f"{DEFAULT_VALIDATION_TIME_STEP_S * 1e3:g} ms steps) with the optimum's lengths and its command "
+        step = "the scenario's step" if DEFAULT_VALIDATION_TIME_STEP_S is None else \
+            f"{DEFAULT_VALIDATION_TIME_STEP_S * 1e3:g} ms steps"
+        notes.insert(0, f"sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, {step}) with the "
+                        f"optimum's lengths and its command "
                         f"to the servos; the study predicts the motion the servos produce from it (servo_model). "
                         f"'tracked motion': the study's model on the joint motion the simulated servos produced")
     return headers, rows, notes

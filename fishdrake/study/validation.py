@@ -22,11 +22,11 @@ VALIDATION_TIP_GAINS = DEFAULT_TIP_GAINS
 #: Simulated time of a validation run [s]: the periodic path repeats the converged period,
 #: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
 DEFAULT_VALIDATION_DURATION_S = 60.0
-#: The plant step of a validation run [s]: converged on the study's designs (the shipped 5 ms
-#: is not near the motor line on the stiff caudal servo until the servo law's fix: trevally
-#: N = 2 at 1.5 Hz, duty 0.99, its lag 31° at 5 ms, 6.3° at 1 ms, 6.1° at 0.25 ms, the law's
-#: 6.4°; mean thrust +0.9 % at 1 ms, +1.5 % at 0.25 ms).
-DEFAULT_VALIDATION_TIME_STEP_S = 1e-3
+#: The plant step of a validation run [s]; None: the scenario's (the shipped 5 ms, which the
+#: servo law's fix converged: trevally N = 2 and 3 front designs at 1.5 Hz and duty 0.99,
+#: mean thrust and speed at 5 ms within 0.05 % of 1 ms; before the fix the same design was
+#: −42 % at 5 ms).
+DEFAULT_VALIDATION_TIME_STEP_S = None
 #: Within this relative difference the study's prediction counts as confirmed.
 VALIDATION_TOLERANCE = 0.05
 
@@ -123,8 +123,9 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
                                          float(frequencies[0]), np.rad2deg(drive.offsets_rad).tolist())
     gains = list(design.gains) if design.gains else validation_gains(n)
     scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
-    scenario.driver = SimulatedTail(time_step_s=DEFAULT_VALIDATION_TIME_STEP_S if time_step_s is None
-                                    else float(time_step_s))
+    step = DEFAULT_VALIDATION_TIME_STEP_S if time_step_s is None else time_step_s
+    if step is not None:
+        scenario.driver = dataclasses.replace(scenario.driver, time_step_s=float(step))
     return scenario, validate_scenario
 
 
