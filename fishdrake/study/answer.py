@@ -3,18 +3,25 @@
 thesis's question, how many links and which lengths (``links_paragraph``).
 
 Which optimum to recommend is not in the thesis; it is the parameter ``objective`` with the
-default DEFAULT_RECOMMENDATION = "speed": the fastest optimum (eq. 28 with the net thrust)
-whose verdict is "ok" (a solution status, drivable, net thrust > 0), preferring those the
-swim diagram confirmed within its tolerance. "thrust" takes the most Lighthill
-thrust instead, "S_sum" the optimum closest to the wave.
+default DEFAULT_RECOMMENDATION = "thrust": the optimum with the most Lighthill mean thrust
+(eq. 20) whose verdict is "ok" (a solution status, drivable, net thrust > 0), preferring
+those the swim diagram confirmed within its tolerance. Not "speed" by default: today's net
+thrust, and eq. (28)'s speed with it, carry the fin's eq. (19) bluff-plate drag on top of
+Lighthill's reactive force (the free-swimming issue removes it), so the speeds are several
+times the thesis's; Lighthill's thrust does not depend on that drag. "speed" takes the fastest
+optimum, "S_sum" the one closest to the wave.
 """
 
 import numpy as np
 
 #: The recommended optimum of each species × N maximizes this (see the module docstring).
-DEFAULT_RECOMMENDATION = "speed"
+DEFAULT_RECOMMENDATION = "thrust"
 _KEYS = {"speed": lambda d: d.check.speed_m_s, "thrust": lambda d: d.check.mean_thrust_n,
          "S_sum": lambda d: -d.check.s_sum_m2}
+#: (name, value in its unit, unit) of each objective's figure in ``links_paragraph``.
+_FIGURES = {"speed": ("speed", lambda d: d.check.speed_m_s * 100, "cm/s"),
+            "thrust": ("Lighthill thrust", lambda d: d.check.mean_thrust_n * 1e3, "mN"),
+            "S_sum": ("S_sum", lambda d: d.check.s_sum_m2 * 1e6, "mm²")}
 
 
 def _confirmed(design):
@@ -72,26 +79,32 @@ def _by_n(results, species, pick):
     return {n: pick(r) for n, r in sorted(rows.items())}
 
 
+def _s_sum_steps(s_sum):
+    """"N a→b: S_sum ±x mm² (±y %)" for consecutive N (the relative change where S_sum ≥ 1 mm²)."""
+    ns = list(s_sum)
+    return ", ".join(f"N {a}→{b}: S_sum {s_sum[b] - s_sum[a]:+.3g} mm²"
+                     + (f" ({(s_sum[b] / s_sum[a] - 1) * 100:+.0f} %)" if s_sum[a] >= 1.0 else "")
+                     for a, b in zip(ns[:-1], ns[1:]))
+
+
 def links_paragraph(results, objective=DEFAULT_RECOMMENDATION):
     """The thesis's question in numbers: per species, how the S_sum optimum and the
-    recommended design's speed change from N to N + 1, and where three links stand."""
+    recommended design's figure (its objective's) change with N, and where three links stand."""
     chosen = {(r.species, r.num_links): d for r, d in recommended_designs(results, objective)}
+    name, figure, unit = _FIGURES[objective]
     lines = []
     for species in dict.fromkeys(r.species for r in results):
         s_sum = _by_n(results, species, lambda r: r.s_sum_design.check.s_sum_m2 * 1e6)
-        speed = {n: chosen[species, n].check.speed_m_s * 100 for n in s_sum if (species, n) in chosen}
         if len(s_sum) < 2:
             continue
-        steps = ", ".join(f"N {a}→{b}: S_sum {s_sum[b] - s_sum[a]:+.3g} mm² ({(s_sum[b] / s_sum[a] - 1) * 100:+.0f} %)"
-                          if s_sum[a] > 0 else f"N {a}→{b}: S_sum {s_sum[b] - s_sum[a]:+.3g} mm²"
-                          for a, b in zip(list(s_sum)[:-1], list(s_sum)[1:]))
-        text = f"{species}: the S_sum optimum under the servos, {steps}"
-        if speed:
-            best = max(speed, key=speed.get)
-            text += (f"; the recommended ({objective}) design's speed "
-                     + ", ".join(f"N = {n}: {v:.1f} cm/s" for n, v in speed.items())
-                     + f", fastest at N = {best}")
-            if 3 in speed:
-                text += f" (N = 3 reaches {speed[3] / speed[best] * 100:.0f} % of it)"
+        values = {n: figure(chosen[species, n]) for n in s_sum if (species, n) in chosen}
+        text = f"{species}: the S_sum optimum under the servos, {_s_sum_steps(s_sum)}"
+        if values:
+            best = max(values, key=values.get)
+            text += (f"; the recommended design's {name} " + ", ".join(f"N = {n}: {v:.3g} {unit}"
+                                                                      for n, v in values.items())
+                     + f", most at N = {best}")
+            if 3 in values and best != 3:
+                text += f" (N = 3 reaches {values[3] / values[best] * 100:.0f} % of it)"
         lines.append(text + ".")
     return lines

@@ -101,11 +101,11 @@ class Validation:
 
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
                         duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
-    """The tethered Scenario of an optimum: its link lengths and harmonic drive (the
-    scenario's ``drive``), the study's hydrodynamics and virtual mass (``study_virtual_mass``),
-    VALIDATION_*_GAINS on the servos, Lighthill's thrust with the load cell
-    driving the swim dynamics (the schema's default)."""
-    from fishdrake.scenario import HarmonicDriveConfig, SimulatedTail, validate_scenario
+    """The tethered Scenario of an optimum: its link lengths and the command it sends the
+    servos (``OptimalDesign.sent``, the scenario's ``drive``), the study's hydrodynamics and
+    virtual mass (``study_virtual_mass``), the design's gains (else VALIDATION_*_GAINS),
+    Lighthill's thrust with the load cell driving the swim dynamics (the schema's default)."""
+    from fishdrake.scenario import HarmonicDriveConfig, validate_scenario
 
     hydro = HydroConfig() if hydro is None else hydro
     n = len(design.lengths_m)
