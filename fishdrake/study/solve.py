@@ -327,10 +327,15 @@ def _front_point(setup, bound, z_start, z_free, previous):
     previous point itself (it meets this looser bound) is the fallback; the most thrust within
     the bound wins. Returns (design, z)."""
     design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, ())
-    retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, ())
+    options = [(design, z_next)]
+    if np.array_equal(z_start, z_free):  # one start: the same solve twice would give the same point
+        if setup.on_solve is not None:
+            setup.on_solve()  # the bar counts the solve it did not need
+    else:
+        retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, ())
+        options.append((retry, z_retry))
     z_prev = setup.pack_design(previous)
-    held = setup.finish(z_prev, "thrust", bound, design.solver_status, False, ())
-    options = [(design, z_next), (retry, z_retry), (held, z_prev)]
+    options.append((setup.finish(z_prev, "thrust", bound, design.solver_status, False, ()), z_prev))
     return max(options, key=lambda o: (_within(o[0], bound), o[0].check.mean_thrust_n * (1 + 1e-6 * o[0].solver_success)))
 
 
@@ -474,7 +479,9 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     task_options = dict(options)
     if solve_progress is not None:
         task_options["on_solve"] = (lambda: solve_progress.update(1)) if client is None else _tick_solve
-    tasks = [(name, n, task_options, store is not None) for name in names for n in link_counts]
+    # The most links first: the longest solves start first, so the workers finish together.
+    tasks = sorted([(name, n, task_options, store is not None) for name in names for n in link_counts],
+                   key=lambda task: -task[1])
     suffix = options_key(options)
     keys = [f"{name}:{n}:{suffix}" for name, n, _, _ in tasks]
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
@@ -501,4 +508,6 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     for (name, n, _, _), outcome in zip(tasks, outcomes):
         if not outcome.ok:
             raise RuntimeError(f"link study: {name}, N = {n} failed: {outcome.error}")
-    return [from_record(o.result) if store is not None else o.result for o in outcomes]
+    found = {(name, n): from_record(o.result) if store is not None else o.result
+             for (name, n, _, _), o in zip(tasks, outcomes)}
+    return [found[name, n] for name in names for n in link_counts]  # species by species, N ascending
