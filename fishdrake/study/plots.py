@@ -3,6 +3,7 @@ where the servos bind (``plot_front``)."""
 
 import numpy as np
 
+from fishdrake.study.answer import recommended_designs
 from fishdrake.study.models import ServoLimits
 from fishdrake.study.report import warnings_of
 
@@ -114,7 +115,8 @@ def plot_front(results, path, title=None, dpi=110):
     (max thrust for S_sum ≤ ε), the S_sum optimum at its left end and the speed optimum —
     with the marker naming the first servo-side constraint that binds (the motor line
     before the joint range, the heading and the frequency bound). Crosses: the swim
-    diagram's thrust where validated; hollow red rings: no solution status."""
+    diagram's thrust where validated; hollow red rings: no solution status; stars: the
+    recommended designs (``answer.recommended_designs``)."""
     from matplotlib.lines import Line2D
 
     from fishdrake.plotting import _new_figure
@@ -124,6 +126,7 @@ def plot_front(results, path, title=None, dpi=110):
     figure = _new_figure(width, 5.6)
     axes = np.atleast_1d(figure.subplots(1, max(len(species), 1), squeeze=False).ravel())
     counts = sorted({r.num_links for r in results if r.fits and r.designs})
+    recommended = recommended_designs(results)
     for ax, name in zip(axes, species):
         for r in [r for r in results if r.species == name and r.fits and r.designs]:
             color = f"C{counts.index(r.num_links)}"
@@ -138,6 +141,8 @@ def plot_front(results, path, title=None, dpi=110):
                     ax.plot([x], [y], "o", mfc="none", mec="tab:red", ms=13, mew=1.5)
                 if d.validation is not None:
                     ax.plot([d.validation.lighthill_thrust_n * 1e3], [y], "x", color=color, ms=7, mew=1.5)
+                if any(d is chosen for _, chosen in recommended):
+                    ax.plot([x], [y], "*", color=color, mec="k", ms=15, zorder=5)
         ax.set(xlabel="predicted mean thrust, eq. (20) at U = 0 (mN)", ylabel="S_sum (mm²)", title=name)
         ax.set_xscale("log")
         ax.grid(True, which="both", alpha=0.3)
@@ -152,6 +157,7 @@ def plot_front(results, path, title=None, dpi=110):
     handles += [Line2D([], [], marker="o", **gray, label="no servo-side bind"),
                 Line2D([], [], marker="o", mfc="white", **gray, label="max-speed design (open)"),
                 Line2D([], [], marker="x", **gray, label="swim diagram (validated)"),
+                Line2D([], [], marker="*", mec="k", ms=12, **gray, label="recommended design"),
                 Line2D([], [], marker="o", mfc="none", mec="tab:red", ls="none", ms=11,
                        label="no solution status / cannot drive")]
     figure.legend(handles=handles, loc="outside lower center", ncol=max(2, min(6, int(width // 2.4))), fontsize=8)
