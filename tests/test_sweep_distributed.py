@@ -244,7 +244,9 @@ def test_results_table_run_record_and_parquet(base, serial):
 
 
 def test_link_study_on_the_cluster_equals_in_process(cluster):
-    options = dict(samples=16, max_iterations=8)
+    # Converged solves of the S_sum optimum (what the assertions compare): an iterate cut off at an
+    # iteration limit amplifies the last-digit differences below into the sixth digit.
+    options = dict(samples=16, pareto_fractions=(), speed_design=False)
     here = link_study(("trevally",), (2, 3), **options)
     there = link_study(("trevally",), (2, 3), executor=cluster, **options)
     assert [(r.species, r.num_links) for r in there] == [("trevally", 2), ("trevally", 3)]
@@ -252,10 +254,13 @@ def test_link_study_on_the_cluster_equals_in_process(cluster):
     # sums are ordered differently than here and SNOPT's iterates differ in the last digits
     # (in a process started with OPENBLAS_NUM_THREADS=1 they agree bit for bit): the same
     # optimum to far inside the solver's tolerances (1e-4 optimality, 1e-6 feasibility).
+    # The objective is what SNOPT's 1e-4 optimality tolerance pins: S_sum to 1e-6. Near the flat
+    # optimum the lengths move ~√ of that: 2.5e-6 relative measured between the two (0.25 µm).
     for a, b in zip(here, there):
-        np.testing.assert_allclose(b.drivable.lengths_m, a.drivable.lengths_m, rtol=1e-6)
+        np.testing.assert_allclose(b.drivable.lengths_m, a.drivable.lengths_m, rtol=1e-5)
         assert b.drivable.s_sum_m2 == pytest.approx(a.drivable.s_sum_m2, rel=1e-6)
         assert (b.solver_status, b.drivable.feasible) == (a.solver_status, a.drivable.feasible)
+        assert a.solver_status == "kSolutionFound"
 
 
 def test_bad_scheduler_and_worker_arguments_fail_before_any_work(tmp_path, capsys, monkeypatch):

@@ -27,6 +27,9 @@ DEFAULT_VALIDATION_DURATION_S = 60.0
 #: mean thrust and speed at 5 ms within 0.05 % of 1 ms; before the fix the same design was
 #: −42 % at 5 ms).
 DEFAULT_VALIDATION_TIME_STEP_S = None
+#: The servos' motion matches the predicted response within these (amplitude ratio − 1, lag).
+MOTION_TOLERANCE = 0.02
+MOTION_LAG_TOLERANCE_DEG = 2.0
 #: Within this relative difference the study's prediction counts as confirmed.
 VALIDATION_TOLERANCE = 0.05
 
@@ -83,20 +86,45 @@ class Validation:
         return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
 
     @property
+    def tracked_net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.tracked_net_thrust_n)
+
+    def _tracking(self, moving):
+        return ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.1f} %, lag {self.phase_lag_deg[j]:+.1f}°"
+                         for j in moving)
+
+    @property
     def reason(self):
-        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when it does not)."""
+        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when
+        it does not), by cause: the servos' motion (amplitude off by more than
+        MOTION_TOLERANCE or lag beyond MOTION_LAG_TOLERANCE_DEG), else the water model on the
+        motion they produced, else the net thrust's sensitivity to the motion's uncommanded
+        harmonics, else the swim dynamics."""
         if self.within_tolerance:
             return ""
         moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
         if moving.size == 0:
             return "no joint moves"
-        tracking = ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.0f} %, lag {self.phase_lag_deg[j]:+.1f}°"
-                             for j in moving)
         distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
-        return (f"the servos' motion against the study's predicted response (amplitude, lag): {tracking}; joint "
-                f"{distorted + 1} has {self.harmonic_distortion[distorted] * 100:.0f} % of its motion beyond the first "
-                f"harmonic; the study's model on the simulated joint motion gives the simulated Lighthill thrust "
-                f"within {abs(self.tracked_thrust_difference) * 100:.1f} %")
+        harmonics = (f"joint {distorted + 1} has {self.harmonic_distortion[distorted] * 100:.0f} % of its motion "
+                     f"beyond the first harmonic")
+        off = (np.abs(self.amplitude_ratio[moving] - 1) > MOTION_TOLERANCE) | \
+            (np.abs(self.phase_lag_deg[moving]) > MOTION_LAG_TOLERANCE_DEG)
+        if np.any(off):
+            return (f"the servos' motion differs from the study's predicted response (amplitude reached, lag): "
+                    f"{self._tracking(moving)}; {harmonics}")
+        if abs(self.tracked_thrust_difference) > VALIDATION_TOLERANCE:
+            return (f"the water model: the study's model on the simulated motion gives Lighthill's thrust "
+                    f"{self.tracked_thrust_difference * 100:+.1f} % off the simulation's")
+        if abs(self.net_thrust_difference) > abs(self.thrust_difference) + VALIDATION_TOLERANCE / 2:
+            return (f"the net thrust is {self.net_thrust_difference * 100:+.1f} % off (Lighthill's "
+                    f"{self.thrust_difference * 100:+.1f} %), and the speed follows it: the study's model on the "
+                    f"simulated motion gives the net thrust within {abs(self.tracked_net_thrust_difference) * 100:.1f} "
+                    f"%, so the panels' drag on the motion's uncommanded higher harmonics makes the difference "
+                    f"(the motion: {self._tracking(moving)}; {harmonics})")
+        return (f"the swim dynamics: thrust within {abs(self.thrust_difference) * 100:.1f} % and net thrust within "
+                f"{abs(self.net_thrust_difference) * 100:.1f} %, speed {self.speed_difference * 100:+.1f} % (eq. 28's "
+                f"steady speed against the simulated swim's)")
 
 
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
