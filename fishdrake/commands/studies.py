@@ -172,6 +172,12 @@ def _study_links_options(args):
     return names, counts, options
 
 
+def _validation_options(args):
+    """validate_study's options from the command line (also the key of its stored runs)."""
+    return dict(hydro=None, virtual_mass_kg_m=args.virtual_mass, duration_s=args.validation_duration,
+                time_step_s=None)
+
+
 def _study_links_run(args, names, counts, options, out, executor):
     """The solves (a bar in solves) and the validation runs, each stored in ``out`` as it
     finishes. Returns the results (validated where asked)."""
@@ -189,8 +195,8 @@ def _study_links_run(args, names, counts, options, out, executor):
         total = sum(len(r.designs) for r in results if r.fits)
         with tqdm(total=total, desc="swim-diagram validation", unit="run", file=sys.stderr,
                   disable=args.quiet) as bar:
-            validate_study(results, progress=bar, executor=executor, virtual_mass_kg_m=args.virtual_mass,
-                           duration_s=args.validation_duration, store=out / "validations.jsonl")
+            validate_study(results, progress=bar, executor=executor, store=out / "validations.jsonl",
+                           **_validation_options(args))
     return results
 
 
@@ -224,21 +230,26 @@ def _study_links_report(args, results, out, options, partial=False):
 
 
 def run_study_links(args):
-    from fishdrake.executor import ResultStore
-    from fishdrake.study import from_record
+    from fishdrake.report import output_folder
 
     names, counts, options = _study_links_options(args)
     executor = executor_from_args(args)
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}"
-    out.mkdir(parents=True, exist_ok=True)
+    with output_folder(args.out if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}") as out:
+        return _study_links_into(args, names, counts, options, executor, out)
+
+
+def _study_links_into(args, names, counts, options, executor, out):
+    """The study into the checked folder ``out``: stored as it goes, reported at the end or on Ctrl-C."""
+    from fishdrake.study import stored_study
+
     try:
         with executor:
             results = _study_links_run(args, names, counts, options, out, executor)
     except KeyboardInterrupt:
-        results = [from_record(record["result"]) for record in ResultStore(out / "designs.jsonl").records()[0].values()]
-        validations = ResultStore(out / "validations.jsonl").records()[0]
+        results = stored_study(out, names, counts, options, _validation_options(args))
+        runs = sum(d.validation is not None for r in results if r.fits for d in r.designs)
         print(f"fishdrake study links: interrupted; {len(results)} finished design(s) are in "
-              f"{out / 'designs.jsonl'} and {len(validations)} validation run(s) in {out / 'validations.jsonl'}; "
+              f"{out / 'designs.jsonl'} and {runs} validation run(s) in {out / 'validations.jsonl'}; "
               f"rerun the same command with --out {out} to compute the rest", file=sys.stderr)
         _study_links_report(args, results, out, options, partial=True)
         return 130

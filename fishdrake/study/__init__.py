@@ -90,7 +90,8 @@ from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validatio
                                         VALIDATION_TOLERANCE, Validation, validate_design, validate_study,
                                         validation_scenario)
 from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, recommended_designs, recommended_table
-from fishdrake.study.records import (design_rows, from_record, to_record, validation_rows, write_outputs)
+from fishdrake.study.records import (design_rows, from_record, stored_study, to_record, validation_rows,
+                                     write_outputs)
 from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, command_phasor,
                                         default_gains, effort_harmonic_residual, servo_command, si_gains)
 
@@ -106,7 +107,7 @@ __all__ = [
     "effort_harmonic_residual", "format_answer", "format_study", "from_record", "front_table",
     "harmonic_trajectory", "kinematic_optimum", "link_study", "links_paragraph", "lower_link_bounds",
     "optimize_design", "plot_front", "plot_study", "recommended_designs", "recommended_table", "servo_command",
-    "shape_drive", "short_binding", "si_gains", "solve_count", "study_table", "study_virtual_mass", "to_record",
-    "validate_design", "validate_study", "validation_gains", "validation_rows", "validation_scenario",
+    "shape_drive", "short_binding", "si_gains", "solve_count", "stored_study", "study_table", "study_virtual_mass",
+    "to_record", "validate_design", "validate_study", "validation_gains", "validation_rows", "validation_scenario",
     "validation_table", "water_params", "wave_trajectory", "write_outputs"
 ]

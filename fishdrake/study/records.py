@@ -182,3 +182,33 @@ def write_outputs(results, folder, partial=False):
         paths.append(folder / "validation.json")
         paths[-1].write_text(json.dumps(dict(partial=bool(partial), validations=checked), indent=1, allow_nan=True))
     return paths
+
+
+def stored_study(folder, species_names, link_counts, options, validation_options=None):
+    """The designs of this study (these species, N and options) that ``folder``'s stores hold,
+    in species × N order, with the validation runs stored for them attached: what an
+    interrupted study had finished."""
+    import pathlib
+
+    from fishdrake.executor import ResultStore
+
+    folder = pathlib.Path(folder)
+    designs = ResultStore(folder / "designs.jsonl").records()[0]
+    runs = ResultStore(folder / "validations.jsonl").records()[0]
+    suffix = options_key(options)
+    run_suffix = None if validation_options is None else options_key(validation_options)
+    results = []
+    for name in species_names:
+        for n in link_counts:
+            record = designs.get(f"{name}:{n}:{suffix}")
+            if record is None:
+                continue
+            result = from_record(record["result"])
+            for d in (result.designs if result.fits else []):
+                key = design_key(name, d)
+                found = [r for k, r in runs.items() if k.startswith(key + ":") and
+                         (run_suffix is None or k.split(":")[4] == run_suffix)]
+                if found:
+                    d.validation = from_record(found[-1]["result"])
+            results.append(result)
+    return results
