@@ -27,6 +27,9 @@ DEFAULT_VALIDATION_DURATION_S = 60.0
 #: mean thrust and speed at 5 ms within 0.05 % of 1 ms; before the fix the same design was
 #: −42 % at 5 ms).
 DEFAULT_VALIDATION_TIME_STEP_S = None
+#: A joint the study moves less than this [rad] is idle (it holds its link against the others):
+#: its amplitude ratio and lag are not reported (the optimizer's floor is 1e-6 rad).
+IDLE_AMPLITUDE_RAD = 1e-4
 #: The servos' motion matches the predicted response within these (amplitude ratio − 1, lag).
 MOTION_TOLERANCE = 0.02
 MOTION_LAG_TOLERANCE_DEG = 2.0
@@ -177,7 +180,7 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     first = offsets + amps * np.sin(2 * np.pi * design.frequency_hz * t[window][:, None] + phases)
     distortion = np.sqrt(np.mean((q - first) ** 2, axis=0)) / np.maximum(amps / np.sqrt(2), 1e-12)
     predicted = design.drive  # the motion the study predicts the servos produce
-    moving = predicted.amplitudes_rad > 1e-6
+    moving = predicted.amplitudes_rad > IDLE_AMPLITUDE_RAD
     lag = np.rad2deg(np.angle(np.exp(1j * (predicted.phases_rad - phases))))
     loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
     # The thrust and the drag depend on the motion's q and v alone (v̇ only enters the torques).
