@@ -1,0 +1,237 @@
+"""Validation in the swim diagram: each optimum's lengths and drive run through
+``fishdrake.simulate.run`` (the same diagram ``fishdrake simulate`` runs, tethered, the
+servos' PID on the MultibodyPlant), compared with the study's prediction (``Validation``),
+with the study's model re-evaluated on the joint motion the simulated servos produced."""
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from fishdrake.kinematics import fit_first_harmonic
+from fishdrake.scenario import HydroConfig, Scenario
+from fishdrake.study.models import PlanarTail, study_virtual_mass, tail_setup
+from fishdrake.study.servo_model import DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, default_gains
+
+#: The swim diagram's servo gains for an N-link tail (Dynamixel units), unless a design
+#: carries its own (``OptimalDesign.gains``): see ``servo_model.default_gains``.
+VALIDATION_BODY_GAINS = DEFAULT_BODY_GAINS
+VALIDATION_TIP_GAINS = DEFAULT_TIP_GAINS
+#: Simulated time of a validation run [s]: the periodic path repeats the converged period,
+#: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
+DEFAULT_VALIDATION_DURATION_S = 60.0
+#: The plant step of a validation run [s]; None: the scenario's (the shipped 5 ms, which the
+#: servo law's fix converged: trevally N = 2 and 3 front designs at 1.5 Hz and duty 0.99,
+#: mean thrust and speed at 5 ms within 0.05 % of 1 ms; before the fix the same design was
+#: −42 % at 5 ms).
+DEFAULT_VALIDATION_TIME_STEP_S = None
+#: A joint the study moves less than this [rad] is idle (it holds its link against the others):
+#: its amplitude ratio and lag are not reported (the optimizer's floor is 1e-6 rad).
+IDLE_AMPLITUDE_RAD = 1e-4
+#: The servos' motion matches the predicted response within these (amplitude ratio − 1, lag).
+MOTION_TOLERANCE = 0.02
+MOTION_LAG_TOLERANCE_DEG = 2.0
+#: Within this relative difference the study's prediction counts as confirmed.
+VALIDATION_TOLERANCE = 0.05
+
+
+def validation_gains(num_links):
+    """(P, I, D) per joint of an N-link tail in the swim diagram (Dynamixel units)."""
+    return default_gains(num_links)
+
+
+@dataclass
+class Validation:
+    """An optimum run in the swim diagram (``simulate.run``) against the study's prediction.
+
+    ``tracked_*`` re-evaluates the study's model on the joint motion the simulated servos
+    actually produced (their measured angles and rates over the analysis window), which
+    separates the servos' tracking from the rest of the model; ``amplitude_ratio``,
+    ``phase_lag_deg`` and ``harmonic_distortion`` describe that tracking per joint."""
+
+    lighthill_thrust_n: float  # simulated mean of eq. (20) at the tip
+    net_thrust_n: float  # simulated mean load-cell thrust
+    speed_m_s: float  # simulated steady speed (eq. 22–28 driven by the load cell)
+    predicted_lighthill_thrust_n: float
+    predicted_net_thrust_n: float
+    predicted_speed_m_s: float
+    tracked_lighthill_thrust_n: float
+    tracked_net_thrust_n: float
+    amplitude_ratio: np.ndarray  # measured / predicted first-harmonic amplitude per joint (nan: idle joint)
+    phase_lag_deg: np.ndarray  # per joint: the measured motion's lag behind the predicted one
+    harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
+    wall_time_s: float
+
+    @staticmethod
+    def _difference(simulated, predicted):
+        return (simulated - predicted) / abs(predicted) if predicted else math.nan
+
+    @property
+    def thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.predicted_lighthill_thrust_n)
+
+    @property
+    def net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.predicted_net_thrust_n)
+
+    @property
+    def speed_difference(self):
+        return self._difference(self.speed_m_s, self.predicted_speed_m_s)
+
+    @property
+    def tracked_thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
+
+    @property
+    def within_tolerance(self):
+        return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
+
+    @property
+    def tracked_net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.tracked_net_thrust_n)
+
+    def _tracking(self, moving):
+        return ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.1f} %, lag {self.phase_lag_deg[j]:+.1f}°"
+                         for j in moving)
+
+    @property
+    def reason(self):
+        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when
+        it does not), by cause: the servos' motion (amplitude off by more than
+        MOTION_TOLERANCE or lag beyond MOTION_LAG_TOLERANCE_DEG), else the water model on the
+        motion they produced, else the net thrust's sensitivity to the motion's uncommanded
+        harmonics, else the swim dynamics."""
+        if self.within_tolerance:
+            return ""
+        moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
+        if moving.size == 0:
+            return "no joint moves"
+        distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
+        harmonics = (f"joint {distorted + 1} has {self.harmonic_distortion[distorted] * 100:.0f} % of its motion "
+                     f"beyond the first harmonic")
+        off = (np.abs(self.amplitude_ratio[moving] - 1) > MOTION_TOLERANCE) | \
+            (np.abs(self.phase_lag_deg[moving]) > MOTION_LAG_TOLERANCE_DEG)
+        if np.any(off):
+            return (f"the servos' motion differs from the study's predicted response (amplitude reached, lag): "
+                    f"{self._tracking(moving)}; {harmonics}")
+        if abs(self.tracked_thrust_difference) > VALIDATION_TOLERANCE:
+            return (f"the water model: the study's model on the simulated motion gives Lighthill's thrust "
+                    f"{self.tracked_thrust_difference * 100:+.1f} % off the simulation's")
+        if abs(self.net_thrust_difference) > abs(self.thrust_difference) + VALIDATION_TOLERANCE / 2:
+            return (f"the net thrust is {self.net_thrust_difference * 100:+.1f} % off (Lighthill's "
+                    f"{self.thrust_difference * 100:+.1f} %), and the speed follows it: the study's model on the "
+                    f"simulated motion gives the net thrust within {abs(self.tracked_net_thrust_difference) * 100:.1f} "
+                    f"%, so the panels' drag on the motion's uncommanded higher harmonics makes the difference "
+                    f"(the motion: {self._tracking(moving)}; {harmonics})")
+        return (f"the swim dynamics: thrust within {abs(self.thrust_difference) * 100:.1f} % and net thrust within "
+                f"{abs(self.net_thrust_difference) * 100:.1f} %, speed {self.speed_difference * 100:+.1f} % (eq. 28's "
+                f"steady speed against the simulated swim's)")
+
+
+def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
+                        duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """The tethered Scenario of an optimum: its link lengths and the command it sends the
+    servos (``OptimalDesign.sent``, the scenario's ``drive``), the study's hydrodynamics and
+    virtual mass (``study_virtual_mass``), the design's gains (else VALIDATION_*_GAINS),
+    Lighthill's thrust with the load cell driving the swim dynamics (the schema's default)."""
+    from fishdrake.scenario import HarmonicDriveConfig, validate_scenario
+
+    hydro = HydroConfig() if hydro is None else hydro
+    n = len(design.lengths_m)
+    scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s))
+    scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
+    m, _ = study_virtual_mass(species_name, virtual_mass_kg_m, hydro)
+    _, tail, m = tail_setup(design.lengths_m, hydro, m, None)
+    scenario.tail.fin_width_m = tail.fin_width_m
+    scenario.hydro = dataclasses.replace(hydro, virtual_mass_kg_m=m)
+    drive = design.sent
+    frequencies = np.unique(np.atleast_1d(drive.frequency_hz))
+    if frequencies.size != 1:
+        raise ValueError(f"validation runs a drive of one frequency; this one has {frequencies.tolist()} Hz")
+    scenario.drive = HarmonicDriveConfig(np.rad2deg(drive.amplitudes_rad).tolist(), np.rad2deg(drive.phases_rad).tolist(),
+                                         float(frequencies[0]), np.rad2deg(drive.offsets_rad).tolist())
+    gains = list(design.gains) if design.gains else validation_gains(n)
+    scenario.servo.p_gains, scenario.servo.i_gains, scenario.servo.d_gains = (list(g) for g in zip(*gains))
+    step = DEFAULT_VALIDATION_TIME_STEP_S if time_step_s is None else time_step_s
+    if step is not None:
+        scenario.driver = dataclasses.replace(scenario.driver, time_step_s=float(step))
+    return scenario, validate_scenario
+
+
+def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
+                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+    """Runs ``design`` (an OptimalDesign) in the swim diagram and compares (``Validation``)."""
+    from fishdrake import ports
+    from fishdrake.simulate import run
+
+    scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
+                                                      time_step_s)
+    start = time.perf_counter()
+    validate_scenario(scenario)
+    result = run(scenario)
+    summary, logs = result.summary, result.logs
+    t = logs.time_s
+    window = t >= summary.window_s[0] - 1e-9
+    q = logs[ports.POSITION_MEASURED][window]
+    v = logs[ports.VELOCITY_MEASURED][window]
+    offsets, amps, phases = fit_first_harmonic(t[window], q, design.frequency_hz)
+    first = offsets + amps * np.sin(2 * np.pi * design.frequency_hz * t[window][:, None] + phases)
+    distortion = np.sqrt(np.mean((q - first) ** 2, axis=0)) / np.maximum(amps / np.sqrt(2), 1e-12)
+    predicted = design.drive  # the motion the study predicts the servos produce
+    moving = predicted.amplitudes_rad > IDLE_AMPLITUDE_RAD
+    lag = np.rad2deg(np.angle(np.exp(1j * (predicted.phases_rad - phases))))
+    loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
+    # The thrust and the drag depend on the motion's q and v alone (v̇ only enters the torques).
+    chain = loads.chain_loads(q, v, np.zeros_like(q))
+    tracked_thrust = float(np.mean(chain.thrust))
+    return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
+                      design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
+                      tracked_thrust, float(tracked_thrust - np.mean(chain.drag_x)),
+                      np.where(moving, amps / np.where(moving, predicted.amplitudes_rad, 1.0), np.nan),
+                      np.where(moving, lag, np.nan),
+                      np.where(moving, distortion, np.nan), time.perf_counter() - start)
+
+
+def _validation_task(task):
+    species_name, design, options, as_record = task
+    validation = validate_design(species_name, design, **options)
+    if as_record:
+        from fishdrake.study.records import to_record
+
+        return to_record(validation)
+    return validation
+
+
+def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
+                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None):
+    """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
+    ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
+    per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
+    once, and runs it already holds (same species, design and options) are read back, not
+    run again. Returns the number of runs."""
+    from fishdrake.executor import Executor
+    from fishdrake.study.records import design_key, from_record, options_key
+
+    options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s)
+    targets = [(r, d) for r in results if r.fits for d in r.designs]
+    tasks = [(r.species, d, options, store is not None) for r, d in targets]
+    executor = Executor(workers=0) if executor is None else executor
+    suffix = options_key(options)
+    keys = [f"{design_key(r.species, d)}:{suffix}" for r, d in targets]
+    if len(set(keys)) != len(keys):  # the same optimum twice in one row (e.g. the speed optimum kept the front's)
+        keys = [f"{key}:{i}" for i, key in enumerate(keys)]
+    if store is not None and progress is not None:  # runs finished before (a resumed study)
+        from fishdrake.executor import ResultStore
+
+        stored = (store if isinstance(store, ResultStore) else ResultStore(store)).records()[0]
+        progress.update(sum(key in stored for key in keys))
+    outcomes = executor.map(_validation_task, tasks, keys, store=store,
+                            on_result=None if progress is None else lambda i, outcome: progress.update(1))
+    for (r, d), outcome in zip(targets, outcomes):
+        if not outcome.ok:
+            raise RuntimeError(f"link study validation: {r.species}, N = {r.num_links}, '{d.label}' failed: "
+                               f"{outcome.error}")
+        d.validation = from_record(outcome.result) if store is not None else outcome.result
+    return len(targets)
