@@ -329,8 +329,10 @@ def read_samples_csv(path):
         raise ValueError(f"{path}: no samples")
     header = rows[0]
     body = [r for r in rows[1:] if len(r) == len(header)]  # a row cut by a crash is left out
-    data = np.array([[float(x) if x not in ("", "nan") else math.nan for x in r] for r in body], dtype=float)
-    return {name: data[:, k] for k, name in enumerate(header)}
+    numeric = [k for k, name in enumerate(header) if name != "flags"]  # flags: the rig's fault marks (text)
+    data = np.array([[float(r[k]) if r[k] not in ("", "nan") else math.nan for k in numeric] for r in body],
+                    dtype=float).reshape(len(body), len(numeric))
+    return {header[k]: data[:, j] for j, k in enumerate(numeric)}
 
 
 def analyze_run(folder, laser_csv=None, laser_map=None, virtual_mass_kg_m=None, params=None,

@@ -59,10 +59,17 @@ def test_startup_writes_gains_after_mode_and_table_holds_them(emu):
             assert emu.table(dxl_id, "min_position_limit") == 1366
             assert emu.table(dxl_id, "max_position_limit") == 2730
             assert emu.table(dxl_id, "return_delay_time") == 0
-            assert emu.table(dxl_id, "bus_watchdog") == 0  # armed by the first cycle ...
+            assert emu.table(dxl_id, "bus_watchdog") == 100  # 2 s / 20 ms, armed ...
             assert emu.table(dxl_id, "torque_enable") == 1
+            # ... before torque went on: no moment with torque and without a watchdog
+            writes = [(a, d) for _, i, a, d in emu.writes if i == dxl_id]
+            torque_on = writes.index((64, b"\x01"))
+            assert (98, b"\x64") in writes[:torque_on] and (98, b"\x00") not in writes[torque_on:]
+            # the servo-side limits the rig relies on, from the rig file (factory defaults)
+            assert (emu.table(dxl_id, "shutdown"), emu.table(dxl_id, "pwm_limit"),
+                    emu.table(dxl_id, "current_limit")) == (52, 885, 1193)
+            assert {63, 36, 38} <= set(seq[:seq.index(64, 1)])  # written while torque was off
         assert bus.cycle([0, 0, 0])
-        assert [emu.table(i, "bus_watchdog") for i in (1, 2, 3)] == [100] * 3  # ... 2 s / 20 ms
     finally:
         bus.close()
     assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [0, 0, 0]
@@ -261,17 +268,18 @@ def test_ctrl_c_mid_transaction_releases_port_and_torque(emu):
 
 def test_startup_clears_a_tripped_watchdog(emu):
     bus = start_bus(emu, bus_watchdog_s=0.2)
-    time.sleep(0.35)  # however long the host takes before its first cycle ...
-    assert emu.table(1, "bus_watchdog") == 0  # ... the watchdog is not armed yet
+    assert emu.table(1, "bus_watchdog") == 10  # armed with torque on
     assert bus.cycle([0, 0, 0])
     time.sleep(0.35)  # host silent past the 0.2 s watchdog
     _wait_for_table(emu, 1, "bus_watchdog", 0xFF)
     value, error = bus.read_item(1, "bus_watchdog")
     assert value == 0xFF
     bus.close()
+    before = len(emu.writes)
     bus = start_bus(emu, bus_watchdog_s=0.2)
     try:
-        assert emu.table(1, "bus_watchdog") == 0  # the trip cleared by start-up
+        watchdog_writes = [d for _, i, a, d in list(emu.writes)[before:] if i == 1 and a == 98]
+        assert watchdog_writes == [b"\x00", b"\x0a"]  # the trip cleared by start-up, then armed
         assert bus.cycle([0.2, 0, 0])
         assert emu.table(1, "bus_watchdog") == 10
         assert emu.table(1, "goal_position") == 2048 + round(0.2 / RAD_PER_PULSE)
@@ -280,11 +288,11 @@ def test_startup_clears_a_tripped_watchdog(emu):
 
 
 def _hold_still(bus, emu, angles):
-    """Torque off everywhere (goal writes still accepted) and the servos parked at
-    ``angles``, so the emulator's table is the truth a fresh reading must show."""
-    for dxl_id in (1, 2, 3):
-        bus._write(dxl_id, "torque_enable", 0)
+    """The emulator's servo model frozen (torque stays on: a limp servo is a fault) and
+    the servos parked at ``angles``, so the emulator's table is the truth a fresh
+    reading must show."""
     with emu.lock:
+        emu.frozen = True
         for dxl_id, angle in zip((1, 2, 3), angles):
             emu.servos[dxl_id].theta, emu.servos[dxl_id].omega = angle, 0.0
 

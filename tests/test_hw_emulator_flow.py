@@ -5,6 +5,7 @@ another; how each wrong or missing port is refused, naming the port it is about;
 
 import _thread
 import importlib.util
+import csv
 import json
 import math
 import os
@@ -157,8 +158,9 @@ def test_no_load_cell_runs_with_nan_thrust_on_an_emulated_bus(tmp_path, capsys):
     assert emu.device_path in summary["emulated"]["how"]
     metadata = json.loads((folders[0] / "metadata.json").read_text())
     assert metadata["rig"]["load_cell"]["port"] == ""
-    thrust = [row.split(",")[-1] for row in (folders[0] / "samples.csv").read_text().splitlines()[1:]]
-    assert thrust and all(math.isnan(float(value)) for value in thrust)
+    with open(folders[0] / "samples.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(math.isnan(float(r["thrust_n"])) and math.isnan(float(r["cell_age_s"])) for r in rows)
 
 
 def test_a_dry_run_without_a_load_cell_starts_only_the_bus_emulator(tmp_path, capsys):

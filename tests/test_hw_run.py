@@ -60,7 +60,7 @@ def _completion(rows, tolerance_s=1.0):
 def _check_rows_complete(metadata, rows, upto_s):
     header, body = rows[0], rows[1:]
     assert header == metadata["columns"]
-    assert len(header) == 4 + 5 * 3 + 1
+    assert len(header) == 4 + 5 * 3 + 3  # ... thrust_n, cell_age_s, flags
     times = [float(r[0]) for r in body]
     assert all(len(r) == len(header) for r in body)  # no partial row
     assert all(b > a for a, b in zip(times, times[1:]))

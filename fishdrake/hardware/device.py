@@ -6,24 +6,39 @@ stuffed, CRC-checked and parsed by the SDK's ``PacketHandler`` (``txPacket``,
 ``rxPacket``); which reply belongs to which request is decided here (see "Replies").
 
 Start-up (``open``), in this order, each write checked and retried:
-  1. the baud rate is validated (the XM430 ∩ SDK set; 28800 is refused), the port opened;
-  2. every configured ID is pinged and its model number checked (1020);
+  1. the baud rate is validated (the XM430 ∩ SDK set; 28800 is refused), the port
+     locked (``portlock``: a second process is refused, naming the holder, before any
+     byte is sent) and opened;
+  2. every configured ID is pinged and its model number checked (1020), and its status
+     block read: a Status Return Level below 2 (the servo would not answer writes) is
+     set back to 2 first;
   3. Torque Enable (64) := 0;
   4. Operating Mode (11) := 3 (position) — this resets the gains, so next:
   5. Position D/I/P Gains (80/82/84) := the rig's (thesis Table 3.3);
-  6. Max/Min Position Limit (48/52) := the joint limits in pulses;
+  6. Max/Min Position Limit (48/52) := the joint limits in pulses; Shutdown (63), PWM
+     Limit (36) and Current Limit (38) := the rig's (``shutdown_bits``, ``pwm_limit``,
+     ``current_limit``);
   7. Return Delay Time (9);
   8. Bus Watchdog (98) := 0 (clears a trip);
-  9. Torque Enable := 1.
-The watchdog gets its configured value at the first ``cycle``, so that the time the
-host needs between start-up and the control loop (building the diagram) cannot trip it.
+  9. (``enable_torque``, part of ``open`` unless ``open(torque=False)``) Bus Watchdog
+     := its configured value — armed *before* torque goes on, so no moment has torque
+     without a watchdog — then Torque Enable := 1 on each servo, one sync read, and
+     each servo's Torque Enable read back (a servo that did not take it is a fault).
+A run script opens with ``torque=False``, builds its diagram, and calls
+``enable_torque`` just before the control loop's first cycle, so the seconds a busy
+host needs to build the diagram cannot trip the armed watchdog.
 
 Each cycle (``cycle``): one sync write of Goal Position (116, 4 B) — radians to pulses,
 2048 = 0 rad, clamped to the joint limits — and one sync read of the contiguous Present
 Current (126, 2 B, signed) · Velocity (128, 4 B, signed) · Position (132, 4 B, signed)
-block. Every ``health_check_every`` cycles one servo (round robin) has its Hardware
-Error Status (70) and its Bus Watchdog (98) read with single READs: a tripped watchdog
-(−1) means the servo stopped and ignores goal writes, which is a fault.
+block. Every ``health_check_every`` cycles one servo (round robin) has its status block
+(Shutdown 63 … Hardware Error Status 70, one 8-byte READ) and its Bus Watchdog (98)
+read, so each servo is checked at least every ``health_check_every`` × N cycles
+(``rig.servo_check_interval_s``). A servo found limp is a ``ServoLimp`` fault naming it:
+Torque Enable reading 0 (dropped torque), or a Bus Watchdog reading 0 after it was
+armed (its RAM went back to defaults: a reboot or brown-out, which also drops torque).
+A tripped watchdog (−1) means the servo stopped and ignores goal writes, also a fault.
+``verified_at[id]`` is the host time of each servo's last check that found it holding.
 
 Replies. The bus carries no sequence numbers, so a reply that arrives after its
 request timed out would otherwise be taken as the answer to the next request with the
@@ -51,7 +66,10 @@ Faults: a failed transaction is retried up to ``max_retries`` times; a cycle who
 reads all fail keeps the last measurement (``fresh`` False), and failing cycles are
 tolerated for ``error_budget_s`` (DHI's error_timeout_ms idea). Past the budget, on a
 confirmed hardware error, or if the port itself fails, ``BusFault`` is raised naming
-the servo(s). ``close()`` turns torque off on every servo (each write acknowledged or
+the servo(s). A silent bus is given up on in bounded time: once a settle finds no
+servo answering, the bus counts as silent, and until a reply comes again each request
+gets one attempt (no retries) and each settle one barrier, so the time from silence to
+the fault and the torque-off attempts is bounded by ``rig.give_up_time_s``. ``close()`` turns torque off on every servo (each write acknowledged or
 reported as not), releases the port and clears the SDK's ``port.is_using`` flag, which
 an interrupted transaction leaves set. It holds SIGINT/SIGTERM/SIGHUP back while it
 works, is safe to call again after an interruption (it finishes the servos not yet
@@ -68,6 +86,7 @@ from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, COMM_TX_FAIL, PacketHan
 from fishdrake import servo
 from fishdrake.hardware import control_table as ct
 from fishdrake.hardware import protocol as p
+from fishdrake.hardware.portlock import PortLock
 from fishdrake.hardware.shutdown import deferred_signals
 
 ADDR_TORQUE_ENABLE = ct.ITEMS["torque_enable"].address
@@ -78,14 +97,37 @@ SDK_REPLY_TIMEOUT_S = 0.034  # the SDK's allowance beyond wire time: 2 × 16 ms 
 _BARRIER_LENGTHS = (4, 5, 6, 7)  # READ lengths used by no other request of this module
 _STATUS_OVERHEAD = 11  # header 4, ID, LEN 2, INST, ERR, CRC 2
 _INSTRUCTION_OVERHEAD = 10  # header 4, ID, LEN 2, INST, CRC 2
+# Status block: Shutdown (63), Torque Enable (64), LED (65), 66–67 (reserved), Status
+# Return Level (68), Registered Instruction (69), Hardware Error Status (70). 8 bytes: a
+# length no other request of this module uses.
+STATUS_BLOCK_ADDRESS = 63
+STATUS_BLOCK_SIZE = 8
 
 
 class BusFault(RuntimeError):
-    """A fatal bus or servo fault. ``servo_ids`` names the servos involved."""
+    """A fatal bus or servo fault. ``servo_ids`` names the servos involved; ``kind`` is
+    the row flag a run logs for it (``comm``, ``port``, ``hwerror``, ``watchdog``,
+    ``limp``, ``config``)."""
 
-    def __init__(self, message, servo_ids=()):
+    kind = "comm"
+
+    def __init__(self, message, servo_ids=(), kind=None):
         super().__init__(message)
         self.servo_ids = tuple(servo_ids)
+        if kind is not None:
+            self.kind = kind
+
+
+class ServoLimp(BusFault):
+    """A servo found without torque (dropped torque, or a reboot/brown-out)."""
+
+    kind = "limp"
+
+
+def decode_status_block(data):
+    """{shutdown, torque_enable, status_return_level, hardware_error} of the 8-byte block at 63."""
+    return {"shutdown": data[0], "torque_enable": data[1], "status_return_level": data[5],
+            "hardware_error": data[7]}
 
 
 def to_signed(value, bits):
@@ -138,7 +180,9 @@ class TailBus:
     def __init__(self, port_name, baud, joint_ids, gains, lower_limits_rad, upper_limits_rad,
                  joint_names=None, return_delay_time_us=0, bus_watchdog_s=0.2,
                  operating_mode=ct.MODE_POSITION, max_retries=2, error_budget_s=0.5,
-                 health_check_every=10, log=print, reply_timeout_s=SDK_REPLY_TIMEOUT_S):
+                 health_check_every=10, log=print, reply_timeout_s=SDK_REPLY_TIMEOUT_S,
+                 shutdown_bits=ct.ITEMS["shutdown"].default, pwm_limit=ct.ITEMS["pwm_limit"].default,
+                 current_limit=ct.ITEMS["current_limit"].default):
         validate_baud(baud)
         self.port_name = port_name
         self.baud = baud
@@ -154,7 +198,13 @@ class TailBus:
         self.error_budget_s = error_budget_s
         self.health_check_every = max(1, int(health_check_every))
         self.reply_timeout_s = reply_timeout_s
+        self.shutdown_bits = int(shutdown_bits)
+        self.pwm_limit = int(pwm_limit)
+        self.current_limit = int(current_limit)
         self.log = log or (lambda message: None)
+        self.lock = PortLock(port_name, "servo port")
+        self.verified_at = {}  # id -> host time of the last check that found it holding torque
+        self._bus_silent = False  # no servo answered the last settle: no retries until one does
         self.port = None
         self.packet_handler = PacketHandler(2.0)
         self.is_open = False
@@ -185,7 +235,7 @@ class TailBus:
                    rig.lower_limits_rad, rig.upper_limits_rad, rig.joint_names,
                    rig.return_delay_time_us, rig.bus_watchdog_s, rig.operating_mode,
                    rig.max_retries, rig.error_budget_s, rig.health_check_every, log,
-                   rig.reply_timeout_s)
+                   rig.reply_timeout_s, rig.shutdown_bits, rig.pwm_limit, rig.current_limit)
 
     def label(self, dxl_id):
         return f"servo ID {dxl_id} ({self.names[self.ids.index(dxl_id)]})"
@@ -201,14 +251,19 @@ class TailBus:
         return set(self.torque_off_ids) == set(self.ids)
 
     # start-up -----------------------------------------------------------------
-    def open(self):
-        """The start-up sequence in the module docstring. On any failure torque is turned
-        off and the port released before the exception propagates."""
+    def open(self, torque=True):
+        """The start-up sequence in the module docstring (steps 1–8, and 9 unless
+        ``torque=False``: then call ``enable_torque`` before the first ``cycle``). On
+        any failure torque is turned off and the port released before the exception
+        propagates. A port held by another process raises ``PortBusy`` (a ValueError)
+        before any byte is sent."""
+        self.lock.acquire()
         try:
             self._open_port()
             atexit.register(self.close)
             for dxl_id in self.ids:
                 self._check_model(dxl_id)
+                self._check_status_return_level(dxl_id)
             for dxl_id in self.ids:
                 self._write(dxl_id, "torque_enable", 0)
             for dxl_id, gains in zip(self.ids, self.gains):
@@ -222,20 +277,46 @@ class TailBus:
             for k, dxl_id in enumerate(self.ids):
                 self._write(dxl_id, "max_position_limit", int(pulses_high[k]))
                 self._write(dxl_id, "min_position_limit", int(pulses_low[k]))
+                self._write(dxl_id, "shutdown", self.shutdown_bits)
+                self._write(dxl_id, "pwm_limit", self.pwm_limit)
+                self._write(dxl_id, "current_limit", self.current_limit)
                 self._write(dxl_id, "return_delay_time", int(round(self.return_delay_time_us / 2)))
-                self._write(dxl_id, "bus_watchdog", 0)  # clears a trip; armed by the first cycle
+                self._write(dxl_id, "bus_watchdog", 0)  # clears a trip; armed just before torque on
             self.torque_off_ids = []
             self._watchdog_armed = False
+            if not self._read_state():
+                raise BusFault(f"first sync read on {self.port_name} failed; not answering: "
+                               f"{self._who(self._silent)}", self._silent or self.ids)
+            self.commanded = self.position.copy()
+            if torque:
+                self.enable_torque()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def enable_torque(self):
+        """Step 9 of the start-up: arms the Bus Watchdog, then Torque Enable := 1 on each
+        servo, a sync read, and each servo's Torque Enable read back. On any failure
+        torque is turned off and the port released before the exception propagates."""
+        try:
+            if self.bus_watchdog_s:
+                for dxl_id in self.ids:
+                    self._write(dxl_id, "bus_watchdog", int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
+            self._watchdog_armed = True
             for dxl_id in self.ids:
                 self.torque_on = True  # from the first torque-on write, close() must undo it
                 self._write(dxl_id, "torque_enable", 1)
             if not self._read_state():
-                raise BusFault(f"first sync read on {self.port_name} failed; not answering: "
+                raise BusFault(f"first sync read after torque on ({self.port_name}) failed; not answering: "
                                f"{self._who(self._silent)}", self._silent or self.ids)
             self._check_alerts()
+            now = time.monotonic()
+            for dxl_id in self.ids:
+                self._check_holding(dxl_id, now, when="after torque on")
             self.commanded = self.position.copy()  # torque-on holds the present position
             self.log(f"bus {self.port_name} @ {self.baud}: servos {self.ids} in position mode, "
-                     f"torque on")
+                     f"watchdog {self.bus_watchdog_s} s armed, torque on")
         except BaseException:
             self.close()
             raise
@@ -258,7 +339,7 @@ class TailBus:
     def _port_failed(self, what, error):
         self.port.is_using = False
         return BusFault(f"servo bus {self.port_name} failed during {what}: "
-                        f"{type(error).__name__}: {error}", self.ids)
+                        f"{type(error).__name__}: {error}", self.ids, kind="port")
 
     def _send(self, packet, what):
         """Transmits one instruction (the SDK clears stale input first). Raises BusFault
@@ -298,6 +379,7 @@ class TailBus:
                 if error & p.ERR_ALERT and reply_id in self.ids:
                     self._alerts.add(reply_id)
                 if reply_id == dxl_id and n == n_data:
+                    self._bus_silent = False
                     return COMM_SUCCESS, error, bytes(packet[9:9 + n])
                 self.stale_replies += 1
         except Exception as error:
@@ -314,6 +396,8 @@ class TailBus:
         wire = _INSTRUCTION_OVERHEAD + len(params) + _STATUS_OVERHEAD + n_data
         result = COMM_TX_FAIL
         for attempt in range(self.max_retries + 1):
+            if attempt and self._bus_silent:
+                break  # nobody answers: no retries until someone does (bounded give-up)
             if attempt:
                 self.retries += 1
                 self._settle(what)
@@ -332,7 +416,8 @@ class TailBus:
         discards it (the barrier of the module docstring). False if no servo answered."""
         self.barriers += 1
         candidates = ([self._last_answered] if self._last_answered is not None else []) + self.ids
-        for dxl_id in candidates[:self.max_retries + 2]:
+        # On a silent bus one barrier: it notices a servo coming back, and no reply is owed.
+        for dxl_id in candidates[:1 if self._bus_silent else self.max_retries + 2]:
             self._barrier_count += 1
             n = _BARRIER_LENGTHS[self._barrier_count % len(_BARRIER_LENGTHS)]
             packet = _instruction_packet(dxl_id, p.READ, p.u16(0) + p.u16(n))
@@ -342,8 +427,11 @@ class TailBus:
             if self._receive(dxl_id, n, deadline, what)[0] == COMM_SUCCESS:
                 self._last_answered = dxl_id
                 return True
+        if self._bus_silent:
+            return False
         # Nobody answers: all that can be done is wait out one reply timeout, then drop.
         self._receive(-1, 0, time.monotonic() + self._timeout(64), what)
+        self._bus_silent = True
         return False
 
     def _check_model(self, dxl_id):
@@ -365,6 +453,58 @@ class TailBus:
                                f"{', '.join(ct.decode_hardware_error(status))} (Hardware Error Status "
                                f"= 0x{status:02X}); power-cycle or REBOOT it (only a reboot clears it)",
                                [dxl_id])
+
+    def read_status(self, dxl_id):
+        """The servo's status block (``decode_status_block``) by one READ, or None if no
+        matching reply came."""
+        result, _, data = self._exchange("read of the status block", dxl_id, p.READ,
+                                         p.u16(STATUS_BLOCK_ADDRESS) + p.u16(STATUS_BLOCK_SIZE), STATUS_BLOCK_SIZE)
+        return decode_status_block(data) if result == COMM_SUCCESS else None
+
+    def _check_status_return_level(self, dxl_id):
+        """A Status Return Level below 2 leaves writes unanswered (the SDK cannot know):
+        set it back to 2 with a write that expects no status, and check it took."""
+        status = self.read_status(dxl_id)
+        if status is None or status["status_return_level"] >= 2:
+            return
+        item = ct.ITEMS["status_return_level"]
+        self._send(_instruction_packet(dxl_id, p.WRITE, p.u16(item.address) + bytes((2,))), "status return level")
+        time.sleep(self._timeout(_INSTRUCTION_OVERHEAD + 3))
+        status = self.read_status(dxl_id)
+        if status is None or status["status_return_level"] != 2:
+            raise BusFault(f"{self.label(dxl_id)}: Status Return Level is "
+                           f"{None if status is None else status['status_return_level']} and could not be set "
+                           f"to 2; it would not answer writes", [dxl_id], kind="config")
+        self.log(f"{self.label(dxl_id)}: Status Return Level was below 2 (writes unanswered); set to 2")
+
+    def _check_holding(self, dxl_id, now, when="mid-run"):
+        """Reads the servo's status block (and Bus Watchdog): raises the hardware-error,
+        limp or watchdog fault it shows; records ``verified_at`` if it holds torque. A
+        servo that does not answer is left to the error budget."""
+        status = self.read_status(dxl_id)
+        if status is None:
+            return
+        if status["hardware_error"]:
+            confirmed = self._confirmed_hardware_error(dxl_id)
+            if confirmed:
+                raise self._hardware_fault(dxl_id, confirmed)
+        watchdog = None
+        if self.bus_watchdog_s:
+            watchdog, _ = self.read_item(dxl_id, "bus_watchdog")
+        armed = int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S))
+        rebooted = self.bus_watchdog_s and watchdog == 0
+        if not status["torque_enable"] or rebooted:
+            why = (f"its Bus Watchdog reads 0 (armed to {armed} at start-up) and Torque Enable reads "
+                   f"{status['torque_enable']}: its RAM went back to defaults (a reboot or brown-out)"
+                   if rebooted else "Torque Enable reads 0 (torque was switched on at start-up): it dropped torque")
+            raise ServoLimp(f"{self.label(dxl_id)} found limp {when}: {why}; the tail no longer follows it",
+                            [dxl_id])
+        if watchdog == 0xFF:
+            raise BusFault(f"{self.label(dxl_id)}: its bus watchdog tripped (Bus Watchdog reads -1): "
+                           f"the host sent nothing for more than {self.bus_watchdog_s} s, so the servo "
+                           f"stopped and ignores goal positions; check the host's load", [dxl_id],
+                           kind="watchdog")
+        self.verified_at[dxl_id] = now
 
     def _write(self, dxl_id, item_name, value):
         item = ct.ITEMS[item_name]
@@ -407,13 +547,9 @@ class TailBus:
         True if fresh measurements were read. Raises BusFault past the error budget or
         on a confirmed hardware error."""
         now = time.monotonic() if now is None else now
-        if not self._watchdog_armed:
-            # Armed here, not in open(): whatever the host does between start-up and the
-            # first cycle (building a diagram takes seconds on a busy machine) must not
-            # trip it. Until then torque is on and the servos hold their position.
-            for dxl_id in self.ids:
-                self._write(dxl_id, "bus_watchdog", int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
-            self._watchdog_armed = True
+        if not self.torque_on:
+            raise RuntimeError("TailBus.cycle before enable_torque(): open() the bus with torque, or call "
+                               "enable_torque() first")
         pulses, self.commanded = goal_pulses(theta_desired_rad, self.lower, self.upper)
         params = p.sync_write_params(ADDR_GOAL_POSITION, 4, {i: int(v) for i, v in zip(self.ids, pulses)})
         self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_WRITE, params), "sync write")
@@ -429,7 +565,7 @@ class TailBus:
                 self._raise_comm_fault(now - self._failing_since)
         self._check_alerts()
         if fresh and self.cycles % self.health_check_every == 0:
-            self._health_check()
+            self._health_check(now)
         return fresh
 
     def _read_state(self):
@@ -439,6 +575,8 @@ class TailBus:
         params = p.sync_read_params(ct.PRESENT_BLOCK_ADDRESS, size, self.ids)
         wire = _INSTRUCTION_OVERHEAD + len(params) + len(self.ids) * (_STATUS_OVERHEAD + size)
         for attempt in range(self.max_retries + 1):
+            if attempt and self._bus_silent:
+                break
             if attempt:
                 self.retries += 1
                 self._settle("sync read")
@@ -466,7 +604,7 @@ class TailBus:
     def _hardware_fault(self, dxl_id, status):
         return BusFault(f"{self.label(dxl_id)} reports a hardware error: "
                         f"{', '.join(ct.decode_hardware_error(status))} (Hardware Error Status = "
-                        f"0x{status:02X}, read twice); the servo has shut down", [dxl_id])
+                        f"0x{status:02X}, read twice); the servo has shut down", [dxl_id], kind="hwerror")
 
     def _check_alerts(self):
         """Confirms the hardware error of every servo whose status showed the Alert bit."""
@@ -480,21 +618,13 @@ class TailBus:
             self.log(f"{self.label(dxl_id)}: Alert bit seen but Hardware Error Status is not "
                      f"confirmed non-zero; not treated as a fault")
 
-    def _health_check(self):
+    def _health_check(self, now):
+        # Round robin. A tripped watchdog (host silent too long) stops the servo and makes
+        # it ignore goal writes, and a servo without torque follows nothing; a sync write
+        # cannot report either: the tail would stand still while the reads stay fresh.
         dxl_id = self.ids[self._health_index % len(self.ids)]
         self._health_index += 1
-        status = self._confirmed_hardware_error(dxl_id)
-        if status:
-            raise self._hardware_fault(dxl_id, status)
-        if self.bus_watchdog_s:
-            # A tripped watchdog (host silent too long) stops the servo and makes it ignore
-            # goal writes, which a sync write cannot report: the tail would stand still
-            # while the reads stay fresh.
-            value, _ = self.read_item(dxl_id, "bus_watchdog")
-            if value == 0xFF:
-                raise BusFault(f"{self.label(dxl_id)}: its bus watchdog tripped (Bus Watchdog reads -1): "
-                               f"the host sent nothing for more than {self.bus_watchdog_s} s, so the servo "
-                               f"stopped and ignores goal positions; check the host's load", [dxl_id])
+        self._check_holding(dxl_id, now)
 
     def _who(self, ids):
         return ", ".join(self.label(i) for i in ids) if ids else "no single servo (all answer ping)"
@@ -515,6 +645,7 @@ class TailBus:
         signals wait until it is done; calling it again finishes what an interruption
         left (servos not yet acknowledged)."""
         if self.port is None:
+            self.lock.release()
             return list(self.torque_off_ids)
         with deferred_signals():
             self.port.is_using = False  # an interrupted transaction leaves it set (DSDK #247)
@@ -539,6 +670,7 @@ class TailBus:
             self.port.is_using = False
             self.torque_on = False
             atexit.unregister(self.close)
+            self.lock.release()
         if was_open:
             missing = [i for i in self.ids if i not in self.torque_off_ids]
             if missing:

@@ -39,11 +39,18 @@ Bus watchdog (register 98): while torque is on, a servo that hears no instructio
 value × 20 ms stops (Goal Position := Present Position), reads back −1 (0xFF), and
 answers goal writes with a Data Range Error until 0 is written.
 
+Status Return Level (register 68, RAM, default 2), as the e-Manual defines it: 0 = a
+status packet for PING only, 1 = for PING and READ (and the reads of SYNC_READ and
+BULK_READ), 2 = for every instruction. A broadcast never gets a status except for
+PING and the reads.
+
 Fault injection (thread-safe; see the methods): dropped replies, corrupt CRCs, late
 replies (sent after a delay, holding up the bus behind them as a stalled USB adapter
 would), a silent ID, a hardware error (Hardware Error Status bits, torque off, Alert bit on every
-status until REBOOT), and the bus vanishing (the pty closes, as when a USB adapter is
-unplugged).
+status until REBOOT), a servo that reboots by itself (a brown-out: RAM back to
+defaults, so torque off and the watchdog 0), a servo that drops torque (Torque Enable
+:= 0, as a second program writing it would), and the bus vanishing (the pty closes, as
+when a USB adapter is unplugged).
 """
 
 import collections
@@ -305,6 +312,16 @@ def open_raw_pty():
     return master, slave, os.ttyname(slave)
 
 
+def answers(servo_, instruction):
+    """True if ``servo_``'s Status Return Level (68) sends a status for ``instruction``."""
+    level = servo_.table[68]
+    if instruction == p.PING:
+        return True
+    if instruction in (p.READ, p.SYNC_READ, p.BULK_READ):
+        return level >= 1
+    return level >= 2
+
+
 class ServoBusEmulator:
     """Servos on one emulated half-duplex bus, reachable at ``device_path``.
 
@@ -342,6 +359,9 @@ class ServoBusEmulator:
         self._packet = None  # the instruction being answered
         self.sent = collections.deque(maxlen=4096)  # (time due, id, status bytes) sent
         self._vanish_at = None
+        # Tests: True stops the servo model (each horn stays at its θ, set by hand),
+        # torque on or not; the present registers still follow θ.
+        self.frozen = False
         self._master = self._slave = None
         self._thread = None
         self._running = False
@@ -406,6 +426,17 @@ class ServoBusEmulator:
         """Servo ``dxl_id`` shuts down with Hardware Error Status ``bits``."""
         with self.lock:
             self.servos[dxl_id].inject_hardware_error(bits)
+
+    def reboot_servo(self, dxl_id):
+        """Servo ``dxl_id`` reboots by itself (a brown-out): RAM back to defaults, so
+        Torque Enable 0, Bus Watchdog 0, gains and goal at their defaults; EEPROM kept."""
+        with self.lock:
+            self.servos[dxl_id].reboot()
+
+    def drop_torque(self, dxl_id):
+        """Servo ``dxl_id``'s Torque Enable := 0 (nothing else changes)."""
+        with self.lock:
+            self.servos[dxl_id].table[64] = 0
 
     def vanish(self, after_s=0.0):
         """The bus disappears (the pty master closes) ``after_s`` seconds from now."""
@@ -503,14 +534,18 @@ class ServoBusEmulator:
                     last += self.physics_step_s
                     self.physics_time_s += self.physics_step_s
                     for s in self.servos.values():
-                        s.step(self.physics_step_s, last)
+                        if self.frozen:
+                            s._update_present(0.0, 0.0)
+                        else:
+                            s.step(self.physics_step_s, last)
                 if now - last > 0.2:
                     last = now
 
     def _crc_error(self, raw):
-        """A unicast packet with a bad CRC: that servo answers CRC Error (0x03)."""
+        """A unicast packet with a bad CRC: that servo answers CRC Error (0x03) (if its
+        Status Return Level answers that instruction)."""
         s = self.servos.get(raw[4])
-        if s is None or s.silent:
+        if s is None or s.silent or (len(raw) > 7 and not answers(s, raw[7])):
             return []
         s.last_heard = time.monotonic()
         status = self._status(s, s.error_byte(p.ERR_CRC))
@@ -565,7 +600,7 @@ class ServoBusEmulator:
         out = []
 
         def reply(servo_, error, data=b""):
-            if servo_.silent:
+            if servo_.silent or not answers(servo_, inst):
                 return
             status = self._status(servo_, error, data)
             if status is not None:

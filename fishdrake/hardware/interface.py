@@ -13,6 +13,8 @@ import numpy as np
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from fishdrake import ports
+from fishdrake.hardware.device import BusFault
+from fishdrake.hardware.loadcell import LoadCellMonitor
 
 
 class RealtimeFault(RuntimeError):
@@ -54,6 +56,15 @@ class HardwareTailInterface(LeafSystem):
     ``sample_listener(record)``, if given, is called after every update with a dict of
     the sample, so a run script can log each one as it is measured.
 
+    Faults in the data: each record carries ``cell_age`` (the load-cell reading's age
+    [s], NaN without one) and ``flags`` (a list: the load cell's ``CELL_FLAGS``, and
+    for a bus fault its ``kind`` with the servo's joint name, e.g. ``limp:joint2``). A
+    ``BusFault`` or a stopping ``LoadCellFault`` is raised after its cycle's record was
+    passed to the listener, so the row that found it is in the log; a BusFault gets
+    ``t_s`` (the simulated time of that cycle) and, for a servo, ``verified_t_s`` (when
+    a check last found it holding torque). ``load_cell`` is a ``LoadCellReader`` or a
+    ``LoadCellMonitor`` (a reader is monitored without a stall bound).
+
     Real time: each update measures its lateness, the host time elapsed since the first
     update minus the simulated time elapsed (how far the rig runs behind the drive's
     clock), and passes it to the listener as ``lateness``. With ``realtime_tolerance_s``
@@ -70,6 +81,8 @@ class HardwareTailInterface(LeafSystem):
         if realtime_action not in ("stop", "flag"):
             raise ValueError(f"realtime_action {realtime_action!r}: allowed 'stop' or 'flag'")
         self.bus = bus
+        if load_cell is not None and not isinstance(load_cell, LoadCellMonitor):
+            load_cell = LoadCellMonitor(load_cell, stall_s=None)
         self.load_cell = load_cell
         self.period_s = float(period_s)
         self.sample_listener = sample_listener
@@ -114,9 +127,22 @@ class HardwareTailInterface(LeafSystem):
                     f"(tolerance {tolerance} s): the rig would be driven slower than the drive's frequency",
                     lateness)
         desired = self._desired.Eval(context)
-        fresh = self.bus.cycle(desired)
-        thrust = self.load_cell.thrust() if self.load_cell is not None else math.nan
         bus = self.bus
+        flags, fault, fresh = [], None, False
+        try:
+            fresh = bus.cycle(desired, now=host)
+        except BusFault as error:
+            fault = error
+            fault.t_s = context.get_time()
+            names = [bus.names[bus.ids.index(i)] for i in fault.servo_ids if i in bus.ids]
+            flags.append(fault.kind + (":" + "+".join(names) if len(names) == 1 else ""))
+            if len(names) == 1 and fault.servo_ids[0] in bus.verified_at:
+                fault.verified_t_s = fault.t_s - (host - bus.verified_at[fault.servo_ids[0]])
+        thrust, cell_age = math.nan, math.nan
+        if self.load_cell is not None:
+            thrust, cell_age, cell_flags = self.load_cell.sample(time.monotonic())
+            flags += cell_flags
+            fault = fault or self.load_cell.pending_fault
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.concatenate([bus.commanded, bus.position, bus.velocity, bus.current, [thrust]]))
         if self.sample_listener is not None:
@@ -124,8 +150,10 @@ class HardwareTailInterface(LeafSystem):
                 "t": context.get_time(), "host_time": host, "lateness": lateness, "fresh": bool(fresh),
                 "desired": np.array(desired), "commanded": bus.commanded.copy(),
                 "position": bus.position.copy(), "velocity": bus.velocity.copy(),
-                "current": bus.current.copy(), "thrust": thrust,
+                "current": bus.current.copy(), "thrust": thrust, "cell_age": cell_age, "flags": flags,
             })
+        if fault is not None:
+            raise fault
         return EventStatus.Succeeded()
 
 

@@ -3,8 +3,15 @@
 Line protocol of ``hw/hx711_loadcell/hx711_loadcell.ino`` (one line per conversion,
 10 SPS with the RATE pin low; docs/hardware.md#load-cell-stream)::
 
-    fishdrake-hx711 ready gain=128      (banner, after each reset)
-    HX711,<raw>                         (raw 24-bit two's-complement reading, decimal)
+    fishdrake-hx711 ready gain=128 protocol=2     (banner, after each reset)
+    HX711,<seq>,<raw>,<CC>                        (protocol 2)
+
+``seq`` counts conversions 0–65535 and wraps (from 0 after each reset); ``raw`` is the
+24-bit two's-complement reading, decimal; ``CC`` is the CRC-8 (polynomial 0x07, initial
+0, ``crc8``) of the text before its comma, two upper-case hex digits. A line whose CRC
+does not match is rejected (lost bytes joining two lines no longer pass as one large
+reading) and a gap in ``seq`` counts the lines lost. The older sketch's lines
+``HX711,<raw>`` (protocol 1) are still read, with a warning (no integrity check).
 
 The prefix makes a partial line (the Uno resets on port open; a USB hiccup drops bytes)
 fail to parse instead of yielding a wrong number. ``LoadCellReader`` timestamps each
@@ -16,7 +23,14 @@ sample on the host when its line arrives (the HX711's internal oscillator is not
 
 ``calibrate`` fits raw = offset + k·m·g by least squares over known masses (the thesis
 used 6.5 g and 4 g, plus the empty pan) and reports the RMS residual in newtons.
-``LoadCellEmulator`` streams such lines on a pty for dry runs and tests.
+
+Health (``LoadCellMonitor``, once per control cycle): the age of the newest reading;
+a stall (no reading for ``stall_s``), a disconnect (the port failed), the HX711's
+saturation codes 8388607 / −8388608 (out of range: logged as NaN, not ±83 N), and
+implausible jumps (a reading more than ``max_jump_counts`` from the last good one,
+not confirmed by the next, is rejected) are flagged per row and counted.
+``LoadCellEmulator`` streams such lines on a pty for dry runs and tests, and can
+stall, disconnect, join two lines (lost bytes) and saturate.
 """
 
 import collections
@@ -31,20 +45,58 @@ import numpy as np
 import serial
 
 G = 9.80665  # standard gravity [m/s²]
-LINE = re.compile(r"^HX711,(-?\d{1,8})$")
+LINE = re.compile(r"^HX711,(-?\d{1,8})$")  # protocol 1 (no integrity)
+LINE_V2 = re.compile(r"^(HX711,(\d{1,5}),(-?\d{1,8})),([0-9A-F]{2})$")
 RAW_MIN, RAW_MAX = -0x800000, 0x7FFFFF
-BANNER = "fishdrake-hx711 ready gain=128"
+SATURATED = (RAW_MIN, RAW_MAX)  # the HX711's out-of-range codes
+SEQ_MODULO = 65536
+BANNER = "fishdrake-hx711 ready gain=128 protocol=2"
+BANNER_PREFIX = "fishdrake-hx711"
+
+
+def crc8(data):
+    """CRC-8, polynomial x⁸ + x² + x + 1 (0x07), initial 0, no reflection: the sketch's."""
+    crc = 0
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x07) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc
+
+
+def format_line(seq, raw):
+    """A protocol-2 sample line (without the line end)."""
+    body = f"HX711,{seq % SEQ_MODULO},{raw}"
+    return f"{body},{crc8(body.encode('ascii')):02X}"
+
+
+def parse_sample(line):
+    """(kind, raw, seq) of one line: kind "ok" (protocol 2, CRC good), "old" (protocol 1),
+    "checksum" (protocol-2 shape, CRC wrong), "range" (beyond 24 bits), "banner", or
+    "garbled" (anything else, raw and seq None)."""
+    if isinstance(line, (bytes, bytearray)):
+        line = line.decode("ascii", errors="replace")
+    text = line.strip()
+    if text.startswith(BANNER_PREFIX):
+        return "banner", None, None
+    match = LINE_V2.match(text)
+    if match:
+        body, seq, raw, crc = match.group(1), int(match.group(2)), int(match.group(3)), int(match.group(4), 16)
+        if crc8(body.encode("ascii")) != crc or seq >= SEQ_MODULO:
+            return "checksum", None, None
+        return ("ok" if RAW_MIN <= raw <= RAW_MAX else "range"), raw, seq
+    match = LINE.match(text)
+    if match:
+        raw = int(match.group(1))
+        return ("old" if RAW_MIN <= raw <= RAW_MAX else "range"), raw, None
+    return "garbled", None, None
 
 
 def parse_line(line):
-    """The raw count of a sample line, or None for a banner, partial or garbage line."""
-    if isinstance(line, (bytes, bytearray)):
-        line = line.decode("ascii", errors="replace")
-    match = LINE.match(line.strip())
-    if not match:
-        return None
-    value = int(match.group(1))
-    return value if RAW_MIN <= value <= RAW_MAX else None
+    """The raw count of a sample line (either protocol, CRC checked), or None for a
+    banner, partial, corrupt or garbage line."""
+    kind, raw, _ = parse_sample(line)
+    return raw if kind in ("ok", "old") else None
 
 
 @dataclass(frozen=True)
@@ -95,13 +147,21 @@ class LoadCellReader:
     """Reads the Arduino's stream in a background thread.
 
     ``latest()`` gives (host time [s, time.monotonic], raw) of the newest sample;
-    ``thrust()`` the newest force [N] (NaN before the first sample). The newest ``keep``
-    samples are also kept in ``samples`` for tare and calibration (bounded, so a long
-    run's memory stays flat); ``total`` counts every sample. ``skipped`` counts
-    rejected lines.
+    ``thrust()`` the newest force [N] (NaN before the first sample, and for a
+    saturated reading). The newest ``keep`` samples are also kept in ``samples`` for
+    tare and calibration (bounded, so a long run's memory stays flat); ``total`` counts
+    every sample. ``skipped`` counts rejected lines; ``counts`` says why (``checksum``,
+    ``garbled``, ``range``), and counts ``lost`` lines (gaps in the sequence numbers),
+    ``old_format`` lines, ``saturated`` readings and ``jump_rejected`` readings (with
+    ``max_jump_counts`` set: a reading further than that from the last good one is
+    rejected unless the next confirms the new level). ``protocol`` is 2, or 1 once an
+    old-format line was read (``warn`` is called once with the warning). The port is
+    locked (``portlock``) while open: a second process is refused, naming the holder.
+    ``error`` is set (and ``error_at``, host time) if the port fails: a disconnect.
     """
 
-    def __init__(self, port, baud=57600, calibration=None, open_timeout_s=3.0, keep=2000):
+    def __init__(self, port, baud=57600, calibration=None, open_timeout_s=3.0, keep=2000,
+                 max_jump_counts=0.0, warn=None):
         self.port_name = port
         self.baud = baud
         self.calibration = calibration
@@ -111,16 +171,28 @@ class LoadCellReader:
         self.keep = keep
         self.skipped = 0
         self.banners = 0
+        self.counts = collections.Counter()
+        self.protocol = 2
+        self.max_jump_counts = float(max_jump_counts or 0.0)
+        self.warn = warn or (lambda message: None)
+        self._last_seq = None
+        self._last_good = None
+        self._candidate = None
         self._serial = None
         self._thread = None
         self._running = False
         self._lock = threading.Lock()
         self.error = None
+        self.error_at = None
+        from fishdrake.hardware.portlock import PortLock
+        self.port_lock = PortLock(port, "load-cell port")
 
     def open(self):
+        self.port_lock.acquire()
         try:
             self._serial = serial.Serial(self.port_name, self.baud, timeout=0.05)
         except (serial.SerialException, OSError) as error:
+            self.port_lock.release()
             raise ValueError(f"cannot open load-cell port {self.port_name!r}: {error}") from None
         self._running = True
         self._thread = threading.Thread(target=self._run, name="load-cell-reader", daemon=True)
@@ -135,6 +207,7 @@ class LoadCellReader:
                 # read what is there (at least 1 byte), so each line is stamped on arrival
                 chunk = self._serial.read(max(1, self._serial.in_waiting))
             except (serial.SerialException, OSError, TypeError) as error:
+                self.error_at = time.monotonic()
                 self.error = error
                 return
             if not chunk:
@@ -148,18 +221,45 @@ class LoadCellReader:
                     if parse_line(line) is not None:
                         self.skipped += 1
                         continue
-                text = line.decode("ascii", errors="replace").strip()
-                if text.startswith("fishdrake-hx711"):
-                    self.banners += 1
-                    continue
-                raw = parse_line(text)
-                if raw is None:
-                    if text:
-                        self.skipped += 1
-                    continue
-                with self._lock:
-                    self.samples.append((now, raw))
-                    self.total += 1
+                self._take(line, now)
+
+    def _take(self, line, now):
+        """One received line: counted, checked and (if it is a reading) kept."""
+        kind, raw, seq = parse_sample(line)
+        if kind == "banner":
+            self.banners += 1
+            self._last_seq = None  # the sketch restarts its count
+            return
+        if kind not in ("ok", "old"):
+            if line.strip():
+                self.skipped += 1
+                self.counts[kind] += 1
+            return
+        if kind == "old":
+            if self.protocol != 1:
+                self.protocol = 1
+                self.warn(f"load cell on {self.port_name} sends the old line format HX711,<raw> (no sequence "
+                          f"number or checksum: lost bytes cannot be told from a reading); flash "
+                          f"hw/hx711_loadcell/hx711_loadcell.ino")
+            self.counts["old_format"] += 1
+        elif self._last_seq is not None:
+            self.counts["lost"] += (seq - self._last_seq - 1) % SEQ_MODULO
+        if seq is not None:
+            self._last_seq = seq
+        saturated = raw in SATURATED
+        if saturated:
+            self.counts["saturated"] += 1
+        elif self.max_jump_counts and self._last_good is not None \
+                and abs(raw - self._last_good) > self.max_jump_counts:
+            if self._candidate is None or abs(raw - self._candidate) > self.max_jump_counts:
+                self._candidate = raw  # a spike, or the first reading of a new level
+                self.counts["jump_rejected"] += 1
+                return
+        if not saturated:
+            self._last_good, self._candidate = raw, None
+        with self._lock:
+            self.samples.append((now, raw))
+            self.total += 1
 
     def close(self):
         self._running = False
@@ -170,6 +270,7 @@ class LoadCellReader:
                 self._serial.close()
             except Exception:
                 pass
+        self.port_lock.release()
 
     def __enter__(self):
         return self.open()
@@ -183,7 +284,7 @@ class LoadCellReader:
 
     def thrust(self):
         _, raw = self.latest()
-        if raw is None or self.calibration is None:
+        if raw is None or self.calibration is None or raw in SATURATED:
             return math.nan
         return float(self.calibration.newtons(raw))
 
@@ -218,14 +319,119 @@ class LoadCellReader:
         return offset
 
 
+class LoadCellFault(RuntimeError):
+    """The load cell stalled or disconnected (with ``stall_action`` "stop"). ``kind`` is
+    the row flag: ``cell_stall`` or ``cell_disconnected``."""
+
+    def __init__(self, message, kind):
+        super().__init__(message)
+        self.kind = kind
+
+
+# Row flags a LoadCellMonitor can raise, and what each means (docs/hardware.md#load-cell-stream).
+CELL_FLAGS = {
+    "cell_stall": "no new reading for longer than stall_s",
+    "cell_disconnected": "the load-cell port failed (unplugged)",
+    "cell_saturated": "the newest reading is an HX711 saturation code (thrust logged as NaN)",
+    "cell_jump": "a reading was rejected as an implausible jump since the previous row",
+    "cell_bad_line": "a line failed its checksum or did not parse since the previous row",
+    "cell_lost": "sequence numbers show lines lost since the previous row",
+}
+
+
+class LoadCellMonitor:
+    """The load cell's health, once per control cycle (``sample``): the newest thrust,
+    the reading's age and the row flags of ``CELL_FLAGS``. A stall (age > ``stall_s``)
+    or a disconnect raises ``LoadCellFault`` if ``stall_action`` is "stop"; with
+    "flag" the rows are marked and counted. ``report()`` is the summary's record."""
+
+    def __init__(self, reader, stall_s=1.0, stall_action="stop"):
+        if stall_action not in ("stop", "flag"):
+            raise ValueError(f"stall_action {stall_action!r}: allowed 'stop' or 'flag'")
+        self.reader = reader
+        self.stall_s = stall_s
+        self.stall_action = stall_action
+        self.rows = 0
+        self.flag_rows = collections.Counter()
+        self.stall_events = 0
+        self.max_age_s = 0.0
+        self.disconnected = False
+        self._stalled = False
+        self._first_check = None
+        self._seen = collections.Counter()
+        self.pending_fault = None
+
+    def sample(self, now):
+        """(thrust [N], age [s], flags) for a row at host time ``now``."""
+        reader = self.reader
+        if self._first_check is None:
+            self._first_check = now
+        self.rows += 1
+        flags = []
+        at, raw = reader.latest()
+        age = now - (at if raw is not None else self._first_check)
+        self.max_age_s = max(self.max_age_s, age)
+        counts = reader.counts
+        for flag, keys in (("cell_jump", ("jump_rejected",)), ("cell_bad_line", ("checksum", "garbled", "range")),
+                           ("cell_lost", ("lost",))):
+            total = sum(counts[k] for k in keys)
+            if total > self._seen[flag]:
+                flags.append(flag)
+            self._seen[flag] = total
+        if raw in SATURATED:
+            flags.append("cell_saturated")
+        fault = None
+        if reader.error is not None:
+            flags.append("cell_disconnected")
+            if not self.disconnected:
+                self.disconnected = True
+                fault = (f"load cell on {reader.port_name} disconnected: {reader.error} (last reading "
+                         f"{age:.2f} s before)", "cell_disconnected")
+        elif self.stall_s is not None and age > self.stall_s:
+            flags.append("cell_stall")
+            if not self._stalled:
+                self._stalled = True
+                self.stall_events += 1
+                fault = (f"load cell on {reader.port_name} stalled: no reading for {age:.2f} s (stall_s "
+                         f"{self.stall_s} s)", "cell_stall")
+        else:
+            self._stalled = False
+        for flag in flags:
+            self.flag_rows[flag] += 1
+        thrust = reader.thrust()
+        if fault is not None and self.stall_action == "stop":
+            self.pending_fault = LoadCellFault(*fault)
+        else:
+            self.pending_fault = None
+        return thrust, age, flags
+
+    def report(self):
+        r = self.reader
+        return {"protocol": r.protocol, "samples": r.total, "max_age_s": self.max_age_s,
+                "stall_s": self.stall_s, "stall_action": self.stall_action, "stall_events": self.stall_events,
+                "disconnected": self.disconnected,
+                "error": None if r.error is None else f"{type(r.error).__name__}: {r.error}",
+                "rows_flagged": dict(self.flag_rows),
+                "lines": {"bad_checksum": r.counts["checksum"], "garbled": r.counts["garbled"],
+                          "out_of_range": r.counts["range"], "lost": r.counts["lost"],
+                          "old_format": r.counts["old_format"], "banners": r.banners},
+                "readings": {"saturated": r.counts["saturated"], "jump_rejected": r.counts["jump_rejected"],
+                             "max_jump_counts": r.max_jump_counts}}
+
+
 class LoadCellEmulator:
-    """An Arduino + HX711 on a pty: prints the banner, then ``HX711,<raw>`` at
-    ``rate_hz`` with raw = offset + counts_per_newton·F(t) + noise, F from
+    """An Arduino + HX711 on a pty: prints the banner, then one sample line at
+    ``rate_hz`` (``protocol`` 2, the sketch's ``HX711,<seq>,<raw>,<CC>``, or 1, the old
+    ``HX711,<raw>``) with raw = offset + counts_per_newton·F(t) + noise, F from
     ``force_source()`` [N]. Faults: ``inject_garbage()`` sends a junk line and a cut
-    line; ``reset()`` re-sends the banner mid-stream (as the Uno does when re-opened)."""
+    line; ``reset()`` re-sends the banner mid-stream (as the Uno does when re-opened);
+    ``stall(seconds)`` sends nothing for that long; ``disconnect()`` closes the pty (an
+    unplugged Arduino); ``join_next()`` loses the bytes between the next two lines, so
+    they arrive as one (``HX711,1000`` + ``010``); ``saturate(count)`` sends the
+    saturation code 8388607 for the next ``count`` samples."""
 
     def __init__(self, force_source=lambda: 0.0, offset_counts=84000.0, counts_per_newton=2.2e5,
-                 rate_hz=10.0, noise_counts=20.0, seed=0):
+                 rate_hz=10.0, noise_counts=20.0, seed=0, protocol=2):
         self.force_source = force_source
         self.offset_counts = offset_counts
         self.counts_per_newton = counts_per_newton
@@ -234,6 +440,12 @@ class LoadCellEmulator:
         self._rng = np.random.default_rng(seed)
         self._pending = []
         self._lock = threading.Lock()
+        self.protocol = protocol
+        self._seq = 0
+        self._stall_until = 0.0
+        self._join = False
+        self._saturate = 0
+        self._disconnect = False
         self.sent = 0
         self.device_path = None
         self._master = self._slave = None
@@ -244,7 +456,7 @@ class LoadCellEmulator:
 
         self._master, self._slave, self.device_path = open_raw_pty()
         self._running = True
-        self._pending.append("\xff\x00boot" + "\r\n" + BANNER + "\r\n")
+        self._pending.append("\xff\x00boot" + "\r\n" + self._banner() + "\r\n")
         self._thread = threading.Thread(target=self._run, name="load-cell-emulator", daemon=True)
         self._thread.start()
         return self
@@ -258,10 +470,39 @@ class LoadCellEmulator:
 
     def reset(self):
         with self._lock:
-            self._pending.append(BANNER + "\r\n")
+            self._pending.append(self._banner() + "\r\n")
+            self._seq = 0
+
+    def _banner(self):
+        return BANNER if self.protocol == 2 else "fishdrake-hx711 ready gain=128"
+
+    def stall(self, seconds):
+        """Nothing is sent for ``seconds`` from now (the conversions are lost)."""
+        with self._lock:
+            self._stall_until = time.monotonic() + seconds
+
+    def disconnect(self):
+        """The Arduino is unplugged: the pty master closes."""
+        with self._lock:
+            self._disconnect = True
+
+    def join_next(self):
+        """The next line loses its end and the following one its start: one joined line."""
+        with self._lock:
+            self._join = True
+
+    def saturate(self, count=1):
+        with self._lock:
+            self._saturate += count
+
+    def _line(self, raw):
+        text = format_line(self._seq, raw) if self.protocol == 2 else f"HX711,{raw}"
+        self._seq = (self._seq + 1) % SEQ_MODULO
+        return text
 
     def _run(self):
         next_t = time.monotonic()
+        held = None  # a line whose end was lost (join_next), waiting for the next one
         while self._running:
             next_t += 1.0 / self.rate_hz
             delay = next_t - time.monotonic()
@@ -270,7 +511,23 @@ class LoadCellEmulator:
             raw = self.raw_for(float(self.force_source())) + int(round(self._rng.normal(0, self.noise_counts)))
             raw = max(RAW_MIN, min(RAW_MAX, raw))
             with self._lock:
-                text = "".join(self._pending) + f"HX711,{raw}\r\n"
+                if self._disconnect:
+                    from fishdrake.hardware.emulator import close_pty
+                    close_pty(self._master)
+                    self._master = None
+                    return
+                if self._saturate:
+                    self._saturate -= 1
+                    raw = RAW_MAX
+                if time.monotonic() < self._stall_until:
+                    continue  # no conversion: the sequence number does not advance
+                line = self._line(raw)
+                if held is not None:  # the lost bytes: the held line's end and this one's start
+                    line, held = held + line[len("HX711,") + 1:], None
+                elif self._join:
+                    self._join, held = False, line
+                    continue
+                text = "".join(self._pending) + line + "\r\n"
                 self._pending.clear()
             try:
                 os.write(self._master, text.encode("latin-1"))

@@ -57,6 +57,9 @@ class LoadCellConfig:
     residual_n: float = math.nan  # RMS residual of the calibration fit [N]
     calibration_masses_g: List[float] = field(default_factory=lambda: [4.0, 6.5])  # thesis §4.2
     thrust_sign: float = 1.0  # +1 if forward thrust raises the reading, −1 otherwise
+    stall_s: float = 1.0  # no new reading for this long is a stall [s] (10 conversions at 10 SPS)
+    stall_action: str = "stop"  # on a stall or a disconnect: "stop" the run (a fault) or "flag" the rows
+    max_jump_n: float = 1.0  # a reading this far from the last good one (and not confirmed by the next) is rejected [N]; 0 = off
 
 
 def _thesis_joints():
@@ -79,6 +82,11 @@ class RigConfig:
     error_budget_s: float = 0.5  # failing cycles tolerated for this long before a fatal fault [s]
     health_check_every: int = 10  # read one servo's Hardware Error Status every this many cycles [1–1000]
     reply_timeout_s: float = 0.034  # wait for a status packet beyond its wire time [s] (SDK: 2×16 ms + 2 ms)
+    servo_check_max_s: float = 1.0  # each servo's torque/watchdog/hardware error read back at least this often [s]
+    give_up_max_s: float = 3.0  # ceiling on the time to give up on a silent bus (give_up_time_s) [s]
+    shutdown_bits: int = 52  # register 63: errors that shut a servo down (factory 52: overheating, shock, overload)
+    pwm_limit: int = 885  # register 36 [0–885, 885 = 100 %] (factory)
+    current_limit: int = 1193  # register 38 [0–1193 × 2.69 mA] (factory; used by current-based modes)
     realtime_tolerance_s: float = 1.0  # lateness behind the drive's clock allowed [s]; > error_budget_s
     realtime_action: str = "stop"  # past the tolerance: "stop" the run, or "flag" it degraded
     link_lengths_m: List[float] = field(default_factory=lambda: [0.10752, 0.07756, 0.06746])  # Table 4.1 [m]
@@ -243,6 +251,29 @@ def estimated_cycle_time_s(rig):
     return (write_bytes + read_bytes) * 10.0 / rig.baud + n * rig.return_delay_time_us * 1e-6
 
 
+def servo_check_interval_s(rig):
+    """Longest time between two read-backs of one servo's Torque Enable, Bus Watchdog and
+    Hardware Error Status: one servo per ``health_check_every`` cycles, round robin."""
+    return rig.health_check_every * len(rig.joints) * rig.control_period_s
+
+
+def give_up_time_s(rig):
+    """Worst-case time from the servo bus going silent (every servo) to the run having
+    given up: the fault raised and a torque-off write tried on every servo. It counts
+    the reply waits ``TailBus`` makes (each at most T = the longest request's wire time
+    plus ``reply_timeout_s``): the failing cycle's sync read, its settle's
+    max_retries + 2 barriers and one drain, and the settle after it (the bus is then
+    silent: no more retries); cycles inside ``error_budget_s`` (each a sync read and
+    one barrier), plus the one that crosses it; then one ping and one barrier per servo
+    to name the silent ones, and one torque-off write and one barrier per servo. Two
+    control periods cover the pacing."""
+    n = len(rig.joints)
+    wire_bytes = max(64, (14 + n) + n * (11 + ct.PRESENT_BLOCK_SIZE))
+    t = wire_bytes * 10.0 / rig.baud + rig.reply_timeout_s
+    first_cycle = (1 + (rig.max_retries + 2) + 1 + 1) * t
+    return 2 * rig.control_period_s + first_cycle + rig.error_budget_s + 2 * t + 4 * n * t
+
+
 def _finite(key, value, low, high, unit="", low_open=False, allowed=None):
     """Raises ValueError unless low ≤ value ≤ high (low < value if ``low_open``) and finite."""
     ok = isinstance(value, (int, float)) and math.isfinite(value) and (
@@ -319,11 +350,41 @@ def validate_rig(rig):
         raise ValueError(f"health_check_every = {rig.health_check_every} is out of range; allowed: 1–1000 "
                          f"cycles (0 would never read Hardware Error Status)")
     _finite("reply_timeout_s", rig.reply_timeout_s, 0.001, 1.0, " s")
+    _finite("servo_check_max_s", rig.servo_check_max_s, 0.0, 60.0, " s", low_open=True)
+    interval = servo_check_interval_s(rig)
+    if interval > rig.servo_check_max_s + 1e-12:
+        raise ValueError(f"health_check_every = {rig.health_check_every}: each servo would be read back only every "
+                         f"{rig.health_check_every} × {len(rig.joints)} servos × {rig.control_period_s} s = "
+                         f"{interval:.3f} s, longer than servo_check_max_s = {rig.servo_check_max_s} s; allowed: "
+                         f"health_check_every ≤ "
+                         f"{max(1, int(rig.servo_check_max_s / (len(rig.joints) * rig.control_period_s) + 1e-9))}")
+    valid_bits = sum(ct.HARDWARE_ERROR_BITS)
+    if not (isinstance(rig.shutdown_bits, int) and 0 <= rig.shutdown_bits <= 255
+            and not rig.shutdown_bits & ~valid_bits):
+        raise ValueError(f"shutdown_bits = {rig.shutdown_bits!r} is not allowed; allowed: a sum of the X-series "
+                         f"Shutdown bits {', '.join(f'{b} ({n})' for b, n in ct.HARDWARE_ERROR_BITS.items())} "
+                         f"(factory 52)")
+    if not (rig.shutdown_bits & ct.HW_OVERLOAD and rig.shutdown_bits & ct.HW_OVERHEATING):
+        raise ValueError(f"shutdown_bits = {rig.shutdown_bits}: the rig relies on an overloaded or overheating "
+                         f"servo shutting down; allowed: a value including {ct.HW_OVERLOAD} (Overload) and "
+                         f"{ct.HW_OVERHEATING} (Overheating), e.g. the factory 52")
+    if not 1 <= rig.pwm_limit <= 885:
+        raise ValueError(f"pwm_limit = {rig.pwm_limit} is out of range; allowed: 1–885 (885 = 100 %)")
+    if not 1 <= rig.current_limit <= 1193:
+        raise ValueError(f"current_limit = {rig.current_limit} is out of range; allowed: 1–1193 (× 2.69 mA)")
     silent_s = (rig.max_retries + 1) * rig.reply_timeout_s + rig.control_period_s
     if rig.bus_watchdog_s and rig.bus_watchdog_s <= silent_s:
         raise ValueError(f"bus_watchdog_s = {rig.bus_watchdog_s} must exceed (max_retries + 1) × "
                          f"reply_timeout_s + control_period_s = {silent_s:.3f} s, or one lost reply "
                          f"(the host waiting out its retries) stops the servos")
+    _finite("give_up_max_s", rig.give_up_max_s, 0.0, 600.0, " s", low_open=True)
+    give_up = give_up_time_s(rig)
+    if give_up > rig.give_up_max_s:
+        raise ValueError(f"a silent servo bus would take up to {give_up:.2f} s to give up on (reply_timeout_s "
+                         f"{rig.reply_timeout_s} s, max_retries {rig.max_retries}, error_budget_s "
+                         f"{rig.error_budget_s} s, {len(rig.joints)} servos at {rig.baud} baud), more than "
+                         f"give_up_max_s = {rig.give_up_max_s} s; lower reply_timeout_s, max_retries or "
+                         f"error_budget_s, or raise give_up_max_s")
     _finite("realtime_tolerance_s", rig.realtime_tolerance_s, 0.0, 60.0, " s", low_open=True)
     if not rig.realtime_tolerance_s > rig.error_budget_s:
         raise ValueError(f"realtime_tolerance_s = {rig.realtime_tolerance_s} must exceed error_budget_s = "
@@ -353,6 +414,12 @@ def validate_rig(rig):
                          f"or .nan (not measured)")
     for k, mass in enumerate(lc.calibration_masses_g):
         _finite(f"load_cell.calibration_masses_g[{k}]", mass, 0.0, 1e5, " g", low_open=True)
+    _finite("load_cell.stall_s", lc.stall_s, 0.1, 60.0, " s",
+            allowed="a finite number in [0.1, 60] s (the HX711 converts at 10 or 80 SPS)")
+    if lc.stall_action not in ("stop", "flag"):
+        raise ValueError(f"load_cell.stall_action = {lc.stall_action!r} is not allowed; allowed: 'stop' (a stalled "
+                         f"or disconnected load cell ends the run, a fault) or 'flag' (the rows are marked)")
+    _finite("load_cell.max_jump_n", lc.max_jump_n, 0.0, 1e4, " N")
     if lc.thrust_sign not in (1.0, -1.0):
         raise ValueError(f"load_cell.thrust_sign = {lc.thrust_sign} is not allowed; allowed: 1 or -1")
     return rig
