@@ -97,10 +97,10 @@ BAD_TEXT = [
     ("operating mode", _replace("max_retries: 2", "max_retries: 2\noperating_mode: 2"), r"operating_mode = 2 is not supported"),
     ("watchdog shorter than the retries", _replace("max_retries: 2", "max_retries: 2\nreply_timeout_s: 0.5"),
      r"bus_watchdog_s = 0.2 must exceed \(max_retries \+ 1\) × reply_timeout_s \+ control_period_s = 1.510 s"),
-    # give-up bound: 7 + 2 + 4·3 = 21 waits of T = the 80-byte sync read (17 + 3 × 21 bytes) at
-    # 1 Mbaud + 0.3 s = 0.3008 s (6.3168 s), + the 0.15 s budget + 2 periods of 0.01 s = 6.4868 s
+    # give-up bound: 6 + 2 + 4·3 = 20 waits of T = the 80-byte sync read (17 + 3 × 21 bytes) at
+    # 1 Mbaud + 0.3 s = 0.3008 s (6.016 s), + the 0.15 s budget + 2 periods of 0.01 s = 6.186 s
     ("silent bus given up too slowly", _replace("max_retries: 2", "max_retries: 2\nreply_timeout_s: 0.3\nbus_watchdog_s: 2.0"),
-     r"a silent servo bus would take up to 6\.49 s to give up on .*more than give_up_max_s = 3\.0 s"),
+     r"a silent servo bus would take up to 6\.19 s to give up on .*more than give_up_max_s = 3\.0 s"),
     ("give-up ceiling zero", _replace("max_retries: 2", "max_retries: 2\ngive_up_max_s: 0"),
      r"give_up_max_s = 0(\.0)? s is not allowed; allowed: a finite number in \(0, 600\] s"),
     ("servo read back too rarely", _replace("health_check_every: 2", "health_check_every: 40"),

@@ -38,7 +38,8 @@ read, so each servo is checked at least every ``health_check_every`` × N cycles
 Torque Enable reading 0 (dropped torque), or a Bus Watchdog reading 0 after it was
 armed (its RAM went back to defaults: a reboot or brown-out, which also drops torque).
 A tripped watchdog (−1) means the servo stopped and ignores goal writes, also a fault.
-``verified_at[id]`` is the host time of each servo's last check that found it holding.
+``verified_at[id]`` is the host time of each servo's last check that found it holding,
+``verified_cycle[id]`` the value of ``cycles`` then.
 
 Replies. The bus carries no sequence numbers, so a reply that arrives after its
 request timed out would otherwise be taken as the answer to the next request with the
@@ -204,6 +205,7 @@ class TailBus:
         self.log = log or (lambda message: None)
         self.lock = PortLock(port_name, "servo port")
         self.verified_at = {}  # id -> host time of the last check that found it holding torque
+        self.verified_cycle = {}  # id -> ``cycles`` at that check (0: at torque on)
         self._bus_silent = False  # no servo answered the last settle: no retries until one does
         self.port = None
         self.packet_handler = PacketHandler(2.0)
@@ -396,11 +398,11 @@ class TailBus:
         wire = _INSTRUCTION_OVERHEAD + len(params) + _STATUS_OVERHEAD + n_data
         result = COMM_TX_FAIL
         for attempt in range(self.max_retries + 1):
-            if attempt and self._bus_silent:
-                break  # nobody answers: no retries until someone does (bounded give-up)
             if attempt:
-                self.retries += 1
                 self._settle(what)
+                if self._bus_silent:
+                    return result, 0, b""  # nobody answers, nothing owed: no retries (bounded give-up)
+                self.retries += 1
             result = self._send(_instruction_packet(dxl_id, instruction, params), what)
             if result != COMM_SUCCESS:
                 continue
@@ -505,6 +507,7 @@ class TailBus:
                            f"stopped and ignores goal positions; check the host's load", [dxl_id],
                            kind="watchdog")
         self.verified_at[dxl_id] = now
+        self.verified_cycle[dxl_id] = self.cycles
 
     def _write(self, dxl_id, item_name, value):
         item = ct.ITEMS[item_name]
@@ -575,11 +578,11 @@ class TailBus:
         params = p.sync_read_params(ct.PRESENT_BLOCK_ADDRESS, size, self.ids)
         wire = _INSTRUCTION_OVERHEAD + len(params) + len(self.ids) * (_STATUS_OVERHEAD + size)
         for attempt in range(self.max_retries + 1):
-            if attempt and self._bus_silent:
-                break
             if attempt:
-                self.retries += 1
                 self._settle("sync read")
+                if self._bus_silent:
+                    return False  # settled just now, and nobody answers
+                self.retries += 1
             if self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_READ, params), "sync read") != COMM_SUCCESS:
                 continue
             deadline = time.monotonic() + self._timeout(wire)

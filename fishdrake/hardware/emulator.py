@@ -331,7 +331,8 @@ class ServoBusEmulator:
     """
 
     def __init__(self, ids=(1, 2, 3), baud=57600, inertia_kg_m2=None, damping_nm_s=None,
-                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None, packet_gap_s=0.02):
+                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None, packet_gap_s=0.02,
+                 wake_s=None):
         if baud not in ct.BAUD_CODES:
             raise ValueError(f"emulator baud {baud!r} is not an XM430 rate; allowed: {sorted(ct.BAUD_CODES)}")
         ids = tuple(ids)
@@ -343,6 +344,10 @@ class ServoBusEmulator:
             self.servos[ids[k]].theta = float(angle)
             self.servos[ids[k]]._update_present(0.0, 0.0)
         self.physics_step_s = physics_step_s
+        # With nothing to answer the thread sleeps this long, then catches up on physics in
+        # physics_step_s steps (a request or a due reply wakes it at once). Longer than the
+        # step, it wakes (and takes the GIL) less often: the model is then up to wake_s stale.
+        self.wake_s = physics_step_s if wake_s is None else max(float(wake_s), physics_step_s)
         self.usb_latency_s = usb_latency_s
         self.packet_gap_s = packet_gap_s
         self.lock = threading.RLock()
@@ -489,7 +494,7 @@ class ServoBusEmulator:
                 packets = parser.drop_partial()  # its bytes stopped coming: a receive timeout
                 received_at = now
             else:
-                timeout = self.physics_step_s if now - last < self.physics_step_s else 0.0
+                timeout = self.wake_s - (now - last) if now - last < self.wake_s else 0.0
                 if outbox and (outbox[0][2] is None or outbox[0][2].is_set()):
                     timeout = max(0.0, min(timeout, outbox[0][0] - now))
                 try:

@@ -136,8 +136,10 @@ class HardwareTailInterface(LeafSystem):
             fault.t_s = context.get_time()
             names = [bus.names[bus.ids.index(i)] for i in fault.servo_ids if i in bus.ids]
             flags.append(fault.kind + (":" + "+".join(names) if len(names) == 1 else ""))
-            if len(names) == 1 and fault.servo_ids[0] in bus.verified_at:
-                fault.verified_t_s = fault.t_s - (host - bus.verified_at[fault.servo_ids[0]])
+            if len(names) == 1 and fault.servo_ids[0] in bus.verified_cycle:
+                # one update per cycle, one period apart; 0 = the time torque went on
+                cycles_since = bus.cycles - bus.verified_cycle[fault.servo_ids[0]]
+                fault.verified_t_s = max(0.0, fault.t_s - cycles_since * self.period_s)
         thrust, cell_age = math.nan, math.nan
         if self.load_cell is not None:
             thrust, cell_age, cell_flags = self.load_cell.sample(time.monotonic())

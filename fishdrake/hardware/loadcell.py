@@ -151,7 +151,7 @@ class LoadCellReader:
     saturated reading). The newest ``keep`` samples are also kept in ``samples`` for
     tare and calibration (bounded, so a long run's memory stays flat); ``total`` counts
     every sample. ``skipped`` counts rejected lines; ``counts`` says why (``checksum``,
-    ``garbled``, ``range``), and counts ``lost`` lines (gaps in the sequence numbers),
+    ``garbled``, ``range``; ``startup`` before the first banner or reading), and counts ``lost`` lines (gaps in the sequence numbers),
     ``old_format`` lines, ``saturated`` readings and ``jump_rejected`` readings (with
     ``max_jump_counts`` set: a reading further than that from the last good one is
     rejected unless the next confirms the new level). ``protocol`` is 2, or 1 once an
@@ -176,6 +176,7 @@ class LoadCellReader:
         self.max_jump_counts = float(max_jump_counts or 0.0)
         self.warn = warn or (lambda message: None)
         self._last_seq = None
+        self._started = False
         self._last_good = None
         self._candidate = None
         self._serial = None
@@ -228,13 +229,16 @@ class LoadCellReader:
         kind, raw, seq = parse_sample(line)
         if kind == "banner":
             self.banners += 1
+            self._started = True
             self._last_seq = None  # the sketch restarts its count
             return
         if kind not in ("ok", "old"):
             if line.strip():
                 self.skipped += 1
-                self.counts[kind] += 1
+                # before the first banner or reading: the Uno's boot noise, not a fault
+                self.counts[kind if self._started else "startup"] += 1
             return
+        self._started = True
         if kind == "old":
             if self.protocol != 1:
                 self.protocol = 1
@@ -358,7 +362,11 @@ class LoadCellMonitor:
         self.disconnected = False
         self._stalled = False
         self._first_check = None
-        self._seen = collections.Counter()
+        # Lines rejected before the monitor starts (the Uno's boot noise after the port
+        # opened) are counted by the reader, not flagged on a row.
+        self._seen = collections.Counter({
+            "cell_jump": reader.counts["jump_rejected"], "cell_lost": reader.counts["lost"],
+            "cell_bad_line": sum(reader.counts[k] for k in ("checksum", "garbled", "range"))})
         self.pending_fault = None
 
     def sample(self, now):
@@ -414,7 +422,8 @@ class LoadCellMonitor:
                 "rows_flagged": dict(self.flag_rows),
                 "lines": {"bad_checksum": r.counts["checksum"], "garbled": r.counts["garbled"],
                           "out_of_range": r.counts["range"], "lost": r.counts["lost"],
-                          "old_format": r.counts["old_format"], "banners": r.banners},
+                          "old_format": r.counts["old_format"], "banners": r.banners,
+                          "startup_noise": r.counts["startup"]},
                 "readings": {"saturated": r.counts["saturated"], "jump_rejected": r.counts["jump_rejected"],
                              "max_jump_counts": r.max_jump_counts}}
 

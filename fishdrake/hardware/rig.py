@@ -261,16 +261,16 @@ def give_up_time_s(rig):
     """Worst-case time from the servo bus going silent (every servo) to the run having
     given up: the fault raised and a torque-off write tried on every servo. It counts
     the reply waits ``TailBus`` makes (each at most T = the longest request's wire time
-    plus ``reply_timeout_s``): the failing cycle's sync read, its settle's
-    max_retries + 2 barriers and one drain, and the settle after it (the bus is then
-    silent: no more retries); cycles inside ``error_budget_s`` (each a sync read and
-    one barrier), plus the one that crosses it; then one ping and one barrier per servo
-    to name the silent ones, and one torque-off write and one barrier per servo. Two
-    control periods cover the pacing."""
+    plus ``reply_timeout_s``): the failing cycle's sync read and its settle's
+    max_retries + 2 barriers and one drain (the bus is then silent: no more retries);
+    cycles inside ``error_budget_s`` (each a sync read and one barrier), plus the one
+    that crosses it; then one ping and one barrier per servo to name the silent ones,
+    and one torque-off write and one barrier per servo. Two control periods cover the
+    pacing."""
     n = len(rig.joints)
     wire_bytes = max(64, (14 + n) + n * (11 + ct.PRESENT_BLOCK_SIZE))
     t = wire_bytes * 10.0 / rig.baud + rig.reply_timeout_s
-    first_cycle = (1 + (rig.max_retries + 2) + 1 + 1) * t
+    first_cycle = (1 + (rig.max_retries + 2) + 1) * t
     return 2 * rig.control_period_s + first_cycle + rig.error_budget_s + 2 * t + 4 * n * t
 
 

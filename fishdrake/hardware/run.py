@@ -119,6 +119,7 @@ CELL_STALL_DEFAULT_S = 3.0  # --inject cellstall@T without a length
 DRY_RUN_REPLY_TIMEOUT_S = 0.5  # the emulated servos share the host's CPU (see _start_emulators)
 DRY_RUN_WATCHDOG_S = 2.0  # > (max_retries + 1) × DRY_RUN_REPLY_TIMEOUT_S
 DRY_RUN_BAUD = 1_000_000  # the dry run's emulated bus (module docstring); 0 = the rig file's
+DRY_RUN_EMULATOR_WAKE_S = 0.005  # the dry run's emulator thread wakes 200×/s, not 1000×/s, when idle
 LATE_REPLY_S = 0.6  # --inject late: one reply this late, past the dry run's reply timeout
 # The swim diagram's drive spline is built for the whole run (station.drive_trajectory:
 # 64 knots per drive period): measured ~0.3 GiB of memory per hour at trevally's
@@ -183,9 +184,12 @@ class SampleLog:
         csv.writer(buffer).writerow(values)
         data = buffer.getvalue().encode()
         try:
-            written = os.write(self._fd, data)
-            if written != len(data):
-                raise OSError(errno.ENOSPC, f"short write ({written} of {len(data)} bytes)")
+            done = 0
+            while done < len(data):  # a short write is followed by the write that says why
+                written = os.write(self._fd, data[done:])
+                if not written:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                done += written
         except OSError:
             try:
                 os.ftruncate(self._fd, self._size)  # no half row
@@ -399,7 +403,7 @@ def check_output(out, duration_s, rig):
         raise ValueError(f"--out {out}: is a file, not a folder; give a folder for the run folders")
     try:
         path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".fishdrake-probe-") as probe:
+        with tempfile.TemporaryFile(dir=path, prefix=".fishdrake-probe-") as probe:  # unnamed (O_TMPFILE) on Linux
             probe.write(b"x" * 4096)
             probe.flush()
             os.fsync(probe.fileno())
@@ -494,7 +498,7 @@ def _start_emulators(rig, emulators, faults, with_load_cell=True, species_name="
     from fishdrake.kinematics import planar_chain_velocities
 
     baud = baud or rig.baud
-    bus_emulator = ServoBusEmulator(ids=rig.ids, baud=baud).start()
+    bus_emulator = ServoBusEmulator(ids=rig.ids, baud=baud, wake_s=DRY_RUN_EMULATOR_WAKE_S).start()
     emulators.append(bus_emulator)
     # The emulated load cell reads the tip's reactive thrust (m/2)·ẏ² with the m the
     # summary and `fishdrake analyze` use, so a dry run's figures are on the rig's scale.
@@ -678,9 +682,9 @@ def _run_validated(args, rig, species, source, emulators, stop):
             ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2",
                                                  max_step_size=rig.control_period_s,
                                                  use_error_control=False, target_realtime_rate=1.0), simulator)
-            simulator.Initialize()
-            # Watchdog armed, then torque on: the first control update follows at once.
+            # Watchdog armed, then torque on; the first control update follows at once.
             bus.enable_torque()
+            simulator.Initialize()  # real-time pacing counts from here
             if emulators:
                 _arm_faults(emulators, emulators[0].scheduled_faults)
             # In one-second chunks, emptying the diagram's loggers after each: samples.csv
