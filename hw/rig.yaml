@@ -14,8 +14,13 @@ bus_watchdog_s: 0.2           # register 98: servos stop if the host is silent t
 max_joint_speed_rad_s: 4.817  # XM430-W350 no-load speed at 12 V (46 rpm) [rad/s]
 max_retries: 2                # extra attempts per transaction
 error_budget_s: 0.5           # failing cycles tolerated this long, then torque off [s]
-health_check_every: 10        # read one servo's Hardware Error Status every N cycles [1–1000]
+health_check_every: 10        # read one servo's torque, watchdog, Hardware Error Status every N cycles [1–1000]
+servo_check_max_s: 1.0        # ... so each servo is read back at least this often [s] (N × 3 × period = 0.75 s)
 reply_timeout_s: 0.034        # wait for a status packet beyond its wire time [s] (SDK's 2×16 ms + 2 ms)
+give_up_max_s: 3.0            # ceiling on giving up on a silent bus [s]; this file's bound is 1.51 s
+shutdown_bits: 52             # register 63: errors that shut a servo down (factory: overheating, shock, overload)
+pwm_limit: 885                # register 36 [0.113 %]: 885 = 100 % (factory)
+current_limit: 1193           # register 38 [2.69 mA]: factory; position mode does not use it
 realtime_tolerance_s: 1.0     # lateness behind the drive's clock allowed [s], > error_budget_s ...
 realtime_action: stop         # ... past it: stop (end the run) or flag (finish, marked degraded)
 link_lengths_m: [0.10752, 0.07756, 0.06746]   # Table 4.1 [m]
@@ -52,3 +57,6 @@ load_cell:
   residual_n: .nan            # RMS calibration residual [N]
   calibration_masses_g: [4.0, 6.5]   # thesis §4.2
   thrust_sign: 1.0            # −1 if forward thrust lowers the reading
+  stall_s: 1.0                # no new reading this long is a stall [s] (10 conversions at 10 SPS)
+  stall_action: stop          # a stall or disconnect: stop (a fault) or flag (rows marked)
+  max_jump_n: 1.0             # a reading this far from the last good one is rejected unless confirmed [N]; 0 = off

@@ -43,7 +43,7 @@ def run(args):
           flush=True)
     if args.load_cell:
         emulators.append(LoadCellEmulator().start())
-        print(f"load cell: {emulators[1].device_path}  (HX711,<raw> lines at 10 Hz)", flush=True)
+        print(f"load cell: {emulators[1].device_path}  (HX711,<seq>,<raw>,<CRC-8> lines at 10 Hz)", flush=True)
     try:
         deadline = None if args.seconds is None else time.monotonic() + args.seconds
         while deadline is None or time.monotonic() < deadline:
