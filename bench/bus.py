@@ -16,6 +16,11 @@ Two measurements, both through the real dynamixel_sdk on a pseudo-terminal:
    Each update's lateness is its host time minus (host time at t = 0 + simulated time):
    how far the rig runs behind the trajectory's clock. It prints the achieved rate and
    the lateness distribution.
+3. Giving up on a silent bus (``--only give-up`` runs just this): the shipped rig
+   (hw/rig.yaml, 57600 baud) cycling, then every servo silent; the time until the
+   BusFault and until the torque-off writes were tried, and the requests sent, against
+   the bound ``rig.give_up_time_s``, at the shipped 34 ms reply timeout and at 0.5 s
+   (which ``load_rig`` refuses: its bound exceeds ``give_up_max_s``).
 
 Run it with the machine loaded (e.g. two ``python3 -c 'while True: pass'``) to see what
 a busy rig PC does; the numbers vary from run to run.
@@ -34,7 +39,7 @@ import numpy as np  # noqa: E402
 
 from fishdrake.hardware.device import BusFault, TailBus  # noqa: E402
 from fishdrake.hardware.emulator import ServoBusEmulator  # noqa: E402
-from fishdrake.hardware.rig import RigConfig, estimated_cycle_time_s  # noqa: E402
+from fishdrake.hardware.rig import RigConfig, estimated_cycle_time_s, give_up_time_s, load_rig  # noqa: E402
 
 
 def _terminate_as_interrupt(signum, frame):
@@ -80,13 +85,14 @@ def measure_control_loop(baud, period_s, seconds):
     with ServoBusEmulator(ids=rig.ids, baud=baud) as emu:
         bus = TailBus.from_rig(rig, port_name=emu.device_path, log=None)
         try:
-            bus.open()
+            bus.open(torque=False)  # torque (and the armed watchdog) once the diagram is built
             builder = DiagramBuilder()
             hw = builder.AddSystem(HardwareTailInterface(bus, period_s=period_s,
                                                          sample_listener=samples.append))
             source = builder.AddSystem(WaveTrajectorySource(get_species("trevally").drive, ramp_s=1.0))
             builder.Connect(source.GetOutputPort("position"), hw.GetInputPort(ports.POSITION))
             simulator = MakeRealtimeSimulator(builder.Build())
+            bus.enable_torque()
             simulator.Initialize()
             simulator.AdvanceTo(seconds)
             failed = bus.failed_cycles
@@ -104,15 +110,60 @@ def measure_control_loop(baud, period_s, seconds):
             "late_over_one_period": int((lateness > period_s).sum()), "failed": failed}
 
 
+def measure_give_up(reply_timeout_s):
+    """Every servo silent mid-run: seconds to the BusFault, to the end of close()."""
+    import dataclasses
+    rig = dataclasses.replace(load_rig(), reply_timeout_s=reply_timeout_s, bus_watchdog_s=2.0)
+    with ServoBusEmulator(ids=rig.ids, baud=rig.baud) as emu:
+        bus = TailBus.from_rig(rig, port_name=emu.device_path, log=None)
+        try:
+            bus.open()
+            for _ in range(5):
+                bus.cycle(np.zeros(len(rig.ids)))
+                time.sleep(rig.control_period_s)
+            for dxl_id in rig.ids:
+                emu.set_silent(dxl_id)
+            sent_before, start = len(emu.received), time.monotonic()
+            try:
+                while True:
+                    bus.cycle(np.zeros(len(rig.ids)))
+                    time.sleep(rig.control_period_s)
+            except BusFault:
+                fault_s = time.monotonic() - start
+        finally:
+            bus.close()
+        closed_s = time.monotonic() - start
+        sent = len(emu.received) - sent_before
+    return {"reply_timeout_s": reply_timeout_s, "fault_s": fault_s, "given_up_s": closed_s,
+            "requests": sent, "bound_s": give_up_time_s(rig), "ceiling_s": rig.give_up_max_s}
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="control-loop rate and lateness against the emulated bus")
     parser.add_argument("--seconds", type=float, default=3.0, help="per back-to-back case [s]")
     parser.add_argument("--loop-seconds", type=float, default=10.0, help="per real-time loop case [s]")
     parser.add_argument("--json", help="also write the figures to this file")
+    parser.add_argument("--only", choices=("give-up",), help="run only this measurement")
     args = parser.parse_args(argv)
     for signum in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(signum, _terminate_as_interrupt)  # finally: torque off, as on Ctrl-C
-    results = {"back_to_back": [], "control_loop": []}
+    results = {"back_to_back": [], "control_loop": [], "give_up": []}
+    if args.only != "give-up":
+        _loops(args, results)
+    print("\ngiving up on a silent bus (the shipped rig at 57600 baud, every servo silent):")
+    print(f"{'reply timeout':>13} {'fault after':>12} {'given up':>9} {'requests':>9} {'bound':>7} {'ceiling':>8}")
+    for reply in (0.034, 0.5):
+        r = measure_give_up(reply)
+        results["give_up"].append(r)
+        print(f"{reply * 1e3:>11.0f}ms {r['fault_s']:>10.2f} s {r['given_up_s']:>7.2f} s {r['requests']:>9} "
+              f"{r['bound_s']:>5.2f} s {r['ceiling_s']:>6.1f} s"
+              + ("  (load_rig refuses: bound > ceiling)" if r["bound_s"] > r["ceiling_s"] else ""))
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(results, indent=2))
+    return 0
+
+
+def _loops(args, results):
     print("back to back (no sleep):")
     print(f"{'baud':>8} {'USB lat':>8} {'rate':>9} {'mean':>8} {'p95':>8} {'wire':>8} {'host+pty':>9}  limited by")
     for baud, latency in ((57600, 0.0), (1_000_000, 0.0), (57600, 0.016), (1_000_000, 0.016)):
@@ -146,9 +197,6 @@ def main(argv=None):
               f"{r['realtime_factor']:>9.3f} {late[50]:>7.2f}ms {late[95]:>6.2f}ms {late[99]:>6.2f}ms "
               f"{late['max']:>6.2f}ms {late['final']:>6.2f}ms {r['late_over_one_period']:>5}/{r['updates']}"
               + (f"  ({r['failed']} failed cycles)" if r["failed"] else ""))
-    if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(results, indent=2))
-    return 0
 
 
 if __name__ == "__main__":
