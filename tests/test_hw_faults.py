@@ -394,6 +394,17 @@ def test_read_only_output_is_refused_before_the_emulators_start(tmp_path, capsys
     assert len(err) == 1 and re.search(r"--out \S+: is on a read-only file system; give a writable folder", err[0])
 
 
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes through permissions")
+def test_output_without_write_permission_is_refused_before_the_emulators_start(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o555)
+    code = run_tail.main(["--species", "trevally", "--rig", str(_rig_file(tmp_path)), "--out",
+                          str(locked / "runs"), "--dry-run"])
+    captured = capsys.readouterr()
+    assert code == 2 and "dry run:" not in captured.out
+    assert re.search(r"--out \S+: is not writable \(permission denied\)", captured.err)
+
+
 def test_a_log_larger_than_the_free_space_is_refused(tmp_path, capsys, small_disk):
     disk = small_disk("size=2m")
     code = run_tail.main(["--species", "trevally", "--rig", str(_rig_file(tmp_path)), "--out",

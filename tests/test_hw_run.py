@@ -240,6 +240,12 @@ def test_falling_behind_real_time_stops_or_flags_the_run(tmp_path, capsys, actio
     assert summary["realtime"]["lateness_s"]["max"] == pytest.approx(max(lateness), abs=1e-6)
     rate = summary["realtime"]["achieved_rate_hz"]
     assert rate < 1.0 / PERIOD if len(rows) - 1 >= 2 else rate is None  # one sample has no rate
+    # overruns: updates more than 1.1 periods after the previous one, as logged; every
+    # update once the replies were slowed (≥ 3 × 50 ms) is one
+    host = [float(r[1]) for r in rows[1:]]
+    intervals = [b - a for a, b in zip(host, host[1:])]
+    assert summary["realtime"]["overruns"] == sum(i > 1.1 * PERIOD for i in intervals)
+    assert summary["realtime"]["overruns"] >= sum(i >= 0.15 for i in intervals)
     if action == "stop":  # stopped at the first update past the tolerance, which is not logged
         assert max(lateness) <= 0.3
         assert "fell" in summary["message"] and "behind real time" in summary["message"]

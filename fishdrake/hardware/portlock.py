@@ -106,6 +106,16 @@ class PortLock:
 
 
 def check_free(device, what="port"):
-    """Raises PortBusy if ``device`` is held now (an early check before a run starts;
-    the device layer's own lock is what guards the run)."""
-    PortLock(device, what).acquire().release()
+    """Raises PortBusy if a fishdrake process holds ``device`` now: an early check of the
+    lock file alone, before a run starts (opening the device would reset an Arduino
+    Uno); the device layer's own lock, taken when the port opens, guards the run."""
+    os.makedirs(lock_dir(), exist_ok=True)
+    path = lock_file_for(device)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise PortBusy(f"{what} {device} is in use by {_holder_text(path)}; stop that process first "
+                       f"(lock {path})") from None
+    finally:
+        os.close(fd)
