@@ -141,7 +141,7 @@ def test_a_port_another_program_holds_exclusively_is_refused(tmp_path, monkeypat
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             bus = TailBus.from_rig(make_rig(emu.device_path), log=None)
-            with pytest.raises(PortBusy, match="held exclusively by another program"):
+            with pytest.raises(PortBusy, match="held exclusively by another process"):
                 bus.open()
             assert emu.transactions == 0
         finally:
