@@ -85,7 +85,7 @@ def measure_control_loop(baud, period_s, seconds):
     with ServoBusEmulator(ids=rig.ids, baud=baud) as emu:
         bus = TailBus.from_rig(rig, port_name=emu.device_path, log=None)
         try:
-            bus.open(torque=False)  # torque (and the armed watchdog) once the diagram is built
+            bus.open()  # torque (and the armed watchdog) once the diagram is built
             builder = DiagramBuilder()
             hw = builder.AddSystem(HardwareTailInterface(bus, period_s=period_s,
                                                          sample_listener=samples.append))

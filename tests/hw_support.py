@@ -41,7 +41,7 @@ def make_rig(port, **changes):
 def start_bus(emu, messages=None, **changes):
     rig = make_rig(emu.device_path, **changes)
     log = messages.append if messages is not None else (lambda m: None)
-    return TailBus.from_rig(rig, log=log).open()
+    return TailBus.from_rig(rig, log=log).open(torque=True)
 
 
 

@@ -198,6 +198,24 @@ def test_a_rebooted_servo_is_found_by_the_device_layer(monkeypatch, tmp_path):
         assert _torque(emu) == [0, 0, 0]
 
 
+def test_torque_waits_for_the_first_cycle_and_the_watchdog_goes_first(monkeypatch, tmp_path):
+    """open() configures but leaves torque off (however long the host then takes, no
+    watchdog can trip); the first cycle arms the watchdog, then switches torque on."""
+    monkeypatch.setenv("FISHDRAKE_LOCK_DIR", str(tmp_path / "locks"))
+    with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
+        bus = TailBus.from_rig(make_rig(emu.device_path, bus_watchdog_s=0.2), log=None).open()
+        try:
+            assert _torque(emu) == [0, 0, 0] and [emu.table(i, "bus_watchdog") for i in (1, 2, 3)] == [0, 0, 0]
+            time.sleep(0.3)  # longer than the watchdog: nothing is armed, nothing trips
+            assert bus.cycle([0.1, 0.1, 0.1])
+            assert _torque(emu) == [1, 1, 1] and [emu.table(i, "bus_watchdog") for i in (1, 2, 3)] == [10] * 3
+            writes = [(i, a, d) for _, i, a, d in emu.writes if a in (64, 98) and d != b"\x00"]
+            assert writes == [(1, 98, b"\x0a"), (2, 98, b"\x0a"), (3, 98, b"\x0a"),
+                              (1, 64, b"\x01"), (2, 64, b"\x01"), (3, 64, b"\x01")]
+        finally:
+            bus.close()
+
+
 def test_servo_limits_come_from_the_rig_file(monkeypatch, tmp_path):
     monkeypatch.setenv("FISHDRAKE_LOCK_DIR", str(tmp_path / "locks"))
     with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:

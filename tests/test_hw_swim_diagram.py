@@ -25,7 +25,9 @@ def test_hardware_driver_swaps_the_rig_into_the_swim_diagram(tmp_path):
         swim = MakeSwimDiagram(scenario)
         try:
             assert isinstance(swim.station, HardwareTailInterface)
-            assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [1, 1, 1]  # start-up ran
+            # start-up ran (limits written); torque waits for the first control cycle
+            assert [emu.table(i, "min_position_limit") for i in (1, 2, 3)] == [1366] * 3
+            assert [emu.table(i, "torque_enable") for i in (1, 2, 3)] == [0, 0, 0]
             simulator = Simulator(swim.diagram)
             ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=0.01,
                                                  use_error_control=False, target_realtime_rate=1.0), simulator)

@@ -20,13 +20,13 @@ Start-up (``open``), in this order, each write checked and retried:
      ``current_limit``);
   7. Return Delay Time (9);
   8. Bus Watchdog (98) := 0 (clears a trip);
-  9. (``enable_torque``, part of ``open`` unless ``open(torque=False)``) Bus Watchdog
-     := its configured value — armed *before* torque goes on, so no moment has torque
-     without a watchdog — then Torque Enable := 1 on each servo, one sync read, and
-     each servo's Torque Enable read back (a servo that did not take it is a fault).
-A run script opens with ``torque=False``, builds its diagram, and calls
-``enable_torque`` just before the control loop's first cycle, so the seconds a busy
-host needs to build the diagram cannot trip the armed watchdog.
+  9. ``enable_torque``: Bus Watchdog := its configured value — armed *before* torque
+     goes on, so no moment has torque without a watchdog — then Torque Enable := 1 on
+     each servo, one sync read, and each servo's Torque Enable read back (a servo that
+     did not take it is a fault). ``open(torque=True)`` does it at once; by default the
+     first ``cycle`` does it, so that whatever the host does between ``open`` and the
+     control loop (building a diagram takes seconds on a busy machine) cannot trip the
+     armed watchdog. A run script calls it itself just before its first cycle.
 
 Each cycle (``cycle``): one sync write of Goal Position (116, 4 B) — radians to pulses,
 2048 = 0 rad, clamped to the joint limits — and one sync read of the contiguous Present
@@ -253,9 +253,9 @@ class TailBus:
         return set(self.torque_off_ids) == set(self.ids)
 
     # start-up -----------------------------------------------------------------
-    def open(self, torque=True):
-        """The start-up sequence in the module docstring (steps 1–8, and 9 unless
-        ``torque=False``: then call ``enable_torque`` before the first ``cycle``). On
+    def open(self, torque=False):
+        """The start-up sequence in the module docstring (steps 1–8, and 9 if ``torque``;
+        otherwise ``enable_torque`` or the first ``cycle`` does step 9). On
         any failure torque is turned off and the port released before the exception
         propagates. A port held by another process raises ``PortBusy`` (a ValueError)
         before any byte is sent."""
@@ -549,10 +549,9 @@ class TailBus:
         """One control period: sync-write the goals, sync-read the state. Returns
         True if fresh measurements were read. Raises BusFault past the error budget or
         on a confirmed hardware error."""
-        now = time.monotonic() if now is None else now
         if not self.torque_on:
-            raise RuntimeError("TailBus.cycle before enable_torque(): open() the bus with torque, or call "
-                               "enable_torque() first")
+            self.enable_torque()  # step 9 of the start-up, right before the first cycle
+        now = time.monotonic() if now is None else now
         pulses, self.commanded = goal_pulses(theta_desired_rad, self.lower, self.upper)
         params = p.sync_write_params(ADDR_GOAL_POSITION, 4, {i: int(v) for i, v in zip(self.ids, pulses)})
         self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_WRITE, params), "sync write")

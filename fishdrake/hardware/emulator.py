@@ -73,6 +73,7 @@ DEFAULT_INERTIA_KG_M2 = (6.0e-3, 2.0e-3, 6.0e-4)
 DEFAULT_DAMPING_NM_S = (0.02, 0.01, 0.005)
 
 _GOAL_ITEMS = range(100, 120)  # Goal PWM … Goal Position, locked by a watchdog trip
+_PRESENT_ADDRESSES = {120, 122, 124, 126, 128, 132}  # written from the model when read
 
 
 class EmulatedServo:
@@ -83,6 +84,8 @@ class EmulatedServo:
         self.damping = float(damping_nm_s)
         self.params = params
         self.table = bytearray(ct.TABLE_SIZE)
+        self._present = None  # (pwm, current, time) not yet written to the present registers
+        self._drive = None
         self._load_defaults(eeprom=True)
         self.set_item("id", dxl_id)
         self.set_item("baud_rate", ct.BAUD_CODES[baud])
@@ -103,14 +106,34 @@ class EmulatedServo:
         for item in ct.ITEMS.values():
             if eeprom or not item.eeprom:
                 self.table[item.address:item.address + item.size] = p.to_bytes(item.default, item.size)
+        self._drive = None
 
     def item(self, name):
         item = ct.ITEMS[name]
+        if item.address in _PRESENT_ADDRESSES:
+            self.sync_present()
         return p.from_bytes(self.table[item.address:item.address + item.size], item.signed)
 
     def set_item(self, name, value):
         item = ct.ITEMS[name]
         self.table[item.address:item.address + item.size] = p.to_bytes(value, item.size)
+        self._drive = None
+
+    def sync_present(self):
+        """Writes the model's state into the present registers (done lazily, when they
+        are read: encoding them at every physics step cost more than the physics)."""
+        if self._present is not None:
+            pwm, current, now = self._present
+            self._present = None
+            self._update_present(pwm, current)
+            self.set_item("realtime_tick", int(now * 1000) % 32768)
+
+    def _drive_items(self):
+        """(goal [rad], gains, PWM cap) the step uses, decoded once per change of the table."""
+        if self._drive is None:
+            self._drive = (float(servo.pulses_to_radians(self.item("goal_position"))), self.gains(),
+                           min(abs(self.item("goal_pwm")), self.item("pwm_limit")))
+        return self._drive
 
     @property
     def id(self):
@@ -127,6 +150,7 @@ class EmulatedServo:
         """(error byte, data) for a READ."""
         if size < 1 or address < 0 or address + size > ct.TABLE_SIZE:
             return self.error_byte(p.ERR_ACCESS), b""
+        self.sync_present()
         return self.error_byte(), bytes(self.table[address:address + size])
 
     def check_write(self, address, data):
@@ -196,7 +220,9 @@ class EmulatedServo:
         return self.error_byte()
 
     def _write_byte(self, address, value):
+        self._drive = None
         if address == 64:
+            self.sync_present()
             if value == 1 and self.table[70]:
                 return  # a shut-down servo cannot be re-enabled without a REBOOT
             if value == 1 and not self.torque_on:
@@ -230,6 +256,7 @@ class EmulatedServo:
         self.watchdog_tripped = False
         self.omega = 0.0
         self.error_integral = 0.0
+        self._present = None
         self._update_present(0.0, 0.0)
 
     def factory_reset(self, option):
@@ -258,18 +285,18 @@ class EmulatedServo:
                 and now - self.last_heard > watchdog * ct.BUS_WATCHDOG_UNIT_S):
             self.watchdog_tripped = True
             self.table[98] = 0xFF  # reads back as −1
+            self.sync_present()
             self.table[116:120] = self.table[132:136]  # stop where it is
+            self._drive = None
         stall = self.params.stall_torque_nm
         emf = stall / self.params.no_load_speed_rad_s  # back-EMF damping [N·m·s/rad]
         if self.torque_on and self.table[11] in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION):
-            goal = servo.pulses_to_radians(self.item("goal_position"))
+            goal, gains, pwm_cap = self._drive_items()
             error = goal - self.theta
-            gains = self.gains()
             if gains.i:
                 self.error_integral += error * dt
             pwm = float(servo.pid_pwm(error, -self.omega, self.error_integral, [gains], self.params)[0])
-            pwm_cap = min(abs(self.item("goal_pwm")), self.item("pwm_limit"))
-            pwm = float(np.clip(pwm, -pwm_cap, pwm_cap))
+            pwm = max(-pwm_cap, min(pwm_cap, pwm))
             drive = float(servo.motor_torque(pwm, 0.0, self.params))
             self.omega = (self.omega + dt / self.inertia * drive) / (1.0 + dt / self.inertia * (self.damping + emf))
             torque = float(servo.motor_torque(pwm, self.omega, self.params))
@@ -279,9 +306,8 @@ class EmulatedServo:
             self.omega = self.omega / (1.0 + dt / self.inertia * self.damping)
             current = 0.0
         self.theta += self.omega * dt
-        self._update_present(pwm, current)
+        self._present = (pwm, current, now)
         self.trace.append((now, self.theta, self.omega, current))
-        self.set_item("realtime_tick", int(now * 1000) % 32768)
 
     def _update_present(self, pwm, current):
         pulses = int(round(float(servo.radians_to_pulses(self.theta))))
