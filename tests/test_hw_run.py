@@ -22,6 +22,7 @@ run_tail = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(run_tail)
 
 PERIOD = 0.01
+DRY_TOLERANCE_S = run_tail.rig_run.DRY_RUN_REALTIME_TOLERANCE_S  # a dry run's lateness tolerance
 
 
 @pytest.fixture
@@ -50,7 +51,7 @@ def _read_run(folder):
     return metadata, rows, summary
 
 
-def _completion(rows, tolerance_s=1.0):
+def _completion(rows, tolerance_s=DRY_TOLERANCE_S):
     """(status, exit code) the run must report: 'degraded' (4) exactly when a logged
     update ran more than the tolerance behind real time (rig: realtime_action flag)."""
     late = any(float(r[2]) > tolerance_s for r in rows[1:])
@@ -79,7 +80,8 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     assert metadata["species"] == "trevally" and metadata["dry_run"] is True
     assert all(r[3] == "1" for r in body)  # every cycle read fresh measurements
     assert summary["samples"] == len(body)
-    assert summary["realtime"]["updates_past_tolerance"] == sum(float(r[2]) > 1.0 for r in body)
+    assert summary["realtime"]["tolerance_s"] == DRY_TOLERANCE_S
+    assert summary["realtime"]["updates_past_tolerance"] == sum(float(r[2]) > DRY_TOLERANCE_S for r in body)
     # The emulated cell reads the reactive thrust (m/2)·v_tip² ≥ 0 plus noise of 20 counts
     # at 2.2e5 counts/N; how far the tail moves depends on the CPU the emulated servos
     # got, so: never significantly negative, and positive once the tip really moved.
@@ -88,9 +90,9 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     if summary["lighthill_mean_thrust_n"] > 10 * noise_n:
         assert summary["measured_mean_thrust_n"] > 0
     assert set(summary["tracking_error"]) == {"joint1", "joint2", "joint3"}
-    if summary["status"] == "completed":  # tracking means something only in real time
+    if max(float(r[2]) for r in body) <= 1.0:  # tracking means something only in real time
         assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
-    else:  # degraded (checked against the logged lateness above): reported as such
+    if summary["status"] != "completed":  # degraded (checked against the logged lateness above)
         assert summary["realtime"]["updates_past_tolerance"] > 0 and "behind real time" in summary["message"]
     assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
 

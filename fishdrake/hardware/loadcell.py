@@ -343,11 +343,19 @@ CELL_FLAGS = {
 }
 
 
+HOST_CATCH_UP_S = 0.3  # after the host itself was held up, the stream gets this long to catch up
+
+
 class LoadCellMonitor:
     """The load cell's health, once per control cycle (``sample``): the newest thrust,
     the reading's age and the row flags of ``CELL_FLAGS``. A stall (age > ``stall_s``)
     or a disconnect raises ``LoadCellFault`` if ``stall_action`` is "stop"; with
-    "flag" the rows are marked and counted. ``report()`` is the summary's record."""
+    "flag" the rows are marked and counted. ``report()`` is the summary's record.
+
+    A stall is judged only while the host runs: when the checks themselves were held
+    up (more than ``stall_s``/4 between two), the readings that queued meanwhile are
+    still to be read, so for ``HOST_CATCH_UP_S`` no stall is declared (the age is
+    still logged; ``host_gaps`` counts such gaps)."""
 
     def __init__(self, reader, stall_s=1.0, stall_action="stop"):
         if stall_action not in ("stop", "flag"):
@@ -355,6 +363,9 @@ class LoadCellMonitor:
         self.reader = reader
         self.stall_s = stall_s
         self.stall_action = stall_action
+        self.host_gaps = 0
+        self._last_check = None
+        self._grace_until = -math.inf
         self.rows = 0
         self.flag_rows = collections.Counter()
         self.stall_events = 0
@@ -374,6 +385,11 @@ class LoadCellMonitor:
         reader = self.reader
         if self._first_check is None:
             self._first_check = now
+        if (self.stall_s is not None and self._last_check is not None
+                and now - self._last_check > self.stall_s / 4):
+            self.host_gaps += 1
+            self._grace_until = now + HOST_CATCH_UP_S
+        self._last_check = now
         self.rows += 1
         flags = []
         at, raw = reader.latest()
@@ -395,14 +411,14 @@ class LoadCellMonitor:
                 self.disconnected = True
                 fault = (f"load cell on {reader.port_name} disconnected: {reader.error} (last reading "
                          f"{age:.2f} s before)", "cell_disconnected")
-        elif self.stall_s is not None and age > self.stall_s:
+        elif self.stall_s is not None and age > self.stall_s and now >= self._grace_until:
             flags.append("cell_stall")
             if not self._stalled:
                 self._stalled = True
                 self.stall_events += 1
                 fault = (f"load cell on {reader.port_name} stalled: no reading for {age:.2f} s (stall_s "
                          f"{self.stall_s} s)", "cell_stall")
-        else:
+        elif self.stall_s is None or age <= self.stall_s:
             self._stalled = False
         for flag in flags:
             self.flag_rows[flag] += 1
@@ -417,6 +433,7 @@ class LoadCellMonitor:
         r = self.reader
         return {"protocol": r.protocol, "samples": r.total, "max_age_s": self.max_age_s,
                 "stall_s": self.stall_s, "stall_action": self.stall_action, "stall_events": self.stall_events,
+                "host_gaps": self.host_gaps,
                 "disconnected": self.disconnected,
                 "error": None if r.error is None else f"{type(r.error).__name__}: {r.error}",
                 "rows_flagged": dict(self.flag_rows),

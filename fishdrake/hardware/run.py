@@ -76,9 +76,11 @@ drop (2 replies lost), corrupt (1 bad CRC), late (the next reply 0.6 s late, pas
 the reply timeout), silent:ID, hwerror:ID (overload), vanish, reboot:ID (a brown-out:
 RAM to defaults, torque off), limp:ID (Torque Enable := 0), and for the load cell
 cellstall[:SECONDS] (default 3 s), celldisconnect, celljoin (two lines joined by lost
-bytes), cellsaturate (one saturation code). A dry run waits up to 0.5 s for a reply
-and sets the bus watchdog to 2 s (the rig file's values if longer): the emulated
-servos share the host's CPU.
+bytes), cellsaturate (one saturation code). A dry run waits up to 0.5 s for a reply,
+sets the bus watchdog to 2 s and tolerates 5 s of lateness behind real time
+(``DRY_RUN_REALTIME_TOLERANCE_S``; the rig file's values if longer): the emulated
+servos share the host's CPU, and a shared host stops a process for a second now and
+then.
 
 A dry run's bus runs at ``--dry-run-baud`` (default ``DRY_RUN_BAUD``, 1 Mbaud, the
 fastest XM430 rate the emulator and the SDK share well; 0 keeps the rig file's): at the
@@ -120,6 +122,12 @@ DRY_RUN_REPLY_TIMEOUT_S = 0.5  # the emulated servos share the host's CPU (see _
 DRY_RUN_WATCHDOG_S = 2.0  # > (max_retries + 1) × DRY_RUN_REPLY_TIMEOUT_S
 DRY_RUN_BAUD = 1_000_000  # the dry run's emulated bus (module docstring); 0 = the rig file's
 DRY_RUN_EMULATOR_WAKE_S = 0.005  # the dry run's emulator thread wakes 200×/s, not 1000×/s, when idle
+# A shared host stops a process now and then: with two busy processes and other jobs
+# (load average ≈ 6 on 2 cores) a plain 25 ms sleep overslept by up to 0.56 s, and dry
+# runs stopped "late" after one 1–1.9 s gap although they ran at 40 Hz otherwise. A dry
+# run tolerates this much lateness (the rig file's value if larger); its summary still
+# reports every lateness figure.
+DRY_RUN_REALTIME_TOLERANCE_S = 5.0
 LATE_REPLY_S = 0.6  # --inject late: one reply this late, past the dry run's reply timeout
 # The swim diagram's drive spline is built for the whole run (station.drive_trajectory:
 # 64 knots per drive period): measured ~0.3 GiB of memory per hour at trevally's
@@ -528,14 +536,17 @@ def _start_emulators(rig, emulators, faults, with_load_cell=True, species_name="
     # The bus watchdog then has to outlast those waits (the rig file's value if longer).
     reply_timeout_s = max(rig.reply_timeout_s, DRY_RUN_REPLY_TIMEOUT_S)
     watchdog_s = max(rig.bus_watchdog_s, DRY_RUN_WATCHDOG_S) if rig.bus_watchdog_s else 0.0
+    tolerance_s = max(rig.realtime_tolerance_s, DRY_RUN_REALTIME_TOLERANCE_S)
     dry = dataclasses.replace(rig, port=bus_emulator.device_path, load_cell=load_cell, baud=baud,
-                              reply_timeout_s=reply_timeout_s, bus_watchdog_s=watchdog_s)
+                              reply_timeout_s=reply_timeout_s, bus_watchdog_s=watchdog_s,
+                              realtime_tolerance_s=tolerance_s)
     baud_text = (f"{baud} baud (the rig file's {rig.baud} baud cycle is "
                  f"{_cycle_ms(rig):.0f} ms of the {rig.control_period_s * 1e3:g} ms period on the wire; "
                  f"--dry-run-baud 0 keeps it)" if baud != rig.baud else f"{baud} baud (the rig file's)")
     print(f"dry run: servo bus emulator on {bus_emulator.device_path} at {baud_text}, {cell_text}; "
           f"control period {rig.control_period_s * 1e3:g} ms; replies waited for up to {reply_timeout_s} s, "
-          f"a silent bus given up within {give_up_time_s(dry):.1f} s")
+          f"a silent bus given up within {give_up_time_s(dry):.1f} s; lateness behind real time tolerated up "
+          f"to {tolerance_s:g} s (the rig file's {rig.realtime_tolerance_s:g} s: this host's CPU is shared)")
     return dry
 
 
