@@ -227,7 +227,6 @@ class TailBus:
         self._barrier_count = 0
         self._last_answered = None
         self._alerts = set()  # IDs whose status carried the Alert bit, not yet checked
-        self._watchdog_armed = False
         self._silent = []  # IDs that did not answer the last failed sync read
         self._byte_time_s = 10.0 / baud
 
@@ -285,7 +284,6 @@ class TailBus:
                 self._write(dxl_id, "return_delay_time", int(round(self.return_delay_time_us / 2)))
                 self._write(dxl_id, "bus_watchdog", 0)  # clears a trip; armed just before torque on
             self.torque_off_ids = []
-            self._watchdog_armed = False
             if not self._read_state():
                 raise BusFault(f"first sync read on {self.port_name} failed; not answering: "
                                f"{self._who(self._silent)}", self._silent or self.ids)
@@ -305,7 +303,6 @@ class TailBus:
             if self.bus_watchdog_s:
                 for dxl_id in self.ids:
                     self._write(dxl_id, "bus_watchdog", int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
-            self._watchdog_armed = True
             for dxl_id in self.ids:
                 self.torque_on = True  # from the first torque-on write, close() must undo it
                 self._write(dxl_id, "torque_enable", 1)
