@@ -22,6 +22,7 @@ run_tail = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(run_tail)
 
 PERIOD = 0.01
+DRY_TOLERANCE_S = run_tail.rig_run.DRY_RUN_REALTIME_TOLERANCE_S  # a dry run's lateness tolerance
 
 
 @pytest.fixture
@@ -50,7 +51,7 @@ def _read_run(folder):
     return metadata, rows, summary
 
 
-def _completion(rows, tolerance_s=1.0):
+def _completion(rows, tolerance_s=DRY_TOLERANCE_S):
     """(status, exit code) the run must report: 'degraded' (4) exactly when a logged
     update ran more than the tolerance behind real time (rig: realtime_action flag)."""
     late = any(float(r[2]) > tolerance_s for r in rows[1:])
@@ -60,7 +61,7 @@ def _completion(rows, tolerance_s=1.0):
 def _check_rows_complete(metadata, rows, upto_s):
     header, body = rows[0], rows[1:]
     assert header == metadata["columns"]
-    assert len(header) == 4 + 5 * 3 + 1
+    assert len(header) == 4 + 5 * 3 + 3  # ... thrust_n, cell_age_s, flags
     times = [float(r[0]) for r in body]
     assert all(len(r) == len(header) for r in body)  # no partial row
     assert all(b > a for a, b in zip(times, times[1:]))
@@ -79,7 +80,8 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     assert metadata["species"] == "trevally" and metadata["dry_run"] is True
     assert all(r[3] == "1" for r in body)  # every cycle read fresh measurements
     assert summary["samples"] == len(body)
-    assert summary["realtime"]["updates_past_tolerance"] == sum(float(r[2]) > 1.0 for r in body)
+    assert summary["realtime"]["tolerance_s"] == DRY_TOLERANCE_S
+    assert summary["realtime"]["updates_past_tolerance"] == sum(float(r[2]) > DRY_TOLERANCE_S for r in body)
     # The emulated cell reads the reactive thrust (m/2)·v_tip² ≥ 0 plus noise of 20 counts
     # at 2.2e5 counts/N; how far the tail moves depends on the CPU the emulated servos
     # got, so: never significantly negative, and positive once the tip really moved.
@@ -88,9 +90,9 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     if summary["lighthill_mean_thrust_n"] > 10 * noise_n:
         assert summary["measured_mean_thrust_n"] > 0
     assert set(summary["tracking_error"]) == {"joint1", "joint2", "joint3"}
-    if summary["status"] == "completed":  # tracking means something only in real time
+    if max(float(r[2]) for r in body) <= 1.0:  # tracking means something only in real time
         assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
-    else:  # degraded (checked against the logged lateness above): reported as such
+    if summary["status"] != "completed":  # degraded (checked against the logged lateness above)
         assert summary["realtime"]["updates_past_tolerance"] > 0 and "behind real time" in summary["message"]
     assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
 
@@ -240,6 +242,12 @@ def test_falling_behind_real_time_stops_or_flags_the_run(tmp_path, capsys, actio
     assert summary["realtime"]["lateness_s"]["max"] == pytest.approx(max(lateness), abs=1e-6)
     rate = summary["realtime"]["achieved_rate_hz"]
     assert rate < 1.0 / PERIOD if len(rows) - 1 >= 2 else rate is None  # one sample has no rate
+    # overruns: updates more than 1.1 periods after the previous one, as logged; every
+    # update once the replies were slowed (≥ 3 × 50 ms) is one
+    host = [float(r[1]) for r in rows[1:]]
+    intervals = [b - a for a, b in zip(host, host[1:])]
+    assert summary["realtime"]["overruns"] == sum(i > 1.1 * PERIOD for i in intervals)
+    assert summary["realtime"]["overruns"] >= sum(i >= 0.15 for i in intervals)
     if action == "stop":  # stopped at the first update past the tolerance, which is not logged
         assert max(lateness) <= 0.3
         assert "fell" in summary["message"] and "behind real time" in summary["message"]

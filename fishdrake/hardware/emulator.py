@@ -39,11 +39,18 @@ Bus watchdog (register 98): while torque is on, a servo that hears no instructio
 value × 20 ms stops (Goal Position := Present Position), reads back −1 (0xFF), and
 answers goal writes with a Data Range Error until 0 is written.
 
+Status Return Level (register 68, RAM, default 2), as the e-Manual defines it: 0 = a
+status packet for PING only, 1 = for PING and READ (and the reads of SYNC_READ and
+BULK_READ), 2 = for every instruction. A broadcast never gets a status except for
+PING and the reads.
+
 Fault injection (thread-safe; see the methods): dropped replies, corrupt CRCs, late
 replies (sent after a delay, holding up the bus behind them as a stalled USB adapter
 would), a silent ID, a hardware error (Hardware Error Status bits, torque off, Alert bit on every
-status until REBOOT), and the bus vanishing (the pty closes, as when a USB adapter is
-unplugged).
+status until REBOOT), a servo that reboots by itself (a brown-out: RAM back to
+defaults, so torque off and the watchdog 0), a servo that drops torque (Torque Enable
+:= 0, as a second program writing it would), and the bus vanishing (the pty closes, as
+when a USB adapter is unplugged).
 """
 
 import collections
@@ -66,6 +73,7 @@ DEFAULT_INERTIA_KG_M2 = (6.0e-3, 2.0e-3, 6.0e-4)
 DEFAULT_DAMPING_NM_S = (0.02, 0.01, 0.005)
 
 _GOAL_ITEMS = range(100, 120)  # Goal PWM … Goal Position, locked by a watchdog trip
+_PRESENT_ADDRESSES = {120, 122, 124, 126, 128, 132}  # written from the model when read
 
 
 class EmulatedServo:
@@ -76,6 +84,8 @@ class EmulatedServo:
         self.damping = float(damping_nm_s)
         self.params = params
         self.table = bytearray(ct.TABLE_SIZE)
+        self._present = None  # (pwm, current, time) not yet written to the present registers
+        self._drive = None
         self._load_defaults(eeprom=True)
         self.set_item("id", dxl_id)
         self.set_item("baud_rate", ct.BAUD_CODES[baud])
@@ -96,14 +106,34 @@ class EmulatedServo:
         for item in ct.ITEMS.values():
             if eeprom or not item.eeprom:
                 self.table[item.address:item.address + item.size] = p.to_bytes(item.default, item.size)
+        self._drive = None
 
     def item(self, name):
         item = ct.ITEMS[name]
+        if item.address in _PRESENT_ADDRESSES:
+            self.sync_present()
         return p.from_bytes(self.table[item.address:item.address + item.size], item.signed)
 
     def set_item(self, name, value):
         item = ct.ITEMS[name]
         self.table[item.address:item.address + item.size] = p.to_bytes(value, item.size)
+        self._drive = None
+
+    def sync_present(self):
+        """Writes the model's state into the present registers (done lazily, when they
+        are read: encoding them at every physics step cost more than the physics)."""
+        if self._present is not None:
+            pwm, current, now = self._present
+            self._present = None
+            self._update_present(pwm, current)
+            self.set_item("realtime_tick", int(now * 1000) % 32768)
+
+    def _drive_items(self):
+        """(goal [rad], gains, PWM cap) the step uses, decoded once per change of the table."""
+        if self._drive is None:
+            self._drive = (float(servo.pulses_to_radians(self.item("goal_position"))), self.gains(),
+                           min(abs(self.item("goal_pwm")), self.item("pwm_limit")))
+        return self._drive
 
     @property
     def id(self):
@@ -120,6 +150,7 @@ class EmulatedServo:
         """(error byte, data) for a READ."""
         if size < 1 or address < 0 or address + size > ct.TABLE_SIZE:
             return self.error_byte(p.ERR_ACCESS), b""
+        self.sync_present()
         return self.error_byte(), bytes(self.table[address:address + size])
 
     def check_write(self, address, data):
@@ -189,7 +220,9 @@ class EmulatedServo:
         return self.error_byte()
 
     def _write_byte(self, address, value):
+        self._drive = None
         if address == 64:
+            self.sync_present()
             if value == 1 and self.table[70]:
                 return  # a shut-down servo cannot be re-enabled without a REBOOT
             if value == 1 and not self.torque_on:
@@ -223,6 +256,7 @@ class EmulatedServo:
         self.watchdog_tripped = False
         self.omega = 0.0
         self.error_integral = 0.0
+        self._present = None
         self._update_present(0.0, 0.0)
 
     def factory_reset(self, option):
@@ -251,18 +285,18 @@ class EmulatedServo:
                 and now - self.last_heard > watchdog * ct.BUS_WATCHDOG_UNIT_S):
             self.watchdog_tripped = True
             self.table[98] = 0xFF  # reads back as −1
+            self.sync_present()
             self.table[116:120] = self.table[132:136]  # stop where it is
+            self._drive = None
         stall = self.params.stall_torque_nm
         emf = stall / self.params.no_load_speed_rad_s  # back-EMF damping [N·m·s/rad]
         if self.torque_on and self.table[11] in (ct.MODE_POSITION, ct.MODE_EXTENDED_POSITION):
-            goal = servo.pulses_to_radians(self.item("goal_position"))
+            goal, gains, pwm_cap = self._drive_items()
             error = goal - self.theta
-            gains = self.gains()
             if gains.i:
                 self.error_integral += error * dt
             pwm = float(servo.pid_pwm(error, -self.omega, self.error_integral, [gains], self.params)[0])
-            pwm_cap = min(abs(self.item("goal_pwm")), self.item("pwm_limit"))
-            pwm = float(np.clip(pwm, -pwm_cap, pwm_cap))
+            pwm = max(-pwm_cap, min(pwm_cap, pwm))
             drive = float(servo.motor_torque(pwm, 0.0, self.params))
             self.omega = (self.omega + dt / self.inertia * drive) / (1.0 + dt / self.inertia * (self.damping + emf))
             torque = float(servo.motor_torque(pwm, self.omega, self.params))
@@ -272,9 +306,8 @@ class EmulatedServo:
             self.omega = self.omega / (1.0 + dt / self.inertia * self.damping)
             current = 0.0
         self.theta += self.omega * dt
-        self._update_present(pwm, current)
+        self._present = (pwm, current, now)
         self.trace.append((now, self.theta, self.omega, current))
-        self.set_item("realtime_tick", int(now * 1000) % 32768)
 
     def _update_present(self, pwm, current):
         pulses = int(round(float(servo.radians_to_pulses(self.theta))))
@@ -305,6 +338,16 @@ def open_raw_pty():
     return master, slave, os.ttyname(slave)
 
 
+def answers(servo_, instruction):
+    """True if ``servo_``'s Status Return Level (68) sends a status for ``instruction``."""
+    level = servo_.table[68]
+    if instruction == p.PING:
+        return True
+    if instruction in (p.READ, p.SYNC_READ, p.BULK_READ):
+        return level >= 1
+    return level >= 2
+
+
 class ServoBusEmulator:
     """Servos on one emulated half-duplex bus, reachable at ``device_path``.
 
@@ -314,7 +357,8 @@ class ServoBusEmulator:
     """
 
     def __init__(self, ids=(1, 2, 3), baud=57600, inertia_kg_m2=None, damping_nm_s=None,
-                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None, packet_gap_s=0.02):
+                 physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None, packet_gap_s=0.02,
+                 wake_s=None):
         if baud not in ct.BAUD_CODES:
             raise ValueError(f"emulator baud {baud!r} is not an XM430 rate; allowed: {sorted(ct.BAUD_CODES)}")
         ids = tuple(ids)
@@ -326,6 +370,10 @@ class ServoBusEmulator:
             self.servos[ids[k]].theta = float(angle)
             self.servos[ids[k]]._update_present(0.0, 0.0)
         self.physics_step_s = physics_step_s
+        # With nothing to answer the thread sleeps this long, then catches up on physics in
+        # physics_step_s steps (a request or a due reply wakes it at once). Longer than the
+        # step, it wakes (and takes the GIL) less often: the model is then up to wake_s stale.
+        self.wake_s = physics_step_s if wake_s is None else max(float(wake_s), physics_step_s)
         self.usb_latency_s = usb_latency_s
         self.packet_gap_s = packet_gap_s
         self.lock = threading.RLock()
@@ -342,6 +390,9 @@ class ServoBusEmulator:
         self._packet = None  # the instruction being answered
         self.sent = collections.deque(maxlen=4096)  # (time due, id, status bytes) sent
         self._vanish_at = None
+        # Tests: True stops the servo model (each horn stays at its θ, set by hand),
+        # torque on or not; the present registers still follow θ.
+        self.frozen = False
         self._master = self._slave = None
         self._thread = None
         self._running = False
@@ -407,6 +458,17 @@ class ServoBusEmulator:
         with self.lock:
             self.servos[dxl_id].inject_hardware_error(bits)
 
+    def reboot_servo(self, dxl_id):
+        """Servo ``dxl_id`` reboots by itself (a brown-out): RAM back to defaults, so
+        Torque Enable 0, Bus Watchdog 0, gains and goal at their defaults; EEPROM kept."""
+        with self.lock:
+            self.servos[dxl_id].reboot()
+
+    def drop_torque(self, dxl_id):
+        """Servo ``dxl_id``'s Torque Enable := 0 (nothing else changes)."""
+        with self.lock:
+            self.servos[dxl_id].table[64] = 0
+
     def vanish(self, after_s=0.0):
         """The bus disappears (the pty master closes) ``after_s`` seconds from now."""
         with self.lock:
@@ -458,7 +520,7 @@ class ServoBusEmulator:
                 packets = parser.drop_partial()  # its bytes stopped coming: a receive timeout
                 received_at = now
             else:
-                timeout = self.physics_step_s if now - last < self.physics_step_s else 0.0
+                timeout = self.wake_s - (now - last) if now - last < self.wake_s else 0.0
                 if outbox and (outbox[0][2] is None or outbox[0][2].is_set()):
                     timeout = max(0.0, min(timeout, outbox[0][0] - now))
                 try:
@@ -503,14 +565,18 @@ class ServoBusEmulator:
                     last += self.physics_step_s
                     self.physics_time_s += self.physics_step_s
                     for s in self.servos.values():
-                        s.step(self.physics_step_s, last)
+                        if self.frozen:
+                            s._update_present(0.0, 0.0)
+                        else:
+                            s.step(self.physics_step_s, last)
                 if now - last > 0.2:
                     last = now
 
     def _crc_error(self, raw):
-        """A unicast packet with a bad CRC: that servo answers CRC Error (0x03)."""
+        """A unicast packet with a bad CRC: that servo answers CRC Error (0x03) (if its
+        Status Return Level answers that instruction)."""
         s = self.servos.get(raw[4])
-        if s is None or s.silent:
+        if s is None or s.silent or (len(raw) > 7 and not answers(s, raw[7])):
             return []
         s.last_heard = time.monotonic()
         status = self._status(s, s.error_byte(p.ERR_CRC))
@@ -565,7 +631,7 @@ class ServoBusEmulator:
         out = []
 
         def reply(servo_, error, data=b""):
-            if servo_.silent:
+            if servo_.silent or not answers(servo_, inst):
                 return
             status = self._status(servo_, error, data)
             if status is not None:
