@@ -258,14 +258,12 @@ def test_link_study_on_the_cluster_equals_in_process(cluster):
     here = link_study(("trevally",), (2, 3), **options)
     there = link_study(("trevally",), (2, 3), executor=cluster, **options)
     assert [(r.species, r.num_links) for r in there] == [("trevally", 2), ("trevally", 3)]
-    # Dask's nanny runs BLAS single-threaded in its workers (OMP/OPENBLAS_NUM_THREADS=1), so
-    # sums are ordered differently than here and SNOPT's iterates differ in the last digits
-    # (in a process started with OPENBLAS_NUM_THREADS=1 they agree bit for bit): the same
-    # optimum to far inside the solver's tolerances (1e-4 optimality, 1e-6 feasibility).
-    # The objective is what SNOPT's 1e-4 optimality tolerance pins: S_sum to 1e-6. Near the flat
-    # optimum the lengths move ~√ of that: 2.5e-6 relative measured between the two (0.25 µm).
+    # Dask's nanny runs BLAS single-threaded in its workers; tests/conftest.py runs this
+    # process the same way, so the two solves take the same arithmetic and agree to the last
+    # digits (with a multi-threaded BLAS here they ended 3.6e-5 apart in the lengths, inside
+    # SNOPT's 1e-4 optimality tolerance on a flat optimum).
     for a, b in zip(here, there):
-        np.testing.assert_allclose(b.drivable.lengths_m, a.drivable.lengths_m, rtol=1e-5)
+        np.testing.assert_allclose(b.drivable.lengths_m, a.drivable.lengths_m, rtol=1e-9)
         assert b.drivable.s_sum_m2 == pytest.approx(a.drivable.s_sum_m2, rel=1e-6)
         assert (b.solver_status, b.drivable.feasible) == (a.solver_status, a.drivable.feasible)
         assert a.solver_status == "kSolutionFound"
