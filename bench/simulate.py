@@ -53,7 +53,7 @@ from fishdrake.station import (MakeSwimDiagram, command_lead_s, drive_trajectory
 from fishdrake.tail_design import TAIL_LENGTH_M
 from fishdrake.tail_model import make_tail_urdf
 
-CALIBRATED_TREVALLY_KG_M = 0.2335  # tools/refit_virtual_masses.py, at the converged defaults (species.yaml)
+CALIBRATED_TREVALLY_KG_M = 0.2335  # python -m fishdrake.calibration, at the converged defaults (species.yaml)
 
 
 class EmptyForce(LeafSystem):

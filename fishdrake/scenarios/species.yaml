@@ -13,7 +13,7 @@
 # load_velocity_extrapolation 0.5, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
 # calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 49be6e7.
 # Refit after changing any model setting, with one command:
-#     python tools/refit_virtual_masses.py      (rewrites the values and this line)
+#     python -m fishdrake.calibration   (rewrites the values and this line)
 # Everything else a run reports (max/min, speed, tracking, the Lighthill term) is predicted.
 trevally:
   species: trevally
