@@ -377,6 +377,29 @@ def servo_to_dh(theta, alphas=THESIS_DH_ALPHAS):
     return theta * signs
 
 
+def fit_harmonics(times, signal, frequency_hz, harmonics, at_times):
+    """Least-squares fit of signal (K, N) sampled at ``times`` by its mean and harmonics 1 …
+    ``harmonics`` of ``frequency_hz``, and that periodic fit's value and time derivative at
+    ``at_times``: ((M, N), (M, N)). A motion's rate from its samples, at the samples' own
+    instants (a discrete plant's logged velocity is the step's mean, half a step behind q)."""
+    times, at = np.asarray(times, dtype=float), np.asarray(at_times, dtype=float)
+    signal = np.asarray(signal, dtype=float)
+    if signal.ndim == 1:
+        signal = signal[:, None]
+    orders = np.arange(1, int(harmonics) + 1)
+    if signal.shape[0] < 2 * orders.size + 1:
+        raise ValueError(f"fit_harmonics: {signal.shape[0]} samples cannot fit {orders.size} harmonics "
+                         f"(need ≥ {2 * orders.size + 1})")
+    w = 2 * np.pi * frequency_hz
+    basis = np.concatenate([np.ones((times.size, 1)), np.sin(w * np.outer(times, orders)),
+                            np.cos(w * np.outer(times, orders))], axis=1)
+    coeffs, *_ = np.linalg.lstsq(basis, signal, rcond=None)
+    arg = w * np.outer(at, orders)
+    value = np.concatenate([np.ones((at.size, 1)), np.sin(arg), np.cos(arg)], axis=1) @ coeffs
+    rate = np.concatenate([np.zeros((at.size, 1)), w * orders * np.cos(arg), -w * orders * np.sin(arg)], axis=1) @ coeffs
+    return value, rate
+
+
 def fit_first_harmonic(times, signal, frequency_hz):
     """Least-squares fit signal ≈ c + A·sin(2π f t + φ) per column.
 

@@ -315,6 +315,7 @@ class ChainLoads:
     thrust: object  # (K,) Lighthill's T [N]
     drag_x: object  # (K,) x component of the panels' drag on the whole tail [N]
     tip_slope_angle: object  # (K,) γ_N [rad]
+    rig_thrust: object = None  # (K,) the load cell's forward force on the rig: dP_x/dt + T − drag_x [N]
 
 
 def chain_inverse_dynamics(lengths, q, v, vdot, params):
@@ -369,11 +370,13 @@ def chain_inverse_dynamics(lengths, q, v, vdot, params):
         fx, fy, moment = fx - dx, fy - dy, moment - dm
         drag_x = sum(dx[:, i] for i in range(n))
     thrust = tip_vy**2 * (0.5 * params.virtual_mass_kg_m)
+    # The weld's reaction R = dP/dt − F (as the rig's load cell): Σ F_i − drag along x, plus T.
+    rig_thrust = sum(fx[:, i] for i in range(n)) + thrust
     # Σ_{i≥j} (o_i − o_j) × F_i = Σ_{i≥j} o_i × F_i − o_j × Σ_{i≥j} F_i
     net_x, net_y = reverse_cumsum(fx, 1), reverse_cumsum(fy, 1)
     tau = (reverse_cumsum(moment + cross(ox, oy, fx, fy), 1) - cross(ox, oy, net_x, net_y)
            - stack([thrust] * n, axis=1) * (stack([tip_y] * n, axis=1) - oy))
-    return ChainLoads(tau, tip_vy, thrust, drag_x, gamma[:, n - 1])
+    return ChainLoads(tau, tip_vy, thrust, drag_x, gamma[:, n - 1], rig_thrust)
 
 
 # ----------------------------------------------------------------------------- harmonic drives

@@ -127,6 +127,56 @@ def steady_speed(thrust_n, params):
     return np.sign(thrust_n) * np.sqrt(np.abs(thrust_n) / params.drag_factor)
 
 
+def periodic_surge(thrust_n, period_s, params, tolerance_m_s=1e-9, max_iterations=30):
+    """The periodic steady surge u(t) of eq. (22) with v = r = 0, (m_b − X_am) u̇ = F(t) −
+    ½ρ C_D S_A u|u|, under a periodic thrust F sampled at K uniform instants of one period
+    ``thrust_n`` (K,) [N] (a periodic first-order hold through them, as ``simulate_swim``
+    feeds a recorded thrust). When F swings (a rig's load cell carries the links' momentum
+    change, many times its mean), the mean speed falls below ``steady_speed`` of the mean
+    thrust: the drag is convex in u. Integrated with classical RK4 at K steps per period; the periodic start u₀ (the period's
+    map P(u₀) = u₀) is found by the secant method from the steady speed of the mean (P is
+    smooth and its slope is exp(−∫2k|u|/m dt) < 1, so the root is unique), to within
+    ``tolerance_m_s``. Returns u (K,) [m/s] at the sample instants."""
+    force = np.asarray(thrust_n, dtype=float).ravel()
+    k = force.size
+    if k < 2 or not np.all(np.isfinite(force)):
+        raise ValueError(f"periodic_surge needs ≥ 2 finite thrust samples, got {force!r}")
+    if not np.isfinite(period_s) or period_s <= 0:
+        raise ValueError(f"period_s = {period_s!r} must be finite and > 0")
+    h, mass, drag = period_s / k, params.surge_mass, params.drag_factor
+    half = 0.5 * (force + np.roll(force, -1))  # the hold at each step's middle
+
+    def rate(u, f):
+        return (f - drag * u * abs(u)) / mass
+
+    def one_period(u, out=None):
+        for i in range(k):
+            if out is not None:
+                out[i] = u
+            f0, fm, f1 = force[i], half[i], force[(i + 1) % k]
+            k1 = rate(u, f0)
+            k2 = rate(u + 0.5 * h * k1, fm)
+            k3 = rate(u + 0.5 * h * k2, fm)
+            k4 = rate(u + h * k3, f1)
+            u = u + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return u
+
+    a = float(steady_speed(force.mean(), params))
+    b = a + max(1e-3, 1e-2 * abs(a))
+    ga, gb = one_period(a) - a, one_period(b) - b
+    for _ in range(int(max_iterations)):
+        if abs(gb) <= tolerance_m_s or gb == ga:
+            break
+        a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
+        gb = one_period(b) - b
+    if abs(gb) > tolerance_m_s:
+        raise RuntimeError(f"periodic_surge: no periodic speed within {tolerance_m_s:g} m/s after "
+                           f"{max_iterations} secant steps (last miss {gb:.3g} m/s)")
+    out = np.empty(k)
+    one_period(b, out)
+    return out
+
+
 def thrust_for_speed(speed_m_s, params):
     """The constant thrust that holds ``speed_m_s`` against eq. (28)'s drag [N]."""
     return params.drag_factor * np.asarray(speed_m_s) ** 2

@@ -202,11 +202,19 @@ def test_what_binds_is_what_is_at_its_bound(two_link_front):
 
 
 def test_the_optimum_is_drivable_on_the_multibody_plant_too(two_link_front):
-    # The study's solver saw the planar model only; the plant's inverse dynamics must agree at the optimum.
-    from fishdrake.study import harmonic_trajectory
+    # The study's solver saw the planar model only; the plant's inverse dynamics must agree at the optimum,
+    # on the motion the servos produce (the drive's first harmonic and their answer to the higher ones).
+    import dataclasses
+
+    from fishdrake.study import harmonic_trajectory, servo_response
 
     d, m = two_link_front.front[-1], two_link_front.virtual_mass_kg_m  # the m the design was optimized with
     trajectory = harmonic_trajectory(d.drive, 64)
+    f = float(d.drive.frequency_hz[0])
+    q, v, vdot, _ = servo_response(d.lengths_m, trajectory.q, trajectory.v, trajectory.vdot,
+                                   2 * np.pi * f * trajectory.times, f, PlanarTail(d.lengths_m, virtual_mass_kg_m=m).params,
+                                   d.gains)
+    trajectory = dataclasses.replace(trajectory, q=q, v=v, vdot=vdot)
     tau_plant, _, _ = TailLoads(d.lengths_m, virtual_mass_kg_m=m).joint_torques(trajectory.q, trajectory.v,
                                                                                trajectory.vdot)
     tau_planar, _, _ = PlanarTail(d.lengths_m, virtual_mass_kg_m=m).joint_torques(trajectory.q, trajectory.v,
@@ -268,6 +276,28 @@ def test_the_command_produces_the_motion_in_a_closed_loop_integrated_from_the_la
     t_eval = np.linspace(10 * period, 12 * period, 401)
     sol = solve_ivp(rhs, (0, 12 * period), [theta0, omega0, integral0], t_eval=t_eval, rtol=1e-10, atol=1e-12)
     assert np.max(np.abs(sol.y[0] - motion.positions(t_eval)[:, 0])) < 1e-6 * 0.4
+
+
+def test_the_thrust_optimum_holds_in_the_swim_diagram_with_the_servos_harmonics(two_link_front):
+    # The unbounded thrust optimum runs at the motor line and the top frequency: the servos answer
+    # the effort's higher harmonics (their third harmonic is ~1-2 % of the first), which moves the
+    # panels' mean drag along x by several per cent of the net thrust; the load cell swings by
+    # many times its mean, which slows the body's mean speed below eq. (28)'s speed of the mean.
+    # The study predicts both (servo_response, periodic_surge); the first-harmonic motion would not.
+    from fishdrake.study import PlanarTail, harmonic_trajectory, validate_design
+    from fishdrake.swim_dynamics import SwimParams, steady_speed
+
+    d = two_link_front.front[-1]
+    v = validate_design("trevally", d, duration_s=30.0)
+    assert v.net_thrust_n == pytest.approx(d.check.net_thrust_n, rel=0.01)
+    assert v.lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n, rel=0.01)
+    assert v.speed_m_s == pytest.approx(d.check.speed_m_s, rel=0.01)
+    first = harmonic_trajectory(d.drive, 128)
+    chain = PlanarTail(d.lengths_m, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m).chain_loads(
+        first.q, first.v, first.vdot)
+    first_net = float(np.mean(chain.thrust - chain.drag_x))
+    assert abs(first_net - v.net_thrust_n) > 2 * abs(d.check.net_thrust_n - v.net_thrust_n)
+    assert v.speed_m_s < 0.97 * float(steady_speed(v.net_thrust_n, SwimParams()))
 
 
 @pytest.fixture(scope="module", params=["trevally", "butterfish", "boxfish"])

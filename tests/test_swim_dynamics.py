@@ -279,3 +279,28 @@ def test_symbolic_swim_dynamics_are_swim_dynamics():
             system.get_input_port(0).FixValue(context, [thrust])
             derivatives.append(system.EvalTimeDerivatives(context).CopyToVector())
         np.testing.assert_allclose(derivatives[0], derivatives[1], rtol=1e-14, atol=1e-15)
+
+
+def test_periodic_surge_is_the_swim_integrators_periodic_state_and_its_mean_falls_below_eq28():
+    # A thrust swinging ±9 N at 2f about a 0.2 N mean (a load cell on the thrust front): the periodic
+    # surge equals what simulate_swim (Drake's integrator on eq. 22) settles to from rest, and the drag's
+    # convexity puts its mean below eq. (28)'s speed of the mean thrust (a constant thrust: equal).
+    from fishdrake.swim_dynamics import SwimParams, periodic_surge, simulate_swim, steady_speed
+
+    params, period, k = SwimParams(), 0.5, 200
+    times = np.arange(k) * period / k
+    thrust = 0.2 + 9.0 * np.sin(4 * np.pi * times / period) + 0.5 * np.cos(2 * np.pi * times / period)
+    u = periodic_surge(thrust, period, params)
+    periods = 160  # ~25 time constants of m/(2 k u)
+    long_t = np.arange(periods * k + 1) * period / k
+    long_f = np.concatenate([np.tile(thrust, periods), thrust[:1]])
+    state = simulate_swim(params, long_t, long_f, [0, 0, 0, 0, 0, 0], long_t[-k - 1:-1])
+    assert np.max(np.abs(state[:, 3] - u)) < 1e-5
+    # To second order in the swing: u = ū + δu with m δu̇ = F − F̄ (the drag's swing is small beside it), and
+    # the mean drag k·mean(u²) = k(ū² + mean δu²) balances F̄: ū ≈ U − mean(δu²)/(2U), U = eq. (28)'s speed.
+    U, m = float(steady_speed(thrust.mean(), params)), params.surge_mass
+    swing = 0.5 * (9.0 / (m * 4 * np.pi / period)) ** 2 + 0.5 * (0.5 / (m * 2 * np.pi / period)) ** 2
+    assert u.mean() == pytest.approx(U - swing / (2 * U), rel=3e-3)
+    assert u.mean() < 0.96 * U
+    assert periodic_surge(np.full(k, 0.2), period, params).mean() == pytest.approx(float(steady_speed(0.2, params)),
+                                                                                    rel=1e-9)

@@ -33,8 +33,14 @@ torques, the thrust and S_sum (``driven_s_sum_gradient``). For each optimum,
 
 Predicted thrust: eq. (20)'s period mean of the tip's lateral velocity squared (U = 0);
 net thrust: that minus the panels' mean drag along x (what the tethered load cell reads
-over a period); predicted speed: eq. (28)'s steady balance with the net thrust. Since
-that speed is monotone in the net thrust, the speed optimum is the net-thrust optimum.
+over a period); predicted speed: the mean of eq. (22)'s periodic surge under the load
+cell's periodic force (``swim_dynamics.periodic_surge``: that force swings with the links'
+momentum by many times its mean, and the body's convex drag makes the mean speed fall
+below eq. (28)'s speed of the mean thrust, by up to ~8 % on the thrust front). The motion
+is the servos' response to the command (``servo_model.servo_response``: the first
+harmonic the design sets and the servos' answer to the effort's higher harmonics). The
+speed optimum maximizes the net thrust (eq. 28's speed of the mean is monotone in it); its
+reported speed is the periodic surge's.
 ``validate_design`` runs an optimum through ``simulate.run`` and compares.
 
 Choices where the thesis is silent (parameters with defaults):
@@ -93,7 +99,8 @@ from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, reco
 from fishdrake.study.records import (design_rows, from_record, stored_study, to_record, validation_rows,
                                      write_outputs)
 from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, command_phasor,
-                                        default_gains, effort_harmonic_residual, servo_command, si_gains)
+                                        default_gains, effort_harmonic_residual, servo_command, servo_response,
+                                        si_gains)
 
 __all__ = [
     "ACTIVE_TOLERANCE", "BACK_EMF_NM_S", "CHECK_OVERSAMPLING", "CONSTRAINT_TORQUE_FRACTION", "DEFAULT_BODY_GAINS",
@@ -104,7 +111,7 @@ __all__ = [
     "STUDY_LINK_COUNTS", "ServoLimits", "TailLoads", "VALIDATION_BODY_GAINS", "VALIDATION_TIP_GAINS",
     "VALIDATION_TOLERANCE", "Validation", "binding_constraints", "chain_s_sum", "check_drive", "check_trajectory",
     "command_phasor", "default_gains", "design_rows", "driven_s_sum", "driven_s_sum_gradient",
-    "effort_harmonic_residual", "format_answer", "format_study", "from_record", "front_table",
+    "effort_harmonic_residual", "servo_response", "format_answer", "format_study", "from_record", "front_table",
     "harmonic_trajectory", "kinematic_optimum", "link_study", "links_paragraph", "lower_link_bounds",
     "optimize_design", "plot_front", "plot_study", "recommended_designs", "recommended_table", "servo_command",
     "shape_drive", "short_binding", "si_gains", "solve_count", "stored_study", "study_table", "study_virtual_mass",

@@ -9,8 +9,9 @@ import numpy as np
 
 from fishdrake.hydrodynamics import lighthill_mean_thrust
 from fishdrake.kinematics import discretize, link_error_area_gradients, period_times, planar_chain_points
+from fishdrake.planar_dynamics import value_of
 from fishdrake.study.models import PlanarTail, ServoLimits
-from fishdrake.swim_dynamics import SwimParams, steady_speed
+from fishdrake.swim_dynamics import SwimParams, periodic_surge
 from fishdrake.waves import HarmonicDrive
 
 #: The fine check's allowance on the motor line (the solver holds 0.99 of it at K samples).
@@ -112,7 +113,7 @@ class DesignCheck:
     peak_speed_rad_s: np.ndarray  # per joint
     peak_motor_duty: np.ndarray  # per joint: max (|τ| + τ_stall |ω|/ω_no-load)/τ_stall (> 1: off the line)
     mean_thrust_n: float  # eq. (20), U = 0: Lighthill's mean thrust
-    speed_m_s: float  # eq. (28) steady speed with the net thrust
+    speed_m_s: float  # the mean of eq. (22)'s periodic surge under the load cell's force (``periodic_surge``)
     feasible: bool
     reason: str = ""  # why the servos cannot drive it ("" when feasible)
     net_thrust_n: float = math.nan  # Lighthill's mean minus the panels' mean drag along x (the load cell's mean)
@@ -130,7 +131,10 @@ def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan,
                   / limits.torque_nm, axis=0)
     thrust = lighthill_mean_thrust(chain.tip_lateral_velocity, loads.virtual_mass_kg_m)
     net = float(thrust - np.mean(chain.drag_x))
-    speed = float(steady_speed(net, SwimParams() if swim is None else swim))
+    # The body under the load cell's periodic force (its swing, the links' momentum change, is
+    # many times its mean): the periodic surge's mean, below eq. (28)'s speed of the mean.
+    speed = float(np.mean(periodic_surge(value_of(chain.rig_thrust), trajectory.period_s,
+                                         SwimParams() if swim is None else swim)))
     reasons = []
     for i in range(loads.num_links):
         if peak_tau[i] > limits.torque_nm:

@@ -12,7 +12,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
 from fishdrake.study.measures import driven_s_sum_gradient
-from fishdrake.study.servo_model import command_phasor
+from fishdrake.study.servo_model import command_phasor, servo_response
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
@@ -143,7 +143,11 @@ class DesignProblem:
         lengths, amps, phases = zd[:n] * LENGTH_UNIT_M, zd[n:2 * n], zd[2 * n:3 * n]
         frequency = zd[3 * n] * self.f_ref
         q, v, vdot = harmonic_motion(amps, phases, frequency, self.psi)
-        chain = chain_inverse_dynamics(lengths, q, v, vdot, self.params)
+        if self.gains is None:  # the motion as prescribed
+            chain = chain_inverse_dynamics(lengths, q, v, vdot, self.params)
+        else:  # (A, φ) is the first harmonic; the servos add their answer to the effort's higher ones
+            q, v, vdot, chain = servo_response(lengths, q, v, vdot, self.psi, frequency, self.params, self.gains,
+                                               self.limits.torque_nm / self.limits.speed_rad_s)
         torque = chain.tau * (1.0 / self.limits.torque_nm)
         speed = v * (1.0 / self.limits.speed_rad_s)
         line = [torque + speed, torque - speed]  # (K, N) each

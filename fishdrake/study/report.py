@@ -46,7 +46,8 @@ def study_table(results):
                  "first joint cannot); drivable opt.: the joints free to leave the wave under the servos' limits, a "
                  "different question, so shorter first links")
     notes.append("motor duty: the peak of |τ|/τ_stall + |ω|/ω₀ (the XM430's torque–speed line; > 1: the servo "
-                 "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: eq. (28) with the net thrust")
+                 "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: the mean of eq. (22)'s periodic surge under the load "
+                 "cell's force (its swing makes it fall below eq. (28)'s speed of the mean)")
     for warning in warnings_of(results):
         notes.append("WARNING: " + warning)
     for r in results:
@@ -105,8 +106,9 @@ def front_table(results):
                      f"the motor line |τ|/τ_stall + |ω|/ω₀ ≤ {CONSTRAINT_TORQUE_FRACTION} on joint j; range j: "
                      f"|θ_j| ≤ the joint range; heading j: |γ_j| ≤ the heading limit; f max/min: the frequency "
                      f"bounds; Lj min: link j at its minimum; ε: the S_sum bound; j idle: A_j = 0")
-        notes.append("max speed: eq. (28)'s steady speed is monotone in the net thrust (Lighthill's minus the "
-                     "panels' drag along x, what the load cell reads), so it is that thrust's maximum")
+        notes.append("max speed: the net thrust's maximum (Lighthill's minus the panels' drag along x, what the load "
+                     "cell reads), in which eq. (28)'s speed of the mean is monotone; speed shown: the periodic "
+                     "surge's mean")
     return headers, rows, notes
 
 

@@ -100,3 +100,130 @@ def effort_harmonic_residual(effort, psi):
     first = s * np.sin(psi)[:, None] + c * np.cos(psi)[:, None]
     rest = effort - effort.mean(axis=0) - first
     return np.sqrt(np.mean(rest**2, axis=0)) / np.maximum(np.sqrt((s**2 + c**2) / 2), 1e-15)
+
+
+# ----------------------------------------------------------------------------- the uncommanded harmonics
+
+#: The motion's harmonics 2 … this that ``servo_response`` solves for (capped below K/2 of
+#: the samples). The servos answer the effort's higher harmonics with harmonics of the
+#: motion: on the thrust front's designs near the motor line the third is 1–2 % of the
+#: first, and it moves the panels' mean drag along x by ~20 mN (8 % of the net thrust).
+RESPONSE_HARMONICS = 9
+#: Newton steps of ``servo_response`` (each one evaluation of the chain): the step's
+#: Jacobian (the period-mean mass matrix and the back-EMF) leaves a contraction of ~0.25
+#: per step on the thrust front, so 3 steps put the harmonics within ~1 % of their fixed
+#: point (the net thrust within ~0.1 %).
+RESPONSE_ITERATIONS = 3
+
+
+def straight_mass_matrix(lengths, params):
+    """The chain's joint-space mass matrix M (N, N) in its straight pose q = 0 (lengths an
+    array or a Dual): column j is the inverse dynamics of a unit v̇_j at rest, without water.
+    The Newton step's Jacobian in ``servo_response`` (the pose-mean M differs from it by the
+    links' cos γ factors; the step converges with either)."""
+    import dataclasses
+
+    from fishdrake.planar_dynamics import chain_inverse_dynamics, value_of
+
+    n = value_of(lengths).size
+    dry = dataclasses.replace(params, enable_drag=False, virtual_mass_kg_m=0.0)
+    tau = chain_inverse_dynamics(lengths, np.zeros((n, n)), np.zeros((n, n)), np.eye(n), dry).tau  # row j: v̇ = e_j
+    if isinstance(tau, Dual):
+        return Dual(tau.value.T, np.swapaxes(tau.deriv, 0, 1))
+    return tau.T
+
+
+def _parts(x, size):
+    """(value, derivative (shape + (size,))) of an array or Dual."""
+    if isinstance(x, Dual):
+        return x.value, x.deriv
+    x = np.asarray(x, dtype=float)
+    return x, np.zeros(x.shape + (size,))
+
+
+def _newton_step(order, w, mass, gains, back_emf_nm_s, residual):
+    """J⁻¹ R for the k-th harmonic's residual R (2N,) = (Re, Im) with the Jacobian
+    J = C(ikω) − (kω)² M₀ + i kω c as a real 2N × 2N map; w, M₀ and R arrays or Duals (the
+    step's derivative: J⁻¹ (dR − dJ · J⁻¹R))."""
+    kp, ki, kd = si_gains(gains)
+    n = kp.size
+    size = next((x.deriv.shape[-1] for x in (w, mass, residual) if isinstance(x, Dual)), 0)
+    wv, wd = _parts(w, size)
+    mv, md = _parts(mass, size)
+    rv, rd = _parts(residual, size)
+    k = float(order)
+    re_v = np.diag(kp) - (k * wv) ** 2 * mv
+    re_d = -(k * k) * (2 * wv * wd * mv[..., None] + wv * wv * md)
+    with np.errstate(divide="ignore"):
+        integral = ki / (k * wv) if np.any(ki) else np.zeros(n)
+        integral_rate = ki / (k * wv * wv) if np.any(ki) else np.zeros(n)
+    im_v = np.diag(k * wv * kd - integral + k * wv * back_emf_nm_s)
+    im_d = np.zeros((n, n, size))
+    im_d[np.arange(n), np.arange(n)] = (k * kd + integral_rate + k * back_emf_nm_s)[:, None] * wd
+    jv = np.block([[re_v, -im_v], [im_v, re_v]])
+    jd = np.concatenate([np.concatenate([re_d, -im_d], axis=1), np.concatenate([im_d, re_d], axis=1)], axis=0)
+    delta = np.linalg.solve(jv, rv)
+    if size == 0:
+        return delta
+    return Dual(delta, np.linalg.solve(jv, rd - np.einsum("ijm,j->im", jd, delta)))
+
+
+def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s=BACK_EMF_NM_S,
+                   harmonics=RESPONSE_HARMONICS, iterations=RESPONSE_ITERATIONS):
+    """The periodic joint motion the servos produce when the command makes its first
+    harmonic θ₁ (q1, v1, a1 (K, N) at the phases psi (K,) of one period, arrays or Duals):
+    θ = θ₁ + Σ_{k=2…H} Im(Θ_k e^{ikψ}), with Θ_k the motion's answer to the effort's k-th
+    harmonic. The command has no k-th harmonic, so there the servo law reads
+    U_k(θ) = −C(ikω) Θ_k (C(iΩ) = k_p + i(Ω k_d − k_i/Ω)), with U_k the k-th harmonic of the
+    effort u = τ(θ) + c θ̇ of the chain's inverse dynamics on the whole motion. The
+    residual R_k = C(ikω) Θ_k + U_k(θ) is driven to zero by ``iterations`` Newton steps whose
+    Jacobian is C(ikω) − (kω)² M₀ + i kω c (M₀ the straight chain's mass matrix); the steps
+    are evaluated on Duals, so the derivatives are those of the iterate.
+    Returns (q, v, v̇) (K, N) and the chain's loads on it (``ChainLoads``)."""
+    from fishdrake.planar_dynamics import chain_inverse_dynamics, value_of
+
+    psi = np.asarray(psi, dtype=float)
+    n = value_of(q1).shape[1]
+    top = min(int(harmonics), psi.size // 2 - 1)
+    kp, ki, kd = si_gains(gains)
+    if isinstance(frequency_hz, Dual):
+        frequency_hz = Dual(frequency_hz.value.reshape(()), frequency_hz.deriv.reshape(frequency_hz.deriv.shape[-1:]))
+    w = frequency_hz * (2 * np.pi)
+    orders = list(range(2, top + 1))
+    mass = straight_mass_matrix(lengths, params) if orders else None
+    basis = {k: (np.sin(k * psi)[:, None], np.cos(k * psi)[:, None]) for k in orders}
+    theta = {k: (np.zeros(n), np.zeros(n)) for k in orders}  # (Re Θ_k, Im Θ_k): θ_k = Re sin + Im cos
+    q, v, a = q1, v1, a1
+    for step in range(iterations + 1):
+        chain = chain_inverse_dynamics(lengths, q, v, a, params)
+        if step == iterations or not orders:
+            break
+        effort = chain.tau + v * back_emf_nm_s
+        for k in orders:
+            sk, ck = basis[k]
+            u_re, u_im = mean(effort * (2 * sk), 0), mean(effort * (2 * ck), 0)
+            re, im = theta[k]
+            c_im = w * (k * kd) - ((1.0 / w) * (ki / k) if np.any(ki) else 0.0)  # Im C(ikω)
+            r_re = re * kp - im * c_im + u_re  # (k_p + i c_im)(Re + i Im) + U
+            r_im = im * kp + re * c_im + u_im
+            delta = _newton_step(k, w, mass, gains, back_emf_nm_s, _stack_parts(r_re, r_im))
+            theta[k] = (re - delta[:n], im - delta[n:])
+        q, v, a = q1, v1, a1
+        for k in orders:
+            sk, ck = basis[k]
+            re, im = theta[k]
+            kw = w * k
+            shape = re * sk + im * ck
+            q = q + shape
+            v = v + (re * ck - im * sk) * kw
+            a = a - shape * (kw * kw)
+    return q, v, a, chain
+
+
+def _stack_parts(a, b):
+    """(2N,) from two (N,) arrays or Duals."""
+    if not isinstance(a, Dual) and not isinstance(b, Dual):
+        return np.concatenate([np.asarray(a, dtype=float), np.asarray(b, dtype=float)])
+    size = next(x.deriv.shape[-1] for x in (a, b) if isinstance(x, Dual))
+    parts = [x if isinstance(x, Dual) else Dual(x, np.zeros(np.shape(x) + (size,))) for x in (a, b)]
+    return Dual(np.concatenate([p.value for p in parts]), np.concatenate([p.deriv for p in parts]))

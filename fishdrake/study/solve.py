@@ -21,7 +21,7 @@ from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
 from fishdrake.study.measures import (LINE_TOLERANCE, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
                                       wave_trajectory)
 from fishdrake.study.models import PlanarTail, ServoLimits, study_virtual_mass
-from fishdrake.study.servo_model import default_gains, effort_harmonic_residual, servo_command
+from fishdrake.study.servo_model import default_gains, effort_harmonic_residual, servo_command, servo_response
 from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
                                      DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
                                      autodiff_function, binding_constraints, check_options, kinematic_optimum,
@@ -204,7 +204,7 @@ class StudySetup:
         times = problem.times
         shape = shape_drive(drive, wave).positions(times)
         s = driven_s_sum(wave, lengths, shape, times, self.base)
-        trajectory = harmonic_trajectory(drive, self.fine)
+        trajectory = self.response_trajectory(lengths, drive)
         check = check_trajectory(self.cache(lengths), trajectory, self.limits, s)
         command, residual = self.command_of(lengths, drive, trajectory)
         points = planar_chain_points(shape, lengths, (wave.tail_start_m, 0.0))
@@ -215,6 +215,19 @@ class StudySetup:
         return OptimalDesign(objective, bound, drive, check, binding, status, success, links_on_wave=on_wave,
                              line_bound=line_bound, command=command, gains=tuple(self.problem.gains or ()),
                              command_residual=residual)
+
+    def response_trajectory(self, lengths, drive):
+        """The joint motion over one period (``self.fine`` samples) that the servos produce
+        when the command makes ``drive`` its first harmonic (``servo_model.servo_response``);
+        ``drive`` itself without a servo model."""
+        trajectory = harmonic_trajectory(drive, self.fine)
+        if self.problem.gains is None:
+            return trajectory
+        psi = 2 * np.pi * drive.frequency_hz[0] * trajectory.times
+        q, v, vdot, _ = servo_response(np.asarray(lengths, dtype=float), trajectory.q, trajectory.v, trajectory.vdot,
+                                       psi, float(drive.frequency_hz[0]), self.cache(lengths).params,
+                                       self.problem.gains, self.limits.torque_nm / self.limits.speed_rad_s)
+        return dataclasses.replace(trajectory, q=q, v=v, vdot=vdot)
 
     def command_of(self, lengths, drive, trajectory):
         """(command, effort residual per joint) that make the servos produce ``drive``

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fishdrake.kinematics import fit_first_harmonic
+from fishdrake.kinematics import fit_first_harmonic, fit_harmonics
 from fishdrake.scenario import HydroConfig, Scenario
 from fishdrake.study.models import PlanarTail, study_virtual_mass, tail_setup
 from fishdrake.study.servo_model import DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, default_gains
@@ -33,6 +33,10 @@ IDLE_AMPLITUDE_RAD = 1e-4
 #: The servos' motion matches the predicted response within these (amplitude ratio − 1, lag).
 MOTION_TOLERANCE = 0.02
 MOTION_LAG_TOLERANCE_DEG = 2.0
+#: The tracked motion: the simulated joint motion's periodic fit to this many harmonics,
+#: evaluated at this many samples of one period.
+TRACKED_HARMONICS = 9
+TRACKED_SAMPLES = 256
 #: Within this relative difference the study's prediction counts as confirmed.
 VALIDATION_TOLERANCE = 0.05
 
@@ -126,8 +130,8 @@ class Validation:
                     f"%, so the panels' drag on the motion's uncommanded higher harmonics makes the difference "
                     f"(the motion: {self._tracking(moving)}; {harmonics})")
         return (f"the swim dynamics: thrust within {abs(self.thrust_difference) * 100:.1f} % and net thrust within "
-                f"{abs(self.net_thrust_difference) * 100:.1f} %, speed {self.speed_difference * 100:+.1f} % (eq. 28's "
-                f"steady speed against the simulated swim's)")
+                f"{abs(self.net_thrust_difference) * 100:.1f} %, speed {self.speed_difference * 100:+.1f} % (the "
+                f"study's periodic surge against the simulated swim's)")
 
 
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
@@ -184,7 +188,14 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     lag = np.rad2deg(np.angle(np.exp(1j * (predicted.phases_rad - phases))))
     loads = PlanarTail(design.lengths_m, hydro, scenario.hydro.virtual_mass_kg_m)
     # The thrust and the drag depend on the motion's q and v alone (v̇ only enters the torques).
-    chain = loads.chain_loads(q, v, np.zeros_like(q))
+    # The logged rate of a discrete plant is its step's mean, half a step behind q; the loads
+    # in the diagram take it to q's instant, and so must the study's (the panels' mean drag
+    # along x is a small difference that half a step moves by ~15 mN on the thrust front):
+    # q and its rate from the motion's periodic fit, at one period of uniform samples.
+    period = 1.0 / design.frequency_hz
+    at = t[window][0] + np.arange(TRACKED_SAMPLES) * period / TRACKED_SAMPLES
+    q_fit, v_fit = fit_harmonics(t[window], q, design.frequency_hz, TRACKED_HARMONICS, at)
+    chain = loads.chain_loads(q_fit, v_fit, np.zeros_like(q_fit))
     tracked_thrust = float(np.mean(chain.thrust))
     return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
                       design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
