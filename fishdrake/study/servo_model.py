@@ -30,7 +30,7 @@ and the command it returns is what the swim diagram and the rig take (one harmon
 import numpy as np
 
 from fishdrake import servo
-from fishdrake.planar_dynamics import Dual, cos, mean, sin
+from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cos, mean, sin, value_of
 
 #: The servos' gains for an N-link tail (Dynamixel P, I, D), as the swim diagram's validation
 #: runs them: Table 3.3's motor 1 and 2 gains (P 800) on every joint but the last, motor 3's
@@ -133,39 +133,48 @@ def straight_mass_matrix(lengths, params):
     return tau.T
 
 
-def _parts(x, size):
-    """(value, derivative (shape + (size,))) of an array or Dual."""
+def _size_of(*xs):
+    return next((x.deriv.shape[-1] for x in xs if isinstance(x, Dual)), 0)
+
+
+def _basis_times(basis, x):
+    """basis (K, H) floats times x (H, N) (array or Dual): (K, N)."""
     if isinstance(x, Dual):
-        return x.value, x.deriv
-    x = np.asarray(x, dtype=float)
-    return x, np.zeros(x.shape + (size,))
+        return Dual(basis @ x.value, np.einsum("kh,hnm->knm", basis, x.deriv))
+    return basis @ np.asarray(x, dtype=float)
 
 
-def _newton_step(order, w, mass, gains, back_emf_nm_s, residual):
-    """J⁻¹ R for the k-th harmonic's residual R (2N,) = (Re, Im) with the Jacobian
-    J = C(ikω) − (kω)² M₀ + i kω c as a real 2N × 2N map; w, M₀ and R arrays or Duals (the
-    step's derivative: J⁻¹ (dR − dJ · J⁻¹R))."""
+def _batched_newton_step(orders, w, mass, gains, back_emf_nm_s, r_re, r_im):
+    """J_k⁻¹ R_k for every harmonic k of ``orders`` (H,) at once: R (H, N) as (Re, Im), J_k =
+    C(ikω) − (kω)² M₀ + i kω c as real 2N × 2N maps; w, M₀, R arrays or Duals (the step's
+    derivative: J⁻¹(dR − dJ·J⁻¹R)). Returns (Re, Im) of the step, (H, N) each."""
     kp, ki, kd = si_gains(gains)
-    n = kp.size
-    size = next((x.deriv.shape[-1] for x in (w, mass, residual) if isinstance(x, Dual)), 0)
-    wv, wd = _parts(w, size)
-    mv, md = _parts(mass, size)
-    rv, rd = _parts(residual, size)
-    k = float(order)
-    re_v = np.diag(kp) - (k * wv) ** 2 * mv
-    re_d = -(k * k) * (2 * wv * wd * mv[..., None] + wv * wv * md)
-    with np.errstate(divide="ignore"):
-        integral = ki / (k * wv) if np.any(ki) else np.zeros(n)
-        integral_rate = ki / (k * wv * wv) if np.any(ki) else np.zeros(n)
-    im_v = np.diag(k * wv * kd - integral + k * wv * back_emf_nm_s)
-    im_d = np.zeros((n, n, size))
-    im_d[np.arange(n), np.arange(n)] = (k * kd + integral_rate + k * back_emf_nm_s)[:, None] * wd
-    jv = np.block([[re_v, -im_v], [im_v, re_v]])
-    jd = np.concatenate([np.concatenate([re_d, -im_d], axis=1), np.concatenate([im_d, re_d], axis=1)], axis=0)
-    delta = np.linalg.solve(jv, rv)
+    n, h = kp.size, orders.size
+    size = _size_of(w, mass, r_re, r_im)
+    wv, wd = (w.value, w.deriv) if isinstance(w, Dual) else (float(w), np.zeros(size))
+    mv, md = (mass.value, mass.deriv) if isinstance(mass, Dual) else (np.asarray(mass), np.zeros(np.shape(mass) + (size,)))
+    k = orders.astype(float)[:, None, None]  # (H, 1, 1)
+    eye = np.eye(n)
+    re_v = np.diag(kp)[None] - (k * wv) ** 2 * mv[None]
+    re_d = -(k[..., None] ** 2) * (2 * wv * wd * mv[None, ..., None] + wv * wv * md[None])
+    integral = ki[None, :] / (orders[:, None] * wv) if np.any(ki) else np.zeros((h, n))
+    integral_rate = ki[None, :] / (orders[:, None] * wv * wv) if np.any(ki) else np.zeros((h, n))
+    diag_v = orders[:, None] * wv * (kd + back_emf_nm_s)[None, :] - integral  # (H, N)
+    diag_d = (orders[:, None] * (kd + back_emf_nm_s)[None, :] + integral_rate)[..., None] * wd  # (H, N, M)
+    im_v = diag_v[:, :, None] * eye[None]
+    im_d = np.zeros((h, n, n, size))
+    im_d[:, np.arange(n), np.arange(n)] = diag_d
+    jv = np.concatenate([np.concatenate([re_v, -im_v], axis=2), np.concatenate([im_v, re_v], axis=2)], axis=1)
+    jd = np.concatenate([np.concatenate([re_d, -im_d], axis=2), np.concatenate([im_d, re_d], axis=2)], axis=1)
+    rv_re, rd_re = (r_re.value, r_re.deriv) if isinstance(r_re, Dual) else (np.asarray(r_re), np.zeros((h, n, size)))
+    rv_im, rd_im = (r_im.value, r_im.deriv) if isinstance(r_im, Dual) else (np.asarray(r_im), np.zeros((h, n, size)))
+    rv = np.concatenate([rv_re, rv_im], axis=1)  # (H, 2N)
+    delta = np.linalg.solve(jv, rv[..., None])[..., 0]
     if size == 0:
-        return delta
-    return Dual(delta, np.linalg.solve(jv, rd - np.einsum("ijm,j->im", jd, delta)))
+        return delta[:, :n], delta[:, n:]
+    rd = np.concatenate([rd_re, rd_im], axis=1)  # (H, 2N, M)
+    dd = np.linalg.solve(jv, rd - np.einsum("hijm,hj->him", jd, delta))
+    return Dual(delta[:, :n], dd[:, :n]), Dual(delta[:, n:], dd[:, n:])
 
 
 def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s=BACK_EMF_NM_S,
@@ -180,50 +189,36 @@ def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_e
     Jacobian is C(ikω) − (kω)² M₀ + i kω c (M₀ the straight chain's mass matrix); the steps
     are evaluated on Duals, so the derivatives are those of the iterate.
     Returns (q, v, v̇) (K, N) and the chain's loads on it (``ChainLoads``)."""
-    from fishdrake.planar_dynamics import chain_inverse_dynamics, value_of
-
     psi = np.asarray(psi, dtype=float)
     n = value_of(q1).shape[1]
     top = min(int(harmonics), psi.size // 2 - 1)
+    orders = np.arange(2, top + 1)
     kp, ki, kd = si_gains(gains)
     if isinstance(frequency_hz, Dual):
         frequency_hz = Dual(frequency_hz.value.reshape(()), frequency_hz.deriv.reshape(frequency_hz.deriv.shape[-1:]))
     w = frequency_hz * (2 * np.pi)
-    orders = list(range(2, top + 1))
-    mass = straight_mass_matrix(lengths, params) if orders else None
-    basis = {k: (np.sin(k * psi)[:, None], np.cos(k * psi)[:, None]) for k in orders}
-    theta = {k: (np.zeros(n), np.zeros(n)) for k in orders}  # (Re Θ_k, Im Θ_k): θ_k = Re sin + Im cos
+    if orders.size == 0 or iterations <= 0:
+        return q1, v1, a1, chain_inverse_dynamics(lengths, q1, v1, a1, params)
+    mass = straight_mass_matrix(lengths, params)
+    sines, cosines = np.sin(np.outer(psi, orders)), np.cos(np.outer(psi, orders))  # (K, H)
+    project_s, project_c = sines.T * (2.0 / psi.size), cosines.T * (2.0 / psi.size)  # (H, K)
+    c_im = w * np.outer(orders, kd)
+    if np.any(ki):
+        c_im = c_im - (1.0 / w) * np.outer(1.0 / orders, ki)
+    re = im = np.zeros((orders.size, n))  # θ_k = Re Θ_k sin kψ + Im Θ_k cos kψ, (H, N)
     q, v, a = q1, v1, a1
     for step in range(iterations + 1):
         chain = chain_inverse_dynamics(lengths, q, v, a, params)
-        if step == iterations or not orders:
+        if step == iterations:
             break
         effort = chain.tau + v * back_emf_nm_s
-        for k in orders:
-            sk, ck = basis[k]
-            u_re, u_im = mean(effort * (2 * sk), 0), mean(effort * (2 * ck), 0)
-            re, im = theta[k]
-            c_im = w * (k * kd) - ((1.0 / w) * (ki / k) if np.any(ki) else 0.0)  # Im C(ikω)
-            r_re = re * kp - im * c_im + u_re  # (k_p + i c_im)(Re + i Im) + U
-            r_im = im * kp + re * c_im + u_im
-            delta = _newton_step(k, w, mass, gains, back_emf_nm_s, _stack_parts(r_re, r_im))
-            theta[k] = (re - delta[:n], im - delta[n:])
-        q, v, a = q1, v1, a1
-        for k in orders:
-            sk, ck = basis[k]
-            re, im = theta[k]
-            kw = w * k
-            shape = re * sk + im * ck
-            q = q + shape
-            v = v + (re * ck - im * sk) * kw
-            a = a - shape * (kw * kw)
+        u_re, u_im = _basis_times(project_s, effort), _basis_times(project_c, effort)
+        r_re = re * kp - im * c_im + u_re  # (k_p + i c_im)(Re + i Im) + U, per harmonic
+        r_im = im * kp + re * c_im + u_im
+        d_re, d_im = _batched_newton_step(orders, w, mass, gains, back_emf_nm_s, r_re, r_im)
+        re, im = re - d_re, im - d_im
+        k1, k2 = orders[:, None].astype(float), (orders**2)[:, None].astype(float)
+        q = q1 + _basis_times(sines, re) + _basis_times(cosines, im)
+        v = v1 + (_basis_times(cosines, re * k1) - _basis_times(sines, im * k1)) * w
+        a = a1 - (_basis_times(sines, re * k2) + _basis_times(cosines, im * k2)) * (w * w)
     return q, v, a, chain
-
-
-def _stack_parts(a, b):
-    """(2N,) from two (N,) arrays or Duals."""
-    if not isinstance(a, Dual) and not isinstance(b, Dual):
-        return np.concatenate([np.asarray(a, dtype=float), np.asarray(b, dtype=float)])
-    size = next(x.deriv.shape[-1] for x in (a, b) if isinstance(x, Dual))
-    parts = [x if isinstance(x, Dual) else Dual(x, np.zeros(np.shape(x) + (size,))) for x in (a, b)]
-    return Dual(np.concatenate([p.value for p in parts]), np.concatenate([p.deriv for p in parts]))
