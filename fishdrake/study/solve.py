@@ -129,6 +129,16 @@ def _within(design, s_sum_bound):
     return bool(design.check.feasible and design.check.s_sum_m2 <= s_sum_bound * (1 + 1e-6))
 
 
+def _holds_headings_and_command(problem, z, tolerance=1e-6):
+    """Whether z keeps every link's heading within its limit and the command within the joint
+    range (a solve that ends without a solution status can leave them broken; the fine check
+    holds the motor line)."""
+    value = problem.evaluate(z)
+    command = value.get("command")
+    return bool(np.max(np.abs(value["heading"])) <= 1 + tolerance
+                and (command is None or np.max(command) <= 1 + tolerance))
+
+
 def _better(a, b, objective):
     """Whether design a beats b: feasible first, then the higher thrust (net for "speed")."""
     key = (lambda d: d.check.net_thrust_n) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
@@ -348,8 +358,18 @@ def _front_point(setup, bound, z_start, z_free, previous):
         retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, ())
         options.append((retry, z_retry))
     z_prev = setup.pack_design(previous)
+    if not any(d.solver_success for d, _ in options):
+        # Both starts break the bound and SNOPT can end in a local minimum of the violation (the
+        # boxfish: from its unbounded optimum into ±120° headings). The previous point meets
+        # this looser bound and every other constraint: solve from it too (not on the bar's count).
+        tick, setup.on_solve = setup.on_solve, None
+        try:
+            options.append(setup.solve("thrust", z_prev, setup.free_lower, setup.free_upper, bound, ())[:2])
+        finally:
+            setup.on_solve = tick
     options.append((setup.finish(z_prev, "thrust", bound, design.solver_status, False, ()), z_prev))
-    return max(options, key=lambda o: (_within(o[0], bound), o[0].check.mean_thrust_n * (1 + 1e-6 * o[0].solver_success)))
+    return max(options, key=lambda o: (_within(o[0], bound) and _holds_headings_and_command(setup.problem, o[1]),
+                                       o[0].check.mean_thrust_n * (1 + 1e-6 * o[0].solver_success)))
 
 
 def _thrust_front(setup, result, fractions):
