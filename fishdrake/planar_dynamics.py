@@ -329,11 +329,10 @@ def chain_inverse_dynamics(lengths, q, v, vdot, params):
     c, s = cos(gamma), sin(gamma)
     lk = _per_link(lengths, k)
     step_x, step_y = lk * c, lk * s
-    zero = np.zeros((k, 1))
 
-    def shifted(x):  # joint positions o_i = Σ_{m<i} step_m
+    def shifted(x):  # joint positions o_i = Σ_{m<i} step_m (the exclusive prefix sum), and the tip's
         total = cumsum(x, 1)
-        return stack([zero[:, 0]] + [total[:, i] for i in range(n - 1)], axis=1), total[:, n - 1]
+        return total - x, total[:, n - 1]
 
     ox, tip_x = shifted(step_x)
     oy, tip_y = shifted(step_y)

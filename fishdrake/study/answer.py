@@ -5,11 +5,10 @@ thesis's question, how many links and which lengths (``links_paragraph``).
 Which optimum to recommend is not in the thesis; it is the parameter ``objective`` with the
 default DEFAULT_RECOMMENDATION = "thrust": the optimum with the most Lighthill mean thrust
 (eq. 20) whose verdict is "ok" (a solution status, drivable, net thrust > 0), preferring
-those the swim diagram confirmed within its tolerance. Not "speed" by default: today's net
-thrust, and eq. (28)'s speed with it, carry the fin's eq. (19) bluff-plate drag on top of
-Lighthill's reactive force (the free-swimming issue removes it), so the speeds are several
-times the thesis's; Lighthill's thrust does not depend on that drag. "speed" takes the fastest
-optimum, "S_sum" the one closest to the wave.
+those the swim diagram confirmed within its tolerance: Lighthill's reactive thrust is the
+thesis's figure of merit (eq. 20, Table 5.1) and does not depend on the drag coefficients the
+thesis does not give (eq. 19's C_n, C_a: parameters here). "speed" takes the fastest optimum
+(the net thrust's, which does carry them), "S_sum" the one closest to the wave.
 """
 
 import numpy as np

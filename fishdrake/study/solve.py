@@ -413,6 +413,25 @@ def _speed_optimum(setup, result, unbounded, z_base):
         result.speed_design = dataclasses.replace(best, objective="speed", s_sum_bound_m2=math.inf)
 
 
+def _thrust_from_speed_optimum(setup, result, z_base):
+    """SNOPT is local: when the speed optimum has more Lighthill thrust than the unbounded thrust
+    optimum (the trevally, N = 4 and 5: a thrust optimum with joint 1 idle), the thrust is
+    sought again from the speed optimum and the better kept as the front's end (a solve the
+    progress bar does not count, as it is not always needed)."""
+    n, unbounded = setup.n, result.front[-1]
+    if not result.speed_design.check.mean_thrust_n > unbounded.check.mean_thrust_n:
+        return
+    lo, hi = _phase_held_bounds(setup, z_base)
+    tick, setup.on_solve = setup.on_solve, None
+    try:
+        again, _, _ = setup.solve("thrust", _time_shifted(setup.problem, setup.pack_design(result.speed_design),
+                                                          z_base[2 * n]), lo, hi, math.inf, (2 * n,))
+    finally:
+        setup.on_solve = tick
+    if _better(again, unbounded, "thrust"):
+        result.front[-1] = again
+
+
 def _species_wave(species, frequency_hz):
     wave = species.wave
     if frequency_hz is not None:
@@ -460,6 +479,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
         unbounded, z_base = _thrust_front(setup, result, pareto_fractions)
         if speed_design:
             _speed_optimum(setup, result, unbounded, z_base)
+            if result.front and result.front[-1] is unbounded:
+                _thrust_from_speed_optimum(setup, result, z_base)
     result.wall_time_s = time.perf_counter() - start
     return result
 
