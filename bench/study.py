@@ -66,13 +66,16 @@ def main(argv=None):
         with tempfile.TemporaryDirectory(prefix="fishdrake-bench-study-") as tmp:
             folder = pathlib.Path(tmp)
             start = time.perf_counter()
-            done = subprocess.run([*command, "--out", str(folder)], env=env, capture_output=True, text=True)
+            # Run from the temporary folder: ``python -m`` puts the working directory first on
+            # sys.path, so from a checkout's root it would import that tree, not --checkout's.
+            done = subprocess.run([*command, "--out", str(folder / "out")], env=env, capture_output=True, text=True,
+                                  cwd=folder)
             wall = time.perf_counter() - start
             if done.returncode != 0:
                 print(done.stderr[-2000:], file=sys.stderr)
                 raise SystemExit(f"the study failed (exit {done.returncode})")
             walls.append(wall)
-            solves, runs, confirmed, validated = _phases(folder)
+            solves, runs, confirmed, validated = _phases(folder / "out")
             load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
             line = f"  repeat {repeat + 1}: {wall:.1f} s wall (load average {load})"
             if solves is not None:
