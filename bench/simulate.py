@@ -142,28 +142,32 @@ MJCF = """<mujoco model="fish_tail">
 </mujoco>"""
 
 
-def mujoco_wall(scenario, duration):
-    """Wall time [s] of the tail chain in MuJoCo's ellipsoid fluid model at 1 ms, or None."""
-    try:
-        import mujoco
-    except ImportError:
-        return None
-    design = tail_design_from(scenario)
-    controller = servo_pid_from(scenario)
+def _mjcf_tail(design, direction=1.0):
+    """The tail chain as nested MJCF bodies: links of ``design`` along +x (``direction``
+    1) or hanging backwards along −x (−1, behind a free body), with the joint damping of
+    the motor line, the links' masses and inertias, and ellipsoid fluid geoms."""
     body, close = "", ""
     for i, length in enumerate(design.link_lengths_m):
         mass, com, inertia = design.link_inertial(i)
         height = design.fin_width_m if i == design.num_links - 1 else design.link_height_m
-        body += (f'<body name="link_{i + 1}" pos="{0 if i == 0 else design.link_lengths_m[i - 1]} 0 0">'
+        body += (f'<body name="link_{i + 1}" pos="{0 if i == 0 else direction * design.link_lengths_m[i - 1]} 0 0">'
                  f'<joint name="j{i}" type="hinge" axis="0 0 1" damping="{design.joint_damping_nm_s}" '
                  f'range="-1.57 1.57"/>'
-                 f'<inertial pos="{com[0]} 0 0" mass="{mass}" diaginertia="{inertia[0, 0]} {inertia[1, 1]} {inertia[2, 2]}"/>'
-                 f'<geom type="box" size="{length / 2} {design.link_width_m / 2} {height / 2}" pos="{length / 2} 0 0" '
-                 f'fluidshape="ellipsoid" contype="0" conaffinity="0" mass="0"/>')
+                 f'<inertial pos="{direction * com[0]} 0 0" mass="{mass}" '
+                 f'diaginertia="{inertia[0, 0]} {inertia[1, 1]} {inertia[2, 2]}"/>'
+                 f'<geom type="box" size="{length / 2} {design.link_width_m / 2} {height / 2}" '
+                 f'pos="{direction * length / 2} 0 0" fluidshape="ellipsoid" contype="0" conaffinity="0" mass="0"/>')
         close += "</body>"
+    return body + close
+
+
+def _timed_mujoco_run(mujoco, bodies, scenario, duration, label):
+    """(wall time [s], final MjData) of ``duration`` s of MJCF ``bodies`` driven by the
+    scenario's servos as position actuators, or None if MuJoCo did not reach the end with a
+    finite state (its divergence resets the state silently)."""
     actuators = "".join(f'<position joint="j{i}" kp="{kp}" kv="{kd}"/>'
-                        for i, (kp, kd) in enumerate(controller.plant_pd_gains()))
-    model = mujoco.MjModel.from_xml_string(MJCF.format(bodies=body + close, actuators=actuators))
+                        for i, (kp, kd) in enumerate(servo_pid_from(scenario).plant_pd_gains()))
+    model = mujoco.MjModel.from_xml_string(MJCF.format(bodies=bodies, actuators=actuators))
     data = mujoco.MjData(model)
     drive = drive_trajectory(scenario)
     steps = int(round(duration / model.opt.timestep))
@@ -173,9 +177,19 @@ def mujoco_wall(scenario, duration):
         mujoco.mj_step(model, data)
     wall = time.perf_counter() - start
     if not data.time >= duration - 1e-6 or not np.all(np.isfinite(data.qpos)):
-        print(f"mujoco: did not reach the end (time {data.time:.3f} s of {duration:g} s): not timed")
+        print(f"{label}: did not reach the end (time {data.time:.3f} s of {duration:g} s): not timed")
         return None
-    return wall
+    return wall, data
+
+
+def mujoco_wall(scenario, duration):
+    """Wall time [s] of the tail chain in MuJoCo's ellipsoid fluid model at 1 ms, or None."""
+    try:
+        import mujoco
+    except ImportError:
+        return None
+    timed = _timed_mujoco_run(mujoco, _mjcf_tail(tail_design_from(scenario)), scenario, duration, "mujoco")
+    return None if timed is None else timed[0]
 
 
 MJCF_FREE_BODY = """<body name="fish" pos="0 0 0">
@@ -199,38 +213,16 @@ def mujoco_free_wall(scenario, duration):
         import mujoco
     except ImportError:
         return None
-    design = tail_design_from(scenario)
-    controller = servo_pid_from(scenario)
     swim = scenario.swim
-    body, close = "", ""
-    for i, length in enumerate(design.link_lengths_m):
-        mass, com, inertia = design.link_inertial(i)
-        height = design.fin_width_m if i == design.num_links - 1 else design.link_height_m
-        # The tail points backwards (−x) from the body's rear; MuJoCo's x is forward.
-        body += (f'<body name="link_{i + 1}" pos="{0 if i == 0 else -design.link_lengths_m[i - 1]} 0 0">'
-                 f'<joint name="j{i}" type="hinge" axis="0 0 1" damping="{design.joint_damping_nm_s}" '
-                 f'range="-1.57 1.57"/>'
-                 f'<inertial pos="{-com[0]} 0 0" mass="{mass}" diaginertia="{inertia[0, 0]} {inertia[1, 1]} {inertia[2, 2]}"/>'
-                 f'<geom type="box" size="{length / 2} {design.link_width_m / 2} {height / 2}" pos="{-length / 2} 0 0" '
-                 f'fluidshape="ellipsoid" contype="0" conaffinity="0" mass="0"/>')
-        close += "</body>"
     radius = float(np.sqrt(swim.reference_area_m2 / np.pi))
+    # The tail points backwards (−x) from the body's rear; MuJoCo's x is forward.
     free = MJCF_FREE_BODY.format(com=swim.center_of_mass_ahead_m, mass=swim.body_mass_kg, inertia=swim.J_bz_kg_m2,
-                                 a=swim.lateral_length_m / 2, b=radius, tail=body + close)
-    actuators = "".join(f'<position joint="j{i}" kp="{kp}" kv="{kd}"/>'
-                        for i, (kp, kd) in enumerate(controller.plant_pd_gains()))
-    model = mujoco.MjModel.from_xml_string(MJCF.format(bodies=free, actuators=actuators))
-    data = mujoco.MjData(model)
-    drive = drive_trajectory(scenario)
-    steps = int(round(duration / model.opt.timestep))
-    start = time.perf_counter()
-    for _ in range(steps):
-        data.ctrl[:] = drive.value(data.time).ravel()
-        mujoco.mj_step(model, data)
-    wall = time.perf_counter() - start
-    if not data.time >= duration - 1e-6 or not np.all(np.isfinite(data.qpos)):
-        print(f"mujoco free: did not reach the end (time {data.time:.3f} s of {duration:g} s): not timed")
+                                 a=swim.lateral_length_m / 2, b=radius,
+                                 tail=_mjcf_tail(tail_design_from(scenario), direction=-1.0))
+    timed = _timed_mujoco_run(mujoco, free, scenario, duration, "mujoco free")
+    if timed is None:
         return None
+    wall, data = timed
     mujoco_free_wall.speed = -float(data.qvel[0])  # for the printout: its swim speed at the end
     return wall
 
