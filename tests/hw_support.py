@@ -1,8 +1,10 @@
 """Shared set-up for the hardware tests: a 1 Mbps emulated bus and a rig pointing at it."""
 
+import contextlib
 import dataclasses
+import time
 
-from dynamixel_sdk import PortHandler
+from dynamixel_sdk import PacketHandler, PortHandler
 
 from fishdrake.hardware.device import TailBus
 from fishdrake.hardware.emulator import ServoBusEmulator
@@ -45,4 +47,43 @@ def start_bus(emu, messages=None, **changes):
 
 
 
-__all__ = ["FAST_BAUD", "PatientPortHandler", "ServoBusEmulator", "start_bus", "make_rig"]
+__all__ = ["FAST_BAUD", "PatientPortHandler", "ServoBusEmulator", "start_bus", "make_rig", "sdk_session",
+           "wait_for", "run_into", "HANG_S"]
+
+
+HANG_S = 120.0  # generous: only a real hang gets this far (no test leans on a wall-clock margin)
+
+
+def wait_for(condition, what, timeout_s=HANG_S, process=None):
+    """Polls ``condition`` until true; fails naming ``what`` on a hang, or at once if the
+    ``run_tail`` ``process`` being watched exits first (with its output)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if process is not None and process.poll() is not None:
+            raise AssertionError(f"run_tail exited ({process.returncode}) while waiting for {what}:\n"
+                                 f"{process.stdout.read()}\n{process.stderr.read()}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.01)
+
+
+def run_into(run_tail, tmp_path, rig, *extra):
+    """(exit code, run folders) of ``run_tail.main`` for the trevally with rig file ``rig``,
+    writing under ``tmp_path / "runs"``."""
+    out = tmp_path / "runs"
+    code = run_tail.main(["--species", "trevally", "--rig", str(rig), "--out", str(out), *extra])
+    folders = sorted(out.glob("*")) if out.exists() else []
+    return code, folders
+
+
+@contextlib.contextmanager
+def sdk_session(ids=(1, 2, 3), baud=1_000_000):
+    """(emulator, the real SDK's port on it, a Protocol 2.0 PacketHandler): the emulated
+    bus as ROBOTIS's own code sees it, port closed on the way out."""
+    with ServoBusEmulator(ids=ids, baud=baud) as emu:
+        port = PatientPortHandler(emu.device_path)
+        assert port.setBaudRate(baud)
+        try:
+            yield emu, port, PacketHandler(2.0)
+        finally:
+            port.closePort()

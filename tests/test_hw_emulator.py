@@ -13,16 +13,13 @@ from fishdrake.hardware import control_table as ct
 from fishdrake.hardware import protocol as p
 from fishdrake.hardware.emulator import ServoBusEmulator
 
-from hw_support import PatientPortHandler
+from hw_support import PatientPortHandler, sdk_session
 
 
 @pytest.fixture
 def bus():
-    with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
-        port = PatientPortHandler(emu.device_path)
-        assert port.setBaudRate(1_000_000)
-        yield emu, port, PacketHandler(2.0)
-        port.closePort()
+    with sdk_session() as session:
+        yield session
 
 
 def test_eeprom_locked_while_torque_on(bus):

@@ -17,7 +17,7 @@ import sys
 import time
 
 import pytest
-from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, PacketHandler
+from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS
 
 from fishdrake.hardware import loadcell as lc
 from fishdrake.hardware import protocol as p
@@ -26,26 +26,17 @@ from fishdrake.hardware.portlock import PortBusy, PortLock
 from fishdrake.hardware.rig import give_up_time_s, save_rig, servo_check_interval_s
 from fishdrake.hardware.run import count_overruns
 
-from hw_support import PatientPortHandler, ServoBusEmulator, make_rig, start_bus
+from hw_support import (HANG_S, ServoBusEmulator, make_rig, run_into, sdk_session, start_bus,
+                        wait_for)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("run_tail", REPO / "hw" / "run_tail.py")
 run_tail = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(run_tail)
 
-HANG_S = 120.0  # only a real hang gets this far
 PERIOD = 0.01
 
 
-def _wait_for(condition, what, timeout_s=HANG_S, process=None):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if process is not None and process.poll() is not None:
-            raise AssertionError(f"run_tail exited ({process.returncode}) while waiting for {what}:\n"
-                                 f"{process.stdout.read()}\n{process.stderr.read()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
 
 
 def _rig_file(tmp_path, name="rig.yaml", load_cell=False, **changes):
@@ -58,10 +49,7 @@ def _rig_file(tmp_path, name="rig.yaml", load_cell=False, **changes):
 
 
 def _run(tmp_path, rig, *extra):
-    out = tmp_path / "runs"
-    code = run_tail.main(["--species", "trevally", "--rig", str(rig), "--out", str(out), *extra])
-    folders = sorted(out.glob("*")) if out.exists() else []
-    return code, folders
+    return run_into(run_tail, tmp_path, rig, *extra)
 
 
 def _rows(folder):
@@ -92,7 +80,7 @@ def test_a_second_run_on_the_same_port_is_refused_naming_the_first(tmp_path, cap
                               "--rig", str(tmp_path / "rig.yaml"), "--out", str(out), "--duration", "300"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
         try:
-            _wait_for(lambda: out.exists() and any(out.iterdir()) and len(_rows(next(out.iterdir()))) > 20,
+            wait_for(lambda: out.exists() and any(out.iterdir()) and len(_rows(next(out.iterdir()))) > 20,
                       "run A's samples", process=a)
             folder_a = next(out.iterdir())
             before = len(emu.received)
@@ -112,7 +100,7 @@ def test_a_second_run_on_the_same_port_is_refused_naming_the_first(tmp_path, cap
             assert set(b_packets) <= {p.SYNC_WRITE, p.SYNC_READ, p.READ}, b_packets
             assert _torque(emu) == [1, 1, 1]
             rows_then = len(_rows(folder_a))
-            _wait_for(lambda: len(_rows(folder_a)) > rows_then + 10, "run A going on", process=a)
+            wait_for(lambda: len(_rows(folder_a)) > rows_then + 10, "run A going on", process=a)
         finally:
             a.send_signal(signal.SIGINT)
             a.communicate(timeout=HANG_S)
@@ -579,11 +567,8 @@ def test_dry_run_baud_is_said_and_recorded(tmp_path, capsys):
 
 @pytest.fixture
 def sdk_bus():
-    with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
-        port = PatientPortHandler(emu.device_path)
-        assert port.setBaudRate(1_000_000)
-        yield emu, port, PacketHandler(2.0)
-        port.closePort()
+    with sdk_session() as session:
+        yield session
 
 
 def test_status_return_level_follows_the_emanual(sdk_bus):

@@ -14,7 +14,7 @@ import pytest
 
 from fishdrake.hardware.rig import save_rig
 
-from hw_support import ServoBusEmulator, make_rig
+from hw_support import ServoBusEmulator, make_rig, run_into
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("run_tail", REPO / "hw" / "run_tail.py")
@@ -37,10 +37,7 @@ def rig_file(tmp_path):
 
 
 def _run(tmp_path, rig, *extra):
-    out = tmp_path / "runs"
-    code = run_tail.main(["--species", "trevally", "--rig", str(rig), "--out", str(out), *extra])
-    folders = sorted(out.glob("*")) if out.exists() else []
-    return code, folders
+    return run_into(run_tail, tmp_path, rig, *extra)
 
 
 def _read_run(folder):

@@ -14,21 +14,11 @@ import pytest
 
 from fishdrake.hardware.rig import save_rig
 
-from hw_support import ServoBusEmulator, make_rig
+from hw_support import HANG_S, ServoBusEmulator, make_rig, wait_for
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-HANG_S = 120.0  # generous: only a real hang gets this far
 
 
-def _wait_for(condition, what, timeout_s=HANG_S, process=None):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if process is not None and process.poll() is not None:
-            raise AssertionError(f"run_tail exited ({process.returncode}) while waiting for {what}:\n"
-                                 f"{process.stdout.read()}\n{process.stderr.read()}")
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.01)
 
 
 def _torque(emu):
@@ -63,10 +53,10 @@ def running_tail(tmp_path):
              str(tmp_path / "rig.yaml"), "--out", str(out), "--duration", "300"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
         try:
-            _wait_for(lambda: _torque(emu) == [1, 1, 1], "torque on", process=process)
-            _wait_for(lambda: out.exists() and any(out.iterdir()), "the run folder", process=process)
+            wait_for(lambda: _torque(emu) == [1, 1, 1], "torque on", process=process)
+            wait_for(lambda: out.exists() and any(out.iterdir()), "the run folder", process=process)
             folder = next(out.iterdir())
-            _wait_for(lambda: len(_rows(folder)) > 20, "samples", process=process)
+            wait_for(lambda: len(_rows(folder)) > 20, "samples", process=process)
             yield emu, process, folder
         finally:
             if process.poll() is None:
@@ -120,10 +110,10 @@ def test_signal_during_torque_off_does_not_cut_it_short(running_tail):
     release = emu.hold_replies(lambda packet: packet.id == 2 and packet.instruction == 0x03
                                and packet.params == bytes((64, 0, 0)))
     process.send_signal(signal.SIGTERM)
-    _wait_for(lambda: emu.table(2, "torque_enable") == 0, "servo 2's torque-off write", process=process)
+    wait_for(lambda: emu.table(2, "torque_enable") == 0, "servo 2's torque-off write", process=process)
     process.send_signal(signal.SIGINT)
     process.send_signal(signal.SIGHUP)
-    _wait_for(lambda: not _pending(process.pid) & {signal.SIGINT, signal.SIGHUP}, "the signals' delivery")
+    wait_for(lambda: not _pending(process.pid) & {signal.SIGINT, signal.SIGHUP}, "the signals' delivery")
     assert emu.table(3, "torque_enable") == 1  # servo 3 not reached yet: still in the sequence
     release.set()
     summary, stderr = _finished(emu, process, folder, "SIGTERM")
