@@ -8,6 +8,17 @@ from fishdrake.study.models import ServoLimits
 from fishdrake.study.report import warnings_of
 
 
+
+def _unique_legend(axes):
+    """(handles, labels) of every axis' legend entries, each label once, in first-seen order."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, l in zip(*ax.get_legend_handles_labels()):
+            if l not in labels:
+                handles.append(h)
+                labels.append(l)
+    return handles, labels
+
 def _wrapped_title(figure, title, width_in, results=()):
     """The title wrapped to the figure's width (a long single line is cut at the edges),
     with a WARNING line when any solve of ``results`` ended without a solution status."""
@@ -64,12 +75,7 @@ def plot_study(results, path, limits=ServoLimits(), title=None, dpi=110):
             ax.axhline(1.0, color="tab:red", ls=":", label="motor line")
         ax.set(xlabel="number of links N", ylabel=label)
         ax.set_xticks(sorted({r.num_links for r in results}))
-    handles, labels = [], []
-    for ax in axes:
-        for h, l in zip(*ax.get_legend_handles_labels()):
-            if l not in labels:
-                handles.append(h)
-                labels.append(l)
+    handles, labels = _unique_legend(axes)
     figure.legend(handles, labels, loc="outside lower center", ncol=4, fontsize=8)
     _wrapped_title(figure, title, width, results)
     figure.savefig(path, dpi=dpi)
@@ -146,12 +152,7 @@ def plot_front(results, path, title=None, dpi=110):
         ax.set(xlabel="predicted mean thrust, eq. (20) at U = 0 (mN)", ylabel="S_sum (mm²)", title=name)
         ax.set_xscale("log")
         ax.grid(True, which="both", alpha=0.3)
-    handles, labels = [], []
-    for ax in axes:
-        for h, l in zip(*ax.get_legend_handles_labels()):
-            if l not in labels:
-                handles.append(h)
-                labels.append(l)
+    handles, labels = _unique_legend(axes)
     gray = dict(color="0.3", ls="none")
     handles += [Line2D([], [], marker=m, **gray, label=text) for _, m, text in _MARKERS]
     handles += [Line2D([], [], marker="o", **gray, label="no servo-side bind"),

@@ -179,7 +179,6 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     t = logs.time_s
     window = t >= summary.window_s[0] - 1e-9
     q = logs[ports.POSITION_MEASURED][window]
-    v = logs[ports.VELOCITY_MEASURED][window]
     offsets, amps, phases = fit_first_harmonic(t[window], q, design.frequency_hz)
     first = offsets + amps * np.sin(2 * np.pi * design.frequency_hz * t[window][:, None] + phases)
     distortion = np.sqrt(np.mean((q - first) ** 2, axis=0)) / np.maximum(amps / np.sqrt(2), 1e-12)
