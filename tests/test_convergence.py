@@ -8,7 +8,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable
 
 from fishdrake.forces import LighthillThrust, LinkDrag, TailHydrodynamics
-from fishdrake.scenario import HydroConfig, Scenario, load_scenario
+from fishdrake.scenario import HydroConfig, load_scenario
 from fishdrake.simulate import run
 from fishdrake.station import drag_panels
 from fishdrake.tail_model import TailDesign, link_name, make_tail_urdf

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from scipy.signal import butter, freqz
 
-from fishdrake import ports
 from fishdrake.hydrodynamics import tail_loads
 from fishdrake.scenario import load_scenario, scenario_names
 from fishdrake.sensors import LoadCellSensor, sense_load_cell
