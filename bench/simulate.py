@@ -17,10 +17,16 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
   extrapolated from h/2 and h/4 (f(h/4) + (f(h/4) − f(h/2))/3: the servo scheme is second
   order, tests/test_convergence.py prints the order), at the trevally's calibrated virtual
   mass (species.yaml).
-* free: ``run()`` of the shipped ``trevally_free`` scenario (the swim state advanced at the
-  plant's step inside the loads system) end to end; mujoco free: the same chain behind a
-  body that slides in x and y and turns about z, MuJoCo's ellipsoid fluid model on body
-  and links, ``implicitfast`` at 1 ms, end time checked.
+* free: ``run()`` of the shipped ``trevally_free`` scenario (the tail on a forebody with a
+  free base joint in the plant, the water's loads on both from one evaluation per step)
+  end to end; mujoco free: the same chain behind a body that slides in x and y and turns
+  about z, MuJoCo's ellipsoid fluid model on body and links, ``implicitfast`` at 1 ms, end
+  time checked.
+* loads held constant: the full and the free diagrams with ``hydrodynamics.tail_loads``
+  (the physics of every water load) replaced by its first result, so each step still makes
+  the same Python call but computes nothing: the most that compiling the loads' physics
+  could save (issue 18's deliverable 4 asks for compiled loads only if they are what
+  stands between the diagram and its targets).
 * mujoco: the three links as capsule-like boxes with MuJoCo's ellipsoid fluid model, the
   same joint stiffness and damping as position actuators, ``implicitfast`` at 1 ms; a run
   counts only if MuJoCo's time reached the end (its Euler integrator diverges on this
@@ -30,10 +36,12 @@ Each timing is the best of ``repeats``, the cases run round-robin (time.perf_cou
 the same load on a shared machine. The last line is one JSON
 object: bare_rt, full_rt, periodic_rt, mujoco_rt, free_rt (``run`` of the shipped
 trevally_free scenario end to end), mujoco_free_rt (real-time factors; null when not run),
-full_over_bare_cost, thrust_error_percent, speed_error_percent.
+full_over_bare_cost, full_loads_held_over_bare_cost, free_loads_held_rt, thrust_error_percent,
+speed_error_percent.
 """
 
 import argparse
+import contextlib
 import json
 import time
 
@@ -227,6 +235,32 @@ def mujoco_free_wall(scenario, duration):
     return wall
 
 
+@contextlib.contextmanager
+def loads_held_constant():
+    """Inside, every water load is the first one computed (``forces.tail_loads`` memoized
+    on nothing): the systems' Python calls stay, their physics costs nothing."""
+    import fishdrake.forces as forces
+
+    original, first = forces.tail_loads, []
+
+    def held(*args, **kwargs):
+        if not first:
+            first.append(original(*args, **kwargs))
+        tau, net, drag, thrust, tip = first[0]
+        return list(tau), net, drag, thrust, tip
+
+    forces.tail_loads = held
+    try:
+        yield
+    finally:
+        forces.tail_loads = original
+
+
+def held_wall(timer):
+    with loads_held_constant():
+        return timer()
+
+
 def free_run_wall(scenario, results):
     start = time.perf_counter()
     results["free"] = run(scenario).summary
@@ -252,6 +286,9 @@ def main():
     free_scenario = load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: {args.duration}}}")
     timers["free"] = lambda: free_run_wall(free_scenario, results)
     timers["mujoco_free"] = lambda: mujoco_free_wall(free_scenario, args.duration)
+    timers["full_held"] = lambda: held_wall(lambda: advance_wall(MakeSwimDiagram(scenario).diagram, scenario,
+                                                                 args.duration))
+    timers["free_held"] = lambda: held_wall(lambda: free_run_wall(free_scenario, {}))
     wall = best_interleaved(timers, args.repeats)
     bare_wall, empty_wall, full_wall = wall["bare"], wall["empty"], wall["full"]
     bare_rt, full_rt = args.duration / bare_wall, args.duration / full_wall
@@ -281,6 +318,10 @@ def main():
                                           if mujoco_free_rt is None else
                                           f"{mujoco_free_rt:7.1f}× real time ({wall['mujoco_free']:.3f} s; its "
                                           f"speed at the end {mujoco_free_wall.speed * 100:.1f} cm/s)"))
+    full_held, free_held = wall["full_held"], wall["free_held"]
+    print(f"loads held constant        : full diagram {args.duration / full_held:7.1f}× real time, cost / bare "
+          f"{full_held / bare_wall:.2f}; free run {args.duration / free_held:7.1f}× ({free_held:.3f} s): the floor "
+          "compiled loads could reach")
 
     fine = {}
     for factor in (2, 4):
@@ -310,6 +351,8 @@ def main():
                       "free_rt": round(free_rt, 2),
                       "mujoco_free_rt": None if mujoco_free_rt is None else round(mujoco_free_rt, 2),
                       "full_over_bare_cost": round(full_wall / bare_wall, 3),
+                      "full_loads_held_over_bare_cost": round(full_held / bare_wall, 3),
+                      "free_loads_held_rt": round(args.duration / free_held, 2),
                       "thrust_error_percent": round(errors["mean_thrust_n"], 3),
                       "speed_error_percent": round(errors["steady_speed_m_s"], 3)}))
 

@@ -20,7 +20,7 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from fishdrake.swim_dynamics import body_loads, rig_flow, swim_step, tail_momentum
+from fishdrake.swim_dynamics import base_generalized_force, base_swim_state, forebody_loads, rig_flow
 from fishdrake.hydrodynamics import (DH_DT_READINGS, THRUST_FORMS, WATER_DENSITY_KG_M3, planar_panel_drag,
                                      tail_loads, trailing_edge_thrust)
 
@@ -385,18 +385,19 @@ class TailHydrodynamics(LeafSystem):
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                      rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
-                     connect_output=True, reading="material"):
+                     connect_output=True, reading="material", state_port=None):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
         torques to the plant; a discrete plant's previous state comes through a
         ``DiscreteTimeDelay`` of one step. Also adds ``{name}_split``, a C++
         ``Demultiplexer`` of ``loads`` into the parts of ``layout()``: read the outputs
-        through ``split_port(builder, system, part)`` and each step costs one Python call."""
+        through ``split_port(builder, system, part)`` and each step costs one Python call.
+        ``state_port``: the joints' (q, v) output (default the plant's whole state)."""
         system = TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
                                    velocity_extrapolation, reading)
-        return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output)
+        return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port)
 
 
-def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output):
+def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port=None):
     """Adds ``system`` (a TailHydrodynamics) to the builder, reading the plant's state (and,
     for a discrete plant, its state one step earlier through a ``DiscreteTimeDelay``), with
     the C++ Demultiplexer ``{name}_split`` of ``loads``; applies its torques to the plant
@@ -404,11 +405,12 @@ def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output):
     from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay
 
     builder.AddNamedSystem(name, system)
-    builder.Connect(plant.get_state_output_port(), system.GetInputPort("state"))
+    state_port = plant.get_state_output_port() if state_port is None else state_port
+    builder.Connect(state_port, system.GetInputPort("state"))
     if plant.time_step() > 0:
         delay = builder.AddNamedSystem(f"{name}_state_previous",
                                        DiscreteTimeDelay(plant.time_step(), 1, 2 * len(system.link_lengths)))
-        builder.Connect(plant.get_state_output_port(), delay.get_input_port())
+        builder.Connect(state_port, delay.get_input_port())
         builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
     split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(
         [part.stop - part.start for part in system.layout().values()]))
@@ -420,11 +422,11 @@ def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output):
 
 
 class SwimmingTailHydrodynamics(TailHydrodynamics):
-    """``TailHydrodynamics`` with the free-swimming body inside: the swim state of
-    eq. (22)–(28) (``swim_dynamics``) is this system's discrete state, advanced at the
-    plant's step from the same evaluation of the loads that the plant applies — one
-    Python evaluation of the water's loads per step, where a continuous swim state made an
-    integrator evaluate them at each of its stages.
+    """``TailHydrodynamics`` of a tail whose base swims: the plant carries the swimming
+    body as a forebody on a free base joint (``station``: a ``PlanarJoint`` in x, y, ψ, or
+    a ``PrismaticJoint`` in x when sway and yaw are off), so Drake's MultibodyPlant
+    integrates the whole swimmer — the forebody, the tail's links and their coupling — and
+    this system adds the water's loads on both, from one Python evaluation per step.
 
     .. pydrake_system::
 
@@ -434,6 +436,8 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         - state_previous (optional)
         - flow_velocity (optional, ignored)
         - yaw_rate (optional, ignored)
+        - body_state
+        - body_state_previous (optional)
         output_ports:
         - generalized_force
         - thrust
@@ -441,119 +445,101 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         - drag
         - power
         - net_force
-        - body_force
-        - momentum
-        - loads
+        - base_force
         - swim_state
+        - loads
 
-    The loads see the body's own motion: the flow past the tail's base (``rig_flow``: (u,
-    v − x_g·r) in the rig frame, x from head to tail, y = −y_body) and its turn rate r, from
-    the swim state s[k] = (x, y, ψ, u, v, r) of the body's centre of mass.
-    The tail's load on the body over the step (``body_force``: F_cx, F_cy, M_hz in the
-    body frame, ``swim_dynamics.body_loads``) is the water's resultant on the tail minus
-    the rate of the tail's momentum (``momentum``: P_x, P_y, L_z about joint 1 in the rig,
-    ``swim_dynamics.tail_momentum`` at the loads' instant), differenced over the step
-    just ended — the rig's load-cell reading, so the tethered and free models are the same
-    loads. The momentum is part of the discrete state (the last step's value), so the
-    difference telescopes: over a run the body's momentum changes by exactly the water's
-    impulse, whatever the step. ``surge`` = "lighthill" drives surge with the reactive
-    thrust alone (``thrust_source: lighthill``); ``lateral_dynamics`` false holds v = r = 0.
-    At each step s[k+1] = ``swim_step``(s[k], body_force[k], h) (semi-implicit Euler).
-    ``swim_state`` (6) is a state output (no Python call when logged).
+    ``state`` (2N) is the tail's joints' (q, v) and ``body_state`` the base joint's (q, v):
+    (x, y, ψ, ẋ, ẏ, ψ̇) of the body's centre of mass G in W for the planar base, (x, ẋ)
+    for the prismatic one (``swim_dynamics.base_swim_state``). The tail's loads see the
+    body's motion: the flow past the tail's base (``rig_flow``: (u, v − x_g·r) in the rig
+    frame) and its turn rate r. ``base_force`` is the base joint's generalized force:
+    the water's resultant on the tail moved to G plus the forebody's own loads (eq. 28's
+    drag, the sway and yaw damping, the added mass the rigid forebody does not carry:
+    ``swim_dynamics.forebody_loads``, whose sway acceleration is the difference of
+    ``body_state`` and ``body_state_previous`` over the step). ``swim_state`` (6) is
+    s = (x, y, ψ, u, v, r). ``surge`` = "lighthill" replaces the tail's resultant along the
+    body's axis by the reactive thrust (``thrust_source: lighthill``): the joints still
+    feel every load.
     """
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params, time_step_s,
-                 link_inertials, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5,
-                 reading="material", initial_state=None, lateral_dynamics=True, surge="net"):
+                 form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5,
+                 reading="material", lateral_dynamics=True, surge="net"):
         if not np.isfinite(time_step_s) or time_step_s <= 0:
             raise ValueError(f"time_step_s = {time_step_s!r} must be finite and > 0 s")
         if surge not in ("net", "lighthill"):
             raise ValueError(f"surge must be 'net' or 'lighthill', got {surge!r}")
-        initial = np.zeros(6) if initial_state is None else np.asarray(initial_state, dtype=float)
-        if initial.shape != (6,) or not np.all(np.isfinite(initial)):
-            raise ValueError(f"initial_state must be 6 finite numbers (x, y, ψ, u, v, r), got {initial_state!r}")
-        if len(link_inertials) != len(link_lengths):
-            raise ValueError(f"{len(link_inertials)} link inertials for {len(link_lengths)} links")
         self.swim_params, self.time_step_s = swim_params, float(time_step_s)
-        self.link_inertials = [tuple(float(x) for x in inertial) for inertial in link_inertials]
         self.lateral_dynamics, self.surge = bool(lateral_dynamics), surge
-        self._initial = initial
+        self._nb = 3 if self.lateral_dynamics else 1
         super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
                          velocity_extrapolation, reading)
-        self.DeclareStateOutputPort("swim_state", self._swim_index)
         parts = self.layout()
-        self._net_slice, self._body_slice, self._momentum_slice = parts["net_force"], parts["body_force"], \
-            parts["momentum"]
-        # A discrete update at the plant's step. The discrete plant's sampled state port
-        # already shows the step's result x[k+1] when discrete updates are computed, so
-        # evaluating the loads port here would evaluate the loads a second time, at
-        # (x[k+1], s[k]). The update instead takes the last evaluation ``_calc_loads`` made:
-        # the one the plant's step used at t_k (or a logger's at the same state, which the step
-        # then read from the cache), since nothing reads the loads between the plant's step and
-        # this update. (An unrestricted update sees x[k] too, but makes the simulator copy the
-        # whole state, the plant's sampled results included, every step: +20 % on the free
-        # diagram, round-robin best of 4.) So one simulator at a time per instance: build a
-        # diagram per run, as ``run`` does.
-        self._last_loads = None
-        self.DeclarePeriodicDiscreteUpdateEvent(self.time_step_s, 0.0, self._update)
+        self._net_slice = parts["net_force"]
+        self._swim_now = None
 
     def _declare_swim_state(self):
-        self._swim_index = self.DeclareDiscreteState(BasicVector(self._initial))
-        self._momentum_index = self.DeclareDiscreteState(3)  # Π of the last step; the tail starts at rest
+        self._body = self.DeclareVectorInputPort("body_state", 2 * self._nb)
+        self._body_previous = self.DeclareVectorInputPort("body_state_previous", 2 * self._nb)
 
     def layout(self):
         parts = super().layout()
         end = max(part.stop for part in parts.values())
-        parts["body_force"] = slice(end, end + 3)
-        parts["momentum"] = slice(end + 3, end + 6)
+        parts["base_force"] = slice(end, end + self._nb)
+        parts["swim_state"] = slice(end + self._nb, end + self._nb + 6)
         return parts
 
-    def _swim(self, context):
-        return context.get_discrete_state(self._swim_index).get_value()
+    def _swim_state(self, port, context):
+        x = port.Eval(context).tolist()
+        return base_swim_state(x[:self._nb], x[self._nb:])
 
     def _flow_and_yaw_rate(self, context):
-        s = self._swim(context)
+        s = self._swim_now = self._swim_state(self._body, context)
         return rig_flow(s, self.swim_params), s[5]
 
     def _calc_loads(self, context, output):
         q, v = self._joint_state(context)
         values = self._load_values(context, q, v)
-        momentum = tail_momentum(self.link_lengths, self.link_inertials, q, v)
-        values += body_loads(values[self._net_slice], momentum,
-                             context.get_discrete_state(self._momentum_index).get_value(), self.time_step_s)
-        if self.surge == "lighthill":
-            values[-3] = values[self._n]
-        values += momentum
+        swim = self._swim_now
+        sway_rate = 0.0
+        if self.lateral_dynamics and self._body_previous.HasValue(context):
+            sway_rate = (swim[4] - self._swim_state(self._body_previous, context)[4]) / self.time_step_s
+        resultant = values[self._net_slice]
+        if self.surge == "lighthill":  # the rig's x is the body's −x: the reactive thrust alone along the axis
+            resultant[0] = -values[self._n]
+        base = base_generalized_force(swim, resultant, forebody_loads(swim, sway_rate, self.swim_params),
+                                      self.swim_params)
+        values += base if self.lateral_dynamics else base[:1]
+        values += swim
         output.SetFromVector(values)
-        self._last_loads = values
-
-    def _update(self, context, discrete_state):
-        loads = self._last_loads
-        if loads is None:  # never evaluated (no plant reading them): evaluate now
-            loads = self._loads.Eval(context).tolist()
-        fx, fy, mz = loads[self._body_slice]
-        if not self.lateral_dynamics:
-            fy = mz = 0.0
-        swim = swim_step(self._swim(context), fx, fy, mz, self.swim_params, self.time_step_s)
-        if not self.lateral_dynamics:
-            swim[4] = swim[5] = 0.0
-        discrete_state.get_mutable_vector(self._swim_index).SetFromVector(swim)
-        discrete_state.get_mutable_vector(self._momentum_index).SetFromVector(loads[self._momentum_slice])
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
-                     link_inertials, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True,
-                     velocity_extrapolation=0.5, name="hydrodynamics", connect_output=True, reading="material",
-                     initial_state=None, lateral_dynamics=True, surge="net"):
-        """As ``TailHydrodynamics.AddToBuilder``, for a discrete plant (its step is the swim
-        state's)."""
+                     body_instance, tail_instance, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True,
+                     velocity_extrapolation=0.5, name="hydrodynamics", reading="material", lateral_dynamics=True,
+                     surge="net"):
+        """As ``TailHydrodynamics.AddToBuilder`` for a discrete plant whose model instance
+        ``body_instance`` holds the swimmer's base joint and ``tail_instance`` the tail's
+        joints (the body's state one step earlier comes through a ``DiscreteTimeDelay``).
+        The outputs are not connected to the plant: its applied generalized force is
+        ``generalized_force`` on the tail's joints and ``base_force`` on the base joint."""
+        from pydrake.systems.primitives import DiscreteTimeDelay
+
         if not plant.time_step() > 0:
-            raise ValueError("SwimmingTailHydrodynamics advances the swim state at the plant's step: the plant must "
-                             "be discrete (time_step > 0)")
+            raise ValueError("SwimmingTailHydrodynamics reads the body's previous step: the plant must be discrete "
+                             "(time_step > 0)")
         system = SwimmingTailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
-                                           plant.time_step(), link_inertials, form, rho, apply_drag,
-                                           velocity_extrapolation, reading, initial_state, lateral_dynamics, surge)
-        return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output)
+                                           plant.time_step(), form, rho, apply_drag, velocity_extrapolation, reading,
+                                           lateral_dynamics, surge)
+        _wire_tail_hydrodynamics(builder, plant, system, name, False, plant.get_state_output_port(tail_instance))
+        body = plant.get_state_output_port(body_instance)
+        builder.Connect(body, system.GetInputPort("body_state"))
+        delay = builder.AddNamedSystem(f"{name}_body_previous",
+                                       DiscreteTimeDelay(plant.time_step(), 1, 2 * system._nb))
+        builder.Connect(body, delay.get_input_port())
+        builder.Connect(delay.get_output_port(), system.GetInputPort("body_state_previous"))
+        return system
 
 
 def split_port(system, part):
@@ -576,6 +562,7 @@ class RigLoadCell(LeafSystem):
         - thrust
         - lateral_force
         - yaw_moment
+        - body_force
 
     Reads the plant's ``reaction_forces`` at the weld joint that holds the tail's base
     (F_CJc_Jc on the base, whose joint frame is aligned with W) and reports its x
@@ -586,7 +573,10 @@ class RigLoadCell(LeafSystem):
     ``lateral_force`` and ``yaw_moment`` (simulation only: the rig measures x alone) are
     the rest of the tail's load on the body, in the swimming body's frame (x_b forward
     = −x_W, y_b = −y_W, z up): F_cy = R_y [N] and M_hz = −R_τz [N·m] about joint 1's axis,
-    taken as the body's yaw axis — what eq. (23)–(24) need in free swimming.
+    taken as the body's yaw axis — what eq. (23)–(24) need in free swimming. ``body_force``
+    is the three together, (F_cx, F_cy, M_hz). On the free swimmer the weld is the one
+    between the forebody and the tail's base, whose frame turns with the body: the same
+    reading in the body frame.
 
     ``applied_force`` (3): the resultant (F_x, F_y, M_z about joint 1) in W [N, N, N·m] of
     external loads that reach the plant as joint torques (``TailHydrodynamics``). Newton's
@@ -608,6 +598,8 @@ class RigLoadCell(LeafSystem):
         self.DeclareVectorOutputPort("lateral_force", 1, lambda c, o: o.SetAtIndex(0, self._reaction(c)[1]),
                                      prerequisites_of_calc=deps)
         self.DeclareVectorOutputPort("yaw_moment", 1, lambda c, o: o.SetAtIndex(0, -self._reaction(c)[2]),
+                                     prerequisites_of_calc=deps)
+        self.DeclareVectorOutputPort("body_force", 3, lambda c, o: o.SetFromVector(self._reaction(c) * [1, 1, -1]),
                                      prerequisites_of_calc=deps)
 
     def _reaction(self, context):

@@ -76,7 +76,9 @@ class HydroConfig:
 
 @dataclass
 class SwimConfig:
-    body_mass_kg: float = 1.1876  # m_b: not in Table 3.4; the built tail's mass (Table 4.1)
+    # m_b: not in Table 3.4. The body ahead of the tail (the free swimmer's forebody, which
+    # carries the tail's own 1.19 kg on top); the built tail's mass (Table 4.1) stands in.
+    body_mass_kg: float = 1.1876
     X_am_kg: float = -0.0621  # Table 3.4
     Y_am_kg: float = -0.2299
     # Table 3.4 prints +1.0413e-4, the opposite sign to X_am and Y_am: added inertia would
@@ -86,11 +88,10 @@ class SwimConfig:
     drag_coefficient: float = 0.09
     reference_area_m2: float = 0.0102
     initial_speed_m_s: float = 0.0  # u at t = 0
-    # Free coupling: let the tail's lateral force and yaw moment drive sway and yaw
-    # (eq. 23-24), against the body's cross-flow damping below (swim_dynamics). Off by
-    # default, as in the thesis (§3.2.3): Table 3.4's body (1.19 kg, sway added mass
-    # 0.23 kg) recoils from the tail's lateral momentum swing by ±0.17 m/s and, at the
-    # trevally_free J_bz, ±0.6 rad in yaw, and the recoil takes the thrust away (README).
+    # Free coupling: the swimmer's base joint free in sway and yaw too (eq. 23-24), against
+    # the body's cross-flow damping below (swim_dynamics); else surge only, as the thesis
+    # (§3.2.3), the default. Free, the tail's recoil swings the trevally_free body by
+    # ±0.2 rad and takes about 60 % of its speed (README, "Free swimming").
     lateral_dynamics: bool = False
     # Sway and yaw damping the thesis does not give (Fossen's linear-plus-quadratic form):
     # the body ahead of the tail as a strip of length lateral_length_m and side area

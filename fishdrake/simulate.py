@@ -454,6 +454,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     bar = None
     try:
         simulator = Simulator(swim.diagram)
+        swim.set_initial_state(simulator.get_mutable_context())
         ApplySimulatorConfig(simulator_config(scenario), simulator)
         simulator.set_target_realtime_rate(realtime_rate)
         simulator.Initialize()
@@ -579,9 +580,12 @@ def derived_signals(scenario, logs):
 
 #: The model choices the thesis leaves open that move a free swimmer's speed most: the
 #: reactive thrust's form (small-amplitude eq. 20 or Lighthill's large-amplitude 1971 form)
-#: × the reading of ∂h/∂t (``hydrodynamics.DH_DT_READINGS``).
-FREE_MODEL_CHOICES = (("thesis", "material"), ("thesis", "eulerian"), ("large_amplitude", "material"),
-                      ("large_amplitude", "eulerian"))
+#: × the reading of ∂h/∂t (``hydrodynamics.DH_DT_READINGS``), surge only as the thesis; and
+#: the thesis's own choice with sway and yaw free (eq. 23–24, which the thesis sets aside:
+#: the tail's recoil swings the body and takes part of the thrust). (form, reading, sway/yaw).
+FREE_MODEL_CHOICES = (("thesis", "material", False), ("thesis", "eulerian", False),
+                      ("large_amplitude", "material", False), ("large_amplitude", "eulerian", False),
+                      ("thesis", "material", True))
 
 
 @dataclass
@@ -590,6 +594,7 @@ class FreeModelRow:
 
     thrust_form: str
     dh_dt_reading: str
+    lateral_dynamics: bool  # sway and yaw free (eq. 23–24) or surge only
     virtual_mass_kg_m: float
     fitted_here: bool  # refitted for this row (False: the scenario's own m, for its own choice)
     tethered_mean_thrust_n: float  # the fit's target: the species' measured mean
@@ -600,12 +605,15 @@ class FreeModelRow:
     speed_drift_m_s: float
 
 
-def with_model(scenario, thrust_form, dh_dt_reading, virtual_mass_kg_m=None):
-    """``scenario`` with the reactive thrust's form and ∂h/∂t reading (and m) replaced."""
+def with_model(scenario, thrust_form, dh_dt_reading, virtual_mass_kg_m=None, lateral_dynamics=None):
+    """``scenario`` with the reactive thrust's form and ∂h/∂t reading (and m, and whether
+    sway and yaw are free) replaced."""
     hydro = dataclasses.replace(scenario.hydro, thrust_form=thrust_form, dh_dt_reading=dh_dt_reading)
     if virtual_mass_kg_m is not None:
         hydro = dataclasses.replace(hydro, virtual_mass_kg_m=float(virtual_mass_kg_m))
-    return dataclasses.replace(scenario, hydro=hydro)
+    swim = scenario.swim if lateral_dynamics is None else \
+        dataclasses.replace(scenario.swim, lateral_dynamics=bool(lateral_dynamics))
+    return dataclasses.replace(scenario, hydro=hydro, swim=swim)
 
 
 def tethered_mean_thrust(scenario):
@@ -614,11 +622,12 @@ def tethered_mean_thrust(scenario):
 
 
 def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False):
-    """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading) of ``choices``,
-    each with the virtual mass refitted (``calibration.fit_virtual_mass``, tethered) so
-    that its tethered mean thrust is Table 5.1's: the tethered datum fixes the thrust at
-    U = 0, not its slope in U, so the spread of these speeds is what the thesis leaves open.
-    The scenario's own choice keeps its m (fitted once and shipped). Returns FreeModelRow's."""
+    """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading, sway/yaw) of
+    ``choices``, each with the virtual mass refitted (``calibration.fit_virtual_mass``,
+    tethered) so that its tethered mean thrust is Table 5.1's: the tethered datum fixes the
+    thrust at U = 0, not its slope in U, so the spread of these speeds is what the thesis
+    leaves open. The scenario's own form and reading keep its m (fitted once and shipped);
+    sway and yaw do not touch the tethered fit. Returns FreeModelRow's."""
     from fishdrake.calibration import fit_virtual_mass
 
     params = swim_params_from(scenario)
@@ -628,16 +637,18 @@ def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False):
         from tqdm import tqdm
 
         bar = tqdm(total=len(choices), unit="model", leave=False, desc="free swimming under each model choice")
-    rows = []
-    for form, reading in choices:
-        model = with_model(scenario, form, reading)
-        if (form, reading) == own and scenario.hydro.virtual_mass_kg_m is not None:
-            m, fitted, thrust = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario)
-        else:
-            fit = fit_virtual_mass(dataclasses.replace(model, coupling="tethered"))
-            m, fitted, thrust = fit["m_kg_m"], True, fit["mean_thrust_n"]
-        free = run(with_model(scenario, form, reading, m)).summary
-        rows.append(FreeModelRow(form, reading, m, fitted, thrust, float(steady_speed(thrust, params)),
+    rows, fits = [], {}
+    for form, reading, lateral in choices:
+        if (form, reading) not in fits:
+            model = with_model(scenario, form, reading)
+            if (form, reading) == own and scenario.hydro.virtual_mass_kg_m is not None:
+                fits[form, reading] = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario)
+            else:
+                fit = fit_virtual_mass(dataclasses.replace(model, coupling="tethered"))
+                fits[form, reading] = fit["m_kg_m"], True, fit["mean_thrust_n"]
+        m, fitted, thrust = fits[form, reading]
+        free = run(with_model(scenario, form, reading, m, lateral)).summary
+        rows.append(FreeModelRow(form, reading, bool(lateral), m, fitted, thrust, float(steady_speed(thrust, params)),
                                  free.steady_speed_m_s, free.speed_oscillation_m_s, free.strouhal_number,
                                  free.speed_drift_m_s))
         if bar is not None:

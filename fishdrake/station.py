@@ -3,14 +3,19 @@
 ``MakeTailStation(scenario)`` is the tail in its tank — servo controllers, the
 MultibodyPlant tail, the hydrodynamic force systems and the load cell — exporting the
 station ports of ``fishdrake.ports`` (the hardware interface exports the same ones).
+Tethered, the tail's base is welded to the world (the rig). Free (``coupling: free``), it
+is welded to a forebody on a free base joint in the same plant (``add_swimmer``): the
+plant then integrates the whole swimmer and ``SwimmingTailHydrodynamics`` puts the water's
+loads on the tail and the body; the load cell reads the weld between them.
 
 ``MakeSwimDiagram(scenario)`` wires::
 
     drive (TrajectorySource) ──position──► tail station ──thrust_measured──► SwimDynamics
-                                          ▲                                   │
-                                          └──── flow_velocity (coupling "free") ┘
 
-with loggers on every signal a report or plot needs.
+with loggers on every signal a report or plot needs. ``SwimDynamics`` runs in the loop on
+the rig (a virtual swimmer fed by the load cell, its speed sent back as the flow) and, for
+a tethered simulation, after the run from the logged thrust; the simulated free swimmer
+is the station's own plant.
 """
 
 from dataclasses import dataclass, field
@@ -50,16 +55,6 @@ def virtual_mass_from(scenario):
     if hydro.virtual_mass_kg_m is not None:
         return float(hydro.virtual_mass_kg_m)
     return virtual_mass_per_length(scenario.tail.fin_width_m, hydro.water_density_kg_m3, hydro.beta)
-
-
-def link_inertials(design):
-    """Per link (mass [kg], centre of mass x, y in the link frame [m], I_zz about it
-    [kg·m²]): what ``swim_dynamics.tail_momentum`` needs of the URDF's links."""
-    inertials = []
-    for i in range(design.num_links):
-        mass, com, inertia = design.link_inertial(i)
-        inertials.append((mass, com[0], com[1], inertia[2, 2]))
-    return inertials
 
 
 def drag_panels(design, hydro):
@@ -228,6 +223,35 @@ class TailStationParts:
     controller: object = None
     hydrodynamics: object = None  # TailHydrodynamics: drag and Lighthill thrust
     load_cell: object = None
+    swimmer: object = None  # the free swimmer's model instance (forebody and base joint), else None
+    initial_speed_m_s: float = 0.0  # the free swimmer's forward speed at t = 0
+
+
+def add_swimmer(plant, swim_params, lateral_dynamics):
+    """Puts the tail's base on a swimming body (coupling "free"): a forebody at the body's
+    centre of mass G, x_g ahead of joint 1 (``SwimParams.center_of_mass_ahead_m``), welded
+    to ``tail_base`` with its x axis forward (the rig's x turned by π), on a
+    ``PlanarJoint`` (x, y, ψ of G in W) or, without sway and yaw, a ``PrismaticJoint``
+    along W's x. The forebody's rigid inertia is m_b − X_am and J_bz − N_am (the rest of
+    the added mass is a load, ``swim_dynamics.forebody_loads``), so the plant integrates
+    eq. (22)–(24) for the whole swimmer, the tail's links carried by the body and pushing
+    it back. Returns (model instance, weld of the tail's base). Call before Finalize."""
+    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.multibody.tree import PlanarJoint, PrismaticJoint, SpatialInertia, UnitInertia
+
+    swimmer = plant.AddModelInstance("swimmer")
+    mass, yaw_inertia = swim_params.surge_mass, swim_params.yaw_inertia
+    # Roll and pitch never move in the plane; any inertia that makes the body valid will do.
+    unit = UnitInertia(0.5 * yaw_inertia / mass, 0.5 * yaw_inertia / mass, yaw_inertia / mass)
+    forebody = plant.AddRigidBody("forebody", swimmer, SpatialInertia(mass, np.zeros(3), unit))
+    weld = plant.WeldFrames(forebody.body_frame(), plant.GetFrameByName("tail_base"),
+                            RigidTransform(RotationMatrix.MakeZRotation(np.pi),
+                                           [-swim_params.center_of_mass_ahead_m, 0.0, 0.0]))
+    if lateral_dynamics:
+        plant.AddJoint(PlanarJoint("swim", plant.world_frame(), forebody.body_frame()))
+    else:
+        plant.AddJoint(PrismaticJoint("swim", plant.world_frame(), forebody.body_frame(), [1.0, 0.0, 0.0]))
+    return swimmer, weld
 
 
 def MakeTailStation(scenario, meshcat=None):
@@ -250,7 +274,11 @@ def MakeTailStation(scenario, meshcat=None):
         builder)
     plant.set_name("plant")
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
-    weld = plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
+    free = scenario.coupling == "free"
+    if free:  # the tail on the swimming body
+        swimmer, weld = add_swimmer(plant, swim_params_from(scenario), scenario.swim.lateral_dynamics)
+    else:  # the tail on the rig
+        swimmer, weld = None, plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
     dynamixel = scenario.servo.controller == "dynamixel"
     scheme = scenario.driver.servo_scheme
@@ -259,7 +287,8 @@ def MakeTailStation(scenario, meshcat=None):
         controller = servo_pid_from(scenario)
         explicit_damping = set_plant_pd_gains(plant, controller, scheme)
     plant.Finalize()
-    parts = TailStationParts(plant=plant)
+    parts = TailStationParts(plant=plant, swimmer=swimmer, initial_speed_m_s=scenario.swim.initial_speed_m_s)
+    tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
 
     # Commands: clamped to the joint limits as the hardware interface clamps them.
     limit = design.joint_limit_rad
@@ -268,20 +297,20 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
     # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
     # servo law meets Drake's discrete plant").
-    desired, plant_desired = AddServoDesiredState(builder, command.get_output_port(), plant.get_state_output_port(),
+    desired, plant_desired = AddServoDesiredState(builder, command.get_output_port(), tail_state,
                                                   n, scenario.driver.time_step_s, scheme, scenario.driver.goal_rate)
 
     if dynamixel:
         builder.AddNamedSystem("servo_pid", controller)
         if controller.pd_in_plant:
             builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
-        builder.Connect(plant.get_state_output_port(), controller.GetInputPort("estimated_state"))
+        builder.Connect(tail_state, controller.GetInputPort("estimated_state"))
         builder.Connect(desired, controller.GetInputPort("desired_state"))
         if controller.needs_control_port():
-            builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port())
+            builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port(model))
         else:  # P and D in the plant, no I term: nothing for ServoPid to do per step
             zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
-            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port())
+            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(model))
         builder.ExportOutput(controller.GetOutputPort("current"), ports.CURRENT_MEASURED)
         builder.ExportOutput(controller.GetOutputPort("pwm"), "sim.pwm")
     else:
@@ -291,16 +320,16 @@ def MakeTailStation(scenario, meshcat=None):
         ki = np.array(s.pid_ki) if s.pid_ki else ki
         kd = np.array(s.pid_kd) if s.pid_kd else kd
         controller = builder.AddNamedSystem("pid", PidController(kp, ki, kd))
-        builder.Connect(plant.get_state_output_port(), controller.get_input_port_estimated_state())
+        builder.Connect(tail_state, controller.get_input_port_estimated_state())
         builder.Connect(desired, controller.get_input_port_desired_state())
         # The motor saturates at stall torque; Drake's PID does not know it.
         torque_limit = builder.AddNamedSystem(
             "torque_limit", Saturation(np.full(n, -design.effort_limit_nm), np.full(n, design.effort_limit_nm)))
         builder.Connect(controller.get_output_port_control(), torque_limit.get_input_port())
-        builder.Connect(torque_limit.get_output_port(), plant.get_actuation_input_port())
+        builder.Connect(torque_limit.get_output_port(), plant.get_actuation_input_port(model))
         current = builder.AddNamedSystem("current_estimate", _TorqueToCurrent(n))
         builder.Connect(torque_limit.get_output_port(), current.get_input_port(0))
-        builder.Connect(plant.get_state_output_port(), current.get_input_port(1))
+        builder.Connect(tail_state, current.get_input_port(1))
         builder.ExportOutput(current.get_output_port(), ports.CURRENT_MEASURED)
         builder.ExportOutput(torque_limit.get_output_port(), "sim.pwm")
     parts.controller = controller
@@ -314,30 +343,20 @@ def MakeTailStation(scenario, meshcat=None):
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
                          velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False,
                          reading=hydro.dh_dt_reading)
-    if scenario.coupling == "free":  # the swimming body's state lives with the loads (one evaluation per step)
+    if free:  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
-            *hydro_args, swim_params_from(scenario), link_inertials(design),
-            initial_state=[0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0],
+            *hydro_args, swim_params_from(scenario), swimmer, model,
             lateral_dynamics=scenario.swim.lateral_dynamics,
-            surge="lighthill" if scenario.thrust_source == "lighthill" else "net", **hydro_options)
-        builder.ExportOutput(hydrodynamics.GetOutputPort("swim_state"), "sim.swim_state")
-        builder.ExportOutput(split_port(hydrodynamics, "body_force"), "sim.body_force")
+            surge="lighthill" if scenario.thrust_source == "lighthill" else "net",
+            **{k: v for k, v in hydro_options.items() if k != "connect_output"})
+        builder.ExportOutput(split_port(hydrodynamics, "swim_state"), "sim.swim_state")
     else:
-        hydrodynamics = TailHydrodynamics.AddToBuilder(*hydro_args, **hydro_options)
+        hydrodynamics = TailHydrodynamics.AddToBuilder(*hydro_args, **hydro_options, state_port=tail_state)
     # Exported directly: unconnected (the tethered rig) they have no value, and the loads
     # take still water and a body that does not turn without evaluating anything.
     builder.ExportInput(hydrodynamics.GetInputPort("flow_velocity"), ports.FLOW_VELOCITY)
     builder.ExportInput(hydrodynamics.GetInputPort("yaw_rate"), "sim.yaw_rate")
-    if not np.any(explicit_damping):
-        builder.Connect(split_port(hydrodynamics, "generalized_force"), plant.get_applied_generalized_force_input_port())
-    else:  # the back-EMF's explicit share, −c_e·v[k], beside the water's loads
-        back_emf = builder.AddNamedSystem("back_emf_explicit",
-                                          MatrixGain(np.hstack([np.zeros((n, n)), -np.diag(explicit_damping)])))
-        builder.Connect(plant.get_state_output_port(), back_emf.get_input_port())
-        joint_loads = builder.AddNamedSystem("joint_loads", Adder(2, n))
-        builder.Connect(split_port(hydrodynamics, "generalized_force"), joint_loads.get_input_port(0))
-        builder.Connect(back_emf.get_output_port(), joint_loads.get_input_port(1))
-        builder.Connect(joint_loads.get_output_port(), plant.get_applied_generalized_force_input_port())
+    _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping)
     parts.hydrodynamics = hydrodynamics
 
     load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
@@ -346,14 +365,16 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
     builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
     builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
+    if free:  # the tail's load on the swimming body, in the body frame
+        builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
     parts.load_cell = load_cell
 
     demux = builder.AddNamedSystem("state_split", Demultiplexer([n, n]))
-    builder.Connect(plant.get_state_output_port(), demux.get_input_port())
+    builder.Connect(tail_state, demux.get_input_port())
     builder.ExportOutput(demux.get_output_port(0), ports.POSITION_MEASURED)
     builder.ExportOutput(demux.get_output_port(1), ports.VELOCITY_MEASURED)
 
-    builder.ExportOutput(plant.get_state_output_port(), "sim.state")
+    builder.ExportOutput(tail_state, "sim.state")
     builder.ExportOutput(split_port(hydrodynamics, "thrust"), "sim.lighthill_thrust")
     builder.ExportOutput(split_port(hydrodynamics, "tip_state"), "sim.tip_state")
     builder.ExportOutput(split_port(hydrodynamics, "drag"), "sim.drag")
@@ -368,6 +389,38 @@ def MakeTailStation(scenario, meshcat=None):
     diagram = builder.Build()
     diagram.set_name("tail_station")
     return diagram, parts
+
+
+def _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping):
+    """Connects the plant's applied generalized force: the water's joint torques and, for
+    the free swimmer, the base joint's force (``SwimmingTailHydrodynamics``), plus the
+    back-EMF's explicit share −c_e·v[k] on the joints (C++ gains and adder)."""
+    n = len(explicit_damping)
+    if swimmer is None and not np.any(explicit_damping):
+        builder.Connect(split_port(hydrodynamics, "generalized_force"), plant.get_applied_generalized_force_input_port())
+        return
+    nv = plant.num_velocities()
+    joints = [plant.GetJointByName(joint_name(i), model).velocity_start() for i in range(n)]
+    layout = hydrodynamics.layout()
+    width = max(part.stop for part in layout.values())
+    water = np.zeros((nv, width))  # the loads vector → generalized force
+    for i, row in enumerate(joints):
+        water[row, layout["generalized_force"].start + i] = 1.0
+    if swimmer is not None:
+        base = plant.GetJointByName("swim", swimmer)
+        for i in range(base.num_velocities()):
+            water[base.velocity_start() + i, layout["base_force"].start + i] = 1.0
+    back_emf = np.zeros((nv, 2 * n))  # the joints' state → −c_e·v
+    for i, row in enumerate(joints):
+        back_emf[row, n + i] = -explicit_damping[i]
+    water_gain = builder.AddNamedSystem("water_loads", MatrixGain(water))
+    builder.Connect(hydrodynamics.GetOutputPort("loads"), water_gain.get_input_port())
+    emf_gain = builder.AddNamedSystem("back_emf_explicit", MatrixGain(back_emf))
+    builder.Connect(tail_state, emf_gain.get_input_port())
+    total = builder.AddNamedSystem("joint_loads", Adder(2, nv))
+    builder.Connect(water_gain.get_output_port(), total.get_input_port(0))
+    builder.Connect(emf_gain.get_output_port(), total.get_input_port(1))
+    builder.Connect(total.get_output_port(), plant.get_applied_generalized_force_input_port())
 
 
 class _TorqueToCurrent(LeafSystem):
@@ -431,6 +484,18 @@ class SwimDiagram:
     # Set when the loggers record the plant's raw state and loads at every step, for the
     # load cell to be derived after the run (``simulate.signals_from_raw``); else None.
     raw_layout: dict = None
+
+    def set_initial_state(self, root_context):
+        """Gives the free swimmer its initial forward speed (``swim.initial_speed_m_s``) in
+        ``root_context`` (a context of ``diagram``): the plant's base joint starts at rest
+        otherwise. Nothing to do for a tethered tail or the rig."""
+        plant, swimmer = self.station_parts.plant, self.station_parts.swimmer
+        if swimmer is None:
+            return
+        plant_context = plant.GetMyMutableContextFromRoot(root_context)
+        velocities = np.zeros(plant.num_velocities(swimmer))
+        velocities[0] = self.station_parts.initial_speed_m_s  # ẋ of G: the body faces +x_W at ψ = 0
+        plant.SetVelocities(plant_context, swimmer, velocities)
 
     def close(self):
         """Releases hardware this diagram opened (torque off, ports closed)."""

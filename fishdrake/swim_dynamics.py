@@ -31,11 +31,22 @@ course at speed u is stable while q²U_0² l²/12 > (m_b − X_am)(X_am − Y_am
 
 Eq. (22)–(24) are a rigid body's equations at its centre of mass G (no x_g terms), which
 ``SwimParams.center_of_mass_ahead_m`` (x_g) puts ahead of the tail's base (joint 1, the
-rig's origin): the tail's moment about joint 1 reaches G as M_hz − x_g·F_cy
-(``moment_about_center_of_mass``), and the tail's base moves through the water at
-(u, v − x_g·r) (``rig_flow``). Written at joint 1 instead, the same equations would miss the
-centripetal term m·x_g·r², and a tail's yaw recoil would push the body backwards through
-(m_b − Y_am)·v·r.
+rig's origin): the tail's base moves through the water at (u, v − x_g·r) (``rig_flow``).
+
+Two forms of the same equations:
+
+* ``SwimDynamics`` (continuous state) integrates them for a body driven by measured forces:
+  the rig in the loop, and a tethered run's thrust after the run (``simulate_swim``).
+* The simulated free swimmer (``station.add_swimmer``) is the tail on a forebody in the
+  MultibodyPlant: the forebody, at G, carries m_b − X_am and J_bz − N_am as rigid inertia on
+  a planar base joint (x, y, ψ), so the plant integrates eq. (22)–(24) for the whole
+  swimmer — the tail's links carried by the body, their swing pushing it back, every
+  fictitious force of the turning body on them included. ``forebody_loads`` adds what a
+  rigid body cannot carry (eq. 28's drag, the damping, the sway added mass beyond X_am) and
+  ``base_generalized_force`` moves the water's resultant on the tail to G. (A welded tail
+  that only sent its momentum's rate to a separate body model left out those fictitious
+  forces — several newtons at the recoil's yaw accelerations — and swam backwards with sway
+  and yaw free.)
 
 Table 3.4's N_am is printed with the opposite sign to X_am and Y_am (added inertia
 reducing J_bz); ``SwimParams`` takes it with the added-mass sign, −1.0413e−4 kg·m².
@@ -55,7 +66,9 @@ from fishdrake.tail_design import TAIL_LENGTH_M, TOTAL_MASS_KG
 class SwimParams:
     """Table 3.4's constants and the body mass the thesis does not list."""
 
-    body_mass_kg: float = TOTAL_MASS_KG  # m_b: not in Table 3.4; the built tail's 1.1876 kg (Table 4.1)
+    # m_b: not in Table 3.4; the built tail's 1.1876 kg (Table 4.1) as the body ahead of the
+    # tail (the free swimmer's forebody; the tail's own links come on top of it).
+    body_mass_kg: float = TOTAL_MASS_KG
     X_am_kg: float = -0.0621
     Y_am_kg: float = -0.2299
     N_am_kg_m2: float = -1.0413e-4  # Table 3.4's magnitude with the added-mass sign (module docstring)
@@ -220,63 +233,53 @@ def swim_derivatives(state, force_x, force_y, moment_z, params, cos=math.cos, si
     return np.array([u * c - v * s, u * s + v * c, r, u_dot, v_dot, r_dot])
 
 
-def swim_step(state, force_x, force_y, moment_z, params, h):
-    """The swim state one step h [s] later under forces held over the step (F_cx, F_cy,
-    M_hz about joint 1, as ``swim_derivatives``): eq. (22)–(28) with the damping, semi-implicit Euler — the velocities (u, v, r) first, each with its
-    own drag or damping implicit to first order (its slope on the diagonal), then the pose
-    with the new velocities (ψ at the step's middle). First order in h; the body's time
-    constants (seconds in surge, ~0.1 s in yaw) are long against the plant's 5 ms step.
-    Returns a list (x, y, ψ, u, v, r) of floats."""
-    x, y, psi, u, v, r = state
-    surge_mass, sway_mass, yaw_inertia = params.surge_mass, params.sway_mass, params.yaw_inertia
-    k = params.drag_factor
-    y_v, y_vv, n_r, n_rr = params.damping_coefficients
-    sway_damping, yaw_damping = -(y_v + y_vv * abs(v)) * v, -(n_r + n_rr * abs(r)) * r
-    f_u = sway_mass * v * r + force_x - k * u * abs(u)
-    f_v = -surge_mass * u * r + force_y + sway_damping
-    f_r = (params.Y_am_kg - params.X_am_kg) * u * v + moment_z - params.center_of_mass_ahead_m * force_y + yaw_damping
-    u_new = u + h * f_u / (surge_mass + 2.0 * h * k * abs(u))
-    v_new = v + h * f_v / (sway_mass + h * (y_v + 2.0 * y_vv * abs(v)))
-    r_new = r + h * f_r / (yaw_inertia + h * (n_r + 2.0 * n_rr * abs(r)))
-    psi_new = psi + h * r_new
-    middle = 0.5 * (psi + psi_new)
-    c, s = math.cos(middle), math.sin(middle)
-    return [x + h * (u_new * c - v_new * s), y + h * (u_new * s + v_new * c), psi_new, u_new, v_new, r_new]
+def base_swim_state(q_base, v_base):
+    """The swim state s = (x, y, ψ, u, v, r) of the body's centre of mass G from the
+    free swimmer's base joint in the plant (``station``): a ``PlanarJoint`` (q = x, y, ψ in
+    W; v = ẋ, ẏ, ψ̇ in W) or, surge only, a ``PrismaticJoint`` along x (q = x, v = ẋ). The
+    body-frame velocities are the world's turned by −ψ."""
+    if len(q_base) == 1:
+        return [q_base[0], 0.0, 0.0, v_base[0], 0.0, 0.0]
+    x, y, psi = q_base
+    xd, yd, r = v_base
+    c, s = math.cos(psi), math.sin(psi)
+    return [x, y, psi, c * xd + s * yd, c * yd - s * xd, r]
 
 
-def tail_momentum(link_lengths, inertials, q, v):
-    """The planar tail's linear momentum (P_x, P_y) [kg·m/s] and angular momentum L_z about
-    joint 1's axis [kg·m²/s] in the rig frame, for joint angles ``q`` and rates ``v`` (plain
-    floats). ``inertials``: per link (mass [kg], centre of mass (x, y) in the link frame
-    [m], I_zz about the centre of mass [kg·m²]). The links turn about z from the rig's
-    origin (``tail_model``'s chain)."""
-    heading = omega = ox = oy = vx = vy = 0.0
-    px = py = lz = 0.0
-    for length, (mass, cx, cy, izz), qi, vi in zip(link_lengths, inertials, q, v):
-        heading += qi
-        omega += vi
-        c, s = math.cos(heading), math.sin(heading)
-        gx, gy = ox + cx * c - cy * s, oy + cx * s + cy * c  # centre of mass in the rig
-        gvx, gvy = vx - omega * (gy - oy), vy + omega * (gx - ox)
-        px += mass * gvx
-        py += mass * gvy
-        lz += izz * omega + mass * (gx * gvy - gy * gvx)
-        ox, oy = ox + length * c, oy + length * s
-        vx, vy = vx - omega * length * s, vy + omega * length * c
-    return px, py, lz
+def forebody_loads(state, sway_acceleration, params):
+    """The water's loads on the body ahead of the tail, in the body frame at G: (F_x [N],
+    F_y [N], M_z [N·m]) for s = (x, y, ψ, u, v, r) and the sway acceleration v̇ [m/s²].
+
+    Eq. (28)'s drag on u, the sway and yaw damping (``lateral_damping``), and the part of
+    the added mass that a rigid body cannot carry. The plant's forebody carries
+    m_b − X_am in every direction and J_bz − N_am in yaw as rigid inertia, which gives
+    eq. (22)–(24)'s left sides and their m·v·r, m·u·r terms for that mass; the rest of
+    eq. (22)–(24) is the sway excess ΔY = Y_am − X_am (< 0):
+
+        F_x = −ΔY·v·r − ½ρ C_D S_A u|u|,   F_y = ΔY·v̇ + Y_d(v),   M_z = ΔY·u·v + N_d(r)
+
+    (the last is the Munk moment). v̇ is the step's previous acceleration (explicit, first
+    order: |ΔY| is 7 % of the swimmer's sway inertia, so the lag is stable)."""
+    _, _, _, u, v, r = state
+    excess = params.Y_am_kg - params.X_am_kg
+    sway_damping, yaw_damping = lateral_damping(v, r, params)
+    return (-excess * v * r - params.drag_factor * u * abs(u), excess * sway_acceleration + sway_damping,
+            excess * u * v + yaw_damping)
 
 
-def body_loads(net_force, momentum, momentum_previous, h):
-    """The tail's load on the swimming body over a step, in the body frame (x_b forward =
-    −x_W, y_b = −y_W, z up): (F_cx, F_cy, M_hz) [N, N, N·m]. Newton for the tail: the body
-    pushes it with dΠ/dt − F (Π its momentum (P_x, P_y, L_z) in the rig frame, F the water's
-    loads' resultant ``net_force`` (F_x, F_y, M_z about joint 1) in W), so the tail loads
-    the body with F − dΠ/dt; dΠ/dt is (Π − Π_previous)/h over the step just ended. These
-    are the rig's load-cell reading and its lateral and yaw parts (``RigLoadCell``)."""
-    rx = (momentum[0] - momentum_previous[0]) / h - net_force[0]
-    ry = (momentum[1] - momentum_previous[1]) / h - net_force[1]
-    rz = (momentum[2] - momentum_previous[2]) / h - net_force[2]
-    return rx, ry, -rz
+def base_generalized_force(state, tail_resultant, forebody, params):
+    """The generalized force (F_x, F_y [N] in W, M_z [N·m] about G) on the free swimmer's
+    planar base joint from the water's resultant on the tail ``tail_resultant`` (F_x, F_y,
+    M_z about joint 1, in the rig frame of ``TailHydrodynamics``: x from head to tail, y =
+    −y_body, so the rig is the body frame turned by π) and the forebody's loads
+    ``forebody`` (``forebody_loads``, body frame at G). Joint 1 lies x_g behind G."""
+    psi = state[2]
+    c, s = math.cos(psi), math.sin(psi)
+    fx_rig, fy_rig, mz = tail_resultant
+    fx, fy = -(c * fx_rig - s * fy_rig), -(s * fx_rig + c * fy_rig)  # the rig's axes in W: −(cos ψ, sin ψ), …
+    dx, dy = -params.center_of_mass_ahead_m * c, -params.center_of_mass_ahead_m * s  # joint 1 from G, in W
+    body_x, body_y, body_z = forebody
+    return (fx + c * body_x - s * body_y, fy + s * body_x + c * body_y, mz + dx * fy - dy * fx + body_z)
 
 
 def symbolic_swim_dynamics(params):

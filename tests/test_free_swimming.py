@@ -1,15 +1,18 @@
-"""Free swimming (issue 18): the swim state advanced at the plant's step from one
-evaluation of the water's loads, converged like the tethered core, and the same loads as
-the tethered rig."""
+"""Free swimming (issue 18): the tail on a swimming forebody in the MultibodyPlant, the
+water's loads on both from one evaluation per step, converged like the tethered core, and
+the same loads as the tethered rig."""
+
+import math
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
-from fishdrake import ports
 from fishdrake.forces import SwimmingTailHydrodynamics, TailHydrodynamics
 from fishdrake.scenario import load_scenario
-from fishdrake.simulate import run, window_mean
-from fishdrake.station import drag_panels, link_inertials, swim_params_from, tail_design_from
+from fishdrake.simulate import commensurate_scenario, run
+from fishdrake.station import MakeSwimDiagram, drag_panels, swim_params_from, tail_design_from
+from fishdrake.tail_design import TOTAL_MASS_KG
 from fishdrake.tail_model import link_name
 
 
@@ -27,37 +30,46 @@ def _hydro_args(scenario):
 @pytest.mark.parametrize("form,reading", [("thesis", "material"), ("large_amplitude", "eulerian")])
 def test_swimming_loads_are_the_tethered_loads_in_the_body_flow(form, reading):
     """SwimmingTailHydrodynamics only changes where the flow and the turn rate come from:
-    with its swim state (u, v, r) its loads equal TailHydrodynamics' fed the flow past the
-    tail's base (u, v − x_g r) and r; its body force is the water's resultant minus the
-    momentum's rate over the step."""
+    with the base joint's state its tail loads equal TailHydrodynamics' fed the flow past
+    the tail's base (u, v − x_g r) and r, and its base force is the tail's resultant turned
+    into W and moved to G plus the forebody's drag and damping (written out here)."""
     scenario = _free()
-    design, args = _hydro_args(scenario)
+    _, args = _hydro_args(scenario)
     params = swim_params_from(scenario)
-    swimming = SwimmingTailHydrodynamics(*args, params, 0.005, link_inertials(design), form=form, reading=reading,
-                                         initial_state=[0.0, 0.0, 0.2, 0.15, 0.03, 0.4])
+    swimming = SwimmingTailHydrodynamics(*args, params, 0.005, form=form, reading=reading)
     plain = TailHydrodynamics(*args, form=form, reading=reading)
     state = np.array([0.2, -0.3, 0.5, 0.4, -1.0, 2.0])
+    psi, world_velocity, r = 0.2, np.array([0.15, -0.05]), 0.4
+    rotation = np.array([[math.cos(psi), -math.sin(psi)], [math.sin(psi), math.cos(psi)]])
+    u, v = rotation.T @ world_velocity
     contexts = []
     for system in (swimming, plain):
         context = system.CreateDefaultContext()
         system.GetInputPort("state").FixValue(context, state)
         contexts.append(context)
-    plain.GetInputPort("flow_velocity").FixValue(contexts[1], [0.15, 0.03 - params.center_of_mass_ahead_m * 0.4])
-    plain.GetInputPort("yaw_rate").FixValue(contexts[1], [0.4])
+    swimming.GetInputPort("body_state").FixValue(contexts[0], [1.0, 2.0, psi, *world_velocity, r])
+    x_g = params.center_of_mass_ahead_m
+    plain.GetInputPort("flow_velocity").FixValue(contexts[1], [u, v - x_g * r])
+    plain.GetInputPort("yaw_rate").FixValue(contexts[1], [r])
     loads = [s.GetOutputPort("loads").Eval(c) for s, c in zip((swimming, plain), contexts)]
     n = plain.layout()["net_force"].stop
     np.testing.assert_allclose(loads[0][:n], loads[1], rtol=1e-14, atol=1e-15)
     layout = swimming.layout()
-    net, momentum = loads[0][layout["net_force"]], loads[0][layout["momentum"]]
-    # The momentum state starts at zero (the tail at rest): the step's rate is Π/h.
-    np.testing.assert_allclose(loads[0][layout["body_force"]],
-                               [momentum[0] / 0.005 - net[0], momentum[1] / 0.005 - net[1],
-                                net[2] - momentum[2] / 0.005], rtol=1e-12)
+    np.testing.assert_allclose(loads[0][layout["swim_state"]], [1.0, 2.0, psi, u, v, r], rtol=1e-14)
+    fx, fy, mz = loads[1][plain.layout()["net_force"]]
+    tail_w = -rotation @ [fx, fy]  # the rig's axes are the body's turned by π
+    joint_1 = rotation @ [-x_g, 0.0]
+    y_v, y_vv, n_r, n_rr = params.damping_coefficients
+    excess = params.Y_am_kg - params.X_am_kg
+    body = [-params.drag_factor * u * abs(u) - excess * v * r, -(y_v + y_vv * abs(v)) * v]
+    expected = [*(tail_w + rotation @ body),
+                mz + joint_1[0] * tail_w[1] - joint_1[1] * tail_w[0] + excess * u * v - (n_r + n_rr * abs(r)) * r]
+    np.testing.assert_allclose(loads[0][layout["base_force"]], expected, rtol=1e-12)
 
 
 def test_one_load_evaluation_per_step(monkeypatch):
-    """The swim state is discrete at the plant's step: the loads are evaluated once per
-    step (a continuous swim state made the integrator evaluate them at every stage)."""
+    """The water's loads on the tail and on the body come from one Python evaluation per
+    plant step."""
     import fishdrake.forces as forces
 
     calls = []
@@ -70,16 +82,65 @@ def test_one_load_evaluation_per_step(monkeypatch):
     assert np.all(np.isfinite(result.logs["swim_state"]))
 
 
-def test_free_body_force_is_the_load_cells_reading_over_whole_periods():
-    """One force model for the rig and the free body: over whole periods the body's surge
-    force (the water's resultant minus the tail's momentum rate) and the rig's load cell
-    (the plant's weld reaction less the joint-torque loads) have the same mean."""
-    result = run(_free("duration_s: 10.0, swim: {initial_speed_m_s: 0.1}"))
-    t, (start, end) = result.logs.time_s, result.summary.window_s
-    body = window_mean(t, result.logs["sim.body_force"][:, 0], start, end)
-    cell = window_mean(t, result.logs[ports.THRUST_MEASURED][:, 0], start, end)
-    swing = np.ptp(result.logs[ports.THRUST_MEASURED][:, 0])
-    assert body == pytest.approx(cell, abs=2e-3 * swing)
+def _coast(lateral):
+    """The trevally free swimmer with the tail held straight and no water on it, started
+    at 0.3 m/s: only eq. (28)'s drag on the body acts."""
+    return _free("duration_s: 6.0, amplitude_scale: 0.0, swim: {initial_speed_m_s: 0.3, lateral_dynamics: %s}, "
+                 "hydro: {enable_thrust: false, enable_drag: false}" % str(lateral).lower())
+
+
+@pytest.mark.parametrize("lateral", [False, True])
+def test_a_coasting_swimmer_carries_its_tail(lateral):
+    """Closed form: (m_b − X_am + m_tail) u̇ = −k u|u| gives u(t) = U₀ / (1 + k U₀ t / M), with
+    the tail's whole mass (Table 4.1's 1.1876 kg: its links and base in the URDF) carried
+    by the body. Within 0.1 % (the plant's step against the closed form), on a straight
+    course."""
+    scenario = _coast(lateral)
+    params = swim_params_from(scenario)
+    result = run(scenario)
+    t, swim = result.logs.time_s, result.logs["swim_state"]
+    mass = params.surge_mass + TOTAL_MASS_KG
+    expected = 0.3 / (1 + params.drag_factor * 0.3 * t / mass)
+    np.testing.assert_allclose(swim[:, 3], expected, rtol=1e-3)
+    np.testing.assert_allclose(swim[:, [1, 2, 4, 5]], 0.0, atol=1e-9)
+    carried_not = 0.3 / (1 + params.drag_factor * 0.3 * t[-1] / params.surge_mass)
+    assert abs(swim[-1, 3] - carried_not) > 20 * 1e-3 * swim[-1, 3]  # the test tells the two apart
+
+
+def _centre_of_mass_run(steps_per_period):
+    """(largest drift of the whole swimmer's centre of mass [m], peak-to-peak travel of the
+    forebody (x, y) [m]) over 3 s of the trevally's drive with no water loads."""
+    scenario = commensurate_scenario(_free(
+        f"duration_s: 3.0, driver: !SimulatedTail {{min_steps_per_period: {steps_per_period}}}, "
+        "swim: {drag_coefficient: 1.0e-12, lateral_dynamics: true, cross_flow_cd: 0.0, Y_am_kg: -0.0621}, "
+        "hydro: {enable_thrust: false, enable_drag: false}"))
+    swim = MakeSwimDiagram(scenario)
+    simulator = Simulator(swim.diagram)
+    simulator.Initialize()
+    plant = swim.station_parts.plant
+    context = plant.GetMyContextFromRoot(simulator.get_context())
+    start = plant.CalcCenterOfMassPositionInWorld(context)
+    body = plant.GetBodyByName("forebody")
+    forebody, drift = [], 0.0
+    for k in range(60):
+        simulator.AdvanceTo((k + 1) * scenario.duration_s / 60)
+        forebody.append(plant.EvalBodyPoseInWorld(context, body).translation()[:2])
+        drift = max(drift, np.abs(plant.CalcCenterOfMassPositionInWorld(context)[:2] - start[:2]).max())
+    return drift, np.ptp(np.array(forebody), axis=0)
+
+
+def test_the_tail_moves_the_body_but_not_the_swimmers_centre_of_mass():
+    """Momentum: with no water loads (the body's drag made negligible, its added mass
+    isotropic so that the rigid forebody carries all of it), the servos' torques are
+    internal, so the whole swimmer's centre of mass stays where it started, up to the
+    discrete step's first-order error (it halves with the step; under 1 mm in 3 s at the
+    default 400 steps per period), while the tail's swing pushes the forebody to and fro
+    by millimetres (the recoil)."""
+    drift, recoil = _centre_of_mass_run(400)
+    finer, _ = _centre_of_mass_run(800)
+    assert drift < 1e-3
+    assert finer == pytest.approx(drift / 2, rel=0.15)
+    assert recoil.min() > 3 * drift and recoil.max() > 3e-3
 
 
 def test_free_mean_speed_is_converged_at_the_default_step():
@@ -99,17 +160,22 @@ def _heading_run(offset_deg):
     drive = ("drive: {amplitudes_deg: [17.6, 17, 39], phases_deg: [-23, -35, -30], frequency_hz: 0.75, "
              f"offsets_deg: [{offset_deg}, 0, 0]}}")
     result = run(_free(f"duration_s: 60, swim: {{lateral_dynamics: true}}, {drive}"))
-    return result.logs.time_s, result.logs["swim_state"][:, 2]
+    return result.logs.time_s, result.logs["swim_state"]
 
 
 def test_a_symmetric_drive_holds_its_heading_and_an_offset_drive_turns():
-    """Sway and yaw on (eq. 23–24 with the documented damping): over 60 s the trevally's
-    symmetric drive keeps its heading within ±0.9 rad of the start (the body's recoil swings
-    it ±0.8 rad within a beat, Table 3.4's body being light against its 1.1 kg tail; its
-    mean over the last 10 s stays within 0.2 rad), while the same drive with joint 1
-    offset by 5° turns the body through more than a whole turn."""
-    t, heading = _heading_run(0)
-    assert np.abs(heading).max() < 0.9
-    assert abs(heading[t > 50].mean()) < 0.2
-    t, heading = _heading_run(5)
-    assert abs(heading[-1]) > 2 * np.pi
+    """Sway and yaw on: over 60 s the symmetric drive keeps the trevally on course (its
+    heading swings with the tail's recoil, within ±0.3 rad, about a mean within 0.01 rad of
+    the start over the last 10 s; it ends within 5 cm of its line after more than a metre),
+    while joint 1 offset by ±5° turns it onto a new course (measured ∓0.29 rad) — the
+    mirror images of each other, as the planar physics is."""
+    t, swim = _heading_run(0)
+    assert np.abs(swim[:, 2]).max() < 0.3
+    assert abs(swim[t > 50, 2].mean()) < 0.01
+    assert abs(swim[-1, 1]) < 0.05 and swim[-1, 0] > 1.0
+    courses = {}
+    for offset in (5, -5):
+        t, swim = _heading_run(offset)
+        courses[offset] = swim[t > 50, 2].mean()
+    assert abs(courses[5]) > 0.2
+    assert courses[-5] == pytest.approx(-courses[5], rel=0.05)

@@ -100,29 +100,6 @@ def test_every_shipped_scenario_runs_to_its_end_finite(name):
     assert result.logs.time_s[-1] == pytest.approx(short.duration_s, abs=short.log_period_s)
 
 
-def test_free_swimming_surge_is_driven_by_the_tails_net_force():
-    """Free coupling: the body's surge force is the tail's net load on it (thrust, drag in
-    the flow, minus its momentum's rate: the load cell's reading), and the swim state
-    advances at the plant's step by eq. (22) with the drag implicit to first order, so
-    (m_b − X_am + 2hk|u_k|)(u_{k+1} − u_k) = h·(F_k − k u_k|u_k|) holds step by step
-    (v = r = 0), with F_k the logged body force."""
-    scenario = load_scenario(scenario_name="trevally_free", scenario_text="""{duration_s: 6, log_period_s: 0.005,
-        driver: !SimulatedTail {time_step_s: 0.005, commensurate_step: false}}""")
-    result = run(scenario)
-    assert result.summary.path == "full" and result.summary.time_step_s == 0.005
-    logs = result.logs
-    u = logs["swim_state"][:, 3]
-    force = logs["sim.body_force"][:, 0]
-    swim = scenario.swim
-    surge_mass = swim.body_mass_kg - swim.X_am_kg
-    k = 0.5 * scenario.hydro.water_density_kg_m3 * swim.drag_coefficient * swim.reference_area_m2
-    h = 0.005
-    lhs = (surge_mass + 2 * h * k * np.abs(u[:-1])) * np.diff(u)
-    rhs = h * (force[:-1] - k * u[:-1] * np.abs(u[:-1]))
-    np.testing.assert_allclose(lhs, rhs, rtol=0, atol=1e-12 * np.abs(rhs).max())
-    assert np.allclose(logs["swim_state"][:, 4:], 0.0)  # sway and yaw off by default (swim.lateral_dynamics)
-
-
 def test_yaw_rate_sweeps_the_tail_through_the_water():
     """A straight tail on a body turning at r: each point p moves at r ẑ × p, so the drag
     is that of a link turning at r about joint 1 (and the tip's lateral speed r·x_tip)."""

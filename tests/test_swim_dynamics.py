@@ -145,56 +145,6 @@ def test_damping_never_adds_energy_and_keeps_a_straight_course_stable():
         assert (np.linalg.eigvals(A).real.max() < 0) == stable
 
 
-def test_swim_step_is_first_order_and_converges_to_the_continuous_equations():
-    """The discrete update of the free swimmer against a tight integration of
-    swim_derivatives under the same smooth forcing: the error halves with the step."""
-    from scipy.integrate import solve_ivp
-
-    from fishdrake.swim_dynamics import swim_derivatives, swim_step
-
-    params = SwimParams(J_bz_kg_m2=0.0154)
-
-    def forces(t):
-        w = 2 * np.pi * 0.75
-        return 0.03 + 0.2 * np.sin(2 * w * t), 0.5 * np.sin(w * t), 0.1 * np.cos(w * t)
-
-    reference = solve_ivp(lambda t, s: swim_derivatives(s, *forces(t), params), (0, 4.0), np.zeros(6),
-                          rtol=1e-11, atol=1e-13, max_step=0.002).y[:, -1]
-    errors = []
-    for h in (0.005, 0.0025):
-        state = np.zeros(6)
-        for k in range(int(round(4.0 / h))):
-            state = swim_step(state, *forces((k + 0.5) * h), params, h)  # forces held over the step
-        errors.append(np.abs(np.array(state) - reference).max())
-    assert errors[0] < 0.01 * np.abs(reference).max()  # 0.4 % at 5 ms (yaw rate ~1.2 rad/s)
-    assert errors[1] == pytest.approx(errors[0] / 2, rel=0.05)  # first order
-
-
-def test_tail_momentum_is_drakes():
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import MultibodyPlant
-
-    from fishdrake.station import link_inertials
-    from fishdrake.swim_dynamics import tail_momentum
-    from fishdrake.tail_model import TailDesign, make_tail_urdf
-
-    design = TailDesign()
-    plant = MultibodyPlant(0.0)
-    Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
-    plant.Finalize()
-    context = plant.CreateDefaultContext()
-    rng = np.random.default_rng(2)
-    for _ in range(5):
-        q, v = rng.normal(scale=0.6, size=3), rng.normal(size=3)
-        plant.SetPositions(context, q)
-        plant.SetVelocities(context, v)
-        h = plant.CalcSpatialMomentumInWorldAboutPoint(context, [0, 0, 0])
-        np.testing.assert_allclose(tail_momentum(design.link_lengths_m, link_inertials(design), q, v),
-                                   [h.translational()[0], h.translational()[1], h.rotational()[2]],
-                                   rtol=1e-8, atol=1e-15)  # the URDF prints its inertias to ~10 digits
-
-
 def test_bad_params_are_refused():
     with pytest.raises(ValueError, match="body_mass_kg"):
         SwimParams(body_mass_kg=-1.0)

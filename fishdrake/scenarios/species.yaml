@@ -42,13 +42,12 @@ trevally_wave:
   hydro:
     virtual_mass_kg_m: 0.2335
 
-# Free swimming: the swim speed feeds back into the tail's flow and the tail's net force on
-# the body (thrust minus its drag in the flow and its momentum's rate: the load cell's
-# reading) drives surge; the swim state advances at the plant's step with the loads. Sway
-# and yaw (eq. 23-24) are swim.lateral_dynamics, off as in the thesis. Thesis thrust form;
-# m is the trevally's (`fishdrake simulate` on this scenario shows the other model choices,
-# each refitted).
-# The body's yaw inertia is a whole fish body's, not Table 3.4's 5.08e-4 kg m^2 (about
+# Free swimming: the tail's base is welded to a forebody on a free base joint in the plant,
+# so the swim speed feeds back into the tail's flow and the whole swimmer (body and tail)
+# moves under the water's loads on both, one evaluation per step. Sway and yaw (eq. 23-24)
+# are swim.lateral_dynamics, off as in the thesis. Thesis thrust form; m is the trevally's
+# (`fishdrake simulate` on this scenario shows the other model choices, each refitted).
+# The forebody's yaw inertia is a whole fish body's, not Table 3.4's 5.08e-4 kg m^2 (about
 # 30x below a 1.19 kg, 0.505 m body's): a slender ellipsoid m (L^2 + w^2)/20 with
 # L = 0.505 m, w = 0.06 m gives 0.0154 kg m^2.
 trevally_free:
