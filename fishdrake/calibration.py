@@ -172,7 +172,9 @@ def plot_study(study, path, dpi=110):
 
 # --- Refitting the shipped masses (a checkout's species.yaml) -------------------------
 
-SHARES = {"trevally_wave": "trevally", "trevally_free": "trevally"}  # scenario → the species whose m it takes
+# scenario → the species whose m it takes, when its thrust model (form, ∂h/∂t reading) is
+# the species'; a scenario with another thrust model is fitted on its own (tethered).
+SHARES = {"trevally_wave": "trevally", "trevally_free": "trevally"}
 
 
 def replace_mass(text, scenario_name, mass):
@@ -193,8 +195,10 @@ def refit_main():
     the current model and writes them, with the provenance line (date, commit), into
     ``fishdrake/scenarios/species.yaml`` (a checkout's: the file the package ships). For each
     species ``fit_virtual_mass`` on its shipped scenario; ``trevally_wave`` and
-    ``trevally_free`` take the trevally's value (``SHARES``)."""
+    ``trevally_free`` take the trevally's value (``SHARES``) unless their thrust model
+    differs (``trevally_free``'s large-amplitude form), then they are fitted tethered."""
     import argparse
+    import dataclasses
     import datetime
     import pathlib
     import re
@@ -218,7 +222,15 @@ def refit_main():
               f"drag + inertia mean {fit['drag_and_inertia_n'] * 1e3:+.2f} mN, {fit['runs']} runs")
         text = replace_mass(text, species, fit["m_kg_m"])
     for name, species in SHARES.items():
-        text = replace_mass(text, name, fits[species])
+        scenario, own = load_scenario(scenario_name=name), load_scenario(scenario_name=species)
+        model = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
+        if model == (own.hydro.thrust_form, own.hydro.dh_dt_reading):
+            text = replace_mass(text, name, fits[species])
+            continue
+        fit = fit_virtual_mass(dataclasses.replace(scenario, coupling="tethered"))
+        print(f"{name:10s} m = {fit['m_kg_m']:.4g} kg/m ({model[0]} form, {model[1]} reading, tethered): mean "
+              f"{fit['mean_thrust_n'] * 1e3:.3f} mN (target {fit['target_thrust_n'] * 1e3:.2f}), {fit['runs']} runs")
+        text = replace_mass(text, name, fit["m_kg_m"])
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=path.parent, capture_output=True,
                             text=True).stdout.strip() or "unknown"
     text, count = re.subn(r"measured \d{4}-\d{2}-\d{2}(?: at [0-9a-f]+)?",

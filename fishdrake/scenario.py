@@ -91,7 +91,7 @@ class SwimConfig:
     # Free coupling: the swimmer's base joint free in sway and yaw too (eq. 23-24), against
     # the body's cross-flow damping below (swim_dynamics); else surge only, as the thesis
     # (§3.2.3), the default. Free, the tail's recoil swings the trevally_free body by
-    # ±0.2 rad and takes about 60 % of its speed (README, "Free swimming").
+    # ±0.2 rad and takes about 55 % of its speed at 60 s (README, "Free swimming").
     lateral_dynamics: bool = False
     # Sway and yaw damping the thesis does not give (Fossen's linear-plus-quadratic form):
     # the body ahead of the tail as a strip of length lateral_length_m and side area
@@ -412,10 +412,12 @@ def virtual_mass_fit_differences(scenario):
     """Why ``scenario``'s virtual mass is not the one fitted for its model: a list of
     phrases, empty when it is. The shipped species scenarios (``trevally``, ``butterfish``,
     ``boxfish`` in species.yaml) carry m fitted so that their tethered Table 5.1 run
-    reproduces the measured mean thrust; the value is "fitted" for a run only when the
-    run's m is that value and every field but ``FIT_NEUTRAL_FIELDS`` equals the shipped
-    scenario's (another drive, coupling, tail, servo, hydrodynamics or step is another
-    model, for which the same m is a guess)."""
+    reproduces the measured mean thrust, and a shipped scenario with another thrust model
+    (``trevally_free``'s large-amplitude form) carries the fit of its own model, tethered
+    (``calibration.refit_main``); the value is "fitted" for a run only when the run's m is
+    one of these and every field but ``FIT_NEUTRAL_FIELDS`` equals that fit's scenario
+    (another drive, coupling, tail, servo, hydrodynamics or step is another model, for
+    which the same m is a guess). The shortest list over the fits with the run's m."""
     m = scenario.hydro.virtual_mass_kg_m
     if m is None:
         return ["m is eq. (21)'s, from first principles"]
@@ -423,14 +425,26 @@ def virtual_mass_fit_differences(scenario):
         shipped = load_scenario(scenario_name=scenario.species)
     except ValueError:
         return [f"no shipped {scenario.species} scenario to compare with"]
-    if shipped.hydro.virtual_mass_kg_m is None or not np.isclose(m, shipped.hydro.virtual_mass_kg_m, rtol=1e-9):
-        return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped.hydro.virtual_mass_kg_m:g} kg/m"]
-    from fishdrake.simulate import commensurate_scenario  # the step a run of the shipped scenario takes
+    from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
 
-    as_run = commensurate_scenario(shipped)
-    return [f"{f.name} differs" for f in dataclasses.fields(Scenario)
-            if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(shipped, f.name)
-            and getattr(scenario, f.name) != getattr(as_run, f.name)]
+    fits = [shipped]
+    model = (shipped.hydro.thrust_form, shipped.hydro.dh_dt_reading)
+    for name in scenario_names():
+        other = load_scenario(scenario_name=name)
+        if other.species == scenario.species and (other.hydro.thrust_form, other.hydro.dh_dt_reading) != model \
+                and other.hydro.virtual_mass_kg_m is not None:
+            fits.append(dataclasses.replace(other, coupling="tethered"))
+    answers = []
+    for fit in fits:
+        if not np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9):
+            continue
+        as_run = commensurate_scenario(fit)
+        answers.append([f"{f.name} differs" for f in dataclasses.fields(Scenario)
+                        if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(fit, f.name)
+                        and getattr(scenario, f.name) != getattr(as_run, f.name)])
+    if not answers:
+        return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped.hydro.virtual_mass_kg_m:g} kg/m"]
+    return min(answers, key=len)
 
 
 def scenario_names(filename=None):

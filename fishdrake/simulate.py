@@ -539,8 +539,32 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     if isinstance(scenario.driver, SimulatedTail):
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
-    summary.notes.extend(notes)
+    summary.notes.extend(notes + thrust_form_notes(scenario, logs))
     return RunResult(scenario, logs, summary)
+
+
+#: The trailing-edge angle [deg] past which a run is flagged as outside the slope terms'
+#: range: tan²γ > 32 there, and both eq. (20)'s U²(∂h/∂x)² (∂h/∂x = tan γ) and the Eulerian
+#: reading of ∂h/∂t (ẏ − tan γ·ẋ) grow without bound toward 90°.
+SLOPE_FORM_LIMIT_DEG = 80.0
+
+
+def thrust_form_notes(scenario, logs):
+    """Notes for a run whose trailing edge turned past ``SLOPE_FORM_LIMIT_DEG`` where the
+    chosen thrust model reads the slope tan γ: the thesis form in a flow (free coupling;
+    tethered U = 0 and the term vanishes) or the Eulerian reading of ∂h/∂t."""
+    if ports.POSITION_MEASURED not in logs.signals:
+        return []
+    gamma = float(np.degrees(np.abs(np.sum(logs[ports.POSITION_MEASURED], axis=1)).max()))
+    hydro = scenario.hydro
+    slope_read = (hydro.thrust_form == "thesis" and scenario.coupling == "free") or hydro.dh_dt_reading == "eulerian"
+    if gamma <= SLOPE_FORM_LIMIT_DEG or not slope_read or not hydro.enable_thrust:
+        return []
+    which = "eq. (20)'s slope term U²(∂h/∂x)², ∂h/∂x = tan γ," if hydro.dh_dt_reading != "eulerian" else \
+        "the Eulerian ∂h/∂t, ẏ − tan γ·ẋ,"
+    return [f"the trailing edge turned to γ = {gamma:.0f}°: {which} grows without bound toward 90° (the model is "
+            f"outside its range past {SLOPE_FORM_LIMIT_DEG:g}°); hydro.thrust_form: large_amplitude with "
+            "dh_dt_reading: material holds at any angle"]
 
 
 def _means_from_every_step(summary, scenario, fine, period, repeated, tail_end):
@@ -580,12 +604,11 @@ def derived_signals(scenario, logs):
 
 #: The model choices the thesis leaves open that move a free swimmer's speed most: the
 #: reactive thrust's form (small-amplitude eq. 20 or Lighthill's large-amplitude 1971 form)
-#: × the reading of ∂h/∂t (``hydrodynamics.DH_DT_READINGS``), surge only as the thesis; and
-#: the thesis's own choice with sway and yaw free (eq. 23–24, which the thesis sets aside:
-#: the tail's recoil swings the body and takes part of the thrust). (form, reading, sway/yaw).
-FREE_MODEL_CHOICES = (("thesis", "material", False), ("thesis", "eulerian", False),
-                      ("large_amplitude", "material", False), ("large_amplitude", "eulerian", False),
-                      ("thesis", "material", True))
+#: × the reading of ∂h/∂t (``hydrodynamics.DH_DT_READINGS``). ``free_model_range`` adds the
+#: scenario's own pair with sway and yaw switched (eq. 23–24, which the thesis sets aside:
+#: free, the tail's recoil swings the body and takes part of the thrust).
+FREE_MODEL_CHOICES = (("thesis", "material"), ("thesis", "eulerian"), ("large_amplitude", "material"),
+                      ("large_amplitude", "eulerian"))
 
 
 @dataclass
@@ -621,17 +644,23 @@ def tethered_mean_thrust(scenario):
     return run(dataclasses.replace(scenario, coupling="tethered")).summary.mean_thrust_n
 
 
-def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False):
-    """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading, sway/yaw) of
-    ``choices``, each with the virtual mass refitted (``calibration.fit_virtual_mass``,
-    tethered) so that its tethered mean thrust is Table 5.1's: the tethered datum fixes the
-    thrust at U = 0, not its slope in U, so the spread of these speeds is what the thesis
-    leaves open. The scenario's own form and reading keep its m (fitted once and shipped);
-    sway and yaw do not touch the tethered fit. Returns FreeModelRow's."""
+def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switch_lateral=True):
+    """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading) of ``choices``
+    (sway and yaw as the scenario has them) and, with ``switch_lateral``, under its own pair
+    with sway and yaw switched; each with the virtual mass refitted
+    (``calibration.fit_virtual_mass``, tethered) so that its tethered mean thrust is Table
+    5.1's: the tethered datum fixes the thrust at U = 0, not its slope in U, so the spread of
+    these speeds is what the thesis leaves open. The scenario's own form and reading keep
+    its m (fitted once and shipped); sway and yaw do not touch the tethered fit. Returns
+    FreeModelRow's."""
     from fishdrake.calibration import fit_virtual_mass
 
     params = swim_params_from(scenario)
     own = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
+    lateral = scenario.swim.lateral_dynamics
+    choices = [(form, reading, lateral) for form, reading in choices]
+    if switch_lateral:
+        choices.append((*own, not lateral))
     bar = None
     if progress:
         from tqdm import tqdm

@@ -143,17 +143,32 @@ def test_the_tail_moves_the_body_but_not_the_swimmers_centre_of_mass():
     assert recoil.min() > 3 * drift and recoil.max() > 3e-3
 
 
-def test_free_mean_speed_is_converged_at_the_default_step():
+@pytest.mark.parametrize("drive", ["", "amplitude_scale: 1.3, "])
+def test_free_mean_speed_is_converged_at_the_default_step(drive):
     """The 5 ms step against the step → 0 limit extrapolated from 2.5 and 1.25 ms (first
-    order: L ≈ 2·U(h/4) − U(h/2)): the mean speed of the last period within 1 %. Started
-    near its cruise so 20 s is enough for every step to settle alike."""
+    order: L ≈ 2·U(h/4) − U(h/2)): the mean speed of the last period within 1 %, for the
+    shipped drive and for the one scaled ×1.3, which drives the servos into their clamp and
+    the fin past 90°. Started near cruise so 20 s is enough for every step to settle alike."""
     speeds = {}
     for step in (5e-3, 2.5e-3, 1.25e-3):  # exactly these steps (not shortened to a fraction of the period)
-        scenario = _free(f"duration_s: 20.0, swim: {{initial_speed_m_s: 0.1}}, "
+        scenario = _free(f"duration_s: 20.0, {drive}swim: {{initial_speed_m_s: 0.1}}, "
                          f"driver: !SimulatedTail {{time_step_s: {step}, commensurate_step: false}}")
         speeds[step] = run(scenario).summary.steady_speed_m_s
     limit = 2 * speeds[1.25e-3] - speeds[2.5e-3]
     assert speeds[5e-3] == pytest.approx(limit, rel=0.01)
+
+
+def test_a_larger_drive_swims_faster_but_less_than_in_proportion():
+    """The shipped free model (Lighthill's large-amplitude form) at the drive ×1.3: the fin
+    passes 90° and the servos clamp, and the swimmer goes faster than at ×1.0 but by less
+    than 30 % (thrust ∝ amplitude² against drag ∝ U² would give exactly 30 % with no clamp
+    and no drag of the links). The thesis's eq. (20) at the same drive is flagged: its
+    slope term tan²γ diverges there (it once drove this swimmer backwards at 3 m/s)."""
+    base, large = (run(_free(f"duration_s: 30.0, amplitude_scale: {scale}")).summary for scale in (1.0, 1.3))
+    assert base.steady_speed_m_s < large.steady_speed_m_s < 1.3 * base.steady_speed_m_s
+    assert not large.notes
+    thesis = run(_free("duration_s: 3.0, amplitude_scale: 1.3, hydro: {thrust_form: thesis, virtual_mass_kg_m: 0.2335}"))
+    assert any("tan γ" in note and "large_amplitude" in note for note in thesis.summary.notes)
 
 
 def _heading_run(offset_deg):
@@ -167,7 +182,7 @@ def test_a_symmetric_drive_holds_its_heading_and_an_offset_drive_turns():
     """Sway and yaw on: over 60 s the symmetric drive keeps the trevally on course (its
     heading swings with the tail's recoil, within ±0.3 rad, about a mean within 0.01 rad of
     the start over the last 10 s; it ends within 5 cm of its line after more than a metre),
-    while joint 1 offset by ±5° turns it onto a new course (measured ∓0.29 rad) — the
+    while joint 1 offset by ±5° turns it onto a new course (measured ∓0.24 rad) — the
     mirror images of each other, as the planar physics is."""
     t, swim = _heading_run(0)
     assert np.abs(swim[:, 2]).max() < 0.3
@@ -179,3 +194,21 @@ def test_a_symmetric_drive_holds_its_heading_and_an_offset_drive_turns():
         courses[offset] = swim[t > 50, 2].mean()
     assert abs(courses[5]) > 0.2
     assert courses[-5] == pytest.approx(-courses[5], rel=0.05)
+
+
+def test_the_model_range_switches_sway_and_yaw_on_the_scenarios_own_model():
+    """The range table's rows: the scenario's own form and reading with its shipped m (no
+    refit), then the same with sway and yaw switched on, whose tethered datum is the same
+    (sway and yaw never reach the tethered rig) and whose swimmer recoils and slows."""
+    from fishdrake.simulate import FREE_MODEL_CHOICES, free_model_range
+
+    scenario = _free("duration_s: 6.0")
+    own = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
+    choices = [pair for pair in FREE_MODEL_CHOICES if pair == own]
+    rows = free_model_range(scenario, choices)
+    assert [(r.thrust_form, r.dh_dt_reading, r.lateral_dynamics) for r in rows] == [(*own, False), (*own, True)]
+    assert not any(r.fitted_here for r in rows)
+    assert rows[0].virtual_mass_kg_m == rows[1].virtual_mass_kg_m == scenario.hydro.virtual_mass_kg_m
+    assert rows[0].tethered_mean_thrust_n == pytest.approx(0.0298, rel=1e-3)  # Table 5.1, what m was fitted to
+    assert rows[1].tethered_mean_thrust_n == rows[0].tethered_mean_thrust_n
+    assert rows[1].speed_m_s < rows[0].speed_m_s

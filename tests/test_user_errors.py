@@ -458,6 +458,10 @@ def test_fitted_only_where_the_virtual_mass_was_fitted_for_the_runs_model():
             scenario_name=name, scenario_text="{duration_s: 20, load_cell: {lowpass_hz: 0.5}}")) == []
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_wave")) == ["trajectory differs"]
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_free")) == ["coupling differs"]
+    # trevally_free's m is the fit of its own thrust model (large amplitude), tethered:
+    free_m = load_scenario(scenario_name="trevally_free").hydro.virtual_mass_kg_m
+    assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally", scenario_text=(
+        "{hydro: {thrust_form: large_amplitude, virtual_mass_kg_m: %r}}" % free_m))) == []
     given = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: 5}}")
     shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
     assert virtual_mass_fit_differences(given) == [f"m = 5 kg/m is not the trevally's fitted {shipped:g} kg/m"]

@@ -45,8 +45,12 @@ trevally_wave:
 # Free swimming: the tail's base is welded to a forebody on a free base joint in the plant,
 # so the swim speed feeds back into the tail's flow and the whole swimmer (body and tail)
 # moves under the water's loads on both, one evaluation per step. Sway and yaw (eq. 23-24)
-# are swim.lateral_dynamics, off as in the thesis. Thesis thrust form; m is the trevally's
-# (`fishdrake simulate` on this scenario shows the other model choices, each refitted).
+# are swim.lateral_dynamics, off as in the thesis. Lighthill's large-amplitude thrust form:
+# the thesis's eq. (20) carries U^2 (dh/dx)^2 with dh/dx = tan(gamma), which diverges as the
+# fin turns toward 90 deg (the shipped drive reaches 73 deg, amplitude x1.3 passes 90 deg and
+# drove the eq. (20) swimmer backwards at 3 m/s); m refitted with that form to Table 5.1's
+# tethered mean (`fishdrake simulate` on this scenario shows the other model choices, each
+# refitted).
 # The forebody's yaw inertia is a whole fish body's, not Table 3.4's 5.08e-4 kg m^2 (about
 # 30x below a 1.19 kg, 0.505 m body's): a slender ellipsoid m (L^2 + w^2)/20 with
 # L = 0.505 m, w = 0.06 m gives 0.0154 kg m^2.
@@ -54,7 +58,8 @@ trevally_free:
   species: trevally
   coupling: free
   hydro:
-    virtual_mass_kg_m: 0.2335
+    thrust_form: large_amplitude
+    virtual_mass_kg_m: 0.1959
   swim:
     J_bz_kg_m2: 0.0154
 
