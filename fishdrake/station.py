@@ -531,7 +531,10 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     The drive is known in advance, so it comes from Drake's C++ ``TrajectorySource``
     (``drive_trajectory`` over [0, ``end_s``], default the run plus one period), read
     ``command_lead_s`` ahead for the simulated tail. ``swim_in_loop`` (default
-    ``swim_runs_in_loop``) puts SwimDynamics in the diagram; tethered it may stay out."""
+    ``swim_runs_in_loop``) puts SwimDynamics in the diagram; tethered it may stay out.
+    A simulator of a free scenario's diagram should call ``SwimDiagram.set_initial_state``
+    on its context (``simulate.run`` does): the swimmer's initial speed is not a default of
+    the plant.
     validate_scenario(scenario)
     if swim_in_loop is None:
         swim_in_loop = swim_runs_in_loop(scenario)
