@@ -534,7 +534,7 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     ``swim_runs_in_loop``) puts SwimDynamics in the diagram; tethered it may stay out.
     A simulator of a free scenario's diagram should call ``SwimDiagram.set_initial_state``
     on its context (``simulate.run`` does): the swimmer's initial speed is not a default of
-    the plant.
+    the plant."""
     validate_scenario(scenario)
     if swim_in_loop is None:
         swim_in_loop = swim_runs_in_loop(scenario)
