@@ -24,7 +24,7 @@ from fishdrake.hardware import protocol as p
 from fishdrake.hardware.device import BusFault, ServoLimp, TailBus
 from fishdrake.hardware.portlock import PortBusy, PortLock
 from fishdrake.hardware.rig import give_up_time_s, save_rig, servo_check_interval_s
-from fishdrake.hardware.run import count_overruns
+from fishdrake.hardware.run import DRY_RUN_CELL_STALL_S, count_overruns
 
 from hw_support import (HANG_S, ServoBusEmulator, make_rig, run_into, sdk_session, start_bus,
                         wait_for)
@@ -196,7 +196,10 @@ def test_torque_waits_for_the_first_cycle_and_the_watchdog_goes_first(monkeypatc
             assert _torque(emu) == [0, 0, 0] and [emu.table(i, "bus_watchdog") for i in (1, 2, 3)] == [0, 0, 0]
             time.sleep(0.3)  # longer than the watchdog: nothing is armed, nothing trips
             assert bus.cycle([0.1, 0.1, 0.1])
-            assert _torque(emu) == [1, 1, 1] and [emu.table(i, "bus_watchdog") for i in (1, 2, 3)] == [10] * 3
+            # Armed at 10 × 20 ms; a loaded host that pauses this test past those 0.2 s before
+            # the read lets it trip (it then reads back 0xFF, −1), which needs it armed too.
+            assert _torque(emu) == [1, 1, 1]
+            assert all(emu.table(i, "bus_watchdog") in (10, 0xFF) for i in (1, 2, 3))
             writes = [(i, a, d) for _, i, a, d in emu.writes if a in (64, 98) and d != b"\x00"]
             assert writes == [(1, 98, b"\x0a"), (2, 98, b"\x0a"), (3, 98, b"\x0a"),
                               (1, 64, b"\x01"), (2, 64, b"\x01"), (3, 64, b"\x01")]
@@ -307,13 +310,15 @@ def test_a_stalled_load_cell_stops_the_run_or_is_flagged(tmp_path, capsys, actio
     rig = _rig_file(tmp_path, load_cell=True)
     text = rig.read_text().replace("stall_action: stop", f"stall_action: {action}")
     rig.write_text(text)
-    code, folders = _run(tmp_path, rig, "--dry-run", "--duration", "6", "--inject", "cellstall:2.5@1.0")
+    # A dry run calls its emulated load cell stalled after DRY_RUN_CELL_STALL_S (5 s, past
+    # the rig file's 1 s: the emulator is a thread on a shared CPU), so the stall is 7 s.
+    code, folders = _run(tmp_path, rig, "--dry-run", "--duration", "10", "--inject", "cellstall:7@1.0")
     rows, summary = _rows(folders[0]), _summary(folders[0])
     stalled = [r for r in rows if "cell_stall" in r["flags"].split(";")]
     assert stalled, "no row flagged"
-    # a flagged row's reading is older than the 1 s bound; an unflagged one is not
-    assert all(float(r["cell_age_s"]) > 1.0 for r in stalled)
-    assert all(float(r["cell_age_s"]) <= 1.0 for r in rows if "cell_stall" not in r["flags"])
+    # a flagged row's reading is older than the 5 s bound; an unflagged one is not
+    assert all(float(r["cell_age_s"]) > DRY_RUN_CELL_STALL_S for r in stalled)
+    assert all(float(r["cell_age_s"]) <= DRY_RUN_CELL_STALL_S for r in rows if "cell_stall" not in r["flags"])
     cell = summary["load_cell"]
     assert cell["stall_events"] == 1 and cell["rows_flagged"]["cell_stall"] == len(stalled)
     assert summary["faults"]["rows_flagged"]["cell_stall"] == len(stalled)
@@ -323,11 +328,11 @@ def test_a_stalled_load_cell_stops_the_run_or_is_flagged(tmp_path, capsys, actio
         assert code == 3 and summary["status"] == "fault"
         assert summary["faults"]["ended_by"]["kind"] == "cell_stall" and len(stalled) == 1
         assert rows[-1] is not None and "cell_stall" in rows[-1]["flags"]
-        assert re.search(r"load cell on \S+ stalled: no reading for 1\.\d+ s \(stall_s 1\.0 s\)", summary["message"])
+        assert re.search(r"load cell on \S+ stalled: no reading for 5\.\d+ s \(stall_s 5\.0 s\)", summary["message"])
         assert "fault: cell_stall" in out
     else:
         assert summary["status"] in ("completed", "degraded") and code in (0, 4)
-        assert float(rows[-1]["t_s"]) > 5.9  # ran to the end
+        assert float(rows[-1]["t_s"]) > 9.9  # ran to the end
         # the stall lasted 2.5 s: rows flagged for about 1.5 s of it (past the 1 s bound)
         assert 0.5 < float(stalled[-1]["t_s"]) - float(stalled[0]["t_s"]) < 2.5
 

@@ -75,12 +75,13 @@ not a prediction. ``--inject KIND[:ARG]@T`` (dry run only) injects a fault at T 
 drop (2 replies lost), corrupt (1 bad CRC), late (the next reply 0.6 s late, past
 the reply timeout), silent:ID, hwerror:ID (overload), vanish, reboot:ID (a brown-out:
 RAM to defaults, torque off), limp:ID (Torque Enable := 0), and for the load cell
-cellstall[:SECONDS] (default 3 s), celldisconnect, celljoin (two lines joined by lost
+cellstall[:SECONDS] (default 8 s), celldisconnect, celljoin (two lines joined by lost
 bytes), cellsaturate (one saturation code). A dry run waits up to 0.5 s for a reply,
-sets the bus watchdog to 2 s and tolerates 5 s of lateness behind real time
-(``DRY_RUN_REALTIME_TOLERANCE_S``; the rig file's values if longer): the emulated
-servos share the host's CPU, and a shared host stops a process for a second now and
-then.
+sets the bus watchdog to 2 s, tolerates 5 s of lateness behind real time
+(``DRY_RUN_REALTIME_TOLERANCE_S``) and calls the load cell stalled after 5 s without a
+reading (``DRY_RUN_CELL_STALL_S``), the rig file's values if longer: the emulated servos
+and load cell are threads of this process that share the host's CPU, and a shared host
+stops a thread for a second now and then.
 
 A dry run's bus runs at ``--dry-run-baud`` (default ``DRY_RUN_BAUD``, 1 Mbaud, the
 fastest XM430 rate the emulator and the SDK share well; 0 keeps the rig file's): at the
@@ -117,7 +118,7 @@ SERVO_FAULTS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish", "reboo
 CELL_FAULTS = ("cellstall", "celldisconnect", "celljoin", "cellsaturate")
 FAULT_KINDS = SERVO_FAULTS + CELL_FAULTS
 NEEDS_ID = ("silent", "hwerror", "reboot", "limp")
-CELL_STALL_DEFAULT_S = 3.0  # --inject cellstall@T without a length
+CELL_STALL_DEFAULT_S = 8.0  # --inject cellstall@T without a length: past DRY_RUN_CELL_STALL_S
 DRY_RUN_REPLY_TIMEOUT_S = 0.5  # the emulated servos share the host's CPU (see _start_emulators)
 DRY_RUN_WATCHDOG_S = 2.0  # > (max_retries + 1) × DRY_RUN_REPLY_TIMEOUT_S
 DRY_RUN_BAUD = 1_000_000  # the dry run's emulated bus (module docstring); 0 = the rig file's
@@ -128,6 +129,9 @@ DRY_RUN_EMULATOR_WAKE_S = 0.005  # the dry run's emulator thread wakes 200×/s, 
 # run tolerates this much lateness (the rig file's value if larger); its summary still
 # reports every lateness figure.
 DRY_RUN_REALTIME_TOLERANCE_S = 5.0
+# The emulated load cell is a thread too: with two busy processes beside the test suite a
+# plain dry run once read no line for 1.03 s and stopped on a "stall" of the host's making.
+DRY_RUN_CELL_STALL_S = 5.0
 LATE_REPLY_S = 0.6  # --inject late: one reply this late, past the dry run's reply timeout
 # The swim diagram's drive spline is built for the whole run (station.drive_trajectory:
 # 64 knots per drive period): measured ~0.3 GiB of memory per hour at trevally's
@@ -524,8 +528,10 @@ def _start_emulators(rig, emulators, faults, with_load_cell=True, species_name="
         cell_emulator = LoadCellEmulator(reactive_thrust, load_cell.offset_counts,
                                          load_cell.counts_per_newton * load_cell.thrust_sign).start()
         emulators.append(cell_emulator)
-        load_cell = dataclasses.replace(load_cell, port=cell_emulator.device_path)
-        cell_text = f"load-cell emulator on {cell_emulator.device_path}"
+        load_cell = dataclasses.replace(load_cell, port=cell_emulator.device_path,
+                                        stall_s=max(load_cell.stall_s, DRY_RUN_CELL_STALL_S))
+        cell_text = (f"load-cell emulator on {cell_emulator.device_path} (a stall past {load_cell.stall_s:g} s; the "
+                     f"rig file's {rig.load_cell.stall_s:g} s)")
     else:
         load_cell = dataclasses.replace(load_cell, port="")
         cell_text = "no load cell (--no-load-cell)"
