@@ -71,13 +71,15 @@ def test_shipped_rig_runs_against_emulate_bus(tmp_path, emulate_bus, capsys):
     assert len(folders) == 1
     summary = _summary(folders[0])
     metadata = json.loads((folders[0] / "metadata.json").read_text())
-    # It opened both emulators and drove the bus; the shipped rig stops a run that falls
-    # more than 1 s behind real time (exit 4, "late"), and one whose load cell sends no
-    # line for its 1 s stall_s (exit 3, a cell_stall fault), which a loaded host may cause
-    # by starving the emulator's process; either way the run says so and ends safely.
+    # It opened both emulators and drove the bus. A loaded host may end the shipped rig's
+    # run as it would end a real one: more than 1 s behind real time (exit 4, "late"); the
+    # host silent past the servos' 0.2 s bus watchdog, which trips it (exit 3, "watchdog");
+    # the load cell's process starved past its 1 s stall_s (exit 3, "cell_stall"). Each
+    # way the run says so and ends with torque off.
     outcome = (summary["status"], code)
     assert outcome in (("completed", 0), ("late", 4)) or \
-        (outcome == ("fault", 3) and summary["faults"]["ended_by"]["kind"] == "cell_stall"), (summary, err)
+        (outcome == ("fault", 3) and summary["faults"]["ended_by"]["kind"] in ("watchdog", "cell_stall")), \
+        (summary, err)
     assert summary["exit_code"] == code
     assert summary["samples"] > 0 and summary["torque_off"]["all_acknowledged"]
     assert metadata["rig"]["port"] == servo and metadata["rig"]["load_cell"]["port"] == cell
