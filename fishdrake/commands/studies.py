@@ -184,9 +184,10 @@ def _study_links_run(args, names, counts, options, out, executor):
     from tqdm import tqdm
 
     from fishdrake.study import DEFAULT_PARETO_FRACTIONS, link_study, solve_count, validate_study
+    from fishdrake.study.solve import polishes
 
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
-                             options.get("speed_design", True))
+                             options.get("speed_design", True), polished=polishes(options))
     with tqdm(total=len(names) * len(counts) * per_design, desc="link study", unit="solve", file=sys.stderr,
               disable=args.quiet, dynamic_ncols=True) as bar:
         results = link_study(names, counts, solve_progress=bar, executor=executor, store=out / "designs.jsonl",

@@ -4,6 +4,7 @@ thrust, the motor line's two faces and the links' headings, each with its exact 
 (``DesignProblem``) — and which constraints bind at a solution (``binding_constraints``).
 The wave-following chain that starts every solve is ``kinematic_optimum``."""
 
+import copy
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
 from fishdrake.study.measures import driven_s_sum_gradient
-from fishdrake.study.servo_model import command_phasor, servo_response
+from fishdrake.study.servo_model import RESPONSE_ITERATIONS, command_phasor, servo_response
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
@@ -100,12 +101,16 @@ class DesignProblem:
     Lighthill's mean thrust and the net mean thrust (``planar_dynamics``), and the motor
     line's two faces τ/τ_stall ± ω/ω₀ at K samples of one period (in [−1, 1] on the line
     |τ|/τ_stall + |ω|/ω₀ ≤ 1). Evaluations are cached by z: the cost and the constraints
-    of one SNOPT iterate share one."""
+    of one SNOPT iterate share one. ``response_iterations``: the Newton steps of
+    ``servo_response`` on the servos' answer to the effort's higher harmonics (0: the
+    motion is the command's first harmonic alone, one chain evaluation instead of
+    ``response_iterations`` + 1); ``with_response_iterations`` makes that copy."""
 
     def __init__(self, wave, num_links, params, limits, samples, reference_frequency_hz, base="pinned",
                  max_heading_rad=DEFAULT_MAX_HEADING_RAD, s_sum_smoothing_m=None, gains=None,
-                 command_range_rad=DEFAULT_JOINT_RANGE_RAD):
+                 command_range_rad=DEFAULT_JOINT_RANGE_RAD, response_iterations=RESPONSE_ITERATIONS):
         self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
+        self.response_iterations = int(response_iterations)
         self.gains = None if gains is None else [tuple(g) for g in gains]  # (P, I, D) per joint: the servo loop
         self.command_range_rad = float(command_range_rad)
         self.s_sum_smoothing_m = S_SUM_SMOOTHING_M if s_sum_smoothing_m is None else float(s_sum_smoothing_m)
@@ -117,6 +122,12 @@ class DesignProblem:
         scale = np.concatenate([np.full(self.n, LENGTH_UNIT_M), np.ones(2 * self.n)])
         self._s_sum_scale = scale  # ∂(L, A, φ)/∂z
         self._key, self._value = None, None
+
+    def with_response_iterations(self, iterations):
+        """This problem with ``servo_response`` run for ``iterations`` Newton steps (own cache)."""
+        other = copy.copy(self)
+        other.response_iterations, other._key, other._value = int(iterations), None, None
+        return other
 
     def _s_sum_quadrature(self):
         if self.s_sum_smoothing_m > 0:
@@ -147,7 +158,8 @@ class DesignProblem:
             chain = chain_inverse_dynamics(lengths, q, v, vdot, self.params)
         else:  # (A, φ) is the first harmonic; the servos add their answer to the effort's higher ones
             q, v, vdot, chain = servo_response(lengths, q, v, vdot, self.psi, frequency, self.params, self.gains,
-                                               self.limits.torque_nm / self.limits.speed_rad_s)
+                                               self.limits.torque_nm / self.limits.speed_rad_s,
+                                               iterations=self.response_iterations)
         torque = chain.tau * (1.0 / self.limits.torque_nm)
         speed = v * (1.0 / self.limits.speed_rad_s)
         line = [torque + speed, torque - speed]  # (K, N) each

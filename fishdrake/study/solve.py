@@ -21,7 +21,8 @@ from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
 from fishdrake.study.measures import (LINE_TOLERANCE, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
                                       wave_trajectory)
 from fishdrake.study.models import PlanarTail, ServoLimits, study_virtual_mass
-from fishdrake.study.servo_model import default_gains, effort_harmonic_residual, servo_command, servo_response
+from fishdrake.study.servo_model import (RESPONSE_ITERATIONS, default_gains, effort_harmonic_residual, servo_command,
+                                        servo_response)
 from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
                                      DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
                                      autodiff_function, binding_constraints, check_options, kinematic_optimum,
@@ -41,6 +42,13 @@ CHECK_OVERSAMPLING = 4
 RESTARTS = 1
 #: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
 LINE_RETRIES = 2
+#: The solve strategy's model of the servos' answer to the effort's higher harmonics
+#: (``servo_response``'s Newton steps): the strategy (the S_sum optimum, the front from its
+#: neighbours, the speed optimum, every retry) runs on the command's first harmonic alone
+#: (0 steps: one chain evaluation per iterate instead of RESPONSE_ITERATIONS + 1), and each
+#: design it keeps is then polished on the full response from there (``_polish``), so every
+#: figure and verdict reported is the full model's. None: the whole strategy on the full model.
+EXPLORATION_RESPONSE_ITERATIONS = 0
 
 
 def _solver():
@@ -182,6 +190,7 @@ class StudySetup:
     max_iterations: int
     thrust_ref: float = 1.0
     on_solve: object = None  # called with no arguments after each solve (a progress bar's tick)
+    full_problem: DesignProblem = None  # the polish's model when ``problem`` is the exploration's (else None)
 
     @property
     def n(self):
@@ -236,7 +245,8 @@ class StudySetup:
         psi = 2 * np.pi * drive.frequency_hz[0] * trajectory.times
         q, v, vdot, _ = servo_response(np.asarray(lengths, dtype=float), trajectory.q, trajectory.v, trajectory.vdot,
                                        psi, float(drive.frequency_hz[0]), self.cache(lengths).params,
-                                       self.problem.gains, self.limits.torque_nm / self.limits.speed_rad_s)
+                                       self.problem.gains, self.limits.torque_nm / self.limits.speed_rad_s,
+                                       iterations=self.problem.response_iterations)
         return dataclasses.replace(trajectory, q=q, v=v, vdot=vdot)
 
     def command_of(self, lengths, drive, trajectory):
@@ -306,6 +316,9 @@ def _setup(result, wave, lower, options):
         raise ValueError(f"gains: {len(gains)} (P, I, D) triples for {n} joints; give one per joint")
     problem = DesignProblem(wave, n, cache(kinematic_lengths).params, limits, samples, f, base,
                             options["max_heading_rad"], gains=gains, command_range_rad=amp_max)
+    full_problem = None
+    if gains is not None and polishes(options):
+        problem, full_problem = problem.with_response_iterations(options["exploration_response_iterations"]), problem
     f_low, f_high = options["frequency_factors"]
     result.frequency_bounds_hz = (f_low * f, f_high * f)
     total = wave.tail_length_m
@@ -315,7 +328,8 @@ def _setup(result, wave, lower, options):
     free_lower[3 * n], free_upper[3 * n] = f_low, f_high
     setup = StudySetup(wave, problem, lower, limits, base, cache, amp_max, lower_z, upper_z, free_lower, free_upper,
                        s_ref=max(kinematic_s_sum, 1e-6),  # 1 mm² floor: the boxfish's chain can match its wave
-                       max_iterations=options["max_iterations"], on_solve=options.get("on_solve"))
+                       max_iterations=options["max_iterations"], on_solve=options.get("on_solve"),
+                       full_problem=full_problem)
     return setup, problem.pack(kinematic_lengths, amp0, phase0, f)
 
 
@@ -432,6 +446,61 @@ def _thrust_from_speed_optimum(setup, result, z_base):
         result.front[-1] = again
 
 
+def _polish_bounds(setup, design, z):
+    """(lower, upper, fixed) of the problem ``design`` was solved in: the S_sum problem at the
+    species' frequency, the front's free-frequency problem, or (no S_sum bound) that with φ₁
+    held at z's."""
+    n = setup.n
+    if design.objective == "S_sum":
+        return setup.lower_z, setup.upper_z, (3 * n,)
+    if np.isfinite(design.s_sum_bound_m2):
+        return setup.free_lower, setup.free_upper, ()
+    return (*_phase_held_bounds(setup, z), (2 * n,))
+
+
+def _objective_key(setup, design, z):
+    """Sorts designs of one problem: within their bound with every constraint held first,
+    then the objective (a solution status breaks a tie)."""
+    ok = _within(design, design.s_sum_bound_m2) and _holds_headings_and_command(setup.problem, z)
+    if design.objective == "S_sum":
+        value = -design.check.s_sum_m2
+    else:
+        value = design.check.net_thrust_n if design.objective == "speed" else design.check.mean_thrust_n
+    return ok, value + 1e-6 * abs(value) * design.solver_success
+
+
+def _polish(setup, design):
+    """``design`` (solved on the exploration's model) solved again on the servos' full
+    response from its point; the better of that and the point itself, both on the full
+    model's fine check (a polish that ends without a solution status never reports worse)."""
+    z = setup.pack_design(design)
+    lo, hi, fixed = _polish_bounds(setup, design, z)
+    bound = design.s_sum_bound_m2
+    polished, z_polished, _ = setup.solve(design.objective, z, lo, hi, bound, fixed)
+    start = setup.finish(z, design.objective, bound, polished.solver_status, False, fixed)
+    return max([(polished, z_polished), (start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad,
+                                                                    start.drive.phases_rad, start.frequency_hz))],
+               key=lambda o: _objective_key(setup, *o))[0]
+
+
+def _polish_result(setup, result, unbounded):
+    """The S_sum optimum, the front and the unbounded thrust optimum (when not on the front)
+    polished on the full model (``_polish``), when the strategy ran on the exploration's
+    (``EXPLORATION_RESPONSE_ITERATIONS``); from here on ``setup`` solves on the full model.
+    Returns the unbounded thrust optimum (polished)."""
+    if setup.full_problem is None:
+        return unbounded
+    setup.problem, setup.full_problem = setup.full_problem, None
+    result.s_sum_design = _polish(setup, result.s_sum_design)
+    result.drivable, result.drive = result.s_sum_design.check, result.s_sum_design.drive
+    result.solver_status, result.solver_success = result.s_sum_design.solver_status, result.s_sum_design.solver_success
+    on_front = bool(result.front) and result.front[-1] is unbounded
+    result.front = [_polish(setup, d) for d in result.front]
+    if on_front:
+        return result.front[-1]
+    return None if unbounded is None else _polish(setup, unbounded)
+
+
 def _species_wave(species, frequency_hz):
     wave = species.wave
     if frequency_hz is not None:
@@ -446,7 +515,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
                     joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
                     max_iterations=DEFAULT_MAJOR_ITERATIONS, pareto_fractions=DEFAULT_PARETO_FRACTIONS,
                     frequency_factors=DEFAULT_FREQUENCY_FACTORS, speed_design=True,
-                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None):
+                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None,
+                    exploration_response_iterations=EXPLORATION_RESPONSE_ITERATIONS):
     """The study's optima for one species and N (see the package docstring): the
     wave-following chain, the S_sum optimum under the servos at the species' frequency,
     the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
@@ -456,8 +526,10 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     ``speed_design=False`` leave out the drive-and-thrust half. ``servo_loop``: the joint
     motion is the servos' response to a command (``servo_model``, with ``gains`` (P, I, D)
     per joint, default ``servo_model.default_gains``), the command within the joint range;
-    False: the motion is the command (no servo model). ``on_solve``: called after each
-    solve (progress)."""
+    False: the motion is the command (no servo model). ``exploration_response_iterations``:
+    the strategy's model of the servos' higher harmonics before each kept design is polished
+    on the full one (EXPLORATION_RESPONSE_ITERATIONS; None: no separate exploration).
+    ``on_solve``: called after each solve (progress)."""
     species = get_species(species) if isinstance(species, str) else species
     check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
     n, samples = int(num_links), int(samples)
@@ -468,31 +540,44 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
     options = dict(samples=samples, limits=limits, hydro=hydro, joint_range_rad=joint_range_rad,
                    max_heading_rad=max_heading_rad, frequency_factors=frequency_factors,
-                   max_iterations=max_iterations, on_solve=on_solve, servo_loop=servo_loop, gains=gains)
+                   max_iterations=max_iterations, on_solve=on_solve, servo_loop=servo_loop, gains=gains,
+                   exploration_response_iterations=exploration_response_iterations)
     try:
         setup, z0 = _setup(result, wave, lower, options)
     except InfeasibleDesign as error:
         result.infeasible_reason = str(error)
         return result
     _s_sum_optimum(setup, result, z0, optimize_drive)
+    unbounded = None
     if optimize_drive and (pareto_fractions or speed_design):
         unbounded, z_base = _thrust_front(setup, result, pareto_fractions)
-        if speed_design:
-            _speed_optimum(setup, result, unbounded, z_base)
-            if result.front and result.front[-1] is unbounded:
-                _thrust_from_speed_optimum(setup, result, z_base)
+    if optimize_drive:  # the speed optimum (the net thrust, which the higher harmonics move most) on the full model
+        unbounded = _polish_result(setup, result, unbounded)
+    if unbounded is not None and speed_design:
+        _speed_optimum(setup, result, unbounded, z_base)
+        if result.front and result.front[-1] is unbounded:
+            _thrust_from_speed_optimum(setup, result, z_base)
     result.wall_time_s = time.perf_counter() - start
     return result
 
 
-def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True):
-    """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves)."""
+def polishes(options):
+    """Whether a study with these ``optimize_design`` options polishes its designs on the
+    full servo response (``_polish``): a servo model and an exploration with fewer steps."""
+    explore = options.get("exploration_response_iterations", EXPLORATION_RESPONSE_ITERATIONS)
+    return bool(options.get("servo_loop", True)) and explore is not None and explore < RESPONSE_ITERATIONS
+
+
+def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True, polished=True):
+    """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves);
+    ``polished``: with one polish per kept design (``polishes``)."""
     if not optimize_drive:
         return 0
-    count = 1
+    count = kept = 1
     if pareto_fractions or speed_design:
         count += 1 + (2 * len(pareto_fractions) + 1 if pareto_fractions else 0) + (1 if speed_design else 0)
-    return count
+        kept += len(pareto_fractions) + 1  # the front and its unbounded end (the speed optimum is solved after)
+    return count + (kept if polished else 0)
 
 
 SOLVE_TOPIC = "fishdrake-study-solve"
@@ -539,7 +624,8 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     suffix = options_key(options)
     keys = [f"{name}:{n}:{suffix}" for name, n, _, _ in tasks]
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
-                             options.get("speed_design", True), options.get("optimize_drive", True))
+                             options.get("speed_design", True), options.get("optimize_drive", True),
+                             polishes(options))
     if store is not None and solve_progress is not None:  # designs solved before (a resumed study)
         stored = ResultStore(store).records()[0] if not isinstance(store, ResultStore) else store.records()[0]
         solve_progress.update(per_design * sum(key in stored for key in keys))
