@@ -42,6 +42,12 @@ CHECK_OVERSAMPLING = 4
 RESTARTS = 1
 #: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
 LINE_RETRIES = 2
+#: The phases' bounds: ± this around the start's [rad]. A motion is 2π-periodic in each
+#: phase, so the bounds only keep a solve from winding; at 2π every solve starts (its phases
+#: wrapped within π of the start's) at least π from them: a phase at its bound, with its
+#: joint idle at A = 1e-6 rad, left SNOPT cycling at a degenerate vertex (boxfish N = 2's
+#: front point at S_sum ≤ 2621 mm²: 300 major iterations twice at ±π; 19 iterates from φ = 0).
+PHASE_BOUND_RAD = 2 * np.pi
 #: The solve strategy's model of the servos' answer to the effort's higher harmonics
 #: (``servo_response``'s Newton steps): the strategy (the S_sum optimum, the front from its
 #: neighbours, the speed optimum, every retry) runs on the command's first harmonic alone
@@ -267,7 +273,8 @@ class StudySetup:
         n, line_bound = self.n, CONSTRAINT_TORQUE_FRACTION
         z_start = np.array(z_start, dtype=float)
         free = slice(2 * n, 3 * n)
-        wrapped = lo[free] + np.mod(z_start[free] - lo[free], 2 * np.pi)  # same motion, inside [lo, lo + 2π)
+        centre = 0.5 * (lo[free] + hi[free])
+        wrapped = centre - np.pi + np.mod(z_start[free] - centre + np.pi, 2 * np.pi)  # same motion, within π of the centre
         z_start[free] = np.where(hi[free] > lo[free], wrapped, z_start[free])
         for attempt in range(LINE_RETRIES + 1):
             z, status, success, name = solve_once(self.problem, objective, z_start, lo, hi, self.total, bound,
@@ -322,8 +329,10 @@ def _setup(result, wave, lower, options):
     f_low, f_high = options["frequency_factors"]
     result.frequency_bounds_hz = (f_low * f, f_high * f)
     total = wave.tail_length_m
-    lower_z = np.concatenate([lower / LENGTH_UNIT_M, np.full(n, MIN_AMPLITUDE_RAD), phase0 - np.pi, [1.0]])
-    upper_z = np.concatenate([np.full(n, total / LENGTH_UNIT_M), np.full(n, amp_max), phase0 + np.pi, [1.0]])
+    # The phases within PHASE_BOUND_RAD of the start's; each solve starts them within π of it
+    # (``StudySetup.solve``), so no start has a phase on its bound.
+    lower_z = np.concatenate([lower / LENGTH_UNIT_M, np.full(n, MIN_AMPLITUDE_RAD), phase0 - PHASE_BOUND_RAD, [1.0]])
+    upper_z = np.concatenate([np.full(n, total / LENGTH_UNIT_M), np.full(n, amp_max), phase0 + PHASE_BOUND_RAD, [1.0]])
     free_lower, free_upper = lower_z.copy(), upper_z.copy()
     free_lower[3 * n], free_upper[3 * n] = f_low, f_high
     setup = StudySetup(wave, problem, lower, limits, base, cache, amp_max, lower_z, upper_z, free_lower, free_upper,
@@ -460,23 +469,38 @@ def _polish_bounds(setup, design, z):
 
 def _objective_key(setup, design, z):
     """Sorts designs of one problem: within their bound with every constraint held first,
-    then the objective (a solution status breaks a tie)."""
+    then a solution status, then the objective."""
     ok = _within(design, design.s_sum_bound_m2) and _holds_headings_and_command(setup.problem, z)
     if design.objective == "S_sum":
         value = -design.check.s_sum_m2
     else:
         value = design.check.net_thrust_n if design.objective == "speed" else design.check.mean_thrust_n
-    return ok, value + 1e-6 * abs(value) * design.solver_success
+    return ok, design.solver_success, value
+
+
+def _slowed_onto_line(setup, z, lo):
+    """z with its frequency lowered (within ``lo``) until the sampled motor line holds on the
+    full model: the servos' higher harmonics push a design the exploration left on the line
+    beyond it, and S_sum, the headings and the S_sum bound do not depend on f, so the polish
+    starts feasible. (A start just off the line, with an idle joint at A ≈ 0 where the phase
+    is degenerate, left SNOPT cycling: boxfish N = 3's S_sum ≤ 899 mm², 300 major iterations.)"""
+    f = 3 * setup.n
+    peak = float(np.max(np.abs(setup.problem.evaluate(z)["line"])))
+    if peak <= CONSTRAINT_TORQUE_FRACTION:
+        return z
+    slowed = np.array(z, dtype=float)
+    slowed[f] = max(lo[f], z[f] * (CONSTRAINT_TORQUE_FRACTION / peak) * (1 - 1e-3))  # the line is ≥ linear in f
+    return slowed
 
 
 def _polish(setup, design):
     """``design`` (solved on the exploration's model) solved again on the servos' full
-    response from its point; the better of that and the point itself, both on the full
-    model's fine check (a polish that ends without a solution status never reports worse)."""
+    response from its point (``_slowed_onto_line``); where that ends without a solution
+    status, the better of it and the point itself, both on the full model's fine check."""
     z = setup.pack_design(design)
     lo, hi, fixed = _polish_bounds(setup, design, z)
     bound = design.s_sum_bound_m2
-    polished, z_polished, _ = setup.solve(design.objective, z, lo, hi, bound, fixed)
+    polished, z_polished, _ = setup.solve(design.objective, _slowed_onto_line(setup, z, lo), lo, hi, bound, fixed)
     start = setup.finish(z, design.objective, bound, polished.solver_status, False, fixed)
     return max([(polished, z_polished), (start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad,
                                                                     start.drive.phases_rad, start.frequency_hz))],
