@@ -24,6 +24,21 @@ from fishdrake.kinematics import discretize, period_times
 from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, MIN_LINK_LENGTH_M
 
 
+#: A chain with S_sum at or below this [mm²] matches its wave: S_sum ≥ 0, so no start does
+#: better, and a start stops there. (At an exact match |h − g| has a kink where SLSQP's
+#: finite differences never settle: the boxfish's 3 links ran 200 iterations, 2,804
+#: evaluations and 6.6 s, for 6e-12 mm².)
+MATCHED_S_SUM_MM2 = 1e-6
+
+
+class _Matched(Exception):
+    """Raised by the cost at a chain that matches its wave (``MATCHED_S_SUM_MM2``)."""
+
+    def __init__(self, lengths):
+        super().__init__()
+        self.lengths = np.array(lengths, dtype=float)
+
+
 class InfeasibleDesign(ValueError):
     """N links of at least L_min do not fit in the tail."""
 
@@ -110,17 +125,27 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
         grown[:-1] *= (total - tip) / grown[:-1].sum()
         starts.append(grown)
 
+    def cost_until_matched(lengths):
+        f = cost(lengths)
+        if f <= MATCHED_S_SUM_MM2:
+            raise _Matched(lengths)
+        return f
+
     best_x, best_f = equal, equal_cost
     for start in starts:
+        if best_f <= MATCHED_S_SUM_MM2:
+            break
         start = project(start)
         f0 = cost(start)
         if f0 < best_f:
             best_x, best_f = start, f0
-        result = minimize(cost, start, method="SLSQP",
-                          bounds=[(low, total) for low in lower],
-                          constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
-                          options={"ftol": 1e-10, "maxiter": 200})
-        x = project(result.x)
+        try:
+            x = minimize(cost_until_matched, start, method="SLSQP", bounds=[(low, total) for low in lower],
+                         constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
+                         options={"ftol": 1e-10, "maxiter": 200}).x
+        except _Matched as matched:
+            x = matched.lengths
+        x = project(x)
         f = cost(x)
         if f < best_f:
             best_x, best_f = x, f
