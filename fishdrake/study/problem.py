@@ -13,7 +13,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
 from fishdrake.study.measures import driven_s_sum_gradient
-from fishdrake.study.servo_model import RESPONSE_ITERATIONS, command_phasor, servo_response
+from fishdrake.study.servo_model import RESPONSE_ITERATIONS, command_phasor, response_harmonics, servo_response
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
@@ -104,13 +104,15 @@ class DesignProblem:
     of one SNOPT iterate share one. ``response_iterations``: the Newton steps of
     ``servo_response`` on the servos' answer to the effort's higher harmonics (0: the
     motion is the command's first harmonic alone, one chain evaluation instead of
-    ``response_iterations`` + 1); ``with_response_iterations`` makes that copy."""
+    ``response_iterations`` + 1), from ``response_start`` (the harmonics the steps start
+    from, ``response_start_at``; None: 0); ``with_response_iterations`` makes that copy."""
 
     def __init__(self, wave, num_links, params, limits, samples, reference_frequency_hz, base="pinned",
                  max_heading_rad=DEFAULT_MAX_HEADING_RAD, s_sum_smoothing_m=None, gains=None,
                  command_range_rad=DEFAULT_JOINT_RANGE_RAD, response_iterations=RESPONSE_ITERATIONS):
         self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
         self.response_iterations = int(response_iterations)
+        self.response_start = None
         self.gains = None if gains is None else [tuple(g) for g in gains]  # (P, I, D) per joint: the servo loop
         self.command_range_rad = float(command_range_rad)
         self.s_sum_smoothing_m = S_SUM_SMOOTHING_M if s_sum_smoothing_m is None else float(s_sum_smoothing_m)
@@ -123,11 +125,19 @@ class DesignProblem:
         self._s_sum_scale = scale  # ∂(L, A, φ)/∂z
         self._key, self._value = None, None
 
-    def with_response_iterations(self, iterations):
-        """This problem with ``servo_response`` run for ``iterations`` Newton steps (own cache)."""
+    def with_response_iterations(self, iterations, start=None):
+        """This problem with ``servo_response`` run for ``iterations`` Newton steps from
+        ``start`` (own cache)."""
         other = copy.copy(self)
-        other.response_iterations, other._key, other._value = int(iterations), None, None
+        other.response_iterations, other.response_start, other._key, other._value = int(iterations), start, None, None
         return other
+
+    def response_start_at(self, z):
+        """The servos' higher harmonics (Re Θ_k, Im Θ_k) at z (``servo_model.response_harmonics``)."""
+        lengths, amps, phases, frequency = self.unpack(z)
+        q, v, vdot = harmonic_motion(amps, phases, frequency, self.psi)
+        return response_harmonics(lengths, q, v, vdot, self.psi, frequency, self.params, self.gains,
+                                  self.limits.torque_nm / self.limits.speed_rad_s)
 
     def _s_sum_quadrature(self):
         if self.s_sum_smoothing_m > 0:
@@ -159,7 +169,7 @@ class DesignProblem:
         else:  # (A, φ) is the first harmonic; the servos add their answer to the effort's higher ones
             q, v, vdot, chain = servo_response(lengths, q, v, vdot, self.psi, frequency, self.params, self.gains,
                                                self.limits.torque_nm / self.limits.speed_rad_s,
-                                               iterations=self.response_iterations)
+                                               iterations=self.response_iterations, start=self.response_start)
         torque = chain.tau * (1.0 / self.limits.torque_nm)
         speed = v * (1.0 / self.limits.speed_rad_s)
         line = [torque + speed, torque - speed]  # (K, N) each

@@ -178,7 +178,7 @@ def _batched_newton_step(orders, w, mass, gains, back_emf_nm_s, r_re, r_im):
 
 
 def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s=BACK_EMF_NM_S,
-                   harmonics=RESPONSE_HARMONICS, iterations=RESPONSE_ITERATIONS):
+                   harmonics=RESPONSE_HARMONICS, iterations=RESPONSE_ITERATIONS, start=None):
     """The periodic joint motion the servos produce when the command makes its first
     harmonic θ₁ (q1, v1, a1 (K, N) at the phases psi (K,) of one period, arrays or Duals):
     θ = θ₁ + Σ_{k=2…H} Im(Θ_k e^{ikψ}), with Θ_k the motion's answer to the effort's k-th
@@ -187,8 +187,24 @@ def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_e
     effort u = τ(θ) + c θ̇ of the chain's inverse dynamics on the whole motion. The
     residual R_k = C(ikω) Θ_k + U_k(θ) is driven to zero by ``iterations`` Newton steps whose
     Jacobian is C(ikω) − (kω)² M₀ + i kω c (M₀ the straight chain's mass matrix); the steps
-    are evaluated on Duals, so the derivatives are those of the iterate.
+    are evaluated on Duals, so the derivatives are those of the iterate. ``start``: the
+    harmonics (Re Θ_k, Im Θ_k) (H, N) floats the steps start from (``response_harmonics``;
+    default 0), a fixed point near which fewer steps reach it.
     Returns (q, v, v̇) (K, N) and the chain's loads on it (``ChainLoads``)."""
+    return _response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s, harmonics, iterations,
+                     start)[:4]
+
+
+def response_harmonics(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s=BACK_EMF_NM_S,
+                       harmonics=RESPONSE_HARMONICS, iterations=2 * RESPONSE_ITERATIONS):
+    """The harmonics (Re Θ_k, Im Θ_k) (H, N) of ``servo_response``'s motion beyond the first
+    (floats in; ``iterations`` Newton steps from 0): a ``start`` for it near this motion."""
+    return _response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s, harmonics, iterations,
+                     None)[4]
+
+
+def _response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_emf_nm_s, harmonics, iterations, start):
+    """servo_response's steps; returns (q, v, v̇, loads, (Re Θ, Im Θ) of the last iterate)."""
     psi = np.asarray(psi, dtype=float)
     n = value_of(q1).shape[1]
     top = min(int(harmonics), psi.size // 2 - 1)
@@ -198,15 +214,27 @@ def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_e
         frequency_hz = Dual(frequency_hz.value.reshape(()), frequency_hz.deriv.reshape(frequency_hz.deriv.shape[-1:]))
     w = frequency_hz * (2 * np.pi)
     if orders.size == 0 or iterations <= 0:
-        return q1, v1, a1, chain_inverse_dynamics(lengths, q1, v1, a1, params)
+        return q1, v1, a1, chain_inverse_dynamics(lengths, q1, v1, a1, params), None
     mass = straight_mass_matrix(lengths, params)
     sines, cosines = np.sin(np.outer(psi, orders)), np.cos(np.outer(psi, orders))  # (K, H)
     project_s, project_c = sines.T * (2.0 / psi.size), cosines.T * (2.0 / psi.size)  # (H, K)
     c_im = w * np.outer(orders, kd)
     if np.any(ki):
         c_im = c_im - (1.0 / w) * np.outer(1.0 / orders, ki)
+    k1, k2 = orders[:, None].astype(float), (orders**2)[:, None].astype(float)
+
+    def motion(re, im):
+        return (q1 + _basis_times(sines, re) + _basis_times(cosines, im),
+                v1 + (_basis_times(cosines, re * k1) - _basis_times(sines, im * k1)) * w,
+                a1 - (_basis_times(sines, re * k2) + _basis_times(cosines, im * k2)) * (w * w))
+
     re = im = np.zeros((orders.size, n))  # θ_k = Re Θ_k sin kψ + Im Θ_k cos kψ, (H, N)
     q, v, a = q1, v1, a1
+    if start is not None:
+        re, im = (np.asarray(x, dtype=float) for x in start)
+        if re.shape != (orders.size, n) or im.shape != (orders.size, n):
+            raise ValueError(f"start: harmonics of shape {re.shape}, {im.shape}; need ({orders.size}, {n}) each")
+        q, v, a = motion(re, im)
     for step in range(iterations + 1):
         chain = chain_inverse_dynamics(lengths, q, v, a, params)
         if step == iterations:
@@ -217,8 +245,5 @@ def servo_response(lengths, q1, v1, a1, psi, frequency_hz, params, gains, back_e
         r_im = im * kp + re * c_im + u_im
         d_re, d_im = _batched_newton_step(orders, w, mass, gains, back_emf_nm_s, r_re, r_im)
         re, im = re - d_re, im - d_im
-        k1, k2 = orders[:, None].astype(float), (orders**2)[:, None].astype(float)
-        q = q1 + _basis_times(sines, re) + _basis_times(cosines, im)
-        v = v1 + (_basis_times(cosines, re * k1) - _basis_times(sines, im * k1)) * w
-        a = a1 - (_basis_times(sines, re * k2) + _basis_times(cosines, im * k2)) * (w * w)
-    return q, v, a, chain
+        q, v, a = motion(re, im)
+    return q, v, a, chain, (value_of(re), value_of(im))

@@ -55,6 +55,13 @@ PHASE_BOUND_RAD = 2 * np.pi
 #: design it keeps is then polished on the full response from there (``_polish``), so every
 #: figure and verdict reported is the full model's. None: the whole strategy on the full model.
 EXPLORATION_RESPONSE_ITERATIONS = 0
+#: A polish takes this many Newton steps of ``servo_response`` from the servos' harmonics at
+#: its start (``DesignProblem.response_start_at``): the step's contraction (~0.25) then acts
+#: on the harmonics' change since the start, which a polish keeps small, instead of on the
+#: harmonics themselves, so one step (two chain evaluations per iterate instead of four) is
+#: as close to the fixed point as the fine check's RESPONSE_ITERATIONS steps from 0. (The
+#: speed optimum, which travels far from its start, keeps those.) None: those steps.
+POLISH_RESPONSE_ITERATIONS = 1
 
 
 def _solver():
@@ -252,7 +259,7 @@ class StudySetup:
         q, v, vdot, _ = servo_response(np.asarray(lengths, dtype=float), trajectory.q, trajectory.v, trajectory.vdot,
                                        psi, float(drive.frequency_hz[0]), self.cache(lengths).params,
                                        self.problem.gains, self.limits.torque_nm / self.limits.speed_rad_s,
-                                       iterations=self.problem.response_iterations)
+                                       iterations=min(self.problem.response_iterations, 1) * RESPONSE_ITERATIONS)
         return dataclasses.replace(trajectory, q=q, v=v, vdot=vdot)
 
     def command_of(self, lengths, drive, trajectory):
@@ -266,21 +273,27 @@ class StudySetup:
         return (servo_command(drive, effort, psi, self.problem.gains),
                 effort_harmonic_residual(effort, psi))
 
-    def solve(self, objective, z_start, lo, hi, bound, fixed):
+    def solve(self, objective, z_start, lo, hi, bound, fixed, from_start_harmonics=False):
         """solve_once, then the fine check; while the line is exceeded between the K samples,
         tighten the sampled line by the excess and solve again from there (at most
-        LINE_RETRIES times). Returns (design, z, solver name)."""
+        LINE_RETRIES times). ``from_start_harmonics``: on the full model, the servos' response
+        from its harmonics at z_start (POLISH_RESPONSE_ITERATIONS; a solve that stays near its
+        start). Returns (design, z, solver name)."""
         n, line_bound = self.n, CONSTRAINT_TORQUE_FRACTION
         z_start = np.array(z_start, dtype=float)
         free = slice(2 * n, 3 * n)
         centre = 0.5 * (lo[free] + hi[free])
         wrapped = centre - np.pi + np.mod(z_start[free] - centre + np.pi, 2 * np.pi)  # same motion, within π of the centre
         z_start[free] = np.where(hi[free] > lo[free], wrapped, z_start[free])
+        problem = self.problem
+        if from_start_harmonics and problem.gains is not None and problem.response_iterations > 0 \
+                and POLISH_RESPONSE_ITERATIONS is not None:
+            problem = problem.with_response_iterations(POLISH_RESPONSE_ITERATIONS, problem.response_start_at(z_start))
         for attempt in range(LINE_RETRIES + 1):
-            z, status, success, name = solve_once(self.problem, objective, z_start, lo, hi, self.total, bound,
+            z, status, success, name = solve_once(problem, objective, z_start, lo, hi, self.total, bound,
                                                   self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
             for _ in range(RESTARTS if not success else 0):  # SNOPT again from where it stopped
-                z, status, success, name = solve_once(self.problem, objective, z, lo, hi, self.total, bound,
+                z, status, success, name = solve_once(problem, objective, z, lo, hi, self.total, bound,
                                                       self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
                 if success:
                     break
@@ -500,7 +513,8 @@ def _polish(setup, design):
     z = setup.pack_design(design)
     lo, hi, fixed = _polish_bounds(setup, design, z)
     bound = design.s_sum_bound_m2
-    polished, z_polished, _ = setup.solve(design.objective, _slowed_onto_line(setup, z, lo), lo, hi, bound, fixed)
+    polished, z_polished, _ = setup.solve(design.objective, _slowed_onto_line(setup, z, lo), lo, hi, bound, fixed,
+                                          from_start_harmonics=True)
     start = setup.finish(z, design.objective, bound, polished.solver_status, False, fixed)
     return max([(polished, z_polished), (start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad,
                                                                     start.drive.phases_rad, start.frequency_hz))],
