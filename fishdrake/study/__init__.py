@@ -39,8 +39,9 @@ momentum by many times its mean, and the body's convex drag makes the mean speed
 below eq. (28)'s speed of the mean thrust, by up to ~8 % on the thrust front). The motion
 is the servos' response to the command (``servo_model.servo_response``: the first
 harmonic the design sets and the servos' answer to the effort's higher harmonics). The
-speed optimum maximizes the net thrust (eq. 28's speed of the mean is monotone in it); its
-reported speed is the periodic surge's.
+speed optimum maximizes that speed, the periodic surge's mean with its exact gradient
+(``measures.surge_mean_speed``), not the net thrust: at one mean thrust a larger swing
+gives a lower mean speed, so the two are not monotone in each other.
 ``validate_design`` runs an optimum through ``simulate.run`` and compares.
 
 Choices where the thesis is silent (parameters with defaults):

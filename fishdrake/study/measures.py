@@ -165,3 +165,52 @@ def check_drive(link_lengths_m, drive, limits=ServoLimits(), wave=None, samples=
         times = period_times(wave, samples)
         s = driven_s_sum(wave, link_lengths_m, shape_drive(drive, wave).positions(times), times, base)
     return check_trajectory(loads, trajectory, limits, s)
+
+
+def surge_mean_speed(force, frequency_hz, swim=None):
+    """The mean of ``swim_dynamics.periodic_surge``'s periodic speed [m/s] under the load
+    cell's force ``force`` (K,) at K uniform samples of one period 1/f, with its derivatives
+    when ``force`` or ``frequency_hz`` are Duals (M directions): (value, gradient (M,)).
+
+    The same RK4 steps as ``periodic_surge`` run once more over the period on Duals from its
+    periodic start u₀, with u₀ as one more direction; the period's map P(u₀, z) = u₀ then
+    gives du₀/dz = P_z / (1 − P_u) (P_u = exp(−∫2k|u|/m dt) < 1), and each sample's speed
+    u_i(u₀, z) its total derivative ∂u_i/∂z + ∂u_i/∂u₀ du₀/dz."""
+    from fishdrake.planar_dynamics import Dual
+
+    swim = SwimParams() if swim is None else swim
+    values = value_of(force)
+    k = values.size
+    size = next((x.deriv.shape[-1] for x in (force, frequency_hz) if isinstance(x, Dual)), 0)
+    period = 1.0 / float(value_of(frequency_hz))
+    speeds = periodic_surge(values, period, swim)
+    if size == 0:
+        return float(np.mean(speeds)), np.zeros(0)
+
+    def padded(x, shape):  # the Dual x with one more direction (u₀'s), or a constant
+        if isinstance(x, Dual):
+            return Dual(x.value.reshape(shape), np.concatenate([x.deriv.reshape(shape + (size,)),
+                                                                np.zeros(shape + (1,))], axis=-1))
+        return Dual(np.asarray(x, dtype=float).reshape(shape), np.zeros(shape + (size + 1,)))
+
+    f = padded(force, (k,))
+    h = padded(frequency_hz, ()).__rtruediv__(1.0) * (1.0 / k)
+    mass, drag = swim.surge_mass, swim.drag_factor
+
+    def rate(u, load):
+        return (load - u * abs(u) * drag) * (1.0 / mass)
+
+    u = Dual(np.array(speeds[0]), np.eye(size + 1)[size])
+    total = u * 0.0
+    for i in range(k):
+        total = total + u
+        f0, f1 = f[i], f[(i + 1) % k]
+        fm = (f0 + f1) * 0.5
+        k1 = rate(u, f0)
+        k2 = rate(u + h * k1 * 0.5, fm)
+        k3 = rate(u + h * k2 * 0.5, fm)
+        k4 = rate(u + h * k3, f1)
+        u = u + h * (k1 + k2 * 2 + k3 * 2 + k4) * (1.0 / 6.0)
+    start_rate = u.deriv[:size] / (1.0 - u.deriv[size])  # du₀/dz
+    gradient = (total.deriv[:size] + total.deriv[size] * start_rate) / k
+    return float(np.mean(speeds)), gradient

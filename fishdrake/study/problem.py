@@ -12,7 +12,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
-from fishdrake.study.measures import driven_s_sum_gradient
+from fishdrake.study.measures import driven_s_sum_gradient, surge_mean_speed
 from fishdrake.study.servo_model import RESPONSE_ITERATIONS, command_phasor, response_harmonics, servo_response
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
@@ -188,6 +188,7 @@ class DesignProblem:
             s_sum=(s_sum, np.append(s_grad * self._s_sum_scale, 0.0)),
             duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): |τ|/τs + |ω|/ω₀
             heading=heading.value.ravel(), heading_jacobian=heading.deriv.reshape(-1, m),
+            _surge=(chain.rig_thrust, frequency),  # ``speed``'s inputs
         )
         if self.gains is not None:
             # The command's amplitude² / range² per joint (servo_model: the servo law's inverse).
@@ -197,6 +198,16 @@ class DesignProblem:
             value.update(command=command.value.ravel(), command_jacobian=command.deriv.reshape(-1, m))
         self._key, self._value = key, value
         return value
+
+
+    def speed(self, z):
+        """(the mean of the periodic surge under the load cell's force [m/s], its gradient dz):
+        ``measures.surge_mean_speed`` at the K samples, what the speed optimum maximizes
+        (the check reports it at CHECK_OVERSAMPLING × K)."""
+        value = self.evaluate(z)
+        if "speed" not in value:
+            value["speed"] = surge_mean_speed(*value["_surge"])
+        return value["speed"]
 
 
 def autodiff_function(fun):

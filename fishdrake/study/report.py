@@ -106,9 +106,8 @@ def front_table(results):
                      f"the motor line |τ|/τ_stall + |ω|/ω₀ ≤ {CONSTRAINT_TORQUE_FRACTION} on joint j; range j: "
                      f"|θ_j| ≤ the joint range; heading j: |γ_j| ≤ the heading limit; f max/min: the frequency "
                      f"bounds; Lj min: link j at its minimum; ε: the S_sum bound; j idle: A_j = 0")
-        notes.append("max speed: the net thrust's maximum (Lighthill's minus the panels' drag along x, what the load "
-                     "cell reads), in which eq. (28)'s speed of the mean is monotone; speed shown: the periodic "
-                     "surge's mean")
+        notes.append("max speed: the maximum of the speed shown, the mean of eq. (22)'s periodic surge under the load "
+                     "cell's force (not of the net thrust: the force's swing lowers the mean speed by up to ~8 %)")
     return headers, rows, notes
 
 

@@ -3,7 +3,7 @@ the fine check after each solve with the sampled motor line tightened where it i
 between samples (``StudySetup.solve``), and the order of the solves of one species × N
 (``optimize_design``): the S_sum optimum at the species' frequency, the unbounded thrust
 optimum, the ε-constraint front from both of its neighbours (warm starts), and the speed
-optimum from the front's best net thrust."""
+optimum from the front's fastest design."""
 
 import dataclasses
 import math
@@ -85,9 +85,10 @@ def _add_bounded(prog, z, problem, key, lower, upper):
 
 
 def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
-                  line_bound=CONSTRAINT_TORQUE_FRACTION):
+                  line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
     """(MathematicalProgram, z): minimize S_sum / s_ref ("S_sum"), or maximize the mean thrust
-    ("thrust": Lighthill's; "speed": the net thrust, whose eq. (28) speed is monotone in it)
+    ("thrust": Lighthill's) / thrust_ref or the swim speed ("speed": the mean of the periodic
+    surge under the load cell's force, ``DesignProblem.speed``) / speed_ref
     over z in [lower, upper] with Σ L = total, the motor line within ±``line_bound`` at every
     sample, every heading within its limit and S_sum ≤ ``s_sum_bound``."""
     n, m, k = problem.n, problem.size, problem.samples
@@ -97,10 +98,10 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
     prog.AddLinearEqualityConstraint(np.concatenate([np.ones(n), np.zeros(m - n)])[None, :],
                                      [total / LENGTH_UNIT_M], z)
     key, sign, scale = ("s_sum", 1.0, s_ref) if objective == "S_sum" else (
-        "thrust" if objective == "thrust" else "net_thrust", -1.0, thrust_ref)
+        ("thrust", -1.0, thrust_ref) if objective == "thrust" else ("speed", -1.0, speed_ref))
 
     def cost(values):
-        value, gradient = problem.evaluate(values)[key]
+        value, gradient = problem.speed(values) if key == "speed" else problem.evaluate(values)[key]
         return np.array([sign * value / scale]), sign * gradient[None, :] / scale
 
     prog.AddCost(scalar_autodiff_function(cost), vars=z)
@@ -118,10 +119,11 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
 
 
 def solve_once(problem, objective, z0, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
-               max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION):
+               max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
     """One SNOPT (or IPOPT) solve of ``build_program``'s program from z0. Returns
     (z, status, success, solver name)."""
-    prog, z = build_program(problem, objective, lower, upper, total, s_sum_bound, s_ref, thrust_ref, line_bound)
+    prog, z = build_program(problem, objective, lower, upper, total, s_sum_bound, s_ref, thrust_ref, line_bound,
+                            speed_ref)
     solver, name = _solver()
     options = SolverOptions()
     if name == "SNOPT":
@@ -161,8 +163,8 @@ def _holds_headings_and_command(problem, z, tolerance=1e-6):
 
 
 def _better(a, b, objective):
-    """Whether design a beats b: feasible first, then the higher thrust (net for "speed")."""
-    key = (lambda d: d.check.net_thrust_n) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
+    """Whether design a beats b: feasible first, then the higher thrust (the speed for "speed")."""
+    key = (lambda d: d.check.speed_m_s) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
     return (a.check.feasible, key(a)) > (b.check.feasible, key(b))
 
 
@@ -202,6 +204,7 @@ class StudySetup:
     s_ref: float
     max_iterations: int
     thrust_ref: float = 1.0
+    speed_ref: float = 1.0  # the speed objective's scale [m/s]
     on_solve: object = None  # called with no arguments after each solve (a progress bar's tick)
     full_problem: DesignProblem = None  # the polish's model when ``problem`` is the exploration's (else None)
 
@@ -291,10 +294,12 @@ class StudySetup:
             problem = problem.with_response_iterations(POLISH_RESPONSE_ITERATIONS, problem.response_start_at(z_start))
         for attempt in range(LINE_RETRIES + 1):
             z, status, success, name = solve_once(problem, objective, z_start, lo, hi, self.total, bound,
-                                                  self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
+                                                  self.s_ref, self.thrust_ref, self.max_iterations, line_bound,
+                                                  self.speed_ref)
             for _ in range(RESTARTS if not success else 0):  # SNOPT again from where it stopped
                 z, status, success, name = solve_once(problem, objective, z, lo, hi, self.total, bound,
-                                                      self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
+                                                      self.s_ref, self.thrust_ref, self.max_iterations, line_bound,
+                                                      self.speed_ref)
                 if success:
                     break
             design = self.finish(z, objective, bound, status, success, fixed, line_bound)
@@ -416,6 +421,7 @@ def _thrust_front(setup, result, fractions):
     s_min = base_design.check.s_sum_m2
     z_base = setup.pack_design(base_design, result.frequency_hz)
     setup.thrust_ref = max(base_design.check.mean_thrust_n, 1e-3)  # the costs' scale: of order one
+    setup.speed_ref = max(base_design.check.speed_m_s, 1e-3)
     lo, hi = _phase_held_bounds(setup, z_base)
     unbounded, z_free, _ = setup.solve("thrust", z_base, lo, hi, math.inf, (2 * n,))
     if not fractions:
@@ -439,9 +445,9 @@ def _thrust_front(setup, result, fractions):
 
 
 def _speed_optimum(setup, result, unbounded, z_base):
-    """Max net thrust (eq. 28's speed is monotone in it) from the best net thrust so far."""
+    """Max speed (the periodic surge's mean) from the fastest design so far."""
     n = setup.n
-    best = max([unbounded, *result.front], key=lambda d: d.check.net_thrust_n)
+    best = max([unbounded, *result.front], key=lambda d: d.check.speed_m_s)
     lo, hi = _phase_held_bounds(setup, z_base)
     z_v = _time_shifted(setup.problem, setup.pack_design(best), z_base[2 * n])
     result.speed_design, _, _ = setup.solve("speed", z_v, lo, hi, math.inf, (2 * n,))
@@ -487,7 +493,7 @@ def _objective_key(setup, design, z):
     if design.objective == "S_sum":
         value = -design.check.s_sum_m2
     else:
-        value = design.check.net_thrust_n if design.objective == "speed" else design.check.mean_thrust_n
+        value = design.check.speed_m_s if design.objective == "speed" else design.check.mean_thrust_n
     return ok, design.solver_success, value
 
 
@@ -589,7 +595,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     unbounded = None
     if optimize_drive and (pareto_fractions or speed_design):
         unbounded, z_base = _thrust_front(setup, result, pareto_fractions)
-    if optimize_drive:  # the speed optimum (the net thrust, which the higher harmonics move most) on the full model
+    if optimize_drive:  # the speed optimum (the load cell's force, which the higher harmonics move most) on the full model
         unbounded = _polish_result(setup, result, unbounded)
     if unbounded is not None and speed_design:
         _speed_optimum(setup, result, unbounded, z_base)
