@@ -40,6 +40,11 @@ DEFAULT_PARETO_FRACTIONS = (0.02, 0.05, 0.1, 0.25, 0.5)
 CHECK_OVERSAMPLING = 4
 #: Restarts of a solve that ended without a solution status, from its last iterate.
 RESTARTS = 1
+#: How far past its bound (relative) a solution's heading or command may end: SNOPT's "Major
+#: feasibility tolerance" (1e-6) is relative to the size of z (phases up to ~2π), so its
+#: solutions can end a few 1e-6 past a bound (butterfish N = 5's front point at S_sum ≤
+#: 1004 mm²: a heading 8.7e-6 past 75°, i.e. 0.0007°).
+FEASIBILITY_SLACK = 1e-5
 #: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
 LINE_RETRIES = 2
 #: The phases' bounds: ± this around the start's [rad]. A motion is 2π-periodic in each
@@ -62,6 +67,11 @@ EXPLORATION_RESPONSE_ITERATIONS = 0
 #: as close to the fixed point as the fine check's RESPONSE_ITERATIONS steps from 0. (The
 #: speed optimum, which travels far from its start, keeps those.) None: those steps.
 POLISH_RESPONSE_ITERATIONS = 1
+#: SNOPT's major-iteration limit for the front's solves in the exploration, without a restart:
+#: each front point has two starts (and the previous point as a fallback) and its polish, so a
+#: start that crawls is cut short instead of run to DEFAULT_MAJOR_ITERATIONS twice (boxfish
+#: N = 4: two starts took 870 and 1,368 of the 3,146 evaluations). None: no separate limit.
+EXPLORATION_FRONT_ITERATIONS = 100
 
 
 def _solver():
@@ -152,10 +162,11 @@ def _within(design, s_sum_bound):
     return bool(design.check.feasible and design.check.s_sum_m2 <= s_sum_bound * (1 + 1e-6))
 
 
-def _holds_headings_and_command(problem, z, tolerance=1e-6):
+def _holds_headings_and_command(problem, z, tolerance=None):
     """Whether z keeps every link's heading within its limit and the command within the joint
     range (a solve that ends without a solution status can leave them broken; the fine check
-    holds the motor line)."""
+    holds the motor line); default tolerance FEASIBILITY_SLACK."""
+    tolerance = FEASIBILITY_SLACK if tolerance is None else tolerance
     value = problem.evaluate(z)
     command = value.get("command")
     return bool(np.max(np.abs(value["heading"])) <= 1 + tolerance
@@ -276,13 +287,15 @@ class StudySetup:
         return (servo_command(drive, effort, psi, self.problem.gains),
                 effort_harmonic_residual(effort, psi))
 
-    def solve(self, objective, z_start, lo, hi, bound, fixed, from_start_harmonics=False):
+    def solve(self, objective, z_start, lo, hi, bound, fixed, from_start_harmonics=False, max_iterations=None):
         """solve_once, then the fine check; while the line is exceeded between the K samples,
         tighten the sampled line by the excess and solve again from there (at most
         LINE_RETRIES times). ``from_start_harmonics``: on the full model, the servos' response
         from its harmonics at z_start (POLISH_RESPONSE_ITERATIONS; a solve that stays near its
-        start). Returns (design, z, solver name)."""
+        start). ``max_iterations``: SNOPT's limit for this solve (default ``self.max_iterations``),
+        and a solve that reaches it is not restarted. Returns (design, z, solver name)."""
         n, line_bound = self.n, CONSTRAINT_TORQUE_FRACTION
+        limit, restarts = (self.max_iterations, RESTARTS) if max_iterations is None else (max_iterations, 0)
         z_start = np.array(z_start, dtype=float)
         free = slice(2 * n, 3 * n)
         centre = 0.5 * (lo[free] + hi[free])
@@ -294,12 +307,10 @@ class StudySetup:
             problem = problem.with_response_iterations(POLISH_RESPONSE_ITERATIONS, problem.response_start_at(z_start))
         for attempt in range(LINE_RETRIES + 1):
             z, status, success, name = solve_once(problem, objective, z_start, lo, hi, self.total, bound,
-                                                  self.s_ref, self.thrust_ref, self.max_iterations, line_bound,
-                                                  self.speed_ref)
-            for _ in range(RESTARTS if not success else 0):  # SNOPT again from where it stopped
+                                                  self.s_ref, self.thrust_ref, limit, line_bound, self.speed_ref)
+            for _ in range(restarts if not success else 0):  # SNOPT again from where it stopped
                 z, status, success, name = solve_once(problem, objective, z, lo, hi, self.total, bound,
-                                                      self.s_ref, self.thrust_ref, self.max_iterations, line_bound,
-                                                      self.speed_ref)
+                                                      self.s_ref, self.thrust_ref, limit, line_bound, self.speed_ref)
                 if success:
                     break
             design = self.finish(z, objective, bound, status, success, fixed, line_bound)
@@ -390,13 +401,16 @@ def _front_point(setup, bound, z_start, z_free, previous):
     point of the front and from the unbounded optimum (the front's two neighbours), and the
     previous point itself (it meets this looser bound) is the fallback; the most thrust within
     the bound wins. Returns (design, z)."""
-    design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, ())
+    cap = EXPLORATION_FRONT_ITERATIONS if setup.full_problem is not None else None  # exploring: polished later
+    design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, (),
+                                    max_iterations=cap)
     options = [(design, z_next)]
     if np.array_equal(z_start, z_free):  # one start: the same solve twice would give the same point
         if setup.on_solve is not None:
             setup.on_solve()  # the bar counts the solve it did not need
     else:
-        retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, ())
+        retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, (),
+                                        max_iterations=cap)
         options.append((retry, z_retry))
     z_prev = setup.pack_design(previous)
     if not any(d.solver_success for d, _ in options):
@@ -405,7 +419,8 @@ def _front_point(setup, bound, z_start, z_free, previous):
         # this looser bound and every other constraint: solve from it too (not on the bar's count).
         tick, setup.on_solve = setup.on_solve, None
         try:
-            options.append(setup.solve("thrust", z_prev, setup.free_lower, setup.free_upper, bound, ())[:2])
+            options.append(setup.solve("thrust", z_prev, setup.free_lower, setup.free_upper, bound, (),
+                                       max_iterations=cap)[:2])
         finally:
             setup.on_solve = tick
     options.append((setup.finish(z_prev, "thrust", bound, design.solver_status, False, ()), z_prev))
@@ -521,7 +536,8 @@ def _polish(setup, design):
     bound = design.s_sum_bound_m2
     polished, z_polished, _ = setup.solve(design.objective, _slowed_onto_line(setup, z, lo), lo, hi, bound, fixed,
                                           from_start_harmonics=True)
-    start = setup.finish(z, design.objective, bound, polished.solver_status, False, fixed)
+    start = setup.finish(z, design.objective, bound, f"{polished.solver_status} in the polish (its start kept)", False,
+                         fixed)
     return max([(polished, z_polished), (start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad,
                                                                     start.drive.phases_rad, start.frequency_hz))],
                key=lambda o: _objective_key(setup, *o))[0]
