@@ -186,6 +186,32 @@ def stack(items, axis=-1):
     return Dual(np.stack(values, axis=axis_v), np.stack(derivs, axis=axis_v))
 
 
+def total(x, axis=-1):
+    """Σ along the value axis ``axis`` (one reduction, not a Python sum of slices)."""
+    if isinstance(x, Dual):
+        axis = axis % x.value.ndim
+        return Dual(np.sum(x.value, axis=axis), np.sum(x.deriv, axis=axis))
+    return np.sum(x, axis=axis)
+
+
+def columns(x, n):
+    """(K, n) copies of x (K,) side by side (a broadcast view, array or Dual)."""
+    if isinstance(x, Dual):
+        return Dual(np.broadcast_to(x.value[:, None], x.value.shape + (n,)),
+                    np.broadcast_to(x.deriv[:, None], x.value.shape + (n,) + x.deriv.shape[1:]))
+    return np.broadcast_to(np.asarray(x, dtype=float)[:, None], np.shape(x) + (n,))
+
+
+def plus_last(x, y):
+    """x (K, N) with y (K,) added to its last column (arrays or Duals)."""
+    if not isinstance(x, Dual) and not isinstance(y, Dual):
+        return np.concatenate([x[:, :-1], (x[:, -1] + y)[:, None]], axis=1)
+    last = x[:, -1] + y
+    x = x if isinstance(x, Dual) else Dual(x, np.zeros(np.shape(x) + last.deriv.shape[-1:]))
+    return Dual(np.concatenate([x.value[:, :-1], last.value[:, None]], axis=1),
+                np.concatenate([x.deriv[:, :-1], last.deriv[:, None]], axis=1))
+
+
 def cross(ax, ay, bx, by):
     """z component of (a_x, a_y, 0) × (b_x, b_y, 0)."""
     return ax * by - ay * bx
@@ -258,12 +284,19 @@ def link_mass_properties(lengths, params):
 # ----------------------------------------------------------------------------- drag
 
 
-def _square_integrals(a, b, p, q):
-    """∫_p^q u² ds and ∫_p^q s·u² ds for u = a + b·s (``hydrodynamics._poly_integrals``
-    without the cube the torque model does not need)."""
-    d1, d2, d3 = q - p, q * q - p * p, q**3 - p**3
+def _signed_square_integrals(a, b, start, cut, end, sign_1, sign_2):
+    """∫ u² ds and ∫ s·u² ds for u = a + b·s (``hydrodynamics._poly_integrals`` without the
+    cube the torque model does not need) over [start, cut] times sign_1 plus over [cut, end]
+    times sign_2, in one pass: both are linear in the powers of the ends, so each power
+    enters once, as sign_2 end^j − sign_1 start^j + (sign_1 − sign_2) cut^j."""
+    change = sign_1 - sign_2
+    d1 = end * sign_2 - start * sign_1 + cut * change
+    cut2, end2, start2 = cut * cut, end * end, start * start
+    d2 = end2 * sign_2 - start2 * sign_1 + cut2 * change
+    d3 = (end2 * end) * sign_2 - (start2 * start) * sign_1 + (cut2 * cut) * change
+    d4 = (end2 * end2) * sign_2 - (start2 * start2) * sign_1 + (cut2 * cut2) * change
     a2, ab, b2 = a * a, a * b, b * b
-    return a2 * d1 + ab * d2 + b2 * d3 * (1.0 / 3.0), a2 * d2 * 0.5 + ab * d3 * (2.0 / 3.0) + b2 * (q**4 - p**4) * 0.25
+    return a2 * d1 + ab * d2 + b2 * d3 * (1.0 / 3.0), a2 * d2 * 0.5 + ab * d3 * (2.0 / 3.0) + b2 * d4 * 0.25
 
 
 def panel_drag(vx, vy, omega, c, s, start, end, normal_area_per_length, axial_area, normal_cd, axial_cd, rho):
@@ -281,13 +314,9 @@ def panel_drag(vx, vy, omega, c, s, start, end, normal_area_per_length, axial_ar
     root = where(tiny, value_of(start) * np.ones_like(omega_v), -a / safe_omega)
     root_v = value_of(root)
     cut = where(root_v < value_of(start), start * np.ones_like(root_v), where(root_v > value_of(end), end * np.ones_like(root_v), root))
-    int_u2 = int_su2 = 0.0
-    for p, q in ((start, cut), (cut, end)):
-        mid = 0.5 * (value_of(p) + value_of(q))
-        sign = np.where(value_of(a) + omega_v * mid >= 0.0, 1.0, -1.0)
-        u2, su2 = _square_integrals(a, omega, p, q)
-        int_u2 = int_u2 + u2 * sign
-        int_su2 = int_su2 + su2 * sign
+    signs = [np.where(value_of(a) + omega_v * (0.5 * (value_of(p) + value_of(q))) >= 0.0, 1.0, -1.0)
+             for p, q in ((start, cut), (cut, end))]
+    int_u2, int_su2 = _signed_square_integrals(a, omega, start, cut, end, *signs)
     kn = 0.5 * rho * normal_cd * normal_area_per_length
     f_normal = int_u2 * (-kn)
     torque = int_su2 * (-kn)
@@ -362,19 +391,16 @@ def chain_inverse_dynamics(lengths, q, v, vdot, params):
         lx, ly, lm = panel_drag(vox[:, last], voy[:, last], omega[:, last], c[:, last], s[:, last],
                                 shell_end[:, last], lk[:, last], params.fin_width_m,
                                 2 * chord * params.fin_width_m, params.fin_normal_cd, params.fin_axial_cd, rho)
-        one_hot = (np.arange(n) == last).astype(float)
-        dx = dx + stack([lx] * n, axis=1) * one_hot
-        dy = dy + stack([ly] * n, axis=1) * one_hot
-        dm = dm + stack([lm] * n, axis=1) * one_hot
+        dx, dy, dm = plus_last(dx, lx), plus_last(dy, ly), plus_last(dm, lm)
         fx, fy, moment = fx - dx, fy - dy, moment - dm
-        drag_x = sum(dx[:, i] for i in range(n))
+        drag_x = total(dx, 1)
     thrust = tip_vy**2 * (0.5 * params.virtual_mass_kg_m)
     # The weld's reaction R = dP/dt − F (as the rig's load cell): Σ F_i − drag along x, plus T.
-    rig_thrust = sum(fx[:, i] for i in range(n)) + thrust
+    rig_thrust = total(fx, 1) + thrust
     # Σ_{i≥j} (o_i − o_j) × F_i = Σ_{i≥j} o_i × F_i − o_j × Σ_{i≥j} F_i
     net_x, net_y = reverse_cumsum(fx, 1), reverse_cumsum(fy, 1)
     tau = (reverse_cumsum(moment + cross(ox, oy, fx, fy), 1) - cross(ox, oy, net_x, net_y)
-           - stack([thrust] * n, axis=1) * (stack([tip_y] * n, axis=1) - oy))
+           - columns(thrust, n) * (columns(tip_y, n) - oy))
     return ChainLoads(tau, tip_vy, thrust, drag_x, gamma[:, n - 1], rig_thrust)
 
 
