@@ -10,6 +10,7 @@ alone), only that function and ``fishdrake.planar_dynamics`` change.
 """
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 
@@ -157,8 +158,14 @@ def study_virtual_mass(species_name, virtual_mass_kg_m=None, hydro=None):
     (``scenarios.lighthill_virtual_mass`` on the built tail's fin and ``hydro``'s water):
     by default the species' fitted value, the m ``fishdrake simulate`` uses, so the study's
     thrusts and speeds are on the rig's scale."""
+    hydro = HydroConfig() if hydro is None else hydro
+    return _virtual_mass(species_name, virtual_mass_kg_m, hydro.water_density_kg_m3, hydro.beta)
+
+
+@functools.lru_cache(maxsize=64)
+def _virtual_mass(species_name, virtual_mass_kg_m, rho, beta):
+    """``study_virtual_mass`` once per process and arguments (it reads the shipped scenario
+    file: a tenth of a validation run's time)."""
     from fishdrake.scenarios import lighthill_virtual_mass
 
-    hydro = HydroConfig() if hydro is None else hydro
-    return lighthill_virtual_mass(species_name, TailDesign().fin_width_m, virtual_mass_kg_m,
-                                  hydro.water_density_kg_m3, hydro.beta)
+    return lighthill_virtual_mass(species_name, TailDesign().fin_width_m, virtual_mass_kg_m, rho, beta)
