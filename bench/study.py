@@ -6,9 +6,9 @@ diagram), the issue-19 target being under 60 s on a 2-core machine.
 
 Each repeat runs the command in a fresh output folder (nothing is resumed) as a subprocess
 and times it with time.perf_counter(). It then reads the folder's stores: the solves' and
-the validation runs' own run times (summed over the workers: the compute each phase took)
-and, with --validate, how many optima the swim diagram confirmed within 5 % on thrust and
-speed. ``--checkout DIR`` runs another source tree of fishdrake (e.g. an older commit
+the validation runs' own run times (summed over the workers: the compute each phase took),
+how many optima reached a solution status and, with --validate, how many the swim diagram
+confirmed within 5 % on thrust and speed. ``--checkout DIR`` runs another source tree of fishdrake (e.g. an older commit
 extracted with `git archive COMMIT | tar -x -C DIR`) with this interpreter, for a
 before/after on the same machine; its phases are then not read (an older study keeps no
 stores) and only the wall time is printed. The load average is printed with each run: on a
@@ -24,6 +24,16 @@ import subprocess
 import sys
 import tempfile
 import time
+
+
+def _statuses(folder):
+    """(optima whose solve reached a solution status, optima) from ``folder``'s designs.json."""
+    path = folder / "designs.json"
+    if not path.exists():
+        return None, None
+    rows = json.loads(path.read_text())["designs"]
+    optima = [r for r in rows if r.get("objective")]  # the wave-following rows are no solve's
+    return sum(bool(r["solver_success"]) for r in optima), len(optima)
 
 
 def _phases(folder):
@@ -76,10 +86,13 @@ def main(argv=None):
                 raise SystemExit(f"the study failed (exit {done.returncode})")
             walls.append(wall)
             solves, runs, confirmed, validated = _phases(folder / "out")
+            solved, optima = _statuses(folder / "out")
             load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
             line = f"  repeat {repeat + 1}: {wall:.1f} s wall (load average {load})"
             if solves is not None:
                 line += f"; solves {solves:.1f} s and validation runs {runs or 0.0:.1f} s of worker time"
+            if optima:
+                line += f"; {solved}/{optima} optima with a solution status"
             if validated:
                 line += f"; {confirmed}/{validated} optima within 5 % in the swim diagram"
             print(line)

@@ -118,3 +118,16 @@ def test_the_one_link_optimum_is_the_whole_tail():
 def test_bad_optimization_input_names_the_value(kwargs, message):
     with pytest.raises(ValueError, match=message):
         optimize_link_lengths(get_species("trevally").wave, **kwargs)
+
+
+def test_a_chain_that_matches_its_wave_stops_there():
+    # The boxfish's rigid front: three pinned links can lie on its wave (S_sum ≥ 0, so nothing
+    # does better); the starts stop at the match instead of iterating at |h − g|'s kink
+    # (200 SLSQP iterations, 2,804 evaluations, before).
+    from fishdrake.linkopt import MATCHED_S_SUM_MM2
+    from fishdrake.species import get_species
+
+    result = optimize_link_lengths(get_species("boxfish").wave, 3, None, 0.0465, 32, "pinned", "boxfish")
+    assert result.mean_s_sum_m2 * 1e6 <= MATCHED_S_SUM_MM2
+    assert result.lengths_m.sum() == pytest.approx(get_species("boxfish").wave.tail_length_m, rel=1e-9)
+    assert result.evaluations < 400

@@ -396,3 +396,49 @@ def test_the_wave_following_row_is_optimize_links_with_the_pinned_base(two_link_
     kinematic = optimize_design("trevally", 3, samples=32, optimize_drive=False).kinematic
     alone = optimize_link_lengths(wave, 3, None, 0.0465, 32, "pinned", "trevally")
     assert np.allclose(kinematic.lengths_m, alone.lengths_m, atol=2e-4)
+
+
+def test_the_speed_objective_has_the_periodic_surges_gradient():
+    # The speed optimum maximizes the speed it reports: its gradient (RK4 on duals from the
+    # periodic start) against central differences of swim_dynamics.periodic_surge's mean,
+    # in the force samples and the frequency (the period).
+    from fishdrake.planar_dynamics import Dual
+    from fishdrake.study.measures import surge_mean_speed
+    from fishdrake.swim_dynamics import SwimParams, periodic_surge
+
+    k = 16
+    psi = 2 * np.pi * np.arange(k) / k
+    force = 0.25 + 1.5 * np.sin(psi) + 0.4 * np.cos(3 * psi)  # a swing many times the mean, as the load cell's
+    z = np.append(force, 1.3)
+
+    def mean_speed(x):
+        return float(np.mean(periodic_surge(x[:k], 1.0 / x[k], SwimParams(), tolerance_m_s=1e-13)))
+
+    zd = Dual.seed(z, 0, k + 1)
+    value, gradient = surge_mean_speed(zd[:k], zd[k])
+    h = 1e-6
+    expected = np.array([(mean_speed(z + h * e) - mean_speed(z - h * e)) / (2 * h) for e in np.eye(k + 1)])
+    assert value == pytest.approx(mean_speed(z), rel=1e-8)
+    assert np.abs(gradient - expected).max() <= 1e-6 * np.abs(expected).max()
+
+
+def test_one_newton_step_from_the_fixed_point_stays_on_it():
+    # The polish starts servo_response from the harmonics at its start: there one step is the
+    # fixed point (as many steps from zero give it), where one step from zero is not.
+    from fishdrake.study import harmonic_trajectory
+    from fishdrake.study.servo_model import default_gains, response_harmonics, servo_response
+
+    lengths = np.array([0.0465, 0.0735, 0.1325])
+    loads = PlanarTail(lengths)
+    drive = HarmonicDrive([0.2, 0.25, 0.3], [0.0, -0.8, -1.6], 0.8)  # motor duty 0.3: each step contracts ~0.25
+    t = harmonic_trajectory(drive, 32)
+    psi = 2 * np.pi * 0.8 * t.times
+    args = (lengths, t.q, t.v, t.vdot, psi, 0.8, loads.params, default_gains(3))
+    fixed = servo_response(*args, iterations=20)[0]
+    start = response_harmonics(*args, iterations=20)
+    warm = servo_response(*args, iterations=1, start=start)[0]
+    cold = servo_response(*args, iterations=1)[0]
+    harmonics = np.abs(fixed - t.q).max()
+    assert harmonics > 1e-3  # the servos do answer the effort's higher harmonics here
+    assert np.abs(warm - fixed).max() <= 1e-9 * harmonics
+    assert np.abs(cold - fixed).max() > 1e-2 * harmonics

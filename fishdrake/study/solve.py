@@ -401,7 +401,9 @@ def _front_point(setup, bound, z_start, z_free, previous):
     point of the front and from the unbounded optimum (the front's two neighbours), and the
     previous point itself (it meets this looser bound) is the fallback; the most thrust within
     the bound wins. Returns (design, z)."""
-    cap = EXPLORATION_FRONT_ITERATIONS if setup.full_problem is not None else None  # exploring: polished later
+    cap = None  # exploring (polished later): at most EXPLORATION_FRONT_ITERATIONS
+    if setup.full_problem is not None and EXPLORATION_FRONT_ITERATIONS is not None:
+        cap = min(EXPLORATION_FRONT_ITERATIONS, setup.max_iterations)
     design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, (),
                                     max_iterations=cap)
     options = [(design, z_next)]
