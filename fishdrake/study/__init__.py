@@ -64,7 +64,9 @@ Choices where the thesis is silent (parameters with defaults):
 
 Solver: SNOPT (``pydrake.solvers.SnoptSolver``) when available, else IPOPT. Any status
 other than a solution is kept with its design and printed as a warning by
-``fishdrake study links`` and ``format_study``.
+``fishdrake study links`` and ``format_study``. The solves run in two stages (``solve``):
+the strategy on the command's first harmonic alone, then a polish of each design it keeps
+on the servos' full response.
 
 The package, in the order of the design:
   * ``models``: the servos' limits and the tail's loads in water (``PlanarTail``, checked

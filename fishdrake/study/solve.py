@@ -3,7 +3,14 @@ the fine check after each solve with the sampled motor line tightened where it i
 between samples (``StudySetup.solve``), and the order of the solves of one species × N
 (``optimize_design``): the S_sum optimum at the species' frequency, the unbounded thrust
 optimum, the ε-constraint front from both of its neighbours (warm starts), and the speed
-optimum from the front's fastest design."""
+optimum from the front's fastest design.
+
+In two stages: the S_sum optimum and the front are explored on the command's first
+harmonic alone (EXPLORATION_RESPONSE_ITERATIONS: one chain evaluation per iterate), then
+each is polished on the servos' full response from its point (``_polish``, one Newton step
+of ``servo_response`` from the harmonics at its start, POLISH_RESPONSE_ITERATIONS), and the
+speed optimum is solved on the full model from the polished front. Every figure and verdict
+reported is the full model's fine check."""
 
 import dataclasses
 import math
