@@ -539,17 +539,26 @@ def _slowed_onto_line(setup, z, lo):
 def _polish(setup, design):
     """``design`` (solved on the exploration's model) solved again on the servos' full
     response from its point (``_slowed_onto_line``); where that ends without a solution
-    status, the better of it and the point itself, both on the full model's fine check."""
+    status, once more from its last iterate on the fine check's model (the Newton steps from
+    0; boxfish N = 2's S_sum ≤ 5242 mm² ended with SNOPT info 41 on the one step from the
+    start), and the best of those and the point itself, on the full model's fine check."""
     z = setup.pack_design(design)
     lo, hi, fixed = _polish_bounds(setup, design, z)
     bound = design.s_sum_bound_m2
     polished, z_polished, _ = setup.solve(design.objective, _slowed_onto_line(setup, z, lo), lo, hi, bound, fixed,
                                           from_start_harmonics=True)
+    candidates = [(polished, z_polished)]
+    if not polished.solver_success:  # once more on the fine check's model, from where it stopped (not on the bar)
+        tick, setup.on_solve = setup.on_solve, None
+        try:
+            candidates.append(setup.solve(design.objective, z_polished, lo, hi, bound, fixed)[:2])
+        finally:
+            setup.on_solve = tick
     start = setup.finish(z, design.objective, bound, f"{polished.solver_status} in the polish (its start kept)", False,
                          fixed)
-    return max([(polished, z_polished), (start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad,
-                                                                    start.drive.phases_rad, start.frequency_hz))],
-               key=lambda o: _objective_key(setup, *o))[0]
+    candidates.append((start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad, start.drive.phases_rad,
+                                                 start.frequency_hz)))
+    return max(candidates, key=lambda o: _objective_key(setup, *o))[0]
 
 
 def _polish_result(setup, result, unbounded):
