@@ -252,15 +252,24 @@ def link_error_area_gradients(wave, points, point_derivatives, times, area_point
     t = times[:, None, None]
     gap = wave.h(x, t) - g
     h_x = wave.dh_dx(x, t)
-    # ∂x_k, ∂g_k: (T, N, P, M)
-    dx = dbase[..., 0, None, :] + s[:, None] * (dend[..., 0, None, :] - dbase[..., 0, None, :])
-    dg = dbase[..., 1, None, :] + s[:, None] * (dend[..., 1, None, :] - dbase[..., 1, None, :])
-    d_signed_gap = h_x[..., None] * dx - dg
     dspan = dend[..., 0, :] - dbase[..., 0, :]  # (T, N, M)
+
+    def weighted(c):
+        """Σ_k w_k c_k (h_x,k ∂x_k − ∂g_k) for c (T, N, P): ∂x_k and ∂g_k are linear in s_k
+        between the ends, so four node sums (T, N) times the ends' derivatives, without
+        the (T, N, P, M) node derivatives."""
+        cw, chw = c * w, c * h_x * w
+        return (dbase[..., 0, :] * chw.sum(-1)[..., None] + (dend[..., 0, :] - dbase[..., 0, :]) * (chw @ s)[..., None]
+                - dbase[..., 1, :] * cw.sum(-1)[..., None] - (dend[..., 1, :] - dbase[..., 1, :]) * (cw @ s)[..., None])
+
     if quadrature == "trapezoid":
         mean_gap = np.tensordot(np.abs(gap), w, axes=([-1], [0]))
-        d_mean_gap = np.einsum("tnpm,p->tnm", np.sign(gap)[..., None] * d_signed_gap, w)
+        d_mean_gap = weighted(np.sign(gap))
     elif quadrature == "linear":
+        # ∂x_k, ∂g_k: (T, N, P, M)
+        dx = dbase[..., 0, None, :] + s[:, None] * (dend[..., 0, None, :] - dbase[..., 0, None, :])
+        dg = dbase[..., 1, None, :] + s[:, None] * (dend[..., 1, None, :] - dbase[..., 1, None, :])
+        d_signed_gap = h_x[..., None] * dx - dg
         segments, d_a, d_b = _interpolated_abs_segments(gap[..., :-1], gap[..., 1:])
         mean_gap = segments.sum(axis=-1) / (area_points - 1)
         d_mean_gap = (np.einsum("tnpm,tnp->tnm", d_signed_gap[..., :-1, :], d_a)
@@ -270,7 +279,7 @@ def link_error_area_gradients(wave, points, point_derivatives, times, area_point
             raise ValueError(f"smoothing_m = {smoothing_m!r}: quadrature 'smooth' needs a smoothing length > 0 m")
         soft = np.sqrt(gap**2 + smoothing_m**2)
         mean_gap = np.tensordot(soft, w, axes=([-1], [0]))
-        d_mean_gap = np.einsum("tnpm,p->tnm", (gap / soft)[..., None] * d_signed_gap, w)
+        d_mean_gap = weighted(gap / soft)
     else:
         raise ValueError(f"quadrature must be 'trapezoid', 'linear' or 'smooth', got {quadrature!r}")
     return span * mean_gap, dspan * mean_gap[..., None] + span[..., None] * d_mean_gap
