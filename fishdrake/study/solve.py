@@ -3,7 +3,14 @@ the fine check after each solve with the sampled motor line tightened where it i
 between samples (``StudySetup.solve``), and the order of the solves of one species × N
 (``optimize_design``): the S_sum optimum at the species' frequency, the unbounded thrust
 optimum, the ε-constraint front from both of its neighbours (warm starts), and the speed
-optimum from the front's best net thrust."""
+optimum from the front's fastest design.
+
+In two stages: the S_sum optimum and the front are explored on the command's first
+harmonic alone (EXPLORATION_RESPONSE_ITERATIONS: one chain evaluation per iterate), then
+each is polished on the servos' full response from its point (``_polish``, one Newton step
+of ``servo_response`` from the harmonics at its start, POLISH_RESPONSE_ITERATIONS), and the
+speed optimum is solved on the full model from the polished front. Every figure and verdict
+reported is the full model's fine check."""
 
 import dataclasses
 import math
@@ -21,7 +28,8 @@ from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
 from fishdrake.study.measures import (LINE_TOLERANCE, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
                                       wave_trajectory)
 from fishdrake.study.models import PlanarTail, ServoLimits, study_virtual_mass
-from fishdrake.study.servo_model import default_gains, effort_harmonic_residual, servo_command, servo_response
+from fishdrake.study.servo_model import (RESPONSE_ITERATIONS, default_gains, effort_harmonic_residual, servo_command,
+                                        servo_response)
 from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
                                      DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
                                      autodiff_function, binding_constraints, check_options, kinematic_optimum,
@@ -39,8 +47,38 @@ DEFAULT_PARETO_FRACTIONS = (0.02, 0.05, 0.1, 0.25, 0.5)
 CHECK_OVERSAMPLING = 4
 #: Restarts of a solve that ended without a solution status, from its last iterate.
 RESTARTS = 1
+#: How far past its bound (relative) a solution's heading or command may end: SNOPT's "Major
+#: feasibility tolerance" (1e-6) is relative to the size of z (phases up to ~2π), so its
+#: solutions can end a few 1e-6 past a bound (butterfish N = 5's front point at S_sum ≤
+#: 1004 mm²: a heading 8.7e-6 past 75°, i.e. 0.0007°).
+FEASIBILITY_SLACK = 1e-5
 #: Re-solves with a tighter sampled line when the fine check finds it exceeded between samples.
 LINE_RETRIES = 2
+#: The phases' bounds: ± this around the start's [rad]. A motion is 2π-periodic in each
+#: phase, so the bounds only keep a solve from winding; at 2π every solve starts (its phases
+#: wrapped within π of the start's) at least π from them: a phase at its bound, with its
+#: joint idle at A = 1e-6 rad, left SNOPT cycling at a degenerate vertex (boxfish N = 2's
+#: front point at S_sum ≤ 2621 mm²: 300 major iterations twice at ±π; 19 iterates from φ = 0).
+PHASE_BOUND_RAD = 2 * np.pi
+#: The solve strategy's model of the servos' answer to the effort's higher harmonics
+#: (``servo_response``'s Newton steps): the strategy (the S_sum optimum, the front from its
+#: neighbours, the speed optimum, every retry) runs on the command's first harmonic alone
+#: (0 steps: one chain evaluation per iterate instead of RESPONSE_ITERATIONS + 1), and each
+#: design it keeps is then polished on the full response from there (``_polish``), so every
+#: figure and verdict reported is the full model's. None: the whole strategy on the full model.
+EXPLORATION_RESPONSE_ITERATIONS = 0
+#: A polish takes this many Newton steps of ``servo_response`` from the servos' harmonics at
+#: its start (``DesignProblem.response_start_at``): the step's contraction (~0.25) then acts
+#: on the harmonics' change since the start, which a polish keeps small, instead of on the
+#: harmonics themselves, so one step (two chain evaluations per iterate instead of four) is
+#: as close to the fixed point as the fine check's RESPONSE_ITERATIONS steps from 0. (The
+#: speed optimum, which travels far from its start, keeps those.) None: those steps.
+POLISH_RESPONSE_ITERATIONS = 1
+#: SNOPT's major-iteration limit for the front's solves in the exploration, without a restart:
+#: each front point has two starts (and the previous point as a fallback) and its polish, so a
+#: start that crawls is cut short instead of run to DEFAULT_MAJOR_ITERATIONS twice (boxfish
+#: N = 4: two starts took 870 and 1,368 of the 3,146 evaluations). None: no separate limit.
+EXPLORATION_FRONT_ITERATIONS = 100
 
 
 def _solver():
@@ -64,9 +102,10 @@ def _add_bounded(prog, z, problem, key, lower, upper):
 
 
 def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
-                  line_bound=CONSTRAINT_TORQUE_FRACTION):
+                  line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
     """(MathematicalProgram, z): minimize S_sum / s_ref ("S_sum"), or maximize the mean thrust
-    ("thrust": Lighthill's; "speed": the net thrust, whose eq. (28) speed is monotone in it)
+    ("thrust": Lighthill's) / thrust_ref or the swim speed ("speed": the mean of the periodic
+    surge under the load cell's force, ``DesignProblem.speed``) / speed_ref
     over z in [lower, upper] with Σ L = total, the motor line within ±``line_bound`` at every
     sample, every heading within its limit and S_sum ≤ ``s_sum_bound``."""
     n, m, k = problem.n, problem.size, problem.samples
@@ -76,10 +115,10 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
     prog.AddLinearEqualityConstraint(np.concatenate([np.ones(n), np.zeros(m - n)])[None, :],
                                      [total / LENGTH_UNIT_M], z)
     key, sign, scale = ("s_sum", 1.0, s_ref) if objective == "S_sum" else (
-        "thrust" if objective == "thrust" else "net_thrust", -1.0, thrust_ref)
+        ("thrust", -1.0, thrust_ref) if objective == "thrust" else ("speed", -1.0, speed_ref))
 
     def cost(values):
-        value, gradient = problem.evaluate(values)[key]
+        value, gradient = problem.speed(values) if key == "speed" else problem.evaluate(values)[key]
         return np.array([sign * value / scale]), sign * gradient[None, :] / scale
 
     prog.AddCost(scalar_autodiff_function(cost), vars=z)
@@ -97,10 +136,11 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
 
 
 def solve_once(problem, objective, z0, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
-               max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION):
+               max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
     """One SNOPT (or IPOPT) solve of ``build_program``'s program from z0. Returns
     (z, status, success, solver name)."""
-    prog, z = build_program(problem, objective, lower, upper, total, s_sum_bound, s_ref, thrust_ref, line_bound)
+    prog, z = build_program(problem, objective, lower, upper, total, s_sum_bound, s_ref, thrust_ref, line_bound,
+                            speed_ref)
     solver, name = _solver()
     options = SolverOptions()
     if name == "SNOPT":
@@ -129,10 +169,11 @@ def _within(design, s_sum_bound):
     return bool(design.check.feasible and design.check.s_sum_m2 <= s_sum_bound * (1 + 1e-6))
 
 
-def _holds_headings_and_command(problem, z, tolerance=1e-6):
+def _holds_headings_and_command(problem, z, tolerance=None):
     """Whether z keeps every link's heading within its limit and the command within the joint
     range (a solve that ends without a solution status can leave them broken; the fine check
-    holds the motor line)."""
+    holds the motor line); default tolerance FEASIBILITY_SLACK."""
+    tolerance = FEASIBILITY_SLACK if tolerance is None else tolerance
     value = problem.evaluate(z)
     command = value.get("command")
     return bool(np.max(np.abs(value["heading"])) <= 1 + tolerance
@@ -140,8 +181,8 @@ def _holds_headings_and_command(problem, z, tolerance=1e-6):
 
 
 def _better(a, b, objective):
-    """Whether design a beats b: feasible first, then the higher thrust (net for "speed")."""
-    key = (lambda d: d.check.net_thrust_n) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
+    """Whether design a beats b: feasible first, then the higher thrust (the speed for "speed")."""
+    key = (lambda d: d.check.speed_m_s) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
     return (a.check.feasible, key(a)) > (b.check.feasible, key(b))
 
 
@@ -181,7 +222,9 @@ class StudySetup:
     s_ref: float
     max_iterations: int
     thrust_ref: float = 1.0
+    speed_ref: float = 1.0  # the speed objective's scale [m/s]
     on_solve: object = None  # called with no arguments after each solve (a progress bar's tick)
+    full_problem: DesignProblem = None  # the polish's model when ``problem`` is the exploration's (else None)
 
     @property
     def n(self):
@@ -236,7 +279,8 @@ class StudySetup:
         psi = 2 * np.pi * drive.frequency_hz[0] * trajectory.times
         q, v, vdot, _ = servo_response(np.asarray(lengths, dtype=float), trajectory.q, trajectory.v, trajectory.vdot,
                                        psi, float(drive.frequency_hz[0]), self.cache(lengths).params,
-                                       self.problem.gains, self.limits.torque_nm / self.limits.speed_rad_s)
+                                       self.problem.gains, self.limits.torque_nm / self.limits.speed_rad_s,
+                                       iterations=min(self.problem.response_iterations, 1) * RESPONSE_ITERATIONS)
         return dataclasses.replace(trajectory, q=q, v=v, vdot=vdot)
 
     def command_of(self, lengths, drive, trajectory):
@@ -250,21 +294,30 @@ class StudySetup:
         return (servo_command(drive, effort, psi, self.problem.gains),
                 effort_harmonic_residual(effort, psi))
 
-    def solve(self, objective, z_start, lo, hi, bound, fixed):
+    def solve(self, objective, z_start, lo, hi, bound, fixed, from_start_harmonics=False, max_iterations=None):
         """solve_once, then the fine check; while the line is exceeded between the K samples,
         tighten the sampled line by the excess and solve again from there (at most
-        LINE_RETRIES times). Returns (design, z, solver name)."""
+        LINE_RETRIES times). ``from_start_harmonics``: on the full model, the servos' response
+        from its harmonics at z_start (POLISH_RESPONSE_ITERATIONS; a solve that stays near its
+        start). ``max_iterations``: SNOPT's limit for this solve (default ``self.max_iterations``),
+        and a solve that reaches it is not restarted. Returns (design, z, solver name)."""
         n, line_bound = self.n, CONSTRAINT_TORQUE_FRACTION
+        limit, restarts = (self.max_iterations, RESTARTS) if max_iterations is None else (max_iterations, 0)
         z_start = np.array(z_start, dtype=float)
         free = slice(2 * n, 3 * n)
-        wrapped = lo[free] + np.mod(z_start[free] - lo[free], 2 * np.pi)  # same motion, inside [lo, lo + 2π)
+        centre = 0.5 * (lo[free] + hi[free])
+        wrapped = centre - np.pi + np.mod(z_start[free] - centre + np.pi, 2 * np.pi)  # same motion, within π of the centre
         z_start[free] = np.where(hi[free] > lo[free], wrapped, z_start[free])
+        problem = self.problem
+        if from_start_harmonics and problem.gains is not None and problem.response_iterations > 0 \
+                and POLISH_RESPONSE_ITERATIONS is not None:
+            problem = problem.with_response_iterations(POLISH_RESPONSE_ITERATIONS, problem.response_start_at(z_start))
         for attempt in range(LINE_RETRIES + 1):
-            z, status, success, name = solve_once(self.problem, objective, z_start, lo, hi, self.total, bound,
-                                                  self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
-            for _ in range(RESTARTS if not success else 0):  # SNOPT again from where it stopped
-                z, status, success, name = solve_once(self.problem, objective, z, lo, hi, self.total, bound,
-                                                      self.s_ref, self.thrust_ref, self.max_iterations, line_bound)
+            z, status, success, name = solve_once(problem, objective, z_start, lo, hi, self.total, bound,
+                                                  self.s_ref, self.thrust_ref, limit, line_bound, self.speed_ref)
+            for _ in range(restarts if not success else 0):  # SNOPT again from where it stopped
+                z, status, success, name = solve_once(problem, objective, z, lo, hi, self.total, bound,
+                                                      self.s_ref, self.thrust_ref, limit, line_bound, self.speed_ref)
                 if success:
                     break
             design = self.finish(z, objective, bound, status, success, fixed, line_bound)
@@ -306,16 +359,22 @@ def _setup(result, wave, lower, options):
         raise ValueError(f"gains: {len(gains)} (P, I, D) triples for {n} joints; give one per joint")
     problem = DesignProblem(wave, n, cache(kinematic_lengths).params, limits, samples, f, base,
                             options["max_heading_rad"], gains=gains, command_range_rad=amp_max)
+    full_problem = None
+    if gains is not None and polishes(options):
+        problem, full_problem = problem.with_response_iterations(options["exploration_response_iterations"]), problem
     f_low, f_high = options["frequency_factors"]
     result.frequency_bounds_hz = (f_low * f, f_high * f)
     total = wave.tail_length_m
-    lower_z = np.concatenate([lower / LENGTH_UNIT_M, np.full(n, MIN_AMPLITUDE_RAD), phase0 - np.pi, [1.0]])
-    upper_z = np.concatenate([np.full(n, total / LENGTH_UNIT_M), np.full(n, amp_max), phase0 + np.pi, [1.0]])
+    # The phases within PHASE_BOUND_RAD of the start's; each solve starts them within π of it
+    # (``StudySetup.solve``), so no start has a phase on its bound.
+    lower_z = np.concatenate([lower / LENGTH_UNIT_M, np.full(n, MIN_AMPLITUDE_RAD), phase0 - PHASE_BOUND_RAD, [1.0]])
+    upper_z = np.concatenate([np.full(n, total / LENGTH_UNIT_M), np.full(n, amp_max), phase0 + PHASE_BOUND_RAD, [1.0]])
     free_lower, free_upper = lower_z.copy(), upper_z.copy()
     free_lower[3 * n], free_upper[3 * n] = f_low, f_high
     setup = StudySetup(wave, problem, lower, limits, base, cache, amp_max, lower_z, upper_z, free_lower, free_upper,
                        s_ref=max(kinematic_s_sum, 1e-6),  # 1 mm² floor: the boxfish's chain can match its wave
-                       max_iterations=options["max_iterations"], on_solve=options.get("on_solve"))
+                       max_iterations=options["max_iterations"], on_solve=options.get("on_solve"),
+                       full_problem=full_problem)
     return setup, problem.pack(kinematic_lengths, amp0, phase0, f)
 
 
@@ -349,13 +408,18 @@ def _front_point(setup, bound, z_start, z_free, previous):
     point of the front and from the unbounded optimum (the front's two neighbours), and the
     previous point itself (it meets this looser bound) is the fallback; the most thrust within
     the bound wins. Returns (design, z)."""
-    design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, ())
+    cap = None  # exploring (polished later): at most EXPLORATION_FRONT_ITERATIONS
+    if setup.full_problem is not None and EXPLORATION_FRONT_ITERATIONS is not None:
+        cap = min(EXPLORATION_FRONT_ITERATIONS, setup.max_iterations)
+    design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, (),
+                                    max_iterations=cap)
     options = [(design, z_next)]
     if np.array_equal(z_start, z_free):  # one start: the same solve twice would give the same point
         if setup.on_solve is not None:
             setup.on_solve()  # the bar counts the solve it did not need
     else:
-        retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, ())
+        retry, z_retry, _ = setup.solve("thrust", z_free, setup.free_lower, setup.free_upper, bound, (),
+                                        max_iterations=cap)
         options.append((retry, z_retry))
     z_prev = setup.pack_design(previous)
     if not any(d.solver_success for d, _ in options):
@@ -364,7 +428,8 @@ def _front_point(setup, bound, z_start, z_free, previous):
         # this looser bound and every other constraint: solve from it too (not on the bar's count).
         tick, setup.on_solve = setup.on_solve, None
         try:
-            options.append(setup.solve("thrust", z_prev, setup.free_lower, setup.free_upper, bound, ())[:2])
+            options.append(setup.solve("thrust", z_prev, setup.free_lower, setup.free_upper, bound, (),
+                                       max_iterations=cap)[:2])
         finally:
             setup.on_solve = tick
     options.append((setup.finish(z_prev, "thrust", bound, design.solver_status, False, ()), z_prev))
@@ -380,6 +445,7 @@ def _thrust_front(setup, result, fractions):
     s_min = base_design.check.s_sum_m2
     z_base = setup.pack_design(base_design, result.frequency_hz)
     setup.thrust_ref = max(base_design.check.mean_thrust_n, 1e-3)  # the costs' scale: of order one
+    setup.speed_ref = max(base_design.check.speed_m_s, 1e-3)
     lo, hi = _phase_held_bounds(setup, z_base)
     unbounded, z_free, _ = setup.solve("thrust", z_base, lo, hi, math.inf, (2 * n,))
     if not fractions:
@@ -403,9 +469,9 @@ def _thrust_front(setup, result, fractions):
 
 
 def _speed_optimum(setup, result, unbounded, z_base):
-    """Max net thrust (eq. 28's speed is monotone in it) from the best net thrust so far."""
+    """Max speed (the periodic surge's mean) from the fastest design so far."""
     n = setup.n
-    best = max([unbounded, *result.front], key=lambda d: d.check.net_thrust_n)
+    best = max([unbounded, *result.front], key=lambda d: d.check.speed_m_s)
     lo, hi = _phase_held_bounds(setup, z_base)
     z_v = _time_shifted(setup.problem, setup.pack_design(best), z_base[2 * n])
     result.speed_design, _, _ = setup.solve("speed", z_v, lo, hi, math.inf, (2 * n,))
@@ -432,6 +498,87 @@ def _thrust_from_speed_optimum(setup, result, z_base):
         result.front[-1] = again
 
 
+def _polish_bounds(setup, design, z):
+    """(lower, upper, fixed) of the problem ``design`` was solved in: the S_sum problem at the
+    species' frequency, the front's free-frequency problem, or (no S_sum bound) that with φ₁
+    held at z's."""
+    n = setup.n
+    if design.objective == "S_sum":
+        return setup.lower_z, setup.upper_z, (3 * n,)
+    if np.isfinite(design.s_sum_bound_m2):
+        return setup.free_lower, setup.free_upper, ()
+    return (*_phase_held_bounds(setup, z), (2 * n,))
+
+
+def _objective_key(setup, design, z):
+    """Sorts designs of one problem: within their bound with every constraint held first,
+    then a solution status, then the objective."""
+    ok = _within(design, design.s_sum_bound_m2) and _holds_headings_and_command(setup.problem, z)
+    if design.objective == "S_sum":
+        value = -design.check.s_sum_m2
+    else:
+        value = design.check.speed_m_s if design.objective == "speed" else design.check.mean_thrust_n
+    return ok, design.solver_success, value
+
+
+def _slowed_onto_line(setup, z, lo):
+    """z with its frequency lowered (within ``lo``) until the sampled motor line holds on the
+    full model: the servos' higher harmonics push a design the exploration left on the line
+    beyond it, and S_sum, the headings and the S_sum bound do not depend on f, so the polish
+    starts feasible. (A start just off the line, with an idle joint at A ≈ 0 where the phase
+    is degenerate, left SNOPT cycling: boxfish N = 3's S_sum ≤ 899 mm², 300 major iterations.)"""
+    f = 3 * setup.n
+    peak = float(np.max(np.abs(setup.problem.evaluate(z)["line"])))
+    if peak <= CONSTRAINT_TORQUE_FRACTION:
+        return z
+    slowed = np.array(z, dtype=float)
+    slowed[f] = max(lo[f], z[f] * (CONSTRAINT_TORQUE_FRACTION / peak) * (1 - 1e-3))  # the line is ≥ linear in f
+    return slowed
+
+
+def _polish(setup, design):
+    """``design`` (solved on the exploration's model) solved again on the servos' full
+    response from its point (``_slowed_onto_line``); where that ends without a solution
+    status, once more from its last iterate on the fine check's model (the Newton steps from
+    0; boxfish N = 2's S_sum ≤ 5242 mm² ended with SNOPT info 41 on the one step from the
+    start), and the best of those and the point itself, on the full model's fine check."""
+    z = setup.pack_design(design)
+    lo, hi, fixed = _polish_bounds(setup, design, z)
+    bound = design.s_sum_bound_m2
+    polished, z_polished, _ = setup.solve(design.objective, _slowed_onto_line(setup, z, lo), lo, hi, bound, fixed,
+                                          from_start_harmonics=True)
+    candidates = [(polished, z_polished)]
+    if not polished.solver_success:  # once more on the fine check's model, from where it stopped (not on the bar)
+        tick, setup.on_solve = setup.on_solve, None
+        try:
+            candidates.append(setup.solve(design.objective, z_polished, lo, hi, bound, fixed)[:2])
+        finally:
+            setup.on_solve = tick
+    start = setup.finish(z, design.objective, bound, f"{polished.solver_status} in the polish (its start kept)", False,
+                         fixed)
+    candidates.append((start, setup.problem.pack(start.lengths_m, start.drive.amplitudes_rad, start.drive.phases_rad,
+                                                 start.frequency_hz)))
+    return max(candidates, key=lambda o: _objective_key(setup, *o))[0]
+
+
+def _polish_result(setup, result, unbounded):
+    """The S_sum optimum, the front and the unbounded thrust optimum (when not on the front)
+    polished on the full model (``_polish``), when the strategy ran on the exploration's
+    (``EXPLORATION_RESPONSE_ITERATIONS``); from here on ``setup`` solves on the full model.
+    Returns the unbounded thrust optimum (polished)."""
+    if setup.full_problem is None:
+        return unbounded
+    setup.problem, setup.full_problem = setup.full_problem, None
+    result.s_sum_design = _polish(setup, result.s_sum_design)
+    result.drivable, result.drive = result.s_sum_design.check, result.s_sum_design.drive
+    result.solver_status, result.solver_success = result.s_sum_design.solver_status, result.s_sum_design.solver_success
+    on_front = bool(result.front) and result.front[-1] is unbounded
+    result.front = [_polish(setup, d) for d in result.front]
+    if on_front:
+        return result.front[-1]
+    return None if unbounded is None else _polish(setup, unbounded)
+
+
 def _species_wave(species, frequency_hz):
     wave = species.wave
     if frequency_hz is not None:
@@ -446,7 +593,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
                     joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
                     max_iterations=DEFAULT_MAJOR_ITERATIONS, pareto_fractions=DEFAULT_PARETO_FRACTIONS,
                     frequency_factors=DEFAULT_FREQUENCY_FACTORS, speed_design=True,
-                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None):
+                    max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None,
+                    exploration_response_iterations=EXPLORATION_RESPONSE_ITERATIONS):
     """The study's optima for one species and N (see the package docstring): the
     wave-following chain, the S_sum optimum under the servos at the species' frequency,
     the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
@@ -456,8 +604,10 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     ``speed_design=False`` leave out the drive-and-thrust half. ``servo_loop``: the joint
     motion is the servos' response to a command (``servo_model``, with ``gains`` (P, I, D)
     per joint, default ``servo_model.default_gains``), the command within the joint range;
-    False: the motion is the command (no servo model). ``on_solve``: called after each
-    solve (progress)."""
+    False: the motion is the command (no servo model). ``exploration_response_iterations``:
+    the strategy's model of the servos' higher harmonics before each kept design is polished
+    on the full one (EXPLORATION_RESPONSE_ITERATIONS; None: no separate exploration).
+    ``on_solve``: called after each solve (progress)."""
     species = get_species(species) if isinstance(species, str) else species
     check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
     n, samples = int(num_links), int(samples)
@@ -468,31 +618,44 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
     options = dict(samples=samples, limits=limits, hydro=hydro, joint_range_rad=joint_range_rad,
                    max_heading_rad=max_heading_rad, frequency_factors=frequency_factors,
-                   max_iterations=max_iterations, on_solve=on_solve, servo_loop=servo_loop, gains=gains)
+                   max_iterations=max_iterations, on_solve=on_solve, servo_loop=servo_loop, gains=gains,
+                   exploration_response_iterations=exploration_response_iterations)
     try:
         setup, z0 = _setup(result, wave, lower, options)
     except InfeasibleDesign as error:
         result.infeasible_reason = str(error)
         return result
     _s_sum_optimum(setup, result, z0, optimize_drive)
+    unbounded = None
     if optimize_drive and (pareto_fractions or speed_design):
         unbounded, z_base = _thrust_front(setup, result, pareto_fractions)
-        if speed_design:
-            _speed_optimum(setup, result, unbounded, z_base)
-            if result.front and result.front[-1] is unbounded:
-                _thrust_from_speed_optimum(setup, result, z_base)
+    if optimize_drive:  # the speed optimum (the load cell's force, which the higher harmonics move most) on the full model
+        unbounded = _polish_result(setup, result, unbounded)
+    if unbounded is not None and speed_design:
+        _speed_optimum(setup, result, unbounded, z_base)
+        if result.front and result.front[-1] is unbounded:
+            _thrust_from_speed_optimum(setup, result, z_base)
     result.wall_time_s = time.perf_counter() - start
     return result
 
 
-def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True):
-    """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves)."""
+def polishes(options):
+    """Whether a study with these ``optimize_design`` options polishes its designs on the
+    full servo response (``_polish``): a servo model and an exploration with fewer steps."""
+    explore = options.get("exploration_response_iterations", EXPLORATION_RESPONSE_ITERATIONS)
+    return bool(options.get("servo_loop", True)) and explore is not None and explore < RESPONSE_ITERATIONS
+
+
+def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True, polished=True):
+    """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves);
+    ``polished``: with one polish per kept design (``polishes``)."""
     if not optimize_drive:
         return 0
-    count = 1
+    count = kept = 1
     if pareto_fractions or speed_design:
         count += 1 + (2 * len(pareto_fractions) + 1 if pareto_fractions else 0) + (1 if speed_design else 0)
-    return count
+        kept += len(pareto_fractions) + 1  # the front and its unbounded end (the speed optimum is solved after)
+    return count + (kept if polished else 0)
 
 
 SOLVE_TOPIC = "fishdrake-study-solve"
@@ -539,7 +702,8 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     suffix = options_key(options)
     keys = [f"{name}:{n}:{suffix}" for name, n, _, _ in tasks]
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
-                             options.get("speed_design", True), options.get("optimize_drive", True))
+                             options.get("speed_design", True), options.get("optimize_drive", True),
+                             polishes(options))
     if store is not None and solve_progress is not None:  # designs solved before (a resumed study)
         stored = ResultStore(store).records()[0] if not isinstance(store, ResultStore) else store.records()[0]
         solve_progress.update(per_design * sum(key in stored for key in keys))
