@@ -316,8 +316,9 @@ def test_a_stalled_load_cell_stops_the_run_or_is_flagged(tmp_path, capsys, actio
     rows, summary = _rows(folders[0]), _summary(folders[0])
     stalled = [r for r in rows if "cell_stall" in r["flags"].split(";")]
     assert stalled, "no row flagged"
-    # a flagged row's reading is older than the 5 s bound; an unflagged one is not
-    assert all(float(r["cell_age_s"]) > DRY_RUN_CELL_STALL_S for r in stalled)
+    # a flagged row's reading is older than the 5 s bound; an unflagged one is not (the
+    # log rounds the age to 0.1 ms, so an age just past the bound may read as the bound)
+    assert all(float(r["cell_age_s"]) >= DRY_RUN_CELL_STALL_S for r in stalled)
     assert all(float(r["cell_age_s"]) <= DRY_RUN_CELL_STALL_S for r in rows if "cell_stall" not in r["flags"])
     cell = summary["load_cell"]
     assert cell["stall_events"] == 1 and cell["rows_flagged"]["cell_stall"] == len(stalled)
