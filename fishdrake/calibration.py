@@ -204,7 +204,7 @@ def refit_main():
     import re
     import subprocess
 
-    from fishdrake.scenario import load_scenario
+    from fishdrake.scenario import load_scenario, thrust_model
     from fishdrake.species import SPECIES_NAMES
 
     parser = argparse.ArgumentParser(prog="python -m fishdrake.calibration",
@@ -222,9 +222,9 @@ def refit_main():
               f"drag + inertia mean {fit['drag_and_inertia_n'] * 1e3:+.2f} mN, {fit['runs']} runs")
         text = replace_mass(text, species, fit["m_kg_m"])
     for name, species in SHARES.items():
-        scenario, own = load_scenario(scenario_name=name), load_scenario(scenario_name=species)
-        model = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
-        if model == (own.hydro.thrust_form, own.hydro.dh_dt_reading):
+        scenario = load_scenario(scenario_name=name)
+        model = thrust_model(scenario)
+        if model == thrust_model(load_scenario(scenario_name=species)):
             text = replace_mass(text, name, fits[species])
             continue
         fit = fit_virtual_mass(dataclasses.replace(scenario, coupling="tethered"))

@@ -362,9 +362,9 @@ class TailHydrodynamics(LeafSystem):
             v = [vi + k * (vi - pi) for vi, pi in zip(v, v_prev)]
         return q, v
 
-    def _load_values(self, context, q, v):
+    def _load_values(self, context, q, v, flow_and_yaw_rate=None):
         # The hot path: plain floats throughout, one list built for the output.
-        flow, yaw_rate = self._flow_and_yaw_rate(context)
+        flow, yaw_rate = self._flow_and_yaw_rate(context) if flow_and_yaw_rate is None else flow_and_yaw_rate
         tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q, v, flow,
                                                  self._panel_args, self.virtual_mass(context), self.form, self.rho,
                                                  self.apply_drag, yaw_rate, self.reading)
@@ -475,9 +475,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         self._nb = 3 if self.lateral_dynamics else 1
         super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
                          velocity_extrapolation, reading)
-        parts = self.layout()
-        self._net_slice = parts["net_force"]
-        self._swim_now = None
+        self._net_slice = self.layout()["net_force"]
 
     def _declare_swim_state(self):
         self._body = self.DeclareVectorInputPort("body_state", 2 * self._nb)
@@ -494,14 +492,10 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         x = port.Eval(context).tolist()
         return base_swim_state(x[:self._nb], x[self._nb:])
 
-    def _flow_and_yaw_rate(self, context):
-        s = self._swim_now = self._swim_state(self._body, context)
-        return rig_flow(s, self.swim_params), s[5]
-
     def _calc_loads(self, context, output):
         q, v = self._joint_state(context)
-        values = self._load_values(context, q, v)
-        swim = self._swim_now
+        swim = self._swim_state(self._body, context)
+        values = self._load_values(context, q, v, (rig_flow(swim, self.swim_params), swim[5]))
         sway_rate = 0.0
         if self.lateral_dynamics and self._body_previous.HasValue(context):
             sway_rate = (swim[4] - self._swim_state(self._body_previous, context)[4]) / self.time_step_s
@@ -559,10 +553,10 @@ class RigLoadCell(LeafSystem):
         - reaction_forces
         - applied_force (optional)
         output_ports:
+        - body_force
         - thrust
         - lateral_force
         - yaw_moment
-        - body_force
 
     Reads the plant's ``reaction_forces`` at the weld joint that holds the tail's base
     (F_CJc_Jc on the base, whose joint frame is aligned with W) and reports its x
@@ -592,15 +586,14 @@ class RigLoadCell(LeafSystem):
         self._applied = self.DeclareVectorInputPort("applied_force", 3)
         # Depends on the inputs only, not on time: the integrator's stages within
         # one plant step reuse the cached value.
-        deps = {port.ticket(), self._applied.ticket()}
-        self.DeclareVectorOutputPort("thrust", 1, lambda c, o: o.SetAtIndex(0, self._reaction(c)[0]),
-                                     prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("lateral_force", 1, lambda c, o: o.SetAtIndex(0, self._reaction(c)[1]),
-                                     prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("yaw_moment", 1, lambda c, o: o.SetAtIndex(0, -self._reaction(c)[2]),
-                                     prerequisites_of_calc=deps)
-        self.DeclareVectorOutputPort("body_force", 3, lambda c, o: o.SetFromVector(self._reaction(c) * [1, 1, -1]),
-                                     prerequisites_of_calc=deps)
+        # One evaluation for all four outputs: ``body_force`` is computed (and cached by its
+        # port); the others are its parts.
+        body_force = self.DeclareVectorOutputPort(
+            "body_force", 3, lambda c, o: o.SetFromVector(self._reaction(c) * [1, 1, -1]),
+            prerequisites_of_calc={port.ticket(), self._applied.ticket()})
+        for i, name in enumerate(("thrust", "lateral_force", "yaw_moment")):
+            self.DeclareVectorOutputPort(name, 1, lambda c, o, i=i: o.SetAtIndex(0, body_force.Eval(c)[i]),
+                                         prerequisites_of_calc={body_force.cache_entry().ticket()})
 
     def _reaction(self, context):
         """(R_x, R_y, R_τz) of the world on the base, with joint-torque loads added back."""

@@ -9,6 +9,7 @@ Every field's comment gives its unit; where the thesis is silent the default say
 """
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from typing import List, Optional, Union
 
@@ -408,6 +409,29 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
 FIT_NEUTRAL_FIELDS = ("duration_s", "ramp_s", "log_period_s", "thrust_source", "swim", "load_cell")
 
 
+def thrust_model(scenario):
+    """(thrust form, ∂h/∂t reading): what a virtual-mass fit belongs to besides the rest of
+    the scenario (``virtual_mass_fit_differences``, ``calibration.refit_main``)."""
+    return scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading
+
+
+@functools.lru_cache(maxsize=None)
+def _shipped_fits(species):
+    """((fit scenario, as it runs), …) of the shipped fits of ``species``: its own scenario,
+    then the tethered runs of the shipped scenarios with another thrust model that carry
+    their own m. Read once per process; raises ValueError without a shipped scenario."""
+    from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
+
+    shipped = load_scenario(scenario_name=species)
+    fits = [shipped]
+    for name in scenario_names():
+        other = load_scenario(scenario_name=name)
+        if other.species == species and thrust_model(other) != thrust_model(shipped) \
+                and other.hydro.virtual_mass_kg_m is not None:
+            fits.append(dataclasses.replace(other, coupling="tethered"))
+    return tuple((fit, commensurate_scenario(fit)) for fit in fits)
+
+
 def virtual_mass_fit_differences(scenario):
     """Why ``scenario``'s virtual mass is not the one fitted for its model: a list of
     phrases, empty when it is. The shipped species scenarios (``trevally``, ``butterfish``,
@@ -422,28 +446,16 @@ def virtual_mass_fit_differences(scenario):
     if m is None:
         return ["m is eq. (21)'s, from first principles"]
     try:
-        shipped = load_scenario(scenario_name=scenario.species)
+        fits = _shipped_fits(scenario.species)
     except ValueError:
         return [f"no shipped {scenario.species} scenario to compare with"]
-    from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
-
-    fits = [shipped]
-    model = (shipped.hydro.thrust_form, shipped.hydro.dh_dt_reading)
-    for name in scenario_names():
-        other = load_scenario(scenario_name=name)
-        if other.species == scenario.species and (other.hydro.thrust_form, other.hydro.dh_dt_reading) != model \
-                and other.hydro.virtual_mass_kg_m is not None:
-            fits.append(dataclasses.replace(other, coupling="tethered"))
-    answers = []
-    for fit in fits:
-        if not np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9):
-            continue
-        as_run = commensurate_scenario(fit)
-        answers.append([f"{f.name} differs" for f in dataclasses.fields(Scenario)
-                        if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(fit, f.name)
-                        and getattr(scenario, f.name) != getattr(as_run, f.name)])
+    answers = [[f"{f.name} differs" for f in dataclasses.fields(Scenario)
+                if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(fit, f.name)
+                and getattr(scenario, f.name) != getattr(as_run, f.name)]
+               for fit, as_run in fits if np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9)]
     if not answers:
-        return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped.hydro.virtual_mass_kg_m:g} kg/m"]
+        shipped = fits[0][0].hydro.virtual_mass_kg_m
+        return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped:g} kg/m"]
     return min(answers, key=len)
 
 

@@ -224,7 +224,6 @@ class TailStationParts:
     hydrodynamics: object = None  # TailHydrodynamics: drag and Lighthill thrust
     load_cell: object = None
     swimmer: object = None  # the free swimmer's model instance (forebody and base joint), else None
-    initial_speed_m_s: float = 0.0  # the free swimmer's forward speed at t = 0
 
 
 def add_swimmer(plant, swim_params, lateral_dynamics):
@@ -287,7 +286,7 @@ def MakeTailStation(scenario, meshcat=None):
         controller = servo_pid_from(scenario)
         explicit_damping = set_plant_pd_gains(plant, controller, scheme)
     plant.Finalize()
-    parts = TailStationParts(plant=plant, swimmer=swimmer, initial_speed_m_s=scenario.swim.initial_speed_m_s)
+    parts = TailStationParts(plant=plant, swimmer=swimmer)
     tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
 
     # Commands: clamped to the joint limits as the hardware interface clamps them.
@@ -341,17 +340,16 @@ def MakeTailStation(scenario, meshcat=None):
     hydro_args = (builder, plant, design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
                   virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
-                         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, connect_output=False,
-                         reading=hydro.dh_dt_reading)
+                         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading)
     if free:  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
             *hydro_args, swim_params_from(scenario), swimmer, model,
             lateral_dynamics=scenario.swim.lateral_dynamics,
-            surge="lighthill" if scenario.thrust_source == "lighthill" else "net",
-            **{k: v for k, v in hydro_options.items() if k != "connect_output"})
+            surge="lighthill" if scenario.thrust_source == "lighthill" else "net", **hydro_options)
         builder.ExportOutput(split_port(hydrodynamics, "swim_state"), "sim.swim_state")
     else:
-        hydrodynamics = TailHydrodynamics.AddToBuilder(*hydro_args, **hydro_options, state_port=tail_state)
+        hydrodynamics = TailHydrodynamics.AddToBuilder(*hydro_args, **hydro_options, connect_output=False,
+                                                       state_port=tail_state)
     # Exported directly: unconnected (the tethered rig) they have no value, and the loads
     # take still water and a body that does not turn without evaluating anything.
     builder.ExportInput(hydrodynamics.GetInputPort("flow_velocity"), ports.FLOW_VELOCITY)
@@ -401,20 +399,18 @@ def _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, expl
         return
     nv = plant.num_velocities()
     joints = [plant.GetJointByName(joint_name(i), model).velocity_start() for i in range(n)]
-    layout = hydrodynamics.layout()
-    width = max(part.stop for part in layout.values())
-    water = np.zeros((nv, width))  # the loads vector → generalized force
+    layout, loads = hydrodynamics.layout(), hydrodynamics.GetOutputPort("loads")
+    water = np.zeros((nv, loads.size()))  # the loads vector → generalized force
+    back_emf = np.zeros((nv, 2 * n))  # the joints' state → −c_e·v
     for i, row in enumerate(joints):
         water[row, layout["generalized_force"].start + i] = 1.0
+        back_emf[row, n + i] = -explicit_damping[i]
     if swimmer is not None:
         base = plant.GetJointByName("swim", swimmer)
         for i in range(base.num_velocities()):
             water[base.velocity_start() + i, layout["base_force"].start + i] = 1.0
-    back_emf = np.zeros((nv, 2 * n))  # the joints' state → −c_e·v
-    for i, row in enumerate(joints):
-        back_emf[row, n + i] = -explicit_damping[i]
     water_gain = builder.AddNamedSystem("water_loads", MatrixGain(water))
-    builder.Connect(hydrodynamics.GetOutputPort("loads"), water_gain.get_input_port())
+    builder.Connect(loads, water_gain.get_input_port())
     emf_gain = builder.AddNamedSystem("back_emf_explicit", MatrixGain(back_emf))
     builder.Connect(tail_state, emf_gain.get_input_port())
     total = builder.AddNamedSystem("joint_loads", Adder(2, nv))
@@ -494,7 +490,7 @@ class SwimDiagram:
             return
         plant_context = plant.GetMyMutableContextFromRoot(root_context)
         velocities = np.zeros(plant.num_velocities(swimmer))
-        velocities[0] = self.station_parts.initial_speed_m_s  # ẋ of G: the body faces +x_W at ψ = 0
+        velocities[0] = self.scenario.swim.initial_speed_m_s  # ẋ of G: the body faces +x_W at ψ = 0
         plant.SetVelocities(plant_context, swimmer, velocities)
 
     def close(self):
