@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fishdrake.scenario import Scenario
+from fishdrake.scenario import Scenario, tethered_twin
 from fishdrake.species import get_species
 
 DRAG_COEFFICIENTS = (0.8, 1.2, 1.6, 2.0)  # normal C_D of the link shells, the study's range
@@ -198,7 +198,6 @@ def refit_main():
     ``trevally_free`` take the trevally's value (``SHARES``) unless their thrust model
     differs (``trevally_free``'s large-amplitude form), then they are fitted tethered."""
     import argparse
-    import dataclasses
     import datetime
     import pathlib
     import re
@@ -227,7 +226,7 @@ def refit_main():
         if model == thrust_model(load_scenario(scenario_name=species)):
             text = replace_mass(text, name, fits[species])
             continue
-        fit = fit_virtual_mass(dataclasses.replace(scenario, coupling="tethered"))
+        fit = fit_virtual_mass(tethered_twin(scenario))
         print(f"{name:10s} m = {fit['m_kg_m']:.4g} kg/m ({model[0]} form, {model[1]} reading, tethered): mean "
               f"{fit['mean_thrust_n'] * 1e3:.3f} mN (target {fit['target_thrust_n'] * 1e3:.2f}), {fit['runs']} runs")
         text = replace_mass(text, name, fit["m_kg_m"])

@@ -453,12 +453,17 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
     (x, y, ψ, ẋ, ẏ, ψ̇) of the body's centre of mass G in W for the planar base, (x, ẋ)
     for the prismatic one (``swim_dynamics.base_swim_state``). The tail's loads see the
     body's motion: the flow past the tail's base (``rig_flow``: (u, v − x_g·r) in the rig
-    frame) and its turn rate r. ``base_force`` is the base joint's generalized force:
+    frame) and its turn rate r. The base joint's velocity, like the joints', is half a step
+    behind its position in the discrete plant; with ``body_state_previous`` connected it is
+    extrapolated to the position's instant by ``velocity_extrapolation`` as the joints' is,
+    so the body's drag and the flow past the tail are second order in the step (without it
+    the free swimmer's mean speed was first order: +1.29 % at 5 ms with sway and yaw free,
+    +0.23 % with it). ``base_force`` is the base joint's generalized force:
     the water's resultant on the tail moved to G plus the forebody's own loads (eq. 28's
     drag, the sway and yaw damping, the added mass the rigid forebody does not carry:
     ``swim_dynamics.forebody_loads``, whose sway acceleration is the difference of
-    ``body_state`` and ``body_state_previous`` over the step). ``swim_state`` (6) is
-    s = (x, y, ψ, u, v, r). ``surge`` = "lighthill" replaces the tail's resultant along the
+    ``body_state`` and ``body_state_previous`` over the step, explicit and first order).
+    ``swim_state`` (6) is s = (x, y, ψ, u, v, r) at the position's instant. ``surge`` = "lighthill" replaces the tail's resultant along the
     body's axis by the reactive thrust (``thrust_source: lighthill``): the joints still
     feel every load.
     """
@@ -492,13 +497,25 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         x = port.Eval(context).tolist()
         return base_swim_state(x[:self._nb], x[self._nb:])
 
+    def _body_state(self, context):
+        """The swim state s at the plant state's instant: the base joint's v extrapolated as
+        the joints' is (``velocity_extrapolation``)."""
+        nb, k = self._nb, self.velocity_extrapolation
+        x = self._body.Eval(context).tolist()
+        q_base, v_base = x[:nb], x[nb:]
+        if k and self._body_previous.HasValue(context):
+            v_prev = self._body_previous.Eval(context).tolist()[nb:]
+            v_base = [vi + k * (vi - pi) for vi, pi in zip(v_base, v_prev)]
+        return base_swim_state(q_base, v_base)
+
     def _calc_loads(self, context, output):
         q, v = self._joint_state(context)
-        swim = self._swim_state(self._body, context)
+        swim = self._body_state(context)
         values = self._load_values(context, q, v, (rig_flow(swim, self.swim_params), swim[5]))
         sway_rate = 0.0
         if self.lateral_dynamics and self._body_previous.HasValue(context):
-            sway_rate = (swim[4] - self._swim_state(self._body_previous, context)[4]) / self.time_step_s
+            sway_rate = (self._swim_state(self._body, context)[4]
+                         - self._swim_state(self._body_previous, context)[4]) / self.time_step_s
         resultant = values[self._net_slice]
         if self.surge == "lighthill":  # the rig's x is the body's −x: the reactive thrust alone along the axis
             resultant[0] = -values[self._n]
@@ -533,7 +550,16 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
                                        DiscreteTimeDelay(plant.time_step(), 1, 2 * system._nb))
         builder.Connect(body, delay.get_input_port())
         builder.Connect(delay.get_output_port(), system.GetInputPort("body_state_previous"))
+        system.body_previous = delay
         return system
+
+    def start_body_history(self, root_context, body_state):
+        """Fills the ``body_state_previous`` delay (from ``AddToBuilder``) in ``root_context``
+        with the base joint's initial (q, v) ``body_state``: a body started at speed U₀ has
+        moved at U₀ before, and a zero history would extrapolate its first step to 1.5·U₀."""
+        context = self.body_previous.GetMyMutableContextFromRoot(root_context)
+        size = context.get_discrete_state_vector().size()
+        context.SetDiscreteState(np.tile(np.asarray(body_state, dtype=float), size // len(body_state)))
 
 
 def split_port(system, part):

@@ -415,6 +415,22 @@ def thrust_model(scenario):
     return scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading
 
 
+def tethered_twin(scenario):
+    """``scenario`` on the rig (coupling tethered, U = 0), for its tethered datum (the mean
+    load-cell thrust a virtual mass is fitted to). A free scenario's step choices are for
+    its mean speed (``trevally_free`` ships 200 steps per period); the tethered mean is a
+    small difference that needs the tethered floor, so its twin's plant step is at most
+    ``SimulatedTail``'s default and its period holds at least the default's
+    ``min_steps_per_period``."""
+    twin = dataclasses.replace(scenario, coupling="tethered")
+    if scenario.coupling != "free" or not isinstance(scenario.driver, SimulatedTail):
+        return twin
+    default, driver = SimulatedTail(), scenario.driver
+    return dataclasses.replace(twin, driver=dataclasses.replace(
+        driver, time_step_s=min(driver.time_step_s, default.time_step_s),
+        min_steps_per_period=max(driver.min_steps_per_period, default.min_steps_per_period)))
+
+
 @functools.lru_cache(maxsize=None)
 def _shipped_fits(species):
     """((fit scenario, as it runs), …) of the shipped fits of ``species``: its own scenario,
@@ -428,7 +444,7 @@ def _shipped_fits(species):
         other = load_scenario(scenario_name=name)
         if other.species == species and thrust_model(other) != thrust_model(shipped) \
                 and other.hydro.virtual_mass_kg_m is not None:
-            fits.append(dataclasses.replace(other, coupling="tethered"))
+            fits.append(tethered_twin(other))
     return tuple((fit, commensurate_scenario(fit)) for fit in fits)
 
 
@@ -449,9 +465,11 @@ def virtual_mass_fit_differences(scenario):
         fits = _shipped_fits(scenario.species)
     except ValueError:
         return [f"no shipped {scenario.species} scenario to compare with"]
+    # A free run's tethered datum runs at the tethered twin's step (``tethered_twin``).
+    probe = dataclasses.replace(scenario, driver=tethered_twin(scenario).driver)
     answers = [[f"{f.name} differs" for f in dataclasses.fields(Scenario)
-                if f.name not in FIT_NEUTRAL_FIELDS and getattr(scenario, f.name) != getattr(fit, f.name)
-                and getattr(scenario, f.name) != getattr(as_run, f.name)]
+                if f.name not in FIT_NEUTRAL_FIELDS and getattr(probe, f.name) != getattr(fit, f.name)
+                and getattr(probe, f.name) != getattr(as_run, f.name)]
                for fit, as_run in fits if np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9)]
     if not answers:
         shipped = fits[0][0].hydro.virtual_mass_kg_m

@@ -22,7 +22,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 
 from fishdrake import ports, servo
 from fishdrake.kinematics import fit_first_harmonic
-from fishdrake.scenario import SimulatedTail
+from fishdrake.scenario import SimulatedTail, tethered_twin
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
                                swim_params_from, swim_runs_in_loop, tail_design_from, thrust_port, virtual_mass_from)
 from fishdrake.sensors import describe as describe_sensor
@@ -640,8 +640,8 @@ def with_model(scenario, thrust_form, dh_dt_reading, virtual_mass_kg_m=None, lat
 
 
 def tethered_mean_thrust(scenario):
-    """The scenario's mean load-cell thrust on the rig (coupling tethered, U = 0) [N]."""
-    return run(dataclasses.replace(scenario, coupling="tethered")).summary.mean_thrust_n
+    """The scenario's mean load-cell thrust on the rig (``scenario.tethered_twin``) [N]."""
+    return run(tethered_twin(scenario)).summary.mean_thrust_n
 
 
 def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switch_lateral=True):
@@ -673,7 +673,7 @@ def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switc
             if (form, reading) == own and scenario.hydro.virtual_mass_kg_m is not None:
                 fits[form, reading] = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario)
             else:
-                fit = fit_virtual_mass(dataclasses.replace(model, coupling="tethered"))
+                fit = fit_virtual_mass(tethered_twin(model))
                 fits[form, reading] = fit["m_kg_m"], True, fit["mean_thrust_n"]
         m, fitted, thrust = fits[form, reading]
         free = run(with_model(scenario, form, reading, m, lateral)).summary

@@ -492,6 +492,8 @@ class SwimDiagram:
         velocities = np.zeros(plant.num_velocities(swimmer))
         velocities[0] = self.scenario.swim.initial_speed_m_s  # ẋ of G: the body faces +x_W at ψ = 0
         plant.SetVelocities(plant_context, swimmer, velocities)
+        self.station_parts.hydrodynamics.start_body_history(
+            root_context, plant.GetPositionsAndVelocities(plant_context, swimmer))
 
     def close(self):
         """Releases hardware this diagram opened (torque off, ports closed)."""

@@ -143,19 +143,25 @@ def test_the_tail_moves_the_body_but_not_the_swimmers_centre_of_mass():
     assert recoil.min() > 3 * drift and recoil.max() > 3e-3
 
 
-@pytest.mark.parametrize("drive", ["", "amplitude_scale: 1.3, "])
-def test_free_mean_speed_is_converged_at_the_default_step(drive):
-    """The 5 ms step against the step → 0 limit extrapolated from 2.5 and 1.25 ms (first
-    order: L ≈ 2·U(h/4) − U(h/2)): the mean speed of the last period within 1 %, for the
-    shipped drive and for the one scaled ×1.3, which drives the servos into their clamp and
-    the fin past 90°. Started near cruise so 20 s is enough for every step to settle alike."""
+@pytest.mark.parametrize("drive", ["swim: {initial_speed_m_s: 0.1}",
+                                   "amplitude_scale: 1.3, swim: {initial_speed_m_s: 0.1}",
+                                   "swim: {initial_speed_m_s: 0.04, lateral_dynamics: true}"])
+def test_free_mean_speed_is_converged_at_the_shipped_step(drive):
+    """The shipped step (T/200) against the step → 0 limit extrapolated from T/400 and
+    T/800 (first order: L ≈ 2·U(h/4) − U(h/2)): the mean speed of the last period within
+    1 %, for the shipped drive, for the one scaled ×1.3, which drives the servos into their
+    clamp and the fin past 90°, and with sway and yaw free (the body's velocity extrapolated
+    to its position's instant: first order it was 1.3 % off at 5 ms). Started near cruise
+    so 20 s is enough for every step to settle alike."""
+    shipped = commensurate_scenario(_free(f"duration_s: 20.0, {drive}")).driver.time_step_s
+    assert shipped == pytest.approx(1 / 0.75 / 200)  # the shipped floor of 200 steps per period
     speeds = {}
-    for step in (5e-3, 2.5e-3, 1.25e-3):  # exactly these steps (not shortened to a fraction of the period)
-        scenario = _free(f"duration_s: 20.0, {drive}swim: {{initial_speed_m_s: 0.1}}, "
-                         f"driver: !SimulatedTail {{time_step_s: {step}, commensurate_step: false}}")
+    for step in (shipped, shipped / 2, shipped / 4):  # exactly these steps, whatever the floor
+        scenario = _free(f"duration_s: 20.0, {drive}, "
+                         f"driver: !SimulatedTail {{time_step_s: {step!r}, commensurate_step: false}}")
         speeds[step] = run(scenario).summary.steady_speed_m_s
-    limit = 2 * speeds[1.25e-3] - speeds[2.5e-3]
-    assert speeds[5e-3] == pytest.approx(limit, rel=0.01)
+    limit = 2 * speeds[shipped / 4] - speeds[shipped / 2]
+    assert speeds[shipped] == pytest.approx(limit, rel=0.01)
 
 
 def test_a_larger_drive_swims_faster_but_less_than_in_proportion():

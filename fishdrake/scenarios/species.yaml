@@ -62,6 +62,13 @@ trevally_free:
     virtual_mass_kg_m: 0.1959
   swim:
     J_bz_kg_m2: 0.0154
+  # 200 steps per period (6.67 ms at 0.75 Hz), not the tethered 400: the tethered floor
+  # guards the load cell's small mean, while a free run's result is its mean speed, which
+  # is within 0.2 % of the step → 0 limit here (0.3 % at amplitude ×1.3 and with sway and
+  # yaw free; tests/test_free_swimming.py) at half the cost of 400.
+  driver: !SimulatedTail
+    time_step_s: 0.0066667
+    min_steps_per_period: 200
 
 # Defaults only (first principles: m from eq. 21).
 defaults: {}
