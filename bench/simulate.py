@@ -22,11 +22,9 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
   end to end; mujoco free: the same chain behind a body that slides in x and y and turns
   about z, MuJoCo's ellipsoid fluid model on body and links, ``implicitfast`` at 1 ms, end
   time checked.
-* loads held constant: the full and the free diagrams with ``hydrodynamics.tail_loads``
-  (the physics of every water load) replaced by its first result, so each step still makes
-  the same Python call but computes nothing: the most that compiling the loads' physics
-  could save (issue 18's deliverable 4 asks for compiled loads only if they are what
-  stands between the diagram and its targets).
+* python loads: the full and the free diagrams with ``hydro.loads_kernel: python``, the
+  readable reference composition of the loads, beside the compiled default
+  (``fishdrake.loads_kernel``, issue 18's deliverable 4): what compiling them saved.
 * mujoco: the three links as capsule-like boxes with MuJoCo's ellipsoid fluid model, the
   same joint stiffness and damping as position actuators, ``implicitfast`` at 1 ms; a run
   counts only if MuJoCo's time reached the end (its Euler integrator diverges on this
@@ -36,12 +34,12 @@ Each timing is the best of ``repeats``, the cases run round-robin (time.perf_cou
 the same load on a shared machine. The last line is one JSON
 object: bare_rt, full_rt, periodic_rt, mujoco_rt, free_rt (``run`` of the shipped
 trevally_free scenario end to end), mujoco_free_rt (real-time factors; null when not run),
-full_over_bare_cost, full_loads_held_over_bare_cost, free_loads_held_rt, thrust_error_percent,
+full_over_bare_cost, full_python_loads_over_bare_cost, free_python_loads_rt, thrust_error_percent,
 speed_error_percent.
 """
 
 import argparse
-import contextlib
+import dataclasses
 import json
 import time
 
@@ -235,32 +233,6 @@ def mujoco_free_wall(scenario, duration):
     return wall
 
 
-@contextlib.contextmanager
-def loads_held_constant():
-    """Inside, every water load is the first one computed (``forces.tail_loads`` memoized
-    on nothing): the systems' Python calls stay, their physics costs nothing."""
-    import fishdrake.forces as forces
-
-    original, first = forces.tail_loads, []
-
-    def held(*args, **kwargs):
-        if not first:
-            first.append(original(*args, **kwargs))
-        tau, net, drag, thrust, tip = first[0]
-        return list(tau), net, drag, thrust, tip
-
-    forces.tail_loads = held
-    try:
-        yield
-    finally:
-        forces.tail_loads = original
-
-
-def held_wall(timer):
-    with loads_held_constant():
-        return timer()
-
-
 def free_run_wall(scenario, results):
     start = time.perf_counter()
     results["free"] = run(scenario).summary
@@ -286,9 +258,10 @@ def main():
     free_scenario = load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: {args.duration}}}")
     timers["free"] = lambda: free_run_wall(free_scenario, results)
     timers["mujoco_free"] = lambda: mujoco_free_wall(free_scenario, args.duration)
-    timers["full_held"] = lambda: held_wall(lambda: advance_wall(MakeSwimDiagram(scenario).diagram, scenario,
-                                                                 args.duration))
-    timers["free_held"] = lambda: held_wall(lambda: free_run_wall(free_scenario, {}))
+    python_scenario, python_free = (dataclasses.replace(s, hydro=dataclasses.replace(s.hydro, loads_kernel="python"))
+                                    for s in (scenario, free_scenario))
+    timers["full_python"] = lambda: advance_wall(MakeSwimDiagram(python_scenario).diagram, scenario, args.duration)
+    timers["free_python"] = lambda: free_run_wall(python_free, {})
     wall = best_interleaved(timers, args.repeats)
     bare_wall, empty_wall, full_wall = wall["bare"], wall["empty"], wall["full"]
     bare_rt, full_rt = args.duration / bare_wall, args.duration / full_wall
@@ -318,10 +291,10 @@ def main():
                                           if mujoco_free_rt is None else
                                           f"{mujoco_free_rt:7.1f}× real time ({wall['mujoco_free']:.3f} s; its "
                                           f"speed at the end {mujoco_free_wall.speed * 100:.1f} cm/s)"))
-    full_held, free_held = wall["full_held"], wall["free_held"]
-    print(f"loads held constant        : full diagram {args.duration / full_held:7.1f}× real time, cost / bare "
-          f"{full_held / bare_wall:.2f}; free run {args.duration / free_held:7.1f}× ({free_held:.3f} s): the floor "
-          "compiled loads could reach")
+    full_python, free_python = wall["full_python"], wall["free_python"]
+    print(f"python loads (reference)   : full diagram {args.duration / full_python:7.1f}× real time, cost / bare "
+          f"{full_python / bare_wall:.2f}; free run {args.duration / free_python:7.1f}× ({free_python:.3f} s); "
+          "the rows above run the compiled loads")
 
     fine = {}
     for factor in (2, 4):
@@ -351,8 +324,8 @@ def main():
                       "free_rt": round(free_rt, 2),
                       "mujoco_free_rt": None if mujoco_free_rt is None else round(mujoco_free_rt, 2),
                       "full_over_bare_cost": round(full_wall / bare_wall, 3),
-                      "full_loads_held_over_bare_cost": round(full_held / bare_wall, 3),
-                      "free_loads_held_rt": round(args.duration / free_held, 2),
+                      "full_python_loads_over_bare_cost": round(full_python / bare_wall, 3),
+                      "free_python_loads_rt": round(args.duration / free_python, 2),
                       "thrust_error_percent": round(errors["mean_thrust_n"], 3),
                       "speed_error_percent": round(errors["steady_speed_m_s"], 3)}))
 

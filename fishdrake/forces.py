@@ -21,7 +21,7 @@ from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from fishdrake.swim_dynamics import base_generalized_force, base_swim_state, forebody_loads, rig_flow
-from fishdrake.hydrodynamics import (DH_DT_READINGS, THRUST_FORMS, WATER_DENSITY_KG_M3, planar_panel_drag,
+from fishdrake.hydrodynamics import (DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS, WATER_DENSITY_KG_M3, planar_panel_drag,
                                      tail_loads, trailing_edge_thrust)
 
 
@@ -37,6 +37,14 @@ class DragPanel:
     axial_area_m2: float
     normal_cd: float
     axial_cd: float
+
+
+def loads_kernel_module():
+    """``fishdrake.loads_kernel``, imported on first use (numba's import and the kernels'
+    first compilation are paid only by a process that builds a compiled system)."""
+    from fishdrake import loads_kernel
+
+    return loads_kernel
 
 
 def _check_model(form, reading, virtual_mass_kg_m):
@@ -292,9 +300,13 @@ class TailHydrodynamics(LeafSystem):
     """
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
-                 rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, reading="material"):
+                 rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, reading="material",
+                 kernel="compiled"):
         super().__init__()
         _check_model(form, reading, virtual_mass_kg_m)
+        if kernel not in LOADS_KERNELS:
+            raise ValueError(f"loads kernel = {kernel!r} is not allowed; choose one of {', '.join(LOADS_KERNELS)}")
+        self.kernel = kernel
         self.reading = reading
         self.link_lengths = tuple(float(x) for x in link_lengths)
         n = len(self.link_lengths)
@@ -310,6 +322,10 @@ class TailHydrodynamics(LeafSystem):
         self.form, self.rho, self.apply_drag = form, float(rho), bool(apply_drag)
         self.velocity_extrapolation = float(velocity_extrapolation)
         self._n = n
+        self._lengths = np.array(self.link_lengths)
+        self._panel_table = np.array(self._panel_args, dtype=float).reshape(-1, 7)
+        self._codes = (loads_kernel_module().FORM_CODES[form], loads_kernel_module().READING_CODES[reading]) \
+            if kernel == "compiled" else None
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
         self._state = self.DeclareVectorInputPort("state", 2 * n)
         self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)
@@ -379,13 +395,31 @@ class TailHydrodynamics(LeafSystem):
         return values
 
     def _calc_loads(self, context, output):
+        if self.kernel == "compiled":
+            x, previous, k = self._kernel_state(context)
+            flow, yaw_rate = self._flow_and_yaw_rate(context)
+            out = np.empty(output.size())
+            loads_kernel_module().tail_loads_into(
+                out, self._lengths, x, previous, k, flow[0], flow[1], yaw_rate, self._panel_table,
+                self.virtual_mass(context), *self._codes, self.rho, self.apply_drag)
+            output.SetFromVector(out)
+            return
         q, v = self._joint_state(context)
         output.SetFromVector(self._load_values(context, q, v))
+
+    def _kernel_state(self, context):
+        """(x, x_previous, extrapolation) for the compiled kernel: the joints' state, the one a
+        step earlier (``x`` itself when unconnected) and the factor (0 when unconnected)."""
+        x = self._state.Eval(context)
+        k = self.velocity_extrapolation
+        if k and self._previous.HasValue(context):
+            return x, self._previous.Eval(context), k
+        return x, x, 0.0
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                      rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
-                     connect_output=True, reading="material", state_port=None):
+                     connect_output=True, reading="material", state_port=None, kernel="compiled"):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
         torques to the plant; a discrete plant's previous state comes through a
         ``DiscreteTimeDelay`` of one step. Also adds ``{name}_split``, a C++
@@ -393,7 +427,7 @@ class TailHydrodynamics(LeafSystem):
         through ``split_port(builder, system, part)`` and each step costs one Python call.
         ``state_port``: the joints' (q, v) output (default the plant's whole state)."""
         system = TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                                   velocity_extrapolation, reading)
+                                   velocity_extrapolation, reading, kernel)
         return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port)
 
 
@@ -470,7 +504,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params, time_step_s,
                  form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5,
-                 reading="material", lateral_dynamics=True, surge="net"):
+                 reading="material", lateral_dynamics=True, surge="net", kernel="compiled"):
         if not np.isfinite(time_step_s) or time_step_s <= 0:
             raise ValueError(f"time_step_s = {time_step_s!r} must be finite and > 0 s")
         if surge not in ("net", "lighthill"):
@@ -479,8 +513,11 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         self.lateral_dynamics, self.surge = bool(lateral_dynamics), surge
         self._nb = 3 if self.lateral_dynamics else 1
         super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                         velocity_extrapolation, reading)
+                         velocity_extrapolation, reading, kernel)
         self._net_slice = self.layout()["net_force"]
+        p = swim_params
+        self._swim_table = np.array([p.center_of_mass_ahead_m, p.drag_factor, p.Y_am_kg - p.X_am_kg,
+                                     *p.damping_coefficients])
 
     def _declare_swim_state(self):
         self._body = self.DeclareVectorInputPort("body_state", 2 * self._nb)
@@ -509,6 +546,17 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         return base_swim_state(q_base, v_base)
 
     def _calc_loads(self, context, output):
+        if self.kernel == "compiled":
+            x, previous, k = self._kernel_state(context)
+            body = self._body.Eval(context)
+            has_previous = self._body_previous.HasValue(context)
+            out = np.empty(output.size())
+            loads_kernel_module().swimming_loads_into(
+                out, self._lengths, x, previous, k, body, self._body_previous.Eval(context) if has_previous else body,
+                has_previous, self._nb, self._panel_table, self.virtual_mass(context), *self._codes, self.rho,
+                self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill")
+            output.SetFromVector(out)
+            return
         q, v = self._joint_state(context)
         swim = self._body_state(context)
         values = self._load_values(context, q, v, (rig_flow(swim, self.swim_params), swim[5]))
@@ -529,7 +577,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
                      body_instance, tail_instance, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True,
                      velocity_extrapolation=0.5, name="hydrodynamics", reading="material", lateral_dynamics=True,
-                     surge="net"):
+                     surge="net", kernel="compiled"):
         """As ``TailHydrodynamics.AddToBuilder`` for a discrete plant whose model instance
         ``body_instance`` holds the swimmer's base joint and ``tail_instance`` the tail's
         joints (the body's state one step earlier comes through a ``DiscreteTimeDelay``).
@@ -542,7 +590,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
                              "(time_step > 0)")
         system = SwimmingTailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
                                            plant.time_step(), form, rho, apply_drag, velocity_extrapolation, reading,
-                                           lateral_dynamics, surge)
+                                           lateral_dynamics, surge, kernel)
         _wire_tail_hydrodynamics(builder, plant, system, name, False, plant.get_state_output_port(tail_instance))
         body = plant.get_state_output_port(body_instance)
         builder.Connect(body, system.GetInputPort("body_state"))

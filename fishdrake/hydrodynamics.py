@@ -33,6 +33,10 @@ THRUST_FORMS = ("thesis", "full_w", "large_amplitude")
 #: along x taken out). On Table 5.1's drives their mean squares differ 2.2× (trevally),
 #: 4.2× (butterfish) and 1.06× (boxfish).
 DH_DT_READINGS = ("material", "eulerian")
+#: How the systems of ``fishdrake.forces`` evaluate ``tail_loads`` each step: "compiled"
+#: (``fishdrake.loads_kernel``, the same operations compiled by numba) or "python" (this
+#: module's functions, the reference).
+LOADS_KERNELS = ("compiled", "python")
 
 
 def lighthill_thrust(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesis"):

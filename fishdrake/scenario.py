@@ -17,7 +17,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from fishdrake.controllers import GOAL_RATE_RULES, SERVO_SCHEMES
-from fishdrake.hydrodynamics import DH_DT_READINGS, THRUST_FORMS
+from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
@@ -61,6 +61,9 @@ class HydroConfig:
     # How eq. (20)'s ∂h/∂t is read: "material" (the tip's own lateral velocity) or
     # "eulerian" (the rate at the tip's fixed abscissa, ẏ − tan γ·ẋ); hydrodynamics.DH_DT_READINGS.
     dh_dt_reading: str = "material"
+    # How the simulated tail evaluates these loads each step: "compiled" (fishdrake.loads_kernel,
+    # numba; about 5× cheaper) or "python" (the readable reference it is tested against).
+    loads_kernel: str = "compiled"
     # Virtual mass per length m [kg/m]; unset → eq. (21) from the fin width and beta.
     virtual_mass_kg_m: Optional[float] = None
     beta: float = 1.0  # added-mass coefficient of eq. (21) ("close to unity")
@@ -220,6 +223,7 @@ def validate_scenario(scenario):
     _choice("servo.controller", scenario.servo.controller, CONTROLLERS)
     _choice("hydro.thrust_form", scenario.hydro.thrust_form, THRUST_FORMS)
     _choice("hydro.dh_dt_reading", scenario.hydro.dh_dt_reading, DH_DT_READINGS)
+    _choice("hydro.loads_kernel", scenario.hydro.loads_kernel, LOADS_KERNELS)
     _positive("duration_s", scenario.duration_s)
     _positive("log_period_s", scenario.log_period_s)
     if not np.isfinite(scenario.amplitude_scale) or scenario.amplitude_scale < 0:

@@ -340,7 +340,8 @@ def MakeTailStation(scenario, meshcat=None):
     hydro_args = (builder, plant, design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
                   virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
-                         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading)
+                         velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading,
+                         kernel=hydro.loads_kernel)
     if free:  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
             *hydro_args, swim_params_from(scenario), swimmer, model,

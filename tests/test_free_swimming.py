@@ -67,15 +67,24 @@ def test_swimming_loads_are_the_tethered_loads_in_the_body_flow(form, reading):
     np.testing.assert_allclose(loads[0][layout["base_force"]], expected, rtol=1e-12)
 
 
-def test_one_load_evaluation_per_step(monkeypatch):
-    """The water's loads on the tail and on the body come from one Python evaluation per
-    plant step."""
+@pytest.mark.parametrize("kernel", ["compiled", "python"])
+def test_one_load_evaluation_per_step(monkeypatch, kernel):
+    """The water's loads on the tail and on the body come from one evaluation per plant
+    step, compiled or in Python."""
+    import types
+
     import fishdrake.forces as forces
 
     calls = []
-    original = forces.tail_loads
-    monkeypatch.setattr(forces, "tail_loads", lambda *a, **k: calls.append(1) or original(*a, **k))
-    scenario = _free("duration_s: 2.0")
+    if kernel == "python":
+        original = forces.tail_loads
+        monkeypatch.setattr(forces, "tail_loads", lambda *a, **k: calls.append(1) or original(*a, **k))
+    else:
+        module = forces.loads_kernel_module()
+        counted = types.SimpleNamespace(**{name: getattr(module, name) for name in dir(module)})
+        counted.swimming_loads_into = lambda *a: calls.append(1) or module.swimming_loads_into(*a)
+        monkeypatch.setattr(forces, "loads_kernel_module", lambda: counted)
+    scenario = _free("duration_s: 2.0, hydro: {loads_kernel: %s}" % kernel)
     result = run(scenario)
     steps = round(scenario.duration_s / result.summary.time_step_s)  # the step that ran
     assert steps <= len(calls) <= steps + 2

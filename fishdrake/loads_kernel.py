@@ -1,0 +1,215 @@
+"""The hydrodynamic loads of one step, compiled: ``hydrodynamics.tail_loads`` and the free
+swimmer's body loads (``swim_dynamics.base_swim_state``, ``forebody_loads``,
+``base_generalized_force``) as numba kernels that write a ``TailHydrodynamics`` ``loads``
+vector in place.
+
+The Python functions stay the reference: they are the readable physics, and
+``tests/test_loads_kernel.py`` holds these kernels to them within 1e-12 over random states
+of every thrust form and ∂h/∂t reading. The kernels repeat their operations in the same
+order, so they agree to rounding. They exist because a Drake step calls the loads once,
+from Python, and the Python composition of plain floats costs about 40 µs a step against
+about 60 µs for the plant itself (``bench/simulate.py``); compiled, the call is a few µs.
+
+numba compiles on the first call (``cache=True`` keeps the machine code beside this file,
+or in numba's cache folder where that is read-only), so the first system built in a fresh
+installation waits about 2 s once. ``HydroConfig.loads_kernel`` = "python" runs the
+reference instead.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: ``TailHydrodynamics``' thrust forms and readings as the kernels' integer codes.
+FORM_CODES = {"thesis": 0, "full_w": 1, "large_amplitude": 2}
+READING_CODES = {"material": 0, "eulerian": 1}
+
+
+@njit(cache=True)
+def _poly_integrals(a, b, p, q):
+    d1, d2, d3, d4 = q - p, (q * q - p * p), (q**3 - p**3), (q**4 - p**4)
+    u2 = a * a * d1 + a * b * d2 + b * b * d3 / 3.0
+    su2 = a * a * d2 / 2.0 + 2.0 * a * b * d3 / 3.0 + b * b * d4 / 4.0
+    u3 = a**3 * d1 + 1.5 * a * a * b * d2 + a * b * b * d3 + b**3 * d4 / 4.0
+    return u2, su2, u3
+
+
+@njit(cache=True)
+def _panel_drag(vx, vy, omega, heading, start_m, end_m, normal_area_m2, axial_area_m2, normal_cd, axial_cd, rho):
+    c, s = math.cos(heading), math.sin(heading)
+    v_axial = vx * c + vy * s
+    a = -vx * s + vy * c
+    length = end_m - start_m
+    root = -a / omega if omega != 0.0 else start_m
+    if start_m < root < end_m:
+        inner_u2, inner_su2, inner_u3 = _poly_integrals(a, omega, start_m, root)
+        outer_u2, outer_su2, outer_u3 = _poly_integrals(a, omega, root, end_m)
+        sign = 1.0 if a + omega * 0.5 * (start_m + root) >= 0.0 else -1.0
+        int_u2 = sign * (inner_u2 - outer_u2)
+        int_su2 = sign * (inner_su2 - outer_su2)
+        int_u3 = sign * (inner_u3 - outer_u3)
+    else:
+        sign = 1.0 if a + omega * 0.5 * (start_m + end_m) >= 0.0 else -1.0
+        int_u2, int_su2, int_u3 = _poly_integrals(a, omega, start_m, end_m)
+        int_u2, int_su2, int_u3 = sign * int_u2, sign * int_su2, sign * int_u3
+    kn = 0.5 * rho * normal_cd * normal_area_m2 / length
+    ka = 0.5 * rho * axial_cd * axial_area_m2
+    f_normal = -kn * int_u2
+    f_axial = -ka * abs(v_axial) * v_axial
+    torque = -kn * int_su2
+    power = -kn * int_u3 + f_axial * v_axial
+    return f_axial * c - f_normal * s, f_axial * s + f_normal * c, torque, power
+
+
+@njit(cache=True)
+def _edge_thrust(vx, vy_material, heading, flow_x, virtual_mass_kg_m, form, reading):
+    c, s = math.cos(heading), math.sin(heading)
+    vy = vy_material
+    if reading == 1:
+        vy = vy - s / max(c, 1e-3) * (vx + flow_x)
+    w = -vx * s + vy_material * c
+    if form == 2:
+        return virtual_mass_kg_m * (w * vy - 0.5 * w * w * math.cos(heading))
+    dh_dx = s / max(c, 1e-3)
+    wt = vy if form == 0 else vy + flow_x * dh_dx
+    return 0.5 * virtual_mass_kg_m * (wt * wt - flow_x * flow_x * dh_dx * dh_dx)
+
+
+@njit(cache=True)
+def tail_loads_into(out, link_lengths, x, x_previous, extrapolation, flow_x, flow_y, yaw_rate, panels,
+                    virtual_mass_kg_m, form, reading, rho, apply_drag):
+    """``hydrodynamics.tail_loads`` for the joints' state ``x`` = (q, v) (2N), v taken at
+    q's instant as v + ``extrapolation``·(v − v_prev) from ``x_previous`` (pass
+    ``extrapolation`` 0 without one), written into ``out`` in ``TailHydrodynamics.layout``'s
+    order: [τ (N) | T | tip (4) | drag (3P) | power | resultant (3)]. ``panels`` (P, 7):
+    link index, start, end, normal area, axial area, C_n, C_a; ``form`` and ``reading``:
+    ``FORM_CODES``, ``READING_CODES``."""
+    n = link_lengths.shape[0]
+    p_count = panels.shape[0]
+    gammas = np.empty(n)
+    omegas = np.empty(n)
+    ox = np.empty(n)
+    oy = np.empty(n)
+    ovx = np.empty(n)
+    ovy = np.empty(n)
+    heading = omega = px = py = vx = vy = 0.0
+    for i in range(n):
+        vi = x[n + i]
+        if extrapolation != 0.0:
+            vi = vi + extrapolation * (vi - x_previous[n + i])
+        heading += x[i]
+        omega += vi
+        gammas[i] = heading
+        omegas[i] = omega
+        ox[i] = px
+        oy[i] = py
+        ovx[i] = vx
+        ovy[i] = vy
+        c, s = math.cos(heading), math.sin(heading)
+        length = link_lengths[i]
+        px, py = px + length * c, py + length * s
+        vx, vy = vx - length * s * omega, vy + length * c * omega
+    link_fx = np.zeros(n)
+    link_fy = np.zeros(n)
+    link_mz = np.zeros(n)
+    drag_start = n + 5
+    power_sum = 0.0
+    for k in range(p_count):
+        i = int(panels[k, 0])
+        fx, fy, tz, power = _panel_drag(ovx[i] - yaw_rate * oy[i] - flow_x, ovy[i] + yaw_rate * ox[i] - flow_y,
+                                        omegas[i] + yaw_rate, gammas[i], panels[k, 1], panels[k, 2], panels[k, 3],
+                                        panels[k, 4], panels[k, 5], panels[k, 6], rho)
+        out[drag_start + 3 * k] = fx
+        out[drag_start + 3 * k + 1] = fy
+        out[drag_start + 3 * k + 2] = tz
+        power_sum += power
+        if apply_drag:
+            link_fx[i] += fx
+            link_fy[i] += fy
+            link_mz[i] += tz + ox[i] * fy - oy[i] * fx
+    last = n - 1
+    length = link_lengths[last]
+    c, s = math.cos(gammas[last]), math.sin(gammas[last])
+    tip_x, tip_y = ox[last] + length * c, oy[last] + length * s
+    tip_vx = ovx[last] - omegas[last] * length * s
+    tip_vy = ovy[last] + omegas[last] * length * c
+    thrust = _edge_thrust(tip_vx - yaw_rate * tip_y - flow_x, tip_vy + yaw_rate * tip_x - flow_y, gammas[last],
+                          flow_x, virtual_mass_kg_m, form, reading)
+    link_fx[last] -= thrust
+    link_mz[last] += tip_y * thrust
+    fx = fy = mz = 0.0
+    for j in range(last, -1, -1):
+        fx += link_fx[j]
+        fy += link_fy[j]
+        mz += link_mz[j]
+        out[j] = mz - (ox[j] * fy - oy[j] * fx)
+    out[n] = thrust
+    out[n + 1] = tip_x
+    out[n + 2] = tip_y
+    out[n + 3] = tip_vx
+    out[n + 4] = tip_vy
+    end = drag_start + 3 * p_count
+    out[end] = power_sum
+    out[end + 1] = fx
+    out[end + 2] = fy
+    out[end + 3] = mz
+
+
+@njit(cache=True)
+def _swim_state(body, nb, velocity_scale, body_previous):
+    """s = (x, y, ψ, u, v, r) of ``base_swim_state``, the base's v extrapolated by
+    ``velocity_scale`` from ``body_previous`` (0: as it is)."""
+    s = np.zeros(6)
+    if nb == 1:
+        s[0] = body[0]
+        s[3] = body[1] + velocity_scale * (body[1] - body_previous[1])
+        return s
+    xd = body[3] + velocity_scale * (body[3] - body_previous[3])
+    yd = body[4] + velocity_scale * (body[4] - body_previous[4])
+    r = body[5] + velocity_scale * (body[5] - body_previous[5])
+    c, sn = math.cos(body[2]), math.sin(body[2])
+    s[0], s[1], s[2] = body[0], body[1], body[2]
+    s[3] = c * xd + sn * yd
+    s[4] = c * yd - sn * xd
+    s[5] = r
+    return s
+
+
+@njit(cache=True)
+def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, body_previous, has_previous, nb,
+                        panels, virtual_mass_kg_m, form, reading, rho, apply_drag, swim, time_step_s, surge_lighthill):
+    """``SwimmingTailHydrodynamics``' loads vector: ``tail_loads_into`` in the body's flow,
+    then the base joint's generalized force (nb) and the swim state (6). ``body`` and
+    ``body_previous``: the base joint's (q, v) now and one step earlier; ``swim`` = (x_g,
+    ½ρC_D S_A, ΔY = Y_am − X_am, Y_v, Y_vv, N_r, N_rr) (``SwimParams``)."""
+    k = extrapolation if has_previous else 0.0
+    s = _swim_state(body, nb, k, body_previous)
+    x_g = swim[0]
+    tail_loads_into(out, link_lengths, x, x_previous, extrapolation, s[3], s[4] - x_g * s[5], s[5], panels,
+                    virtual_mass_kg_m, form, reading, rho, apply_drag)
+    n = link_lengths.shape[0]
+    net = n + 5 + 3 * panels.shape[0] + 1
+    sway_rate = 0.0
+    if nb == 3 and has_previous:
+        sway_rate = (_swim_state(body, nb, 0.0, body_previous)[4]
+                     - _swim_state(body_previous, nb, 0.0, body_previous)[4]) / time_step_s
+    fx_rig = -out[n] if surge_lighthill else out[net]
+    fy_rig, mz = out[net + 1], out[net + 2]
+    u, v, r = s[3], s[4], s[5]
+    excess = swim[2]
+    sway_damping = -(swim[3] + swim[4] * abs(v)) * v
+    yaw_damping = -(swim[5] + swim[6] * abs(r)) * r
+    body_x = -excess * v * r - swim[1] * u * abs(u)
+    body_y = excess * sway_rate + sway_damping
+    body_z = excess * u * v + yaw_damping
+    c, sn = math.cos(s[2]), math.sin(s[2])
+    fx, fy = -(c * fx_rig - sn * fy_rig), -(sn * fx_rig + c * fy_rig)
+    dx, dy = -x_g * c, -x_g * sn
+    base = net + 3
+    out[base] = fx + c * body_x - sn * body_y
+    if nb == 3:
+        out[base + 1] = fy + sn * body_x + c * body_y
+        out[base + 2] = mz + dx * fy - dy * fx + body_z
+    for i in range(6):
+        out[base + nb + i] = s[i]
