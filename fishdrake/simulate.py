@@ -28,7 +28,7 @@ from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajecto
 from fishdrake.sensors import describe as describe_sensor
 from fishdrake.sensors import sense_load_cell
 from fishdrake.swim_dynamics import simulate_swim, steady_speed
-from fishdrake.tail_model import linear_momentum
+from fishdrake.tail_model import linear_momentum, moving_base_momentum
 from fishdrake.trajectory_source import ramped_state
 from fishdrake.tail_design import BODY_LENGTH_M
 
@@ -275,34 +275,69 @@ def _collect(swim, context, names=None):
     return signals_from_raw(swim.scenario, logs, swim.raw_layout) if raw else logs
 
 
-def rig_reaction_from_state(design, time_s, q, v, applied_force_x):
+def rig_reaction_from_state(design, time_s, q, v, applied_force_x, base_velocity=None, base_rate=None):
     """The load cell's reading [N] from a discrete plant's state logged at every step:
-    the weld's reaction R = dP/dt − F with P the chain's linear momentum
+    the weld's reaction R = dP/dt − F with P the tail's linear momentum in the rig's axes
     (``tail_model.linear_momentum``) and F the applied loads' resultant. The plant moves q
     with the step's new v, so P is formed at each step's middle, P[k+½] = P(½(q[k] +
     q[k+1]), v[k+1]), and differenced across t_k: second order in the step, where the
     plant's own weld reaction is first order (+4 % on the trevally's peaks at 5 ms).
+
+    A free swimmer's rig moves: ``base_velocity`` (K, 2) is joint 1's velocity in rig axes
+    and ``base_rate`` (K,) the rig's turn rate, each at the step's middle as v is (the
+    plant's v[k+1] with the positions at ½(q[k] + q[k+1])). P is then
+    ``tail_model.moving_base_momentum`` and the rate of the world's P in the turning rig's
+    axes is dP/dt + r ẑ × P. ``applied_force_x`` may then be (K, 2), the resultant's (x, y).
     Returns the times it holds for (all but the first and last sample) and R_x."""
     h = np.diff(time_s)
-    momentum = linear_momentum(design, 0.5 * (q[1:] + q[:-1]), v[1:])[:, 0]
-    rate = np.diff(momentum) / (0.5 * (h[1:] + h[:-1]))
-    return time_s[1:-1], rate - applied_force_x[1:-1]
+    q_mid, span = 0.5 * (q[1:] + q[:-1]), 0.5 * (h[1:] + h[:-1])
+    applied = np.asarray(applied_force_x, dtype=float)
+    if base_velocity is None:
+        momentum = linear_momentum(design, q_mid, v[1:])[:, 0]
+        return time_s[1:-1], np.diff(momentum) / span - (applied if applied.ndim == 1 else applied[:, 0])[1:-1]
+    momentum = moving_base_momentum(design, q_mid, v[1:], base_velocity[1:], base_rate[1:])
+    rate = np.diff(momentum[:, 0]) / span
+    turning = 0.25 * (base_rate[1:-1] + base_rate[2:]) * (momentum[1:, 1] + momentum[:-1, 1])  # −(r ẑ × P)_x
+    return time_s[1:-1], rate - turning - (applied if applied.ndim == 1 else applied[:, 0])[1:-1]
+
+
+def _swimmer_base_motion(state, scenario):
+    """(joint 1's velocity in rig axes (K−1, 2), the rig's turn rate (K−1,)) at the steps'
+    middles from the free swimmer's logged base-joint state (K, 2·nb): positions averaged
+    over each step, the step's new velocity (as the plant moves them)."""
+    nb = state.shape[1] // 2
+    q_mid, v = 0.5 * (state[1:, :nb] + state[:-1, :nb]), state[1:, nb:]
+    params = swim_params_from(scenario)
+    if nb == 1:
+        return np.stack([-v[:, 0], np.zeros(len(v))], axis=1), np.zeros(len(v))
+    psi, xd, yd, r = q_mid[:, 2], v[:, 0], v[:, 1], v[:, 2]
+    u, sway = np.cos(psi) * xd + np.sin(psi) * yd, np.cos(psi) * yd - np.sin(psi) * xd
+    return -np.stack([u, sway - params.center_of_mass_ahead_m * r], axis=1), r  # −rig_flow: the rig is turned by π
 
 
 def signals_from_raw(scenario, raw, layout):
     """The standard signals (station and ``sim.*`` names) from the every-step raw log of a
-    tethered simulated run: joint angles and rates from the plant state, the load cell
-    by ``rig_reaction_from_state``, the hydrodynamic terms from the loads vector."""
+    simulated run: joint angles and rates from the plant state, the load cell by
+    ``rig_reaction_from_state`` (on the free swimmer's moving base when the base joint's
+    state ``sim.swimmer_state`` is logged, with ``swim_state`` from the loads), the
+    hydrodynamic terms from the loads vector."""
     n = len(scenario.tail.link_lengths_m)
     state, loads = raw["sim.state"], raw["sim.hydrodynamics"]
+    net = loads[:, layout["net_force"]]
+    base = {}
+    if "sim.swimmer_state" in raw.signals:
+        velocity, rate = _swimmer_base_motion(raw["sim.swimmer_state"], scenario)
+        # Padded at the front: the reaction reads the middles of steps 1…K−1 only.
+        base = dict(base_velocity=np.vstack([velocity[:1], velocity]), base_rate=np.concatenate([rate[:1], rate]))
     times, thrust = rig_reaction_from_state(tail_design_from(scenario), raw.time_s, state[:, :n], state[:, n:],
-                                            loads[:, layout["net_force"]][:, 0])
+                                            net[:, :2] if base else net[:, 0], **base)
     keep = slice(1, -1)
     signals = {ports.POSITION_COMMANDED: raw[ports.POSITION_COMMANDED][keep],
                ports.POSITION_MEASURED: state[keep, :n], ports.VELOCITY_MEASURED: state[keep, n:],
                ports.THRUST_MEASURED: thrust[:, None]}
-    for name, part in (("sim.lighthill_thrust", "thrust"), ("sim.tip_state", "tip_state"), ("sim.drag", "drag"),
-                       ("sim.drag_power", "power")):
+    parts = (("sim.lighthill_thrust", "thrust"), ("sim.tip_state", "tip_state"), ("sim.drag", "drag"),
+             ("sim.drag_power", "power"))
+    for name, part in parts + ((("swim_state", "swim_state"),) if base else ()):
         signals[name] = loads[keep, layout[part]]
     return RunLogs(times, signals)
 

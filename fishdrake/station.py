@@ -259,7 +259,9 @@ def MakeTailStation(scenario, meshcat=None):
     Exported ports: the station contract of ``fishdrake.ports`` plus simulation-only
     ``sim.*`` outputs: ``sim.state`` (plant state), ``sim.lighthill_thrust`` (T [N]),
     ``sim.tip_state`` (x, y, ẋ, ẏ of the tip), ``sim.drag`` ((f_x, f_y, τ_z) per
-    panel), ``sim.drag_power`` [W], ``sim.pwm`` (servo PWM), ``sim.body_poses``.
+    panel), ``sim.drag_power`` [W], ``sim.pwm`` (servo PWM), ``sim.body_poses``; for the
+    free swimmer also ``sim.swim_state`` (s = (x, y, ψ, u, v, r)), ``sim.swimmer_state``
+    (its base joint's (q, v)) and ``sim.body_force`` (the load cell's force on the body).
     """
     validate_scenario(scenario)
     if not isinstance(scenario.driver, SimulatedTail):
@@ -348,6 +350,7 @@ def MakeTailStation(scenario, meshcat=None):
             lateral_dynamics=scenario.swim.lateral_dynamics,
             surge="lighthill" if scenario.thrust_source == "lighthill" else "net", **hydro_options)
         builder.ExportOutput(split_port(hydrodynamics, "swim_state"), "sim.swim_state")
+        builder.ExportOutput(plant.get_state_output_port(swimmer), "sim.swimmer_state")
     else:
         hydrodynamics = TailHydrodynamics.AddToBuilder(*hydro_args, **hydro_options, connect_output=False,
                                                        state_port=tail_state)
@@ -560,11 +563,11 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     loggers = {}
     swim = None
     raw_layout = None
-    if swim_in_loop and station_sys.HasOutputPort("sim.swim_state"):
-        # The simulated free swimmer: its swim state is the station's (SwimmingTailHydrodynamics).
+    simulated_free = swim_in_loop and station_sys.HasOutputPort("sim.swim_state")
+    if simulated_free:
+        # The simulated free swimmer: its swim state is the station's (SwimmingTailHydrodynamics),
+        # read from the every-step raw log below with the base joint's state.
         swim = parts.hydrodynamics
-        loggers["swim_state"] = LogVectorOutput(station_sys.GetOutputPort("sim.swim_state"), builder, period)
-        loggers["sim.body_force"] = LogVectorOutput(station_sys.GetOutputPort("sim.body_force"), builder, period)
     elif swim_in_loop:
         swim = builder.AddNamedSystem(
             "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
@@ -578,12 +581,18 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
                 if station_sys.HasInputPort("sim.yaw_rate"):  # the turning body sweeps the tail through the water
                     builder.Connect(swim.GetOutputPort("yaw_rate"), station_sys.GetInputPort("sim.yaw_rate"))
         loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, period)
-    if not swim_in_loop and parts.hydrodynamics is not None and station_sys.HasOutputPort("sim.hydrodynamics"):
-        # Tethered: nothing in the loop needs the load cell, so log the plant state and the
-        # loads at every step (C++ logger; the loads come from the step's cache) and derive
-        # the load cell afterwards from the momentum, centred in time.
+    if (simulated_free or not swim_in_loop) and parts.hydrodynamics is not None \
+            and station_sys.HasOutputPort("sim.hydrodynamics"):
+        # Simulated, tethered or free: nothing in the loop needs the load cell, so log the
+        # plant state and the loads at every step (C++ loggers; the loads come from the
+        # step's cache) and derive the load cell afterwards from the momentum, centred in
+        # time (``simulate.signals_from_raw``; on the free swimmer's moving base from the
+        # base joint's state too). No Python system and no reaction force is evaluated
+        # for the logs: on the free run that was a third of each step.
         step = scenario.driver.time_step_s
-        for name in (ports.POSITION_COMMANDED, "sim.state", "sim.hydrodynamics"):
+        names = (ports.POSITION_COMMANDED, "sim.state", "sim.hydrodynamics") + (
+            ("sim.swimmer_state",) if simulated_free else ())
+        for name in names:
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, step)
         raw_layout = parts.hydrodynamics.layout()
     else:

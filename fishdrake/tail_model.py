@@ -208,3 +208,43 @@ def linear_momentum(design, q, v):
         origin_vx = origin_vx - rate[..., i] * length * s
         origin_vy = origin_vy + rate[..., i] * length * c
     return np.stack([px, py], axis=-1)
+
+
+def base_inertial(design):
+    """(mass [kg], centre of mass (x, y) in the rig frame [m]) of ``tail_base``: servo 1,
+    which rides on the base (``make_tail_urdf``)."""
+    return design.servo_mass_kg, np.array([-servo.SERVO_LENGTH_M / 2, 0.0])
+
+
+def first_moment(design, q):
+    """Σ m·p_Cm (x, y) [kg·m] of the whole tail (its base and links) about joint 1 in the
+    rig frame, for joint angles ``q`` (..., N): the tail's mass times its centre of mass."""
+    q = np.asarray(q, dtype=float)
+    heading = np.cumsum(q, axis=-1)
+    base_mass, base_com = base_inertial(design)
+    sx = np.full(q.shape[:-1], base_mass * base_com[0])
+    sy = np.full(q.shape[:-1], base_mass * base_com[1])
+    ox = np.zeros(q.shape[:-1])
+    oy = np.zeros(q.shape[:-1])
+    for i, length in enumerate(design.link_lengths_m):
+        mass, com, _ = design.link_inertial(i)
+        c, s = np.cos(heading[..., i]), np.sin(heading[..., i])
+        sx += mass * (ox + com[0] * c - com[1] * s)
+        sy += mass * (oy + com[0] * s + com[1] * c)
+        ox, oy = ox + length * c, oy + length * s
+    return np.stack([sx, sy], axis=-1)
+
+
+def moving_base_momentum(design, q, v, base_velocity, base_rate):
+    """The whole tail's linear momentum (x, y) in rig axes [kg·m/s] when the rig itself
+    moves: joint 1 at ``base_velocity`` (..., 2) in rig axes [m/s], the rig turning at
+    ``base_rate`` (...) [rad/s]. Every point p moves at V_o + r ẑ × p + its motion in the
+    rig, so P = ``linear_momentum`` + M·V_o + r ẑ × S (M the tail's mass with its base,
+    S its ``first_moment``)."""
+    base_velocity = np.asarray(base_velocity, dtype=float)
+    rate = np.asarray(base_rate, dtype=float)
+    mass = base_inertial(design)[0] + sum(design.link_inertial(i)[0] for i in range(design.num_links))
+    moment = first_moment(design, q)
+    relative = linear_momentum(design, q, v)
+    return np.stack([relative[..., 0] + mass * base_velocity[..., 0] - rate * moment[..., 1],
+                     relative[..., 1] + mass * base_velocity[..., 1] + rate * moment[..., 0]], axis=-1)

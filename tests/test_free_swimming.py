@@ -227,3 +227,95 @@ def test_the_model_range_switches_sway_and_yaw_on_the_scenarios_own_model():
     assert rows[0].tethered_mean_thrust_n == pytest.approx(0.0298, rel=1e-3)  # Table 5.1, what m was fitted to
     assert rows[1].tethered_mean_thrust_n == rows[0].tethered_mean_thrust_n
     assert rows[1].speed_m_s < rows[0].speed_m_s
+
+
+def test_the_tails_momentum_on_a_moving_base_is_the_plants():
+    """``tail_model.moving_base_momentum`` (the whole tail, its base included, with joint 1
+    moving and the rig turning) against MultibodyPlant's spatial momentum of the tail's
+    bodies, in the rig's axes (the body's turned by π), for random planar states."""
+    from fishdrake.station import MakeTailStation
+    from fishdrake.simulate import _swimmer_base_motion
+    from fishdrake.tail_model import moving_base_momentum
+
+    scenario = commensurate_scenario(_free("swim: {lateral_dynamics: true}"))
+    station, parts = MakeTailStation(scenario)
+    plant, design = parts.plant, tail_design_from(scenario)
+    tail = plant.GetBodyByName("tail_base").model_instance()
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        base = np.concatenate([rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi, 1), rng.uniform(-0.5, 0.5, 2),
+                               rng.uniform(-2, 2, 1)])
+        q, v = rng.uniform(-1, 1, 3), rng.uniform(-3, 3, 3)
+        plant.SetPositionsAndVelocities(context, parts.swimmer, base)
+        plant.SetPositionsAndVelocities(context, tail, np.concatenate([q, v]))
+        world = plant.CalcSpatialMomentumInWorldAboutPoint(context, [tail], np.zeros(3)).translational()[:2]
+        psi = base[2] + np.pi  # the rig's axes in W
+        expected = [np.cos(psi) * world[0] + np.sin(psi) * world[1], -np.sin(psi) * world[0] + np.cos(psi) * world[1]]
+        # One sample of the base's motion: the same state at both ends of a "step".
+        velocity, rate = _swimmer_base_motion(np.vstack([base, base]), scenario)
+        np.testing.assert_allclose(moving_base_momentum(design, q, v, velocity[0], rate[0]), expected,
+                                   rtol=1e-7, atol=1e-9)
+
+
+def _weld_reaction_runs(step_s):
+    """(time, the load cell derived from the every-step log, the plant's own weld reaction
+    through ``RigLoadCell``) over 3 s of the trevally free in sway and yaw at ``step_s``."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+
+    from fishdrake import ports
+    from fishdrake.simulate import RunLogs, signals_from_raw
+    from fishdrake.station import MakeTailStation, command_lead_s, drive_trajectory
+
+    scenario = _free("duration_s: 3.0, swim: {initial_speed_m_s: 0.08, lateral_dynamics: true}, "
+                     f"driver: !SimulatedTail {{time_step_s: {step_s}, commensurate_step: false}}")
+    station, parts = MakeTailStation(scenario)
+    builder = DiagramBuilder()
+    tail = builder.AddSystem(station)
+    source = builder.AddSystem(TrajectorySource(drive_trajectory(scenario, command_lead_s(scenario), 4.0)))
+    builder.Connect(source.get_output_port(), tail.GetInputPort(ports.POSITION))
+    names = (ports.POSITION_COMMANDED, "sim.state", "sim.hydrodynamics", "sim.swimmer_state", ports.THRUST_MEASURED)
+    loggers = {name: LogVectorOutput(tail.GetOutputPort(name), builder, step_s) for name in names}
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    plant_context = parts.plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    parts.plant.SetVelocities(plant_context, parts.swimmer, [0.08, 0.0, 0.0])
+    parts.hydrodynamics.start_body_history(simulator.get_mutable_context(),
+                                           parts.plant.GetPositionsAndVelocities(plant_context, parts.swimmer))
+    simulator.AdvanceTo(scenario.duration_s)
+    context = simulator.get_context()
+    logs = {name: logger.FindLog(context) for name, logger in loggers.items()}
+    raw = RunLogs(logs["sim.state"].sample_times(), {name: log.data().T for name, log in logs.items()})
+    derived = signals_from_raw(scenario, raw, parts.hydrodynamics.layout())
+    return derived.time_s, derived[ports.THRUST_MEASURED][:, 0], raw[ports.THRUST_MEASURED][1:-1, 0]
+
+
+def test_the_free_load_cell_derived_from_the_momentum_is_the_plants_weld_reaction():
+    """The every-step log's load cell (the tail's momentum on the moving, turning base,
+    differenced across each step) against the plant's own weld reaction (``RigLoadCell``)
+    on the swimmer free in sway and yaw: the plant's reaction is first order in the step,
+    the derived one second, so they meet as the step shrinks — within 2 % of the swing at
+    2 ms, and the gap at least halves at 1 ms."""
+    gaps = {}
+    for step in (2e-3, 1e-3):
+        t, derived, plant = _weld_reaction_runs(step)
+        late = t > 1.0
+        gaps[step] = np.sqrt(np.mean((derived[late] - plant[late]) ** 2)) / np.ptp(plant[late])
+    assert gaps[2e-3] < 0.02
+    assert gaps[1e-3] < 0.6 * gaps[2e-3]
+
+
+def test_a_settled_free_swimmers_mean_load_cell_is_its_body_drag():
+    """Settled, the forebody's momentum repeats each period, so the load cell's mean (the
+    tail's push on the body) is eq. (28)'s drag on it, ½ρC_D S_A·mean(u|u|) over the same
+    window — an invariant the derived load cell must meet (within 1 %: the speed still
+    creeps by a few 1e-5 m/s per period at 60 s)."""
+    from fishdrake.simulate import window_mean
+
+    scenario = _free()
+    result = run(scenario)
+    summary, logs = result.summary, result.logs
+    u = logs["swim_state"][:, 3]
+    drag = swim_params_from(scenario).drag_factor * window_mean(logs.time_s, u * np.abs(u), *summary.window_s)
+    assert summary.mean_thrust_n == pytest.approx(drag, rel=0.01)
