@@ -10,23 +10,34 @@ order, so they agree to rounding. They exist because a Drake step calls the load
 from Python, and the Python composition of plain floats costs about 40 µs a step against
 about 60 µs for the plant itself (``bench/simulate.py``); compiled, the call is a few µs.
 
-numba compiles on the first call (``cache=True`` keeps the machine code beside this file,
-or in numba's cache folder where that is read-only), so the first system built in a fresh
-installation waits about 2 s once. ``HydroConfig.loads_kernel`` = "python" runs the
+numba compiles on the first call and keeps the machine code beside this file (or in its
+user cache folder, ``NUMBA_CACHE_DIR``, where that is read-only; with neither writable it
+compiles in every process), so the first system built in a fresh installation waits about
+2 s once. ``HydroConfig.loads_kernel`` = "python" runs the
 reference instead.
 """
 
 import math
 
 import numpy as np
-from numba import njit
+import numba
+
+
+def njit(function):
+    """numba's ``njit`` with its on-disk cache; where no cache folder is writable (numba
+    then refuses ``cache=True`` at decoration), compiled anew in each process instead."""
+    try:
+        return numba.njit(cache=True)(function)
+    except RuntimeError:
+        return numba.njit(function)
+
 
 #: ``TailHydrodynamics``' thrust forms and readings as the kernels' integer codes.
 FORM_CODES = {"thesis": 0, "full_w": 1, "large_amplitude": 2}
 READING_CODES = {"material": 0, "eulerian": 1}
 
 
-@njit(cache=True)
+@njit
 def _poly_integrals(a, b, p, q):
     d1, d2, d3, d4 = q - p, (q * q - p * p), (q**3 - p**3), (q**4 - p**4)
     u2 = a * a * d1 + a * b * d2 + b * b * d3 / 3.0
@@ -35,7 +46,7 @@ def _poly_integrals(a, b, p, q):
     return u2, su2, u3
 
 
-@njit(cache=True)
+@njit
 def _panel_drag(vx, vy, omega, heading, start_m, end_m, normal_area_m2, axial_area_m2, normal_cd, axial_cd, rho):
     c, s = math.cos(heading), math.sin(heading)
     v_axial = vx * c + vy * s
@@ -62,7 +73,7 @@ def _panel_drag(vx, vy, omega, heading, start_m, end_m, normal_area_m2, axial_ar
     return f_axial * c - f_normal * s, f_axial * s + f_normal * c, torque, power
 
 
-@njit(cache=True)
+@njit
 def _edge_thrust(vx, vy_material, heading, flow_x, virtual_mass_kg_m, form, reading):
     c, s = math.cos(heading), math.sin(heading)
     vy = vy_material
@@ -76,7 +87,7 @@ def _edge_thrust(vx, vy_material, heading, flow_x, virtual_mass_kg_m, form, read
     return 0.5 * virtual_mass_kg_m * (wt * wt - flow_x * flow_x * dh_dx * dh_dx)
 
 
-@njit(cache=True)
+@njit
 def tail_loads_into(out, link_lengths, x, x_previous, extrapolation, flow_x, flow_y, yaw_rate, panels,
                     virtual_mass_kg_m, form, reading, rho, apply_drag):
     """``hydrodynamics.tail_loads`` for the joints' state ``x`` = (q, v) (2N), v taken at
@@ -156,7 +167,7 @@ def tail_loads_into(out, link_lengths, x, x_previous, extrapolation, flow_x, flo
     out[end + 3] = mz
 
 
-@njit(cache=True)
+@njit
 def _swim_state(body, nb, velocity_scale, body_previous):
     """s = (x, y, ψ, u, v, r) of ``base_swim_state``, the base's v extrapolated by
     ``velocity_scale`` from ``body_previous`` (0: as it is)."""
@@ -176,7 +187,7 @@ def _swim_state(body, nb, velocity_scale, body_previous):
     return s
 
 
-@njit(cache=True)
+@njit
 def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, body_previous, has_previous, nb,
                         panels, virtual_mass_kg_m, form, reading, rho, apply_drag, swim, time_step_s, surge_lighthill):
     """``SwimmingTailHydrodynamics``' loads vector: ``tail_loads_into`` in the body's flow,
