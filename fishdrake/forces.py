@@ -490,9 +490,10 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
     frame) and its turn rate r. The base joint's velocity, like the joints', is half a step
     behind its position in the discrete plant; with ``body_state_previous`` connected it is
     extrapolated to the position's instant by ``velocity_extrapolation`` as the joints' is,
-    so the body's drag and the flow past the tail are second order in the step (without it
-    the free swimmer's mean speed was first order: +1.29 % at 5 ms with sway and yaw free,
-    +0.23 % with it). ``base_force`` is the base joint's generalized force:
+    so the body's drag and the flow past the tail are read at the position's instant (the
+    sway/yaw-free mean speed at 5 ms: +1.29 % of its step → 0 limit without it, +0.23 %
+    with it; the whole scheme stays first order, the sway acceleration below among its
+    terms). ``base_force`` is the base joint's generalized force:
     the water's resultant on the tail moved to G plus the forebody's own loads (eq. 28's
     drag, the sway and yaw damping, the added mass the rigid forebody does not carry:
     ``swim_dynamics.forebody_loads``, whose sway acceleration is the difference of
@@ -553,8 +554,8 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
             out = np.empty(output.size())
             loads_kernel_module().swimming_loads_into(
                 out, self._lengths, x, previous, k, body, self._body_previous.Eval(context) if has_previous else body,
-                has_previous, self._nb, self._panel_table, self.virtual_mass(context), *self._codes, self.rho,
-                self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill")
+                self.velocity_extrapolation, has_previous, self._nb, self._panel_table, self.virtual_mass(context),
+                *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill")
             output.SetFromVector(out)
             return
         q, v = self._joint_state(context)

@@ -7,14 +7,16 @@ The Python functions stay the reference: they are the readable physics, and
 ``tests/test_loads_kernel.py`` holds these kernels to them within 1e-12 over random states
 of every thrust form and ∂h/∂t reading. The kernels repeat their operations in the same
 order, so they agree to rounding. They exist because a Drake step calls the loads once,
-from Python, and the Python composition of plain floats costs about 40 µs a step against
-about 60 µs for the plant itself (``bench/simulate.py``); compiled, the call is a few µs.
+from Python: the system's evaluation costs 18.7 µs (tethered) and 24.5 µs (free) with the
+Python composition of plain floats, 6.9 µs and 9.0 µs with these kernels, whose own call is
+about 1 µs (timeit of ``_calc_loads`` in a simulated context, December 2026).
 
 numba compiles on the first call and keeps the machine code beside this file (or in its
 user cache folder, ``NUMBA_CACHE_DIR``, where that is read-only; with neither writable it
-compiles in every process), so the first system built in a fresh installation waits about
-2 s once. ``HydroConfig.loads_kernel`` = "python" runs the
-reference instead.
+compiles in every process). The first system built in a fresh installation waits about
+2.5 s for the compile, once; every later process about 0.5 s to import numba and load the
+cached code (measured here at a load average near 2). ``HydroConfig.loads_kernel`` =
+"python" runs the reference instead.
 """
 
 import math
@@ -188,14 +190,16 @@ def _swim_state(body, nb, velocity_scale, body_previous):
 
 
 @njit
-def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, body_previous, has_previous, nb,
-                        panels, virtual_mass_kg_m, form, reading, rho, apply_drag, swim, time_step_s, surge_lighthill):
+def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, body_previous, body_extrapolation,
+                        has_previous, nb, panels, virtual_mass_kg_m, form, reading, rho, apply_drag, swim, time_step_s,
+                        surge_lighthill):
     """``SwimmingTailHydrodynamics``' loads vector: ``tail_loads_into`` in the body's flow,
     then the base joint's generalized force (nb) and the swim state (6). ``body`` and
-    ``body_previous``: the base joint's (q, v) now and one step earlier; ``swim`` = (x_g,
-    ½ρC_D S_A, ΔY = Y_am − X_am, Y_v, Y_vv, N_r, N_rr) (``SwimParams``)."""
-    k = extrapolation if has_previous else 0.0
-    s = _swim_state(body, nb, k, body_previous)
+    ``body_previous``: the base joint's (q, v) now and one step earlier (``has_previous``
+    false: ``body`` itself), the base's v extrapolated by ``body_extrapolation`` as the
+    joints' is by ``extrapolation``; ``swim`` = (x_g, ½ρC_D S_A, ΔY = Y_am − X_am, Y_v, Y_vv,
+    N_r, N_rr) (``SwimParams``)."""
+    s = _swim_state(body, nb, body_extrapolation if has_previous else 0.0, body_previous)
     x_g = swim[0]
     tail_loads_into(out, link_lengths, x, x_previous, extrapolation, s[3], s[4] - x_g * s[5], s[5], panels,
                     virtual_mass_kg_m, form, reading, rho, apply_drag)

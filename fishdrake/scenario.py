@@ -62,7 +62,8 @@ class HydroConfig:
     # "eulerian" (the rate at the tip's fixed abscissa, ẏ − tan γ·ẋ); hydrodynamics.DH_DT_READINGS.
     dh_dt_reading: str = "material"
     # How the simulated tail evaluates these loads each step: "compiled" (fishdrake.loads_kernel,
-    # numba; about 5× cheaper) or "python" (the readable reference it is tested against).
+    # numba; the system's evaluation 2.7× cheaper) or "python" (the readable reference it is
+    # tested against, within 1e-12).
     loads_kernel: str = "compiled"
     # Virtual mass per length m [kg/m]; unset → eq. (21) from the fin width and beta.
     virtual_mass_kg_m: Optional[float] = None
@@ -469,8 +470,10 @@ def virtual_mass_fit_differences(scenario):
         fits = _shipped_fits(scenario.species)
     except ValueError:
         return [f"no shipped {scenario.species} scenario to compare with"]
-    # A free run's tethered datum runs at the tethered twin's step (``tethered_twin``).
-    probe = dataclasses.replace(scenario, driver=tethered_twin(scenario).driver)
+    # A free run's tethered datum runs at the tethered twin's step (``tethered_twin``), and
+    # the loads kernel is how the loads are computed, not which (they agree to 1e-12).
+    probe = dataclasses.replace(scenario, driver=tethered_twin(scenario).driver, hydro=dataclasses.replace(
+        scenario.hydro, loads_kernel=HydroConfig.loads_kernel))
     answers = [[f"{f.name} differs" for f in dataclasses.fields(Scenario)
                 if f.name not in FIT_NEUTRAL_FIELDS and getattr(probe, f.name) != getattr(fit, f.name)
                 and getattr(probe, f.name) != getattr(as_run, f.name)]

@@ -287,8 +287,9 @@ def rig_reaction_from_state(design, time_s, q, v, applied_force_x, base_velocity
     and ``base_rate`` (K,) the rig's turn rate, each at the step's middle as v is (the
     plant's v[k+1] with the positions at ½(q[k] + q[k+1])). P is then
     ``tail_model.moving_base_momentum`` and the rate of the world's P in the turning rig's
-    axes is dP/dt + r ẑ × P. ``applied_force_x`` may then be (K, 2), the resultant's (x, y).
-    Returns the times it holds for (all but the first and last sample) and R_x."""
+    axes is dP/dt + r ẑ × P. ``applied_force_x`` may be (K, 2), the resultant's (x, y):
+    R_x reads its x column. Returns the times it holds for (all but the first and last
+    sample) and R_x."""
     h = np.diff(time_s)
     q_mid, span = 0.5 * (q[1:] + q[:-1]), 0.5 * (h[1:] + h[:-1])
     applied = np.asarray(applied_force_x, dtype=float)

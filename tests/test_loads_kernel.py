@@ -4,6 +4,7 @@
 through the systems' own ports."""
 
 import itertools
+import zlib
 
 import numpy as np
 import pytest
@@ -36,19 +37,27 @@ def _flat(tau, net, drag, thrust, tip):
     return np.array(values + [sum(p for *_, p in drag)] + list(net))
 
 
-@pytest.mark.parametrize("form,reading", itertools.product(THRUST_FORMS, DH_DT_READINGS))
+@pytest.mark.parametrize("form,reading", list(itertools.product(THRUST_FORMS, DH_DT_READINGS)))
 def test_the_compiled_tail_loads_are_the_reference_loads(form, reading):
-    rng = np.random.default_rng(abs(hash((form, reading))) % 2**32)
+    """Random chains of 1–5 links and panels, and the edge cases drawn on purpose: still
+    links in a body that does not turn (ω = 0 on every panel: the sign test without a
+    root), a chain with no panels, the trailing edge at and past 90° (cos γ ≤ 0: the slope
+    forms' clamp of tan γ)."""
+    rng = np.random.default_rng(zlib.crc32(f"{form} {reading}".encode()))
     for trial in range(60):
         n = int(rng.integers(1, 6))
         lengths = rng.uniform(0.03, 0.2, n)
-        panels = _random_panels(rng, n)
+        panels = [] if trial % 11 == 5 else _random_panels(rng, n)
         x, x_previous = rng.normal(0.0, 0.6, 2 * n), rng.normal(0.0, 0.6, 2 * n)
         x[n:] *= 5.0  # joint rates of a few rad/s
-        if trial % 7 == 0:
-            x[n:] = x_previous[n:] = 0.0  # still links: ω = 0 on every panel
         extrapolation = 0.5 if trial % 2 else 0.0
         flow, yaw_rate = rng.normal(0.0, 0.3, 2), rng.normal(0.0, 1.0)
+        if trial % 7 == 0:
+            x[n:] = x_previous[n:] = 0.0  # still links in a body that does not turn: ω = 0 on every panel
+            yaw_rate = 0.0
+        if trial % 13 == 3:
+            x[:n] = 0.0
+            x[n - 1] = np.pi / 2 if trial % 2 else 1.8  # the last link at 90°, or past it
         m, apply_drag = rng.uniform(0.0, 1.0), bool(trial % 3)
         v = x[n:] + extrapolation * (x[n:] - x_previous[n:])
         expected = _flat(*tail_loads(list(lengths), list(x[:n]), list(v), tuple(flow), panels, m, form, 997.0,
@@ -76,7 +85,8 @@ def _systems(kernel, lateral, surge, form, reading):
     (True, "lighthill", "full_w", "eulerian"), (False, "lighthill", "large_amplitude", "material")])
 def test_the_systems_compiled_outputs_are_their_python_outputs(lateral, surge, form, reading):
     """Every output of both systems, the glue included (extrapolation, the body's flow and
-    turn, the forebody's loads, the base force), with and without the previous states."""
+    turn, the forebody's loads, the base force), with both previous states connected,
+    neither, or only one of them."""
     rng = np.random.default_rng(7)
     compiled, python = _systems("compiled", lateral, surge, form, reading), _systems("python", lateral, surge,
                                                                                     form, reading)
@@ -85,7 +95,8 @@ def test_the_systems_compiled_outputs_are_their_python_outputs(lateral, surge, f
         x, x_previous = rng.normal(0.0, 0.5, 6), rng.normal(0.0, 0.5, 6)
         body, body_previous = rng.normal(0.0, 0.3, 2 * nb), rng.normal(0.0, 0.3, 2 * nb)
         flow, yaw = rng.normal(0.0, 0.2, 2), rng.normal(0.0, 0.5, 1)
-        connected = trial % 2 == 0
+        connected = {"state_previous": trial % 4 in (0, 1), "body_state_previous": trial % 4 in (0, 2),
+                     "flow_velocity": trial % 2 == 0, "yaw_rate": trial % 2 == 0}
         outputs = []
         for swimming, tethered in (compiled, python):
             values = []
@@ -94,7 +105,7 @@ def test_the_systems_compiled_outputs_are_their_python_outputs(lateral, surge, f
                 context = system.CreateDefaultContext()
                 inputs = {"state": x, "state_previous": x_previous, **extra}
                 for name, value in inputs.items():
-                    if connected or name in ("state", "body_state"):
+                    if connected.get(name, True):
                         system.GetInputPort(name).FixValue(context, value)
                 values.append(system.GetOutputPort("loads").Eval(context))
             outputs.append(np.concatenate(values))

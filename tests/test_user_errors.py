@@ -456,6 +456,8 @@ def test_fitted_only_where_the_virtual_mass_was_fitted_for_the_runs_model():
         assert virtual_mass_fit_differences(load_scenario(scenario_name=name)) == []
         assert virtual_mass_fit_differences(load_scenario(
             scenario_name=name, scenario_text="{duration_s: 20, load_cell: {lowpass_hz: 0.5}}")) == []
+        assert virtual_mass_fit_differences(load_scenario(  # the same loads, computed in Python
+            scenario_name=name, scenario_text="{hydro: {loads_kernel: python}}")) == []
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_wave")) == ["trajectory differs"]
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_free")) == ["coupling differs"]
     # trevally_free's m is the fit of its own thrust model (large amplitude), tethered:
