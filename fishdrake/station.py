@@ -596,6 +596,8 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, step)
         raw_layout = parts.hydrodynamics.layout()
     else:
+        if simulated_free:  # a prebuilt free station without its parts: its swim state as it comes
+            loggers["swim_state"] = LogVectorOutput(station_sys.GetOutputPort("sim.swim_state"), builder, period)
         for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
             if station_sys.HasOutputPort(name):
                 loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
