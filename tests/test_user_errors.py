@@ -400,13 +400,16 @@ def _interrupt_after(monkeypatch, seconds):
     monkeypatch.setattr(simulate, "Simulator", Interrupted)
 
 
-def test_ctrl_c_in_simulate_writes_the_logs_up_to_it_marked_partial(tmp_path, capsys, monkeypatch):
+@pytest.mark.parametrize("scenario", [[], ["--scenario-name", "trevally_free"]], ids=["tethered", "free"])
+def test_ctrl_c_in_simulate_writes_the_logs_up_to_it_marked_partial(tmp_path, capsys, monkeypatch, scenario):
+    """Tethered or free (whose load cell and swim state come from the every-step log), the
+    samples up to the interrupt are written."""
     import csv
     import json
 
     _interrupt_after(monkeypatch, 3.0)
     out = tmp_path / "run"
-    code = main(["simulate", "--duration", "20", "--full", "--quiet", "--out", str(out)])
+    code = main(["simulate", *scenario, "--duration", "20", "--full", "--quiet", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 130 and len(err) == 1 and "Traceback" not in err[0]
     assert "interrupted at t = 3.00 s of 20 s" in err[0] and "marked partial" in err[0]
@@ -417,6 +420,8 @@ def test_ctrl_c_in_simulate_writes_the_logs_up_to_it_marked_partial(tmp_path, ca
     times = [float(r["time_s"]) for r in rows]
     assert times[0] < 0.01 and 2.9 < times[-1] <= 3.0  # every sample up to the interrupt, none after
     assert "joint3_position_rad" in rows[0] and "thrust_measured_n" in rows[0]
+    if scenario:  # the free swimmer's own motion, logged to the interrupt like the rest
+        assert "surge_u_m_s" in rows[0] and max(abs(float(r["surge_u_m_s"])) for r in rows) > 0.01
 
 
 def test_ctrl_c_in_table_writes_the_finished_rows_marked_partial(tmp_path, capsys, monkeypatch):
