@@ -91,14 +91,25 @@ def _solver():
     raise RuntimeError("neither SNOPT nor IPOPT is available in this pydrake build")
 
 
-def _add_bounded(prog, z, problem, key, lower, upper):
-    """problem.evaluate(z)[key] (values) with its "<key>_jacobian" as lower ≤ · ≤ upper."""
+def _add_constraints(prog, z, problem, rows, s_sum_ref=None):
+    """The constraints ``rows`` ((key, lower, upper): problem.evaluate(z)[key] with its
+    "<key>_jacobian"; "s_sum" its value over ``s_sum_ref``) as one constraint of stacked
+    rows, in this order: one Python callback per SNOPT evaluation instead of one per key
+    (the same rows and bounds SNOPT sees, so the same iterates)."""
+
+    def parts(out, key):
+        if key == "s_sum":
+            s, g = out["s_sum"]
+            return np.array([s / s_sum_ref]), g[None, :] / s_sum_ref
+        return out[key], out[key + "_jacobian"]
 
     def function(values):
         out = problem.evaluate(values)
-        return out[key], out[key + "_jacobian"]
+        stacked = [parts(out, key) for key, _, _ in rows]
+        return np.concatenate([v for v, _ in stacked]), np.concatenate([j for _, j in stacked])
 
-    prog.AddConstraint(autodiff_function(function), lower, upper, z)
+    prog.AddConstraint(autodiff_function(function), np.concatenate([lo for _, lo, _ in rows]),
+                       np.concatenate([hi for _, _, hi in rows]), z)
 
 
 def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
@@ -122,16 +133,13 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
         return np.array([sign * value / scale]), sign * gradient[None, :] / scale
 
     prog.AddCost(scalar_autodiff_function(cost), vars=z)
-    _add_bounded(prog, z, problem, "line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound))
-    _add_bounded(prog, z, problem, "heading", np.full(n * k, -1.0), np.full(n * k, 1.0))
+    rows = [("line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound)),
+            ("heading", np.full(n * k, -1.0), np.full(n * k, 1.0))]
     if problem.gains is not None:  # the command the servos receive stays within the joint range
-        _add_bounded(prog, z, problem, "command", np.full(n, -np.inf), np.ones(n))
+        rows.append(("command", np.full(n, -np.inf), np.ones(n)))
     if np.isfinite(s_sum_bound):
-        def s_sum(values):
-            s, g = problem.evaluate(values)["s_sum"]
-            return np.array([s / s_ref]), g[None, :] / s_ref
-
-        prog.AddConstraint(autodiff_function(s_sum), [-np.inf], [s_sum_bound / s_ref], z)
+        rows.append(("s_sum", np.array([-np.inf]), np.array([s_sum_bound / s_ref])))
+    _add_constraints(prog, z, problem, rows, s_ref)
     return prog, z
 
 
