@@ -22,6 +22,13 @@ VALIDATION_TIP_GAINS = DEFAULT_TIP_GAINS
 #: Simulated time of a validation run [s]: the periodic path repeats the converged period,
 #: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
 DEFAULT_VALIDATION_DURATION_S = 60.0
+#: The drive's ramp at the start of a validation run [s] (the scenario's ``ramp_s``; its
+#: default is 1 s). The periodic path checks for the steady state from the ramp's end, so a
+#: shorter ramp ends the run sooner, and the converged period does not depend on it: over the
+#: 96 optima of ``study links --n-links 2:6``, 0.5 s against 1 s moved the simulated
+#: Lighthill and load-cell mean thrusts by < 1e-5 and the steady speed by ≤ 0.06 % (what
+#: 60 s of swim integration keeps of how the run started), for 17 % less run time.
+DEFAULT_VALIDATION_RAMP_S = 0.5
 #: The plant step of a validation run [s]; None: the scenario's (the shipped 5 ms, which the
 #: servo law's fix converged: trevally N = 2 and 3 front designs at 1.5 Hz and duty 0.99,
 #: mean thrust and speed at 5 ms within 0.05 % of 1 ms; before the fix the same design was
@@ -135,7 +142,8 @@ class Validation:
 
 
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
-                        duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+                        duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None,
+                        ramp_s=DEFAULT_VALIDATION_RAMP_S):
     """The tethered Scenario of an optimum: its link lengths and the command it sends the
     servos (``OptimalDesign.sent``, the scenario's ``drive``), the study's hydrodynamics and
     virtual mass (``study_virtual_mass``), the design's gains (else VALIDATION_*_GAINS),
@@ -144,7 +152,8 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
 
     hydro = HydroConfig() if hydro is None else hydro
     n = len(design.lengths_m)
-    scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s))
+    scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s),
+                        ramp_s=float(ramp_s))
     scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
     m, _ = study_virtual_mass(species_name, virtual_mass_kg_m, hydro)
     _, tail, m = tail_setup(design.lengths_m, hydro, m, None)
@@ -165,13 +174,13 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
 
 
 def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
-                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None):
+                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, ramp_s=DEFAULT_VALIDATION_RAMP_S):
     """Runs ``design`` (an OptimalDesign) in the swim diagram and compares (``Validation``)."""
     from fishdrake import ports
     from fishdrake.simulate import run
 
     scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
-                                                      time_step_s)
+                                                      time_step_s, ramp_s)
     start = time.perf_counter()
     validate_scenario(scenario)
     result = run(scenario)
@@ -215,7 +224,8 @@ def _validation_task(task):
 
 
 def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
-                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None):
+                   duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None,
+                   ramp_s=DEFAULT_VALIDATION_RAMP_S):
     """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
     ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
     per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
@@ -224,7 +234,8 @@ def validate_study(results, progress=None, executor=None, hydro=None, virtual_ma
     from fishdrake.executor import Executor
     from fishdrake.study.records import design_key, from_record, options_key
 
-    options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s)
+    options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s,
+                   ramp_s=ramp_s)
     targets = [(r, d) for r in results if r.fits for d in r.designs]
     tasks = [(r.species, d, options, store is not None) for r, d in targets]
     executor = Executor(workers=0) if executor is None else executor
