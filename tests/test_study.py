@@ -442,3 +442,58 @@ def test_one_newton_step_from_the_fixed_point_stays_on_it():
     assert harmonics > 1e-3  # the servos do answer the effort's higher harmonics here
     assert np.abs(warm - fixed).max() <= 1e-9 * harmonics
     assert np.abs(cold - fixed).max() > 1e-2 * harmonics
+
+
+def test_a_resumed_study_solves_again_exactly_what_changed(tmp_path, monkeypatch):
+    """The stores' keys cover what a design is solved with and what a run simulates: the same
+    options, given or left at their defaults, resume; a changed option, or a changed
+    constant of the solve (as a newer fishdrake brings to an old --out folder), solves again.
+    Validation runs likewise."""
+    import fishdrake.study.solve as solve
+    import fishdrake.study.validation as validation
+    from fishdrake.study import DEFAULT_MAJOR_ITERATIONS, link_study, validate_study
+
+    solved, ran = [], []
+    real_solve, real_run = solve.optimize_design, validation.validate_design
+
+    def counting_solve(*args, **kwargs):
+        solved.append(args[:2])
+        return real_solve(*args, **kwargs)
+
+    def counting_run(*args, **kwargs):
+        ran.append(args[0])
+        return real_run(*args, **kwargs)
+
+    monkeypatch.setattr(solve, "optimize_design", counting_solve)
+    monkeypatch.setattr(validation, "validate_design", counting_run)
+    designs, runs = tmp_path / "designs.jsonl", tmp_path / "validations.jsonl"
+    options = dict(samples=16, pareto_fractions=(), speed_design=False)
+    (first,) = link_study(["trevally"], [2], store=designs, **options)
+    assert solved == [("trevally", 2)]
+    # The same options, one of them now given at its default value: read back, not solved.
+    (again,) = link_study(["trevally"], [2], store=designs, max_iterations=DEFAULT_MAJOR_ITERATIONS, **options)
+    assert solved == [("trevally", 2)]
+    np.testing.assert_array_equal(again.s_sum_design.lengths_m, first.s_sum_design.lengths_m)
+    # A changed option solves again.
+    (narrower,) = link_study(["trevally"], [2], store=designs, max_heading_rad=np.deg2rad(20.0), **options)
+    assert len(solved) == 2
+    # It holds the new limit, which binds (the motion's first harmonic at the solve's 16 samples
+    # is within 1 % of it; the servos' higher harmonics make up the rest), and the first did not.
+    def peak_heading(design):
+        psi = 2 * np.pi * np.arange(16) / 16
+        d = design.drive
+        return np.max(np.abs(np.cumsum(d.amplitudes_rad * np.sin(psi[:, None] + d.phases_rad), axis=1)))
+
+    assert any(name.startswith("heading") for name in narrower.s_sum_design.binding)
+    assert peak_heading(narrower.s_sum_design) <= np.deg2rad(20.0) * 1.01 < peak_heading(first.s_sum_design)
+    # So does a changed constant of the solve, which no option names.
+    monkeypatch.setattr(solve, "LINE_RETRIES", solve.LINE_RETRIES + 1)
+    link_study(["trevally"], [2], store=designs, **options)
+    assert len(solved) == 3
+    # Validation: the same run resumes, a changed one (the ramp) runs again.
+    validate_study([first], store=runs, duration_s=8.0)
+    assert len(ran) == 1
+    validate_study([again], store=runs, duration_s=8.0)
+    assert len(ran) == 1 and again.s_sum_design.validation.speed_m_s == first.s_sum_design.validation.speed_m_s
+    validate_study([again], store=runs, duration_s=8.0, ramp_s=0.25)
+    assert len(ran) == 2

@@ -60,10 +60,71 @@ def from_record(record):
     return result
 
 
-def options_key(options):
-    """A short stable hash of a study's options (what a stored design was solved with)."""
-    text = json.dumps({k: repr(v) for k, v in sorted(options.items()) if k != "on_solve"}, sort_keys=True)
-    return hashlib.sha1(text.encode()).hexdigest()[:10]
+def _digest(value):
+    return hashlib.sha1(json.dumps(value, sort_keys=True).encode()).hexdigest()
+
+
+#: The modules whose constants (upper-case names: the solve strategy's tolerances, steps and
+#: retries, the servo model's harmonics and gains, the water model's choices) shape a solve.
+_SOLVE_MODULES = ("fishdrake.study.problem", "fishdrake.study.servo_model", "fishdrake.study.measures",
+                  "fishdrake.study.models", "fishdrake.study.solve")
+
+
+def _constants(module_names):
+    """{module.NAME: repr} of the modules' upper-case constants (numbers, strings, tuples)."""
+    import importlib
+
+    found = {}
+    for name in module_names:
+        module = importlib.import_module(name)
+        for key, value in vars(module).items():
+            if key.isupper() and isinstance(value, (bool, int, float, str, tuple, np.ndarray)):
+                found[f"{name}.{key}"] = repr(_plain(value))
+    return found
+
+
+def _plain(value):
+    """``value`` with numpy scalars and arrays as Python numbers and tuples (one repr per value)."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return tuple(_plain(v) for v in value)
+    return value
+
+
+def solve_settings(species_name, num_links, options):
+    """Everything ``optimize_design(species_name, num_links, **options)`` solves with, as
+    reprs: every keyword argument with its default filled in, the defaults it resolves
+    (the water model, the species' virtual mass and frequency, the servo gains), the
+    built tail's design, the solve modules' constants and the package version. A stored
+    design is reused only when all of these are the same. Raises TypeError for an option
+    ``optimize_design`` does not take."""
+    from fishdrake.executor import installed_version
+    from fishdrake.scenario import HydroConfig
+    from fishdrake.species import get_species
+    from fishdrake.study.models import study_virtual_mass
+    from fishdrake.study.servo_model import default_gains
+    from fishdrake.study.solve import DESIGN_SIGNATURE
+    from fishdrake.tail_model import TailDesign
+
+    given = {k: v for k, v in options.items() if k != "on_solve"}
+    bound = DESIGN_SIGNATURE.bind(species_name, num_links, **given)
+    bound.apply_defaults()
+    settings = {k: v for k, v in bound.arguments.items() if k not in ("species", "num_links", "on_solve")}
+    settings["hydro"] = HydroConfig() if settings["hydro"] is None else settings["hydro"]
+    settings["virtual_mass_kg_m"] = study_virtual_mass(species_name, settings["virtual_mass_kg_m"], settings["hydro"])
+    if settings["frequency_hz"] is None:
+        settings["frequency_hz"] = get_species(species_name).wave.frequency_hz
+    if settings["gains"] is None and settings["servo_loop"]:
+        settings["gains"] = default_gains(num_links)
+    settings = {k: repr(_plain(v)) for k, v in settings.items()}
+    settings.update(_constants(_SOLVE_MODULES), tail=repr(TailDesign()), version=repr(installed_version()))
+    return settings
+
+
+def solve_key(species_name, num_links, options):
+    """The store key of one design: "species:N:" and a hash of ``solve_settings``."""
+    return f"{species_name}:{int(num_links)}:{_digest(solve_settings(species_name, num_links, options))[:16]}"
 
 
 def design_key(species, design):
@@ -72,6 +133,24 @@ def design_key(species, design):
     text = json.dumps([species, design.objective, repr(design.s_sum_bound_m2), design.lengths_m.tolist(),
                        d.amplitudes_rad.tolist(), d.phases_rad.tolist(), float(d.frequency_hz[0])])
     return f"{species}:{len(design.lengths_m)}:{design.objective}:{hashlib.sha1(text.encode()).hexdigest()[:12]}"
+
+
+def validation_key(species, design, options):
+    """The store key of one validation run: ``design_key`` and a hash of what the run
+    simulates, the scenario ``validation_scenario`` builds from ``options`` (the lengths,
+    the command and the gains sent, the water, the plant step, the duration and ramp, the
+    servo law's settings) and the defaults of ``simulate.run`` it runs with."""
+    import inspect
+
+    from fishdrake.executor import installed_version
+    from fishdrake.simulate import run
+    from fishdrake.study.validation import validation_scenario
+
+    scenario, _ = validation_scenario(species, design, **options)
+    run_defaults = {k: repr(p.default) for k, p in inspect.signature(run).parameters.items()
+                    if p.default is not inspect.Parameter.empty}
+    text = dict(scenario=repr(scenario), run=run_defaults, version=repr(installed_version()))
+    return f"{design_key(species, design)}:{_digest(text)[:16]}"
 
 
 def _finite(value):
@@ -185,9 +264,10 @@ def write_outputs(results, folder, partial=False):
 
 
 def stored_study(folder, species_names, link_counts, options, validation_options=None):
-    """The designs of this study (these species, N and options) that ``folder``'s stores hold,
-    in species × N order, with the validation runs stored for them attached: what an
-    interrupted study had finished."""
+    """The designs of this study (these species, N and options: ``solve_key``) that
+    ``folder``'s stores hold, in species × N order, with the validation runs stored for
+    them attached (``validation_key`` of ``validation_options``; None: any run of the
+    design): what an interrupted study had finished."""
     import pathlib
 
     from fishdrake.executor import ResultStore
@@ -195,19 +275,17 @@ def stored_study(folder, species_names, link_counts, options, validation_options
     folder = pathlib.Path(folder)
     designs = ResultStore(folder / "designs.jsonl").records()[0]
     runs = ResultStore(folder / "validations.jsonl").records()[0]
-    suffix = options_key(options)
-    run_suffix = None if validation_options is None else options_key(validation_options)
     results = []
     for name in species_names:
         for n in link_counts:
-            record = designs.get(f"{name}:{n}:{suffix}")
+            record = designs.get(solve_key(name, n, options))
             if record is None:
                 continue
             result = from_record(record["result"])
             for d in (result.designs if result.fits else []):
-                key = design_key(name, d)
-                found = [r for k, r in runs.items() if k.startswith(key + ":") and
-                         (run_suffix is None or k.split(":")[4] == run_suffix)]
+                key = design_key(name, d) if validation_options is None else validation_key(name, d,
+                                                                                            validation_options)
+                found = [r for k, r in runs.items() if k == key or k.startswith(key + ":")]
                 if found:
                     d.validation = from_record(found[-1]["result"])
             results.append(result)

@@ -13,6 +13,7 @@ speed optimum is solved on the full model from the polished front. Every figure 
 reported is the full model's fine check."""
 
 import dataclasses
+import inspect
 import math
 import time
 from dataclasses import dataclass
@@ -647,6 +648,10 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     return result
 
 
+#: ``optimize_design``'s parameters, read by ``records.solve_settings`` (the store's key).
+DESIGN_SIGNATURE = inspect.signature(optimize_design)
+
+
 def polishes(options):
     """Whether a study with these ``optimize_design`` options polishes its designs on the
     full servo response (``_polish``): a servo model and an exploration with fewer steps."""
@@ -692,11 +697,12 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     ``solve_count`` per design). ``executor`` (a ``fishdrake.executor.Executor``) runs the
     designs, e.g. on Dask worker processes; default: one after the other in this process.
     ``store`` (a path or ``ResultStore``): every finished design is written there at once,
-    and designs it already holds (same species, N and options) are read back, not solved
-    again. A design that raises stops the study with a RuntimeError naming it."""
+    and designs it already holds (same species, N and everything they are solved with,
+    ``records.solve_settings``: the options with their defaults filled in and resolved, the
+    solve's constants) are read back, not solved again. A design that raises stops the study with a RuntimeError naming it."""
     from fishdrake.executor import Executor, ResultStore
     from fishdrake.species import SPECIES_NAMES
-    from fishdrake.study.records import from_record, options_key
+    from fishdrake.study.records import from_record, solve_key
 
     names = SPECIES_NAMES if species_names is None else tuple(species_names)
     executor = Executor(workers=0) if executor is None else executor
@@ -707,8 +713,7 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     # The most links first: the longest solves start first, so the workers finish together.
     tasks = sorted([(name, n, task_options, store is not None) for name in names for n in link_counts],
                    key=lambda task: -task[1])
-    suffix = options_key(options)
-    keys = [f"{name}:{n}:{suffix}" for name, n, _, _ in tasks]
+    keys = [solve_key(name, n, options) for name, n, _, _ in tasks]  # what each is solved with
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
                              options.get("speed_design", True), options.get("optimize_drive", True),
                              polishes(options))

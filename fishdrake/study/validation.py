@@ -229,18 +229,17 @@ def validate_study(results, progress=None, executor=None, hydro=None, virtual_ma
     """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
     ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
     per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
-    once, and runs it already holds (same species, design and options) are read back, not
-    run again. Returns the number of runs."""
+    once, and runs it already holds (same species, design and simulated scenario,
+    ``records.validation_key``) are read back, not run again. Returns the number of runs."""
     from fishdrake.executor import Executor
-    from fishdrake.study.records import design_key, from_record, options_key
+    from fishdrake.study.records import from_record, validation_key
 
     options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s,
                    ramp_s=ramp_s)
     targets = [(r, d) for r in results if r.fits for d in r.designs]
     tasks = [(r.species, d, options, store is not None) for r, d in targets]
     executor = Executor(workers=0) if executor is None else executor
-    suffix = options_key(options)
-    keys = [f"{design_key(r.species, d)}:{suffix}" for r, d in targets]
+    keys = [validation_key(r.species, d, options) for r, d in targets]  # what each run simulates
     if len(set(keys)) != len(keys):  # the same optimum twice in one row (e.g. the speed optimum kept the front's)
         keys = [f"{key}:{i}" for i, key in enumerate(keys)]
     if store is not None and progress is not None:  # runs finished before (a resumed study)
