@@ -27,7 +27,8 @@ DEFAULT_VALIDATION_DURATION_S = 60.0
 #: shorter ramp ends the run sooner, and the converged period does not depend on it: over the
 #: 96 optima of ``study links --n-links 2:6``, 0.5 s against 1 s moved the simulated
 #: Lighthill and load-cell mean thrusts by < 1e-5 and the steady speed by ≤ 0.06 % (what
-#: 60 s of swim integration keeps of how the run started), for 17 % less run time.
+#: 60 s of swim integration keeps of how the run started), for 11 % fewer plant steps
+#: (142,258 → 126,880 over the 96 runs; 0 s: 116,304, a step in the goal at t = 0).
 DEFAULT_VALIDATION_RAMP_S = 0.5
 #: The plant step of a validation run [s]; None: the scenario's (the shipped 5 ms, which the
 #: servo law's fix converged: trevally N = 2 and 3 front designs at 1.5 Hz and duty 0.99,
