@@ -4,6 +4,7 @@ thrust, the motor line's two faces and the links' headings, each with its exact 
 (``DesignProblem``) — and which constraints bind at a solution (``binding_constraints``).
 The wave-following chain that starts every solve is ``kinematic_optimum``."""
 
+import collections
 import copy
 import math
 
@@ -30,6 +31,10 @@ LENGTH_UNIT_M = 0.1  # decision-variable unit of the link lengths
 DEFAULT_FREQUENCY_FACTORS = (0.5, 2.0)
 #: A constraint binds when it is within this fraction of its bound at the solution.
 ACTIVE_TOLERANCE = 1e-3
+#: How many of its latest evaluations a ``DesignProblem`` keeps: 5–7 % of the points the
+#: solves of one design evaluate were evaluated before (trevally and boxfish N = 3: 46 of 925
+#: and of 671), each a solve's start, a restart's or the fine check's point at a solution.
+EVALUATION_CACHE_SIZE = 16
 #: The amplitudes' lower bound [rad]: a joint at exactly 0 leaves a link lying on a straight
 #: stretch of the wave (the boxfish's rigid front), where |h − g| ≡ 0 is a kink and SNOPT
 #: sees a zero gradient; 1e-6 rad is an idle joint with a one-sided derivative (its link's
@@ -101,8 +106,10 @@ class DesignProblem:
     the wave at equal phase of the beat (``driven_s_sum_gradient``; independent of f),
     Lighthill's mean thrust and the net mean thrust (``planar_dynamics``), and the motor
     line's two faces τ/τ_stall ± ω/ω₀ at K samples of one period (in [−1, 1] on the line
-    |τ|/τ_stall + |ω|/ω₀ ≤ 1). Evaluations are cached by z: the cost and the constraints
-    of one SNOPT iterate share one. ``response_iterations``: the Newton steps of
+    |τ|/τ_stall + |ω|/ω₀ ≤ 1). Evaluations are cached by z (the EVALUATION_CACHE_SIZE
+    latest): the cost and the constraints of one SNOPT iterate share one, and a point
+    evaluated again (a solve's start, a restart from its last iterate, the fine check's
+    binding constraints at a solution) is read back. ``response_iterations``: the Newton steps of
     ``servo_response`` on the servos' answer to the effort's higher harmonics (0: the
     motion is the command's first harmonic alone, one chain evaluation instead of
     ``response_iterations`` + 1), from ``response_start`` (the harmonics the steps start
@@ -124,13 +131,14 @@ class DesignProblem:
         self.times = self.psi / (2 * np.pi * wave.frequency_hz)  # the wave's instants at these phases
         scale = np.concatenate([np.full(self.n, LENGTH_UNIT_M), np.ones(2 * self.n)])
         self._s_sum_scale = scale  # ∂(L, A, φ)/∂z
-        self._key, self._value = None, None
+        self._cache = collections.OrderedDict()  # z bytes → evaluation, the EVALUATION_CACHE_SIZE latest
 
     def with_response_iterations(self, iterations, start=None):
         """This problem with ``servo_response`` run for ``iterations`` Newton steps from
         ``start`` (own cache)."""
         other = copy.copy(self)
-        other.response_iterations, other.response_start, other._key, other._value = int(iterations), start, None, None
+        other.response_iterations, other.response_start = int(iterations), start
+        other._cache = collections.OrderedDict()
         return other
 
     def response_start_at(self, z):
@@ -158,8 +166,9 @@ class DesignProblem:
     def evaluate(self, z):
         z = np.asarray(z, dtype=float)
         key = z.tobytes()
-        if key == self._key:
-            return self._value
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
         n, m = self.n, self.size
         zd = Dual.seed(z, 0, m)
         lengths, amps, phases = zd[:n] * LENGTH_UNIT_M, zd[n:2 * n], zd[2 * n:3 * n]
@@ -197,7 +206,9 @@ class DesignProblem:
             g_re, g_im, _ = command_phasor(effort, self.psi, amps, phases, frequency, self.gains)
             command = (g_re * g_re + g_im * g_im) * (1.0 / self.command_range_rad**2)
             value.update(command=command.value.ravel(), command_jacobian=command.deriv.reshape(-1, m))
-        self._key, self._value = key, value
+        self._cache[key] = value
+        if len(self._cache) > EVALUATION_CACHE_SIZE:
+            self._cache.popitem(last=False)
         return value
 
 
