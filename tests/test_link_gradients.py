@@ -130,3 +130,41 @@ def test_design_problem_jacobians_match_central_differences(species, n):
             central = (plus[key] - minus[key]) / (2 * step)
             assert np.max(np.abs(exact[key + "_jacobian"][:, j] - central)) <= 1e-6 * max(np.max(np.abs(central)),
                                                                                           1e-3), (key, j)
+
+
+def test_projection_onto_the_tail_holds_the_constraints_and_its_jacobian_is_exact():
+    """project_onto_tail puts any lengths on Σ P = total, P ≥ floor (by hand: a point already
+    there is unchanged), and its Jacobian matches central differences off the bounds."""
+    from fishdrake.linkopt import project_onto_tail
+
+    floor, total = np.array([0.0465, 0.0465, 0.0515]), 0.25254
+    on = np.array([0.0465, 0.1, total - 0.0465 - 0.1])
+    np.testing.assert_allclose(project_onto_tail(on, floor, total)[0], on, rtol=0, atol=1e-15)
+    lengths = np.array([0.03, 0.12, 0.09])  # link 1 below its floor, the sum off the tail
+    projected, jacobian = project_onto_tail(lengths, floor, total)
+    assert projected.sum() == pytest.approx(total, rel=1e-14) and np.all(projected >= floor)
+    assert projected[0] == floor[0]
+    h = 1e-7
+    numeric = np.stack([(project_onto_tail(lengths + h * e, floor, total)[0]
+                         - project_onto_tail(lengths - h * e, floor, total)[0]) / (2 * h) for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(jacobian, numeric, rtol=1e-6, atol=1e-9)
+
+
+@pytest.mark.parametrize("species", ["trevally", "butterfish"])
+def test_projected_s_sum_gradient_matches_central_differences(species):
+    """The wave-following chain's cost the SLSQP solves minimize (S_sum in mm² of the lengths
+    projected onto the tail) against central differences of the same function, at lengths
+    off the constraint surface; its value is ``mean_s_sum``'s at the projected lengths."""
+    from fishdrake.linkopt import mean_s_sum, project_onto_tail, projected_s_sum
+
+    wave = get_species(species).wave
+    floor, total = np.full(3, 0.0465), wave.tail_length_m
+    lengths = _lengths(wave, 3, 0.97)
+    value, gradient = projected_s_sum(wave, lengths, floor, total, 16, "pinned")
+    assert value == pytest.approx(mean_s_sum(wave, project_onto_tail(lengths, floor, total)[0], 16, "pinned") * 1e6,
+                                  rel=1e-9)
+    h = 1e-6  # m; the joints are bisected to 1e-15 m
+    numeric = np.array([(projected_s_sum(wave, lengths + h * e, floor, total, 16, "pinned")[0]
+                         - projected_s_sum(wave, lengths - h * e, floor, total, 16, "pinned")[0]) / (2 * h)
+                        for e in np.eye(3)])
+    assert np.max(np.abs(gradient - numeric)) <= 1e-7 * np.max(np.abs(numeric))
