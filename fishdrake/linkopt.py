@@ -3,12 +3,12 @@
     minimize   mean_t S_sum(L, t)
     subject to Σ L_i = L_total,   L_i ≥ L_min
 
-Solver: scipy's SLSQP with the cost's exact gradient (``projected_s_sum``: the joints'
-implicit derivatives of ``kinematics.s_sum_length_gradient`` through the projection onto
-the constraints). Why not Drake's MathematicalProgram here: the problem is a small,
-smooth, equality- and bound-constrained NLP in N variables, exactly what SLSQP solves in
-a few dozen evaluations. (The servo-limit study, which adds dynamics, uses
-MathematicalProgram.)
+Solver: scipy's SLSQP. Why not Drake's MathematicalProgram here: the cost is a
+black-box numeric function (a circle–wave root search per link and sample) with no
+AutoDiffXd path through numpy's bisection, so Drake's solvers would only see finite
+differences of the same function, and the problem is a small, smooth, equality- and
+bound-constrained NLP — exactly what SLSQP solves in a few dozen cost evaluations.
+(The servo-limit study, which adds dynamics, uses MathematicalProgram.)
 
 SLSQP is local. Starts: equal lengths, the thesis's Table 4.1 ratios stretched to N
 links, and the (N−1)-link optimum with a short link added at the tip, which makes the
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from fishdrake.kinematics import discretize, period_times, s_sum_length_gradient
+from fishdrake.kinematics import discretize, period_times
 from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, MIN_LINK_LENGTH_M
 
 
@@ -65,30 +65,6 @@ def mean_s_sum(wave, lengths, samples=64, base="follow"):
     return discretize(wave, lengths, period_times(wave, samples), base=base).mean_s_sum
 
 
-def project_onto_tail(lengths, floor, total):
-    """(P(L), ∂P/∂L (N, N)): L onto Σ P = total, P ≥ floor, sharing the spare length in
-    proportion to each link's slack max(L − floor, 0) (SLSQP may step a hair outside the
-    bounds; on them P(L) = L)."""
-    lengths, floor = np.asarray(lengths, dtype=float), np.asarray(floor, dtype=float)
-    slack = np.maximum(lengths, floor) - floor
-    spare, count = total - floor.sum(), slack.sum()
-    if not count > 0:
-        return floor + spare / lengths.size, np.zeros((lengths.size, lengths.size))
-    scale = spare / count
-    active = (lengths >= floor).astype(float)  # ∂slack/∂L (from inside at a bound)
-    jacobian = (np.diag(np.full(lengths.size, scale)) - np.outer(slack, np.full(lengths.size, scale / count))) * active
-    return floor + slack * scale, jacobian
-
-
-def projected_s_sum(wave, lengths, floor, total, samples, base):
-    """(mean S_sum [mm²], its gradient [mm²/m] (N,)) of the chain with the lengths
-    ``project_onto_tail`` makes of ``lengths``: the cost the SLSQP solves minimize, exact
-    (``kinematics.s_sum_length_gradient`` chained through the projection)."""
-    projected, jacobian = project_onto_tail(lengths, floor, total)
-    value, gradient = s_sum_length_gradient(wave, projected, period_times(wave, samples), base)
-    return value * 1e6, (gradient @ jacobian) * 1e6
-
-
 def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
                           samples=64, base="follow", species_name="", warm_start=None):
     """Optimal link lengths for ``wave`` (see the module docstring)."""
@@ -124,17 +100,15 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
     floor = np.maximum(lower, 1e-9)
 
     def project(lengths):
-        """Onto Σ L = total, L ≥ lower (``project_onto_tail``). The cost and the returned
-        lengths both go through it, so the reported S_sum is that of the lengths."""
-        return project_onto_tail(lengths, floor, total)[0]
+        """Onto Σ L = total, L ≥ lower: SLSQP may step a hair outside the bounds. The cost and
+        the returned lengths both go through it, so the reported S_sum is that of the lengths."""
+        slack = np.maximum(np.asarray(lengths, dtype=float), floor) - floor
+        spare = total - floor.sum()
+        return floor + (slack * (spare / slack.sum()) if slack.sum() > 0 else spare / n)
 
     def cost(lengths):
         evaluations[0] += 1
         return mean_s_sum(wave, project(lengths), samples, base) * 1e6  # mm²: well-scaled for SLSQP
-
-    def cost_and_gradient(lengths):
-        evaluations[0] += 1
-        return projected_s_sum(wave, lengths, floor, total, samples, base)
 
     equal = np.full(n, total / n)
     equal_cost = cost(equal)
@@ -152,10 +126,10 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
         starts.append(grown)
 
     def cost_until_matched(lengths):
-        f, g = cost_and_gradient(lengths)
+        f = cost(lengths)
         if f <= MATCHED_S_SUM_MM2:
             raise _Matched(lengths)
-        return f, g
+        return f
 
     best_x, best_f = equal, equal_cost
     for start in starts:
@@ -166,7 +140,7 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
         if f0 < best_f:
             best_x, best_f = start, f0
         try:
-            x = minimize(cost_until_matched, start, method="SLSQP", jac=True, bounds=[(low, total) for low in lower],
+            x = minimize(cost_until_matched, start, method="SLSQP", bounds=[(low, total) for low in lower],
                          constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
                          options={"ftol": 1e-10, "maxiter": 200}).x
         except _Matched as matched:

@@ -71,11 +71,10 @@ def project_lengths(lengths, lower, total):
 def kinematic_optimum(wave, lower, samples=32, base="pinned", species_name=""):
     """The S_sum-optimal lengths of a wave-following chain with per-link lower bounds:
     ``linkopt.optimize_link_lengths`` with the smallest bound for all links, then SLSQP
-    from its (projected) result with the per-link bounds (exact gradients,
-    ``linkopt.projected_s_sum``). Returns (lengths, mean S_sum)."""
+    from its (projected) result with the per-link bounds. Returns (lengths, mean S_sum)."""
     from scipy.optimize import minimize
 
-    from fishdrake.linkopt import mean_s_sum, projected_s_sum
+    from fishdrake.linkopt import mean_s_sum
 
     total = wave.tail_length_m
     n = lower.size
@@ -87,10 +86,10 @@ def kinematic_optimum(wave, lower, samples=32, base="pinned", species_name=""):
     start = project_lengths(first.lengths_m, lower, total)
     best = (mean_s_sum(wave, start, samples, base), start)
     if np.any(first.lengths_m < lower - 1e-12):
-        def cost(lengths):  # mm² and its exact gradient
-            return projected_s_sum(wave, lengths, lower, total, samples, base)
+        def cost(lengths):
+            return mean_s_sum(wave, project_lengths(lengths, lower, total), samples, base) * 1e6
 
-        solution = minimize(cost, start, method="SLSQP", jac=True, bounds=[(lo, total) for lo in lower],
+        solution = minimize(cost, start, method="SLSQP", bounds=[(lo, total) for lo in lower],
                             constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
                             options={"ftol": 1e-10, "maxiter": 200})
         polished = project_lengths(solution.x, lower, total)
