@@ -13,6 +13,7 @@ speed optimum is solved on the full model from the polished front. Every figure 
 reported is the full model's fine check."""
 
 import dataclasses
+import inspect
 import math
 import time
 from dataclasses import dataclass
@@ -91,14 +92,25 @@ def _solver():
     raise RuntimeError("neither SNOPT nor IPOPT is available in this pydrake build")
 
 
-def _add_bounded(prog, z, problem, key, lower, upper):
-    """problem.evaluate(z)[key] (values) with its "<key>_jacobian" as lower ≤ · ≤ upper."""
+def _add_constraints(prog, z, problem, rows, s_sum_ref=None):
+    """The constraints ``rows`` ((key, lower, upper): problem.evaluate(z)[key] with its
+    "<key>_jacobian"; "s_sum" its value over ``s_sum_ref``) as one constraint of stacked
+    rows, in this order: one Python callback per SNOPT evaluation instead of one per key
+    (the same rows and bounds SNOPT sees, so the same iterates)."""
+
+    def parts(out, key):
+        if key == "s_sum":
+            s, g = out["s_sum"]
+            return np.array([s / s_sum_ref]), g[None, :] / s_sum_ref
+        return out[key], out[key + "_jacobian"]
 
     def function(values):
         out = problem.evaluate(values)
-        return out[key], out[key + "_jacobian"]
+        stacked = [parts(out, key) for key, _, _ in rows]
+        return np.concatenate([v for v, _ in stacked]), np.concatenate([j for _, j in stacked])
 
-    prog.AddConstraint(autodiff_function(function), lower, upper, z)
+    prog.AddConstraint(autodiff_function(function), np.concatenate([lo for _, lo, _ in rows]),
+                       np.concatenate([hi for _, _, hi in rows]), z)
 
 
 def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
@@ -122,16 +134,13 @@ def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf,
         return np.array([sign * value / scale]), sign * gradient[None, :] / scale
 
     prog.AddCost(scalar_autodiff_function(cost), vars=z)
-    _add_bounded(prog, z, problem, "line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound))
-    _add_bounded(prog, z, problem, "heading", np.full(n * k, -1.0), np.full(n * k, 1.0))
+    rows = [("line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound)),
+            ("heading", np.full(n * k, -1.0), np.full(n * k, 1.0))]
     if problem.gains is not None:  # the command the servos receive stays within the joint range
-        _add_bounded(prog, z, problem, "command", np.full(n, -np.inf), np.ones(n))
+        rows.append(("command", np.full(n, -np.inf), np.ones(n)))
     if np.isfinite(s_sum_bound):
-        def s_sum(values):
-            s, g = problem.evaluate(values)["s_sum"]
-            return np.array([s / s_ref]), g[None, :] / s_ref
-
-        prog.AddConstraint(autodiff_function(s_sum), [-np.inf], [s_sum_bound / s_ref], z)
+        rows.append(("s_sum", np.array([-np.inf]), np.array([s_sum_bound / s_ref])))
+    _add_constraints(prog, z, problem, rows, s_ref)
     return prog, z
 
 
@@ -639,6 +648,10 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     return result
 
 
+#: ``optimize_design``'s parameters, read by ``records.solve_settings`` (the store's key).
+DESIGN_SIGNATURE = inspect.signature(optimize_design)
+
+
 def polishes(options):
     """Whether a study with these ``optimize_design`` options polishes its designs on the
     full servo response (``_polish``): a servo model and an exploration with fewer steps."""
@@ -684,11 +697,12 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     ``solve_count`` per design). ``executor`` (a ``fishdrake.executor.Executor``) runs the
     designs, e.g. on Dask worker processes; default: one after the other in this process.
     ``store`` (a path or ``ResultStore``): every finished design is written there at once,
-    and designs it already holds (same species, N and options) are read back, not solved
-    again. A design that raises stops the study with a RuntimeError naming it."""
+    and designs it already holds (same species, N and everything they are solved with,
+    ``records.solve_settings``: the options with their defaults filled in and resolved, the
+    solve's constants) are read back, not solved again. A design that raises stops the study with a RuntimeError naming it."""
     from fishdrake.executor import Executor, ResultStore
     from fishdrake.species import SPECIES_NAMES
-    from fishdrake.study.records import from_record, options_key
+    from fishdrake.study.records import from_record, solve_key
 
     names = SPECIES_NAMES if species_names is None else tuple(species_names)
     executor = Executor(workers=0) if executor is None else executor
@@ -699,8 +713,7 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     # The most links first: the longest solves start first, so the workers finish together.
     tasks = sorted([(name, n, task_options, store is not None) for name in names for n in link_counts],
                    key=lambda task: -task[1])
-    suffix = options_key(options)
-    keys = [f"{name}:{n}:{suffix}" for name, n, _, _ in tasks]
+    keys = [solve_key(name, n, options) for name, n, _, _ in tasks]  # what each is solved with
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
                              options.get("speed_design", True), options.get("optimize_drive", True),
                              polishes(options))
