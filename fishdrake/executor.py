@@ -279,7 +279,14 @@ class Executor:
                               f"dashboard {self._client.dashboard_link}")
             else:
                 self.announce(f"Dask: starting a local cluster of {self.workers} worker process(es)…")
-                with warnings.catch_warnings():  # a busy dashboard port moves elsewhere: the link says where
+                import dask
+
+                # The workers' statistical profiler (the dashboard's Profile page) samples every
+                # 10 ms: about 5 % of a link-study solve's time (one worker, trevally N = 5:
+                # 15.0 s with it, 14.2 s without). FISHDRAKE_DASK_PROFILE=1 turns it back on.
+                profile = os.environ.get("FISHDRAKE_DASK_PROFILE", "") == "1"
+                with warnings.catch_warnings(), dask.config.set({"distributed.worker.profile.enabled": profile}):
+                    # a busy dashboard port moves elsewhere: the link says where
                     warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
                     self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                  host="127.0.0.1", dashboard_address=self.dashboard_address,

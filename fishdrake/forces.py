@@ -324,7 +324,8 @@ class TailHydrodynamics(LeafSystem):
         self._n = n
         self._lengths = np.array(self.link_lengths)
         self._panel_table = np.array(self._panel_args, dtype=float).reshape(-1, 7)
-        self._codes = (loads_kernel_module().FORM_CODES[form], loads_kernel_module().READING_CODES[reading]) \
+        self._kernels = loads_kernel_module() if kernel == "compiled" else None
+        self._codes = (self._kernels.FORM_CODES[form], self._kernels.READING_CODES[reading]) \
             if kernel == "compiled" else None
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
         self._state = self.DeclareVectorInputPort("state", 2 * n)
@@ -399,7 +400,7 @@ class TailHydrodynamics(LeafSystem):
             x, previous, k = self._kernel_state(context)
             flow, yaw_rate = self._flow_and_yaw_rate(context)
             out = np.empty(output.size())
-            loads_kernel_module().tail_loads_into(
+            self._kernels.tail_loads_into(
                 out, self._lengths, x, previous, k, flow[0], flow[1], yaw_rate, self._panel_table,
                 self.virtual_mass(context), *self._codes, self.rho, self.apply_drag)
             output.SetFromVector(out)
@@ -552,7 +553,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
             body = self._body.Eval(context)
             has_previous = self._body_previous.HasValue(context)
             out = np.empty(output.size())
-            loads_kernel_module().swimming_loads_into(
+            self._kernels.swimming_loads_into(
                 out, self._lengths, x, previous, k, body, self._body_previous.Eval(context) if has_previous else body,
                 self.velocity_extrapolation, has_previous, self._nb, self._panel_table, self.virtual_mass(context),
                 *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill")
