@@ -497,3 +497,27 @@ def test_a_resumed_study_solves_again_exactly_what_changed(tmp_path, monkeypatch
     assert len(ran) == 1 and again.s_sum_design.validation.speed_m_s == first.s_sum_design.validation.speed_m_s
     validate_study([again], store=runs, duration_s=8.0, ramp_s=0.25)
     assert len(ran) == 2
+
+
+def test_a_design_is_solved_on_one_blas_thread_wherever_it_runs(monkeypatch):
+    """The thrust front's points move with the solver's rounding, which a multi-threaded BLAS
+    changes: ``optimize_design`` holds every BLAS pool to one thread, as a Dask worker has
+    it, so the Python API and ``study links --workers N`` give the same designs; afterwards
+    the pools have their threads back."""
+    from threadpoolctl import threadpool_info
+
+    import fishdrake.study.solve as solve
+    from fishdrake.linkopt import InfeasibleDesign
+
+    before = {info["filepath"]: info["num_threads"] for info in threadpool_info()}
+    seen = []
+
+    def stop_after_looking(*args, **kwargs):
+        seen.extend(info["num_threads"] for info in threadpool_info() if info["user_api"] == "blas")
+        raise InfeasibleDesign("stopped by the test after reading the thread counts")
+
+    monkeypatch.setattr(solve, "_setup", stop_after_looking)
+    result = optimize_design("trevally", 3)
+    assert result.infeasible_reason.startswith("stopped by the test")
+    assert seen and all(count == 1 for count in seen)
+    assert {info["filepath"]: info["num_threads"] for info in threadpool_info()} == before

@@ -13,6 +13,7 @@ speed optimum is solved on the full model from the polished front. Every figure 
 reported is the full model's fine check."""
 
 import dataclasses
+import functools
 import inspect
 import math
 import time
@@ -597,6 +598,27 @@ def _species_wave(species, frequency_hz):
     return wave
 
 
+def _one_blas_thread(function):
+    """Runs ``function`` with every BLAS and OpenMP pool of the process held to one thread
+    (threadpoolctl), as on a Dask worker (which starts with OMP_NUM_THREADS=1 and the like).
+    The thrust front's points are local optima that the solver's rounding picks between, and
+    a multi-threaded BLAS rounds differently: in this process with numpy's two OpenBLAS
+    threads, butterfish N = 5's front moved by up to 24 % in mean thrust against the same
+    solve on a worker, and by 0.0 with one thread (December 2026). So a design is the same
+    whether it is solved here (the Python API, notebook 7) or by ``study links --workers N``.
+    The limit is process-wide while the call runs."""
+
+    @functools.wraps(function)
+    def one_thread(*args, **kwargs):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1):
+            return function(*args, **kwargs)
+
+    return one_thread
+
+
+@_one_blas_thread
 def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
                     hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
                     joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
