@@ -325,8 +325,8 @@ class TailHydrodynamics(LeafSystem):
         self._lengths = np.array(self.link_lengths)
         self._panel_table = np.array(self._panel_args, dtype=float).reshape(-1, 7)
         self._kernels = loads_kernel_module() if kernel == "compiled" else None
-        self._codes = (self._kernels.FORM_CODES[form], self._kernels.READING_CODES[reading]) \
-            if kernel == "compiled" else None
+        self._codes = None if self._kernels is None else (self._kernels.FORM_CODES[form],
+                                                          self._kernels.READING_CODES[reading])
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
         self._state = self.DeclareVectorInputPort("state", 2 * n)
         self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)

@@ -24,6 +24,8 @@ import math
 import numpy as np
 import numba
 
+from fishdrake import hydrodynamics
+
 
 def njit(function):
     """numba's ``njit`` with its on-disk cache; where no cache folder is writable (numba
@@ -39,13 +41,9 @@ FORM_CODES = {"thesis": 0, "full_w": 1, "large_amplitude": 2}
 READING_CODES = {"material": 0, "eulerian": 1}
 
 
-@njit
-def _poly_integrals(a, b, p, q):
-    d1, d2, d3, d4 = q - p, (q * q - p * p), (q**3 - p**3), (q**4 - p**4)
-    u2 = a * a * d1 + a * b * d2 + b * b * d3 / 3.0
-    su2 = a * a * d2 / 2.0 + 2.0 * a * b * d3 / 3.0 + b * b * d4 / 4.0
-    u3 = a**3 * d1 + 1.5 * a * a * b * d2 + a * b * b * d3 + b**3 * d4 / 4.0
-    return u2, su2, u3
+# The integrals of ``hydrodynamics.planar_panel_drag`` are the reference's own function,
+# compiled (plain floats, no calls out): one source for both.
+_poly_integrals = njit(hydrodynamics._poly_integrals)
 
 
 @njit

@@ -27,7 +27,7 @@ from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajecto
                                swim_params_from, swim_runs_in_loop, tail_design_from, thrust_port, virtual_mass_from)
 from fishdrake.sensors import describe as describe_sensor
 from fishdrake.sensors import sense_load_cell
-from fishdrake.swim_dynamics import simulate_swim, steady_speed
+from fishdrake.swim_dynamics import rig_flow, simulate_swim, steady_speed
 from fishdrake.tail_model import linear_momentum, moving_base_momentum
 from fishdrake.trajectory_source import ramped_state
 from fishdrake.tail_design import BODY_LENGTH_M
@@ -287,19 +287,17 @@ def rig_reaction_from_state(design, time_s, q, v, applied_force_x, base_velocity
     and ``base_rate`` (K,) the rig's turn rate, each at the step's middle as v is (the
     plant's v[k+1] with the positions at ½(q[k] + q[k+1])). P is then
     ``tail_model.moving_base_momentum`` and the rate of the world's P in the turning rig's
-    axes is dP/dt + r ẑ × P. ``applied_force_x`` may be (K, 2), the resultant's (x, y):
-    R_x reads its x column. Returns the times it holds for (all but the first and last
+    axes is dP/dt + r ẑ × P. Returns the times it holds for (all but the first and last
     sample) and R_x."""
     h = np.diff(time_s)
     q_mid, span = 0.5 * (q[1:] + q[:-1]), 0.5 * (h[1:] + h[:-1])
-    applied = np.asarray(applied_force_x, dtype=float)
     if base_velocity is None:
-        momentum = linear_momentum(design, q_mid, v[1:])[:, 0]
-        return time_s[1:-1], np.diff(momentum) / span - (applied if applied.ndim == 1 else applied[:, 0])[1:-1]
-    momentum = moving_base_momentum(design, q_mid, v[1:], base_velocity[1:], base_rate[1:])
-    rate = np.diff(momentum[:, 0]) / span
-    turning = 0.25 * (base_rate[1:-1] + base_rate[2:]) * (momentum[1:, 1] + momentum[:-1, 1])  # −(r ẑ × P)_x
-    return time_s[1:-1], rate - turning - (applied if applied.ndim == 1 else applied[:, 0])[1:-1]
+        rate = np.diff(linear_momentum(design, q_mid, v[1:])[:, 0]) / span
+    else:
+        momentum = moving_base_momentum(design, q_mid, v[1:], base_velocity[1:], base_rate[1:])
+        turning = 0.25 * (base_rate[1:-1] + base_rate[2:]) * (momentum[1:, 1] + momentum[:-1, 1])  # −(r ẑ × P)_x
+        rate = np.diff(momentum[:, 0]) / span - turning
+    return time_s[1:-1], rate - applied_force_x[1:-1]
 
 
 def _swimmer_base_motion(state, scenario):
@@ -313,7 +311,7 @@ def _swimmer_base_motion(state, scenario):
         return np.stack([-v[:, 0], np.zeros(len(v))], axis=1), np.zeros(len(v))
     psi, xd, yd, r = q_mid[:, 2], v[:, 0], v[:, 1], v[:, 2]
     u, sway = np.cos(psi) * xd + np.sin(psi) * yd, np.cos(psi) * yd - np.sin(psi) * xd
-    return -np.stack([u, sway - params.center_of_mass_ahead_m * r], axis=1), r  # −rig_flow: the rig is turned by π
+    return -np.stack(rig_flow((None, None, psi, u, sway, r), params), axis=1), r  # the rig is turned by π
 
 
 def signals_from_raw(scenario, raw, layout):
@@ -324,14 +322,13 @@ def signals_from_raw(scenario, raw, layout):
     hydrodynamic terms from the loads vector."""
     n = len(scenario.tail.link_lengths_m)
     state, loads = raw["sim.state"], raw["sim.hydrodynamics"]
-    net = loads[:, layout["net_force"]]
     base = {}
     if "sim.swimmer_state" in raw.signals:
         velocity, rate = _swimmer_base_motion(raw["sim.swimmer_state"], scenario)
         # Padded at the front: the reaction reads the middles of steps 1…K−1 only.
         base = dict(base_velocity=np.vstack([velocity[:1], velocity]), base_rate=np.concatenate([rate[:1], rate]))
     times, thrust = rig_reaction_from_state(tail_design_from(scenario), raw.time_s, state[:, :n], state[:, n:],
-                                            net[:, :2] if base else net[:, 0], **base)
+                                            loads[:, layout["net_force"]][:, 0], **base)
     keep = slice(1, -1)
     signals = {ports.POSITION_COMMANDED: raw[ports.POSITION_COMMANDED][keep],
                ports.POSITION_MEASURED: state[keep, :n], ports.VELOCITY_MEASURED: state[keep, n:],
