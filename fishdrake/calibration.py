@@ -43,15 +43,15 @@ def fit_virtual_mass(scenario, iterations=8, tolerance=1e-4):
     exceeds its measured thrust gets m = 0. Returns a dict (JSON-able): m, the m the
     Lighthill term alone would need (target / t_L), t_L [N per kg/m], D [N], the mean
     thrust reached [N], the runs it took."""
-    from fishdrake.simulate import minimum_duration_s, run
-    from fishdrake.station import desired_trajectory, virtual_mass_from
+    from fishdrake.simulate import run
+    from fishdrake.station import virtual_mass_from
 
     target = get_species(scenario.species).reference.mean_thrust_mN * 1e-3
-    # Two settling periods after the ramp before the summary's window: the mean thrust is
-    # then the periodic state's (the first period after the ramp still carries start-up).
-    period = desired_trajectory(scenario).period_s
-    scenario = dataclasses.replace(scenario, duration_s=minimum_duration_s(scenario) + SETTLING_PERIODS * period)
-    m = virtual_mass_from(scenario) if scenario.hydro.virtual_mass_kg_m is None else scenario.hydro.virtual_mass_kg_m
+    scenario = fit_scenario(scenario)
+    try:
+        m = virtual_mass_from(scenario)
+    except (ValueError, FileNotFoundError):  # a model the shipped table has no fit for yet: a typical start
+        m = 0.3
     runs = 0
     for _ in range(iterations):
         summary = run(_with_mass(scenario, m)).summary
@@ -66,6 +66,69 @@ def fit_virtual_mass(scenario, iterations=8, tolerance=1e-4):
     return {"species": scenario.species, "m_kg_m": float(m), "m_lighthill_only_kg_m": float(target / t_unit),
             "lighthill_per_mass_n_per_kg_m": float(t_unit), "drag_and_inertia_n": float(rest),
             "mean_thrust_n": float(summary.mean_thrust_n), "target_thrust_n": target, "runs": runs}
+
+
+def fit_scenario(scenario):
+    """``scenario`` as a fit runs it: long enough for two settling periods after the ramp
+    before the summary's window (the mean thrust is then the periodic state's; the first
+    period after the ramp still carries start-up)."""
+    from fishdrake.simulate import minimum_duration_s
+    from fishdrake.station import desired_trajectory
+
+    period = desired_trajectory(scenario).period_s
+    return dataclasses.replace(scenario, duration_s=minimum_duration_s(scenario) + SETTLING_PERIODS * period)
+
+
+def _mean_thrust_linearized(scenario, m):
+    """(T_cell, T_cell per unit m of the Lighthill term, the rest) [N, N/(kg/m), N] of a
+    tethered run at m: T_cell(m') ≈ m'·t_L + D near m."""
+    from fishdrake.simulate import run
+
+    summary = run(_with_mass(scenario, m)).summary
+    t_unit = summary.mean_lighthill_thrust_n / m if m > 0 else np.nan
+    return summary.mean_thrust_n, t_unit, summary.mean_thrust_n - summary.mean_lighthill_thrust_n
+
+
+def joint_loss(thrusts_n, targets_n):
+    """Σ ln²(T_i / M_i): each species' misfit relative to its own measurement, symmetric in
+    over- and under-prediction (a factor 2 too high costs what a factor 2 too low does), so
+    a 6 mN measurement weighs what a 30 mN one does. A predicted T ≤ 0 (drag beats the
+    reactive thrust) costs as a thousandfold miss."""
+    t = np.maximum(np.asarray(thrusts_n, dtype=float), 1e-3 * np.asarray(targets_n, dtype=float))
+    return float(np.sum(np.log(t / np.asarray(targets_n, dtype=float)) ** 2))
+
+
+def fit_joint_virtual_mass(scenarios, start_m=None, iterations=8, tolerance=1e-4):
+    """One m [kg/m] for every scenario of ``scenarios`` (one tethered scenario per species,
+    one tail, one model): the m that minimises ``joint_loss`` of their mean load-cell
+    thrusts against their species' Table 5.1 means. As ``fit_virtual_mass``, each iteration
+    linearizes every species' T_cell(m) from a run at the current m and minimises the loss
+    of the linear models over m (a bounded scalar search on ln m), until m moves by less
+    than ``tolerance`` (relative). Returns a dict (JSON-able): m, the mean thrust each
+    species reaches at it [N], its target [N] and residual [%], the loss, the runs."""
+    from scipy.optimize import minimize_scalar
+
+    scenarios = [fit_scenario(s) for s in scenarios]
+    targets = np.array([get_species(s.species).reference.mean_thrust_mN * 1e-3 for s in scenarios])
+    m = 0.3 if start_m is None else float(start_m)
+    runs = 0
+    for _ in range(iterations):
+        lines = [_mean_thrust_linearized(s, m) for s in scenarios]
+        runs += len(scenarios)
+        units = np.array([unit for _, unit, _ in lines])
+        rests = np.array([rest for _, _, rest in lines])
+        best = minimize_scalar(lambda log_m: joint_loss(np.exp(log_m) * units + rests, targets),
+                               bounds=(np.log(1e-4), np.log(1e3)), method="bounded", options={"xatol": 1e-7})
+        m_new = float(np.exp(best.x))
+        converged = abs(m_new - m) <= tolerance * m
+        m = m_new
+        if converged:
+            break
+    thrusts = np.array([_mean_thrust_linearized(s, m)[0] for s in scenarios])
+    runs += len(scenarios)
+    return {"m_kg_m": m, "species": [s.species for s in scenarios], "mean_thrust_n": thrusts.tolist(),
+            "target_thrust_n": targets.tolist(), "residual_percent": (100 * (thrusts / targets - 1)).tolist(),
+            "loss": joint_loss(thrusts, targets), "runs": runs}
 
 
 def _fit_from_text(scenario_text):
@@ -170,74 +233,124 @@ def plot_study(study, path, dpi=110):
     return path
 
 
-# --- Refitting the shipped masses (a checkout's species.yaml) -------------------------
+# --- The shipped calibration table (fishdrake/scenarios/calibration.yaml) -------------
 
-# scenario → the species whose m it takes, when its thrust model (form, ∂h/∂t reading) is
-# the species'; a scenario with another thrust model is fitted on its own (tethered).
-SHARES = {"trevally_wave": "trevally", "trevally_free": "trevally"}
+#: The models the table holds: the two shipped ones (the tethered species' thesis form and
+#: the free swimmer's large-amplitude form, ∂h/∂t on the material tip, the link shells' C_D
+#: 1.2) and, for each, the one-at-a-time changes the prediction band runs
+#: (``prediction_band.MODEL_VARIANTS``): the link shells' C_D from a rounded shell's 0.6 to a
+#: flat plate broadside's 2.0, the other thrust form, the Eulerian reading of ∂h/∂t.
+TABLE_MODELS = (
+    ("thesis", "material", 1.2), ("thesis", "material", 0.6), ("thesis", "material", 2.0),
+    ("thesis", "eulerian", 1.2), ("large_amplitude", "material", 1.2), ("large_amplitude", "material", 0.6),
+    ("large_amplitude", "material", 2.0), ("large_amplitude", "eulerian", 1.2),
+)
 
 
-def replace_mass(text, scenario_name, mass):
-    import re
+def species_fit_scenarios(model, species_names=None):
+    """The tethered Table 5.1 scenario of each species under ``model`` = (thrust form,
+    ∂h/∂t reading, link C_D): the shipped species scenario with those three changed."""
+    from fishdrake.scenario import load_scenario
+    from fishdrake.species import SPECIES_NAMES
 
-    """``text`` with the first ``virtual_mass_kg_m:`` inside the top-level block ``scenario_name`` set to ``mass``."""
-    block = re.search(rf"^{re.escape(scenario_name)}:\n((?:[ #].*\n|\n)*)", text, flags=re.M)
-    if block is None:
-        raise ValueError(f"species.yaml has no scenario {scenario_name!r}")
-    body, count = re.subn(r"(virtual_mass_kg_m:\s*)[-+0-9.eE]+", rf"\g<1>{mass:.4g}", block.group(1), count=1)
-    if count != 1:
-        raise ValueError(f"scenario {scenario_name!r} sets no virtual_mass_kg_m")
-    return text[:block.start(1)] + body + text[block.end(1):]
+    form, reading, cd = model
+    out = []
+    for species in species_names or SPECIES_NAMES:
+        scenario = load_scenario(scenario_name=species)
+        out.append(dataclasses.replace(scenario, hydro=dataclasses.replace(
+            scenario.hydro, thrust_form=form, dh_dt_reading=reading, link_normal_cd=float(cd),
+            virtual_mass_kg_m=None)))
+    return out
+
+
+def calibrate_model(model, progress=None):
+    """The per-species fits and the joint fit of one model: a dict of the table's entry
+    (coefficients C_m = m / (πρb²/4), the joint fit's residual per species) and the fits."""
+    from fishdrake.calibration_table import eq21_mass_per_coefficient
+
+    scenarios = species_fit_scenarios(model)
+    per_species = {}
+    for scenario in scenarios:
+        per_species[scenario.species] = fit_virtual_mass(tethered_twin(scenario))
+        if progress is not None:
+            progress.update(1)
+    ms = [fit["m_kg_m"] for fit in per_species.values() if fit["m_kg_m"] > 0]
+    joint = fit_joint_virtual_mass(scenarios, start_m=float(np.exp(np.mean(np.log(ms)))) if ms else None)
+    if progress is not None:
+        progress.update(1)
+    unit = eq21_mass_per_coefficient(scenarios[0].tail.fin_width_m, scenarios[0].hydro.water_density_kg_m3)
+    entry = {
+        "model": {"thrust_form": model[0], "dh_dt_reading": model[1], "link_normal_cd": float(model[2])},
+        "joint": float(f"{joint['m_kg_m'] / unit:.5g}"),
+        "per_species": {s: float(f"{fit['m_kg_m'] / unit:.5g}") for s, fit in per_species.items()},
+        "joint_residual_percent": {s: round(r, 2) for s, r in zip(joint["species"], joint["residual_percent"])},
+        "joint_mean_thrust_mN": {s: round(T * 1e3, 3) for s, T in zip(joint["species"], joint["mean_thrust_n"])},
+    }
+    return entry, per_species, joint
+
+
+def table_text(entries, stamp):
+    """The calibration file's text: a header that says what it is and how it was made, then
+    the entries (YAML)."""
+    import yaml
+
+    header = f"""# The added-mass coefficient C_m of the reactive force, m = C_m·πρb²/4 (thesis eq. 21,
+# b the fin's width), fitted to Table 5.1's measured mean thrusts (trevally 29.8, butterfish
+# 19.81, boxfish 6.46 mN) on the rig (tethered) by fishdrake.calibration:
+#   joint:        one C_m for the three species together, minimising Σ ln²(T_i / M_i)
+#                 (calibration.joint_loss): the default of every scenario (hydro.calibration);
+#   per_species:  C_m fitted on each species alone ("fitted per species": that species'
+#                 mean reproduced by construction); hydro.calibration: per_species;
+#   joint_residual_percent: how far the joint fit's simulated mean misses each species'.
+# No single C_m fits all three: the one-joint boxfish drive needs ~17x the whole-tail drives'
+# (README, "One force model"). One entry per model choice the prediction band varies
+# (thrust form, dh/dt reading, link shells' normal C_D); the lateral reactive force on.
+# Refit after changing any model setting, with one command (rewrites this file):
+#     python -m fishdrake.calibration
+# Provenance: measured {stamp}.
+"""
+    return header + yaml.safe_dump({"fits": entries}, sort_keys=False, width=110)
 
 
 def refit_main():
-    """``python -m fishdrake.calibration [--dry-run]``: refits the shipped virtual masses with
-    the current model and writes them, with the provenance line (date, commit), into
-    ``fishdrake/scenarios/species.yaml`` (a checkout's: the file the package ships). For each
-    species ``fit_virtual_mass`` on its shipped scenario; ``trevally_wave`` and
-    ``trevally_free`` take the trevally's value (``SHARES``) unless their thrust model
-    differs (``trevally_free``'s large-amplitude form), then they are fitted tethered."""
+    """``python -m fishdrake.calibration [--dry-run]``: refits the shipped calibration table
+    (``calibration_table.default_path()``: the checkout's ``fishdrake/scenarios/
+    calibration.yaml``) for every model of ``TABLE_MODELS`` with the current code, and
+    prints each joint fit's residuals."""
     import argparse
     import datetime
     import pathlib
-    import re
     import subprocess
 
-    from fishdrake.scenario import load_scenario, thrust_model
-    from fishdrake.species import SPECIES_NAMES
+    from tqdm import tqdm
+
+    from fishdrake.calibration_table import load_table
 
     parser = argparse.ArgumentParser(prog="python -m fishdrake.calibration",
-                                     description="refit the shipped virtual masses into species.yaml")
+                                     description="refit the shipped calibration table (calibration.yaml)")
     parser.add_argument("--dry-run", action="store_true", help="print the fits, write nothing")
     args = parser.parse_args()
-    path = pathlib.Path(__file__).resolve().parent / "scenarios" / "species.yaml"
-    text = path.read_text()
-    fits = {}
-    for species in SPECIES_NAMES:
-        fit = fit_virtual_mass(load_scenario(scenario_name=species))
-        fits[species] = fit["m_kg_m"]
-        print(f"{species:10s} m = {fit['m_kg_m']:.4g} kg/m: tethered mean {fit['mean_thrust_n'] * 1e3:.3f} mN "
-              f"(target {fit['target_thrust_n'] * 1e3:.2f}), Lighthill alone would need {fit['m_lighthill_only_kg_m']:.4g}, "
-              f"drag + inertia mean {fit['drag_and_inertia_n'] * 1e3:+.2f} mN, {fit['runs']} runs")
-        text = replace_mass(text, species, fit["m_kg_m"])
-    for name, species in SHARES.items():
-        scenario = load_scenario(scenario_name=name)
-        model = thrust_model(scenario)
-        if model == thrust_model(load_scenario(scenario_name=species)):
-            text = replace_mass(text, name, fits[species])
-            continue
-        fit = fit_virtual_mass(tethered_twin(scenario))
-        print(f"{name:10s} m = {fit['m_kg_m']:.4g} kg/m ({model[0]} form, {model[1]} reading, tethered): mean "
-              f"{fit['mean_thrust_n'] * 1e3:.3f} mN (target {fit['target_thrust_n'] * 1e3:.2f}), {fit['runs']} runs")
-        text = replace_mass(text, name, fit["m_kg_m"])
+    path = pathlib.Path(__file__).resolve().parent / "scenarios" / "calibration.yaml"
+    entries = []
+    with tqdm(total=4 * len(TABLE_MODELS), unit="fit", desc="calibrating") as bar:
+        for model in TABLE_MODELS:
+            entry, per_species, joint = calibrate_model(model, bar)
+            entries.append(entry)
+            residuals = ", ".join(f"{s} {r:+.1f} %" for s, r in entry["joint_residual_percent"].items())
+            tqdm.write(f"{model[0]:15s} {model[1]:8s} C_D {model[2]:.1f}: joint C_m {entry['joint']:.4g} "
+                       f"(m {joint['m_kg_m']:.4g} kg/m; {residuals}); per species "
+                       + ", ".join(f"{s} {c:.4g}" for s, c in entry["per_species"].items()))
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=path.parent, capture_output=True,
                             text=True).stdout.strip() or "unknown"
-    text, count = re.subn(r"measured \d{4}-\d{2}-\d{2}(?: at [0-9a-f]+)?",
-                          f"measured {datetime.date.today().isoformat()} at {commit}", text, count=1)
+    text = table_text(entries, f"{datetime.date.today().isoformat()} at {commit}")
     if args.dry_run:
+        print(text)
         return
-    path.write_text(text)
-    print(f"wrote {path}{'' if count else ' (no provenance line found to date)'}")
+    temporary = path.with_suffix(".yaml.tmp")
+    temporary.write_text(text)
+    temporary.replace(path)
+    load_table.cache_clear()
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from fishdrake.swim_dynamics import base_generalized_force, base_swim_state, forebody_loads, rig_flow
 from fishdrake.hydrodynamics import (DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS, WATER_DENSITY_KG_M3, planar_panel_drag,
-                                     tail_loads, trailing_edge_thrust)
+                                     tail_loads, trailing_edge_force)
 
 
 @dataclass
@@ -186,16 +186,18 @@ class LighthillThrust(LeafSystem):
     ``form="large_amplitude"``: Lighthill's 1971 form (``large_amplitude_thrust``);
     ``reading``: how ∂h/∂t is read (``hydrodynamics.DH_DT_READINGS``).
     Its period mean is eq. (20). It is applied at the tip along the swimming direction
-    (−x_W). m = πρb²β/4 (eq. 21) is a numeric parameter (index 0), so it can be
+    (−x_W), with (``lateral_force``, default) the reactive force's lateral part F_y
+    (``hydrodynamics.reactive_lateral_force``) along y_W. m = πρb²β/4 (eq. 21) is a numeric parameter (index 0), so it can be
     calibrated on a Context. ``flow_velocity`` (2) [m/s] is zero when unconnected
     (the tethered rig, U = 0). Outputs: ``thrust`` T [N] (positive forward);
     ``tip_state`` (x, y, ẋ, ẏ) of the tip in W [m, m/s].
     """
 
-    def __init__(self, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis", reading="material"):
+    def __init__(self, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis", reading="material",
+                 lateral_force=True):
         super().__init__()
         _check_model(form, reading, virtual_mass_kg_m)
-        self.form, self.reading = form, reading
+        self.form, self.reading, self.lateral_force = form, reading, bool(lateral_force)
         self._body = int(plant.GetBodyByName(body_name).index())
         self._p_BT = np.asarray(p_BT, dtype=float)
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
@@ -207,7 +209,7 @@ class LighthillThrust(LeafSystem):
         self._force.body_index = BodyIndex(self._body)
         self._force.p_BoBq_B = self._p_BT
         self._cache = self.DeclareCacheEntry(
-            "tip", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(5)), calc=self._calc_tip),
+            "tip", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(6)), calc=self._calc_tip),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
         self.DeclareAbstractOutputPort(
             "spatial_force", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
@@ -233,19 +235,20 @@ class LighthillThrust(LeafSystem):
         rx, ry = R[0, 0] * self._p_BT[0], R[1, 0] * self._p_BT[0]
         tip = (p[0] + rx, p[1] + ry, v[0] - w * ry, v[1] + w * rx)
         heading = math.atan2(R[1, 0], R[0, 0])
-        thrust = trailing_edge_thrust((tip[2] - flow_x, tip[3] - flow_y), heading, flow_x,
-                                      self.virtual_mass(context), self.form, self.reading)[0]
-        cache_value.set_value(np.array([tip[0], tip[1], tip[2], tip[3], thrust]))
+        thrust, lateral = trailing_edge_force((tip[2] - flow_x, tip[3] - flow_y), heading, flow_x,
+                                              self.virtual_mass(context), self.form, self.reading)[:2]
+        cache_value.set_value(np.array([tip[0], tip[1], tip[2], tip[3], thrust,
+                                        lateral if self.lateral_force else 0.0]))
 
     def _calc_spatial_force(self, context, output):
-        thrust = self._cache.Eval(context)[4]
-        self._force.F_Bq_W = SpatialForce([0.0, 0.0, 0.0], [-thrust, 0.0, 0.0])
+        thrust, lateral = self._cache.Eval(context)[4:6]
+        self._force.F_Bq_W = SpatialForce([0.0, 0.0, 0.0], [-thrust, lateral, 0.0])
         output.set_value([self._force])
 
     @staticmethod
     def AddToBuilder(builder, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis",
-                     name="lighthill_thrust", reading="material"):
-        system = LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form, reading)
+                     name="lighthill_thrust", reading="material", lateral_force=True):
+        system = LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form, reading, lateral_force)
         return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, system))
 
 
@@ -301,8 +304,9 @@ class TailHydrodynamics(LeafSystem):
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                  rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, reading="material",
-                 kernel="compiled"):
+                 kernel="compiled", lateral_force=True):
         super().__init__()
+        self.lateral_force = bool(lateral_force)
         _check_model(form, reading, virtual_mass_kg_m)
         if kernel not in LOADS_KERNELS:
             raise ValueError(f"loads kernel = {kernel!r} is not allowed; choose one of {', '.join(LOADS_KERNELS)}")
@@ -384,7 +388,7 @@ class TailHydrodynamics(LeafSystem):
         flow, yaw_rate = self._flow_and_yaw_rate(context) if flow_and_yaw_rate is None else flow_and_yaw_rate
         tau, net, drag, thrust, tip = tail_loads(self.link_lengths, q, v, flow,
                                                  self._panel_args, self.virtual_mass(context), self.form, self.rho,
-                                                 self.apply_drag, yaw_rate, self.reading)
+                                                 self.apply_drag, yaw_rate, self.reading, self.lateral_force)
         values = tau + [thrust]
         values += tip
         power = 0.0
@@ -402,7 +406,7 @@ class TailHydrodynamics(LeafSystem):
             out = np.empty(output.size())
             self._kernels.tail_loads_into(
                 out, self._lengths, x, previous, k, flow[0], flow[1], yaw_rate, self._panel_table,
-                self.virtual_mass(context), *self._codes, self.rho, self.apply_drag)
+                self.virtual_mass(context), *self._codes, self.rho, self.apply_drag, self.lateral_force)
             output.SetFromVector(out)
             return
         q, v = self._joint_state(context)
@@ -420,7 +424,7 @@ class TailHydrodynamics(LeafSystem):
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                      rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
-                     connect_output=True, reading="material", state_port=None, kernel="compiled"):
+                     connect_output=True, reading="material", state_port=None, kernel="compiled", lateral_force=True):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
         torques to the plant; a discrete plant's previous state comes through a
         ``DiscreteTimeDelay`` of one step. Also adds ``{name}_split``, a C++
@@ -428,7 +432,7 @@ class TailHydrodynamics(LeafSystem):
         through ``split_port(builder, system, part)`` and each step costs one Python call.
         ``state_port``: the joints' (q, v) output (default the plant's whole state)."""
         system = TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                                   velocity_extrapolation, reading, kernel)
+                                   velocity_extrapolation, reading, kernel, lateral_force)
         return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port)
 
 
@@ -506,7 +510,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params, time_step_s,
                  form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5,
-                 reading="material", lateral_dynamics=True, surge="net", kernel="compiled"):
+                 reading="material", lateral_dynamics=True, surge="net", kernel="compiled", lateral_force=True):
         if not np.isfinite(time_step_s) or time_step_s <= 0:
             raise ValueError(f"time_step_s = {time_step_s!r} must be finite and > 0 s")
         if surge not in ("net", "lighthill"):
@@ -515,7 +519,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         self.lateral_dynamics, self.surge = bool(lateral_dynamics), surge
         self._nb = 3 if self.lateral_dynamics else 1
         super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                         velocity_extrapolation, reading, kernel)
+                         velocity_extrapolation, reading, kernel, lateral_force)
         self._net_slice = self.layout()["net_force"]
         p = swim_params
         self._swim_table = np.array([p.center_of_mass_ahead_m, p.drag_factor, p.Y_am_kg - p.X_am_kg,
@@ -556,7 +560,8 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
             self._kernels.swimming_loads_into(
                 out, self._lengths, x, previous, k, body, self._body_previous.Eval(context) if has_previous else body,
                 self.velocity_extrapolation, has_previous, self._nb, self._panel_table, self.virtual_mass(context),
-                *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill")
+                *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill",
+                self.lateral_force)
             output.SetFromVector(out)
             return
         q, v = self._joint_state(context)
@@ -579,7 +584,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
                      body_instance, tail_instance, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True,
                      velocity_extrapolation=0.5, name="hydrodynamics", reading="material", lateral_dynamics=True,
-                     surge="net", kernel="compiled"):
+                     surge="net", kernel="compiled", lateral_force=True):
         """As ``TailHydrodynamics.AddToBuilder`` for a discrete plant whose model instance
         ``body_instance`` holds the swimmer's base joint and ``tail_instance`` the tail's
         joints (the body's state one step earlier comes through a ``DiscreteTimeDelay``).
@@ -592,7 +597,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
                              "(time_step > 0)")
         system = SwimmingTailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
                                            plant.time_step(), form, rho, apply_drag, velocity_extrapolation, reading,
-                                           lateral_dynamics, surge, kernel)
+                                           lateral_dynamics, surge, kernel, lateral_force)
         _wire_tail_hydrodynamics(builder, plant, system, name, False, plant.get_state_output_port(tail_instance))
         body = plant.get_state_output_port(body_instance)
         builder.Connect(body, system.GetInputPort("body_state"))

@@ -81,6 +81,35 @@ def large_amplitude_thrust(normal_velocity, lateral_velocity, heading, virtual_m
                                 - 0.5 * normal_velocity * normal_velocity * math.cos(heading))
 
 
+def reactive_lateral_force(normal_velocity, tangential_velocity, heading, virtual_mass_kg_m):
+    """The lateral (y) part of Lighthill's (1971) reactive force on the body at its trailing
+    edge [N], the momentum the water carries off into the wake:
+
+        F = m·w·u·n̂ − ½·m·w²·τ̂,   F_y = m·(w·u·cos γ − ½·w²·sin γ),
+
+    with τ̂ = (cos γ, sin γ) the tail's direction (head to tail), n̂ = (−sin γ, cos γ), and
+    u, w the trailing edge's tangential and normal velocity relative to the water. Its x
+    part, −F_x = m·(w·u·sin γ + ½·w²·cos γ), is ``large_amplitude_thrust`` (the same T,
+    written with the lateral velocity ẏ_e = u sin γ + w cos γ), so the thrust and this force
+    are one vector with one m. Its period mean is zero on a symmetric gait; it is what makes
+    a free body sway and yaw (recoil). Lighthill's added-momentum term −d/dt ∫ m w n̂ ds (zero
+    in the mean) is not included: m is known at the trailing edge only, as in eq. (21)."""
+    return virtual_mass_kg_m * (normal_velocity * tangential_velocity * math.cos(heading)
+                                - 0.5 * normal_velocity * normal_velocity * math.sin(heading))
+
+
+def trailing_edge_force(tip_velocity_rel, heading, flow_x, virtual_mass_kg_m, form="thesis",
+                        reading="material"):
+    """The reactive force at the trailing edge as a vector: (T [N] along the swimming
+    direction −x, F_y [N] along y, ∂h/∂t [m/s], w [m/s]). T is ``trailing_edge_thrust``'s
+    (eq. 20's form or Lighthill's large-amplitude one, per ``form``); F_y is
+    ``reactive_lateral_force``, Lighthill's large-amplitude lateral part, for every
+    ``form`` (the small-amplitude forms differ from it only in the axial part)."""
+    thrust, dh_dt, w = trailing_edge_thrust(tip_velocity_rel, heading, flow_x, virtual_mass_kg_m, form, reading)
+    u = tip_velocity_rel[0] * math.cos(heading) + tip_velocity_rel[1] * math.sin(heading)
+    return thrust, reactive_lateral_force(w, u, heading, virtual_mass_kg_m), dh_dt, w
+
+
 def trailing_edge_thrust(tip_velocity_rel, heading, flow_x, virtual_mass_kg_m, form="thesis",
                          reading="material"):
     """The reactive thrust at the trailing edge from its velocity relative to the water
@@ -225,15 +254,16 @@ def chain_link_motion(link_lengths, q, v):
 
 
 def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="thesis",
-               rho=WATER_DENSITY_KG_M3, apply_drag=True, yaw_rate=0.0, reading="material"):
+               rho=WATER_DENSITY_KG_M3, apply_drag=True, yaw_rate=0.0, reading="material", lateral_force=True):
     """All hydrodynamic loads on the planar tail in one evaluation: eq. (19) drag on each
     panel (``planar_panel_drag``) and the reactive (Lighthill) thrust at the trailing edge
     (``trailing_edge_thrust``: eq. 20's small-amplitude form or Lighthill's large-amplitude
     one, ∂h/∂t read as ``reading``), applied along the swimming direction −x_W, mapped onto
     the joints. The reactive term is the fin's normal force on the water: the fin's panel
     should carry no eq. (19) normal drag (``HydroConfig.fin_normal_cd`` 0), only its skin
-    friction. Lighthill's lateral reactive force (zero in the mean) is not applied, as in
-    the thesis.
+    friction. With ``lateral_force`` (default) the reactive force's lateral part
+    (``reactive_lateral_force``, zero in the mean, the same m) is applied at the trailing
+    edge too; false: the thrust alone, as in the thesis.
 
     ``panels``: (link index, start, end, normal area, axial area, C_n, C_a) per panel;
     ``flow_xy``: the water's velocity relative to the rig in W [m/s]; ``yaw_rate`` r
@@ -272,10 +302,13 @@ def tail_loads(link_lengths, q, v, flow_xy, panels, virtual_mass_kg_m, form="the
     tip = (ox + length * c, oy + length * s,
            velocities[last][0] - omegas[last] * length * s, velocities[last][1] + omegas[last] * length * c)
     # The tip through the water: its motion in the rig, the body's turn r ẑ × p, the flow.
-    thrust = trailing_edge_thrust((tip[2] - yaw_rate * tip[1] - flow_x, tip[3] + yaw_rate * tip[0] - flow_y),
-                                  gammas[last], flow_x, virtual_mass_kg_m, form, reading)[0]
-    link_fx[last] -= thrust  # (−T, 0) at the tip
-    link_mz[last] += tip[1] * thrust  # (p_T × (−T, 0))_z
+    thrust, lateral = trailing_edge_force((tip[2] - yaw_rate * tip[1] - flow_x, tip[3] + yaw_rate * tip[0] - flow_y),
+                                          gammas[last], flow_x, virtual_mass_kg_m, form, reading)[:2]
+    if not lateral_force:
+        lateral = 0.0
+    link_fx[last] -= thrust  # (−T, F_y) at the tip
+    link_fy[last] += lateral
+    link_mz[last] += tip[1] * thrust + tip[0] * lateral  # (p_T × (−T, F_y))_z
     tau = [0.0] * n
     fx = fy = mz = 0.0
     for j in range(last, -1, -1):

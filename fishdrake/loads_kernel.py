@@ -88,8 +88,16 @@ def _edge_thrust(vx, vy_material, heading, flow_x, virtual_mass_kg_m, form, read
 
 
 @njit
+def _edge_lateral(vx, vy, heading, virtual_mass_kg_m):
+    c, s = math.cos(heading), math.sin(heading)
+    w = -vx * s + vy * c
+    u = vx * c + vy * s
+    return virtual_mass_kg_m * (w * u * c - 0.5 * w * w * s)
+
+
+@njit
 def tail_loads_into(out, link_lengths, x, x_previous, extrapolation, flow_x, flow_y, yaw_rate, panels,
-                    virtual_mass_kg_m, form, reading, rho, apply_drag):
+                    virtual_mass_kg_m, form, reading, rho, apply_drag, lateral_force):
     """``hydrodynamics.tail_loads`` for the joints' state ``x`` = (q, v) (2N), v taken at
     q's instant as v + ``extrapolation``·(v − v_prev) from ``x_previous`` (pass
     ``extrapolation`` 0 without one), written into ``out`` in ``TailHydrodynamics.layout``'s
@@ -145,10 +153,12 @@ def tail_loads_into(out, link_lengths, x, x_previous, extrapolation, flow_x, flo
     tip_x, tip_y = ox[last] + length * c, oy[last] + length * s
     tip_vx = ovx[last] - omegas[last] * length * s
     tip_vy = ovy[last] + omegas[last] * length * c
-    thrust = _edge_thrust(tip_vx - yaw_rate * tip_y - flow_x, tip_vy + yaw_rate * tip_x - flow_y, gammas[last],
-                          flow_x, virtual_mass_kg_m, form, reading)
+    rel_x, rel_y = tip_vx - yaw_rate * tip_y - flow_x, tip_vy + yaw_rate * tip_x - flow_y
+    thrust = _edge_thrust(rel_x, rel_y, gammas[last], flow_x, virtual_mass_kg_m, form, reading)
+    lateral = _edge_lateral(rel_x, rel_y, gammas[last], virtual_mass_kg_m) if lateral_force else 0.0
     link_fx[last] -= thrust
-    link_mz[last] += tip_y * thrust
+    link_fy[last] += lateral
+    link_mz[last] += tip_y * thrust + tip_x * lateral
     fx = fy = mz = 0.0
     for j in range(last, -1, -1):
         fx += link_fx[j]
@@ -190,7 +200,7 @@ def _swim_state(body, nb, velocity_scale, body_previous):
 @njit
 def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, body_previous, body_extrapolation,
                         has_previous, nb, panels, virtual_mass_kg_m, form, reading, rho, apply_drag, swim, time_step_s,
-                        surge_lighthill):
+                        surge_lighthill, lateral_force):
     """``SwimmingTailHydrodynamics``' loads vector: ``tail_loads_into`` in the body's flow,
     then the base joint's generalized force (nb) and the swim state (6). ``body`` and
     ``body_previous``: the base joint's (q, v) now and one step earlier (``has_previous``
@@ -200,7 +210,7 @@ def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, b
     s = _swim_state(body, nb, body_extrapolation if has_previous else 0.0, body_previous)
     x_g = swim[0]
     tail_loads_into(out, link_lengths, x, x_previous, extrapolation, s[3], s[4] - x_g * s[5], s[5], panels,
-                    virtual_mass_kg_m, form, reading, rho, apply_drag)
+                    virtual_mass_kg_m, form, reading, rho, apply_drag, lateral_force)
     n = link_lengths.shape[0]
     net = n + 5 + 3 * panels.shape[0] + 1
     sway_rate = 0.0

@@ -17,6 +17,7 @@ import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
 from fishdrake.controllers import GOAL_RATE_RULES, SERVO_SCHEMES
+from fishdrake.calibration_table import CALIBRATIONS
 from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
@@ -65,9 +66,21 @@ class HydroConfig:
     # numba; the system's evaluation 2.7× cheaper) or "python" (the readable reference it is
     # tested against, within 1e-12).
     loads_kernel: str = "compiled"
-    # Virtual mass per length m [kg/m]; unset → eq. (21) from the fin width and beta.
+    # The reactive force's lateral part at the trailing edge (Lighthill 1971, F_y = m(w u cos γ
+    # − ½ w² sin γ), hydrodynamics.reactive_lateral_force), the same m as the thrust: true
+    # (default) applies the reactive force as the vector it is, so a free body recoils from
+    # it; false applies the thrust alone (the thesis, §3.2.2).
+    lateral_reactive_force: bool = True
+    # Virtual mass per length m [kg/m]; unset → m = C_m·πρb²/4 (eq. 21) with C_m from the
+    # calibration below.
     virtual_mass_kg_m: Optional[float] = None
-    beta: float = 1.0  # added-mass coefficient of eq. (21) ("close to unity")
+    # Where C_m comes from when virtual_mass_kg_m is unset (fishdrake.calibration_table):
+    # "joint" (default: one C_m for every species, fitted on the three Table 5.1 means
+    # together; each species' residual is printed), "per_species" (fitted on this species
+    # alone: its mean reproduced by construction, labelled "fitted per species") or "eq21"
+    # (C_m = beta, first principles).
+    calibration: str = "joint"
+    beta: float = 1.0  # added-mass coefficient of eq. (21) ("close to unity"), for calibration eq21
     water_density_kg_m3: float = 997.0  # Table 3.4
     # Eq. (19) coefficients (the thesis gives none): a link shell broadside ~ a bluff box;
     # axial parts are skin friction on the wetted area. The fin's normal force is the
@@ -225,6 +238,7 @@ def validate_scenario(scenario):
     _choice("hydro.thrust_form", scenario.hydro.thrust_form, THRUST_FORMS)
     _choice("hydro.dh_dt_reading", scenario.hydro.dh_dt_reading, DH_DT_READINGS)
     _choice("hydro.loads_kernel", scenario.hydro.loads_kernel, LOADS_KERNELS)
+    _choice("hydro.calibration", scenario.hydro.calibration, CALIBRATIONS)
     _positive("duration_s", scenario.duration_s)
     _positive("log_period_s", scenario.log_period_s)
     if not np.isfinite(scenario.amplitude_scale) or scenario.amplitude_scale < 0:
@@ -437,51 +451,55 @@ def tethered_twin(scenario):
 
 
 @functools.lru_cache(maxsize=None)
-def _shipped_fits(species):
-    """((fit scenario, as it runs), …) of the shipped fits of ``species``: its own scenario,
-    then the tethered runs of the shipped scenarios with another thrust model that carry
-    their own m. Read once per process; raises ValueError without a shipped scenario."""
+def _fit_scenario(species, model):
+    """(the tethered scenario ``species`` is calibrated on under ``model`` (thrust form,
+    ∂h/∂t reading, link C_D), as it runs): the shipped species scenario with the model's three
+    fields. Read once per process; raises ValueError without a shipped scenario."""
     from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
 
     shipped = load_scenario(scenario_name=species)
-    fits = [shipped]
-    for name in scenario_names():
-        other = load_scenario(scenario_name=name)
-        if other.species == species and thrust_model(other) != thrust_model(shipped) \
-                and other.hydro.virtual_mass_kg_m is not None:
-            fits.append(tethered_twin(other))
-    return tuple((fit, commensurate_scenario(fit)) for fit in fits)
+    fit = dataclasses.replace(shipped, hydro=dataclasses.replace(
+        shipped.hydro, thrust_form=model[0], dh_dt_reading=model[1], link_normal_cd=model[2], virtual_mass_kg_m=None))
+    return fit, commensurate_scenario(fit)
 
 
 def virtual_mass_fit_differences(scenario):
-    """Why ``scenario``'s virtual mass is not the one fitted for its model: a list of
-    phrases, empty when it is. The shipped species scenarios (``trevally``, ``butterfish``,
-    ``boxfish`` in species.yaml) carry m fitted so that their tethered Table 5.1 run
-    reproduces the measured mean thrust, and a shipped scenario with another thrust model
-    (``trevally_free``'s large-amplitude form) carries the fit of its own model, tethered
-    (``calibration.refit_main``); the value is "fitted" for a run only when the run's m is
-    one of these and every field but ``FIT_NEUTRAL_FIELDS`` equals that fit's scenario
-    (another drive, coupling, tail, servo, hydrodynamics or step is another model, for
-    which the same m is a guess). The shortest list over the fits with the run's m."""
-    m = scenario.hydro.virtual_mass_kg_m
-    if m is None:
+    """Why ``scenario``'s mean thrust is not a datum of its own calibration: a list of
+    phrases, empty when it is. A run whose m is the calibration's (``hydro.virtual_mass_kg_m``
+    unset, ``hydro.calibration`` joint or per_species, the model in the shipped table) and
+    whose every field but ``FIT_NEUTRAL_FIELDS`` is that of its species' tethered Table 5.1
+    scenario reproduces a number its calibration was fitted on: per species exactly (fitted),
+    jointly up to the residual printed with it. Any other run (another drive, coupling, tail,
+    servo, hydrodynamics or step) is a prediction."""
+    from fishdrake.calibration_table import load_table, model_of
+
+    hydro = scenario.hydro
+    if hydro.virtual_mass_kg_m is not None:
+        return [f"m = {hydro.virtual_mass_kg_m:g} kg/m is set, not calibrated"]
+    if hydro.calibration == "eq21":
         return ["m is eq. (21)'s, from first principles"]
+    if model_of(hydro) not in load_table():
+        return ["the shipped calibration has no fit of this model"]
     try:
-        fits = _shipped_fits(scenario.species)
+        fit, as_run = _fit_scenario(scenario.species, model_of(hydro))
     except ValueError:
         return [f"no shipped {scenario.species} scenario to compare with"]
     # A free run's tethered datum runs at the tethered twin's step (``tethered_twin``), and
     # the loads kernel is how the loads are computed, not which (they agree to 1e-12).
     probe = dataclasses.replace(scenario, driver=tethered_twin(scenario).driver, hydro=dataclasses.replace(
-        scenario.hydro, loads_kernel=HydroConfig.loads_kernel))
-    answers = [[f"{f.name} differs" for f in dataclasses.fields(Scenario)
-                if f.name not in FIT_NEUTRAL_FIELDS and getattr(probe, f.name) != getattr(fit, f.name)
-                and getattr(probe, f.name) != getattr(as_run, f.name)]
-               for fit, as_run in fits if np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9)]
-    if not answers:
-        shipped = fits[0][0].hydro.virtual_mass_kg_m
-        return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped:g} kg/m"]
-    return min(answers, key=len)
+        hydro, loads_kernel=HydroConfig.loads_kernel, calibration=fit.hydro.calibration))
+    return [f"{f.name} differs" for f in dataclasses.fields(Scenario)
+            if f.name not in FIT_NEUTRAL_FIELDS and getattr(probe, f.name) != getattr(fit, f.name)
+            and getattr(probe, f.name) != getattr(as_run, f.name)]
+
+
+def calibration_label(scenario):
+    """What the run's mean thrust is: "fitted per species" (its own species' fit reproduced
+    by construction), "joint fit" (a datum of the three-species fit: its miss is that fit's
+    residual, not a test) or "" (a prediction)."""
+    if virtual_mass_fit_differences(scenario):
+        return ""
+    return "fitted per species" if scenario.hydro.calibration == "per_species" else "joint fit"
 
 
 def scenario_names(filename=None):

@@ -50,11 +50,16 @@ def tail_design_from(scenario):
 
 
 def virtual_mass_from(scenario):
-    """m [kg/m]: the scenario's value, or eq. (21) from the fin width and β."""
+    """m [kg/m]: the scenario's value, or eq. (21), m = C_m·πρb²/4 with the fin's width b
+    and C_m from ``hydro.calibration`` (``calibration_table.coefficient_for``: the joint
+    fit, the species' own fit, or β)."""
+    from fishdrake.calibration_table import coefficient_for
+
     hydro = scenario.hydro
     if hydro.virtual_mass_kg_m is not None:
         return float(hydro.virtual_mass_kg_m)
-    return virtual_mass_per_length(scenario.tail.fin_width_m, hydro.water_density_kg_m3, hydro.beta)
+    coefficient, _ = coefficient_for(hydro, scenario.species)
+    return virtual_mass_per_length(scenario.tail.fin_width_m, hydro.water_density_kg_m3, coefficient)
 
 
 def drag_panels(design, hydro):
@@ -343,7 +348,7 @@ def MakeTailStation(scenario, meshcat=None):
                   virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
                          velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading,
-                         kernel=hydro.loads_kernel)
+                         kernel=hydro.loads_kernel, lateral_force=hydro.lateral_reactive_force)
     if free:  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
             *hydro_args, swim_params_from(scenario), swimmer, model,

@@ -10,6 +10,8 @@ import pytest
 from fishdrake.analysis import (analyze_run, implied_speed, lighthill_from_tip, measured_mean_thrust,
                                 tip_velocity)
 from fishdrake.scenario import load_scenario
+from fishdrake.station import virtual_mass_from
+from fishdrake.calibration_table import load_table
 from fishdrake.swim_dynamics import SwimParams
 
 A, F, M = 0.05, 0.75, 2.0  # tip amplitude [m], frequency [Hz], virtual mass [kg/m]
@@ -100,11 +102,11 @@ def test_analyze_run_folder(tmp_path):
     lengths, amplitude, frequency = (0.10752, 0.07756, 0.06746), np.deg2rad(30), 0.5
     folder = tmp_path / "run"
     _write_run(folder, lengths, amplitude, frequency)
-    # The default m is the species' shipped value (the one `fishdrake simulate` uses), read
-    # here through the typed scenario loader.
-    m = load_scenario(scenario_name="boxfish").hydro.virtual_mass_kg_m
+    # The default m is the one `fishdrake simulate` gives the shipped boxfish scenario (the
+    # joint fit's C_m on the fin's width), read here through the typed scenario loader.
+    m = virtual_mass_from(load_scenario(scenario_name="boxfish"))
     result = analyze_run(folder, params=SwimParams())
-    assert "shipped boxfish scenario" in result.virtual_mass_source
+    assert "joint fit" in result.virtual_mass_source
     # Tip y = L3 sin θ3 with θ3 = a sin ωt: v = L3 cos θ3 · a ω cos ωt; mean of (m/2) v² over a period.
     s = np.linspace(0.0, 1.0, 200001)[:-1]
     w = 2 * np.pi * frequency
@@ -239,7 +241,7 @@ def test_a_refused_run_is_not_analyzed(tmp_path):
         analyze_run(folder)
 
 
-def test_analyze_run_virtual_mass_given_or_eq_21_without_a_fitted_value(tmp_path):
+def test_analyze_run_virtual_mass_given_or_the_joint_fit_for_any_species(tmp_path):
     lengths = (0.10752, 0.07756, 0.06746)
     folder = tmp_path / "run"
     _write_run(folder, lengths, np.deg2rad(30), 0.5)
@@ -248,9 +250,12 @@ def test_analyze_run_virtual_mass_given_or_eq_21_without_a_fitted_value(tmp_path
     metadata = json.loads((folder / "metadata.json").read_text())
     metadata["species"] = "a fish with no shipped scenario"
     (folder / "metadata.json").write_text(json.dumps(metadata))
+    # One coefficient for every species: a fish with no shipped scenario takes the joint fit's
+    # C_m on eq. (21)'s πρb²/4 with the rig's fin width.
     first_principles = analyze_run(folder, params=SwimParams())
-    assert first_principles.virtual_mass_kg_m == pytest.approx(np.pi * 997.0 * 0.1886**2 / 4, rel=1e-12)  # eq. (21)
-    assert first_principles.virtual_mass_source.startswith("eq. (21)")
+    joint = load_table()[("thesis", "material", 1.2)]["joint"]
+    assert first_principles.virtual_mass_kg_m == pytest.approx(joint * np.pi * 997.0 * 0.1886**2 / 4, rel=1e-12)
+    assert first_principles.virtual_mass_source.startswith("the joint fit")
     # Lighthill's mean scales with m exactly (same motion)
     assert first_principles.lighthill_mean_thrust_n / given.lighthill_mean_thrust_n == pytest.approx(
         first_principles.virtual_mass_kg_m / 1.5, rel=1e-12)

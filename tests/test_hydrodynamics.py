@@ -163,8 +163,18 @@ def test_lighthill_system_thrust_at_the_tip():
     np.testing.assert_allclose(tip, [0.35 + L * np.cos(gamma), 0.02 + L * np.sin(gamma),
                                      0.01 - omega * L * np.sin(gamma), tip_vy])
     (force,) = system.GetOutputPort("spatial_force").Eval(context)
-    np.testing.assert_allclose(force.F_Bq_W.translational(), [-expected, 0, 0])  # forward is −x
+    # The lateral part by hand: u, w the tip's tangential and normal velocity (U = 0).
+    tip_vx = 0.01 - omega * L * np.sin(gamma)
+    u = tip_vx * np.cos(gamma) + tip_vy * np.sin(gamma)
+    w = -tip_vx * np.sin(gamma) + tip_vy * np.cos(gamma)
+    lateral = m * (w * u * np.cos(gamma) - 0.5 * w**2 * np.sin(gamma))
+    np.testing.assert_allclose(force.F_Bq_W.translational(), [-expected, lateral, 0])  # forward is −x
     np.testing.assert_allclose(force.p_BoBq_B, [L, 0, 0])
+    thrust_only = LighthillThrust(plant, "link_3", [0.06746, 0, 0], m, lateral_force=False)
+    thrust_context = thrust_only.CreateDefaultContext()
+    _fix_body_inputs(thrust_only, plant, thrust_context, "link_3", X_WB, V_WB)
+    (force,) = thrust_only.GetOutputPort("spatial_force").Eval(thrust_context)
+    np.testing.assert_allclose(force.F_Bq_W.translational(), [-expected, 0, 0])
     # With oncoming flow U the U²(∂h/∂x)² term enters, ∂h/∂x = tan γ.
     system.GetInputPort("flow_velocity").FixValue(context, [0.1, 0.0])
     assert system.GetOutputPort("thrust").Eval(context)[0] == pytest.approx(
@@ -262,3 +272,46 @@ def test_the_two_readings_of_dh_dt_on_table_5_1_drives(species, ratio):
     yd = np.sum(L * rate * np.cos(heading), axis=1)
     eulerian = yd - np.tan(heading[:, -1]) * xd
     assert np.mean(eulerian**2) / np.mean(yd**2) == pytest.approx(ratio, abs=0.01)
+
+
+def test_reactive_force_is_one_vector_with_the_large_amplitude_thrust():
+    """Lighthill's (1971) trailing-edge force F = m w u n̂ − ½ m w² τ̂: its −x part is the
+    large-amplitude thrust m[w ẏ_e − ½ w² cos γ] (ẏ_e = u sin γ + w cos γ) exactly, its y
+    part is ``reactive_lateral_force``; its power on the relative motion, ½ m w² u, is never
+    positive for a trailing edge moving tail-first through the water (u ≤ 0: swimming)."""
+    from fishdrake.hydrodynamics import large_amplitude_thrust, reactive_lateral_force, trailing_edge_force
+
+    rng = np.random.default_rng(7)
+    m = 0.8
+    for _ in range(200):
+        gamma = rng.uniform(-1.5, 1.5)
+        vx, vy = rng.normal(size=2)
+        c, s = np.cos(gamma), np.sin(gamma)
+        u, w = vx * c + vy * s, -vx * s + vy * c
+        force = m * w * u * np.array([-s, c]) - 0.5 * m * w**2 * np.array([c, s])
+        thrust, lateral, dh_dt, w_out = trailing_edge_force((vx, vy), gamma, 0.0, m, "large_amplitude")
+        assert thrust == pytest.approx(-force[0], rel=1e-12, abs=1e-15)
+        assert thrust == pytest.approx(large_amplitude_thrust(w, vy, gamma, m), rel=1e-12, abs=1e-15)
+        assert lateral == pytest.approx(force[1], rel=1e-12, abs=1e-15)
+        assert lateral == pytest.approx(reactive_lateral_force(w, u, gamma, m), rel=1e-12, abs=1e-15)
+        power = force @ np.array([vx, vy])
+        assert power == pytest.approx(0.5 * m * w**2 * u, rel=1e-9, abs=1e-15)
+        if u <= 0:
+            assert power <= 1e-15
+
+
+def test_reactive_lateral_force_of_a_symmetric_swimming_gait_has_zero_mean():
+    """A trailing edge swimming at U with a symmetric heave-and-pitch motion: the lateral
+    reactive force alternates and its period mean vanishes (to quadrature error), while
+    the thrust's mean is positive (the wave outruns the body)."""
+    from fishdrake.hydrodynamics import trailing_edge_force
+
+    U, m, omega = 0.1, 0.5, 2 * np.pi * 0.75
+    t = np.linspace(0.0, 2 * np.pi / omega, 400, endpoint=False)
+    gamma = 0.5 * np.sin(omega * t - 0.6)
+    heave_rate = 0.3 * np.cos(omega * t)
+    samples = [trailing_edge_force((-U, vy), g, U, m, "large_amplitude")[:2] for vy, g in zip(heave_rate, gamma)]
+    thrust, lateral = np.array(samples).T
+    assert abs(lateral.mean()) < 1e-12 * np.abs(lateral).max() + 1e-15
+    assert np.abs(lateral).max() > 0.1 * np.abs(thrust).max()
+    assert thrust.mean() > 0

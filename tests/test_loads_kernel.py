@@ -59,13 +59,14 @@ def test_the_compiled_tail_loads_are_the_reference_loads(form, reading):
             x[:n] = 0.0
             x[n - 1] = np.pi / 2 if trial % 2 else 1.8  # the last link at 90°, or past it
         m, apply_drag = rng.uniform(0.0, 1.0), bool(trial % 3)
+        lateral_force = bool(trial % 4)
         v = x[n:] + extrapolation * (x[n:] - x_previous[n:])
         expected = _flat(*tail_loads(list(lengths), list(x[:n]), list(v), tuple(flow), panels, m, form, 997.0,
-                                     apply_drag, yaw_rate, reading))
+                                     apply_drag, yaw_rate, reading, lateral_force))
         out = np.full(expected.size, np.nan)
         tail_loads_into(out, lengths, x, x_previous, extrapolation, flow[0], flow[1], yaw_rate,
                         np.array(panels, dtype=float).reshape(-1, 7), m, FORM_CODES[form], READING_CODES[reading],
-                        997.0, apply_drag)
+                        997.0, apply_drag, lateral_force)
         np.testing.assert_allclose(out, expected, **TOLERANCE)
 
 

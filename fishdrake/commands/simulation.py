@@ -32,6 +32,11 @@ def _check_flag_conflicts(args):
     if getattr(args, "first_principles", False) and args.virtual_mass is not None:
         raise ValueError(f"--first-principles runs eq. (21)'s virtual mass, --virtual-mass {args.virtual_mass:g} sets "
                          "one: give one of them")
+    if getattr(args, "calibration", None) and args.virtual_mass is not None:
+        raise ValueError(f"--calibration {args.calibration} picks how m is calibrated, --virtual-mass "
+                         f"{args.virtual_mass:g} sets it: give one of them")
+    if getattr(args, "calibration", None) and getattr(args, "first_principles", False) and args.calibration != "eq21":
+        raise ValueError(f"--first-principles is --calibration eq21, not --calibration {args.calibration}: give one")
     species = getattr(args, "species", None)
     if species is not None and getattr(args, "scenario", None):
         raise ValueError(f"--species {species} picks a shipped scenario; with --scenario FILE the species is the "
@@ -51,6 +56,9 @@ def _load(args, species, child=None):
         overrides["duration_s"] = args.duration
     if getattr(args, "virtual_mass", None) is not None:
         overrides["hydro"] = {"virtual_mass_kg_m": args.virtual_mass}
+    calibration = "eq21" if getattr(args, "first_principles", False) else getattr(args, "calibration", None)
+    if calibration:
+        overrides["hydro"] = {"calibration": calibration}
     text = json.dumps(overrides)
     if args.scenario:
         return load_scenario(args.scenario, child or args.scenario_name, text)
@@ -58,10 +66,17 @@ def _load(args, species, child=None):
     return load_scenario(scenario_name=child or getattr(args, "scenario_name", None) or species, scenario_text=text)
 
 
-def _fitted(scenario):
-    from fishdrake.scenario import virtual_mass_fit_differences
+def _calibration_label(scenario):
+    from fishdrake.scenario import calibration_label
 
-    return scenario is not None and not virtual_mass_fit_differences(scenario)
+    return calibration_label(scenario) if scenario is not None else ""
+
+
+def _ratio(ours, theirs):
+    """ours / theirs as "×r" (the extremes: only the means are comparable, so no percent)."""
+    if theirs is None or theirs == 0 or not np.isfinite(ours):
+        return None
+    return f"×{ours / theirs:.2g} (ratio)"
 
 
 def speed_unsettled(summary):
@@ -70,13 +85,18 @@ def speed_unsettled(summary):
 
 
 def summary_rows(summary, scenario=None):
-    """(quantity, ours, thesis, difference %) in the thesis's units. "[fitted]" marks the
-    mean thrust when the run's virtual mass was fitted for the run's model, which needs
-    the ``scenario`` (``scenario.virtual_mass_fit_differences``); every other figure is
-    predicted. A steady speed still changing over the last period is marked unsettled."""
+    """(quantity, ours, thesis, difference %) in the thesis's units. The mean thrust is
+    marked "[fitted per species]" when the run reproduces its own species' fit (a number
+    its calibration was fitted on, not a test) and "[joint fit]" when it is a datum of the
+    three-species joint fit (its difference is that fit's residual); the ``scenario`` tells
+    (``scenario.calibration_label``). Every other figure is predicted. The sensed max/min
+    are shown beside Table 5.1's with their ratio, not a percent difference: the thesis's
+    load-cell filter is undocumented, so only the means are comparable. A steady speed still
+    changing over the last period is marked unsettled."""
     ref = get_species(summary.species).reference
     comparable = not ref.note  # the boxfish's printed max/min cannot be compared
-    fitted = " [fitted]" if _fitted(scenario) else ""
+    label = _calibration_label(scenario)
+    fitted = f" [{label}]" if label else ""
     unsettled = " [unsettled]" if speed_unsettled(summary) else ""
     if summary.coupling == "free":  # the fit is tethered; a free body's mean force balances its drag
         first = ("mean force on the body (mN), free: balances its drag", summary.mean_thrust_n * 1e3, None, None)
@@ -85,10 +105,12 @@ def summary_rows(summary, scenario=None):
                  _relative(summary.mean_thrust_n * 1e3, ref.mean_thrust_mN))
     rows = [
         first,
-        ("sensed max thrust (mN)", summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN if comparable else None,
-         _relative(summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN) if comparable else None),
-        ("sensed min thrust (mN)", summary.sensed_min_thrust_n * 1e3, ref.min_thrust_mN if comparable else None,
-         _relative(summary.sensed_min_thrust_n * 1e3, ref.min_thrust_mN) if comparable else None),
+        ("sensed max thrust (mN), not comparable", summary.sensed_max_thrust_n * 1e3,
+         ref.max_thrust_mN if comparable else None,
+         _ratio(summary.sensed_max_thrust_n * 1e3, ref.max_thrust_mN) if comparable else None),
+        ("sensed min thrust (mN), not comparable", summary.sensed_min_thrust_n * 1e3,
+         ref.min_thrust_mN if comparable else None,
+         _ratio(summary.sensed_min_thrust_n * 1e3, ref.min_thrust_mN) if comparable else None),
         ("  raw reaction max / min (mN)", f"{summary.max_thrust_n * 1e3:.1f} / {summary.min_thrust_n * 1e3:.1f}",
          None, None),
         ("  sensed mean (mN)", summary.sensed_mean_thrust_n * 1e3, None, None),
@@ -112,29 +134,38 @@ def summary_rows(summary, scenario=None):
     return rows
 
 
-def _virtual_mass_line(result, first_principles):
+def _virtual_mass_line(result):
+    """Where the run's m comes from, and what its mean thrust therefore is."""
+    from fishdrake.calibration_table import coefficient_for, joint_residuals
+    from fishdrake.scenario import calibration_label, virtual_mass_fit_differences
+
     s, sc = result.summary, result.scenario
-    from fishdrake.scenario import virtual_mass_fit_differences
+    hydro = sc.hydro
+    if hydro.virtual_mass_kg_m is not None:
+        return (f"m = {s.virtual_mass_kg_m:.4g} kg/m is set (hydro.virtual_mass_kg_m), not calibrated: the mean thrust "
+                "is a prediction of that m (the band below varies the model choices, not m).")
+    coefficient, note = coefficient_for(hydro, sc.species)
+    head = f"m = {s.virtual_mass_kg_m:.4g} kg/m = C_m·πρb²/4 with C_m = {coefficient:.4g}"
+    if note:
+        head += f" ({note})"
+    if hydro.calibration == "eq21":
+        return head + " (eq. 21, first principles, β): the mean thrust is a first-principles prediction."
+    label = calibration_label(sc)
+    if hydro.calibration == "per_species":
+        what = ("fitted per species: this run reproduces the value it was fitted on, by construction (not a test)"
+                if label else f"the {sc.species}'s own fit, applied to another run "
+                f"({'; '.join(virtual_mass_fit_differences(sc))}): a prediction")
+        return f"{head}, the {sc.species}'s own fit ({what})."
+    residuals = joint_residuals(hydro) or {}
+    spread = ", ".join(f"{k} {v:+.0f} %" for k, v in residuals.items())
+    what = ("this run is one of the fit's data, so its difference is the fit's residual, not a test" if label
+            else f"a prediction ({'; '.join(virtual_mass_fit_differences(sc))})")
+    return (f"{head}, the joint fit of one coefficient to the three species' Table 5.1 means ({what}); the fit misses "
+            f"them by {spread}: no single coefficient fits all three (README, 'One force model'); "
+            "--calibration per_species fits this species alone.")
 
-    if sc.hydro.virtual_mass_kg_m is None:
-        return (f"note: m = {s.virtual_mass_kg_m:.2f} kg/m is eq. (21) with the fin's {sc.tail.fin_width_m * 1e3:.1f} "
-                "mm width and β = 1, the model's least certain input; `fishdrake table` fits the value the rig's "
-                "measured thrusts imply (pass it with --virtual-mass).")
-    differences = virtual_mass_fit_differences(sc)
-    if not differences:
-        where = (f"m = {s.virtual_mass_kg_m:.4g} kg/m is the {s.species}'s value fitted to Table 5.1's mean thrust "
-                 "for this model (fishdrake/scenarios/species.yaml), so the mean thrust matches by construction")
-    else:
-        where = (f"m = {s.virtual_mass_kg_m:.4g} kg/m is set, not fitted for this run's model "
-                 f"({'; '.join(differences)}), so the mean thrust is a prediction too")
-    if first_principles is None:
-        return where + "."
-    return (where + f". First principles, eq. (21) with the fin's width: m = {first_principles.virtual_mass_kg_m:.2f} "
-            f"kg/m predicts {first_principles.mean_thrust_n * 1e3:.1f} mN and "
-            f"{first_principles.steady_speed_m_s * 100:.1f} cm/s (--first-principles runs that model).")
 
-
-def print_summary(result, first_principles=None):
+def print_summary(result):
     s, sc = result.summary, result.scenario
     print(f"fishdrake simulate: {s.species}, {sc.trajectory} drive, {s.coupling} coupling, "
           f"thrust form '{s.thrust_form}', virtual mass m = {s.virtual_mass_kg_m:.3f} kg/m")
@@ -165,7 +196,7 @@ def print_summary(result, first_principles=None):
           "U = the steady speed")
     if ref.note:
         print(f"note: {ref.note}")
-    print(_virtual_mass_line(result, first_principles))
+    print(_virtual_mass_line(result))
     if speed_unsettled(s):
         print(f"warning: the steady speed is not settled: its period mean changed {s.speed_change_percent:+.1f} % over "
               f"the last period (settled: within ±{SPEED_SETTLED_PERCENT:g} %); simulate longer (--duration, the "
@@ -261,7 +292,7 @@ def run_simulate(args):
 
     _check_flag_conflicts(args)
     scenario = _load(args, args.species or DEFAULT_SPECIES)
-    if args.first_principles:
+    if args.first_principles or args.calibration:  # a file's own m gives way to the asked calibration
         scenario = dataclasses.replace(scenario, hydro=dataclasses.replace(scenario.hydro, virtual_mass_kg_m=None))
     if isinstance(scenario.driver, HardwareTail):
         # The rig needs run_tail's drive checks, real-time pacing, streamed log and
@@ -297,32 +328,61 @@ def _simulate_into(args, scenario, out):
               f"wrote what was computed, marked partial: {', '.join(map(str, written))}", file=sys.stderr)
         return 130
     result.logs.write_csv(out / "timeseries.csv")
-    (out / "summary.json").write_text(json.dumps(dict(dataclasses.asdict(result.summary), partial=False),
-                                                 default=_jsonable, indent=2))
     plot_run(result, out / "simulate.png")
-    written = f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}"
-    first_principles = None
-    if scenario.hydro.virtual_mass_kg_m is not None:  # the eq. (21) prediction beside the run
-        if not args.quiet:
-            print("the same run with eq. (21)'s first-principles virtual mass, for comparison "
-                  "(--first-principles runs it alone)", file=sys.stderr)
-        try:
-            first_principles = run(dataclasses.replace(scenario, hydro=dataclasses.replace(
-                scenario.hydro, virtual_mass_kg_m=None)), path=path, progress=not args.quiet).summary
-        except RunInterrupted:
-            print_summary(result)
-            print(written)
-            print("fishdrake simulate: interrupted during the first-principles comparison run; the run itself is "
-                  f"complete in {out}", file=sys.stderr)
-            return 130
-    print_summary(result, first_principles)
-    if scenario.coupling == "free":
-        from fishdrake.simulate import free_model_range, tethered_mean_thrust
+    band = None
+    if not args.no_band:
+        from fishdrake.prediction_band import prediction_band
 
-        rows = None if args.no_range else free_model_range(scenario, progress=not args.quiet)
-        print_free_summary(result, tethered_mean_thrust(scenario) if rows is None else None, rows)
+        if not args.quiet:
+            print("the prediction band: the same run under each calibration and model choice (--no-band skips it)",
+                  file=sys.stderr)
+        try:
+            band = prediction_band(scenario, result.summary, progress=not args.quiet)
+        except RunInterrupted:
+            print("fishdrake simulate: interrupted during the prediction band's runs; the run itself is complete "
+                  f"in {out} (its summary has no band)", file=sys.stderr)
+    _write_summary(out, result, band)
+    written = f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}"
+    print_summary(result)
+    if band is not None:
+        print_band(band, result)
+    if scenario.coupling == "free":
+        from fishdrake.simulate import tethered_mean_thrust
+
+        print_free_summary(result, tethered_mean_thrust(scenario))
     print(written)
-    return 0
+    return 0 if band is not None or args.no_band else 130
+
+
+def _write_summary(out, result, band):
+    from fishdrake.scenario import calibration_label
+
+    record = dict(dataclasses.asdict(result.summary), partial=False,
+                  calibration=result.scenario.hydro.calibration if result.scenario.hydro.virtual_mass_kg_m is None
+                  else "set", mean_thrust_is=calibration_label(result.scenario) or "predicted")
+    if band is not None:
+        record["prediction_band"] = band
+    path = out / "summary.json"
+    temporary = out / "summary.json.tmp"
+    temporary.write_text(json.dumps(record, default=_jsonable, indent=2))
+    temporary.replace(path)
+
+
+def print_band(band, result):
+    """The prediction band's table: each figure, its low and high, and what gives each."""
+    from fishdrake.prediction_band import band_rows
+
+    print("\nprediction band: this run's figures under each calibration (joint fit, each species' own fit, eq. 21) "
+          "and model choice (link shells' C_D 0.6-2.0, the other thrust form, the other ∂h/∂t reading"
+          f"{', the forebody mass and yaw inertia ×½-×2' if result.scenario.swim.lateral_dynamics and result.scenario.coupling == 'free' else ''}), "
+          "each refitted to the tethered data:")
+    print(format_table(["quantity", "this run", "low (fits)", "high (fits)", "low", "high", "low from", "high from"],
+                       band_rows(band, result.summary),
+                       float_format=".3g"))
+    for failure in band["failed"]:
+        print(f"note: the band's run with {failure['source']} failed ({failure['error']}); left out")
+    print(f"  {len(band['variants'])} runs; low/high (fits): without eq. (21)'s first-principles C_m; summary.json "
+          "holds each run (prediction_band.variants)")
 
 
 def _jsonable(value):
@@ -361,6 +421,7 @@ def run_table(args):
 
     from fishdrake.executor import check_workers
 
+    _check_flag_conflicts(args)
     if args.scheduler is not None:  # checked before any run
         parse_scheduler_address(args.scheduler)
     if args.workers is not None and args.scheduler is not None:
@@ -437,8 +498,8 @@ def _table_into(args, scenarios, out):
     print(f"No single m fits: the fitted values span {study.spread:.1f}×. The fitted m absorbs the links' mean "
           "drag (the 'drag + inertia' column, which depends on drag coefficients the thesis does not give and on "
           "the tracking phase) and whatever the elongated-body thrust misses for each gait; the boxfish's one-joint "
-          "drive has no mean link drag by symmetry, so its fit equals the Lighthill term's alone. Each species' "
-          "shipped scenario carries its own fitted m; none is recommended for all.")
+          "drive has no mean link drag by symmetry, so its fit equals the Lighthill term's alone.")
+    print(_joint_fit_line(scenarios[0]))
     written = [table_path, store]
     if args.study:
         (out / "calibration.json").write_text(json.dumps(dataclasses.asdict(study), indent=2))
@@ -446,6 +507,20 @@ def _table_into(args, scenarios, out):
         written += [out / "calibration.json", out / "calibration.png"]
     print(f"wrote {', '.join(map(str, written))}")
     return 0
+
+
+def _joint_fit_line(scenario):
+    """The shipped joint fit of the scenario's model and its residual per species."""
+    from fishdrake.calibration_table import eq21_mass_per_coefficient, joint_residuals, load_table, model_of
+
+    entry = load_table().get(model_of(scenario.hydro))
+    if entry is None:
+        return "The shipped calibration has no joint fit of this model (python -m fishdrake.calibration refits)."
+    m = entry["joint"] * eq21_mass_per_coefficient(scenario.tail.fin_width_m, scenario.hydro.water_density_kg_m3)
+    residuals = ", ".join(f"{s} {r:+.0f} %" for s, r in joint_residuals(scenario.hydro).items())
+    return (f"The shipped runs take ONE coefficient for all three (hydro.calibration: joint): C_m = {entry['joint']:.4g}, "
+            f"m = {m:.4g} kg/m, fitted on the three means together (calibration.yaml); it misses them by {residuals}. "
+            "--calibration per_species runs each species on its own fit (labelled 'fitted per species').")
 
 
 def _cell(value):
@@ -461,7 +536,8 @@ def run_scenarios(args):
     rows = []
     for name in scenario_names():
         s = load_scenario(scenario_name=name)
-        m = "eq. (21)" if s.hydro.virtual_mass_kg_m is None else f"{s.hydro.virtual_mass_kg_m:g} kg/m"
+        m = f"{s.hydro.calibration} calibration" if s.hydro.virtual_mass_kg_m is None else \
+            f"{s.hydro.virtual_mass_kg_m:g} kg/m (set)"
         rows.append([name, s.species, s.trajectory, s.coupling, m, f"{s.duration_s:g} s"])
     print(format_table(["scenario", "species", "drive", "coupling", "virtual mass", "duration"], rows))
     print(f"from {default_scenarios_path()}; run one with `fishdrake simulate --scenario-name NAME`, or copy the "
@@ -483,24 +559,30 @@ def register(subparsers):
     sim.add_argument("--scenario-name", help="child of the scenario file to load (without --scenario: a shipped one)")
     sim.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's, 60 s)")
     sim.add_argument("--virtual-mass", type=float,
-                     help="Lighthill virtual mass m [kg/m] (default: the species' value fitted to Table 5.1)")
+                     help="Lighthill virtual mass m [kg/m] (default: calibrated, see --calibration)")
     sim.add_argument("--first-principles", action="store_true",
-                     help="run with eq. (21)'s virtual mass from the fin's width instead of the fitted one")
+                     help="run with eq. (21)'s virtual mass from the fin's width (--calibration eq21)")
     sim.add_argument("--out", help="folder for the time series and plots (default runs/simulate-…)")
     sim.add_argument("--meshcat", action="store_true", help="show the tail live in Meshcat (real time)")
     sim.add_argument("--meshcat-host", default="localhost",
                      help="interface Meshcat listens on (default localhost; 0.0.0.0 for all)")
     sim.add_argument("--full", action="store_true",
                      help="simulate the tail for the whole duration (tethered runs otherwise stop once periodic)")
-    sim.add_argument("--no-range", action="store_true",
-                     help="free scenarios: skip the table of the speed under each thrust form × ∂h/∂t reading "
-                          "(each refitted to Table 5.1; ~4 free runs and their fits)")
+    sim.add_argument("--calibration", choices=("joint", "per_species", "eq21"), default=None,
+                     help="how m is calibrated (default: the scenario's, joint: one coefficient fitted on the three "
+                          "species together; per_species: this species alone; eq21: first principles)")
+    sim.add_argument("--no-band", "--no-range", dest="no_band", action="store_true",
+                     help="skip the prediction band (the same run under each calibration and model choice: ~8 more "
+                          "runs)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=run_simulate)
 
     table = subparsers.add_parser("table", help="all three species against the thesis's Table 5.1")
     table.add_argument("--duration", type=float, help="simulated time per species [s]")
-    table.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: eq. 21)")
+    table.add_argument("--virtual-mass", type=float,
+                       help="Lighthill virtual mass m [kg/m] for every species (default: the joint calibration)")
+    table.add_argument("--calibration", choices=("joint", "per_species", "eq21"), default=None,
+                       help="how m is calibrated (default joint: one coefficient for the three species)")
     table.add_argument("--scenario", help="scenario YAML file with one child per species")
     table.add_argument("--no-calibration", action="store_true", help="skip fitting the virtual mass")
     table.add_argument("--study", action="store_true",

@@ -18,50 +18,39 @@ def names(filename=None):
     return [key.value for key, _ in root.value]
 
 
-def shipped_virtual_mass(scenario_name, filename=None):
-    """The virtual mass m [kg/m] that the scenario ``scenario_name`` of a scenario file
-    (default: the shipped one) sets in ``hydro.virtual_mass_kg_m`` — for a species, the
-    value fitted to Table 5.1's measured mean thrust — or None when it sets none (eq. 21
-    then applies) or there is no such scenario. Read without importing Drake."""
-    import yaml
-
-    with open(filename or default_path()) as f:
-        root = yaml.compose(f)
-
-    def child(node, key):
-        if isinstance(node, yaml.MappingNode):
-            for k, v in node.value:
-                if k.value == key:
-                    return v
-        return None
-
-    value = child(child(child(root, scenario_name), "hydro"), "virtual_mass_kg_m")
-    if value is None or value.value in ("", "null", "~"):
-        return None
-    return float(value.value)
-
-
-def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None, rho=997.0, beta=1.0):
+def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None, rho=997.0, beta=1.0, calibration="joint"):
     """(m [kg/m], where it came from) for Lighthill's thrust outside ``simulate``: the rig's
     semi-empirical analysis (``analysis``, ``hw/run_tail.py``) and the link study.
 
-    Given: that value. Else the species' shipped scenario value (``shipped_virtual_mass``),
-    fitted to Table 5.1's measured mean thrust, so every path reads thrust with the m
-    ``fishdrake simulate`` uses; else eq. (21) with the fin's width, water density ``rho``
-    and added-mass coefficient ``beta``. Eq. (21) with the built fin's 188.6 mm gives
-    27.85 kg/m and thrusts about 100× the rig's measured ones (see species.yaml), which is
-    why it is not the default when a fitted value exists."""
+    Given: that value. Else m = C_m·πρb²/4 (eq. 21 with the fin's width b) with C_m of
+    ``calibration`` for the shipped model (thesis form, ∂h/∂t on the material tip, link C_D
+    1.2; ``calibration_table``): "joint" (default, one C_m for every species, as
+    ``fishdrake simulate`` uses), "per_species" (the species' own fit) or "eq21" (C_m =
+    ``beta``). Read without importing Drake."""
     import math
+
+    from fishdrake.calibration_table import coefficient_for, eq21_mass_per_coefficient
 
     if virtual_mass_kg_m is not None:
         value = float(virtual_mass_kg_m)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"virtual mass {virtual_mass_kg_m!r} kg/m must be finite and ≥ 0")
         return value, "given"
-    fitted = shipped_virtual_mass(species) if species else None
-    if fitted is not None:
-        return fitted, f"the shipped {species} scenario (fitted to Table 5.1's mean thrust)"
-    from fishdrake.hydrodynamics import virtual_mass_per_length
+    hydro = _ShippedModel(beta=float(beta), calibration=calibration)
+    coefficient, _ = coefficient_for(hydro, species)
+    unit = eq21_mass_per_coefficient(fin_width_m, rho)
+    where = {"joint": "the joint fit of the three species (calibration.yaml)",
+             "per_species": f"the {species}'s own fit (calibration.yaml)",
+             "eq21": f"eq. (21) with β = {beta:g}"}[calibration]
+    return float(coefficient * unit), f"{where}, C_m = {coefficient:.4g} on the fin's {fin_width_m * 1e3:.1f} mm width"
 
-    return (float(virtual_mass_per_length(fin_width_m, rho, beta)),
-            f"eq. (21) with the fin's {fin_width_m * 1e3:.1f} mm width")
+
+class _ShippedModel:
+    """The shipped model's hydro fields ``calibration_table`` reads (no Drake import)."""
+
+    thrust_form, dh_dt_reading = "thesis", "material"
+
+    def __init__(self, beta, calibration):
+        from fishdrake.calibration_table import SHIPPED_LINK_NORMAL_CD
+
+        self.beta, self.calibration, self.link_normal_cd = beta, calibration, SHIPPED_LINK_NORMAL_CD

@@ -1,46 +1,35 @@
 # The three species of the thesis on the built tail (Table 4.1), tethered as on the rig.
 # Fields left out take the schema's defaults (fishdrake/scenario.py), which carry units.
 #
-# Virtual mass m (hydro.virtual_mass_kg_m): FITTED, one value per species, so that the
-# simulated mean load-cell thrust equals Table 5.1's measured mean (trevally 29.8 mN,
-# butterfish 19.81 mN, boxfish 6.46 mN). Eq. (21) with the fin's 188.6 mm width gives
-# 27.85 kg/m and thrusts about 100x the rig's; no single m fits all three species (see
-# `fishdrake table`). The force model (issue 18): the fin's normal force is the reactive
-# term alone (fin_normal_cd 0, its skin friction kept), the link shells' eq. (19) drag,
-# thesis thrust form, dh/dt read on the material tip. Provenance: at the shipped defaults
-# (the servo's trapezoidal scheme with the goal and its BDF2 rate at one instant, the step
-# 5 ms shortened to a whole fraction of the period with at least 400 steps per period,
-# load_velocity_extrapolation 0.5, link_normal_cd 1.2, derivative unit 1 ms, periodic path),
-# calibration.fit_virtual_mass with tolerance 1e-4, measured 2026-12-17 at 49be6e7.
-# Refit after changing any model setting, with one command:
-#     python -m fishdrake.calibration   (rewrites the values and this line)
-# Everything else a run reports (max/min, speed, tracking, the Lighthill term) is predicted.
+# Virtual mass m: not set here, so every scenario takes m = C_m·πρb²/4 (eq. 21, b the fin's
+# width) with ONE added-mass coefficient C_m for every species (hydro.calibration: joint),
+# fitted on the three species' Table 5.1 mean thrusts together (fishdrake/scenarios/
+# calibration.yaml, `python -m fishdrake.calibration` refits it). No single C_m fits all
+# three; each species' residual is printed with its run, and every predicted figure carries
+# the band the calibration and the model choices span (fishdrake.prediction_band).
+# hydro.calibration: per_species fits each species alone (its mean then reproduced by
+# construction: "fitted per species", not a prediction); eq21 takes C_m = hydro.beta.
+# The force model: the fin's normal force is the reactive term alone (fin_normal_cd 0, its
+# skin friction kept), as a vector (thrust and lateral force, hydro.lateral_reactive_force),
+# the link shells' eq. (19) drag (C_D 1.2), thesis thrust form, dh/dt read on the material tip.
 trevally:
   species: trevally
   trajectory: harmonic
-  hydro:
-    virtual_mass_kg_m: 0.2335
 
 butterfish:
   species: butterfish
   trajectory: harmonic
-  hydro:
-    virtual_mass_kg_m: 0.2823
 
 boxfish:
   species: boxfish
   trajectory: harmonic
-  hydro:
-    virtual_mass_kg_m: 3.972
 
-# The discretized body wave instead of Table 5.1's harmonic drive (m: the trevally's fit,
-# made with the harmonic drive).
+# The discretized body wave instead of Table 5.1's harmonic drive (m: the joint fit, made
+# with the harmonic drives).
 trevally_wave:
   species: trevally
   trajectory: wave
   discretization_base: follow
-  hydro:
-    virtual_mass_kg_m: 0.2335
 
 # Free swimming: the tail's base is welded to a forebody on a free base joint in the plant,
 # so the swim speed feeds back into the tail's flow and the whole swimmer (body and tail)
@@ -48,9 +37,8 @@ trevally_wave:
 # are swim.lateral_dynamics, off as in the thesis. Lighthill's large-amplitude thrust form:
 # the thesis's eq. (20) carries U^2 (dh/dx)^2 with dh/dx = tan(gamma), which diverges as the
 # fin turns toward 90 deg (the shipped drive reaches 73 deg, amplitude x1.3 passes 90 deg and
-# drove the eq. (20) swimmer backwards at 3 m/s); m refitted with that form to Table 5.1's
-# tethered mean (`fishdrake simulate` on this scenario shows the other model choices, each
-# refitted).
+# drove the eq. (20) swimmer backwards at 3 m/s); m: the joint fit of that form
+# (calibration.yaml), and `fishdrake simulate` prints the band of the other choices.
 # The forebody's yaw inertia is a whole fish body's, not Table 3.4's 5.08e-4 kg m^2 (about
 # 30x below a 1.19 kg, 0.505 m body's): a slender ellipsoid m (L^2 + w^2)/20 with
 # L = 0.505 m, w = 0.06 m gives 0.0154 kg m^2.
@@ -59,7 +47,6 @@ trevally_free:
   coupling: free
   hydro:
     thrust_form: large_amplitude
-    virtual_mass_kg_m: 0.1959
   swim:
     J_bz_kg_m2: 0.0154
   # 200 steps per period (6.67 ms at 0.75 Hz), not the tethered 400: the tethered floor
@@ -70,7 +57,7 @@ trevally_free:
     time_step_s: 0.0066667
     min_steps_per_period: 200
 
-# Defaults only (first principles: m from eq. 21).
+# Defaults only (m: the joint fit of the default model).
 defaults: {}
 
 # One of everything that is not a default.
