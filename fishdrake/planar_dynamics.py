@@ -241,6 +241,7 @@ class PlanarTailParams:
     water_density_kg_m3: float
     virtual_mass_kg_m: float
     enable_drag: bool = True
+    lateral_reactive_force: bool = True  # the reactive force's lateral part at the tip (HydroConfig's)
 
     @classmethod
     def from_design(cls, design, hydro, virtual_mass_kg_m):
@@ -257,7 +258,7 @@ class PlanarTailParams:
             link_axial_cd=hydro.link_axial_cd, fin_normal_cd=hydro.fin_normal_cd, fin_axial_cd=hydro.fin_axial_cd,
             water_density_kg_m3=hydro.water_density_kg_m3,
             virtual_mass_kg_m=float(virtual_mass_kg_m) if hydro.enable_thrust else 0.0,
-            enable_drag=bool(hydro.enable_drag))
+            enable_drag=bool(hydro.enable_drag), lateral_reactive_force=bool(hydro.lateral_reactive_force))
 
 
 def link_mass_properties(lengths, params):
@@ -401,6 +402,13 @@ def chain_inverse_dynamics(lengths, q, v, vdot, params):
     net_x, net_y = reverse_cumsum(fx, 1), reverse_cumsum(fy, 1)
     tau = (reverse_cumsum(moment + cross(ox, oy, fx, fy), 1) - cross(ox, oy, net_x, net_y)
            - columns(thrust, n) * (columns(tip_y, n) - oy))
+    if params.lateral_reactive_force and params.virtual_mass_kg_m:
+        # The reactive force's lateral part at the tip (hydrodynamics.reactive_lateral_force, U = 0).
+        cn, sn = c[:, n - 1], s[:, n - 1]
+        w = tip_vy * cn - tip_vx * sn
+        u = tip_vx * cn + tip_vy * sn
+        lateral = (w * u * cn - (w * w) * sn * 0.5) * params.virtual_mass_kg_m
+        tau = tau - columns(lateral, n) * (columns(tip_x, n) - ox)
     return ChainLoads(tau, tip_vy, thrust, drag_x, gamma[:, n - 1], rig_thrust)
 
 

@@ -119,7 +119,7 @@ class RunSummary:
     speed_oscillation_m_s: float = float("nan")  # peak-to-peak surge speed over the last period
     tip_excursion_m: float = float("nan")  # peak-to-peak lateral tip motion A_pp over the window
     strouhal_number: float = float("nan")  # St = f·A_pp/U with U the steady speed
-    virtual_mass_source: str = ""  # "scenario" (fitted or set) or "eq. (21)" (first principles)
+    virtual_mass_source: str = ""  # "scenario" (set) or the calibration: "joint fit", "per-species fit", "eq. (21)"
     # Mean surge speed over the last period minus that over the window's first period: a
     # free run that has not settled says so (the body's time constant is ~10 s).
     speed_drift_m_s: float = float("nan")
@@ -258,7 +258,7 @@ def summarize(scenario, logs, wall_time_s=float("nan"), analysis_periods=ANALYSI
                       float(lighthill), speed, float(steady_speed(mean_thrust, params)), percent, rms, amp_error, lag,
                       virtual_mass_from(scenario), wall_time_s, scenario.hydro.thrust_form, scenario.coupling, path,
                       tail_simulated_s, periods, describe_sensor(scenario.load_cell), *sensed_figures, oscillation,
-                      excursion, strouhal, "eq. (21)" if scenario.hydro.virtual_mass_kg_m is None else "scenario",
+                      excursion, strouhal, virtual_mass_source(scenario),
                       drift, scenario.hydro.dh_dt_reading, speed_change_percent=speed_change)
 
 
@@ -635,86 +635,14 @@ def derived_signals(scenario, logs):
     return {"sim.pwm": pwm, ports.CURRENT_MEASURED: current}
 
 
-#: The model choices the thesis leaves open that move a free swimmer's speed most: the
-#: reactive thrust's form (small-amplitude eq. 20 or Lighthill's large-amplitude 1971 form)
-#: × the reading of ∂h/∂t (``hydrodynamics.DH_DT_READINGS``). ``free_model_range`` adds the
-#: scenario's own pair with sway and yaw switched (eq. 23–24, which the thesis sets aside:
-#: free, the tail's recoil swings the body and takes part of the thrust).
-FREE_MODEL_CHOICES = (("thesis", "material"), ("thesis", "eulerian"), ("large_amplitude", "material"),
-                      ("large_amplitude", "eulerian"))
-
-
-@dataclass
-class FreeModelRow:
-    """One model choice's free run, its virtual mass refitted to Table 5.1's tethered mean."""
-
-    thrust_form: str
-    dh_dt_reading: str
-    lateral_dynamics: bool  # sway and yaw free (eq. 23–24) or surge only
-    virtual_mass_kg_m: float
-    fitted_here: bool  # refitted for this row (False: the scenario's own m, for its own choice)
-    tethered_mean_thrust_n: float  # the fit's target: the species' measured mean
-    thesis_method_speed_m_s: float  # eq. (28) from that tethered mean (the thesis's §5.1 method)
-    speed_m_s: float
-    speed_oscillation_m_s: float
-    strouhal_number: float
-    speed_drift_m_s: float
-
-
-def with_model(scenario, thrust_form, dh_dt_reading, virtual_mass_kg_m=None, lateral_dynamics=None):
-    """``scenario`` with the reactive thrust's form and ∂h/∂t reading (and m, and whether
-    sway and yaw are free) replaced."""
-    hydro = dataclasses.replace(scenario.hydro, thrust_form=thrust_form, dh_dt_reading=dh_dt_reading)
-    if virtual_mass_kg_m is not None:
-        hydro = dataclasses.replace(hydro, virtual_mass_kg_m=float(virtual_mass_kg_m))
-    swim = scenario.swim if lateral_dynamics is None else \
-        dataclasses.replace(scenario.swim, lateral_dynamics=bool(lateral_dynamics))
-    return dataclasses.replace(scenario, hydro=hydro, swim=swim)
+def virtual_mass_source(scenario):
+    """Where a run's m comes from: "scenario" (set), or its calibration ("joint fit",
+    "per-species fit", "eq. (21)")."""
+    if scenario.hydro.virtual_mass_kg_m is not None:
+        return "scenario"
+    return {"joint": "joint fit", "per_species": "per-species fit", "eq21": "eq. (21)"}[scenario.hydro.calibration]
 
 
 def tethered_mean_thrust(scenario):
     """The scenario's mean load-cell thrust on the rig (``scenario.tethered_twin``) [N]."""
     return run(tethered_twin(scenario)).summary.mean_thrust_n
-
-
-def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switch_lateral=True):
-    """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading) of ``choices``
-    (sway and yaw as the scenario has them) and, with ``switch_lateral``, under its own pair
-    with sway and yaw switched; each with the virtual mass refitted
-    (``calibration.fit_virtual_mass``, tethered) so that its tethered mean thrust is Table
-    5.1's: the tethered datum fixes the thrust at U = 0, not its slope in U, so the spread of
-    these speeds is what the thesis leaves open. The scenario's own form and reading keep
-    its m (fitted once and shipped); sway and yaw do not touch the tethered fit. Returns
-    FreeModelRow's."""
-    from fishdrake.calibration import fit_virtual_mass
-
-    params = swim_params_from(scenario)
-    own = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
-    lateral = scenario.swim.lateral_dynamics
-    choices = [(form, reading, lateral) for form, reading in choices]
-    if switch_lateral:
-        choices.append((*own, not lateral))
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(choices), unit="model", leave=False, desc="free swimming under each model choice")
-    rows, fits = [], {}
-    for form, reading, lateral in choices:
-        if (form, reading) not in fits:
-            model = with_model(scenario, form, reading)
-            if (form, reading) == own and scenario.hydro.virtual_mass_kg_m is not None:
-                fits[form, reading] = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario)
-            else:
-                fit = fit_virtual_mass(tethered_twin(model))
-                fits[form, reading] = fit["m_kg_m"], True, fit["mean_thrust_n"]
-        m, fitted, thrust = fits[form, reading]
-        free = run(with_model(scenario, form, reading, m, lateral)).summary
-        rows.append(FreeModelRow(form, reading, bool(lateral), m, fitted, thrust, float(steady_speed(thrust, params)),
-                                 free.steady_speed_m_s, free.speed_oscillation_m_s, free.strouhal_number,
-                                 free.speed_drift_m_s))
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    return rows

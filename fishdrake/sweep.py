@@ -327,6 +327,24 @@ def run_point(scenario_text):
     return summary_record(run(scenario).summary)
 
 
+def run_point_with_band(scenario_text):
+    """``run_point`` plus the point's prediction band (``prediction_band``: the same run under
+    each calibration and model choice, about 8 more runs): ``<quantity>_band_low`` and
+    ``_band_high`` for each banded quantity [SI], and ``band_sources``."""
+    from fishdrake.prediction_band import prediction_band
+    from fishdrake.simulate import run
+
+    scenario = validate_scenario(yaml_load_typed(schema=Scenario, data=scenario_text, defaults=Scenario()))
+    summary = run(scenario).summary
+    record = summary_record(summary)
+    band = prediction_band(scenario, summary)
+    for name, value in band.items():
+        if isinstance(value, list) and len(value) == 2 and name not in ("sources", "variants", "failed"):
+            record[f"{name}_band_low"], record[f"{name}_band_high"] = float(value[0]), float(value[1])
+    record["band_sources"] = "; ".join(band["sources"])
+    return record
+
+
 # ----------------------------------------------------------------------------- the sweep
 
 
@@ -375,7 +393,7 @@ def grid_scenarios(base, parameters, check=None, progress=False):
 
 
 def run_sweep(base, parameters, results_path, workers=None, progress=True, max_new_points=None,
-              on_point=None, point_function=run_point, scheduler=None, executor=None):
+              on_point=None, point_function=None, scheduler=None, executor=None, band=False):
     """Runs every grid point of ``parameters`` on ``base`` that ``results_path`` (a JSON-
     lines file) does not already hold finished, appending each point to it as it
     completes; then writes the table (``results_table_paths``) beside it. A point that
@@ -387,8 +405,10 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     others). ``max_new_points``: run at most this many missing points (in grid order) and
     stop — a partial sweep that a later call completes. ``on_point(record)`` is called in
     this process after each point is written (an exception from it stops the sweep; what
-    was written stays, and so does the table of it). Returns a SweepResult with the
-    records in grid order."""
+    was written stays, and so does the table of it). ``band``: each point carries its
+    prediction band (``run_point_with_band``; a point's key says whether it has one, so a
+    stored point without a band is computed again). Returns a SweepResult with the records
+    in grid order."""
     from fishdrake.executor import Executor, check_workers
 
     check_workers(workers)
@@ -406,7 +426,9 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     if len(set(names)) != len(names):
         raise ValueError(f"a parameter is given twice: {names}")
     points, scenarios = grid_scenarios(base, parameters)
-    digest = base_hash(base)
+    digest = base_hash(base) + ("-band" if band else "")
+    if point_function is None:
+        point_function = run_point_with_band if band else run_point
     keys = [point_key(values, digest) for values in points]
     if len(set(keys)) != len(keys):
         raise ValueError("the grid repeats a point; give each value once")
@@ -565,15 +587,24 @@ def sweep_table(result):
         "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
         "eq. 28 speed (cm/s)", "max tracking error (%)"]
     scale = [1e3, 1e3, 1e3, 1e3, 100.0, 100.0, 1.0]
+    banded = [(name, label, k) for name, label, k in BAND_COLUMNS
+              if any(r is not None and not r.get("error") and f"{name}_band_low" in r["result"] for r in result.records)]
+    headers += [label for _, label, _ in banded]
     rows = []
     for record, values in zip(result.records, grid_points(result.parameters)):
         row = [_value_text(values[p.path]) for p in result.parameters]
         if record is None or record.get("error"):
-            row += [None] * len(RESULT_FIELDS)
+            row += [None] * (len(RESULT_FIELDS) + len(banded))
         else:
             row += [record["result"][name] * k for name, k in zip(RESULT_FIELDS, scale)]
+            row += [f"{record['result'][f'{name}_band_low'] * k:.3g}–{record['result'][f'{name}_band_high'] * k:.3g}"
+                    if f"{name}_band_low" in record["result"] else None for name, _, k in banded]
         rows.append(row)
     return headers, rows
+
+
+#: The prediction band's columns in the sweep's table (``run_sweep(band=True)``).
+BAND_COLUMNS = (("mean_thrust_n", "thrust band (mN)", 1e3), ("steady_speed_m_s", "speed band (cm/s)", 100.0))
 
 
 def format_sweep(result, title=None):

@@ -140,3 +140,22 @@ def test_the_tethered_band_holds_the_run_and_its_species_fit():
     assert band["mean_thrust_n"][0] == pytest.approx(own["mean_thrust_n"], rel=1e-12)
     # eq. (21)'s first-principles m is the high end, ~100× the fits.
     assert band["mean_thrust_n"][1] > 20 * central.mean_thrust_n
+
+
+def test_a_sweep_point_carries_its_band(tmp_path):
+    """``run_sweep(band=True)``: each point's record holds its band around its own figures,
+    and the table shows it; a point stored without a band is not reused for a band sweep."""
+    from fishdrake.sweep import parse_parameter, run_sweep, sweep_table
+
+    base = load_scenario(scenario_name="boxfish", scenario_text="{duration_s: 12.0}")
+    parameters = [parse_parameter("amplitude_scale=0.8")]
+    plain = run_sweep(base, parameters, tmp_path / "results.jsonl", workers=0, progress=False)
+    assert "mean_thrust_n_band_low" not in plain.records[0]["result"]
+    banded = run_sweep(base, parameters, tmp_path / "results.jsonl", workers=0, progress=False, band=True)
+    assert banded.skipped == 0
+    result = banded.records[0]["result"]
+    for q in ("mean_thrust_n", "steady_speed_m_s"):
+        assert result[f"{q}_band_low"] <= result[q] <= result[f"{q}_band_high"]
+    assert result["mean_thrust_n_band_high"] > 10 * result["mean_thrust_n"]  # eq. (21) among the variants
+    headers, rows = sweep_table(banded)
+    assert headers[-2:] == ["thrust band (mN)", "speed band (cm/s)"] and "–" in rows[0][-2]

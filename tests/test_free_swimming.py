@@ -196,37 +196,22 @@ def _heading_run(offset_deg):
 def test_a_symmetric_drive_holds_its_heading_and_an_offset_drive_turns():
     """Sway and yaw on: over 60 s the symmetric drive keeps the trevally on course (its
     heading swings with the tail's recoil, within ±0.3 rad, about a mean within 0.01 rad of
-    the start over the last 10 s; it ends within 5 cm of its line after more than a metre),
+    the start over the last 7 whole periods (a window of whole periods: over a fraction of
+    one the swing itself would bias the mean); it ends within 5 cm of its line after more
+    than a metre),
     while joint 1 offset by ±5° turns it onto a new course (measured ∓0.24 rad) — the
     mirror images of each other, as the planar physics is."""
     t, swim = _heading_run(0)
+    whole_periods = t > t[-1] - 7 / 0.75 - 1e-9
     assert np.abs(swim[:, 2]).max() < 0.3
-    assert abs(swim[t > 50, 2].mean()) < 0.01
+    assert abs(swim[whole_periods, 2].mean()) < 0.01
     assert abs(swim[-1, 1]) < 0.05 and swim[-1, 0] > 1.0
     courses = {}
     for offset in (5, -5):
         t, swim = _heading_run(offset)
-        courses[offset] = swim[t > 50, 2].mean()
+        courses[offset] = swim[t > t[-1] - 7 / 0.75 - 1e-9, 2].mean()
     assert abs(courses[5]) > 0.2
     assert courses[-5] == pytest.approx(-courses[5], rel=0.05)
-
-
-def test_the_model_range_switches_sway_and_yaw_on_the_scenarios_own_model():
-    """The range table's rows: the scenario's own form and reading with its shipped m (no
-    refit), then the same with sway and yaw switched on, whose tethered datum is the same
-    (sway and yaw never reach the tethered rig) and whose swimmer recoils and slows."""
-    from fishdrake.simulate import FREE_MODEL_CHOICES, free_model_range
-
-    scenario = _free("duration_s: 6.0")
-    own = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
-    choices = [pair for pair in FREE_MODEL_CHOICES if pair == own]
-    rows = free_model_range(scenario, choices)
-    assert [(r.thrust_form, r.dh_dt_reading, r.lateral_dynamics) for r in rows] == [(*own, False), (*own, True)]
-    assert not any(r.fitted_here for r in rows)
-    assert rows[0].virtual_mass_kg_m == rows[1].virtual_mass_kg_m == scenario.hydro.virtual_mass_kg_m
-    assert rows[0].tethered_mean_thrust_n == pytest.approx(0.0298, rel=1e-3)  # Table 5.1, what m was fitted to
-    assert rows[1].tethered_mean_thrust_n == rows[0].tethered_mean_thrust_n
-    assert rows[1].speed_m_s < rows[0].speed_m_s
 
 
 def test_the_tails_momentum_on_a_moving_base_is_the_plants():

@@ -18,12 +18,20 @@ from fishdrake.tail_model import link_name
 
 
 @pytest.mark.parametrize("species", SPECIES_NAMES)
-def test_shipped_species_reproduce_their_measured_mean_thrust(species):
-    """Each species' shipped virtual mass is fitted to Table 5.1 at the converged
-    defaults: its default run gives the measured mean thrust to 1 %."""
-    summary = run(load_scenario(scenario_name=species, scenario_text="{duration_s: 20}")).summary
-    assert summary.virtual_mass_source == "scenario"
-    assert summary.mean_thrust_n * 1e3 == pytest.approx(get_species(species).reference.mean_thrust_mN, rel=0.01)
+def test_shipped_calibrations_are_the_current_models(species):
+    """The shipped calibration table is the current model's: each species run with its own
+    fit (``calibration: per_species``) gives its measured mean to 1 % (fitted, by
+    construction: this checks the table, not the physics), and its default run (the joint
+    fit) the mean the table records for it, to 1 %."""
+    from fishdrake.calibration_table import load_table
+
+    own = run(load_scenario(scenario_name=species, scenario_text="{duration_s: 20, hydro: {calibration: per_species}}"))
+    assert own.summary.virtual_mass_source == "per-species fit"
+    assert own.summary.mean_thrust_n * 1e3 == pytest.approx(get_species(species).reference.mean_thrust_mN, rel=0.01)
+    joint = run(load_scenario(scenario_name=species, scenario_text="{duration_s: 20}")).summary
+    assert joint.virtual_mass_source == "joint fit"
+    recorded = load_table()[("thesis", "material", 1.2)]["joint_mean_thrust_mN"][species]
+    assert joint.mean_thrust_n * 1e3 == pytest.approx(recorded, rel=0.01)
 
 
 def test_sensed_load_cell_matches_the_filters_closed_form():
@@ -118,16 +126,19 @@ def test_yaw_rate_sweeps_the_tail_through_the_water():
 
 
 def test_calibration_fits_the_measured_mean_from_first_principles():
-    """Started from eq. (21)'s 27.85 kg/m, the fit lands on the shipped trevally value and
-    reproduces Table 5.1's 29.8 mN. With the fin's normal force the reactive term alone,
+    """Started from eq. (21)'s 27.85 kg/m, the fit lands on the shipped trevally per-species
+    value and reproduces Table 5.1's 29.8 mN. With the fin's normal force the reactive term alone,
     the links' mean drag is a small part of the mean (it was ~60 % with an eq. 19 bluff
     drag on the fin), so the Lighthill term alone would need within 10 % of the same m."""
     from fishdrake.calibration import calibration_study, fit_virtual_mass
 
-    scenario = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: null}}")
+    from fishdrake.station import virtual_mass_from
+
+    scenario = load_scenario(scenario_name="trevally", scenario_text="{hydro: {calibration: eq21}}")
     fit = fit_virtual_mass(scenario)
     assert fit["mean_thrust_n"] == pytest.approx(29.8e-3, rel=2e-3)
-    shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
+    shipped = virtual_mass_from(load_scenario(scenario_name="trevally",
+                                              scenario_text="{hydro: {calibration: per_species}}"))
     assert fit["m_kg_m"] == pytest.approx(shipped, rel=5e-3)
     assert fit["m_lighthill_only_kg_m"] == pytest.approx(fit["m_kg_m"], rel=0.1)
     assert abs(fit["drag_and_inertia_n"]) < 0.1 * fit["target_thrust_n"]

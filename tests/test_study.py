@@ -59,7 +59,7 @@ def test_single_link_in_still_water_inertia_plus_drag(omega, model):
 @pytest.mark.parametrize("model", MODELS)
 def test_single_link_tip_thrust_moment(model):
     m, theta, omega = 3.0, 0.5, 2.0
-    hydro = HydroConfig(enable_drag=False)
+    hydro = HydroConfig(enable_drag=False, lateral_reactive_force=False)
     loads = model([L], hydro, virtual_mass_kg_m=m)
     tau, tip_v, thrust = loads.joint_torques([[theta]], [[omega]], [[0.0]])
     v = omega * L * np.cos(theta)  # the tip's lateral velocity
@@ -67,6 +67,13 @@ def test_single_link_tip_thrust_moment(model):
     assert thrust[0] == pytest.approx(m / 2 * v**2, rel=1e-12)
     # The thrust (−T, 0) at the tip (L cos θ, L sin θ) turns the link by +L sin θ · T.
     assert tau[0, 0] == pytest.approx(-L * np.sin(theta) * m / 2 * v**2, rel=1e-9)
+    # With the reactive force's lateral part: a link turning about its joint moves its tip
+    # normal to itself (u = 0, w = ωL), so F_y = −½ m ω²L² sin θ at the tip, whose moment
+    # L cos θ · F_y the joint must add: τ = −L sin θ · T + ½ m ω² L³ sin θ cos θ.
+    lateral = model([L], HydroConfig(enable_drag=False), virtual_mass_kg_m=m)
+    tau, _, _ = lateral.joint_torques([[theta]], [[omega]], [[0.0]])
+    expected = -L * np.sin(theta) * m / 2 * v**2 + 0.5 * m * omega**2 * L**3 * np.sin(theta) * np.cos(theta)
+    assert tau[0, 0] == pytest.approx(expected, rel=1e-9)
 
 
 def test_torque_over_the_stall_limit_is_flagged():
@@ -144,19 +151,29 @@ def test_the_table_states_the_fin_link_minimum_beside_optimize_links():
     assert "links ≥ 46.5 mm" in text and "fin link ≥ 51.5 mm" in text
 
 
+#: The trevally's own fit before the joint calibration (issue 27): the operating point the
+#: fixture's numerics checks (servo harmonics, validation, fronts) were written at; m is an
+#: input to them, pinned so that they keep checking the same design.
+PINNED_TREVALLY_M = 0.2335
+
+
 @pytest.fixture(scope="module")
 def two_link_front():
-    return optimize_design("trevally", 2, samples=16, pareto_fractions=(0.25, 0.5))
+    return optimize_design("trevally", 2, samples=16, pareto_fractions=(0.25, 0.5),
+                           virtual_mass_kg_m=PINNED_TREVALLY_M)
 
 
-def test_the_study_reads_thrust_with_the_species_fitted_virtual_mass(two_link_front):
-    # The m `fishdrake simulate` uses for the species (its shipped scenario), not eq. (21)'s
+def test_the_study_reads_thrust_with_the_virtual_mass_simulate_uses(two_link_front):
+    # By default the m `fishdrake simulate` gives the species (the joint fit), not eq. (21)'s.
     from fishdrake.scenario import load_scenario
+    from fishdrake.station import virtual_mass_from
+    from fishdrake.study.models import study_virtual_mass
 
-    assert two_link_front.virtual_mass_kg_m == load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
-    assert "shipped trevally scenario" in two_link_front.virtual_mass_source
-    shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
-    assert f"trevally {shipped:.4g} kg/m" in format_study([two_link_front])
+    m, source = study_virtual_mass("trevally")
+    assert m == pytest.approx(virtual_mass_from(load_scenario(scenario_name="trevally")), rel=1e-12)
+    assert "joint fit" in source
+    assert two_link_front.virtual_mass_kg_m == PINNED_TREVALLY_M
+    assert f"trevally {PINNED_TREVALLY_M:.4g} kg/m" in format_study([two_link_front])
 
 
 def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
@@ -288,7 +305,7 @@ def test_the_thrust_optimum_holds_in_the_swim_diagram_with_the_servos_harmonics(
     from fishdrake.swim_dynamics import SwimParams, steady_speed
 
     d = two_link_front.front[-1]
-    v = validate_design("trevally", d, duration_s=30.0)
+    v = validate_design("trevally", d, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m, duration_s=30.0)
     assert v.net_thrust_n == pytest.approx(d.check.net_thrust_n, rel=0.01)
     assert v.lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n, rel=0.01)
     assert v.speed_m_s == pytest.approx(d.check.speed_m_s, rel=0.01)
@@ -429,7 +446,9 @@ def test_one_newton_step_from_the_fixed_point_stays_on_it():
     from fishdrake.study.servo_model import default_gains, response_harmonics, servo_response
 
     lengths = np.array([0.0465, 0.0735, 0.1325])
-    loads = PlanarTail(lengths)
+    # The operating point this numerics check was written at: the thrust along x alone and
+    # eq. (21)'s m (27.85 kg/m, the default of a bare PlanarTail before the joint calibration).
+    loads = PlanarTail(lengths, HydroConfig(lateral_reactive_force=False, calibration="eq21"))
     drive = HarmonicDrive([0.2, 0.25, 0.3], [0.0, -0.8, -1.6], 0.8)  # motor duty 0.3: each step contracts ~0.25
     t = harmonic_trajectory(drive, 32)
     psi = 2 * np.pi * 0.8 * t.times

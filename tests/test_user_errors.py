@@ -465,27 +465,29 @@ def test_fitted_only_where_the_virtual_mass_was_fitted_for_the_runs_model():
             scenario_name=name, scenario_text="{hydro: {loads_kernel: python}}")) == []
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_wave")) == ["trajectory differs"]
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally_free")) == ["coupling differs"]
-    # trevally_free's m is the fit of its own thrust model (large amplitude), tethered:
-    free_m = load_scenario(scenario_name="trevally_free").hydro.virtual_mass_kg_m
+    # Another thrust model the shipped table holds is a datum of that model's own joint fit:
     assert virtual_mass_fit_differences(load_scenario(scenario_name="trevally", scenario_text=(
-        "{hydro: {thrust_form: large_amplitude, virtual_mass_kg_m: %r}}" % free_m))) == []
+        "{hydro: {thrust_form: large_amplitude}}"))) == []
     given = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: 5}}")
-    shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
-    assert virtual_mass_fit_differences(given) == [f"m = 5 kg/m is not the trevally's fitted {shipped:g} kg/m"]
+    assert virtual_mass_fit_differences(given) == ["m = 5 kg/m is set, not calibrated"]
+    untabled = load_scenario(scenario_name="trevally", scenario_text="{hydro: {thrust_form: full_w}}")
+    assert virtual_mass_fit_differences(untabled) == ["the shipped calibration has no fit of this model"]
     faster = load_scenario(scenario_name="trevally", scenario_text="{frequency_hz: 0.9}")
     assert virtual_mass_fit_differences(faster) == ["frequency_hz differs"]
 
 
 def test_a_short_run_labels_its_speed_unsettled_and_a_given_mass_is_not_fitted(tmp_path, capsys):
-    assert main(["simulate", "--duration", "20", "--quiet", "--out", str(tmp_path / "a")]) == 0
+    # The trevally's own fit (slower, so 20 s leaves its speed still rising), labelled fitted.
+    assert main(["simulate", "--duration", "20", "--calibration", "per_species", "--no-band", "--quiet",
+                 "--out", str(tmp_path / "a")]) == 0
     out = capsys.readouterr().out
-    assert "mean thrust (mN) [fitted]" in out
+    assert "mean thrust (mN) [fitted per species]" in out
     assert "steady forward speed (cm/s) [unsettled]" in out and "warning: the steady speed is not settled" in out
     assert "only the means are comparable" in out and "lowpass_hz" in out  # the max/min caveat
     assert main(["simulate", "--duration", "60", "--virtual-mass", "5", "--quiet", "--out", str(tmp_path / "b")]) == 0
     out = capsys.readouterr().out
-    assert "[fitted]" not in out and "[unsettled]" not in out
-    assert "m = 5 kg/m is set, not fitted for this run's model" in out
+    assert "[joint fit]" not in out and "[fitted" not in out and "[unsettled]" not in out
+    assert "m = 5 kg/m is set (hydro.virtual_mass_kg_m), not calibrated" in out
 
 
 def test_ctrl_c_anywhere_else_is_one_line_and_exit_130(capsys, monkeypatch):
@@ -514,14 +516,14 @@ def test_an_output_folder_that_cannot_be_written_is_refused_before_the_run(tmp_p
     assert not (tmp_path / "ro").exists()  # the folder made for the probe is gone again
 
 
-def test_ctrl_c_in_the_comparison_run_keeps_the_finished_run(tmp_path, capsys, monkeypatch):
+def test_ctrl_c_in_the_prediction_band_keeps_the_finished_run(tmp_path, capsys, monkeypatch):
     import json
 
     import fishdrake.simulate as simulate
 
     made = []
 
-    class SecondInterrupted(simulate.Simulator):  # the first run completes; Ctrl-C in the second
+    class SecondInterrupted(simulate.Simulator):  # the run completes; Ctrl-C in the band's first
         def __init__(self, *args):
             super().__init__(*args)
             made.append(self)
@@ -536,8 +538,9 @@ def test_ctrl_c_in_the_comparison_run_keeps_the_finished_run(tmp_path, capsys, m
     assert main(["simulate", "--duration", "20", "--quiet", "--out", str(out)]) == 130
     captured = capsys.readouterr()
     assert captured.err.strip().splitlines() == [
-        f"fishdrake simulate: interrupted during the first-principles comparison run; the run itself is complete "
-        f"in {out}"]
-    assert "mean thrust (mN) [fitted]" in captured.out  # its summary is printed
-    assert json.loads((out / "summary.json").read_text())["partial"] is False
+        f"fishdrake simulate: interrupted during the prediction band's runs; the run itself is complete in {out} "
+        "(its summary has no band)"]
+    assert "mean thrust (mN) [joint fit]" in captured.out  # its summary is printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["partial"] is False and "prediction_band" not in summary
     assert (out / "timeseries.csv").exists() and (out / "simulate.png").exists()

@@ -205,19 +205,15 @@ def print_summary(result):
           " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
 
 
-def print_free_summary(result, tethered_thrust_n=None, rows=None):
+def print_free_summary(result, tethered_thrust_n=None):
     """What a free run is: its mean speed, swing, St and whether it settled, beside the
-    thesis's method (eq. 28 from the tethered mean thrust), and the range the model choices
-    the thesis leaves open span (``simulate.free_model_range``)."""
+    thesis's method (eq. 28 from the tethered mean thrust); the band of the model choices
+    is ``print_band``'s."""
     from fishdrake.station import swim_params_from
     from fishdrake.swim_dynamics import steady_speed
 
     s, sc = result.summary, result.scenario
     ref = get_species(s.species).reference
-    if rows is not None:
-        own = [r for r in rows if (r.thrust_form, r.dh_dt_reading, r.lateral_dynamics) ==
-               (s.thrust_form, s.dh_dt_reading, sc.swim.lateral_dynamics)]
-        tethered_thrust_n = own[0].tethered_mean_thrust_n if own else tethered_thrust_n
     print(f"\nfree swimming ({s.thrust_form} thrust form, ∂h/∂t read {s.dh_dt_reading}, fin normal force: the "
           f"reactive term{'' if sc.hydro.fin_normal_cd == 0 else f' plus eq. (19) drag C_n {sc.hydro.fin_normal_cd:g}'}"
           f", sway/yaw {'on' if sc.swim.lateral_dynamics else 'off (surge only, as the thesis)'}):")
@@ -231,17 +227,6 @@ def print_free_summary(result, tethered_thrust_n=None, rows=None):
         print(f"  the thesis's method (§5.1): eq. (28) with the tethered mean thrust {tethered_thrust_n * 1e3:.2f} mN "
               f"gives {thesis * 100:.1f} cm/s (Table 5.1 prints {ref.forward_speed_cm_s:g} cm/s); a free swimmer of "
               "this size cruises at St 0.2-0.4")
-    if rows:
-        table = [[r.thrust_form, r.dh_dt_reading, "free" if r.lateral_dynamics else "off", r.virtual_mass_kg_m,
-                  "refitted" if r.fitted_here else "scenario",
-                  r.tethered_mean_thrust_n * 1e3, r.speed_m_s * 100, r.speed_oscillation_m_s * 100, r.strouhal_number,
-                  r.speed_drift_m_s * 100] for r in rows]
-        print("  the range the thesis leaves open: each row's m fitted so the tethered mean is Table 5.1's "
-              "(the datum fixes the thrust at U = 0, not its slope in U):")
-        print(format_table(["thrust form", "∂h/∂t reading", "sway/yaw", "m (kg/m)", "m from", "tethered mean (mN)",
-                            "free speed (cm/s)", "swing (cm/s)", "St", "drift (cm/s)"], table, float_format=".3g"))
-        speeds = [r.speed_m_s * 100 for r in rows]
-        print(f"  free speeds span {min(speeds):.1f}-{max(speeds):.1f} cm/s across these choices")
 
 
 def check_meshcat_host(host):

@@ -89,7 +89,8 @@ def _sweep_into(args, executor, base, parameters, scenarios, label, out):
     results_path = out / "results.jsonl"
     try:
         with executor:
-            result = run_sweep(base, parameters, results_path, progress=not args.quiet, executor=executor)
+            result = run_sweep(base, parameters, results_path, progress=not args.quiet, executor=executor,
+                               band=args.band)
     except KeyboardInterrupt:
         done = len(read_results(results_path))
         print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
@@ -302,6 +303,9 @@ def register(subparsers):
                        help="a scenario field by dotted path and its values: START:STOP:COUNT, V1,V2,... or a "
                             "YAML list; repeat for a grid (e.g. frequency_hz=0.2:0.8:13, amplitude_scale=0.2:1.0:5, "
                             "species=trevally,boxfish, caudal_amplitude_deg=10:40:7 with --caudal-only)")
+    sweep.add_argument("--band", action="store_true",
+                       help="each point with its prediction band (the run under each calibration and model choice: "
+                            "about 8 more runs a point)")
     sweep.add_argument("--caudal-only", action="store_true",
                        help="the thesis's Fig. 5.2 set-up: θ3 alone at 30°, θ1 = θ2 = 0, 0.55 Hz")
     add_executor_arguments(sweep)

@@ -21,7 +21,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces
 
 from fishdrake import servo
-from fishdrake.hydrodynamics import lighthill_thrust, planar_panel_drag
+from fishdrake.hydrodynamics import lighthill_thrust, planar_panel_drag, trailing_edge_force
 from fishdrake.planar_dynamics import PlanarTailParams, chain_inverse_dynamics
 from fishdrake.scenario import HydroConfig, Scenario
 from fishdrake.station import drag_panels, virtual_mass_from
@@ -122,10 +122,15 @@ class TailLoads:
             tip_v[k] = V.translational()[1] + V.rotational()[2] * rx
             thrust[k] = lighthill_thrust(tip_v[k], 0.0, 0.0, self.virtual_mass_kg_m)  # U = 0, tethered
             if self.virtual_mass_kg_m > 0:
-                # (−T, 0) at the tip T along −x_W. AddInForce takes the point as p_BoT_E, expressed
-                # in the force's frame E (here W), not in B.
+                lateral = 0.0
+                if self.hydro.lateral_reactive_force:  # the reactive force's lateral part, U = 0
+                    tip_vx = V.translational()[0] - V.rotational()[2] * ry
+                    heading = math.atan2(R[1, 0], R[0, 0])
+                    lateral = trailing_edge_force((tip_vx, tip_v[k]), heading, 0.0, self.virtual_mass_kg_m)[1]
+                # (−T, F_y) at the tip T, T along −x_W. AddInForce takes the point as p_BoT_E,
+                # expressed in the force's frame E (here W), not in B.
                 self._tip_body.AddInForce(context, np.array([rx, ry, 0.0]),
-                                          SpatialForce(zero, [-thrust[k], 0.0, 0.0]), world, forces)
+                                          SpatialForce(zero, [-thrust[k], lateral, 0.0]), world, forces)
             tau[k] = plant.CalcInverseDynamics(context, vdot[k], forces)
         return tau, tip_v, thrust
 
@@ -156,8 +161,8 @@ class PlanarTail:
 def study_virtual_mass(species_name, virtual_mass_kg_m=None, hydro=None):
     """(m [kg/m], where it came from) for the study's Lighthill thrust
     (``scenarios.lighthill_virtual_mass`` on the built tail's fin and ``hydro``'s water):
-    by default the species' fitted value, the m ``fishdrake simulate`` uses, so the study's
-    thrusts and speeds are on the rig's scale."""
+    by default the joint fit's (one coefficient for every species), the m ``fishdrake
+    simulate`` uses, so the study's thrusts and speeds are on the rig's scale."""
     hydro = HydroConfig() if hydro is None else hydro
     return _virtual_mass(species_name, virtual_mass_kg_m, hydro.water_density_kg_m3, hydro.beta)
 
