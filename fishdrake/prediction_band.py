@@ -13,8 +13,9 @@ reruns the scenario with
   of ∂h/∂t — each with C_m of the scenario's calibration refitted for that model (the
   shipped table, ``calibration_table``), so the band is what the choice changes once the
   tethered datum is matched again;
-- **body** (``BODY_VARIANTS``, lateral runs only): the forebody's mass and yaw inertia
-  halved and doubled (the thesis gives neither for a free swimmer).
+- **body** (``BODY_INPUTS``, lateral runs only): the forebody's mass, yaw inertia, centre of
+  mass and sway added mass, each halved and doubled (the thesis gives none of them for a free
+  swimmer).
 
 The band of a quantity is [min, max] over the run itself and every variant. It is wide:
 the calibration alone spans the species' fits, 17× apart. That width is the answer's
@@ -33,8 +34,14 @@ TETHERED_QUANTITIES = ("mean_thrust_n", "steady_speed_m_s", "strouhal_number")
 FREE_QUANTITIES = ("steady_speed_m_s", "strouhal_number", "speed_oscillation_m_s")
 #: The link shells' normal C_D the band runs beside the scenario's.
 LINK_NORMAL_CD_RANGE = (0.6, 2.0)
-#: Factors on the forebody's unmeasured mass and yaw inertia in a lateral run.
+#: Factors on the forebody's unmeasured inputs in a lateral run (``BODY_INPUTS``).
 BODY_FACTORS = (0.5, 2.0)
+#: The forebody's inputs a lateral run's recoil rests on and the thesis does not give for a
+#: free swimmer (``SwimConfig``): its mass, yaw inertia, where its centre of mass sits ahead
+#: of joint 1, and its sway added mass (Table 3.4's Y_am is the rig's).
+BODY_INPUTS = (("body_mass_kg", "forebody mass"), ("J_bz_kg_m2", "forebody yaw inertia"),
+               ("center_of_mass_ahead_m", "forebody centre of mass ahead of joint 1"),
+               ("Y_am_kg", "sway added mass Y_am"))
 EQ21_SOURCE = "eq. (21), C_m = 1"
 OTHER_FORM = {"thesis": "large_amplitude", "large_amplitude": "thesis", "full_w": "thesis"}
 OTHER_READING = {"material": "eulerian", "eulerian": "material"}
@@ -95,7 +102,7 @@ def body_variants(scenario):
     if scenario.coupling != "free" or not scenario.swim.lateral_dynamics:
         return []
     out = []
-    for field, name in (("body_mass_kg", "forebody mass"), ("J_bz_kg_m2", "forebody yaw inertia")):
+    for field, name in BODY_INPUTS:
         for factor in BODY_FACTORS:
             value = getattr(scenario.swim, field) * factor
             out.append(Variant(f"{name} ×{factor:g} ({value:.3g})", "body", dataclasses.replace(

@@ -117,7 +117,7 @@ def test_band_variants_per_scenario():
     fixed = load_scenario(scenario_name="trevally", scenario_text="{hydro: {virtual_mass_kg_m: 0.3}}")
     assert [v.kind for v in band_variants(fixed)] == ["model"] * 4
     lateral = load_scenario(scenario_name="trevally_free", scenario_text="{swim: {lateral_dynamics: true}}")
-    assert sum(v.kind == "body" for v in band_variants(lateral)) == 4
+    assert sum(v.kind == "body" for v in band_variants(lateral)) == 8
 
 
 def test_the_tethered_band_holds_the_run_and_its_species_fit():

@@ -359,7 +359,7 @@ def print_band(band, result):
 
     print("\nprediction band: this run's figures under each calibration (joint fit, each species' own fit, eq. 21) "
           "and model choice (link shells' C_D 0.6-2.0, the other thrust form, the other ∂h/∂t reading"
-          f"{', the forebody mass and yaw inertia ×½-×2' if result.scenario.swim.lateral_dynamics and result.scenario.coupling == 'free' else ''}), "
+          f"{', the forebody mass, yaw inertia, centre of mass and sway added mass ×½-×2' if result.scenario.swim.lateral_dynamics and result.scenario.coupling == 'free' else ''}), "
           "each refitted to the tethered data:")
     print(format_table(["quantity", "this run", "low (fits)", "high (fits)", "low", "high", "low from", "high from"],
                        band_rows(band, result.summary),
