@@ -36,7 +36,11 @@ class ServoPid(LeafSystem):
     explicit 1 ms step could carry on the light caudal link. ``current`` [A] is the
     whole motor torque over K_t (``servo.motor_current``); ``pwm`` the clamped command.
     ``estimated_state`` and ``desired_state`` are (θ, θ̇) of the N joints [rad, rad/s].
-    The integral ∫e is a discrete state advanced every ``integral_period_s``.
+    The integral ∫e is a discrete state A advanced every ``integral_period_s`` = h by the
+    error at the tick, A[k+1] = A[k] + h·e[k], and read as A[k] + h/2·e[k] (its start set
+    to −h/2·e[0] at initialization): the trapezoidal rule over the ticks, ∫₀^t_k e dt to
+    O(h²), the same instant t_k as the trapezoidal PD (``integral_rule`` "rectangle", the
+    running sum A[k] alone, lags by h/2 and is first order; kept for comparison).
 
     ``pd_in_plant=True`` splits the same law between this system and the plant: the P
     and D terms become the gains of the plant's PD-controlled actuators
@@ -47,8 +51,11 @@ class ServoPid(LeafSystem):
     link) stays stable at 5 ms steps, where the explicit law needs ≤ 2 ms.
     """
 
-    def __init__(self, gains, params=None, integral_period_s=1e-3, pd_in_plant=False):
+    def __init__(self, gains, params=None, integral_period_s=1e-3, pd_in_plant=False, integral_rule="trapezoidal"):
         super().__init__()
+        if integral_rule not in INTEGRAL_RULES:
+            raise ValueError(f"integral rule {integral_rule!r} is not allowed; choose one of {', '.join(INTEGRAL_RULES)}")
+        self.integral_rule = integral_rule
         self.pd_in_plant = bool(pd_in_plant)
         self.gains = tuple(gains)
         self.params = servo.ServoParams() if params is None else params
@@ -66,6 +73,8 @@ class ServoPid(LeafSystem):
         self._integral = self.DeclareDiscreteState(n)
         if np.any(ki != 0):
             self.DeclarePeriodicDiscreteUpdateEvent(integral_period_s, 0.0, self._update_integral)
+            if integral_rule == "trapezoidal":
+                self.DeclareInitializationDiscreteUpdateEvent(self._start_integral)
         self._integral_period = integral_period_s
         self._pwm_cache = self.DeclareCacheEntry(
             "pwm", ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(n)), calc=self._calc_pwm_cache),
@@ -88,8 +97,17 @@ class ServoPid(LeafSystem):
         n = self._n
         pwm = self._kp_rad * error[:n] + self._kd_rad * error[n:]
         if self._any_integral:
-            pwm += self._ki_rad * context.get_discrete_state(self._integral).get_value()
+            pwm += self._ki_rad * self._integral_value(context, error[:n])
         cache_value.set_value(np.clip(pwm, -self._pwm_limit, self._pwm_limit))
+
+    def _integral_value(self, context, e):
+        """∫e dt [rad·s] at the context's tick: A[k] + h/2·e[k] (trapezoidal) or A[k]."""
+        integral = context.get_discrete_state(self._integral).get_value()
+        return integral + 0.5 * self._integral_period * e if self.integral_rule == "trapezoidal" else integral
+
+    def _start_integral(self, context, discrete_state):
+        e, _, _ = self._errors(context)
+        discrete_state.get_mutable_vector(self._integral).SetFromVector(-0.5 * self._integral_period * e)
 
     def _pwm(self, context):
         return self._pwm_cache.Eval(context)
@@ -102,7 +120,7 @@ class ServoPid(LeafSystem):
     def _calc_control(self, context, output):
         if self.pd_in_plant:  # only the I term; the plant applies P and D
             if self._any_integral:
-                integral = context.get_discrete_state(self._integral).get_value()
+                integral = self._integral_value(context, self._errors(context)[0])
                 pwm = np.clip(self._ki_rad * integral, -self._pwm_limit, self._pwm_limit)
                 output.SetFromVector(self.params.stall_torque_nm * pwm / servo.PWM_LIMIT)
             else:
@@ -114,6 +132,17 @@ class ServoPid(LeafSystem):
         """False when the plant runs P and D and there is no I term: ``control`` is then
         identically zero and the plant need not pull it each step."""
         return not self.pd_in_plant or self._any_integral
+
+    def integral_torque_from_log(self, servo_goals, q):
+        """The I term's torque [N·m] (K, N) that ``control`` feeds the plant at each tick
+        of an every-step log of the servo's goals g_k and joint angles q[k] from t = 0 (in
+        "pd_in_plant" form: the I part alone, PWM-clamped), the same rule as the loop's."""
+        e = np.asarray(servo_goals, dtype=float) - np.asarray(q, dtype=float)
+        h = self._integral_period
+        running = h * np.vstack([np.zeros((1, self._n)), np.cumsum(e, axis=0)[:-1]])  # A[k] from A[0] = 0
+        integral = running + 0.5 * h * (e - e[:1]) if self.integral_rule == "trapezoidal" else running
+        pwm = np.clip(self._ki_rad * integral, -self._pwm_limit, self._pwm_limit)
+        return self.params.stall_torque_nm * pwm / servo.PWM_LIMIT
 
     def plant_pd_gains(self):
         """[(Kp [N·m/rad], Kd [N·m·s/rad])] per joint for the plant's PD actuators."""
@@ -171,7 +200,23 @@ def dynamixel_to_si_gains(gains, params=None):
 # O(h²); "backward" (g_k − g_k−1)/h, half a step earlier (first order).
 
 SERVO_SCHEMES = ("trapezoidal", "implicit")
+INTEGRAL_RULES = ("trapezoidal", "rectangle")  # how ServoPid reads its ∫e (see its docstring)
 GOAL_RATE_RULES = ("bdf2", "backward")
+
+# --- The same law without a constraint solve (``driver.servo_pd``) ------------------
+#
+# Below the effort clamp, the implicit PD law the solver applies is an explicit torque
+# known at t_k plus a damper on the step's new velocity (q[k+1] = q[k] + h·v[k+1]):
+#     K_p(q_d − q[k+1]) + K_d'(v_d − v[k+1]) = K_p(q_d − q[k]) + K_d'·v_d − (K_d' + h·K_p)·v[k+1].
+# Drake's discrete plant treats joint damping implicitly, so formulation "damping" (the
+# default) gives the joints the damping K_d' + h·K_p on top of the back-EMF's implicit
+# share and feeds the rest, τ_ff = K_p(q_d − q[k]) + K_d'·v_d, through the actuation input
+# (a C++ MatrixGain on the goal/state history): the same equations, with no constraint left
+# for SAP to solve. It is exact only where the clamp is not reached, so the actuators' effort
+# limit is lifted (Drake would clamp τ_ff alone) and every step's |τ| is checked from the
+# run's every-step log (``servo_torque_from_log``); ``simulate.run`` redoes a run whose
+# servo reached the clamp with "sap", the solver's clamped PD actuators.
+SERVO_PD_FORMULATIONS = ("damping", "sap")
 
 
 def goal_lead_steps(pd_in_plant, scheme="trapezoidal"):
@@ -192,22 +237,90 @@ def plant_pd_split(kp, kd, damping, scheme="trapezoidal"):
     return kp, 0.5 * kd, 0.5 * damping, 0.5 * damping
 
 
-def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="trapezoidal", rate_rule="bdf2"):
-    """Adds, in C++ systems, the servos' desired state formed from the goal positions and
-    returns (servo_desired, plant_desired): (g, ġ) at the goal's instant for the servo's
-    own reports, and the (q_d, v_d) the plant's PD actuators take under ``scheme``.
-
-    ``goal`` is an output port of N goal positions [rad] that the plant samples at t_k;
-    ``plant_state`` the plant's state (q, v) output (the trapezoidal scheme reads v[k]).
-    Two ``ZeroOrderHold``s at the plant's period hand the update at t_k the goals of t_k−1
-    and t_k−2 (a hold's value at t_k is its sample of t_k−1; a one-step
-    ``DiscreteTimeDelay`` would hand over t_k−2's, which once doubled θ̇_d)."""
+def servo_history_rows(n, time_step_s, scheme="trapezoidal", rate_rule="bdf2"):
+    """(servo_rows, plant_rows): the matrices (2N × 5N) that map the goal/state history
+    [g_k, g_k−1, g_k−2, q[k], v[k]] to the servo's own (g, ġ) and to the (q_d, v_d) the
+    plant's PD law takes under ``scheme`` (see "How the servo law meets Drake's discrete
+    plant")."""
     if rate_rule not in GOAL_RATE_RULES:
         raise ValueError(f"goal rate rule {rate_rule!r} is not allowed; choose one of {', '.join(GOAL_RATE_RULES)}")
     if scheme not in SERVO_SCHEMES:
         raise ValueError(f"servo scheme {scheme!r} is not allowed; choose one of {', '.join(SERVO_SCHEMES)}")
     if not time_step_s > 0:
         raise ValueError(f"the servo's desired state needs a discrete plant step > 0 s, got {time_step_s!r}")
+    eye, zero = np.eye(n), np.zeros((n, n))
+    h = float(time_step_s)
+    rate = [1.5 * eye / h, -2.0 * eye / h, 0.5 * eye / h] if rate_rule == "bdf2" else [eye / h, -eye / h, zero]
+    servo_rows = np.block([[eye, zero, zero, zero, zero], rate + [zero, zero]])
+    if scheme == "trapezoidal":  # q_d = g + h·v[k], v_d = 2ġ − v[k]
+        plant_rows = np.block([[eye, zero, zero, zero, h * eye], [2 * r for r in rate] + [zero, -eye]])
+    else:
+        plant_rows = servo_rows
+    return servo_rows, plant_rows
+
+
+def servo_feedforward_rows(plant_rows, kp, kd_plant):
+    """(N × 5N) map of the goal/state history to τ_ff = K_p(q_d − q[k]) + K_d'·v_d [N·m],
+    the explicit part of the plant's PD law in formulation "damping"."""
+    n = plant_rows.shape[0] // 2
+    position = plant_rows[:n].copy()
+    position[:, 3 * n:4 * n] -= np.eye(n)
+    return np.diag(np.asarray(kp, dtype=float)) @ position + np.diag(np.asarray(kd_plant, dtype=float)) @ plant_rows[n:]
+
+
+def goal_history(goals, q, v):
+    """The history vectors [g_k, g_k−1, g_k−2, q[k], v[k]] (K, 5N) of an every-step log
+    of goals (K, N) and plant state: the goals before the first sample are the holds'
+    initial zeros, as in ``AddServoDesiredState``."""
+    goals = np.asarray(goals, dtype=float)
+    n = goals.shape[1]
+    padded = np.vstack([np.zeros((2, n)), goals])
+    return np.hstack([goals, padded[1:-1], padded[:-2], np.asarray(q, dtype=float), np.asarray(v, dtype=float)])
+
+
+def servo_torque_from_log(goals, q, v, gains, time_step_s, scheme="trapezoidal", rate_rule="bdf2",
+                          feedforward_nm=None):
+    """The torque [N·m] the servos' PD law (with ``feedforward_nm``, the I term, if any)
+    asks for over each logged step k → k+1 (K−1, N), inside the effort clamp, from an
+    every-step log of the goals g_k and the plant state (q[k], v[k]):
+    K_p(q_d − q[k]) + K_d'·v_d − (K_d' + h·K_p)·v[k+1] (+ the I term), the law's value
+    before the clamp in either formulation. ``gains``: [(K_p, K_d)] per joint in SI
+    (``ServoPid.plant_pd_gains``)."""
+    q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
+    n = q.shape[1]
+    split = [plant_pd_split(k, d, 0.0, scheme) for k, d in gains]
+    kp_plant, kd_plant = np.array([s[0] for s in split]), np.array([s[1] for s in split])
+    _, plant_rows = servo_history_rows(n, time_step_s, scheme, rate_rule)
+    history = goal_history(goals, q, v)[:-1]
+    torque = history @ servo_feedforward_rows(plant_rows, kp_plant, kd_plant).T - (kd_plant + time_step_s * kp_plant) * v[1:]
+    if feedforward_nm is not None:
+        torque = torque + np.asarray(feedforward_nm, dtype=float)[:-1]
+    return torque
+
+
+def plant_damping_split(kp, kd, damping, time_step_s, scheme="trapezoidal"):
+    """(K_d', implicit joint damping, explicit damping) [N·m·s/rad] of formulation
+    "damping" for a servo of stiffness K_p, derivative gain K_d and back-EMF damping c:
+    the joint damps by the back-EMF's implicit share plus the PD law's K_d' + h·K_p."""
+    kp_plant, kd_plant, implicit, explicit = plant_pd_split(kp, kd, damping, scheme)
+    return kd_plant, implicit + kd_plant + float(time_step_s) * kp_plant, explicit
+
+
+def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="trapezoidal", rate_rule="bdf2",
+                         feedforward_gains=None):
+    """Adds, in C++ systems, the servos' desired state formed from the goal positions and
+    returns (servo_desired, plant_desired): (g, ġ) at the goal's instant for the servo's
+    own reports, and the (q_d, v_d) the plant's PD actuators take under ``scheme``.
+    With ``feedforward_gains`` = (K_p', K_d') per joint, the plant's (q_d, v_d) is not
+    built and the second port is τ_ff = K_p'(q_d − q[k]) + K_d'·v_d [N·m] instead
+    (formulation "damping", ``servo_feedforward_rows``).
+
+    ``goal`` is an output port of N goal positions [rad] that the plant samples at t_k;
+    ``plant_state`` the plant's state (q, v) output (the trapezoidal scheme reads v[k]).
+    Two ``ZeroOrderHold``s at the plant's period hand the update at t_k the goals of t_k−1
+    and t_k−2 (a hold's value at t_k is its sample of t_k−1; a one-step
+    ``DiscreteTimeDelay`` would hand over t_k−2's, which once doubled θ̇_d)."""
+    servo_rows, plant_rows = servo_history_rows(n, time_step_s, scheme, rate_rule)
     one = builder.AddNamedSystem("goal_one_step_back", ZeroOrderHold(time_step_s, n))
     two = builder.AddNamedSystem("goal_two_steps_back", ZeroOrderHold(time_step_s, n))
     builder.Connect(goal, one.get_input_port())
@@ -217,16 +330,12 @@ def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="tra
     builder.Connect(one.get_output_port(), history.get_input_port(1))
     builder.Connect(two.get_output_port(), history.get_input_port(2))
     builder.Connect(plant_state, history.get_input_port(3))
-    eye, zero = np.eye(n), np.zeros((n, n))
-    h = float(time_step_s)
-    rate = [1.5 * eye / h, -2.0 * eye / h, 0.5 * eye / h] if rate_rule == "bdf2" else [eye / h, -eye / h, zero]
-    servo_rows = np.block([[eye, zero, zero, zero, zero], rate + [zero, zero]])
-    if scheme == "trapezoidal":  # q_d = g + h·v[k], v_d = 2ġ − v[k]
-        plant_rows = np.block([[eye, zero, zero, zero, h * eye], [2 * r for r in rate] + [zero, -eye]])
-    else:
-        plant_rows = servo_rows
     servo_desired = builder.AddNamedSystem("servo_desired_state", MatrixGain(servo_rows))
-    plant_desired = builder.AddNamedSystem("plant_desired_state", MatrixGain(plant_rows))
-    for gain in (servo_desired, plant_desired):
+    if feedforward_gains is None:
+        plant_side = builder.AddNamedSystem("plant_desired_state", MatrixGain(plant_rows))
+    else:
+        plant_side = builder.AddNamedSystem(
+            "servo_feedforward", MatrixGain(servo_feedforward_rows(plant_rows, *feedforward_gains)))
+    for gain in (servo_desired, plant_side):
         builder.Connect(history.get_output_port(0), gain.get_input_port())
-    return servo_desired.get_output_port(), plant_desired.get_output_port()
+    return servo_desired.get_output_port(), plant_side.get_output_port()

@@ -16,7 +16,7 @@ from typing import List, Optional, Union
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
-from fishdrake.controllers import GOAL_RATE_RULES, SERVO_SCHEMES
+from fishdrake.controllers import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
 from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
@@ -131,6 +131,11 @@ class SimulatedTail:
     # the plant's implicit PD (it holds q[k+1] to the goal), 0 for an explicit controller.
     command_lead_steps: Optional[float] = None
     servo_scheme: str = "trapezoidal"  # "trapezoidal" (2nd order, the default) or "implicit" (backward Euler)
+    # How the plant solves the servos' P and D (fishdrake.controllers, "The same law without a
+    # constraint solve"): "damping" (implicit joint damping + a feed-forward, the same equations
+    # below the effort clamp; a run that reaches the clamp is redone with "sap") or "sap" (SAP's
+    # clamped PD actuators).
+    servo_pd: str = "damping"
     # true → ``simulate.run`` shortens the step to the nearest whole fraction of the drive's
     # period (T/⌈T/h⌉, at most 1/M shorter for M steps per period), so every period is
     # sampled at the same phases and a periodic motion repeats sample for sample.
@@ -239,6 +244,7 @@ def validate_scenario(scenario):
         _positive("driver.time_step_s", scenario.driver.time_step_s)
         _choice("driver.goal_rate", scenario.driver.goal_rate, GOAL_RATE_RULES)
         _choice("driver.servo_scheme", scenario.driver.servo_scheme, SERVO_SCHEMES)
+        _choice("driver.servo_pd", scenario.driver.servo_pd, SERVO_PD_FORMULATIONS)
         steps = scenario.driver.min_steps_per_period
         if int(steps) != steps or not 0 <= steps <= 100000:
             raise ValueError(f"driver.min_steps_per_period = {steps!r} must be a whole number in 0…100000")

@@ -21,6 +21,7 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
 from fishdrake import ports, servo
+from fishdrake.controllers import servo_torque_from_log
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import SimulatedTail, tethered_twin
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
@@ -132,6 +133,12 @@ class RunSummary:
     # Change of the mean surge speed from the period before the last to the last [% of the
     # last]: how far the steady speed still is from settled (NaN: fewer than two periods).
     speed_change_percent: float = float("nan")
+    # How the plant ran the servos' PD law (``driver.servo_pd``: "damping" or "sap"; "" when
+    # it does not run it) and the largest |τ| the law asked for over any step [N·m] (above
+    # the effort limit: the clamp was reached, which "damping" does not model, so ``run``
+    # redid the run with "sap").
+    servo_pd: str = ""
+    servo_torque_peak_nm: float = float("nan")
 
     @property
     def speed_body_lengths_s(self):
@@ -468,6 +475,12 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         periodic_tolerance=1e-4, min_periods=2):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
 
+    The servos' PD law runs as the scenario's ``driver.servo_pd`` says ("damping" by
+    default: exact below the effort clamp). Every step's |τ| of the law is checked from
+    the every-step log (``servo_torque_peak``); a "damping" run whose servo reached the
+    clamp is redone with "sap" (the solver's clamped PD), and the summary says which ran
+    (``servo_pd``, ``servo_torque_peak_nm``, a note).
+
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
     for a simulated tethered tail) simulates the ramp and then the tail until every
     reported figure of the last period (load-cell mean, max and min, the Lighthill mean,
@@ -478,6 +491,45 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    options = dict(meshcat=meshcat, progress=progress, realtime_rate=realtime_rate, chunk_s=chunk_s, path=path,
+                   periodic_tolerance=periodic_tolerance, min_periods=min_periods)
+    result = _run(scenario, **options)
+    summary = result.summary
+    limit = tail_design_from(scenario).effort_limit_nm
+    if summary.servo_pd == "damping" and not summary.servo_torque_peak_nm <= limit:
+        peak, first_wall = summary.servo_torque_peak_nm, summary.wall_time_s
+        sap = dataclasses.replace(scenario, driver=dataclasses.replace(scenario.driver, servo_pd="sap"))
+        result = _run(sap, **options)
+        result.summary.wall_time_s += first_wall
+        result.summary.notes.insert(0, f"the servo law asked for {peak:.3f} N·m, beyond the {limit:g} N·m effort "
+                                       "clamp, so the run was redone with driver.servo_pd: sap (the solver's clamped "
+                                       "PD) in place of the exact-below-the-clamp damping formulation")
+    return result
+
+
+def servo_torque_peak(swim, context):
+    """The largest |τ| [N·m] the servos' law (PD and I, before the clamp) asked for over
+    any step of a simulated run so far (``controllers.servo_torque_from_log`` on the
+    every-step log), or NaN when the plant does not run the law or the log is not kept."""
+    parts, scenario = swim.station_parts, swim.scenario
+    if not parts.servo_pd or swim.raw_layout is None:
+        return float("nan")
+    n = len(scenario.tail.link_lengths_m)
+    goals = swim.loggers[ports.POSITION_COMMANDED].FindLog(context).data().T
+    state = swim.loggers["sim.state"].FindLog(context).data().T
+    count = min(len(goals), len(state))
+    if count < 2:
+        return float("nan")
+    goals, q, v = goals[:count], state[:count, :n], state[:count, n:]
+    controller, driver = parts.controller, scenario.driver
+    integral = controller.integral_torque_from_log(goals, q) if controller.needs_control_port() else None
+    torque = servo_torque_from_log(goals, q, v, controller.plant_pd_gains(), driver.time_step_s, driver.servo_scheme,
+                                   driver.goal_rate, integral)
+    return float(np.abs(torque).max())
+
+
+def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
+         periodic_tolerance=1e-4, min_periods=2):
     scenario = commensurate_scenario(scenario)
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
@@ -562,6 +614,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
             bar.close()
         if path == "periodic":
             settled_text = "yes" if settled else "no"
+        torque_peak = servo_torque_peak(swim, context)
     finally:
         if bar is not None:
             bar.close()  # also on Ctrl-C: the bar's line is cleared before anything else prints
@@ -572,6 +625,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     if isinstance(scenario.driver, SimulatedTail):
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
+    summary.servo_pd, summary.servo_torque_peak_nm = swim.station_parts.servo_pd or "", torque_peak
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
     return RunResult(scenario, logs, summary)
 

@@ -31,8 +31,8 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, MatrixGain,
 from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
-from fishdrake.controllers import (AddServoDesiredState, ServoPid, dynamixel_to_si_gains, goal_lead_steps,
-                                  plant_pd_split)
+from fishdrake.controllers import (SERVO_PD_FORMULATIONS, AddServoDesiredState, ServoPid, dynamixel_to_si_gains,
+                                  goal_lead_steps, plant_damping_split, plant_pd_split)
 from fishdrake.forces import DragPanel, RigLoadCell, SwimmingTailHydrodynamics, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
@@ -88,24 +88,51 @@ def servo_pid_from(scenario):
                     pd_in_plant=scenario.servo.pd_in_plant)
 
 
-def set_plant_pd_gains(plant, controller, scheme="trapezoidal"):
-    """Gives the plant's joint actuators the controller's P and D gains, and its joints
-    their implicit share of the back-EMF damping, when the plant runs the PD law
+def set_plant_pd_gains(plant, controller, scheme="trapezoidal", formulation="sap"):
+    """Gives the plant the controller's P and D law when the plant runs it
     (``ServoPid.pd_in_plant``; the split is ``controllers.plant_pd_split``'s for
-    ``scheme``). Returns the explicit damping per joint [N·m·s/rad] the station applies
-    beside the water's loads (zeros when the plant does not run the law). Call before
-    ``plant.Finalize()``."""
+    ``scheme``), and its joints their implicit share of the back-EMF damping.
+    ``formulation`` (``controllers.SERVO_PD_FORMULATIONS``): "sap" makes the joint
+    actuators PD-controlled (SAP solves them, inside the effort clamp); "damping" adds the
+    law's implicit part K_d' + h·K_p to the joints' damping and lifts the actuators'
+    effort limit (the caller feeds τ_ff, ``AddServoDesiredState(feedforward_gains=…)``,
+    and checks the clamp). Returns the explicit damping per joint [N·m·s/rad] the station
+    applies beside the water's loads (zeros when the plant does not run the law). Call
+    before ``plant.Finalize()``."""
+    if formulation not in SERVO_PD_FORMULATIONS:
+        raise ValueError(f"servo PD formulation {formulation!r} is not allowed; choose one of "
+                         f"{', '.join(SERVO_PD_FORMULATIONS)}")
     n = len(controller.gains)
     explicit = np.zeros(n)
     if not controller.pd_in_plant:
         return explicit
     for i, (kp, kd) in enumerate(controller.plant_pd_gains()):
         joint = plant.GetJointByName(joint_name(i))
-        kp_plant, kd_plant, implicit, explicit[i] = plant_pd_split(kp, kd, joint.default_damping(), scheme)
-        plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(
-            PdControllerGains(p=kp_plant, d=kd_plant))
+        actuator = plant.GetJointActuatorByName(f"{joint_name(i)}_servo")
+        if formulation == "damping":
+            _, implicit, explicit[i] = plant_damping_split(kp, kd, joint.default_damping(), plant.time_step(), scheme)
+            actuator.set_effort_limit(np.inf)  # Drake would clamp τ_ff alone; the run checks the whole law
+        else:
+            kp_plant, kd_plant, implicit, explicit[i] = plant_pd_split(kp, kd, joint.default_damping(), scheme)
+            actuator.set_controller_gains(PdControllerGains(p=kp_plant, d=kd_plant))
         joint.set_default_damping(implicit)
     return explicit
+
+
+def servo_feedforward_gains(controller, scheme="trapezoidal"):
+    """(K_p', K_d') per joint [N·m/rad, N·m·s/rad] of formulation "damping"'s τ_ff."""
+    split = [plant_pd_split(kp, kd, 0.0, scheme) for kp, kd in controller.plant_pd_gains()]
+    return np.array([s[0] for s in split]), np.array([s[1] for s in split])
+
+
+def servo_pd_formulation(scenario, override=None):
+    """The servo PD formulation a simulated station builds: ``override`` or the
+    scenario's ``driver.servo_pd`` ("" for a station whose plant does not run the law:
+    the explicit ServoPid, the "pid" controller, the rig)."""
+    if not isinstance(scenario.driver, SimulatedTail) or scenario.servo.controller != "dynamixel" \
+            or not scenario.servo.pd_in_plant:
+        return ""
+    return scenario.driver.servo_pd if override is None else override
 
 
 def swim_params_from(scenario):
@@ -224,6 +251,7 @@ class TailStationParts:
     hydrodynamics: object = None  # TailHydrodynamics: drag and Lighthill thrust
     load_cell: object = None
     swimmer: object = None  # the free swimmer's model instance (forebody and base joint), else None
+    servo_pd: str = ""  # the servo PD formulation built ("damping", "sap"; "" if the plant does not run the law)
 
 
 def add_swimmer(plant, swim_params, lateral_dynamics):
@@ -253,8 +281,14 @@ def add_swimmer(plant, swim_params, lateral_dynamics):
     return swimmer, weld
 
 
-def MakeTailStation(scenario, meshcat=None):
+def MakeTailStation(scenario, meshcat=None, servo_pd=None):
     """The simulated tail station (see the module docstring). Returns (diagram, parts).
+
+    The plant runs the servos' P and D law as ``servo_pd`` (default the scenario's
+    ``driver.servo_pd``) says: "damping" (implicit joint damping plus a C++ feed-forward,
+    no constraint for SAP, the actuators' effort limit lifted: ``simulate.run`` checks
+    every step's |τ| and redoes a run that reached the clamp with "sap") or "sap" (the
+    solver's clamped PD actuators). ``parts.servo_pd`` says which was built.
 
     Exported ports: the station contract of ``fishdrake.ports`` plus simulation-only
     ``sim.*`` outputs: ``sim.state`` (plant state), ``sim.lighthill_thrust`` (T [N]),
@@ -284,11 +318,12 @@ def MakeTailStation(scenario, meshcat=None):
     dynamixel = scenario.servo.controller == "dynamixel"
     scheme = scenario.driver.servo_scheme
     explicit_damping = np.zeros(n)
+    formulation = servo_pd_formulation(scenario, servo_pd)
     if dynamixel:
         controller = servo_pid_from(scenario)
-        explicit_damping = set_plant_pd_gains(plant, controller, scheme)
+        explicit_damping = set_plant_pd_gains(plant, controller, scheme, formulation or "sap")
     plant.Finalize()
-    parts = TailStationParts(plant=plant, swimmer=swimmer)
+    parts = TailStationParts(plant=plant, swimmer=swimmer, servo_pd=formulation)
     tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
 
     # Commands: clamped to the joint limits as the hardware interface clamps them.
@@ -298,16 +333,25 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
     # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
     # servo law meets Drake's discrete plant").
-    desired, plant_desired = AddServoDesiredState(builder, command.get_output_port(), tail_state,
-                                                  n, scenario.driver.time_step_s, scheme, scenario.driver.goal_rate)
+    damping = formulation == "damping"
+    desired, plant_desired = AddServoDesiredState(
+        builder, command.get_output_port(), tail_state, n, scenario.driver.time_step_s, scheme,
+        scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None)
 
     if dynamixel:
         builder.AddNamedSystem("servo_pid", controller)
-        if controller.pd_in_plant:
+        if controller.pd_in_plant and not damping:
             builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
         builder.Connect(tail_state, controller.GetInputPort("estimated_state"))
         builder.Connect(desired, controller.GetInputPort("desired_state"))
-        if controller.needs_control_port():
+        if damping and controller.needs_control_port():  # τ_ff plus the I term
+            actuation = builder.AddNamedSystem("servo_actuation", Adder(2, n))
+            builder.Connect(plant_desired, actuation.get_input_port(0))
+            builder.Connect(controller.GetOutputPort("control"), actuation.get_input_port(1))
+            builder.Connect(actuation.get_output_port(), plant.get_actuation_input_port(model))
+        elif damping:  # the feed-forward alone: ServoPid has nothing to do per step
+            builder.Connect(plant_desired, plant.get_actuation_input_port(model))
+        elif controller.needs_control_port():
             builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port(model))
         else:  # P and D in the plant, no I term: nothing for ServoPid to do per step
             zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
