@@ -41,6 +41,10 @@ class ServoPid(LeafSystem):
     to −h/2·e[0] at initialization): the trapezoidal rule over the ticks, ∫₀^t_k e dt to
     O(h²), the same instant t_k as the trapezoidal PD (``integral_rule`` "rectangle", the
     running sum A[k] alone, lags by h/2 and is first order; kept for comparison).
+    ``update_sees_next_state``: the tick's update reads the plant's state after the plant's
+    own update at the same tick (a discrete plant with sampled output ports, as the station
+    builds it), so e[k] is formed with q[k] = q[k+1] − h·v[k+1]; without it an update that
+    read q[k+1] as q[k] left the term first order (−1.04 % on the trevally's mean at I 1000).
 
     ``pd_in_plant=True`` splits the same law between this system and the plant: the P
     and D terms become the gains of the plant's PD-controlled actuators
@@ -51,8 +55,14 @@ class ServoPid(LeafSystem):
     link) stays stable at 5 ms steps, where the explicit law needs ≤ 2 ms.
     """
 
-    def __init__(self, gains, params=None, integral_period_s=1e-3, pd_in_plant=False, integral_rule="trapezoidal"):
+    def __init__(self, gains, params=None, integral_period_s=1e-3, pd_in_plant=False, integral_rule="trapezoidal",
+                 update_sees_next_state=False):
         super().__init__()
+        # A discrete MultibodyPlant with sampled output ports (MultibodyPlantConfig's default, the
+        # station's plant) hands the discrete updates of other systems at t_k its state after its
+        # own update, x[k+1]; the error of the tick is then g_k − (q[k+1] − h·v[k+1]) (the plant
+        # moves q by h·v[k+1]). tests/test_servo_pd.py holds Drake to that ordering.
+        self.update_sees_next_state = bool(update_sees_next_state)
         if integral_rule not in INTEGRAL_RULES:
             raise ValueError(f"integral rule {integral_rule!r} is not allowed; choose one of {', '.join(INTEGRAL_RULES)}")
         self.integral_rule = integral_rule
@@ -113,7 +123,9 @@ class ServoPid(LeafSystem):
         return self._pwm_cache.Eval(context)
 
     def _update_integral(self, context, discrete_state):
-        e, _, _ = self._errors(context)
+        e, _, omega = self._errors(context)
+        if self.update_sees_next_state:  # e was read against q[k+1]: add back the step's h·v[k+1]
+            e = e + self._integral_period * omega
         integral = context.get_discrete_state(self._integral).get_value() + e * self._integral_period
         discrete_state.get_mutable_vector(self._integral).SetFromVector(integral)
 

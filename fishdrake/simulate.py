@@ -139,6 +139,7 @@ class RunSummary:
     # redid the run with "sap").
     servo_pd: str = ""
     servo_torque_peak_nm: float = float("nan")
+    servo_pd_reason: str = ""  # why the run fell back to "sap" ("" when it did not)
 
     @property
     def speed_body_lengths_s(self):
@@ -501,9 +502,10 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         sap = dataclasses.replace(scenario, driver=dataclasses.replace(scenario.driver, servo_pd="sap"))
         result = _run(sap, **options)
         result.summary.wall_time_s += first_wall
-        result.summary.notes.insert(0, f"the servo law asked for {peak:.3f} N·m, beyond the {limit:g} N·m effort "
-                                       "clamp, so the run was redone with driver.servo_pd: sap (the solver's clamped "
-                                       "PD) in place of the exact-below-the-clamp damping formulation")
+        result.summary.servo_pd_reason = (
+            f"the servo law asked for {peak:.3f} N·m, beyond the {limit:g} N·m effort clamp, so the run was redone "
+            "with driver.servo_pd: sap (the solver's clamped PD) in place of the damping formulation, exact only "
+            "below the clamp")
     return result
 
 

@@ -84,8 +84,9 @@ def servo_gains_from(scenario):
 def servo_pid_from(scenario):
     """The scenario's Dynamixel controller (gains, derivative unit, PD split, period)."""
     params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
+    # The station's discrete plant samples its output ports: the integral's tick reads x[k+1].
     return ServoPid(servo_gains_from(scenario), params, scenario.driver.time_step_s,
-                    pd_in_plant=scenario.servo.pd_in_plant)
+                    pd_in_plant=scenario.servo.pd_in_plant, update_sees_next_state=True)
 
 
 def set_plant_pd_gains(plant, controller, scheme="trapezoidal", formulation="sap"):
@@ -305,7 +306,8 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None):
     n = design.num_links
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap"),
+        MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap",
+                             use_sampled_output_ports=True),  # what ServoPid's integral tick assumes
         builder)
     plant.set_name("plant")
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")

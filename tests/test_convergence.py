@@ -66,6 +66,28 @@ def test_shipped_step_is_within_one_percent_of_the_step_to_zero_limit(case):
     np.testing.assert_allclose(shipped.amplitude_error_percent[moving], amp_limit[moving], atol=0.05)
 
 
+def test_the_servos_integral_term_is_second_order():
+    """I = 1000 on every joint (the thesis's servos run I = 0): the shipped step within
+    0.1 % of the step → 0 limit on the mean load cell and the Lighthill mean, lags within
+    0.05°, amplitude errors within 0.05 points. With ∫e summed by the rectangle rule against
+    the plant's post-step state it was −1.04 % off, first order."""
+    extra = "servo: {i_gains: [1000, 1000, 1000]}"
+    shipped = _summary("trevally", extra)
+    h = shipped.time_step_s
+    half, quarter, eighth = (_summary("trevally", extra, h / k) for k in (2, 4, 8))
+    for name in ("mean_thrust_n", "mean_lighthill_thrust_n"):
+        f2, f4, f8 = (getattr(s, name) for s in (half, quarter, eighth))
+        order = np.log2(abs(f2 - f4) / max(abs(f4 - f8), 1e-15))
+        limit = f8 + (f8 - f4) / (2 ** max(order, 1.0) - 1)
+        error = getattr(shipped, name) / limit - 1
+        print(f"I = 1000 {name}: h = {h * 1e3:.3f} ms, error {100 * error:+.3f} %, order {order:.2f}")
+        assert abs(error) <= 1e-3, name
+    lag_limit = 2 * eighth.phase_lag_deg - quarter.phase_lag_deg
+    np.testing.assert_allclose(shipped.phase_lag_deg, lag_limit, atol=0.05)
+    amp_limit = 2 * eighth.amplitude_error_percent - quarter.amplitude_error_percent
+    np.testing.assert_allclose(shipped.amplitude_error_percent, amp_limit, atol=0.05)
+
+
 def test_the_backward_euler_servo_was_not_converged():
     """The same check fails for the plain backward-Euler servo (goal for the step's end, its
     rate a backward difference, the back-EMF wholly implicit): at the trevally's drive its

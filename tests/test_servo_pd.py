@@ -93,7 +93,7 @@ def test_a_drive_that_reaches_the_clamp_is_redone_with_sap():
     sap = _run("trevally", "duration_s: 4, frequency_hz: 1.6", "sap")
     assert default.summary.servo_pd == "sap"
     assert default.scenario.driver.servo_pd == "sap"
-    assert "effort clamp" in default.summary.notes[0] and "servo_pd: sap" in default.summary.notes[0]
+    assert "effort clamp" in default.summary.servo_pd_reason and "servo_pd: sap" in default.summary.servo_pd_reason
     assert default.summary.servo_torque_peak_nm > 4.1
     for signal in (ports.POSITION_MEASURED, ports.THRUST_MEASURED):
         np.testing.assert_array_equal(default.logs[signal], sap.logs[signal])
@@ -104,3 +104,35 @@ def test_a_drive_that_reaches_the_clamp_is_redone_with_sap():
 def test_unknown_servo_pd_formulation_is_refused():
     with pytest.raises(ValueError, match=r"driver.servo_pd.*'constraint'.*damping, sap"):
         load_scenario(scenario_name="trevally", scenario_text="{driver: !SimulatedTail {servo_pd: constraint}}")
+
+
+def test_a_sampled_discrete_plant_hands_later_updates_its_new_state():
+    """What ``ServoPid(update_sees_next_state=True)`` (the station's) relies on: a system's
+    discrete update at t_k beside a discrete MultibodyPlant with sampled output ports reads
+    the plant's state after the plant's own update at t_k, x[k+1] — a ZeroOrderHold of the
+    state shows at t_k the state of t_k. If Drake changes this, the integral's tick is off
+    by a step and this fails (with unsampled ports the hold lags by one step)."""
+    from pydrake.multibody.tree import RevoluteJoint, SpatialInertia, UnitInertia
+    from pydrake.systems.primitives import ZeroOrderHold
+
+    h = 0.01
+    for sampled in (True, False):
+        builder = DiagramBuilder()
+        plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=h, use_sampled_output_ports=sampled), builder)
+        body = plant.AddRigidBody("body", SpatialInertia(1.0, np.zeros(3), UnitInertia(1, 1, 1)))
+        joint = plant.AddJoint(RevoluteJoint("joint", plant.world_frame(), body.body_frame(), [0, 0, 1]))
+        plant.AddJointActuator("motor", joint)
+        plant.mutable_gravity_field().set_gravity_vector([0, 0, 0])
+        plant.Finalize()
+        torque = builder.AddSystem(ConstantVectorSource([1.0]))
+        builder.Connect(torque.get_output_port(), plant.get_actuation_input_port())
+        hold = builder.AddSystem(ZeroOrderHold(h, 2))
+        builder.Connect(plant.get_state_output_port(), hold.get_input_port())
+        simulator = Simulator(builder.Build())
+        simulator.AdvanceTo(4 * h)
+        context = simulator.get_context()
+        q = plant.GetPositions(plant.GetMyContextFromRoot(context))[0]
+        held = hold.get_output_port().Eval(hold.GetMyContextFromRoot(context))[0]
+        # q[k] = h²·Σ_{j≤k} j for a unit torque on a unit inertia: q[4] = 10 h², q[3] = 6 h².
+        assert q == pytest.approx(10 * h**2, rel=1e-9)
+        assert held == pytest.approx((10 if sampled else 6) * h**2, rel=1e-9), sampled

@@ -149,6 +149,9 @@ def print_summary(result, first_principles=None):
         print(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated the "
               "one before it; the rest of the run is that period repeated and the swim dynamics are integrated "
               "over all of it (--full simulates every second)")
+    if s.servo_pd:
+        print(f"servo PD: {s.servo_pd} (driver.servo_pd), the law's largest |τ| {s.servo_torque_peak_nm:.2f} N·m"
+              + (f"; {s.servo_pd_reason}" if s.servo_pd_reason else ""))
     for note in s.notes:
         print(f"note: {note}")
     print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s, sc),
