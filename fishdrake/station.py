@@ -12,7 +12,12 @@ loads on the tail and the body; the load cell reads the weld between them.
 
     drive (TrajectorySource) ──position──► tail station ──thrust_measured──► SwimDynamics
 
-with loggers on every signal a report or plot needs. ``SwimDynamics`` runs in the loop on
+with loggers on every signal a report or plot needs. In a simulated run nothing is in the
+loop that the dynamics does not need: the station is built with ``outputs="dynamics"``,
+without the ``RigLoadCell`` (the load cell is derived after the run from the every-step
+log) and, when the plant runs the servos' P and D with no I term, without ``ServoPid``
+(PWM and current are derived too). ``MakeTailStation(scenario)`` alone, the rig, and a
+tethered ``SwimDynamics`` put in the loop on request build every port. ``SwimDynamics`` runs in the loop on
 the rig (a virtual swimmer fed by the load cell, its speed sent back as the flow) and, for
 a tethered simulation, after the run from the logged thrust; the simulated free swimmer
 is the station's own plant.
@@ -41,6 +46,9 @@ from fishdrake.swim_dynamics import SwimDynamics, SwimParams
 from fishdrake.tail_model import TailDesign, joint_name, link_name, make_tail_urdf
 from fishdrake.trajectory_source import ramped_state, wave_joint_table
 from fishdrake.waves import HarmonicDrive
+
+
+STATION_OUTPUTS = ("all", "dynamics")  # MakeTailStation's ``outputs``
 
 
 def tail_design_from(scenario):
@@ -282,8 +290,17 @@ def add_swimmer(plant, swim_params, lateral_dynamics):
     return swimmer, weld
 
 
-def MakeTailStation(scenario, meshcat=None, servo_pd=None):
+def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
     """The simulated tail station (see the module docstring). Returns (diagram, parts).
+
+    ``outputs``: "all" (the default) builds every system behind the station contract's
+    ports; "dynamics" builds only what the plant's step needs and what a run logs at
+    every step (``MakeSwimDiagram``'s simulated runs, which derive the rest afterwards:
+    ``simulate.signals_from_raw``, ``simulate.derived_signals``): no ``RigLoadCell``
+    (``tail.thrust_measured``, ``sim.lateral_force``, ``sim.yaw_moment``,
+    ``sim.body_force`` are then absent) and, when the plant runs P and D and there is no
+    I term, no ``ServoPid`` (``tail.current_measured`` and ``sim.pwm`` absent). A user
+    who wants one of those ports live builds the station with "all".
 
     The plant runs the servos' P and D law as ``servo_pd`` (default the scenario's
     ``driver.servo_pd``) says: "damping" (implicit joint damping plus a C++ feed-forward,
@@ -299,6 +316,8 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None):
     (its base joint's (q, v)) and ``sim.body_force`` (the load cell's force on the body).
     """
     validate_scenario(scenario)
+    if outputs not in STATION_OUTPUTS:
+        raise ValueError(f"outputs = {outputs!r} is not allowed; choose one of {', '.join(STATION_OUTPUTS)}")
     if not isinstance(scenario.driver, SimulatedTail):
         raise ValueError("MakeTailStation builds the simulated tail; this scenario's driver is "
                          f"{type(scenario.driver).__name__}")
@@ -340,7 +359,16 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None):
         builder, command.get_output_port(), tail_state, n, scenario.driver.time_step_s, scheme,
         scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None)
 
-    if dynamixel:
+    lean = outputs == "dynamics"
+    idle_controller = dynamixel and lean and not controller.needs_control_port()
+    if idle_controller:  # the plant runs P and D, no I term, nothing reads the PWM or current live
+        if damping:
+            builder.Connect(plant_desired, plant.get_actuation_input_port(model))
+        else:
+            builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
+            zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
+            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(model))
+    elif dynamixel:
         builder.AddNamedSystem("servo_pid", controller)
         if controller.pd_in_plant and not damping:
             builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
@@ -407,15 +435,16 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None):
     _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping)
     parts.hydrodynamics = hydrodynamics
 
-    load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
-    builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
-    builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
-    builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
-    builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
-    builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
-    if free:  # the tail's load on the swimming body, in the body frame
-        builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
-    parts.load_cell = load_cell
+    if not lean:
+        load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
+        builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
+        builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
+        builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
+        builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
+        builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
+        if free:  # the tail's load on the swimming body, in the body frame
+            builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
+        parts.load_cell = load_cell
 
     demux = builder.AddNamedSystem("state_split", Demultiplexer([n, n]))
     builder.Connect(tail_state, demux.get_input_port())
@@ -576,6 +605,11 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     bus: call ``SwimDiagram.close()`` when done). ``station``: a prebuilt system
     exporting the ``fishdrake.ports`` contract, used as it is.
 
+    A simulated station is built with ``outputs="dynamics"`` where the run derives the
+    load cell, PWM and current from its every-step log (``MakeTailStation``): its
+    ``RigLoadCell`` and an idle ``ServoPid`` are not built; build the station yourself
+    with ``outputs="all"`` and pass it as ``station`` for those ports live.
+
     The drive is known in advance, so it comes from Drake's C++ ``TrajectorySource``
     (``drive_trajectory`` over [0, ``end_s``], default the run plus one period), read
     ``command_lead_s`` ahead for the simulated tail. ``swim_in_loop`` (default
@@ -596,7 +630,11 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
         station_diagram, bus, reader = MakeHardwareStation(scenario)
         parts, hardware = TailStationParts(), (bus, reader)
     else:
-        station_diagram, parts = MakeTailStation(scenario, meshcat)
+        # Simulated, tethered or free, the run logs the plant's raw state and loads and derives
+        # the load cell, PWM and current afterwards: only the dynamics run in the loop. A
+        # tethered SwimDynamics put in the loop on request reads the live load cell.
+        live = scenario.coupling == "free" or not swim_in_loop
+        station_diagram, parts = MakeTailStation(scenario, meshcat, outputs="dynamics" if live else "all")
     if scenario.thrust_source == "lighthill" and not station_diagram.HasOutputPort("sim.lighthill_thrust"):
         raise ValueError("thrust_source 'lighthill' needs the simulated tail; on the rig the swim dynamics "
                          "take the load cell's thrust (thrust_source: load_cell)")

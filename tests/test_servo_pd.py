@@ -14,7 +14,7 @@ from fishdrake import ports
 from fishdrake.controllers import AddServoDesiredState, servo_torque_from_log
 from fishdrake.scenario import load_scenario
 from fishdrake.simulate import commensurate_scenario, run
-from fishdrake.station import (command_lead_s, drive_trajectory, servo_pid_from, set_plant_pd_gains,
+from fishdrake.station import (MakeSwimDiagram, MakeTailStation, command_lead_s, drive_trajectory, servo_pid_from, set_plant_pd_gains,
                                tail_design_from)
 from fishdrake.tail_model import make_tail_urdf
 
@@ -136,3 +136,25 @@ def test_a_sampled_discrete_plant_hands_later_updates_its_new_state():
         # q[k] = h²·Σ_{j≤k} j for a unit torque on a unit inertia: q[4] = 10 h², q[3] = 6 h².
         assert q == pytest.approx(10 * h**2, rel=1e-9)
         assert held == pytest.approx((10 if sampled else 6) * h**2, rel=1e-9), sampled
+
+
+def _system_names(diagram):
+    return {system.get_name() for system in diagram.GetSystems()}
+
+
+@pytest.mark.parametrize("text, controller", [("", False), ("servo: {i_gains: [1000, 1000, 1000]}", True)],
+                         ids=["no_integral", "integral"])
+def test_a_simulated_run_builds_only_what_its_dynamics_need(text, controller):
+    """Issue 26, deliverable 2: the swim diagram's simulated station has no RigLoadCell and,
+    without an I term, no ServoPid; the station built alone keeps every contract port."""
+    scenario = load_scenario(scenario_name="trevally", scenario_text=f"{{duration_s: 1, {text}}}")
+    swim = MakeSwimDiagram(scenario)
+    names = _system_names(swim.station)
+    assert "load_cell" not in names and ("servo_pid" in names) == controller
+    assert not swim.station.HasOutputPort(ports.THRUST_MEASURED)
+    station, parts = MakeTailStation(scenario)
+    assert {"load_cell", "servo_pid"} <= _system_names(station)
+    for port in (ports.THRUST_MEASURED, ports.CURRENT_MEASURED, "sim.pwm"):
+        assert station.HasOutputPort(port), port
+    with pytest.raises(ValueError, match=r"outputs = 'some' is not allowed; choose one of all, dynamics"):
+        MakeTailStation(scenario, outputs="some")
