@@ -140,6 +140,11 @@ class ServoPid(LeafSystem):
             return
         output.SetFromVector(self.params.stall_torque_nm * self._pwm(context) / servo.PWM_LIMIT)
 
+    @property
+    def has_integral(self):
+        """Whether any joint has an I gain (the integral is then a discrete state)."""
+        return self._any_integral
+
     def needs_control_port(self):
         """False when the plant runs P and D and there is no I term: ``control`` is then
         identically zero and the plant need not pull it each step."""

@@ -21,7 +21,7 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
 from fishdrake import ports, servo
-from fishdrake.controllers import servo_torque_from_log
+from fishdrake.controllers import ServoPid, servo_torque_from_log
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import SimulatedTail, tethered_twin
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
@@ -355,31 +355,44 @@ def resample(logs, times_s):
         for name, data in logs.signals.items()})
 
 
-PERIOD_SIGNALS = (ports.THRUST_MEASURED, "sim.lighthill_thrust", ports.POSITION_MEASURED)
 #: The periodic path checks for periodicity every this many periods (see ``run``).
 PERIODIC_CHECK_FRACTION = 0.5
+#: The periodic path's default tolerance on the state's relative change over a period: the
+#: trevally's state repeats to 7e-7 1.5 periods after the ramp and to round-off (1e-13) one
+#: period later; a state within 1e-6 moves the summary's figures by about as much of their
+#: swing (tests/test_convergence.py holds them to the full run's).
+PERIODIC_TOLERANCE = 1e-6
 
 
-def _period_figures(logs, period, end_s):
-    """Figures of the period ending at ``end_s`` that a summary reports, with the scale
-    each one's change is judged against: the load cell's mean (its own size, at least
-    0.1 % of its swing) and peaks (the swing), the Lighthill mean (its size), and the
-    joints' mean and RMS angle (the largest RMS)."""
-    t, a = logs.time_s, end_s - period
-    thrust = logs[ports.THRUST_MEASURED][:, 0]
-    mean, peak, trough = window_mean(t, thrust, a, end_s), window_peak(t, thrust, a, end_s, 1.0), \
-        window_peak(t, thrust, a, end_s, -1.0)
-    swing = max(peak - trough, 1e-12)
-    figures, scale = [mean, peak, trough], [max(abs(mean), 1e-3 * swing), swing, swing]
-    if "sim.lighthill_thrust" in logs.signals:
-        lighthill = window_mean(t, logs["sim.lighthill_thrust"][:, 0], a, end_s)
-        figures.append(lighthill)
-        scale.append(max(abs(lighthill), 1e-3 * swing))
-    q = logs[ports.POSITION_MEASURED]
-    rms = np.sqrt(window_mean(t, q**2, a, end_s))
-    figures += list(window_mean(t, q, a, end_s)) + list(rms)
-    scale += [max(float(rms.max()), 1e-9)] * 2 * q.shape[1]
-    return np.array(figures), np.array(scale)
+def periodic_state(swim, context):
+    """The blocks of a simulated tail's state that must repeat for its motion to repeat:
+    the plant's q and v, the servo's integral ∫e when the loop keeps one, and any
+    continuous state (Drake's ``PidController``). The drive's own holds repeat by
+    construction after the ramp; the loads' one-step delay holds a plant state."""
+    parts = swim.station_parts
+    plant = parts.plant
+    x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(context))
+    half = plant.num_positions()
+    blocks = [x[:half], x[half:]]
+    controller = parts.controller
+    if isinstance(controller, ServoPid) and controller.needs_control_port() and controller.has_integral:
+        blocks.append(controller.GetMyContextFromRoot(context).get_discrete_state(0).get_value().copy())
+    continuous = context.get_continuous_state_vector().CopyToVector()
+    if continuous.size:
+        blocks.append(continuous)
+    return blocks
+
+
+def periodic_state_change(checks, lag):
+    """The largest change of any ``periodic_state`` block from ``checks[0]`` (a period
+    ago) to ``checks[-1]`` (now), relative to that block's largest magnitude over the
+    checks: 0 for a motion that repeats exactly."""
+    worst = 0.0
+    for b in range(len(checks[-1])):
+        scale = max(float(np.abs(c[b]).max()) for c in checks if c[b].size)
+        change = float(np.abs(checks[-1][b] - checks[-1 - lag][b]).max()) if checks[-1][b].size else 0.0
+        worst = max(worst, change / scale if scale > 0 else (np.inf if change > 0 else 0.0))
+    return worst
 
 
 def periodic_extension(logs, period_s, end_s, times_s):
@@ -473,7 +486,7 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
 
 
 def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
-        periodic_tolerance=1e-4, min_periods=2):
+        periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
 
     The servos' PD law runs as the scenario's ``driver.servo_pd`` says ("damping" by
@@ -483,12 +496,14 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     (``servo_pd``, ``servo_torque_peak_nm``, a note).
 
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
-    for a simulated tethered tail) simulates the ramp and then the tail until every
-    reported figure of the last period (load-cell mean, max and min, the Lighthill mean,
-    the joints' mean and RMS angle) differs from the same figure one period earlier by less
-    than ``periodic_tolerance`` of its scale (the thrust's swing, the joints' RMS), checked
-    every half period (``PERIODIC_CHECK_FRACTION``), at least ``min_periods`` periods after
-    the ramp. Tethered, nothing feeds back into the tail, so
+    for a simulated tethered tail) simulates the ramp and then the tail until its state
+    repeats over one period: every block of ``periodic_state`` (the plant's q and v, the
+    servo's integral) differs from its value one period (a whole number of steps) earlier
+    by less than ``periodic_tolerance`` of the block's largest magnitude
+    (``periodic_state_change``), checked every half period (``PERIODIC_CHECK_FRACTION``),
+    at least ``min_periods`` periods after the ramp. A step that is not a whole fraction of
+    the period (``driver.commensurate_step: false``) never repeats: such a run is simulated
+    in full and says so. Tethered, nothing feeds back into the tail, so
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
@@ -531,7 +546,7 @@ def servo_torque_peak(swim, context):
 
 
 def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
-         periodic_tolerance=1e-4, min_periods=2):
+         periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1):
     scenario = commensurate_scenario(scenario)
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
@@ -571,29 +586,30 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
                 logs = resample(logs, grid)
             tail_end = scenario.duration_s
         else:
-            # Checked every half period: the window [t − T, t] against the one a whole
-            # period earlier, so a transient left by the ramp is judged over a full period
-            # but the run can stop half a period sooner than on a whole-period cadence.
-            step = period * PERIODIC_CHECK_FRACTION
-            t = min(scenario.ramp_s + period, scenario.duration_s)
-            _advance_keeping_logs_on_interrupt(simulator, swim, t)
-            checks = []  # (t, figures of [t − T, t])
-            lag = int(round(1.0 / PERIODIC_CHECK_FRACTION))
+            # Checked every half period, on whole plant steps: the state now against the
+            # state one period earlier (the step is a whole fraction of the period). No log
+            # is read until the motion repeats.
+            h = scenario.driver.time_step_s
+            per_period = max(int(round(period / h)), 1)
+            per_check = max(int(round(per_period * PERIODIC_CHECK_FRACTION)), 1)
+            lag = int(round(per_period / per_check))
+            last_step = int(np.floor(scenario.duration_s / h + 1e-9))
+            k = min(int(np.ceil(scenario.ramp_s / h - 1e-9)), last_step)
+            _advance_keeping_logs_on_interrupt(simulator, swim, k * h)
+            checks = [periodic_state(swim, context)]
             settled = False
             while True:
-                recent = _collect(swim, context, PERIOD_SIGNALS)
-                figures, scale = _period_figures(recent, period, recent.time_s[-1])
-                checks.append(figures)
-                if len(checks) > lag and t - scenario.ramp_s >= min_periods * period - 1e-9 and \
-                        np.all(np.abs(figures - checks[-1 - lag]) <= periodic_tolerance * scale):
+                if k >= last_step:
+                    break
+                k = min(k + per_check, last_step)
+                _advance_keeping_logs_on_interrupt(simulator, swim, k * h)
+                if bar is not None:
+                    bar.update(round(k * h - bar.n, 3))
+                checks.append(periodic_state(swim, context))
+                if len(checks) > lag and k * h - scenario.ramp_s >= min_periods * period - 1e-9 and \
+                        periodic_state_change(checks[-1 - lag:], lag) < periodic_tolerance:
                     settled = True
                     break
-                if t >= scenario.duration_s - 1e-12:
-                    break
-                t = min(t + step, scenario.duration_s)
-                _advance_keeping_logs_on_interrupt(simulator, swim, t)
-                if bar is not None:
-                    bar.update(round(t - bar.n, 3))
             logs = _collect(swim, context)
             tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
             fine = logs if swim.raw_layout is not None else None

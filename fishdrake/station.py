@@ -239,8 +239,11 @@ def drive_trajectory(scenario, lead_s=0.0, end_s=None, samples_per_period=64):
     trajectory = desired_trajectory(scenario)
     period = trajectory.period_s
     end_s = scenario.duration_s + period if end_s is None else end_s
-    count = max(int(np.ceil(end_s / period * samples_per_period)), 2) + 1
-    times = np.linspace(0.0, end_s, count)
+    # Knots every period/samples_per_period from 0 (past end_s), so the spline's small error
+    # repeats with the drive: a periodic motion then repeats to round-off (simulate.run's
+    # periodic path compares the state a period apart).
+    count = max(int(np.ceil(end_s / period * samples_per_period - 1e-9)), 2) + 1
+    times = np.arange(count) * (period / samples_per_period)
     n = trajectory.num_joints
     leads = np.broadcast_to(np.asarray(lead_s, dtype=float), (n,))
     states = np.empty((2 * n, count))
