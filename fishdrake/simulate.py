@@ -140,6 +140,12 @@ class RunSummary:
     servo_pd: str = ""
     servo_torque_peak_nm: float = float("nan")
     servo_pd_reason: str = ""  # why the run fell back to "sap" ("" when it did not)
+    # Which speed ``steady_speed_m_s`` is: the period mean at t = duration_s from rest (a
+    # free swimmer's settles on a ~14 s time scale). The settled speed, when asked for
+    # (``steady_state.settle_free_speed``; ``fishdrake simulate --settled``), beside it.
+    speed_basis: str = ""
+    settled_speed_m_s: float = float("nan")
+    settled_speed_residual_percent: float = float("nan")
 
     @property
     def speed_body_lengths_s(self):
@@ -644,6 +650,9 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
     summary.servo_pd, summary.servo_torque_peak_nm = swim.station_parts.servo_pd or "", torque_peak
+    summary.speed_basis = (f"the period mean at t = {scenario.duration_s:g} s from rest, not the settled speed"
+                           if scenario.coupling == "free" else
+                           f"the swim dynamics at t = {scenario.duration_s:g} s from rest, fed the load cell")
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
     return RunResult(scenario, logs, summary)
 

@@ -32,3 +32,34 @@ def test_the_periodic_path_stops_when_the_state_repeats_and_the_figures_are_the_
         assert getattr(periodic, name) == pytest.approx(getattr(full, name), rel=1e-5), name
     np.testing.assert_allclose(periodic.phase_lag_deg, full.phase_lag_deg, rtol=1e-4)
     np.testing.assert_allclose(periodic.tracking_error_percent, full.tracking_error_percent, rtol=1e-4)
+
+
+def test_the_free_swimmers_settled_speed_is_the_long_runs_in_a_few_periods():
+    """The steady path's settled speed equals the period-mean speed of a 120 s run from
+    rest (8.5 surge time constants: within ~3e-5 of settled) within 0.05 %, in under 12 drive
+    periods against the run's 90, with a residual under its 0.01 % tolerance; the 20 s run
+    from rest is a transient below it (the issue measured 9.5 %)."""
+    from fishdrake.steady_state import settle_free_speed
+
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}")
+    settled = settle_free_speed(scenario)
+    assert settled.converged and settled.residual_percent < 0.01
+    assert settled.periods_simulated < 12
+    long = run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 120}")).summary
+    assert abs(long.speed_change_percent) < 0.01  # the long run itself has settled
+    assert settled.speed_m_s == pytest.approx(long.steady_speed_m_s, rel=5e-4)
+    short = run(scenario).summary
+    assert short.steady_speed_m_s < 0.95 * settled.speed_m_s
+    assert "from rest" in short.speed_basis and "not the settled speed" in short.speed_basis
+
+
+def test_the_steady_path_refuses_what_it_cannot_settle():
+    from fishdrake.steady_state import settle_free_speed
+
+    with pytest.raises(ValueError, match="needs a simulated free swimmer.*tethered"):
+        settle_free_speed(load_scenario(scenario_name="trevally", scenario_text="{duration_s: 20}"))
+    with pytest.raises(ValueError, match="surge-only swimmer"):
+        settle_free_speed(load_scenario(scenario_name="trevally_free",
+                                        scenario_text="{duration_s: 20, swim: {lateral_dynamics: true}}"))
+    with pytest.raises(ValueError, match=r"tolerance = 0 must be"):
+        settle_free_speed(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), tolerance=0)

@@ -149,6 +149,11 @@ def print_summary(result, first_principles=None):
         print(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated the "
               "one before it; the rest of the run is that period repeated and the swim dynamics are integrated "
               "over all of it (--full simulates every second)")
+    if s.speed_basis:
+        settled = (f"; settled (steady path): {s.settled_speed_m_s * 100:.2f} cm/s, residual "
+                   f"{s.settled_speed_residual_percent:.3f} %" if s.settled_speed_m_s == s.settled_speed_m_s else
+                   ("; --settled finds the settled speed" if s.coupling == "free" else ""))
+        print(f"steady speed {s.steady_speed_m_s * 100:.2f} cm/s is {s.speed_basis}{settled}")
     if s.servo_pd:
         print(f"servo PD: {s.servo_pd} (driver.servo_pd), the law's largest |τ| {s.servo_torque_peak_nm:.2f} N·m"
               + (f"; {s.servo_pd_reason}" if s.servo_pd_reason else ""))
@@ -274,6 +279,13 @@ def run_simulate(args):
                            "(or --dry-run against the emulators)")
     check_window(scenario)
     check_run_limits(scenario)
+    if getattr(args, "settled", False):
+        if scenario.coupling != "free":
+            raise ValueError(f"--settled finds a free swimmer's settled speed; this scenario is {scenario.coupling} "
+                             "(its speed is the swim dynamics fed the load cell; eq. (28) gives the settled value)")
+        from fishdrake.steady_state import check_settle_scenario
+
+        check_settle_scenario(scenario)
     if args.meshcat:
         check_meshcat_host(args.meshcat_host)
     with output_folder(args.out if args.out else _default_out("simulate", scenario.species)) as out:
@@ -299,6 +311,12 @@ def _simulate_into(args, scenario, out):
         print(f"fishdrake simulate: interrupted at t = {stop.time_s:.2f} s of {scenario.duration_s:g} s; "
               f"wrote what was computed, marked partial: {', '.join(map(str, written))}", file=sys.stderr)
         return 130
+    if getattr(args, "settled", False) and scenario.coupling == "free":
+        from fishdrake.steady_state import settle_free_speed
+
+        settled = settle_free_speed(scenario)
+        result.summary.settled_speed_m_s = settled.speed_m_s
+        result.summary.settled_speed_residual_percent = settled.residual_percent
     result.logs.write_csv(out / "timeseries.csv")
     (out / "summary.json").write_text(json.dumps(dict(dataclasses.asdict(result.summary), partial=False),
                                                  default=_jsonable, indent=2))
@@ -498,6 +516,8 @@ def register(subparsers):
     sim.add_argument("--no-range", action="store_true",
                      help="free scenarios: skip the table of the speed under each thrust form × ∂h/∂t reading "
                           "(each refitted to Table 5.1; ~4 free runs and their fits)")
+    sim.add_argument("--settled", action="store_true",
+                     help="free coupling: also find the settled speed by the steady path (fishdrake.steady_state)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=run_simulate)
 

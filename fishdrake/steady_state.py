@@ -1,0 +1,140 @@
+"""The free swimmer's settled speed, found instead of waited for (issue 26, deliverable 3).
+
+A free run from rest reaches its steady speed on the body's surge time scale (≈ 14 s for
+the trevally, 45 drive periods to settle to 0.1 %), while the tail reaches its orbit in
+one or two periods. ``settle_free_speed`` uses that separation: with the tail on its orbit,
+the surge speed at the start of a period, U, maps to the speed one period later, P(U),
+and the settled swimmer is the fixed point P(U*) = U*. Near it P is nearly linear with a
+slope λ = exp(−T/τ) close to 1, so iterating P (simulating on) converges as λᵏ, but a
+secant iteration on the residual g(U) = P(U) − U finds U* in a few periods.
+
+Each trial continues the same simulation: the body's surge velocity is set to the next
+guess at a period boundary (the tail keeps its state, the loads' one-step body history is
+restarted at the new speed) and one period is simulated; as the guesses converge the kicks
+vanish, so the last period is a true periodic orbit of the whole swimmer. The settled speed
+reported is that period's mean, the body's displacement over it divided by T (the discrete
+plant's exact step mean); the residual is the distance to the fixed point the last two
+trials imply, |g|/|1 − λ̂| with λ̂ the secant's slope of P.
+
+Only the surge-only swimmer (``swim.lateral_dynamics: false``, the default) is supported:
+with sway and yaw the orbit has a heading that drifts, and a kick of the surge speed alone
+is not a point of the same orbit.
+"""
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+from fishdrake.scenario import SimulatedTail
+from fishdrake.station import MakeSwimDiagram, desired_trajectory
+
+#: Periods simulated after the ramp before the first trial: the tail's orbit settles in
+#: about 1.5 periods (the tethered state repeats to 7e-7 by then).
+SETTLE_PERIODS = 2
+#: The default stop: the estimated distance to the fixed point under this fraction of U.
+SPEED_TOLERANCE = 1e-4
+
+
+@dataclass
+class SettledSpeed:
+    """The free swimmer's periodic steady state found by ``settle_free_speed``."""
+
+    speed_m_s: float  # period-mean surge speed on the orbit [m/s]
+    boundary_speed_m_s: float  # the surge speed at the period boundary, U* [m/s]
+    residual_m_s: float  # estimated |U − U*| of the last trial, |g|/|1 − λ̂| [m/s]
+    residual_percent: float  # the same, % of U*
+    converged: bool  # residual within the tolerance
+    periods_simulated: float  # drive periods simulated, ramp included
+    iterations: int  # trials (one period each)
+    wall_time_s: float
+    time_step_s: float
+    history: list = field(default_factory=list)  # (U, P(U)) of every trial [m/s]
+
+
+def check_settle_scenario(scenario):
+    """Refuses a scenario ``settle_free_speed`` cannot settle, naming why."""
+    if scenario.coupling != "free" or not isinstance(scenario.driver, SimulatedTail):
+        raise ValueError("settle_free_speed needs a simulated free swimmer (coupling: free, driver: "
+                         f"!SimulatedTail); this scenario is {scenario.coupling} with a "
+                         f"{type(scenario.driver).__name__} driver")
+    if scenario.swim.lateral_dynamics:
+        raise ValueError("settle_free_speed supports the surge-only swimmer (swim.lateral_dynamics: false); with "
+                         "sway and yaw free, run from rest (simulate.run) for as long as the speed needs")
+    frequencies = np.unique(np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))
+    if frequencies.size != 1 or not frequencies[0] > 0:
+        raise ValueError("settle_free_speed needs a drive of one frequency (a periodic orbit)")
+
+
+def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS):
+    """The free swimmer's settled speed (``SettledSpeed``; see the module docstring):
+    the ramp and ``settle_periods`` periods from rest, then one period per secant trial
+    until the estimated distance to the fixed point is under ``tolerance`` of the speed,
+    at most ``max_iterations`` trials (``converged`` says whether it got there)."""
+    from fishdrake.simulate import commensurate_scenario, simulator_config
+
+    if not (np.isfinite(tolerance) and tolerance > 0):
+        raise ValueError(f"tolerance = {tolerance!r} must be a fraction of the speed > 0")
+    if int(max_iterations) != max_iterations or max_iterations < 2:
+        raise ValueError(f"max_iterations = {max_iterations!r} must be a whole number ≥ 2")
+    if int(settle_periods) != settle_periods or settle_periods < 1:
+        raise ValueError(f"settle_periods = {settle_periods!r} must be a whole number ≥ 1")
+    scenario = commensurate_scenario(scenario)
+    check_settle_scenario(scenario)
+    start = time.perf_counter()
+    period = desired_trajectory(scenario).period_s
+    h = scenario.driver.time_step_s
+    per_period = int(round(period / h))
+    first = int(np.ceil(scenario.ramp_s / h - 1e-9)) + settle_periods * per_period
+    end_s = (first + (max_iterations + 2) * per_period) * h
+    swim = MakeSwimDiagram(scenario, end_s=end_s)
+    parts = swim.station_parts
+    plant, swimmer = parts.plant, parts.swimmer
+    simulator = Simulator(swim.diagram)
+    swim.set_initial_state(simulator.get_mutable_context())
+    ApplySimulatorConfig(simulator_config(scenario), simulator)
+    simulator.Initialize()
+    root = simulator.get_mutable_context()
+    plant_context = plant.GetMyMutableContextFromRoot(root)
+
+    def body():
+        state = plant.GetPositionsAndVelocities(plant_context, swimmer)
+        return float(state[0]), float(state[1])  # x of G along W's x, its rate (the surge speed)
+
+    def one_period(k, speed=None):
+        if speed is not None:  # the kick: the tail keeps its state, the body takes the guess
+            plant.SetVelocities(plant_context, swimmer, [speed])
+            parts.hydrodynamics.start_body_history(root, plant.GetPositionsAndVelocities(plant_context, swimmer))
+        x0, u0 = body()
+        simulator.AdvanceTo((k + per_period) * h)
+        x1, u1 = body()
+        return u0, u1, (x1 - x0) / (per_period * h)
+
+    k = first
+    simulator.AdvanceTo(k * h)
+    history = []
+    u, p, mean = one_period(k)  # the natural period: no kick
+    k += per_period
+    history.append((u, p))
+    # The first guess: P's slope is λ = exp(−T/τ) ≈ 0.9, so U* ≈ U + g/(1 − λ); the secant corrects it.
+    guess = p + 10.0 * (p - u)
+    residual, converged = np.inf, False
+    for _ in range(max_iterations - 1):
+        u, p, mean = one_period(k, guess)
+        k += per_period
+        history.append((u, p))
+        (u_a, p_a), (u_b, p_b) = history[-2], history[-1]
+        g_a, g_b = p_a - u_a, p_b - u_b
+        slope = (g_b - g_a) / (u_b - u_a) if u_b != u_a else -1.0  # λ̂ − 1
+        if not slope < 0:  # P must contract toward the fixed point; fall back to a plain step
+            slope = -0.1
+        residual = abs(g_b / slope)
+        if residual <= tolerance * max(abs(u_b), 1e-6):
+            converged = True
+            break
+        guess = u_b - g_b / slope
+    speed_at_boundary = history[-1][0]
+    return SettledSpeed(mean, speed_at_boundary, float(residual),
+                        float(100 * residual / abs(speed_at_boundary)) if speed_at_boundary else float("nan"),
+                        converged, k * h / period, len(history), time.perf_counter() - start, h, history)
