@@ -499,7 +499,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     default: exact below the effort clamp). Every step's |τ| of the law is checked from
     the every-step log (``servo_torque_peak``); a "damping" run whose servo reached the
     clamp is redone with "sap" (the solver's clamped PD), and the summary says which ran
-    (``servo_pd``, ``servo_torque_peak_nm``, a note).
+    (``servo_pd``, ``servo_torque_peak_nm``, ``servo_pd_reason``).
 
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
     for a simulated tethered tail) simulates the ramp and then the tail until its state

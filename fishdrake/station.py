@@ -17,10 +17,11 @@ loop that the dynamics does not need: the station is built with ``outputs="dynam
 without the ``RigLoadCell`` (the load cell is derived after the run from the every-step
 log) and, when the plant runs the servos' P and D with no I term, without ``ServoPid``
 (PWM and current are derived too). ``MakeTailStation(scenario)`` alone, the rig, and a
-tethered ``SwimDynamics`` put in the loop on request build every port. ``SwimDynamics`` runs in the loop on
-the rig (a virtual swimmer fed by the load cell, its speed sent back as the flow) and, for
-a tethered simulation, after the run from the logged thrust; the simulated free swimmer
-is the station's own plant.
+tethered ``SwimDynamics`` put in the loop on request build every port.
+
+``SwimDynamics`` runs in the loop on the rig (a virtual swimmer fed by the load cell, its
+speed sent back as the flow) and, for a tethered simulation, after the run from the logged
+thrust; the simulated free swimmer is the station's own plant.
 """
 
 from dataclasses import dataclass, field
