@@ -21,6 +21,7 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
 from fishdrake import ports, servo
+from fishdrake.controllers import ServoPid, servo_torque_from_log
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import SimulatedTail, tethered_twin
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
@@ -132,6 +133,19 @@ class RunSummary:
     # Change of the mean surge speed from the period before the last to the last [% of the
     # last]: how far the steady speed still is from settled (NaN: fewer than two periods).
     speed_change_percent: float = float("nan")
+    # How the plant ran the servos' PD law (``driver.servo_pd``: "damping" or "sap"; "" when
+    # it does not run it) and the largest |τ| the law asked for over any step [N·m] (above
+    # the effort limit: the clamp was reached, which "damping" does not model, so ``run``
+    # redid the run with "sap").
+    servo_pd: str = ""
+    servo_torque_peak_nm: float = float("nan")
+    servo_pd_reason: str = ""  # why the run fell back to "sap" ("" when it did not)
+    # Which speed ``steady_speed_m_s`` is: the period mean at t = duration_s from rest (a
+    # free swimmer's settles on a ~14 s time scale). The settled speed, when asked for
+    # (``steady_state.settle_free_speed``; ``fishdrake simulate --settled``), beside it.
+    speed_basis: str = ""
+    settled_speed_m_s: float = float("nan")
+    settled_speed_residual_percent: float = float("nan")
 
     @property
     def speed_body_lengths_s(self):
@@ -347,31 +361,44 @@ def resample(logs, times_s):
         for name, data in logs.signals.items()})
 
 
-PERIOD_SIGNALS = (ports.THRUST_MEASURED, "sim.lighthill_thrust", ports.POSITION_MEASURED)
 #: The periodic path checks for periodicity every this many periods (see ``run``).
 PERIODIC_CHECK_FRACTION = 0.5
+#: The periodic path's default tolerance on the state's relative change over a period: the
+#: trevally's state repeats to 7e-7 1.5 periods after the ramp and to round-off (1e-13) one
+#: period later; a state within 1e-6 moves the summary's figures by about as much of their
+#: swing (tests/test_convergence.py holds them to the full run's).
+PERIODIC_TOLERANCE = 1e-6
 
 
-def _period_figures(logs, period, end_s):
-    """Figures of the period ending at ``end_s`` that a summary reports, with the scale
-    each one's change is judged against: the load cell's mean (its own size, at least
-    0.1 % of its swing) and peaks (the swing), the Lighthill mean (its size), and the
-    joints' mean and RMS angle (the largest RMS)."""
-    t, a = logs.time_s, end_s - period
-    thrust = logs[ports.THRUST_MEASURED][:, 0]
-    mean, peak, trough = window_mean(t, thrust, a, end_s), window_peak(t, thrust, a, end_s, 1.0), \
-        window_peak(t, thrust, a, end_s, -1.0)
-    swing = max(peak - trough, 1e-12)
-    figures, scale = [mean, peak, trough], [max(abs(mean), 1e-3 * swing), swing, swing]
-    if "sim.lighthill_thrust" in logs.signals:
-        lighthill = window_mean(t, logs["sim.lighthill_thrust"][:, 0], a, end_s)
-        figures.append(lighthill)
-        scale.append(max(abs(lighthill), 1e-3 * swing))
-    q = logs[ports.POSITION_MEASURED]
-    rms = np.sqrt(window_mean(t, q**2, a, end_s))
-    figures += list(window_mean(t, q, a, end_s)) + list(rms)
-    scale += [max(float(rms.max()), 1e-9)] * 2 * q.shape[1]
-    return np.array(figures), np.array(scale)
+def periodic_state(swim, context):
+    """The blocks of a simulated tail's state that must repeat for its motion to repeat:
+    the plant's q and v, the servo's integral ∫e when the loop keeps one, and any
+    continuous state (Drake's ``PidController``). The drive's own holds repeat by
+    construction after the ramp; the loads' one-step delay holds a plant state."""
+    parts = swim.station_parts
+    plant = parts.plant
+    x = plant.GetPositionsAndVelocities(plant.GetMyContextFromRoot(context))
+    half = plant.num_positions()
+    blocks = [x[:half], x[half:]]
+    controller = parts.controller
+    if isinstance(controller, ServoPid) and controller.needs_control_port() and controller.has_integral:
+        blocks.append(controller.GetMyContextFromRoot(context).get_discrete_state(0).get_value().copy())
+    continuous = context.get_continuous_state_vector().CopyToVector()
+    if continuous.size:
+        blocks.append(continuous)
+    return blocks
+
+
+def periodic_state_change(checks, lag):
+    """The largest change of any ``periodic_state`` block from ``checks[0]`` (a period
+    ago) to ``checks[-1]`` (now), relative to that block's largest magnitude over the
+    checks: 0 for a motion that repeats exactly."""
+    worst = 0.0
+    for b in range(len(checks[-1])):
+        scale = max(float(np.abs(c[b]).max()) for c in checks if c[b].size)
+        change = float(np.abs(checks[-1][b] - checks[-1 - lag][b]).max()) if checks[-1][b].size else 0.0
+        worst = max(worst, change / scale if scale > 0 else (np.inf if change > 0 else 0.0))
+    return worst
 
 
 def periodic_extension(logs, period_s, end_s, times_s):
@@ -465,19 +492,67 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
 
 
 def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
-        periodic_tolerance=1e-4, min_periods=2):
+        periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
 
+    The servos' PD law runs as the scenario's ``driver.servo_pd`` says ("damping" by
+    default: exact below the effort clamp). Every step's |τ| of the law is checked from
+    the every-step log (``servo_torque_peak``); a "damping" run whose servo reached the
+    clamp is redone with "sap" (the solver's clamped PD), and the summary says which ran
+    (``servo_pd``, ``servo_torque_peak_nm``, ``servo_pd_reason``).
+
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
-    for a simulated tethered tail) simulates the ramp and then the tail until every
-    reported figure of the last period (load-cell mean, max and min, the Lighthill mean,
-    the joints' mean and RMS angle) differs from the same figure one period earlier by less
-    than ``periodic_tolerance`` of its scale (the thrust's swing, the joints' RMS), checked
-    every half period (``PERIODIC_CHECK_FRACTION``), at least ``min_periods`` periods after
-    the ramp. Tethered, nothing feeds back into the tail, so
+    for a simulated tethered tail) simulates the ramp and then the tail until its state
+    repeats over one period: every block of ``periodic_state`` (the plant's q and v, the
+    servo's integral) differs from its value one period (a whole number of steps) earlier
+    by less than ``periodic_tolerance`` of the block's largest magnitude
+    (``periodic_state_change``), checked every half period (``PERIODIC_CHECK_FRACTION``),
+    at least ``min_periods`` periods after the ramp. A step that is not a whole fraction of
+    the period (``driver.commensurate_step: false``) never repeats: such a run is simulated
+    in full and says so. Tethered, nothing feeds back into the tail, so
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    options = dict(meshcat=meshcat, progress=progress, realtime_rate=realtime_rate, chunk_s=chunk_s, path=path,
+                   periodic_tolerance=periodic_tolerance, min_periods=min_periods)
+    result = _run(scenario, **options)
+    summary = result.summary
+    limit = tail_design_from(scenario).effort_limit_nm
+    if summary.servo_pd == "damping" and not summary.servo_torque_peak_nm <= limit:
+        peak, first_wall = summary.servo_torque_peak_nm, summary.wall_time_s
+        sap = dataclasses.replace(scenario, driver=dataclasses.replace(scenario.driver, servo_pd="sap"))
+        result = _run(sap, **options)
+        result.summary.wall_time_s += first_wall
+        result.summary.servo_pd_reason = (
+            f"the servo law asked for {peak:.3f} N·m, beyond the {limit:g} N·m effort clamp, so the run was redone "
+            "with driver.servo_pd: sap (the solver's clamped PD) in place of the damping formulation, exact only "
+            "below the clamp")
+    return result
+
+
+def servo_torque_peak(swim, context):
+    """The largest |τ| [N·m] the servos' law (PD and I, before the clamp) asked for over
+    any step of a simulated run so far (``controllers.servo_torque_from_log`` on the
+    every-step log), or NaN when the plant does not run the law or the log is not kept."""
+    parts, scenario = swim.station_parts, swim.scenario
+    if not parts.servo_pd or swim.raw_layout is None:
+        return float("nan")
+    n = len(scenario.tail.link_lengths_m)
+    goals = swim.loggers[ports.POSITION_COMMANDED].FindLog(context).data().T
+    state = swim.loggers["sim.state"].FindLog(context).data().T
+    count = min(len(goals), len(state))
+    if count < 2:
+        return float("nan")
+    goals, q, v = goals[:count], state[:count, :n], state[:count, n:]
+    controller, driver = parts.controller, scenario.driver
+    integral = controller.integral_torque_from_log(goals, q) if controller.needs_control_port() else None
+    torque = servo_torque_from_log(goals, q, v, controller.plant_pd_gains(), driver.time_step_s, driver.servo_scheme,
+                                   driver.goal_rate, integral)
+    return float(np.abs(torque).max())
+
+
+def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
+         periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1):
     scenario = commensurate_scenario(scenario)
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
@@ -517,29 +592,30 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
                 logs = resample(logs, grid)
             tail_end = scenario.duration_s
         else:
-            # Checked every half period: the window [t − T, t] against the one a whole
-            # period earlier, so a transient left by the ramp is judged over a full period
-            # but the run can stop half a period sooner than on a whole-period cadence.
-            step = period * PERIODIC_CHECK_FRACTION
-            t = min(scenario.ramp_s + period, scenario.duration_s)
-            _advance_keeping_logs_on_interrupt(simulator, swim, t)
-            checks = []  # (t, figures of [t − T, t])
-            lag = int(round(1.0 / PERIODIC_CHECK_FRACTION))
+            # Checked every half period, on whole plant steps: the state now against the
+            # state one period earlier (the step is a whole fraction of the period). No log
+            # is read until the motion repeats.
+            h = scenario.driver.time_step_s
+            per_period = max(int(round(period / h)), 1)
+            per_check = max(int(round(per_period * PERIODIC_CHECK_FRACTION)), 1)
+            lag = int(round(per_period / per_check))
+            last_step = int(np.floor(scenario.duration_s / h + 1e-9))
+            k = min(int(np.ceil(scenario.ramp_s / h - 1e-9)), last_step)
+            _advance_keeping_logs_on_interrupt(simulator, swim, k * h)
+            checks = [periodic_state(swim, context)]
             settled = False
             while True:
-                recent = _collect(swim, context, PERIOD_SIGNALS)
-                figures, scale = _period_figures(recent, period, recent.time_s[-1])
-                checks.append(figures)
-                if len(checks) > lag and t - scenario.ramp_s >= min_periods * period - 1e-9 and \
-                        np.all(np.abs(figures - checks[-1 - lag]) <= periodic_tolerance * scale):
+                if k >= last_step:
+                    break
+                k = min(k + per_check, last_step)
+                _advance_keeping_logs_on_interrupt(simulator, swim, k * h)
+                if bar is not None:
+                    bar.update(round(k * h - bar.n, 3))
+                checks.append(periodic_state(swim, context))
+                if len(checks) > lag and k * h - scenario.ramp_s >= min_periods * period - 1e-9 and \
+                        periodic_state_change(checks[-1 - lag:], lag) < periodic_tolerance:
                     settled = True
                     break
-                if t >= scenario.duration_s - 1e-12:
-                    break
-                t = min(t + step, scenario.duration_s)
-                _advance_keeping_logs_on_interrupt(simulator, swim, t)
-                if bar is not None:
-                    bar.update(round(t - bar.n, 3))
             logs = _collect(swim, context)
             tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
             fine = logs if swim.raw_layout is not None else None
@@ -562,6 +638,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
             bar.close()
         if path == "periodic":
             settled_text = "yes" if settled else "no"
+        torque_peak = servo_torque_peak(swim, context)
     finally:
         if bar is not None:
             bar.close()  # also on Ctrl-C: the bar's line is cleared before anything else prints
@@ -572,6 +649,10 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     if isinstance(scenario.driver, SimulatedTail):
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
+    summary.servo_pd, summary.servo_torque_peak_nm = swim.station_parts.servo_pd or "", torque_peak
+    summary.speed_basis = (f"the period mean at t = {scenario.duration_s:g} s from rest, not the settled speed"
+                           if scenario.coupling == "free" else
+                           f"the swim dynamics at t = {scenario.duration_s:g} s from rest, fed the load cell")
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
     return RunResult(scenario, logs, summary)
 
