@@ -38,14 +38,17 @@ def test_the_free_swimmers_settled_speed_is_the_long_runs_in_a_few_periods():
     """The steady path's settled speed equals the period-mean speed of a 120 s run from
     rest (8.5 surge time constants: within ~3e-5 of settled) within 0.05 %, in under 12 drive
     periods against the run's 90, with a residual under its 0.01 % tolerance; the 20 s run
-    from rest is a transient below it (the issue measured 9.5 %)."""
+    from rest is a transient below it (the issue measured 9.5 %). At the trevally's own fit
+    (``calibration: per_species``, m 0.196 kg/m), the operating point the issue measured: the
+    joint fit's faster swimmer settles sooner (2 % below at 20 s)."""
     from fishdrake.steady_state import settle_free_speed
 
-    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}")
+    own_fit = "hydro: {calibration: per_species}"
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: 20, {own_fit}}}")
     settled = settle_free_speed(scenario)
     assert settled.converged and settled.residual_percent < 0.01
     assert settled.periods_simulated < 12
-    long = run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 120}")).summary
+    long = run(load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: 120, {own_fit}}}")).summary
     assert abs(long.speed_change_percent) < 0.01  # the long run itself has settled
     assert settled.speed_m_s == pytest.approx(long.steady_speed_m_s, rel=5e-4)
     short = run(scenario).summary
