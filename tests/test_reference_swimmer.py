@@ -90,3 +90,89 @@ def test_reference_swimmer_conserves_energy_and_momentum_without_water():
     before, after = invariants(start), invariants(solution.y[:, -1])
     assert np.ptp(solution.y[2]) > 0.1  # the body turned: the test is not of a body at rest
     np.testing.assert_allclose(after, before, rtol=1e-8, atol=1e-10 * np.abs(before).max())
+
+
+def test_a_symmetric_drive_holds_its_course(symmetric_reference):
+    """Heading is neutral in the plane (no moment restores it), so a symmetric drive's
+    course is set only by the fade-in's start at one phase of the stroke (the same drive
+    half a period later swims the mirror image, ``test_an_offset_turns…``). Over 20 s the
+    mean heading of the last period stays within 0.02 rad (a twentieth of what the 5°
+    offset turns in the same time, 0.42 rad) and it no longer drifts (the period means
+    5 periods apart within 0.002 rad: the 5° offset turns 0.13 rad in them), so the body
+    ends within 2 % of its travel off its line; it recoils at the stroke (±0.19 rad)."""
+    r = symmetric_reference
+    t, swim = r.times_s, r.swim
+    assert abs(r.mean_heading_rad) < 0.02
+    earlier = (t >= t[-1] - 6 * r.period_s - 1e-9) & (t <= t[-1] - 5 * r.period_s + 1e-9)
+    assert abs(np.trapezoid(swim[earlier, 2], t[earlier]) / r.period_s - r.mean_heading_rad) < 0.002
+    assert swim[-1, 0] > 1.0 and abs(swim[-1, 1]) < 0.02 * swim[-1, 0]
+    assert r.heading_swing_rad > 0.2  # it recoils: the test is not of a body held straight
+
+
+def test_an_offset_turns_the_body_and_its_mirror_image_turns_it_back():
+    """Joint 1 held 5° to one side turns the swimmer (10 s: the mean heading of the last
+    period beyond 0.1 rad, five times the symmetric drive's bound above, and growing). The
+    mirror image of that command, −θ(t) (the −5° offset with every phase shifted by half a
+    period, so the fade-in starts mirrored too), swims the mirror-image path: ψ, y, v and r
+    change sign, x and u do not, to the solver's tolerance. (With the shipped phases the −5°
+    run starts at another phase of the stroke; it turns by 3 % more, 0.433 against 0.420 rad
+    at 20 s.)"""
+    runs = {sign: simulate_swimmer(_free(_offset_drive(5 * sign, 0 if sign > 0 else 180), duration_s=10.0),
+                                   **SOLVER) for sign in (1, -1)}
+    right, left = runs[1], runs[-1]
+    t, psi = right.times_s, right.swim[:, 2]
+    halfway = (t >= 5.0 - right.period_s) & (t <= 5.0)
+    assert right.mean_heading_rad < -0.1
+    assert abs(right.mean_heading_rad) > 2 * abs(np.trapezoid(psi[halfway], t[halfway]) / right.period_s)
+    mirror = np.array([1, -1, -1, 1, -1, -1])
+    np.testing.assert_allclose(left.swim * mirror, right.swim, rtol=0, atol=1e-5)
+
+
+def _diagram_figures(result):
+    """(mean surge speed [m/s], heading swing [rad], sway swing [m/s]) of the diagram's last
+    period: the summary's speed; peak to peak of the logged ψ and v (parabola-refined)."""
+    t, swim = result.logs.time_s, result.logs["swim_state"]
+    end = result.scenario.duration_s
+    start = end - PERIOD_S
+
+    def swing(column):
+        return window_peak(t, swim[:, column], start, end, 1.0) - window_peak(t, swim[:, column], start, end, -1.0)
+
+    return np.array([result.summary.steady_speed_m_s, swing(2), swing(4)])
+
+
+def _at_steps_per_period(steps, swim="lateral_dynamics: true"):
+    return _free(f"driver: !SimulatedTail {{time_step_s: {PERIOD_S / steps!r}, min_steps_per_period: {steps}}}",
+                 swim=swim)
+
+
+def test_the_diagrams_recoil_and_speed_are_the_reference_swimmers(symmetric_reference):
+    """The free trevally with sway and yaw (trevally_free, lateral reactive force on), 20 s
+    from rest: the diagram's mean surge speed of the last period, its heading swing and its
+    sway swing (peak to peak) agree with the continuous reference within 2 % at the shipped
+    step (T/200; measured +0.30 %, +0.08 %, +0.11 %), and their difference from it shrinks
+    by at least half when the step halves: the diagram converges to the reference, it does
+    not just land near it. (Its step → 0 limit, fitted through T/200 … T/3200, is the
+    reference's within 1e-7 in speed and 3e-5 in the swings.)"""
+    reference = symmetric_reference
+    expected = np.array([reference.mean_speed_m_s, reference.heading_swing_rad, reference.sway_swing_m_s])
+    errors = []
+    for steps in (200, 400):
+        result = run(_at_steps_per_period(steps))
+        assert result.summary.time_step_s == pytest.approx(PERIOD_S / steps)
+        figures = _diagram_figures(result)
+        if steps == 200:
+            np.testing.assert_allclose(figures, expected, rtol=0.02)
+        errors.append(np.abs(figures - expected))
+    assert np.all(errors[1] <= 0.5 * errors[0]), errors
+
+
+def test_the_surge_only_diagram_speed_is_the_reference_swimmers():
+    """Sway and yaw off (the prismatic base joint; the reference in Q = (x, q)): the mean
+    surge speed of the last 20 s period at the shipped step within 2 % of the reference's
+    (measured +0.15 %; the step → 0 limit within 5e-5). Without the recoil the same drive
+    swims 2.3× faster (21.7 against 9.60 cm/s)."""
+    reference = simulate_swimmer(_free(swim="lateral_dynamics: false"), **SOLVER)
+    assert np.all(reference.swim[:, [1, 2, 4, 5]] == 0.0)
+    result = run(_at_steps_per_period(200, swim="lateral_dynamics: false"))
+    assert result.summary.steady_speed_m_s == pytest.approx(reference.mean_speed_m_s, rel=0.02)
