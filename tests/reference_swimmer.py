@@ -85,11 +85,6 @@ class PlanarSwimmer:
         self.sway_linear, self.sway_quadratic = q * u0, q
         self.yaw_linear, self.yaw_quadratic = q * u0 * l * l / 12.0, q * l**3 / 32.0
 
-    @property
-    def total_mass(self):
-        """The mass every part adds to the surge: the forebody's M_u and the tail's."""
-        return self.surge_mass + self.base_mass + self.link_mass.sum()
-
     def _base_pose(self, Q):
         if self.lateral:
             return Q[0], Q[1], Q[2]
@@ -339,8 +334,10 @@ def simulate_swimmer(scenario, samples_per_period=1000, rtol=1e-8, atol=1e-10, m
             out[2 * nq + k] = g[i] - q[i]
         return out
 
-    count = int(round(scenario.duration_s / period * samples_per_period))
-    times = np.linspace(0.0, scenario.duration_s, count + 1)
+    # Sampled back from the end at T/K, so the last period's window holds whole samples.
+    spacing = period / samples_per_period
+    times = scenario.duration_s - spacing * np.arange(int(scenario.duration_s / spacing + 1e-9), -1, -1)
+    times[0] = max(times[0], 0.0)
     x0 = np.zeros(2 * nq + integrating.size)
     x0[nq] = swim.initial_speed_m_s
     solution = solve_ivp(rhs, (0.0, scenario.duration_s), x0, method=method, t_eval=times, rtol=rtol, atol=atol)

@@ -9,14 +9,15 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from fishdrake.scenario import load_scenario
-from fishdrake.simulate import run, window_peak
+from fishdrake.simulate import run, window_mean, window_peak
+from fishdrake.species import get_species
 from fishdrake.station import MakeTailStation, tail_design_from
 from fishdrake.tail_model import joint_name
 from reference_swimmer import PlanarSwimmer, simulate_swimmer
 
 DURATION_S = 20.0  # 1 s ramp + 14 periods of the 0.75 Hz drive
-PERIOD_S = 1 / 0.75
-TREVALLY = dict(amplitudes_deg=[17.6, 17, 39], phases_deg=[-23, -35, -30])  # Table 5.1, the shipped drive
+TREVALLY = get_species("trevally").drive  # Table 5.1, the shipped drive
+PERIOD_S = float(TREVALLY.period_s)
 SOLVER = dict(method="BDF", rtol=1e-7, atol=1e-9)  # within 1e-5 of Radau at 1e-9 on every figure here
 
 
@@ -26,9 +27,12 @@ def _free(text="", swim="lateral_dynamics: true", duration_s=DURATION_S):
 
 
 def _offset_drive(offset_deg, phase_shift_deg=0.0):
-    phases = [p + phase_shift_deg for p in TREVALLY["phases_deg"]]
-    return (f"drive: {{amplitudes_deg: {TREVALLY['amplitudes_deg']}, phases_deg: {phases}, frequency_hz: 0.75, "
-            f"offsets_deg: [{offset_deg}, 0, 0]}}")
+    """The trevally's drive with joint 1 held ``offset_deg`` to one side and every phase
+    shifted by ``phase_shift_deg`` (``scenario.drive``)."""
+    amplitudes = np.rad2deg(TREVALLY.amplitudes_rad).tolist()
+    phases = (np.rad2deg(TREVALLY.phases_rad) + phase_shift_deg).tolist()
+    return (f"drive: {{amplitudes_deg: {amplitudes}, phases_deg: {phases}, "
+            f"frequency_hz: {float(TREVALLY.frequency_hz[0])}, offsets_deg: [{offset_deg}, 0, 0]}}")
 
 
 @pytest.fixture(scope="module")
@@ -92,40 +96,54 @@ def test_reference_swimmer_conserves_energy_and_momentum_without_water():
     np.testing.assert_allclose(after, before, rtol=1e-8, atol=1e-10 * np.abs(before).max())
 
 
+def _holds_its_course(t, swim, period_s):
+    """The course checks of ``test_a_symmetric_drive_holds_its_course`` on a swim state
+    (x, y, ψ, u, v, r) sampled at times t (any sampling: period means by ``window_mean``)."""
+    end = t[-1]
+    last, earlier = (window_mean(t, swim[:, 2], a - period_s, a) for a in (end, end - 5 * period_s))
+    assert abs(last) < 0.02
+    assert abs(last - earlier) < 0.002
+    assert swim[-1, 0] > 1.0 and abs(swim[-1, 1]) < 0.02 * swim[-1, 0]
+
+
 def test_a_symmetric_drive_holds_its_course(symmetric_reference):
     """Heading is neutral in the plane (no moment restores it), so a symmetric drive's
     course is set only by the fade-in's start at one phase of the stroke (the same drive
     half a period later swims the mirror image, ``test_an_offset_turns…``). Over 20 s the
     mean heading of the last period stays within 0.02 rad (a twentieth of what the 5°
-    offset turns in the same time, 0.42 rad) and it no longer drifts (the period means
-    5 periods apart within 0.002 rad: the 5° offset turns 0.13 rad in them), so the body
-    ends within 2 % of its travel off its line; it recoils at the stroke (±0.19 rad)."""
+    offset turns in the same time, 0.42 rad; measured 0.0059) and it no longer drifts (the
+    period means 5 periods apart within 0.002 rad: the 5° offset turns 0.13 rad in them),
+    so the body ends within 2 % of its travel off its line (measured 4.7 mm in 1.15 m);
+    it recoils at the stroke (±0.19 rad). The diagram's run is held to the same in
+    ``test_the_diagrams_recoil_and_speed_are_the_reference_swimmers``."""
     r = symmetric_reference
-    t, swim = r.times_s, r.swim
-    assert abs(r.mean_heading_rad) < 0.02
-    earlier = (t >= t[-1] - 6 * r.period_s - 1e-9) & (t <= t[-1] - 5 * r.period_s + 1e-9)
-    assert abs(np.trapezoid(swim[earlier, 2], t[earlier]) / r.period_s - r.mean_heading_rad) < 0.002
-    assert swim[-1, 0] > 1.0 and abs(swim[-1, 1]) < 0.02 * swim[-1, 0]
+    _holds_its_course(r.times_s, r.swim, r.period_s)
+    assert r.mean_heading_rad == pytest.approx(window_mean(r.times_s, r.swim[:, 2], r.times_s[-1] - r.period_s,
+                                                           r.times_s[-1]), abs=1e-9)
     assert r.heading_swing_rad > 0.2  # it recoils: the test is not of a body held straight
 
 
 def test_an_offset_turns_the_body_and_its_mirror_image_turns_it_back():
     """Joint 1 held 5° to one side turns the swimmer (10 s: the mean heading of the last
-    period beyond 0.1 rad, five times the symmetric drive's bound above, and growing). The
+    period beyond 0.1 rad, five times the symmetric drive's bound, and growing; measured
+    −0.122 rad), and the diagram turns it by the same amount within 2 % at the shipped step
+    (measured 1.7 %: the course sums the step's first-order error, 0.8 % at T/400). The
     mirror image of that command, −θ(t) (the −5° offset with every phase shifted by half a
     period, so the fade-in starts mirrored too), swims the mirror-image path: ψ, y, v and r
-    change sign, x and u do not, to the solver's tolerance. (With the shipped phases the −5°
-    run starts at another phase of the stroke; it turns by 3 % more, 0.433 against 0.420 rad
-    at 20 s.)"""
-    runs = {sign: simulate_swimmer(_free(_offset_drive(5 * sign, 0 if sign > 0 else 180), duration_s=10.0),
-                                   **SOLVER) for sign in (1, -1)}
-    right, left = runs[1], runs[-1]
+    change sign, x and u do not, to the solver's tolerance. (With the shipped phases the
+    −5° run starts at another phase of the stroke; it turns by 3 % more, 0.433 against
+    0.420 rad at 20 s.)"""
+    scenarios = {sign: _free(_offset_drive(5 * sign, 0 if sign > 0 else 180), duration_s=10.0) for sign in (1, -1)}
+    right, left = (simulate_swimmer(scenarios[sign], **SOLVER) for sign in (1, -1))
     t, psi = right.times_s, right.swim[:, 2]
-    halfway = (t >= 5.0 - right.period_s) & (t <= 5.0)
     assert right.mean_heading_rad < -0.1
-    assert abs(right.mean_heading_rad) > 2 * abs(np.trapezoid(psi[halfway], t[halfway]) / right.period_s)
+    assert abs(right.mean_heading_rad) > 2 * abs(window_mean(t, psi, 5.0 - right.period_s, 5.0))
     mirror = np.array([1, -1, -1, 1, -1, -1])
     np.testing.assert_allclose(left.swim * mirror, right.swim, rtol=0, atol=1e-5)
+    diagram = run(scenarios[1])
+    assert diagram.summary.time_step_s == pytest.approx(PERIOD_S / 200)  # the shipped step
+    course = window_mean(diagram.logs.time_s, diagram.logs["swim_state"][:, 2], 10.0 - PERIOD_S, 10.0)
+    assert course == pytest.approx(right.mean_heading_rad, rel=0.02)
 
 
 def _diagram_figures(result):
@@ -152,8 +170,11 @@ def test_the_diagrams_recoil_and_speed_are_the_reference_swimmers(symmetric_refe
     sway swing (peak to peak) agree with the continuous reference within 2 % at the shipped
     step (T/200; measured +0.30 %, +0.08 %, +0.11 %), and their difference from it shrinks
     by at least half when the step halves: the diagram converges to the reference, it does
-    not just land near it. (Its step → 0 limit, fitted through T/200 … T/3200, is the
-    reference's within 1e-7 in speed and 3e-5 in the swings.)"""
+    not just land near it (a reference 0.6 % off in speed, as with Table 3.4's printed
+    sign of N_am, fails here though it passes the 2 %). The diagram's step → 0 limit,
+    L + a·h + b·h² through T/200, T/400, T/800, is the reference's within 2e-5 on all three
+    (``python bench/reference_swimmer.py``). Its run at the shipped step holds its course
+    as the reference does."""
     reference = symmetric_reference
     expected = np.array([reference.mean_speed_m_s, reference.heading_swing_rad, reference.sway_swing_m_s])
     errors = []
@@ -163,6 +184,7 @@ def test_the_diagrams_recoil_and_speed_are_the_reference_swimmers(symmetric_refe
         figures = _diagram_figures(result)
         if steps == 200:
             np.testing.assert_allclose(figures, expected, rtol=0.02)
+            _holds_its_course(result.logs.time_s, result.logs["swim_state"], PERIOD_S)
         errors.append(np.abs(figures - expected))
     assert np.all(errors[1] <= 0.5 * errors[0]), errors
 
@@ -170,7 +192,8 @@ def test_the_diagrams_recoil_and_speed_are_the_reference_swimmers(symmetric_refe
 def test_the_surge_only_diagram_speed_is_the_reference_swimmers():
     """Sway and yaw off (the prismatic base joint; the reference in Q = (x, q)): the mean
     surge speed of the last 20 s period at the shipped step within 2 % of the reference's
-    (measured +0.15 %; the step → 0 limit within 5e-5). Without the recoil the same drive
+    (measured +0.15 %; the step → 0 limit through T/200, T/400, T/800 within 1e-6,
+    ``python bench/reference_swimmer.py --surge-only``). Without the recoil the same drive
     swims 2.3× faster (21.7 against 9.60 cm/s)."""
     reference = simulate_swimmer(_free(swim="lateral_dynamics: false"), **SOLVER)
     assert np.all(reference.swim[:, [1, 2, 4, 5]] == 0.0)
