@@ -79,7 +79,8 @@ def main(argv=None):
         figures = diagram_figures(result, period)
         steps.append(period / count)
         rows.append(figures)
-        print(f"  {'T/' + str(count):>10}" + "".join(f"{value:>22.7g}" for value in figures) + f"   ({wall:.1f} s wall)")
+        row = "".join(f"{value:>22.7g}" for value in figures)
+        print(f"  {'T/' + str(count):>10}{row}   ({wall:.1f} s wall)")
         with np.errstate(divide="ignore", invalid="ignore"):
             relative = (figures - expected) / np.abs(expected)
         print(f"  {'vs ref':>10}" + "".join(f"{100 * value:>+21.4f}%" for value in relative))

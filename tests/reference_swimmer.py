@@ -176,7 +176,7 @@ class PlanarSwimmer:
     def base_forces(self, Q, body_load, tail_resultant):
         """Generalized forces on the base coordinates of the forebody's load (body frame, at
         G) and the tail's resultant (F_x, F_y, M_z about joint 1 in the rig frame)."""
-        x, y, psi = self._base_pose(Q)
+        psi = self._base_pose(Q)[2]
         c, s = math.cos(psi), math.sin(psi)
         fu, fv, nz = body_load
         fx_rig, fy_rig, mz = tail_resultant

@@ -199,3 +199,11 @@ def test_the_surge_only_diagram_speed_is_the_reference_swimmers():
     assert np.all(reference.swim[:, [1, 2, 4, 5]] == 0.0)
     result = run(_at_steps_per_period(200, swim="lateral_dynamics: false"))
     assert result.summary.steady_speed_m_s == pytest.approx(reference.mean_speed_m_s, rel=0.02)
+
+
+@pytest.mark.parametrize("text,named", [("coupling: tethered", "coupling"), ("thrust_source: lighthill", "thrust_source")])
+def test_the_reference_swimmer_refuses_what_it_does_not_model(text, named):
+    """A scenario the reference does not model is refused before any integration, naming
+    the field, what it got and what it models."""
+    with pytest.raises(ValueError, match=f"{named} = .*got"):
+        simulate_swimmer(_free(text))
