@@ -113,6 +113,8 @@ import threading
 
 import numpy as np
 
+from fishdrake.atomic_io import write_json_atomic, write_text_atomic
+
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 SERVO_FAULTS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish", "reboot", "limp")
 CELL_FAULTS = ("cellstall", "celldisconnect", "celljoin", "cellsaturate")
@@ -645,8 +647,7 @@ def _run_validated(args, rig, species, source, emulators, stop):
                       "offsets_rad": drive.offsets_rad.tolist()},
             "rig": dataclasses.asdict(rig), "columns": log.columns, "versions": _versions(),
         }
-        with open(folder / "metadata.json", "w") as f:
-            json.dump(metadata, f, indent=2, default=str)
+        write_json_atomic(folder / "metadata.json", metadata, indent=2, default=str)
     except OSError as error:
         _say(f"run_tail: refused before any motion: --out {args.out}: cannot write the run folder {folder}: "
              f"{error.strerror or error}", err=True)
@@ -778,17 +779,12 @@ def _write_summary(summary, folder, stamp):
     first_error = None
     for path in (folder / "summary.json", pathlib.Path(tempfile.gettempdir()) / f"fishdrake-summary-{stamp}.json"):
         try:
-            with open(path, "w") as f:
-                f.write(text)
+            write_text_atomic(path, text)
             if first_error is not None:
                 _say(f"run_tail: summary.json could not be written in {folder} ({first_error}); written to {path}")
             return str(path)
         except OSError as error:
-            first_error = first_error or (error.strerror or str(error))
-            try:
-                path.unlink()
-            except OSError:
-                pass
+            first_error = first_error or (error.strerror or str(error))  # the old file (if any) is intact
     _say(f"run_tail: summary.json could not be written anywhere ({first_error}); it is only in the output below")
     return None
 
