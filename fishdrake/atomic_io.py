@@ -14,6 +14,9 @@ the executor's record stream) are appended and flushed instead: they are never r
   encoded leaves the old file in place.
 - ``open_atomic(path, newline="")``: a context manager yielding a text file (for
   ``csv.writer``); the file replaces ``path`` only if the block ends without an exception.
+- ``atomic_path(path)``: a context manager yielding a temporary path in the same folder
+  for a writer that takes a file name (``pyarrow.parquet.write_table``, ``savefig``,
+  ``RunLogs.write_csv``); what was written there replaces ``path`` the same way.
 
 The new file gets the old file's permission bits when it replaces one, else the mode a
 plain ``open(path, "w")`` would give (0666 less the umask); a symlink at ``path`` is
@@ -27,7 +30,7 @@ import json
 import os
 import tempfile
 
-__all__ = ["write_text_atomic", "write_json_atomic", "open_atomic"]
+__all__ = ["write_text_atomic", "write_json_atomic", "open_atomic", "atomic_path"]
 
 
 def _umask():
@@ -80,6 +83,33 @@ def open_atomic(path, newline=""):
             f.flush()
             os.fchmod(f.fileno(), mode)
             os.fsync(f.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(temporary)
+        raise
+    _fsync_folder(folder)
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yields a temporary file name beside ``path`` (same suffix, so writers that pick a
+    format from it still do); when the block exits normally, the file written there is
+    fsync-ed and replaces ``path``; on an exception it is removed and ``path`` left as it was."""
+    path = os.fspath(path)
+    folder = os.path.dirname(os.path.abspath(path))
+    mode = _target_mode(path)
+    base, suffix = os.path.splitext(os.path.basename(path))
+    fd, temporary = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{suffix}", dir=folder)
+    os.close(fd)
+    try:
+        yield temporary
+        fd = os.open(temporary, os.O_RDONLY | os.O_NOFOLLOW)
+        try:
+            os.fchmod(fd, mode)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         os.replace(temporary, path)
     except BaseException:
         with contextlib.suppress(OSError):

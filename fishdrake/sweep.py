@@ -36,7 +36,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import os
 import pathlib
 import re
 import time
@@ -46,6 +45,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+
+from fishdrake.atomic_io import atomic_path, open_atomic, write_json_atomic, write_text_atomic
 
 from fishdrake.executor import ResultStore
 from fishdrake.report import SPEED_SETTLED_PERCENT
@@ -461,7 +462,7 @@ def write_run_record(results_path, base, parameters, executor=None):
     results_path = pathlib.Path(results_path)
     results_path.parent.mkdir(parents=True, exist_ok=True)
     scenario_path = results_path.with_name(results_path.stem + ".scenario.yaml")
-    scenario_path.write_text(scenario_file_text(base))
+    write_text_atomic(scenario_path, scenario_file_text(base))
     record = {
         "grid": [{"path": p.path, "values": p.values} for p in parameters],
         "points": math.prod(len(p.values) for p in parameters),
@@ -473,7 +474,7 @@ def write_run_record(results_path, base, parameters, executor=None):
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     path = results_path.with_name(results_path.stem + ".run.json")
-    path.write_text(json.dumps(record, indent=2) + "\n")
+    write_json_atomic(path, record, indent=2)
     return path
 
 
@@ -527,12 +528,10 @@ def write_results_table(result, results_path):
     columns.remove("error")
     columns.append("error")
     csv_path, parquet_path = results_table_paths(results_path)
-    temporary = csv_path.with_name(csv_path.name + ".tmp")
-    with open(temporary, "w", newline="") as f:
+    with open_atomic(csv_path) as f:
         writer = csv.DictWriter(f, fieldnames=columns, restval="")
         writer.writeheader()
         writer.writerows({k: ("" if v is None else v) for k, v in row.items()} for row in rows)
-    os.replace(temporary, csv_path)
     written = [csv_path]
     try:
         import pyarrow as pa
@@ -540,9 +539,8 @@ def write_results_table(result, results_path):
     except ImportError:
         return written
     table = pa.Table.from_pylist([{name: row.get(name) for name in columns} for row in rows])
-    temporary = parquet_path.with_name(parquet_path.name + ".tmp")
-    pq.write_table(table, temporary)
-    os.replace(temporary, parquet_path)
+    with atomic_path(parquet_path) as temporary:
+        pq.write_table(table, temporary)
     return written + [parquet_path]
 
 

@@ -184,7 +184,8 @@ def default_urdf_path():
 
 if __name__ == "__main__":  # regenerate the committed model: python -m fishdrake.tail_model
     path = pathlib.Path(__file__).resolve().parent.parent / "urdf" / "fish_tail.urdf"
-    path.write_text(make_tail_urdf())
+    from fishdrake.atomic_io import write_text_atomic
+    write_text_atomic(path, make_tail_urdf())
     print(f"wrote {path}")
 
 

@@ -109,3 +109,21 @@ def test_summary_survives_repeated_sigkill(tmp_path):
             assert record["status"] == "completed" and isinstance(record["n"], int)
             seen += 1
     assert seen > 0  # the kills did land after whole writes, so the files were read
+
+
+def test_atomic_path_keeps_suffix_and_replaces_only_on_success(tmp_path):
+    from fishdrake.atomic_io import atomic_path
+
+    path = tmp_path / "table.parquet"
+    path.write_bytes(b"old")
+    with pytest.raises(ValueError):
+        with atomic_path(path) as temporary:
+            assert temporary.endswith(".parquet") and os.path.dirname(temporary) == str(tmp_path)
+            with open(temporary, "wb") as f:
+                f.write(b"half")
+            raise ValueError("writer failed")
+    assert path.read_bytes() == b"old" and [p.name for p in tmp_path.iterdir()] == ["table.parquet"]
+    with atomic_path(path) as temporary:
+        with open(temporary, "wb") as f:
+            f.write(b"new")
+    assert path.read_bytes() == b"new" and [p.name for p in tmp_path.iterdir()] == ["table.parquet"]

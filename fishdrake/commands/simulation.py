@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from fishdrake.atomic_io import atomic_path, write_json_atomic
 from fishdrake.report import SPEED_SETTLED_PERCENT, format_table
 from fishdrake.scenarios import default_path as default_scenarios_path
 from fishdrake.scenarios import names as scenario_names
@@ -244,12 +245,13 @@ def write_partial_run(out, stop, scenario):
     ``timeseries.csv`` and a ``summary.json`` that says ``partial: true`` and where it stopped."""
     written = []
     if stop.logs is not None and stop.logs.time_s is not None and len(stop.logs.time_s):
-        stop.logs.write_csv(out / "timeseries.csv")
+        with atomic_path(out / "timeseries.csv") as temporary:
+            stop.logs.write_csv(temporary)
         written.append(out / "timeseries.csv")
-    (out / "summary.json").write_text(json.dumps({
+    write_json_atomic(out / "summary.json", {
         "partial": True, "reason": "interrupted (Ctrl-C)", "species": scenario.species,
         "simulated_s": float(stop.time_s), "duration_s": scenario.duration_s,
-        "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2))
+        "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2)
     written.append(out / "summary.json")
     return written
 
@@ -296,9 +298,10 @@ def _simulate_into(args, scenario, out):
         print(f"fishdrake simulate: interrupted at t = {stop.time_s:.2f} s of {scenario.duration_s:g} s; "
               f"wrote what was computed, marked partial: {', '.join(map(str, written))}", file=sys.stderr)
         return 130
-    result.logs.write_csv(out / "timeseries.csv")
-    (out / "summary.json").write_text(json.dumps(dict(dataclasses.asdict(result.summary), partial=False),
-                                                 default=_jsonable, indent=2))
+    with atomic_path(out / "timeseries.csv") as temporary:
+        result.logs.write_csv(temporary)
+    write_json_atomic(out / "summary.json", dict(dataclasses.asdict(result.summary), partial=False),
+                      default=_jsonable, indent=2)
     plot_run(result, out / "simulate.png")
     written = f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}"
     first_principles = None
@@ -348,8 +351,8 @@ def _side_by_side(results):
 def _write_table(out, headers, rows, partial, note=""):
     """``table.json``: the side-by-side rows, ``partial`` true when the run was cut short."""
     path = out / "table.json"
-    path.write_text(json.dumps({"partial": partial, "note": note, "headers": headers, "rows": rows}, indent=2,
-                               default=str))
+    write_json_atomic(path, {"partial": partial, "note": note, "headers": headers, "rows": rows}, indent=2,
+                      default=str)
     return path
 
 
@@ -441,7 +444,7 @@ def _table_into(args, scenarios, out):
           "shipped scenario carries its own fitted m; none is recommended for all.")
     written = [table_path, store]
     if args.study:
-        (out / "calibration.json").write_text(json.dumps(dataclasses.asdict(study), indent=2))
+        write_json_atomic(out / "calibration.json", dataclasses.asdict(study), indent=2)
         plot_study(study, out / "calibration.png")
         written += [out / "calibration.json", out / "calibration.png"]
     print(f"wrote {', '.join(map(str, written))}")

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from fishdrake.atomic_io import write_json_atomic
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
 
 
@@ -272,7 +273,7 @@ def run_analyze(args):
     print(f"fishdrake analyze: {folder} ({result.species}), semi-empirical method of thesis §5.1")
     print(format_key_values(analysis_rows(result)))
     if not args.no_write:
-        (folder / "analysis.json").write_text(json.dumps(result.as_dict(), indent=2, default=float))
+        write_json_atomic(folder / "analysis.json", result.as_dict(), indent=2, default=float)
         plot_analysis(result, folder / "analysis.png")
         print(f"wrote {folder / 'analysis.json'} and {folder / 'analysis.png'}")
     return 0

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fishdrake.atomic_io import write_text_atomic
+
 from fishdrake.hardware.loadcell import G, RAW_MAX, RAW_MIN, LoadCellReader, calibrate
 
 RAIL_MARGIN_COUNTS = 16  # samples this close to the 24-bit rails count as saturated
@@ -121,8 +123,7 @@ def write_calibration(rig_path, calibration, now=None):
     new_text = _replace_load_cell_values(text, values)
     try:
         if new_text is not None:
-            with open(rig_path, "w") as f:
-                f.write(new_text)
+            write_text_atomic(rig_path, new_text)
         else:  # a flow-style block: write the whole rig (the backup keeps the comments)
             rig = load_rig(rig_path)
             save_rig(dataclasses.replace(rig, load_cell=calibration.to_config(rig.load_cell)), rig_path)

@@ -233,8 +233,8 @@ def load_rig(filename=None, data=None, child_name=None):
 def save_rig(rig, filename):
     """Writes ``rig`` as YAML (every key, so it loads back without defaults)."""
     from pydrake.common.yaml import yaml_dump_typed
-    with open(filename, "w") as f:
-        f.write(yaml_dump_typed(rig))
+    from fishdrake.atomic_io import write_text_atomic
+    write_text_atomic(filename, yaml_dump_typed(rig))
 
 
 # Position-mode angles the encoder can command: pulses 0…4095 around 2048 = 0 rad.

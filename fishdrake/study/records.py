@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from fishdrake.atomic_io import open_atomic, write_json_atomic
+
 from fishdrake.study.designs import DesignResult, OptimalDesign
 from fishdrake.study.measures import DesignCheck
 from fishdrake.study.validation import Validation
@@ -248,9 +250,9 @@ def write_outputs(results, folder, partial=False):
     folder = pathlib.Path(folder)
     rows = design_rows(results)
     paths = [folder / "designs.json", folder / "designs.csv"]
-    paths[0].write_text(json.dumps(dict(partial=bool(partial), designs=rows), indent=1, allow_nan=True))
+    write_json_atomic(paths[0], dict(partial=bool(partial), designs=rows), indent=1, allow_nan=True)
     flat = csv_columns(rows)
-    with open(paths[1], "w", newline="") as f:
+    with open_atomic(paths[1]) as f:
         fields = list(dict.fromkeys(k for row in flat for k in row))
         writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
@@ -259,7 +261,7 @@ def write_outputs(results, folder, partial=False):
     checked = validation_rows(results)
     if checked:
         paths.append(folder / "validation.json")
-        paths[-1].write_text(json.dumps(dict(partial=bool(partial), validations=checked), indent=1, allow_nan=True))
+        write_json_atomic(paths[-1], dict(partial=bool(partial), validations=checked), indent=1, allow_nan=True)
     return paths
 
 
