@@ -333,6 +333,7 @@ class TailBus:
             self.port = None
             raise BusFault(f"cannot open servo port {self.port_name!r}: {error}") from None
         self.is_open = True
+        self.lock.exclusive()  # TIOCEXCL: no other program can open the bus from now on
 
     # transactions -------------------------------------------------------------
     def _port_failed(self, what, error):

@@ -11,7 +11,13 @@ Line protocol of ``hw/hx711_loadcell/hx711_loadcell.ino`` (one line per conversi
 0, ``crc8``) of the text before its comma, two upper-case hex digits. A line whose CRC
 does not match is rejected (lost bytes joining two lines no longer pass as one large
 reading) and a gap in ``seq`` counts the lines lost. The older sketch's lines
-``HX711,<raw>`` (protocol 1) are still read, with a warning (no integrity check).
+``HX711,<raw>`` (protocol 1) are still read, with a warning (no integrity check), but
+only from a stream that has sent no protocol-2 line (nor the protocol-2 banner): once
+one was seen, an old-format line is a bad line (counted, flagged ``cell_bad_line``, never a
+reading), since lost bytes joining two protocol-2 lines can leave an ``HX711,<digits>``
+line; ``DOWNGRADE_LINES`` such lines in a row with no good line between are a downgrade
+(the stream itself fell back to the unchecked format), flagged ``cell_downgrade`` and a
+fault under ``stall_action: stop``.
 
 The prefix makes a partial line (the Uno resets on port open; a USB hiccup drops bytes)
 fail to parse instead of yielding a wrong number. ``LoadCellReader`` timestamps each
@@ -52,6 +58,10 @@ SATURATED = (RAW_MIN, RAW_MAX)  # the HX711's out-of-range codes
 SEQ_MODULO = 65536
 BANNER = "fishdrake-hx711 ready gain=128 protocol=2"
 BANNER_PREFIX = "fishdrake-hx711"
+# Old-format lines in a row, after protocol-2 lines, that make a downgrade (choice): one
+# is what a joined pair of lines can leave now and then; three with no good line between
+# are the stream's own format.
+DOWNGRADE_LINES = 3
 
 
 def crc8(data):
@@ -152,7 +162,8 @@ class LoadCellReader:
     tare and calibration (bounded, so a long run's memory stays flat); ``total`` counts
     every sample. ``skipped`` counts rejected lines; ``counts`` says why (``checksum``,
     ``garbled``, ``range``; ``startup`` before the first banner or reading), and counts ``lost`` lines (gaps in the sequence numbers),
-    ``old_format`` lines, ``saturated`` readings and ``jump_rejected`` readings (with
+    ``old_format`` lines (``old_after_protocol_2`` once protocol 2 was seen: bad lines, and
+    ``downgrades``, ``downgraded`` as in the module docstring), ``saturated`` readings and ``jump_rejected`` readings (with
     ``max_jump_counts`` set: a reading further than that from the last good one is
     rejected unless the next confirms the new level). ``protocol`` is 2, or 1 once an
     old-format line was read (``warn`` is called once with the warning). The port is
@@ -161,7 +172,9 @@ class LoadCellReader:
     """
 
     def __init__(self, port, baud=57600, calibration=None, open_timeout_s=3.0, keep=2000,
-                 max_jump_counts=0.0, warn=None):
+                 max_jump_counts=0.0, warn=None, downgrade_lines=DOWNGRADE_LINES):
+        if not (isinstance(downgrade_lines, int) and downgrade_lines >= 1):
+            raise ValueError(f"downgrade_lines {downgrade_lines!r}: allowed a whole number ≥ 1")
         self.port_name = port
         self.baud = baud
         self.calibration = calibration
@@ -173,6 +186,11 @@ class LoadCellReader:
         self.banners = 0
         self.counts = collections.Counter()
         self.protocol = 2
+        self.protocol_2_seen = False  # a protocol-2 line or banner arrived: old lines are bad from now on
+        self.downgrade_lines = downgrade_lines
+        self.downgraded = False  # downgrade_lines old lines in a row after protocol 2, no good line since
+        self.downgrades = 0
+        self._old_in_a_row = 0
         self.max_jump_counts = float(max_jump_counts or 0.0)
         self.warn = warn or (lambda message: None)
         self._last_seq = None
@@ -195,6 +213,7 @@ class LoadCellReader:
         except (serial.SerialException, OSError) as error:
             self.port_lock.release()
             raise ValueError(f"cannot open load-cell port {self.port_name!r}: {error}") from None
+        self.port_lock.exclusive()  # TIOCEXCL: no other program can open the port from now on
         self._running = True
         self._thread = threading.Thread(target=self._run, name="load-cell-reader", daemon=True)
         self._thread.start()
@@ -228,6 +247,8 @@ class LoadCellReader:
         """One received line: counted, checked and (if it is a reading) kept."""
         kind, raw, seq = parse_sample(line)
         if kind == "banner":
+            if "protocol=2" in (line if isinstance(line, str) else bytes(line).decode("ascii", "replace")):
+                self.protocol_2_seen = True
             self.banners += 1
             self._started = True
             self._last_seq = None  # the sketch restarts its count
@@ -239,6 +260,20 @@ class LoadCellReader:
                 self.counts[kind if self._started else "startup"] += 1
             return
         self._started = True
+        if kind == "ok":
+            self.protocol_2_seen = True
+            self._old_in_a_row = 0
+            self.downgraded = False
+        elif self.protocol_2_seen:  # an old-format line after protocol 2: never a reading
+            self.skipped += 1
+            self.counts["old_after_protocol_2"] += 1
+            self._old_in_a_row += 1
+            if self._old_in_a_row >= self.downgrade_lines and not self.downgraded:
+                self.downgraded = True
+                self.downgrades += 1
+                self.warn(f"load cell on {self.port_name} fell back to the old line format HX711,<raw> after "
+                          f"protocol-2 lines ({self._old_in_a_row} in a row): those lines are not read")
+            return
         if kind == "old":
             if self.protocol != 1:
                 self.protocol = 1
@@ -338,11 +373,14 @@ CELL_FLAGS = {
     "cell_disconnected": "the load-cell port failed (unplugged)",
     "cell_saturated": "the newest reading is an HX711 saturation code (thrust logged as NaN)",
     "cell_jump": "a reading was rejected as an implausible jump since the previous row",
-    "cell_bad_line": "a line failed its checksum or did not parse since the previous row",
+    "cell_bad_line": "a line failed its checksum or did not parse (or was old-format after protocol 2) since the "
+                     "previous row",
+    "cell_downgrade": "the stream fell back to the old, unchecked line format after protocol-2 lines",
     "cell_lost": "sequence numbers show lines lost since the previous row",
 }
 
 
+BAD_LINE_COUNTS = ("checksum", "garbled", "range", "old_after_protocol_2")  # reader counts behind cell_bad_line
 HOST_CATCH_UP_S = 0.3  # after the host itself was held up, the stream gets this long to catch up
 
 
@@ -377,7 +415,8 @@ class LoadCellMonitor:
         # opened) are counted by the reader, not flagged on a row.
         self._seen = collections.Counter({
             "cell_jump": reader.counts["jump_rejected"], "cell_lost": reader.counts["lost"],
-            "cell_bad_line": sum(reader.counts[k] for k in ("checksum", "garbled", "range"))})
+            "cell_bad_line": sum(reader.counts[k] for k in BAD_LINE_COUNTS)})
+        self.downgrades_reported = 0
         self.pending_fault = None
 
     def sample(self, now):
@@ -396,7 +435,7 @@ class LoadCellMonitor:
         age = now - (at if raw is not None else self._first_check)
         self.max_age_s = max(self.max_age_s, age)
         counts = reader.counts
-        for flag, keys in (("cell_jump", ("jump_rejected",)), ("cell_bad_line", ("checksum", "garbled", "range")),
+        for flag, keys in (("cell_jump", ("jump_rejected",)), ("cell_bad_line", BAD_LINE_COUNTS),
                            ("cell_lost", ("lost",))):
             total = sum(counts[k] for k in keys)
             if total > self._seen[flag]:
@@ -405,6 +444,12 @@ class LoadCellMonitor:
         if raw in SATURATED:
             flags.append("cell_saturated")
         fault = None
+        if reader.downgraded:
+            flags.append("cell_downgrade")
+            if reader.downgrades > self.downgrades_reported:
+                self.downgrades_reported = reader.downgrades
+                fault = (f"load cell on {reader.port_name} fell back to the old line format (no sequence number "
+                         f"or checksum) after protocol-2 lines: its lines are no longer readings", "cell_downgrade")
         if reader.error is not None:
             flags.append("cell_disconnected")
             if not self.disconnected:
@@ -416,7 +461,7 @@ class LoadCellMonitor:
             if not self._stalled:
                 self._stalled = True
                 self.stall_events += 1
-                fault = (f"load cell on {reader.port_name} stalled: no reading for {age:.2f} s (stall_s "
+                fault = fault or (f"load cell on {reader.port_name} stalled: no reading for {age:.2f} s (stall_s "
                          f"{self.stall_s} s)", "cell_stall")
         elif self.stall_s is None or age <= self.stall_s:
             self._stalled = False
@@ -431,7 +476,7 @@ class LoadCellMonitor:
 
     def report(self):
         r = self.reader
-        return {"protocol": r.protocol, "samples": r.total, "max_age_s": self.max_age_s,
+        return {"protocol": r.protocol, "samples": r.total, "downgrades": r.downgrades, "max_age_s": self.max_age_s,
                 "stall_s": self.stall_s, "stall_action": self.stall_action, "stall_events": self.stall_events,
                 "host_gaps": self.host_gaps,
                 "disconnected": self.disconnected,
@@ -439,7 +484,8 @@ class LoadCellMonitor:
                 "rows_flagged": dict(self.flag_rows),
                 "lines": {"bad_checksum": r.counts["checksum"], "garbled": r.counts["garbled"],
                           "out_of_range": r.counts["range"], "lost": r.counts["lost"],
-                          "old_format": r.counts["old_format"], "banners": r.banners,
+                          "old_format": r.counts["old_format"],
+                          "old_format_after_protocol_2": r.counts["old_after_protocol_2"], "banners": r.banners,
                           "startup_noise": r.counts["startup"]},
                 "readings": {"saturated": r.counts["saturated"], "jump_rejected": r.counts["jump_rejected"],
                              "max_jump_counts": r.max_jump_counts}}
@@ -454,7 +500,8 @@ class LoadCellEmulator:
     ``stall(seconds)`` sends nothing for that long; ``disconnect()`` closes the pty (an
     unplugged Arduino); ``join_next()`` loses the bytes between the next two lines, so
     they arrive as one (``HX711,1000`` + ``010``); ``saturate(count)`` sends the
-    saturation code 8388607 for the next ``count`` samples."""
+    saturation code 8388607 for the next ``count`` samples; ``downgrade()`` switches the
+    stream to the old line format from the next line on."""
 
     def __init__(self, force_source=lambda: 0.0, offset_counts=84000.0, counts_per_newton=2.2e5,
                  rate_hz=10.0, noise_counts=20.0, seed=0, protocol=2):
@@ -516,6 +563,11 @@ class LoadCellEmulator:
         """The next line loses its end and the following one its start: one joined line."""
         with self._lock:
             self._join = True
+
+    def downgrade(self):
+        """From the next line on, the old ``HX711,<raw>`` format (an old sketch's stream)."""
+        with self._lock:
+            self.protocol = 1
 
     def saturate(self, count=1):
         with self._lock:

@@ -34,7 +34,7 @@ Each run writes a folder ``<out>/<UTC time>_<species>[_dry]/``:
                  ``flags``, the faults seen in that cycle (``;``-separated: ``limp:<joint>``,
                  ``hwerror:<joint>``, ``watchdog:<joint>``, ``comm``, ``port``, and the load
                  cell's ``cell_stall``, ``cell_disconnected``, ``cell_saturated``,
-                 ``cell_jump``, ``cell_bad_line``, ``cell_lost``);
+                 ``cell_jump``, ``cell_bad_line``, ``cell_lost``, ``cell_downgrade``);
   summary.json   at the end (also printed): how the run ended (``status``, ``message``,
                  ``exit_code``; a port that exists but cannot be opened is "refused"
                  here, with nothing moved), ``emulated`` as above, whether torque-off was
@@ -76,7 +76,8 @@ drop (2 replies lost), corrupt (1 bad CRC), late (the next reply 0.6 s late, pas
 the reply timeout), silent:ID, hwerror:ID (overload), vanish, reboot:ID (a brown-out:
 RAM to defaults, torque off), limp:ID (Torque Enable := 0), and for the load cell
 cellstall[:SECONDS] (default 8 s), celldisconnect, celljoin (two lines joined by lost
-bytes), cellsaturate (one saturation code). A dry run waits up to 0.5 s for a reply,
+bytes), cellsaturate (one saturation code), celldowngrade (the old line format from
+then on). A dry run waits up to 0.5 s for a reply,
 sets the bus watchdog to 2 s, tolerates 5 s of lateness behind real time
 (``DRY_RUN_REALTIME_TOLERANCE_S``) and calls the load cell stalled after 5 s without a
 reading (``DRY_RUN_CELL_STALL_S``), the rig file's values if longer: the emulated servos
@@ -117,7 +118,7 @@ from fishdrake.atomic_io import write_json_atomic, write_text_atomic
 
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 SERVO_FAULTS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish", "reboot", "limp")
-CELL_FAULTS = ("cellstall", "celldisconnect", "celljoin", "cellsaturate")
+CELL_FAULTS = ("cellstall", "celldisconnect", "celljoin", "cellsaturate", "celldowngrade")
 FAULT_KINDS = SERVO_FAULTS + CELL_FAULTS
 NEEDS_ID = ("silent", "hwerror", "reboot", "limp")
 CELL_STALL_DEFAULT_S = 8.0  # --inject cellstall@T without a length: past DRY_RUN_CELL_STALL_S
@@ -579,6 +580,7 @@ def _arm_faults(emulators, faults):
         "celldisconnect": lambda _: cell.disconnect(),
         "celljoin": lambda _: cell.join_next(),
         "cellsaturate": lambda _: cell.saturate(1),
+        "celldowngrade": lambda _: cell.downgrade(),
     }
     timers = []
     for kind, arg, at in faults:
