@@ -8,9 +8,21 @@ returns one ``Outcome`` per item, in the items' order. Where the work runs:
   worker *processes* with one thread each, started on first use and closed with the
   executor. Drake's Python systems cannot share threads and a diagram cannot cross a
   process boundary, so items are plain data (a scenario's YAML text) and every task
-  builds its own diagram in its worker.
+  builds its own diagram in its worker. The cluster listens on 127.0.0.1 only, over TLS
+  with credentials made for it alone (``distributed.security.Security.temporary()``: a
+  self-signed key and certificate held in this process's memory and handed to its own
+  workers), so another local user's client, which has none, is refused: an
+  unauthenticated scheduler would run any function submitted to it as the user running
+  the batch. (Its dashboard is plain HTTP on 127.0.0.1: readable, not a way in.)
 - ``scheduler="tcp://HOST:PORT"``: an existing Dask cluster (``dask scheduler`` plus any
-  number of ``dask worker HOST:PORT`` on any machines with fishdrake installed).
+  number of ``dask worker HOST:PORT`` on any machines with fishdrake installed). The
+  client takes the user's Dask security configuration (``distributed.comm.tls.*`` and
+  ``distributed.comm.require-encryption`` in ``~/.config/dask/``, as ``Security()`` reads
+  it): a ``tls://`` address needs its certificates there. A plain-TCP (unauthenticated,
+  unencrypted) scheduler off the loopback is refused unless asked for explicitly
+  (``allow_plain_tcp=True``, ``--allow-plain-tcp``, or ``FISHDRAKE_ALLOW_PLAIN_TCP=1``),
+  since anyone who can reach it can run code on its workers and read what they return;
+  one on the loopback is used with a warning.
 - ``workers=0``: in this process, one item after the other (debugging, a serial
   reference, functions that do not pickle).
 
@@ -57,15 +69,56 @@ def default_workers():
         return max(os.cpu_count() or 1, 1)
 
 
-def parse_scheduler_address(text):
+def parse_scheduler_address(text, allow_plain_tcp=None):
     """``HOST:PORT``, ``tcp://HOST:PORT`` or ``tls://HOST:PORT`` → the full address
-    (``tcp://`` when no scheme is given); ValueError naming the value otherwise."""
+    (``tcp://`` when no scheme is given); ValueError naming the value otherwise, and for a
+    plain-TCP address off the loopback unless ``allow_plain_tcp`` (None: the environment
+    variable ``FISHDRAKE_ALLOW_PLAIN_TCP=1``)."""
     value = str(text).strip()
     match = _ADDRESS.match(value)
     if not match or not 1 <= int(match["port"]) <= 65535:
         raise ValueError(f"--scheduler {text!r} is not a Dask scheduler address; use HOST:PORT or "
                          "tcp://HOST:PORT as `dask scheduler` prints it (e.g. tcp://192.168.1.10:8786)")
-    return f"{match['scheme'] or 'tcp'}://{match['host']}:{int(match['port'])}"
+    address = f"{match['scheme'] or 'tcp'}://{match['host']}:{int(match['port'])}"
+    if allow_plain_tcp is None:
+        allow_plain_tcp = os.environ.get("FISHDRAKE_ALLOW_PLAIN_TCP", "") == "1"
+    if address.startswith("tcp://") and not is_loopback_host(match["host"]) and not allow_plain_tcp:
+        raise ValueError(f"--scheduler {address}: a plain-TCP scheduler off this machine is unauthenticated (anyone "
+                         "who reaches it can run code on its workers); use tls://HOST:PORT with certificates in your "
+                         "Dask configuration (distributed.comm.tls), or ask for plain TCP explicitly with "
+                         "--allow-plain-tcp (FISHDRAKE_ALLOW_PLAIN_TCP=1)")
+    return address
+
+
+@contextlib.contextmanager
+def plain_tcp_allowed(allow=True):
+    """While inside: ``FISHDRAKE_ALLOW_PLAIN_TCP=1`` if ``allow`` (for an executor made deeper
+    down, which reads it); the variable is put back as it was on the way out."""
+    old = os.environ.get("FISHDRAKE_ALLOW_PLAIN_TCP")
+    if allow:
+        os.environ["FISHDRAKE_ALLOW_PLAIN_TCP"] = "1"
+    try:
+        yield
+    finally:
+        if allow:
+            if old is None:
+                os.environ.pop("FISHDRAKE_ALLOW_PLAIN_TCP", None)
+            else:
+                os.environ["FISHDRAKE_ALLOW_PLAIN_TCP"] = old
+
+
+def is_loopback_host(host):
+    """True for ``localhost`` and loopback IP literals (127.0.0.0/8, ::1); a host name is
+    not resolved (no network look-up), so any other name counts as off the loopback."""
+    import ipaddress
+
+    host = host.strip("[]")
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 # One item at a time per process, even on a worker started with several threads: Drake's
@@ -214,14 +267,16 @@ class Executor:
     (default 127.0.0.1:8787, this machine only, or the next free port; ``"127.0.0.1:0"``:
     any free port). ``quiet``: Dask's own logging off. ``announce``: called with one line
     when a cluster is started or connected (the dashboard link), default ``print`` to
-    stderr."""
+    stderr. ``allow_plain_tcp``: use a plain-TCP ``scheduler`` off the loopback (see the
+    module docstring; None: ``FISHDRAKE_ALLOW_PLAIN_TCP=1``). The local cluster is always
+    TLS with temporary credentials."""
 
     def __init__(self, workers=None, scheduler=None, *, dashboard_address="127.0.0.1:8787", quiet=True,
-                 announce=None):
+                 announce=None, allow_plain_tcp=None):
         check_workers(workers)
         if scheduler is not None and workers is not None:
             raise ValueError("give either workers (a local cluster) or scheduler (an existing one), not both")
-        self.scheduler = parse_scheduler_address(scheduler) if scheduler is not None else None
+        self.scheduler = parse_scheduler_address(scheduler, allow_plain_tcp) if scheduler is not None else None
         self.workers = default_workers() if workers is None and scheduler is None else (
             None if workers is None else int(workers))
         self.dashboard_address = dashboard_address
@@ -261,6 +316,7 @@ class Executor:
     def start(self):
         """Starts the local cluster, or connects to the scheduler, unless already done."""
         from distributed import Client, LocalCluster
+        from distributed.security import Security
 
         if self.in_process or self._client is not None:
             return
@@ -268,8 +324,18 @@ class Executor:
         self._quiet_context.__enter__()
         try:
             if self.scheduler is not None:
+                security = Security()  # the user's Dask configuration (distributed.comm.tls.*)
+                if self.scheduler.startswith("tls://") and not security.get_connection_args("client").get(
+                        "ssl_context"):
+                    raise ValueError(f"--scheduler {self.scheduler}: a TLS scheduler needs your client certificate "
+                                     "in the Dask configuration (distributed.comm.tls.ca-file, .client.cert, "
+                                     ".client.key); none is set")
+                if self.scheduler.startswith("tcp://"):
+                    self.announce(f"Dask: warning: {self.scheduler} is plain TCP, without authentication: any "
+                                  "user who can reach it can run code on its workers")
                 try:
-                    self._client = Client(self.scheduler, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
+                    self._client = Client(self.scheduler, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False,
+                                          security=security)
                 except (OSError, TimeoutError) as error:
                     raise ValueError(f"--scheduler {self.scheduler}: no Dask scheduler answered within "
                                      f"{CONNECT_TIMEOUT_S:g} s ({type(error).__name__}); start one with "
@@ -288,8 +354,11 @@ class Executor:
                 with warnings.catch_warnings(), dask.config.set({"distributed.worker.profile.enabled": profile}):
                     # a busy dashboard port moves elsewhere: the link says where
                     warnings.filterwarnings("ignore", message="Port .* is already in use", category=UserWarning)
+                    # TLS, credentials of its own: no other local user's client gets in
                     self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                 host="127.0.0.1", dashboard_address=self.dashboard_address,
+                                                 host="127.0.0.1", protocol="tls://",
+                                                 security=Security.temporary(),
+                                                 dashboard_address=self.dashboard_address,
                                                  silence_logs=logging.CRITICAL if self.quiet else logging.WARNING)
                 self._client = Client(self._cluster, set_as_default=False)
                 self.announce(f"Dask: local cluster of {self.workers} worker process(es); "

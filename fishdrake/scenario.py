@@ -364,7 +364,7 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
     anything is built."""
     import pathlib
 
-    from fishdrake.schema_check import check, read_yaml
+    from fishdrake.schema_check import check, read_yaml, read_yaml_file
 
     if filename is None:
         filename = default_scenarios_path()
@@ -373,7 +373,7 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
     if not path.is_file():
         raise ValueError(f"{filename}: {'is a directory, not' if path.is_dir() else 'there is no'} scenario file")
     try:
-        text = path.read_text()
+        text = read_yaml_file(path, str(filename))
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"{filename}: cannot be read as a scenario file ({error})") from None
     root = read_yaml(text, filename)

@@ -6,6 +6,13 @@ field of a bad value).
 Checked: unknown keys (the allowed ones listed), duplicate keys, the type of every value
 (numbers, integers, booleans, strings, lists, null where a field is optional, the
 ``!SimulatedTail`` / ``!HardwareTail`` tags of a union), and that every number is finite.
+
+Before any of that, ``check_yaml_bounds`` refuses, in one line, a document too big to be
+a scenario or a rig file: more than ``MAX_YAML_BYTES``, nested deeper than
+``MAX_YAML_DEPTH``, or more than ``MAX_YAML_NODES`` values once aliases are expanded (an
+alias "bomb"). It reads the parser's event stream, which PyYAML produces without
+recursion, so a 100,000-deep list is refused instead of ending in a RecursionError;
+``read_yaml_file`` checks a file's size before reading it.
 """
 
 import dataclasses
@@ -27,6 +34,74 @@ def yaml12_number(value):
     if isinstance(value, str) and _YAML12_FLOAT.match(value.strip()):
         return float(value)
     return value
+
+
+# Bounds on a scenario or rig YAML document (choice): the shipped files are about 4 KB,
+# 4 levels deep and a few hundred values; these leave room for any hand-written file.
+MAX_YAML_BYTES = 1 << 20  # 1 MiB
+MAX_YAML_DEPTH = 32  # nested mappings and lists
+MAX_YAML_NODES = 100_000  # scalars, mappings and lists, each alias counted as the values it repeats
+
+
+# libyaml's event parser when PyYAML has it (25× faster: 0.36 s against 8.2 s for 100,000
+# values here); both produce events without recursion.
+_EVENT_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+def check_yaml_bounds(text, where, max_bytes=MAX_YAML_BYTES, max_depth=MAX_YAML_DEPTH, max_nodes=MAX_YAML_NODES):
+    """Raises ValueError (one line, naming ``where``) if the YAML ``text`` is longer than
+    ``max_bytes`` (UTF-8), nests deeper than ``max_depth`` or holds more than ``max_nodes``
+    values with aliases expanded; malformed YAML is left to the parser's own message."""
+    size = len(text) if len(text) > max_bytes else len(text.encode("utf-8", "surrogatepass"))
+    if size > max_bytes:
+        raise ValueError(f"{where}: {size} bytes is too large for a YAML input; allowed: at most {max_bytes} bytes")
+    counts = [0]  # values in each open collection, the document at the bottom
+    anchors = {}
+    open_anchors = []
+    try:
+        for event in yaml.parse(text, Loader=_EVENT_LOADER):
+            if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+                counts.append(1)
+                open_anchors.append(event.anchor)
+                if len(counts) - 1 > max_depth:
+                    raise ValueError(f"{where}: nested more than {max_depth} levels deep (line "
+                                     f"{event.start_mark.line + 1}); allowed: at most {max_depth} levels of "
+                                     f"mappings and lists")
+            elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+                total, anchor = counts.pop(), open_anchors.pop()
+                if anchor is not None:
+                    anchors[anchor] = total
+                counts[-1] += total
+            elif isinstance(event, yaml.ScalarEvent):
+                counts[-1] += 1
+                if event.anchor is not None:
+                    anchors[event.anchor] = 1
+            elif isinstance(event, yaml.AliasEvent):
+                counts[-1] += anchors.get(event.anchor, 1)
+            if sum(counts) > max_nodes:
+                raise ValueError(f"{where}: more than {max_nodes} values (aliases expanded); allowed: at most "
+                                 f"{max_nodes}")
+    except yaml.YAMLError as error:
+        if "nesting depth" in str(error):  # libyaml's own bound (1000 levels): its scanner reads ahead
+            mark = getattr(error, "problem_mark", None)
+            line = f" (line {mark.line + 1})" if mark is not None else ""
+            raise ValueError(f"{where}: nested more than {max_depth} levels deep{line}; allowed: at most "
+                             f"{max_depth} levels of mappings and lists") from None
+        return  # the parser that follows names the problem and where it is
+
+
+def read_yaml_file(path, where, max_bytes=MAX_YAML_BYTES):
+    """The text of a YAML file, its size checked before it is read (ValueError naming
+    ``where``); OSError and UnicodeDecodeError propagate for the caller to word."""
+    import os
+
+    size = os.stat(path).st_size
+    if size > max_bytes:
+        raise ValueError(f"{where}: {size} bytes is too large for a YAML input; allowed: at most {max_bytes} bytes")
+    with open(path, encoding="utf-8") as f:
+        text = f.read(max_bytes + 1)  # a file that grew meanwhile is still read only this far
+    check_yaml_bounds(text, where, max_bytes)
+    return text
 
 
 class _Tagged(dict):
@@ -62,7 +137,9 @@ _Loader.add_multi_constructor("!", _tagged)
 
 
 def read_yaml(text, where):
-    """The YAML document in ``text`` (tags kept), or ValueError naming ``where``."""
+    """The YAML document in ``text`` (tags kept), or ValueError naming ``where``
+    (``check_yaml_bounds`` first)."""
+    check_yaml_bounds(text, where)
     try:
         return yaml.load(text, Loader=_Loader)
     except ValueError as error:

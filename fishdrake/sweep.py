@@ -177,8 +177,9 @@ def set_parameter(scenario, path, value):
 
 
 def _yaml_value(text):
-    from fishdrake.schema_check import yaml12_number
+    from fishdrake.schema_check import check_yaml_bounds, yaml12_number
 
+    check_yaml_bounds(text, f"the value {text[:40]!r}")
     try:
         value = yaml.safe_load(text)
     except yaml.YAMLError as error:

@@ -29,14 +29,15 @@ def make_rig(port, **changes):
     Falling behind real time is flagged, not a stop: on a loaded test machine a 100 Hz
     loop may lag, and tests that are not about real time check the flag against the
     lateness logged instead (tests about real time set ``realtime_action="stop"``).
-    Replies get 0.5 s beyond their wire time (the rig's default is the SDK's 34 ms), so
+    Replies get 0.45 s beyond their wire time (the rig's default is the SDK's 34 ms), so
     a loaded machine's scheduling delay is not mistaken for a lost reply: a reply the
-    tests drop costs 0.5 s, and the bus watchdog is 2 s so that the retries after one do
-    not trip it. Those 0.5 s waits make giving up on a silent bus take up to ~11 s
-    (``rig.give_up_time_s``), so the ceiling ``give_up_max_s`` is raised to 20 s."""
+    tests drop costs 0.45 s, and the bus watchdog is 2 s so that the retries after one do
+    not trip it. Those waits make giving up on a silent bus take up to 9.19 s
+    (``rig.give_up_time_s``), so the ceiling ``give_up_max_s`` is raised to the hard
+    ceiling, ``rig.GIVE_UP_CEILING_S`` = 10 s."""
     rig = RigConfig(port=port, baud=FAST_BAUD, control_period_s=0.01, error_budget_s=0.15,
-                    health_check_every=2, realtime_action="flag", reply_timeout_s=0.5,
-                    bus_watchdog_s=2.0, give_up_max_s=20.0)
+                    health_check_every=2, realtime_action="flag", reply_timeout_s=0.45,
+                    bus_watchdog_s=2.0, give_up_max_s=10.0)
     return dataclasses.replace(rig, **changes)
 
 

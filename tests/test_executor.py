@@ -89,7 +89,7 @@ def test_arguments_are_checked():
         Executor(workers=2, scheduler="127.0.0.1:8786")
     with pytest.raises(ValueError, match="--scheduler 'tcp://:8786' is not a Dask scheduler address"):
         Executor(scheduler="tcp://:8786")
-    assert parse_scheduler_address(" tcp://10.0.0.5:8786 ") == "tcp://10.0.0.5:8786"
+    assert parse_scheduler_address(" tcp://10.0.0.5:8786 ", allow_plain_tcp=True) == "tcp://10.0.0.5:8786"
     assert parse_scheduler_address("[::1]:8786") == "tcp://[::1]:8786"
     with pytest.raises(ValueError, match="keys repeat"):
         Executor(workers=0).map(square, [1, 2], ["a", "a"])

@@ -298,7 +298,7 @@ def _hold_still(bus, emu, angles):
 
 
 def test_late_reply_is_not_taken_for_the_next_one(emu):
-    # A reply 0.6 s late: past the 0.5 s reply timeout, so the cycle's first attempt fails.
+    # A reply 0.6 s late: past the 0.45 s reply timeout, so the cycle's first attempt fails.
     bus = start_bus(emu)
     try:
         _hold_still(bus, emu, (0.1, 0.3, 0.2))

@@ -152,16 +152,21 @@ def test_a_servo_found_limp_stops_the_run_naming_joint_and_time(tmp_path, capsys
     assert ended["kind"] == "limp" and ended["joints"] == ["joint2"] and ended["servo_ids"] == [2]
     # The row that found it is logged and flagged, and is the last one.
     assert rows[-1]["flags"] == "limp:joint2" and float(rows[-1]["t_s"]) == pytest.approx(ended["t_s"])
-    assert summary["faults"]["rows_flagged"] == {"limp:joint2": 1}
-    assert all(r["flags"] == "" for r in rows[:-1])
     # Found within the bound the rig file sets: the rows since the last check that saw
     # it holding number at most health_check_every × 3 servos (+ the finding row).
     a, b = summary["faults"]["suspect_rows_t_s"]
     assert a <= b == ended["t_s"]
     suspect = [r for r in rows if a < float(r["t_s"]) <= b]
     assert 1 <= len(suspect) <= 2 * 3 + 1
+    # Those rows, the servo possibly limp already, are marked "suspect" in samples.csv
+    # (issue 29); every row before them is clean.
+    assert [r["flags"] for r in suspect[:-1]] == ["suspect"] * (len(suspect) - 1)
+    assert all(r["flags"] == "" for r in rows if float(r["t_s"]) <= a)
+    assert summary["faults"]["rows_flagged"] == {"limp:joint2": 1, **({"suspect": len(suspect) - 1}
+                                                                     if len(suspect) > 1 else {})}
     # Torque off on the others (and on it): all three answer.
-    assert summary["torque_off"] == {"acknowledged_by": [1, 2, 3], "all_acknowledged": True}
+    assert summary["torque_off"] == {"acknowledged_by": [1, 2, 3], "all_acknowledged": True,
+                                     "states": {"1": "off", "2": "off", "3": "off"}}
     out = capsys.readouterr().out
     assert re.search(r"fault: limp \(joint2\) at t = \d+\.\d+ s: servo ID 2", out)
     assert "last seen holding torque" in out

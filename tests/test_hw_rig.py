@@ -102,7 +102,9 @@ BAD_TEXT = [
     ("silent bus given up too slowly", _replace("max_retries: 2", "max_retries: 2\nreply_timeout_s: 0.3\nbus_watchdog_s: 2.0"),
      r"a silent servo bus would take up to 6\.19 s to give up on .*more than give_up_max_s = 3\.0 s"),
     ("give-up ceiling zero", _replace("max_retries: 2", "max_retries: 2\ngive_up_max_s: 0"),
-     r"give_up_max_s = 0(\.0)? s is not allowed; allowed: a finite number in \(0, 600\] s"),
+     r"give_up_max_s = 0(\.0)? s is not allowed; allowed: a finite number in \(0, 10\] s"),
+    ("give-up ceiling above 10 s", _replace("max_retries: 2", "max_retries: 2\ngive_up_max_s: 15"),
+     r"give_up_max_s = 15(\.0)? s is not allowed; allowed: a finite number in \(0, 10\] s"),
     ("servo read back too rarely", _replace("health_check_every: 2", "health_check_every: 40"),
      r"each servo would be read back only every 40 × 3 servos × 0\.01 s = 1\.200 s, longer than "
      r"servo_check_max_s = 1\.0 s; allowed: health_check_every ≤ 33"),

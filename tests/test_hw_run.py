@@ -125,12 +125,16 @@ def test_fatal_faults_stop_with_torque_off_and_log_intact(tmp_path, rig_file, ca
     assert re.search(named, summary["message"])
     err = capsys.readouterr().err
     assert re.search(named, err)
-    assert summary["torque_off"] == {"acknowledged_by": acknowledged, "all_acknowledged": acknowledged == [1, 2, 3]}
+    # torque went on at start-up, so a servo whose torque-off went unanswered may still hold it
+    assert summary["torque_off"] == {"acknowledged_by": acknowledged, "all_acknowledged": acknowledged == [1, 2, 3],
+                                     "states": {str(j): "off" if j in acknowledged else "may be on" for j in (1, 2, 3)}}
     if acknowledged == [1, 2, 3]:
         assert "torque off (acknowledged by servos [1, 2, 3]), port released" in err
     else:  # never claimed: the operator is told which servos and what to do
         missing = sorted({1, 2, 3} - set(acknowledged))
-        assert f"torque off NOT acknowledged by servo(s) {missing}" in err and "switch off the servo power" in err
+        named = ", ".join(f"servo ID {j} (joint{j})" for j in missing)
+        assert f"torque-off NOT acknowledged by {named} after torque on: their torque may still be on" in err
+        assert "switch off the servo power" in err
         assert "torque off (" not in err
 
 

@@ -71,7 +71,8 @@ def _finished(emu, process, folder, signal_name):
     assert _torque(emu) == [0, 0, 0]  # the servos' own control table
     summary = json.loads((folder / "summary.json").read_text())
     assert summary["status"] == "interrupted" and summary["message"].startswith(signal_name)
-    assert summary["torque_off"] == {"acknowledged_by": [1, 2, 3], "all_acknowledged": True}
+    assert summary["torque_off"] == {"acknowledged_by": [1, 2, 3], "all_acknowledged": True,
+                                     "states": {"1": "off", "2": "off", "3": "off"}}
     rows = _rows(folder)
     assert all(len(r) == len(rows[0]) for r in rows)  # no partial row
     assert summary["samples"] == len(rows) - 1 >= 20

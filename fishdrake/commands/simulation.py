@@ -357,7 +357,7 @@ def _write_table(out, headers, rows, partial, note=""):
 
 
 def run_table(args):
-    from fishdrake.executor import parse_scheduler_address
+    from fishdrake.executor import parse_scheduler_address, plain_tcp_allowed
     from fishdrake.report import output_folder
     from fishdrake.scenario import check_run_limits
     from fishdrake.simulate import check_window
@@ -365,7 +365,7 @@ def run_table(args):
     from fishdrake.executor import check_workers
 
     if args.scheduler is not None:  # checked before any run
-        parse_scheduler_address(args.scheduler)
+        parse_scheduler_address(args.scheduler, True if args.allow_plain_tcp else None)
     if args.workers is not None and args.scheduler is not None:
         raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     check_workers(args.workers)
@@ -374,7 +374,8 @@ def run_table(args):
     for scenario in scenarios:
         check_window(scenario)
         check_run_limits(scenario)
-    with output_folder(args.out if args.out else _default_out("table")) as out:
+    # the calibration study's executor reads --allow-plain-tcp from the environment
+    with plain_tcp_allowed(args.allow_plain_tcp), output_folder(args.out if args.out else _default_out("table")) as out:
         return _table_into(args, scenarios, out)
 
 

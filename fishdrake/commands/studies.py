@@ -55,7 +55,13 @@ def executor_from_args(args):
         raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers {args.workers} must be ≥ 0 (0: in this process; default: one per core)")
-    return Executor(args.workers, args.scheduler)
+    return Executor(args.workers, args.scheduler, allow_plain_tcp=_allow_plain_tcp(args))
+
+
+def _allow_plain_tcp(args):
+    """``--allow-plain-tcp`` given: True; else None (the executor's default, which reads
+    ``FISHDRAKE_ALLOW_PLAIN_TCP``)."""
+    return True if getattr(args, "allow_plain_tcp", False) else None
 
 
 def run_sweep_command(args):
@@ -289,7 +295,11 @@ def add_executor_arguments(parser):
                         help="local Dask worker processes (default: one per core; 0: in this process)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run on an existing Dask cluster: the address `dask scheduler` prints "
-                             "(tcp://HOST:PORT); its workers need fishdrake installed")
+                             "(tcp://HOST:PORT, or tls://HOST:PORT with certificates in your Dask "
+                             "configuration); its workers need fishdrake installed")
+    parser.add_argument("--allow-plain-tcp", action="store_true",
+                        help="accept a plain-TCP --scheduler off this machine (unauthenticated: anyone who can "
+                             "reach it can run code on its workers); refused otherwise")
 
 
 def register(subparsers):

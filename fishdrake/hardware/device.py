@@ -38,6 +38,10 @@ read, so each servo is checked at least every ``health_check_every`` × N cycles
 Torque Enable reading 0 (dropped torque), or a Bus Watchdog reading 0 after it was
 armed (its RAM went back to defaults: a reboot or brown-out, which also drops torque).
 A tripped watchdog (−1) means the servo stopped and ignores goal writes, also a fault.
+A cycle that starts more than ``bus_watchdog_s`` after the previous one (the host was
+held up: a stopped process, a swapped-out machine) reads every servo back this way
+before it sends a goal, so a watchdog that tripped meanwhile is the fault of the first
+row after the hold-up, not of a row a whole check interval later.
 ``verified_at[id]`` is the host time of each servo's last check that found it holding,
 ``verified_cycle[id]`` the value of ``cycles`` then.
 
@@ -222,7 +226,10 @@ class TailBus:
         self.stale_replies = 0  # status packets discarded: late, or not the one asked for
         self.barriers = 0  # settles after a failed attempt
         self.torque_off_ids = []  # servos whose torque-off write was acknowledged
+        self.torque_on_sent = []  # servos a torque-on write was sent to (whether or not it took)
         self._failing_since = None
+        self._last_cycle_at = None  # host time of the last cycle (a gap past the watchdog: read back all)
+        self.held_up_checks = 0  # cycles that read every servo back after such a gap
         self._health_index = 0
         self._barrier_count = 0
         self._last_answered = None
@@ -305,6 +312,7 @@ class TailBus:
                     self._write(dxl_id, "bus_watchdog", int(round(self.bus_watchdog_s / ct.BUS_WATCHDOG_UNIT_S)))
             for dxl_id in self.ids:
                 self.torque_on = True  # from the first torque-on write, close() must undo it
+                self.torque_on_sent.append(dxl_id)
                 self._write(dxl_id, "torque_enable", 1)
             if not self._read_state():
                 raise BusFault(f"first sync read after torque on ({self.port_name}) failed; not answering: "
@@ -550,6 +558,15 @@ class TailBus:
         if not self.torque_on:
             self.enable_torque()  # step 9 of the start-up, right before the first cycle
         now = time.monotonic() if now is None else now
+        gap = None if self._last_cycle_at is None else now - self._last_cycle_at
+        self._last_cycle_at = now
+        if self.bus_watchdog_s and gap is not None and gap > self.bus_watchdog_s:
+            # The host was held up past the watchdog: the servos may have stopped and now
+            # ignore goals. Every one is read back before a goal is sent.
+            self.held_up_checks += 1
+            for dxl_id in self.ids:
+                self._check_holding(dxl_id, now, when=f"after the host was held up {gap:.2f} s (bus watchdog "
+                                                      f"{self.bus_watchdog_s} s)")
         pulses, self.commanded = goal_pulses(theta_desired_rad, self.lower, self.upper)
         params = p.sync_write_params(ADDR_GOAL_POSITION, 4, {i: int(v) for i, v in zip(self.ids, pulses)})
         self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_WRITE, params), "sync write")
@@ -672,16 +689,35 @@ class TailBus:
             atexit.unregister(self.close)
             self.lock.release()
         if was_open:
-            missing = [i for i in self.ids if i not in self.torque_off_ids]
-            if missing:
-                self.log(f"bus {self.port_name} released; torque-off NOT acknowledged by "
-                         f"{', '.join(self.label(i) for i in missing)}: their torque may still be on "
-                         f"(the bus watchdog, {self.bus_watchdog_s} s, only stops them in place); "
-                         f"switch off the servo power supply")
-            else:
-                self.log(f"bus {self.port_name} released; torque off on servos {self.torque_off_ids} "
-                         f"(acknowledged)")
+            self.log(f"bus {self.port_name} released; {self.torque_text()}")
         return list(self.torque_off_ids)
+
+    def torque_states(self):
+        """{ID: state} after ``close``: "off" (its torque-off write acknowledged), "not
+        switched on" (no torque-on write was ever sent to it, and it did not acknowledge
+        the torque-off: this run left its torque as it found it), or "may be on" (a
+        torque-on write was sent and no torque-off was acknowledged)."""
+        return {i: "off" if i in self.torque_off_ids else ("may be on" if i in self.torque_on_sent
+                                                             else "not switched on")
+                for i in self.ids}
+
+    def torque_text(self):
+        """What ``torque_states`` says, as one sentence (the shutdown and start-up messages)."""
+        states = self.torque_states()
+        off = [i for i, s in states.items() if s == "off"]
+        untouched = [i for i, s in states.items() if s == "not switched on"]
+        maybe_on = [i for i, s in states.items() if s == "may be on"]
+        parts = []
+        if off:
+            parts.append(f"torque off on servos {off} (acknowledged)")
+        if untouched:
+            parts.append(f"torque never switched on by this run on {', '.join(self.label(i) for i in untouched)}"
+                         f", which did not acknowledge a torque-off: left as it was before the run")
+        if maybe_on:
+            parts.append(f"torque-off NOT acknowledged by {', '.join(self.label(i) for i in maybe_on)} after "
+                         f"torque on: their torque may still be on (the bus watchdog, {self.bus_watchdog_s} s, "
+                         f"only stops them in place); switch off the servo power supply")
+        return "; ".join(parts)
 
     def __enter__(self):
         return self.open() if not self.is_open else self

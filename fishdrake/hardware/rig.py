@@ -83,7 +83,7 @@ class RigConfig:
     health_check_every: int = 10  # read one servo's Hardware Error Status every this many cycles [1–1000]
     reply_timeout_s: float = 0.034  # wait for a status packet beyond its wire time [s] (SDK: 2×16 ms + 2 ms)
     servo_check_max_s: float = 1.0  # each servo's torque/watchdog/hardware error read back at least this often [s]
-    give_up_max_s: float = 3.0  # ceiling on the time to give up on a silent bus (give_up_time_s) [s]
+    give_up_max_s: float = 3.0  # ceiling on the time to give up on a silent bus (give_up_time_s) [s]; ≤ GIVE_UP_CEILING_S
     shutdown_bits: int = 52  # register 63: errors that shut a servo down (factory 52: overheating, shock, overload)
     pwm_limit: int = 885  # register 36 [0–885, 885 = 100 %] (factory)
     current_limit: int = 1193  # register 38 [0–1193 × 2.69 mA] (factory; used by current-based modes)
@@ -109,6 +109,12 @@ class RigConfig:
     def upper_limits_rad(self):
         return np.array([j.upper_limit_rad for j in self.joints])
 
+
+# The hard ceiling on give_up_max_s [s] (choice): however a rig file sets its retries and
+# timeouts, a frozen bus is given up on, and torque-off tried, within 10 s. For that long
+# the servos hold their last goal (their bus watchdog stops them in place) while the host
+# does not know; the shipped rig needs 1.51 s.
+GIVE_UP_CEILING_S = 10.0
 
 DEFAULT_RIG_FILE = pathlib.Path(__file__).resolve().parents[2] / "hw" / "rig.yaml"
 REQUIRED_KEYS = ("port", "baud", "joints")
@@ -189,6 +195,8 @@ def load_rig(filename=None, data=None, child_name=None):
     """Loads a RigConfig from a YAML file (default: the shipped hw/rig.yaml) or text,
     and validates it; ValueError (see the module docstring) before anything opens."""
     from pydrake.common.yaml import yaml_load_typed
+
+    from fishdrake.schema_check import check_yaml_bounds, read_yaml_file
     if data is None:
         filename = DEFAULT_RIG_FILE if filename in (None, "") else filename
         path = pathlib.Path(filename)
@@ -198,11 +206,12 @@ def load_rig(filename=None, data=None, child_name=None):
         if path.is_dir():
             raise ValueError(f"rig config {source}: is a directory, not a rig YAML file")
         try:
-            text = path.read_text()
+            text = read_yaml_file(path, f"rig config {source}")
         except (OSError, UnicodeDecodeError) as error:
             raise ValueError(f"rig config {source}: cannot be read: {error}") from None
     else:
         source, text = "(text)", data
+        check_yaml_bounds(text, f"rig config {source}")
     try:
         document = yaml.load(text, Loader=_StrictLoader)
     except yaml.YAMLError as error:
@@ -377,14 +386,17 @@ def validate_rig(rig):
         raise ValueError(f"bus_watchdog_s = {rig.bus_watchdog_s} must exceed (max_retries + 1) × "
                          f"reply_timeout_s + control_period_s = {silent_s:.3f} s, or one lost reply "
                          f"(the host waiting out its retries) stops the servos")
-    _finite("give_up_max_s", rig.give_up_max_s, 0.0, 600.0, " s", low_open=True)
+    _finite("give_up_max_s", rig.give_up_max_s, 0.0, GIVE_UP_CEILING_S, " s", low_open=True)
     give_up = give_up_time_s(rig)
     if give_up > rig.give_up_max_s:
         raise ValueError(f"a silent servo bus would take up to {give_up:.2f} s to give up on (reply_timeout_s "
                          f"{rig.reply_timeout_s} s, max_retries {rig.max_retries}, error_budget_s "
                          f"{rig.error_budget_s} s, {len(rig.joints)} servos at {rig.baud} baud), more than "
                          f"give_up_max_s = {rig.give_up_max_s} s; lower reply_timeout_s, max_retries or "
-                         f"error_budget_s, or raise give_up_max_s")
+                         f"error_budget_s" + (f", or raise give_up_max_s (at most {GIVE_UP_CEILING_S:g} s)"
+                                              if give_up <= GIVE_UP_CEILING_S else
+                                              f" (past the ceiling of {GIVE_UP_CEILING_S:g} s no give_up_max_s "
+                                              f"is allowed)"))
     _finite("realtime_tolerance_s", rig.realtime_tolerance_s, 0.0, 60.0, " s", low_open=True)
     if not rig.realtime_tolerance_s > rig.error_budget_s:
         raise ValueError(f"realtime_tolerance_s = {rig.realtime_tolerance_s} must exceed error_budget_s = "

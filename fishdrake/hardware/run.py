@@ -34,7 +34,9 @@ Each run writes a folder ``<out>/<UTC time>_<species>[_dry]/``:
                  ``flags``, the faults seen in that cycle (``;``-separated: ``limp:<joint>``,
                  ``hwerror:<joint>``, ``watchdog:<joint>``, ``comm``, ``port``, and the load
                  cell's ``cell_stall``, ``cell_disconnected``, ``cell_saturated``,
-                 ``cell_jump``, ``cell_bad_line``, ``cell_lost``, ``cell_downgrade``);
+                 ``cell_jump``, ``cell_bad_line``, ``cell_lost``, ``cell_downgrade``; and,
+                 added when the run ends, ``suspect`` on the rows between the last
+                 read-back that found a faulty servo holding and the row that found it);
   summary.json   at the end (also printed): how the run ended (``status``, ``message``,
                  ``exit_code``; a port that exists but cannot be opened is "refused"
                  here, with nothing moved), ``emulated`` as above, whether torque-off was
@@ -114,7 +116,7 @@ import threading
 
 import numpy as np
 
-from fishdrake.atomic_io import write_json_atomic, write_text_atomic
+from fishdrake.atomic_io import open_atomic, write_json_atomic, write_text_atomic
 
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 SERVO_FAULTS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish", "reboot", "limp")
@@ -231,6 +233,28 @@ class SampleLog:
             except OSError:
                 pass
             self._fd = None
+
+
+def flag_suspect_rows(path, t_from_s, t_to_s):
+    """Adds the flag ``suspect`` to the rows of samples.csv with t_from_s < t_s < t_to_s:
+    those logged after the last read-back that found the faulty servo holding and before
+    the row that found the fault, when it may already have been limp, stopped or in
+    error. The file is rewritten whole and renamed into place (``atomic_io``), so a kill
+    leaves the rows as they were or as marked. Returns the number of rows marked."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, marked = rows[0], 0
+    t_col, flags_col = header.index("t_s"), header.index("flags")
+    for row in rows[1:]:
+        if len(row) != len(header):
+            continue
+        if t_from_s < float(row[t_col]) < t_to_s:
+            row[flags_col] = ";".join([f for f in row[flags_col].split(";") if f] + ["suspect"])
+            marked += 1
+    if marked:
+        with open_atomic(path) as f:
+            csv.writer(f).writerows(rows)
+    return marked
 
 
 def read_samples(path, joint_names):
@@ -596,9 +620,7 @@ def _torque_text(bus):
         return f"torque off (acknowledged by servos {sorted(bus.torque_off_ids)}), port released"
     if not bus.torque_on and not bus.torque_off_ids and not bus.is_open and bus.cycles == 0 and bus.port is None:
         return "the bus never opened: torque was not switched on"
-    missing = [i for i in bus.ids if i not in bus.torque_off_ids]
-    return (f"torque off NOT acknowledged by servo(s) {missing}: their torque may still be on; "
-            f"switch off the servo power supply")
+    return bus.torque_text() + ", port released"
 
 
 def fault_record(error, bus=None):
@@ -744,6 +766,15 @@ def _run_validated(args, rig, species, source, emulators, stop):
                    f"behind real time (worst {interface.max_lateness_s:.3f} s): the rig was driven slower "
                    f"than the drive's frequency")
     torque = _torque_text(bus)
+    suspect = None
+    if ended_by and "verified_t_s" in ended_by and "t_s" in ended_by:
+        suspect = [ended_by["verified_t_s"], ended_by["t_s"]]
+        try:
+            marked = flag_suspect_rows(log.path, *suspect)
+            if marked:
+                log.flag_rows["suspect"] = marked
+        except OSError as error:  # the rows are on disk as written; the span is in the summary
+            _say(f"run_tail: could not mark the suspect rows in {log.path}: {error.strerror or error}", err=True)
     if status != "completed":
         _say(f"run_tail: {status}: {message}; {torque}; {log.count} samples kept in "
              f"{folder / 'samples.csv'}", err=True)
@@ -758,10 +789,11 @@ def _run_validated(args, rig, species, source, emulators, stop):
     summary["exit_code"] = EXIT_CODES[status]
     summary["emulated"] = metadata["emulated"]
     summary["torque_off"] = {"acknowledged_by": sorted(bus.torque_off_ids),
-                             "all_acknowledged": bus.torque_off_acknowledged}
+                             "all_acknowledged": bus.torque_off_acknowledged,
+                             "states": {str(i): state for i, state in bus.torque_states().items()}}
     summary["faults"] = {"ended_by": ended_by, "rows_flagged": dict(log.flag_rows)}
-    if ended_by and ended_by.get("kind") == "limp" and "verified_t_s" in ended_by:
-        summary["faults"]["suspect_rows_t_s"] = [ended_by["verified_t_s"], ended_by["t_s"]]
+    if suspect is not None:
+        summary["faults"]["suspect_rows_t_s"] = suspect
     summary["load_cell"] = monitor.report() if monitor is not None else None
     summary["bus"] = {"cycles": bus.cycles, "failed_cycles": bus.failed_cycles, "retries": bus.retries,
                       "stale_replies_discarded": bus.stale_replies,
