@@ -159,7 +159,8 @@ def main(argv=None):
               f"{r['bound_s']:>5.2f} s {r['ceiling_s']:>6.1f} s"
               + ("  (load_rig refuses: bound > ceiling)" if r["bound_s"] > r["ceiling_s"] else ""))
     if args.json:
-        pathlib.Path(args.json).write_text(json.dumps(results, indent=2))
+        from fishdrake.atomic_io import write_json_atomic
+        write_json_atomic(pathlib.Path(args.json), results, indent=2)
     return 0
 
 

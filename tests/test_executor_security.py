@@ -87,3 +87,22 @@ def test_cli_refuses_a_plain_tcp_scheduler_elsewhere_before_any_work(tmp_path, c
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--scheduler tcp://192.168.1.10:8786: a plain-TCP scheduler off this machine" in err[0]
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
+def test_scheduler_option_takes_the_users_dask_tls_configuration():
+    """A TLS scheduler started apart from the executor (as `dask scheduler --tls-*` would
+    be), its client credentials given only through the Dask configuration: --scheduler
+    connects with them and runs the items there."""
+    import dask
+    from distributed import LocalCluster
+    from distributed.security import Security
+
+    credentials = Security.temporary()
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", protocol="tls://",
+                      security=credentials, dashboard_address="127.0.0.1:0") as cluster:
+        config = {"distributed.comm.tls.ca-file": credentials.tls_ca_file,
+                  "distributed.comm.tls.client.cert": credentials.tls_client_cert,
+                  "distributed.comm.tls.client.key": credentials.tls_client_key}
+        with dask.config.set(config):
+            with Executor(scheduler=cluster.scheduler_address, announce=lambda line: None) as executor:
+                assert [o.result for o in executor.map(cube, [2, 5])] == [8, 125]
