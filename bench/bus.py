@@ -27,7 +27,6 @@ a busy rig PC does; the numbers vary from run to run.
 """
 
 import argparse
-import json
 import pathlib
 import signal
 import sys
