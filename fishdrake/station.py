@@ -12,10 +12,16 @@ loads on the tail and the body; the load cell reads the weld between them.
 
     drive (TrajectorySource) ──position──► tail station ──thrust_measured──► SwimDynamics
 
-with loggers on every signal a report or plot needs. ``SwimDynamics`` runs in the loop on
-the rig (a virtual swimmer fed by the load cell, its speed sent back as the flow) and, for
-a tethered simulation, after the run from the logged thrust; the simulated free swimmer
-is the station's own plant.
+with loggers on every signal a report or plot needs. In a simulated run nothing is in the
+loop that the dynamics does not need: the station is built with ``outputs="dynamics"``,
+without the ``RigLoadCell`` (the load cell is derived after the run from the every-step
+log) and, when the plant runs the servos' P and D with no I term, without ``ServoPid``
+(PWM and current are derived too). ``MakeTailStation(scenario)`` alone, the rig, and a
+tethered ``SwimDynamics`` put in the loop on request build every port.
+
+``SwimDynamics`` runs in the loop on the rig (a virtual swimmer fed by the load cell, its
+speed sent back as the flow) and, for a tethered simulation, after the run from the logged
+thrust; the simulated free swimmer is the station's own plant.
 """
 
 from dataclasses import dataclass, field
@@ -31,8 +37,8 @@ from pydrake.systems.primitives import (Adder, ConstantVectorSource, MatrixGain,
 from pydrake.trajectories import PiecewisePolynomial
 
 from fishdrake import ports, servo
-from fishdrake.controllers import (AddServoDesiredState, ServoPid, dynamixel_to_si_gains, goal_lead_steps,
-                                  plant_pd_split)
+from fishdrake.controllers import (SERVO_PD_FORMULATIONS, AddServoDesiredState, ServoPid, dynamixel_to_si_gains,
+                                  goal_lead_steps, plant_damping_split, plant_pd_split)
 from fishdrake.forces import DragPanel, RigLoadCell, SwimmingTailHydrodynamics, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
@@ -43,6 +49,9 @@ from fishdrake.trajectory_source import ramped_state, wave_joint_table
 from fishdrake.waves import HarmonicDrive
 
 
+STATION_OUTPUTS = ("all", "dynamics")  # MakeTailStation's ``outputs``
+
+
 def tail_design_from(scenario):
     tail = scenario.tail
     return TailDesign(link_lengths_m=tuple(tail.link_lengths_m), link_height_m=tail.link_height_m,
@@ -50,11 +59,16 @@ def tail_design_from(scenario):
 
 
 def virtual_mass_from(scenario):
-    """m [kg/m]: the scenario's value, or eq. (21) from the fin width and β."""
+    """m [kg/m]: the scenario's value, or eq. (21), m = C_m·πρb²/4 with the fin's width b
+    and C_m from ``hydro.calibration`` (``calibration_table.coefficient_for``: the joint
+    fit, the species' own fit, or β)."""
+    from fishdrake.calibration_table import coefficient_for
+
     hydro = scenario.hydro
     if hydro.virtual_mass_kg_m is not None:
         return float(hydro.virtual_mass_kg_m)
-    return virtual_mass_per_length(scenario.tail.fin_width_m, hydro.water_density_kg_m3, hydro.beta)
+    coefficient, _ = coefficient_for(hydro, scenario.species)
+    return virtual_mass_per_length(scenario.tail.fin_width_m, hydro.water_density_kg_m3, coefficient)
 
 
 def drag_panels(design, hydro):
@@ -84,28 +98,56 @@ def servo_gains_from(scenario):
 def servo_pid_from(scenario):
     """The scenario's Dynamixel controller (gains, derivative unit, PD split, period)."""
     params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
+    # The station's discrete plant samples its output ports: the integral's tick reads x[k+1].
     return ServoPid(servo_gains_from(scenario), params, scenario.driver.time_step_s,
-                    pd_in_plant=scenario.servo.pd_in_plant)
+                    pd_in_plant=scenario.servo.pd_in_plant, update_sees_next_state=True)
 
 
-def set_plant_pd_gains(plant, controller, scheme="trapezoidal"):
-    """Gives the plant's joint actuators the controller's P and D gains, and its joints
-    their implicit share of the back-EMF damping, when the plant runs the PD law
+def set_plant_pd_gains(plant, controller, scheme="trapezoidal", formulation="sap"):
+    """Gives the plant the controller's P and D law when the plant runs it
     (``ServoPid.pd_in_plant``; the split is ``controllers.plant_pd_split``'s for
-    ``scheme``). Returns the explicit damping per joint [N·m·s/rad] the station applies
-    beside the water's loads (zeros when the plant does not run the law). Call before
-    ``plant.Finalize()``."""
+    ``scheme``), and its joints their implicit share of the back-EMF damping.
+    ``formulation`` (``controllers.SERVO_PD_FORMULATIONS``): "sap" makes the joint
+    actuators PD-controlled (SAP solves them, inside the effort clamp); "damping" adds the
+    law's implicit part K_d' + h·K_p to the joints' damping and lifts the actuators'
+    effort limit (the caller feeds τ_ff, ``AddServoDesiredState(feedforward_gains=…)``,
+    and checks the clamp). Returns the explicit damping per joint [N·m·s/rad] the station
+    applies beside the water's loads (zeros when the plant does not run the law). Call
+    before ``plant.Finalize()``."""
+    if formulation not in SERVO_PD_FORMULATIONS:
+        raise ValueError(f"servo PD formulation {formulation!r} is not allowed; choose one of "
+                         f"{', '.join(SERVO_PD_FORMULATIONS)}")
     n = len(controller.gains)
     explicit = np.zeros(n)
     if not controller.pd_in_plant:
         return explicit
     for i, (kp, kd) in enumerate(controller.plant_pd_gains()):
         joint = plant.GetJointByName(joint_name(i))
-        kp_plant, kd_plant, implicit, explicit[i] = plant_pd_split(kp, kd, joint.default_damping(), scheme)
-        plant.GetJointActuatorByName(f"{joint_name(i)}_servo").set_controller_gains(
-            PdControllerGains(p=kp_plant, d=kd_plant))
+        actuator = plant.GetJointActuatorByName(f"{joint_name(i)}_servo")
+        if formulation == "damping":
+            _, implicit, explicit[i] = plant_damping_split(kp, kd, joint.default_damping(), plant.time_step(), scheme)
+            actuator.set_effort_limit(np.inf)  # Drake would clamp τ_ff alone; the run checks the whole law
+        else:
+            kp_plant, kd_plant, implicit, explicit[i] = plant_pd_split(kp, kd, joint.default_damping(), scheme)
+            actuator.set_controller_gains(PdControllerGains(p=kp_plant, d=kd_plant))
         joint.set_default_damping(implicit)
     return explicit
+
+
+def servo_feedforward_gains(controller, scheme="trapezoidal"):
+    """(K_p', K_d') per joint [N·m/rad, N·m·s/rad] of formulation "damping"'s τ_ff."""
+    split = [plant_pd_split(kp, kd, 0.0, scheme) for kp, kd in controller.plant_pd_gains()]
+    return np.array([s[0] for s in split]), np.array([s[1] for s in split])
+
+
+def servo_pd_formulation(scenario, override=None):
+    """The servo PD formulation a simulated station builds: ``override`` or the
+    scenario's ``driver.servo_pd`` ("" for a station whose plant does not run the law:
+    the explicit ServoPid, the "pid" controller, the rig)."""
+    if not isinstance(scenario.driver, SimulatedTail) or scenario.servo.controller != "dynamixel" \
+            or not scenario.servo.pd_in_plant:
+        return ""
+    return scenario.driver.servo_pd if override is None else override
 
 
 def swim_params_from(scenario):
@@ -203,8 +245,11 @@ def drive_trajectory(scenario, lead_s=0.0, end_s=None, samples_per_period=64):
     trajectory = desired_trajectory(scenario)
     period = trajectory.period_s
     end_s = scenario.duration_s + period if end_s is None else end_s
-    count = max(int(np.ceil(end_s / period * samples_per_period)), 2) + 1
-    times = np.linspace(0.0, end_s, count)
+    # Knots every period/samples_per_period from 0 (past end_s), so the spline's small error
+    # repeats with the drive: a periodic motion then repeats to round-off (simulate.run's
+    # periodic path compares the state a period apart).
+    count = max(int(np.ceil(end_s / period * samples_per_period - 1e-9)), 2) + 1
+    times = np.arange(count) * (period / samples_per_period)
     n = trajectory.num_joints
     leads = np.broadcast_to(np.asarray(lead_s, dtype=float), (n,))
     states = np.empty((2 * n, count))
@@ -224,6 +269,7 @@ class TailStationParts:
     hydrodynamics: object = None  # TailHydrodynamics: drag and Lighthill thrust
     load_cell: object = None
     swimmer: object = None  # the free swimmer's model instance (forebody and base joint), else None
+    servo_pd: str = ""  # the servo PD formulation built ("damping", "sap"; "" if the plant does not run the law)
 
 
 def add_swimmer(plant, swim_params, lateral_dynamics):
@@ -253,8 +299,23 @@ def add_swimmer(plant, swim_params, lateral_dynamics):
     return swimmer, weld
 
 
-def MakeTailStation(scenario, meshcat=None):
+def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
     """The simulated tail station (see the module docstring). Returns (diagram, parts).
+
+    ``outputs``: "all" (the default) builds every system behind the station contract's
+    ports; "dynamics" builds only what the plant's step needs and what a run logs at
+    every step (``MakeSwimDiagram``'s simulated runs, which derive the rest afterwards:
+    ``simulate.signals_from_raw``, ``simulate.derived_signals``): no ``RigLoadCell``
+    (``tail.thrust_measured``, ``sim.lateral_force``, ``sim.yaw_moment``,
+    ``sim.body_force`` are then absent) and, when the plant runs P and D and there is no
+    I term, no ``ServoPid`` (``tail.current_measured`` and ``sim.pwm`` absent). A user
+    who wants one of those ports live builds the station with "all".
+
+    The plant runs the servos' P and D law as ``servo_pd`` (default the scenario's
+    ``driver.servo_pd``) says: "damping" (implicit joint damping plus a C++ feed-forward,
+    no constraint for SAP, the actuators' effort limit lifted: ``simulate.run`` checks
+    every step's |τ| and redoes a run that reached the clamp with "sap") or "sap" (the
+    solver's clamped PD actuators). ``parts.servo_pd`` says which was built.
 
     Exported ports: the station contract of ``fishdrake.ports`` plus simulation-only
     ``sim.*`` outputs: ``sim.state`` (plant state), ``sim.lighthill_thrust`` (T [N]),
@@ -264,6 +325,8 @@ def MakeTailStation(scenario, meshcat=None):
     (its base joint's (q, v)) and ``sim.body_force`` (the load cell's force on the body).
     """
     validate_scenario(scenario)
+    if outputs not in STATION_OUTPUTS:
+        raise ValueError(f"outputs = {outputs!r} is not allowed; choose one of {', '.join(STATION_OUTPUTS)}")
     if not isinstance(scenario.driver, SimulatedTail):
         raise ValueError("MakeTailStation builds the simulated tail; this scenario's driver is "
                          f"{type(scenario.driver).__name__}")
@@ -271,7 +334,8 @@ def MakeTailStation(scenario, meshcat=None):
     n = design.num_links
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
-        MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap"),
+        MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap",
+                             use_sampled_output_ports=True),  # what ServoPid's integral tick assumes
         builder)
     plant.set_name("plant")
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
@@ -284,11 +348,12 @@ def MakeTailStation(scenario, meshcat=None):
     dynamixel = scenario.servo.controller == "dynamixel"
     scheme = scenario.driver.servo_scheme
     explicit_damping = np.zeros(n)
+    formulation = servo_pd_formulation(scenario, servo_pd)
     if dynamixel:
         controller = servo_pid_from(scenario)
-        explicit_damping = set_plant_pd_gains(plant, controller, scheme)
+        explicit_damping = set_plant_pd_gains(plant, controller, scheme, formulation or "sap")
     plant.Finalize()
-    parts = TailStationParts(plant=plant, swimmer=swimmer)
+    parts = TailStationParts(plant=plant, swimmer=swimmer, servo_pd=formulation)
     tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
 
     # Commands: clamped to the joint limits as the hardware interface clamps them.
@@ -298,16 +363,34 @@ def MakeTailStation(scenario, meshcat=None):
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
     # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
     # servo law meets Drake's discrete plant").
-    desired, plant_desired = AddServoDesiredState(builder, command.get_output_port(), tail_state,
-                                                  n, scenario.driver.time_step_s, scheme, scenario.driver.goal_rate)
+    damping = formulation == "damping"
+    desired, plant_desired = AddServoDesiredState(
+        builder, command.get_output_port(), tail_state, n, scenario.driver.time_step_s, scheme,
+        scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None)
 
-    if dynamixel:
+    lean = outputs == "dynamics"
+    idle_controller = dynamixel and lean and not controller.needs_control_port()
+    if idle_controller:  # the plant runs P and D, no I term, nothing reads the PWM or current live
+        if damping:
+            builder.Connect(plant_desired, plant.get_actuation_input_port(model))
+        else:
+            builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
+            zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
+            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(model))
+    elif dynamixel:
         builder.AddNamedSystem("servo_pid", controller)
-        if controller.pd_in_plant:
+        if controller.pd_in_plant and not damping:
             builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
         builder.Connect(tail_state, controller.GetInputPort("estimated_state"))
         builder.Connect(desired, controller.GetInputPort("desired_state"))
-        if controller.needs_control_port():
+        if damping and controller.needs_control_port():  # τ_ff plus the I term
+            actuation = builder.AddNamedSystem("servo_actuation", Adder(2, n))
+            builder.Connect(plant_desired, actuation.get_input_port(0))
+            builder.Connect(controller.GetOutputPort("control"), actuation.get_input_port(1))
+            builder.Connect(actuation.get_output_port(), plant.get_actuation_input_port(model))
+        elif damping:  # the feed-forward alone: ServoPid has nothing to do per step
+            builder.Connect(plant_desired, plant.get_actuation_input_port(model))
+        elif controller.needs_control_port():
             builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port(model))
         else:  # P and D in the plant, no I term: nothing for ServoPid to do per step
             zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
@@ -343,7 +426,7 @@ def MakeTailStation(scenario, meshcat=None):
                   virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
                          velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading,
-                         kernel=hydro.loads_kernel)
+                         kernel=hydro.loads_kernel, lateral_force=hydro.lateral_reactive_force)
     if free:  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
             *hydro_args, swim_params_from(scenario), swimmer, model,
@@ -361,15 +444,16 @@ def MakeTailStation(scenario, meshcat=None):
     _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping)
     parts.hydrodynamics = hydrodynamics
 
-    load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
-    builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
-    builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
-    builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
-    builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
-    builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
-    if free:  # the tail's load on the swimming body, in the body frame
-        builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
-    parts.load_cell = load_cell
+    if not lean:
+        load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
+        builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
+        builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
+        builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
+        builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
+        builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
+        if free:  # the tail's load on the swimming body, in the body frame
+            builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
+        parts.load_cell = load_cell
 
     demux = builder.AddNamedSystem("state_split", Demultiplexer([n, n]))
     builder.Connect(tail_state, demux.get_input_port())
@@ -530,6 +614,11 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     bus: call ``SwimDiagram.close()`` when done). ``station``: a prebuilt system
     exporting the ``fishdrake.ports`` contract, used as it is.
 
+    A simulated station is built with ``outputs="dynamics"`` where the run derives the
+    load cell, PWM and current from its every-step log (``MakeTailStation``): its
+    ``RigLoadCell`` and an idle ``ServoPid`` are not built; build the station yourself
+    with ``outputs="all"`` and pass it as ``station`` for those ports live.
+
     The drive is known in advance, so it comes from Drake's C++ ``TrajectorySource``
     (``drive_trajectory`` over [0, ``end_s``], default the run plus one period), read
     ``command_lead_s`` ahead for the simulated tail. ``swim_in_loop`` (default
@@ -550,7 +639,11 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
         station_diagram, bus, reader = MakeHardwareStation(scenario)
         parts, hardware = TailStationParts(), (bus, reader)
     else:
-        station_diagram, parts = MakeTailStation(scenario, meshcat)
+        # Simulated, tethered or free, the run logs the plant's raw state and loads and derives
+        # the load cell, PWM and current afterwards: only the dynamics run in the loop. A
+        # tethered SwimDynamics put in the loop on request reads the live load cell.
+        live = scenario.coupling == "free" or not swim_in_loop
+        station_diagram, parts = MakeTailStation(scenario, meshcat, outputs="dynamics" if live else "all")
     if scenario.thrust_source == "lighthill" and not station_diagram.HasOutputPort("sim.lighthill_thrust"):
         raise ValueError("thrust_source 'lighthill' needs the simulated tail; on the rig the swim dynamics "
                          "take the load cell's thrust (thrust_source: load_cell)")

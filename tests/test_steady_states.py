@@ -1,0 +1,68 @@
+"""Steady states found, not waited for (issue 26, deliverable 3): the tethered periodic
+path stops when the tail's state repeats over a period; the free swimmer's settled speed
+is found by a secant iteration on its period-to-period surge speed."""
+
+import numpy as np
+import pytest
+
+from fishdrake.scenario import load_scenario
+from fishdrake.simulate import run
+
+FIGURES = ("mean_thrust_n", "max_thrust_n", "min_thrust_n", "mean_lighthill_thrust_n")
+
+
+@pytest.mark.parametrize("species", ["trevally", "butterfish", "boxfish"])
+def test_the_periodic_path_stops_when_the_state_repeats_and_the_figures_are_the_full_runs(species):
+    """The state repeats to 1e-6 1.5–2 periods after the ramp (the trevally's to 7e-7 at
+    3.0 s, round-off one period later): the periodic path stops there, and its summary
+    equals the full 20 s run's: the means within 1e-5 of the load cell's swing and of
+    themselves, the peaks within 1e-4 of the swing, the tracking within 1e-4 of itself."""
+    scenario = load_scenario(scenario_name=species, scenario_text="{duration_s: 20}")
+    periodic, full = run(scenario, path="periodic").summary, run(scenario, path="full").summary
+    period = (periodic.window_s[1] - periodic.window_s[0]) / periodic.window_periods
+    assert periodic.periodic_settled == "yes"
+    assert periodic.tail_simulated_s <= scenario.ramp_s + 2.0 * period + 1e-9
+    swing = full.max_thrust_n - full.min_thrust_n
+    for name in FIGURES:
+        # The peaks are read off the 10 ms log grid, whose phase the repeated periods do not
+        # keep (the boxfish's max moves by 3.5e-5 of the swing, as it did with the old check).
+        allowed = 1e-4 if name in ("max_thrust_n", "min_thrust_n") else 1e-5
+        assert abs(getattr(periodic, name) - getattr(full, name)) <= allowed * swing, name
+    for name in ("mean_thrust_n", "mean_lighthill_thrust_n"):
+        assert getattr(periodic, name) == pytest.approx(getattr(full, name), rel=1e-5), name
+    np.testing.assert_allclose(periodic.phase_lag_deg, full.phase_lag_deg, rtol=1e-4)
+    np.testing.assert_allclose(periodic.tracking_error_percent, full.tracking_error_percent, rtol=1e-4)
+
+
+def test_the_free_swimmers_settled_speed_is_the_long_runs_in_a_few_periods():
+    """The steady path's settled speed equals the period-mean speed of a 120 s run from
+    rest (8.5 surge time constants: within ~3e-5 of settled) within 0.05 %, in under 12 drive
+    periods against the run's 90, with a residual under its 0.01 % tolerance; the 20 s run
+    from rest is a transient below it (the issue measured 9.5 %). At the trevally's own fit
+    (``calibration: per_species``, m 0.196 kg/m), the operating point the issue measured: the
+    joint fit's faster swimmer settles sooner (2 % below at 20 s)."""
+    from fishdrake.steady_state import settle_free_speed
+
+    own_fit = "hydro: {calibration: per_species}"
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: 20, {own_fit}}}")
+    settled = settle_free_speed(scenario)
+    assert settled.converged and settled.residual_percent < 0.01
+    assert settled.periods_simulated < 12
+    long = run(load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: 120, {own_fit}}}")).summary
+    assert abs(long.speed_change_percent) < 0.01  # the long run itself has settled
+    assert settled.speed_m_s == pytest.approx(long.steady_speed_m_s, rel=5e-4)
+    short = run(scenario).summary
+    assert short.steady_speed_m_s < 0.95 * settled.speed_m_s
+    assert "from rest" in short.speed_basis and "not the settled speed" in short.speed_basis
+
+
+def test_the_steady_path_refuses_what_it_cannot_settle():
+    from fishdrake.steady_state import settle_free_speed
+
+    with pytest.raises(ValueError, match="needs a simulated free swimmer.*tethered"):
+        settle_free_speed(load_scenario(scenario_name="trevally", scenario_text="{duration_s: 20}"))
+    with pytest.raises(ValueError, match="surge-only swimmer"):
+        settle_free_speed(load_scenario(scenario_name="trevally_free",
+                                        scenario_text="{duration_s: 20, swim: {lateral_dynamics: true}}"))
+    with pytest.raises(ValueError, match=r"tolerance = 0 must be"):
+        settle_free_speed(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), tolerance=0)
