@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from fishdrake.atomic_io import atomic_path, write_json_atomic
 from fishdrake.report import SPEED_SETTLED_PERCENT, format_table
 from fishdrake.scenarios import default_path as default_scenarios_path
 from fishdrake.scenarios import names as scenario_names
@@ -268,12 +269,13 @@ def write_partial_run(out, stop, scenario):
     ``timeseries.csv`` and a ``summary.json`` that says ``partial: true`` and where it stopped."""
     written = []
     if stop.logs is not None and stop.logs.time_s is not None and len(stop.logs.time_s):
-        stop.logs.write_csv(out / "timeseries.csv")
+        with atomic_path(out / "timeseries.csv") as temporary:
+            stop.logs.write_csv(temporary)
         written.append(out / "timeseries.csv")
-    (out / "summary.json").write_text(json.dumps({
+    write_json_atomic(out / "summary.json", {
         "partial": True, "reason": "interrupted (Ctrl-C)", "species": scenario.species,
         "simulated_s": float(stop.time_s), "duration_s": scenario.duration_s,
-        "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2))
+        "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2)
     written.append(out / "summary.json")
     return written
 
@@ -333,7 +335,8 @@ def _simulate_into(args, scenario, out):
         settled = settle_free_speed(scenario)
         result.summary.settled_speed_m_s = settled.speed_m_s
         result.summary.settled_speed_residual_percent = settled.residual_percent
-    result.logs.write_csv(out / "timeseries.csv")
+    with atomic_path(out / "timeseries.csv") as temporary:
+        result.logs.write_csv(temporary)
     plot_run(result, out / "simulate.png")
     band = None
     if not args.no_band:
@@ -368,10 +371,7 @@ def _write_summary(out, result, band):
                   else "set", mean_thrust_is=calibration_label(result.scenario) or "predicted")
     if band is not None:
         record["prediction_band"] = band
-    path = out / "summary.json"
-    temporary = out / "summary.json.tmp"
-    temporary.write_text(json.dumps(record, default=_jsonable, indent=2))
-    temporary.replace(path)
+    write_json_atomic(out / "summary.json", record, default=_jsonable, indent=2)
 
 
 def print_band(band, result):
@@ -414,13 +414,13 @@ def _side_by_side(results):
 def _write_table(out, headers, rows, partial, note=""):
     """``table.json``: the side-by-side rows, ``partial`` true when the run was cut short."""
     path = out / "table.json"
-    path.write_text(json.dumps({"partial": partial, "note": note, "headers": headers, "rows": rows}, indent=2,
-                               default=str))
+    write_json_atomic(path, {"partial": partial, "note": note, "headers": headers, "rows": rows}, indent=2,
+                      default=str)
     return path
 
 
 def run_table(args):
-    from fishdrake.executor import parse_scheduler_address
+    from fishdrake.executor import parse_scheduler_address, plain_tcp_allowed
     from fishdrake.report import output_folder
     from fishdrake.scenario import check_run_limits
     from fishdrake.simulate import check_window
@@ -429,7 +429,7 @@ def run_table(args):
 
     _check_flag_conflicts(args)
     if args.scheduler is not None:  # checked before any run
-        parse_scheduler_address(args.scheduler)
+        parse_scheduler_address(args.scheduler, True if args.allow_plain_tcp else None)
     if args.workers is not None and args.scheduler is not None:
         raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     check_workers(args.workers)
@@ -438,7 +438,8 @@ def run_table(args):
     for scenario in scenarios:
         check_window(scenario)
         check_run_limits(scenario)
-    with output_folder(args.out if args.out else _default_out("table")) as out:
+    # the calibration study's executor reads --allow-plain-tcp from the environment
+    with plain_tcp_allowed(args.allow_plain_tcp), output_folder(args.out if args.out else _default_out("table")) as out:
         return _table_into(args, scenarios, out)
 
 
@@ -508,7 +509,7 @@ def _table_into(args, scenarios, out):
     print(_joint_fit_line(scenarios[0]))
     written = [table_path, store]
     if args.study:
-        (out / "calibration.json").write_text(json.dumps(dataclasses.asdict(study), indent=2))
+        write_json_atomic(out / "calibration.json", dataclasses.asdict(study), indent=2)
         plot_study(study, out / "calibration.png")
         written += [out / "calibration.json", out / "calibration.png"]
     print(f"wrote {', '.join(map(str, written))}")

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from fishdrake.atomic_io import write_json_atomic
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
 
 
@@ -54,7 +55,13 @@ def executor_from_args(args):
         raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     if args.workers is not None and args.workers < 0:
         raise ValueError(f"--workers {args.workers} must be ≥ 0 (0: in this process; default: one per core)")
-    return Executor(args.workers, args.scheduler)
+    return Executor(args.workers, args.scheduler, allow_plain_tcp=_allow_plain_tcp(args))
+
+
+def _allow_plain_tcp(args):
+    """``--allow-plain-tcp`` given: True; else None (the executor's default, which reads
+    ``FISHDRAKE_ALLOW_PLAIN_TCP``)."""
+    return True if getattr(args, "allow_plain_tcp", False) else None
 
 
 def run_sweep_command(args):
@@ -273,7 +280,7 @@ def run_analyze(args):
     print(f"fishdrake analyze: {folder} ({result.species}), semi-empirical method of thesis §5.1")
     print(format_key_values(analysis_rows(result)))
     if not args.no_write:
-        (folder / "analysis.json").write_text(json.dumps(result.as_dict(), indent=2, default=float))
+        write_json_atomic(folder / "analysis.json", result.as_dict(), indent=2, default=float)
         plot_analysis(result, folder / "analysis.png")
         print(f"wrote {folder / 'analysis.json'} and {folder / 'analysis.png'}")
     return 0
@@ -289,7 +296,11 @@ def add_executor_arguments(parser):
                         help="local Dask worker processes (default: one per core; 0: in this process)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run on an existing Dask cluster: the address `dask scheduler` prints "
-                             "(tcp://HOST:PORT); its workers need fishdrake installed")
+                             "(tcp://HOST:PORT, or tls://HOST:PORT with certificates in your Dask "
+                             "configuration); its workers need fishdrake installed")
+    parser.add_argument("--allow-plain-tcp", action="store_true",
+                        help="accept a plain-TCP --scheduler off this machine (unauthenticated: anyone who can "
+                             "reach it can run code on its workers); refused otherwise")
 
 
 def register(subparsers):

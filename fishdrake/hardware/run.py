@@ -34,7 +34,9 @@ Each run writes a folder ``<out>/<UTC time>_<species>[_dry]/``:
                  ``flags``, the faults seen in that cycle (``;``-separated: ``limp:<joint>``,
                  ``hwerror:<joint>``, ``watchdog:<joint>``, ``comm``, ``port``, and the load
                  cell's ``cell_stall``, ``cell_disconnected``, ``cell_saturated``,
-                 ``cell_jump``, ``cell_bad_line``, ``cell_lost``);
+                 ``cell_jump``, ``cell_bad_line``, ``cell_lost``, ``cell_downgrade``; and,
+                 added when the run ends, ``suspect`` on the rows between the last
+                 read-back that found a faulty servo holding and the row that found it);
   summary.json   at the end (also printed): how the run ended (``status``, ``message``,
                  ``exit_code``; a port that exists but cannot be opened is "refused"
                  here, with nothing moved), ``emulated`` as above, whether torque-off was
@@ -76,7 +78,8 @@ drop (2 replies lost), corrupt (1 bad CRC), late (the next reply 0.6 s late, pas
 the reply timeout), silent:ID, hwerror:ID (overload), vanish, reboot:ID (a brown-out:
 RAM to defaults, torque off), limp:ID (Torque Enable := 0), and for the load cell
 cellstall[:SECONDS] (default 8 s), celldisconnect, celljoin (two lines joined by lost
-bytes), cellsaturate (one saturation code). A dry run waits up to 0.5 s for a reply,
+bytes), cellsaturate (one saturation code), celldowngrade (the old line format from
+then on). A dry run waits up to 0.5 s for a reply,
 sets the bus watchdog to 2 s, tolerates 5 s of lateness behind real time
 (``DRY_RUN_REALTIME_TOLERANCE_S``) and calls the load cell stalled after 5 s without a
 reading (``DRY_RUN_CELL_STALL_S``), the rig file's values if longer: the emulated servos
@@ -113,9 +116,11 @@ import threading
 
 import numpy as np
 
+from fishdrake.atomic_io import open_atomic, write_json_atomic, write_text_atomic
+
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 SERVO_FAULTS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish", "reboot", "limp")
-CELL_FAULTS = ("cellstall", "celldisconnect", "celljoin", "cellsaturate")
+CELL_FAULTS = ("cellstall", "celldisconnect", "celljoin", "cellsaturate", "celldowngrade")
 FAULT_KINDS = SERVO_FAULTS + CELL_FAULTS
 NEEDS_ID = ("silent", "hwerror", "reboot", "limp")
 CELL_STALL_DEFAULT_S = 8.0  # --inject cellstall@T without a length: past DRY_RUN_CELL_STALL_S
@@ -228,6 +233,28 @@ class SampleLog:
             except OSError:
                 pass
             self._fd = None
+
+
+def flag_suspect_rows(path, t_from_s, t_to_s):
+    """Adds the flag ``suspect`` to the rows of samples.csv with t_from_s < t_s < t_to_s:
+    those logged after the last read-back that found the faulty servo holding and before
+    the row that found the fault, when it may already have been limp, stopped or in
+    error. The file is rewritten whole and renamed into place (``atomic_io``), so a kill
+    leaves the rows as they were or as marked. Returns the number of rows marked."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, marked = rows[0], 0
+    t_col, flags_col = header.index("t_s"), header.index("flags")
+    for row in rows[1:]:
+        if len(row) != len(header):
+            continue
+        if t_from_s < float(row[t_col]) < t_to_s:
+            row[flags_col] = ";".join([f for f in row[flags_col].split(";") if f] + ["suspect"])
+            marked += 1
+    if marked:
+        with open_atomic(path) as f:
+            csv.writer(f).writerows(rows)
+    return marked
 
 
 def read_samples(path, joint_names):
@@ -577,6 +604,7 @@ def _arm_faults(emulators, faults):
         "celldisconnect": lambda _: cell.disconnect(),
         "celljoin": lambda _: cell.join_next(),
         "cellsaturate": lambda _: cell.saturate(1),
+        "celldowngrade": lambda _: cell.downgrade(),
     }
     timers = []
     for kind, arg, at in faults:
@@ -592,9 +620,7 @@ def _torque_text(bus):
         return f"torque off (acknowledged by servos {sorted(bus.torque_off_ids)}), port released"
     if not bus.torque_on and not bus.torque_off_ids and not bus.is_open and bus.cycles == 0 and bus.port is None:
         return "the bus never opened: torque was not switched on"
-    missing = [i for i in bus.ids if i not in bus.torque_off_ids]
-    return (f"torque off NOT acknowledged by servo(s) {missing}: their torque may still be on; "
-            f"switch off the servo power supply")
+    return bus.torque_text() + ", port released"
 
 
 def fault_record(error, bus=None):
@@ -645,8 +671,7 @@ def _run_validated(args, rig, species, source, emulators, stop):
                       "offsets_rad": drive.offsets_rad.tolist()},
             "rig": dataclasses.asdict(rig), "columns": log.columns, "versions": _versions(),
         }
-        with open(folder / "metadata.json", "w") as f:
-            json.dump(metadata, f, indent=2, default=str)
+        write_json_atomic(folder / "metadata.json", metadata, indent=2, default=str)
     except OSError as error:
         _say(f"run_tail: refused before any motion: --out {args.out}: cannot write the run folder {folder}: "
              f"{error.strerror or error}", err=True)
@@ -741,6 +766,15 @@ def _run_validated(args, rig, species, source, emulators, stop):
                    f"behind real time (worst {interface.max_lateness_s:.3f} s): the rig was driven slower "
                    f"than the drive's frequency")
     torque = _torque_text(bus)
+    suspect = None
+    if ended_by and "verified_t_s" in ended_by and "t_s" in ended_by:
+        suspect = [ended_by["verified_t_s"], ended_by["t_s"]]
+        try:
+            marked = flag_suspect_rows(log.path, *suspect)
+            if marked:
+                log.flag_rows["suspect"] = marked
+        except OSError as error:  # the rows are on disk as written; the span is in the summary
+            _say(f"run_tail: could not mark the suspect rows in {log.path}: {error.strerror or error}", err=True)
     if status != "completed":
         _say(f"run_tail: {status}: {message}; {torque}; {log.count} samples kept in "
              f"{folder / 'samples.csv'}", err=True)
@@ -755,10 +789,11 @@ def _run_validated(args, rig, species, source, emulators, stop):
     summary["exit_code"] = EXIT_CODES[status]
     summary["emulated"] = metadata["emulated"]
     summary["torque_off"] = {"acknowledged_by": sorted(bus.torque_off_ids),
-                             "all_acknowledged": bus.torque_off_acknowledged}
+                             "all_acknowledged": bus.torque_off_acknowledged,
+                             "states": {str(i): state for i, state in bus.torque_states().items()}}
     summary["faults"] = {"ended_by": ended_by, "rows_flagged": dict(log.flag_rows)}
-    if ended_by and ended_by.get("kind") == "limp" and "verified_t_s" in ended_by:
-        summary["faults"]["suspect_rows_t_s"] = [ended_by["verified_t_s"], ended_by["t_s"]]
+    if suspect is not None:
+        summary["faults"]["suspect_rows_t_s"] = suspect
     summary["load_cell"] = monitor.report() if monitor is not None else None
     summary["bus"] = {"cycles": bus.cycles, "failed_cycles": bus.failed_cycles, "retries": bus.retries,
                       "stale_replies_discarded": bus.stale_replies,
@@ -778,17 +813,12 @@ def _write_summary(summary, folder, stamp):
     first_error = None
     for path in (folder / "summary.json", pathlib.Path(tempfile.gettempdir()) / f"fishdrake-summary-{stamp}.json"):
         try:
-            with open(path, "w") as f:
-                f.write(text)
+            write_text_atomic(path, text)
             if first_error is not None:
                 _say(f"run_tail: summary.json could not be written in {folder} ({first_error}); written to {path}")
             return str(path)
         except OSError as error:
-            first_error = first_error or (error.strerror or str(error))
-            try:
-                path.unlink()
-            except OSError:
-                pass
+            first_error = first_error or (error.strerror or str(error))  # the old file (if any) is intact
     _say(f"run_tail: summary.json could not be written anywhere ({first_error}); it is only in the output below")
     return None
 
