@@ -346,9 +346,9 @@ def refit_main():
     if args.dry_run:
         print(text)
         return
-    temporary = path.with_suffix(".yaml.tmp")
-    temporary.write_text(text)
-    temporary.replace(path)
+    from fishdrake.atomic_io import write_text_atomic
+
+    write_text_atomic(path, text)
     load_table.cache_clear()
     print(f"wrote {path}")
 

@@ -63,7 +63,9 @@ class RunLogs:
             header += column_names(name, data.shape[1])
             columns.append(data)
         table = np.concatenate(columns, axis=1)
-        with open(path, "w", newline="") as f:
+        from fishdrake.atomic_io import open_atomic
+
+        with open_atomic(path, newline="") as f:  # the old file or the new one, whole
             writer = csv.writer(f)
             writer.writerow(header)
             writer.writerows(np.round(table, 9).tolist())
