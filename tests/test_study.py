@@ -104,7 +104,7 @@ def test_small_optimization_finds_a_drivable_design_where_the_wave_is_not():
     assert result.drivable.feasible
     assert result.drivable.peak_speed_rad_s.max() <= 4.82 * (1 + 1e-6)
     assert result.drivable.lengths_m.sum() == pytest.approx(0.25254, rel=1e-9)
-    assert result.drivable.lengths_m.min() >= 0.0465 - 1e-12
+    assert result.drivable.lengths_m.min() >= 0.061 - 1e-12  # the default minimum joint pitch
     assert "CANNOT DRIVE" in format_study([result])
 
 
@@ -141,6 +141,11 @@ def test_a_non_solution_status_is_a_visible_warning():
 def test_the_table_states_the_fin_link_minimum_beside_optimize_links():
     result = optimize_design("trevally", 2, samples=16, max_iterations=8, pareto_fractions=(), speed_design=False)
     text = format_study([result])
+    assert "links ≥ 61.0 mm (the minimum joint pitch" in text and "fin link ≥ 61.0 mm" in text
+    # At the servo's case length the fin link's own minimum, the chord and its shell, shows.
+    result = optimize_design("trevally", 2, samples=16, max_iterations=8, pareto_fractions=(), speed_design=False,
+                             min_link_length_m=0.0465)
+    text = format_study([result])
     assert "links ≥ 46.5 mm" in text and "fin link ≥ 51.5 mm" in text
 
 
@@ -150,12 +155,14 @@ def two_link_front():
 
 
 def test_the_study_reads_thrust_with_the_species_fitted_virtual_mass(two_link_front):
-    # The m `fishdrake simulate` uses for the species (its shipped scenario), not eq. (21)'s
+    # The m `fishdrake simulate` uses for the species (its shipped scenario: the joint fit of the
+    # three species' added-mass coefficient, calibration.yaml), not eq. (21)'s C_m = 1.
     from fishdrake.scenario import load_scenario
+    from fishdrake.station import virtual_mass_from
 
-    assert two_link_front.virtual_mass_kg_m == load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
-    assert "shipped trevally scenario" in two_link_front.virtual_mass_source
-    shipped = load_scenario(scenario_name="trevally").hydro.virtual_mass_kg_m
+    shipped = virtual_mass_from(load_scenario(scenario_name="trevally"))
+    assert two_link_front.virtual_mass_kg_m == pytest.approx(shipped, rel=1e-12)
+    assert "joint fit" in two_link_front.virtual_mass_source
     assert f"trevally {shipped:.4g} kg/m" in format_study([two_link_front])
 
 
@@ -168,9 +175,17 @@ def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
         assert np.all(d.lengths_m >= r.lower_bounds_m - 1e-12)
         assert np.all(d.drive.amplitudes_rad <= np.deg2rad(60.0) + 1e-9)
         assert low * (1 - 1e-9) <= d.frequency_hz <= high * (1 + 1e-9)
-        assert d.check.feasible and d.check.peak_motor_duty.max() <= 1 + 1e-6
+        # Every design leaves the default 10 % of the motor line unused.
+        assert d.check.feasible and d.check.peak_motor_duty.max() <= 0.9 * (1 + 1e-6) and d.line_margin == 0.1
     bounded = [d for d in r.front if np.isfinite(d.s_sum_bound_m2)]
-    assert len(bounded) == 2 and not np.isfinite(r.front[-1].s_sum_bound_m2)
+    # The two fractions' bounds and the budget's, 1.5 × the S_sum optimum's S_sum (as explored:
+    # its polish on the servos' full response moves it by less than 1e-3).
+    assert len(bounded) == 3 and not np.isfinite(r.front[-1].s_sum_bound_m2)
+    budget = r.budget_design.s_sum_bound_m2
+    assert budget == r.s_sum_budget_m2 == pytest.approx(1.5 * r.s_sum_design.check.s_sum_m2, rel=1e-3)
+    s_min = budget / 1.5
+    quarter, half = sorted(d.s_sum_bound_m2 for d in bounded if d is not r.budget_design)
+    assert (half - s_min) == pytest.approx(2 * (quarter - s_min), rel=1e-9)  # fractions 0.25 and 0.5 of one span
     for d in bounded:
         assert d.check.s_sum_m2 <= d.s_sum_bound_m2 * (1 + 1e-6)
     thrusts = [d.check.mean_thrust_n for d in [r.s_sum_design, *r.front]]
@@ -186,9 +201,10 @@ def test_what_binds_is_what_is_at_its_bound(two_link_front):
         # 256 samples hold the solver's 16 (both start at t = 0): the peak there is at least theirs.
         duty = check_drive(d.lengths_m, d.drive, samples=256).peak_motor_duty
         for j in range(2):
+            usable = d.line_bound * (1 - d.line_margin)  # the sampled bound on the line less its margin
             if f"motor line, joint {j + 1}" in d.binding:
-                assert duty[j] >= d.line_bound * (1 - 1e-3) - 1e-9
-            if duty[j] < 0.9 * d.line_bound:
+                assert duty[j] >= usable * (1 - 1e-3) - 1e-9
+            if duty[j] < 0.9 * usable:
                 assert f"motor line, joint {j + 1}" not in d.binding
         at_max = abs(d.frequency_hz - r.frequency_bounds_hz[1]) <= 1e-3 * r.frequency_bounds_hz[1]
         assert ("frequency max" in d.binding) == (at_max and d.objective != "S_sum")
@@ -222,7 +238,7 @@ def test_the_optimum_is_drivable_on_the_multibody_plant_too(two_link_front):
     # Lengths are rounded to 6 digits in the URDF's joint origins: 1e-5 of the peak torque.
     assert np.max(np.abs(tau_plant - tau_planar)) <= 1e-5 * np.max(np.abs(tau_plant))
     duty = np.max(np.abs(tau_plant) / 4.1 + np.abs(trajectory.v) / 4.82, axis=0)
-    assert duty.max() <= 1 + 1e-4
+    assert duty.max() <= (1 - d.line_margin) * (1 + 1e-4)
 
 
 def test_one_optimum_in_the_swim_diagram(two_link_front):
@@ -430,10 +446,12 @@ def test_one_newton_step_from_the_fixed_point_stays_on_it():
 
     lengths = np.array([0.0465, 0.0735, 0.1325])
     loads = PlanarTail(lengths)
-    drive = HarmonicDrive([0.2, 0.25, 0.3], [0.0, -0.8, -1.6], 0.8)  # motor duty 0.3: each step contracts ~0.25
+    # Motor duty 0.46: each step contracts ~0.25 (at 0.8 Hz, under the joint fit's m since the
+    # model issue, the servos' higher harmonics were only 0.75 mrad).
+    drive = HarmonicDrive([0.2, 0.25, 0.3], [0.0, -0.8, -1.6], 1.1)
     t = harmonic_trajectory(drive, 32)
-    psi = 2 * np.pi * 0.8 * t.times
-    args = (lengths, t.q, t.v, t.vdot, psi, 0.8, loads.params, default_gains(3))
+    psi = 2 * np.pi * 1.1 * t.times
+    args = (lengths, t.q, t.v, t.vdot, psi, 1.1, loads.params, default_gains(3))
     fixed = servo_response(*args, iterations=20)[0]
     start = response_harmonics(*args, iterations=20)
     warm = servo_response(*args, iterations=1, start=start)[0]
@@ -521,3 +539,166 @@ def test_a_design_is_solved_on_one_blas_thread_wherever_it_runs(monkeypatch):
     assert result.infeasible_reason.startswith("stopped by the test")
     assert seen and all(count == 1 for count in seen)
     assert {info["filepath"]: info["num_threads"] for info in threadpool_info()} == before
+
+
+# ----------------------------------------------------------------------------- the answer a builder can act on
+
+
+def test_the_front_gets_a_point_at_the_budget_unless_the_unbounded_optimum_is_within_it():
+    from fishdrake.study.solve import front_bounds
+
+    bounds, budget = front_bounds(100.0, 1000.0, (0.5, 0.02), 1.5)
+    assert budget == 150.0 and bounds == pytest.approx([118.0, 150.0, 550.0])
+    bounds, budget = front_bounds(100.0, 140.0, (0.5,), 1.5)  # the unbounded optimum is within 1.5 × 100
+    assert budget is None and bounds == pytest.approx([120.0])
+    with pytest.raises(ValueError, match="s_sum_budget_factor = 0.8"):
+        optimize_design("trevally", 2, s_sum_budget_factor=0.8)
+
+
+def test_the_motor_line_margin_and_the_minimum_pitch_are_checked_and_bind():
+    from fishdrake.study import lower_link_bounds
+
+    with pytest.raises(ValueError, match=r"line_margin = 1\.0 must be in \[0, 1\)"):
+        ServoLimits(line_margin=1.0)
+    with pytest.raises(ValueError, match="0.04 m: the minimum joint pitch must be at least the XM430's case length"):
+        lower_link_bounds(3, 0.04)
+    # A drive at 0.95 of the line (the thesis's trevally drive sped up) is off the line less its margin.
+    drive = HarmonicDrive.from_degrees([17.6, 17.0, 39.0], [-23.0, -35.0, -30.0], 0.75)
+    duty = check_drive((0.10752, 0.07756, 0.06746), drive, ServoLimits(line_margin=0.0)).peak_motor_duty.max()
+    fast = HarmonicDrive(drive.amplitudes_rad, drive.phases_rad, 0.75 * 0.95 / duty)
+    strict = check_drive((0.10752, 0.07756, 0.06746), fast)
+    loose = check_drive((0.10752, 0.07756, 0.06746), fast, ServoLimits(line_margin=0.0))
+    assert loose.feasible and not strict.feasible and "> 0.9 (the line less its 10 % margin)" in strict.reason
+    assert strict.peak_motor_duty.max() == pytest.approx(loose.peak_motor_duty.max())  # always of the full line
+    # 61 mm pitches: four trevally links fit in its 252.5 mm tail (3 × 61 + 61 = 244), five do not.
+    assert optimize_design("trevally", 5, optimize_drive=False).infeasible_reason.startswith("5 links need at least "
+                                                                                              "305.0 mm")
+    assert optimize_design("trevally", 4, optimize_drive=False, samples=16).fits
+
+
+def test_the_recommendation_is_the_most_thrust_within_the_budget(two_link_front):
+    from fishdrake.study import recommended_designs
+
+    r = two_link_front
+    ((row, d),) = recommended_designs([r])
+    within = [x for x in r.designs if x.verdict == "ok" and x.check.s_sum_m2 <= 1.5 * r.s_sum_design.check.s_sum_m2
+              * (1 + 1e-6)]
+    assert d.check.s_sum_m2 <= r.s_sum_budget_m2 * (1 + 1e-6)
+    assert d.check.mean_thrust_n == max(x.check.mean_thrust_n for x in within)
+    # The unbounded thrust optimum has more thrust and is not the answer: it is far outside the budget.
+    assert r.front[-1].check.mean_thrust_n > d.check.mean_thrust_n
+    assert r.front[-1].check.s_sum_m2 > 3 * r.s_sum_budget_m2
+    text = format_study([r])
+    assert "S_sum ≤ 1.5 × the S_sum optimum's at the same N" in text and "motor-line margin: 10 %" in text
+    assert "minimum joint pitch: 61 mm" in text
+
+
+def test_the_answer_s_sensitivities_move_the_bound_they_name(two_link_front):
+    r = two_link_front
+    margin, pitch = r.sensitivity
+    assert margin.perturbation == "line margin 15 %" and pitch.perturbation == "minimum pitch 66 mm"
+    assert margin.check.peak_motor_duty.max() <= 0.85 * (1 + 1e-6) and margin.line_margin == pytest.approx(0.15)
+    assert pitch.check.lengths_m.min() >= 0.066 - 1e-12
+    for d in (margin, pitch):  # at the same budget
+        assert d.s_sum_bound_m2 == r.s_sum_budget_m2 and d.check.s_sum_m2 <= r.s_sum_budget_m2 * (1 + 1e-6)
+    # The budget point runs at the motor line less its margin: a wider margin costs thrust.
+    assert any(name.startswith("motor line") for name in r.budget_design.binding)
+    assert margin.check.mean_thrust_n < r.budget_design.check.mean_thrust_n
+
+
+def _with_amplitudes(design, degrees, thrust_n=None):
+    import dataclasses
+
+    drive = HarmonicDrive.from_degrees(degrees, [0.0] * len(degrees), design.frequency_hz)
+    lengths = np.full(len(degrees), 0.25254 / len(degrees))
+    check = dataclasses.replace(design.check, lengths_m=lengths, mean_thrust_n=thrust_n or design.check.mean_thrust_n)
+    return dataclasses.replace(design, drive=drive, check=check)
+
+
+def test_a_design_with_an_idle_joint_is_never_the_answer_over_the_smaller_tail(two_link_front):
+    import dataclasses
+
+    from fishdrake.study import effective_links, idle_joints, links_paragraph, recommended_designs
+
+    r2 = two_link_front
+    d2 = recommended_designs([r2])[0][1]
+    # Three links whose first joint moves 1.8° (below the 3° threshold) and more thrust than the two.
+    d3 = _with_amplitudes(d2, [1.8, 20.0, 30.0], thrust_n=1.2 * d2.check.mean_thrust_n)
+    assert idle_joints(d3) == (1,) and effective_links(d3) == 2
+    assert idle_joints(d3, np.deg2rad(1.0)) == ()
+    r3 = dataclasses.replace(r2, num_links=3, s_sum_design=_with_amplitudes(r2.s_sum_design, [1.0, 5.0, 5.0]),
+                             front=[d3], speed_design=None, sensitivity=[])
+    (text,) = links_paragraph([r2, r3])
+    assert "N = 3:" in text and "(in effect 2 links)" in text and "build N = 2" in text
+    assert "N = 3 only more with idle joints" in text
+    # With a threshold below its motion, the three-link tail is the answer.
+    (text,) = links_paragraph([r2, r3], idle_threshold_rad=np.deg2rad(1.0))
+    assert "build N = 3" in text
+    # Within one N, a design with no idle joint is preferred to a stronger one with an idle joint.
+    strong_idle = _with_amplitudes(d2, [1.0, 30.0], thrust_n=2 * d2.check.mean_thrust_n)
+    row = dataclasses.replace(r2, front=[strong_idle, d2], speed_design=None)
+    assert recommended_designs([row])[0][1] is d2
+
+
+def test_the_knee_is_the_point_farthest_above_the_front_s_chord(two_link_front):
+    import dataclasses
+
+    from fishdrake.study import front_knee
+
+    d = two_link_front.s_sum_design
+
+    def point(s, t):
+        return dataclasses.replace(d, check=dataclasses.replace(d.check, s_sum_m2=s, mean_thrust_n=t))
+
+    # Scaled: s = 0, 0.25, 0.5, 1 and t = 0, 0.8, 0.9, 1: the lift above the chord 0, 0.55, 0.4, 0.
+    front = [point(2e-3, 0.164), point(3e-3, 0.182), point(5e-3, 0.2)]
+    row = dataclasses.replace(two_link_front, s_sum_design=point(1e-3, 0.02), front=front)
+    assert front_knee(row) is front[0]
+
+
+def test_the_calibration_band_is_the_thrust_linear_in_m_at_the_same_motion(two_link_front):
+    from fishdrake.calibration_table import coefficient_for, eq21_mass_per_coefficient
+    from fishdrake.study import calibration_virtual_masses
+
+    r = two_link_front
+    labels, masses = calibration_virtual_masses()
+    unit = eq21_mass_per_coefficient(0.1886, 997.0)
+    assert labels == ("joint fit", "trevally's fit", "butterfish's fit", "boxfish's fit")
+    assert masses[3] == pytest.approx(coefficient_for(HydroConfig(), "boxfish", "per_species")[0] * unit)
+    assert r.virtual_mass_kg_m == pytest.approx(masses[0], rel=1e-12)  # the study's m is the joint fit
+    for d in r.designs:
+        # eq. (20): T̄ = m/2 mean(v²) at the same tip motion.
+        assert d.band_thrust_n == pytest.approx(d.check.mean_thrust_n * masses / masses[0], rel=1e-9)
+        assert d.band_speed_m_s[0] == pytest.approx(d.check.speed_m_s, rel=1e-9)
+
+
+def test_the_tip_rms_velocity_and_where_a_fit_is_extrapolated(two_link_front):
+    import dataclasses
+
+    from fishdrake.species import get_species
+    from fishdrake.study.answer import fit_note
+
+    # The boxfish's Table 5.1 drive moves its caudal joint alone: ẏ_tip = A ω L₃ cos(ωt) cos(A sin ωt).
+    box = get_species("boxfish").drive
+    lengths = (0.10752, 0.07756, 0.06746)
+    a, w = np.deg2rad(20.0), 2 * np.pi * 0.55
+    t = np.linspace(0.0, 1 / 0.55, 4001)[:-1]
+    expected = np.sqrt(np.mean((a * w * lengths[2] * np.cos(w * t) * np.cos(a * np.sin(w * t))) ** 2))
+    assert check_drive(lengths, box, samples=256).tip_rms_m_s == pytest.approx(expected, rel=1e-9)
+    d = two_link_front.s_sum_design
+    r = dataclasses.replace(two_link_front, fitted_tip_rms_m_s=d.check.tip_rms_m_s / 2.0)
+    assert fit_note(r, d) == "EXTRAPOLATED ×2.00"
+    r = dataclasses.replace(two_link_front, fitted_tip_rms_m_s=d.check.tip_rms_m_s / 1.2)
+    assert fit_note(r, d) == "within (×1.20)"
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--line-margin", "100"], ["--line-margin 100.0", "[0, 100) per cent"]),
+    (["--min-pitch", "40"], ["--min-pitch 40.0 mm", "≥ 46.5 mm"]),
+    (["--s-sum-budget", "1"], ["--s-sum-budget 1.0", "multiple > 1"]),
+    (["--idle-threshold", "-1"], ["--idle-threshold -1.0", "[0, 90)"]),
+])
+def test_study_links_refuses_bad_margins_pitches_budgets_and_thresholds(capsys, tmp_path, argv, words):
+    code, out, err = _cli(capsys, "study", "links", "--workers", "0", "--quiet", "--out", str(tmp_path / "x"), *argv)
+    assert code == 2 and all(w in err for w in words), err
+    assert not (tmp_path / "x").exists()  # refused before any work

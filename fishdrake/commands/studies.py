@@ -143,7 +143,8 @@ def parse_factor_range(text, flag="--frequency-factors"):
 
 def _study_links_options(args):
     """The link study's options from the command line, every value checked before any work."""
-    from fishdrake.study import DEFAULT_MAJOR_ITERATIONS, ServoLimits
+    from fishdrake.study import (DEFAULT_IDLE_JOINT_RAD, DEFAULT_LINE_MARGIN, DEFAULT_MAJOR_ITERATIONS,
+                                 DEFAULT_MIN_JOINT_PITCH_M, DEFAULT_S_SUM_BUDGET_FACTOR, ServoLimits)
 
     if args.links is not None:
         raise ValueError(f"--links {args.links!r}: --links is link lengths in mm (as in `fishdrake waves`); give "
@@ -163,7 +164,21 @@ def _study_links_options(args):
     if not np.isfinite(args.max_heading) or not 0 < args.max_heading < 90:
         raise ValueError(f"--max-heading {args.max_heading!r}: must be in (0, 90) degrees")
     _positive_duration(args.validation_duration, "--validation-duration")
-    options = dict(limits=ServoLimits(), frequency_hz=args.frequency, samples=args.samples,
+    if not np.isfinite(args.line_margin) or not 0 <= args.line_margin < 100:
+        raise ValueError(f"--line-margin {args.line_margin!r}: the share of the motor line left unused must be in "
+                         f"[0, 100) per cent (default {DEFAULT_LINE_MARGIN * 100:g})")
+    if not np.isfinite(args.min_pitch) or args.min_pitch < 46.5:
+        raise ValueError(f"--min-pitch {args.min_pitch!r} mm: the minimum joint pitch must be ≥ 46.5 mm, the XM430's "
+                         f"case length (default {DEFAULT_MIN_JOINT_PITCH_M * 1e3:g} mm)")
+    if not np.isfinite(args.s_sum_budget) or args.s_sum_budget <= 1:
+        raise ValueError(f"--s-sum-budget {args.s_sum_budget!r}: the budget is a multiple > 1 of the S_sum optimum's "
+                         f"S_sum at each N (default {DEFAULT_S_SUM_BUDGET_FACTOR:g})")
+    if not np.isfinite(args.idle_threshold) or not 0 <= args.idle_threshold < 90:
+        raise ValueError(f"--idle-threshold {args.idle_threshold!r}: a joint moving less than this many degrees is "
+                         f"idle; must be in [0, 90) (default {np.rad2deg(DEFAULT_IDLE_JOINT_RAD):g})")
+    options = dict(limits=ServoLimits(line_margin=args.line_margin / 100), frequency_hz=args.frequency,
+                   samples=args.samples, min_link_length_m=args.min_pitch * 1e-3,
+                   s_sum_budget_factor=args.s_sum_budget,
                    virtual_mass_kg_m=args.virtual_mass, frequency_factors=factors,
                    max_heading_rad=float(np.deg2rad(args.max_heading)),
                    max_iterations=DEFAULT_MAJOR_ITERATIONS if args.iterations is None else args.iterations)
@@ -184,10 +199,13 @@ def _study_links_run(args, names, counts, options, out, executor):
     from tqdm import tqdm
 
     from fishdrake.study import DEFAULT_PARETO_FRACTIONS, link_study, solve_count, validate_study
+    from fishdrake.study.solve import DEFAULT_RANDOM_STARTS
     from fishdrake.study.solve import polishes
 
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
-                             options.get("speed_design", True), polished=polishes(options))
+                             options.get("speed_design", True), polished=polishes(options),
+                             budget=options.get("s_sum_budget_factor") is not None,
+                             starts=options.get("random_starts_per_point", DEFAULT_RANDOM_STARTS))
     with tqdm(total=len(names) * len(counts) * per_design, desc="link study", unit="solve", file=sys.stderr,
               disable=args.quiet, dynamic_ncols=True) as bar:
         results = link_study(names, counts, solve_progress=bar, executor=executor, store=out / "designs.jsonl",
@@ -208,10 +226,12 @@ def _study_links_report(args, results, out, options, partial=False):
     limits, factors = options["limits"], options["frequency_factors"]
     frequency = "each species' drive frequency" if args.frequency is None else f"{args.frequency:g} Hz"
     title = (f"link-length study under the XM430-W350 limits (stall {limits.torque_nm} N·m, no-load "
-             f"{limits.speed_rad_s:.2f} rad/s) at {frequency}; pinned base, {args.samples} samples per period")
+             f"{limits.speed_rad_s:.2f} rad/s, {limits.line_margin * 100:g} % of the motor line left as margin) at "
+             f"{frequency}; pinned base, joint pitch ≥ {args.min_pitch:g} mm, S_sum budget {args.s_sum_budget:g} × "
+             f"the S_sum optimum, {args.samples} samples per period")
     if partial:
         title = "PARTIAL (interrupted: finished designs only) " + title
-    print(format_study(results, title=title))
+    print(format_study(results, title=title, idle_threshold_rad=float(np.deg2rad(args.idle_threshold))))
     for r in results:
         if r.fits:
             print(f"{r.species}, N = {r.num_links}: {r.solver} {r.solver_status}, "
@@ -342,6 +362,18 @@ def register(subparsers):
                        help="SNOPT major-iteration limit (default: fishdrake.study.DEFAULT_MAJOR_ITERATIONS, 300)")
     links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: the species' "
                        "fitted value, as simulate uses; eq. 21 if it has none)")
+    links.add_argument("--line-margin", type=float, default=10.0, metavar="PERCENT",
+                       help="share of the XM430's torque–speed line every design leaves unused, for a warm servo or "
+                            "a sagging supply [%%] (default 10)")
+    links.add_argument("--min-pitch", type=float, default=61.0, metavar="MM",
+                       help="minimum joint pitch, axis to axis [mm] (default 61: the 46.5 mm case and half its "
+                            "28.5 mm width for the hinge; ≥ 46.5)")
+    links.add_argument("--s-sum-budget", type=float, default=1.5, metavar="FACTOR",
+                       help="the recommendation's biomimicry budget: S_sum ≤ FACTOR × the S_sum optimum at each N "
+                            "(default 1.5)")
+    links.add_argument("--idle-threshold", type=float, default=3.0, metavar="DEG",
+                       help="a joint moving less than this is idle: the design is in effect a smaller tail "
+                            "(default 3°)")
     links.add_argument("--no-front", action="store_true",
                        help="only the S_sum designs (no thrust front, no speed optimum)")
     links.add_argument("--validate", action="store_true",

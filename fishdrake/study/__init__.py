@@ -86,19 +86,23 @@ from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
 from fishdrake.study.measures import (LINE_TOLERANCE, DesignCheck, JointTrajectory, chain_s_sum, check_drive,
                                       check_trajectory, driven_s_sum, driven_s_sum_gradient, harmonic_trajectory,
                                       shape_drive, wave_trajectory)
-from fishdrake.study.models import PlanarTail, ServoLimits, TailLoads, study_virtual_mass, water_params
+from fishdrake.study.models import (DEFAULT_LINE_MARGIN, PlanarTail, ServoLimits, TailLoads, calibration_virtual_masses,
+                                   study_virtual_mass, water_params)
 from fishdrake.study.plots import plot_front, plot_study
 from fishdrake.study.problem import (ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS,
-                                     DEFAULT_JOINT_RANGE_RAD, DEFAULT_MAX_HEADING_RAD, LAST_LINK_SHELL_M,
+                                     DEFAULT_JOINT_RANGE_RAD, DEFAULT_MAX_HEADING_RAD, DEFAULT_MIN_JOINT_PITCH_M,
+                                     LAST_LINK_SHELL_M,
                                      LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem, binding_constraints,
                                      kinematic_optimum, lower_link_bounds)
 from fishdrake.study.report import format_answer, format_study, front_table, short_binding, study_table, validation_table
 from fishdrake.study.solve import (CHECK_OVERSAMPLING, DEFAULT_MAJOR_ITERATIONS, DEFAULT_PARETO_FRACTIONS,
+                                   DEFAULT_S_SUM_BUDGET_FACTOR, SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M,
                                    LINE_RETRIES, STUDY_LINK_COUNTS, link_study, optimize_design, solve_count)
 from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validation_gains, VALIDATION_BODY_GAINS, VALIDATION_TIP_GAINS,
                                         VALIDATION_TOLERANCE, Validation, validate_design, validate_study,
                                         validation_scenario)
-from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, recommended_designs, recommended_table
+from fishdrake.study.answer import (DEFAULT_IDLE_JOINT_RAD, DEFAULT_RECOMMENDATION, EXTRAPOLATION_FACTOR, effective_links,
+                                   front_knee, idle_joints, links_paragraph, recommended_designs, recommended_table)
 from fishdrake.study.records import (design_rows, from_record, stored_study, to_record, validation_rows,
                                      write_outputs)
 from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, command_phasor,
@@ -106,6 +110,9 @@ from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFA
                                         si_gains)
 
 __all__ = [
+    "DEFAULT_IDLE_JOINT_RAD", "DEFAULT_LINE_MARGIN", "DEFAULT_MIN_JOINT_PITCH_M", "DEFAULT_S_SUM_BUDGET_FACTOR",
+    "EXTRAPOLATION_FACTOR", "SENSITIVITY_MARGIN_STEP", "SENSITIVITY_PITCH_STEP_M", "calibration_virtual_masses",
+    "effective_links", "front_knee", "idle_joints",
     "ACTIVE_TOLERANCE", "BACK_EMF_NM_S", "CHECK_OVERSAMPLING", "CONSTRAINT_TORQUE_FRACTION", "DEFAULT_BODY_GAINS",
     "DEFAULT_FREQUENCY_FACTORS", "DEFAULT_JOINT_RANGE_RAD", "DEFAULT_MAJOR_ITERATIONS", "DEFAULT_MAX_HEADING_RAD",
     "DEFAULT_PARETO_FRACTIONS", "DEFAULT_RECOMMENDATION", "DEFAULT_TIP_GAINS", "DEFAULT_VALIDATION_DURATION_S",

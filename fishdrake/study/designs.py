@@ -42,6 +42,10 @@ class OptimalDesign:
     command: HarmonicDrive = None  # the goal positions sent to the servos (None: the motion itself, no servo model)
     gains: tuple = ()  # (P, I, D) per joint the command is for (Dynamixel units)
     command_residual: np.ndarray = None  # per joint: the effort's harmonics the one-harmonic command leaves out
+    line_margin: float = 0.0  # the share of the motor line the design was held off (ServoLimits.line_margin)
+    perturbation: str = ""  # a sensitivity re-solve: what was changed ("" for the study's own optima)
+    band_thrust_n: np.ndarray = None  # Lighthill's mean thrust under each calibration (DesignResult.band_labels)
+    band_speed_m_s: np.ndarray = None  # the speed under each calibration, the motion held fixed
 
     @property
     def sent(self):
@@ -97,6 +101,26 @@ class DesignResult:
     frequency_bounds_hz: tuple = ()
     virtual_mass_kg_m: float = math.nan  # the Lighthill m the thrust and torques used
     virtual_mass_source: str = ""  # study_virtual_mass: given, the species' fitted value, or eq. (21)
+    s_sum_budget_m2: float = math.inf  # the biomimicry budget: the front's point at budget × the S_sum optimum's
+    s_sum_budget_factor: float = math.nan  # that budget over the S_sum optimum's S_sum
+    min_pitch_m: float = math.nan  # the minimum joint pitch the links were held to [m]
+    line_margin: float = math.nan  # the share of the motor line every design leaves unused
+    sensitivity: list = dataclasses.field(default_factory=list)  # the budget point re-solved with a bound moved
+    band_labels: tuple = ()  # the calibrations of the designs' bands (band_thrust_n, band_speed_m_s)
+    band_virtual_masses_kg_m: np.ndarray = None  # their virtual masses m [kg/m]
+    fitted_tip_rms_m_s: float = math.nan  # the tip's RMS lateral velocity of the drive the species' fit is on
+
+    @property
+    def budget_design(self):
+        """The front's point at the S_sum budget (the unbounded end when the budget does not bind; None
+        without a front)."""
+        if not self.front:
+            return None
+        if np.isfinite(self.s_sum_budget_m2):
+            for d in self.front:
+                if abs(d.s_sum_bound_m2 - self.s_sum_budget_m2) <= 1e-9 * self.s_sum_budget_m2:
+                    return d
+        return self.front[-1]
 
     @property
     def fits(self):

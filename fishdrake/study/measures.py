@@ -117,6 +117,7 @@ class DesignCheck:
     feasible: bool
     reason: str = ""  # why the servos cannot drive it ("" when feasible)
     net_thrust_n: float = math.nan  # Lighthill's mean minus the panels' mean drag along x (the load cell's mean)
+    tip_rms_m_s: float = math.nan  # the tip's RMS lateral velocity [m/s] (what eq. 20's thrust is quadratic in)
 
 
 def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan, swim=None):
@@ -141,10 +142,14 @@ def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan,
             reasons.append(f"joint {i + 1} torque {peak_tau[i]:.2f} N·m > {limits.torque_nm:.2f} N·m stall")
         if peak_speed[i] > limits.speed_rad_s:
             reasons.append(f"joint {i + 1} speed {peak_speed[i]:.2f} rad/s > {limits.speed_rad_s:.2f} rad/s no-load")
-        if peak_tau[i] <= limits.torque_nm and peak_speed[i] <= limits.speed_rad_s and duty[i] > 1 + LINE_TOLERANCE:
-            reasons.append(f"joint {i + 1} beyond the motor line: |τ|/τ_stall + |ω|/ω₀ = {duty[i]:.3f} > 1")
+        if peak_tau[i] <= limits.torque_nm and peak_speed[i] <= limits.speed_rad_s and \
+                duty[i] > limits.usable_line * (1 + LINE_TOLERANCE):
+            margin = "" if limits.line_margin == 0 else f" (the line less its {limits.line_margin * 100:g} % margin)"
+            reasons.append(f"joint {i + 1} beyond the motor line: |τ|/τ_stall + |ω|/ω₀ = {duty[i]:.3f} > "
+                           f"{limits.usable_line:g}{margin}")
+    tip_rms = float(np.sqrt(np.mean(np.square(value_of(chain.tip_lateral_velocity)))))
     return DesignCheck(np.asarray(loads.design.link_lengths_m), s_sum_m2, peak_tau, peak_speed, duty, thrust, speed,
-                       not reasons, "; ".join(reasons), net)
+                       not reasons, "; ".join(reasons), net, tip_rms)
 
 
 def shape_drive(drive, wave):

@@ -28,18 +28,37 @@ from fishdrake.station import drag_panels, virtual_mass_from
 from fishdrake.tail_model import TailDesign, link_name, make_tail_urdf
 
 
+#: The share of the XM430's torque–speed line every design leaves unused: a design may load a
+#: joint to |τ|/τ_stall + |ω|/ω₀ ≤ 1 − this. The thesis is silent; 10 % stands for a warm
+#: servo (the stall torque falls as the winding heats) or a supply sagging from 12 V towards
+#: 11 V (both the stall torque and the no-load speed scale with the voltage: 11/12 = 0.92).
+#: The unbounded designs otherwise sit at 0.99–0.999 of the line, with no margin at all.
+DEFAULT_LINE_MARGIN = 0.10
+
+
 @dataclass(frozen=True)
 class ServoLimits:
-    """The XM430-W350-T's limits at 12 V (ROBOTIS e-Manual specifications)."""
+    """The XM430-W350-T's limits at 12 V (ROBOTIS e-Manual specifications) and the margin a
+    design leaves on its torque–speed line (``line_margin``, DEFAULT_LINE_MARGIN): the
+    reported motor duty is always against the full line, the verdicts against 1 − margin."""
 
     torque_nm: float = servo.STALL_TORQUE_NM  # stall torque [N·m]
     speed_rad_s: float = servo.NO_LOAD_SPEED_RAD_S  # no-load speed [rad/s]
+    line_margin: float = DEFAULT_LINE_MARGIN  # share of the motor line left unused [-], in [0, 1)
 
     def __post_init__(self):
         for name in ("torque_nm", "speed_rad_s"):
             value = getattr(self, name)
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"servo limit {name} = {value!r} must be finite and > 0")
+        if not np.isfinite(self.line_margin) or not 0 <= self.line_margin < 1:
+            raise ValueError(f"line_margin = {self.line_margin!r} must be in [0, 1): the share of the motor line "
+                             f"|τ|/τ_stall + |ω|/ω₀ ≤ 1 a design leaves unused (e.g. 0.1 for 10 %)")
+
+    @property
+    def usable_line(self):
+        """The motor duty a design may reach: 1 − ``line_margin``."""
+        return 1.0 - self.line_margin
 
 
 def tail_setup(link_lengths_m, hydro, virtual_mass_kg_m, design):
@@ -169,3 +188,19 @@ def _virtual_mass(species_name, virtual_mass_kg_m, rho, beta):
     from fishdrake.scenarios import lighthill_virtual_mass
 
     return lighthill_virtual_mass(species_name, TailDesign().fin_width_m, virtual_mass_kg_m, rho, beta)
+
+
+def calibration_virtual_masses(hydro=None, fin_width_m=None):
+    """(labels, m [kg/m]) of the study's calibration band: the added-mass coefficient C_m of
+    the joint fit and of each species' own fit (``calibration_table.coefficient_for``, the
+    shipped table for ``hydro``'s model), each as m = C_m π ρ b²/4 on the built fin (eq. 21)."""
+    from fishdrake.calibration_table import coefficient_for, eq21_mass_per_coefficient
+    from fishdrake.species import SPECIES_NAMES
+
+    hydro = HydroConfig() if hydro is None else hydro
+    unit = eq21_mass_per_coefficient(TailDesign().fin_width_m if fin_width_m is None else fin_width_m,
+                                     hydro.water_density_kg_m3)
+    labels = ["joint fit"] + [f"{name}'s fit" for name in SPECIES_NAMES]
+    coefficients = [coefficient_for(hydro, SPECIES_NAMES[0], "joint")[0]] + [
+        coefficient_for(hydro, name, "per_species")[0] for name in SPECIES_NAMES]
+    return tuple(labels), np.array(coefficients) * unit

@@ -23,6 +23,17 @@ from fishdrake.waves import HarmonicDrive
 DEFAULT_JOINT_RANGE_RAD = np.deg2rad(60.0)
 #: The sampled motor line's bound: |τ|/τ_stall + |ω|/ω₀ ≤ this at the K samples.
 CONSTRAINT_TORQUE_FRACTION = 0.99
+#: XM430-W350 case [m]: 46.5 mm long (along the tail) and 28.5 mm wide (hardware.md).
+XM430_CASE_LENGTH_M, XM430_CASE_WIDTH_M = 0.0465, 0.0285
+#: The shortest joint pitch (joint axis to the next joint axis) a link may have [m]: the next
+#: servo's case (46.5 mm, a lower bound: cases end to end, nothing between them) plus the
+#: clearance of the joint's hinge, half a case width (14.25 mm): the driven link's end turns
+#: about the joint axis inside a half-disc of radius w/2 (a clevis round the horn), so the
+#: axis must stand w/2 clear of the case in front of it for the link to swing through its
+#: range. 46.5 + 14.25 = 60.75 mm, rounded up to 61 mm; the thesis's built links are 67–108 mm
+#: (Table 4.1: 107.52, 77.56, 67.46 mm), its shortest servo-to-servo pitch 77.56 mm. A
+#: parameter (``optimize_design(min_link_length_m=…)``, ``study links --min-pitch``).
+DEFAULT_MIN_JOINT_PITCH_M = 0.061
 #: The last link holds the caudal fin (the simulation's 50 mm chord, TailDesign.fin_chord_m)
 #: and a shell in front of it: it must be longer than the chord by this much [m].
 LAST_LINK_SHELL_M = 0.0015
@@ -53,9 +64,14 @@ S_SUM_SMOOTHING_M = 1e-5
 DEFAULT_MAX_HEADING_RAD = np.deg2rad(75.0)
 
 
-def lower_link_bounds(num_links, min_link_length_m=MIN_LINK_LENGTH_M):
-    """Per-link lower bounds [m]: the servo's length, and for the last link the fin's chord
-    plus a shell (see the module docstring)."""
+def lower_link_bounds(num_links, min_link_length_m=DEFAULT_MIN_JOINT_PITCH_M):
+    """Per-link lower bounds [m]: the minimum joint pitch (DEFAULT_MIN_JOINT_PITCH_M; never
+    below the servo's case length), and for the last link at least the fin's chord plus a
+    shell (see the module docstring)."""
+    if not np.isfinite(min_link_length_m) or min_link_length_m < MIN_LINK_LENGTH_M * (1 - 1e-12):
+        raise ValueError(f"min_link_length_m = {min_link_length_m!r} m: the minimum joint pitch must be at least "
+                         f"the XM430's case length, {MIN_LINK_LENGTH_M * 1e3:.1f} mm (default "
+                         f"{DEFAULT_MIN_JOINT_PITCH_M * 1e3:g} mm, the case and its hinge's clearance)")
     lower = np.full(int(num_links), float(min_link_length_m))
     lower[-1] = max(lower[-1], TailDesign().fin_chord_m + LAST_LINK_SHELL_M)
     return lower
@@ -104,8 +120,8 @@ class DesignProblem:
     φ [rad] (N), f / f_ref (1)), each with its exact Jacobian dz: S_sum (eq. 7) against
     the wave at equal phase of the beat (``driven_s_sum_gradient``; independent of f),
     Lighthill's mean thrust and the net mean thrust (``planar_dynamics``), and the motor
-    line's two faces τ/τ_stall ± ω/ω₀ at K samples of one period (in [−1, 1] on the line
-    |τ|/τ_stall + |ω|/ω₀ ≤ 1). Evaluations are cached by z (the EVALUATION_CACHE_SIZE
+    line's two faces τ/τ_stall ± ω/ω₀ at K samples of one period, as shares of the line less
+    its margin (in [−1, 1] on |τ|/τ_stall + |ω|/ω₀ ≤ 1 − ``limits.line_margin``). Evaluations are cached by z (the EVALUATION_CACHE_SIZE
     latest): the cost and the constraints of one SNOPT iterate share one, and a point
     evaluated again (a solve's start, a restart from its last iterate, the fine check's
     binding constraints at a solution) is read back. ``response_iterations``: the Newton steps of
@@ -137,6 +153,13 @@ class DesignProblem:
         ``start`` (own cache)."""
         other = copy.copy(self)
         other.response_iterations, other.response_start = int(iterations), start
+        other._cache = collections.OrderedDict()
+        return other
+
+    def with_limits(self, limits):
+        """This problem under other servo limits (e.g. another line margin; own cache)."""
+        other = copy.copy(self)
+        other.limits = limits
         other._cache = collections.OrderedDict()
         return other
 
@@ -179,8 +202,9 @@ class DesignProblem:
             q, v, vdot, chain = servo_response(lengths, q, v, vdot, self.psi, frequency, self.params, self.gains,
                                                self.limits.torque_nm / self.limits.speed_rad_s,
                                                iterations=self.response_iterations, start=self.response_start)
-        torque = chain.tau * (1.0 / self.limits.torque_nm)
-        speed = v * (1.0 / self.limits.speed_rad_s)
+        usable = self.limits.usable_line  # the line's faces as shares of the line less its margin
+        torque = chain.tau * (1.0 / (self.limits.torque_nm * usable))
+        speed = v * (1.0 / (self.limits.speed_rad_s * usable))
         line = [torque + speed, torque - speed]  # (K, N) each
         heading = cumsum(q, 1) * (1.0 / self.max_heading_rad)  # γ_i / γ_max, (K, N)
         thrust = mean(chain.thrust, 0)
@@ -195,7 +219,7 @@ class DesignProblem:
             thrust=(float(thrust.value), thrust.deriv.ravel()),
             net_thrust=(float(net.value), net.deriv.ravel()),
             s_sum=(s_sum, np.append(s_grad * self._s_sum_scale, 0.0)),
-            duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): |τ|/τs + |ω|/ω₀
+            duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): (|τ|/τs + |ω|/ω₀)/(1 − margin)
             heading=heading.value.ravel(), heading_jacobian=heading.deriv.reshape(-1, m),
             _surge=(chain.rig_thrust, frequency),  # ``speed``'s inputs
         )

@@ -162,6 +162,7 @@ def design_rows(results):
     command sent to the servos (amplitudes and phases [rad] and [deg], offsets, frequency
     [Hz]) and the motion it produces, the servo gains (Dynamixel P, I, D), the figures and the
     verdict."""
+    from fishdrake.study.answer import effective_links, idle_joints
     from fishdrake.study.servo_model import default_gains
 
     rows = []
@@ -181,7 +182,12 @@ def design_rows(results):
                 net_thrust_n=c.net_thrust_n, speed_m_s=c.speed_m_s, peak_torque_nm=c.peak_torque_nm.tolist(),
                 peak_speed_rad_s=c.peak_speed_rad_s.tolist(), peak_motor_duty=c.peak_motor_duty.tolist(),
                 binding=list(d.binding), solver_status=d.solver_status, solver_success=d.solver_success,
-                verdict=d.verdict, virtual_mass_kg_m=r.virtual_mass_kg_m))
+                verdict=d.verdict, virtual_mass_kg_m=r.virtual_mass_kg_m,
+                s_sum_budget_m2=_finite(r.s_sum_budget_m2), line_margin=d.line_margin, min_pitch_m=_finite(r.min_pitch_m),
+                idle_joints=list(idle_joints(d)), effective_links=effective_links(d), tip_rms_m_s=c.tip_rms_m_s,
+                band_labels=list(r.band_labels),
+                band_thrust_n=None if d.band_thrust_n is None else np.asarray(d.band_thrust_n).tolist(),
+                band_speed_m_s=None if d.band_speed_m_s is None else np.asarray(d.band_speed_m_s).tolist()))
     return rows
 
 

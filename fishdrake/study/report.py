@@ -38,9 +38,10 @@ def study_table(results):
         servo_min, fin_min = min(float(b[:-1].min()) if b.size > 1 else np.inf for b in bounds), \
             max(float(b[-1]) for b in bounds)
         if np.isfinite(servo_min):
-            notes.append(f"links ≥ {servo_min * 1e3:.1f} mm (the servo, as optimize-links) and the fin link ≥ "
-                         f"{fin_min * 1e3:.1f} mm (50 mm fin chord + {LAST_LINK_SHELL_M * 1e3:.1f} mm shell, "
-                         f"which optimize-links does not require)")
+            notes.append(f"links ≥ {servo_min * 1e3:.1f} mm (the minimum joint pitch; optimize-links holds the "
+                         f"46.5 mm case length) and the fin link ≥ {fin_min * 1e3:.1f} mm (the pitch, and at least the "
+                         f"50 mm fin chord + {LAST_LINK_SHELL_M * 1e3:.1f} mm shell, which optimize-links does not "
+                         f"require)")
     notes.append("wave-following: the lengths `fishdrake optimize-links --n-links N --base pinned` finds (joints "
                  "on the wave, S_sum-optimal; optimize-links' default base follows the wave, which the rig's pinned "
                  "first joint cannot); drivable opt.: the joints free to leave the wave under the servos' limits, a "
@@ -140,7 +141,7 @@ def validation_table(results):
     return headers, rows, notes
 
 
-def format_study(results, title=None):
+def format_study(results, title=None, idle_threshold_rad=None):
     from fishdrake.report import format_table
 
     headers, rows, notes = study_table(results)
@@ -155,20 +156,22 @@ def format_study(results, title=None):
     if rows:
         text += "\n\n" + format_table(headers, rows, float_format=".1f", title="the optima in the swim diagram")
         text += "\n" + "\n".join(notes)
-    return text + format_answer(results)
+    return text + format_answer(results, idle_threshold_rad=idle_threshold_rad)
 
 
-def format_answer(results, objective=None):
-    """The "Recommended designs" section: the table and the paragraph on N ("" without optima)."""
+def format_answer(results, objective=None, idle_threshold_rad=None):
+    """The "Recommended designs" section: the table and the paragraph on N ("" without optima);
+    ``idle_threshold_rad``: below it a joint is idle (default ``answer.DEFAULT_IDLE_JOINT_RAD``)."""
     from fishdrake.report import format_table
-    from fishdrake.study.answer import DEFAULT_RECOMMENDATION, links_paragraph, recommended_table
+    from fishdrake.study.answer import DEFAULT_IDLE_JOINT_RAD, DEFAULT_RECOMMENDATION, links_paragraph, recommended_table
 
     objective = DEFAULT_RECOMMENDATION if objective is None else objective
-    headers, rows, notes = recommended_table(results, objective)
-    if not rows and not notes[1:]:
+    idle = DEFAULT_IDLE_JOINT_RAD if idle_threshold_rad is None else idle_threshold_rad
+    headers, rows, notes = recommended_table(results, objective, idle)
+    if not rows and not any(note.endswith("(see the verdicts above)") for note in notes):
         return ""
     text = "\n\nRecommended designs\n" + format_table(headers, rows, float_format=".3g") + "\n" + "\n".join(notes)
-    paragraph = links_paragraph(results, objective)
+    paragraph = links_paragraph(results, objective, idle)
     if paragraph:
         text += "\n\nHow many links?\n" + "\n".join(paragraph)
     return text

@@ -27,19 +27,30 @@ from fishdrake.kinematics import discretize, fit_first_harmonic, link_error_area
 from fishdrake.linkopt import InfeasibleDesign
 from fishdrake.species import get_species
 from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
-from fishdrake.study.measures import (LINE_TOLERANCE, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
+from fishdrake.study.measures import (LINE_TOLERANCE, check_drive, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
                                       wave_trajectory)
-from fishdrake.study.models import PlanarTail, ServoLimits, study_virtual_mass
+from fishdrake.study.models import PlanarTail, ServoLimits, calibration_virtual_masses, study_virtual_mass
 from fishdrake.study.servo_model import (RESPONSE_ITERATIONS, default_gains, effort_harmonic_residual, servo_command,
                                         servo_response)
 from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
+                                     DEFAULT_MIN_JOINT_PITCH_M,
                                      DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
                                      autodiff_function, binding_constraints, check_options, kinematic_optimum,
                                      lower_link_bounds, project_lengths, scalar_autodiff_function)
-from fishdrake.tail_design import MIN_LINK_LENGTH_M
+from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
 
 STUDY_LINK_COUNTS = (2, 3, 4, 5, 6)
+#: The biomimicry budget the answer is taken at: S_sum ≤ this × the S_sum optimum's at the same
+#: N (the issue's example; the thesis is silent). The front gets a point there (``front_bounds``).
+DEFAULT_S_SUM_BUDGET_FACTOR = 1.5
+#: The sensitivities' steps (``_sensitivities``): the line margin + 5 % of the line, the
+#: minimum joint pitch + 5 mm.
+#: Random starts per front point besides its two neighbours (``random_starts``), and their seed.
+DEFAULT_RANDOM_STARTS = 2
+RANDOM_START_SEED = 28
+SENSITIVITY_MARGIN_STEP = 0.05
+SENSITIVITY_PITCH_STEP_M = 0.005
 #: SNOPT's major-iteration limit: with exact cost gradients the solves end in 10–200 iterations.
 DEFAULT_MAJOR_ITERATIONS = 300
 #: The thrust front's ε-constraints: S_sum ≤ S_min + w (S_∞ − S_min) for each fraction w, with
@@ -277,6 +288,7 @@ class StudySetup:
         binding = binding_constraints(problem, z, lower_z, upper_z, bound, fixed=fixed, line_bound=line_bound)
         return OptimalDesign(objective, bound, drive, check, binding, status, success, links_on_wave=on_wave,
                              line_bound=line_bound, command=command, gains=tuple(self.problem.gains or ()),
+                             line_margin=self.limits.line_margin,
                              command_residual=residual)
 
     def response_trajectory(self, lengths, drive):
@@ -331,7 +343,7 @@ class StudySetup:
                 if success:
                     break
             design = self.finish(z, objective, bound, status, success, fixed, line_bound)
-            peak = float(design.check.peak_motor_duty.max())
+            peak = float(design.check.peak_motor_duty.max()) / self.limits.usable_line  # of the usable line
             if peak <= 1 + LINE_TOLERANCE or attempt == LINE_RETRIES:
                 break
             line_bound *= (1 - 2e-3) / peak
@@ -413,17 +425,38 @@ def _phase_held_bounds(setup, z_base):
     return lo, hi
 
 
-def _front_point(setup, bound, z_start, z_free, previous):
+def random_starts(setup, count, rng):
+    """``count`` random points of the free-frequency problem: lengths uniform on the simplex
+    Σ L = L_tail above their minimums, amplitudes uniform in [0, the joint range], phases
+    uniform in (−π, π] about the bounds' centre, the frequency uniform within its bounds."""
+    n, lo, hi = setup.n, setup.free_lower, setup.free_upper
+    spare = setup.total - setup.lower.sum()
+    starts = []
+    for _ in range(int(count)):
+        lengths = setup.lower + rng.dirichlet(np.ones(n)) * spare
+        amps = rng.uniform(MIN_AMPLITUDE_RAD, setup.amp_max, n)
+        centre = 0.5 * (lo[2 * n:3 * n] + hi[2 * n:3 * n])
+        phases = centre + rng.uniform(-np.pi, np.pi, n)
+        frequency = rng.uniform(lo[3 * n], hi[3 * n]) * setup.problem.f_ref
+        starts.append(setup.problem.pack(lengths, amps, phases, frequency))
+    return starts
+
+
+def _front_point(setup, bound, z_start, z_free, previous, extra_starts=()):
     """Max thrust within S_sum ≤ bound. SNOPT is local: the bound is solved from the previous
-    point of the front and from the unbounded optimum (the front's two neighbours), and the
-    previous point itself (it meets this looser bound) is the fallback; the most thrust within
-    the bound wins. Returns (design, z)."""
+    point of the front and from the unbounded optimum (the front's two neighbours), and from
+    each of ``extra_starts`` (random points, ``random_starts``), and the previous point itself
+    (it meets this looser bound) is the fallback; the most thrust within the bound wins.
+    Returns (design, z)."""
     cap = None  # exploring (polished later): at most EXPLORATION_FRONT_ITERATIONS
     if setup.full_problem is not None and EXPLORATION_FRONT_ITERATIONS is not None:
         cap = min(EXPLORATION_FRONT_ITERATIONS, setup.max_iterations)
     design, z_next, _ = setup.solve("thrust", z_start, setup.free_lower, setup.free_upper, bound, (),
                                     max_iterations=cap)
     options = [(design, z_next)]
+    for z_random in extra_starts:  # from random points too, slowed onto the motor line
+        options.append(setup.solve("thrust", _slowed_onto_line(setup, z_random, setup.free_lower), setup.free_lower,
+                                   setup.free_upper, bound, (), max_iterations=cap)[:2])
     if np.array_equal(z_start, z_free):  # one start: the same solve twice would give the same point
         if setup.on_solve is not None:
             setup.on_solve()  # the bar counts the solve it did not need
@@ -447,9 +480,26 @@ def _front_point(setup, bound, z_start, z_free, previous):
                                        o[0].check.mean_thrust_n * (1 + 1e-6 * o[0].solver_success)))
 
 
-def _thrust_front(setup, result, fractions):
+def front_bounds(s_min, s_unbounded, fractions, budget_factor):
+    """The front's S_sum bounds ε [m²], ascending: s_min + w (s_unbounded − s_min) for each
+    fraction w, and the biomimicry budget ``budget_factor`` × s_min where it lies below the
+    unbounded optimum's S_sum (else that optimum is within the budget). Returns (bounds,
+    the budget's bound or None)."""
+    span = s_unbounded - s_min
+    bounds = [s_min + w * span for w in sorted(fractions)]
+    budget = None
+    if budget_factor is not None and s_min * budget_factor < s_unbounded * (1 - 1e-6):
+        budget = s_min * budget_factor
+        if not any(abs(b - budget) <= 1e-6 * budget for b in bounds):
+            bounds = sorted(bounds + [budget])
+    return bounds, budget
+
+
+def _thrust_front(setup, result, fractions, budget_factor=None, starts=0):
     """The unbounded thrust optimum and the ε-constraint front between it and the S_sum
-    optimum (stored in ``result.front``, ε ascending, the unbounded end last)."""
+    optimum (stored in ``result.front``, ε ascending, the unbounded end last), with a point
+    at the biomimicry budget ``budget_factor`` × the S_sum optimum's S_sum (``front_bounds``;
+    stored as ``result.s_sum_budget_m2``)."""
     n = setup.n
     base_design = result.s_sum_design
     s_min = base_design.check.s_sum_m2
@@ -460,12 +510,17 @@ def _thrust_front(setup, result, fractions):
     unbounded, z_free, _ = setup.solve("thrust", z_base, lo, hi, math.inf, (2 * n,))
     if not fractions:
         return unbounded, z_base
-    span = unbounded.check.s_sum_m2 - s_min
+    bounds, budget = front_bounds(s_min, unbounded.check.s_sum_m2, fractions, budget_factor)
+    result.s_sum_budget_m2 = math.inf if budget is None else budget
+    if budget is None and budget_factor is not None and setup.on_solve is not None:
+        for _ in range(2 + starts + (setup.full_problem is not None)):  # the bar counted the budget point's solves
+            setup.on_solve()
     # From the S_sum optimum, unless a link of it lies exactly on the wave: |h − g| ≡ 0 there
     # is a kink where SNOPT cannot move (the boxfish), so start from the unbounded optimum.
     z_start, previous = (z_free if base_design.links_on_wave else z_base), base_design
-    for fraction in sorted(fractions):
-        design, z_start = _front_point(setup, s_min + fraction * span, z_start, z_free, previous)
+    rng = np.random.default_rng([RANDOM_START_SEED, n, sum(map(ord, result.species))])  # the same starts every run
+    for bound in bounds:
+        design, z_start = _front_point(setup, bound, z_start, z_free, previous, random_starts(setup, starts, rng))
         previous = design
         result.front.append(design)
     # The unbounded optimum is also sought from the loosest bounded one, and the better kept,
@@ -589,6 +644,64 @@ def _polish_result(setup, result, unbounded):
     return None if unbounded is None else _polish(setup, unbounded)
 
 
+def _sensitivities(setup, result, min_pitch_m):
+    """The budget point (``DesignResult.budget_design``) solved again from its own point with
+    the motor-line margin raised by SENSITIVITY_MARGIN_STEP and, apart, the minimum joint pitch
+    raised by SENSITIVITY_PITCH_STEP_M (``result.sensitivity``: the two designs, each with
+    its ``perturbation``; None where the longer pitch leaves no room for N links). Two solves
+    on the full model, warm started (not on the progress bar's count)."""
+    base = result.budget_design
+    if base is None:
+        return
+    bound, n, total = result.s_sum_budget_m2, setup.n, setup.total
+    z = setup.pack_design(base)
+    tick, setup.on_solve = setup.on_solve, None
+    try:
+        margin = min(setup.limits.line_margin + SENSITIVITY_MARGIN_STEP, 0.95)
+        limits = dataclasses.replace(setup.limits, line_margin=margin)
+        harder = dataclasses.replace(setup, problem=setup.problem.with_limits(limits), limits=limits, on_solve=None)
+        design, _, _ = harder.solve("thrust", _slowed_onto_line(harder, z, harder.free_lower), harder.free_lower,
+                                    harder.free_upper, bound, (), from_start_harmonics=True)
+        found = [dataclasses.replace(design, perturbation=f"line margin {margin * 100:g} %")]
+        pitch = min_pitch_m + SENSITIVITY_PITCH_STEP_M
+        lower = lower_link_bounds(n, pitch)
+        if lower.sum() > total * (1 + 1e-12):
+            found.append(None)
+        else:
+            lower_z, free_lower = setup.lower_z.copy(), setup.free_lower.copy()
+            lower_z[:n] = free_lower[:n] = lower / LENGTH_UNIT_M
+            longer = dataclasses.replace(setup, lower=lower, lower_z=lower_z, free_lower=free_lower, on_solve=None)
+            start = np.array(z, dtype=float)
+            start[:n] = project_lengths(start[:n] * LENGTH_UNIT_M, lower, total) / LENGTH_UNIT_M
+            design, _, _ = longer.solve("thrust", _slowed_onto_line(longer, start, free_lower), free_lower,
+                                        longer.free_upper, bound, (), from_start_harmonics=True)
+            found.append(dataclasses.replace(design, perturbation=f"minimum pitch {pitch * 1e3:g} mm"))
+    finally:
+        setup.on_solve = tick
+    result.sensitivity = found
+
+
+def _calibration_bands(setup, result, hydro):
+    """Every design's Lighthill mean thrust and speed under each calibration of the band
+    (``models.calibration_virtual_masses``), the motion held at the study's (the servos'
+    response under the central m: eq. 20's thrust is linear in m at fixed motion; the speed
+    moves with it through the load cell's force); the species' fitted drive's tip RMS velocity,
+    which says where a design's thrust extrapolates its species' fit."""
+    labels, masses = calibration_virtual_masses(hydro)
+    result.band_labels, result.band_virtual_masses_kg_m = labels, masses
+    species = get_species(result.species)
+    fitted = check_drive(TailDesign().link_lengths_m, species.drive, setup.limits, hydro=hydro,
+                         virtual_mass_kg_m=result.virtual_mass_kg_m)
+    result.fitted_tip_rms_m_s = fitted.tip_rms_m_s
+    designs = [d for d in [*result.designs, *result.sensitivity] if d is not None]
+    for d in designs:
+        trajectory = setup.response_trajectory(d.lengths_m, d.drive)
+        checks = [check_trajectory(PlanarTail(d.lengths_m, hydro, m), trajectory, setup.limits, d.check.s_sum_m2)
+                  for m in masses]
+        d.band_thrust_n = np.array([c.mean_thrust_n for c in checks])
+        d.band_speed_m_s = np.array([c.speed_m_s for c in checks])
+
+
 def _species_wave(species, frequency_hz):
     wave = species.wave
     if frequency_hz is not None:
@@ -620,12 +733,14 @@ def _one_blas_thread(function):
 
 @_one_blas_thread
 def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None, samples=32, base="pinned",
-                    hydro=None, virtual_mass_kg_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
+                    hydro=None, virtual_mass_kg_m=None, min_link_length_m=DEFAULT_MIN_JOINT_PITCH_M,
                     joint_range_rad=DEFAULT_JOINT_RANGE_RAD, optimize_drive=True,
                     max_iterations=DEFAULT_MAJOR_ITERATIONS, pareto_fractions=DEFAULT_PARETO_FRACTIONS,
                     frequency_factors=DEFAULT_FREQUENCY_FACTORS, speed_design=True,
                     max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None,
-                    exploration_response_iterations=EXPLORATION_RESPONSE_ITERATIONS):
+                    exploration_response_iterations=EXPLORATION_RESPONSE_ITERATIONS,
+                    s_sum_budget_factor=DEFAULT_S_SUM_BUDGET_FACTOR, sensitivity=True,
+                    random_starts_per_point=DEFAULT_RANDOM_STARTS):
     """The study's optima for one species and N (see the package docstring): the
     wave-following chain, the S_sum optimum under the servos at the species' frequency,
     the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
@@ -638,15 +753,29 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     False: the motion is the command (no servo model). ``exploration_response_iterations``:
     the strategy's model of the servos' higher harmonics before each kept design is polished
     on the full one (EXPLORATION_RESPONSE_ITERATIONS; None: no separate exploration).
-    ``on_solve``: called after each solve (progress)."""
+    ``on_solve``: called after each solve (progress). ``min_link_length_m``: the minimum joint
+    pitch (DEFAULT_MIN_JOINT_PITCH_M, ≥ the servo's case). ``limits.line_margin``: the share of
+    the motor line every design leaves unused. ``s_sum_budget_factor``: the front gets a point
+    at S_sum ≤ this × the S_sum optimum's (the budget the answer is taken at; None: none).
+    ``random_starts_per_point``: each front point is also solved from this many random points
+    (``random_starts``, seeded by species and N), the best kept.
+    ``sensitivity``: that point solved again with the margin and the pitch raised
+    (``_sensitivities``). Every design carries its calibration band (``_calibration_bands``)."""
     species = get_species(species) if isinstance(species, str) else species
     check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
+    if int(random_starts_per_point) != random_starts_per_point or random_starts_per_point < 0:
+        raise ValueError(f"random_starts_per_point = {random_starts_per_point!r} must be an integer ≥ 0")
+    if s_sum_budget_factor is not None and not (np.isfinite(s_sum_budget_factor) and s_sum_budget_factor > 1):
+        raise ValueError(f"s_sum_budget_factor = {s_sum_budget_factor!r}: the S_sum budget is a multiple > 1 of the "
+                         f"S_sum optimum's S_sum (default {DEFAULT_S_SUM_BUDGET_FACTOR:g}), or None for none")
     n, samples = int(num_links), int(samples)
     wave = _species_wave(species, frequency_hz)
     result = DesignResult(species.name, n, wave.frequency_hz, base=base)
     result.virtual_mass_kg_m, result.virtual_mass_source = study_virtual_mass(species.name, virtual_mass_kg_m, hydro)
     start = time.perf_counter()
     lower = result.lower_bounds_m = lower_link_bounds(n, min_link_length_m)
+    result.min_pitch_m, result.line_margin = float(min_link_length_m), limits.line_margin
+    result.s_sum_budget_factor = math.nan if s_sum_budget_factor is None else float(s_sum_budget_factor)
     options = dict(samples=samples, limits=limits, hydro=hydro, joint_range_rad=joint_range_rad,
                    max_heading_rad=max_heading_rad, frequency_factors=frequency_factors,
                    max_iterations=max_iterations, on_solve=on_solve, servo_loop=servo_loop, gains=gains,
@@ -659,13 +788,16 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     _s_sum_optimum(setup, result, z0, optimize_drive)
     unbounded = None
     if optimize_drive and (pareto_fractions or speed_design):
-        unbounded, z_base = _thrust_front(setup, result, pareto_fractions)
+        unbounded, z_base = _thrust_front(setup, result, pareto_fractions, s_sum_budget_factor, random_starts_per_point)
     if optimize_drive:  # the speed optimum (the load cell's force, which the higher harmonics move most) on the full model
         unbounded = _polish_result(setup, result, unbounded)
     if unbounded is not None and speed_design:
         _speed_optimum(setup, result, unbounded, z_base)
         if result.front and result.front[-1] is unbounded:
             _thrust_from_speed_optimum(setup, result, z_base)
+    if sensitivity and optimize_drive:
+        _sensitivities(setup, result, float(min_link_length_m))
+    _calibration_bands(setup, result, hydro)
     result.wall_time_s = time.perf_counter() - start
     return result
 
@@ -681,15 +813,18 @@ def polishes(options):
     return bool(options.get("servo_loop", True)) and explore is not None and explore < RESPONSE_ITERATIONS
 
 
-def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True, polished=True):
+def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True, polished=True,
+                budget=True, starts=DEFAULT_RANDOM_STARTS):
     """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves);
-    ``polished``: with one polish per kept design (``polishes``)."""
+    ``polished``: with one polish per kept design (``polishes``); ``budget``: with the front's
+    point at the S_sum budget (``front_bounds``)."""
     if not optimize_drive:
         return 0
     count = kept = 1
     if pareto_fractions or speed_design:
-        count += 1 + (2 * len(pareto_fractions) + 1 if pareto_fractions else 0) + (1 if speed_design else 0)
-        kept += len(pareto_fractions) + 1  # the front and its unbounded end (the speed optimum is solved after)
+        points = len(pareto_fractions) + (1 if budget and pareto_fractions else 0)
+        count += 1 + ((2 + starts) * points + 1 if pareto_fractions else 0) + (1 if speed_design else 0)
+        kept += points + 1  # the front and its unbounded end (the speed optimum is solved after)
     return count + (kept if polished else 0)
 
 
@@ -738,7 +873,8 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     keys = [solve_key(name, n, options) for name, n, _, _ in tasks]  # what each is solved with
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
                              options.get("speed_design", True), options.get("optimize_drive", True),
-                             polishes(options))
+                             polishes(options), options.get("s_sum_budget_factor", DEFAULT_S_SUM_BUDGET_FACTOR)
+                             is not None, options.get("random_starts_per_point", DEFAULT_RANDOM_STARTS))
     if store is not None and solve_progress is not None:  # designs solved before (a resumed study)
         stored = ResultStore(store).records()[0] if not isinstance(store, ResultStore) else store.records()[0]
         solve_progress.update(per_design * sum(key in stored for key in keys))
