@@ -702,3 +702,62 @@ def test_study_links_refuses_bad_margins_pitches_budgets_and_thresholds(capsys, 
     code, out, err = _cli(capsys, "study", "links", "--workers", "0", "--quiet", "--out", str(tmp_path / "x"), *argv)
     assert code == 2 and all(w in err for w in words), err
     assert not (tmp_path / "x").exists()  # refused before any work
+
+
+def test_an_n_minus_one_design_embeds_with_an_idle_joint_as_the_same_chain(two_link_front):
+    from fishdrake.kinematics import planar_chain_points
+    from fishdrake.study import harmonic_trajectory, lower_link_bounds
+    from fishdrake.study.solve import embed_with_idle_joint
+
+    d = two_link_front.budget_design
+    lower = lower_link_bounds(3)
+    lengths, amps, phases, idle = embed_with_idle_joint(d, lower, 0.25254)
+    assert lengths.sum() == pytest.approx(0.25254, rel=1e-12) and np.all(lengths >= lower - 1e-12)
+    assert amps[idle - 1] == pytest.approx(1e-6) and idle in (2, 3)
+    t = harmonic_trajectory(d.drive, 32)
+    three = harmonic_trajectory(HarmonicDrive(amps, phases, d.frequency_hz), 32)
+    tip_two = planar_chain_points(t.q, d.lengths_m, (0.0, 0.0))[:, -1]
+    tip_three = planar_chain_points(three.q, lengths, (0.0, 0.0))[:, -1]
+    assert np.abs(tip_three - tip_two).max() <= 1e-6 * 0.25254  # the idle joint's 1e-6 rad
+    # Links too short to cut into two pitches: no embedding.
+    assert embed_with_idle_joint(d, lower_link_bounds(3, 0.0842), 0.25254) is None
+
+
+def test_reseeding_replaces_a_design_its_n_minus_one_beats():
+    import dataclasses
+
+    from fishdrake.study.solve import reseed_design
+
+    options = dict(samples=16, pareto_fractions=(0.5,), speed_design=False, sensitivity=False, random_starts_per_point=0)
+    one = optimize_design("trevally", 1, **options)
+    two = optimize_design("trevally", 2, **options)
+    # Spoil the two-link unbounded thrust optimum: the one-link optimum cut in two beats it.
+    weak = dataclasses.replace(two.front[-1], check=dataclasses.replace(two.front[-1].check, mean_thrust_n=1e-4))
+    spoiled = dataclasses.replace(two, front=[*two.front[:-1], weak])
+    fixed = reseed_design("trevally", 2, spoiled, one, **options)
+    assert fixed.front[-1] is not weak and fixed.front[-1].check.mean_thrust_n > 10 * weak.check.mean_thrust_n
+    assert any(text.startswith("the unbounded thrust optimum from N = 1's with joint 2 idle") for text in fixed.seeded)
+    assert fixed.front[-1].verdict == "ok" and np.all(fixed.front[-1].lengths_m >= 0.061 - 1e-12)
+
+
+def test_random_starts_fill_the_tail_within_every_bound():
+    from fishdrake.study.designs import DesignResult
+    from fishdrake.study.problem import lower_link_bounds
+    from fishdrake.study.solve import _setup, random_starts
+    from fishdrake.species import get_species
+
+    wave = get_species("butterfish").wave
+    result = DesignResult("butterfish", 3, wave.frequency_hz)
+    result.virtual_mass_kg_m = 0.63
+    options = dict(samples=16, limits=ServoLimits(), hydro=None, joint_range_rad=np.deg2rad(60.0),
+                   max_heading_rad=np.deg2rad(75.0), frequency_factors=(0.5, 2.0), max_iterations=10,
+                   servo_loop=True, gains=None, exploration_response_iterations=0)
+    setup, _ = _setup(result, wave, lower_link_bounds(3), options)
+    starts = random_starts(setup, 50, np.random.default_rng(1))
+    assert len(starts) == 50
+    for z in starts:
+        lengths, amps, phases, f = setup.problem.unpack(z)
+        assert lengths.sum() == pytest.approx(wave.tail_length_m, rel=1e-12) and np.all(lengths >= 0.061 - 1e-12)
+        assert np.all(z >= setup.free_lower - 1e-12) and np.all(z <= setup.free_upper + 1e-12)
+    spread = np.array([setup.problem.unpack(z)[3] for z in starts])
+    assert spread.min() < 0.6 * wave.frequency_hz and spread.max() > 1.9 * wave.frequency_hz  # the whole range

@@ -206,6 +206,11 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_
             notes.append(f"frequency: {at_max} of {len(chosen)} recommended designs at the upper bound "
                          f"({'f max' if at_max else 'none'}), {at_min} at the lower, "
                          f"{len(chosen) - len(bound)} interior")
+    seeded = [f"{r.species}, N = {r.num_links}: " + "; ".join(r.seeded) for r in fitted if r.seeded]
+    tried = sum(1 for r in fitted if r.num_links - 1 in {x.num_links for x in fitted if x.species == r.species})
+    if tried:
+        notes.append(f"seeded from N − 1 (its design cut at one link with that joint idle, solved again): "
+                     f"{len(seeded)} of {tried} species × N improved" + (": " + " | ".join(seeded) if seeded else ""))
     missing = sorted({(r.species, r.num_links) for r in results if r.fits} - {(r.species, r.num_links)
                                                                                for r, _ in chosen})
     for species, n in missing:

@@ -109,6 +109,7 @@ class DesignResult:
     band_labels: tuple = ()  # the calibrations of the designs' bands (band_thrust_n, band_speed_m_s)
     band_virtual_masses_kg_m: np.ndarray = None  # their virtual masses m [kg/m]
     fitted_tip_rms_m_s: float = math.nan  # the tip's RMS lateral velocity of the drive the species' fit is on
+    seeded: list = dataclasses.field(default_factory=list)  # designs replaced by a solve from the N − 1 optimum
 
     @property
     def budget_design(self):

@@ -277,6 +277,7 @@ def stored_study(folder, species_names, link_counts, options, validation_options
     import pathlib
 
     from fishdrake.executor import ResultStore
+    from fishdrake.study.solve import seeded_key
 
     folder = pathlib.Path(folder)
     designs = ResultStore(folder / "designs.jsonl").records()[0]
@@ -284,7 +285,8 @@ def stored_study(folder, species_names, link_counts, options, validation_options
     results = []
     for name in species_names:
         for n in link_counts:
-            record = designs.get(solve_key(name, n, options))
+            key = solve_key(name, n, options)
+            record = designs.get(seeded_key(key), designs.get(key))  # seeded from N − 1 where that round finished
             if record is None:
                 continue
             result = from_record(record["result"])

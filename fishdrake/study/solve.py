@@ -49,6 +49,9 @@ DEFAULT_S_SUM_BUDGET_FACTOR = 1.5
 #: Random starts per front point besides its two neighbours (``random_starts``), and their seed.
 DEFAULT_RANDOM_STARTS = 2
 RANDOM_START_SEED = 28
+#: A design seeded from the N − 1 optimum replaces the study's only with more than this much
+#: more thrust (relative), so rounding never swaps a design.
+SEED_GAIN = 1e-4
 SENSITIVITY_MARGIN_STEP = 0.05
 SENSITIVITY_PITCH_STEP_M = 0.005
 #: SNOPT's major-iteration limit: with exact cost gradients the solves end in 10–200 iterations.
@@ -828,6 +831,99 @@ def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, op
     return count + (kept if polished else 0)
 
 
+def embed_with_idle_joint(design, lower, total):
+    """The (N − 1)-link ``design`` as a point of the N-link problem with per-link minimums
+    ``lower`` (N,): its longest link that can be cut into two within them is cut at the
+    shorter piece's minimum, and the joint between the pieces is idle (A = MIN_AMPLITUDE_RAD):
+    the same chain, the same motion. Returns (lengths (N,), amplitudes, phases, the joint
+    made idle, 1-based), or None when no link is long enough to cut."""
+    lengths = np.asarray(design.lengths_m, dtype=float)
+    amps, phases = np.asarray(design.drive.amplitudes_rad), np.asarray(design.drive.phases_rad)
+    n = lengths.size + 1
+    best = None
+    for j in range(n - 1):  # cut link j into the new links j and j + 1
+        need = lower[j] + lower[j + 1]
+        if lengths[j] >= need * (1 + 1e-12) and (best is None or lengths[j] - need > best[1]):
+            best = (j, lengths[j] - need)
+    if best is None:
+        return None
+    j = best[0]
+    first = lower[j]
+    cut = np.concatenate([lengths[:j], [first, lengths[j] - first], lengths[j + 1:]])
+    cut = project_lengths(cut, lower, total)
+    new_amps = np.concatenate([amps[:j + 1], [MIN_AMPLITUDE_RAD], amps[j + 1:]])
+    new_phases = np.concatenate([phases[:j + 1], [phases[j + 1] if j + 1 < n - 1 else phases[j]], phases[j + 1:]])
+    return cut, new_amps, new_phases, j + 2
+
+
+@_one_blas_thread
+def reseed_design(species, num_links, result, previous, **options):
+    """``result`` (the N-link study of ``optimize_design(species, num_links, **options)``)
+    with its budget point and its unbounded thrust optimum solved again from the (N − 1)-link
+    ``previous`` optimum's (``embed_with_idle_joint``) on the full model, each kept where it
+    has more thrust within its bound (SNOPT is local: butterfly N = 5's speed optimum was 26 %
+    below the N = 4 design embedded). What was replaced is listed in ``result.seeded``; the
+    sensitivities and the bands of a replaced budget point are computed again."""
+    options = {k: v for k, v in options.items() if k != "on_solve"}
+    if not (result.fits and previous is not None and previous.fits and result.front and previous.front):
+        return result
+    bound_options = DESIGN_SIGNATURE.bind(species, num_links, **options)
+    bound_options.apply_defaults()
+    o = bound_options.arguments
+    species_obj = get_species(species) if isinstance(species, str) else species
+    wave = _species_wave(species_obj, o["frequency_hz"])
+    scratch = DesignResult(result.species, result.num_links, result.frequency_hz, base=o["base"])
+    scratch.virtual_mass_kg_m = result.virtual_mass_kg_m
+    lower = lower_link_bounds(result.num_links, o["min_link_length_m"])
+    setup_options = dict(samples=o["samples"], limits=o["limits"], hydro=o["hydro"],
+                         joint_range_rad=o["joint_range_rad"], max_heading_rad=o["max_heading_rad"],
+                         frequency_factors=o["frequency_factors"], max_iterations=o["max_iterations"], on_solve=None,
+                         servo_loop=o["servo_loop"], gains=o["gains"],
+                         exploration_response_iterations=o["exploration_response_iterations"])
+    setup, _ = _setup(scratch, wave, lower, setup_options)
+    if setup.full_problem is not None:  # the full model, as the polish
+        setup.problem, setup.full_problem = setup.full_problem, None
+    setup.thrust_ref = max(result.s_sum_design.check.mean_thrust_n, 1e-3)
+    setup.speed_ref = max(result.s_sum_design.check.speed_m_s, 1e-3)
+    replaced = []
+    targets = [("the budget point", result.budget_design, previous.budget_design),
+               ("the unbounded thrust optimum", result.front[-1], previous.front[-1])]
+    for name, current, source in targets:
+        if current is None or source is None or (name != "the budget point" and current is result.budget_design):
+            continue
+        embedded = embed_with_idle_joint(source, lower, setup.total)
+        if embedded is None:
+            continue
+        cut, amps, phases, idle = embedded
+        z = setup.problem.pack(cut, np.clip(amps, MIN_AMPLITUDE_RAD, setup.amp_max), phases,
+                               float(np.clip(source.frequency_hz, *result.frequency_bounds_hz)))
+        bound = current.s_sum_bound_m2
+        design, z_end, _ = setup.solve("thrust", _slowed_onto_line(setup, z, setup.free_lower), setup.free_lower,
+                                       setup.free_upper, bound, (), from_start_harmonics=True)
+        ok = _within(design, bound) and _holds_headings_and_command(setup.problem, z_end) and design.verdict == "ok"
+        if ok and design.check.mean_thrust_n > current.check.mean_thrust_n * (1 + SEED_GAIN):
+            index = next(i for i, d in enumerate(result.front) if d is current)
+            result.front[index] = design
+            replaced.append(f"{name} from N = {result.num_links - 1}'s with joint {idle} idle: "
+                            f"{(design.check.mean_thrust_n / current.check.mean_thrust_n - 1) * 100:+.1f} % thrust")
+    result.seeded = replaced
+    if replaced:
+        if o["sensitivity"]:
+            _sensitivities(setup, result, float(o["min_link_length_m"]))
+        _calibration_bands(setup, result, o["hydro"])
+    return result
+
+
+def _reseed_task(task):
+    """One design seeded from its N − 1 optimum, as an executor task: (species, N, options,
+    the N-link record, the (N − 1)-link record)."""
+    from fishdrake.study.records import from_record, to_record
+
+    name, n, options, record, previous = task
+    result = reseed_design(name, n, from_record(record), from_record(previous), **options)
+    return to_record(result)
+
+
 SOLVE_TOPIC = "fishdrake-study-solve"
 
 
@@ -848,7 +944,7 @@ def _design_task(task):
 
 
 def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None, executor=None, store=None,
-               solve_progress=None, **options):
+               solve_progress=None, seed_from_fewer=True, **options):
     """``optimize_design`` for every species and N, in that order; ``progress`` (a tqdm
     bar) is updated once per design, ``solve_progress`` once per solve (total:
     ``solve_count`` per design). ``executor`` (a ``fishdrake.executor.Executor``) runs the
@@ -856,7 +952,9 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     ``store`` (a path or ``ResultStore``): every finished design is written there at once,
     and designs it already holds (same species, N and everything they are solved with,
     ``records.solve_settings``: the options with their defaults filled in and resolved, the
-    solve's constants) are read back, not solved again. A design that raises stops the study with a RuntimeError naming it."""
+    solve's constants) are read back, not solved again. A design that raises stops the study with a RuntimeError naming it.
+    ``seed_from_fewer``: then each N whose N − 1 was solved is seeded from it (``reseed_design``,
+    a second round on the executor, stored under ``seeded_key``)."""
     from fishdrake.executor import Executor, ResultStore
     from fishdrake.species import SPECIES_NAMES
     from fishdrake.study.records import from_record, solve_key
@@ -899,4 +997,30 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
             raise RuntimeError(f"link study: {name}, N = {n} failed: {outcome.error}")
     found = {(name, n): from_record(o.result) if store is not None else o.result
              for (name, n, _, _), o in zip(tasks, outcomes)}
+    if seed_from_fewer:
+        found.update(_seed_from_fewer(found, names, options, executor, store))
     return [found[name, n] for name in names for n in link_counts]  # species by species, N ascending
+
+
+def seeded_key(key):
+    """The store key of a design seeded from its N − 1 optimum (``reseed_design``)."""
+    return key + ":seeded"
+
+
+def _seed_from_fewer(found, names, options, executor, store):
+    """Every (species, N) whose N − 1 is in ``found`` seeded from it (``reseed_design``), on
+    the executor, stored under ``seeded_key``. Returns {(species, N): result}."""
+    from fishdrake.study.records import from_record, solve_key, to_record
+
+    pairs = [(name, n) for (name, n) in found if (name, n - 1) in found and found[name, n].fits
+             and found[name, n - 1].fits and found[name, n].front]
+    if not pairs:
+        return {}
+    plain = {k: v for k, v in options.items() if k != "on_solve"}
+    tasks = [(name, n, plain, to_record(found[name, n]), to_record(found[name, n - 1])) for name, n in pairs]
+    keys = [seeded_key(solve_key(name, n, plain)) for name, n in pairs]
+    outcomes = executor.map(_reseed_task, tasks, keys, store=store)
+    for (name, n), outcome in zip(pairs, outcomes):
+        if not outcome.ok:
+            raise RuntimeError(f"link study: seeding {name}, N = {n} from N = {n - 1} failed: {outcome.error}")
+    return {pair: from_record(o.result) for pair, o in zip(pairs, outcomes)}
