@@ -1,6 +1,8 @@
 """Wall time of the link study with its validation: `fishdrake study links --n-links 2:6
---validate --workers 2` (all species, 12 designs that fit, 96 optima, each run in the swim
-diagram), the issue-19 target being under 60 s on a 2-core machine.
+--validate --workers 2` (all species; at the default 61 mm minimum joint pitch 9 designs fit,
+N = 2…4, each with its front, its budget point, its speed optimum and a second round seeded
+from N − 1; every optimum run in the swim diagram), the issue-28 target being under 90 s on a
+2-core machine (issue 19's was 60 s for the 12 designs of the 46.5 mm pitch).
 
     python bench/study.py [--n-links 2:6] [--workers 2] [--repeats 1] [--checkout DIR] [-- EXTRA ARGS]
 

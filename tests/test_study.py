@@ -551,6 +551,9 @@ def test_the_front_gets_a_point_at_the_budget_unless_the_unbounded_optimum_is_wi
     assert budget == 150.0 and bounds == pytest.approx([118.0, 150.0, 550.0])
     bounds, budget = front_bounds(100.0, 140.0, (0.5,), 1.5)  # the unbounded optimum is within 1.5 × 100
     assert budget is None and bounds == pytest.approx([120.0])
+    # A chain that matches its wave (S_sum 0.01 mm²): the budget is 10 mm² above it, not 1.5 × it.
+    bounds, budget = front_bounds(1e-8, 2e-3, (), 1.5)
+    assert budget == pytest.approx(1e-8 + 1e-5) and bounds == pytest.approx([1e-8 + 1e-5])
     with pytest.raises(ValueError, match="s_sum_budget_factor = 0.8"):
         optimize_design("trevally", 2, s_sum_budget_factor=0.8)
 
@@ -589,7 +592,8 @@ def test_the_recommendation_is_the_most_thrust_within_the_budget(two_link_front)
     assert r.front[-1].check.mean_thrust_n > d.check.mean_thrust_n
     assert r.front[-1].check.s_sum_m2 > 3 * r.s_sum_budget_m2
     text = format_study([r])
-    assert "S_sum ≤ 1.5 × the S_sum optimum's at the same N" in text and "motor-line margin: 10 %" in text
+    assert "S_sum ≤ 1.5 × the S_sum optimum's (at least 10 mm² above it) at the same N" in text
+    assert "motor-line margin: 10 %" in text
     assert "minimum joint pitch: 61 mm" in text
 
 

@@ -199,13 +199,14 @@ def _study_links_run(args, names, counts, options, out, executor):
     from tqdm import tqdm
 
     from fishdrake.study import DEFAULT_PARETO_FRACTIONS, link_study, solve_count, validate_study
-    from fishdrake.study.solve import DEFAULT_RANDOM_STARTS
+    from fishdrake.study.solve import DEFAULT_BUDGET_RANDOM_STARTS, DEFAULT_RANDOM_STARTS
     from fishdrake.study.solve import polishes
 
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
                              options.get("speed_design", True), polished=polishes(options),
                              budget=options.get("s_sum_budget_factor") is not None,
-                             starts=options.get("random_starts_per_point", DEFAULT_RANDOM_STARTS))
+                             starts=options.get("random_starts_per_point", DEFAULT_RANDOM_STARTS),
+                             budget_starts=options.get("budget_random_starts", DEFAULT_BUDGET_RANDOM_STARTS))
     with tqdm(total=len(names) * len(counts) * per_design, desc="link study", unit="solve", file=sys.stderr,
               disable=args.quiet, dynamic_ncols=True) as bar:
         results = link_study(names, counts, solve_progress=bar, executor=executor, store=out / "designs.jsonl",

@@ -96,7 +96,7 @@ from fishdrake.study.problem import (ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTIO
                                      kinematic_optimum, lower_link_bounds)
 from fishdrake.study.report import format_answer, format_study, front_table, short_binding, study_table, validation_table
 from fishdrake.study.solve import (CHECK_OVERSAMPLING, DEFAULT_MAJOR_ITERATIONS, DEFAULT_PARETO_FRACTIONS,
-                                   DEFAULT_S_SUM_BUDGET_FACTOR, SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M,
+                                   DEFAULT_S_SUM_BUDGET_FACTOR, S_SUM_BUDGET_FLOOR_M2, SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M,
                                    LINE_RETRIES, STUDY_LINK_COUNTS, link_study, optimize_design, solve_count)
 from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validation_gains, VALIDATION_BODY_GAINS, VALIDATION_TIP_GAINS,
                                         VALIDATION_TOLERANCE, Validation, validate_design, validate_study,
@@ -111,7 +111,7 @@ from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFA
 
 __all__ = [
     "DEFAULT_IDLE_JOINT_RAD", "DEFAULT_LINE_MARGIN", "DEFAULT_MIN_JOINT_PITCH_M", "DEFAULT_S_SUM_BUDGET_FACTOR",
-    "EXTRAPOLATION_FACTOR", "SENSITIVITY_MARGIN_STEP", "SENSITIVITY_PITCH_STEP_M", "calibration_virtual_masses",
+    "EXTRAPOLATION_FACTOR", "S_SUM_BUDGET_FLOOR_M2", "SENSITIVITY_MARGIN_STEP", "SENSITIVITY_PITCH_STEP_M", "calibration_virtual_masses",
     "effective_links", "front_knee", "idle_joints",
     "ACTIVE_TOLERANCE", "BACK_EMF_NM_S", "CHECK_OVERSAMPLING", "CONSTRAINT_TORQUE_FRACTION", "DEFAULT_BODY_GAINS",
     "DEFAULT_FREQUENCY_FACTORS", "DEFAULT_JOINT_RANGE_RAD", "DEFAULT_MAJOR_ITERATIONS", "DEFAULT_MAX_HEADING_RAD",

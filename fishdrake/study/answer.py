@@ -6,7 +6,8 @@ Which optimum to recommend is not in the thesis. The answer is taken at a stated
 budget: among the optima of one species × N whose verdict is "ok" (a solution status,
 drivable within the motor line's margin, net thrust > 0) and whose S_sum is within the
 budget (``DesignResult.s_sum_budget_m2``: DEFAULT_S_SUM_BUDGET_FACTOR = 1.5 × the S_sum
-optimum's at that N, a parameter of the solve, which puts a front point there), the best by
+optimum's at that N, and at least 10 mm² above it, S_SUM_BUDGET_FLOOR_M2: a parameter of the
+solve, which puts a front point there), the best by
 ``objective`` (DEFAULT_RECOMMENDATION = "thrust": Lighthill's mean, eq. 20, the thesis's figure
 of merit, which does not depend on the drag coefficients eq. 19 leaves open), preferring
 those the swim diagram confirmed and those with no idle joint. The unbounded thrust optimum
@@ -178,7 +179,7 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_
         pitches = sorted({round(r.min_pitch_m * 1e3, 3) for r in fitted if np.isfinite(r.min_pitch_m)})
         factors = sorted({r.s_sum_budget_factor for r in fitted if np.isfinite(r.s_sum_budget_factor)})
         if factors:
-            notes.append(f"S_sum budget: S_sum ≤ {', '.join(f'{x:g}' for x in factors)} × the S_sum optimum's at the "
+            notes.append(f"S_sum budget: S_sum ≤ {', '.join(f'{x:g}' for x in factors)} × the S_sum optimum's (at least 10 mm² above it) at the "
                          f"same N (the front has a point there); front knee: the front's point farthest above the "
                          f"chord between its ends, S_sum and thrust each scaled to [0, 1]")
         if margins:
@@ -249,7 +250,8 @@ def links_paragraph(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_ra
         if values:
             idle = {n: effective_links(chosen[species, n], idle_threshold_rad) for n in values}
             text += (f"; the recommended design's {name} at the S_sum budget "
-                     + ", ".join(f"N = {n}: {v:.3g} {unit}" + ("" if idle[n] == n else f" (in effect {idle[n]} links)")
+                     + ", ".join(f"N = {n}: {v:.3g} {unit} at {chosen[species, n].check.s_sum_m2 * 1e6:.3g} mm²"
+                                 + ("" if idle[n] == n else f" (in effect {idle[n]} link{'s' if idle[n] != 1 else ''})")
                                  for n, v in values.items()))
             whole = {n: v for n, v in values.items() if idle[n] == n}
             if whole:
@@ -261,6 +263,8 @@ def links_paragraph(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_ra
                 if 3 in whole and best != 3:
                     text += f" (N = 3 reaches {whole[3] / whole[best] * 100:.0f} % of it)"
             else:
-                text += "; every recommended design has an idle joint"
+                fewest = min(idle.values())
+                text += (f"; every recommended design has an idle joint: in effect {fewest} link"
+                         f"{'s' if fewest != 1 else ''} (the wave moves no more joints)")
         lines.append(text + ".")
     return lines

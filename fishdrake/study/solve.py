@@ -44,10 +44,21 @@ STUDY_LINK_COUNTS = (2, 3, 4, 5, 6)
 #: The biomimicry budget the answer is taken at: S_sum ≤ this × the S_sum optimum's at the same
 #: N (the issue's example; the thesis is silent). The front gets a point there (``front_bounds``).
 DEFAULT_S_SUM_BUDGET_FACTOR = 1.5
+#: The budget is at least the S_sum optimum's plus this [m²] (10 mm²): where a chain matches its
+#: wave (the boxfish's S_sum optimum, ~0.01 mm²) 1.5 × it would ask the solver for the wave
+#: itself, below the smoothed S_sum's own floor (δ × the tail ≈ 2.5 mm², problem.S_SUM_SMOOTHING_M),
+#: an infeasible bound. 10 mm² over the 252.5 mm tail is a mean gap of 0.04 mm to the wave.
+S_SUM_BUDGET_FLOOR_M2 = 1e-5
 #: The sensitivities' steps (``_sensitivities``): the line margin + 5 % of the line, the
 #: minimum joint pitch + 5 mm.
-#: Random starts per front point besides its two neighbours (``random_starts``), and their seed.
-DEFAULT_RANDOM_STARTS = 2
+#: Random starts besides a front point's two neighbours (``random_starts``): at the budget
+#: point (the answer) DEFAULT_BUDGET_RANDOM_STARTS, at every other front point
+#: DEFAULT_RANDOM_STARTS, and their seed. Two starts at every point (trevally N = 3) took the
+#: solves' CPU time from 7.9 s to 18.3 s and moved no front point (December 2026), as 50
+#: starts per problem never beat the S_sum optima and the thrust optima by at most 0.6 % (the
+#: issue's measurement): so the other points get none by default.
+DEFAULT_BUDGET_RANDOM_STARTS = 2
+DEFAULT_RANDOM_STARTS = 0
 RANDOM_START_SEED = 28
 #: A design seeded from the N − 1 optimum replaces the study's only with more than this much
 #: more thrust (relative), so rounding never swaps a design.
@@ -485,20 +496,21 @@ def _front_point(setup, bound, z_start, z_free, previous, extra_starts=()):
 
 def front_bounds(s_min, s_unbounded, fractions, budget_factor):
     """The front's S_sum bounds ε [m²], ascending: s_min + w (s_unbounded − s_min) for each
-    fraction w, and the biomimicry budget ``budget_factor`` × s_min where it lies below the
-    unbounded optimum's S_sum (else that optimum is within the budget). Returns (bounds,
-    the budget's bound or None)."""
+    fraction w, and the biomimicry budget max(``budget_factor`` × s_min, s_min +
+    S_SUM_BUDGET_FLOOR_M2) where it lies below the unbounded optimum's S_sum (else that
+    optimum is within the budget). Returns (bounds, the budget's bound or None)."""
     span = s_unbounded - s_min
     bounds = [s_min + w * span for w in sorted(fractions)]
     budget = None
-    if budget_factor is not None and s_min * budget_factor < s_unbounded * (1 - 1e-6):
-        budget = s_min * budget_factor
+    target = None if budget_factor is None else max(s_min * budget_factor, s_min + S_SUM_BUDGET_FLOOR_M2)
+    if target is not None and target < s_unbounded * (1 - 1e-6):
+        budget = target
         if not any(abs(b - budget) <= 1e-6 * budget for b in bounds):
             bounds = sorted(bounds + [budget])
     return bounds, budget
 
 
-def _thrust_front(setup, result, fractions, budget_factor=None, starts=0):
+def _thrust_front(setup, result, fractions, budget_factor=None, starts=0, budget_starts=0):
     """The unbounded thrust optimum and the ε-constraint front between it and the S_sum
     optimum (stored in ``result.front``, ε ascending, the unbounded end last), with a point
     at the biomimicry budget ``budget_factor`` × the S_sum optimum's S_sum (``front_bounds``;
@@ -516,14 +528,15 @@ def _thrust_front(setup, result, fractions, budget_factor=None, starts=0):
     bounds, budget = front_bounds(s_min, unbounded.check.s_sum_m2, fractions, budget_factor)
     result.s_sum_budget_m2 = math.inf if budget is None else budget
     if budget is None and budget_factor is not None and setup.on_solve is not None:
-        for _ in range(2 + starts + (setup.full_problem is not None)):  # the bar counted the budget point's solves
+        for _ in range(2 + budget_starts + (setup.full_problem is not None)):  # the bar counted the budget point's
             setup.on_solve()
     # From the S_sum optimum, unless a link of it lies exactly on the wave: |h − g| ≡ 0 there
     # is a kink where SNOPT cannot move (the boxfish), so start from the unbounded optimum.
     z_start, previous = (z_free if base_design.links_on_wave else z_base), base_design
     rng = np.random.default_rng([RANDOM_START_SEED, n, sum(map(ord, result.species))])  # the same starts every run
     for bound in bounds:
-        design, z_start = _front_point(setup, bound, z_start, z_free, previous, random_starts(setup, starts, rng))
+        count = budget_starts if budget is not None and bound == budget else starts
+        design, z_start = _front_point(setup, bound, z_start, z_free, previous, random_starts(setup, count, rng))
         previous = design
         result.front.append(design)
     # The unbounded optimum is also sought from the loosest bounded one, and the better kept,
@@ -743,7 +756,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
                     max_heading_rad=DEFAULT_MAX_HEADING_RAD, servo_loop=True, gains=None, on_solve=None,
                     exploration_response_iterations=EXPLORATION_RESPONSE_ITERATIONS,
                     s_sum_budget_factor=DEFAULT_S_SUM_BUDGET_FACTOR, sensitivity=True,
-                    random_starts_per_point=DEFAULT_RANDOM_STARTS):
+                    random_starts_per_point=DEFAULT_RANDOM_STARTS, budget_random_starts=DEFAULT_BUDGET_RANDOM_STARTS):
     """The study's optima for one species and N (see the package docstring): the
     wave-following chain, the S_sum optimum under the servos at the species' frequency,
     the thrust front (max thrust with S_sum ≤ ε, ε spread by ``pareto_fractions`` between
@@ -760,14 +773,17 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     pitch (DEFAULT_MIN_JOINT_PITCH_M, ≥ the servo's case). ``limits.line_margin``: the share of
     the motor line every design leaves unused. ``s_sum_budget_factor``: the front gets a point
     at S_sum ≤ this × the S_sum optimum's (the budget the answer is taken at; None: none).
-    ``random_starts_per_point``: each front point is also solved from this many random points
-    (``random_starts``, seeded by species and N), the best kept.
+    ``random_starts_per_point``, ``budget_random_starts``: each front point, and the budget point,
+    is also solved from this many random points (``random_starts``, seeded by species and N),
+    the best kept.
     ``sensitivity``: that point solved again with the margin and the pitch raised
     (``_sensitivities``). Every design carries its calibration band (``_calibration_bands``)."""
     species = get_species(species) if isinstance(species, str) else species
     check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad)
-    if int(random_starts_per_point) != random_starts_per_point or random_starts_per_point < 0:
-        raise ValueError(f"random_starts_per_point = {random_starts_per_point!r} must be an integer ≥ 0")
+    for name, value in (("random_starts_per_point", random_starts_per_point),
+                        ("budget_random_starts", budget_random_starts)):
+        if int(value) != value or value < 0:
+            raise ValueError(f"{name} = {value!r} must be an integer ≥ 0")
     if s_sum_budget_factor is not None and not (np.isfinite(s_sum_budget_factor) and s_sum_budget_factor > 1):
         raise ValueError(f"s_sum_budget_factor = {s_sum_budget_factor!r}: the S_sum budget is a multiple > 1 of the "
                          f"S_sum optimum's S_sum (default {DEFAULT_S_SUM_BUDGET_FACTOR:g}), or None for none")
@@ -791,7 +807,8 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     _s_sum_optimum(setup, result, z0, optimize_drive)
     unbounded = None
     if optimize_drive and (pareto_fractions or speed_design):
-        unbounded, z_base = _thrust_front(setup, result, pareto_fractions, s_sum_budget_factor, random_starts_per_point)
+        unbounded, z_base = _thrust_front(setup, result, pareto_fractions, s_sum_budget_factor, random_starts_per_point,
+                                          budget_random_starts)
     if optimize_drive:  # the speed optimum (the load cell's force, which the higher harmonics move most) on the full model
         unbounded = _polish_result(setup, result, unbounded)
     if unbounded is not None and speed_design:
@@ -817,7 +834,7 @@ def polishes(options):
 
 
 def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, optimize_drive=True, polished=True,
-                budget=True, starts=DEFAULT_RANDOM_STARTS):
+                budget=True, starts=DEFAULT_RANDOM_STARTS, budget_starts=DEFAULT_BUDGET_RANDOM_STARTS):
     """How many ``StudySetup.solve`` calls one design makes (for a progress bar in solves);
     ``polished``: with one polish per kept design (``polishes``); ``budget``: with the front's
     point at the S_sum budget (``front_bounds``)."""
@@ -826,7 +843,9 @@ def solve_count(pareto_fractions=DEFAULT_PARETO_FRACTIONS, speed_design=True, op
     count = kept = 1
     if pareto_fractions or speed_design:
         points = len(pareto_fractions) + (1 if budget and pareto_fractions else 0)
-        count += 1 + ((2 + starts) * points + 1 if pareto_fractions else 0) + (1 if speed_design else 0)
+        with_budget = budget and pareto_fractions
+        count += 1 + ((2 + starts) * points + 1 + (budget_starts - starts if with_budget else 0)
+                      if pareto_fractions else 0) + (1 if speed_design else 0)
         kept += points + 1  # the front and its unbounded end (the speed optimum is solved after)
     return count + (kept if polished else 0)
 
@@ -972,7 +991,8 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     per_design = solve_count(options.get("pareto_fractions", DEFAULT_PARETO_FRACTIONS),
                              options.get("speed_design", True), options.get("optimize_drive", True),
                              polishes(options), options.get("s_sum_budget_factor", DEFAULT_S_SUM_BUDGET_FACTOR)
-                             is not None, options.get("random_starts_per_point", DEFAULT_RANDOM_STARTS))
+                             is not None, options.get("random_starts_per_point", DEFAULT_RANDOM_STARTS),
+                             options.get("budget_random_starts", DEFAULT_BUDGET_RANDOM_STARTS))
     if store is not None and solve_progress is not None:  # designs solved before (a resumed study)
         stored = ResultStore(store).records()[0] if not isinstance(store, ResultStore) else store.records()[0]
         solve_progress.update(per_design * sum(key in stored for key in keys))
