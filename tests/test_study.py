@@ -765,3 +765,16 @@ def test_random_starts_fill_the_tail_within_every_bound():
         assert np.all(z >= setup.free_lower - 1e-12) and np.all(z <= setup.free_upper + 1e-12)
     spread = np.array([setup.problem.unpack(z)[3] for z in starts])
     assert spread.min() < 0.6 * wave.frequency_hz and spread.max() > 1.9 * wave.frequency_hz  # the whole range
+
+
+def test_study_links_passes_the_margin_pitch_and_budget_to_every_solve():
+    from fishdrake.cli import make_parser
+    from fishdrake.commands.studies import _study_links_options
+
+    args = make_parser().parse_args(["study", "links", "--line-margin", "20", "--min-pitch", "55",
+                                     "--s-sum-budget", "2"])
+    _, _, options = _study_links_options(args)
+    assert options["limits"].line_margin == pytest.approx(0.2) and options["limits"].usable_line == pytest.approx(0.8)
+    assert options["min_link_length_m"] == pytest.approx(0.055) and options["s_sum_budget_factor"] == 2.0
+    _, _, defaults = _study_links_options(make_parser().parse_args(["study", "links"]))
+    assert defaults["limits"].line_margin == 0.1 and defaults["min_link_length_m"] == pytest.approx(0.061)
