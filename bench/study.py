@@ -99,7 +99,7 @@ def main(argv=None):
                 line += f"; {confirmed}/{validated} optima within 5 % in the swim diagram"
             print(line)
     median = statistics.median(walls)
-    print(f"median wall time {median:.1f} s over {len(walls)} run(s); target < 60 s")
+    print(f"median wall time {median:.1f} s over {len(walls)} run(s); target < 90 s (issue 28)")
     print(json.dumps(dict(bench="study", n_links=args.n_links, workers=args.workers, wall_s=walls,
                           median_wall_s=median, checkout=args.checkout)))
 
