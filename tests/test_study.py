@@ -5,6 +5,7 @@ the thrust front's invariants and binding constraints, and one optimum in the sw
 import numpy as np
 import pytest
 
+from fishdrake.calibration_table import coefficient_for, eq21_mass_per_coefficient
 from fishdrake.scenario import HydroConfig
 from fishdrake.study import (PlanarTail, ServoLimits, TailLoads, check_drive, format_study, optimize_design)
 from fishdrake.tail_model import TailDesign
@@ -156,10 +157,12 @@ def test_the_table_states_the_fin_link_minimum_beside_optimize_links():
     assert "links ≥ 46.5 mm" in text and "fin link ≥ 51.5 mm" in text
 
 
-#: The trevally's own fit before the joint calibration (issue 27): the operating point the
-#: fixture's numerics checks (servo harmonics, validation, fronts) were written at; m is an
-#: input to them, pinned so that they keep checking the same design.
-PINNED_TREVALLY_M = 0.2335
+#: The trevally's own fit (the calibration table's per-species C_m on the built fin, 0.2334
+#: kg/m; 0.2335 before the joint calibration of issue 27): the operating point the fixture's
+#: numerics checks (servo harmonics, validation, fronts) were written at; m is an input to
+#: them, pinned so that they keep checking the same design.
+PINNED_TREVALLY_M = (coefficient_for(HydroConfig(), "trevally", "per_species")[0]
+                     * eq21_mass_per_coefficient(TailDesign().fin_width_m, HydroConfig().water_density_kg_m3))
 
 
 @pytest.fixture(scope="module")
@@ -684,11 +687,11 @@ def test_the_calibration_band_is_the_thrust_linear_in_m_at_the_same_motion(two_l
     unit = eq21_mass_per_coefficient(0.1886, 997.0)
     assert labels == ("joint fit", "trevally's fit", "butterfish's fit", "boxfish's fit")
     assert masses[3] == pytest.approx(coefficient_for(HydroConfig(), "boxfish", "per_species")[0] * unit)
-    assert r.virtual_mass_kg_m == pytest.approx(masses[0], rel=1e-12)  # the study's m is the joint fit
     for d in r.designs:
-        # eq. (20): T̄ = m/2 mean(v²) at the same tip motion.
-        assert d.band_thrust_n == pytest.approx(d.check.mean_thrust_n * masses / masses[0], rel=1e-9)
-        assert d.band_speed_m_s[0] == pytest.approx(d.check.speed_m_s, rel=1e-9)
+        # eq. (20): T̄ = m/2 mean(v²) at the same tip motion (the design's, solved at the fixture's m).
+        assert d.band_thrust_n == pytest.approx(d.check.mean_thrust_n * masses / r.virtual_mass_kg_m, rel=1e-9)
+        # The band's run at the design's own m (the trevally's fit, the pinned fixture's) is the design.
+        assert d.band_speed_m_s[labels.index("trevally's fit")] == pytest.approx(d.check.speed_m_s, rel=1e-9)
 
 
 def test_the_tip_rms_velocity_and_where_a_fit_is_extrapolated(two_link_front):
