@@ -18,6 +18,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from fishdrake.controllers import GOAL_RATE_RULES, SERVO_SCHEMES
 from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
+from fishdrake import plausibility
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
@@ -282,7 +283,8 @@ def validate_scenario(scenario):
     validate_sensor(scenario.load_cell)
     _positive("hydro.beta", scenario.hydro.beta)
     _positive("hydro.water_density_kg_m3", scenario.hydro.water_density_kg_m3)
-    return scenario
+    _positive("swim.body_mass_kg", scenario.swim.body_mass_kg)
+    return plausibility.check_scenario(scenario)  # well-formed, and this rig's (units)
 
 
 # What a simulated run holds in memory, measured (peak RSS of `fishdrake simulate` at 60 s
@@ -482,6 +484,34 @@ def virtual_mass_fit_differences(scenario):
         shipped = fits[0][0].hydro.virtual_mass_kg_m
         return [f"m = {m:g} kg/m is not the {scenario.species}'s fitted {shipped:g} kg/m"]
     return min(answers, key=len)
+
+
+def with_species(scenario, species):
+    """``scenario`` for another species, resolved as ``--species`` resolves it: the species
+    brings its Table 5.1 drive (``species``) and, when ``scenario`` carries a shipped fitted
+    virtual mass (its own species' fit for its thrust model, ``_shipped_fits``), the new
+    species' fit for the same thrust model. A virtual mass that is not a shipped fit (given
+    by the user, or unset for eq. 21) is kept. ValueError when the new species has no
+    shipped fit for that thrust model, naming what to give instead."""
+    _choice("species", species, SPECIES_NAMES)
+    changed = dataclasses.replace(scenario, species=species)
+    m = scenario.hydro.virtual_mass_kg_m
+    if m is None or species == scenario.species:
+        return validate_scenario(changed)
+    try:
+        own = _shipped_fits(scenario.species)
+    except ValueError:
+        return validate_scenario(changed)
+    if not any(np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9) for fit, _ in own):
+        return validate_scenario(changed)  # the user's own m
+    model = thrust_model(scenario)
+    target = [fit.hydro.virtual_mass_kg_m for fit, _ in _shipped_fits(species) if thrust_model(fit) == model]
+    if not target:
+        raise ValueError(f"species = {species}: {scenario.species}'s fitted virtual mass {m:g} kg/m does not carry "
+                         f"over, and no shipped {species} scenario is fitted for thrust form {model[0]!r} with "
+                         f"∂h/∂t read {model[1]!r}; give hydro.virtual_mass_kg_m (e.g. --param on it) or the form")
+    return validate_scenario(dataclasses.replace(changed, hydro=dataclasses.replace(
+        changed.hydro, virtual_mass_kg_m=target[0])))
 
 
 def scenario_names(filename=None):

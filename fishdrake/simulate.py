@@ -21,6 +21,7 @@ import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
 
 from fishdrake import ports, servo
+from fishdrake.plausibility import RunDiverged, check_run_outcome
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import SimulatedTail, tethered_twin
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
@@ -449,6 +450,11 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
     the simulator stopped, so an interrupted run loses nothing it computed."""
     try:
         simulator.AdvanceTo(t)
+    except RuntimeError as error:
+        if "NaN" not in str(error):
+            raise
+        raise RunDiverged(f"the run diverged at t = {simulator.get_context().get_time():.3f} s ({error}); nothing "
+                          "is summarised (a virtual mass, gain or step outside the model's range)") from None
     except KeyboardInterrupt:
         context = simulator.get_context()
         signals = {name: logger.FindLog(context) for name, logger in swim.loggers.items()}
@@ -464,9 +470,43 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
         raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s) from None
 
 
+def check_run_arguments(scenario, realtime_rate=0.0, chunk_s=1.0, path="auto", periodic_tolerance=1e-4,
+                        min_periods=2, window_periods=ANALYSIS_PERIODS):
+    """The checks ``fishdrake simulate`` makes, for any caller of ``run``: each argument's
+    type and range (TypeError or ValueError naming the argument), the scenario's fields and
+    their plausibility (``scenario.validate_scenario``), a window of ``window_periods`` whole
+    periods after the ramp (``check_window``; 0 allows any duration, and the summary's
+    ``window_periods`` then says how many it averaged) and what the servos and the memory
+    hold (``scenario.check_run_limits``). Returns the scenario."""
+    from fishdrake.scenario import Scenario, check_run_limits, validate_scenario
+
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"run(scenario=...): a fishdrake.scenario.Scenario is expected (e.g. "
+                        f"load_scenario(scenario_name='trevally')), not {type(scenario).__name__} {scenario!r:.60}")
+    for name, value, low in (("realtime_rate", realtime_rate, 0.0), ("chunk_s", chunk_s, None),
+                             ("periodic_tolerance", periodic_tolerance, None)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise TypeError(f"run({name}=...): a number is expected, not {type(value).__name__} {value!r:.60}")
+        if not np.isfinite(value) or (value < low if low is not None else value <= 0):
+            raise ValueError(f"run({name}={value!r}): must be a finite number {'≥ 0' if low is not None else '> 0'}")
+    for name, value in (("min_periods", min_periods), ("window_periods", window_periods)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"run({name}={value!r}): must be a whole number of periods ≥ 0")
+    if not isinstance(path, str) or path not in PATHS:
+        raise ValueError(f"run(path={path!r}): choose one of {', '.join(PATHS)}")
+    validate_scenario(scenario)
+    check_window(scenario, int(window_periods))
+    return check_run_limits(scenario)
+
+
 def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
-        periodic_tolerance=1e-4, min_periods=2):
+        periodic_tolerance=1e-4, min_periods=2, window_periods=ANALYSIS_PERIODS):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
+
+    Checked first as ``fishdrake simulate`` checks a run (``check_run_arguments``): a run
+    shorter than the ramp plus ``window_periods`` whole periods is refused (0: any length).
+    A run that diverges (a non-finite signal, or an absurd load: ``plausibility.check_run_outcome``)
+    raises ``plausibility.RunDiverged`` instead of returning a summary.
 
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
     for a simulated tethered tail) simulates the ramp and then the tail until every
@@ -478,6 +518,7 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    check_run_arguments(scenario, realtime_rate, chunk_s, path, periodic_tolerance, min_periods, window_periods)
     scenario = commensurate_scenario(scenario)
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
@@ -573,6 +614,11 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
+    try:
+        check_run_outcome(summary, logs)
+    except RunDiverged as error:
+        error.logs = logs  # what was computed, for the run folder
+        raise
     return RunResult(scenario, logs, summary)
 
 

@@ -165,6 +165,10 @@ def set_parameter(scenario, path, value):
             raise ValueError(f"{CAUDAL_AMPLITUDE_PARAM} = {value!r} must be ≥ 0°")
         return validate_scenario(dataclasses.replace(scenario, amplitude_scale=value / _BOXFISH_CAUDAL_DEG))
     value = _coerce(path, _field_type(path), value)
+    if path == "species":  # as --species resolves it: the species' drive and fitted virtual mass
+        from fishdrake.scenario import with_species
+
+        return with_species(scenario, value)
     parts = path.split(".")
 
     def replace(node, names):
@@ -324,7 +328,8 @@ def run_point(scenario_text):
     from fishdrake.simulate import run
 
     scenario = validate_scenario(yaml_load_typed(schema=Scenario, data=scenario_text, defaults=Scenario()))
-    return summary_record(run(scenario).summary)
+    # The window was checked for the whole grid (``run_sweep``'s min_periods) before any point ran.
+    return summary_record(run(scenario, window_periods=0).summary)
 
 
 # ----------------------------------------------------------------------------- the sweep
@@ -363,7 +368,8 @@ def grid_scenarios(base, parameters, check=None, progress=False):
     scenarios = []
     for values in tqdm(points, desc="checking the grid", unit="point", delay=2.0, disable=not progress):
         scenario = base
-        for path, value in values.items():
+        # The species first: it brings its fitted virtual mass, which a swept m then replaces.
+        for path, value in sorted(values.items(), key=lambda item: item[0] != "species"):
             scenario = set_parameter(scenario, path, value)
         if check is not None:
             try:
@@ -374,8 +380,21 @@ def grid_scenarios(base, parameters, check=None, progress=False):
     return points, scenarios
 
 
+def check_point(scenario, min_periods=None):
+    """A point's run checked as ``fishdrake simulate`` checks one: its window holds
+    ``min_periods`` whole periods after the ramp (default ``simulate.ANALYSIS_PERIODS``; 0:
+    any length), and the servos and the memory hold it (``scenario.check_run_limits``)."""
+    from fishdrake.scenario import check_run_limits
+    from fishdrake.simulate import ANALYSIS_PERIODS, check_window
+
+    periods = ANALYSIS_PERIODS if min_periods is None else min_periods
+    if isinstance(periods, bool) or int(periods) != periods or periods < 0:
+        raise ValueError(f"min_periods = {min_periods!r} must be a whole number of periods ≥ 0")
+    return check_run_limits(check_window(scenario, int(periods)))
+
+
 def run_sweep(base, parameters, results_path, workers=None, progress=True, max_new_points=None,
-              on_point=None, point_function=run_point, scheduler=None, executor=None):
+              on_point=None, point_function=run_point, scheduler=None, executor=None, min_periods=None):
     """Runs every grid point of ``parameters`` on ``base`` that ``results_path`` (a JSON-
     lines file) does not already hold finished, appending each point to it as it
     completes; then writes the table (``results_table_paths``) beside it. A point that
@@ -387,8 +406,10 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     others). ``max_new_points``: run at most this many missing points (in grid order) and
     stop — a partial sweep that a later call completes. ``on_point(record)`` is called in
     this process after each point is written (an exception from it stops the sweep; what
-    was written stays, and so does the table of it). Returns a SweepResult with the
-    records in grid order."""
+    was written stays, and so does the table of it). Every point is checked before any
+    runs, as ``fishdrake sweep`` checks it (``check_point``: a window of ``min_periods``
+    whole periods, default 5, 0 for any length; the servos; the memory). Returns a
+    SweepResult with the records in grid order."""
     from fishdrake.executor import Executor, check_workers
 
     check_workers(workers)
@@ -405,7 +426,7 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     names = [p.path for p in parameters]
     if len(set(names)) != len(names):
         raise ValueError(f"a parameter is given twice: {names}")
-    points, scenarios = grid_scenarios(base, parameters)
+    points, scenarios = grid_scenarios(base, parameters, lambda scenario: check_point(scenario, min_periods))
     digest = base_hash(base)
     keys = [point_key(values, digest) for values in points]
     if len(set(keys)) != len(keys):
@@ -562,15 +583,16 @@ def sweep_table(result):
     run, or whose run raised, show as missing. The wall time is left out: the table is
     the physics."""
     headers = [p.path for p in result.parameters] + [
-        "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
+        "m (kg/m)", "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
         "eq. 28 speed (cm/s)", "max tracking error (%)"]
     scale = [1e3, 1e3, 1e3, 1e3, 100.0, 100.0, 1.0]
     rows = []
     for record, values in zip(result.records, grid_points(result.parameters)):
         row = [_value_text(values[p.path]) for p in result.parameters]
         if record is None or record.get("error"):
-            row += [None] * len(RESULT_FIELDS)
-        else:
+            row += [None] * (len(RESULT_FIELDS) + 1)
+        else:  # the virtual mass each point ran with (it follows a swept species)
+            row += [record["result"].get("virtual_mass_kg_m", math.nan)]
             row += [record["result"][name] * k for name, k in zip(RESULT_FIELDS, scale)]
         rows.append(row)
     return headers, rows

@@ -41,18 +41,27 @@ def _check_flag_conflicts(args):
                          "scenario: give one of them")
 
 
-def _load(args, species, child=None):
+def _load(args, species, child=None, overrides=None):
+    """The scenario that ``--scenario``, ``--scenario-name`` and ``--species`` name, with
+    ``--duration``, ``--virtual-mass`` (and ``overrides``, a dict of fields) applied: the one
+    way every command resolves them (``simulate``, ``table``, ``sweep``). ``--scenario FILE``
+    loads the file (its child ``--scenario-name``); without it ``--scenario-name`` or else
+    ``species`` picks a shipped scenario. Conflicting flags are refused
+    (``_check_flag_conflicts``)."""
+    _check_flag_conflicts(args)
     for flag, value in (("--duration", getattr(args, "duration", None)),
                         ("--virtual-mass", getattr(args, "virtual_mass", None))):
         if value is not None and not np.isfinite(value):
             raise ValueError(f"{flag} {value} must be a finite number")
-    overrides = {}
+    overrides = dict(overrides or {})
     if getattr(args, "duration", None) is not None:
         overrides["duration_s"] = args.duration
     if getattr(args, "virtual_mass", None) is not None:
         overrides["hydro"] = {"virtual_mass_kg_m": args.virtual_mass}
     text = json.dumps(overrides)
-    if args.scenario:
+    if "driver" in overrides:  # the driver is a tagged union: name the simulated tail
+        text = text.replace('"driver": {', '"driver": !SimulatedTail {')
+    if getattr(args, "scenario", None):
         return load_scenario(args.scenario, child or args.scenario_name, text)
     # Without --scenario, --scenario-name (or --species) picks a shipped scenario.
     return load_scenario(scenario_name=child or getattr(args, "scenario_name", None) or species, scenario_text=text)

@@ -8,6 +8,7 @@ import sys
 
 import numpy as np
 
+from fishdrake import plausibility
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
 
 
@@ -24,22 +25,14 @@ def _positive_duration(value, flag="--duration"):
 
 
 def sweep_base_scenario(args):
-    from fishdrake.scenario import load_scenario
+    """The base scenario, resolved from --scenario, --scenario-name and --species as
+    ``fishdrake simulate`` resolves them (``commands.simulation._load``)."""
+    from fishdrake.commands.simulation import _load
     from fishdrake.sweep import caudal_only_scenario
 
     _positive_duration(args.duration)
-    overrides = {}
-    if args.duration is not None:
-        overrides["duration_s"] = args.duration
-    if args.time_step is not None:
-        overrides["driver"] = {"time_step_s": args.time_step}
-    text = json.dumps(overrides)
-    if args.time_step is not None:  # the driver is a tagged union: name the simulated tail
-        text = text.replace('"driver": {', '"driver": !SimulatedTail {')
-    if args.scenario:
-        base = load_scenario(args.scenario, args.scenario_name, text)
-    else:
-        base = load_scenario(scenario_name=args.species, scenario_text=text)
+    overrides = {} if args.time_step is None else {"driver": {"time_step_s": args.time_step}}
+    base = _load(args, args.species or DEFAULT_SPECIES, overrides=overrides)
     if args.caudal_only:
         base = caudal_only_scenario(base)
     return base
@@ -58,13 +51,11 @@ def executor_from_args(args):
 
 
 def run_sweep_command(args):
-    from fishdrake.sweep import grid_scenarios, parse_parameter
+    from fishdrake.sweep import check_point, grid_scenarios, parse_parameter
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
     from fishdrake.report import output_folder
-    from fishdrake.scenario import check_run_limits
-    from fishdrake.simulate import check_window
 
     executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
@@ -73,7 +64,7 @@ def run_sweep_command(args):
         raise ValueError(f"--min-periods {args.min_periods} must be ≥ 0 whole periods")
 
     def check(scenario):  # every point's run, as simulate checks it
-        check_run_limits(check_window(scenario, args.min_periods))
+        check_point(scenario, args.min_periods)
 
     # Every point's value and run checked before anything is written.
     points, scenarios = grid_scenarios(base, parameters, check, progress=not args.quiet)
@@ -89,7 +80,8 @@ def _sweep_into(args, executor, base, parameters, scenarios, label, out):
     results_path = out / "results.jsonl"
     try:
         with executor:
-            result = run_sweep(base, parameters, results_path, progress=not args.quiet, executor=executor)
+            result = run_sweep(base, parameters, results_path, progress=not args.quiet, executor=executor,
+                               min_periods=args.min_periods)
     except KeyboardInterrupt:
         done = len(read_results(results_path))
         print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
@@ -160,8 +152,7 @@ def _study_links_options(args):
     if args.iterations is not None and args.iterations < 1:
         raise ValueError(f"--iterations {args.iterations} must be ≥ 1")
     factors = parse_factor_range(args.frequency_factors)
-    if not np.isfinite(args.max_heading) or not 0 < args.max_heading < 90:
-        raise ValueError(f"--max-heading {args.max_heading!r}: must be in (0, 90) degrees")
+    plausibility.check_heading_limit_deg(args.max_heading, "--max-heading")
     _positive_duration(args.validation_duration, "--validation-duration")
     options = dict(limits=ServoLimits(), frequency_hz=args.frequency, samples=args.samples,
                    virtual_mass_kg_m=args.virtual_mass, frequency_factors=factors,
@@ -297,7 +288,9 @@ def register(subparsers):
         description="Run the swim diagram over a grid of scenario parameters on Dask worker processes (a local "
                     "cluster, one worker per core, or an existing cluster with --scheduler), resuming from the "
                     "results file of an interrupted sweep.")
-    sweep.add_argument("--species", default=DEFAULT_SPECIES, help=f"one of {', '.join(SPECIES_NAMES)}")
+    sweep.add_argument("--species", default=None,
+                       help=f"a shipped scenario: one of {', '.join(SPECIES_NAMES)} (default {DEFAULT_SPECIES}; "
+                            "not with --scenario or --scenario-name)")
     sweep.add_argument("--param", action="append", default=[], metavar="PATH=START:STOP:COUNT",
                        help="a scenario field by dotted path and its values: START:STOP:COUNT, V1,V2,... or a "
                             "YAML list; repeat for a grid (e.g. frequency_hz=0.2:0.8:13, amplitude_scale=0.2:1.0:5, "
@@ -312,7 +305,8 @@ def register(subparsers):
                             "a summary averages over, as simulate requires; a point with fewer averages fewer, and "
                             "its record's window_periods says how many)")
     sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
-    sweep.add_argument("--scenario-name", help="child of the scenario file to load")
+    sweep.add_argument("--scenario-name", help="child of the scenario file to load (without --scenario: a shipped "
+                                               "one, e.g. trevally_free)")
     sweep.add_argument("--out", help="folder for results.jsonl, results.csv (.parquet with pyarrow), sweep.png "
                                      "and the run record (default runs/sweep-…); rerun with the same folder to "
                                      "resume")

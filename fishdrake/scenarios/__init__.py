@@ -54,10 +54,12 @@ def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None, rho=997
     import math
 
     if virtual_mass_kg_m is not None:
+        from fishdrake.plausibility import check_virtual_mass
+
         value = float(virtual_mass_kg_m)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"virtual mass {virtual_mass_kg_m!r} kg/m must be finite and ≥ 0")
-        return value, "given"
+        return check_virtual_mass(value, fin_width_m, rho, name="virtual mass"), "given"
     fitted = shipped_virtual_mass(species) if species else None
     if fitted is not None:
         return fitted, f"the shipped {species} scenario (fitted to Table 5.1's mean thrust)"

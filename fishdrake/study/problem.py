@@ -11,6 +11,7 @@ import math
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
+from fishdrake import plausibility
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
 from fishdrake.study.measures import driven_s_sum_gradient, surge_mean_speed
@@ -303,6 +304,7 @@ def check_options(num_links, samples, joint_range_rad, frequency_factors, pareto
         raise ValueError(f"joint_range_rad = {joint_range_rad!r} must be in (0, π/2]")
     if not np.isfinite(max_heading_rad) or not 0 < max_heading_rad < np.pi / 2:
         raise ValueError(f"max_heading_rad = {max_heading_rad!r} must be in (0, π/2)")
+    plausibility.check_heading_limit_deg(np.degrees(max_heading_rad), "max_heading_rad (in degrees)")
     low, high = frequency_factors
     if not (np.isfinite(low) and np.isfinite(high) and 0 < low <= 1 <= high):
         raise ValueError(f"frequency_factors = {frequency_factors!r}: need 0 < low ≤ 1 ≤ high (multiples of the "
