@@ -120,18 +120,76 @@ def _remove_if_empty(folders):
             break
 
 
+#: The lock file in an output folder while a fishdrake command writes into it.
+FOLDER_LOCK_NAME = ".fishdrake.lock"
+
+
+def lock_output_folder(folder, flag="--out"):
+    """Takes an exclusive advisory lock (``flock``) on ``folder``'s ``FOLDER_LOCK_NAME`` and
+    records the holder (PID, command line, start) in it; the kernel releases it when the
+    holder exits however it exits. Returns the open descriptor (close it to release), or
+    None where the folder does not support locks. ValueError naming ``flag``, the folder and
+    the holder when another run holds it: two runs into one folder would clobber each other's
+    files (and two sweeps compute every point twice)."""
+    import datetime
+    import fcntl
+    import os
+    import sys
+
+    path = pathlib.Path(folder) / FOLDER_LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        try:
+            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+        finally:
+            os.close(fd)
+        raise ValueError(f"{flag} {folder}: another fishdrake run is writing into it ({holder}); wait for it, or "
+                         "give another folder") from None
+    except OSError:
+        os.close(fd)
+        return None
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"PID {os.getpid()}, {' '.join(sys.argv) or sys.executable}, since {stamp}".encode(), 0)
+    return fd
+
+
 @contextlib.contextmanager
 def output_folder(path, flag="--out"):
-    """``prepare_output_folder`` as a context: the folders it created are removed again if
-    the block raises a ValueError (a refusal) before anything was written into them."""
-    folder = pathlib.Path(path)
+    """``prepare_output_folder`` as a context, holding the folder's lock
+    (``lock_output_folder``) for the block: the folders it created are removed again if
+    the block raises a ValueError (a refusal) before anything was written into them.
+    An empty ``path`` is refused (it is not the default folder); a leading ``~`` is the
+    home folder, as the shell would expand it unquoted."""
+    import os
+
+    if not str(path).strip():
+        raise ValueError(f"{flag} {path!r} is empty; give a folder, or leave out {flag} for the default")
+    folder = pathlib.Path(path).expanduser()  # "~/x" given in quotes means the home folder's x, as unquoted
     missing = _missing_folders(folder)
     prepare_output_folder(folder, flag)
     try:
-        yield folder
+        lock = lock_output_folder(folder, flag)
     except ValueError:
         _remove_if_empty(missing)
         raise
+    try:
+        yield folder
+    except ValueError:
+        if lock is not None:
+            os.close(lock)
+            lock = None
+            (folder / FOLDER_LOCK_NAME).unlink(missing_ok=True)
+        _remove_if_empty(missing)
+        raise
+    finally:
+        if lock is not None:
+            os.close(lock)
 
 
 def check_output_file(path, flag):

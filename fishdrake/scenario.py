@@ -277,7 +277,10 @@ def validate_scenario(scenario):
     for name in ("p_gains", "i_gains", "d_gains"):
         gains = getattr(scenario.servo, name)
         if len(gains) != n:
-            raise ValueError(f"servo.{name} has {len(gains)} values for {n} links")
+            default = f" (the default is Table 3.3's {len(getattr(ServoConfig(), name))} for the 3-link tail)" \
+                if gains == getattr(ServoConfig(), name) else ""
+            raise ValueError(f"servo.{name} has {len(gains)} values for {n} links{default}: give one per joint "
+                             f"(servo: {{p_gains: [...], i_gains: [...], d_gains: [...]}}, {n} each)")
     if scenario.hydro.virtual_mass_kg_m is not None and not scenario.hydro.virtual_mass_kg_m >= 0:
         raise ValueError(f"hydro.virtual_mass_kg_m = {scenario.hydro.virtual_mass_kg_m!r} must be ≥ 0")
     validate_sensor(scenario.load_cell)
@@ -383,6 +386,11 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
         raise ValueError(f"{filename}: the file is empty (or only comments); a scenario file holds the fields "
                          "of one scenario (e.g. `species: trevally`) or named scenarios, each a mapping of fields")
     fields = [f.name for f in dataclasses.fields(Scenario)]
+    rig_keys = {"port", "baud", "joints"}
+    if isinstance(root, dict) and rig_keys <= set(root):
+        raise ValueError(f"{filename}: this is a rig file (it has {', '.join(sorted(rig_keys))}), not a scenario; "
+                         "drive the rig with `python hw/run_tail.py --rig FILE`, and give `--scenario` a scenario "
+                         "file (`fishdrake scenarios` lists the shipped ones)")
     if scenario_name is not None:
         if not isinstance(root, dict) or scenario_name not in root:
             available = ", ".join(map(str, root)) if isinstance(root, dict) else "none (the file is not a mapping)"

@@ -440,9 +440,10 @@ class RunInterrupted(KeyboardInterrupt):
     hold every sample logged up to ``time_s`` of the scenario's ``duration_s``, as the
     loggers recorded them (no swim integration, no derived signals, no summary)."""
 
-    def __init__(self, logs, time_s, duration_s):
+    def __init__(self, logs, time_s, duration_s, signal_name="SIGINT"):
         super().__init__(f"interrupted at t = {time_s:g} s of {duration_s:g} s")
         self.logs, self.time_s, self.duration_s = logs, time_s, duration_s
+        self.signal_name = signal_name  # the stop signal (SIGINT, SIGTERM, SIGHUP: cli.main)
 
 
 def _advance_keeping_logs_on_interrupt(simulator, swim, t):
@@ -455,7 +456,7 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
             raise
         raise RunDiverged(f"the run diverged at t = {simulator.get_context().get_time():.3f} s ({error}); nothing "
                           "is summarised (a virtual mass, gain or step outside the model's range)") from None
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         context = simulator.get_context()
         signals = {name: logger.FindLog(context) for name, logger in swim.loggers.items()}
         # Stopped inside a step, some loggers may hold one sample more than others.
@@ -467,7 +468,8 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
                 logs = signals_from_raw(swim.scenario, logs, swim.raw_layout)
         except Exception:  # too few samples to derive from (interrupted in the first steps)
             logs = None
-        raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s) from None
+        raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s,
+                             getattr(stop, "name", "SIGINT")) from None
 
 
 def check_run_arguments(scenario, realtime_rate=0.0, chunk_s=1.0, path="auto", periodic_tolerance=1e-4,

@@ -479,6 +479,8 @@ def write_run_record(results_path, base, parameters, executor=None):
     """Beside the results file: ``<stem>.scenario.yaml`` (the base scenario, loadable with
     ``--scenario``) and
     ``<stem>.run.json`` (the grid, the base's hash, the package versions, where it ran)."""
+    from fishdrake.provenance import checkout_commit
+
     results_path = pathlib.Path(results_path)
     results_path.parent.mkdir(parents=True, exist_ok=True)
     scenario_path = results_path.with_name(results_path.stem + ".scenario.yaml")
@@ -490,6 +492,7 @@ def write_run_record(results_path, base, parameters, executor=None):
         "base_hash": base_hash(base),
         "results": results_path.name,
         "versions": {name: _version(name) for name in ("fishdrake", "drake", "dask", "distributed")},
+        "checkout": checkout_commit(),  # the commit (and whether modified) when run from a checkout
         "executor": executor.describe() if executor is not None else "",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }

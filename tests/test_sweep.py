@@ -9,9 +9,16 @@ import pytest
 from fishdrake.scenario import load_scenario
 from fishdrake.station import desired_trajectory
 from fishdrake.sweep import (caudal_only_drive, caudal_only_scenario, format_sweep, grid_points,
-                             parse_parameter, read_results, run_point, run_sweep, set_parameter)
+                             parse_parameter, read_results, run_point, set_parameter)
+from fishdrake.sweep import run_sweep as run_any_sweep
 
 SHORT = "{duration_s: 2.0, ramp_s: 0.5, driver: !SimulatedTail {time_step_s: 0.002}}"
+
+
+def run_sweep(*args, **kwargs):
+    """``run_sweep`` of SHORT points (2 s: below the 5 periods a summary needs, which other
+    tests check): the window check off."""
+    return run_any_sweep(*args, **dict(dict(min_periods=0), **kwargs))
 
 
 @pytest.fixture(scope="module")

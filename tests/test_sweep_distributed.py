@@ -22,13 +22,20 @@ import pytest
 from fishdrake.executor import Executor, ResultStore, parse_scheduler_address
 from fishdrake.scenario import load_scenario
 from fishdrake.study import link_study
-from fishdrake.sweep import (base_hash, format_sweep, parse_parameter, read_results, run_point, run_sweep,
+from fishdrake.sweep import (base_hash, format_sweep, parse_parameter, read_results, run_point,
                              results_table_paths)
+from fishdrake.sweep import run_sweep as run_any_sweep
 
 # The helpers below run on the workers, which cannot import this test module by name.
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
 
 SHORT = "{duration_s: 2.0, ramp_s: 0.5, driver: !SimulatedTail {time_step_s: 0.002}}"
+
+
+def run_sweep(*args, **kwargs):
+    """``run_sweep`` of SHORT points (2 s: below the 5 periods a summary needs, which other
+    tests check): the window check off."""
+    return run_any_sweep(*args, **dict(dict(min_periods=0), **kwargs))
 GRID = ("frequency_hz=0.5,0.7", "amplitude_scale=0.6,1.0")
 HANG_S = 240.0  # a bound for waits that only a hang reaches
 

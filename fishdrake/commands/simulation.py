@@ -144,43 +144,50 @@ def _virtual_mass_line(result, first_principles):
 
 
 def print_summary(result, first_principles=None):
+    """Prints the run's summary; returns every line it printed besides the heading and the
+    table (the notes, caveats and warnings), which the run folder's summary.json keeps."""
     s, sc = result.summary, result.scenario
     print(f"fishdrake simulate: {s.species}, {sc.trajectory} drive, {s.coupling} coupling, "
           f"thrust form '{s.thrust_form}', virtual mass m = {s.virtual_mass_kg_m:.3f} kg/m")
     print(f"simulated {s.duration_s:g} s in {s.wall_time_s:.1f} s wall ({s.duration_s / s.wall_time_s:.1f}× real time); "
           f"window {s.window_s[0]:.2f}–{s.window_s[1]:.2f} s")
+    before, after = [], []
     if s.time_step_s == s.time_step_s:  # a simulated tail: the step that ran (simulate.commensurate_scenario)
         period = 1.0 / s.window_periods * (s.window_s[1] - s.window_s[0]) if s.window_periods else float("nan")
         steps = f", {period / s.time_step_s:.0f} steps per {period:.4g} s period" if period == period else ""
-        print(f"plant step {s.time_step_s * 1e3:.3f} ms{steps} (driver.time_step_s shortened to a whole fraction of "
-              f"the period, at least driver.min_steps_per_period = {sc.driver.min_steps_per_period})")
+        before.append(f"plant step {s.time_step_s * 1e3:.3f} ms{steps} (driver.time_step_s shortened to a whole "
+                      f"fraction of the period, at least driver.min_steps_per_period = {sc.driver.min_steps_per_period})")
     if s.path == "periodic" and s.periodic_settled != "no":
-        print(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated the "
-              "one before it; the rest of the run is that period repeated and the swim dynamics are integrated "
-              "over all of it (--full simulates every second)")
-    for note in s.notes:
-        print(f"note: {note}")
-    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s, sc),
-                       float_format=".2f"))
-    print(f"load cell: {s.sensor} (scenario load_cell); the raw reaction includes the links' inertial swing "
-          "at twice the tail frequency, which the sensor averages")
+        before.append(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated "
+                      "the one before it; the rest of the run is that period repeated and the swim dynamics are "
+                      "integrated over all of it (--full simulates every second)")
+    before += [f"note: {note}" for note in s.notes]
+    after.append(f"load cell: {s.sensor} (scenario load_cell); the raw reaction includes the links' inertial swing "
+                 "at twice the tail frequency, which the sensor averages")
     ref = get_species(s.species).reference
     if not ref.note and sc.load_cell.lowpass_hz == 0:
-        print("max/min: the model's sensed extremes swing far wider than Table 5.1's because a 10 samples/s "
-              "average passes the links' inertial swing at 2f; the thesis's printed extremes need a strong low-pass "
-              "it does not document, so only the means are comparable (a filter: load_cell: {lowpass_hz: 0.5} "
-              "in a scenario)")
-    print(f"St: A_pp = {s.tip_excursion_m * 1e3:.0f} mm peak-to-peak tip excursion, f = the drive frequency, "
-          "U = the steady speed")
+        after.append("max/min: the model's sensed extremes swing far wider than Table 5.1's because a 10 samples/s "
+                     "average passes the links' inertial swing at 2f; the thesis's printed extremes need a strong "
+                     "low-pass it does not document, so only the means are comparable (a filter: load_cell: "
+                     "{lowpass_hz: 0.5} in a scenario)")
+    after.append(f"St: A_pp = {s.tip_excursion_m * 1e3:.0f} mm peak-to-peak tip excursion, f = the drive frequency, "
+                 "U = the steady speed")
     if ref.note:
-        print(f"note: {ref.note}")
-    print(_virtual_mass_line(result, first_principles))
+        after.append(f"note: {ref.note}")
+    after.append(_virtual_mass_line(result, first_principles))
     if speed_unsettled(s):
-        print(f"warning: the steady speed is not settled: its period mean changed {s.speed_change_percent:+.1f} % over "
-              f"the last period (settled: within ±{SPEED_SETTLED_PERCENT:g} %); simulate longer (--duration, the "
-              "default 60 s settles the shipped species)")
-    print("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
-          " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
+        after.append(f"warning: the steady speed is not settled: its period mean changed {s.speed_change_percent:+.1f} "
+                     f"% over the last period (settled: within ±{SPEED_SETTLED_PERCENT:g} %); simulate longer "
+                     "(--duration, the default 60 s settles the shipped species)")
+    after.append("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
+                 " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
+    for line in before:
+        print(line)
+    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s, sc),
+                       float_format=".2f"))
+    for line in after:
+        print(line)
+    return before + after
 
 
 def print_free_summary(result, tethered_thrust_n=None, rows=None):
@@ -256,11 +263,57 @@ def write_partial_run(out, stop, scenario):
         stop.logs.write_csv(out / "timeseries.csv")
         written.append(out / "timeseries.csv")
     (out / "summary.json").write_text(json.dumps({
-        "partial": True, "reason": "interrupted (Ctrl-C)", "species": scenario.species,
+        "partial": True, "reason": f"interrupted ({_signal_text(stop)})", "species": scenario.species,
         "simulated_s": float(stop.time_s), "duration_s": scenario.duration_s,
         "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2))
     written.append(out / "summary.json")
     return written
+
+
+def _signal_text(stop):
+    """"Ctrl-C" for SIGINT, else the signal's name (SIGTERM, SIGHUP) that stopped the run."""
+    name = getattr(stop, "signal_name", None) or "SIGINT"
+    return "Ctrl-C" if name == "SIGINT" else name
+
+
+def summary_record(summary, notes=None):
+    """summary.json's content: every field of the summary, the load cell's extremes under
+    the names the screen uses (``sensed_max_thrust_n``, and the raw reaction's as
+    ``raw_reaction_max_thrust_n``, ``raw_reaction_min_thrust_n``), ``notes``: every note,
+    caveat and warning the command printed (default the summary's own notes)."""
+    record = dataclasses.asdict(summary)
+    record["raw_reaction_max_thrust_n"] = record.pop("max_thrust_n")
+    record["raw_reaction_min_thrust_n"] = record.pop("min_thrust_n")
+    if notes is not None:
+        record["notes"] = list(notes)
+    return dict(record, partial=False, status="completed")
+
+
+def write_run_record(out, scenario):
+    """The run folder's record of what ran, written before the run starts: ``scenario.yaml``
+    (the scenario as run, loadable with ``--scenario``) and ``run.json`` (the package version,
+    the commit when run from a checkout, Drake, Python, the command line)."""
+    from fishdrake.provenance import run_record, write_record_json, write_record_text
+    from fishdrake.sweep import scenario_file_text
+
+    written = [write_record_text(out / "scenario.yaml", "# the scenario as run (fishdrake simulate --scenario THIS)\n"
+                                 + scenario_file_text(scenario))]
+    written.append(write_record_json(out / "run.json", dict(run_record(), scenario="scenario.yaml"), indent=2))
+    return written
+
+
+def write_diverged_run(out, error, scenario):
+    """A run that diverged: its logs (when it got that far) and a summary.json with status
+    ``diverged`` and the reason; no figures."""
+    written = []
+    logs = getattr(error, "logs", None)
+    if logs is not None and logs.time_s is not None and len(logs.time_s):
+        logs.write_csv(out / "timeseries.csv")
+        written.append(out / "timeseries.csv")
+    (out / "summary.json").write_text(json.dumps({
+        "partial": True, "status": "diverged", "reason": str(error), "species": scenario.species,
+        "duration_s": scenario.duration_s, "note": "the run diverged: its logs as computed, no summary"}, indent=2))
+    return written + [out / "summary.json"]
 
 
 def run_simulate(args):
@@ -282,7 +335,7 @@ def run_simulate(args):
     check_run_limits(scenario)
     if args.meshcat:
         check_meshcat_host(args.meshcat_host)
-    with output_folder(args.out if args.out else _default_out("simulate", scenario.species)) as out:
+    with output_folder(args.out if args.out is not None else _default_out("simulate", scenario.species)) as out:
         return _simulate_into(args, scenario, out)
 
 
@@ -297,21 +350,33 @@ def _simulate_into(args, scenario, out):
         meshcat = Meshcat(MeshcatParams(host=args.meshcat_host))
         print(f"Meshcat listening on {meshcat.web_url()} (--meshcat-host to serve another interface)")
     path = "full" if args.full else "auto"
+    from fishdrake.plausibility import RunDiverged
+
+    records = write_run_record(out, scenario)
     try:
         result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
                      path=path)
     except RunInterrupted as stop:
-        written = write_partial_run(out, stop, scenario)
+        written = records + write_partial_run(out, stop, scenario)
         print(f"fishdrake simulate: interrupted at t = {stop.time_s:.2f} s of {scenario.duration_s:g} s; "
               f"wrote what was computed, marked partial: {', '.join(map(str, written))}", file=sys.stderr)
         return 130
+    except ValueError:  # refused while the diagram was built (a gain out of range…): nothing ran
+        for path in records:
+            path.unlink(missing_ok=True)
+        raise
+    except RunDiverged as error:
+        written = records + write_diverged_run(out, error, scenario)
+        print(f"fishdrake simulate: failed: {error}; wrote {', '.join(map(str, written))}", file=sys.stderr)
+        return 3
     result.logs.write_csv(out / "timeseries.csv")
-    (out / "summary.json").write_text(json.dumps(dict(dataclasses.asdict(result.summary), partial=False),
-                                                 default=_jsonable, indent=2))
+    summary_path = out / "summary.json"
+    summary_path.write_text(json.dumps(summary_record(result.summary), default=_jsonable, indent=2))
     plot_run(result, out / "simulate.png")
-    written = f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}"
+    written = (f"wrote {out / 'timeseries.csv'}, {summary_path}, {out / 'simulate.png'}, {out / 'scenario.yaml'} "
+               f"and {out / 'run.json'}")
     first_principles = None
-    if scenario.hydro.virtual_mass_kg_m is not None:  # the eq. (21) prediction beside the run
+    if scenario.hydro.virtual_mass_kg_m is not None and not args.no_comparison:  # eq. (21)'s prediction beside it
         if not args.quiet:
             print("the same run with eq. (21)'s first-principles virtual mass, for comparison "
                   "(--first-principles runs it alone)", file=sys.stderr)
@@ -319,12 +384,17 @@ def _simulate_into(args, scenario, out):
             first_principles = run(dataclasses.replace(scenario, hydro=dataclasses.replace(
                 scenario.hydro, virtual_mass_kg_m=None)), path=path, progress=not args.quiet).summary
         except RunInterrupted:
-            print_summary(result)
+            notes = print_summary(result)
+            summary_path.write_text(json.dumps(summary_record(result.summary, notes), default=_jsonable, indent=2))
             print(written)
             print("fishdrake simulate: interrupted during the first-principles comparison run; the run itself is "
                   f"complete in {out}", file=sys.stderr)
             return 130
-    print_summary(result, first_principles)
+        except RunDiverged as error:
+            result.summary.notes.append(f"the first-principles comparison run (eq. 21's m) diverged: {error}")
+    notes = print_summary(result, first_principles)
+    # Every note printed, in the run folder too (the summary was written before the comparison run).
+    summary_path.write_text(json.dumps(summary_record(result.summary, notes), default=_jsonable, indent=2))
     if scenario.coupling == "free":
         from fishdrake.simulate import free_model_range, tethered_mean_thrust
 
@@ -375,12 +445,15 @@ def run_table(args):
     if args.workers is not None and args.scheduler is not None:
         raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     check_workers(args.workers)
+    if args.no_calibration and args.study:
+        raise ValueError("--study refits the virtual mass under other drag coefficients and derivative units, "
+                         "--no-calibration skips the fit: give one of them")
     species = list(SPECIES_NAMES)
     scenarios = [_load(args, name, name) for name in species]
     for scenario in scenarios:
         check_window(scenario)
         check_run_limits(scenario)
-    with output_folder(args.out if args.out else _default_out("table")) as out:
+    with output_folder(args.out if args.out is not None else _default_out("table")) as out:
         return _table_into(args, scenarios, out)
 
 
@@ -504,6 +577,9 @@ def register(subparsers):
     sim.add_argument("--no-range", action="store_true",
                      help="free scenarios: skip the table of the speed under each thrust form × ∂h/∂t reading "
                           "(each refitted to Table 5.1; ~4 free runs and their fits)")
+    sim.add_argument("--no-comparison", action="store_true",
+                     help="skip the second run with eq. (21)'s first-principles virtual mass that the summary's "
+                          "last line compares with (it doubles the run time)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")
     sim.set_defaults(func=run_simulate)
 

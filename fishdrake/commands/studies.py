@@ -70,7 +70,10 @@ def run_sweep_command(args):
     points, scenarios = grid_scenarios(base, parameters, check, progress=not args.quiet)
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
-    with output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}") as out:
+    # The default folder is stamped, so a later sweep never resumes into an unrelated one;
+    # resuming is `--out` the folder the first run named.
+    default = pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}-{_stamp()}"
+    with output_folder(args.out if args.out is not None else default) as out:
         return _sweep_into(args, executor, base, parameters, scenarios, label, out)
 
 
@@ -85,7 +88,7 @@ def _sweep_into(args, executor, base, parameters, scenarios, label, out):
     except KeyboardInterrupt:
         done = len(read_results(results_path))
         print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
-              "rerun the same command to compute the rest", file=sys.stderr)
+              f"rerun the same command with --out {out} to compute the rest", file=sys.stderr)
         return 130
     durations = sorted({s.duration_s for s in scenarios})
     per_point = f"{durations[0]:g} s" if len(durations) == 1 else f"{durations[0]:g}–{durations[-1]:g} s"
@@ -99,7 +102,7 @@ def _sweep_into(args, executor, base, parameters, scenarios, label, out):
     print(f"wrote {', '.join(str(p) for p in [results_path, *result.table_paths, plot])}")
     if failed:
         print(f"fishdrake sweep: {failed} point(s) failed (see the table's error column); rerun the same "
-              "command to try them again", file=sys.stderr)
+              f"command with --out {out} to try them again", file=sys.stderr)
         return 1
     return 0
 
@@ -141,6 +144,13 @@ def _study_links_options(args):
         raise ValueError(f"--links {args.links!r}: --links is link lengths in mm (as in `fishdrake waves`); give "
                          f"link counts with --n-links (e.g. --n-links 2:6)")
     counts = parse_link_range(args.n_links)
+    from fishdrake.tail_design import MIN_LINK_LENGTH_M, TAIL_LENGTH_M
+
+    if min(counts) * MIN_LINK_LENGTH_M > TAIL_LENGTH_M * (1 + 1e-12):  # refused before a cluster starts
+        fit = int(TAIL_LENGTH_M // MIN_LINK_LENGTH_M)
+        raise ValueError(f"--n-links {args.n_links}: {min(counts)} links of at least {MIN_LINK_LENGTH_M * 1e3:.1f} mm "
+                         f"(the XM430) need {min(counts) * MIN_LINK_LENGTH_M * 1e3:.1f} mm, but the tail is "
+                         f"{TAIL_LENGTH_M * 1e3:.2f} mm long: at most {fit} links fit (e.g. --n-links 2:{fit})")
     names = SPECIES_NAMES if args.species is None else (args.species,)
     for name in names:
         if name not in SPECIES_NAMES:
@@ -226,7 +236,7 @@ def run_study_links(args):
 
     names, counts, options = _study_links_options(args)
     executor = executor_from_args(args)
-    with output_folder(args.out if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}") as out:
+    with output_folder(args.out if args.out is not None else pathlib.Path("runs") / f"study-links-{_stamp()}") as out:
         return _study_links_into(args, names, counts, options, executor, out)
 
 
@@ -308,7 +318,7 @@ def register(subparsers):
     sweep.add_argument("--scenario-name", help="child of the scenario file to load (without --scenario: a shipped "
                                                "one, e.g. trevally_free)")
     sweep.add_argument("--out", help="folder for results.jsonl, results.csv (.parquet with pyarrow), sweep.png "
-                                     "and the run record (default runs/sweep-…); rerun with the same folder to "
+                                     "and the run record (default runs/sweep-…-<time>); rerun with the same folder to "
                                      "resume")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=run_sweep_command)
