@@ -69,6 +69,7 @@ def main(argv=None):
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    args.command_line = ["fishdrake", *(sys.argv[1:] if argv is None else argv)]  # what run folders record
     signals = StopSignals(note=lambda text: print(f"fishdrake {args.command}: {text}", file=sys.stderr))
     try:
         with signals:

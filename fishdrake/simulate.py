@@ -473,20 +473,22 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
 
 
 def check_run_arguments(scenario, realtime_rate=0.0, chunk_s=1.0, path="auto", periodic_tolerance=1e-4,
-                        min_periods=2, window_periods=ANALYSIS_PERIODS):
+                        min_periods=2, window_periods=ANALYSIS_PERIODS, max_joint_speed_rad_s=None):
     """The checks ``fishdrake simulate`` makes, for any caller of ``run``: each argument's
     type and range (TypeError or ValueError naming the argument), the scenario's fields and
     their plausibility (``scenario.validate_scenario``), a window of ``window_periods`` whole
-    periods after the ramp (``check_window``; 0 allows any duration, and the summary's
-    ``window_periods`` then says how many it averaged) and what the servos and the memory
-    hold (``scenario.check_run_limits``). Returns the scenario."""
+    periods after the ramp (``check_window``; 0 allows any duration, even one inside the
+    ramp, and the summary's ``window_periods`` then says how many it averaged) and what the servos and the memory
+    hold (``scenario.check_run_limits``, with ``max_joint_speed_rad_s`` in place of the
+    XM430's no-load speed when given: ``inf`` runs a drive the servos saturate on). Returns
+    the scenario."""
     from fishdrake.scenario import Scenario, check_run_limits, validate_scenario
 
     if not isinstance(scenario, Scenario):
         raise TypeError(f"run(scenario=...): a fishdrake.scenario.Scenario is expected (e.g. "
                         f"load_scenario(scenario_name='trevally')), not {type(scenario).__name__} {scenario!r:.60}")
     for name, value, low in (("realtime_rate", realtime_rate, 0.0), ("chunk_s", chunk_s, None),
-                             ("periodic_tolerance", periodic_tolerance, None)):
+                             ("periodic_tolerance", periodic_tolerance, 0.0)):
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise TypeError(f"run({name}=...): a number is expected, not {type(value).__name__} {value!r:.60}")
         if not np.isfinite(value) or (value < low if low is not None else value <= 0):
@@ -497,12 +499,13 @@ def check_run_arguments(scenario, realtime_rate=0.0, chunk_s=1.0, path="auto", p
     if not isinstance(path, str) or path not in PATHS:
         raise ValueError(f"run(path={path!r}): choose one of {', '.join(PATHS)}")
     validate_scenario(scenario)
-    check_window(scenario, int(window_periods))
-    return check_run_limits(scenario)
+    if window_periods:  # 0: any length, even inside the ramp (Drake's 0.0625 s smoke runs)
+        check_window(scenario, int(window_periods))
+    return check_run_limits(scenario, max_joint_speed_rad_s)
 
 
 def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
-        periodic_tolerance=1e-4, min_periods=2, window_periods=ANALYSIS_PERIODS):
+        periodic_tolerance=1e-4, min_periods=2, window_periods=ANALYSIS_PERIODS, max_joint_speed_rad_s=None):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
 
     Checked first as ``fishdrake simulate`` checks a run (``check_run_arguments``): a run
@@ -520,7 +523,8 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
-    check_run_arguments(scenario, realtime_rate, chunk_s, path, periodic_tolerance, min_periods, window_periods)
+    check_run_arguments(scenario, realtime_rate, chunk_s, path, periodic_tolerance, min_periods, window_periods,
+                        max_joint_speed_rad_s)
     scenario = commensurate_scenario(scenario)
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
@@ -720,12 +724,13 @@ def with_model(scenario, thrust_form, dh_dt_reading, virtual_mass_kg_m=None, lat
     return dataclasses.replace(scenario, hydro=hydro, swim=swim)
 
 
-def tethered_mean_thrust(scenario):
+def tethered_mean_thrust(scenario, window_periods=ANALYSIS_PERIODS):
     """The scenario's mean load-cell thrust on the rig (``scenario.tethered_twin``) [N]."""
-    return run(tethered_twin(scenario)).summary.mean_thrust_n
+    return run(tethered_twin(scenario), window_periods=window_periods).summary.mean_thrust_n
 
 
-def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switch_lateral=True):
+def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switch_lateral=True,
+                     window_periods=ANALYSIS_PERIODS):
     """The free run of ``scenario`` under each (thrust form, ∂h/∂t reading) of ``choices``
     (sway and yaw as the scenario has them) and, with ``switch_lateral``, under its own pair
     with sway and yaw switched; each with the virtual mass refitted
@@ -733,7 +738,7 @@ def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switc
     5.1's: the tethered datum fixes the thrust at U = 0, not its slope in U, so the spread of
     these speeds is what the thesis leaves open. The scenario's own form and reading keep
     its m (fitted once and shipped); sway and yaw do not touch the tethered fit. Returns
-    FreeModelRow's."""
+    FreeModelRow's. ``window_periods``: as ``run``'s (each free run's window)."""
     from fishdrake.calibration import fit_virtual_mass
 
     params = swim_params_from(scenario)
@@ -752,12 +757,12 @@ def free_model_range(scenario, choices=FREE_MODEL_CHOICES, progress=False, switc
         if (form, reading) not in fits:
             model = with_model(scenario, form, reading)
             if (form, reading) == own and scenario.hydro.virtual_mass_kg_m is not None:
-                fits[form, reading] = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario)
+                fits[form, reading] = virtual_mass_from(scenario), False, tethered_mean_thrust(scenario, window_periods)
             else:
                 fit = fit_virtual_mass(tethered_twin(model))
                 fits[form, reading] = fit["m_kg_m"], True, fit["mean_thrust_n"]
         m, fitted, thrust = fits[form, reading]
-        free = run(with_model(scenario, form, reading, m, lateral)).summary
+        free = run(with_model(scenario, form, reading, m, lateral), window_periods=window_periods).summary
         rows.append(FreeModelRow(form, reading, bool(lateral), m, fitted, thrust, float(steady_speed(thrust, params)),
                                  free.steady_speed_m_s, free.speed_oscillation_m_s, free.strouhal_number,
                                  free.speed_drift_m_s))

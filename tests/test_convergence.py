@@ -32,7 +32,9 @@ CASES = {**{species: (species, "") for species in SPECIES},
 def _summary(species, extra, time_step_s=None, duration_s=20.0):
     step = "" if time_step_s is None else f"driver: !SimulatedTail {{time_step_s: {time_step_s}, min_steps_per_period: 0}}, "
     scenario = load_scenario(scenario_name=species, scenario_text=f"{{duration_s: {duration_s}, {step}{extra}}}")
-    return run(scenario).summary
+    # The 1.6× frequency case asks the caudal servo for more than its no-load speed (the CLI
+    # refuses it): the step's convergence on a saturating drive is the point, so that check is lifted.
+    return run(scenario, max_joint_speed_rad_s=np.inf).summary
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -101,9 +103,9 @@ def test_periodic_path_equals_the_full_run():
 
 def test_free_coupling_always_runs_in_full():
     scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 0.5}")
-    assert run(scenario).summary.path == "full"
+    assert run(scenario, window_periods=0).summary.path == "full"
     with pytest.raises(ValueError, match="periodic path needs a simulated, tethered tail"):
-        run(scenario, path="periodic")
+        run(scenario, path="periodic", window_periods=0)
 
 
 def test_composed_hydrodynamics_equal_the_wing_shaped_systems_through_the_plant():
@@ -190,7 +192,7 @@ def test_load_cell_from_the_momentum_equals_the_plants_weld_reaction():
 
     text = "{duration_s: 6, log_period_s: 0.002, driver: !SimulatedTail {time_step_s: 0.001}}"
     scenario = load_scenario(scenario_name="trevally", scenario_text=text)
-    derived = run(scenario, path="full").logs
+    derived = run(scenario, path="full", window_periods=0).logs
     swim = MakeSwimDiagram(scenario, swim_in_loop=True)
     simulator = Simulator(swim.diagram)
     simulator.AdvanceTo(scenario.duration_s)
@@ -239,7 +241,9 @@ def test_periodic_path_settles_away_from_the_shipped_drives(extra):
     kinks into each period's figures) and silently ran all 60 s. With whole periods of
     steps it settles within a few periods, and equals the full run."""
     scenario = load_scenario(scenario_name="trevally", scenario_text=f"{{duration_s: 20, {extra}}}")
-    periodic, full = run(scenario, path="periodic").summary, run(scenario, path="full").summary
+    # 1.2 Hz asks the caudal servo for more than its no-load speed (the CLI refuses it); the
+    # saturating drive is the point here, so the speed check is lifted.
+    periodic, full = (run(scenario, path=path, max_joint_speed_rad_s=np.inf).summary for path in ("periodic", "full"))
     assert periodic.periodic_settled == "yes" and not periodic.notes
     assert periodic.tail_simulated_s < scenario.ramp_s + 6 / (periodic.window_periods / (periodic.window_s[1] -
                                                                                           periodic.window_s[0]))

@@ -85,7 +85,7 @@ def test_one_load_evaluation_per_step(monkeypatch, kernel):
         counted.swimming_loads_into = lambda *a: calls.append(1) or module.swimming_loads_into(*a)
         monkeypatch.setattr(forces, "loads_kernel_module", lambda: counted)
     scenario = _free("duration_s: 2.0, hydro: {loads_kernel: %s}" % kernel)
-    result = run(scenario)
+    result = run(scenario, window_periods=0)
     steps = round(scenario.duration_s / result.summary.time_step_s)  # the step that ran
     assert steps <= len(calls) <= steps + 2
     assert np.all(np.isfinite(result.logs["swim_state"]))
@@ -106,7 +106,7 @@ def test_a_coasting_swimmer_carries_its_tail(lateral):
     course."""
     scenario = _coast(lateral)
     params = swim_params_from(scenario)
-    result = run(scenario)
+    result = run(scenario, window_periods=0)
     t, swim = result.logs.time_s, result.logs["swim_state"]
     mass = params.surge_mass + TOTAL_MASS_KG
     expected = 0.3 / (1 + params.drag_factor * 0.3 * t / mass)
@@ -182,7 +182,7 @@ def test_a_larger_drive_swims_faster_but_less_than_in_proportion():
     base, large = (run(_free(f"duration_s: 30.0, amplitude_scale: {scale}")).summary for scale in (1.0, 1.3))
     assert base.steady_speed_m_s < large.steady_speed_m_s < 1.3 * base.steady_speed_m_s
     assert not large.notes
-    thesis = run(_free("duration_s: 3.0, amplitude_scale: 1.3, hydro: {thrust_form: thesis, virtual_mass_kg_m: 0.2335}"))
+    thesis = run(_free("duration_s: 3.0, amplitude_scale: 1.3, hydro: {thrust_form: thesis, virtual_mass_kg_m: 0.2335}"), window_periods=0)
     assert any("tan γ" in note and "large_amplitude" in note for note in thesis.summary.notes)
 
 
@@ -220,7 +220,7 @@ def test_the_model_range_switches_sway_and_yaw_on_the_scenarios_own_model():
     scenario = _free("duration_s: 6.0")
     own = (scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading)
     choices = [pair for pair in FREE_MODEL_CHOICES if pair == own]
-    rows = free_model_range(scenario, choices)
+    rows = free_model_range(scenario, choices, window_periods=0)  # 6 s: the rows, not their settled figures
     assert [(r.thrust_form, r.dh_dt_reading, r.lateral_dynamics) for r in rows] == [(*own, False), (*own, True)]
     assert not any(r.fitted_here for r in rows)
     assert rows[0].virtual_mass_kg_m == rows[1].virtual_mass_kg_m == scenario.hydro.virtual_mass_kg_m

@@ -83,8 +83,11 @@ def test_short_window_is_refused_naming_the_minimum_duration():
     with pytest.raises(ValueError, match=r"duration_s = 5 s is too short .* at least 11.00 s"):
         check_window(scenario)
     check_window(dataclasses.replace(scenario, duration_s=needed))
-    # The library still summarizes a short run, saying how many whole periods it used.
-    assert run(scenario).summary.window_periods == 2
+    # The library refuses it as the command does (issue 31), and summarizes it when asked
+    # to (window_periods=0), saying how many whole periods it used.
+    with pytest.raises(ValueError, match=r"duration_s = 5 s is too short .* at least 11.00 s"):
+        run(scenario)
+    assert run(scenario, window_periods=0).summary.window_periods == 2
 
 
 @pytest.mark.parametrize("name", scenario_names())
@@ -94,7 +97,7 @@ def test_every_shipped_scenario_runs_to_its_end_finite(name):
                     if np.ndim(get_species(scenario.species).drive.frequency_hz) else
                     scenario.frequency_hz or get_species(scenario.species).drive.frequency_hz)
     short = dataclasses.replace(scenario, duration_s=scenario.ramp_s + 2 * period)
-    result = run(short)
+    result = run(short, window_periods=0)
     for name_, data in result.logs.signals.items():
         assert np.all(np.isfinite(data)), name_
     assert result.logs.time_s[-1] == pytest.approx(short.duration_s, abs=short.log_period_s)

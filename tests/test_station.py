@@ -127,7 +127,7 @@ def test_wave_table_interpolates_the_discretization():
 @pytest.mark.parametrize("name", scenario_names())
 def test_every_shipped_scenario_runs(name):
     scenario = load_scenario(scenario_name=name, scenario_text="{duration_s: 0.0625, log_period_s: 0.005}")
-    result = run(scenario)
+    result = run(scenario, window_periods=0)  # Drake's 0.0625 s smoke run: no summary window
     assert np.all(np.isfinite(result.logs[ports.THRUST_MEASURED]))
     assert result.logs.time_s[-1] == pytest.approx(0.0625, abs=0.005)
 
@@ -171,7 +171,7 @@ def test_load_cell_mean_is_thrust_plus_drag(trevally_run):
 
 def test_species_tracking_errors_are_bounded_and_reported(capsys):
     for name in SPECIES_NAMES:
-        result = run(load_scenario(scenario_name=name, scenario_text="{duration_s: 6.0}"))
+        result = run(load_scenario(scenario_name=name, scenario_text="{duration_s: 6.0}"), window_periods=0)
         s = result.summary
         moving = np.isfinite(s.amplitude_error_percent)
         print(name, "amplitude error %", np.round(s.amplitude_error_percent, 2), "lag deg",

@@ -289,7 +289,7 @@ def summary_record(summary, notes=None):
     return dict(record, partial=False, status="completed")
 
 
-def write_run_record(out, scenario):
+def write_run_record(out, scenario, command=None):
     """The run folder's record of what ran, written before the run starts: ``scenario.yaml``
     (the scenario as run, loadable with ``--scenario``) and ``run.json`` (the package version,
     the commit when run from a checkout, Drake, Python, the command line)."""
@@ -298,7 +298,7 @@ def write_run_record(out, scenario):
 
     written = [write_record_text(out / "scenario.yaml", "# the scenario as run (fishdrake simulate --scenario THIS)\n"
                                  + scenario_file_text(scenario))]
-    written.append(write_record_json(out / "run.json", dict(run_record(), scenario="scenario.yaml"), indent=2))
+    written.append(write_record_json(out / "run.json", dict(run_record(command), scenario="scenario.yaml"), indent=2))
     return written
 
 
@@ -352,7 +352,7 @@ def _simulate_into(args, scenario, out):
     path = "full" if args.full else "auto"
     from fishdrake.plausibility import RunDiverged
 
-    records = write_run_record(out, scenario)
+    records = write_run_record(out, scenario, getattr(args, "command_line", None))
     try:
         result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
                      path=path)
