@@ -334,8 +334,10 @@ def test_a_stalled_load_cell_stops_the_run_or_is_flagged(tmp_path, capsys, actio
     else:
         assert summary["status"] in ("completed", "degraded") and code in (0, 4)
         assert float(rows[-1]["t_s"]) > 9.9  # ran to the end
-        # the stall lasted 2.5 s: rows flagged for about 1.5 s of it (past the 1 s bound)
-        assert 0.5 < float(stalled[-1]["t_s"]) - float(stalled[0]["t_s"]) < 2.5
+        # The 7 s stall passes the 5 s bound for 2 s of host time: rows are flagged over about
+        # that. Host time, the clock the stall and the readings' age run on: on a loaded host
+        # the run's own clock t_s falls behind it (12 Hz of 100 Hz at load 19; 0.26 s of t_s).
+        assert 0.5 < float(stalled[-1]["host_time_s"]) - float(stalled[0]["host_time_s"]) < 2.5
 
 
 def test_a_disconnected_load_cell_is_a_fault(tmp_path, capsys):

@@ -377,7 +377,8 @@ class LoadCellMonitor:
         # opened) are counted by the reader, not flagged on a row.
         self._seen = collections.Counter({
             "cell_jump": reader.counts["jump_rejected"], "cell_lost": reader.counts["lost"],
-            "cell_bad_line": sum(reader.counts[k] for k in ("checksum", "garbled", "range"))})
+            "cell_bad_line": sum(reader.counts[k] for k in ("checksum", "garbled", "range")),
+            "cell_saturated": reader.counts["saturated"]})
         self.pending_fault = None
 
     def sample(self, now):
@@ -396,13 +397,15 @@ class LoadCellMonitor:
         age = now - (at if raw is not None else self._first_check)
         self.max_age_s = max(self.max_age_s, age)
         counts = reader.counts
+        # Each flag covers every line since the previous row, so a row flags what arrived
+        # between two control updates even when the loop runs slower than the cell.
         for flag, keys in (("cell_jump", ("jump_rejected",)), ("cell_bad_line", ("checksum", "garbled", "range")),
-                           ("cell_lost", ("lost",))):
+                           ("cell_lost", ("lost",)), ("cell_saturated", ("saturated",))):
             total = sum(counts[k] for k in keys)
             if total > self._seen[flag]:
                 flags.append(flag)
             self._seen[flag] = total
-        if raw in SATURATED:
+        if raw in SATURATED and "cell_saturated" not in flags:
             flags.append("cell_saturated")
         fault = None
         if reader.error is not None:
@@ -422,7 +425,8 @@ class LoadCellMonitor:
             self._stalled = False
         for flag in flags:
             self.flag_rows[flag] += 1
-        thrust = reader.thrust()
+        # A saturated reading since the last row: the row's thrust is not a measurement.
+        thrust = math.nan if "cell_saturated" in flags else reader.thrust()
         if fault is not None and self.stall_action == "stop":
             self.pending_fault = LoadCellFault(*fault)
         else:
