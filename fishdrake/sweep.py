@@ -624,6 +624,22 @@ def _numeric(values):
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
+#: Unit suffixes of scenario field names and how an axis label writes them.
+_UNIT_SUFFIXES = (("_kg_m3", "kg/m³"), ("_kg_m2", "kg·m²"), ("_kg_m", "kg/m"), ("_m_s", "m/s"), ("_hz", "Hz"),
+                  ("_deg", "°"), ("_kg", "kg"), ("_m2", "m²"), ("_s", "s"), ("_m", "m"))
+
+
+def axis_label(path):
+    """An axis label for a swept field: its words and unit (``frequency_hz`` → "frequency
+    (Hz)", ``tail.fin_width_m`` → "tail fin width (m)"); the dotted path in brackets."""
+    name = path.split(".")[-1]
+    unit = next((text for suffix, text in _UNIT_SUFFIXES if name.endswith(suffix)), None)
+    words = name[: -len(next(s for s, t in _UNIT_SUFFIXES if t == unit))] if unit else name
+    group = path.rsplit(".", 1)[0].replace(".", " ") + " " if "." in path else ""
+    label = f"{group}{words.replace('_', ' ')}" + (f" ({unit})" if unit else "")
+    return label if label.replace(" ", "_") == path else f"{label} [{path}]"
+
+
 def plot_sweep(result, path, title=None, dpi=110):
     """Mean thrust (with the max–min band and the Lighthill mean) and forward speed against
     the first parameter; one line per value of the second parameter, if any."""
@@ -653,14 +669,15 @@ def plot_sweep(result, path, title=None, dpi=110):
         ax_thrust.plot(xs, data[:, 0] * 1e3, "o-", color=color, label=f"load cell mean {label}".strip())
         ax_thrust.plot(xs, data[:, 3] * 1e3, "s--", color=color, mfc="none",
                        label=f"Lighthill mean {label}".strip())
-        if second is None:
-            ax_thrust.fill_between(xs, data[:, 2] * 1e3, data[:, 1] * 1e3, color=color, alpha=0.12,
-                                   label="min–max")
+        if second is None:  # the load cell's swing (±0.9 N) on its own axis: it would squash the mN means
+            ax_swing = ax_thrust.twinx()
+            ax_swing.fill_between(xs, data[:, 2] * 1e3, data[:, 1] * 1e3, color="0.5", alpha=0.15)
+            ax_swing.set_ylabel("load cell min–max (mN, shaded)", color="0.4")
         ax_speed.plot(xs, data[:, 4] * 100, "o-", color=color, label=f"swim dynamics {label}".strip())
         ax_speed.plot(xs, data[:, 5] * 100, "s--", color=color, mfc="none",
                       label=f"eq. (28) from the mean {label}".strip())
     for ax in (ax_thrust, ax_speed):
-        ax.set_xlabel(first.path)
+        ax.set_xlabel(axis_label(first.path))
         if not numeric:
             ax.set_xticks(xs, [_value_text(v) for v in x_values])
         ax.legend(fontsize=7)

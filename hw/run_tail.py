@@ -22,7 +22,11 @@ try:
 except ImportError:  # run from a checkout
     sys.path.insert(0, str(HERE.parent))
 
-from fishdrake.hardware import run as rig_run  # noqa: E402
+try:
+    from fishdrake.hardware import run as rig_run  # noqa: E402
+except ImportError as missing:  # run with a Python that does not have fishdrake's dependencies
+    sys.exit(f"run_tail.py: {missing}: run it with the Python fishdrake is installed in (after "
+             f"`. .venv/bin/activate`, or .venv/bin/python hw/run_tail.py ...); this is {sys.executable}")
 
 RAMP_S = rig_run.RAMP_S
 

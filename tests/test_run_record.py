@@ -332,3 +332,20 @@ def test_a_home_folder_in_quotes_is_the_home_folder(tmp_path, monkeypatch):
     monkeypatch.setenv("HOME", str(tmp_path))
     with output_folder("~/x") as out:
         assert out == tmp_path / "x"
+
+
+def test_a_swept_fields_axis_label_has_words_and_its_unit():
+    from fishdrake.sweep import axis_label
+
+    assert axis_label("frequency_hz") == "frequency (Hz) [frequency_hz]"
+    assert axis_label("hydro.virtual_mass_kg_m") == "hydro virtual mass (kg/m) [hydro.virtual_mass_kg_m]"
+    assert axis_label("caudal_amplitude_deg") == "caudal amplitude (°) [caudal_amplitude_deg]"
+    assert axis_label("amplitude_scale") == "amplitude scale"
+
+
+def test_an_installed_packages_missing_rig_file_says_to_give_one(monkeypatch, tmp_path):
+    import fishdrake.hardware.rig as rig
+
+    monkeypatch.setattr(rig, "DEFAULT_RIG_FILE", tmp_path / "site-packages" / "hw" / "rig.yaml")
+    with pytest.raises(ValueError, match=r"an installed fishdrake has no checkout's hw/ folder: give --rig"):
+        rig.load_rig()

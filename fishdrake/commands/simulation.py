@@ -155,8 +155,14 @@ def print_summary(result, first_principles=None):
     if s.time_step_s == s.time_step_s:  # a simulated tail: the step that ran (simulate.commensurate_scenario)
         period = 1.0 / s.window_periods * (s.window_s[1] - s.window_s[0]) if s.window_periods else float("nan")
         steps = f", {period / s.time_step_s:.0f} steps per {period:.4g} s period" if period == period else ""
-        before.append(f"plant step {s.time_step_s * 1e3:.3f} ms{steps} (driver.time_step_s shortened to a whole "
-                      f"fraction of the period, at least driver.min_steps_per_period = {sc.driver.min_steps_per_period})")
+        floor = sc.driver.min_steps_per_period
+        if period == period and period / s.time_step_s < floor - 0.5:  # commensurate_scenario left it as given
+            how = (f"driver.time_step_s as given: the {sc.trajectory} drive is not shortened to a whole fraction of "
+                   f"its period, so driver.min_steps_per_period = {floor} does not apply")
+        else:
+            how = (f"driver.time_step_s shortened to a whole fraction of the period, at least "
+                   f"driver.min_steps_per_period = {floor}")
+        before.append(f"plant step {s.time_step_s * 1e3:.3f} ms{steps} ({how})")
     if s.path == "periodic" and s.periodic_settled != "no":
         before.append(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated "
                       "the one before it; the rest of the run is that period repeated and the swim dynamics are "

@@ -194,7 +194,9 @@ def load_rig(filename=None, data=None, child_name=None):
         path = pathlib.Path(filename)
         source = str(path)
         if not path.exists():
-            raise ValueError(f"rig config {source}: file not found; give the rig YAML (e.g. hw/rig.yaml)")
+            where = (" (an installed fishdrake has no checkout's hw/ folder: give --rig with a copy of the "
+                     "repository's hw/rig.yaml)" if path == DEFAULT_RIG_FILE else "")
+            raise ValueError(f"rig config {source}: file not found; give the rig YAML (e.g. hw/rig.yaml){where}")
         if path.is_dir():
             raise ValueError(f"rig config {source}: is a directory, not a rig YAML file")
         try:
