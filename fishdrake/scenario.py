@@ -19,6 +19,7 @@ from pydrake.common.yaml import yaml_load_typed
 from fishdrake.calibration_table import CALIBRATIONS
 from fishdrake.controllers import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
 from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
+from fishdrake import plausibility
 from fishdrake import scenarios as scenarios_package
 from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
@@ -296,13 +297,17 @@ def validate_scenario(scenario):
     for name in ("p_gains", "i_gains", "d_gains"):
         gains = getattr(scenario.servo, name)
         if len(gains) != n:
-            raise ValueError(f"servo.{name} has {len(gains)} values for {n} links")
+            default = f" (the default is Table 3.3's {len(getattr(ServoConfig(), name))} for the 3-link tail)" \
+                if gains == getattr(ServoConfig(), name) else ""
+            raise ValueError(f"servo.{name} has {len(gains)} values for {n} links{default}: give one per joint "
+                             f"(servo: {{p_gains: [...], i_gains: [...], d_gains: [...]}}, {n} each)")
     if scenario.hydro.virtual_mass_kg_m is not None and not scenario.hydro.virtual_mass_kg_m >= 0:
         raise ValueError(f"hydro.virtual_mass_kg_m = {scenario.hydro.virtual_mass_kg_m!r} must be ≥ 0")
     validate_sensor(scenario.load_cell)
     _positive("hydro.beta", scenario.hydro.beta)
     _positive("hydro.water_density_kg_m3", scenario.hydro.water_density_kg_m3)
-    return scenario
+    _positive("swim.body_mass_kg", scenario.swim.body_mass_kg)
+    return plausibility.check_scenario(scenario)  # well-formed, and this rig's (units)
 
 
 # What a simulated run holds in memory, measured (peak RSS of `fishdrake simulate` at 60 s
@@ -401,6 +406,11 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
         raise ValueError(f"{filename}: the file is empty (or only comments); a scenario file holds the fields "
                          "of one scenario (e.g. `species: trevally`) or named scenarios, each a mapping of fields")
     fields = [f.name for f in dataclasses.fields(Scenario)]
+    rig_keys = {"port", "baud", "joints"}
+    if isinstance(root, dict) and rig_keys <= set(root):
+        raise ValueError(f"{filename}: this is a rig file (it has {', '.join(sorted(rig_keys))}), not a scenario; "
+                         "drive the rig with `python hw/run_tail.py --rig FILE`, and give `--scenario` a scenario "
+                         "file (`fishdrake scenarios` lists the shipped ones)")
     if scenario_name is not None:
         if not isinstance(root, dict) or scenario_name not in root:
             available = ", ".join(map(str, root)) if isinstance(root, dict) else "none (the file is not a mapping)"
@@ -506,6 +516,34 @@ def calibration_label(scenario):
     if virtual_mass_fit_differences(scenario):
         return ""
     return "fitted per species" if scenario.hydro.calibration == "per_species" else "joint fit"
+
+
+def with_species(scenario, species):
+    """``scenario`` for another species, resolved as ``--species`` resolves it: the species
+    brings its Table 5.1 drive (``species``) and, when ``scenario`` carries a shipped fitted
+    virtual mass (its own species' fit for its thrust model, ``_shipped_fits``), the new
+    species' fit for the same thrust model. A virtual mass that is not a shipped fit (given
+    by the user, or unset for eq. 21) is kept. ValueError when the new species has no
+    shipped fit for that thrust model, naming what to give instead."""
+    _choice("species", species, SPECIES_NAMES)
+    changed = dataclasses.replace(scenario, species=species)
+    m = scenario.hydro.virtual_mass_kg_m
+    if m is None or species == scenario.species:
+        return validate_scenario(changed)
+    try:
+        own = _shipped_fits(scenario.species)
+    except ValueError:
+        return validate_scenario(changed)
+    if not any(np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9) for fit, _ in own):
+        return validate_scenario(changed)  # the user's own m
+    model = thrust_model(scenario)
+    target = [fit.hydro.virtual_mass_kg_m for fit, _ in _shipped_fits(species) if thrust_model(fit) == model]
+    if not target:
+        raise ValueError(f"species = {species}: {scenario.species}'s fitted virtual mass {m:g} kg/m does not carry "
+                         f"over, and no shipped {species} scenario is fitted for thrust form {model[0]!r} with "
+                         f"∂h/∂t read {model[1]!r}; give hydro.virtual_mass_kg_m (e.g. --param on it) or the form")
+    return validate_scenario(dataclasses.replace(changed, hydro=dataclasses.replace(
+        changed.hydro, virtual_mass_kg_m=target[0])))
 
 
 def scenario_names(filename=None):

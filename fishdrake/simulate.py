@@ -22,6 +22,7 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorC
 
 from fishdrake import ports, servo
 from fishdrake.controllers import ServoPid, servo_torque_from_log
+from fishdrake.plausibility import RunDiverged, check_run_outcome
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.scenario import SimulatedTail, tethered_twin
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
@@ -468,9 +469,10 @@ class RunInterrupted(KeyboardInterrupt):
     hold every sample logged up to ``time_s`` of the scenario's ``duration_s``, as the
     loggers recorded them (no swim integration, no derived signals, no summary)."""
 
-    def __init__(self, logs, time_s, duration_s):
+    def __init__(self, logs, time_s, duration_s, signal_name="SIGINT"):
         super().__init__(f"interrupted at t = {time_s:g} s of {duration_s:g} s")
         self.logs, self.time_s, self.duration_s = logs, time_s, duration_s
+        self.signal_name = signal_name  # the stop signal (SIGINT, SIGTERM, SIGHUP: cli.main)
 
 
 def _advance_keeping_logs_on_interrupt(simulator, swim, t):
@@ -478,7 +480,12 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
     the simulator stopped, so an interrupted run loses nothing it computed."""
     try:
         simulator.AdvanceTo(t)
-    except KeyboardInterrupt:
+    except RuntimeError as error:
+        if "NaN" not in str(error):
+            raise
+        raise RunDiverged(f"the run diverged at t = {simulator.get_context().get_time():.3f} s ({error}); nothing "
+                          "is summarised (a virtual mass, gain or step outside the model's range)") from None
+    except KeyboardInterrupt as stop:
         context = simulator.get_context()
         signals = {name: logger.FindLog(context) for name, logger in swim.loggers.items()}
         # Stopped inside a step, some loggers may hold one sample more than others.
@@ -490,11 +497,45 @@ def _advance_keeping_logs_on_interrupt(simulator, swim, t):
                 logs = signals_from_raw(swim.scenario, logs, swim.raw_layout)
         except Exception:  # too few samples to derive from (interrupted in the first steps)
             logs = None
-        raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s) from None
+        raise RunInterrupted(logs, context.get_time(), swim.scenario.duration_s,
+                             getattr(stop, "name", "SIGINT")) from None
+
+
+def check_run_arguments(scenario, realtime_rate=0.0, chunk_s=1.0, path="auto", periodic_tolerance=1e-4,
+                        min_periods=2, window_periods=ANALYSIS_PERIODS, max_joint_speed_rad_s=None):
+    """The checks ``fishdrake simulate`` makes, for any caller of ``run``: each argument's
+    type and range (TypeError or ValueError naming the argument), the scenario's fields and
+    their plausibility (``scenario.validate_scenario``), a window of ``window_periods`` whole
+    periods after the ramp (``check_window``; 0 allows any duration, even one inside the
+    ramp, and the summary's ``window_periods`` then says how many it averaged) and what the servos and the memory
+    hold (``scenario.check_run_limits``, with ``max_joint_speed_rad_s`` in place of the
+    XM430's no-load speed when given: ``inf`` runs a drive the servos saturate on). Returns
+    the scenario."""
+    from fishdrake.scenario import Scenario, check_run_limits, validate_scenario
+
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"run(scenario=...): a fishdrake.scenario.Scenario is expected (e.g. "
+                        f"load_scenario(scenario_name='trevally')), not {type(scenario).__name__} {scenario!r:.60}")
+    for name, value, low in (("realtime_rate", realtime_rate, 0.0), ("chunk_s", chunk_s, None),
+                             ("periodic_tolerance", periodic_tolerance, 0.0)):
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise TypeError(f"run({name}=...): a number is expected, not {type(value).__name__} {value!r:.60}")
+        if not np.isfinite(value) or (value < low if low is not None else value <= 0):
+            raise ValueError(f"run({name}={value!r}): must be a finite number {'≥ 0' if low is not None else '> 0'}")
+    for name, value in (("min_periods", min_periods), ("window_periods", window_periods)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+            raise ValueError(f"run({name}={value!r}): must be a whole number of periods ≥ 0")
+    if not isinstance(path, str) or path not in PATHS:
+        raise ValueError(f"run(path={path!r}): choose one of {', '.join(PATHS)}")
+    validate_scenario(scenario)
+    if window_periods:  # 0: any length, even inside the ramp (Drake's 0.0625 s smoke runs)
+        check_window(scenario, int(window_periods))
+    return check_run_limits(scenario, max_joint_speed_rad_s)
 
 
 def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
-        periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1):
+        periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1, window_periods=ANALYSIS_PERIODS,
+        max_joint_speed_rad_s=None):
     """Builds and simulates the swim diagram of ``scenario``; returns a RunResult.
 
     The servos' PD law runs as the scenario's ``driver.servo_pd`` says ("damping" by
@@ -502,6 +543,11 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     the every-step log (``servo_torque_peak``); a "damping" run whose servo reached the
     clamp is redone with "sap" (the solver's clamped PD), and the summary says which ran
     (``servo_pd``, ``servo_torque_peak_nm``, ``servo_pd_reason``).
+
+    Checked first as ``fishdrake simulate`` checks a run (``check_run_arguments``): a run
+    shorter than the ramp plus ``window_periods`` whole periods is refused (0: any length).
+    A run that diverges (a non-finite signal, or an absurd load: ``plausibility.check_run_outcome``)
+    raises ``plausibility.RunDiverged`` instead of returning a summary.
 
     ``path``: "full" simulates the whole ``duration_s``; "periodic" (what "auto" picks
     for a simulated tethered tail) simulates the ramp and then the tail until its state
@@ -515,6 +561,8 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
     which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    check_run_arguments(scenario, realtime_rate, chunk_s, path, periodic_tolerance, min_periods, window_periods,
+                        max_joint_speed_rad_s)
     options = dict(meshcat=meshcat, progress=progress, realtime_rate=realtime_rate, chunk_s=chunk_s, path=path,
                    periodic_tolerance=periodic_tolerance, min_periods=min_periods)
     result = _run(scenario, **options)
@@ -656,6 +704,11 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
                            if scenario.coupling == "free" else
                            f"the swim dynamics at t = {scenario.duration_s:g} s from rest, fed the load cell")
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
+    try:
+        check_run_outcome(summary, logs)
+    except RunDiverged as error:
+        error.logs = logs  # what was computed, for the run folder
+        raise
     return RunResult(scenario, logs, summary)
 
 
@@ -726,6 +779,6 @@ def virtual_mass_source(scenario):
     return {"joint": "joint fit", "per_species": "per-species fit", "eq21": "eq. (21)"}[scenario.hydro.calibration]
 
 
-def tethered_mean_thrust(scenario):
+def tethered_mean_thrust(scenario, window_periods=ANALYSIS_PERIODS):
     """The scenario's mean load-cell thrust on the rig (``scenario.tethered_twin``) [N]."""
-    return run(tethered_twin(scenario)).summary.mean_thrust_n
+    return run(tethered_twin(scenario), window_periods=window_periods).summary.mean_thrust_n

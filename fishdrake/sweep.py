@@ -166,6 +166,10 @@ def set_parameter(scenario, path, value):
             raise ValueError(f"{CAUDAL_AMPLITUDE_PARAM} = {value!r} must be ≥ 0°")
         return validate_scenario(dataclasses.replace(scenario, amplitude_scale=value / _BOXFISH_CAUDAL_DEG))
     value = _coerce(path, _field_type(path), value)
+    if path == "species":  # as --species resolves it: the species' drive and fitted virtual mass
+        from fishdrake.scenario import with_species
+
+        return with_species(scenario, value)
     parts = path.split(".")
 
     def replace(node, names):
@@ -326,7 +330,8 @@ def run_point(scenario_text):
     from fishdrake.simulate import run
 
     scenario = validate_scenario(yaml_load_typed(schema=Scenario, data=scenario_text, defaults=Scenario()))
-    return summary_record(run(scenario).summary)
+    # The window was checked for the whole grid (``run_sweep``'s min_periods) before any point ran.
+    return summary_record(run(scenario, window_periods=0).summary)
 
 
 def run_point_with_band(scenario_text):
@@ -383,7 +388,8 @@ def grid_scenarios(base, parameters, check=None, progress=False):
     scenarios = []
     for values in tqdm(points, desc="checking the grid", unit="point", delay=2.0, disable=not progress):
         scenario = base
-        for path, value in values.items():
+        # The species first: it brings its fitted virtual mass, which a swept m then replaces.
+        for path, value in sorted(values.items(), key=lambda item: item[0] != "species"):
             scenario = set_parameter(scenario, path, value)
         if check is not None:
             try:
@@ -394,8 +400,21 @@ def grid_scenarios(base, parameters, check=None, progress=False):
     return points, scenarios
 
 
+def check_point(scenario, min_periods=None):
+    """A point's run checked as ``fishdrake simulate`` checks one: its window holds
+    ``min_periods`` whole periods after the ramp (default ``simulate.ANALYSIS_PERIODS``; 0:
+    any length), and the servos and the memory hold it (``scenario.check_run_limits``)."""
+    from fishdrake.scenario import check_run_limits
+    from fishdrake.simulate import ANALYSIS_PERIODS, check_window
+
+    periods = ANALYSIS_PERIODS if min_periods is None else min_periods
+    if isinstance(periods, bool) or int(periods) != periods or periods < 0:
+        raise ValueError(f"min_periods = {min_periods!r} must be a whole number of periods ≥ 0")
+    return check_run_limits(check_window(scenario, int(periods)))
+
+
 def run_sweep(base, parameters, results_path, workers=None, progress=True, max_new_points=None,
-              on_point=None, point_function=None, scheduler=None, executor=None, band=False):
+              on_point=None, point_function=None, scheduler=None, executor=None, band=False, min_periods=None):
     """Runs every grid point of ``parameters`` on ``base`` that ``results_path`` (a JSON-
     lines file) does not already hold finished, appending each point to it as it
     completes; then writes the table (``results_table_paths``) beside it. A point that
@@ -407,10 +426,12 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     others). ``max_new_points``: run at most this many missing points (in grid order) and
     stop — a partial sweep that a later call completes. ``on_point(record)`` is called in
     this process after each point is written (an exception from it stops the sweep; what
-    was written stays, and so does the table of it). ``band``: each point carries its
-    prediction band (``run_point_with_band``; a point's key says whether it has one, so a
-    stored point without a band is computed again). Returns a SweepResult with the records
-    in grid order."""
+    was written stays, and so does the table of it). Every point is checked before any
+    runs, as ``fishdrake sweep`` checks it (``check_point``: a window of ``min_periods``
+    whole periods, default 5, 0 for any length; the servos; the memory). ``band``: each
+    point carries its prediction band (``run_point_with_band``; a point's key says whether
+    it has one, so a stored point without a band is computed again). Returns a SweepResult
+    with the records in grid order."""
     from fishdrake.executor import Executor, check_workers
 
     check_workers(workers)
@@ -427,7 +448,7 @@ def run_sweep(base, parameters, results_path, workers=None, progress=True, max_n
     names = [p.path for p in parameters]
     if len(set(names)) != len(names):
         raise ValueError(f"a parameter is given twice: {names}")
-    points, scenarios = grid_scenarios(base, parameters)
+    points, scenarios = grid_scenarios(base, parameters, lambda scenario: check_point(scenario, min_periods))
     digest = base_hash(base) + ("-band" if band else "")
     if point_function is None:
         point_function = run_point_with_band if band else run_point
@@ -482,6 +503,8 @@ def write_run_record(results_path, base, parameters, executor=None):
     """Beside the results file: ``<stem>.scenario.yaml`` (the base scenario, loadable with
     ``--scenario``) and
     ``<stem>.run.json`` (the grid, the base's hash, the package versions, where it ran)."""
+    from fishdrake.provenance import checkout_commit
+
     results_path = pathlib.Path(results_path)
     results_path.parent.mkdir(parents=True, exist_ok=True)
     scenario_path = results_path.with_name(results_path.stem + ".scenario.yaml")
@@ -493,6 +516,7 @@ def write_run_record(results_path, base, parameters, executor=None):
         "base_hash": base_hash(base),
         "results": results_path.name,
         "versions": {name: _version(name) for name in ("fishdrake", "drake", "dask", "distributed")},
+        "checkout": checkout_commit(),  # the commit (and whether modified) when run from a checkout
         "executor": executor.describe() if executor is not None else "",
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
@@ -583,7 +607,7 @@ def sweep_table(result):
     run, or whose run raised, show as missing. The wall time is left out: the table is
     the physics."""
     headers = [p.path for p in result.parameters] + [
-        "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
+        "m (kg/m)", "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
         "eq. 28 speed (cm/s)", "max tracking error (%)"]
     scale = [1e3, 1e3, 1e3, 1e3, 100.0, 100.0, 1.0]
     banded = [(name, label, k) for name, label, k in BAND_COLUMNS
@@ -593,8 +617,9 @@ def sweep_table(result):
     for record, values in zip(result.records, grid_points(result.parameters)):
         row = [_value_text(values[p.path]) for p in result.parameters]
         if record is None or record.get("error"):
-            row += [None] * (len(RESULT_FIELDS) + len(banded))
-        else:
+            row += [None] * (len(RESULT_FIELDS) + 1 + len(banded))
+        else:  # the virtual mass each point ran with (it follows a swept species)
+            row += [record["result"].get("virtual_mass_kg_m", math.nan)]
             row += [record["result"][name] * k for name, k in zip(RESULT_FIELDS, scale)]
             row += [f"{record['result'][f'{name}_band_low'] * k:.3g}–{record['result'][f'{name}_band_high'] * k:.3g}"
                     if f"{name}_band_low" in record["result"] else None for name, _, k in banded]
@@ -629,6 +654,22 @@ def _numeric(values):
     return all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
+#: Unit suffixes of scenario field names and how an axis label writes them.
+_UNIT_SUFFIXES = (("_kg_m3", "kg/m³"), ("_kg_m2", "kg·m²"), ("_kg_m", "kg/m"), ("_m_s", "m/s"), ("_hz", "Hz"),
+                  ("_deg", "°"), ("_kg", "kg"), ("_m2", "m²"), ("_s", "s"), ("_m", "m"))
+
+
+def axis_label(path):
+    """An axis label for a swept field: its words and unit (``frequency_hz`` → "frequency
+    (Hz)", ``tail.fin_width_m`` → "tail fin width (m)"); the dotted path in brackets."""
+    name = path.split(".")[-1]
+    unit = next((text for suffix, text in _UNIT_SUFFIXES if name.endswith(suffix)), None)
+    words = name[: -len(next(s for s, t in _UNIT_SUFFIXES if t == unit))] if unit else name
+    group = path.rsplit(".", 1)[0].replace(".", " ") + " " if "." in path else ""
+    label = f"{group}{words.replace('_', ' ')}" + (f" ({unit})" if unit else "")
+    return label if label.replace(" ", "_") == path else f"{label} [{path}]"
+
+
 def plot_sweep(result, path, title=None, dpi=110):
     """Mean thrust (with the max–min band and the Lighthill mean) and forward speed against
     the first parameter; one line per value of the second parameter, if any."""
@@ -658,14 +699,15 @@ def plot_sweep(result, path, title=None, dpi=110):
         ax_thrust.plot(xs, data[:, 0] * 1e3, "o-", color=color, label=f"load cell mean {label}".strip())
         ax_thrust.plot(xs, data[:, 3] * 1e3, "s--", color=color, mfc="none",
                        label=f"Lighthill mean {label}".strip())
-        if second is None:
-            ax_thrust.fill_between(xs, data[:, 2] * 1e3, data[:, 1] * 1e3, color=color, alpha=0.12,
-                                   label="min–max")
+        if second is None:  # the load cell's swing (±0.9 N) on its own axis: it would squash the mN means
+            ax_swing = ax_thrust.twinx()
+            ax_swing.fill_between(xs, data[:, 2] * 1e3, data[:, 1] * 1e3, color="0.5", alpha=0.15)
+            ax_swing.set_ylabel("load cell min–max (mN, shaded)", color="0.4")
         ax_speed.plot(xs, data[:, 4] * 100, "o-", color=color, label=f"swim dynamics {label}".strip())
         ax_speed.plot(xs, data[:, 5] * 100, "s--", color=color, mfc="none",
                       label=f"eq. (28) from the mean {label}".strip())
     for ax in (ax_thrust, ax_speed):
-        ax.set_xlabel(first.path)
+        ax.set_xlabel(axis_label(first.path))
         if not numeric:
             ax.set_xticks(xs, [_value_text(v) for v in x_values])
         ax.legend(fontsize=7)

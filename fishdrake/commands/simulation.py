@@ -47,12 +47,19 @@ def _check_flag_conflicts(args):
                          "scenario: give one of them")
 
 
-def _load(args, species, child=None):
+def _load(args, species, child=None, overrides=None):
+    """The scenario that ``--scenario``, ``--scenario-name`` and ``--species`` name, with
+    ``--duration``, ``--virtual-mass`` (and ``overrides``, a dict of fields) applied: the one
+    way every command resolves them (``simulate``, ``table``, ``sweep``). ``--scenario FILE``
+    loads the file (its child ``--scenario-name``); without it ``--scenario-name`` or else
+    ``species`` picks a shipped scenario. Conflicting flags are refused
+    (``_check_flag_conflicts``)."""
+    _check_flag_conflicts(args)
     for flag, value in (("--duration", getattr(args, "duration", None)),
                         ("--virtual-mass", getattr(args, "virtual_mass", None))):
         if value is not None and not np.isfinite(value):
             raise ValueError(f"{flag} {value} must be a finite number")
-    overrides = {}
+    overrides = dict(overrides or {})
     if getattr(args, "duration", None) is not None:
         overrides["duration_s"] = args.duration
     if getattr(args, "virtual_mass", None) is not None:
@@ -61,7 +68,9 @@ def _load(args, species, child=None):
     if calibration:
         overrides["hydro"] = {"calibration": calibration}
     text = json.dumps(overrides)
-    if args.scenario:
+    if "driver" in overrides:  # the driver is a tagged union: name the simulated tail
+        text = text.replace('"driver": {', '"driver": !SimulatedTail {')
+    if getattr(args, "scenario", None):
         return load_scenario(args.scenario, child or args.scenario_name, text)
     # Without --scenario, --scenario-name (or --species) picks a shipped scenario.
     return load_scenario(scenario_name=child or getattr(args, "scenario_name", None) or species, scenario_text=text)
@@ -167,51 +176,64 @@ def _virtual_mass_line(result):
 
 
 def print_summary(result):
+    """Prints the run's summary; returns every line it printed besides the heading and the
+    table (the notes, caveats and warnings), which the run folder's summary.json keeps."""
     s, sc = result.summary, result.scenario
     print(f"fishdrake simulate: {s.species}, {sc.trajectory} drive, {s.coupling} coupling, "
           f"thrust form '{s.thrust_form}', virtual mass m = {s.virtual_mass_kg_m:.3f} kg/m")
     print(f"simulated {s.duration_s:g} s in {s.wall_time_s:.1f} s wall ({s.duration_s / s.wall_time_s:.1f}× real time); "
           f"window {s.window_s[0]:.2f}–{s.window_s[1]:.2f} s")
+    before, after = [], []
     if s.time_step_s == s.time_step_s:  # a simulated tail: the step that ran (simulate.commensurate_scenario)
         period = 1.0 / s.window_periods * (s.window_s[1] - s.window_s[0]) if s.window_periods else float("nan")
         steps = f", {period / s.time_step_s:.0f} steps per {period:.4g} s period" if period == period else ""
-        print(f"plant step {s.time_step_s * 1e3:.3f} ms{steps} (driver.time_step_s shortened to a whole fraction of "
-              f"the period, at least driver.min_steps_per_period = {sc.driver.min_steps_per_period})")
+        floor = sc.driver.min_steps_per_period
+        if period == period and period / s.time_step_s < floor - 0.5:  # commensurate_scenario left it as given
+            how = (f"driver.time_step_s as given: the {sc.trajectory} drive is not shortened to a whole fraction of "
+                   f"its period, so driver.min_steps_per_period = {floor} does not apply")
+        else:
+            how = (f"driver.time_step_s shortened to a whole fraction of the period, at least "
+                   f"driver.min_steps_per_period = {floor}")
+        before.append(f"plant step {s.time_step_s * 1e3:.3f} ms{steps} ({how})")
     if s.path == "periodic" and s.periodic_settled != "no":
-        print(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated the "
-              "one before it; the rest of the run is that period repeated and the swim dynamics are integrated "
-              "over all of it (--full simulates every second)")
+        before.append(f"periodic path: the tail was simulated for {s.tail_simulated_s:.2f} s, until a period repeated "
+                      "the one before it; the rest of the run is that period repeated and the swim dynamics are "
+                      "integrated over all of it (--full simulates every second)")
     if s.speed_basis:
         settled = (f"; settled (steady path): {s.settled_speed_m_s * 100:.2f} cm/s, residual "
                    f"{s.settled_speed_residual_percent:.3f} %" if s.settled_speed_m_s == s.settled_speed_m_s else
                    ("; --settled finds the settled speed" if s.coupling == "free" else ""))
-        print(f"steady speed {s.steady_speed_m_s * 100:.2f} cm/s is {s.speed_basis}{settled}")
+        before.append(f"steady speed {s.steady_speed_m_s * 100:.2f} cm/s is {s.speed_basis}{settled}")
     if s.servo_pd:
-        print(f"servo PD: {s.servo_pd} (driver.servo_pd), the law's largest |τ| {s.servo_torque_peak_nm:.2f} N·m"
-              + (f"; {s.servo_pd_reason}" if s.servo_pd_reason else ""))
-    for note in s.notes:
-        print(f"note: {note}")
-    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s, sc),
-                       float_format=".2f"))
-    print(f"load cell: {s.sensor} (scenario load_cell); the raw reaction includes the links' inertial swing "
-          "at twice the tail frequency, which the sensor averages")
+        before.append(f"servo PD: {s.servo_pd} (driver.servo_pd), the law's largest |τ| {s.servo_torque_peak_nm:.2f} "
+                      "N·m" + (f"; {s.servo_pd_reason}" if s.servo_pd_reason else ""))
+    before += [f"note: {note}" for note in s.notes]
+    after.append(f"load cell: {s.sensor} (scenario load_cell); the raw reaction includes the links' inertial swing "
+                 "at twice the tail frequency, which the sensor averages")
     ref = get_species(s.species).reference
     if not ref.note and sc.load_cell.lowpass_hz == 0:
-        print("max/min: the model's sensed extremes swing far wider than Table 5.1's because a 10 samples/s "
-              "average passes the links' inertial swing at 2f; the thesis's printed extremes need a strong low-pass "
-              "it does not document, so only the means are comparable (a filter: load_cell: {lowpass_hz: 0.5} "
-              "in a scenario)")
-    print(f"St: A_pp = {s.tip_excursion_m * 1e3:.0f} mm peak-to-peak tip excursion, f = the drive frequency, "
-          "U = the steady speed")
+        after.append("max/min: the model's sensed extremes swing far wider than Table 5.1's because a 10 samples/s "
+                     "average passes the links' inertial swing at 2f; the thesis's printed extremes need a strong "
+                     "low-pass it does not document, so only the means are comparable (a filter: load_cell: "
+                     "{lowpass_hz: 0.5} in a scenario)")
+    after.append(f"St: A_pp = {s.tip_excursion_m * 1e3:.0f} mm peak-to-peak tip excursion, f = the drive frequency, "
+                 "U = the steady speed")
     if ref.note:
-        print(f"note: {ref.note}")
-    print(_virtual_mass_line(result))
+        after.append(f"note: {ref.note}")
+    after.append(_virtual_mass_line(result))
     if speed_unsettled(s):
-        print(f"warning: the steady speed is not settled: its period mean changed {s.speed_change_percent:+.1f} % over "
-              f"the last period (settled: within ±{SPEED_SETTLED_PERCENT:g} %); simulate longer (--duration, the "
-              "default 60 s settles the shipped species)")
-    print("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
-          " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
+        after.append(f"warning: the steady speed is not settled: its period mean changed {s.speed_change_percent:+.1f} "
+                     f"% over the last period (settled: within ±{SPEED_SETTLED_PERCENT:g} %); simulate longer "
+                     "(--duration, the default 60 s settles the shipped species)")
+    after.append("tracking: the thesis's errors (0.86, 1.76, 4.25 %, §3.2.1 Fig. 3.8) name no species or definition;"
+                 " ours: amplitude error of first-harmonic fits, then phase lag and RMS error over the window.")
+    for line in before:
+        print(line)
+    print(format_table(["quantity", "fishdrake", "thesis (Table 5.1)", "difference %"], summary_rows(s, sc),
+                       float_format=".2f"))
+    for line in after:
+        print(line)
+    return before + after
 
 
 def print_free_summary(result, tethered_thrust_n=None):
@@ -273,11 +295,57 @@ def write_partial_run(out, stop, scenario):
             stop.logs.write_csv(temporary)
         written.append(out / "timeseries.csv")
     write_json_atomic(out / "summary.json", {
-        "partial": True, "reason": "interrupted (Ctrl-C)", "species": scenario.species,
+        "partial": True, "reason": f"interrupted ({_signal_text(stop)})", "species": scenario.species,
         "simulated_s": float(stop.time_s), "duration_s": scenario.duration_s,
         "note": "the tail's logs up to the interrupt, as logged (no swim speed, no summary)"}, indent=2)
     written.append(out / "summary.json")
     return written
+
+
+def _signal_text(stop):
+    """"Ctrl-C" for SIGINT, else the signal's name (SIGTERM, SIGHUP) that stopped the run."""
+    name = getattr(stop, "signal_name", None) or "SIGINT"
+    return "Ctrl-C" if name == "SIGINT" else name
+
+
+def summary_record(summary, notes=None):
+    """summary.json's content: every field of the summary, the load cell's extremes under
+    the names the screen uses (``sensed_max_thrust_n``, and the raw reaction's as
+    ``raw_reaction_max_thrust_n``, ``raw_reaction_min_thrust_n``), ``notes``: every note,
+    caveat and warning the command printed (default the summary's own notes)."""
+    record = dataclasses.asdict(summary)
+    record["raw_reaction_max_thrust_n"] = record.pop("max_thrust_n")
+    record["raw_reaction_min_thrust_n"] = record.pop("min_thrust_n")
+    if notes is not None:
+        record["notes"] = list(notes)
+    return dict(record, partial=False, status="completed")
+
+
+def write_run_record(out, scenario, command=None):
+    """The run folder's record of what ran, written before the run starts: ``scenario.yaml``
+    (the scenario as run, loadable with ``--scenario``) and ``run.json`` (the package version,
+    the commit when run from a checkout, Drake, Python, the command line)."""
+    from fishdrake.provenance import run_record, write_record_json, write_record_text
+    from fishdrake.sweep import scenario_file_text
+
+    written = [write_record_text(out / "scenario.yaml", "# the scenario as run (fishdrake simulate --scenario THIS)\n"
+                                 + scenario_file_text(scenario))]
+    written.append(write_record_json(out / "run.json", dict(run_record(command), scenario="scenario.yaml"), indent=2))
+    return written
+
+
+def write_diverged_run(out, error, scenario):
+    """A run that diverged: its logs (when it got that far) and a summary.json with status
+    ``diverged`` and the reason; no figures."""
+    written = []
+    logs = getattr(error, "logs", None)
+    if logs is not None and logs.time_s is not None and len(logs.time_s):
+        logs.write_csv(out / "timeseries.csv")
+        written.append(out / "timeseries.csv")
+    write_json_atomic(out / "summary.json", {
+        "partial": True, "status": "diverged", "reason": str(error), "species": scenario.species,
+        "duration_s": scenario.duration_s, "note": "the run diverged: its logs as computed, no summary"}, indent=2)
+    return written + [out / "summary.json"]
 
 
 def run_simulate(args):
@@ -306,7 +374,7 @@ def run_simulate(args):
         check_settle_scenario(scenario)
     if args.meshcat:
         check_meshcat_host(args.meshcat_host)
-    with output_folder(args.out if args.out else _default_out("simulate", scenario.species)) as out:
+    with output_folder(args.out if args.out is not None else _default_out("simulate", scenario.species)) as out:
         return _simulate_into(args, scenario, out)
 
 
@@ -321,14 +389,25 @@ def _simulate_into(args, scenario, out):
         meshcat = Meshcat(MeshcatParams(host=args.meshcat_host))
         print(f"Meshcat listening on {meshcat.web_url()} (--meshcat-host to serve another interface)")
     path = "full" if args.full else "auto"
+    from fishdrake.plausibility import RunDiverged
+
+    records = write_run_record(out, scenario, getattr(args, "command_line", None))
     try:
         result = run(scenario, meshcat=meshcat, progress=not args.quiet, realtime_rate=1.0 if args.meshcat else 0.0,
                      path=path)
     except RunInterrupted as stop:
-        written = write_partial_run(out, stop, scenario)
+        written = records + write_partial_run(out, stop, scenario)
         print(f"fishdrake simulate: interrupted at t = {stop.time_s:.2f} s of {scenario.duration_s:g} s; "
               f"wrote what was computed, marked partial: {', '.join(map(str, written))}", file=sys.stderr)
         return 130
+    except ValueError:  # refused while the diagram was built (a gain out of range…): nothing ran
+        for path in records:
+            path.unlink(missing_ok=True)
+        raise
+    except RunDiverged as error:
+        written = records + write_diverged_run(out, error, scenario)
+        print(f"fishdrake simulate: failed: {error}; wrote {', '.join(map(str, written))}", file=sys.stderr)
+        return 3
     if getattr(args, "settled", False) and scenario.coupling == "free":
         from fishdrake.steady_state import settle_free_speed
 
@@ -350,9 +429,10 @@ def _simulate_into(args, scenario, out):
         except RunInterrupted:
             print("fishdrake simulate: interrupted during the prediction band's runs; the run itself is complete "
                   f"in {out} (its summary has no band)", file=sys.stderr)
-    _write_summary(out, result, band)
-    written = f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'} and {out / 'simulate.png'}"
-    print_summary(result)
+    written = (f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'}, {out / 'simulate.png'}, {out / 'scenario.yaml'} "
+               f"and {out / 'run.json'}")
+    notes = print_summary(result)
+    _write_summary(out, result, band, notes)  # every note printed, in the run folder too
     if band is not None:
         print_band(band, result)
     if scenario.coupling == "free":
@@ -363,10 +443,10 @@ def _simulate_into(args, scenario, out):
     return 0 if band is not None or args.no_band else 130
 
 
-def _write_summary(out, result, band):
+def _write_summary(out, result, band, notes=None):
     from fishdrake.scenario import calibration_label
 
-    record = dict(dataclasses.asdict(result.summary), partial=False,
+    record = dict(summary_record(result.summary, notes),
                   calibration=result.scenario.hydro.calibration if result.scenario.hydro.virtual_mass_kg_m is None
                   else "set", mean_thrust_is=calibration_label(result.scenario) or "predicted")
     if band is not None:
@@ -433,13 +513,17 @@ def run_table(args):
     if args.workers is not None and args.scheduler is not None:
         raise ValueError("give --workers (a local cluster) or --scheduler (an existing one), not both")
     check_workers(args.workers)
+    if args.no_calibration and args.study:
+        raise ValueError("--study refits the virtual mass under other drag coefficients and derivative units, "
+                         "--no-calibration skips the fit: give one of them")
     species = list(SPECIES_NAMES)
     scenarios = [_load(args, name, name) for name in species]
     for scenario in scenarios:
         check_window(scenario)
         check_run_limits(scenario)
     # the calibration study's executor reads --allow-plain-tcp from the environment
-    with plain_tcp_allowed(args.allow_plain_tcp), output_folder(args.out if args.out else _default_out("table")) as out:
+    with plain_tcp_allowed(args.allow_plain_tcp), \
+            output_folder(args.out if args.out is not None else _default_out("table")) as out:
         return _table_into(args, scenarios, out)
 
 
@@ -578,9 +662,9 @@ def register(subparsers):
     sim.add_argument("--calibration", choices=("joint", "per_species", "eq21"), default=None,
                      help="how m is calibrated (default: the scenario's, joint: one coefficient fitted on the three "
                           "species together; per_species: this species alone; eq21: first principles)")
-    sim.add_argument("--no-band", "--no-range", dest="no_band", action="store_true",
-                     help="skip the prediction band (the same run under each calibration and model choice: ~8 more "
-                          "runs)")
+    sim.add_argument("--no-band", "--no-range", "--no-comparison", dest="no_band", action="store_true",
+                     help="skip the prediction band (the same run under each calibration and model choice, eq. "
+                          "(21)'s among them: ~8 more runs)")
     sim.add_argument("--settled", action="store_true",
                      help="free coupling: also find the settled speed by the steady path (fishdrake.steady_state)")
     sim.add_argument("--quiet", action="store_true", help="no progress bar")

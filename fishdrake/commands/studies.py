@@ -9,6 +9,7 @@ import sys
 import numpy as np
 
 from fishdrake.atomic_io import write_json_atomic
+from fishdrake import plausibility
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
 
 
@@ -25,22 +26,14 @@ def _positive_duration(value, flag="--duration"):
 
 
 def sweep_base_scenario(args):
-    from fishdrake.scenario import load_scenario
+    """The base scenario, resolved from --scenario, --scenario-name and --species as
+    ``fishdrake simulate`` resolves them (``commands.simulation._load``)."""
+    from fishdrake.commands.simulation import _load
     from fishdrake.sweep import caudal_only_scenario
 
     _positive_duration(args.duration)
-    overrides = {}
-    if args.duration is not None:
-        overrides["duration_s"] = args.duration
-    if args.time_step is not None:
-        overrides["driver"] = {"time_step_s": args.time_step}
-    text = json.dumps(overrides)
-    if args.time_step is not None:  # the driver is a tagged union: name the simulated tail
-        text = text.replace('"driver": {', '"driver": !SimulatedTail {')
-    if args.scenario:
-        base = load_scenario(args.scenario, args.scenario_name, text)
-    else:
-        base = load_scenario(scenario_name=args.species, scenario_text=text)
+    overrides = {} if args.time_step is None else {"driver": {"time_step_s": args.time_step}}
+    base = _load(args, args.species or DEFAULT_SPECIES, overrides=overrides)
     if args.caudal_only:
         base = caudal_only_scenario(base)
     return base
@@ -65,13 +58,11 @@ def _allow_plain_tcp(args):
 
 
 def run_sweep_command(args):
-    from fishdrake.sweep import grid_scenarios, parse_parameter
+    from fishdrake.sweep import check_point, grid_scenarios, parse_parameter
 
     if not args.param:
         raise ValueError("give at least one --param PATH=START:STOP:COUNT (e.g. frequency_hz=0.2:0.8:13)")
     from fishdrake.report import output_folder
-    from fishdrake.scenario import check_run_limits
-    from fishdrake.simulate import check_window
 
     executor = executor_from_args(args)
     parameters = [parse_parameter(text) for text in args.param]
@@ -80,13 +71,16 @@ def run_sweep_command(args):
         raise ValueError(f"--min-periods {args.min_periods} must be ≥ 0 whole periods")
 
     def check(scenario):  # every point's run, as simulate checks it
-        check_run_limits(check_window(scenario, args.min_periods))
+        check_point(scenario, args.min_periods)
 
     # Every point's value and run checked before anything is written.
     points, scenarios = grid_scenarios(base, parameters, check, progress=not args.quiet)
     label = "caudal-only (θ3 alone, Fig. 5.2 set-up)" if args.caudal_only else base.species
     names = "-".join(p.path.replace(".", "_") for p in parameters)
-    with output_folder(args.out if args.out else pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}") as out:
+    # The default folder is stamped, so a later sweep never resumes into an unrelated one;
+    # resuming is `--out` the folder the first run named.
+    default = pathlib.Path("runs") / f"sweep-{label.split()[0]}-{names}-{_stamp()}"
+    with output_folder(args.out if args.out is not None else default) as out:
         return _sweep_into(args, executor, base, parameters, scenarios, label, out)
 
 
@@ -97,11 +91,11 @@ def _sweep_into(args, executor, base, parameters, scenarios, label, out):
     try:
         with executor:
             result = run_sweep(base, parameters, results_path, progress=not args.quiet, executor=executor,
-                               band=args.band)
+                               band=args.band, min_periods=args.min_periods)
     except KeyboardInterrupt:
         done = len(read_results(results_path))
         print(f"fishdrake sweep: interrupted; {done} finished point(s) are in {results_path} (and its .csv); "
-              "rerun the same command to compute the rest", file=sys.stderr)
+              f"rerun the same command with --out {out} to compute the rest", file=sys.stderr)
         return 130
     durations = sorted({s.duration_s for s in scenarios})
     per_point = f"{durations[0]:g} s" if len(durations) == 1 else f"{durations[0]:g}–{durations[-1]:g} s"
@@ -115,7 +109,7 @@ def _sweep_into(args, executor, base, parameters, scenarios, label, out):
     print(f"wrote {', '.join(str(p) for p in [results_path, *result.table_paths, plot])}")
     if failed:
         print(f"fishdrake sweep: {failed} point(s) failed (see the table's error column); rerun the same "
-              "command to try them again", file=sys.stderr)
+              f"command with --out {out} to try them again", file=sys.stderr)
         return 1
     return 0
 
@@ -158,6 +152,13 @@ def _study_links_options(args):
         raise ValueError(f"--links {args.links!r}: --links is link lengths in mm (as in `fishdrake waves`); give "
                          f"link counts with --n-links (e.g. --n-links 2:6)")
     counts = parse_link_range(args.n_links)
+    from fishdrake.tail_design import MIN_LINK_LENGTH_M, TAIL_LENGTH_M
+
+    if min(counts) * MIN_LINK_LENGTH_M > TAIL_LENGTH_M * (1 + 1e-12):  # refused before a cluster starts
+        fit = int(TAIL_LENGTH_M // MIN_LINK_LENGTH_M)
+        raise ValueError(f"--n-links {args.n_links}: {min(counts)} links of at least {MIN_LINK_LENGTH_M * 1e3:.1f} mm "
+                         f"(the XM430) need {min(counts) * MIN_LINK_LENGTH_M * 1e3:.1f} mm, but the tail is "
+                         f"{TAIL_LENGTH_M * 1e3:.2f} mm long: at most {fit} links fit (e.g. --n-links 2:{fit})")
     names = SPECIES_NAMES if args.species is None else (args.species,)
     for name in names:
         if name not in SPECIES_NAMES:
@@ -169,8 +170,7 @@ def _study_links_options(args):
     if args.iterations is not None and args.iterations < 1:
         raise ValueError(f"--iterations {args.iterations} must be ≥ 1")
     factors = parse_factor_range(args.frequency_factors)
-    if not np.isfinite(args.max_heading) or not 0 < args.max_heading < 90:
-        raise ValueError(f"--max-heading {args.max_heading!r}: must be in (0, 90) degrees")
+    plausibility.check_heading_limit_deg(args.max_heading, "--max-heading")
     _positive_duration(args.validation_duration, "--validation-duration")
     if not np.isfinite(args.line_margin) or not 0 <= args.line_margin < 100:
         raise ValueError(f"--line-margin {args.line_margin!r}: the share of the motor line left unused must be in "
@@ -264,7 +264,7 @@ def run_study_links(args):
 
     names, counts, options = _study_links_options(args)
     executor = executor_from_args(args)
-    with output_folder(args.out if args.out else pathlib.Path("runs") / f"study-links-{_stamp()}") as out:
+    with output_folder(args.out if args.out is not None else pathlib.Path("runs") / f"study-links-{_stamp()}") as out:
         return _study_links_into(args, names, counts, options, executor, out)
 
 
@@ -330,7 +330,9 @@ def register(subparsers):
         description="Run the swim diagram over a grid of scenario parameters on Dask worker processes (a local "
                     "cluster, one worker per core, or an existing cluster with --scheduler), resuming from the "
                     "results file of an interrupted sweep.")
-    sweep.add_argument("--species", default=DEFAULT_SPECIES, help=f"one of {', '.join(SPECIES_NAMES)}")
+    sweep.add_argument("--species", default=None,
+                       help=f"a shipped scenario: one of {', '.join(SPECIES_NAMES)} (default {DEFAULT_SPECIES}; "
+                            "not with --scenario or --scenario-name)")
     sweep.add_argument("--param", action="append", default=[], metavar="PATH=START:STOP:COUNT",
                        help="a scenario field by dotted path and its values: START:STOP:COUNT, V1,V2,... or a "
                             "YAML list; repeat for a grid (e.g. frequency_hz=0.2:0.8:13, amplitude_scale=0.2:1.0:5, "
@@ -348,9 +350,10 @@ def register(subparsers):
                             "a summary averages over, as simulate requires; a point with fewer averages fewer, and "
                             "its record's window_periods says how many)")
     sweep.add_argument("--scenario", help="scenario YAML file (default: the shipped species scenarios)")
-    sweep.add_argument("--scenario-name", help="child of the scenario file to load")
+    sweep.add_argument("--scenario-name", help="child of the scenario file to load (without --scenario: a shipped "
+                                               "one, e.g. trevally_free)")
     sweep.add_argument("--out", help="folder for results.jsonl, results.csv (.parquet with pyarrow), sweep.png "
-                                     "and the run record (default runs/sweep-…); rerun with the same folder to "
+                                     "and the run record (default runs/sweep-…-<time>); rerun with the same folder to "
                                      "resume")
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=run_sweep_command)

@@ -32,10 +32,12 @@ def lighthill_virtual_mass(species, fin_width_m, virtual_mass_kg_m=None, rho=997
     from fishdrake.calibration_table import coefficient_for, eq21_mass_per_coefficient
 
     if virtual_mass_kg_m is not None:
+        from fishdrake.plausibility import check_virtual_mass
+
         value = float(virtual_mass_kg_m)
         if not math.isfinite(value) or value < 0:
             raise ValueError(f"virtual mass {virtual_mass_kg_m!r} kg/m must be finite and ≥ 0")
-        return value, "given"
+        return check_virtual_mass(value, fin_width_m, rho, name="virtual mass"), "given"
     hydro = _ShippedModel(beta=float(beta), calibration=calibration)
     coefficient, _ = coefficient_for(hydro, species)
     unit = eq21_mass_per_coefficient(fin_width_m, rho)
