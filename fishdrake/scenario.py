@@ -520,30 +520,11 @@ def calibration_label(scenario):
 
 def with_species(scenario, species):
     """``scenario`` for another species, resolved as ``--species`` resolves it: the species
-    brings its Table 5.1 drive (``species``) and, when ``scenario`` carries a shipped fitted
-    virtual mass (its own species' fit for its thrust model, ``_shipped_fits``), the new
-    species' fit for the same thrust model. A virtual mass that is not a shipped fit (given
-    by the user, or unset for eq. 21) is kept. ValueError when the new species has no
-    shipped fit for that thrust model, naming what to give instead."""
+    brings its Table 5.1 drive (``species``); a calibrated virtual mass (``hydro.calibration``:
+    the joint fit is every species' one coefficient, ``per_species`` the new species' own
+    fit) follows by itself, and a virtual mass the user set is kept."""
     _choice("species", species, SPECIES_NAMES)
-    changed = dataclasses.replace(scenario, species=species)
-    m = scenario.hydro.virtual_mass_kg_m
-    if m is None or species == scenario.species:
-        return validate_scenario(changed)
-    try:
-        own = _shipped_fits(scenario.species)
-    except ValueError:
-        return validate_scenario(changed)
-    if not any(np.isclose(m, fit.hydro.virtual_mass_kg_m, rtol=1e-9) for fit, _ in own):
-        return validate_scenario(changed)  # the user's own m
-    model = thrust_model(scenario)
-    target = [fit.hydro.virtual_mass_kg_m for fit, _ in _shipped_fits(species) if thrust_model(fit) == model]
-    if not target:
-        raise ValueError(f"species = {species}: {scenario.species}'s fitted virtual mass {m:g} kg/m does not carry "
-                         f"over, and no shipped {species} scenario is fitted for thrust form {model[0]!r} with "
-                         f"∂h/∂t read {model[1]!r}; give hydro.virtual_mass_kg_m (e.g. --param on it) or the form")
-    return validate_scenario(dataclasses.replace(changed, hydro=dataclasses.replace(
-        changed.hydro, virtual_mass_kg_m=target[0])))
+    return validate_scenario(dataclasses.replace(scenario, species=species))
 
 
 def scenario_names(filename=None):

@@ -59,13 +59,15 @@ def test_a_run_with_non_finite_or_absurd_figures_is_a_failure():
 
 
 def test_a_diverging_run_exits_3_with_its_logs_and_no_summary(tmp_path, capsys, monkeypatch):
-    """2× eq. (21)'s m (55.7 kg/m) diverges: with the plausibility bound lifted to let it in,
-    the run stops as a failure: exit 3, no summary printed, summary.json status diverged."""
+    """18× eq. (21)'s m (500 kg/m) diverges (2×, 55.7 kg/m, did under the solver's PD; the
+    implicit-damping servo of issue 26 carries it to a finite 6.9 N): with the plausibility
+    bound lifted to let it in, the run stops as a failure: exit 3, no summary printed,
+    summary.json status diverged."""
     import fishdrake.plausibility as plausibility
 
-    monkeypatch.setattr(plausibility, "MAX_VIRTUAL_MASS_FACTOR", 3.0)
+    monkeypatch.setattr(plausibility, "MAX_VIRTUAL_MASS_FACTOR", 20.0)
     out = tmp_path / "run"
-    code = main(["simulate", "--virtual-mass", "55.7", "--duration", "8", "--quiet", "--no-comparison",
+    code = main(["simulate", "--virtual-mass", "500", "--duration", "8", "--quiet", "--no-comparison",
                  "--out", str(out)])
     captured = capsys.readouterr()
     assert code == 3, captured.err
@@ -141,6 +143,12 @@ def test_a_swept_species_is_that_species_shipped_scenario():
     _, scenarios = grid_scenarios(trevally, [parse_parameter("hydro.virtual_mass_kg_m=0.3"),
                                              parse_parameter("species=trevally,boxfish")])
     assert [s.hydro.virtual_mass_kg_m for s in scenarios] == [0.3, 0.3]
+    # Calibrated per species, the swept species brings its own fit.
+    from fishdrake.station import virtual_mass_from
+
+    per = "{hydro: {calibration: per_species}}"
+    swept = set_parameter(load_scenario(scenario_name="trevally", scenario_text=per), "species", "boxfish")
+    assert virtual_mass_from(swept) == virtual_mass_from(load_scenario(scenario_name="boxfish", scenario_text=per))
 
 
 def test_the_sweep_table_shows_the_virtual_mass_of_each_point():
@@ -189,7 +197,8 @@ def test_the_run_folder_records_the_scenario_the_software_and_every_note(tmp_pat
     # The screen's figures under the screen's names: sensed extremes, and the raw reaction's.
     assert "max_thrust_n" not in summary and "raw_reaction_max_thrust_n" in summary
     assert summary["sensed_max_thrust_n"] * 1e3 == pytest.approx(
-        float(next(line for line in printed.splitlines() if line.startswith("sensed max thrust")).split()[4]),
+        float(next(line for line in printed.splitlines()
+                   if line.startswith("sensed max thrust")).split("not comparable")[1].split()[0]),
         abs=0.006)
 
 

@@ -28,7 +28,8 @@ SUMMARY_FIGURES = ("mean_thrust_n", "max_thrust_n", "min_thrust_n", "mean_lighth
 
 def _run(name, text, servo_pd, path="full"):
     scenario = load_scenario(scenario_name=name, scenario_text=f"{{{text}, driver: !SimulatedTail {{servo_pd: {servo_pd}}}}}")
-    return run(scenario, path=path)
+    # 4 s runs, one a drive the servos saturate on: the formulations compared, not a summary window
+    return run(scenario, path=path, window_periods=0, max_joint_speed_rad_s=float("inf"))
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
@@ -89,7 +90,7 @@ def test_a_drive_that_reaches_the_clamp_is_redone_with_sap():
     """At 1.6 Hz the caudal servo asks for more than its 4.1 N·m stall torque: the default
     run notices, redoes itself with SAP's clamped PD and says so; its answer is SAP's."""
     default = run(load_scenario(scenario_name="trevally", scenario_text="{duration_s: 4, frequency_hz: 1.6}"),
-                  path="full")
+                  path="full", window_periods=0, max_joint_speed_rad_s=float("inf"))
     sap = _run("trevally", "duration_s: 4, frequency_hz: 1.6", "sap")
     assert default.summary.servo_pd == "sap"
     assert default.scenario.driver.servo_pd == "sap"

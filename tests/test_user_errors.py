@@ -363,9 +363,6 @@ CASES = [
      ["--species boxfish and --scenario-name trevally_free", "give one of them"]),
     ("sweep species with a scenario file", ["sweep", "--species", "boxfish", "--scenario", "{file}", "--param",
                                             "frequency_hz=0.5", "--quiet"], GOOD, ["--species boxfish", "leave out"]),
-    ("sweep species without a fit for the form", ["sweep", "--scenario-name", "trevally_free", "--param",
-                                                  "species=trevally,boxfish", "--quiet"], None,
-     ["species = boxfish", "no shipped boxfish scenario is fitted for thrust form 'large_amplitude'"]),
     # -- issue 31: conflicts and pointers
     ("table no calibration with the study", ["table", "--no-calibration", "--study"], None,
      ["--study", "--no-calibration", "give one of them"]),
