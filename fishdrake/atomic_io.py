@@ -70,19 +70,16 @@ def _fsync_folder(folder):
 
 
 @contextlib.contextmanager
-def open_atomic(path, newline=""):
-    """Yields a UTF-8 text file that replaces ``path`` when the block exits normally; on
-    an exception (or a kill) ``path`` is left as it was and the temporary file removed."""
-    path = os.fspath(path)
+def _temporary_beside(path, prefix, suffix):
+    """Yields (fd, name, mode) of a new temporary file in ``path``'s folder and the mode the
+    result should have; when the block exits normally the temporary replaces ``path`` and
+    the folder is fsync-ed, on an exception it is removed and ``path`` left as it was. The
+    block writes, sets the mode and fsyncs the file itself."""
     folder = os.path.dirname(os.path.abspath(path))
     mode = _target_mode(path)
-    fd, temporary = tempfile.mkstemp(prefix=f".{os.path.basename(path)}.", suffix=".tmp", dir=folder)
+    fd, temporary = tempfile.mkstemp(prefix=prefix, suffix=suffix, dir=folder)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline=newline) as f:
-            yield f
-            f.flush()
-            os.fchmod(f.fileno(), mode)
-            os.fsync(f.fileno())
+        yield fd, temporary, mode
         os.replace(temporary, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -92,17 +89,27 @@ def open_atomic(path, newline=""):
 
 
 @contextlib.contextmanager
+def open_atomic(path, newline=""):
+    """Yields a UTF-8 text file that replaces ``path`` when the block exits normally; on
+    an exception (or a kill) ``path`` is left as it was and the temporary file removed."""
+    path = os.fspath(path)
+    with _temporary_beside(path, f".{os.path.basename(path)}.", ".tmp") as (fd, _, mode):
+        with os.fdopen(fd, "w", encoding="utf-8", newline=newline) as f:
+            yield f
+            f.flush()
+            os.fchmod(f.fileno(), mode)
+            os.fsync(f.fileno())
+
+
+@contextlib.contextmanager
 def atomic_path(path):
     """Yields a temporary file name beside ``path`` (same suffix, so writers that pick a
     format from it still do); when the block exits normally, the file written there is
     fsync-ed and replaces ``path``; on an exception it is removed and ``path`` left as it was."""
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    mode = _target_mode(path)
     base, suffix = os.path.splitext(os.path.basename(path))
-    fd, temporary = tempfile.mkstemp(prefix=f".{base}.", suffix=f".tmp{suffix}", dir=folder)
-    os.close(fd)
-    try:
+    with _temporary_beside(path, f".{base}.", f".tmp{suffix}") as (fd, temporary, mode):
+        os.close(fd)
         yield temporary
         fd = os.open(temporary, os.O_RDONLY | os.O_NOFOLLOW)
         try:
@@ -110,12 +117,6 @@ def atomic_path(path):
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(temporary)
-        raise
-    _fsync_folder(folder)
 
 
 def write_text_atomic(path, text):

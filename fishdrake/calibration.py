@@ -43,7 +43,6 @@ def fit_virtual_mass(scenario, iterations=8, tolerance=1e-4):
     exceeds its measured thrust gets m = 0. Returns a dict (JSON-able): m, the m the
     Lighthill term alone would need (target / t_L), t_L [N per kg/m], D [N], the mean
     thrust reached [N], the runs it took."""
-    from fishdrake.simulate import run
     from fishdrake.station import virtual_mass_from
 
     target = get_species(scenario.species).reference.mean_thrust_mN * 1e-3
@@ -54,10 +53,8 @@ def fit_virtual_mass(scenario, iterations=8, tolerance=1e-4):
         m = 0.3
     runs = 0
     for _ in range(iterations):
-        summary = run(_with_mass(scenario, m)).summary
+        thrust, t_unit, rest = _mean_thrust_linearized(scenario, m)
         runs += 1
-        t_unit = summary.mean_lighthill_thrust_n / summary.virtual_mass_kg_m if summary.virtual_mass_kg_m else np.nan
-        rest = summary.mean_thrust_n - summary.mean_lighthill_thrust_n
         m_new = max((target - rest) / t_unit, 0.0)
         converged = abs(m_new - m) <= tolerance * max(m, 1e-9)
         m = m_new
@@ -65,7 +62,7 @@ def fit_virtual_mass(scenario, iterations=8, tolerance=1e-4):
             break
     return {"species": scenario.species, "m_kg_m": float(m), "m_lighthill_only_kg_m": float(target / t_unit),
             "lighthill_per_mass_n_per_kg_m": float(t_unit), "drag_and_inertia_n": float(rest),
-            "mean_thrust_n": float(summary.mean_thrust_n), "target_thrust_n": target, "runs": runs}
+            "mean_thrust_n": float(thrust), "target_thrust_n": target, "runs": runs}
 
 
 def fit_scenario(scenario):
@@ -235,32 +232,39 @@ def plot_study(study, path, dpi=110):
 
 # --- The shipped calibration table (fishdrake/scenarios/calibration.yaml) -------------
 
-#: The models the table holds: the two shipped ones (the tethered species' thesis form and
-#: the free swimmer's large-amplitude form, ∂h/∂t on the material tip, the link shells' C_D
-#: 1.2) and, for each, the one-at-a-time changes the prediction band runs
-#: (``prediction_band.MODEL_VARIANTS``): the link shells' C_D from a rounded shell's 0.6 to a
-#: flat plate broadside's 2.0, the other thrust form, the Eulerian reading of ∂h/∂t.
-TABLE_MODELS = (
-    ("thesis", "material", 1.2), ("thesis", "material", 0.6), ("thesis", "material", 2.0),
-    ("thesis", "eulerian", 1.2), ("large_amplitude", "material", 1.2), ("large_amplitude", "material", 0.6),
-    ("large_amplitude", "material", 2.0), ("large_amplitude", "eulerian", 1.2),
-)
+#: The two shipped models the table is built around: the tethered species' thesis form and
+#: the free swimmer's large-amplitude form, ∂h/∂t on the material tip, the link shells' C_D 1.2.
+SHIPPED_MODELS = (("thesis", "material", 1.2), ("large_amplitude", "material", 1.2))
+
+
+def _table_models():
+    """Each shipped model and every one-at-a-time change the prediction band runs from it
+    (``prediction_band.model_changes``), once each, in that order."""
+    from fishdrake.prediction_band import model_changes
+
+    models = []
+    for model in SHIPPED_MODELS:
+        keys = ("thrust_form", "dh_dt_reading", "link_normal_cd")
+        for changed in [model] + [tuple(change.get(k, v) for k, v in zip(keys, model))
+                                  for _, change in model_changes(*model)]:
+            if changed not in models:
+                models.append(changed)
+    return tuple(models)
+
+
+#: The models the table holds (8): the shipped ones and the band's changes from each (the
+#: link shells' C_D from a rounded shell's 0.6 to a flat plate broadside's 2.0, the other
+#: thrust form, the Eulerian reading of ∂h/∂t).
+TABLE_MODELS = _table_models()
 
 
 def species_fit_scenarios(model, species_names=None):
     """The tethered Table 5.1 scenario of each species under ``model`` = (thrust form,
     ∂h/∂t reading, link C_D): the shipped species scenario with those three changed."""
-    from fishdrake.scenario import load_scenario
+    from fishdrake.scenario import calibration_scenario
     from fishdrake.species import SPECIES_NAMES
 
-    form, reading, cd = model
-    out = []
-    for species in species_names or SPECIES_NAMES:
-        scenario = load_scenario(scenario_name=species)
-        out.append(dataclasses.replace(scenario, hydro=dataclasses.replace(
-            scenario.hydro, thrust_form=form, dh_dt_reading=reading, link_normal_cd=float(cd),
-            virtual_mass_kg_m=None)))
-    return out
+    return [calibration_scenario(species, model) for species in species_names or SPECIES_NAMES]
 
 
 def calibrate_model(model, progress=None):

@@ -74,25 +74,23 @@ def _panel_drag(vx, vy, omega, heading, start_m, end_m, normal_area_m2, axial_ar
 
 
 @njit
-def _edge_thrust(vx, vy_material, heading, flow_x, virtual_mass_kg_m, form, reading):
+def _edge_force(vx, vy_material, heading, flow_x, virtual_mass_kg_m, form, reading, lateral_force):
+    """(T, F_y) at the trailing edge: ``hydrodynamics.trailing_edge_force``'s thrust and, with
+    ``lateral_force``, its lateral part (0 without), from one evaluation of the edge's angle."""
     c, s = math.cos(heading), math.sin(heading)
+    w = -vx * s + vy_material * c
+    lateral = 0.0
+    if lateral_force:
+        u = vx * c + vy_material * s
+        lateral = virtual_mass_kg_m * (w * u * c - 0.5 * w * w * s)
     vy = vy_material
     if reading == 1:
         vy = vy - s / max(c, 1e-3) * (vx + flow_x)
-    w = -vx * s + vy_material * c
     if form == 2:
-        return virtual_mass_kg_m * (w * vy - 0.5 * w * w * math.cos(heading))
+        return virtual_mass_kg_m * (w * vy - 0.5 * w * w * c), lateral
     dh_dx = s / max(c, 1e-3)
     wt = vy if form == 0 else vy + flow_x * dh_dx
-    return 0.5 * virtual_mass_kg_m * (wt * wt - flow_x * flow_x * dh_dx * dh_dx)
-
-
-@njit
-def _edge_lateral(vx, vy, heading, virtual_mass_kg_m):
-    c, s = math.cos(heading), math.sin(heading)
-    w = -vx * s + vy * c
-    u = vx * c + vy * s
-    return virtual_mass_kg_m * (w * u * c - 0.5 * w * w * s)
+    return 0.5 * virtual_mass_kg_m * (wt * wt - flow_x * flow_x * dh_dx * dh_dx), lateral
 
 
 @njit
@@ -154,8 +152,7 @@ def tail_loads_into(out, link_lengths, x, x_previous, extrapolation, flow_x, flo
     tip_vx = ovx[last] - omegas[last] * length * s
     tip_vy = ovy[last] + omegas[last] * length * c
     rel_x, rel_y = tip_vx - yaw_rate * tip_y - flow_x, tip_vy + yaw_rate * tip_x - flow_y
-    thrust = _edge_thrust(rel_x, rel_y, gammas[last], flow_x, virtual_mass_kg_m, form, reading)
-    lateral = _edge_lateral(rel_x, rel_y, gammas[last], virtual_mass_kg_m) if lateral_force else 0.0
+    thrust, lateral = _edge_force(rel_x, rel_y, gammas[last], flow_x, virtual_mass_kg_m, form, reading, lateral_force)
     link_fx[last] -= thrust
     link_fy[last] += lateral
     link_mz[last] += tip_y * thrust + tip_x * lateral

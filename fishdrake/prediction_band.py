@@ -78,15 +78,23 @@ def calibration_variants(scenario):
     return out
 
 
-def model_variants(scenario):
-    """The scenario under each model choice changed alone, C_m refitted for it where the
-    scenario's m is calibrated (a model the table lacks is left out)."""
-    hydro = scenario.hydro
+def model_changes(thrust_form, dh_dt_reading, link_normal_cd):
+    """(source, {HydroConfig field: value}) for each model choice the band changes alone
+    from the model (thrust form, ∂h/∂t reading, link C_D): the link shells' C_D across
+    ``LINK_NORMAL_CD_RANGE``, the other thrust form, the other reading. The calibration table
+    holds a fit of each for its shipped models (``calibration.TABLE_MODELS``). No Drake."""
     changes = [(f"link shells' C_D {cd:g}", {"link_normal_cd": cd}) for cd in LINK_NORMAL_CD_RANGE
-               if not np.isclose(cd, hydro.link_normal_cd)]
-    changes.append((f"thrust form {OTHER_FORM[hydro.thrust_form]}", {"thrust_form": OTHER_FORM[hydro.thrust_form]}))
-    changes.append((f"∂h/∂t read {OTHER_READING[hydro.dh_dt_reading]}",
-                    {"dh_dt_reading": OTHER_READING[hydro.dh_dt_reading]}))
+               if not np.isclose(cd, link_normal_cd)]
+    changes.append((f"thrust form {OTHER_FORM[thrust_form]}", {"thrust_form": OTHER_FORM[thrust_form]}))
+    changes.append((f"∂h/∂t read {OTHER_READING[dh_dt_reading]}", {"dh_dt_reading": OTHER_READING[dh_dt_reading]}))
+    return changes
+
+
+def model_variants(scenario):
+    """The scenario under each model choice changed alone (``model_changes``), C_m refitted
+    for it where the scenario's m is calibrated (a model the table lacks is left out)."""
+    hydro = scenario.hydro
+    changes = model_changes(hydro.thrust_form, hydro.dh_dt_reading, hydro.link_normal_cd)
     out = []
     table = load_table()
     for source, change in changes:
@@ -147,22 +155,23 @@ def prediction_band(scenario, central, progress=False, runner=None):
             bar.update(1)
     if bar is not None:
         bar.close()
-    band = {}
-    for q in names:
-        values = [float(getattr(central, q))] + [row[q] for row in rows]
-        values = [v for v in values if np.isfinite(v)]
-        band[q] = [min(values), max(values)] if values else [float("nan"), float("nan")]
+    band = _envelope(central, rows, names)
     # The same envelope over the calibrated variants alone (eq. 21's first-principles C_m,
     # ~100× the fits, left out): what the data the model was fitted on leave open.
-    fitted_rows = [row for row in rows if not row["source"].startswith(EQ21_SOURCE)]
-    band["calibrated"] = {}
-    for q in names:
-        values = [v for v in [float(getattr(central, q))] + [row[q] for row in fitted_rows] if np.isfinite(v)]
-        band["calibrated"][q] = [min(values), max(values)] if values else [float("nan"), float("nan")]
+    band["calibrated"] = _envelope(central, [r for r in rows if not r["source"].startswith(EQ21_SOURCE)], names)
     band["sources"] = [row["source"] for row in rows]
     band["variants"] = rows
     band["failed"] = failed
     return band
+
+
+def _envelope(central, rows, names):
+    """{quantity: [min, max]} over the central run and ``rows``, non-finite values left out."""
+    out = {}
+    for q in names:
+        values = [v for v in [float(getattr(central, q))] + [row[q] for row in rows] if np.isfinite(v)]
+        out[q] = [min(values), max(values)] if values else [float("nan"), float("nan")]
+    return out
 
 
 def band_rows(band, central, scale=None):
@@ -176,13 +185,15 @@ def band_rows(band, central, scale=None):
             continue
         low, high = band[q]
         rows = band["variants"]
-        lowest = min(rows, key=lambda r: r[q])["source"] if rows else ""
-        highest = max(rows, key=lambda r: r[q])["source"] if rows else ""
         value = float(getattr(central, q))
+        lowest, highest = "", ""
+        if rows:
+            first, last = min(rows, key=lambda r: r[q]), max(rows, key=lambda r: r[q])
+            lowest = "this run" if value <= first[q] else first["source"]
+            highest = "this run" if value >= last[q] else last["source"]
         c_low, c_high = band["calibrated"][q]
         out.append((label, value * factor, c_low * factor, c_high * factor, low * factor, high * factor,
-                    "this run" if rows and value <= min(r[q] for r in rows) else lowest,
-                    "this run" if rows and value >= max(r[q] for r in rows) else highest))
+                    lowest, highest))
     return out
 
 

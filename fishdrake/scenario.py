@@ -444,12 +444,6 @@ def load_scenario(filename=None, scenario_name=None, scenario_text="{}"):
 FIT_NEUTRAL_FIELDS = ("duration_s", "ramp_s", "log_period_s", "thrust_source", "swim", "load_cell")
 
 
-def thrust_model(scenario):
-    """(thrust form, ∂h/∂t reading): what a virtual-mass fit belongs to besides the rest of
-    the scenario (``virtual_mass_fit_differences``, ``calibration.refit_main``)."""
-    return scenario.hydro.thrust_form, scenario.hydro.dh_dt_reading
-
-
 def tethered_twin(scenario):
     """``scenario`` on the rig (coupling tethered, U = 0), for its tethered datum (the mean
     load-cell thrust a virtual mass is fitted to). A free scenario's step choices are for
@@ -466,16 +460,22 @@ def tethered_twin(scenario):
         min_steps_per_period=max(driver.min_steps_per_period, default.min_steps_per_period)))
 
 
+def calibration_scenario(species, model):
+    """The tethered scenario ``species`` is calibrated on under ``model`` = (thrust form,
+    ∂h/∂t reading, link C_D): the shipped species scenario with the model's three fields and
+    m unset. Raises ValueError without a shipped scenario."""
+    shipped = load_scenario(scenario_name=species)
+    form, reading, cd = model
+    return dataclasses.replace(shipped, hydro=dataclasses.replace(
+        shipped.hydro, thrust_form=form, dh_dt_reading=reading, link_normal_cd=float(cd), virtual_mass_kg_m=None))
+
+
 @functools.lru_cache(maxsize=None)
 def _fit_scenario(species, model):
-    """(the tethered scenario ``species`` is calibrated on under ``model`` (thrust form,
-    ∂h/∂t reading, link C_D), as it runs): the shipped species scenario with the model's three
-    fields. Read once per process; raises ValueError without a shipped scenario."""
+    """(``calibration_scenario``, as it runs), read once per process."""
     from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
 
-    shipped = load_scenario(scenario_name=species)
-    fit = dataclasses.replace(shipped, hydro=dataclasses.replace(
-        shipped.hydro, thrust_form=model[0], dh_dt_reading=model[1], link_normal_cd=model[2], virtual_mass_kg_m=None))
+    fit = calibration_scenario(species, model)
     return fit, commensurate_scenario(fit)
 
 

@@ -379,8 +379,8 @@ def register(subparsers):
     links.add_argument("--samples", type=int, default=32, help="samples per period (default 32)")
     links.add_argument("--iterations", type=int, default=None,
                        help="SNOPT major-iteration limit (default: fishdrake.study.DEFAULT_MAJOR_ITERATIONS, 300)")
-    links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: the species' "
-                       "fitted value, as simulate uses; eq. 21 if it has none)")
+    links.add_argument("--virtual-mass", type=float, help="Lighthill virtual mass m [kg/m] (default: the joint "
+                       "fit of one coefficient for every species, as simulate uses)")
     links.add_argument("--line-margin", type=float, default=10.0, metavar="PERCENT",
                        help="share of the XM430's torque–speed line every design leaves unused, for a warm servo or "
                             "a sagging supply [%%] (default 10)")
