@@ -154,12 +154,16 @@ class ServoPid(LeafSystem):
         """The I term's torque [N·m] (K, N) that ``control`` feeds the plant at each tick
         of an every-step log of the servo's goals g_k and joint angles q[k] from t = 0 (in
         "pd_in_plant" form: the I part alone, PWM-clamped), the same rule as the loop's."""
+        pwm = np.clip(self._ki_rad * self.integral_from_log(servo_goals, q), -self._pwm_limit, self._pwm_limit)
+        return self.params.stall_torque_nm * pwm / servo.PWM_LIMIT
+
+    def integral_from_log(self, servo_goals, q):
+        """The servo's ∫e dt [rad·s] (K, N) as the loop reads it at each tick of an
+        every-step log of goals g_k and joint angles q[k] from t = 0 (``integral_rule``)."""
         e = np.asarray(servo_goals, dtype=float) - np.asarray(q, dtype=float)
         h = self._integral_period
         running = h * np.vstack([np.zeros((1, self._n)), np.cumsum(e, axis=0)[:-1]])  # A[k] from A[0] = 0
-        integral = running + 0.5 * h * (e - e[:1]) if self.integral_rule == "trapezoidal" else running
-        pwm = np.clip(self._ki_rad * integral, -self._pwm_limit, self._pwm_limit)
-        return self.params.stall_torque_nm * pwm / servo.PWM_LIMIT
+        return running + 0.5 * h * (e - e[:1]) if self.integral_rule == "trapezoidal" else running
 
     def plant_pd_gains(self):
         """[(Kp [N·m/rad], Kd [N·m·s/rad])] per joint for the plant's PD actuators."""

@@ -73,10 +73,14 @@ class RunLogs:
 
 
 _PER_JOINT = {ports.POSITION_COMMANDED: "goal_rad", ports.POSITION_MEASURED: "position_rad",
-              ports.VELOCITY_MEASURED: "velocity_rad_s", ports.CURRENT_MEASURED: "current_a", "sim.pwm": "pwm_units"}
+              ports.VELOCITY_MEASURED: "velocity_rad_s", ports.CURRENT_MEASURED: "current_a", "sim.pwm": "pwm_units",
+              "sim.servo_integral": "error_integral_rad_s", "energy.electrical": "electrical_power_w",
+              "energy.copper": "copper_loss_w", "energy.friction": "friction_loss_w", "energy.standby": "standby_power_w",
+              "energy.mechanical": "mechanical_power_w", "energy.water": "power_into_water_w"}
 _FIXED = {ports.THRUST_MEASURED: ["thrust_measured_n"], "sim.lighthill_thrust": ["lighthill_thrust_n"],
           "sim.tip_state": ["tip_x_m", "tip_y_m", "tip_vx_m_s", "tip_vy_m_s"], "sim.drag_power": ["drag_power_w"],
-          "swim_state": ["swim_x_m", "swim_y_m", "heading_psi_rad", "surge_u_m_s", "sway_v_m_s", "yaw_rate_r_rad_s"]}
+          "swim_state": ["swim_x_m", "swim_y_m", "heading_psi_rad", "surge_u_m_s", "sway_v_m_s", "yaw_rate_r_rad_s"],
+          "energy.base": ["base_power_into_water_w"]}
 
 
 def column_names(signal, width):
@@ -149,6 +153,9 @@ class RunSummary:
     speed_basis: str = ""
     settled_speed_m_s: float = float("nan")
     settled_speed_residual_percent: float = float("nan")
+    # The run's energy account over the window (``energy.energy_account``): flat, named with
+    # units; empty when the plant does not run the Dynamixel law or on the rig.
+    energy: dict = field(default_factory=dict)
 
     @property
     def speed_body_lengths_s(self):
@@ -354,7 +361,25 @@ def signals_from_raw(scenario, raw, layout):
              ("sim.drag_power", "power"))
     for name, part in parts + ((("swim_state", "swim_state"),) if base else ()):
         signals[name] = loads[keep, layout[part]]
+    integral = servo_error_integral(scenario, raw[ports.POSITION_COMMANDED], state[:, :n])
+    if integral is not None:
+        signals["sim.servo_integral"] = integral[keep]
+    from fishdrake.energy import energy_signals_from_raw
+
+    signals.update(energy_signals_from_raw(scenario, raw, layout, base))
     return RunLogs(times, signals)
+
+
+def servo_error_integral(scenario, goals, q):
+    """The servos' ∫e dt [rad·s] (K, N) at each step of an every-step log of the goals and
+    joint angles from t = 0 (``ServoPid.integral_from_log``, the loop's own rule), or None
+    when the scenario's Dynamixel servos have no I gain (or it runs Drake's "pid")."""
+    if scenario.servo.controller != "dynamixel" or not any(scenario.servo.i_gains or ()):
+        return None
+    from fishdrake.station import servo_pid_from
+
+    controller = servo_pid_from(scenario)
+    return controller.integral_from_log(goals, q) if controller.has_integral else None
 
 
 def resample(logs, times_s):
@@ -696,6 +721,7 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
     summary = summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end)
     if fine is not None:
         _means_from_every_step(summary, scenario, fine, period, settled_text == "yes", tail_end)
+        summary.energy = energy_from_every_step(summary, scenario, fine, period, settled_text == "yes", tail_end)
     if isinstance(scenario.driver, SimulatedTail):
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
@@ -751,10 +777,20 @@ def _means_from_every_step(summary, scenario, fine, period, repeated, tail_end):
         summary.mean_lighthill_thrust_n = float(window_mean(fine.time_s, fine["sim.lighthill_thrust"][:, 0], start, end))
 
 
+def energy_from_every_step(summary, scenario, fine, period, repeated, tail_end):
+    """The summary's energy account (``energy.energy_account``) over its window of the
+    every-step log (``repeated``: the periodic path's last simulated period)."""
+    from fishdrake.energy import energy_account
+
+    start, end = (tail_end - period, tail_end) if repeated else summary.window_s
+    return energy_account(scenario, fine, start, end, summary.mean_thrust_n, summary.steady_speed_m_s)
+
+
 def derived_signals(scenario, logs):
     """What a report shows that the loop need not compute: the servos' PWM and motor
     current [A] by the Dynamixel law (``fishdrake.servo``) from the logged goal and
-    measured state, the goal's rate from the drive. Empty for the rig (it measures them)
+    measured state, the goal's rate from the drive, and the I term from the logged ∫e
+    (``sim.servo_integral``, kept from the every-step log by ``signals_from_raw``). Empty for the rig (it measures them)
     or the "pid" controller."""
     if not isinstance(scenario.driver, SimulatedTail) or scenario.servo.controller != "dynamixel":
         return {}
@@ -766,7 +802,9 @@ def derived_signals(scenario, logs):
     error = logs[ports.POSITION_COMMANDED] - logs[ports.POSITION_MEASURED]
     omega = logs[ports.VELOCITY_MEASURED]
     params = servo.ServoParams(derivative_time_unit_s=scenario.servo.derivative_time_unit_s)
-    pwm = servo.pid_pwm(error, goal_rate - omega, np.zeros_like(error), servo_gains_from(scenario), params)
+    # The I term from the every-step log's ∫e (``sim.servo_integral``), absent without one.
+    integral = logs["sim.servo_integral"] if "sim.servo_integral" in logs.signals else np.zeros_like(error)
+    pwm = servo.pid_pwm(error, goal_rate - omega, integral, servo_gains_from(scenario), params)
     current = servo.motor_current(servo.motor_torque(pwm, omega, params), params)
     return {"sim.pwm": pwm, ports.CURRENT_MEASURED: current}
 
