@@ -273,3 +273,48 @@ def plot_run(result, path, periods_shown=3, dpi=110):
     ax.legend(fontsize=7, loc="lower right")
     figure.savefig(path, dpi=dpi)
     return path
+
+
+def plot_energy(result, path, periods_shown=2, dpi=110):
+    """Where each servo's energy goes (``fishdrake.energy``): per joint, the window's mean
+    electrical input stacked by standby, copper loss, friction loss and the shaft's
+    mechanical power (with the part that reaches the water through that joint marked),
+    and the electrical power per joint over the last ``periods_shown`` periods."""
+    account = result.summary.energy
+    if not account:
+        return None
+    logs, summary = result.logs, result.summary
+    n = len(account["electrical_power_per_joint_w"])
+    figure = _new_figure(12, 4.8)
+    axes = figure.subplots(1, 2)
+    figure.suptitle(f"{summary.species} ({summary.coupling}): power, window {summary.window_s[0]:.1f}–"
+                    f"{summary.window_s[1]:.1f} s; P_el total {account['electrical_power_w']:.2f} W")
+    ax = axes[0]
+    joints = np.arange(1, n + 1)
+    bottom = np.zeros(n)
+    for key, label, color in (("standby", "standby V·I_sb", "tab:gray"), ("copper", "copper loss R·i²", "tab:orange"),
+                              ("friction", "friction loss b·ω²", "tab:red"),
+                              ("mechanical", "shaft power τ·ω", "tab:blue")):
+        values = np.array(account[f"{key}_power_per_joint_w"])
+        ax.bar(joints, values, bottom=bottom, color=color, label=label, width=0.6)
+        bottom = bottom + values
+    water = np.array(account["water_power_per_joint_w"])
+    ax.scatter(joints, bottom - np.array(account["mechanical_power_per_joint_w"]) + water, marker="_", s=600,
+               color="k", zorder=3, label="of which into the water through the joint")
+    ax.set(xticks=joints, xticklabels=[f"joint {j}" for j in joints], ylabel="period-mean power (W)",
+           title="mean electrical input per joint, stacked by where it goes")
+    ax.legend(fontsize=7, loc="upper left")
+    ax = axes[1]
+    t = logs.time_s
+    shown = t >= t[-1] - periods_shown * species_period(result.scenario)
+    if "energy.electrical" in logs.signals:
+        power = logs["energy.electrical"][shown]
+        for j in range(n):
+            ax.plot(t[shown], power[:, j], lw=1.0, label=f"joint {j + 1}")
+        ax.plot(t[shown], power.sum(axis=1), color="k", lw=1.4, label="total")
+        ax.axhline(account["electrical_power_w"], color="k", ls="--", lw=0.8,
+                   label=f"window mean {account['electrical_power_w']:.2f} W")
+    ax.set(xlabel="time (s)", ylabel="electrical input (W)", title=f"electrical power, last {periods_shown} periods")
+    ax.legend(fontsize=7, ncol=2)
+    figure.savefig(path, dpi=dpi)
+    return path

@@ -233,6 +233,13 @@ def print_summary(result):
                        float_format=".2f"))
     for line in after:
         print(line)
+    from fishdrake.energy import energy_lines, energy_rows
+
+    if s.energy:  # where the servos' power goes (fishdrake.energy; docs/energy.md)
+        print(format_table(*energy_rows(s.energy), float_format=".3f"))
+        for line in energy_lines(s.energy):
+            print(line)
+        after += energy_lines(s.energy)
     return before + after
 
 
@@ -379,7 +386,7 @@ def run_simulate(args):
 
 
 def _simulate_into(args, scenario, out):
-    from fishdrake.plotting import plot_run
+    from fishdrake.plotting import plot_energy, plot_run
     from fishdrake.simulate import RunInterrupted, run
 
     meshcat = None
@@ -417,6 +424,7 @@ def _simulate_into(args, scenario, out):
     with atomic_path(out / "timeseries.csv") as temporary:
         result.logs.write_csv(temporary)
     plot_run(result, out / "simulate.png")
+    energy_plot = plot_energy(result, out / "energy.png")
     band = None
     if not args.no_band:
         from fishdrake.prediction_band import prediction_band
@@ -429,8 +437,8 @@ def _simulate_into(args, scenario, out):
         except RunInterrupted:
             print("fishdrake simulate: interrupted during the prediction band's runs; the run itself is complete "
                   f"in {out} (its summary has no band)", file=sys.stderr)
-    written = (f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'}, {out / 'simulate.png'}, {out / 'scenario.yaml'} "
-               f"and {out / 'run.json'}")
+    written = (f"wrote {out / 'timeseries.csv'}, {out / 'summary.json'}, {out / 'simulate.png'}, "
+               + (f"{energy_plot}, " if energy_plot else "") + f"{out / 'scenario.yaml'} and {out / 'run.json'}")
     notes = print_summary(result)
     _write_summary(out, result, band, notes)  # every note printed, in the run folder too
     if band is not None:
