@@ -34,7 +34,7 @@ class ServoPid(LeafSystem):
     the tail model's joint damping (``TailDesign.joint_damping_nm_s``), which Drake's
     discrete solver integrates implicitly — the motor's back-EMF is far stiffer than an
     explicit 1 ms step could carry on the light caudal link. ``current`` [A] is the
-    whole motor torque over K_t (``servo.motor_current``); ``pwm`` the clamped command.
+    winding's current, (τ + b·ω)/K_t with the standby draw (``servo.motor_current``); ``pwm`` the clamped command.
     ``estimated_state`` and ``desired_state`` are (θ, θ̇) of the N joints [rad, rad/s].
     The integral ∫e is a discrete state A advanced every ``integral_period_s`` = h by the
     error at the tick, A[k+1] = A[k] + h·e[k], and read as A[k] + h/2·e[k] (its start set
@@ -176,7 +176,7 @@ class ServoPid(LeafSystem):
     def _calc_current(self, context, output):
         _, _, omega = self._errors(context)
         torque = servo.motor_torque(self._pwm(context), omega, self.params)
-        output.SetFromVector(servo.motor_current(torque, self.params))
+        output.SetFromVector(servo.motor_current(torque, self.params, omega))
 
 
 def dynamixel_to_si_gains(gains, params=None):

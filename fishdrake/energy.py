@@ -25,8 +25,8 @@ The XM430-W350-T's electrical model, from the e-Manual's 12 V figures (stall tor
   * Supply: an ideal H-bridge draws duty·i from it, so the electrical input power is
     P_el = duty·V·i + V·I_standby (the standby draw is always there). P_el is signed: a
     back-driven servo (τ·ω < 0) returns power to the supply in this linear model.
-    The current here, i = (τ + b·ω)/K_t, exceeds ``servo.motor_current``'s |τ|/K_t (the
-    Present Current model) by the friction's share b·ω/K_t.
+    The current here, i = (τ + b·ω)/K_t, is ``servo.motor_current``'s at the shaft speed
+    (the Present Current model, which adds the standby current signed like i).
 
 Power into the water: minus the water's loads' power on the tail's joints (the
 hydrodynamic joint torques of ``forces.TailHydrodynamics`` times the joint rates); for

@@ -10,7 +10,11 @@ Model (thesis Table 3.3 gains; ROBOTIS e-Manual, XM430-W350: specifications, uni
   PWM   = clamp(K_P·e + K_I·∫e dt_ms + K_D·ė, ±885), K_P = P/128, K_I = I/65536, K_D = D/16
   duty  = PWM / 885
   τ     = τ_stall · (duty − ω/ω_no_load)       (torque–speed line, scaled by the duty)
-  i     = |τ| / K_t + i_standby (sign of τ)    (K_t = τ_stall / i_stall = 1.78 N·m/A)
+  i     = (τ + b·ω) / K_t + i_standby (sign of i)  (K_t = τ_stall / i_stall = 1.78 N·m/A)
+
+with b = τ_stall/ω_no_load − K_t²/R = 0.242 N·m·s/rad the motor's friction, R = V/i_stall
+= 5.22 Ω the winding and the back-EMF constant equal to K_t (``fishdrake.energy`` derives
+them; without ω, ``motor_current`` leaves the friction's share b·ω/K_t out).
 
 The e-Manual does not say in which time unit the servo differentiates the error; a
 derivative in pulses per second would make D = 250 a 47 N·m·s/rad damper, which no
@@ -83,10 +87,23 @@ class ServoParams:
     pwm_limit: int = PWM_LIMIT  # Goal PWM / PWM Limit [0–885]
     derivative_time_unit_s: float = 1e-3  # time unit of ė (see module docstring) [s]
     integral_time_unit_s: float = 1e-3  # time unit of ∫e [s]
+    supply_voltage_v: float = 12.0  # the supply the stall and no-load figures hold at [V]
 
     @property
     def torque_constant_nm_per_a(self):
         return self.stall_torque_nm / self.stall_current_a
+
+    @property
+    def winding_resistance_ohm(self):
+        """R = V/i_stall [Ω]: at stall (ω = 0) the whole supply drives the stall current."""
+        return self.supply_voltage_v / self.stall_current_a
+
+    @property
+    def friction_nm_s(self):
+        """b = τ_stall/ω_no_load − K_t·K_e/R with K_e = K_t [N·m·s/rad]: the part of the
+        torque–speed line's slope the winding does not make (``fishdrake.energy``)."""
+        kt = self.torque_constant_nm_per_a
+        return self.stall_torque_nm / self.no_load_speed_rad_s - kt * kt / self.winding_resistance_ohm
 
 
 def radians_to_pulses(theta):
@@ -125,8 +142,12 @@ def motor_torque(pwm, omega_rad_s, params=ServoParams()):
     return params.stall_torque_nm * (duty - np.asarray(omega_rad_s, dtype=float) / params.no_load_speed_rad_s)
 
 
-def motor_current(torque_nm, params=ServoParams()):
-    """Motor current [A] that produces ``torque_nm``, signed like the torque, with the
-    standby current added (Present Current reads the supply side)."""
+def motor_current(torque_nm, params=ServoParams(), omega_rad_s=None):
+    """Motor current [A] that produces ``torque_nm`` at the shaft, with the standby current
+    added (Present Current reads the supply side), signed like the winding current: the
+    winding's (τ + b·ω)/K_t at shaft speed ``omega_rad_s`` (the friction b·ω is torque the
+    winding makes that the shaft does not see), τ/K_t without it."""
     torque_nm = np.asarray(torque_nm, dtype=float)
+    if omega_rad_s is not None:
+        torque_nm = torque_nm + params.friction_nm_s * np.asarray(omega_rad_s, dtype=float)
     return torque_nm / params.torque_constant_nm_per_a + np.sign(torque_nm) * params.standby_current_a

@@ -805,7 +805,7 @@ def derived_signals(scenario, logs):
     # The I term from the every-step log's ∫e (``sim.servo_integral``), absent without one.
     integral = logs["sim.servo_integral"] if "sim.servo_integral" in logs.signals else np.zeros_like(error)
     pwm = servo.pid_pwm(error, goal_rate - omega, integral, servo_gains_from(scenario), params)
-    current = servo.motor_current(servo.motor_torque(pwm, omega, params), params)
+    current = servo.motor_current(servo.motor_torque(pwm, omega, params), params, omega)
     return {"sim.pwm": pwm, ports.CURRENT_MEASURED: current}
 
 

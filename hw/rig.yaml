@@ -16,8 +16,9 @@ max_retries: 2                # extra attempts per transaction
 error_budget_s: 0.5           # failing cycles tolerated this long, then torque off [s]
 health_check_every: 10        # read one servo's torque, watchdog, Hardware Error Status every N cycles [1–1000]
 servo_check_max_s: 1.0        # ... so each servo is read back at least this often [s] (N × 3 × period = 0.75 s)
+supply_voltage_every: 10      # read Present Input Voltage (144) in every N-th cycle's read [1–1000] (docs/energy.md)
 reply_timeout_s: 0.034        # wait for a status packet beyond its wire time [s] (SDK's 2×16 ms + 2 ms)
-give_up_max_s: 3.0            # ceiling on giving up on a silent bus [s]; this file's bound is 1.51 s
+give_up_max_s: 3.0            # ceiling on giving up on a silent bus [s]; this file's bound is 1.57 s
 shutdown_bits: 52             # register 63: errors that shut a servo down (factory: overheating, shock, overload)
 pwm_limit: 885                # register 36 [0.113 %]: 885 = 100 % (factory)
 current_limit: 1193           # register 38 [2.69 mA]: factory; position mode does not use it

@@ -125,4 +125,11 @@ def test_derived_pwm_carries_the_servos_i_term():
     np.testing.assert_allclose(logs["sim.pwm"], expected, rtol=0, atol=0.02 * i_part.max())
     np.testing.assert_allclose(
         logs[ports.CURRENT_MEASURED],
-        servo.motor_current(servo.motor_torque(logs["sim.pwm"], logs[ports.VELOCITY_MEASURED])), rtol=1e-12)
+        servo.motor_current(servo.motor_torque(logs["sim.pwm"], logs[ports.VELOCITY_MEASURED]), servo.ServoParams(),
+                            logs[ports.VELOCITY_MEASURED]), rtol=1e-12)
+    # The winding current of the energy model (fishdrake.energy) plus the standby draw.
+    e = energy.MotorElectrics()
+    assert servo.ServoParams().friction_nm_s == pytest.approx(e.friction_nm_s, rel=1e-12)
+    duty, omega = logs["sim.pwm"] / servo.PWM_LIMIT, logs[ports.VELOCITY_MEASURED]
+    winding = energy.winding_current_a(duty, omega, e)
+    np.testing.assert_allclose(logs[ports.CURRENT_MEASURED], winding + np.sign(winding) * 0.040, rtol=1e-9, atol=1e-12)

@@ -10,6 +10,7 @@ import pathlib
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from fishdrake.hardware.rig import save_rig
@@ -58,7 +59,7 @@ def _completion(rows, tolerance_s=DRY_TOLERANCE_S):
 def _check_rows_complete(metadata, rows, upto_s):
     header, body = rows[0], rows[1:]
     assert header == metadata["columns"]
-    assert len(header) == 4 + 5 * 3 + 3  # ... thrust_n, cell_age_s, flags
+    assert len(header) == 4 + 5 * 3 + 4  # ... supply_voltage_v, thrust_n, cell_age_s, flags
     times = [float(r[0]) for r in body]
     assert all(len(r) == len(header) for r in body)  # no partial row
     assert all(b > a for a, b in zip(times, times[1:]))
@@ -91,6 +92,17 @@ def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
         assert summary["tracking_error"]["joint3"]["rms_deg"] < 10.0
     if summary["status"] != "completed":  # degraded (checked against the logged lateness above)
         assert summary["realtime"]["updates_past_tolerance"] > 0 and "behind real time" in summary["message"]
+    # Issue 30: each cycle's read brings the supply's voltage, which sags below the
+    # emulated 12 V bench supply under the servos' draw (0.2 Ω; never below 11 V here),
+    # and the summary has the electrical input measured beside the simulated one.
+    voltage = np.array([float(r[metadata["columns"].index("supply_voltage_v")]) for r in body])
+    assert np.all((voltage > 11.0) & (voltage <= 12.0)) and voltage.min() < 12.0
+    energy = summary["energy"]
+    standby = 3 * 0.040 * energy["mean_supply_voltage_v"]
+    assert energy["measured_standby_power_w"] == pytest.approx(standby, rel=0.01)
+    assert energy["measured_power_w"] == pytest.approx(sum(energy[f"measured_{k}_power_w"] for k in (
+        "copper", "friction", "standby", "mechanical")), rel=1e-9)
+    assert energy["simulated"]["electrical_power_w"] > energy["simulated"]["standby_power_w"] > 1.4
     assert "torque off on servos [1, 2, 3]" in capsys.readouterr().out
 
 

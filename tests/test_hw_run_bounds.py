@@ -19,7 +19,8 @@ def test_give_up_ceiling_is_at_most_10_s_and_enforced(tmp_path):
     assert GIVE_UP_CEILING_S <= 10.0
     # the probe: give_up_max_s raised to 15 s for a rig whose frozen bus took 10.2 s
     rig = make_rig("/dev/ttyUSB0", reply_timeout_s=0.5, give_up_max_s=10.0)
-    assert give_up_time_s(rig) == pytest.approx(20 * (80e-5 + 0.5) + 0.15 + 0.02)  # 10.19 s
+    # 98 B: the cycle's bulk read, (10 + 5·3) + 3·(11 + 10) + 10 (the first servo's block reaches 144)
+    assert give_up_time_s(rig) == pytest.approx(20 * (98e-5 + 0.5) + 0.15 + 0.02)  # 10.19 s
     for value, ok in ((15.0, False), (10.0001, False), (10.0, True)):
         save_rig(make_rig("/dev/ttyUSB0", give_up_max_s=value), tmp_path / "rig.yaml")
         if ok:

@@ -49,10 +49,13 @@ def test_pwm_torque_and_current_by_hand():
     np.testing.assert_allclose(out["pwm"], [pwm1, pwm2, pwm3], rtol=1e-12)
     assert out["pwm"][0] == pytest.approx(711.1, abs=0.1)
     np.testing.assert_allclose(out["control"], 4.1 * np.array([pwm1, pwm2, pwm3]) / 885, rtol=1e-12)
-    # Current: the whole motor torque τ_stall(duty − ω/ω0) over K_t = 4.1/2.3 N·m/A, plus 40 mA standby.
+    # Current (issue 30): the winding's, duty·V = R·i + K_e·ω with R = 12 V/2.3 A, K_e = K_t = 4.1/2.3,
+    # plus 40 mA standby signed like it; at ω = 0 that is the old τ/K_t.
     omega = np.array([0.0, 1.0, -2.0])
-    torque = 4.1 * (np.array([pwm1, pwm2, pwm3]) / 885 - omega / (46 * 2 * np.pi / 60))
-    np.testing.assert_allclose(out["current"], torque / (4.1 / 2.3) + np.sign(torque) * 0.040, rtol=1e-12)
+    winding = (12.0 * np.array([pwm1, pwm2, pwm3]) / 885 - 4.1 / 2.3 * omega) / (12.0 / 2.3)
+    np.testing.assert_allclose(out["current"], winding + np.sign(winding) * 0.040, rtol=1e-12)
+    torque = 4.1 * (pwm1 / 885)  # joint 1 at rest: the whole torque over K_t
+    assert out["current"][0] == pytest.approx(torque / (4.1 / 2.3) + 0.040, rel=1e-12)
     # The pure function agrees with the system.
     np.testing.assert_allclose(servo.pid_pwm(np.array(desired[:3]) - estimated[:3],
                                              np.array(desired[3:]) - estimated[3:], np.zeros(3),

@@ -139,6 +139,10 @@ SUPPORTED_BAUDS = (9600, 57600, 115200, 1_000_000, 2_000_000, 3_000_000, 4_000_0
 # Start of the contiguous Present Current(126,2) · Velocity(128,4) · Position(132,4) block.
 PRESENT_BLOCK_ADDRESS = 126
 PRESENT_BLOCK_SIZE = 10
+# The first servo's block reaches on to Present Input Voltage (144, 2 B, 0.1 V): the
+# tail's one supply, read in the same bulk read as the present blocks (issue 30).
+SUPPLY_BLOCK_SIZE = 144 + 2 - PRESENT_BLOCK_ADDRESS  # 20 B
+INPUT_VOLTAGE_UNIT_V = 0.1
 
 BUS_WATCHDOG_UNIT_S = 0.020  # 20 ms per unit (e-Manual description; the table row's µs is a typo)
 RETURN_DELAY_UNIT_S = 2e-6

@@ -29,9 +29,13 @@ Start-up (``open``), in this order, each write checked and retried:
      armed watchdog. A run script calls it itself just before its first cycle.
 
 Each cycle (``cycle``): one sync write of Goal Position (116, 4 B) — radians to pulses,
-2048 = 0 rad, clamped to the joint limits — and one sync read of the contiguous Present
+2048 = 0 rad, clamped to the joint limits — and one bulk read of the contiguous Present
 Current (126, 2 B, signed) · Velocity (128, 4 B, signed) · Position (132, 4 B, signed)
-block. Every ``health_check_every`` cycles one servo (round robin) has its status block
+block of every servo; every ``supply_voltage_every`` cycles that read is a bulk read whose
+first block reaches on to Present Input Voltage (144, 2 B, 0.1 V; ``supply_voltage_v``,
+held between): the servos share one supply, so one reading gives the voltage behind
+every servo's current, at 18 bytes more on the wire for 3 servos, not a round trip.
+Every ``health_check_every`` cycles one servo (round robin) has its status block
 (Shutdown 63 … Hardware Error Status 70, one 8-byte READ) and its Bus Watchdog (98)
 read, so each servo is checked at least every ``health_check_every`` × N cycles
 (``rig.servo_check_interval_s``). A servo found limp is a ``ServoLimp`` fault naming it:
@@ -153,7 +157,8 @@ def goal_pulses(theta_rad, lower_rad, upper_rad):
 
 
 def decode_present_block(data):
-    """(current [A], velocity [rad/s], position [rad]) of one servo's 10-byte block at 126."""
+    """(current [A], velocity [rad/s], position [rad]) of one servo's block at 126 (its first
+    10 bytes; the first servo's goes on to the input voltage)."""
     current = to_signed(p.from_bytes(data[0:2]), 16)
     velocity = to_signed(p.from_bytes(data[2:6]), 32)
     position = to_signed(p.from_bytes(data[6:10]), 32)
@@ -187,7 +192,7 @@ class TailBus:
                  operating_mode=ct.MODE_POSITION, max_retries=2, error_budget_s=0.5,
                  health_check_every=10, log=print, reply_timeout_s=SDK_REPLY_TIMEOUT_S,
                  shutdown_bits=ct.ITEMS["shutdown"].default, pwm_limit=ct.ITEMS["pwm_limit"].default,
-                 current_limit=ct.ITEMS["current_limit"].default):
+                 current_limit=ct.ITEMS["current_limit"].default, supply_voltage_every=1):
         validate_baud(baud)
         self.port_name = port_name
         self.baud = baud
@@ -202,6 +207,7 @@ class TailBus:
         self.max_retries = max_retries
         self.error_budget_s = error_budget_s
         self.health_check_every = max(1, int(health_check_every))
+        self.supply_voltage_every = max(1, int(supply_voltage_every))
         self.reply_timeout_s = reply_timeout_s
         self.shutdown_bits = int(shutdown_bits)
         self.pwm_limit = int(pwm_limit)
@@ -219,6 +225,7 @@ class TailBus:
         self.position = np.zeros(n)
         self.velocity = np.zeros(n)
         self.current = np.zeros(n)
+        self.supply_voltage_v = float("nan")  # Present Input Voltage of the first servo [V]
         self.commanded = np.zeros(n)
         self.cycles = 0
         self.retries = 0  # extra attempts made, all cycles
@@ -243,7 +250,8 @@ class TailBus:
                    rig.lower_limits_rad, rig.upper_limits_rad, rig.joint_names,
                    rig.return_delay_time_us, rig.bus_watchdog_s, rig.operating_mode,
                    rig.max_retries, rig.error_budget_s, rig.health_check_every, log,
-                   rig.reply_timeout_s, rig.shutdown_bits, rig.pwm_limit, rig.current_limit)
+                   rig.reply_timeout_s, rig.shutdown_bits, rig.pwm_limit, rig.current_limit,
+                   rig.supply_voltage_every)
 
     def label(self, dxl_id):
         return f"servo ID {dxl_id} ({self.names[self.ids.index(dxl_id)]})"
@@ -586,29 +594,39 @@ class TailBus:
         return fresh
 
     def _read_state(self):
-        """Sync read of the present block, each servo's reply matched; False (and the
-        last measurement kept) if any servo's reply is missing after the retries."""
-        size = ct.PRESENT_BLOCK_SIZE
-        params = p.sync_read_params(ct.PRESENT_BLOCK_ADDRESS, size, self.ids)
-        wire = _INSTRUCTION_OVERHEAD + len(params) + len(self.ids) * (_STATUS_OVERHEAD + size)
+        """Bulk read of the present blocks (the first servo's with the input voltage), each
+        servo's reply matched; False (and the last measurement kept) if any servo's reply
+        is missing after the retries."""
+        supply = self.cycles % self.supply_voltage_every == 0
+        sizes = {dxl_id: ct.SUPPLY_BLOCK_SIZE if k == 0 and supply else ct.PRESENT_BLOCK_SIZE
+                 for k, dxl_id in enumerate(self.ids)}
+        if supply:
+            instruction = p.BULK_READ
+            params = p.bulk_read_params([(i, ct.PRESENT_BLOCK_ADDRESS, sizes[i]) for i in self.ids])
+        else:
+            instruction = p.SYNC_READ
+            params = p.sync_read_params(ct.PRESENT_BLOCK_ADDRESS, ct.PRESENT_BLOCK_SIZE, self.ids)
+        wire = _INSTRUCTION_OVERHEAD + len(params) + sum(_STATUS_OVERHEAD + size for size in sizes.values())
         for attempt in range(self.max_retries + 1):
             if attempt:
                 self._settle("sync read")
                 if self._bus_silent:
                     return False  # settled just now, and nobody answers
                 self.retries += 1
-            if self._send(_instruction_packet(p.BROADCAST_ID, p.SYNC_READ, params), "sync read") != COMM_SUCCESS:
+            if self._send(_instruction_packet(p.BROADCAST_ID, instruction, params), "sync read") != COMM_SUCCESS:
                 continue
             deadline = time.monotonic() + self._timeout(wire)
             blocks = {}
             for dxl_id in self.ids:
-                result, error, data = self._receive(dxl_id, size, deadline, "sync read")
+                result, error, data = self._receive(dxl_id, sizes[dxl_id], deadline, "sync read")
                 if result != COMM_SUCCESS or error & 0x7F:
                     break
                 blocks[dxl_id] = data
             if len(blocks) == len(self.ids):
                 for k, dxl_id in enumerate(self.ids):
                     self.current[k], self.velocity[k], self.position[k] = decode_present_block(blocks[dxl_id])
+                if supply:
+                    self.supply_voltage_v = p.from_bytes(blocks[self.ids[0]][-2:]) * ct.INPUT_VOLTAGE_UNIT_V
                 self._last_answered = self.ids[-1]
                 self._silent = []
                 return True

@@ -24,8 +24,15 @@ viscous damping b:
     J·ω̇ = τ_stall·(PWM/885 − ω/ω_no_load) − b·ω,    θ̇ = ω
 
 with the back-EMF term taken implicitly (it is stiff for small J). Present Current is
-``fishdrake.servo.motor_current(τ)``. With torque off the motor output is zero and only
-b acts. The default J and b are rough estimates for the thesis tail in water (the
+``fishdrake.servo.motor_current(τ, ω)`` (the winding's current with the standby draw).
+With torque off the motor output is zero and only b acts.
+
+Supply (issue 30): the servos share one bench supply of ``supply_voltage_v`` (12 V) behind
+a source resistance ``supply_resistance_ohm`` (0.2 Ω: supply, leads and power hub; a
+documented guess, not a measured rig value). Each physics step the supply current is the
+servos' draw, Σ (duty·i_winding + i_standby) (an ideal H-bridge draws duty·i; a servo
+driven backwards returns some, as ``fishdrake.energy``'s account has it), and every servo's Present Input Voltage (144, 0.1 V)
+reads V = V_supply − R_s·I, so a dry run's voltage sags under the tail's current. The default J and b are rough estimates for the thesis tail in water (the
 inertia each servo carries outboard of it); they are documented choices, not
 identified values.
 
@@ -72,8 +79,12 @@ from fishdrake.hardware import protocol as p
 DEFAULT_INERTIA_KG_M2 = (6.0e-3, 2.0e-3, 6.0e-4)
 DEFAULT_DAMPING_NM_S = (0.02, 0.01, 0.005)
 
+# The bench supply behind the bus (module docstring, "Supply").
+SUPPLY_VOLTAGE_V = 12.0
+SUPPLY_RESISTANCE_OHM = 0.2
+
 _GOAL_ITEMS = range(100, 120)  # Goal PWM … Goal Position, locked by a watchdog trip
-_PRESENT_ADDRESSES = {120, 122, 124, 126, 128, 132}  # written from the model when read
+_PRESENT_ADDRESSES = {120, 122, 124, 126, 128, 132, 144}  # written from the model when read
 
 
 class EmulatedServo:
@@ -92,6 +103,8 @@ class EmulatedServo:
         self.theta = 0.0  # [rad], 0 = pulse 2048
         self.omega = 0.0  # [rad/s]
         self.error_integral = 0.0  # [rad·s]
+        self.supply_voltage_v = SUPPLY_VOLTAGE_V  # what Present Input Voltage reads [V]
+        self.supply_draw_a = params.standby_current_a  # this servo's draw on the supply [A]
         self.silent = False
         self.registered = None  # (address, data) held by REG_WRITE until ACTION
         # (time, θ [rad], ω [rad/s], current [A]) of the last physics steps, for tests
@@ -300,7 +313,7 @@ class EmulatedServo:
             drive = float(servo.motor_torque(pwm, 0.0, self.params))
             self.omega = (self.omega + dt / self.inertia * drive) / (1.0 + dt / self.inertia * (self.damping + emf))
             torque = float(servo.motor_torque(pwm, self.omega, self.params))
-            current = float(servo.motor_current(torque, self.params))
+            current = float(servo.motor_current(torque, self.params, self.omega))
         else:
             pwm = 0.0
             self.omega = self.omega / (1.0 + dt / self.inertia * self.damping)
@@ -308,6 +321,8 @@ class EmulatedServo:
         self.theta += self.omega * dt
         self._present = (pwm, current, now)
         self.trace.append((now, self.theta, self.omega, current))
+        standby_share = np.sign(current) * self.params.standby_current_a if current else 0.0
+        self.supply_draw_a = pwm / servo.PWM_LIMIT * (current - standby_share) + self.params.standby_current_a
 
     def _update_present(self, pwm, current):
         pulses = int(round(float(servo.radians_to_pulses(self.theta))))
@@ -316,6 +331,7 @@ class EmulatedServo:
         self.set_item("present_velocity", velocity)
         self.set_item("present_current", int(round(current / servo.CURRENT_UNIT_A)))
         self.set_item("present_pwm", int(round(pwm)))
+        self.set_item("present_input_voltage", int(round(self.supply_voltage_v / 0.1)))
         self.set_item("moving", int(abs(velocity) > self.item("moving_threshold")))
 
 
@@ -358,12 +374,16 @@ class ServoBusEmulator:
 
     def __init__(self, ids=(1, 2, 3), baud=57600, inertia_kg_m2=None, damping_nm_s=None,
                  physics_step_s=1e-3, usb_latency_s=0.0, initial_angles_rad=None, packet_gap_s=0.02,
-                 wake_s=None):
+                 wake_s=None, supply_voltage_v=SUPPLY_VOLTAGE_V, supply_resistance_ohm=SUPPLY_RESISTANCE_OHM):
         if baud not in ct.BAUD_CODES:
             raise ValueError(f"emulator baud {baud!r} is not an XM430 rate; allowed: {sorted(ct.BAUD_CODES)}")
         ids = tuple(ids)
         inertia = inertia_kg_m2 or [DEFAULT_INERTIA_KG_M2[min(k, 2)] for k in range(len(ids))]
         damping = damping_nm_s or [DEFAULT_DAMPING_NM_S[min(k, 2)] for k in range(len(ids))]
+        for name, value in (("supply_voltage_v", supply_voltage_v), ("supply_resistance_ohm", supply_resistance_ohm)):
+            if not np.isfinite(value) or value < 0 or (name == "supply_voltage_v" and value == 0):
+                raise ValueError(f"emulator {name} = {value!r} must be finite and {'> 0' if name == 'supply_voltage_v' else '≥ 0'}")
+        self.supply_voltage_v, self.supply_resistance_ohm = float(supply_voltage_v), float(supply_resistance_ohm)
         self.baud = baud
         self.servos = {i: EmulatedServo(i, j, b, baud) for i, j, b in zip(ids, inertia, damping)}
         for k, angle in enumerate(initial_angles_rad or ()):
@@ -569,8 +589,18 @@ class ServoBusEmulator:
                             s._update_present(0.0, 0.0)
                         else:
                             s.step(self.physics_step_s, last)
+                    self._supply_step()
                 if now - last > 0.2:
                     last = now
+
+    def supply_current_a(self):
+        """The servos' draw on the shared supply [A] (module docstring, "Supply")."""
+        return sum(s.supply_draw_a for s in self.servos.values())
+
+    def _supply_step(self):
+        voltage = max(self.supply_voltage_v - self.supply_resistance_ohm * self.supply_current_a(), 0.0)
+        for s in self.servos.values():
+            s.supply_voltage_v = voltage
 
     def _crc_error(self, raw):
         """A unicast packet with a bad CRC: that servo answers CRC Error (0x03) (if its

@@ -152,7 +152,8 @@ class HardwareTailInterface(LeafSystem):
                 "t": context.get_time(), "host_time": host, "lateness": lateness, "fresh": bool(fresh),
                 "desired": np.array(desired), "commanded": bus.commanded.copy(),
                 "position": bus.position.copy(), "velocity": bus.velocity.copy(),
-                "current": bus.current.copy(), "thrust": thrust, "cell_age": cell_age, "flags": flags,
+                "current": bus.current.copy(), "supply_voltage": getattr(bus, "supply_voltage_v", math.nan),
+                "thrust": thrust, "cell_age": cell_age, "flags": flags,
             })
         if fault is not None:
             raise fault

@@ -81,6 +81,10 @@ class RigConfig:
     max_retries: int = 2  # extra attempts per transaction before a cycle counts as failed
     error_budget_s: float = 0.5  # failing cycles tolerated for this long before a fatal fault [s]
     health_check_every: int = 10  # read one servo's Hardware Error Status every this many cycles [1–1000]
+    # Read Present Input Voltage (144) in every this many cycles' present read [1–1000]: that
+    # cycle bulk-reads the first servo's block on to 144 (18 bytes more for 3 servos). Every
+    # cycle (1) at 57600 baud put the loop 37 ms behind real time (p50; 0 ms without), so 10.
+    supply_voltage_every: int = 10
     reply_timeout_s: float = 0.034  # wait for a status packet beyond its wire time [s] (SDK: 2×16 ms + 2 ms)
     servo_check_max_s: float = 1.0  # each servo's torque/watchdog/hardware error read back at least this often [s]
     give_up_max_s: float = 3.0  # ceiling on the time to give up on a silent bus (give_up_time_s) [s]; ≤ GIVE_UP_CEILING_S
@@ -113,7 +117,7 @@ class RigConfig:
 # The hard ceiling on give_up_max_s [s] (choice): however a rig file sets its retries and
 # timeouts, a frozen bus is given up on, and torque-off tried, within 10 s. For that long
 # the servos hold their last goal (their bus watchdog stops them in place) while the host
-# does not know; the shipped rig needs 1.51 s.
+# does not know; the shipped rig needs 1.57 s.
 GIVE_UP_CEILING_S = 10.0
 
 DEFAULT_RIG_FILE = pathlib.Path(__file__).resolve().parents[2] / "hw" / "rig.yaml"
@@ -255,11 +259,19 @@ MAX_ANGLE_RAD = float(servo.pulses_to_radians(4095))
 
 def estimated_cycle_time_s(rig):
     """Wire time of one control cycle: a sync write of N goal positions plus a sync
-    read of N × 10 bytes with its N status packets and return delays (10 bits/byte)."""
+    read of N × 10 bytes with its N status packets and return delays (10 bits/byte). One
+    cycle in ``supply_voltage_every`` reads by bulk read instead, the first servo's block
+    reaching on to Present Input Voltage (``supply_read_bytes``: 18 bytes more for 3)."""
     n = len(rig.joints)
     write_bytes = 14 + 5 * n
     read_bytes = (14 + n) + n * (11 + ct.PRESENT_BLOCK_SIZE)
     return (write_bytes + read_bytes) * 10.0 / rig.baud + n * rig.return_delay_time_us * 1e-6
+
+
+def supply_read_bytes(n):
+    """Bytes on the wire of the bulk read that also brings the supply voltage, N servos
+    (``device.TailBus``): a 5-byte request per servo, the first servo's block 10 bytes longer."""
+    return (10 + 5 * n) + n * (11 + ct.PRESENT_BLOCK_SIZE) + (ct.SUPPLY_BLOCK_SIZE - ct.PRESENT_BLOCK_SIZE)
 
 
 def servo_check_interval_s(rig):
@@ -279,7 +291,7 @@ def give_up_time_s(rig):
     and one torque-off write and one barrier per servo. Two control periods cover the
     pacing."""
     n = len(rig.joints)
-    wire_bytes = max(64, (14 + n) + n * (11 + ct.PRESENT_BLOCK_SIZE))
+    wire_bytes = max(64, supply_read_bytes(n))
     t = wire_bytes * 10.0 / rig.baud + rig.reply_timeout_s
     first_cycle = (1 + (rig.max_retries + 2) + 1) * t
     return 2 * rig.control_period_s + first_cycle + rig.error_budget_s + 2 * t + 4 * n * t
@@ -360,6 +372,8 @@ def validate_rig(rig):
     if not 1 <= rig.health_check_every <= 1000:
         raise ValueError(f"health_check_every = {rig.health_check_every} is out of range; allowed: 1–1000 "
                          f"cycles (0 would never read Hardware Error Status)")
+    if not 1 <= rig.supply_voltage_every <= 1000:
+        raise ValueError(f"supply_voltage_every = {rig.supply_voltage_every} is out of range; allowed: 1–1000 cycles")
     _finite("reply_timeout_s", rig.reply_timeout_s, 0.001, 1.0, " s")
     _finite("servo_check_max_s", rig.servo_check_max_s, 0.0, 60.0, " s", low_open=True)
     interval = servo_check_interval_s(rig)

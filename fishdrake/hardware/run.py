@@ -189,7 +189,7 @@ class SampleLog:
                         + [f"{q}_{n}_{u}" for q, u in (("desired", "rad"), ("commanded", "rad"),
                                                        ("measured", "rad"), ("velocity", "rad_s"),
                                                        ("current", "a")) for n in joint_names]
-                        + ["thrust_n", "cell_age_s", "flags"])
+                        + ["supply_voltage_v", "thrust_n", "cell_age_s", "flags"])
         self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         self._size = 0
         self.count = 0
@@ -220,7 +220,7 @@ class SampleLog:
         row = ([f"{s['t']:.6f}", f"{s['host_time']:.6f}", f"{s['lateness']:.6f}", int(s["fresh"])]
                + [f"{v:.6g}" for key in ("desired", "commanded", "position", "velocity", "current")
                   for v in s[key]]
-               + [f"{s['thrust']:.6g}", f"{s.get('cell_age', math.nan):.4f}", ";".join(flags)])
+               + [f"{s.get('supply_voltage', math.nan):.4g}", f"{s['thrust']:.6g}", f"{s.get('cell_age', math.nan):.4f}", ";".join(flags)])
         self._write_row(row)
         self.count += 1
         for flag in flags:
@@ -271,6 +271,9 @@ def read_samples(path, joint_names):
             "fresh": column["fresh"],
             "desired": np.stack([column[f"desired_{n}_rad"] for n in joint_names], axis=1),
             "measured": np.stack([column[f"measured_{n}_rad"] for n in joint_names], axis=1),
+            "current": np.stack([column[f"current_{n}_a"] for n in joint_names], axis=1),
+            "velocity": np.stack([column[f"velocity_{n}_rad_s"] for n in joint_names], axis=1),
+            "supply_voltage": column.get("supply_voltage_v", np.full(len(rows), np.nan)),
             "thrust": column["thrust_n"]}
 
 
@@ -280,7 +283,7 @@ def count_overruns(host_time_s, period_s, fraction=OVERRUN_FRACTION):
     return int((intervals > (1.0 + fraction) * period_s).sum())
 
 
-def summarize(samples_path, rig, drive_period_s, ramp_s, status, message, species_name=""):
+def summarize(samples_path, rig, drive_period_s, ramp_s, status, message, species_name="", simulate_energy=True):
     """From samples.csv: real-time figures, measured mean thrust, Lighthill thrust from
     the measured tip motion (with ``scenarios.lighthill_virtual_mass``: the species'
     fitted m, as ``fishdrake simulate`` and ``fishdrake analyze`` use it), tracking errors."""
@@ -329,7 +332,83 @@ def summarize(samples_path, rig, drive_period_s, ramp_s, status, message, specie
         name: {"rms_deg": float(np.degrees(np.sqrt(np.mean(error[:, k] ** 2)))),
                "max_deg": float(np.degrees(np.abs(error[:, k]).max()))}
         for k, name in enumerate(rig.joint_names)}
+    summary["energy"] = measured_energy(t[window], columns["supply_voltage"][window], columns["current"][window],
+                                        columns["velocity"][window], rig.joint_names)
+    if simulate_energy and species_name and summary["energy"]:
+        summary["energy"]["simulated"] = simulated_rig_energy(species_name, rig)
     return summary
+
+
+def measured_energy(t, voltage, current, velocity, joint_names):
+    """The rig's electrical input over the window's samples, by ``fishdrake.energy``'s
+    definition from what each cycle reads: V the first servo's Present Input Voltage (the
+    servos share one supply), I each servo's Present Current (the winding's current i plus
+    the standby draw signed like it: ``servo.motor_current``'s model) and ω its Present
+    Velocity. The duty follows from the winding, duty·V = R·i + K_e·ω, so per servo
+    P_el = duty·V·i + V·I_standby = (R·i + K_e·ω)·i + V·I_standby [W], split as copper
+    R·i², friction b·ω², standby and shaft K_t·i·ω − b·ω². Period means and the window's
+    energy (trapezoid over the samples) [J]; ``raw_vi_power_w`` is Σ V·|I| beside it.
+    Empty without two samples with a voltage."""
+    from fishdrake import energy as energy_model
+
+    ok = np.isfinite(voltage) & np.all(np.isfinite(current), axis=1) & np.all(np.isfinite(velocity), axis=1)
+    if ok.sum() < 2:
+        return {}
+    t, voltage, current, omega = t[ok], voltage[ok], current[ok], velocity[ok]
+    e = energy_model.MotorElectrics()
+    standby = e.params.standby_current_a
+    winding = current - np.sign(current) * standby
+    parts = {"copper": e.resistance_ohm * winding**2, "friction": e.friction_nm_s * omega**2,
+             "standby": np.repeat(voltage[:, None] * standby, current.shape[1], axis=1),
+             "mechanical": e.torque_constant_nm_a * winding * omega - e.friction_nm_s * omega**2}
+    parts["electrical"] = (e.resistance_ohm * winding + e.back_emf_v_s * omega) * winding + parts["standby"]
+    span = float(t[-1] - t[0])
+    means = {k: np.trapezoid(v, t, axis=0) / span for k, v in parts.items()}
+    raw = np.trapezoid(voltage[:, None] * np.abs(current), t, axis=0) / span
+    record = {"definition": "P_el = duty·V·i + V·I_sb per servo (fishdrake.energy), duty·V = R·i + K_e·ω from the "
+                            "measured Present Current (126) and Velocity (128); V Present Input Voltage (144)",
+              "window_s": [float(t[0]), float(t[-1])],
+              "mean_supply_voltage_v": float(voltage.mean()), "min_supply_voltage_v": float(voltage.min()),
+              "measured_power_w": float(means["electrical"].sum()), "measured_energy_j": float(means["electrical"].sum() * span),
+              "raw_vi_power_w": float(raw.sum())}
+    for k, v in means.items():
+        record[f"measured_{k}_power_per_joint_w"] = {n: float(x) for n, x in zip(joint_names, v)}
+        record[f"measured_{k}_power_w"] = float(v.sum())
+    return record
+
+
+_SIMULATED = {}
+
+
+def simulated_rig_energy(species_name, rig):
+    """The same drive simulated (``fishdrake simulate``'s tethered species scenario, the
+    rig's gains and link lengths, in water): its energy account's electrical input (per
+    joint), losses and shaft power [W], the same definitions as ``measured_energy``.
+    Cached per species and rig; None (with the reason) if the simulation cannot run."""
+    key = (species_name, tuple((j.p_gain, j.i_gain, j.d_gain) for j in rig.joints), tuple(rig.link_lengths_m))
+    if key in _SIMULATED:
+        return _SIMULATED[key]
+    from fishdrake.scenario import load_scenario
+    from fishdrake.simulate import minimum_duration_s, run
+
+    try:
+        gains = {f"{k}_gains": [getattr(j, f"{k}_gain") for j in rig.joints] for k in ("p", "i", "d")}
+        text = "{" + ", ".join(f"{k}: {v}" for k, v in gains.items()) + "}"
+        scenario = load_scenario(scenario_name=species_name,
+                                 scenario_text=f"{{servo: {text}, tail: {{link_lengths_m: {list(rig.link_lengths_m)}}}}}")
+        scenario = load_scenario(scenario_name=species_name, scenario_text=(
+            f"{{duration_s: {minimum_duration_s(scenario):.6g}, servo: {text}, "
+            f"tail: {{link_lengths_m: {list(rig.link_lengths_m)}}}}}"))
+        result = run(scenario)
+        account = result.summary.energy
+        value = {"scenario": f"{species_name} (tethered, in water; fishdrake simulate, 12 V)",
+                 "electrical_power_w": account["electrical_power_w"],
+                 "electrical_power_per_joint_w": dict(zip(rig.joint_names, account["electrical_power_per_joint_w"])),
+                 **{f"{k}_power_w": account[f"{k}_power_w"] for k in ("copper", "friction", "standby", "mechanical")}}
+    except Exception as error:  # the comparison must never cost the rig's own record
+        value = {"unavailable": f"{type(error).__name__}: {error}"}
+    _SIMULATED[key] = value
+    return value
 
 
 def _versions():
@@ -859,4 +938,18 @@ def _print_summary(s):
         print(f"  Lighthill (measured tip motion): {mn(s['lighthill_mean_thrust_n'])}")
         for name, e in s["tracking_error"].items():
             print(f"  tracking error {name}: RMS {e['rms_deg']:.2f}°, max {e['max_deg']:.2f}°")
+        energy = s.get("energy") or {}
+        if energy:
+            sim = energy.get("simulated") or {}
+            print(f"  electrical input (measured): {energy['measured_power_w']:.2f} W ({energy['measured_energy_j']:.1f} J "
+                  f"over the window): copper {energy['measured_copper_power_w']:.2f}, friction "
+                  f"{energy['measured_friction_power_w']:.2f}, standby {energy['measured_standby_power_w']:.2f}, shaft "
+                  f"{energy['measured_mechanical_power_w']:.3f} W; supply {energy['mean_supply_voltage_v']:.2f} V (min "
+                  f"{energy['min_supply_voltage_v']:.1f} V); raw Σ V·|I| {energy['raw_vi_power_w']:.2f} W")
+            if "electrical_power_w" in sim:
+                print(f"  electrical input (simulated, the same drive in water): {sim['electrical_power_w']:.2f} W: copper "
+                      f"{sim['copper_power_w']:.2f}, friction {sim['friction_power_w']:.2f}, standby "
+                      f"{sim['standby_power_w']:.2f}, shaft {sim['mechanical_power_w']:.3f} W")
+            elif sim:
+                print(f"  electrical input (simulated): {sim['unavailable']}")
     sys.stdout.flush()
