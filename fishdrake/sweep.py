@@ -307,7 +307,8 @@ def _plain(value):
 def summary_record(summary):
     """The JSON-able result of one run (SI units) from a ``simulate.RunSummary``: every
     field of the summary (arrays as lists, the analysis window as ``window_start_s`` and
-    ``window_end_s``) plus the largest tracking error over the moving joints. Fields the
+    ``window_end_s``, the energy account's figures as ``energy_…``) plus the largest
+    tracking error over the moving joints. Fields the
     summary gains later come along; ``RESULT_FIELDS`` missing from it read as NaN."""
     fields = (dataclasses.asdict(summary) if dataclasses.is_dataclass(summary)
               else {k: v for k, v in vars(summary).items() if not k.startswith("_")})
@@ -315,6 +316,8 @@ def summary_record(summary):
     for name, value in fields.items():
         if name == "window_s":
             record["window_start_s"], record["window_end_s"] = (float(v) for v in value)
+        elif name == "energy":  # the energy account's figures as energy_… columns (fishdrake.energy)
+            record.update({f"energy_{key}": _plain(v) for key, v in (value or {}).items()})
         else:
             record[name] = _plain(value)
     tracking = np.asarray(getattr(summary, "tracking_error_percent", []), dtype=float)
@@ -610,6 +613,9 @@ def sweep_table(result):
         "m (kg/m)", "mean thrust (mN)", "max (mN)", "min (mN)", "Lighthill mean (mN)", "speed (cm/s)",
         "eq. 28 speed (cm/s)", "max tracking error (%)"]
     scale = [1e3, 1e3, 1e3, 1e3, 100.0, 100.0, 1.0]
+    energy = [(key, label) for key, label in ENERGY_COLUMNS
+              if any(r is not None and not r.get("error") and key in r["result"] for r in result.records)]
+    headers += [label for _, label in energy]
     banded = [(name, label, k) for name, label, k in BAND_COLUMNS
               if any(r is not None and not r.get("error") and f"{name}_band_low" in r["result"] for r in result.records)]
     headers += [label for _, label, _ in banded]
@@ -617,15 +623,24 @@ def sweep_table(result):
     for record, values in zip(result.records, grid_points(result.parameters)):
         row = [_value_text(values[p.path]) for p in result.parameters]
         if record is None or record.get("error"):
-            row += [None] * (len(RESULT_FIELDS) + 1 + len(banded))
+            row += [None] * (len(RESULT_FIELDS) + 1 + len(energy) + len(banded))
         else:  # the virtual mass each point ran with (it follows a swept species)
             row += [record["result"].get("virtual_mass_kg_m", math.nan)]
             row += [record["result"][name] * k for name, k in zip(RESULT_FIELDS, scale)]
+            row += [record["result"].get(key, math.nan) for key, _ in energy]
             row += [f"{record['result'][f'{name}_band_low'] * k:.3g}–{record['result'][f'{name}_band_high'] * k:.3g}"
                     if f"{name}_band_low" in record["result"] else None for name, _, k in banded]
         rows.append(row)
     return headers, rows
 
+
+#: The energy account's columns in the sweep's table (``fishdrake.energy``): the electrical
+#: input and the shaft power [W], the Froude efficiency and the cost of transport (free
+#: runs; a tethered point's is NaN, its Froude efficiency 0: U = 0), and a tethered point's
+#: cost of transport at the speed the swim dynamics predict from its thrust.
+ENERGY_COLUMNS = (("energy_electrical_power_w", "P_el (W)"), ("energy_mechanical_power_w", "P_shaft (W)"),
+                  ("energy_froude_efficiency", "Froude η"), ("energy_cost_of_transport", "CoT"),
+                  ("energy_predicted_cost_of_transport", "CoT at the predicted speed"))
 
 #: The prediction band's columns in the sweep's table (``run_sweep(band=True)``).
 BAND_COLUMNS = (("mean_thrust_n", "thrust band (mN)", 1e3), ("steady_speed_m_s", "speed band (cm/s)", 100.0))
