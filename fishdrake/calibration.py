@@ -316,25 +316,52 @@ def table_text(entries, stamp):
     return header + yaml.safe_dump({"fits": entries}, sort_keys=False, width=110)
 
 
-def refit_main():
-    """``python -m fishdrake.calibration [--dry-run]``: refits the shipped calibration table
-    (``calibration_table.default_path()``: the checkout's ``fishdrake/scenarios/
-    calibration.yaml``) for every model of ``TABLE_MODELS`` with the current code, and
-    prints each joint fit's residuals."""
+def refit_target(out, checkout):
+    """Where ``python -m fishdrake.calibration`` writes: ``out`` when given; else the shipped
+    table of a checkout (``checkout``: its work tree). An installed package's table is never
+    rewritten in place (it is every user's of that environment, and a reinstall would undo it
+    silently): without ``out`` this raises ValueError saying how to write and use a table."""
+    import pathlib
+
+    from fishdrake.calibration_table import TABLE_ENV, shipped_path
+
+    if out is not None:
+        path = pathlib.Path(out).expanduser()
+        if path.is_dir():
+            raise ValueError(f"--out {out} is a folder; give the table file's path, e.g. {path / 'calibration.yaml'}")
+        return path
+    if checkout is None:
+        raise ValueError(f"fishdrake is installed ({shipped_path()}), not run from a checkout: its shipped table "
+                         "is not rewritten in place. Write your refit elsewhere and point runs at it: "
+                         f"python -m fishdrake.calibration --out ~/calibration.yaml; export {TABLE_ENV}=~/calibration.yaml")
+    return pathlib.Path(shipped_path())
+
+
+def refit_main(argv=None):
+    """``python -m fishdrake.calibration [--dry-run] [--out PATH]``: refits the calibration
+    table for every model of ``TABLE_MODELS`` with the current code, prints each joint fit's
+    residuals and writes the table (``refit_target``: the checkout's
+    ``fishdrake/scenarios/calibration.yaml``, or ``--out``)."""
     import argparse
     import datetime
-    import pathlib
     import subprocess
 
     from tqdm import tqdm
 
-    from fishdrake.calibration_table import load_table
+    from fishdrake.calibration_table import TABLE_ENV, load_table
+    from fishdrake.provenance import checkout_root
 
     parser = argparse.ArgumentParser(prog="python -m fishdrake.calibration",
-                                     description="refit the shipped calibration table (calibration.yaml)")
+                                     description="refit the calibration table (calibration.yaml)")
     parser.add_argument("--dry-run", action="store_true", help="print the fits, write nothing")
-    args = parser.parse_args()
-    path = pathlib.Path(__file__).resolve().parent / "scenarios" / "calibration.yaml"
+    parser.add_argument("--out", default=None, help="write the table here (default: the checkout's shipped "
+                        f"table; required for an installed package; use it with {TABLE_ENV}=PATH)")
+    args = parser.parse_args(argv)
+    checkout = checkout_root()
+    try:
+        path = None if args.dry_run else refit_target(args.out, checkout)
+    except ValueError as error:
+        parser.error(str(error))
     entries = []
     with tqdm(total=4 * len(TABLE_MODELS), unit="fit", desc="calibrating") as bar:
         for model in TABLE_MODELS:
@@ -344,8 +371,10 @@ def refit_main():
             tqdm.write(f"{model[0]:15s} {model[1]:8s} C_D {model[2]:.1f}: joint C_m {entry['joint']:.4g} "
                        f"(m {joint['m_kg_m']:.4g} kg/m; {residuals}); per species "
                        + ", ".join(f"{s} {c:.4g}" for s, c in entry["per_species"].items()))
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=path.parent, capture_output=True,
-                            text=True).stdout.strip() or "unknown"
+    commit = "unknown"
+    if checkout is not None:
+        commit = subprocess.run(["git", "-C", str(checkout), "rev-parse", "--short", "HEAD"], capture_output=True,
+                                text=True).stdout.strip() or "unknown"
     text = table_text(entries, f"{datetime.date.today().isoformat()} at {commit}")
     if args.dry_run:
         print(text)

@@ -28,8 +28,31 @@ MODEL_KEYS = ("thrust_form", "dh_dt_reading", "link_normal_cd")
 SHIPPED_LINK_NORMAL_CD = 1.2
 
 
-def default_path():
+#: An environment variable naming a refit table to read instead of the shipped one (a table
+#: written by ``python -m fishdrake.calibration --out PATH``, e.g. by a user of an installed
+#: package, whose shipped table is not theirs to rewrite). Every run records the table it read
+#: (``run.json``: ``calibration_table``).
+TABLE_ENV = "FISHDRAKE_CALIBRATION_TABLE"
+
+
+def shipped_path():
+    """The table shipped inside the package (``fishdrake/scenarios/calibration.yaml``)."""
     return str(resources.files("fishdrake.scenarios").joinpath("calibration.yaml"))
+
+
+def default_path():
+    """The table runs read: ``$FISHDRAKE_CALIBRATION_TABLE`` when set (it must name an existing
+    file), else the shipped one. Raises ValueError naming the variable for a missing file."""
+    import os
+
+    override = os.environ.get(TABLE_ENV, "").strip()
+    if not override:
+        return shipped_path()
+    path = os.path.expanduser(override)
+    if not os.path.isfile(path):
+        raise ValueError(f"{TABLE_ENV}={override!r} names no file; unset it to use the shipped table "
+                         f"({shipped_path()}), or write one with python -m fishdrake.calibration --out PATH")
+    return path
 
 
 def eq21_mass_per_coefficient(fin_width_m, rho):
@@ -42,13 +65,19 @@ def model_of(hydro):
     return hydro.thrust_form, hydro.dh_dt_reading, round(float(hydro.link_normal_cd), 6)
 
 
-@functools.lru_cache(maxsize=4)
 def load_table(path=None):
-    """{model key: entry} of the calibration file; entry: ``joint`` C_m, ``per_species``
-    {species: C_m}, ``joint_residual_percent`` {species: %}, ``targets_mN``."""
+    """{model key: entry} of the calibration file (``default_path()`` unless ``path``); entry:
+    ``joint`` C_m, ``per_species`` {species: C_m}, ``joint_residual_percent`` {species: %},
+    ``targets_mN``."""
+    return _load_table(path or default_path())
+
+
+@functools.lru_cache(maxsize=4)
+def _load_table(path):
+    """The parsed table of one file, read once per process."""
     import yaml
 
-    with open(path or default_path()) as f:
+    with open(path) as f:
         data = yaml.safe_load(f) or {}
     table = {}
     for entry in data.get("fits", []):
@@ -93,3 +122,7 @@ def joint_residuals(hydro, path=None):
     lacks the model)."""
     entry = load_table(path).get(model_of(hydro))
     return None if entry is None else dict(entry["joint_residual_percent"])
+
+
+#: Clears the cache of parsed tables (after a refit rewrote one).
+load_table.cache_clear = _load_table.cache_clear

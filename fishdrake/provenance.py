@@ -60,17 +60,27 @@ def describe():
 
 def run_record(command=None):
     """What a run folder records about the software that made it: the package version, the
-    checkout's commit (or null), Python, Drake, the command line and the start time."""
+    checkout's commit (or null), Python, Drake, the calibration table read (the shipped one or
+    ``$FISHDRAKE_CALIBRATION_TABLE``), the command line and the start time."""
     from importlib.metadata import PackageNotFoundError, version
+
+    from fishdrake.calibration_table import default_path
 
     try:
         drake = version("drake")
     except PackageNotFoundError:
         drake = "not installed"
     return {"fishdrake": package_version(), "checkout": checkout_commit(), "drake": drake,
-            "python": sys.version.split()[0],
+            "python": sys.version.split()[0], "calibration_table": _calibration_table(default_path),
             "command": list(sys.argv if command is None else command), "cwd": os.getcwd(),
             "started": datetime.datetime.now().astimezone().isoformat(timespec="seconds")}
+
+
+def _calibration_table(default_path):
+    try:
+        return default_path()
+    except ValueError as error:  # a run cannot start with it; the record says why
+        return f"unreadable: {error}"
 
 
 def write_record_text(path, text):

@@ -159,3 +159,40 @@ def test_a_sweep_point_carries_its_band(tmp_path):
     assert result["mean_thrust_n_band_high"] > 10 * result["mean_thrust_n"]  # eq. (21) among the variants
     headers, rows = sweep_table(banded)
     assert headers[-2:] == ["thrust band (mN)", "speed band (cm/s)"] and "–" in rows[0][-2]
+
+
+def test_a_refit_table_named_by_the_environment_replaces_the_shipped_one(tmp_path, monkeypatch):
+    """FISHDRAKE_CALIBRATION_TABLE: every run reads the named table (the m of a scenario scales
+    with its C_m), run.json records it, and a missing file is refused naming the variable."""
+    import yaml
+
+    from fishdrake import calibration_table
+    from fishdrake.provenance import run_record
+    from fishdrake.station import virtual_mass_from
+
+    scenario = load_scenario(scenario_name="trevally")
+    shipped = virtual_mass_from(scenario)
+    data = yaml.safe_load(open(calibration_table.shipped_path()))
+    for entry in data["fits"]:
+        entry["joint"] = 2.0 * entry["joint"]
+    table = tmp_path / "refit.yaml"
+    table.write_text(yaml.safe_dump(data))
+    monkeypatch.setenv(calibration_table.TABLE_ENV, str(table))
+    assert virtual_mass_from(scenario) == pytest.approx(2.0 * shipped, rel=1e-12)
+    assert run_record(["x"])["calibration_table"] == str(table)
+    monkeypatch.setenv(calibration_table.TABLE_ENV, str(tmp_path / "missing.yaml"))
+    with pytest.raises(ValueError, match="FISHDRAKE_CALIBRATION_TABLE.*missing.yaml"):
+        virtual_mass_from(scenario)
+
+
+def test_a_refit_never_rewrites_an_installed_packages_table(tmp_path):
+    """From an installed package (no checkout) the refit needs --out; from a checkout it writes
+    the shipped table; --out naming a folder is refused."""
+    from fishdrake.calibration_table import shipped_path
+
+    with pytest.raises(ValueError, match="not run from a checkout.*--out"):
+        calibration.refit_target(None, checkout=None)
+    assert str(calibration.refit_target(None, checkout=tmp_path)) == shipped_path()
+    assert calibration.refit_target(str(tmp_path / "t.yaml"), checkout=None) == tmp_path / "t.yaml"
+    with pytest.raises(ValueError, match="is a folder"):
+        calibration.refit_target(str(tmp_path), checkout=None)
