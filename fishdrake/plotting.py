@@ -171,6 +171,58 @@ def species_period(scenario):
     return desired_trajectory(scenario).period_s
 
 
+def _period_running_mean(values, per):
+    """The mean of ``values`` over the ``per`` samples up to each one (one drive period)."""
+    return np.convolve(values, np.ones(per) / per, mode="full")[: values.size]
+
+
+def _draw_thrust(figure, slot, scenario, logs, summary, species):
+    """The thrust panel in two axes sharing time: above, the instantaneous forces (the load
+    cell's ±0.7 N inertial swing at 2f, the Lighthill term, the sensor's samples) against
+    Table 5.1's max/min; below, their one-period running means on a scale of their own against
+    the run's and the thesis's means, which the swing would squash onto zero."""
+    from fishdrake import ports
+    from fishdrake.sensors import sense_load_cell
+
+    spec = slot.get_subplotspec().subgridspec(2, 1, height_ratios=(3, 2), hspace=0.08)
+    slot.remove()
+    ax = figure.add_subplot(spec[0])
+    ax_mean = figure.add_subplot(spec[1], sharex=ax)
+    t = logs.time_s
+    window = t >= summary.window_s[0] - 1e-9  # the analysis window: whole periods at the end
+    per = max(1, int(round(species_period(scenario) / (t[1] - t[0])))) if t.size > 1 else 1
+    load = logs[ports.THRUST_MEASURED][:, 0]
+    ax.plot(t[window], load[window] * 1e3, lw=1.0, label="load cell (net force on the rig)")
+    ax_mean.plot(t[window], _period_running_mean(load, per)[window] * 1e3, lw=1.2,
+                 label="load cell, 1-period running mean")
+    if "sim.lighthill_thrust" in logs.signals:
+        lighthill = logs["sim.lighthill_thrust"][:, 0]
+        ax.plot(t[window], lighthill[window] * 1e3, lw=0.8, alpha=0.8, label="Lighthill term")
+        ax_mean.plot(t[window], _period_running_mean(lighthill, per)[window] * 1e3, color="tab:orange", ls="-.",
+                     lw=1.2, label="Lighthill term, 1-period running mean")
+    sensed_t, sensed = sense_load_cell(t, load, scenario.load_cell)
+    inside = sensed_t >= summary.window_s[0] - 1e-9
+    ax.step(sensed_t[inside], sensed[inside] * 1e3, where="post", color="tab:purple", lw=1.0,
+            label=f"sensed: {summary.sensor.split(',')[0]}")  # the full description is in the summary
+    ref = species.reference
+    if not ref.note:  # Table 5.1's max/min, where they can be compared
+        for value in (ref.max_thrust_mN, ref.min_thrust_mN):
+            ax.axhline(value, color="tab:red", ls="-.", lw=0.8)
+        ax.plot([], [], color="tab:red", ls="-.", lw=0.8,
+                label=f"thesis max/min {ref.max_thrust_mN:g} / {ref.min_thrust_mN:g} mN")
+    ax_mean.axhline(summary.mean_thrust_n * 1e3, color="k", ls="--", label=f"mean {summary.mean_thrust_n*1e3:.1f} mN")
+    ax_mean.axhline(ref.mean_thrust_mN, color="tab:red", ls=":", label=f"thesis mean {ref.mean_thrust_mN} mN")
+    ax.set(ylabel="thrust (mN)",
+           title=f"thrust, analysis window {summary.window_s[0]:.1f}–{summary.window_s[1]:.1f} s (cf. Fig. 5.5)")
+    ax.tick_params(labelbottom=False)
+    ax_mean.set(xlabel="time (s)", ylabel="period mean (mN)")
+    # Below the axes: the legend never covers the peaks.
+    handles, labels = ax.get_legend_handles_labels()
+    mean_handles, mean_labels = ax_mean.get_legend_handles_labels()
+    ax_mean.legend(handles + mean_handles, labels + mean_labels, fontsize=7, loc="upper center",
+                   bbox_to_anchor=(0.5, -0.45), ncol=2, frameon=False, columnspacing=1.0, handlelength=1.6)
+
+
 def plot_run(result, path, periods_shown=3, dpi=110):
     """The four views of a simulated run: thrust over time with its mean (Fig. 5.5),
     the joints' and tip's paths against the ideal wave (Fig. 3.10), commanded vs
@@ -188,36 +240,7 @@ def plot_run(result, path, periods_shown=3, dpi=110):
              f"m = {summary.virtual_mass_kg_m:.2f} kg/m")
     figure.suptitle(title)
 
-    ax = axes[0, 0]
-    window = t >= summary.window_s[0] - 1e-9  # the analysis window: whole periods at the end
-    thrust = logs[ports.THRUST_MEASURED][window, 0] * 1e3
-    ax.plot(t[window], thrust, lw=1.0, label="load cell (net force on the rig)")
-    if "sim.lighthill_thrust" in logs.signals:
-        ax.plot(t[window], logs["sim.lighthill_thrust"][window, 0] * 1e3, lw=0.8, alpha=0.8, label="Lighthill term")
-    if "sim.lighthill_thrust" in logs.signals and t.size > 1:
-        # Running mean of the Lighthill term over one drive period (eq. 20's mean, as it evolves).
-        per = max(1, int(round(species_period(scenario) / (t[1] - t[0]))))
-        running = np.convolve(logs["sim.lighthill_thrust"][:, 0], np.ones(per) / per, mode="full")[: t.size]
-        ax.plot(t[window], running[window] * 1e3, color="tab:orange", ls="-.", lw=1.2,
-                label="Lighthill running mean (1 period)")
-    from fishdrake.sensors import sense_load_cell
-
-    sensed_t, sensed = sense_load_cell(t, logs[ports.THRUST_MEASURED][:, 0], scenario.load_cell)
-    inside = sensed_t >= summary.window_s[0] - 1e-9
-    ax.step(sensed_t[inside], sensed[inside] * 1e3, where="post", color="tab:purple", lw=1.0,
-            label=f"sensed: {summary.sensor}")
-    ax.axhline(summary.mean_thrust_n * 1e3, color="k", ls="--", label=f"mean {summary.mean_thrust_n*1e3:.1f} mN")
-    ref = species.reference
-    ax.axhline(ref.mean_thrust_mN, color="tab:red", ls=":", label=f"thesis mean {ref.mean_thrust_mN} mN")
-    if not ref.note:  # Table 5.1's max/min, where they can be compared
-        for value in (ref.max_thrust_mN, ref.min_thrust_mN):
-            ax.axhline(value, color="tab:red", ls="-.", lw=0.8)
-        ax.plot([], [], color="tab:red", ls="-.", lw=0.8,
-                label=f"thesis max/min {ref.max_thrust_mN:g} / {ref.min_thrust_mN:g} mN")
-    ax.set(xlabel="time (s)", ylabel="thrust (mN)",
-           title=f"thrust, analysis window {summary.window_s[0]:.1f}–{summary.window_s[1]:.1f} s (cf. Fig. 5.5)")
-    # Below the axes: the legend never covers the peaks.
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
+    _draw_thrust(figure, axes[0, 0], scenario, logs, summary, species)
 
     ax = axes[0, 1]
     lengths = np.asarray(scenario.tail.link_lengths_m)
@@ -268,7 +291,7 @@ def plot_run(result, path, periods_shown=3, dpi=110):
                label=f"steady speed (last period's mean): {summary.steady_speed_m_s*100:.1f} cm/s")
     ax.axhline(summary.speed_from_mean_thrust_m_s * 100, color="k", ls="--",
                label=f"eq. (28) with the mean thrust: {summary.speed_from_mean_thrust_m_s*100:.1f} cm/s")
-    ax.axhline(ref.forward_speed_cm_s, color="tab:red", ls=":", label=f"thesis {ref.forward_speed_cm_s} cm/s")
+    ax.axhline(species.reference.forward_speed_cm_s, color="tab:red", ls=":", label=f"thesis {species.reference.forward_speed_cm_s} cm/s")
     ax.set(xlabel="time (s)", ylabel="forward speed (cm/s)", title=f"swim speed (eq. 22–28), whole run 0–{t[-1]:.0f} s")
     ax.legend(fontsize=7, loc="lower right")
     figure.savefig(path, dpi=dpi)
