@@ -52,7 +52,8 @@ def test_flag_suspect_rows_marks_only_the_open_span(tmp_path):
 
 def test_failed_start_up_says_torque_was_never_switched_on(tmp_path, monkeypatch):
     """Servo 2 silent from the start: the ping of the start-up fails. Before, the message
-    said its torque "may still be on"; no torque-on was ever sent, so it says so."""
+    said its torque "may still be on"; no torque-on was ever sent and nothing ever came from
+    ID 2, so it says there is nothing there to switch off (no power-supply advice)."""
     monkeypatch.setenv("FISHDRAKE_LOCK_DIR", str(tmp_path / "locks"))
     messages = []
     with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
@@ -62,11 +63,26 @@ def test_failed_start_up_says_torque_was_never_switched_on(tmp_path, monkeypatch
             bus.open()
         assert [emu.table(i, "torque_enable") for i in (1, 3)] == [0, 0]
         assert not any(d == b"\x01" and a == 64 for _, _, a, d in emu.writes)  # no torque-on ever sent
-    assert bus.torque_states() == {1: "off", 2: "not switched on", 3: "off"}
+    assert bus.torque_states() == {1: "off", 2: "not found", 3: "off"}
     text = messages[-1]
-    assert "may still be on" not in text
-    assert ("torque off on servos [1, 3] (acknowledged); torque never switched on by this run on servo ID 2 "
-            "(joint2), which did not acknowledge a torque-off: left as it was before the run") in text
+    assert "may still be on" not in text and "power supply" not in text
+    assert ("torque off on servos [1, 3] (acknowledged); no reply ever came from servo ID 2 (joint2) on "
+            f"{bus.port_name}: nothing to switch off there") in text
+
+
+def test_a_servo_that_answered_and_was_never_switched_on_is_left_as_it_was(tmp_path, monkeypatch):
+    """Servo 2 answers the start-up (ping, model) and falls silent before torque on: its
+    torque was never switched on by this run, and it is not "not found"."""
+    monkeypatch.setenv("FISHDRAKE_LOCK_DIR", str(tmp_path / "locks"))
+    messages = []
+    with ServoBusEmulator(ids=(1, 2, 3), baud=1_000_000) as emu:
+        bus = TailBus.from_rig(make_rig(emu.device_path, reply_timeout_s=0.1), log=messages.append)
+        bus.open(torque=False)
+        emu.set_silent(2)
+        bus.close()
+    assert bus.torque_states() == {1: "off", 2: "not switched on", 3: "off"}
+    assert ("torque never switched on by this run on servo ID 2 (joint2), which did not acknowledge a "
+            "torque-off: left as it was before the run") in messages[-1]
 
 
 def test_torque_that_went_on_and_was_not_switched_off_is_named(tmp_path, monkeypatch):

@@ -227,6 +227,7 @@ class TailBus:
         self.barriers = 0  # settles after a failed attempt
         self.torque_off_ids = []  # servos whose torque-off write was acknowledged
         self.torque_on_sent = []  # servos a torque-on write was sent to (whether or not it took)
+        self.answered_ids = set()  # servos that sent any status packet on this bus
         self._failing_since = None
         self._last_cycle_at = None  # host time of the last cycle (a gap past the watchdog: read back all)
         self.held_up_checks = 0  # cycles that read every servo back after such a gap
@@ -384,6 +385,7 @@ class TailBus:
                     return result, 0, b""
                 reply_id, error = packet[4], packet[8]
                 n = (packet[5] | (packet[6] << 8)) - 4
+                self.answered_ids.add(reply_id)
                 if error & p.ERR_ALERT and reply_id in self.ids:
                     self._alerts.add(reply_id)
                 if reply_id == dxl_id and n == n_data:
@@ -693,23 +695,32 @@ class TailBus:
         return list(self.torque_off_ids)
 
     def torque_states(self):
-        """{ID: state} after ``close``: "off" (its torque-off write acknowledged), "not
-        switched on" (no torque-on write was ever sent to it, and it did not acknowledge
-        the torque-off: this run left its torque as it found it), or "may be on" (a
-        torque-on write was sent and no torque-off was acknowledged)."""
-        return {i: "off" if i in self.torque_off_ids else ("may be on" if i in self.torque_on_sent
-                                                             else "not switched on")
-                for i in self.ids}
+        """{ID: state} after ``close``: "off" (its torque-off write acknowledged), "not found"
+        (no status packet ever came from that ID on this bus: there is no servo there to
+        switch off, or it is unpowered, or at another ID or baud), "not switched on" (it
+        answered before, no torque-on write was ever sent to it, and it did not acknowledge
+        the torque-off: this run left its torque as it found it) or "may be on" (a torque-on
+        write was sent and no torque-off was acknowledged)."""
+        def state(i):
+            if i in self.torque_off_ids:
+                return "off"
+            if i not in self.answered_ids:
+                return "not found"
+            return "may be on" if i in self.torque_on_sent else "not switched on"
+
+        return {i: state(i) for i in self.ids}
 
     def torque_text(self):
         """What ``torque_states`` says, as one sentence (the shutdown and start-up messages)."""
         states = self.torque_states()
-        off = [i for i, s in states.items() if s == "off"]
-        untouched = [i for i, s in states.items() if s == "not switched on"]
-        maybe_on = [i for i, s in states.items() if s == "may be on"]
+        off, untouched, maybe_on, absent = ([i for i, s in states.items() if s == wanted]
+                                            for wanted in ("off", "not switched on", "may be on", "not found"))
         parts = []
         if off:
             parts.append(f"torque off on servos {off} (acknowledged)")
+        if absent:
+            parts.append(f"no reply ever came from {', '.join(self.label(i) for i in absent)} on {self.port_name}: "
+                         "nothing to switch off there (check the rig file's ID, the cable and the servo's power)")
         if untouched:
             parts.append(f"torque never switched on by this run on {', '.join(self.label(i) for i in untouched)}"
                          f", which did not acknowledge a torque-off: left as it was before the run")
