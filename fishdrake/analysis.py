@@ -214,6 +214,7 @@ RUN_ENDINGS = {
     "interrupted": "INTERRUPTED",
     "fault": "FAULT",
     "refused": "REFUSED before any motion",
+    "in_progress": "IN PROGRESS: the run is still writing",
 }
 
 
@@ -255,8 +256,15 @@ def run_record(folder, metadata=None):
         status, message = summary.get("status", "unknown"), summary.get("message", "")
         exit_code = summary.get("exit_code")
     else:
+        from fishdrake.report import folder_lock_holder
+
         status, exit_code = "unknown", None
         message = "no summary.json: the run was killed or crashed before writing it"
+        holder = folder_lock_holder(folder)
+        if holder is not None:
+            status = "in_progress"
+            message = (f"no summary.json yet: the run is still in progress ({holder}); "
+                       "these figures are from the samples written so far")
     return {"emulated": emulated, "emulation": emulation, "status": status, "message": message,
             "exit_code": exit_code, "ended_normally": status == "completed"}
 

@@ -159,6 +159,30 @@ def lock_output_folder(folder, flag="--out"):
     return fd
 
 
+def folder_lock_holder(folder):
+    """Who holds ``folder``'s ``FOLDER_LOCK_NAME`` lock (``lock_output_folder``) right now: the
+    holder's record (PID, command line, start), or None when nobody does (no lock file, or
+    its holder has exited, however it exited). Never takes or blocks on the lock."""
+    import fcntl
+    import os
+
+    path = pathlib.Path(folder) / FOLDER_LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+        except OSError:
+            return None
+        return None
+    finally:
+        os.close(fd)  # releases the shared lock taken just to look
+
+
 @contextlib.contextmanager
 def output_folder(path, flag="--out"):
     """``prepare_output_folder`` as a context, holding the folder's lock

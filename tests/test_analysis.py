@@ -216,6 +216,29 @@ def test_a_run_without_a_summary_is_labelled_unfinished(tmp_path, capsys):
     assert title.startswith("[UNKNOWN] ")
 
 
+def test_a_run_still_writing_is_labelled_in_progress_not_crashed(tmp_path, capsys):
+    """A run folder without summary.json whose run still holds the folder's lock (what
+    run_tail.py takes for the whole run) is in progress, with the holder named; once the
+    holder lets go (it exited, however), the same folder reads as killed or crashed."""
+    import os
+
+    from fishdrake.analysis import run_ending_text, run_record
+    from fishdrake.report import lock_output_folder
+
+    folder = tmp_path / "run"
+    _write_run(folder, (0.10752, 0.07756, 0.06746), np.deg2rad(20), 0.55)
+    _set_metadata(folder, dry_run=False, emulated=REAL_RECORD)
+    fd = lock_output_folder(folder, flag="run folder")
+    try:
+        record = run_record(folder)
+        assert record["status"] == "in_progress" and f"PID {os.getpid()}" in record["message"]
+        assert run_ending_text(record).startswith("IN PROGRESS") and "killed" not in run_ending_text(record)
+    finally:
+        os.close(fd)
+    record = run_record(folder)
+    assert record["status"] == "unknown" and "killed or crashed" in record["message"]
+
+
 def test_older_folders_fall_back_to_the_dry_run_flag_and_the_port(tmp_path):
     from fishdrake.analysis import run_record
 

@@ -68,6 +68,26 @@ def _check_rows_complete(metadata, rows, upto_s):
     return body
 
 
+def test_a_rig_run_holds_its_folders_lock_until_it_ends(tmp_path, rig_file, monkeypatch):
+    """The run folder's lock is held while samples are written (``analyze`` then says "in
+    progress") and released when the run ends."""
+    from fishdrake.report import folder_lock_holder
+
+    seen = []
+    original = run_tail.rig_run.SampleLog.__call__
+
+    def spy(log, s):
+        if not seen:
+            seen.append(folder_lock_holder(log.path.parent))
+        return original(log, s)
+
+    monkeypatch.setattr(run_tail.rig_run.SampleLog, "__call__", spy)
+    code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "0.5")
+    assert code == 0 and len(folders) == 1
+    assert seen and seen[0] is not None and "PID" in seen[0]
+    assert folder_lock_holder(folders[0]) is None
+
+
 def test_dry_run_produces_a_complete_log(tmp_path, rig_file, capsys):
     code, folders = _run(tmp_path, rig_file(), "--dry-run", "--duration", "2.5")
     assert len(folders) == 1

@@ -117,6 +117,7 @@ import threading
 import numpy as np
 
 from fishdrake.atomic_io import open_atomic, write_json_atomic, write_text_atomic
+from fishdrake.report import lock_output_folder
 
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 SERVO_FAULTS = ("drop", "corrupt", "late", "silent", "hwerror", "vanish", "reboot", "limp")
@@ -519,12 +520,15 @@ def run(args, stop):
         _say(f"run_tail: refused before any motion: {error}", err=True)
         return EXIT_CODES["refused"]
     emulators = []
+    held = []  # the run folder's lock, released however the run ends
     try:
         if args.dry_run:
             rig = _start_emulators(rig, emulators, faults, with_load_cell=not args.no_load_cell,
                                    species_name=species.name, baud=getattr(args, "dry_run_baud", DRY_RUN_BAUD))
-        return _run_validated(args, rig, species, source, emulators, stop)
+        return _run_validated(args, rig, species, source, emulators, stop, held)
     finally:
+        for fd in held:
+            os.close(fd)
         for emulator in reversed(emulators):
             emulator.stop()
 
@@ -643,7 +647,7 @@ def fault_record(error, bus=None):
     return record
 
 
-def _run_validated(args, rig, species, source, emulators, stop):
+def _run_validated(args, rig, species, source, emulators, stop, held):
     from fishdrake.hardware.device import BusFault, TailBus
     from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator, RealtimeFault
     from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellFault, LoadCellMonitor, LoadCellReader
@@ -660,6 +664,10 @@ def _run_validated(args, rig, species, source, emulators, stop):
     drive = species.drive
     try:
         folder.mkdir(parents=True, exist_ok=False)
+        # Held while the run writes: ``analyze`` tells a run in progress from one that died.
+        lock = lock_output_folder(folder, flag="run folder")
+        if lock is not None:
+            held.append(lock)
         log = SampleLog(folder / "samples.csv", rig.joint_names)
         metadata = {
             "species": species.name, "started_utc": stamp, "dry_run": args.dry_run,
