@@ -303,7 +303,19 @@ def _same_device(a, b):
 
 
 def validate_rig(rig):
-    """Raises ValueError naming the first bad key, its value and what is allowed."""
+    """Raises ValueError naming the first bad key, its value and what is allowed: the bus
+    (baud, port, joints present), each joint (name, ID, limits, gains), the bus timing
+    (mode, return delay, control period, watchdog), the fault handling (retries, health
+    checks, shutdown bits, limits, give-up and real-time bounds), the tail's geometry and the
+    load cell, in that order."""
+    for check in (_check_bus, _check_joints, _check_timing, _check_fault_handling, _check_geometry,
+                  _check_load_cell):
+        check(rig)
+    return rig
+
+
+def _check_bus(rig):
+    """The servo bus: a supported baud rate, a port, at least one joint."""
     if rig.baud not in ct.SUPPORTED_BAUDS:
         hint = (" (28800 is an Arduino rate — the thesis's figure probably belongs to the"
                 " load-cell link — not an XM430 rate)") if rig.baud == 28800 else ""
@@ -314,6 +326,11 @@ def validate_rig(rig):
         raise ValueError("port is empty; give the U2D2 device, e.g. /dev/ttyUSB0")
     if not rig.joints:
         raise ValueError("joints: the rig has no joints; configure at least one servo")
+
+
+def _check_joints(rig):
+    """Each joint: a unique non-empty name, a unique Dynamixel ID, limits inside the
+    position-mode range in order, gains in the control table's range."""
     names, ids = set(), set()
     for k, joint in enumerate(rig.joints):
         where = f"joints[{k}] ({joint.name!r})"
@@ -336,6 +353,11 @@ def validate_rig(rig):
             value = getattr(joint, attr)
             if not 0 <= value <= 16383:
                 raise ValueError(f"{where}.{attr} = {value} is out of range; allowed: 0–16383")
+
+
+def _check_timing(rig):
+    """Position mode, the return delay, the control period against one bus cycle and the
+    watchdog against the control period."""
     if rig.operating_mode not in (ct.MODE_POSITION,):
         raise ValueError(f"operating_mode = {rig.operating_mode} is not supported; the interface "
                          f"commands positions: use {ct.MODE_POSITION} (Position Control)")
@@ -352,6 +374,11 @@ def validate_rig(rig):
         raise ValueError(
             f"control_period_s = {rig.control_period_s} s is shorter than one bus cycle at "
             f"{rig.baud} baud ({minimum * 1e3:.1f} ms on the wire); allowed: ≥ {minimum:.4f} s")
+
+
+def _check_fault_handling(rig):
+    """Retries, health checks, shutdown bits, PWM/current limits, and the give-up and
+    real-time bounds a fault is caught within."""
     _finite("max_joint_speed_rad_s", rig.max_joint_speed_rad_s, 0.0, servo.NO_LOAD_SPEED_RAD_S * 1.2,
             " rad/s", low_open=True)
     if not 0 <= rig.max_retries <= 10:
@@ -407,12 +434,20 @@ def validate_rig(rig):
     if rig.realtime_action not in ("stop", "flag"):
         raise ValueError(f"realtime_action = {rig.realtime_action!r} is not allowed; allowed: "
                          f"'stop' (end the run) or 'flag' (finish, marked degraded)")
+
+
+def _check_geometry(rig):
+    """One link length per joint and a fin width, all positive and finite."""
     if len(rig.link_lengths_m) != len(rig.joints):
         raise ValueError(f"link_lengths_m has {len(rig.link_lengths_m)} entries; the rig has "
                          f"{len(rig.joints)} joints")
     for k, length in enumerate(rig.link_lengths_m):
         _finite(f"link_lengths_m[{k}]", length, 0.0, 10.0, " m", low_open=True)
     _finite("fin_width_m", rig.fin_width_m, 0.0, 10.0, " m", low_open=True)
+
+
+def _check_load_cell(rig):
+    """The load cell's serial rate and port (never the servos'), calibration and fault settings."""
     lc = rig.load_cell
     if lc.port:
         if not 300 <= lc.baud <= 2_000_000:
@@ -436,7 +471,6 @@ def validate_rig(rig):
     _finite("load_cell.max_jump_n", lc.max_jump_n, 0.0, 1e4, " N")
     if lc.thrust_sign not in (1.0, -1.0):
         raise ValueError(f"load_cell.thrust_sign = {lc.thrust_sign} is not allowed; allowed: 1 or -1")
-    return rig
 
 
 def check_drive(drive, rig, samples_per_period=400):
