@@ -637,7 +637,7 @@ def run_scenarios(args):
 
 
 def register(subparsers):
-    from fishdrake.commands.studies import add_executor_arguments
+    from fishdrake.commands.options import add_executor_arguments
 
     scenarios = subparsers.add_parser("scenarios", help="list the shipped scenarios")
     scenarios.set_defaults(func=run_scenarios)

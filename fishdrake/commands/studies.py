@@ -11,6 +11,7 @@ import numpy as np
 from fishdrake.atomic_io import write_json_atomic
 from fishdrake import plausibility
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
+from fishdrake.commands.options import add_executor_arguments
 
 
 def _stamp():
@@ -310,21 +311,14 @@ def run_analyze(args):
 # ----------------------------------------------------------------------------- register
 
 
-def add_executor_arguments(parser):
-    """``--workers`` and ``--scheduler``, for any command that runs batches on the executor
-    (read them back with ``executor_from_args``)."""
-    parser.add_argument("--workers", type=int, default=None,
-                        help="local Dask worker processes (default: one per core; 0: in this process)")
-    parser.add_argument("--scheduler", metavar="ADDRESS",
-                        help="run on an existing Dask cluster: the address `dask scheduler` prints "
-                             "(tcp://HOST:PORT, or tls://HOST:PORT with certificates in your Dask "
-                             "configuration); its workers need fishdrake installed")
-    parser.add_argument("--allow-plain-tcp", action="store_true",
-                        help="accept a plain-TCP --scheduler off this machine (unauthenticated: anyone who can "
-                             "reach it can run code on its workers); refused otherwise")
-
-
 def register(subparsers):
+    """``sweep``, ``study links`` and ``analyze``."""
+    _register_sweep(subparsers)
+    _register_study(subparsers)
+    _register_analyze(subparsers)
+
+
+def _register_sweep(subparsers):
     sweep = subparsers.add_parser(
         "sweep", help="sweep scenario parameters on a Dask cluster (thrust, speed, tracking)",
         description="Run the swim diagram over a grid of scenario parameters on Dask worker processes (a local "
@@ -358,6 +352,8 @@ def register(subparsers):
     sweep.add_argument("--quiet", action="store_true", help="no progress bar")
     sweep.set_defaults(func=run_sweep_command)
 
+
+def _register_study(subparsers):
     study = subparsers.add_parser("study", help="design studies (links: link lengths under the servo limits)")
     study_sub = study.add_subparsers(dest="study", metavar="STUDY")
     links = study_sub.add_parser(
@@ -407,6 +403,8 @@ def register(subparsers):
     links.set_defaults(func=run_study_links)
     study.set_defaults(func=lambda args: (study.print_help(), 2)[1])
 
+
+def _register_analyze(subparsers):
     analyze = subparsers.add_parser(
         "analyze", help="semi-empirical Lighthill thrust and speed of a rig run (thesis §5.1)",
         description="From a run folder of hw/run_tail.py: the tip velocity, the Lighthill mean thrust from it, "
