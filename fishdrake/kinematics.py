@@ -107,7 +107,6 @@ def discretize(wave, link_lengths, times, base="follow", scan_points=64, area_po
     lengths = validate_link_lengths(link_lengths, wave.tail_length_m)
     times = _validate_times(times)
     T, N = times.size, lengths.size
-    x_end_domain = wave.domain_end_m
 
     points = np.zeros((T, N + 1, 2))
     velocities = np.zeros((T, N + 1, 2))
@@ -119,69 +118,84 @@ def discretize(wave, link_lengths, times, base="follow", scan_points=64, area_po
 
     fractions = np.linspace(0.0, 1.0, scan_points + 1)[1:]
     for i, length in enumerate(lengths):
-        xb, yb = points[:, i, 0], points[:, i, 1]
+        x_end = _link_end_on_wave(wave, times, points[:, i], length, i, fractions)
+        points[:, i + 1] = np.stack([x_end, wave.h(x_end, times)], axis=-1)
+        velocities[:, i + 1] = _link_end_velocity(wave, times, points[:, i], velocities[:, i], x_end)
 
-        def residual(x):
-            return (x - xb[:, None]) ** 2 + (wave.h(x, times[:, None]) - yb[:, None]) ** 2 - length**2
+    gamma, gamma_dot, theta, theta_dot = _link_and_joint_angles(points, velocities, lengths)
+    error_area = link_error_areas(wave, points, times, area_points)
+    return DiscretizedChain(times, lengths, points, velocities, gamma, gamma_dot, theta, theta_dot,
+                            error_area, base)
 
-        xs = xb[:, None] + fractions[None, :] * length
-        inside = xs <= x_end_domain * (1 + 1e-12)
-        F = np.where(inside, residual(np.minimum(xs, x_end_domain)), -np.inf)
-        # A root exactly at x_b + L (a straight wave, e.g. ending at the body's end) shows as
-        # F ≈ −2L·1e-15 from the joints' bisection error: allow it (a 5e-11·L length error).
-        tolerance = -1e-10 * length**2
-        # F(x_b) < 0 unless a pinned base is off the wave by ≥ L; then the first root downstream
-        # is where the wave enters the circle, so look for the first change of sign either way.
-        outside_at_base = residual(xb[:, None])[:, 0] >= tolerance
-        crossed = np.isfinite(F) & ((F >= tolerance) != outside_at_base[:, None])
-        found = crossed.any(axis=1)
-        if not found.all():
-            j = int(np.flatnonzero(~found)[0])
-            why = (f"the pinned base is {abs(wave.h(xb[j], times[j]) - yb[j])*1e3:.2f} mm from the wave, "
-                   "farther than L, and the circle never reaches the wave downstream; lengthen this link "
-                   "or let the base follow the wave" if outside_at_base[j] else
-                   f"the circle around its base at x = {xb[j]*1e3:.2f} mm leaves the body (which ends at "
-                   f"x = {x_end_domain*1e3:.2f} mm) or the wave's defined part before crossing the wave; "
-                   "shorten the links or lengthen the body")
-            raise ValueError(
-                f"link {i + 1} (L = {length*1e3:.2f} mm) does not meet the wave at time sample {j} "
-                f"(t = {times[j]:.6g} s): {why}")
-        k = np.argmax(crossed, axis=1)
-        lo = np.where(k == 0, xb, xs[np.arange(T), k - 1])
-        hi = xs[np.arange(T), k]
-        for _ in range(60):  # bisection: F(lo) on the base's side of 0, F(hi) on the other
-            mid = 0.5 * (lo + hi)
-            f_mid = residual(mid[:, None])[:, 0]
-            base_side = (f_mid >= 0) == outside_at_base
-            lo = np.where(base_side, mid, lo)
-            hi = np.where(base_side, hi, mid)
-            if np.max(hi - lo) < 1e-15:
-                break
-        x_end = 0.5 * (lo + hi)
-        y_end = wave.h(x_end, times)
-        points[:, i + 1, 0] = x_end
-        points[:, i + 1, 1] = y_end
 
-        # Velocity of the end from differentiating eq. (8) along the wave:
-        # Δx(ẋ_e − ẋ_b) + Δy(h_x ẋ_e + h_t − ẏ_b) = 0.
-        dx, dy = x_end - xb, y_end - yb
-        h_x, h_t = wave.dh_dx(x_end, times), wave.dh_dt(x_end, times)
-        xb_dot, yb_dot = velocities[:, i, 0], velocities[:, i, 1]
-        denom = dx + dy * h_x
-        x_dot = (dx * xb_dot + dy * (yb_dot - h_t)) / denom
-        velocities[:, i + 1, 0] = x_dot
-        velocities[:, i + 1, 1] = h_x * x_dot + h_t
+def _link_end_on_wave(wave, times, base_points, length, link_index, fractions):
+    """x of link ``link_index``'s far end at each time (eq. 8): the first point downstream
+    of its base (``base_points`` [T, 2]) where the circle of radius ``length`` meets the wave,
+    bracketed on a scan of ``fractions`` of L and bisected to 1e-15 m. ValueError naming the
+    link and time sample when the circle never meets the wave inside the body."""
+    xb, yb = base_points[:, 0], base_points[:, 1]
+    T = times.size
+    x_end_domain = wave.domain_end_m
 
+    def residual(x):
+        return (x - xb[:, None]) ** 2 + (wave.h(x, times[:, None]) - yb[:, None]) ** 2 - length**2
+
+    xs = xb[:, None] + fractions[None, :] * length
+    inside = xs <= x_end_domain * (1 + 1e-12)
+    F = np.where(inside, residual(np.minimum(xs, x_end_domain)), -np.inf)
+    # A root exactly at x_b + L (a straight wave, e.g. ending at the body's end) shows as
+    # F ≈ −2L·1e-15 from the joints' bisection error: allow it (a 5e-11·L length error).
+    tolerance = -1e-10 * length**2
+    # F(x_b) < 0 unless a pinned base is off the wave by ≥ L; then the first root downstream
+    # is where the wave enters the circle, so look for the first change of sign either way.
+    outside_at_base = residual(xb[:, None])[:, 0] >= tolerance
+    crossed = np.isfinite(F) & ((F >= tolerance) != outside_at_base[:, None])
+    found = crossed.any(axis=1)
+    if not found.all():
+        j = int(np.flatnonzero(~found)[0])
+        why = (f"the pinned base is {abs(wave.h(xb[j], times[j]) - yb[j])*1e3:.2f} mm from the wave, "
+               "farther than L, and the circle never reaches the wave downstream; lengthen this link "
+               "or let the base follow the wave" if outside_at_base[j] else
+               f"the circle around its base at x = {xb[j]*1e3:.2f} mm leaves the body (which ends at "
+               f"x = {x_end_domain*1e3:.2f} mm) or the wave's defined part before crossing the wave; "
+               "shorten the links or lengthen the body")
+        raise ValueError(
+            f"link {link_index + 1} (L = {length*1e3:.2f} mm) does not meet the wave at time sample {j} "
+            f"(t = {times[j]:.6g} s): {why}")
+    k = np.argmax(crossed, axis=1)
+    lo = np.where(k == 0, xb, xs[np.arange(T), k - 1])
+    hi = xs[np.arange(T), k]
+    for _ in range(60):  # bisection: F(lo) on the base's side of 0, F(hi) on the other
+        mid = 0.5 * (lo + hi)
+        f_mid = residual(mid[:, None])[:, 0]
+        base_side = (f_mid >= 0) == outside_at_base
+        lo = np.where(base_side, mid, lo)
+        hi = np.where(base_side, hi, mid)
+        if np.max(hi - lo) < 1e-15:
+            break
+    return 0.5 * (lo + hi)
+
+
+def _link_end_velocity(wave, times, base_points, base_velocities, x_end):
+    """(ẋ, ẏ) [T, 2] of a link's far end riding the wave at ``x_end``, from differentiating
+    eq. (8) along the wave: Δx(ẋ_e − ẋ_b) + Δy(h_x ẋ_e + h_t − ẏ_b) = 0."""
+    dx, dy = x_end - base_points[:, 0], wave.h(x_end, times) - base_points[:, 1]
+    h_x, h_t = wave.dh_dx(x_end, times), wave.dh_dt(x_end, times)
+    xb_dot, yb_dot = base_velocities[:, 0], base_velocities[:, 1]
+    x_dot = (dx * xb_dot + dy * (yb_dot - h_t)) / (dx + dy * h_x)
+    return np.stack([x_dot, h_x * x_dot + h_t], axis=-1)
+
+
+def _link_and_joint_angles(points, velocities, lengths):
+    """(γ, γ̇, θ, θ̇): each link's absolute angle and rate, and the relative joint angles
+    (θ_1 = γ_1, θ_i = γ_i − γ_{i−1} wrapped) and rates of the chain's joint points."""
     deltas = np.diff(points, axis=1)
     delta_dots = np.diff(velocities, axis=1)
     gamma = np.arctan2(deltas[..., 1], deltas[..., 0])
     gamma_dot = (deltas[..., 0] * delta_dots[..., 1] - deltas[..., 1] * delta_dots[..., 0]) / lengths**2
     theta = np.concatenate([gamma[:, :1], _wrap(np.diff(gamma, axis=1))], axis=1)
     theta_dot = np.concatenate([gamma_dot[:, :1], np.diff(gamma_dot, axis=1)], axis=1)
-
-    error_area = link_error_areas(wave, points, times, area_points)
-    return DiscretizedChain(times, lengths, points, velocities, gamma, gamma_dot, theta, theta_dot,
-                            error_area, base)
+    return gamma, gamma_dot, theta, theta_dot
 
 
 def link_error_areas(wave, points, times, area_points=65):
