@@ -68,35 +68,8 @@ def mean_s_sum(wave, lengths, samples=64, base="follow"):
 def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_m=MIN_LINK_LENGTH_M,
                           samples=64, base="follow", species_name="", warm_start=None):
     """Optimal link lengths for ``wave`` (see the module docstring)."""
-    if int(num_links) != num_links or num_links < 1:
-        raise ValueError(f"num_links must be an integer ≥ 1, got {num_links!r}")
-    n = int(num_links)
-    total = wave.tail_length_m if total_length_m is None else float(total_length_m)
-    if not np.isfinite(total) or total <= 0:
-        raise ValueError(f"total_length_m must be finite and > 0, got {total_length_m!r}")
-    if total > wave.tail_length_m * (1 + 1e-12):
-        raise ValueError(f"total_length_m = {total*1e3:.2f} mm exceeds the tail's "
-                         f"{wave.tail_length_m*1e3:.2f} mm of body")
-    if not np.isfinite(min_link_length_m) or min_link_length_m < 0:
-        raise ValueError(f"min_link_length_m must be finite and ≥ 0, got {min_link_length_m!r}")
-    if n * min_link_length_m > total * (1 + 1e-12):
-        raise InfeasibleDesign(
-            f"{n} links of at least {min_link_length_m*1e3:.1f} mm need {n*min_link_length_m*1e3:.1f} mm "
-            f"but the tail is {total*1e3:.1f} mm long: at most {int(total // min_link_length_m)} links fit")
-
-    # A pinned first link must reach the wave from the rig's axis: L_1 ≥ max_t |h(x_0, t)|.
-    lower = np.full(n, float(min_link_length_m))
-    if base == "pinned":
-        offset = np.max(np.abs(wave.h(wave.tail_start_m, period_times(wave, samples))))
-        lower[0] = max(lower[0], 1.001 * offset)
-        if lower.sum() > total * (1 + 1e-12):
-            raise InfeasibleDesign(
-                f"with a pinned base the first link must be ≥ {lower[0]*1e3:.1f} mm to reach the wave; "
-                f"with {n - 1} more of at least {min_link_length_m*1e3:.1f} mm the links need "
-                f"{lower.sum()*1e3:.1f} mm but the tail is {total*1e3:.1f} mm long")
-
+    n, total, lower = _checked_design(wave, num_links, total_length_m, min_link_length_m, samples, base)
     evaluations = [0]
-
     floor = np.maximum(lower, 1e-9)
 
     def project(lengths):
@@ -115,8 +88,53 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
     if n == 1:
         return LinkOptimum(species_name, 1, total, min_link_length_m, equal, equal_cost * 1e-6,
                            equal_cost * 1e-6, evaluations[0], base)
+    best_x, best_f = equal, equal_cost
+    for start in _starting_points(n, total, min_link_length_m, warm_start):
+        if best_f <= MATCHED_S_SUM_MM2:
+            break
+        for x in (project(start), project(_slsqp(cost, project(start), lower, total))):
+            f = cost(x)
+            if f < best_f:
+                best_x, best_f = x, f
+    return LinkOptimum(species_name, n, total, min_link_length_m, best_x, best_f * 1e-6,
+                       equal_cost * 1e-6, evaluations[0], base)
 
-    starts = [equal]
+
+def _checked_design(wave, num_links, total_length_m, min_link_length_m, samples, base):
+    """(N, the total length [m], each link's lower bound [m]) of a link-length problem, or
+    ValueError naming a bad argument, or InfeasibleDesign when N links cannot fit."""
+    if int(num_links) != num_links or num_links < 1:
+        raise ValueError(f"num_links must be an integer ≥ 1, got {num_links!r}")
+    n = int(num_links)
+    total = wave.tail_length_m if total_length_m is None else float(total_length_m)
+    if not np.isfinite(total) or total <= 0:
+        raise ValueError(f"total_length_m must be finite and > 0, got {total_length_m!r}")
+    if total > wave.tail_length_m * (1 + 1e-12):
+        raise ValueError(f"total_length_m = {total*1e3:.2f} mm exceeds the tail's "
+                         f"{wave.tail_length_m*1e3:.2f} mm of body")
+    if not np.isfinite(min_link_length_m) or min_link_length_m < 0:
+        raise ValueError(f"min_link_length_m must be finite and ≥ 0, got {min_link_length_m!r}")
+    if n * min_link_length_m > total * (1 + 1e-12):
+        raise InfeasibleDesign(
+            f"{n} links of at least {min_link_length_m*1e3:.1f} mm need {n*min_link_length_m*1e3:.1f} mm "
+            f"but the tail is {total*1e3:.1f} mm long: at most {int(total // min_link_length_m)} links fit")
+    # A pinned first link must reach the wave from the rig's axis: L_1 ≥ max_t |h(x_0, t)|.
+    lower = np.full(n, float(min_link_length_m))
+    if base == "pinned":
+        offset = np.max(np.abs(wave.h(wave.tail_start_m, period_times(wave, samples))))
+        lower[0] = max(lower[0], 1.001 * offset)
+        if lower.sum() > total * (1 + 1e-12):
+            raise InfeasibleDesign(
+                f"with a pinned base the first link must be ≥ {lower[0]*1e3:.1f} mm to reach the wave; "
+                f"with {n - 1} more of at least {min_link_length_m*1e3:.1f} mm the links need "
+                f"{lower.sum()*1e3:.1f} mm but the tail is {total*1e3:.1f} mm long")
+    return n, total, lower
+
+
+def _starting_points(n, total, min_link_length_m, warm_start):
+    """Equal links, the thesis's three-link proportions stretched to N, and (``warm_start``,
+    the N − 1 optimum) that optimum with a short tip link added."""
+    starts = [np.full(n, total / n)]
     thesis = np.interp(np.linspace(0, 1, n), np.linspace(0, 1, 3), DEFAULT_LINK_LENGTHS_M)
     starts.append(thesis * total / thesis.sum())
     if warm_start is not None and len(warm_start) == n - 1:
@@ -124,33 +142,24 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
         grown = np.append(np.asarray(warm_start, dtype=float), tip)
         grown[:-1] *= (total - tip) / grown[:-1].sum()
         starts.append(grown)
+    return starts
 
+
+def _slsqp(cost, start, lower, total):
+    """SLSQP on Σ L = total within the bounds from ``start``; stops early (returning those
+    lengths) once the cost is at or below ``MATCHED_S_SUM_MM2``."""
     def cost_until_matched(lengths):
         f = cost(lengths)
         if f <= MATCHED_S_SUM_MM2:
             raise _Matched(lengths)
         return f
 
-    best_x, best_f = equal, equal_cost
-    for start in starts:
-        if best_f <= MATCHED_S_SUM_MM2:
-            break
-        start = project(start)
-        f0 = cost(start)
-        if f0 < best_f:
-            best_x, best_f = start, f0
-        try:
-            x = minimize(cost_until_matched, start, method="SLSQP", bounds=[(low, total) for low in lower],
-                         constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
-                         options={"ftol": 1e-10, "maxiter": 200}).x
-        except _Matched as matched:
-            x = matched.lengths
-        x = project(x)
-        f = cost(x)
-        if f < best_f:
-            best_x, best_f = x, f
-    return LinkOptimum(species_name, n, total, min_link_length_m, best_x, best_f * 1e-6,
-                       equal_cost * 1e-6, evaluations[0], base)
+    try:
+        return minimize(cost_until_matched, start, method="SLSQP", bounds=[(low, total) for low in lower],
+                        constraints=[{"type": "eq", "fun": lambda L: (L.sum() - total) * 1e3}],
+                        options={"ftol": 1e-10, "maxiter": 200}).x
+    except _Matched as matched:
+        return matched.lengths
 
 
 @dataclass
