@@ -25,7 +25,7 @@ from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
 from fishdrake.species import SPECIES_NAMES
 from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, TAIL_LENGTH_M
-from fishdrake.trajectory_source import TRAJECTORY_KINDS
+from fishdrake.trajectory_source import TRAJECTORY_KINDS, desired_trajectory
 
 COUPLINGS = ("tethered", "free")
 # The caudal servo's stiffness (70 N·m/rad) on its 4.5e-4 kg·m² link: ω_n ≈ 400 rad/s,
@@ -331,7 +331,7 @@ def run_memory_bytes(scenario, full=True):
 
 
 def peak_joint_speeds_rad_s(trajectory):
-    """Each joint's peak commanded speed [rad/s] of a drive (``station.desired_trajectory``):
+    """Each joint's peak commanded speed [rad/s] of a drive (``trajectory_source.desired_trajectory``):
     2π f_i A_i for a harmonic drive, the sampled peak of θ̇ for a discretized wave."""
     if hasattr(trajectory, "amplitudes_rad"):
         return 2 * np.pi * np.asarray(trajectory.frequency_hz, dtype=float) * np.abs(trajectory.amplitudes_rad)
@@ -352,7 +352,6 @@ def check_run_limits(scenario, max_joint_speed_rad_s=None, memory_budget_bytes=R
 
     Returns the scenario."""
     from fishdrake import servo
-    from fishdrake.station import desired_trajectory
 
     limit = servo.NO_LOAD_SPEED_RAD_S if max_joint_speed_rad_s is None else max_joint_speed_rad_s
     trajectory = desired_trajectory(scenario)

@@ -42,11 +42,10 @@ from fishdrake.controllers import (SERVO_PD_FORMULATIONS, AddServoDesiredState, 
 from fishdrake.forces import DragPanel, RigLoadCell, SwimmingTailHydrodynamics, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
-from fishdrake.species import get_species
 from fishdrake.swim_dynamics import SwimDynamics, SwimParams
 from fishdrake.tail_model import TailDesign, joint_name, link_name, make_tail_urdf
-from fishdrake.trajectory_source import ramped_state, wave_joint_table
-from fishdrake.waves import HarmonicDrive
+# desired_trajectory lives beside the source that plays it; imported here for its callers.
+from fishdrake.trajectory_source import desired_trajectory, ramped_state, wave_joint_table  # noqa: F401
 
 
 STATION_OUTPUTS = ("all", "dynamics")  # MakeTailStation's ``outputs``
@@ -159,44 +158,6 @@ def swim_params_from(scenario):
                       cross_flow_cd=s.cross_flow_cd, lateral_area_m2=s.lateral_area_m2,
                       lateral_length_m=s.lateral_length_m, linear_damping_speed_m_s=s.linear_damping_speed_m_s,
                       center_of_mass_ahead_m=s.center_of_mass_ahead_m)
-
-
-def desired_trajectory(scenario):
-    """The species' drive (harmonic, Table 5.1; or the scenario's own ``drive``) or its
-    discretized wave, with the scenario's amplitude scale and frequency applied."""
-    species = get_species(scenario.species)
-    if scenario.trajectory == "harmonic":
-        drive = species.drive
-        if scenario.drive is not None:  # the scenario's own drive (validate_scenario checks it)
-            d = scenario.drive
-            drive = HarmonicDrive.from_degrees(d.amplitudes_deg, d.phases_deg, d.frequency_hz,
-                                               d.offsets_deg or None)
-        if drive.num_joints != len(scenario.tail.link_lengths_m):
-            raise ValueError(f"the {species.name} drive has {drive.num_joints} joints but the tail has "
-                             f"{len(scenario.tail.link_lengths_m)} links; use trajectory: wave")
-        drive = drive.scaled(scenario.amplitude_scale, scenario.frequency_hz)
-        _check_joint_range(np.abs(drive.offsets_rad) + np.abs(drive.amplitudes_rad), scenario)
-        return drive
-    wave = species.wave
-    if scenario.frequency_hz is not None:
-        import dataclasses
-        wave = dataclasses.replace(wave, frequency_hz=scenario.frequency_hz)
-    table = wave_joint_table(wave, scenario.tail.link_lengths_m, base=scenario.discretization_base)
-    table.theta = table.theta * scenario.amplitude_scale
-    table.theta_dot = table.theta_dot * scenario.amplitude_scale
-    _check_joint_range(np.abs(table.theta).max(axis=0), scenario)
-    return table
-
-
-def _check_joint_range(peaks_rad, scenario):
-    """Refuses a drive the ±90° joint limits would clip (it would be run clamped)."""
-    limit = np.pi / 2
-    worst = int(np.argmax(peaks_rad))
-    if peaks_rad[worst] > limit + 1e-9:
-        largest = scenario.amplitude_scale * limit / peaks_rad[worst]
-        raise ValueError(f"amplitude_scale = {scenario.amplitude_scale:g} drives joint {worst + 1} to "
-                         f"{np.rad2deg(peaks_rad[worst]):.0f}°, beyond the ±90° joint limit; the largest "
-                         f"scale for this drive is {largest:.2f}")
 
 
 def joint_inertias_kg_m2(design):
