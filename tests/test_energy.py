@@ -133,3 +133,46 @@ def test_derived_pwm_carries_the_servos_i_term():
     duty, omega = logs["sim.pwm"] / servo.PWM_LIMIT, logs[ports.VELOCITY_MEASURED]
     winding = energy.winding_current_a(duty, omega, e)
     np.testing.assert_allclose(logs[ports.CURRENT_MEASURED], winding + np.sign(winding) * 0.040, rtol=1e-9, atol=1e-12)
+
+
+def test_the_study_and_the_swim_diagram_agree_on_a_drives_power():
+    """The link study's power (the chain's inverse dynamics of the drive, ``study.energy``)
+    against the swim diagram's account of the same drive on the Drake plant: two separate
+    models of the same tail, within 1 % (the diagram's servos track with a few per cent of
+    amplitude error); a still tail draws the three servos' standby alone."""
+    from fishdrake.species import get_species
+    from fishdrake.station import virtual_mass_from
+    from fishdrake.study.energy import drive_servo_powers
+    from fishdrake.tail_model import TailDesign
+    from fishdrake.waves import HarmonicDrive
+
+    scenario = load_scenario(scenario_name="trevally", scenario_text="{duration_s: 8}")
+    account = run(scenario, window_periods=3).summary.energy
+    study = drive_servo_powers(TailDesign().link_lengths_m, get_species("trevally").drive, virtual_mass_from(scenario))
+    for name in ("electrical", "copper", "friction", "standby"):
+        assert study[name] == pytest.approx(account[f"{name}_power_w"], rel=0.01), name
+    assert study["mechanical"] == pytest.approx(account["mechanical_power_w"], rel=0.02)
+    still = drive_servo_powers(TailDesign().link_lengths_m, HarmonicDrive(np.zeros(3), np.zeros(3), 0.75), 0.6)
+    assert still["electrical"] == pytest.approx(3 * 12 * 0.040, rel=1e-12)
+    assert still["copper"] == still["friction"] == still["mechanical"] == 0.0
+
+
+def test_speed_per_watt_ranks_designs_by_speed_over_electrical_input():
+    """The study's "speed_per_watt" recommendation key: the design's speed over its
+    electrical input, kept on the design for the paragraph."""
+    from types import SimpleNamespace
+
+    from fishdrake.species import get_species
+    from fishdrake.study.answer import _key
+    from fishdrake.study.energy import drive_servo_powers
+    from fishdrake.study.measures import check_drive
+    from fishdrake.tail_model import TailDesign
+
+    lengths, drive = TailDesign().link_lengths_m, get_species("trevally").drive
+    check = check_drive(lengths, drive, virtual_mass_kg_m=0.63)
+    design = SimpleNamespace(lengths_m=lengths, drive=drive, check=check)
+    result = SimpleNamespace(virtual_mass_kg_m=0.63)
+    value = _key("speed_per_watt", result, design)
+    assert value == design.speed_per_watt == pytest.approx(
+        check.speed_m_s / drive_servo_powers(lengths, drive, 0.63)["electrical"], rel=1e-12)
+    assert _key("speed", result, design) == check.speed_m_s

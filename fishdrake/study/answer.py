@@ -41,11 +41,24 @@ DEFAULT_IDLE_JOINT_RAD = np.deg2rad(3.0)
 #: thrust, eq. 20 being quadratic in the tip's velocity).
 EXTRAPOLATION_FACTOR = 1.5
 _KEYS = {"speed": lambda d: d.check.speed_m_s, "thrust": lambda d: d.check.mean_thrust_n,
-         "S_sum": lambda d: -d.check.s_sum_m2}
+         "S_sum": lambda d: -d.check.s_sum_m2,
+         # the most speed per electrical watt (``study.energy``; needs the design's result: ``_key``)
+         "speed_per_watt": lambda d: d.speed_per_watt}
 #: (name, value in its unit, unit) of each objective's figure in ``links_paragraph``.
 _FIGURES = {"speed": ("speed", lambda d: d.check.speed_m_s * 100, "cm/s"),
             "thrust": ("Lighthill thrust", lambda d: d.check.mean_thrust_n * 1e3, "mN"),
-            "S_sum": ("S_sum", lambda d: d.check.s_sum_m2 * 1e6, "mm²")}
+            "S_sum": ("S_sum", lambda d: d.check.s_sum_m2 * 1e6, "mm²"),
+            "speed_per_watt": ("speed per electrical watt", lambda d: d.speed_per_watt * 100, "cm/s per W")}
+
+
+def _key(objective, result, design):
+    """The value ``objective`` ranks ``design`` by; "speed_per_watt" is computed from its
+    result (``study.energy.speed_per_watt``) and kept on the design for the paragraph."""
+    if objective == "speed_per_watt":
+        from fishdrake.study.energy import speed_per_watt
+
+        design.speed_per_watt = speed_per_watt(result, design)
+    return _KEYS[objective](design)
 
 
 def _confirmed(design):
@@ -96,7 +109,7 @@ def recommended_designs(results, objective=DEFAULT_RECOMMENDATION, idle_threshol
         candidates = [d for d in (r.designs if r.fits else []) if d.verdict == "ok" and within_budget(r, d)]
         if candidates:
             chosen.append((r, max(candidates, key=lambda d: (_confirmed(d), not idle_joints(d, idle_threshold_rad),
-                                                             _KEYS[objective](d)))))
+                                                             _key(objective, r, d)))))
     return chosen
 
 
