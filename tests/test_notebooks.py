@@ -13,7 +13,7 @@ nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((pathlib.Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 EXPECTED = ["01_waves", "02_link_lengths", "03_simulated_tail", "04_thrust_speed_sweeps",
-            "05_species_compared", "06_rig", "07_link_study"]
+            "05_species_compared", "06_rig", "07_link_study", "08_energy"]
 
 
 def test_all_notebooks_are_present():
