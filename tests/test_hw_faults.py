@@ -95,9 +95,10 @@ def test_a_second_run_on_the_same_port_is_refused_naming_the_first(tmp_path, cap
             assert len(err) == 1, err
             assert re.search(rf"refused before any motion: servo port {re.escape(emu.device_path)} is in use by "
                              rf"PID {a.pid} \(.*run_tail\.py", err[0]), err
-            # A's loop sends only sync writes, sync reads and its health-check READs:
-            # no PING or WRITE (B's start-up) reached the servos, and A's tail is still on.
-            assert set(b_packets) <= {p.SYNC_WRITE, p.SYNC_READ, p.READ}, b_packets
+            # A's loop sends only sync writes, sync reads, the bulk reads that bring the supply
+            # voltage every supply_voltage_every cycles and its health-check READs: no PING or
+            # WRITE (B's start-up) reached the servos, and A's tail is still on.
+            assert set(b_packets) <= {p.SYNC_WRITE, p.SYNC_READ, p.BULK_READ, p.READ}, b_packets
             assert _torque(emu) == [1, 1, 1]
             rows_then = len(_rows(folder_a))
             wait_for(lambda: len(_rows(folder_a)) > rows_then + 10, "run A going on", process=a)
