@@ -72,7 +72,7 @@ CASES = {"trevally": ("trevally", ""), "butterfish": ("butterfish", ""), "boxfis
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_energy_balances_close_over_whole_periods(case):
     """Over the window's whole periods: mechanical = into the water + ΔKE within 1 % of the
-    mean shaft power (the boxfish's mean, 0.6 µW of a 0.1 W swing, within 1 % of the swing
+    mean shaft power (the boxfish's mean, 0.6 µW of a 0.7 mW swing, within 1 % of the swing
     ⟨Σ|τ·ω|⟩ instead), and electrical = mechanical + copper + friction + standby."""
     name, text = CASES[case]
     scenario = load_scenario(scenario_name=name, scenario_text=f"{{duration_s: 10{text}}}")
