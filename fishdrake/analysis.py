@@ -169,6 +169,8 @@ def measured_mean_thrust(times, thrust_n, period_s, start_s=None):
 
 @dataclass
 class ImpliedSpeed:
+    """A thrust's implied speed: eq. (28)'s steady balance, and the swim dynamics integrated from
+    rest (the speed reached and when it reached 95 % of steady)."""
     thrust_n: float
     steady_m_s: float  # eq. (28) balance
     integrated_m_s: float  # swim_derivatives integrated from rest to ``integrated_to_s``
@@ -273,6 +275,9 @@ def run_ending_text(record):
 
 @dataclass
 class RunAnalysis:
+    """The semi-empirical analysis of one rig run (thesis §5.1): the tip's motion and its source,
+    the Lighthill and measured thrusts with their implied speeds, the virtual mass used and the
+    run's provenance."""
     folder: str
     species: str
     tip_source: str  # "laser CSV <path>" or "measured joint angles through the planar chain"
@@ -313,6 +318,7 @@ class RunAnalysis:
         return out
 
     def as_dict(self):
+        """The analysis as JSON-able data for ``analysis.json`` (the time series left out)."""
         out = {k: v for k, v in asdict(self).items() if k not in ("series", "lighthill_speed", "measured_speed")}
         for name in ("lighthill_speed", "measured_speed"):
             s = getattr(self, name)

@@ -136,6 +136,8 @@ def _fit_from_text(scenario_text):
 
 @dataclass
 class CalibrationStudy:
+    """The virtual-mass fits of ``fishdrake table``: per species at the scenario's settings, and
+    with ``--study`` per link C_D and per servo derivative unit."""
     fits: dict  # species → fit_virtual_mass() at the scenario's settings
     drag: dict = field(default_factory=dict)  # species → {C_D: m}
     derivative: dict = field(default_factory=dict)  # species → {unit [s]: m}

@@ -29,6 +29,7 @@ SHIPPED_LINK_NORMAL_CD = 1.2
 
 
 def default_path():
+    """The shipped calibration table (``fishdrake/scenarios/calibration.yaml``)."""
     return str(resources.files("fishdrake.scenarios").joinpath("calibration.yaml"))
 
 

@@ -21,6 +21,8 @@ def _version():
 
 
 def make_parser():
+    """The ``fishdrake`` argument parser: ``--version`` and one subcommand per ``register`` of each
+    installed command module."""
     parser = argparse.ArgumentParser(
         prog="fishdrake",
         description="Model, simulate, optimize and drive a bio-inspired robotic fish tail with Drake.")

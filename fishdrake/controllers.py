@@ -27,9 +27,11 @@ class ServoPid(LeafSystem):
         - current
 
     Per joint, with e = θ_d − θ in pulses (4096 per turn) and ė in pulses per
-    ``params.derivative_time_unit_s``:
+    ``params.derivative_time_unit_s``::
+
         PWM = clamp(P/128·e + I/65536·∫e + D/16·ė, ±885),  duty = PWM/885,
         τ_motor = τ_stall·(duty − ω/ω_no_load).
+
     ``control`` [N·m] is the duty part τ_stall·duty. The −τ_stall·ω/ω_no_load part is
     the tail model's joint damping (``TailDesign.joint_damping_nm_s``), which Drake's
     discrete solver integrates implicitly — the motor's back-EMF is far stiffer than an

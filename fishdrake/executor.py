@@ -135,6 +135,7 @@ def _run_alone(function, item):
 
 
 def check_workers(workers):
+    """``workers`` if it is None or an integer ≥ 0; else raises ``ValueError`` naming it."""
     if workers is not None and (isinstance(workers, bool) or not isinstance(workers, numbers.Integral)
                                 or workers < 0):
         raise ValueError(f"workers = {workers!r} must be an integer ≥ 0 (0: run in this process; "
@@ -147,6 +148,8 @@ def check_workers(workers):
 
 @dataclass
 class Outcome:
+    """One task's outcome: its key, its result or error text, whether it was read back from the
+    store, and its wall time where it ran."""
     key: str
     result: object = None  # the function's return value (None when it raised)
     error: str = ""  # "ExceptionType: message" when it raised, "" otherwise
@@ -219,6 +222,7 @@ class ResultStore:
         self._file = None
 
     def write(self, record):
+        """Appends one JSON record and syncs it to disk (a kill after this leaves it readable)."""
         self._file.write(json.dumps(record, sort_keys=True, allow_nan=True) + "\n")
         self._file.flush()
         os.fsync(self._file.fileno())
@@ -399,6 +403,8 @@ class Executor:
                           "time; start workers with --nthreads 1 --nworkers -1 (one process per core) instead")
 
     def close(self):
+        """Closes the client and the local cluster this executor started (an external scheduler is
+        left running)."""
         client, cluster, self._client, self._cluster = self._client, self._cluster, None, None
         try:
             if client is not None:

@@ -160,6 +160,8 @@ class LinkDrag(LeafSystem):
 
     @staticmethod
     def AddToBuilder(builder, plant, panels, rho=WATER_DENSITY_KG_M3, name="link_drag"):
+        """Adds a ``LinkDrag`` for ``panels`` to ``builder`` and connects it to the plant's body
+        poses and velocities; returns the system."""
         return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, LinkDrag(plant, panels, rho)))
 
 
@@ -220,9 +222,11 @@ class LighthillThrust(LeafSystem):
                                      prerequisites_of_calc={self._cache.ticket()})
 
     def virtual_mass(self, context):
+        """The virtual mass m [kg/m] in ``context``."""
         return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)
 
     def set_virtual_mass(self, context, virtual_mass_kg_m):
+        """Sets the virtual mass m [kg/m] (a numeric parameter) in ``context``."""
         context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
 
     def _calc_tip(self, context, cache_value):
@@ -248,6 +252,8 @@ class LighthillThrust(LeafSystem):
     @staticmethod
     def AddToBuilder(builder, plant, body_name, p_BT, virtual_mass_kg_m, form="thesis",
                      name="lighthill_thrust", reading="material", lateral_force=True):
+        """Adds a ``LighthillThrust`` at point ``p_BT`` of body ``body_name`` to ``builder`` and
+        connects it to the plant; returns the system."""
         system = LighthillThrust(plant, body_name, p_BT, virtual_mass_kg_m, form, reading, lateral_force)
         return _connect_body_inputs(builder, plant, builder.AddNamedSystem(name, system))
 
@@ -361,9 +367,11 @@ class TailHydrodynamics(LeafSystem):
         """Hook for ``SwimmingTailHydrodynamics``: nothing to declare here."""
 
     def virtual_mass(self, context):
+        """The virtual mass m [kg/m] in ``context``."""
         return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)
 
     def set_virtual_mass(self, context, virtual_mass_kg_m):
+        """Sets the virtual mass m [kg/m] (a numeric parameter) in ``context``."""
         context.get_mutable_numeric_parameter(self._mass_index).SetAtIndex(0, virtual_mass_kg_m)
 
     def _flow_and_yaw_rate(self, context):

@@ -43,9 +43,12 @@ def lighthill_thrust(dh_dt, dh_dx, forward_speed, virtual_mass_kg_m, form="thesi
     """Instantaneous reactive thrust at the tail's end [N], small-amplitude forms.
 
     ``form="thesis"`` (default): the integrand of eq. (20),
+
         T = (m/2)·((∂h/∂t)² − U²(∂h/∂x)²).
+
     ``form="full_w"``: eq. (20) with the full lateral velocity of the water displaced,
     w = ∂h/∂t + U ∂h/∂x, in place of ∂h/∂t:
+
         T = (m/2)·(w² − U²(∂h/∂x)²).
 
     Note for users choosing between them: Lighthill's reactive force m·w·∂h/∂t − (m/2)·w²

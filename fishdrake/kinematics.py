@@ -286,7 +286,7 @@ def link_error_area_gradients(wave, points, point_derivatives, times, area_point
 
 
 def joint_length_derivatives(wave, chain):
-    """∂p/∂L (T, N+1, 2, N) of a ``discretize``d chain's base, joints and tip, by implicit
+    """∂p/∂L (T, N+1, 2, N) of the base, joints and tip of a ``discretize`` chain, by implicit
     differentiation of the circle–wave intersection (eq. 8).
 
     Joint i+1 = (x_e, h(x_e, t)) solves (x_e − x_b)² + (h(x_e, t) − y_b)² = L_i², so

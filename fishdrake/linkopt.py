@@ -45,6 +45,9 @@ class InfeasibleDesign(ValueError):
 
 @dataclass
 class LinkOptimum:
+    """The result of one link-length optimization: the species, link count, tail length, minimum
+    link, the optimal lengths with their S_sum, and S_sum of the equal-length chain for
+    comparison."""
     species: str
     num_links: int
     total_length_m: float
@@ -155,6 +158,8 @@ def optimize_link_lengths(wave, num_links, total_length_m=None, min_link_length_
 
 @dataclass
 class StudyRow:
+    """One N of the N = 1…6 study: its optimum, or the reason N links of the minimum length do not
+    fit."""
     num_links: int
     optimum: LinkOptimum = None
     infeasible_reason: str = ""

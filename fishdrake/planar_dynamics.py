@@ -118,16 +118,19 @@ class Dual:
 
 
 def value_of(x):
+    """The value of a ``Dual`` without its derivatives, or the array itself."""
     return x.value if isinstance(x, Dual) else np.asarray(x, dtype=float)
 
 
 def sin(x):
+    """sin of a number, array or ``Dual`` (with its derivatives)."""
     if isinstance(x, Dual):
         return Dual(np.sin(x.value), np.cos(x.value)[..., None] * x.deriv)
     return np.sin(x)
 
 
 def cos(x):
+    """cos of a number, array or ``Dual`` (with its derivatives)."""
     if isinstance(x, Dual):
         return Dual(np.cos(x.value), -np.sin(x.value)[..., None] * x.deriv)
     return np.cos(x)
@@ -165,6 +168,7 @@ def reverse_cumsum(x, axis=-1):
 
 
 def mean(x, axis=0):
+    """The mean over ``axis`` of an array or ``Dual`` (with its derivatives)."""
     if isinstance(x, Dual):
         axis = axis % x.value.ndim
         return Dual(np.mean(x.value, axis=axis), np.mean(x.deriv, axis=axis))

@@ -5,14 +5,16 @@ interface (``fishdrake.hardware.interface.HardwareTailInterface``) export the sa
 non-cheat ports, so a diagram built against one runs against the other. Names follow
 the course packages' ``<model>.<signal>`` convention at a station boundary.
 
-Inputs
+Inputs::
+
     tail.position           (N) desired joint angles θ_i [rad], relative (servo) angles.
     tail.flow_velocity      (2) velocity of the oncoming water relative to the rig,
                             expressed in the world frame [m/s]. Optional; unconnected it
                             is zero (still water, the tethered rig). The hardware accepts
                             it for port compatibility and ignores it: the rig's tank is still.
 
-Outputs (non-cheat: exist on the rig too)
+Outputs (non-cheat: exist on the rig too)::
+
     tail.position_commanded (N) the command the servos received [rad] (after clamping).
     tail.position_measured  (N) joint angles [rad].
     tail.velocity_measured  (N) joint angular velocities [rad/s].

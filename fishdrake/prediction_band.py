@@ -49,6 +49,8 @@ OTHER_READING = {"material": "eulerian", "eulerian": "material"}
 
 @dataclasses.dataclass
 class Variant:
+    """One run of a prediction's band: what was changed (in words), its kind (calibration, model or
+    body) and the scenario that runs it."""
     source: str  # what was changed, in words
     kind: str  # "calibration", "model" or "body"
     scenario: object
@@ -119,10 +121,13 @@ def body_variants(scenario):
 
 
 def band_variants(scenario):
+    """Every variant of ``scenario``'s band: its calibrations, its model choices and (with sway and
+    yaw free) the forebody's inputs."""
     return calibration_variants(scenario) + model_variants(scenario) + body_variants(scenario)
 
 
 def quantities_of(scenario):
+    """The summary quantities a band spans: the free swimmer's or the tethered rig's."""
     return FREE_QUANTITIES if scenario.coupling == "free" else TETHERED_QUANTITIES
 
 

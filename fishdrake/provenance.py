@@ -17,6 +17,8 @@ GIT_TIMEOUT_S = 5.0
 
 
 def package_version():
+    """The installed fishdrake distribution's version, or ``"(not installed)"`` for a checkout on
+    ``sys.path``."""
     from importlib.metadata import PackageNotFoundError, version
 
     try:

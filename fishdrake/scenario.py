@@ -38,6 +38,8 @@ CONTROLLERS = ("dynamixel", "pid")
 
 @dataclass
 class ServoConfig:
+    """The scenario's ``servo`` section: the controller, the Table 3.3 gains in Dynamixel units, the
+    derivative's time unit and how the P and D terms meet the plant."""
     controller: str = "dynamixel"  # "dynamixel": ServoPid in servo units; "pid": Drake PidController
     p_gains: List[int] = field(default_factory=lambda: [800, 800, 3000])  # Table 3.3 [Dynamixel units]
     i_gains: List[int] = field(default_factory=lambda: [0, 0, 0])  # Table 3.3
@@ -55,6 +57,8 @@ class ServoConfig:
 
 @dataclass
 class HydroConfig:
+    """The scenario's ``hydro`` section: which loads act (thrust, drag), the thrust's form and ∂h/∂t
+    reading, the virtual mass or its calibration, the drag coefficients, and the loads' kernel."""
     enable_thrust: bool = True
     enable_drag: bool = True
     # "thesis" (eq. 20, small amplitude, with ∂h/∂t), "full_w" (w = ∂h/∂t + U ∂h/∂x) or
@@ -97,6 +101,9 @@ class HydroConfig:
 class SwimConfig:
     # m_b: not in Table 3.4. The body ahead of the tail (the free swimmer's forebody, which
     # carries the tail's own 1.19 kg on top); the built tail's mass (Table 4.1) stands in.
+    """The scenario's ``swim`` section: the body's mass and Table 3.4's added masses, inertia and
+    drag, the forebody of a free swimmer, the lateral (sway, yaw) dynamics and their damping, and
+    the initial speed."""
     body_mass_kg: float = 1.1876
     X_am_kg: float = -0.0621  # Table 3.4
     Y_am_kg: float = -0.2299
@@ -129,6 +136,7 @@ class SwimConfig:
 
 @dataclass
 class TailConfig:
+    """The scenario's ``tail`` section: link lengths, link height, fin chord and width [m]."""
     link_lengths_m: List[float] = field(default_factory=lambda: list(DEFAULT_LINK_LENGTHS_M))  # Table 4.1
     link_height_m: float = 0.05  # thesis silent
     fin_chord_m: float = 0.05  # thesis silent
@@ -185,6 +193,10 @@ class HarmonicDriveConfig:
 
 @dataclass
 class Scenario:
+    """One run: the species and its drive, the tail, the servos, the water's loads, the swim model
+    and its coupling to the tail, the load cell, the driver (simulated tail or rig), the duration
+    and logging. Loaded from YAML with ``load_scenario``; every field is checked by
+    ``validate_scenario``."""
     species: str = "trevally"  # one of fishdrake.species.SPECIES_NAMES
     trajectory: str = "harmonic"  # "harmonic": Table 5.1's drive; "wave": the discretized body wave
     discretization_base: str = "follow"  # for trajectory "wave": "follow" or "pinned" (kinematics)
@@ -377,6 +389,7 @@ def check_run_limits(scenario, max_joint_speed_rad_s=None, memory_budget_bytes=R
 
 
 def default_scenarios_path():
+    """The shipped scenario file (``fishdrake/scenarios/species.yaml``)."""
     return scenarios_package.default_path()
 
 
@@ -528,6 +541,7 @@ def with_species(scenario, species):
 
 
 def scenario_names(filename=None):
+    """The scenario names of ``filename`` (default: the shipped file)."""
     return scenarios_package.names(filename)
 
 

@@ -20,6 +20,8 @@ HX711_RATES_HZ = (10.0, 80.0)
 
 @dataclass
 class LoadCellSensor:
+    """The load-cell model applied to a run's reaction force: the HX711's sample rate, conversion
+    averaging, an optional low-pass and quantization (off by default: the thesis documents none)."""
     sample_rate_hz: float = 10.0  # HX711 output rate: 10 (RATE low, the thesis's) or 80 samples/s
     conversion_averaging: bool = True  # each sample is the mean force over its conversion period
     lowpass_hz: float = 0.0  # optional Butterworth low-pass on the samples [Hz]; 0 → none (thesis: none)
@@ -31,6 +33,8 @@ class LoadCellSensor:
 
 
 def validate_sensor(sensor, prefix="load_cell"):
+    """Raises ``ValueError`` naming the bad field (under ``prefix``) and what is allowed: the sample
+    rate must be an HX711 rate, the low-pass below the samples' Nyquist frequency."""
     if sensor.sample_rate_hz not in HX711_RATES_HZ:
         raise ValueError(f"{prefix}.sample_rate_hz = {sensor.sample_rate_hz!r} is not an HX711 rate; "
                          f"allowed: {', '.join(f'{r:g}' for r in HX711_RATES_HZ)}")
@@ -72,6 +76,7 @@ def sense_load_cell(time_s, force_n, sensor):
 
 
 def describe(sensor):
+    """The sensor model in words, for a run's summary."""
     parts = [f"HX711 at {sensor.sample_rate_hz:g} samples/s"]
     parts.append("conversion-averaged" if sensor.conversion_averaging else "point samples")
     parts.append(f"{sensor.lowpass_order}-order low-pass at {sensor.lowpass_hz:g} Hz" if sensor.lowpass_hz

@@ -96,6 +96,9 @@ def column_names(signal, width):
 
 @dataclass
 class RunSummary:
+    """A run's figures in the thesis's terms (Table 5.1): the load cell's mean, max and min thrust,
+    the Lighthill mean, the steady and eq. (28) speeds, the joints' tracking errors, and the
+    notes; SI in the fields, thesis units where the name says so."""
     species: str
     duration_s: float
     window_s: tuple
@@ -157,6 +160,7 @@ class RunSummary:
 
 @dataclass
 class RunResult:
+    """What ``run`` returns: the scenario as run, its logs and its summary."""
     scenario: object
     logs: RunLogs
     summary: RunSummary

@@ -35,6 +35,9 @@ class ThesisResults:
 
 @dataclass(frozen=True)
 class Species:
+    """A species preset: its name, scientific name and motion form, its body wave, the robot's drive
+    (Table 5.1 for the presets), the thesis's measured results (``reference``) and where in the
+    thesis they come from."""
     name: str
     scientific_name: str
     motion_form: str

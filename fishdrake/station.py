@@ -53,6 +53,7 @@ STATION_OUTPUTS = ("all", "dynamics")  # MakeTailStation's ``outputs``
 
 
 def tail_design_from(scenario):
+    """The ``TailDesign`` of the scenario's ``tail`` section."""
     tail = scenario.tail
     return TailDesign(link_lengths_m=tuple(tail.link_lengths_m), link_height_m=tail.link_height_m,
                       fin_chord_m=tail.fin_chord_m, fin_width_m=tail.fin_width_m)
@@ -91,6 +92,7 @@ def drag_panels(design, hydro):
 
 
 def servo_gains_from(scenario):
+    """The scenario's servo gains as one ``servo.ServoGains`` per joint (Dynamixel units)."""
     s = scenario.servo
     return tuple(servo.ServoGains(int(p), int(i), int(d)) for p, i, d in zip(s.p_gains, s.i_gains, s.d_gains))
 
@@ -557,6 +559,9 @@ def MakeHardwareStation(scenario, sample_listener=None, log=print):
 
 @dataclass
 class SwimDiagram:
+    """What ``MakeSwimDiagram`` builds: the diagram, its station and the station's parts, the
+    trajectory source, the swim dynamics (or None), the loggers, the scenario, the hardware it
+    opened, and the raw-log layout."""
     diagram: object
     station: object
     station_parts: TailStationParts

@@ -96,6 +96,8 @@ def caudal_only_scenario(base=None, amplitude_deg=CAUDAL_ONLY_AMPLITUDE_DEG,
 
 @dataclass
 class SweepParameter:
+    """One axis of a sweep's grid: a dotted path into the ``Scenario`` (or ``caudal_amplitude_deg``)
+    and its values."""
     path: str  # dotted path into the Scenario, or "caudal_amplitude_deg"
     values: list
 
@@ -357,6 +359,9 @@ def run_point_with_band(scenario_text):
 
 @dataclass
 class SweepResult:
+    """What ``run_sweep`` returns: the parameters, the base scenario's hash, one record per grid
+    point (None where not run), the keys this call computed, and how many points the results file
+    already held."""
     parameters: list
     base_hash: str
     records: list  # one per grid point, in grid order: its results-file line, None where not run

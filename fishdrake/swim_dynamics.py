@@ -356,6 +356,8 @@ class SwimDynamics(LeafSystem):
         return value if math.isfinite(value) else 0.0
 
     def DoCalcTimeDerivatives(self, context, derivatives):
+        """The state's time derivative from ``swim_derivatives`` (eq. 22–28) with the thrust,
+        lateral force and yaw moment inputs (unconnected: zero)."""
         state = context.get_continuous_state_vector().CopyToVector()
         ds = swim_derivatives(state, self._force(self._thrust, context), self._force(self._lateral, context),
                               self._force(self._moment, context), self.params)

@@ -28,6 +28,10 @@ from fishdrake.tail_design import (CAUDAL_FIN_WIDTH_M, DEFAULT_LINK_LENGTHS_M, P
 
 @dataclass
 class TailDesign:
+    """The tail's design parameters (SI): link lengths, the link shells' height and width, the fin's
+    width, chord and thickness, the total and servo masses, the print's density, the joint,
+    effort and velocity limits and the motor line's slope as joint damping; the mass split and
+    the URDF follow from them. Fields the thesis leaves open say so in their comments."""
     link_lengths_m: tuple = DEFAULT_LINK_LENGTHS_M  # Table 4.1
     link_height_m: float = 0.05  # vertical extent of a link shell (thesis silent)
     link_width_m: float = 0.034  # lateral thickness: the XM430's 34 mm
@@ -102,10 +106,12 @@ class TailDesign:
 
 
 def link_name(i):
+    """The URDF name of link ``i`` (0-based): ``link_{i+1}``."""
     return f"link_{i + 1}"
 
 
 def joint_name(i):
+    """The URDF name of joint ``i`` (0-based): ``joint_{i+1}``."""
     return f"joint_{i + 1}"
 
 

@@ -28,6 +28,8 @@ class PeriodicJointTable:
         return k, (k + 1) % len(self.times), s
 
     def positions(self, t):
+        """Joint angles [rad] at times ``t`` [s]: cubic Hermite between the table's samples,
+        periodic."""
         k, k1, s = self._segment(t)
         h00, h10, h01, h11 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2
         # Unwrapped step so a joint crossing ±π interpolates the short way.
@@ -36,6 +38,8 @@ class PeriodicJointTable:
                 + h01 * (self.theta[k] + step) + h11 * self._dt * self.theta_dot[k1])
 
     def velocities(self, t):
+        """Joint angular velocities [rad/s] at times ``t`` [s], the Hermite interpolant's
+        derivative."""
         k, k1, s = self._segment(t)
         d00, d10, d01, d11 = 6 * s**2 - 6 * s, 3 * s**2 - 4 * s + 1, -6 * s**2 + 6 * s, 3 * s**2 - 2 * s
         step = (self.theta[k1] - self.theta[k] + np.pi) % (2 * np.pi) - np.pi
@@ -104,6 +108,7 @@ class WaveTrajectorySource(LeafSystem):
         self.DeclareVectorOutputPort("position", n, self._calc_position, prerequisites_of_calc=deps)
 
     def state_at(self, t):
+        """The desired state [θ, θ̇] at time ``t`` [s], ramped in over ``ramp_s``."""
         return ramped_state(self.trajectory, self.ramp_s, t)
 
     def _calc_state(self, context, output):

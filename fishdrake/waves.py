@@ -53,15 +53,20 @@ class BodyWave:
         return self.domain_end_m - self.tail_start_m
 
     def h(self, x, t):
+        """The lateral displacement h(x, t) [m] at body position ``x`` [m] (from the head) and time
+        ``t`` [s]; broadcasts."""
         raise NotImplementedError
 
     def dh_dt(self, x, t):
+        """∂h/∂t [m/s] at body position ``x`` [m] (from the head) and time ``t`` [s], analytic."""
         raise NotImplementedError
 
     def dh_dx(self, x, t):
+        """∂h/∂x (the body's slope) at ``x`` [m] and ``t`` [s], analytic."""
         raise NotImplementedError
 
     def describe(self):
+        """A one-line description of the wave with its equation and parameters."""
         return repr(self)
 
 
@@ -93,6 +98,7 @@ class CarangiformWave(BodyWave):
         self._check_tail_start_fraction()
 
     def envelope(self, x):
+        """The amplitude envelope l(c0 + c1 x/l + c2 (x/l)²) [m] of eq. (4)."""
         xi = np.asarray(x, dtype=float) / self.body_length_m
         return self.body_length_m * (self.c0 + self.c1 * xi + self.c2 * xi**2)
 
@@ -174,6 +180,7 @@ class AnguilliformWave(BodyWave):
         return envelope, phase
 
     def envelope(self, x):
+        """The amplitude envelope of eq. (5) mapped onto the robot's body [m]."""
         return self._bio(x, 0.0)[0] / self._space_scale
 
     def h(self, x, t):
@@ -229,9 +236,11 @@ class OstraciiformWave(BodyWave):
             raise ValueError(f"amplitude_rad must be finite with |A| < π/2, got {self.amplitude_rad!r}")
 
     def theta(self, t):
+        """The caudal joint's angle θ(t) = A sin(2π f t + φ) [rad] (eq. 6)."""
         return self.amplitude_rad * np.sin(2 * np.pi * self.frequency_hz * np.asarray(t, dtype=float) + self.phase_rad)
 
     def theta_dot(self, t):
+        """The caudal joint's angular velocity dθ/dt [rad/s]."""
         w = 2 * np.pi * self.frequency_hz
         return self.amplitude_rad * w * np.cos(w * np.asarray(t, dtype=float) + self.phase_rad)
 
@@ -343,6 +352,8 @@ class HarmonicDrive:
 
     @classmethod
     def from_degrees(cls, amplitudes_deg, phases_deg, frequency_hz, offsets_deg=None):
+        """A drive from amplitudes, phases and offsets in degrees (Table 5.1's units) and the
+        frequency [Hz]."""
         return cls(np.deg2rad(amplitudes_deg), np.deg2rad(phases_deg), frequency_hz,
                    None if offsets_deg is None else np.deg2rad(offsets_deg))
 
@@ -360,15 +371,20 @@ class HarmonicDrive:
         return 2 * np.pi * self.frequency_hz * t[..., None] + self.phases_rad
 
     def positions(self, t):
+        """Joint angles θ_i(t) = θ̄_i + A_i sin(2π f t + φ_i) [rad] at times ``t`` [s] (eq. 3)."""
         return self.offsets_rad + self.amplitudes_rad * np.sin(self._arg(t))
 
     def velocities(self, t):
+        """Joint angular velocities [rad/s] at times ``t`` [s]."""
         return self.amplitudes_rad * 2 * np.pi * self.frequency_hz * np.cos(self._arg(t))
 
     def accelerations(self, t):
+        """Joint accelerations [rad/s²] at times ``t`` [s]."""
         return -self.amplitudes_rad * (2 * np.pi * self.frequency_hz) ** 2 * np.sin(self._arg(t))
 
     def scaled(self, amplitude_scale=1.0, frequency_hz=None):
+        """The same drive with its amplitudes times ``amplitude_scale`` and, when given, another
+        frequency [Hz]."""
         return HarmonicDrive(self.amplitudes_rad * amplitude_scale, self.phases_rad,
                              self.frequency_hz if frequency_hz is None else frequency_hz,
                              self.offsets_rad)

@@ -96,6 +96,9 @@ def joint_fit_table(species, chain):
 
 
 def run_waves(args):
+    """``fishdrake waves``: prints a species' wave, the first-harmonic fit of each joint of its
+    discretization onto the links next to the Table 5.1 drive, and S_sum per period; ``--plot``
+    draws them."""
     species = get_species(args.species)
     _check_base(args.base)
     _check_samples(args.samples)
@@ -243,6 +246,9 @@ def _print_study(args, species_list):
 
 
 def run_optimize_links(args):
+    """``fishdrake optimize-links``: the S_sum-optimal link lengths (eq. 7) for one link count, or
+    with ``--study`` for N = 1…6, printed beside Table 3.1 and Table 4.1. Bad input raises
+    ``ValueError`` before any work."""
     if args.links_mm is not None:  # one meaning per flag: --links is lengths in mm everywhere
         raise ValueError(f"--links {args.links_mm}: --links takes link lengths in mm (as in "
                          "`fishdrake waves --links 107.52,77.56,67.46`); give a number of links "
@@ -270,6 +276,7 @@ def run_optimize_links(args):
 
 
 def register(subparsers):
+    """Adds ``waves`` and ``optimize-links`` to the ``fishdrake`` subparsers."""
     waves = subparsers.add_parser(
         "waves", help="a species' body wave, its N-link discretization and S_sum (eq. 1–13)",
         description="Print a species' body wave, the joint amplitudes and phases of its "

@@ -23,6 +23,8 @@ def _relative(ours, theirs):
 
 
 def load_scenario(*args, **kwargs):
+    """``fishdrake.scenario.load_scenario``, imported when a command runs (pydrake loads then, not
+    for ``--help``)."""
     from fishdrake.scenario import load_scenario as load  # pydrake: only when a command runs
 
     return load(*args, **kwargs)
@@ -90,6 +92,8 @@ def _ratio(ours, theirs):
 
 
 def speed_unsettled(summary):
+    """Whether the summary's steady speed still changed by more than ``SPEED_SETTLED_PERCENT`` over
+    its last period."""
     change = getattr(summary, "speed_change_percent", float("nan"))
     return bool(np.isfinite(change) and abs(change) > SPEED_SETTLED_PERCENT)
 
@@ -349,6 +353,9 @@ def write_diverged_run(out, error, scenario):
 
 
 def run_simulate(args):
+    """``fishdrake simulate``: checks the arguments and the scenario before any work, runs the swim
+    diagram with its prediction band, prints the Table 5.1 summary and writes the run folder.
+    Returns the exit status."""
     from fishdrake.report import output_folder
     from fishdrake.scenario import HardwareTail, check_run_limits
     from fishdrake.simulate import check_window
@@ -500,6 +507,9 @@ def _write_table(out, headers, rows, partial, note=""):
 
 
 def run_table(args):
+    """``fishdrake table``: the three species side by side with Table 5.1, then each species'
+    virtual-mass fit (and with ``--study`` the fits' sensitivity); writes ``table.json`` and
+    ``calibration.jsonl`` under ``--out``. Returns the exit status."""
     from fishdrake.executor import parse_scheduler_address, plain_tcp_allowed
     from fishdrake.report import output_folder
     from fishdrake.scenario import check_run_limits
@@ -637,6 +647,7 @@ def run_scenarios(args):
 
 
 def register(subparsers):
+    """Adds ``scenarios``, ``simulate`` and ``table`` to the ``fishdrake`` subparsers."""
     from fishdrake.commands.studies import add_executor_arguments
 
     scenarios = subparsers.add_parser("scenarios", help="list the shipped scenarios")

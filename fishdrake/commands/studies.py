@@ -58,6 +58,8 @@ def _allow_plain_tcp(args):
 
 
 def run_sweep_command(args):
+    """``fishdrake sweep``: parses the ``--param`` grid, checks every point as ``simulate`` checks a
+    run, and runs the points on the executor into ``--out`` (resumable). Returns the exit status."""
     from fishdrake.sweep import check_point, grid_scenarios, parse_parameter
 
     if not args.param:
@@ -260,6 +262,8 @@ def _study_links_report(args, results, out, options, partial=False):
 
 
 def run_study_links(args):
+    """``fishdrake study links``: the link-count study under the servos' limits into its output
+    folder (resumable). Returns the exit status."""
     from fishdrake.report import output_folder
 
     names, counts, options = _study_links_options(args)
@@ -291,6 +295,8 @@ def _study_links_into(args, names, counts, options, executor, out):
 
 
 def run_analyze(args):
+    """``fishdrake analyze RUN_FOLDER``: the thesis's semi-empirical analysis (§5.1) of a rig run's
+    folder, printed and written as ``analysis.json`` and ``analysis.png`` beside the run."""
     from fishdrake.analysis import analysis_rows, analyze_run, plot_analysis
     from fishdrake.report import format_key_values
 
@@ -325,6 +331,7 @@ def add_executor_arguments(parser):
 
 
 def register(subparsers):
+    """Adds ``sweep``, ``study links`` and ``analyze`` to the ``fishdrake`` subparsers."""
     sweep = subparsers.add_parser(
         "sweep", help="sweep scenario parameters on a Dask cluster (thrust, speed, tracking)",
         description="Run the swim diagram over a grid of scenario parameters on Dask worker processes (a local "

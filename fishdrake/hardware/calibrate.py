@@ -43,6 +43,8 @@ class CalibrationRefused(ValueError):
 
 @dataclass(frozen=True)
 class Point:
+    """One known mass's reading: its mass [g], the mean and standard deviation of its raw counts,
+    and the number of samples."""
     mass_g: float
     mean_counts: float
     spread_counts: float  # sample standard deviation
@@ -175,6 +177,7 @@ def run_calibration(rig_path, masses_g=None, samples=20, settle=3, max_noise_cou
 
 
 def register(subparsers):
+    """Adds ``calibrate-load-cell`` to the ``fishdrake`` subparsers."""
     parser = subparsers.add_parser(
         "calibrate-load-cell", help="calibrate the rig's load cell with known masses; writes the rig file",
         description="Tares the load cell, asks for each known mass, fits counts per newton and the offset "

@@ -6,6 +6,7 @@ import time
 
 
 def register(subparsers):
+    """Adds ``emulate-bus`` and ``calibrate-load-cell`` to the ``fishdrake`` subparsers."""
     from fishdrake.hardware import calibrate
     calibrate.register(subparsers)
     parser = subparsers.add_parser(
@@ -24,6 +25,9 @@ def register(subparsers):
 
 
 def run(args):
+    """``fishdrake emulate-bus``: starts the servo-bus emulator (and with ``--load-cell`` the HX711
+    emulator) on pseudo-terminals, prints their devices and serves them until Ctrl-C or
+    ``--seconds``. Returns 0."""
     from fishdrake.hardware.emulator import ServoBusEmulator
     from fishdrake.hardware.loadcell import LoadCellEmulator
     try:

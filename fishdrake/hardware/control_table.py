@@ -15,6 +15,9 @@ TABLE_SIZE = 662  # through Indirect Data 56
 
 @dataclass(frozen=True)
 class Item:
+    """One item of the XM430-W350-T control table: its address and size in bytes, whether it is
+    writable, its factory default, the raw range accepted when writable, and whether it is
+    signed. ``eeprom``: it sits in the EEPROM area (written only with torque off)."""
     name: str
     address: int
     size: int  # [bytes]

@@ -162,6 +162,8 @@ def decode_present_block(data):
 
 
 def validate_baud(baud):
+    """Raises ``ValueError`` naming ``baud`` and the XM430's supported rates unless it is one of
+    them (28800 is named as the Arduino's rate)."""
     if baud not in ct.SUPPORTED_BAUDS:
         hint = (" (28800 is an Arduino Serial rate, not an XM430 one)") if baud == 28800 else ""
         raise ValueError(
@@ -239,6 +241,8 @@ class TailBus:
 
     @classmethod
     def from_rig(cls, rig, port_name=None, log=print):
+        """A ``TailBus`` for a ``RigConfig``: its port (or ``port_name``), baud, servo IDs, gains,
+        limits and bus settings."""
         return cls(port_name or rig.port, rig.baud, rig.ids, [j.gains for j in rig.joints],
                    rig.lower_limits_rad, rig.upper_limits_rad, rig.joint_names,
                    rig.return_delay_time_us, rig.bus_watchdog_s, rig.operating_mode,
@@ -246,6 +250,7 @@ class TailBus:
                    rig.reply_timeout_s, rig.shutdown_bits, rig.pwm_limit, rig.current_limit)
 
     def label(self, dxl_id):
+        """``"servo ID n (joint name)"`` for messages."""
         return f"servo ID {dxl_id} ({self.names[self.ids.index(dxl_id)]})"
 
     @property
@@ -539,6 +544,7 @@ class TailBus:
         return (to_signed(value, 8 * item.size) if item.signed else value), error
 
     def read_hardware_error(self, dxl_id):
+        """The servo's Hardware Error Status byte (0 when none, or when it did not answer)."""
         value, _ = self.read_item(dxl_id, "hardware_error_status")
         return value or 0
 

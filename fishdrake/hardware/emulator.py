@@ -109,12 +109,15 @@ class EmulatedServo:
         self._drive = None
 
     def item(self, name):
+        """A control-table item's raw value by name (the present-state items brought up to date
+        first)."""
         item = ct.ITEMS[name]
         if item.address in _PRESENT_ADDRESSES:
             self.sync_present()
         return p.from_bytes(self.table[item.address:item.address + item.size], item.signed)
 
     def set_item(self, name, value):
+        """Writes a control-table item's raw value by name (the drive is re-read from the table)."""
         item = ct.ITEMS[name]
         self.table[item.address:item.address + item.size] = p.to_bytes(value, item.size)
         self._drive = None
@@ -144,6 +147,8 @@ class EmulatedServo:
         return self.table[64] == 1
 
     def error_byte(self, number=0):
+        """A status packet's error byte: ``number`` with the alert bit set while a hardware error is
+        latched."""
         return number | (p.ERR_ALERT if self.table[70] else 0)
 
     def read(self, address, size):
@@ -260,6 +265,8 @@ class EmulatedServo:
         self._update_present(0.0, 0.0)
 
     def factory_reset(self, option):
+        """Protocol 2.0 Factory Reset: 0xFF resets everything, 0x01 keeps the ID, 0x02 keeps the ID
+        and the baud."""
         keep_id, keep_baud = self.table[7], self.table[8]
         self._load_defaults(eeprom=True)
         if option in (0x01, 0x02):
@@ -275,6 +282,7 @@ class EmulatedServo:
 
     # motion ---------------------------------------------------------------------
     def gains(self):
+        """The position P, I and D gains in the servo's control table (Dynamixel units)."""
         return servo.ServoGains(self.item("position_p_gain"), self.item("position_i_gain"),
                                 self.item("position_d_gain"))
 
@@ -401,6 +409,8 @@ class ServoBusEmulator:
 
     # lifecycle ------------------------------------------------------------------
     def start(self):
+        """Opens the bus's pseudo-terminal (``device_path``) and starts answering packets. Returns
+        self."""
         self._master, self._slave, self.device_path = open_raw_pty()
         self._running = True
         self._thread = threading.Thread(target=self._run, name="servo-bus-emulator", daemon=True)
@@ -408,6 +418,7 @@ class ServoBusEmulator:
         return self
 
     def stop(self):
+        """Stops answering and closes the pseudo-terminal."""
         self._running = False
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -480,10 +491,12 @@ class ServoBusEmulator:
             return self.servos[dxl_id].item(name)
 
     def angles_rad(self):
+        """The emulated servos' angles [rad], in ID order."""
         with self.lock:
             return np.array([s.theta for s in self.servos.values()])
 
     def velocities_rad_s(self):
+        """The emulated servos' angular velocities [rad/s], in ID order."""
         with self.lock:
             return np.array([s.omega for s in self.servos.values()])
 

@@ -19,6 +19,7 @@ import numpy as np
 
 @dataclass(frozen=True)
 class LaserMap:
+    """The laser sensor's analog output map: volts_0 → mm_0 and volts_1 → mm_1, linear between."""
     volts_0: float = 0.0  # output at the start of the range [V]
     volts_1: float = 10.0  # output at the end of the range [V]
     mm_0: float = 0.0  # displacement at volts_0 [mm]
@@ -29,6 +30,7 @@ class LaserMap:
             raise ValueError(f"laser map needs two different voltages; got {self.volts_0} V twice")
 
     def millimetres(self, volts):
+        """Displacement [mm] for output voltages ``volts`` [V]."""
         volts = np.asarray(volts, dtype=float)
         return self.mm_0 + (volts - self.volts_0) / (self.volts_1 - self.volts_0) * (self.mm_1 - self.mm_0)
 

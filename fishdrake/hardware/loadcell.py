@@ -111,18 +111,23 @@ def parse_line(line):
 
 @dataclass(frozen=True)
 class LoadCellCalibration:
+    """The load cell's linear calibration: force [N] = sign·(raw − offset_counts)/counts_per_newton,
+    with the fit's RMS residual [N]."""
     offset_counts: float  # raw reading at zero load [counts]
     counts_per_newton: float  # [counts/N]
     residual_n: float = math.nan  # RMS fit residual [N]
     sign: float = 1.0
 
     def newtons(self, raw):
+        """Raw HX711 counts to force [N]; raises ``ValueError`` when the cell is not calibrated
+        (counts_per_newton 0)."""
         if not self.counts_per_newton:
             raise ValueError("the load cell is not calibrated (counts_per_newton = 0); run calibrate()")
         return self.sign * (np.asarray(raw, dtype=float) - self.offset_counts) / self.counts_per_newton
 
     @classmethod
     def from_config(cls, config):
+        """The calibration held in a rig file's ``load_cell`` section."""
         return cls(config.offset_counts, config.counts_per_newton, config.residual_n, config.thrust_sign)
 
     def to_config(self, config):
@@ -207,6 +212,8 @@ class LoadCellReader:
         self.port_lock = PortLock(port, "load-cell port")
 
     def open(self):
+        """Takes the port's lock, opens the serial port exclusively and starts the reader thread.
+        Raises ``ValueError`` naming the port when it does not open. Returns self."""
         self.port_lock.acquire()
         try:
             self._serial = serial.Serial(self.port_name, self.baud, timeout=0.05)
@@ -301,6 +308,7 @@ class LoadCellReader:
             self.total += 1
 
     def close(self):
+        """Stops the reader thread, closes the serial port and releases the port lock."""
         self._running = False
         if self._thread is not None:
             self._thread.join(timeout=1.0)
@@ -318,10 +326,13 @@ class LoadCellReader:
         self.close()
 
     def latest(self):
+        """The latest (host time [s], raw counts) sample, or (NaN, None) before the first."""
         with self._lock:
             return self.samples[-1] if self.samples else (math.nan, None)
 
     def thrust(self):
+        """The latest reading as thrust [N]; NaN without a reading, a calibration, or on a saturated
+        conversion."""
         _, raw = self.latest()
         if raw is None or self.calibration is None or raw in SATURATED:
             return math.nan
@@ -479,6 +490,8 @@ class LoadCellMonitor:
         return thrust, age, flags
 
     def report(self):
+        """The run's load-cell record for ``summary.json``: protocol, sample count, stalls,
+        disconnection, rejected lines and readings, and the flagged rows by flag."""
         r = self.reader
         return {"protocol": r.protocol, "samples": r.total, "downgrades": r.downgrades, "max_age_s": self.max_age_s,
                 "stall_s": self.stall_s, "stall_action": self.stall_action, "stall_events": self.stall_events,
@@ -529,6 +542,8 @@ class LoadCellEmulator:
         self._running = False
 
     def start(self):
+        """Opens the emulator's pseudo-terminal (``device_path``) and starts streaming. Returns
+        self."""
         from fishdrake.hardware.emulator import open_raw_pty
 
         self._master, self._slave, self.device_path = open_raw_pty()
@@ -539,13 +554,16 @@ class LoadCellEmulator:
         return self
 
     def raw_for(self, force_n):
+        """The raw counts the emulated HX711 reports for ``force_n`` [N]."""
         return int(round(self.offset_counts + self.counts_per_newton * force_n))
 
     def inject_garbage(self):
+        """Queues a burst of malformed lines (a fault the reader must reject and count)."""
         with self._lock:
             self._pending.append("HX7#1,12\r\nX711,-55\r\n\x00\x13 noise\r\n")
 
     def reset(self):
+        """Emulates an Arduino reset: its banner again and the sequence number back to 0."""
         with self._lock:
             self._pending.append(self._banner() + "\r\n")
             self._seq = 0
@@ -574,6 +592,7 @@ class LoadCellEmulator:
             self.protocol = 1
 
     def saturate(self, count=1):
+        """Makes the next ``count`` conversions report the HX711's saturated value."""
         with self._lock:
             self._saturate += count
 
@@ -618,6 +637,7 @@ class LoadCellEmulator:
                 return
 
     def stop(self):
+        """Stops streaming and closes the pseudo-terminal."""
         self._running = False
         if getattr(self, "_thread", None) is not None:
             self._thread.join(timeout=1.0)

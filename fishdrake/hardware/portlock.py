@@ -130,6 +130,8 @@ def _open_lock_file(device):
 
 
 def lock_file_for(device):
+    """The lock file's path for ``device`` (its real path, resolved through symlinks, in
+    ``lock_dir()``)."""
     real = os.path.realpath(device)
     return os.path.join(lock_dir(), real.strip("/").replace("/", "_") + ".lock")
 
@@ -143,6 +145,9 @@ def _holder_text(fd):
 
 
 class PortLock:
+    """One process per serial port: an advisory lock file for ``device`` (naming the holder's PID)
+    and, once opened, the tty's exclusive mode (TIOCEXCL). ``acquire`` raises ``PortBusy`` naming
+    the process that holds it."""
     def __init__(self, device, what="port"):
         self.device = device
         self.what = what
@@ -211,6 +216,8 @@ class PortLock:
         return True
 
     def release(self):
+        """Clears the tty's exclusive mode if this lock set it and releases the lock file
+        (idempotent)."""
         if self.exclusive_tty and self._device_fd is not None:
             try:
                 fcntl.ioctl(self._device_fd, termios.TIOCNXCL)  # the driver's fd may outlive ours

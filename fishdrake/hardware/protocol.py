@@ -260,6 +260,7 @@ class PacketParser:
 
 
 def u16(value):
+    """``value``'s low 16 bits as 2 little-endian bytes."""
     return bytes((value & 0xFF, (value >> 8) & 0xFF))
 
 
@@ -269,10 +270,14 @@ def to_bytes(value, size):
 
 
 def from_bytes(data, signed=False):
+    """The integer of little-endian ``data`` (Protocol 2.0's byte order), ``signed`` as two's
+    complement."""
     return int.from_bytes(bytes(data), "little", signed=signed)
 
 
 def sync_read_params(address, size, ids):
+    """The parameters of a Sync Read instruction: start address and data size (each 2 bytes,
+    little-endian), then the servo IDs."""
     return u16(address) + u16(size) + bytes(ids)
 
 

@@ -70,6 +70,10 @@ def _thesis_joints():
 
 @dataclass
 class RigConfig:
+    """The rig file (``hw/rig.yaml``): the servo port and baud, the joints (ID, name, limits,
+    gains), the control period, the bus and real-time tolerances, the shutdown bits and the load
+    cell. Each field's unit is in its comment; ``load_rig`` checks every one before anything
+    moves."""
     port: str = "/dev/ttyUSB0"  # the U2D2's serial device
     baud: int = 57600  # servo bus rate [bit/s]; the XM430 factory default
     joints: List[JointConfig] = field(default_factory=_thesis_joints)

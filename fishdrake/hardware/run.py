@@ -1,6 +1,6 @@
 """A rig run: drive the rig's tail with a species' motion in real time and log every sample.
 
-The logic of ``hw/run_tail.py``, which parses the arguments and calls ``main``.
+The logic of ``hw/run_tail.py``, which parses the arguments and calls ``main``::
 
     python hw/run_tail.py --species trevally --rig hw/rig.yaml              # the rig
     python hw/run_tail.py --species boxfish --duration 5 --dry-run          # no hardware
@@ -227,6 +227,7 @@ class SampleLog:
             self.flag_rows[flag] = self.flag_rows.get(flag, 0) + 1
 
     def close(self):
+        """Closes the log's file descriptor (the rows already written stay complete)."""
         if self._fd is not None:
             try:
                 os.close(self._fd)
@@ -513,6 +514,10 @@ def emulation_record(rig, dry_run):
 
 
 def run(args, stop):
+    """One rig run from parsed arguments: validates the rig and the drive before any motion, drives
+    the tail in real time while logging every sample, and on any way out turns the torque off and
+    writes ``summary.json``. ``stop``: the run's ``StopSignals`` (Ctrl-C, SIGTERM, SIGHUP).
+    Returns the exit status (``EXIT_CODES``)."""
     try:
         rig, species, source, faults = validate(args)
     except ValueError as error:

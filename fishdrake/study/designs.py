@@ -82,6 +82,8 @@ class OptimalDesign:
 
 @dataclass
 class DesignResult:
+    """The study's result for one species and N: the wave-following chain, the S_sum optimum under
+    the servos, the thrust front and the fastest design, each with its fine check."""
     species: str
     num_links: int
     frequency_hz: float

@@ -30,6 +30,7 @@ class JointTrajectory:
 
 
 def harmonic_trajectory(drive, samples):
+    """``drive``'s joint motion at ``samples`` instants over one period."""
     times = np.arange(samples) * drive.period_s / samples
     return JointTrajectory(times, drive.positions(times), drive.velocities(times), drive.accelerations(times),
                            drive.period_s)
@@ -107,6 +108,8 @@ def driven_s_sum_gradient(wave, lengths, drive, times, base="pinned", area_point
 
 @dataclass
 class DesignCheck:
+    """A design's fine check: lengths, S_sum, each joint's peak torque, speed and motor duty, the
+    thrusts, the speed and the verdict."""
     lengths_m: np.ndarray
     s_sum_m2: float
     peak_torque_nm: np.ndarray  # per joint

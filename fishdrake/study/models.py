@@ -165,6 +165,8 @@ class PlanarTail:
         self.num_links = self.lengths.size
 
     def chain_loads(self, q, v, vdot):
+        """The joint torques and the loads of the pinned tail in water for motions ``q``, ``v``,
+        ``vdot`` (each samples × links), from ``chain_inverse_dynamics``."""
         q, v, vdot = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (q, v, vdot))
         if not (q.shape == v.shape == vdot.shape) or q.shape[1] != self.num_links:
             raise ValueError(f"q, v, v̇ must each be (samples, {self.num_links}); got {q.shape}, {v.shape}, "

@@ -183,10 +183,15 @@ class DesignProblem:
         return z[:n] * LENGTH_UNIT_M, z[n:2 * n], z[2 * n:3 * n], float(z[3 * n]) * self.f_ref
 
     def pack(self, lengths, amplitudes, phases, frequency_hz):
+        """The decision vector z for link lengths [m], amplitudes and phases [rad] and a frequency
+        [Hz]."""
         return np.concatenate([np.asarray(lengths) / LENGTH_UNIT_M, amplitudes, phases,
                                [frequency_hz / self.f_ref]])
 
     def evaluate(self, z):
+        """Everything the solver asks of a decision vector ``z`` in one pass with exact derivatives:
+        the motor line's samples, thrust and net thrust, S_sum, the motor duty, the links'
+        headings and the command's amplitude. The latest evaluations are cached."""
         z = np.asarray(z, dtype=float)
         key = z.tobytes()
         if key in self._cache:
@@ -262,6 +267,8 @@ def autodiff_function(fun):
 
 
 def scalar_autodiff_function(fun):
+    """``autodiff_function`` for a function with one output: the scalar (or scalar AutoDiff) SNOPT's
+    cost takes."""
     wrapped = autodiff_function(fun)
 
     def scalar(z):
@@ -320,6 +327,8 @@ def binding_constraints(problem, z, lower, upper, s_sum_bound=math.inf, toleranc
 
 
 def check_options(num_links, samples, joint_range_rad, frequency_factors, pareto_fractions, max_heading_rad):
+    """Raises ``ValueError`` naming the bad option and its allowed range: link count, samples per
+    period, joint range, frequency factors, front fractions and the maximum heading."""
     if int(num_links) != num_links or num_links < 1:
         raise ValueError(f"num_links = {num_links!r} must be an integer ≥ 1")
     if int(samples) != samples or samples < 8:

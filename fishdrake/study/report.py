@@ -14,6 +14,7 @@ def _list(values, scale=1.0, fmt=".1f"):
 
 
 def warnings_of(results):
+    """The warnings of the results whose designs fit the tail."""
     return [r.warning for r in results if r.fits and r.warning]
 
 
@@ -142,6 +143,8 @@ def validation_table(results):
 
 
 def format_study(results, title=None, idle_threshold_rad=None):
+    """The study's report as text: the S_sum designs, the front, the recommended designs and the
+    warnings."""
     from fishdrake.report import format_table
 
     headers, rows, notes = study_table(results)

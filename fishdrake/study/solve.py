@@ -274,9 +274,12 @@ class StudySetup:
         return self.problem.samples * CHECK_OVERSAMPLING
 
     def bounds_of(self, objective):
+        """The decision vector's bounds for ``objective`` (S_sum at the species' frequency, or the
+        frequency free)."""
         return (self.lower_z, self.upper_z) if objective == "S_sum" else (self.free_lower, self.free_upper)
 
     def pack_design(self, design, frequency_hz=None):
+        """The decision vector of ``design`` (optionally at another frequency [Hz])."""
         d = design.drive
         return self.problem.pack(design.lengths_m, d.amplitudes_rad, d.phases_rad,
                                  design.frequency_hz if frequency_hz is None else frequency_hz)
