@@ -1,6 +1,6 @@
 """The package's import graph and its circles (issue 32, item 1's measurement).
 
-    python bench/import_graph.py [--package fishdrake] [--edges]
+    python bench/import_graph.py [--package fishdrake] [--edges] [--layers]
 
 Walks every module of the package with ``ast`` (no import is executed), collects each
 ``import`` and ``from ... import`` that names a module of the package, at module level or
@@ -9,7 +9,8 @@ inside a function or class body, and prints:
 - every circle: each strongly connected component of more than one module (a set of modules
   each of which reaches every other through imports), with the imports inside it, each as
   ``importer -> imported  (line N, module level | in function f)``;
-- the number of circles and of elementary cycles among them (capped by ``--max-cycles``).
+- the number of circles and of elementary cycles among them (capped by ``--max-cycles``);
+- with ``--layers``, every import that goes up the layers of docs/architecture.md (``LAYERS``).
 
 How a name resolves (the choices, documented here because the language leaves them open):
 
@@ -33,6 +34,30 @@ import sys
 from collections import defaultdict
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
+
+# The layers of docs/architecture.md, bottom (0) to top (5). An import may stay in its layer
+# or go down; one that goes up is listed by ``--layers``. A module's layer is its own entry,
+# else its package's (``fishdrake.study`` covers ``fishdrake.study.solve``).
+LAYERS = {
+    0: ("physics and schema", [
+        "fishdrake", "fishdrake.waves", "fishdrake.species", "fishdrake.kinematics", "fishdrake.linkopt",
+        "fishdrake.tail_design", "fishdrake.tail_model", "fishdrake.servo", "fishdrake.hydrodynamics",
+        "fishdrake.loads_kernel", "fishdrake.planar_dynamics", "fishdrake.swim_dynamics", "fishdrake.sensors",
+        "fishdrake.scenario", "fishdrake.scenarios", "fishdrake.schema_check", "fishdrake.plausibility",
+        "fishdrake.calibration_table", "fishdrake.ports", "fishdrake.atomic_io", "fishdrake.provenance",
+        "fishdrake.report", "fishdrake.hardware", "fishdrake.hardware.protocol", "fishdrake.hardware.control_table",
+        "fishdrake.hardware.device", "fishdrake.hardware.loadcell", "fishdrake.hardware.laser",
+        "fishdrake.hardware.portlock", "fishdrake.hardware.shutdown", "fishdrake.hardware.rig",
+        "fishdrake.hardware.emulator"]),
+    1: ("systems", ["fishdrake.controllers", "fishdrake.forces", "fishdrake.trajectory_source",
+                    "fishdrake.hardware.interface"]),
+    2: ("station", ["fishdrake.station"]),
+    3: ("simulate", ["fishdrake.simulate", "fishdrake.steady_state", "fishdrake.prediction_band",
+                     "fishdrake.plotting", "fishdrake.analysis", "fishdrake.hardware.run",
+                     "fishdrake.hardware.calibrate"]),
+    4: ("studies and sweeps", ["fishdrake.calibration", "fishdrake.sweep", "fishdrake.executor", "fishdrake.study"]),
+    5: ("commands", ["fishdrake.cli", "fishdrake.commands", "fishdrake.hardware.cli"]),
+}
 
 
 def module_names(package_dir):
@@ -182,10 +207,29 @@ def elementary_cycles(component, edges, limit=1000):
     return cycles
 
 
+def layer_of(module):
+    """The layer number of ``module`` (its own entry in ``LAYERS``, else its package's), or None."""
+    entries = {name: number for number, (_, names) in LAYERS.items() for name in names}
+    while module:
+        if module in entries:
+            return entries[module]
+        module = module.rpartition(".")[0]
+    return None
+
+
+def upward_imports(edges):
+    """The imports that go up the layers: [(importer, imported, line, where)]."""
+    return [edge for edge in edges
+            if layer_of(edge[0]) is not None and layer_of(edge[1]) is not None
+            and layer_of(edge[1]) > layer_of(edge[0])]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--package", default=str(REPO / "fishdrake"), help="the package folder (default: fishdrake/)")
     parser.add_argument("--edges", action="store_true", help="also print every import edge of the package")
+    parser.add_argument("--layers", action="store_true",
+                        help="also print the imports that go up the layers of docs/architecture.md")
     parser.add_argument("--max-cycles", type=int, default=1000, help="cap on elementary cycles listed per circle")
     args = parser.parse_args(argv)
     edges = import_edges(args.package)
@@ -211,6 +255,15 @@ def main(argv=None):
             print("  cycle: " + " -> ".join([*cycle, cycle[0]]))
         if len(cycles) > 20:
             print(f"  ... and {len(cycles) - 20} more")
+    if args.layers:
+        unplaced = sorted(m for m in modules if layer_of(m) is None)
+        if unplaced:
+            print(f"\nmodules in no layer: {', '.join(unplaced)}")
+        up = upward_imports(edges)
+        print(f"\n{len(up)} imports go up the layers:")
+        for importer, imported, line, where in sorted(up):
+            print(f"  {importer} ({LAYERS[layer_of(importer)][0]}) -> {imported} ({LAYERS[layer_of(imported)][0]})"
+                  f"  (line {line}, {where})")
     print(f"\n{len(found)} import circles ({total_cycles} elementary cycles) in {args.package}")
     return 0
 

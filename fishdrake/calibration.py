@@ -309,7 +309,7 @@ def table_text(entries, stamp):
 #                 mean reproduced by construction); hydro.calibration: per_species;
 #   joint_residual_percent: how far the joint fit's simulated mean misses each species'.
 # No single C_m fits all three: the one-joint boxfish drive needs ~17x the whole-tail drives'
-# (README, "One force model"). One entry per model choice the prediction band varies
+# (docs/model.md, "One force model"). One entry per model choice the prediction band varies
 # (thrust form, dh/dt reading, link shells' normal C_D); the lateral reactive force on.
 # Refit after changing any model setting, with one command (rewrites this file):
 #     python -m fishdrake.calibration

@@ -117,7 +117,7 @@ class SwimConfig:
     # Free coupling: the swimmer's base joint free in sway and yaw too (eq. 23-24), against
     # the body's cross-flow damping below (swim_dynamics); else surge only, as the thesis
     # (§3.2.3), the default. Free, the tail's recoil swings the trevally_free body by
-    # ±0.2 rad and takes about 55 % of its speed at 60 s (README, "Free swimming").
+    # ±0.2 rad and takes about 55 % of its speed at 60 s (docs/free_swimming.md).
     lateral_dynamics: bool = False
     # Sway and yaw damping the thesis does not give (Fossen's linear-plus-quadratic form):
     # the body ahead of the tail as a strip of length lateral_length_m and side area

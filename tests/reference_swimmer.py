@@ -12,7 +12,7 @@ tail's base (servo 1, read from the tail's URDF) and its links (``TailDesign``) 
 the forebody, which turns about G, so x and y act as two sliders and ψ as a revolute
 joint at G ahead of the tail's own joints.
 
-The forebody (thesis eq. 22-28, Table 3.4, the README's "Free swimming" and the
+The forebody (thesis eq. 22-28, Table 3.4, docs/free_swimming.md and the
 ``swim_dynamics`` docstring): a body at G of kinetic energy
 
     T_b = ½ (m_b − X_am) u² + ½ (m_b − Y_am) v² + ½ (J_bz − N_am) r²

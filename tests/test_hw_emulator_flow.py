@@ -1,4 +1,4 @@
-"""The README's emulator flow: ``fishdrake emulate-bus --load-cell`` in one terminal,
+"""The rig page's emulator flow (docs/hardware.md): ``fishdrake emulate-bus --load-cell`` in one terminal,
 ``hw/run_tail.py`` with the shipped ``hw/rig.yaml`` pointed at the printed devices in
 another; how each wrong or missing port is refused, naming the port it is about; and
 ``fishdrake analyze`` of a run made that way labelling it emulated and how it ended."""
@@ -43,7 +43,7 @@ def _summary(folder):
 
 @pytest.fixture
 def emulate_bus():
-    """``fishdrake emulate-bus --load-cell`` as the README starts it: (servo path, load-cell path)."""
+    """``fishdrake emulate-bus --load-cell`` as docs/hardware.md starts it: (servo path, load-cell path)."""
     process = subprocess.Popen([sys.executable, "-m", "fishdrake.cli", "emulate-bus", "--load-cell"],
                                stdout=subprocess.PIPE, text=True, cwd=REPO)
     paths = {}

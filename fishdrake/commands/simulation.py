@@ -175,7 +175,7 @@ def _virtual_mass_line(result):
     what = ("this run is one of the fit's data, so its difference is the fit's residual, not a test" if label
             else f"a prediction ({'; '.join(virtual_mass_fit_differences(sc))})")
     return (f"{head}, the joint fit of one coefficient to the three species' Table 5.1 means ({what}); the fit misses "
-            f"them by {spread}: no single coefficient fits all three (README, 'One force model'); "
+            f"them by {spread}: no single coefficient fits all three (docs/model.md, 'One force model'); "
             "--calibration per_species fits this species alone.")
 
 
