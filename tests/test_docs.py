@@ -4,7 +4,9 @@ exception of fishdrake without a docstring, a module on no page of the reference
 docstring docutils cannot read, or a cross-reference to a fishdrake name that does not exist
 fails it (docs/api/conf.py)."""
 
+import importlib
 import importlib.util
+import re
 import pathlib
 import subprocess
 import sys
@@ -77,3 +79,62 @@ def test_absolute_value_bars_are_text_not_substitutions():
     lines = ["|τ|/τ_stall + |ω|/ω₀ ≤ 1, ``a | b`` as written"]
     conf._escape_bars(None, "function", "fishdrake.x", None, {}, lines)
     assert lines == ["\\|τ\\|/τ_stall + \\|ω\\|/ω₀ ≤ 1, ``a | b`` as written"]
+
+
+PAGES = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+# (The rig file has a `load_cell` section too, so that prefix is not taken for the scenario.)
+_FIELD_SECTIONS = ("hydro", "swim", "servo", "driver", "tail")
+
+
+def _names_on(page):
+    """The backticked names a page cites: ``fishdrake.x.y`` objects, ``tests/...py[::test]``
+    tests and ``section.field`` scenario fields."""
+    spans = re.findall(r"`([^`\n]+)`", page.read_text())
+    objects = {s for s in spans if re.fullmatch(r"fishdrake(\.\w+)+", s)}
+    tests = {s for s in spans if re.fullmatch(r"tests/\w+\.py(::\w+)?", s)}
+    fields = {m.group(0) for s in spans
+              for m in [re.fullmatch(rf"({'|'.join(_FIELD_SECTIONS)})\.\w+", s.split(":")[0].strip())] if m}
+    return objects, tests, fields
+
+
+def _resolves(dotted):
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ImportError:
+            continue
+        try:
+            for part in parts[i:]:
+                obj = getattr(obj, part)
+        except AttributeError:
+            return False
+        return True
+    return False
+
+
+def test_the_model_page_names_what_exists():
+    """Every function, test and scenario field the README and docs/*.md name in backticks
+    exists, so a rename that forgets a page fails here (issue 32: "verify every name")."""
+    from fishdrake.scenario import Scenario, SimulatedTail
+
+    defaults = Scenario()
+    missing = []
+    counted = 0
+    for page in PAGES:
+        objects, tests, fields = _names_on(page)
+        counted += len(objects) + len(tests) + len(fields)
+        missing += [f"{page.name}: {name}" for name in sorted(objects) if not _resolves(name)]
+        for name in sorted(tests):
+            path, _, test = name.partition("::")
+            text = (REPO / path).read_text() if (REPO / path).is_file() else None
+            if text is None or (test and not re.search(rf"^def {test}\(", text, flags=re.M)):
+                missing.append(f"{page.name}: {name}")
+        for name in sorted(fields):
+            section, field = name.split(".")
+            holder = SimulatedTail() if section == "driver" else getattr(defaults, section)
+            if not hasattr(holder, field):
+                missing.append(f"{page.name}: {name}")
+    model_objects, model_tests, _ = _names_on(REPO / "docs" / "model.md")
+    assert len(model_objects) >= 30 and len(model_tests) >= 30, "the model page's table lost its rows"
+    assert counted and missing == []
