@@ -138,3 +138,39 @@ def test_the_model_page_names_what_exists():
     model_objects, model_tests, _ = _names_on(REPO / "docs" / "model.md")
     assert len(model_objects) >= 30 and len(model_tests) >= 30, "the model page's table lost its rows"
     assert counted and missing == []
+
+
+# Pages the README links that other issues' branches write (26: numerics, 28: the study,
+# 30: energy). Their links are held to exist once the pages are merged: delete a name here
+# when its page is in the repository.
+PAGES_WRITTEN_ELSEWHERE = {"docs/numerics.md", "docs/study.md", "docs/energy.md"}
+
+
+def _github_anchor(heading):
+    """GitHub's anchor for a Markdown heading: lower case, punctuation dropped, spaces to '-'."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def _anchors_of(path):
+    text = re.sub(r"```.*?```", "", path.read_text(), flags=re.S)
+    return {_github_anchor(line.lstrip("#")) for line in text.splitlines() if line.startswith("#")}
+
+
+def test_every_relative_link_of_the_docs_lands_on_a_file_and_heading():
+    """Each ``[text](path#anchor)`` of the README and docs/*.md names a file of the repository
+    and, with an anchor, one of its headings."""
+    broken = []
+    for page in PAGES:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if re.match(r"[a-z]+:", target):
+                continue  # an address, not a file of the repository
+            path, _, anchor = target.partition("#")
+            file = (page.parent / path).resolve() if path else page
+            name = file.relative_to(REPO).as_posix() if file.is_relative_to(REPO) else str(file)
+            if not file.exists():
+                if name not in PAGES_WRITTEN_ELSEWHERE:
+                    broken.append(f"{page.name}: {target}")
+            elif anchor and anchor not in _anchors_of(file):
+                broken.append(f"{page.name}: {target} (no such heading)")
+    assert broken == []
