@@ -136,6 +136,8 @@ def _fit_from_text(scenario_text):
 
 @dataclass
 class CalibrationStudy:
+    """The virtual-mass fits of ``fishdrake table``: per species at the scenario's settings, and
+    with ``--study`` per link C_D and per servo derivative unit."""
     fits: dict  # species → fit_virtual_mass() at the scenario's settings
     drag: dict = field(default_factory=dict)  # species → {C_D: m}
     derivative: dict = field(default_factory=dict)  # species → {unit [s]: m}
@@ -307,7 +309,7 @@ def table_text(entries, stamp):
 #                 mean reproduced by construction); hydro.calibration: per_species;
 #   joint_residual_percent: how far the joint fit's simulated mean misses each species'.
 # No single C_m fits all three: the one-joint boxfish drive needs ~17x the whole-tail drives'
-# (README, "One force model"). One entry per model choice the prediction band varies
+# (docs/model.md, "One force model"). One entry per model choice the prediction band varies
 # (thrust form, dh/dt reading, link shells' normal C_D); the lateral reactive force on.
 # Refit after changing any model setting, with one command (rewrites this file):
 #     python -m fishdrake.calibration

@@ -59,6 +59,8 @@ def _allow_plain_tcp(args):
 
 
 def run_sweep_command(args):
+    """``fishdrake sweep``: parses the ``--param`` grid, checks every point as ``simulate`` checks a
+    run, and runs the points on the executor into ``--out`` (resumable). Returns the exit status."""
     from fishdrake.sweep import check_point, grid_scenarios, parse_parameter
 
     if not args.param:
@@ -261,6 +263,8 @@ def _study_links_report(args, results, out, options, partial=False):
 
 
 def run_study_links(args):
+    """``fishdrake study links``: the link-count study under the servos' limits into its output
+    folder (resumable). Returns the exit status."""
     from fishdrake.report import output_folder
 
     names, counts, options = _study_links_options(args)
@@ -292,6 +296,8 @@ def _study_links_into(args, names, counts, options, executor, out):
 
 
 def run_analyze(args):
+    """``fishdrake analyze RUN_FOLDER``: the thesis's semi-empirical analysis (§5.1) of a rig run's
+    folder, printed and written as ``analysis.json`` and ``analysis.png`` beside the run."""
     from fishdrake.analysis import analysis_rows, analyze_run, plot_analysis
     from fishdrake.report import format_key_values
 
@@ -312,7 +318,7 @@ def run_analyze(args):
 
 
 def register(subparsers):
-    """``sweep``, ``study links`` and ``analyze``."""
+    """Adds ``sweep``, ``study links`` and ``analyze`` to the ``fishdrake`` subparsers."""
     _register_sweep(subparsers)
     _register_study(subparsers)
     _register_analyze(subparsers)
