@@ -332,6 +332,10 @@ class TailHydrodynamics(LeafSystem):
         self._codes = None if self._kernels is None else (self._kernels.FORM_CODES[form],
                                                           self._kernels.READING_CODES[reading])
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
+        # Set by ``_wire_tail_hydrodynamics`` once it has connected the one-step histories
+        # inside the diagram: a connection is the diagram's, so no context can lack them and
+        # the hot path skips asking (a standalone system still asks its context).
+        self._history_wired = False
         self._state = self.DeclareVectorInputPort("state", 2 * n)
         self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)
         self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
@@ -417,7 +421,7 @@ class TailHydrodynamics(LeafSystem):
         step earlier (``x`` itself when unconnected) and the factor (0 when unconnected)."""
         x = self._state.Eval(context)
         k = self.velocity_extrapolation
-        if k and self._previous.HasValue(context):
+        if k and (self._history_wired or self._previous.HasValue(context)):
             return x, self._previous.Eval(context), k
         return x, x, 0.0
 
@@ -426,8 +430,8 @@ class TailHydrodynamics(LeafSystem):
                      rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
                      connect_output=True, reading="material", state_port=None, kernel="compiled", lateral_force=True):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
-        torques to the plant; a discrete plant's previous state comes through a
-        ``DiscreteTimeDelay`` of one step. Also adds ``{name}_split``, a C++
+        torques to the plant; a discrete plant's previous state comes through
+        ``previous_step_system``. Also adds ``{name}_split``, a C++
         ``Demultiplexer`` of ``loads`` into the parts of ``layout()``: read the outputs
         through ``split_port(builder, system, part)`` and each step costs one Python call.
         ``state_port``: the joints' (q, v) output (default the plant's whole state)."""
@@ -438,19 +442,19 @@ class TailHydrodynamics(LeafSystem):
 
 def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port=None):
     """Adds ``system`` (a TailHydrodynamics) to the builder, reading the plant's state (and,
-    for a discrete plant, its state one step earlier through a ``DiscreteTimeDelay``), with
+    for a discrete plant, its state one step earlier through ``previous_step_system``), with
     the C++ Demultiplexer ``{name}_split`` of ``loads``; applies its torques to the plant
     when ``connect_output``."""
-    from pydrake.systems.primitives import Demultiplexer, DiscreteTimeDelay
+    from pydrake.systems.primitives import Demultiplexer
 
     builder.AddNamedSystem(name, system)
     state_port = plant.get_state_output_port() if state_port is None else state_port
     builder.Connect(state_port, system.GetInputPort("state"))
     if plant.time_step() > 0:
-        delay = builder.AddNamedSystem(f"{name}_state_previous",
-                                       DiscreteTimeDelay(plant.time_step(), 1, 2 * len(system.link_lengths)))
+        delay = builder.AddNamedSystem(f"{name}_state_previous", previous_step_system(plant, 2 * len(system.link_lengths)))
         builder.Connect(state_port, delay.get_input_port())
         builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
+        system._history_wired = True
     split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(
         [part.stop - part.start for part in system.layout().values()]))
     builder.Connect(system.GetOutputPort("loads"), split.get_input_port())
@@ -555,7 +559,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
             body = self._body.Eval(context)
-            has_previous = self._body_previous.HasValue(context)
+            has_previous = self._history_wired or self._body_previous.HasValue(context)
             out = np.empty(output.size())
             self._kernels.swimming_loads_into(
                 out, self._lengths, x, previous, k, body, self._body_previous.Eval(context) if has_previous else body,
@@ -587,11 +591,9 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
                      surge="net", kernel="compiled", lateral_force=True):
         """As ``TailHydrodynamics.AddToBuilder`` for a discrete plant whose model instance
         ``body_instance`` holds the swimmer's base joint and ``tail_instance`` the tail's
-        joints (the body's state one step earlier comes through a ``DiscreteTimeDelay``).
+        joints (the body's state one step earlier comes through ``previous_step_system``).
         The outputs are not connected to the plant: its applied generalized force is
         ``generalized_force`` on the tail's joints and ``base_force`` on the base joint."""
-        from pydrake.systems.primitives import DiscreteTimeDelay
-
         if not plant.time_step() > 0:
             raise ValueError("SwimmingTailHydrodynamics reads the body's previous step: the plant must be discrete "
                              "(time_step > 0)")
@@ -601,20 +603,37 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         _wire_tail_hydrodynamics(builder, plant, system, name, False, plant.get_state_output_port(tail_instance))
         body = plant.get_state_output_port(body_instance)
         builder.Connect(body, system.GetInputPort("body_state"))
-        delay = builder.AddNamedSystem(f"{name}_body_previous",
-                                       DiscreteTimeDelay(plant.time_step(), 1, 2 * system._nb))
+        delay = builder.AddNamedSystem(f"{name}_body_previous", previous_step_system(plant, 2 * system._nb))
         builder.Connect(body, delay.get_input_port())
         builder.Connect(delay.get_output_port(), system.GetInputPort("body_state_previous"))
         system.body_previous = delay
         return system
 
     def start_body_history(self, root_context, body_state):
-        """Fills the ``body_state_previous`` delay (from ``AddToBuilder``) in ``root_context``
+        """Fills the ``body_state_previous`` history (from ``AddToBuilder``) in ``root_context``
         with the base joint's initial (q, v) ``body_state``: a body started at speed U₀ has
         moved at U₀ before, and a zero history would extrapolate its first step to 1.5·U₀."""
         context = self.body_previous.GetMyMutableContextFromRoot(root_context)
         size = context.get_discrete_state_vector().size()
         context.SetDiscreteState(np.tile(np.asarray(body_state, dtype=float), size // len(body_state)))
+
+
+def previous_step_system(plant, size):
+    """A C++ system whose output, read by the step from t_k, is its input's value at t_k−1:
+    the discrete ``plant``'s state one step back (``size`` entries of it).
+
+    Which system that is depends on how the plant orders its step against the diagram's
+    other discrete updates. With sampled output ports (``has_sampled_output_ports``) the
+    plant's step is taken first and every other update at t_k sees x[k+1], so a one-step
+    ``DiscreteTimeDelay`` hands the next step x[k]; with live ports all updates at t_k see
+    x[k], the delay would hand over x[k−1] (two steps back) and a ``ZeroOrderHold`` at the
+    plant's period is the one-step history (tests/test_servo_pd.py holds the two builds'
+    runs equal)."""
+    from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
+
+    if plant.has_sampled_output_ports():
+        return DiscreteTimeDelay(plant.time_step(), 1, size)
+    return ZeroOrderHold(plant.time_step(), size)
 
 
 def split_port(system, part):

@@ -233,3 +233,29 @@ def swimming_loads_into(out, link_lengths, x, x_previous, extrapolation, body, b
         out[base + 2] = mz + dx * fy - dy * fx + body_z
     for i in range(6):
         out[base + nb + i] = s[i]
+
+
+@njit
+def surge_on_hold_rk3(times_s, thrust_n, x0, u0, surge_mass, drag_factor, out):
+    """The surge-only swim dynamics, ẋ = u, (m_b − X_am)·u̇ = F_cx − ½ρC_D S_A·u|u|, fed a
+    first-order hold through the thrust samples and integrated by Kutta's third-order
+    Runge–Kutta (Drake's ``RungeKutta3Integrator``: c = 0, ½, 1; b = ⅙, ⅔, ⅙), one step per
+    sample interval, so each step sees one linear piece of the hold. Writes (x, u) at every
+    sample time into ``out`` (K, 2). ``swim_dynamics.simulate_swim``'s tethered case: with
+    no lateral force or moment and v = r = ψ = 0 at the start, eq. (22)–(24) stay surge only."""
+    x, u = x0, u0
+    out[0, 0], out[0, 1] = x, u
+    for k in range(times_s.size - 1):
+        h = times_s[k + 1] - times_s[k]
+        f0, f1 = thrust_n[k], thrust_n[k + 1]
+        k1u = (f0 - drag_factor * u * abs(u)) / surge_mass
+        k1x = u
+        u2 = u + 0.5 * h * k1u
+        k2u = (0.5 * (f0 + f1) - drag_factor * u2 * abs(u2)) / surge_mass
+        k2x = u2
+        u3 = u - h * k1u + 2.0 * h * k2u
+        k3u = (f1 - drag_factor * u3 * abs(u3)) / surge_mass
+        k3x = u3
+        x += h * (k1x + 4.0 * k2x + k3x) / 6.0
+        u += h * (k1u + 4.0 * k2u + k3u) / 6.0
+        out[k + 1, 0], out[k + 1, 1] = x, u

@@ -162,7 +162,7 @@ class RunResult:
     summary: RunSummary
 
 
-PATHS = ("auto", "full", "periodic")
+PATHS = ("auto", "full", "periodic", "steady")
 
 
 def window_mean(t, y, start_s, end_s):
@@ -364,6 +364,9 @@ def resample(logs, times_s):
         for name, data in logs.signals.items()})
 
 
+#: Periods the steady path simulates on the orbit after its search, untouched by a kick:
+#: the summary's period (``run``).
+STEADY_SUMMARY_PERIODS = 1
 #: The periodic path checks for periodicity every this many periods (see ``run``).
 PERIODIC_CHECK_FRACTION = 0.5
 #: The periodic path's default tolerance on the state's relative change over a period: the
@@ -404,11 +407,13 @@ def periodic_state_change(checks, lag):
     return worst
 
 
-def periodic_extension(logs, period_s, end_s, times_s):
+def periodic_extension(logs, period_s, end_s, times_s, drifting=None):
     """Every signal of ``logs`` on ``times_s``: the logged samples up to ``end_s``, then
     the last period [end_s − T, end_s] repeated. The repeats fall between the logged
     samples, so each is read off a cubic spline through that period (and a few samples
-    before it): a linear one would bias window means by where the repeats start."""
+    before it): a linear one would bias window means by where the repeats start.
+    ``drifting``: {signal: columns} that advance by the same amount every period (a free
+    swimmer's x on its orbit): each repeat adds that period's change once more."""
     from scipy.interpolate import CubicSpline
 
     t = logs.time_s
@@ -416,14 +421,24 @@ def periodic_extension(logs, period_s, end_s, times_s):
     later = times_s > end_s
     phase_t = end_s - period_s + np.mod(times_s[later] - end_s, period_s)
     recent = t >= end_s - period_s - 4 * np.median(np.diff(t))
-    signals = {}
-    for name, data in logs.signals.items():
-        out = np.empty((times_s.size, data.shape[1]))
-        for j in range(data.shape[1]):
-            out[~later, j] = np.interp(times_s[~later], t, data[:, j])
-        out[later] = CubicSpline(t[recent], data[recent], axis=0)(phase_t)
-        signals[name] = out
-    return RunLogs(times_s, signals)
+    # Every signal's columns side by side: one spline for all (each column its own, as apart).
+    names = list(logs.signals)
+    widths = [logs.signals[name].shape[1] for name in names]
+    table = np.concatenate([logs.signals[name] for name in names], axis=1)
+    out = np.empty((times_s.size, table.shape[1]))
+    for j in range(table.shape[1]):
+        out[~later, j] = np.interp(times_s[~later], t, table[:, j])
+    out[later] = CubicSpline(t[recent], table[recent], axis=0)(phase_t)
+    bounds = np.cumsum([0] + widths)
+    repeats = np.rint((times_s[later] - phase_t) / period_s)
+    for name, columns in (drifting or {}).items():
+        if name not in logs.signals:
+            continue
+        for c in np.atleast_1d(columns):
+            column = bounds[names.index(name)] + int(c)
+            change = np.interp(end_s, t, table[:, column]) - np.interp(end_s - period_s, t, table[:, column])
+            out[later, column] += repeats * change
+    return RunLogs(times_s, {name: out[:, bounds[i]:bounds[i + 1]].copy() for i, name in enumerate(names)})
 
 
 def _log_grid(scenario):
@@ -451,9 +466,19 @@ def commensurate_scenario(scenario):
 
 
 def choose_path(scenario, path="auto"):
-    """"periodic" for a simulated tethered tail with a drive of one period, else "full"."""
+    """"periodic" for a simulated tethered tail with a drive of one period, else "full";
+    "steady" only where asked, for a simulated surge-only free swimmer with a drive of one
+    period (``steady_state.check_settle_scenario``)."""
     if path not in PATHS:
         raise ValueError(f"path = {path!r} is not allowed; choose one of {', '.join(PATHS)}")
+    if path == "steady":
+        from fishdrake.steady_state import check_settle_scenario
+
+        try:
+            check_settle_scenario(scenario)
+        except ValueError as error:
+            raise ValueError(f"run(path='steady'): {error}") from None
+        return path
     periodic_ok = (not swim_runs_in_loop(scenario)) and np.size(np.unique(
         np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))) == 1
     if path == "periodic" and not periodic_ok:
@@ -560,7 +585,15 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     in full and says so. Tethered, nothing feeds back into the tail, so
     the rest of the run repeats that period exactly: the logs are extended periodically
     and the swim dynamics integrated over the whole duration from them. The summary says
-    which path ran (``path``, ``tail_simulated_s``). Free coupling always runs in full."""
+    which path ran (``path``, ``tail_simulated_s``). "auto" runs free coupling in full.
+    "steady" (asked for, a simulated surge-only free swimmer: ``steady_state``) finds the
+    swimmer's periodic orbit instead of waiting for it: the ramp, ``steady_state.SETTLE_PERIODS``
+    periods, the secant trials of ``steady_state.find_orbit`` (the body's speed set to each
+    guess at a period boundary) and ``STEADY_SUMMARY_PERIODS`` untouched period on the
+    orbit, which is repeated to ``duration_s`` (the body's x advancing by its displacement
+    each period) as the periodic path repeats its last period; a search that runs past
+    ``duration_s`` reports to where it ended (a note says so). The summary's speed is then
+    the settled one (``speed_basis``; ``settled_speed_m_s`` and its residual beside it)."""
     check_run_arguments(scenario, realtime_rate, chunk_s, path, periodic_tolerance, min_periods, window_periods,
                         max_joint_speed_rad_s)
     options = dict(meshcat=meshcat, progress=progress, realtime_rate=realtime_rate, chunk_s=chunk_s, path=path,
@@ -607,8 +640,18 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
     path = choose_path(scenario, path)
     if (meshcat is not None or realtime_rate) and path == "periodic":
         path = "full"  # a live view wants every second of the motion
+    if (meshcat is not None or realtime_rate) and path == "steady":
+        raise ValueError("run(path='steady') sets the body's speed between its trials: a live view (meshcat, "
+                         "realtime_rate) needs path='full'")
     period = desired_trajectory(scenario).period_s
-    swim = MakeSwimDiagram(scenario, meshcat=meshcat)
+    steady = None
+    if path == "steady":
+        from fishdrake.steady_state import find_orbit, search_end_s
+
+        end_s = max(search_end_s(scenario, extra_periods=STEADY_SUMMARY_PERIODS), scenario.duration_s + period)
+        swim = MakeSwimDiagram(scenario, meshcat=meshcat, end_s=end_s)
+    else:
+        swim = MakeSwimDiagram(scenario, meshcat=meshcat)
     bar = None
     try:
         simulator = Simulator(swim.diagram)
@@ -641,6 +684,23 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
                 fine = logs
                 logs = resample(logs, grid)
             tail_end = scenario.duration_s
+        elif path == "steady":
+            # The secant search on the surge speed, then one untouched period on the orbit:
+            # the summary's, repeated to the end (x advancing by the orbit's displacement).
+            steady = find_orbit(swim, simulator, extra_periods=STEADY_SUMMARY_PERIODS,
+                                advance=lambda t: _advance_keeping_logs_on_interrupt(simulator, swim, t))
+            logs = _collect(swim, context)
+            tail_end = float(logs.time_s[-1])
+            fine = logs
+            if tail_end > scenario.duration_s + 1e-9:  # the search ran past the asked duration
+                notes.append(f"the steady path simulated {tail_end:.2f} s to find the orbit, beyond duration_s = "
+                             f"{scenario.duration_s:g} s: the run reports to {tail_end:.2f} s")
+                scenario = dataclasses.replace(scenario, duration_s=tail_end)
+                grid = _log_grid(scenario)
+            logs = periodic_extension(logs, period, tail_end, grid, drifting={"swim_state": [0]})
+            notes.append(f"steady path: the body's speed was set to the secant's guesses at "
+                         f"{', '.join(f'{t:.2f}' for t in steady.kick_times_s)} s ({steady.iterations} trials); "
+                         f"the orbit's period from {tail_end - period:.2f} s repeated to the end")
         else:
             # Checked every half period, on whole plant steps: the state now against the
             # state one period earlier (the step is a whole fraction of the period). No log
@@ -688,6 +748,8 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
             bar.close()
         if path == "periodic":
             settled_text = "yes" if settled else "no"
+        elif path == "steady":
+            settled_text = "yes" if steady.converged else "no"
         torque_peak = servo_torque_peak(swim, context)
     finally:
         if bar is not None:
@@ -695,7 +757,7 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
         swim.close()
     summary = summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end)
     if fine is not None:
-        _means_from_every_step(summary, scenario, fine, period, settled_text == "yes", tail_end)
+        _means_from_every_step(summary, scenario, fine, period, settled_text == "yes" or path == "steady", tail_end)
     if isinstance(scenario.driver, SimulatedTail):
         summary.time_step_s = scenario.driver.time_step_s
     summary.periodic_settled = settled_text
@@ -703,6 +765,13 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
     summary.speed_basis = (f"the period mean at t = {scenario.duration_s:g} s from rest, not the settled speed"
                            if scenario.coupling == "free" else
                            f"the swim dynamics at t = {scenario.duration_s:g} s from rest, fed the load cell")
+    if steady is not None:
+        summary.speed_basis = ("the settled speed: the period mean on the swimmer's periodic orbit, found by the "
+                               "steady path (steady_state.find_orbit)")
+        summary.settled_speed_m_s, summary.settled_speed_residual_percent = steady.speed_m_s, steady.residual_percent
+        if not steady.converged:
+            notes.append(f"the steady path did not converge in {steady.iterations} trials: the estimated distance to "
+                         f"the orbit is {steady.residual_percent:.3g} % of the speed")
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
     try:
         check_run_outcome(summary, logs)

@@ -299,7 +299,20 @@ def add_swimmer(plant, swim_params, lateral_dynamics):
     return swimmer, weld
 
 
-def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
+def plant_ports_sampled(lean, idle_controller):
+    """Whether the station's plant samples its output ports (``MultibodyPlantConfig``'s
+    ``use_sampled_output_ports``). Sampled, the plant stores its reaction forces, contact
+    results and accelerations at every step for its output ports, and its step is taken
+    before the diagram's other updates at t_k, which then see x[k+1] (what ``ServoPid``'s
+    integral tick and ``RigLoadCell`` are written for). Live, nothing is stored and the
+    ports compute on demand: a lean station (``outputs="dynamics"``) with no ``ServoPid``
+    in the loop reads only the plant's state, so it runs live (the tethered trevally's
+    step 103 → 61 µs, the same figures: ``forces.previous_step_system`` keeps the loads'
+    one-step history the same under either ordering)."""
+    return not (lean and idle_controller)
+
+
+def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sampled_ports=None):
     """The simulated tail station (see the module docstring). Returns (diagram, parts).
 
     ``outputs``: "all" (the default) builds every system behind the station contract's
@@ -317,6 +330,10 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
     every step's |τ| and redoes a run that reached the clamp with "sap") or "sap" (the
     solver's clamped PD actuators). ``parts.servo_pd`` says which was built.
 
+    ``sampled_ports``: whether the plant samples its output ports; default
+    ``plant_ports_sampled`` (live only in a lean station with no ``ServoPid``, where the
+    two give the same run and live is cheaper).
+
     Exported ports: the station contract of ``fishdrake.ports`` plus simulation-only
     ``sim.*`` outputs: ``sim.state`` (plant state), ``sim.lighthill_thrust`` (T [N]),
     ``sim.tip_state`` (x, y, ẋ, ẏ of the tip), ``sim.drag`` ((f_x, f_y, τ_z) per
@@ -332,11 +349,15 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
                          f"{type(scenario.driver).__name__}")
     design = tail_design_from(scenario)
     n = design.num_links
+    dynamixel = scenario.servo.controller == "dynamixel"
+    lean = outputs == "dynamics"
+    controller = servo_pid_from(scenario) if dynamixel else None
+    idle_controller = dynamixel and lean and not controller.needs_control_port()
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap",
-                             use_sampled_output_ports=True),  # what ServoPid's integral tick assumes
-        builder)
+                             use_sampled_output_ports=plant_ports_sampled(lean, idle_controller) if sampled_ports is None
+                             else bool(sampled_ports)), builder)
     plant.set_name("plant")
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
     free = scenario.coupling == "free"
@@ -345,12 +366,10 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
     else:  # the tail on the rig
         swimmer, weld = None, plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
-    dynamixel = scenario.servo.controller == "dynamixel"
     scheme = scenario.driver.servo_scheme
     explicit_damping = np.zeros(n)
     formulation = servo_pd_formulation(scenario, servo_pd)
     if dynamixel:
-        controller = servo_pid_from(scenario)
         explicit_damping = set_plant_pd_gains(plant, controller, scheme, formulation or "sap")
     plant.Finalize()
     parts = TailStationParts(plant=plant, swimmer=swimmer, servo_pd=formulation)
@@ -368,8 +387,6 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all"):
         builder, command.get_output_port(), tail_state, n, scenario.driver.time_step_s, scheme,
         scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None)
 
-    lean = outputs == "dynamics"
-    idle_controller = dynamixel and lean and not controller.needs_control_port()
     if idle_controller:  # the plant runs P and D, no I term, nothing reads the PWM or current live
         if damping:
             builder.Connect(plant_desired, plant.get_actuation_input_port(model))

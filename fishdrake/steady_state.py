@@ -51,6 +51,7 @@ class SettledSpeed:
     wall_time_s: float
     time_step_s: float
     history: list = field(default_factory=list)  # (U, P(U)) of every trial [m/s]
+    kick_times_s: list = field(default_factory=list)  # when the body's speed was set to a guess [s]
 
 
 def check_settle_scenario(scenario):
@@ -67,34 +68,69 @@ def check_settle_scenario(scenario):
         raise ValueError("settle_free_speed needs a drive of one frequency (a periodic orbit)")
 
 
-def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS):
-    """The free swimmer's settled speed (``SettledSpeed``; see the module docstring):
-    the ramp and ``settle_periods`` periods from rest, then one period per secant trial
-    until the estimated distance to the fixed point is under ``tolerance`` of the speed,
-    at most ``max_iterations`` trials (``converged`` says whether it got there)."""
-    from fishdrake.simulate import commensurate_scenario, simulator_config
-
-    if not (np.isfinite(tolerance) and tolerance > 0):
+def check_settle_arguments(tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS):
+    """Refuses a tolerance, trial count or settling span the search cannot use, naming it."""
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float, np.integer, np.floating)) or \
+            not (np.isfinite(tolerance) and tolerance > 0):
         raise ValueError(f"tolerance = {tolerance!r} must be a fraction of the speed > 0")
     if int(max_iterations) != max_iterations or max_iterations < 2:
         raise ValueError(f"max_iterations = {max_iterations!r} must be a whole number ≥ 2")
     if int(settle_periods) != settle_periods or settle_periods < 1:
         raise ValueError(f"settle_periods = {settle_periods!r} must be a whole number ≥ 1")
-    scenario = commensurate_scenario(scenario)
-    check_settle_scenario(scenario)
-    start = time.perf_counter()
+
+
+def search_end_s(scenario, max_iterations=20, settle_periods=SETTLE_PERIODS, extra_periods=0):
+    """The latest time [s] the search (``find_orbit``) can reach: what the diagram's drive
+    must cover (``MakeSwimDiagram(end_s=…)``). ``scenario`` with its commensurate step."""
     period = desired_trajectory(scenario).period_s
     h = scenario.driver.time_step_s
     per_period = int(round(period / h))
     first = int(np.ceil(scenario.ramp_s / h - 1e-9)) + settle_periods * per_period
-    end_s = (first + (max_iterations + 2) * per_period) * h
-    swim = MakeSwimDiagram(scenario, end_s=end_s)
+    return (first + (max_iterations + 2 + extra_periods) * per_period) * h
+
+
+def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS):
+    """The free swimmer's settled speed (``SettledSpeed``; see the module docstring):
+    the ramp and ``settle_periods`` periods from rest, then one period per secant trial
+    until the estimated distance to the fixed point is under ``tolerance`` of the speed,
+    at most ``max_iterations`` trials (``converged`` says whether it got there).
+    ``simulate.run(path="steady")`` runs the same search and summarises the orbit."""
+    from fishdrake.simulate import commensurate_scenario, simulator_config
+
+    check_settle_arguments(tolerance, max_iterations, settle_periods)
+    scenario = commensurate_scenario(scenario)
+    check_settle_scenario(scenario)
+    start = time.perf_counter()
+    swim = MakeSwimDiagram(scenario, end_s=search_end_s(scenario, max_iterations, settle_periods))
+    try:
+        simulator = Simulator(swim.diagram)
+        swim.set_initial_state(simulator.get_mutable_context())
+        ApplySimulatorConfig(simulator_config(scenario), simulator)
+        simulator.Initialize()
+        settled = find_orbit(swim, simulator, tolerance, max_iterations, settle_periods)
+    finally:
+        swim.close()
+    settled.wall_time_s = time.perf_counter() - start
+    return settled
+
+
+def find_orbit(swim, simulator, tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS,
+               extra_periods=0, advance=None):
+    """The secant search of ``settle_free_speed`` on a built free swim diagram ``swim``
+    (``MakeSwimDiagram`` of a commensurate scenario, its drive to at least ``search_end_s``)
+    whose ``simulator`` is initialized at t = 0; leaves the simulator at the end of the
+    last trial, or ``extra_periods`` whole periods after it simulated with no kick.
+    ``advance(t)``: how to advance the simulator (default ``simulator.AdvanceTo``).
+    Returns ``SettledSpeed`` (``wall_time_s`` of the search alone)."""
+    start = time.perf_counter()
+    scenario = swim.scenario
+    advance = simulator.AdvanceTo if advance is None else advance
+    period = desired_trajectory(scenario).period_s
+    h = scenario.driver.time_step_s
+    per_period = int(round(period / h))
+    first = int(np.ceil(scenario.ramp_s / h - 1e-9)) + settle_periods * per_period
     parts = swim.station_parts
     plant, swimmer = parts.plant, parts.swimmer
-    simulator = Simulator(swim.diagram)
-    swim.set_initial_state(simulator.get_mutable_context())
-    ApplySimulatorConfig(simulator_config(scenario), simulator)
-    simulator.Initialize()
     root = simulator.get_mutable_context()
     plant_context = plant.GetMyMutableContextFromRoot(root)
 
@@ -107,12 +143,12 @@ def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, se
             plant.SetVelocities(plant_context, swimmer, [speed])
             parts.hydrodynamics.start_body_history(root, plant.GetPositionsAndVelocities(plant_context, swimmer))
         x0, u0 = body()
-        simulator.AdvanceTo((k + per_period) * h)
+        advance((k + per_period) * h)
         x1, u1 = body()
         return u0, u1, (x1 - x0) / (per_period * h)
 
     k = first
-    simulator.AdvanceTo(k * h)
+    advance(k * h)
     history = []
     u, p, mean = one_period(k)  # the natural period: no kick
     k += per_period
@@ -120,7 +156,9 @@ def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, se
     # The first guess: P's slope is λ = exp(−T/τ) ≈ 0.9, so U* ≈ U + g/(1 − λ); the secant corrects it.
     guess = p + 10.0 * (p - u)
     residual, converged = np.inf, False
+    kicks = []
     for _ in range(max_iterations - 1):
+        kicks.append(k * h)
         u, p, mean = one_period(k, guess)
         k += per_period
         history.append((u, p))
@@ -135,6 +173,9 @@ def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, se
             break
         guess = u_b - g_b / slope
     speed_at_boundary = history[-1][0]
+    for _ in range(int(extra_periods)):  # on the orbit, untouched: the period a summary reads
+        _, _, mean = one_period(k)
+        k += per_period
     return SettledSpeed(mean, speed_at_boundary, float(residual),
                         float(100 * residual / abs(speed_at_boundary)) if speed_at_boundary else float("nan"),
-                        converged, k * h / period, len(history), time.perf_counter() - start, h, history)
+                        converged, k * h / period, len(history), time.perf_counter() - start, h, history, kicks)

@@ -159,3 +159,33 @@ def test_a_simulated_run_builds_only_what_its_dynamics_need(text, controller):
         assert station.HasOutputPort(port), port
     with pytest.raises(ValueError, match=r"outputs = 'some' is not allowed; choose one of all, dynamics"):
         MakeTailStation(scenario, outputs="some")
+
+
+@pytest.mark.parametrize("name", ["trevally", "trevally_free"])
+def test_a_lean_station_with_live_plant_ports_runs_the_sampled_stations_motion(name):
+    """A lean station with no ServoPid runs its plant with live output ports (nothing is
+    stored per step); its loads' one-step history is then a ZeroOrderHold, not a
+    DiscreteTimeDelay (``forces.previous_step_system``), and every step's plant state and
+    loads equal the sampled build's within 1e-12 over 2 s: the same motion, cheaper."""
+    from fishdrake.station import SwimDiagram
+
+    scenario = commensurate_scenario(load_scenario(scenario_name=name, scenario_text="{duration_s: 2}"))
+    h = scenario.driver.time_step_s
+    logs = {}
+    for sampled in (True, False):
+        builder = DiagramBuilder()
+        station, parts = MakeTailStation(scenario, outputs="dynamics", sampled_ports=sampled)
+        assert parts.plant.has_sampled_output_ports() == sampled
+        builder.AddSystem(station)
+        source = builder.AddSystem(TrajectorySource(drive_trajectory(scenario, command_lead_s(scenario))))
+        builder.Connect(source.get_output_port(), station.GetInputPort(ports.POSITION))
+        loggers = [LogVectorOutput(station.GetOutputPort(port), builder, h) for port in ("sim.state", "sim.hydrodynamics")]
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        SwimDiagram(diagram, station, parts, source, None, {}, scenario).set_initial_state(simulator.get_mutable_context())
+        simulator.AdvanceTo(scenario.duration_s)
+        logs[sampled] = [logger.FindLog(simulator.get_context()).data() for logger in loggers]
+    for live, sampled in zip(logs[False], logs[True]):
+        assert live.shape == sampled.shape and live.shape[1] > 1.9 / h
+        assert np.max(np.abs(sampled)) > 0.1  # the tail moved
+        np.testing.assert_allclose(live, sampled, rtol=0, atol=1e-12)

@@ -66,3 +66,49 @@ def test_the_steady_path_refuses_what_it_cannot_settle():
                                         scenario_text="{duration_s: 20, swim: {lateral_dynamics: true}}"))
     with pytest.raises(ValueError, match=r"tolerance = 0 must be"):
         settle_free_speed(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), tolerance=0)
+
+
+def test_run_on_the_steady_path_summarises_the_orbit_a_long_run_from_rest_reaches():
+    """``run(path="steady")``: the secant search, one untouched period on the orbit, that
+    period repeated to the end (x advancing by its displacement). Its summary is the one a
+    120 s run from rest ends with (settled there to 3e-7 % per period): speed and mean
+    thrust within 1e-4 of themselves, peaks and tip excursion within 1e-4 of the load's
+    swing and of the excursion, from under 12 periods simulated against 90; it says it is
+    the settled speed, with the search's residual, and that the speed no longer changes."""
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 30}")
+    steady = run(scenario, path="steady")
+    summary = steady.summary
+    long = run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 120}")).summary
+    period = (long.window_s[1] - long.window_s[0]) / long.window_periods
+    assert abs(long.speed_change_percent) < 1e-4
+    assert summary.path == "steady" and summary.periodic_settled == "yes"
+    assert summary.tail_simulated_s < 12 * period and summary.duration_s == 30
+    assert summary.steady_speed_m_s == pytest.approx(long.steady_speed_m_s, rel=1e-4)
+    assert summary.settled_speed_m_s == pytest.approx(long.steady_speed_m_s, rel=1e-4)
+    assert summary.settled_speed_residual_percent < 0.01
+    assert summary.mean_thrust_n == pytest.approx(long.mean_thrust_n, rel=1e-4)
+    swing = long.max_thrust_n - long.min_thrust_n
+    for name in ("max_thrust_n", "min_thrust_n"):
+        assert abs(getattr(summary, name) - getattr(long, name)) <= 1e-4 * swing, name
+    assert summary.tip_excursion_m == pytest.approx(long.tip_excursion_m, rel=1e-4)
+    assert abs(summary.speed_change_percent) < 1e-3 and abs(summary.speed_drift_m_s) < 1e-6
+    assert "settled speed" in summary.speed_basis and "from rest" not in summary.speed_basis
+    assert any("steady path" in note for note in summary.notes)
+    # The swimmer's x keeps advancing through the repeated periods at the settled speed.
+    x, t = steady.logs["swim_state"][:, 0], steady.logs.time_s
+    late = t >= summary.tail_simulated_s
+    assert np.all(np.diff(x[late]) > 0)
+    assert (x[-1] - x[late][0]) / (t[-1] - t[late][0]) == pytest.approx(summary.settled_speed_m_s, rel=2e-3)
+
+
+def test_the_steady_path_refuses_what_it_cannot_run():
+    with pytest.raises(ValueError, match=r"run\(path='steady'\): settle_free_speed needs a simulated free swimmer"):
+        run(load_scenario(scenario_name="trevally", scenario_text="{duration_s: 20}"), path="steady")
+    with pytest.raises(ValueError, match=r"run\(path='steady'\).*surge-only swimmer"):
+        run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20, swim: {lateral_dynamics: true}}"),
+            path="steady")
+    with pytest.raises(ValueError, match=r"a live view .* needs path='full'"):
+        run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), path="steady",
+            realtime_rate=1.0)
+    with pytest.raises(ValueError, match=r"run\(path='sometimes'\): choose one of auto, full, periodic, steady"):
+        run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), path="sometimes")

@@ -254,3 +254,26 @@ def test_periodic_surge_is_the_swim_integrators_periodic_state_and_its_mean_fall
     assert u.mean() < 0.96 * U
     assert periodic_surge(np.full(k, 0.2), period, params).mean() == pytest.approx(float(steady_speed(0.2, params)),
                                                                                     rel=1e-9)
+
+
+def test_simulate_swims_compiled_surge_path_is_drakes_rk3(monkeypatch):
+    """The tethered case (no sway, yaw or heading; the state asked at the thrust's samples)
+    runs compiled (``loads_kernel.surge_on_hold_rk3``): the same Kutta RK3 on the same
+    first-order hold as Drake's ``runge_kutta3`` simulator, so the two agree to rounding
+    (1e-13 of the state) under a swinging thrust, from rest and from a moving start."""
+    import fishdrake.swim_dynamics as swim_dynamics
+
+    params = SwimParams()
+    times = np.arange(0.0, 10.0 + 1e-9, 0.01)
+    thrust = 0.03 * (1.0 + np.cos(2 * np.pi * 1.2 * times)) * np.minimum(times, 1.0)
+    for initial in ([0, 0, 0, 0, 0, 0], [0.1, 0, 0, 0.2, 0, 0]):
+        assert swim_dynamics._surge_only_on_samples(times, np.asarray(initial, float), times, 0.01)
+        compiled = swim_dynamics.simulate_swim(params, times, thrust, initial, times)
+        with monkeypatch.context() as patch:
+            patch.setattr(swim_dynamics, "_surge_only_on_samples", lambda *args: False)
+            drake = swim_dynamics.simulate_swim(params, times, thrust, initial, times)
+        assert np.ptp(drake[:, 3]) > 0.05  # the body sped up (or slowed) by centimetres per second
+        np.testing.assert_allclose(compiled, drake, rtol=0, atol=1e-13 * np.abs(drake).max())
+    # A sway, yaw or heading at the start, or other sample times, take Drake's simulator.
+    assert not swim_dynamics._surge_only_on_samples(times, np.array([0, 0, 0.1, 0.2, 0, 0.0]), times, 0.01)
+    assert not swim_dynamics._surge_only_on_samples(times, np.zeros(6), times[::2], 0.01)
