@@ -7,7 +7,8 @@ is not a dependency), the same chain in MuJoCo with its ellipsoid fluid model.
 * bare: the trevally's MultibodyPlant tail with the servos' P and D as the station runs
   them (``driver.servo_pd``: implicit joint damping plus the C++ feed-forward by default;
   SAP's PD actuators beside it), fed by the same C++ drive source and desired-state path
-  as the station, nothing else (no water, no load cell, no loggers).
+  as the station, nothing else (no water, no load cell, no loggers); its output ports
+  live as the lean station's (``station.plant_ports_sampled``).
 * empty Python force: bare plus one Python LeafSystem that reads the state and applies
   zero torques — what any load written in Python costs at the least.
 * full: ``MakeSwimDiagram`` of the shipped trevally scenario (tethered), simulated for
@@ -46,7 +47,8 @@ trevally_free scenario end to end), mujoco_free_rt (real-time factors; null when
 full_over_bare_cost, full_python_loads_over_bare_cost, free_python_loads_rt, thrust_error_percent,
 speed_error_percent, and (issue 26) mujoco_converged_step_s, mujoco_converged_rt, mujoco_free_converged_step_s,
 mujoco_free_settle_wall_s, free_steady_wall_s, bare_us_per_step, full_us_per_step, periodic_wall_s,
-free_wall_s (null where MuJoCo is absent or did not converge). The bare plant runs the scenario's
+free_wall_s (null where MuJoCo is absent or did not converge), steady_run_wall_s (``run(path="steady")`` of
+trevally_free end to end: the search, the orbit's period, the summary). The bare plant runs the scenario's
 ``driver.servo_pd`` (the damping formulation by default); SAP's PD actuators are timed beside it.
 """
 
@@ -66,8 +68,8 @@ from fishdrake.scenario import load_scenario
 from fishdrake.simulate import run, simulator_config
 from fishdrake.controllers import AddServoDesiredState
 from fishdrake.simulate import commensurate_scenario
-from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, drive_trajectory, servo_pid_from,
-                               servo_feedforward_gains, set_plant_pd_gains, tail_design_from)
+from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, drive_trajectory, plant_ports_sampled,
+                               servo_pid_from, servo_feedforward_gains, set_plant_pd_gains, tail_design_from)
 from fishdrake.kinematics import fit_first_harmonic
 from fishdrake.steady_state import SPEED_TOLERANCE, settle_free_speed
 from fishdrake.tail_design import TAIL_LENGTH_M
@@ -93,7 +95,9 @@ def bare_diagram(scenario, empty_python_force=False, servo_pd=None):
     dt = scenario.driver.time_step_s
     formulation = scenario.driver.servo_pd if servo_pd is None else servo_pd
     builder = DiagramBuilder()
-    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=dt, discrete_contact_approximation="sap"), builder)
+    # Its ports as the lean station's: live where no ServoPid is in the loop (station.plant_ports_sampled).
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=dt, discrete_contact_approximation="sap",
+                                                      use_sampled_output_ports=plant_ports_sampled(True, True)), builder)
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(tail_design_from(scenario)), "urdf")
     plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0, 0, 0])
@@ -401,6 +405,7 @@ def main():
     timers["mujoco_converged"] = lambda: None if step_m is None else mujoco_wall(scenario, args.duration, step_m)
     timers["free"] = lambda: free_run_wall(free_scenario, results)
     timers["free_steady"] = lambda: free_steady_wall(free_scenario, results)
+    timers["run_steady"] = lambda: run_wall(free_scenario, "steady", results)
     timers["mujoco_free"] = lambda: mujoco_free_wall(free_scenario, args.duration)
     python_scenario, python_free = (dataclasses.replace(s, hydro=dataclasses.replace(s.hydro, loads_kernel="python"))
                                     for s in (scenario, free_scenario))
@@ -446,6 +451,9 @@ def main():
     print(f"free steady path (settled) : {wall['free_steady']:.3f} s wall, {steady.speed_m_s * 100:.3f} cm/s, residual "
           f"{steady.residual_percent:.4f} %, {steady.periods_simulated:.2f} periods simulated ({steady.iterations} "
           "trials)")
+    run_steady = results["steady"]
+    print(f"run(path='steady')         : {wall['run_steady']:.3f} s wall end to end, {run_steady.steady_speed_m_s * 100:.3f} "
+          f"cm/s ({run_steady.tail_simulated_s:.2f} s simulated of {run_steady.duration_s:g} s; the orbit repeated)")
     if wall["mujoco_free"] is not None:
         print(f"free from rest / mujoco free 1 ms: {wall['free'] / wall['mujoco_free']:.2f}")
     print("mujoco free until settled  : " + ("not run" if settle is None else
@@ -496,7 +504,8 @@ def main():
                       "free_steady_wall_s": round(wall["free_steady"], 3),
                       "bare_us_per_step": round(bare_wall / steps * 1e6, 1),
                       "full_us_per_step": round(full_wall / steps * 1e6, 1),
-                      "periodic_wall_s": round(wall["run_periodic"], 3), "free_wall_s": round(wall["free"], 3)}))
+                      "periodic_wall_s": round(wall["run_periodic"], 3), "free_wall_s": round(wall["free"], 3),
+                      "steady_run_wall_s": round(wall["run_steady"], 3)}))
 
 
 if __name__ == "__main__":
