@@ -30,9 +30,18 @@ from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 from fishdrake.scenario import SimulatedTail
 from fishdrake.station import MakeSwimDiagram, desired_trajectory
 
-#: Periods simulated after the ramp before the first trial: the tail's orbit settles in
-#: about 1.5 periods (the tethered state repeats to 7e-7 by then).
-SETTLE_PERIODS = 2
+#: Periods simulated after the ramp before the first trial. The tail's orbit settles in
+#: about 1.5 periods (the tethered state repeats to 7e-7 by then), but the first trial need
+#: not be on it: the secant's later trials are. Measured against 150 s runs from rest
+#: (trevally_free; ×1.3 amplitude; 0.5 Hz; the per-species fit), 1 period reached the same
+#: settled speeds as 2 (within 0.0042 % of the long runs against 0.0046 %) a period sooner.
+SETTLE_PERIODS = 1
+#: The first kicked guess is U* ≈ P(U) + c·(P(U) − U) after the natural period, c = 1/(1 − λ)
+#: for a map of slope λ. Near rest the drag is small and λ is near 1, near U* it is
+#: exp(−T/τ); the c that lands on U* measured (c = (U* − P)/(P − U), December 2026): 3.6 for
+#: trevally_free, 2.3 at amplitude ×1.3, 3.6 at 0.5 Hz, 5.9 at the per-species fit. The
+#: secant corrects any c; one near these saves the overshoot of the old c = 10 (a trial).
+FIRST_STEP_GAIN = 4.0
 #: The default stop: the estimated distance to the fixed point under this fraction of U.
 SPEED_TOLERANCE = 1e-4
 
@@ -115,14 +124,16 @@ def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, se
 
 
 def find_orbit(swim, simulator, tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS,
-               extra_periods=0, advance=None):
+               extra_periods=0, advance=None, first_step_gain=None):
     """The secant search of ``settle_free_speed`` on a built free swim diagram ``swim``
     (``MakeSwimDiagram`` of a commensurate scenario, its drive to at least ``search_end_s``)
     whose ``simulator`` is initialized at t = 0; leaves the simulator at the end of the
     last trial, or ``extra_periods`` whole periods after it simulated with no kick.
     ``advance(t)``: how to advance the simulator (default ``simulator.AdvanceTo``).
+    ``first_step_gain``: c of the first guess (default ``FIRST_STEP_GAIN``).
     Returns ``SettledSpeed`` (``wall_time_s`` of the search alone)."""
     start = time.perf_counter()
+    first_step_gain = FIRST_STEP_GAIN if first_step_gain is None else float(first_step_gain)
     scenario = swim.scenario
     advance = simulator.AdvanceTo if advance is None else advance
     period = desired_trajectory(scenario).period_s
@@ -153,8 +164,8 @@ def find_orbit(swim, simulator, tolerance=SPEED_TOLERANCE, max_iterations=20, se
     u, p, mean = one_period(k)  # the natural period: no kick
     k += per_period
     history.append((u, p))
-    # The first guess: P's slope is λ = exp(−T/τ) ≈ 0.9, so U* ≈ U + g/(1 − λ); the secant corrects it.
-    guess = p + 10.0 * (p - u)
+    # The first guess: U* ≈ P(U) + c·g, the secant corrects it (see FIRST_STEP_GAIN).
+    guess = p + first_step_gain * (p - u)
     residual, converged = np.inf, False
     kicks = []
     for _ in range(max_iterations - 1):
