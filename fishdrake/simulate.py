@@ -591,8 +591,9 @@ def run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, 
     periods, the secant trials of ``steady_state.find_orbit`` (the body's speed set to each
     guess at a period boundary) and ``STEADY_SUMMARY_PERIODS`` untouched period on the
     orbit, which is repeated to ``duration_s`` (the body's x advancing by its displacement
-    each period) as the periodic path repeats its last period; a search that runs past
-    ``duration_s`` reports to where it ended (a note says so). The summary's speed is then
+    each period) as the periodic path repeats its last period; where ``duration_s`` would
+    put the summary's window over the search's trials, the run reports to the end of a
+    window on the orbit instead (a note says so). The summary's speed is then
     the settled one (``speed_basis``; ``settled_speed_m_s`` and its residual beside it)."""
     check_run_arguments(scenario, realtime_rate, chunk_s, path, periodic_tolerance, min_periods, window_periods,
                         max_joint_speed_rad_s)
@@ -692,10 +693,14 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
             logs = _collect(swim, context)
             tail_end = float(logs.time_s[-1])
             fine = logs
-            if tail_end > scenario.duration_s + 1e-9:  # the search ran past the asked duration
-                notes.append(f"the steady path simulated {tail_end:.2f} s to find the orbit, beyond duration_s = "
-                             f"{scenario.duration_s:g} s: the run reports to {tail_end:.2f} s")
-                scenario = dataclasses.replace(scenario, duration_s=tail_end)
+            # The summary's window must lie on the orbit: at least its last simulated period
+            # and the repeats after it, never the search's kicked trials.
+            needed = tail_end + (ANALYSIS_PERIODS - STEADY_SUMMARY_PERIODS) * period
+            if needed > scenario.duration_s + 1e-9:
+                notes.append(f"the steady path simulated {tail_end:.2f} s to find the orbit; its {ANALYSIS_PERIODS}-"
+                             f"period window on the orbit ends at {needed:.2f} s, beyond duration_s = "
+                             f"{scenario.duration_s:g} s: the run reports to {needed:.2f} s")
+                scenario = dataclasses.replace(scenario, duration_s=needed)
                 grid = _log_grid(scenario)
             logs = periodic_extension(logs, period, tail_end, grid, drifting={"swim_state": [0]})
             notes.append(f"steady path: the body's speed was set to the secant's guesses at "

@@ -101,6 +101,19 @@ def test_run_on_the_steady_path_summarises_the_orbit_a_long_run_from_rest_reache
     assert (x[-1] - x[late][0]) / (t[-1] - t[late][0]) == pytest.approx(summary.settled_speed_m_s, rel=2e-3)
 
 
+def test_a_steady_search_longer_than_the_run_reports_to_the_end_of_a_window_on_the_orbit():
+    """A duration that would put the 5-period window over the search's kicked trials (8 s:
+    the ramp and 5 periods; the search alone needs about 10 s): the run reports to the end
+    of a window that holds the orbit's untouched period and its repeats only, and says so."""
+    summary = run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 8}"), path="steady").summary
+    period = (summary.window_s[1] - summary.window_s[0]) / summary.window_periods
+    assert summary.window_periods == 5 and summary.duration_s > 8
+    assert summary.window_s[0] == pytest.approx(summary.tail_simulated_s - period)
+    assert summary.window_s[1] == pytest.approx(summary.duration_s)
+    assert any("beyond duration_s = 8 s" in note for note in summary.notes)
+    assert summary.periodic_settled == "yes" and summary.settled_speed_residual_percent < 0.01
+
+
 def test_the_steady_path_refuses_what_it_cannot_run():
     with pytest.raises(ValueError, match=r"run\(path='steady'\): settle_free_speed needs a simulated free swimmer"):
         run(load_scenario(scenario_name="trevally", scenario_text="{duration_s: 20}"), path="steady")
