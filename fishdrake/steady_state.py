@@ -16,6 +16,10 @@ reported is that period's mean, the body's displacement over it divided by T (th
 plant's exact step mean); the residual is the distance to the fixed point the last two
 trials imply, |g|/|1 − λ̂| with λ̂ the secant's slope of P.
 
+``simulate.run(path="steady")`` runs the same search (``find_orbit``) in its own diagram,
+adds one untouched period on the orbit and summarises that period as the periodic path
+summarises its last one.
+
 Only the surge-only swimmer (``swim.lateral_dynamics: false``, the default) is supported:
 with sway and yaw the orbit has a heading that drifts, and a kick of the surge speed alone
 is not a point of the same orbit.
