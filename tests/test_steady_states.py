@@ -66,3 +66,62 @@ def test_the_steady_path_refuses_what_it_cannot_settle():
                                         scenario_text="{duration_s: 20, swim: {lateral_dynamics: true}}"))
     with pytest.raises(ValueError, match=r"tolerance = 0 must be"):
         settle_free_speed(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), tolerance=0)
+
+
+def test_run_on_the_steady_path_summarises_the_orbit_a_long_run_from_rest_reaches():
+    """``run(path="steady")``: the secant search, one untouched period on the orbit, that
+    period repeated to the end (x advancing by its displacement). Its summary is the one a
+    120 s run from rest ends with (settled there to 3e-7 % per period): speed and mean
+    thrust within 1e-4 of themselves, peaks and tip excursion within 1e-4 of the load's
+    swing and of the excursion, from under 12 periods simulated against 90; it says it is
+    the settled speed, with the search's residual, and that the speed no longer changes."""
+    scenario = load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 30}")
+    steady = run(scenario, path="steady")
+    summary = steady.summary
+    long = run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 120}")).summary
+    period = (long.window_s[1] - long.window_s[0]) / long.window_periods
+    assert abs(long.speed_change_percent) < 1e-4
+    assert summary.path == "steady" and summary.periodic_settled == "yes"
+    assert summary.tail_simulated_s < 12 * period and summary.duration_s == 30
+    assert summary.steady_speed_m_s == pytest.approx(long.steady_speed_m_s, rel=1e-4)
+    assert summary.settled_speed_m_s == pytest.approx(long.steady_speed_m_s, rel=1e-4)
+    assert summary.settled_speed_residual_percent < 0.01
+    assert summary.mean_thrust_n == pytest.approx(long.mean_thrust_n, rel=1e-4)
+    swing = long.max_thrust_n - long.min_thrust_n
+    for name in ("max_thrust_n", "min_thrust_n"):
+        assert abs(getattr(summary, name) - getattr(long, name)) <= 1e-4 * swing, name
+    assert summary.tip_excursion_m == pytest.approx(long.tip_excursion_m, rel=1e-4)
+    assert abs(summary.speed_change_percent) < 1e-3 and abs(summary.speed_drift_m_s) < 1e-6
+    assert "settled speed" in summary.speed_basis and "from rest" not in summary.speed_basis
+    assert any("steady path" in note for note in summary.notes)
+    # The swimmer's x keeps advancing through the repeated periods at the settled speed.
+    x, t = steady.logs["swim_state"][:, 0], steady.logs.time_s
+    late = t >= summary.tail_simulated_s
+    assert np.all(np.diff(x[late]) > 0)
+    assert (x[-1] - x[late][0]) / (t[-1] - t[late][0]) == pytest.approx(summary.settled_speed_m_s, rel=2e-3)
+
+
+def test_a_steady_search_longer_than_the_run_reports_to_the_end_of_a_window_on_the_orbit():
+    """A duration that would put the 5-period window over the search's kicked trials (8 s:
+    the ramp and 5 periods; the search alone needs about 10 s): the run reports to the end
+    of a window that holds the orbit's untouched period and its repeats only, and says so."""
+    summary = run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 8}"), path="steady").summary
+    period = (summary.window_s[1] - summary.window_s[0]) / summary.window_periods
+    assert summary.window_periods == 5 and summary.duration_s > 8
+    assert summary.window_s[0] == pytest.approx(summary.tail_simulated_s - period)
+    assert summary.window_s[1] == pytest.approx(summary.duration_s)
+    assert any("beyond duration_s = 8 s" in note for note in summary.notes)
+    assert summary.periodic_settled == "yes" and summary.settled_speed_residual_percent < 0.01
+
+
+def test_the_steady_path_refuses_what_it_cannot_run():
+    with pytest.raises(ValueError, match=r"run\(path='steady'\): settle_free_speed needs a simulated free swimmer"):
+        run(load_scenario(scenario_name="trevally", scenario_text="{duration_s: 20}"), path="steady")
+    with pytest.raises(ValueError, match=r"run\(path='steady'\).*surge-only swimmer"):
+        run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20, swim: {lateral_dynamics: true}}"),
+            path="steady")
+    with pytest.raises(ValueError, match=r"a live view .* needs path='full'"):
+        run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), path="steady",
+            realtime_rate=1.0)
+    with pytest.raises(ValueError, match=r"run\(path='sometimes'\): choose one of auto, full, periodic, steady"):
+        run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), path="sometimes")
