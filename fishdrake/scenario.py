@@ -15,6 +15,7 @@ from typing import List, Optional, Union
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.systems.analysis import SimulatorConfig
 
 from fishdrake.calibration_table import CALIBRATIONS
 from fishdrake.controllers import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
@@ -472,6 +473,34 @@ def tethered_twin(scenario):
         min_steps_per_period=max(driver.min_steps_per_period, default.min_steps_per_period)))
 
 
+def commensurate_scenario(scenario):
+    """``scenario`` with its plant step shortened to T/M for a single-period drive of
+    period T, M = max(⌈T/h⌉, ``min_steps_per_period``) (``SimulatedTail.commensurate_step``),
+    else ``scenario`` itself. The summary reports the step that ran (``RunSummary.time_step_s``)."""
+    driver = scenario.driver
+    if not isinstance(driver, SimulatedTail) or not driver.commensurate_step:
+        return scenario
+    frequencies = np.unique(np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))
+    if frequencies.size != 1 or not frequencies[0] > 0:
+        return scenario
+    period = 1.0 / float(frequencies[0])
+    steps = max(int(np.ceil(period / driver.time_step_s - 1e-9)), int(driver.min_steps_per_period))
+    step = period / steps
+    if abs(step - driver.time_step_s) <= 1e-12 * driver.time_step_s:
+        return scenario
+    return dataclasses.replace(scenario, driver=dataclasses.replace(driver, time_step_s=step))
+
+
+def simulator_config(scenario):
+    """Fixed-step second-order integration of the continuous swim state (when it runs in
+    the loop), one step per plant step; the plant and servo are discrete at that period.
+    The rig has no plant step: its control period paces the loop."""
+    driver = scenario.driver
+    dt = driver.time_step_s if isinstance(driver, SimulatedTail) else driver.control_period_s
+    return SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=dt, use_error_control=False,
+                           target_realtime_rate=0.0, publish_every_time_step=False)
+
+
 def calibration_scenario(species, model):
     """The tethered scenario ``species`` is calibrated on under ``model`` = (thrust form,
     ∂h/∂t reading, link C_D): the shipped species scenario with the model's three fields and
@@ -485,8 +514,6 @@ def calibration_scenario(species, model):
 @functools.lru_cache(maxsize=None)
 def _fit_scenario(species, model):
     """(``calibration_scenario``, as it runs), read once per process."""
-    from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
-
     fit = calibration_scenario(species, model)
     return fit, commensurate_scenario(fit)
 

@@ -18,13 +18,15 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
 from fishdrake import ports, servo
 from fishdrake.controllers import ServoPid, servo_torque_from_log
 from fishdrake.plausibility import RunDiverged, check_run_outcome
 from fishdrake.kinematics import fit_first_harmonic
-from fishdrake.scenario import SimulatedTail, tethered_twin
+# The step rule and the simulator configuration live with the driver they read; imported here
+# for their callers.
+from fishdrake.scenario import SimulatedTail, commensurate_scenario, simulator_config, tethered_twin  # noqa: F401
 from fishdrake.station import (MakeSwimDiagram, command_lead_s, desired_trajectory, servo_gains_from,
                                swim_params_from, swim_runs_in_loop, tail_design_from, thrust_port, virtual_mass_from)
 from fishdrake.sensors import describe as describe_sensor
@@ -33,16 +35,6 @@ from fishdrake.swim_dynamics import rig_flow, simulate_swim, steady_speed
 from fishdrake.tail_model import linear_momentum, moving_base_momentum
 from fishdrake.trajectory_source import ramped_state
 from fishdrake.tail_design import BODY_LENGTH_M
-
-
-def simulator_config(scenario):
-    """Fixed-step second-order integration of the continuous swim state (when it runs in
-    the loop), one step per plant step; the plant and servo are discrete at that period.
-    The rig has no plant step: its control period paces the loop."""
-    driver = scenario.driver
-    dt = driver.time_step_s if isinstance(driver, SimulatedTail) else driver.control_period_s
-    return SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=dt, use_error_control=False,
-                           target_realtime_rate=0.0, publish_every_time_step=False)
 
 
 @dataclass
@@ -449,24 +441,6 @@ def _log_grid(scenario):
     """The sample times of a run's logs: every ``log_period_s`` from 0 to ``duration_s``."""
     count = int(np.floor(scenario.duration_s / scenario.log_period_s + 1e-9)) + 1
     return np.arange(count) * scenario.log_period_s
-
-
-def commensurate_scenario(scenario):
-    """``scenario`` with its plant step shortened to T/M for a single-period drive of
-    period T, M = max(⌈T/h⌉, ``min_steps_per_period``) (``SimulatedTail.commensurate_step``),
-    else ``scenario`` itself. The summary reports the step that ran (``RunSummary.time_step_s``)."""
-    driver = scenario.driver
-    if not isinstance(driver, SimulatedTail) or not driver.commensurate_step:
-        return scenario
-    frequencies = np.unique(np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))
-    if frequencies.size != 1 or not frequencies[0] > 0:
-        return scenario
-    period = 1.0 / float(frequencies[0])
-    steps = max(int(np.ceil(period / driver.time_step_s - 1e-9)), int(driver.min_steps_per_period))
-    step = period / steps
-    if abs(step - driver.time_step_s) <= 1e-12 * driver.time_step_s:
-        return scenario
-    return dataclasses.replace(scenario, driver=dataclasses.replace(driver, time_step_s=step))
 
 
 def choose_path(scenario, path="auto"):

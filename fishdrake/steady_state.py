@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
-from fishdrake.scenario import SimulatedTail
+from fishdrake.scenario import SimulatedTail, commensurate_scenario, simulator_config
 from fishdrake.station import MakeSwimDiagram, desired_trajectory
 
 #: Periods simulated after the ramp before the first trial. The tail's orbit settles in
@@ -108,8 +108,6 @@ def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, se
     until the estimated distance to the fixed point is under ``tolerance`` of the speed,
     at most ``max_iterations`` trials (``converged`` says whether it got there).
     ``simulate.run(path="steady")`` runs the same search and summarises the orbit."""
-    from fishdrake.simulate import commensurate_scenario, simulator_config
-
     check_settle_arguments(tolerance, max_iterations, settle_periods)
     scenario = commensurate_scenario(scenario)
     check_settle_scenario(scenario)
