@@ -41,7 +41,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 LAYERS = {
     0: ("physics and schema", [
         "fishdrake", "fishdrake.waves", "fishdrake.species", "fishdrake.kinematics", "fishdrake.linkopt",
-        "fishdrake.tail_design", "fishdrake.tail_model", "fishdrake.servo", "fishdrake.hydrodynamics",
+        "fishdrake.tail_design", "fishdrake.tail_model", "fishdrake.servo", "fishdrake.drives", "fishdrake.hydrodynamics",
         "fishdrake.loads_kernel", "fishdrake.planar_dynamics", "fishdrake.swim_dynamics", "fishdrake.sensors",
         "fishdrake.scenario", "fishdrake.scenarios", "fishdrake.schema_check", "fishdrake.plausibility",
         "fishdrake.calibration_table", "fishdrake.ports", "fishdrake.atomic_io", "fishdrake.provenance",

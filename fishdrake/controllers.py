@@ -10,6 +10,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 from pydrake.systems.primitives import MatrixGain, Multiplexer, ZeroOrderHold
 
 from fishdrake import servo
+from fishdrake.servo import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES  # noqa: F401
 
 
 class ServoPid(LeafSystem):
@@ -218,9 +219,10 @@ def dynamixel_to_si_gains(gains, params=None):
 # goal positions): "bdf2" (3g_k − 4g_k−1 + g_k−2)/(2h), the rate at g_k's own instant to
 # O(h²); "backward" (g_k − g_k−1)/h, half a step earlier (first order).
 
-SERVO_SCHEMES = ("trapezoidal", "implicit")
-INTEGRAL_RULES = ("trapezoidal", "rectangle")  # how ServoPid reads its ∫e (see its docstring)
-GOAL_RATE_RULES = ("bdf2", "backward")
+# The choices above (``SERVO_SCHEMES``, ``GOAL_RATE_RULES``) and below (``SERVO_PD_FORMULATIONS``)
+# are named in fishdrake.servo, below the systems, so the schema can check a scenario's choice
+# without building one; ``INTEGRAL_RULES``: how ServoPid reads its ∫e (see its docstring).
+INTEGRAL_RULES = ("trapezoidal", "rectangle")
 
 # --- The same law without a constraint solve (``driver.servo_pd``) ------------------
 #
@@ -235,7 +237,6 @@ GOAL_RATE_RULES = ("bdf2", "backward")
 # limit is lifted (Drake would clamp τ_ff alone) and every step's |τ| is checked from the
 # run's every-step log (``servo_torque_from_log``); ``simulate.run`` redoes a run whose
 # servo reached the clamp with "sap", the solver's clamped PD actuators.
-SERVO_PD_FORMULATIONS = ("damping", "sap")
 
 
 def goal_lead_steps(pd_in_plant, scheme="trapezoidal"):

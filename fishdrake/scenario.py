@@ -18,7 +18,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.systems.analysis import SimulatorConfig
 
 from fishdrake.calibration_table import CALIBRATIONS
-from fishdrake.controllers import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
+from fishdrake.servo import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
 from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
 from fishdrake import plausibility
 from fishdrake import scenarios as scenarios_package
@@ -26,7 +26,7 @@ from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
 from fishdrake.species import SPECIES_NAMES
 from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, TAIL_LENGTH_M
-from fishdrake.trajectory_source import TRAJECTORY_KINDS, desired_trajectory
+from fishdrake.drives import TRAJECTORY_KINDS, desired_trajectory
 
 COUPLINGS = ("tethered", "free")
 # The caudal servo's stiffness (70 N·m/rad) on its 4.5e-4 kg·m² link: ω_n ≈ 400 rad/s,
@@ -344,7 +344,7 @@ def run_memory_bytes(scenario, full=True):
 
 
 def peak_joint_speeds_rad_s(trajectory):
-    """Each joint's peak commanded speed [rad/s] of a drive (``trajectory_source.desired_trajectory``):
+    """Each joint's peak commanded speed [rad/s] of a drive (``drives.desired_trajectory``):
     2π f_i A_i for a harmonic drive, the sampled peak of θ̇ for a discretized wave."""
     if hasattr(trajectory, "amplitudes_rad"):
         return 2 * np.pi * np.asarray(trajectory.frequency_hz, dtype=float) * np.abs(trajectory.amplitudes_rad)

@@ -37,6 +37,12 @@ STANDBY_CURRENT_A = 0.040
 SERVO_MASS_KG = 0.082
 SERVO_LENGTH_M = 0.0465
 
+# How a simulated servo's law is discretized (fishdrake.controllers explains each; named here,
+# below the systems, so a scenario's choice is checked without building one):
+SERVO_SCHEMES = ("trapezoidal", "implicit")  # the PD law at t_k, velocity averaged / backward Euler
+GOAL_RATE_RULES = ("bdf2", "backward")  # θ̇_d from the goal samples: second / first order
+SERVO_PD_FORMULATIONS = ("damping", "sap")  # implicit joint damping + feed-forward / SAP's PD actuators
+
 
 @dataclass
 class ServoGains:
