@@ -15,9 +15,10 @@ from typing import List, Optional, Union
 
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.systems.analysis import SimulatorConfig
 
 from fishdrake.calibration_table import CALIBRATIONS
-from fishdrake.controllers import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
+from fishdrake.servo import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES
 from fishdrake.hydrodynamics import DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS
 from fishdrake import plausibility
 from fishdrake import scenarios as scenarios_package
@@ -25,7 +26,7 @@ from fishdrake.kinematics import BASE_MODES
 from fishdrake.sensors import LoadCellSensor, validate_sensor
 from fishdrake.species import SPECIES_NAMES
 from fishdrake.tail_design import DEFAULT_LINK_LENGTHS_M, TAIL_LENGTH_M
-from fishdrake.trajectory_source import TRAJECTORY_KINDS, desired_trajectory
+from fishdrake.drives import TRAJECTORY_KINDS, desired_trajectory
 
 COUPLINGS = ("tethered", "free")
 # The caudal servo's stiffness (70 N·m/rad) on its 4.5e-4 kg·m² link: ω_n ≈ 400 rad/s,
@@ -38,6 +39,8 @@ CONTROLLERS = ("dynamixel", "pid")
 
 @dataclass
 class ServoConfig:
+    """The scenario's ``servo`` section: the controller, the Table 3.3 gains in Dynamixel units, the
+    derivative's time unit and how the P and D terms meet the plant."""
     controller: str = "dynamixel"  # "dynamixel": ServoPid in servo units; "pid": Drake PidController
     p_gains: List[int] = field(default_factory=lambda: [800, 800, 3000])  # Table 3.3 [Dynamixel units]
     i_gains: List[int] = field(default_factory=lambda: [0, 0, 0])  # Table 3.3
@@ -55,6 +58,8 @@ class ServoConfig:
 
 @dataclass
 class HydroConfig:
+    """The scenario's ``hydro`` section: which loads act (thrust, drag), the thrust's form and ∂h/∂t
+    reading, the virtual mass or its calibration, the drag coefficients, and the loads' kernel."""
     enable_thrust: bool = True
     enable_drag: bool = True
     # "thesis" (eq. 20, small amplitude, with ∂h/∂t), "full_w" (w = ∂h/∂t + U ∂h/∂x) or
@@ -97,6 +102,9 @@ class HydroConfig:
 class SwimConfig:
     # m_b: not in Table 3.4. The body ahead of the tail (the free swimmer's forebody, which
     # carries the tail's own 1.19 kg on top); the built tail's mass (Table 4.1) stands in.
+    """The scenario's ``swim`` section: the body's mass and Table 3.4's added masses, inertia and
+    drag, the forebody of a free swimmer, the lateral (sway, yaw) dynamics and their damping, and
+    the initial speed."""
     body_mass_kg: float = 1.1876
     X_am_kg: float = -0.0621  # Table 3.4
     Y_am_kg: float = -0.2299
@@ -110,7 +118,7 @@ class SwimConfig:
     # Free coupling: the swimmer's base joint free in sway and yaw too (eq. 23-24), against
     # the body's cross-flow damping below (swim_dynamics); else surge only, as the thesis
     # (§3.2.3), the default. Free, the tail's recoil swings the trevally_free body by
-    # ±0.2 rad and takes about 55 % of its speed at 60 s (README, "Free swimming").
+    # ±0.2 rad and takes about 55 % of its speed at 60 s (docs/free_swimming.md).
     lateral_dynamics: bool = False
     # Sway and yaw damping the thesis does not give (Fossen's linear-plus-quadratic form):
     # the body ahead of the tail as a strip of length lateral_length_m and side area
@@ -129,6 +137,7 @@ class SwimConfig:
 
 @dataclass
 class TailConfig:
+    """The scenario's ``tail`` section: link lengths, link height, fin chord and width [m]."""
     link_lengths_m: List[float] = field(default_factory=lambda: list(DEFAULT_LINK_LENGTHS_M))  # Table 4.1
     link_height_m: float = 0.05  # thesis silent
     fin_chord_m: float = 0.05  # thesis silent
@@ -185,6 +194,10 @@ class HarmonicDriveConfig:
 
 @dataclass
 class Scenario:
+    """One run: the species and its drive, the tail, the servos, the water's loads, the swim model
+    and its coupling to the tail, the load cell, the driver (simulated tail or rig), the duration
+    and logging. Loaded from YAML with ``load_scenario``; every field is checked by
+    ``validate_scenario``."""
     species: str = "trevally"  # one of fishdrake.species.SPECIES_NAMES
     trajectory: str = "harmonic"  # "harmonic": Table 5.1's drive; "wave": the discretized body wave
     discretization_base: str = "follow"  # for trajectory "wave": "follow" or "pinned" (kinematics)
@@ -331,7 +344,7 @@ def run_memory_bytes(scenario, full=True):
 
 
 def peak_joint_speeds_rad_s(trajectory):
-    """Each joint's peak commanded speed [rad/s] of a drive (``trajectory_source.desired_trajectory``):
+    """Each joint's peak commanded speed [rad/s] of a drive (``drives.desired_trajectory``):
     2π f_i A_i for a harmonic drive, the sampled peak of θ̇ for a discretized wave."""
     if hasattr(trajectory, "amplitudes_rad"):
         return 2 * np.pi * np.asarray(trajectory.frequency_hz, dtype=float) * np.abs(trajectory.amplitudes_rad)
@@ -376,6 +389,7 @@ def check_run_limits(scenario, max_joint_speed_rad_s=None, memory_budget_bytes=R
 
 
 def default_scenarios_path():
+    """The shipped scenario file (``fishdrake/scenarios/species.yaml``)."""
     return scenarios_package.default_path()
 
 
@@ -459,6 +473,34 @@ def tethered_twin(scenario):
         min_steps_per_period=max(driver.min_steps_per_period, default.min_steps_per_period)))
 
 
+def commensurate_scenario(scenario):
+    """``scenario`` with its plant step shortened to T/M for a single-period drive of
+    period T, M = max(⌈T/h⌉, ``min_steps_per_period``) (``SimulatedTail.commensurate_step``),
+    else ``scenario`` itself. The summary reports the step that ran (``RunSummary.time_step_s``)."""
+    driver = scenario.driver
+    if not isinstance(driver, SimulatedTail) or not driver.commensurate_step:
+        return scenario
+    frequencies = np.unique(np.atleast_1d(getattr(desired_trajectory(scenario), "frequency_hz", 0.0)))
+    if frequencies.size != 1 or not frequencies[0] > 0:
+        return scenario
+    period = 1.0 / float(frequencies[0])
+    steps = max(int(np.ceil(period / driver.time_step_s - 1e-9)), int(driver.min_steps_per_period))
+    step = period / steps
+    if abs(step - driver.time_step_s) <= 1e-12 * driver.time_step_s:
+        return scenario
+    return dataclasses.replace(scenario, driver=dataclasses.replace(driver, time_step_s=step))
+
+
+def simulator_config(scenario):
+    """Fixed-step second-order integration of the continuous swim state (when it runs in
+    the loop), one step per plant step; the plant and servo are discrete at that period.
+    The rig has no plant step: its control period paces the loop."""
+    driver = scenario.driver
+    dt = driver.time_step_s if isinstance(driver, SimulatedTail) else driver.control_period_s
+    return SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=dt, use_error_control=False,
+                           target_realtime_rate=0.0, publish_every_time_step=False)
+
+
 def calibration_scenario(species, model):
     """The tethered scenario ``species`` is calibrated on under ``model`` = (thrust form,
     ∂h/∂t reading, link C_D): the shipped species scenario with the model's three fields and
@@ -472,8 +514,6 @@ def calibration_scenario(species, model):
 @functools.lru_cache(maxsize=None)
 def _fit_scenario(species, model):
     """(``calibration_scenario``, as it runs), read once per process."""
-    from fishdrake.simulate import commensurate_scenario  # the step a run of a shipped scenario takes
-
     fit = calibration_scenario(species, model)
     return fit, commensurate_scenario(fit)
 
@@ -527,6 +567,7 @@ def with_species(scenario, species):
 
 
 def scenario_names(filename=None):
+    """The scenario names of ``filename`` (default: the shipped file)."""
     return scenarios_package.names(filename)
 
 
