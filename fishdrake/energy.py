@@ -6,6 +6,7 @@ after the run, ``simulate.run`` puts ``energy_account``'s figures in the summary
 
 The XM430-W350-T's electrical model, from the e-Manual's 12 V figures (stall torque
 τ_s = 4.1 N·m at I_s = 2.3 A, no-load speed ω₀ = 46 rpm = 4.82 rad/s, standby 40 mA):
+
   * Winding resistance: at stall (ω = 0) the whole supply V drives I_s through the
     winding, so R = V/I_s = 12/2.3 = 5.22 Ω.
   * Torque constant (at the output shaft, gearbox included) K_t = τ_s/I_s = 1.78 N·m/A,
@@ -33,14 +34,17 @@ hydrodynamic joint torques of ``forces.TailHydrodynamics`` times the joint rates
 the free swimmer also minus the base joint's generalized force times its velocity (the
 tail's resultant carried to the body and the forebody's own loads). Mechanical power
 at the joint: the plant's applied motor torque (the servo law, clamped at the stall
-torque, less the back-EMF damping as the plant applies it) times the step's joint rate.
-Over a plant step k → k+1 every power is the work done over the step divided by h
-(q moves by h·v[k+1]), so the whole-period balance
+torque, less the back-EMF damping as the plant applies it) times the joint rate at the
+instant the law and the loads act, t_k: ½(v[k] + v[k+1]) for the plant step k → k+1. The
+whole-period balances::
+
     Σ P_mech·h = Σ P_water·h + ΔKE,    Σ P_el·h = Σ (P_mech + P_cu + P_friction + P_standby)·h
-is an identity of the exact dynamics and is checked on the discrete plant
-(``energy_balance``).
+
+are identities of the exact dynamics and are checked on the discrete plant
+(``energy_balance``; first order in the step there).
 
 Useful power and efficiency (``energy_account``):
+
   * free swimming: the thrust's power P_useful = ⟨T·u⟩ with T the Lighthill reactive
     thrust and u the body's surge speed; Froude efficiency η = P_useful/P_mech (the
     propulsor's thrust power over its shaft power); cost of transport
