@@ -52,7 +52,7 @@ LAYERS = {
     1: ("systems", ["fishdrake.controllers", "fishdrake.forces", "fishdrake.trajectory_source",
                     "fishdrake.hardware.interface"]),
     2: ("station", ["fishdrake.station"]),
-    3: ("simulate", ["fishdrake.simulate", "fishdrake.steady_state", "fishdrake.prediction_band",
+    3: ("simulate", ["fishdrake.simulate", "fishdrake.steady_state", "fishdrake.energy", "fishdrake.prediction_band",
                      "fishdrake.plotting", "fishdrake.analysis", "fishdrake.hardware.run",
                      "fishdrake.hardware.calibrate"]),
     4: ("studies and sweeps", ["fishdrake.calibration", "fishdrake.sweep", "fishdrake.executor", "fishdrake.study"]),
