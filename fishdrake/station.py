@@ -311,103 +311,155 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sample
         raise ValueError("MakeTailStation builds the simulated tail; this scenario's driver is "
                          f"{type(scenario.driver).__name__}")
     design = tail_design_from(scenario)
-    n = design.num_links
     dynamixel = scenario.servo.controller == "dynamixel"
     lean = outputs == "dynamics"
     controller = servo_pid_from(scenario) if dynamixel else None
     idle_controller = dynamixel and lean and not controller.needs_control_port()
     builder = DiagramBuilder()
+    sampled = plant_ports_sampled(lean, idle_controller) if sampled_ports is None else bool(sampled_ports)
+    formulation = servo_pd_formulation(scenario, servo_pd)
+    plant, scene_graph, model, swimmer, weld, explicit_damping = _add_tail_plant(
+        builder, scenario, design, sampled, controller, formulation)
+    parts = TailStationParts(plant=plant, swimmer=swimmer, servo_pd=formulation)
+    tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
+    parts.controller = _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation,
+                                   idle_controller)
+    parts.hydrodynamics = _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_state,
+                                             explicit_damping)
+    if not lean:
+        parts.load_cell = _add_rig_load_cell(builder, plant, weld, parts.hydrodynamics, scenario.coupling == "free")
+    _export_tail_outputs(builder, plant, tail_state, parts.hydrodynamics, design.num_links)
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer
+
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
+    diagram = builder.Build()
+    diagram.set_name("tail_station")
+    return diagram, parts
+
+
+def _add_tail_plant(builder, scenario, design, sampled_ports, controller, formulation):
+    """The MultibodyPlant of the tail (from its URDF), welded to the rig or on the swimming
+    body, gravity off (neutrally buoyant, planar), with the servos' PD gains in it as
+    ``formulation`` builds them. Returns (plant, scene_graph, model, swimmer, weld,
+    explicit_damping): ``swimmer``/``weld`` the free body's model or the rig's weld joint,
+    ``explicit_damping`` the back-EMF share applied beside the water's loads."""
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap",
-                             use_sampled_output_ports=plant_ports_sampled(lean, idle_controller) if sampled_ports is None
-                             else bool(sampled_ports)), builder)
+                             use_sampled_output_ports=sampled_ports), builder)
     plant.set_name("plant")
     (model,) = Parser(plant).AddModelsFromString(make_tail_urdf(design), "urdf")
-    free = scenario.coupling == "free"
-    if free:  # the tail on the swimming body
+    if scenario.coupling == "free":  # the tail on the swimming body
         swimmer, weld = add_swimmer(plant, swim_params_from(scenario), scenario.swim.lateral_dynamics)
     else:  # the tail on the rig
         swimmer, weld = None, plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("tail_base"))
     plant.mutable_gravity_field().set_gravity_vector([0.0, 0.0, 0.0])  # neutrally buoyant, planar
-    scheme = scenario.driver.servo_scheme
-    explicit_damping = np.zeros(n)
-    formulation = servo_pd_formulation(scenario, servo_pd)
-    if dynamixel:
-        explicit_damping = set_plant_pd_gains(plant, controller, scheme, formulation or "sap")
+    explicit_damping = np.zeros(design.num_links)
+    if controller is not None:
+        explicit_damping = set_plant_pd_gains(plant, controller, scenario.driver.servo_scheme, formulation or "sap")
     plant.Finalize()
-    parts = TailStationParts(plant=plant, swimmer=swimmer, servo_pd=formulation)
-    tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
+    return plant, scene_graph, model, swimmer, weld, explicit_damping
 
-    # Commands: clamped to the joint limits as the hardware interface clamps them.
+
+def _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation, idle_controller):
+    """The commands (clamped to the joint limits as the hardware interface clamps them), the
+    servo's desired state, and the servo law into the plant's actuation: the Dynamixel law
+    (``controller``, a ServoPid, or None for Drake's PID on SI gains). Returns the
+    controller system built (None when the plant runs the whole law)."""
+    n = design.num_links
     limit = design.joint_limit_rad
     command = builder.AddNamedSystem("command_limits", Saturation(np.full(n, -limit), np.full(n, limit)))
     builder.ExportInput(command.get_input_port(), ports.POSITION)
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
     # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
     # servo law meets Drake's discrete plant").
+    scheme = scenario.driver.servo_scheme
     damping = formulation == "damping"
     desired, plant_desired = AddServoDesiredState(
         builder, command.get_output_port(), tail_state, n, scenario.driver.time_step_s, scheme,
         scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None)
-
+    actuation = plant.get_actuation_input_port(model)
     if idle_controller:  # the plant runs P and D, no I term, nothing reads the PWM or current live
         if damping:
-            builder.Connect(plant_desired, plant.get_actuation_input_port(model))
+            builder.Connect(plant_desired, actuation)
         else:
             builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
-            zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
-            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(model))
-    elif dynamixel:
-        builder.AddNamedSystem("servo_pid", controller)
-        if controller.pd_in_plant and not damping:
-            builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
-        builder.Connect(tail_state, controller.GetInputPort("estimated_state"))
-        builder.Connect(desired, controller.GetInputPort("desired_state"))
-        if damping and controller.needs_control_port():  # τ_ff plus the I term
-            actuation = builder.AddNamedSystem("servo_actuation", Adder(2, n))
-            builder.Connect(plant_desired, actuation.get_input_port(0))
-            builder.Connect(controller.GetOutputPort("control"), actuation.get_input_port(1))
-            builder.Connect(actuation.get_output_port(), plant.get_actuation_input_port(model))
-        elif damping:  # the feed-forward alone: ServoPid has nothing to do per step
-            builder.Connect(plant_desired, plant.get_actuation_input_port(model))
-        elif controller.needs_control_port():
-            builder.Connect(controller.GetOutputPort("control"), plant.get_actuation_input_port(model))
-        else:  # P and D in the plant, no I term: nothing for ServoPid to do per step
-            zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
-            builder.Connect(zero.get_output_port(), plant.get_actuation_input_port(model))
-        builder.ExportOutput(controller.GetOutputPort("current"), ports.CURRENT_MEASURED)
-        builder.ExportOutput(controller.GetOutputPort("pwm"), "sim.pwm")
-    else:
-        kp, ki, kd = dynamixel_to_si_gains(servo_gains_from(scenario))
-        s = scenario.servo
-        kp = np.array(s.pid_kp) if s.pid_kp else kp
-        ki = np.array(s.pid_ki) if s.pid_ki else ki
-        kd = np.array(s.pid_kd) if s.pid_kd else kd
-        controller = builder.AddNamedSystem("pid", PidController(kp, ki, kd))
-        builder.Connect(tail_state, controller.get_input_port_estimated_state())
-        builder.Connect(desired, controller.get_input_port_desired_state())
-        # The motor saturates at stall torque; Drake's PID does not know it.
-        torque_limit = builder.AddNamedSystem(
-            "torque_limit", Saturation(np.full(n, -design.effort_limit_nm), np.full(n, design.effort_limit_nm)))
-        builder.Connect(controller.get_output_port_control(), torque_limit.get_input_port())
-        builder.Connect(torque_limit.get_output_port(), plant.get_actuation_input_port(model))
-        current = builder.AddNamedSystem("current_estimate", _TorqueToCurrent(n))
-        builder.Connect(torque_limit.get_output_port(), current.get_input_port(0))
-        builder.Connect(tail_state, current.get_input_port(1))
-        builder.ExportOutput(current.get_output_port(), ports.CURRENT_MEASURED)
-        builder.ExportOutput(torque_limit.get_output_port(), "sim.pwm")
-    parts.controller = controller
+            _connect_zero(builder, n, actuation)
+        return controller
+    if controller is not None:
+        _connect_servo_pid(builder, plant, model, tail_state, desired, plant_desired, controller, damping)
+        return controller
+    return _add_drake_pid(builder, scenario, design, tail_state, desired, actuation)
 
-    # Hydrodynamics: every term from one evaluation per step, as joint torques.
+
+def _connect_zero(builder, n, port):
+    """A zero feed-forward into ``port``: P and D in the plant, nothing for ServoPid per step."""
+    zero = builder.AddNamedSystem("no_feedforward", ConstantVectorSource(np.zeros(n)))
+    builder.Connect(zero.get_output_port(), port)
+
+
+def _connect_servo_pid(builder, plant, model, tail_state, desired, plant_desired, controller, damping):
+    """The Dynamixel law's ``ServoPid`` in the loop: the plant's PD (SAP's actuators or the
+    damping formulation's feed-forward) plus what ServoPid adds (the I term, or all of the law
+    when the PD is not in the plant); its current and PWM exported."""
+    actuation = plant.get_actuation_input_port(model)
+    builder.AddNamedSystem("servo_pid", controller)
+    if controller.pd_in_plant and not damping:
+        builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
+    builder.Connect(tail_state, controller.GetInputPort("estimated_state"))
+    builder.Connect(desired, controller.GetInputPort("desired_state"))
+    if damping and controller.needs_control_port():  # τ_ff plus the I term
+        total = builder.AddNamedSystem("servo_actuation", Adder(2, actuation.size()))
+        builder.Connect(plant_desired, total.get_input_port(0))
+        builder.Connect(controller.GetOutputPort("control"), total.get_input_port(1))
+        builder.Connect(total.get_output_port(), actuation)
+    elif damping:  # the feed-forward alone: ServoPid has nothing to do per step
+        builder.Connect(plant_desired, actuation)
+    elif controller.needs_control_port():
+        builder.Connect(controller.GetOutputPort("control"), actuation)
+    else:  # P and D in the plant, no I term: nothing for ServoPid to do per step
+        _connect_zero(builder, actuation.size(), actuation)
+    builder.ExportOutput(controller.GetOutputPort("current"), ports.CURRENT_MEASURED)
+    builder.ExportOutput(controller.GetOutputPort("pwm"), "sim.pwm")
+
+
+def _add_drake_pid(builder, scenario, design, tail_state, desired, actuation):
+    """``servo.controller: pid``: Drake's PidController on SI gains (the scenario's own or the
+    Dynamixel gains converted), saturated at the stall torque, with a current estimate."""
+    n = design.num_links
+    kp, ki, kd = dynamixel_to_si_gains(servo_gains_from(scenario))
+    s = scenario.servo
+    kp = np.array(s.pid_kp) if s.pid_kp else kp
+    ki = np.array(s.pid_ki) if s.pid_ki else ki
+    kd = np.array(s.pid_kd) if s.pid_kd else kd
+    controller = builder.AddNamedSystem("pid", PidController(kp, ki, kd))
+    builder.Connect(tail_state, controller.get_input_port_estimated_state())
+    builder.Connect(desired, controller.get_input_port_desired_state())
+    # The motor saturates at stall torque; Drake's PID does not know it.
+    torque_limit = builder.AddNamedSystem(
+        "torque_limit", Saturation(np.full(n, -design.effort_limit_nm), np.full(n, design.effort_limit_nm)))
+    builder.Connect(controller.get_output_port_control(), torque_limit.get_input_port())
+    builder.Connect(torque_limit.get_output_port(), actuation)
+    current = builder.AddNamedSystem("current_estimate", _TorqueToCurrent(n))
+    builder.Connect(torque_limit.get_output_port(), current.get_input_port(0))
+    builder.Connect(tail_state, current.get_input_port(1))
+    builder.ExportOutput(current.get_output_port(), ports.CURRENT_MEASURED)
+    builder.ExportOutput(torque_limit.get_output_port(), "sim.pwm")
+    return controller
+
+
+def _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_state, explicit_damping):
+    """The water's loads, every term from one evaluation per step, as joint torques (and,
+    for the free swimmer, on the swimming body); returns the loads system."""
     hydro = scenario.hydro
     panels = drag_panels(design, hydro)
-    names = [link_name(i) for i in range(n)]
+    names = [link_name(i) for i in range(design.num_links)]
     hydro_args = (builder, plant, design.link_lengths_m, panels, [names.index(p.body_name) for p in panels],
                   virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
                          velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading,
                          kernel=hydro.loads_kernel, lateral_force=hydro.lateral_reactive_force)
-    if free:  # the water's loads on the tail and on the swimming body, one evaluation per step
+    if scenario.coupling == "free":  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
             *hydro_args, swim_params_from(scenario), swimmer, model,
             lateral_dynamics=scenario.swim.lateral_dynamics,
@@ -422,24 +474,30 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sample
     builder.ExportInput(hydrodynamics.GetInputPort("flow_velocity"), ports.FLOW_VELOCITY)
     builder.ExportInput(hydrodynamics.GetInputPort("yaw_rate"), "sim.yaw_rate")
     _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping)
-    parts.hydrodynamics = hydrodynamics
+    return hydrodynamics
 
-    if not lean:
-        load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
-        builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
-        builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
-        builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
-        builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
-        builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
-        if free:  # the tail's load on the swimming body, in the body frame
-            builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
-        parts.load_cell = load_cell
 
+def _add_rig_load_cell(builder, plant, weld, hydrodynamics, free):
+    """The rig's load cell (``RigLoadCell``) on the weld's reaction and the water's net
+    force, its thrust, lateral force and yaw moment exported (and the body force, free)."""
+    load_cell = builder.AddNamedSystem("load_cell", RigLoadCell(plant, weld.index()))
+    builder.Connect(plant.get_reaction_forces_output_port(), load_cell.GetInputPort("reaction_forces"))
+    builder.Connect(split_port(hydrodynamics, "net_force"), load_cell.GetInputPort("applied_force"))
+    builder.ExportOutput(load_cell.GetOutputPort("thrust"), ports.THRUST_MEASURED)
+    builder.ExportOutput(load_cell.GetOutputPort("lateral_force"), "sim.lateral_force")
+    builder.ExportOutput(load_cell.GetOutputPort("yaw_moment"), "sim.yaw_moment")
+    if free:  # the tail's load on the swimming body, in the body frame
+        builder.ExportOutput(load_cell.GetOutputPort("body_force"), "sim.body_force")
+    return load_cell
+
+
+def _export_tail_outputs(builder, plant, tail_state, hydrodynamics, n):
+    """The measured joint positions and velocities, and the ``sim.*`` outputs of the state
+    and the loads (the module docstring's list)."""
     demux = builder.AddNamedSystem("state_split", Demultiplexer([n, n]))
     builder.Connect(tail_state, demux.get_input_port())
     builder.ExportOutput(demux.get_output_port(0), ports.POSITION_MEASURED)
     builder.ExportOutput(demux.get_output_port(1), ports.VELOCITY_MEASURED)
-
     builder.ExportOutput(tail_state, "sim.state")
     builder.ExportOutput(split_port(hydrodynamics, "thrust"), "sim.lighthill_thrust")
     builder.ExportOutput(split_port(hydrodynamics, "tip_state"), "sim.tip_state")
@@ -447,14 +505,6 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sample
     builder.ExportOutput(split_port(hydrodynamics, "power"), "sim.drag_power")
     builder.ExportOutput(hydrodynamics.GetOutputPort("loads"), "sim.hydrodynamics")
     builder.ExportOutput(plant.get_body_poses_output_port(), "sim.body_poses")
-
-    if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer
-
-        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
-    diagram = builder.Build()
-    diagram.set_name("tail_station")
-    return diagram, parts
 
 
 def _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping):
