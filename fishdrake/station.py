@@ -665,18 +665,7 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     if scenario.coupling == "free" and not swim_in_loop:
         raise ValueError("coupling 'free' feeds the swim speed back to the tail: SwimDynamics must run in the loop")
     builder = DiagramBuilder()
-    hardware = ()
-    if station is not None:
-        station_diagram, parts = station, TailStationParts()
-    elif isinstance(scenario.driver, HardwareTail):
-        station_diagram, bus, reader = MakeHardwareStation(scenario)
-        parts, hardware = TailStationParts(), (bus, reader)
-    else:
-        # Simulated, tethered or free, the run logs the plant's raw state and loads and derives
-        # the load cell, PWM and current afterwards: only the dynamics run in the loop. A
-        # tethered SwimDynamics put in the loop on request reads the live load cell.
-        live = scenario.coupling == "free" or not swim_in_loop
-        station_diagram, parts = MakeTailStation(scenario, meshcat, outputs="dynamics" if live else "all")
+    station_diagram, parts, hardware = _station_for(scenario, meshcat, station, swim_in_loop)
     if scenario.thrust_source == "lighthill" and not station_diagram.HasOutputPort("sim.lighthill_thrust"):
         raise ValueError("thrust_source 'lighthill' needs the simulated tail; on the rig the swim dynamics "
                          "take the load cell's thrust (thrust_source: load_cell)")
@@ -685,28 +674,59 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
         "wave_source", TrajectorySource(drive_trajectory(scenario, command_lead_s(scenario), end_s)))
     builder.Connect(source.get_output_port(), station_sys.GetInputPort(ports.POSITION))
 
-    period = scenario.log_period_s
     loggers = {}
     swim = None
-    raw_layout = None
     simulated_free = swim_in_loop and station_sys.HasOutputPort("sim.swim_state")
     if simulated_free:
         # The simulated free swimmer: its swim state is the station's (SwimmingTailHydrodynamics),
         # read from the every-step raw log below with the base joint's state.
         swim = parts.hydrodynamics
     elif swim_in_loop:
-        swim = builder.AddNamedSystem(
-            "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
-        builder.Connect(station_sys.GetOutputPort(thrust_port(scenario)), swim.GetInputPort("thrust"))
-        if scenario.coupling == "free":
-            builder.Connect(swim.GetOutputPort("flow_velocity"), station_sys.GetInputPort(ports.FLOW_VELOCITY))
-            if scenario.swim.lateral_dynamics:  # eq. (23)-(24): the tail drives sway and yaw
-                for station_port, swim_port in (("sim.lateral_force", "lateral_force"), ("sim.yaw_moment", "yaw_moment")):
-                    if station_sys.HasOutputPort(station_port):
-                        builder.Connect(station_sys.GetOutputPort(station_port), swim.GetInputPort(swim_port))
-                if station_sys.HasInputPort("sim.yaw_rate"):  # the turning body sweeps the tail through the water
-                    builder.Connect(swim.GetOutputPort("yaw_rate"), station_sys.GetInputPort("sim.yaw_rate"))
-        loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, period)
+        swim = _add_swim_dynamics(builder, scenario, station_sys)
+        loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, scenario.log_period_s)
+    raw_layout = _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free, swim_in_loop)
+    diagram = builder.Build()
+    diagram.set_name("swim_diagram")
+    return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware, raw_layout)
+
+
+def _station_for(scenario, meshcat, station, swim_in_loop):
+    """(station diagram, its parts, the rig's (bus, reader) or ()): ``station`` as given, the
+    rig's hardware station, or the simulated tail, lean where the run derives the load cell,
+    PWM and current from its every-step log."""
+    if station is not None:
+        return station, TailStationParts(), ()
+    if isinstance(scenario.driver, HardwareTail):
+        station_diagram, bus, reader = MakeHardwareStation(scenario)
+        return station_diagram, TailStationParts(), (bus, reader)
+    # Simulated, tethered or free, the run logs the plant's raw state and loads and derives
+    # the load cell, PWM and current afterwards: only the dynamics run in the loop. A
+    # tethered SwimDynamics put in the loop on request reads the live load cell.
+    live = scenario.coupling == "free" or not swim_in_loop
+    station_diagram, parts = MakeTailStation(scenario, meshcat, outputs="dynamics" if live else "all")
+    return station_diagram, parts, ()
+
+
+def _add_swim_dynamics(builder, scenario, station_sys):
+    """SwimDynamics (eq. 22–28) on the station's thrust; free, its flow fed back to the tail
+    and, with lateral dynamics, the tail's lateral force and yaw moment into sway and yaw."""
+    swim = builder.AddNamedSystem(
+        "swim_dynamics", SwimDynamics(swim_params_from(scenario), [0, 0, 0, scenario.swim.initial_speed_m_s, 0, 0]))
+    builder.Connect(station_sys.GetOutputPort(thrust_port(scenario)), swim.GetInputPort("thrust"))
+    if scenario.coupling == "free":
+        builder.Connect(swim.GetOutputPort("flow_velocity"), station_sys.GetInputPort(ports.FLOW_VELOCITY))
+        if scenario.swim.lateral_dynamics:  # eq. (23)-(24): the tail drives sway and yaw
+            for station_port, swim_port in (("sim.lateral_force", "lateral_force"), ("sim.yaw_moment", "yaw_moment")):
+                if station_sys.HasOutputPort(station_port):
+                    builder.Connect(station_sys.GetOutputPort(station_port), swim.GetInputPort(swim_port))
+            if station_sys.HasInputPort("sim.yaw_rate"):  # the turning body sweeps the tail through the water
+                builder.Connect(swim.GetOutputPort("yaw_rate"), station_sys.GetInputPort("sim.yaw_rate"))
+    return swim
+
+
+def _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free, swim_in_loop):
+    """The run's loggers into ``loggers``; returns the loads' raw layout when the run logs
+    the plant's raw state every step (None when it logs the station's outputs)."""
     if (simulated_free or not swim_in_loop) and parts.hydrodynamics is not None \
             and station_sys.HasOutputPort("sim.hydrodynamics"):
         # Simulated, tethered or free: nothing in the loop needs the load cell, so log the
@@ -720,16 +740,14 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
             ("sim.swimmer_state",) if simulated_free else ())
         for name in names:
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, step)
-        raw_layout = parts.hydrodynamics.layout()
-    else:
-        if simulated_free:  # a prebuilt free station without its parts: its swim state as it comes
-            loggers["swim_state"] = LogVectorOutput(station_sys.GetOutputPort("sim.swim_state"), builder, period)
-        for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
-            if station_sys.HasOutputPort(name):
-                loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
-    diagram = builder.Build()
-    diagram.set_name("swim_diagram")
-    return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware, raw_layout)
+        return parts.hydrodynamics.layout()
+    period = scenario.log_period_s
+    if simulated_free:  # a prebuilt free station without its parts: its swim state as it comes
+        loggers["swim_state"] = LogVectorOutput(station_sys.GetOutputPort("sim.swim_state"), builder, period)
+    for name in LOGGED_STATION_OUTPUTS + LOGGED_SIM_OUTPUTS:
+        if station_sys.HasOutputPort(name):
+            loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
+    return None
 
 
 def thrust_port(scenario):
