@@ -640,17 +640,10 @@ def servo_torque_peak(swim, context):
 
 def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0, path="auto",
          periodic_tolerance=PERIODIC_TOLERANCE, min_periods=1):
-    scenario = commensurate_scenario(scenario)
-    path = choose_path(scenario, path)
-    if (meshcat is not None or realtime_rate) and path == "periodic":
-        path = "full"  # a live view wants every second of the motion
-    if (meshcat is not None or realtime_rate) and path == "steady":
-        raise ValueError("run(path='steady') sets the body's speed between its trials: a live view (meshcat, "
-                         "realtime_rate) needs path='full'")
+    scenario, path = _run_path(scenario, path, live=meshcat is not None or bool(realtime_rate))
     period = desired_trajectory(scenario).period_s
-    steady = None
     if path == "steady":
-        from fishdrake.steady_state import find_orbit, search_end_s
+        from fishdrake.steady_state import search_end_s
 
         end_s = max(search_end_s(scenario, extra_periods=STEADY_SUMMARY_PERIODS), scenario.duration_s + period)
         swim = MakeSwimDiagram(scenario, meshcat=meshcat, end_s=end_s)
@@ -669,82 +662,14 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
             bar = tqdm(total=round(scenario.duration_s, 3), unit="sim s", leave=False,
                        desc=f"simulating {scenario.species} ({path})")
         start = time.perf_counter()
-        context = simulator.get_context()
-        grid = _log_grid(scenario)
-        notes = []
-        settled_text = ""
-        fine = None  # the every-step log of a tethered run, for the window means
+        advance = _Advance(simulator, swim, bar, scenario.duration_s)
         if path == "full":
-            t = 0.0
-            # A step beyond the end: the derived load cell needs the sample after the last.
-            end = scenario.duration_s + (scenario.driver.time_step_s if swim.raw_layout is not None else 0.0)
-            while t < end - 1e-12:
-                t = min(t + chunk_s, end)
-                _advance_keeping_logs_on_interrupt(simulator, swim, t)
-                if bar is not None:
-                    bar.update(round(min(t, scenario.duration_s) - bar.n, 3))
-            logs = _collect(swim, context)
-            if swim.raw_layout is not None:
-                fine = logs
-                logs = resample(logs, grid)
-            tail_end = scenario.duration_s
+            ran = _simulate_full(scenario, swim, advance, chunk_s)
         elif path == "steady":
-            # The secant search on the surge speed, then one untouched period on the orbit:
-            # the summary's, repeated to the end (x advancing by the orbit's displacement).
-            steady = find_orbit(swim, simulator, extra_periods=STEADY_SUMMARY_PERIODS,
-                                advance=lambda t: _advance_keeping_logs_on_interrupt(simulator, swim, t))
-            logs = _collect(swim, context)
-            tail_end = float(logs.time_s[-1])
-            fine = logs
-            # The summary's window must lie on the orbit: at least its last simulated period
-            # and the repeats after it, never the search's kicked trials.
-            needed = tail_end + (ANALYSIS_PERIODS - STEADY_SUMMARY_PERIODS) * period
-            if needed > scenario.duration_s + 1e-9:
-                notes.append(f"the steady path simulated {tail_end:.2f} s to find the orbit; its {ANALYSIS_PERIODS}-"
-                             f"period window on the orbit ends at {needed:.2f} s, beyond duration_s = "
-                             f"{scenario.duration_s:g} s: the run reports to {needed:.2f} s")
-                scenario = dataclasses.replace(scenario, duration_s=needed)
-                grid = _log_grid(scenario)
-            logs = periodic_extension(logs, period, tail_end, grid, drifting={"swim_state": [0]})
-            notes.append(f"steady path: the body's speed was set to the secant's guesses at "
-                         f"{', '.join(f'{t:.2f}' for t in steady.kick_times_s)} s ({steady.iterations} trials); "
-                         f"the orbit's period from {tail_end - period:.2f} s repeated to the end")
+            ran = _simulate_steady(scenario, swim, simulator, advance, period)
         else:
-            # Checked every half period, on whole plant steps: the state now against the
-            # state one period earlier (the step is a whole fraction of the period). No log
-            # is read until the motion repeats.
-            h = scenario.driver.time_step_s
-            per_period = max(int(round(period / h)), 1)
-            per_check = max(int(round(per_period * PERIODIC_CHECK_FRACTION)), 1)
-            lag = int(round(per_period / per_check))
-            last_step = int(np.floor(scenario.duration_s / h + 1e-9))
-            k = min(int(np.ceil(scenario.ramp_s / h - 1e-9)), last_step)
-            _advance_keeping_logs_on_interrupt(simulator, swim, k * h)
-            checks = [periodic_state(swim, context)]
-            settled = False
-            while True:
-                if k >= last_step:
-                    break
-                k = min(k + per_check, last_step)
-                _advance_keeping_logs_on_interrupt(simulator, swim, k * h)
-                if bar is not None:
-                    bar.update(round(k * h - bar.n, 3))
-                checks.append(periodic_state(swim, context))
-                if len(checks) > lag and k * h - scenario.ramp_s >= min_periods * period - 1e-9 and \
-                        periodic_state_change(checks[-1 - lag:], lag) < periodic_tolerance:
-                    settled = True
-                    break
-            logs = _collect(swim, context)
-            tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
-            fine = logs if swim.raw_layout is not None else None
-            if settled:
-                logs = periodic_extension(logs, period, tail_end, grid)
-            else:  # ran to the end: nothing to repeat
-                logs = resample(logs, grid) if swim.raw_layout is not None else logs
-                tail_end = scenario.duration_s
-                periods_run = (scenario.duration_s - scenario.ramp_s) / period
-                notes.append(f"no periodic steady state within tolerance {periodic_tolerance:g} after "
-                             f"{periods_run:.0f} periods; ran in full")
+            ran = _simulate_periodic(scenario, swim, advance, period, periodic_tolerance, min_periods)
+        scenario, logs = ran.scenario, ran.logs
         if swim.swim is None:
             logs.signals["swim_state"] = simulate_swim(
                 swim_params_from(scenario), logs.time_s, logs[thrust_port(scenario)][:, 0],
@@ -754,27 +679,160 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
         if bar is not None:
             bar.update(round(scenario.duration_s - bar.n, 3))
             bar.close()
-        if path == "periodic":
-            settled_text = "yes" if settled else "no"
-        elif path == "steady":
-            settled_text = "yes" if steady.converged else "no"
-        torque_peak = servo_torque_peak(swim, context)
+        torque_peak = servo_torque_peak(swim, simulator.get_context())
     finally:
         if bar is not None:
             bar.close()  # also on Ctrl-C: the bar's line is cleared before anything else prints
         swim.close()
-    summary = summarize(scenario, logs, wall, path=path, tail_simulated_s=tail_end)
-    if fine is not None:
-        repeated = settled_text == "yes" or path == "steady"  # the last simulated period stands for the window
-        _means_from_every_step(summary, scenario, fine, period, repeated, tail_end)
-        summary.energy = energy_from_every_step(summary, scenario, fine, period, repeated, tail_end)
+    summary = _run_summary(scenario, ran, swim, wall, path, period, torque_peak)
+    try:
+        check_run_outcome(summary, logs)
+    except RunDiverged as error:
+        error.logs = logs  # what was computed, for the run folder
+        raise
+    return RunResult(scenario, logs, summary)
+
+
+def _run_path(scenario, path, live):
+    """(the scenario at its commensurate step, the path that runs it): a live view (meshcat
+    or a real-time rate) runs the full path instead of the periodic one, and is refused on
+    the steady path, which sets the body's speed between its trials."""
+    scenario = commensurate_scenario(scenario)
+    path = choose_path(scenario, path)
+    if live and path == "periodic":
+        path = "full"  # a live view wants every second of the motion
+    if live and path == "steady":
+        raise ValueError("run(path='steady') sets the body's speed between its trials: a live view (meshcat, "
+                         "realtime_rate) needs path='full'")
+    return scenario, path
+
+
+class _Advance:
+    """Advances the run's simulator to a time, keeping the logs on Ctrl-C, and moves the
+    progress bar (if any) along."""
+
+    def __init__(self, simulator, swim, bar, duration_s):
+        self.simulator, self.swim, self.bar, self.duration_s = simulator, swim, bar, duration_s
+
+    def __call__(self, t, show=True):
+        _advance_keeping_logs_on_interrupt(self.simulator, self.swim, t)
+        if show and self.bar is not None:
+            self.bar.update(round(min(t, self.duration_s) - self.bar.n, 3))
+
+
+@dataclass
+class _Simulated:
+    """What one of ``run``'s paths simulated: the logs on the scenario's grid, the every-step
+    log where the window means read it (``fine``), where the simulated part ended
+    (``tail_end``), the scenario as run (the steady path may lengthen it), notes, whether a
+    periodic or steady run settled ("yes"/"no"/""), and the steady search (``steady``)."""
+
+    scenario: object
+    logs: object
+    fine: object = None
+    tail_end: float = 0.0
+    notes: list = field(default_factory=list)
+    settled_text: str = ""
+    steady: object = None
+
+
+def _simulate_full(scenario, swim, advance, chunk_s):
+    """The whole duration, in chunks of ``chunk_s``."""
+    t = 0.0
+    # A step beyond the end: the derived load cell needs the sample after the last.
+    end = scenario.duration_s + (scenario.driver.time_step_s if swim.raw_layout is not None else 0.0)
+    while t < end - 1e-12:
+        t = min(t + chunk_s, end)
+        advance(t)
+    logs = _collect(swim, advance.simulator.get_context())
+    fine = None
+    if swim.raw_layout is not None:
+        fine, logs = logs, resample(logs, _log_grid(scenario))
+    return _Simulated(scenario, logs, fine, scenario.duration_s)
+
+
+def _simulate_steady(scenario, swim, simulator, advance, period):
+    """The secant search on the surge speed, then one untouched period on the orbit: the
+    summary's, repeated to the end (x advancing by the orbit's displacement)."""
+    from fishdrake.steady_state import find_orbit
+
+    steady = find_orbit(swim, simulator, extra_periods=STEADY_SUMMARY_PERIODS,
+                        advance=lambda t: advance(t, show=False))
+    logs = _collect(swim, simulator.get_context())
+    tail_end = float(logs.time_s[-1])
+    fine = logs
+    notes = []
+    # The summary's window must lie on the orbit: at least its last simulated period
+    # and the repeats after it, never the search's kicked trials.
+    needed = tail_end + (ANALYSIS_PERIODS - STEADY_SUMMARY_PERIODS) * period
+    if needed > scenario.duration_s + 1e-9:
+        notes.append(f"the steady path simulated {tail_end:.2f} s to find the orbit; its {ANALYSIS_PERIODS}-"
+                     f"period window on the orbit ends at {needed:.2f} s, beyond duration_s = "
+                     f"{scenario.duration_s:g} s: the run reports to {needed:.2f} s")
+        scenario = dataclasses.replace(scenario, duration_s=needed)
+    logs = periodic_extension(logs, period, tail_end, _log_grid(scenario), drifting={"swim_state": [0]})
+    notes.append(f"steady path: the body's speed was set to the secant's guesses at "
+                 f"{', '.join(f'{t:.2f}' for t in steady.kick_times_s)} s ({steady.iterations} trials); "
+                 f"the orbit's period from {tail_end - period:.2f} s repeated to the end")
+    return _Simulated(scenario, logs, fine, tail_end, notes, "yes" if steady.converged else "no", steady)
+
+
+def _simulate_periodic(scenario, swim, advance, period, periodic_tolerance, min_periods):
+    """Until the plant state repeats over one period (checked every half period, on whole
+    plant steps: the state now against the state one period earlier; no log is read until
+    the motion repeats), then that period repeated to the end; in full if it never does."""
+    h = scenario.driver.time_step_s
+    per_period = max(int(round(period / h)), 1)
+    per_check = max(int(round(per_period * PERIODIC_CHECK_FRACTION)), 1)
+    lag = int(round(per_period / per_check))
+    last_step = int(np.floor(scenario.duration_s / h + 1e-9))
+    k = min(int(np.ceil(scenario.ramp_s / h - 1e-9)), last_step)
+    context = advance.simulator.get_context()
+    advance(k * h, show=False)
+    checks = [periodic_state(swim, context)]
+    settled = False
+    while k < last_step:
+        k = min(k + per_check, last_step)
+        advance(k * h)
+        checks.append(periodic_state(swim, context))
+        if len(checks) > lag and k * h - scenario.ramp_s >= min_periods * period - 1e-9 and \
+                periodic_state_change(checks[-1 - lag:], lag) < periodic_tolerance:
+            settled = True
+            break
+    logs = _collect(swim, context)
+    tail_end = float(logs.time_s[-1])  # the last logged sample: the period to repeat ends there
+    fine = logs if swim.raw_layout is not None else None
+    grid = _log_grid(scenario)
+    notes = []
+    if settled:
+        logs = periodic_extension(logs, period, tail_end, grid)
+    else:  # ran to the end: nothing to repeat
+        logs = resample(logs, grid) if swim.raw_layout is not None else logs
+        tail_end = scenario.duration_s
+        periods_run = (scenario.duration_s - scenario.ramp_s) / period
+        notes.append(f"no periodic steady state within tolerance {periodic_tolerance:g} after "
+                     f"{periods_run:.0f} periods; ran in full")
+    return _Simulated(scenario, logs, fine, tail_end, notes, "yes" if settled else "no")
+
+
+def _run_summary(scenario, ran, swim, wall, path, period, torque_peak):
+    """The run's ``RunSummary``: the Table 5.1 figures, the every-step window means and energy
+    where the every-step log is kept, the step, the servo-PD formulation, and which speed it
+    reports (``speed_basis``), with the path's notes."""
+    logs, steady = ran.logs, ran.steady
+    summary = summarize(scenario, logs, wall, path=path, tail_simulated_s=ran.tail_end)
+    if ran.fine is not None:
+        repeated = ran.settled_text == "yes" or path == "steady"  # the last simulated period stands for the window
+        _means_from_every_step(summary, scenario, ran.fine, period, repeated, ran.tail_end)
+        summary.energy = energy_from_every_step(summary, scenario, ran.fine, period, repeated, ran.tail_end)
     if isinstance(scenario.driver, SimulatedTail):
         summary.time_step_s = scenario.driver.time_step_s
-    summary.periodic_settled = settled_text
+    summary.periodic_settled = ran.settled_text
     summary.servo_pd, summary.servo_torque_peak_nm = swim.station_parts.servo_pd or "", torque_peak
     summary.speed_basis = (f"the period mean at t = {scenario.duration_s:g} s from rest, not the settled speed"
                            if scenario.coupling == "free" else
                            f"the swim dynamics at t = {scenario.duration_s:g} s from rest, fed the load cell")
+    notes = list(ran.notes)
     if steady is not None:
         summary.speed_basis = ("the settled speed: the period mean on the swimmer's periodic orbit, found by the "
                                "steady path (steady_state.find_orbit)")
@@ -783,12 +841,7 @@ def _run(scenario, meshcat=None, progress=False, realtime_rate=0.0, chunk_s=1.0,
             notes.append(f"the steady path did not converge in {steady.iterations} trials: the estimated distance to "
                          f"the orbit is {steady.residual_percent:.3g} % of the speed")
     summary.notes.extend(notes + thrust_form_notes(scenario, logs))
-    try:
-        check_run_outcome(summary, logs)
-    except RunDiverged as error:
-        error.logs = logs  # what was computed, for the run folder
-        raise
-    return RunResult(scenario, logs, summary)
+    return summary
 
 
 #: The trailing-edge angle [deg] past which a run is flagged as outside the slope terms'
