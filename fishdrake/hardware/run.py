@@ -732,56 +732,27 @@ def fault_record(error, bus=None):
 
 
 def _run_validated(args, rig, species, source, emulators, stop, held):
+    """The run once everything checkable is checked: the run folder, the drive in real time
+    (``_drive``), torque off and the ports closed on every way out (``_RigSession.shut_down``),
+    then the summary (``_finish``). Returns the exit status."""
     from fishdrake.hardware.device import BusFault, TailBus
-    from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator, RealtimeFault
-    from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellFault, LoadCellMonitor, LoadCellReader
+    from fishdrake.hardware.interface import RealtimeFault
+    from fishdrake.hardware.loadcell import LoadCellFault
     from fishdrake.hardware.portlock import PortBusy
-    from fishdrake.hardware.rig import give_up_time_s, servo_check_interval_s
     from fishdrake.hardware.shutdown import StopRequested
-    from pydrake.systems.analysis import ApplySimulatorConfig, SimulatorConfig
-
-    from fishdrake.scenario import HardwareTail, Scenario
-    from fishdrake.station import MakeSwimDiagram
 
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
     folder = pathlib.Path(args.out) / f"{stamp}_{species.name}{'_dry' if args.dry_run else ''}"
-    drive = species.drive
     try:
-        folder.mkdir(parents=True, exist_ok=False)
-        # Held while the run writes: ``analyze`` tells a run in progress from one that died.
-        lock = lock_output_folder(folder, flag="run folder")
-        if lock is not None:
-            held.append(lock)
-        log = SampleLog(folder / "samples.csv", rig.joint_names)
-        metadata = {
-            "species": species.name, "started_utc": stamp, "dry_run": args.dry_run,
-            "emulated": emulation_record(rig, args.dry_run),
-            "duration_s": args.duration, "ramp_s": RAMP_S, "argv": sys.argv,
-            "injected_faults": [list(f) for f in getattr(emulators[0], "scheduled_faults", [])] if emulators else [],
-            "drive": {"amplitudes_rad": drive.amplitudes_rad.tolist(), "phases_rad": drive.phases_rad.tolist(),
-                      "frequency_hz": np.atleast_1d(drive.frequency_hz).tolist(),
-                      "offsets_rad": drive.offsets_rad.tolist()},
-            "rig": dataclasses.asdict(rig), "columns": log.columns, "versions": _versions(),
-        }
-        write_json_atomic(folder / "metadata.json", metadata, indent=2, default=str)
+        log, metadata = _make_run_folder(folder, args, rig, species, emulators, stamp, held)
     except OSError as error:
         _say(f"run_tail: refused before any motion: --out {args.out}: cannot write the run folder {folder}: "
              f"{error.strerror or error}", err=True)
         return EXIT_CODES["refused"]
     _say(f"run folder: {folder}")
 
-    bus = TailBus.from_rig(rig, log=_say)
-    reader = None
-    monitor = None
-    interface = None
+    session = _RigSession(TailBus.from_rig(rig, log=_say), log, stop)
     status, message, ended_by = "completed", "", None
-
-    def shut_down():
-        stop.stopping = True  # from here on a signal is noted, not raised
-        bus.close()
-        if reader is not None:
-            reader.close()
-        log.close()
 
     def interrupted(signal_):
         who = "Ctrl-C: stopped by the user" if signal_.name == "SIGINT" else f"{signal_.name}: stopped by a signal"
@@ -789,51 +760,11 @@ def _run_validated(args, rig, species, source, emulators, stop, held):
 
     try:
         try:
-            if rig.load_cell.port:
-                calibration = (LoadCellCalibration.from_config(rig.load_cell)
-                               if rig.load_cell.counts_per_newton else None)
-                if calibration is None:
-                    _say("load cell not calibrated: thrust is logged as NaN (run fishdrake calibrate-load-cell)")
-                jump = rig.load_cell.max_jump_n * abs(rig.load_cell.counts_per_newton)
-                reader = LoadCellReader(rig.load_cell.port, rig.load_cell.baud, calibration,
-                                        max_jump_counts=jump, warn=lambda text: _say(f"warning: {text}")).open()
-                try:
-                    reader.wait_for_samples(1, FIRST_READING_S)
-                except ValueError as error:
-                    raise ValueError(f"{error}: is the Arduino running hx711_loadcell.ino?") from None
-                monitor = LoadCellMonitor(reader, rig.load_cell.stall_s, rig.load_cell.stall_action)
-            bus.open(torque=False)
-            # The same swim diagram as in simulation, with the rig in the tail station's place:
-            # the swim dynamics turn the load cell's thrust into a forward-speed estimate.
-            scenario = Scenario(species=species.name, trajectory="harmonic", duration_s=args.duration,
-                                ramp_s=RAMP_S, driver=HardwareTail(control_period_s=rig.control_period_s))
-            interface = HardwareTailInterface(bus, monitor, rig.control_period_s, log,
-                                              rig.realtime_tolerance_s, rig.realtime_action)
-            swim = MakeSwimDiagram(scenario, station=interface)
-            simulator = MakeRealtimeSimulator(swim.diagram)
-            # Fixed steps at the control period for the swim state: the load cell's thrust
-            # arrives as a staircase, which an error-controlled integrator would chase.
-            ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2",
-                                                 max_step_size=rig.control_period_s,
-                                                 use_error_control=False, target_realtime_rate=1.0), simulator)
-            # Watchdog armed, then torque on; the first control update follows at once.
-            bus.enable_torque()
-            simulator.Initialize()  # real-time pacing counts from here
-            if emulators:
-                _arm_faults(emulators, emulators[0].scheduled_faults)
-            # In one-second chunks, emptying the diagram's loggers after each: samples.csv
-            # is the record, so memory stays flat however long the run.
-            context = simulator.get_mutable_context()
-            t = 0.0
-            while t < args.duration:
-                t = min(args.duration, t + 1.0)
-                simulator.AdvanceTo(t)
-                for logger in swim.loggers.values():
-                    logger.FindMutableLog(context).Clear()
+            _drive(session, args, rig, species, emulators)
         except StopRequested as signal_:
             status, message = interrupted(signal_)
         except (BusFault, LoadCellFault) as fault:
-            status, message, ended_by = "fault", str(fault), fault_record(fault, bus)
+            status, message, ended_by = "fault", str(fault), fault_record(fault, session.bus)
         except RealtimeFault as late:
             status, message = "late", str(late)
         except PortBusy as error:  # another process took the port since the check
@@ -848,10 +779,120 @@ def _run_validated(args, rig, species, source, emulators, stop, held):
         except RuntimeError as error:  # a fault raised inside a Drake callback may arrive wrapped
             status, message = "fault", str(error)
         finally:
-            shut_down()
+            session.shut_down()
     except StopRequested as signal_:  # the first signal landed as the shutdown began
         status, message = interrupted(signal_)
-        shut_down()
+        session.shut_down()
+    return _finish(session, rig, species, folder, stamp, metadata, status, message, ended_by)
+
+
+def _make_run_folder(folder, args, rig, species, emulators, stamp, held):
+    """Creates the run folder, takes its lock (held while the run writes: ``analyze`` tells
+    a run in progress from one that died; appended to ``held``), opens samples.csv and writes
+    metadata.json first. Returns (the sample log, the metadata). OSError when it cannot."""
+    drive = species.drive
+    folder.mkdir(parents=True, exist_ok=False)
+    lock = lock_output_folder(folder, flag="run folder")
+    if lock is not None:
+        held.append(lock)
+    log = SampleLog(folder / "samples.csv", rig.joint_names)
+    metadata = {
+        "species": species.name, "started_utc": stamp, "dry_run": args.dry_run,
+        "emulated": emulation_record(rig, args.dry_run),
+        "duration_s": args.duration, "ramp_s": RAMP_S, "argv": sys.argv,
+        "injected_faults": [list(f) for f in getattr(emulators[0], "scheduled_faults", [])] if emulators else [],
+        "drive": {"amplitudes_rad": drive.amplitudes_rad.tolist(), "phases_rad": drive.phases_rad.tolist(),
+                  "frequency_hz": np.atleast_1d(drive.frequency_hz).tolist(),
+                  "offsets_rad": drive.offsets_rad.tolist()},
+        "rig": dataclasses.asdict(rig), "columns": log.columns, "versions": _versions(),
+    }
+    write_json_atomic(folder / "metadata.json", metadata, indent=2, default=str)
+    return log, metadata
+
+
+class _RigSession:
+    """What a rig run holds open: the servo bus, the load cell's reader and monitor, the
+    hardware interface and the sample log; ``shut_down`` closes them all (torque off first),
+    whatever was opened by then."""
+
+    def __init__(self, bus, log, stop):
+        self.bus, self.log, self.stop = bus, log, stop
+        self.reader = self.monitor = self.interface = None
+
+    def shut_down(self):
+        self.stop.stopping = True  # from here on a signal is noted, not raised
+        self.bus.close()
+        if self.reader is not None:
+            self.reader.close()
+        self.log.close()
+
+
+def _open_load_cell(session, rig):
+    """The load cell's reader (kept on ``session`` as soon as it is open, so a shutdown
+    closes it) and its first reading within ``FIRST_READING_S``; then its monitor."""
+    from fishdrake.hardware.loadcell import LoadCellCalibration, LoadCellMonitor, LoadCellReader
+
+    calibration = LoadCellCalibration.from_config(rig.load_cell) if rig.load_cell.counts_per_newton else None
+    if calibration is None:
+        _say("load cell not calibrated: thrust is logged as NaN (run fishdrake calibrate-load-cell)")
+    jump = rig.load_cell.max_jump_n * abs(rig.load_cell.counts_per_newton)
+    session.reader = LoadCellReader(rig.load_cell.port, rig.load_cell.baud, calibration,
+                                    max_jump_counts=jump, warn=lambda text: _say(f"warning: {text}")).open()
+    try:
+        session.reader.wait_for_samples(1, FIRST_READING_S)
+    except ValueError as error:
+        raise ValueError(f"{error}: is the Arduino running hx711_loadcell.ino?") from None
+    session.monitor = LoadCellMonitor(session.reader, rig.load_cell.stall_s, rig.load_cell.stall_action)
+
+
+def _drive(session, args, rig, species, emulators):
+    """The load cell opened, the bus started (torque off), the swim diagram with the rig in
+    the tail station's place built, torque on, then the drive in real time to
+    ``args.duration``; raises whatever ends it early (the caller shuts down)."""
+    from fishdrake.hardware.interface import HardwareTailInterface, MakeRealtimeSimulator
+    from pydrake.systems.analysis import ApplySimulatorConfig, SimulatorConfig
+
+    from fishdrake.scenario import HardwareTail, Scenario
+    from fishdrake.station import MakeSwimDiagram
+
+    if rig.load_cell.port:
+        _open_load_cell(session, rig)
+    session.bus.open(torque=False)
+    # The same swim diagram as in simulation, with the rig in the tail station's place:
+    # the swim dynamics turn the load cell's thrust into a forward-speed estimate.
+    scenario = Scenario(species=species.name, trajectory="harmonic", duration_s=args.duration,
+                        ramp_s=RAMP_S, driver=HardwareTail(control_period_s=rig.control_period_s))
+    session.interface = HardwareTailInterface(session.bus, session.monitor, rig.control_period_s, session.log,
+                                              rig.realtime_tolerance_s, rig.realtime_action)
+    swim = MakeSwimDiagram(scenario, station=session.interface)
+    simulator = MakeRealtimeSimulator(swim.diagram)
+    # Fixed steps at the control period for the swim state: the load cell's thrust
+    # arrives as a staircase, which an error-controlled integrator would chase.
+    ApplySimulatorConfig(SimulatorConfig(integration_scheme="runge_kutta2", max_step_size=rig.control_period_s,
+                                         use_error_control=False, target_realtime_rate=1.0), simulator)
+    # Watchdog armed, then torque on; the first control update follows at once.
+    session.bus.enable_torque()
+    simulator.Initialize()  # real-time pacing counts from here
+    if emulators:
+        _arm_faults(emulators, emulators[0].scheduled_faults)
+    # In one-second chunks, emptying the diagram's loggers after each: samples.csv
+    # is the record, so memory stays flat however long the run.
+    context = simulator.get_mutable_context()
+    t = 0.0
+    while t < args.duration:
+        t = min(args.duration, t + 1.0)
+        simulator.AdvanceTo(t)
+        for logger in swim.loggers.values():
+            logger.FindMutableLog(context).Clear()
+
+
+def _finish(session, rig, species, folder, stamp, metadata, status, message, ended_by):
+    """After the shutdown: a run that fell behind real time marked degraded, the suspect rows
+    flagged, how it ended said, and the summary computed from samples.csv, written and
+    printed. Returns the exit status."""
+    from fishdrake.hardware.rig import give_up_time_s, servo_check_interval_s
+
+    bus, log, interface = session.bus, session.log, session.interface
     if status == "completed" and interface is not None and interface.late_updates:
         status = "degraded"
         message = (f"{interface.late_updates} control updates ran more than {rig.realtime_tolerance_s} s "
@@ -873,7 +914,7 @@ def _run_validated(args, rig, species, source, emulators, stop, held):
     else:
         _say(f"run_tail: {torque}")
     try:
-        summary = summarize(log.path, rig, drive.period_s, RAMP_S, status, message, species.name)
+        summary = summarize(log.path, rig, species.drive.period_s, RAMP_S, status, message, species.name)
     except Exception as error:  # the samples are on disk; say why the figures are missing
         summary = {"status": status, "message": message, "samples": log.count,
                    "summary_error": f"{type(error).__name__}: {error}"}
@@ -886,12 +927,12 @@ def _run_validated(args, rig, species, source, emulators, stop, held):
     summary["faults"] = {"ended_by": ended_by, "rows_flagged": dict(log.flag_rows)}
     if suspect is not None:
         summary["faults"]["suspect_rows_t_s"] = suspect
-    summary["load_cell"] = monitor.report() if monitor is not None else None
+    summary["load_cell"] = session.monitor.report() if session.monitor is not None else None
     summary["bus"] = {"cycles": bus.cycles, "failed_cycles": bus.failed_cycles, "retries": bus.retries,
                       "stale_replies_discarded": bus.stale_replies,
                       "servo_check_interval_s": servo_check_interval_s(rig),
                       "give_up_time_s": give_up_time_s(rig)}
-    summary["signals_received"] = [signal.Signals(s).name for s in stop.received]
+    summary["signals_received"] = [signal.Signals(s).name for s in session.stop.received]
     summary["run_folder"] = str(folder)
     summary["summary_file"] = _write_summary(summary, folder, stamp)
     _print_summary(summary)
