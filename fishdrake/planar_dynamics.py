@@ -242,6 +242,7 @@ class PlanarTailParams:
     virtual_mass_kg_m: float
     enable_drag: bool = True
     lateral_reactive_force: bool = True  # the reactive force's lateral part at the tip (HydroConfig's)
+    thrust_form: str = "thesis"  # HydroConfig.thrust_form: eq. (20)'s form at U > 0 (``tip_reactive_force``)
 
     @classmethod
     def from_design(cls, design, hydro, virtual_mass_kg_m):
@@ -258,7 +259,8 @@ class PlanarTailParams:
             link_axial_cd=hydro.link_axial_cd, fin_normal_cd=hydro.fin_normal_cd, fin_axial_cd=hydro.fin_axial_cd,
             water_density_kg_m3=hydro.water_density_kg_m3,
             virtual_mass_kg_m=float(virtual_mass_kg_m) if hydro.enable_thrust else 0.0,
-            enable_drag=bool(hydro.enable_drag), lateral_reactive_force=bool(hydro.lateral_reactive_force))
+            enable_drag=bool(hydro.enable_drag), lateral_reactive_force=bool(hydro.lateral_reactive_force),
+            thrust_form=str(hydro.thrust_form))
 
 
 def link_mass_properties(lengths, params):
@@ -348,11 +350,47 @@ class ChainLoads:
     rig_thrust: object = None  # (K,) the load cell's forward force on the rig: dP_x/dt + T − drag_x [N]
 
 
-def chain_inverse_dynamics(lengths, q, v, vdot, params):
-    """The joint torques that make the pinned tail follow (q, v, v̇) (K, N) in still water
-    under drag and the tip's thrust (see the module docstring), with the tip's lateral
-    velocity, the thrust and the drag's x component. ``lengths`` (N,), q, v, v̇ (K, N):
-    arrays or Duals."""
+def tip_reactive_force(tip_vx, tip_vy, c, s, flow_x, params):
+    """(T [N] along the swimming direction −x, F_y [N]) of the reactive force at the tip, as
+    ``hydrodynamics.trailing_edge_force`` (the material reading of ∂h/∂t) computes it, on
+    arrays or Duals: the tip moving at (ẋ, ẏ) in the rig, its link at heading (cos γ, sin γ),
+    the water streaming past the rig at U = ``flow_x`` along +x (head to tail; 0 on the
+    tethered rig). The tip's velocity through the water is (ẋ − U, ẏ), its normal part
+    w = ẏ cos γ − (ẋ − U) sin γ and its tangential part u = (ẋ − U) cos γ + ẏ sin γ.
+    ``params.thrust_form`` (``hydrodynamics.THRUST_FORMS``): "thesis", eq. (20)'s integrand
+    T = (m/2)(ẏ² − U² tan² γ); "full_w", w' = ẏ + U tan γ in place of ẏ; "large_amplitude",
+    Lighthill's T = m(w ẏ − ½ w² cos γ). At U = 0 the first two are (m/2) ẏ². F_y is
+    Lighthill's large-amplitude lateral part m(w u cos γ − ½ w² sin γ) for every form (0
+    without ``params.lateral_reactive_force``)."""
+    m = params.virtual_mass_kg_m
+    rel_x = tip_vx - flow_x
+    w = tip_vy * c - rel_x * s
+    form = params.thrust_form
+    if form == "large_amplitude":
+        thrust = (w * tip_vy - (w * w) * c * 0.5) * m
+    elif form in ("thesis", "full_w"):
+        if isinstance(flow_x, Dual) or value_of(flow_x).any():
+            slope = s / where(value_of(c) > 1e-3, c, 1e-3)  # tan γ, as trailing_edge_thrust clamps it
+            lateral = tip_vy if form == "thesis" else tip_vy + flow_x * slope
+            thrust = (lateral * lateral - (flow_x * flow_x) * (slope * slope)) * (0.5 * m)
+        else:
+            thrust = tip_vy * tip_vy * (0.5 * m)
+    else:
+        raise ValueError(f"thrust_form = {form!r}: the study models 'thesis', 'full_w' and 'large_amplitude'")
+    if not (params.lateral_reactive_force and m):
+        return thrust, None
+    u = rel_x * c + tip_vy * s
+    return thrust, (w * u * c - (w * w) * s * 0.5) * m
+
+
+def chain_inverse_dynamics(lengths, q, v, vdot, params, flow_x=0.0):
+    """The joint torques that make the pinned tail follow (q, v, v̇) (K, N) under drag and the
+    tip's reactive force (see the module docstring), with the tip's lateral velocity, the
+    thrust and the drag's x component. ``lengths`` (N,), q, v, v̇ (K, N): arrays or Duals.
+    ``flow_x`` U [m/s] (a number or a Dual scalar): the water streaming past the rig along +x
+    (head to tail), as past the tail of a body swimming at U (``swim_dynamics.rig_flow`` with
+    sway and yaw off); 0, the default, is the tethered rig in still water. The panels' drag
+    and the reactive force see each point's velocity through the water (``tip_reactive_force``)."""
     k = value_of(q).shape[0]
     n = value_of(lengths).size
     gamma, omega, alpha = cumsum(q, 1), cumsum(v, 1), cumsum(vdot, 1)
@@ -385,29 +423,26 @@ def chain_inverse_dynamics(lengths, q, v, vdot, params):
         chord = params.fin_chord_m
         shell_end = lk - np.where(np.arange(n) == n - 1, chord, 0.0)
         height_plus_width = params.link_height_m + params.link_width_m
-        dx, dy, dm = panel_drag(vox, voy, omega, c, s, np.zeros((k, n)), shell_end, params.link_height_m,
+        rel_x = vox - flow_x  # each link's origin through the water
+        dx, dy, dm = panel_drag(rel_x, voy, omega, c, s, np.zeros((k, n)), shell_end, params.link_height_m,
                                 shell_end * (2 * height_plus_width), params.link_normal_cd, params.link_axial_cd,
                                 rho)
         last = n - 1
-        lx, ly, lm = panel_drag(vox[:, last], voy[:, last], omega[:, last], c[:, last], s[:, last],
+        lx, ly, lm = panel_drag(rel_x[:, last], voy[:, last], omega[:, last], c[:, last], s[:, last],
                                 shell_end[:, last], lk[:, last], params.fin_width_m,
                                 2 * chord * params.fin_width_m, params.fin_normal_cd, params.fin_axial_cd, rho)
         dx, dy, dm = plus_last(dx, lx), plus_last(dy, ly), plus_last(dm, lm)
         fx, fy, moment = fx - dx, fy - dy, moment - dm
         drag_x = total(dx, 1)
-    thrust = tip_vy**2 * (0.5 * params.virtual_mass_kg_m)
+    cn, sn = c[:, n - 1], s[:, n - 1]
+    thrust, lateral = tip_reactive_force(tip_vx, tip_vy, cn, sn, flow_x, params)
     # The weld's reaction R = dP/dt − F (as the rig's load cell): Σ F_i − drag along x, plus T.
     rig_thrust = total(fx, 1) + thrust
     # Σ_{i≥j} (o_i − o_j) × F_i = Σ_{i≥j} o_i × F_i − o_j × Σ_{i≥j} F_i
     net_x, net_y = reverse_cumsum(fx, 1), reverse_cumsum(fy, 1)
     tau = (reverse_cumsum(moment + cross(ox, oy, fx, fy), 1) - cross(ox, oy, net_x, net_y)
            - columns(thrust, n) * (columns(tip_y, n) - oy))
-    if params.lateral_reactive_force and params.virtual_mass_kg_m:
-        # The reactive force's lateral part at the tip (hydrodynamics.reactive_lateral_force, U = 0).
-        cn, sn = c[:, n - 1], s[:, n - 1]
-        w = tip_vy * cn - tip_vx * sn
-        u = tip_vx * cn + tip_vy * sn
-        lateral = (w * u * cn - (w * w) * sn * 0.5) * params.virtual_mass_kg_m
+    if lateral is not None:  # the reactive force's lateral part at the tip (hydrodynamics.reactive_lateral_force)
         tau = tau - columns(lateral, n) * (columns(tip_x, n) - ox)
     return ChainLoads(tau, tip_vy, thrust, drag_x, gamma[:, n - 1], rig_thrust)
 

@@ -33,16 +33,21 @@ torques, the thrust and S_sum (``driven_s_sum_gradient``). For each optimum,
 
 Predicted thrust: eq. (20)'s period mean of the tip's lateral velocity squared (U = 0);
 net thrust: that minus the panels' mean drag along x (what the tethered load cell reads
-over a period); predicted speed: the mean of eq. (22)'s periodic surge under the load
-cell's periodic force (``swim_dynamics.periodic_surge``: that force swings with the links'
-momentum by many times its mean, and the body's convex drag makes the mean speed fall
-below eq. (28)'s speed of the mean thrust, by up to ~8 % on the thrust front). The motion
+over a period). Predicted speed: the free swimmer's, at its own speed U
+(``measures.swimming_speed``): the tail's forward force on its base with the water
+streaming past it at U (the panels' eq. 19 drag and the tip's reactive force at U, the
+same force model as ``simulate``'s free runs; ``planar_dynamics.chain_inverse_dynamics``'s
+``flow_x``) drives eq. (22)'s periodic surge of the forebody and the tail together, and U is
+the fixed point of that surge's period mean (the mean balance ⟨T(U) − D_tail(U)⟩ =
+½ρ C_D S_A⟨u|u|⟩ with the body's surge swing in it). The tethered rig's speed, eq. (22)'s
+periodic surge under the load cell's force at U = 0, is reported beside it
+(``DesignCheck.tethered_speed_m_s``): the tethered validation compares that one. The motion
 is the servos' response to the command (``servo_model.servo_response``: the first
-harmonic the design sets and the servos' answer to the effort's higher harmonics). The
-speed optimum maximizes that speed, the periodic surge's mean with its exact gradient
-(``measures.surge_mean_speed``), not the net thrust: at one mean thrust a larger swing
-gives a lower mean speed, so the two are not monotone in each other.
-``validate_design`` runs an optimum through ``simulate.run`` and compares.
+harmonic the design sets and the servos' answer to the effort's higher harmonics), from
+the tethered loads. The speed optimum maximizes the swimming speed with its exact
+gradient (the implicit function theorem on U = S(U)), not the net thrust.
+``validate_design`` runs an optimum through ``simulate.run`` (tethered) and
+``steady_state.settle_free_speed`` (the free swim diagram) and compares.
 
 Choices where the thesis is silent (parameters with defaults):
   * Base: "pinned" (the rig's fixed axis) for every design and S_sum.

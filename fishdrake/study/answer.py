@@ -49,8 +49,9 @@ _FIGURES = {"speed": ("speed", lambda d: d.check.speed_m_s * 100, "cm/s"),
 
 
 def _confirmed(design):
+    """Not contradicted by the swim diagram: tethered within tolerance, and free where run."""
     v = design.validation
-    return v is None or v.within_tolerance
+    return v is None or (v.within_tolerance and (not np.isfinite(v.free_speed_m_s) or v.free_within_tolerance))
 
 
 def idle_joints(design, threshold_rad=DEFAULT_IDLE_JOINT_RAD):
@@ -154,8 +155,10 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_
     for r, d in chosen:
         c, drive, v = d.check, d.sent, d.validation
         check = "not run" if v is None else (f"{v.thrust_difference * 100:+.1f} % thrust, "
-                                             f"{v.speed_difference * 100:+.1f} % speed"
-                                             + ("" if v.within_tolerance else ": MISS, see the validation notes"))
+                                             f"{v.speed_difference * 100:+.1f} % rig speed"
+                                             + ("" if not np.isfinite(v.free_speed_m_s) else
+                                                f", {v.free_speed_difference * 100:+.1f} % free speed")
+                                             + ("" if _confirmed(d) else ": MISS, see the validation notes"))
         idle = idle_joints(d, idle_threshold_rad)
         effective = f"{r.num_links - len(idle)}" + (f" (joint {', '.join(map(str, idle))} idle)" if idle else "")
         knee = front_knee(r)

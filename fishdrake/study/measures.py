@@ -2,6 +2,7 @@
 S_sum (eq. 7) against the wave with its exact gradient, and the servo check (peak torque,
 speed and motor duty against the XM430's limits, the predicted thrust and speed)."""
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -9,13 +10,15 @@ import numpy as np
 
 from fishdrake.hydrodynamics import lighthill_mean_thrust
 from fishdrake.kinematics import discretize, link_error_area_gradients, period_times, planar_chain_points
-from fishdrake.planar_dynamics import value_of
+from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, value_of
 from fishdrake.study.models import PlanarTail, ServoLimits
 from fishdrake.swim_dynamics import SwimParams, periodic_surge
 from fishdrake.waves import HarmonicDrive
 
 #: The fine check's allowance on the motor line (the solver holds 0.99 of it at K samples).
 LINE_TOLERANCE = 1e-6
+#: ``swimming_speed`` stops when U and S(U) agree within this [m/s].
+SWIM_SPEED_TOLERANCE_M_S = 1e-9
 
 
 @dataclass
@@ -113,17 +116,24 @@ class DesignCheck:
     peak_speed_rad_s: np.ndarray  # per joint
     peak_motor_duty: np.ndarray  # per joint: max (|τ| + τ_stall |ω|/ω_no-load)/τ_stall (> 1: off the line)
     mean_thrust_n: float  # eq. (20), U = 0: Lighthill's mean thrust
-    speed_m_s: float  # the mean of eq. (22)'s periodic surge under the load cell's force (``periodic_surge``)
+    speed_m_s: float  # the free swimmer's speed U (``swimming_speed``: thrust and drag at U)
     feasible: bool
     reason: str = ""  # why the servos cannot drive it ("" when feasible)
     net_thrust_n: float = math.nan  # Lighthill's mean minus the panels' mean drag along x (the load cell's mean)
     tip_rms_m_s: float = math.nan  # the tip's RMS lateral velocity [m/s] (what eq. 20's thrust is quadratic in)
+    # The tethered rig's speed: eq. (22)'s periodic surge under the load cell's force at U = 0
+    # (``periodic_surge``), what the tethered swim diagram's SwimDynamics integrates.
+    tethered_speed_m_s: float = math.nan
+    swimming_thrust_n: float = math.nan  # Lighthill's mean thrust at U = speed_m_s
+    swimming_net_thrust_n: float = math.nan  # its mean less the panels' mean drag at U (= the body's mean drag)
 
 
 def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan, swim=None):
     """Peak joint torque and speed of ``trajectory`` on the design of ``loads`` (a
     PlanarTail), against ``limits`` and the motor's torque–speed line; predicted thrust
-    and speed. The verdict names every limit exceeded."""
+    (tethered, U = 0) and speed (swimming: ``swimming_speed``; the tethered rig's too).
+    ``swim``: the body's SwimParams (default: the scenario's). The verdict names every
+    limit exceeded."""
     chain = loads.chain_loads(trajectory.q, trajectory.v, trajectory.vdot)
     tau = chain.tau
     peak_tau = np.max(np.abs(tau), axis=0)
@@ -132,10 +142,13 @@ def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan,
                   / limits.torque_nm, axis=0)
     thrust = lighthill_mean_thrust(chain.tip_lateral_velocity, loads.virtual_mass_kg_m)
     net = float(thrust - np.mean(chain.drag_x))
-    # The body under the load cell's periodic force (its swing, the links' momentum change, is
-    # many times its mean): the periodic surge's mean, below eq. (28)'s speed of the mean.
-    speed = float(np.mean(periodic_surge(value_of(chain.rig_thrust), trajectory.period_s,
-                                         SwimParams() if swim is None else swim)))
+    # The rig's body under the load cell's periodic force (its swing, the links' momentum change,
+    # is many times its mean): the periodic surge's mean, below eq. (28)'s speed of the mean.
+    tethered = float(np.mean(periodic_surge(value_of(chain.rig_thrust), trajectory.period_s,
+                                            SwimParams() if swim is None else swim)))
+    # The swimmer at its own speed: thrust and drag at U (``swimming_speed``).
+    speed, _, swim_thrust, swim_net = swimming_speed(loads.lengths, trajectory.q, trajectory.v, trajectory.vdot,
+                                                     1.0 / trajectory.period_s, loads.params, swim)
     reasons = []
     for i in range(loads.num_links):
         if peak_tau[i] > limits.torque_nm:
@@ -149,7 +162,7 @@ def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan,
                            f"{limits.usable_line:g}{margin}")
     tip_rms = float(np.sqrt(np.mean(np.square(value_of(chain.tip_lateral_velocity)))))
     return DesignCheck(np.asarray(loads.design.link_lengths_m), s_sum_m2, peak_tau, peak_speed, duty, thrust, speed,
-                       not reasons, "; ".join(reasons), net, tip_rms)
+                       not reasons, "; ".join(reasons), net, tip_rms, tethered, swim_thrust, swim_net)
 
 
 def shape_drive(drive, wave):
@@ -181,8 +194,6 @@ def surge_mean_speed(force, frequency_hz, swim=None):
     periodic start u₀, with u₀ as one more direction; the period's map P(u₀, z) = u₀ then
     gives du₀/dz = P_z / (1 − P_u) (P_u = exp(−∫2k|u|/m dt) < 1), and each sample's speed
     u_i(u₀, z) its total derivative ∂u_i/∂z + ∂u_i/∂u₀ du₀/dz."""
-    from fishdrake.planar_dynamics import Dual
-
     swim = SwimParams() if swim is None else swim
     values = value_of(force)
     k = values.size
@@ -219,3 +230,70 @@ def surge_mean_speed(force, frequency_hz, swim=None):
     start_rate = u.deriv[:size] / (1.0 - u.deriv[size])  # du₀/dz
     gradient = (total.deriv[:size] + total.deriv[size] * start_rate) / k
     return float(np.mean(speeds)), gradient
+
+
+def _with_direction(x, size):
+    """The Dual (or constant) x with ``size`` directions and one more (U's), zero along it."""
+    if isinstance(x, Dual):
+        return Dual(x.value, np.concatenate([x.deriv, np.zeros(x.value.shape + (1,))], axis=-1))
+    value = np.asarray(x, dtype=float)
+    return Dual(value, np.zeros(value.shape + (size + 1,)))
+
+
+def free_swim_params(params, swim=None):
+    """The swim constants of the free swimmer's surge: ``swim`` (SwimParams, default the
+    scenario's) with the tail's own mass (``params.total_mass_kg``) carried on top of the
+    forebody's m_b, as the free swim diagram's plant carries the links on its base joint."""
+    swim = SwimParams() if swim is None else swim
+    return dataclasses.replace(swim, body_mass_kg=swim.body_mass_kg + params.total_mass_kg)
+
+
+def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, tolerance_m_s=SWIM_SPEED_TOLERANCE_M_S,
+                   max_iterations=40):
+    """The free swimmer's speed U [m/s] with the tail on the motion (q, v, v̇) (K, N) at K
+    uniform samples of one period 1/f: the fixed point U = S(U) of the surge's period mean
+    S(U) (``surge_mean_speed``, eq. 22's periodic surge with v = r = 0) under the tail's
+    forward force on its base when the water streams past it at U (``chain_inverse_dynamics``
+    with ``flow_x`` = U: the panels' eq. 19 drag and the tip's reactive force at U, the links'
+    momentum change), the body's mass being the forebody's and the tail's
+    (``free_swim_params``). So the mean surge balance ⟨T(U) − D_tail(U)⟩ = ½ρ C_D S_A ⟨u|u|⟩
+    with the body's surge swing in it, as the free swim diagram integrates it.
+
+    Found by the secant method on U − S(U) from the tethered balance S(0) (S's slope is small
+    and negative: the thrust falls and the drag grows with U); with Duals (M directions) in
+    ``lengths``, q, v, v̇ or ``frequency_hz``, the gradient by the implicit function theorem,
+    dU/dz = S_z / (1 − S_U), from one more evaluation on Duals with U as direction M + 1.
+    Returns (U, gradient (M,) (empty without Duals), Lighthill's mean thrust at U [N] and
+    the net thrust ⟨T − D_tail⟩ at U [N], both floats)."""
+    swim = free_swim_params(params, swim)
+    f_value = float(value_of(frequency_hz))
+    plain = [value_of(x) for x in (lengths, q, v, vdot)]
+
+    def loads(flow):
+        return chain_inverse_dynamics(*plain, params, flow)
+
+    def surge(flow):
+        return surge_mean_speed(value_of(loads(flow).rig_thrust), f_value, swim)[0]
+
+    a, ga = 0.0, surge(0.0)  # g(U) = S(U) − U; g(0) = S(0), the tethered balance
+    b = ga
+    gb = surge(b) - b
+    for _ in range(int(max_iterations)):
+        if abs(gb) <= tolerance_m_s or gb == ga:
+            break
+        a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
+        gb = surge(b) - b
+    if not abs(gb) <= tolerance_m_s:
+        raise RuntimeError(f"swimming_speed: no U = S(U) within {tolerance_m_s:g} m/s after {max_iterations} secant "
+                           f"steps (last miss {gb:.3g} m/s)")
+    speed = b + gb  # one more fixed-point step: S(b)
+    chain = loads(speed)
+    thrust, net = float(np.mean(value_of(chain.thrust))), float(np.mean(value_of(chain.thrust - chain.drag_x)))
+    size = next((x.deriv.shape[-1] for x in (lengths, q, v, vdot, frequency_hz) if isinstance(x, Dual)), 0)
+    if size == 0:
+        return speed, np.zeros(0), thrust, net
+    flow = Dual(np.array(speed), np.eye(size + 1)[size])
+    padded = [_with_direction(x, size) for x in (lengths, q, v, vdot)]
+    force = chain_inverse_dynamics(*padded, params, flow).rig_thrust
+    _, gradient = surge_mean_speed(force, _with_direction(frequency_hz, size), swim)
+    return speed, gradient[:size] / (1.0 - gradient[size]), thrust, net

@@ -14,7 +14,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from fishdrake import plausibility
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
-from fishdrake.study.measures import driven_s_sum_gradient, surge_mean_speed
+from fishdrake.study.measures import driven_s_sum_gradient, swimming_speed
 from fishdrake.study.servo_model import RESPONSE_ITERATIONS, command_phasor, response_harmonics, servo_response
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
@@ -135,6 +135,7 @@ class DesignProblem:
                  max_heading_rad=DEFAULT_MAX_HEADING_RAD, s_sum_smoothing_m=None, gains=None,
                  command_range_rad=DEFAULT_JOINT_RANGE_RAD, response_iterations=RESPONSE_ITERATIONS):
         self.wave, self.n, self.params, self.limits = wave, int(num_links), params, limits
+        self.swim = None  # the body's SwimParams for the speed (None: the scenario's)
         self.response_iterations = int(response_iterations)
         self.response_start = None
         self.gains = None if gains is None else [tuple(g) for g in gains]  # (P, I, D) per joint: the servo loop
@@ -222,7 +223,7 @@ class DesignProblem:
             s_sum=(s_sum, np.append(s_grad * self._s_sum_scale, 0.0)),
             duty=np.maximum(np.abs(line[0].value), np.abs(line[1].value)),  # (K, N): (|τ|/τs + |ω|/ω₀)/(1 − margin)
             heading=heading.value.ravel(), heading_jacobian=heading.deriv.reshape(-1, m),
-            _surge=(chain.rig_thrust, frequency),  # ``speed``'s inputs
+            _swim=(lengths, q, v, vdot, frequency),  # ``speed``'s inputs: the motion the servos produce
         )
         if self.gains is not None:
             # The command's amplitude² / range² per joint (servo_model: the servo law's inverse).
@@ -237,12 +238,12 @@ class DesignProblem:
 
 
     def speed(self, z):
-        """(the mean of the periodic surge under the load cell's force [m/s], its gradient dz):
-        ``measures.surge_mean_speed`` at the K samples, what the speed optimum maximizes
-        (the check reports it at CHECK_OVERSAMPLING × K)."""
+        """(the free swimmer's speed U [m/s], its gradient dz): ``measures.swimming_speed``
+        of the motion at the K samples (the thrust and the drag at U), what the speed optimum
+        maximizes (the check reports it at CHECK_OVERSAMPLING × K)."""
         value = self.evaluate(z)
         if "speed" not in value:
-            value["speed"] = surge_mean_speed(*value["_surge"])
+            value["speed"] = swimming_speed(*value["_swim"], self.params, self.swim)[:2]
         return value["speed"]
 
 

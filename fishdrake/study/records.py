@@ -148,10 +148,16 @@ def validation_key(species, design, options):
     from fishdrake.simulate import run
     from fishdrake.study.validation import validation_scenario
 
+    from fishdrake.study.validation import FREE_VALIDATION_TOLERANCE, free_validation_scenario
+
+    options = dict(options)
+    free = options.pop("free", True)
     scenario, _ = validation_scenario(species, design, **options)
     run_defaults = {k: repr(p.default) for k, p in inspect.signature(run).parameters.items()
                     if p.default is not inspect.Parameter.empty}
     text = dict(scenario=repr(scenario), run=run_defaults, version=repr(installed_version()))
+    if free:  # the free run's swimmer and its stop
+        text["free"] = repr((free_validation_scenario(scenario), FREE_VALIDATION_TOLERANCE))
     return f"{design_key(species, design)}:{_digest(text)[:16]}"
 
 
@@ -181,7 +187,9 @@ def design_rows(results):
                 command_phases_deg=np.rad2deg(sent.phases_rad).tolist(),
                 motion_amplitudes_rad=motion.amplitudes_rad.tolist(), motion_phases_rad=motion.phases_rad.tolist(),
                 p_gains=p, i_gains=i, d_gains=dd, s_sum_m2=c.s_sum_m2, mean_thrust_n=c.mean_thrust_n,
-                net_thrust_n=c.net_thrust_n, speed_m_s=c.speed_m_s, peak_torque_nm=c.peak_torque_nm.tolist(),
+                net_thrust_n=c.net_thrust_n, speed_m_s=c.speed_m_s, tethered_speed_m_s=_finite(c.tethered_speed_m_s),
+                swimming_thrust_n=_finite(c.swimming_thrust_n), swimming_net_thrust_n=_finite(c.swimming_net_thrust_n),
+                peak_torque_nm=c.peak_torque_nm.tolist(),
                 peak_speed_rad_s=c.peak_speed_rad_s.tolist(), peak_motor_duty=c.peak_motor_duty.tolist(),
                 binding=list(d.binding), solver_status=d.solver_status, solver_success=d.solver_success,
                 verdict=d.verdict, virtual_mass_kg_m=r.virtual_mass_kg_m,
@@ -240,6 +248,10 @@ def validation_rows(results):
                              predicted_thrust_n=v.predicted_lighthill_thrust_n, simulated_thrust_n=v.lighthill_thrust_n,
                              predicted_net_thrust_n=v.predicted_net_thrust_n, simulated_net_thrust_n=v.net_thrust_n,
                              predicted_speed_m_s=v.predicted_speed_m_s, simulated_speed_m_s=v.speed_m_s,
+                             free_speed_error_percent=_finite(v.free_speed_error_percent),
+                             predicted_free_speed_m_s=_finite(v.predicted_free_speed_m_s),
+                             simulated_free_speed_m_s=_finite(v.free_speed_m_s), free_converged=v.free_converged,
+                             free_within_tolerance=v.free_within_tolerance, free_wall_time_s=_finite(v.free_wall_time_s),
                              amplitude_ratio=[_finite(a) for a in v.amplitude_ratio],
                              phase_lag_deg=[_finite(a) for a in v.phase_lag_deg],
                              within_tolerance=v.within_tolerance, cause=v.reason, wall_time_s=v.wall_time_s))

@@ -5,7 +5,8 @@ question's optima with what binds (``front_table``), the swim-diagram check
 import numpy as np
 
 from fishdrake.study.designs import check_flags
-from fishdrake.study.validation import DEFAULT_VALIDATION_TIME_STEP_S, VALIDATION_TOLERANCE
+from fishdrake.study.validation import (DEFAULT_VALIDATION_TIME_STEP_S, FREE_VALIDATION_STEPS_PER_PERIOD,
+                                        VALIDATION_TOLERANCE)
 from fishdrake.study.problem import ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTION, LAST_LINK_SHELL_M
 
 
@@ -47,8 +48,8 @@ def study_table(results):
                  "first joint cannot); drivable opt.: the joints free to leave the wave under the servos' limits, a "
                  "different question, so shorter first links")
     notes.append("motor duty: the peak of |τ|/τ_stall + |ω|/ω₀ (the XM430's torque–speed line; > 1: the servo "
-                 "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: the mean of eq. (22)'s periodic surge under the load "
-                 "cell's force (its swing makes it fall below eq. (28)'s speed of the mean)")
+                 "cannot follow); thrust: eq. (20)'s period mean at U = 0; speed: the free swimmer's at its own speed U "
+                 "(thrust and drag at U, measures.swimming_speed)")
     for warning in warnings_of(results):
         notes.append("WARNING: " + warning)
     for r in results:
@@ -107,15 +108,17 @@ def front_table(results):
                      f"the motor line |τ|/τ_stall + |ω|/ω₀ ≤ {CONSTRAINT_TORQUE_FRACTION} on joint j; range j: "
                      f"|θ_j| ≤ the joint range; heading j: |γ_j| ≤ the heading limit; f max/min: the frequency "
                      f"bounds; Lj min: link j at its minimum; ε: the S_sum bound; j idle: A_j = 0")
-        notes.append("max speed: the maximum of the speed shown, the mean of eq. (22)'s periodic surge under the load "
-                     "cell's force (not of the net thrust: the force's swing lowers the mean speed by up to ~8 %)")
+        notes.append("speed: the free swimmer's at its own speed U, the thrust and the drag at U (measures."
+                     "swimming_speed); thrust and net thrust: the tethered rig's (U = 0); max speed: the maximum of "
+                     "that swimming speed")
     return headers, rows, notes
 
 
 def validation_table(results):
     """(headers, rows, notes) of the optimum runs in the swim diagram, where validated."""
     headers = ["species", "N", "design", "thrust study (mN)", "thrust sim (mN)", "Δ thrust", "net study (mN)",
-               "net sim (mN)", "speed study (cm/s)", "speed sim (cm/s)", "Δ speed", "Δ thrust, tracked motion",
+               "net sim (mN)", "rig speed study (cm/s)", "rig speed sim (cm/s)", "Δ rig speed",
+               "Δ thrust, tracked motion", "free speed study (cm/s)", "free speed sim (cm/s)", "Δ free speed",
                "verdict"]
     rows, notes = [], []
     for r in results:
@@ -128,17 +131,44 @@ def validation_table(results):
                          v.lighthill_thrust_n * 1e3, f"{v.thrust_difference * 100:+.1f} %",
                          v.predicted_net_thrust_n * 1e3, v.net_thrust_n * 1e3, v.predicted_speed_m_s * 100,
                          v.speed_m_s * 100, f"{v.speed_difference * 100:+.1f} %", f"{tracked * 100:+.1f} %",
-                         f"within {VALIDATION_TOLERANCE * 100:g} %" if v.within_tolerance else "see note"])
+                         v.predicted_free_speed_m_s * 100, v.free_speed_m_s * 100,
+                         f"{v.free_speed_difference * 100:+.1f} %",
+                         _verdict(v)])
             if not v.within_tolerance:
                 notes.append(f"{r.species}, N = {r.num_links}, {d.label}: {v.reason}")
+            if np.isfinite(v.free_speed_m_s) and not v.free_within_tolerance:
+                notes.append(f"{r.species}, N = {r.num_links}, {d.label}: the free swimmer's settled speed "
+                             f"{v.free_speed_m_s * 100:.3g} cm/s is {v.free_speed_difference * 100:+.1f} % off the "
+                             f"study's {v.predicted_free_speed_m_s * 100:.3g} cm/s"
+                             + ("" if v.free_converged else " (settle_free_speed did not converge)"))
     if rows:
         step = "the scenario's step" if DEFAULT_VALIDATION_TIME_STEP_S is None else \
             f"{DEFAULT_VALIDATION_TIME_STEP_S * 1e3:g} ms steps"
         notes.insert(0, f"sim: simulate.run (tethered, the servos' PID on the MultibodyPlant, {step}) with the "
                         f"optimum's lengths and its command "
                         f"to the servos; the study predicts the motion the servos produce from it (servo_model). "
-                        f"'tracked motion': the study's model on the joint motion the simulated servos produced")
+                        f"'tracked motion': the study's model on the joint motion the simulated servos produced; "
+                        f"rig speed: the tethered rig's body driven by the load cell (U = 0 loads); free speed: the "
+                        f"same tail and command in the free swim diagram (coupling: free, surge only, "
+                        f"{FREE_VALIDATION_STEPS_PER_PERIOD} steps per period), settled by "
+                        f"steady_state.settle_free_speed, against the study's swimming speed")
+        tethered = sum(row[-1].startswith("within") or row[-1].startswith("free miss") for row in rows)
+        free = [d.validation for r in results for d in (r.designs if r.fits else [])
+                if d.validation is not None and np.isfinite(d.validation.free_speed_m_s)]
+        notes.insert(1, f"within {VALIDATION_TOLERANCE * 100:g} %: tethered (thrust and rig speed) {tethered}/{len(rows)}"
+                        + (f", free speed {sum(v.free_within_tolerance for v in free)}/{len(free)}" if free else ""))
     return headers, rows, notes
+
+
+def _verdict(v):
+    """The validation's verdict cell: tethered and free within tolerance, or which missed."""
+    tethered = v.within_tolerance
+    free = v.free_within_tolerance if np.isfinite(v.free_speed_m_s) else True
+    if tethered and free:
+        return f"within {VALIDATION_TOLERANCE * 100:g} %"
+    if tethered:
+        return "free miss: see note"
+    return "see note"
 
 
 def format_study(results, title=None, idle_threshold_rad=None):

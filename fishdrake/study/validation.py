@@ -1,7 +1,9 @@
 """Validation in the swim diagram: each optimum's lengths and drive run through
 ``fishdrake.simulate.run`` (the same diagram ``fishdrake simulate`` runs, tethered, the
 servos' PID on the MultibodyPlant), compared with the study's prediction (``Validation``),
-with the study's model re-evaluated on the joint motion the simulated servos produced."""
+with the study's model re-evaluated on the joint motion the simulated servos produced; and
+in the free swim diagram (the tail on its forebody, ``coupling: free``), its settled speed
+(``steady_state.settle_free_speed``) against the study's swimming speed."""
 
 import dataclasses
 import math
@@ -22,6 +24,12 @@ VALIDATION_TIP_GAINS = DEFAULT_TIP_GAINS
 #: Simulated time of a validation run [s]: the periodic path repeats the converged period,
 #: so this mostly lengthens the swim dynamics' integration (~3 of its time constants).
 DEFAULT_VALIDATION_DURATION_S = 60.0
+#: A tethered validation run lasts at least this many of its body's surge time constants
+#: τ = (m_b − X_am)/(½ρ C_D S_A · U) at the study's rig speed U beyond its ramp: from rest,
+#: eq. (22) with a steady force reaches u = U tanh(t/τ), 1 − tanh(4) = 0.07 % short. At 60 s
+#: the boxfish's S_sum optima (1.0 mN, U = 4.7 cm/s, τ = 58 s) had reached tanh(1.0) = 77 %
+#: of their speed: the −23 % "miss" was the run's length, not the model.
+SETTLE_TIME_CONSTANTS = 4.0
 #: The drive's ramp at the start of a validation run [s] (the scenario's ``ramp_s``; its
 #: default is 1 s). The periodic path checks for the steady state from the ramp's end, so a
 #: shorter ramp ends the run sooner, and the converged period does not depend on it: over the
@@ -47,6 +55,13 @@ TRACKED_HARMONICS = 9
 TRACKED_SAMPLES = 256
 #: Within this relative difference the study's prediction counts as confirmed.
 VALIDATION_TOLERANCE = 0.05
+#: The free validation run (``free_validation_scenario``): the design in the free swim
+#: diagram (``coupling: free``, surge only, the study's water model and m), its settled speed
+#: found by ``steady_state.settle_free_speed`` to this share of the speed. The plant steps
+#: per period: 200, as the shipped trevally_free (its mean speed within 0.2 % of the step → 0
+#: limit there), not the tethered 400 that guards the load cell's small mean.
+FREE_VALIDATION_TOLERANCE = 1e-4
+FREE_VALIDATION_STEPS_PER_PERIOD = 200
 
 
 def validation_gains(num_links):
@@ -75,6 +90,12 @@ class Validation:
     phase_lag_deg: np.ndarray  # per joint: the measured motion's lag behind the predicted one
     harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
     wall_time_s: float
+    # The free swim diagram (``free_validation_scenario``): its settled speed against the study's
+    # swimming speed (DesignCheck.speed_m_s); nan where the run was not made.
+    free_speed_m_s: float = math.nan
+    predicted_free_speed_m_s: float = math.nan
+    free_converged: bool = False  # settle_free_speed reached FREE_VALIDATION_TOLERANCE
+    free_wall_time_s: float = math.nan
 
     @staticmethod
     def _difference(simulated, predicted):
@@ -97,8 +118,22 @@ class Validation:
         return self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
 
     @property
+    def free_speed_difference(self):
+        return self._difference(self.free_speed_m_s, self.predicted_free_speed_m_s)
+
+    @property
+    def free_speed_error_percent(self):
+        return self.free_speed_difference * 100
+
+    @property
     def within_tolerance(self):
+        """The tethered run: Lighthill's thrust and the rig's speed within VALIDATION_TOLERANCE."""
         return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
+
+    @property
+    def free_within_tolerance(self):
+        """The free run: the settled speed within VALIDATION_TOLERANCE of the study's."""
+        return bool(abs(self.free_speed_difference) <= VALIDATION_TOLERANCE)
 
     @property
     def tracked_net_thrust_difference(self):
@@ -142,10 +177,22 @@ class Validation:
                 f"study's periodic surge against the simulated swim's)")
 
 
+def settle_duration(speed_m_s, scenario):
+    """SETTLE_TIME_CONSTANTS × the surge time constant m/(k U) [s] of ``scenario``'s body at
+    ``speed_m_s`` (0 where the speed is not a positive number)."""
+    from fishdrake.station import swim_params_from
+
+    if not (np.isfinite(speed_m_s) and speed_m_s > 0):
+        return 0.0
+    swim = swim_params_from(scenario)
+    return SETTLE_TIME_CONSTANTS * swim.surge_mass / (swim.drag_factor * float(speed_m_s))
+
+
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
                         duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None,
                         ramp_s=DEFAULT_VALIDATION_RAMP_S):
-    """The tethered Scenario of an optimum: its link lengths and the command it sends the
+    """The tethered Scenario of an optimum, ``duration_s`` long or long enough for its body
+    to settle (``settle_duration``): its link lengths and the command it sends the
     servos (``OptimalDesign.sent``, the scenario's ``drive``), the study's hydrodynamics and
     virtual mass (``study_virtual_mass``), the design's gains (else VALIDATION_*_GAINS),
     Lighthill's thrust with the load cell driving the swim dynamics (the schema's default)."""
@@ -155,6 +202,8 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     n = len(design.lengths_m)
     scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s),
                         ramp_s=float(ramp_s))
+    scenario.duration_s = max(scenario.duration_s, float(ramp_s) + settle_duration(design.check.tethered_speed_m_s,
+                                                                                   scenario))
     scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
     m, _ = study_virtual_mass(species_name, virtual_mass_kg_m, hydro)
     _, tail, m = tail_setup(design.lengths_m, hydro, m, None)
@@ -174,16 +223,46 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     return scenario, validate_scenario
 
 
+def free_validation_scenario(tethered, steps_per_period=FREE_VALIDATION_STEPS_PER_PERIOD):
+    """The free swimmer of a tethered validation scenario (``validation_scenario``): the same
+    tail, command, gains and water, ``coupling: free`` with sway and yaw off (the study's
+    surge-only swimmer), the plant step T/``steps_per_period``."""
+    from fishdrake.scenario import SimulatedTail
+
+    scenario = dataclasses.replace(tethered, coupling="free",
+                                   swim=dataclasses.replace(tethered.swim, lateral_dynamics=False))
+    period = 1.0 / float(np.atleast_1d(tethered.drive.frequency_hz)[0])
+    driver = tethered.driver if isinstance(tethered.driver, SimulatedTail) else SimulatedTail()
+    scenario.driver = dataclasses.replace(driver, time_step_s=period / int(steps_per_period),
+                                          min_steps_per_period=int(steps_per_period))
+    return scenario
+
+
+def validate_free(scenario, tolerance=FREE_VALIDATION_TOLERANCE):
+    """(settled speed [m/s], converged, wall time [s]) of the free swimmer ``scenario``."""
+    from fishdrake.steady_state import settle_free_speed
+
+    settled = settle_free_speed(scenario, tolerance=tolerance)
+    return settled.speed_m_s, settled.converged, settled.wall_time_s
+
+
 def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
-                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, ramp_s=DEFAULT_VALIDATION_RAMP_S):
-    """Runs ``design`` (an OptimalDesign) in the swim diagram and compares (``Validation``)."""
+                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, ramp_s=DEFAULT_VALIDATION_RAMP_S,
+                    free=True):
+    """Runs ``design`` (an OptimalDesign) in the swim diagram, tethered and (``free``) free
+    swimming, and compares (``Validation``)."""
     from fishdrake import ports
     from fishdrake.simulate import run
 
     scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
                                                       time_step_s, ramp_s)
-    start = time.perf_counter()
     validate_scenario(scenario)
+    free_run = (math.nan, False, math.nan)
+    if free:
+        free_scenario = free_validation_scenario(scenario)
+        validate_scenario(free_scenario)
+        free_run = validate_free(free_scenario)
+    start = time.perf_counter()
     result = run(scenario)
     summary, logs = result.summary, result.logs
     t = logs.time_s
@@ -207,11 +286,12 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     chain = loads.chain_loads(q_fit, v_fit, np.zeros_like(q_fit))
     tracked_thrust = float(np.mean(chain.thrust))
     return Validation(summary.mean_lighthill_thrust_n, summary.mean_thrust_n, summary.steady_speed_m_s,
-                      design.check.mean_thrust_n, design.check.net_thrust_n, design.check.speed_m_s,
+                      design.check.mean_thrust_n, design.check.net_thrust_n, design.check.tethered_speed_m_s,
                       tracked_thrust, float(tracked_thrust - np.mean(chain.drag_x)),
                       np.where(moving, amps / np.where(moving, predicted.amplitudes_rad, 1.0), np.nan),
                       np.where(moving, lag, np.nan),
-                      np.where(moving, distortion, np.nan), time.perf_counter() - start)
+                      np.where(moving, distortion, np.nan), time.perf_counter() - start,
+                      free_run[0], design.check.speed_m_s, free_run[1], free_run[2])
 
 
 def _validation_task(task):
@@ -226,9 +306,9 @@ def _validation_task(task):
 
 def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None,
-                   ramp_s=DEFAULT_VALIDATION_RAMP_S):
+                   ramp_s=DEFAULT_VALIDATION_RAMP_S, free=True):
     """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
-    ``executor`` and stores each ``Validation`` in its design; ``progress`` is updated once
+    ``executor``, tethered and (``free``) free swimming, and stores each ``Validation`` in its design; ``progress`` is updated once
     per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
     once, and runs it already holds (same species, design and simulated scenario,
     ``records.validation_key``) are read back, not run again. Returns the number of runs."""
@@ -236,7 +316,7 @@ def validate_study(results, progress=None, executor=None, hydro=None, virtual_ma
     from fishdrake.study.records import from_record, validation_key
 
     options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s,
-                   ramp_s=ramp_s)
+                   ramp_s=ramp_s, free=free)
     targets = [(r, d) for r in results if r.fits for d in r.designs]
     tasks = [(r.species, d, options, store is not None) for r, d in targets]
     executor = Executor(workers=0) if executor is None else executor
