@@ -107,3 +107,34 @@ def test_forward_mode_derivatives_match_central_differences():
             assert np.max(np.abs(d.deriv[..., j] - central)) <= 2e-6 * scale, j
         for d, p in zip(exact, outputs(z)):
             assert np.allclose(d.value, p, rtol=1e-14, atol=1e-15)
+
+
+@pytest.mark.parametrize("form", ["thesis", "full_w", "large_amplitude"])
+def test_loads_in_an_oncoming_flow_match_the_swim_diagrams_tail_loads(form):
+    # The free swimmer's tail sees the water streaming past at U along +x (head to tail): the
+    # study's closed form at flow_x = U against hydrodynamics.tail_loads, the diagram's own
+    # evaluation of the same loads (its joint torques are the loads' generalized force, so the
+    # study's inverse-dynamics torques change by minus that between U = 0 and U).
+    from fishdrake.hydrodynamics import tail_loads
+    from fishdrake.station import drag_panels
+
+    n, flow, m = 3, 0.3, 5.0
+    q, v, vdot = _states(n, samples=6)
+    hydro = HydroConfig(thrust_form=form)
+    design = TailDesign(link_lengths_m=tuple(LENGTHS[n]))
+    params = PlanarTailParams.from_design(design, hydro, m)
+    panels = [(i, p.start_m, p.end_m, p.normal_area_m2, p.axial_area_m2, p.normal_cd, p.axial_cd)
+              for i, p in zip([0, 1, 2, 2], drag_panels(design, hydro))]
+    still = chain_inverse_dynamics(np.array(LENGTHS[n]), q, v, vdot, params)
+    moving = chain_inverse_dynamics(np.array(LENGTHS[n]), q, v, vdot, params, flow)
+    for k in range(q.shape[0]):
+        tau_0, _, _, _, _ = tail_loads(LENGTHS[n], q[k], v[k], (0.0, 0.0), panels, m, form)
+        tau_u, _, drag, thrust, _ = tail_loads(LENGTHS[n], q[k], v[k], (flow, 0.0), panels, m, form)
+        scale = np.max(np.abs(tau_u))
+        assert np.max(np.abs((moving.tau[k] - still.tau[k]) + (np.array(tau_u) - np.array(tau_0)))) <= 1e-12 * scale
+        assert moving.thrust[k] == pytest.approx(thrust, rel=1e-12, abs=1e-15)
+        assert moving.drag_x[k] == pytest.approx(sum(p[0] for p in drag), rel=1e-12, abs=1e-15)
+    # Swimming costs thrust (eq. 20's −U²(∂h/∂x)² term) and adds drag along the swimming axis.
+    if form == "thesis":
+        assert np.all(moving.thrust <= still.thrust + 1e-15)
+    assert np.mean(moving.drag_x) > np.mean(still.drag_x)

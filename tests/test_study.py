@@ -267,7 +267,7 @@ def test_one_optimum_in_the_swim_diagram(two_link_front):
 
     d = two_link_front.s_sum_design
     assert d.command is not None and d.gains == ((800, 0, 0), (3000, 0, 250))
-    v = validate_design("trevally", d, duration_s=8.0)
+    v = validate_design("trevally", d, duration_s=8.0, free=False, settle_time_constants=0.0)
     assert v.tracked_lighthill_thrust_n == pytest.approx(v.lighthill_thrust_n, rel=0.02)
     assert v.tracked_net_thrust_n == pytest.approx(v.net_thrust_n, rel=0.03)
     assert np.all(np.abs(v.amplitude_ratio - 1) < 0.01) and np.all(np.abs(v.phase_lag_deg) < 1.0)
@@ -322,10 +322,11 @@ def test_the_thrust_optimum_holds_in_the_swim_diagram_with_the_servos_harmonics(
     from fishdrake.swim_dynamics import SwimParams, steady_speed
 
     d = two_link_front.front[-1]
-    v = validate_design("trevally", d, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m, duration_s=30.0)
+    v = validate_design("trevally", d, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m, duration_s=30.0,
+                        free=False)
     assert v.net_thrust_n == pytest.approx(d.check.net_thrust_n, rel=0.01)
     assert v.lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n, rel=0.01)
-    assert v.speed_m_s == pytest.approx(d.check.speed_m_s, rel=0.01)
+    assert v.speed_m_s == pytest.approx(d.check.tethered_speed_m_s, rel=0.01)
     first = harmonic_trajectory(d.drive, 128)
     chain = PlanarTail(d.lengths_m, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m).chain_loads(
         first.q, first.v, first.vdot)
@@ -353,6 +354,11 @@ def test_one_optimum_per_species_holds_in_the_swim_diagram(species_speed_optimum
     assert abs(v.thrust_difference) <= 0.05, v.reason
     assert abs(v.speed_difference) <= 0.05, v.reason
     assert v.within_tolerance and v.reason == ""
+    # Free: the same tail and command on the forebody in the free swim diagram, settled, at the
+    # speed the study predicts from the thrust and the drag at U (not the tethered rig's).
+    assert v.predicted_free_speed_m_s == d.check.speed_m_s
+    assert v.free_converged and abs(v.free_speed_difference) <= 0.05
+    assert d.check.speed_m_s < 0.8 * d.check.tethered_speed_m_s
 
 
 def _cli(capsys, *argv):
@@ -527,11 +533,11 @@ def test_a_resumed_study_solves_again_exactly_what_changed(tmp_path, monkeypatch
     link_study(["trevally"], [2], store=designs, **options)
     assert len(solved) == 3
     # Validation: the same run resumes, a changed one (the ramp) runs again.
-    validate_study([first], store=runs, duration_s=8.0)
+    validate_study([first], store=runs, duration_s=8.0, free=False, settle_time_constants=0.0)
     assert len(ran) == 1
-    validate_study([again], store=runs, duration_s=8.0)
+    validate_study([again], store=runs, duration_s=8.0, free=False, settle_time_constants=0.0)
     assert len(ran) == 1 and again.s_sum_design.validation.speed_m_s == first.s_sum_design.validation.speed_m_s
-    validate_study([again], store=runs, duration_s=8.0, ramp_s=0.25)
+    validate_study([again], store=runs, duration_s=8.0, ramp_s=0.25, free=False, settle_time_constants=0.0)
     assert len(ran) == 2
 
 

@@ -177,20 +177,22 @@ class Validation:
                 f"study's periodic surge against the simulated swim's)")
 
 
-def settle_duration(speed_m_s, scenario):
-    """SETTLE_TIME_CONSTANTS × the surge time constant m/(k U) [s] of ``scenario``'s body at
+def settle_duration(speed_m_s, scenario, time_constants=SETTLE_TIME_CONSTANTS):
+    """``time_constants`` × the surge time constant m/(k U) [s] of ``scenario``'s body at
     ``speed_m_s`` (0 where the speed is not a positive number)."""
     from fishdrake.station import swim_params_from
 
+    if not (np.isfinite(time_constants) and time_constants >= 0):
+        raise ValueError(f"settle_time_constants = {time_constants!r} must be a number ≥ 0 (0: no lengthening)")
     if not (np.isfinite(speed_m_s) and speed_m_s > 0):
         return 0.0
     swim = swim_params_from(scenario)
-    return SETTLE_TIME_CONSTANTS * swim.surge_mass / (swim.drag_factor * float(speed_m_s))
+    return float(time_constants) * swim.surge_mass / (swim.drag_factor * float(speed_m_s))
 
 
 def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None,
                         duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None,
-                        ramp_s=DEFAULT_VALIDATION_RAMP_S):
+                        ramp_s=DEFAULT_VALIDATION_RAMP_S, settle_time_constants=SETTLE_TIME_CONSTANTS):
     """The tethered Scenario of an optimum, ``duration_s`` long or long enough for its body
     to settle (``settle_duration``): its link lengths and the command it sends the
     servos (``OptimalDesign.sent``, the scenario's ``drive``), the study's hydrodynamics and
@@ -202,8 +204,8 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     n = len(design.lengths_m)
     scenario = Scenario(species=species_name, trajectory="harmonic", duration_s=float(duration_s),
                         ramp_s=float(ramp_s))
-    scenario.duration_s = max(scenario.duration_s, float(ramp_s) + settle_duration(design.check.tethered_speed_m_s,
-                                                                                   scenario))
+    scenario.duration_s = max(scenario.duration_s, float(ramp_s) + settle_duration(
+        design.check.tethered_speed_m_s, scenario, settle_time_constants))
     scenario.tail.link_lengths_m = [float(v) for v in design.lengths_m]
     m, _ = study_virtual_mass(species_name, virtual_mass_kg_m, hydro)
     _, tail, m = tail_setup(design.lengths_m, hydro, m, None)
@@ -248,14 +250,15 @@ def validate_free(scenario, tolerance=FREE_VALIDATION_TOLERANCE):
 
 def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
                     duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, ramp_s=DEFAULT_VALIDATION_RAMP_S,
-                    free=True):
+                    free=True, settle_time_constants=SETTLE_TIME_CONSTANTS):
     """Runs ``design`` (an OptimalDesign) in the swim diagram, tethered and (``free``) free
-    swimming, and compares (``Validation``)."""
+    swimming, and compares (``Validation``); the tethered run lasts ``duration_s`` or
+    ``settle_time_constants`` of its body's surge time constants (``validation_scenario``)."""
     from fishdrake import ports
     from fishdrake.simulate import run
 
     scenario, validate_scenario = validation_scenario(species_name, design, hydro, virtual_mass_kg_m, duration_s,
-                                                      time_step_s, ramp_s)
+                                                      time_step_s, ramp_s, settle_time_constants)
     validate_scenario(scenario)
     free_run = (math.nan, False, math.nan)
     if free:
@@ -306,7 +309,7 @@ def _validation_task(task):
 
 def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None,
-                   ramp_s=DEFAULT_VALIDATION_RAMP_S, free=True):
+                   ramp_s=DEFAULT_VALIDATION_RAMP_S, free=True, settle_time_constants=SETTLE_TIME_CONSTANTS):
     """Runs every optimum of ``results`` (``DesignResult.designs``) in the swim diagram on
     ``executor``, tethered and (``free``) free swimming, and stores each ``Validation`` in its design; ``progress`` is updated once
     per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
@@ -316,7 +319,7 @@ def validate_study(results, progress=None, executor=None, hydro=None, virtual_ma
     from fishdrake.study.records import from_record, validation_key
 
     options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s,
-                   ramp_s=ramp_s, free=free)
+                   ramp_s=ramp_s, free=free, settle_time_constants=settle_time_constants)
     targets = [(r, d) for r in results if r.fits for d in r.designs]
     tasks = [(r.species, d, options, store is not None) for r, d in targets]
     executor = Executor(workers=0) if executor is None else executor

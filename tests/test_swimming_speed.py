@@ -1,0 +1,81 @@
+"""The link study's swimming speed (``study.measures.swimming_speed``): the fixed point of the
+surge's period mean under the tail's loads at the swimmer's own speed, against closed forms,
+its invariants and finite differences."""
+
+import numpy as np
+import pytest
+
+from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, harmonic_motion
+from fishdrake.scenario import HydroConfig
+from fishdrake.study.measures import free_swim_params, surge_mean_speed, swimming_speed
+from fishdrake.study.models import PlanarTail
+from fishdrake.swim_dynamics import SwimParams
+
+LENGTHS = np.array([0.10752, 0.07756, 0.06746])
+AMPLITUDES, PHASES, FREQUENCY = np.deg2rad([17.6, 17.0, 39.0]), np.deg2rad([0.0, -12.0, -7.0]), 0.75
+
+
+def _motion(samples=64):
+    psi = 2 * np.pi * np.arange(samples) / samples
+    return harmonic_motion(AMPLITUDES, PHASES, FREQUENCY, psi)
+
+
+def test_without_drag_on_a_heavy_body_the_speed_is_eq_20s_closed_form_balance():
+    # Thesis form, panels' drag off: T(U) = (m/2)(<ẏ²> − U² <tan² γ>) exactly, and a body so heavy
+    # that its surge does not swing makes the periodic mean the mean balance T(U) = k U²:
+    # U = sqrt((m/2)<ẏ²> / (k + (m/2)<tan² γ>)), with k = ½ ρ C_D S_A. (1000 kg: the swing's share
+    # of the drag is ~1e-7; much heavier and periodic_surge's map is too flat, slope 1 − 2kUT/m,
+    # for its 1e-9 m/s stop to pin the fixed point.)
+    m = 0.63
+    tail = PlanarTail(LENGTHS, HydroConfig(enable_drag=False), m)
+    q, v, vdot = _motion(256)
+    chain = tail.chain_loads(q, v, vdot)
+    heavy = SwimParams(body_mass_kg=1e3)
+    k = heavy.drag_factor
+    tan2 = np.mean(np.tan(np.asarray(chain.tip_slope_angle)) ** 2)
+    expected = np.sqrt(0.5 * m * np.mean(np.asarray(chain.tip_lateral_velocity) ** 2) / (k + 0.5 * m * tan2))
+    speed, gradient, thrust, net = swimming_speed(LENGTHS, q, v, vdot, FREQUENCY, tail.params, heavy)
+    assert speed == pytest.approx(expected, rel=1e-4)
+    assert gradient.size == 0
+    assert net == pytest.approx(thrust) and thrust == pytest.approx(k * speed**2, rel=2e-4)
+
+
+def test_the_speed_is_the_fixed_point_of_the_surge_and_below_the_tethered_rigs():
+    # At U the surge's period mean under the tail's force at U is U again (the free swimmer's
+    # forebody and tail as the surge's mass); swimming costs thrust and adds drag, so U is below
+    # the tethered rig's speed (the load cell's force at U = 0 on the same body), and the mean
+    # net thrust at U is what the body's drag takes, k<u|u|> ≥ kU².
+    tail = PlanarTail(LENGTHS, None, 0.63)
+    q, v, vdot = _motion()
+    speed, _, thrust, net = swimming_speed(LENGTHS, q, v, vdot, FREQUENCY, tail.params)
+    swim = free_swim_params(tail.params)
+    assert swim.body_mass_kg == pytest.approx(SwimParams().body_mass_kg + tail.params.total_mass_kg)
+    force = chain_inverse_dynamics(LENGTHS, q, v, vdot, tail.params, speed).rig_thrust
+    assert surge_mean_speed(force, FREQUENCY, swim)[0] == pytest.approx(speed, abs=1e-8)
+    tethered = surge_mean_speed(tail.chain_loads(q, v, vdot).rig_thrust, FREQUENCY, swim)[0]
+    assert 0 < speed < 0.8 * tethered
+    assert net >= swim.drag_factor * speed**2 * (1 - 1e-9)
+    assert thrust > net
+
+
+def test_the_gradient_matches_central_differences():
+    tail = PlanarTail(LENGTHS, None, 0.63)
+    z = np.concatenate([LENGTHS, AMPLITUDES, PHASES, [FREQUENCY]])
+    psi = 2 * np.pi * np.arange(32) / 32
+
+    def speed(z, dual=False):
+        x = Dual.seed(z, 0, z.size) if dual else z
+        q, v, vdot = harmonic_motion(x[3:6], x[6:9], x[9], psi)
+        return swimming_speed(x[:3], q, v, vdot, x[9], tail.params)
+
+    value, gradient, _, _ = speed(z, dual=True)
+    assert value == pytest.approx(speed(z)[0], abs=1e-12)
+    step = 1e-6
+    numeric = np.array([(speed(z + step * e)[0] - speed(z - step * e)[0]) / (2 * step) for e in np.eye(z.size)])
+    assert np.max(np.abs(gradient - numeric)) <= 1e-6 * np.max(np.abs(gradient))
+
+
+def test_still_tail_does_not_swim():
+    tail = PlanarTail(LENGTHS, None, 0.63)
+    zeros = np.zeros((16, 3))
+    assert swimming_speed(LENGTHS, zeros, zeros, zeros, FREQUENCY, tail.params)[0] == 0.0
