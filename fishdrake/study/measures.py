@@ -17,8 +17,11 @@ from fishdrake.waves import HarmonicDrive
 
 #: The fine check's allowance on the motor line (the solver holds 0.99 of it at K samples).
 LINE_TOLERANCE = 1e-6
-#: ``swimming_speed`` stops when U and S(U) agree within this [m/s].
+#: ``swimming_speed`` stops when U and the surge's period mean agree within this [m/s].
 SWIM_SPEED_TOLERANCE_M_S = 1e-9
+#: ``swimming_speed``'s step in the flow [m/s] for the tail's force as a quadratic in the
+#: surge speed about its mean (the thrust forms are exactly quadratic in it).
+SURGE_FLOW_STEP_M_S = 0.05
 
 
 @dataclass
@@ -232,12 +235,12 @@ def surge_mean_speed(force, frequency_hz, swim=None):
     return float(np.mean(speeds)), gradient
 
 
-def _with_direction(x, size):
-    """The Dual (or constant) x with ``size`` directions and one more (U's), zero along it."""
+def _with_directions(x, size, extra):
+    """The Dual (or constant) x with ``size`` directions and ``extra`` more, zero along them."""
     if isinstance(x, Dual):
-        return Dual(x.value, np.concatenate([x.deriv, np.zeros(x.value.shape + (1,))], axis=-1))
+        return Dual(x.value, np.concatenate([x.deriv, np.zeros(x.value.shape + (extra,))], axis=-1))
     value = np.asarray(x, dtype=float)
-    return Dual(value, np.zeros(value.shape + (size + 1,)))
+    return Dual(value, np.zeros(value.shape + (size + extra,)))
 
 
 def free_swim_params(params, swim=None):
@@ -248,52 +251,126 @@ def free_swim_params(params, swim=None):
     return dataclasses.replace(swim, body_mass_kg=swim.body_mass_kg + params.total_mass_kg)
 
 
-def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, tolerance_m_s=SWIM_SPEED_TOLERANCE_M_S,
-                   max_iterations=40):
-    """The free swimmer's speed U [m/s] with the tail on the motion (q, v, v̇) (K, N) at K
-    uniform samples of one period 1/f: the fixed point U = S(U) of the surge's period mean
-    S(U) (``surge_mean_speed``, eq. 22's periodic surge with v = r = 0) under the tail's
-    forward force on its base when the water streams past it at U (``chain_inverse_dynamics``
-    with ``flow_x`` = U: the panels' eq. 19 drag and the tip's reactive force at U, the links'
-    momentum change), the body's mass being the forebody's and the tail's
-    (``free_swim_params``). So the mean surge balance ⟨T(U) − D_tail(U)⟩ = ½ρ C_D S_A ⟨u|u|⟩
-    with the body's surge swing in it, as the free swim diagram integrates it.
+def _surge_period(u, coefficients, offset, h, mass, drag, out=None):
+    """One period of eq. (22)'s surge from u (float or Dual), RK4 at K steps of h, under the
+    force F_k(u) = c0_k + c1_k (u − U) + c2_k (u − U)² at the K sample instants
+    (``coefficients`` (c0, c1, c2), each (K,), arrays or Duals; ``offset`` U), held linearly
+    between them. Returns the speed at the period's end; ``out`` (a list) collects the
+    speed at each sample."""
+    c0, c1, c2 = coefficients
+    k = value_of(c0).size
 
-    Found by the secant method on U − S(U) from the tethered balance S(0) (S's slope is small
-    and negative: the thrust falls and the drag grows with U); with Duals (M directions) in
-    ``lengths``, q, v, v̇ or ``frequency_hz``, the gradient by the implicit function theorem,
-    dU/dz = S_z / (1 − S_U), from one more evaluation on Duals with U as direction M + 1.
-    Returns (U, gradient (M,) (empty without Duals), Lighthill's mean thrust at U [N] and
-    the net thrust ⟨T − D_tail⟩ at U [N], both floats)."""
+    def force(i, j, weight, u):  # F at the instant (1 − weight) of sample i and weight of sample j
+        x = u - offset
+        at_i = c0[i] + (c1[i] + c2[i] * x) * x
+        if weight == 0.0:
+            return at_i
+        at_j = c0[j] + (c1[j] + c2[j] * x) * x
+        return at_i * (1.0 - weight) + at_j * weight
+
+    def rate(u, f):
+        return (f - u * abs(u) * drag) * (1.0 / mass)
+
+    for i in range(k):
+        if out is not None:
+            out.append(u)
+        j = (i + 1) % k
+        k1 = rate(u, force(i, j, 0.0, u))
+        u2 = u + h * k1 * 0.5
+        k2 = rate(u2, force(i, j, 0.5, u2))
+        u3 = u + h * k2 * 0.5
+        k3 = rate(u3, force(i, j, 0.5, u3))
+        u4 = u + h * k3
+        k4 = rate(u4, force(j, j, 0.0, u4))
+        u = u + h * (k1 + k2 * 2 + k3 * 2 + k4) * (1.0 / 6.0)
+    return u
+
+
+def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, tolerance_m_s=SWIM_SPEED_TOLERANCE_M_S,
+                   max_iterations=40, flow_step_m_s=SURGE_FLOW_STEP_M_S):
+    """The free swimmer's speed U [m/s] with the tail on the motion (q, v, v̇) (K, N) at K
+    uniform samples of one period 1/f: the period mean of eq. (22)'s periodic surge u(t)
+    with v = r = 0, the body's mass the forebody's and the tail's (``free_swim_params``),
+    under the tail's forward force on its base with the water streaming past it at the
+    body's own speed u(t) (``chain_inverse_dynamics`` with ``flow_x``: the panels' eq. 19
+    drag and the tip's reactive force at u, the links' momentum change), less eq. (28)'s
+    drag. So the mean balance ⟨T(u) − D_tail(u)⟩ = ½ρ C_D S_A ⟨u|u|⟩, with the surge's swing
+    in both sides, as the free swim diagram integrates it: on the thrust front the links'
+    momentum swings the body by a good share of U, and the force at the mean speed alone put
+    those designs 5–26 % below the free swim diagram.
+
+    The force at sample k is taken as a quadratic in u about the mean U, from the chain at
+    U − δ, U, U + δ (δ = ``flow_step_m_s``; the thesis form's and the large-amplitude form's
+    thrust are exactly quadratic in u, the panels' drag piecewise so). The periodic start
+    u₀ is the secant method's root of P(u₀) = u₀ (the period's map), and U the secant
+    method's root of mean u = U, from the tethered balance. With Duals (M directions) in
+    ``lengths``, q, v, v̇ or ``frequency_hz``, the gradient by the implicit function theorem:
+    one more period on Duals with U and u₀ as directions M + 1 and M + 2, du₀ = P_dir /
+    (1 − P_u₀) and dU/dz = S_z / (1 − S_U) for the period mean S. Returns (U, gradient (M,)
+    (empty without Duals), Lighthill's mean thrust at U [N] and the net thrust ⟨T − D_tail⟩
+    at U [N], both floats)."""
     swim = free_swim_params(params, swim)
+    mass, drag = swim.surge_mass, swim.drag_factor
     f_value = float(value_of(frequency_hz))
     plain = [value_of(x) for x in (lengths, q, v, vdot)]
+    k = plain[1].shape[0]
+    h = 1.0 / (f_value * k)
+    delta = float(flow_step_m_s)
 
-    def loads(flow):
-        return chain_inverse_dynamics(*plain, params, flow)
+    def coefficients(lengths_, q_, v_, vdot_, flow):
+        low, mid, high = (chain_inverse_dynamics(lengths_, q_, v_, vdot_, params, flow + d).rig_thrust
+                          for d in (-delta, 0.0, delta))
+        return mid, (high - low) * (0.5 / delta), (high - mid * 2.0 + low) * (0.5 / delta**2)
 
-    def surge(flow):
-        return surge_mean_speed(value_of(loads(flow).rig_thrust), f_value, swim)[0]
+    def periodic_start(coeffs, offset):
+        a = offset
+        ga = _surge_period(a, coeffs, offset, h, mass, drag) - a
+        b = a + max(1e-3, 1e-2 * abs(a))
+        gb = _surge_period(b, coeffs, offset, h, mass, drag) - b
+        for _ in range(int(max_iterations)):
+            if abs(gb) <= tolerance_m_s * 1e-2 or gb == ga:
+                break
+            a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
+            gb = _surge_period(b, coeffs, offset, h, mass, drag) - b
+        return b
 
-    a, ga = 0.0, surge(0.0)  # g(U) = S(U) − U; g(0) = S(0), the tethered balance
-    b = ga
-    gb = surge(b) - b
+    def mean_speed(offset):
+        coeffs = coefficients(*plain, offset)
+        start = periodic_start(coeffs, offset)
+        out = []
+        _surge_period(start, coeffs, offset, h, mass, drag, out)
+        return float(np.mean(out)), start, coeffs
+
+    a = 0.0
+    ga = mean_speed(a)[0] - a
+    b = a + ga
+    gb = mean_speed(b)[0] - b
     for _ in range(int(max_iterations)):
         if abs(gb) <= tolerance_m_s or gb == ga:
             break
         a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
-        gb = surge(b) - b
+        gb = mean_speed(b)[0] - b
     if not abs(gb) <= tolerance_m_s:
-        raise RuntimeError(f"swimming_speed: no U = S(U) within {tolerance_m_s:g} m/s after {max_iterations} secant "
-                           f"steps (last miss {gb:.3g} m/s)")
-    speed = b + gb  # one more fixed-point step: S(b)
-    chain = loads(speed)
+        raise RuntimeError(f"swimming_speed: no mean surge speed U within {tolerance_m_s:g} m/s of itself after "
+                           f"{max_iterations} secant steps (last miss {gb:.3g} m/s)")
+    speed = b
+    chain = chain_inverse_dynamics(*plain, params, speed)
     thrust, net = float(np.mean(value_of(chain.thrust))), float(np.mean(value_of(chain.thrust - chain.drag_x)))
     size = next((x.deriv.shape[-1] for x in (lengths, q, v, vdot, frequency_hz) if isinstance(x, Dual)), 0)
     if size == 0:
         return speed, np.zeros(0), thrust, net
-    flow = Dual(np.array(speed), np.eye(size + 1)[size])
-    padded = [_with_direction(x, size) for x in (lengths, q, v, vdot)]
-    force = chain_inverse_dynamics(*padded, params, flow).rig_thrust
-    _, gradient = surge_mean_speed(force, _with_direction(frequency_hz, size), swim)
-    return speed, gradient[:size] / (1.0 - gradient[size]), thrust, net
+    _, start, _ = mean_speed(speed)
+    flow = Dual(np.array(speed), np.eye(size + 2)[size])
+    padded = [_with_directions(x, size, 2) for x in (lengths, q, v, vdot)]
+    coeffs = coefficients(*padded, flow)
+    frequency = _with_directions(frequency_hz, size, 2)
+    h_dual = frequency.__rtruediv__(1.0) * (1.0 / k)
+    u0 = Dual(np.array(start), np.eye(size + 2)[size + 1])
+    out = []
+    end = _surge_period(u0, coeffs, flow, h_dual, mass, drag, out)
+    start_rate = end.deriv[:size + 1] / (1.0 - end.deriv[size + 1])  # du₀/d(z, U)
+    total = out[0]
+    for u in out[1:]:
+        total = total + u
+    mean_rate = (total.deriv[:size + 1] + total.deriv[size + 1] * start_rate) / k  # dS/d(z, U)
+    return speed, mean_rate[:size] / (1.0 - mean_rate[size]), thrust, net
