@@ -1,7 +1,7 @@
 """Wall time of the link study with its validation: `fishdrake study links --n-links 2:6
 --validate --workers 2` (all species; at the default 61 mm minimum joint pitch 9 designs fit,
 N = 2…4, each with its front, its budget point, its speed optimum and a second round seeded
-from N − 1; every optimum run in the swim diagram), the issue-28 target being under 90 s on a
+from N − 1; every optimum run in the swim diagram, tethered and free), the issue-28 target being under 90 s on a
 2-core machine (issue 19's was 60 s for the 12 designs of the 46.5 mm pitch).
 
     python bench/study.py [--n-links 2:6] [--workers 2] [--repeats 1] [--checkout DIR] [-- EXTRA ARGS]
@@ -10,7 +10,7 @@ Each repeat runs the command in a fresh output folder (nothing is resumed) as a 
 and times it with time.perf_counter(). It then reads the folder's stores: the solves' and
 the validation runs' own run times (summed over the workers: the compute each phase took),
 how many optima reached a solution status and, with --validate, how many the swim diagram
-confirmed within 5 % on thrust and speed. ``--checkout DIR`` runs another source tree of fishdrake (e.g. an older commit
+confirmed within 5 %: tethered on thrust and the rig's speed, free on the swimming speed. ``--checkout DIR`` runs another source tree of fishdrake (e.g. an older commit
 extracted with `git archive COMMIT | tar -x -C DIR`) with this interpreter, for a
 before/after on the same machine; its phases are then not read (an older study keeps no
 stores) and only the wall time is printed. The load average is printed with each run: on a
@@ -46,13 +46,16 @@ def _phases(folder):
             return None
         return sum(json.loads(line).get("run_time_s") or 0.0 for line in path.read_text().splitlines() if line.strip())
 
-    confirmed = validated = None
+    confirmed = validated = free = None
     report = folder / "validation.json"
     if report.exists():
         rows = json.loads(report.read_text())["validations"]
         validated = len(rows)
         confirmed = sum(abs(r["thrust_error_percent"]) <= 5 and abs(r["speed_error_percent"]) <= 5 for r in rows)
-    return times("designs.jsonl"), times("validations.jsonl"), confirmed, validated
+        if any(r.get("free_speed_error_percent") is not None for r in rows):
+            free = sum(r.get("free_speed_error_percent") is not None and abs(r["free_speed_error_percent"]) <= 5
+                       for r in rows)
+    return times("designs.jsonl"), times("validations.jsonl"), confirmed, validated, free
 
 
 def main(argv=None):
@@ -87,7 +90,7 @@ def main(argv=None):
                 print(done.stderr[-2000:], file=sys.stderr)
                 raise SystemExit(f"the study failed (exit {done.returncode})")
             walls.append(wall)
-            solves, runs, confirmed, validated = _phases(folder / "out")
+            solves, runs, confirmed, validated, free = _phases(folder / "out")
             solved, optima = _statuses(folder / "out")
             load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
             line = f"  repeat {repeat + 1}: {wall:.1f} s wall (load average {load})"
@@ -96,7 +99,9 @@ def main(argv=None):
             if optima:
                 line += f"; {solved}/{optima} optima with a solution status"
             if validated:
-                line += f"; {confirmed}/{validated} optima within 5 % in the swim diagram"
+                line += f"; {confirmed}/{validated} optima within 5 % in the tethered swim diagram (thrust, rig speed)"
+            if free is not None:
+                line += f", {free}/{validated} in the free one (speed)"
             print(line)
     median = statistics.median(walls)
     print(f"median wall time {median:.1f} s over {len(walls)} run(s); target < 90 s (issue 28)")

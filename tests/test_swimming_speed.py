@@ -94,3 +94,16 @@ def test_still_tail_does_not_swim():
     tail = PlanarTail(LENGTHS, None, 0.63)
     zeros = np.zeros((16, 3))
     assert swimming_speed(LENGTHS, zeros, zeros, zeros, FREQUENCY, tail.params)[0] == 0.0
+
+
+def test_a_tip_past_ninety_degrees_has_no_steady_speed_under_the_thesis_form():
+    # Eq. (20)'s −(m/2) U² tan² γ grows without bound as the tip turns through 90° (the README's
+    # swimmer driven backwards): no periodic orbit, said by name; the solver's objective
+    # gets a poor finite value instead (DesignProblem.speed), the fine check a nan.
+    from fishdrake.study.measures import NoSteadySwimming
+
+    tail = PlanarTail(LENGTHS, None, 0.63)
+    psi = 2 * np.pi * np.arange(32) / 32
+    q, v, vdot = harmonic_motion(np.deg2rad([5.0, 60.0, 60.0]), np.zeros(3), FREQUENCY, psi)
+    with pytest.raises(NoSteadySwimming, match="no root"):
+        swimming_speed(LENGTHS, q, v, vdot, FREQUENCY, tail.params)

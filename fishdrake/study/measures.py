@@ -22,6 +22,10 @@ SWIM_SPEED_TOLERANCE_M_S = 1e-9
 #: ``swimming_speed``'s step in the flow [m/s] for the tail's force as a quadratic in the
 #: surge speed about its mean (the thrust forms are exactly quadratic in it).
 SURGE_FLOW_STEP_M_S = 0.05
+#: ... and the range of u − U [m/s] it is used over: beyond it the force is held at the
+#: range's end (the thrust front's swing is within ±0.15 m/s; a secant trial far from U
+#: would otherwise meet a quadratic that outgrows the body's drag).
+SURGE_FLOW_RANGE_M_S = 0.3
 
 
 @dataclass
@@ -149,9 +153,12 @@ def check_trajectory(loads, trajectory, limits=ServoLimits(), s_sum_m2=math.nan,
     # is many times its mean): the periodic surge's mean, below eq. (28)'s speed of the mean.
     tethered = float(np.mean(periodic_surge(value_of(chain.rig_thrust), trajectory.period_s,
                                             SwimParams() if swim is None else swim)))
-    # The swimmer at its own speed: thrust and drag at U (``swimming_speed``).
-    speed, _, swim_thrust, swim_net = swimming_speed(loads.lengths, trajectory.q, trajectory.v, trajectory.vdot,
-                                                     1.0 / trajectory.period_s, loads.params, swim)
+    # The swimmer at its own speed: thrust and drag at U (``swimming_speed``; nan where it has none).
+    try:
+        speed, _, swim_thrust, swim_net = swimming_speed(loads.lengths, trajectory.q, trajectory.v, trajectory.vdot,
+                                                         1.0 / trajectory.period_s, loads.params, swim)
+    except NoSteadySwimming:
+        speed = swim_thrust = swim_net = math.nan
     reasons = []
     for i in range(loads.num_links):
         if peak_tau[i] > limits.torque_nm:
@@ -251,6 +258,46 @@ def free_swim_params(params, swim=None):
     return dataclasses.replace(swim, body_mass_kg=swim.body_mass_kg + params.total_mass_kg)
 
 
+class NoSteadySwimming(RuntimeError):
+    """The motion has no periodic steady swimming speed under the force model."""
+
+
+#: What ``DesignProblem.speed`` returns for a solver's iterate with no steady swimming speed
+#: (a trial beyond the heading bound, where eq. 20's thesis form grows without bound) [m/s]:
+#: far below any design's, so the line search steps back, with a zero gradient.
+NO_STEADY_SPEED_M_S = -10.0
+
+
+def _root(g, a, b, tolerance, max_iterations, bracket, max_step=math.inf):
+    """The root of the decreasing function g: the secant method from (a, b), each step at most
+    ``max_step`` and kept within ``bracket``; where that does not reach |g| ≤ ``tolerance``,
+    Brent's method on ``bracket`` widened until g changes sign across it."""
+    from scipy.optimize import brentq
+
+    low, high = bracket
+    ga, gb = g(a), g(b)
+    for _ in range(int(max_iterations)):
+        if abs(gb) <= tolerance:
+            return b
+        if gb == ga or not (np.isfinite(ga) and np.isfinite(gb)):
+            break
+        step = -gb * (b - a) / (gb - ga)
+        a, b, ga = b, min(max(b + min(max(step, -max_step), max_step), low), high), gb
+        gb = g(b)
+    width = max(high - low, 1e-3)
+    for _ in range(60):  # a bracket across the root: g(low) > 0 > g(high)
+        g_low, g_high = g(low), g(high)
+        if g_low > 0 > g_high:
+            return brentq(g, low, high, xtol=tolerance, rtol=4 * np.finfo(float).eps, maxiter=200)
+        if not g_low > 0:
+            low -= width
+        if not g_high < 0:
+            high += width
+        width *= 2
+    raise NoSteadySwimming(f"swimming_speed: no root of the surge's balance in [{low:.3g}, {high:.3g}] m/s (the "
+                           f"swimmer has no periodic steady speed: e.g. eq. 20's −U² tan² γ past 90° of the tip)")
+
+
 def _surge_period(u, coefficients, offset, h, mass, drag, out=None):
     """One period of eq. (22)'s surge from u (float or Dual), RK4 at K steps of h, under the
     force F_k(u) = c0_k + c1_k (u − U) + c2_k (u − U)² at the K sample instants
@@ -259,9 +306,13 @@ def _surge_period(u, coefficients, offset, h, mass, drag, out=None):
     speed at each sample."""
     c0, c1, c2 = coefficients
     k = value_of(c0).size
+    bound = SURGE_FLOW_RANGE_M_S
 
     def force(i, j, weight, u):  # F at the instant (1 − weight) of sample i and weight of sample j
         x = u - offset
+        x_value = float(value_of(x))
+        if abs(x_value) > bound:  # the quadratic held at its range's end (a secant trial far off U)
+            x = math.copysign(bound, x_value)
         at_i = c0[i] + (c1[i] + c2[i] * x) * x
         if weight == 0.0:
             return at_i
@@ -323,16 +374,15 @@ def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, toleran
         return mid, (high - low) * (0.5 / delta), (high - mid * 2.0 + low) * (0.5 / delta**2)
 
     def periodic_start(coeffs, offset):
-        a = offset
-        ga = _surge_period(a, coeffs, offset, h, mass, drag) - a
-        b = a + max(1e-3, 1e-2 * abs(a))
-        gb = _surge_period(b, coeffs, offset, h, mass, drag) - b
-        for _ in range(int(max_iterations)):
-            if abs(gb) <= tolerance_m_s * 1e-2 or gb == ga:
-                break
-            a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
-            gb = _surge_period(b, coeffs, offset, h, mass, drag) - b
-        return b
+        # The secant on g(u₀) = P(u₀) − u₀ (P: the period's map), its trials kept within the
+        # quadratic's range about U (the orbit's start lies within the swing of its mean);
+        # where it does not settle, Brent's method on a bracket (P is increasing with a
+        # slope below 1, so g falls through one root).
+        def g(u):
+            return _surge_period(u, coeffs, offset, h, mass, drag) - u
+
+        return _root(g, offset, offset + max(1e-3, 1e-2 * abs(offset)), tolerance_m_s * 1e-2, max_iterations,
+                     (offset - SURGE_FLOW_RANGE_M_S, offset + SURGE_FLOW_RANGE_M_S))
 
     def mean_speed(offset):
         coeffs = coefficients(*plain, offset)
@@ -341,18 +391,11 @@ def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, toleran
         _surge_period(start, coeffs, offset, h, mass, drag, out)
         return float(np.mean(out)), start, coeffs
 
-    a = 0.0
-    ga = mean_speed(a)[0] - a
-    b = a + ga
-    gb = mean_speed(b)[0] - b
-    for _ in range(int(max_iterations)):
-        if abs(gb) <= tolerance_m_s or gb == ga:
-            break
-        a, b, ga = b, b - gb * (b - a) / (gb - ga), gb
-        gb = mean_speed(b)[0] - b
-    if not abs(gb) <= tolerance_m_s:
-        raise RuntimeError(f"swimming_speed: no mean surge speed U within {tolerance_m_s:g} m/s of itself after "
-                           f"{max_iterations} secant steps (last miss {gb:.3g} m/s)")
+    # U: the root of G(U) = S(U) − U (S the surge's period mean), from the tethered balance S(0).
+    with np.errstate(over="ignore", invalid="ignore"):  # a far trial overflows; the root search steps back
+        first = mean_speed(0.0)[0]
+        b = _root(lambda u: mean_speed(u)[0] - u, 0.0, first, tolerance_m_s, max_iterations,
+                  (min(0.0, 2 * first), max(0.0, 2 * first)), max_step=max(0.1, abs(first)))
     speed = b
     chain = chain_inverse_dynamics(*plain, params, speed)
     thrust, net = float(np.mean(value_of(chain.thrust))), float(np.mean(value_of(chain.thrust - chain.drag_x)))

@@ -14,7 +14,7 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from fishdrake import plausibility
 from fishdrake.linkopt import InfeasibleDesign, optimize_link_lengths
 from fishdrake.planar_dynamics import Dual, chain_inverse_dynamics, cumsum, harmonic_motion, mean
-from fishdrake.study.measures import driven_s_sum_gradient, swimming_speed
+from fishdrake.study.measures import NO_STEADY_SPEED_M_S, NoSteadySwimming, driven_s_sum_gradient, swimming_speed
 from fishdrake.study.servo_model import RESPONSE_ITERATIONS, command_phasor, response_harmonics, servo_response
 from fishdrake.tail_design import MIN_LINK_LENGTH_M
 from fishdrake.tail_model import TailDesign
@@ -243,7 +243,10 @@ class DesignProblem:
         maximizes (the check reports it at CHECK_OVERSAMPLING × K)."""
         value = self.evaluate(z)
         if "speed" not in value:
-            value["speed"] = swimming_speed(*value["_swim"], self.params, self.swim)[:2]
+            try:
+                value["speed"] = swimming_speed(*value["_swim"], self.params, self.swim)[:2]
+            except NoSteadySwimming:  # an iterate past the heading bound: a poor point to step back from
+                value["speed"] = (NO_STEADY_SPEED_M_S, np.zeros(self.size))
         return value["speed"]
 
 
