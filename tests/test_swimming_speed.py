@@ -107,3 +107,18 @@ def test_a_tip_past_ninety_degrees_has_no_steady_speed_under_the_thesis_form():
     q, v, vdot = harmonic_motion(np.deg2rad([5.0, 60.0, 60.0]), np.zeros(3), FREQUENCY, psi)
     with pytest.raises(NoSteadySwimming, match="no root"):
         swimming_speed(LENGTHS, q, v, vdot, FREQUENCY, tail.params)
+
+
+def test_the_compiled_surge_period_is_the_python_one():
+    # The root searches run the compiled period (_surge_period_kernel); the gradient runs the
+    # Python one on Duals: the same operations, so the same numbers, the range clamp included.
+    from fishdrake.study.measures import SURGE_FLOW_RANGE_M_S, _surge_period, _surge_period_kernel
+
+    rng = np.random.default_rng(3)
+    c0, c1, c2 = rng.normal(0.1, 2.0, 48), rng.normal(-0.5, 1.0, 48), rng.normal(-1.0, 2.0, 48)
+    for start, offset in ((0.2, 0.2), (0.05, 0.3), (0.9, 0.1)):  # the last far off U: clamped
+        out = []
+        end = _surge_period(start, (c0, c1, c2), offset, 0.03, 2.5, 0.46, out)
+        compiled = _surge_period_kernel(start, c0, c1, c2, offset, 0.03, 2.5, 0.46, SURGE_FLOW_RANGE_M_S)
+        assert compiled[0] == pytest.approx(float(end), rel=1e-13, abs=1e-15)
+        assert compiled[1] == pytest.approx(float(np.mean(out)), rel=1e-13, abs=1e-15)

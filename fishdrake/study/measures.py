@@ -337,6 +337,41 @@ def _surge_period(u, coefficients, offset, h, mass, drag, out=None):
     return u
 
 
+def _surge_period_values(u, c0, c1, c2, offset, h, mass, drag, bound):
+    """``_surge_period`` on floats, returning (the speed at the period's end, the period mean
+    of the speeds at the samples): the same operations in the same order, compiled
+    (``_surge_period_kernel``) for the root searches, which call it thousands of times."""
+    k = c0.size
+    total = 0.0
+    for i in range(k):
+        total += u
+        j = (i + 1) % k
+        x = min(max(u - offset, -bound), bound)
+        k1 = ((c0[i] + (c1[i] + c2[i] * x) * x) - u * abs(u) * drag) * (1.0 / mass)
+        u2 = u + h * k1 * 0.5
+        x = min(max(u2 - offset, -bound), bound)
+        f2 = (c0[i] + (c1[i] + c2[i] * x) * x) * 0.5 + (c0[j] + (c1[j] + c2[j] * x) * x) * 0.5
+        k2 = (f2 - u2 * abs(u2) * drag) * (1.0 / mass)
+        u3 = u + h * k2 * 0.5
+        x = min(max(u3 - offset, -bound), bound)
+        f3 = (c0[i] + (c1[i] + c2[i] * x) * x) * 0.5 + (c0[j] + (c1[j] + c2[j] * x) * x) * 0.5
+        k3 = (f3 - u3 * abs(u3) * drag) * (1.0 / mass)
+        u4 = u + h * k3
+        x = min(max(u4 - offset, -bound), bound)
+        k4 = ((c0[j] + (c1[j] + c2[j] * x) * x) - u4 * abs(u4) * drag) * (1.0 / mass)
+        u = u + h * (k1 + k2 * 2 + k3 * 2 + k4) * (1.0 / 6.0)
+    return u, total / k
+
+
+def _compiled_surge_period():
+    from fishdrake.loads_kernel import njit
+
+    return njit(_surge_period_values)
+
+
+_surge_period_kernel = _compiled_surge_period()
+
+
 def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, tolerance_m_s=SWIM_SPEED_TOLERANCE_M_S,
                    max_iterations=40, flow_step_m_s=SURGE_FLOW_STEP_M_S):
     """The free swimmer's speed U [m/s] with the tail on the motion (q, v, v̇) (K, N) at K
@@ -378,8 +413,10 @@ def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, toleran
         # quadratic's range about U (the orbit's start lies within the swing of its mean);
         # where it does not settle, Brent's method on a bracket (P is increasing with a
         # slope below 1, so g falls through one root).
+        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
+
         def g(u):
-            return _surge_period(u, coeffs, offset, h, mass, drag) - u
+            return _surge_period_kernel(float(u), *values, float(offset), h, mass, drag, SURGE_FLOW_RANGE_M_S)[0] - u
 
         return _root(g, offset, offset + max(1e-3, 1e-2 * abs(offset)), tolerance_m_s * 1e-2, max_iterations,
                      (offset - SURGE_FLOW_RANGE_M_S, offset + SURGE_FLOW_RANGE_M_S))
@@ -387,9 +424,9 @@ def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, toleran
     def mean_speed(offset):
         coeffs = coefficients(*plain, offset)
         start = periodic_start(coeffs, offset)
-        out = []
-        _surge_period(start, coeffs, offset, h, mass, drag, out)
-        return float(np.mean(out)), start, coeffs
+        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
+        return float(_surge_period_kernel(float(start), *values, float(offset), h, mass, drag,
+                                          SURGE_FLOW_RANGE_M_S)[1]), start, coeffs
 
     # U: the root of G(U) = S(U) − U (S the surge's period mean), from the tethered balance S(0).
     with np.errstate(over="ignore", invalid="ignore"):  # a far trial overflows; the root search steps back
