@@ -359,6 +359,11 @@ def test_one_optimum_per_species_holds_in_the_swim_diagram(species_speed_optimum
     assert v.predicted_free_speed_m_s == d.check.speed_m_s
     assert v.free_converged and abs(v.free_speed_difference) <= 0.05
     assert d.check.speed_m_s < 0.8 * d.check.tethered_speed_m_s
+    # The free run starts the body at the study's speed; from rest it settles to the same speed.
+    from fishdrake.study.validation import free_validation_scenario, validate_free, validation_scenario
+
+    from_rest = validate_free(free_validation_scenario(validation_scenario(name, d)[0], initial_speed_m_s=0.0))
+    assert from_rest[1] and from_rest[0] == pytest.approx(v.free_speed_m_s, rel=5e-4)
 
 
 def _cli(capsys, *argv):

@@ -396,7 +396,8 @@ def register(subparsers):
     links.add_argument("--no-front", action="store_true",
                        help="only the S_sum designs (no thrust front, no speed optimum)")
     links.add_argument("--validate", action="store_true",
-                       help="run every optimum in the swim diagram (simulate.run) and compare thrust and speed")
+                       help="run every optimum in the swim diagram, tethered (simulate.run: thrust and the rig's speed) "
+                            "and free swimming (settled: the swimming speed), and compare with the study")
     links.add_argument("--validation-duration", type=float, default=60.0,
                        help="simulated time of each validation run [s] (default 60)")
     add_executor_arguments(links)

@@ -13,7 +13,7 @@ study answers that for N = 2…6 and each species:
 3. The design question where the servos bind: with the frequency free as well, the most
    Lighthill mean thrust (eq. 20, U = 0: the tethered rig) subject to S_sum ≤ ε, for ε
    spread between the S_sum optimum's and the unbounded thrust optimum's S_sum
-   (an ε-constraint Pareto front), and the highest eq. (28) steady speed.
+   (an ε-constraint Pareto front), and the fastest free swimmer (``measures.swimming_speed``).
 
 Every optimum is subject to
 

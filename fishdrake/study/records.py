@@ -157,7 +157,8 @@ def validation_key(species, design, options):
                     if p.default is not inspect.Parameter.empty}
     text = dict(scenario=repr(scenario), run=run_defaults, version=repr(installed_version()))
     if free:  # the free run's swimmer and its stop
-        text["free"] = repr((free_validation_scenario(scenario), FREE_VALIDATION_TOLERANCE))
+        text["free"] = repr((free_validation_scenario(scenario, initial_speed_m_s=design.check.speed_m_s),
+                             FREE_VALIDATION_TOLERANCE))
     return f"{design_key(species, design)}:{_digest(text)[:16]}"
 
 

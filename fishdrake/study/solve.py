@@ -142,8 +142,8 @@ def _add_constraints(prog, z, problem, rows, s_sum_ref=None):
 def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
                   line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
     """(MathematicalProgram, z): minimize S_sum / s_ref ("S_sum"), or maximize the mean thrust
-    ("thrust": Lighthill's) / thrust_ref or the swim speed ("speed": the mean of the periodic
-    surge under the load cell's force, ``DesignProblem.speed``) / speed_ref
+    ("thrust": Lighthill's) / thrust_ref or the swim speed ("speed": the free swimmer's at its
+    own speed, ``DesignProblem.speed``) / speed_ref
     over z in [lower, upper] with Σ L = total, the motor line within ±``line_bound`` at every
     sample, every heading within its limit and S_sum ≤ ``s_sum_bound``."""
     n, m, k = problem.n, problem.size, problem.samples
@@ -217,7 +217,10 @@ def _holds_headings_and_command(problem, z, tolerance=None):
 
 def _better(a, b, objective):
     """Whether design a beats b: feasible first, then the higher thrust (the speed for "speed")."""
-    key = (lambda d: d.check.speed_m_s) if objective == "speed" else (lambda d: d.check.mean_thrust_n)
+    def key(d):  # a design with no steady swimming speed (nan) is the slowest
+        value = d.check.speed_m_s if objective == "speed" else d.check.mean_thrust_n
+        return value if np.isfinite(value) else -np.inf
+
     return (a.check.feasible, key(a)) > (b.check.feasible, key(b))
 
 
@@ -550,9 +553,9 @@ def _thrust_front(setup, result, fractions, budget_factor=None, starts=0, budget
 
 
 def _speed_optimum(setup, result, unbounded, z_base):
-    """Max speed (the periodic surge's mean) from the fastest design so far."""
+    """Max speed (the free swimmer's, ``measures.swimming_speed``) from the fastest design so far."""
     n = setup.n
-    best = max([unbounded, *result.front], key=lambda d: d.check.speed_m_s)
+    best = max([unbounded, *result.front], key=lambda d: d.check.speed_m_s if np.isfinite(d.check.speed_m_s) else -np.inf)
     lo, hi = _phase_held_bounds(setup, z_base)
     z_v = _time_shifted(setup.problem, setup.pack_design(best), z_base[2 * n])
     result.speed_design, _, _ = setup.solve("speed", z_v, lo, hi, math.inf, (2 * n,))
@@ -809,7 +812,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     if optimize_drive and (pareto_fractions or speed_design):
         unbounded, z_base = _thrust_front(setup, result, pareto_fractions, s_sum_budget_factor, random_starts_per_point,
                                           budget_random_starts)
-    if optimize_drive:  # the speed optimum (the load cell's force, which the higher harmonics move most) on the full model
+    if optimize_drive:  # the speed optimum (the free swimmer's) on the full model
         unbounded = _polish_result(setup, result, unbounded)
     if unbounded is not None and speed_design:
         _speed_optimum(setup, result, unbounded, z_base)

@@ -225,14 +225,18 @@ def validation_scenario(species_name, design, hydro=None, virtual_mass_kg_m=None
     return scenario, validate_scenario
 
 
-def free_validation_scenario(tethered, steps_per_period=FREE_VALIDATION_STEPS_PER_PERIOD):
+def free_validation_scenario(tethered, steps_per_period=FREE_VALIDATION_STEPS_PER_PERIOD, initial_speed_m_s=0.0):
     """The free swimmer of a tethered validation scenario (``validation_scenario``): the same
     tail, command, gains and water, ``coupling: free`` with sway and yaw off (the study's
-    surge-only swimmer), the plant step T/``steps_per_period``."""
+    surge-only swimmer), the plant step T/``steps_per_period``, the body started at
+    ``initial_speed_m_s`` (``validate_design``: the study's speed, so that the settling's
+    secant starts near its fixed point; the fixed point it converges to does not depend on it)."""
     from fishdrake.scenario import SimulatedTail
 
+    start = float(initial_speed_m_s) if np.isfinite(initial_speed_m_s) else 0.0
     scenario = dataclasses.replace(tethered, coupling="free",
-                                   swim=dataclasses.replace(tethered.swim, lateral_dynamics=False))
+                                   swim=dataclasses.replace(tethered.swim, lateral_dynamics=False,
+                                                            initial_speed_m_s=start))
     period = 1.0 / float(np.atleast_1d(tethered.drive.frequency_hz)[0])
     driver = tethered.driver if isinstance(tethered.driver, SimulatedTail) else SimulatedTail()
     scenario.driver = dataclasses.replace(driver, time_step_s=period / int(steps_per_period),
@@ -262,7 +266,7 @@ def validate_design(species_name, design, hydro=None, virtual_mass_kg_m=None,
     validate_scenario(scenario)
     free_run = (math.nan, False, math.nan)
     if free:
-        free_scenario = free_validation_scenario(scenario)
+        free_scenario = free_validation_scenario(scenario, initial_speed_m_s=design.check.speed_m_s)
         validate_scenario(free_scenario)
         free_run = validate_free(free_scenario)
     start = time.perf_counter()
