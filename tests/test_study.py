@@ -209,15 +209,19 @@ def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
     thrusts = [d.check.mean_thrust_n for d in [r.s_sum_design, *r.front]]
     # A looser bound can only allow more thrust: the front rises with ε, the unbounded end highest.
     assert np.all(np.diff(thrusts) >= -1e-6 * max(thrusts))
-    # The speed optimum maximizes the net thrust (eq. 28's speed is monotone in it).
-    assert r.speed_design.check.net_thrust_n >= max(d.check.net_thrust_n for d in r.designs) * (1 - 1e-3)
+    # The speed optimum is the fastest free swimmer of them all (the thrust and drag at U), and not
+    # the most net thrust on the tethered rig: swimming costs the high-thrust designs most.
+    assert r.speed_design.check.speed_m_s >= max(d.check.speed_m_s for d in r.designs) * (1 - 1e-3)
 
 
 def test_what_binds_is_what_is_at_its_bound(two_link_front):
     r = two_link_front
     for d in r.designs:
-        # 256 samples hold the solver's 16 (both start at t = 0): the peak there is at least theirs.
-        duty = check_drive(d.lengths_m, d.drive, samples=256).peak_motor_duty
+        # The fine check's samples (CHECK_OVERSAMPLING × 16, on the servos' response as the solver's)
+        # hold the solver's 16 (both start at t = 0): the peak there is at least theirs. (The
+        # command's first harmonic alone, check_drive, is not the motion the solver bounds: on the
+        # speed optimum its joint-2 peak is 0.08 % below the full response's.)
+        duty = d.check.peak_motor_duty
         for j in range(2):
             usable = d.line_bound * (1 - d.line_margin)  # the sampled bound on the line less its margin
             if f"motor line, joint {j + 1}" in d.binding:
