@@ -66,6 +66,14 @@ Choices where the thesis is silent (parameters with defaults):
   * Samples: K = ``samples`` per period for the constraints, at 0.99 of the line so a peak
     between samples stays on it; the verdicts use 4 K samples, and where the line is still
     exceeded there the solve is repeated with the sampled bound tightened (LINE_RETRIES).
+  * The swimming speed (``measures.swimming_speed``): the surge-only free swimmer (sway
+    and yaw held, as the thesis's eq. 22 and the free validation run), its surge mass the
+    forebody's m_b − X_am plus the tail's own mass (``free_swim_params``); the motion is the
+    servos' response to the tethered loads; the tail's force a quadratic in u about U from
+    U ± SURGE_FLOW_STEP_M_S = 0.05 m/s, held beyond ± SURGE_FLOW_RANGE_M_S = 0.3 m/s.
+  * Validation: a tethered run lasts at least SETTLE_TIME_CONSTANTS = 4 surge time
+    constants past its ramp; the free run at FREE_VALIDATION_STEPS_PER_PERIOD = 200 steps per
+    period, settled to FREE_VALIDATION_TOLERANCE = 1e-4 of its speed, started at the study's.
 
 Solver: SNOPT (``pydrake.solvers.SnoptSolver``) when available, else IPOPT. Any status
 other than a solution is kept with its design and printed as a warning by
