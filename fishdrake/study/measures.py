@@ -268,14 +268,15 @@ class NoSteadySwimming(RuntimeError):
 NO_STEADY_SPEED_M_S = -10.0
 
 
-def _root(g, a, b, tolerance, max_iterations, bracket, max_step=math.inf):
+def _root(g, a, b, tolerance, max_iterations, bracket, max_step=math.inf, ga=None):
     """The root of the decreasing function g: the secant method from (a, b), each step at most
     ``max_step`` and kept within ``bracket``; where that does not reach |g| ≤ ``tolerance``,
-    Brent's method on ``bracket`` widened until g changes sign across it."""
+    Brent's method on ``bracket`` widened until g changes sign across it. ``ga``: g(a), when
+    the caller has it."""
     from scipy.optimize import brentq
 
     low, high = bracket
-    ga, gb = g(a), g(b)
+    ga, gb = (g(a) if ga is None else ga), g(b)
     for _ in range(int(max_iterations)):
         if abs(gb) <= tolerance:
             return b
@@ -432,7 +433,7 @@ def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, toleran
     with np.errstate(over="ignore", invalid="ignore"):  # a far trial overflows; the root search steps back
         first = mean_speed(0.0)[0]
         b = _root(lambda u: mean_speed(u)[0] - u, 0.0, first, tolerance_m_s, max_iterations,
-                  (min(0.0, 2 * first), max(0.0, 2 * first)), max_step=max(0.1, abs(first)))
+                  (min(0.0, 2 * first), max(0.0, 2 * first)), max_step=max(0.1, abs(first)), ga=first)
     speed = b
     chain = chain_inverse_dynamics(*plain, params, speed)
     thrust, net = float(np.mean(value_of(chain.thrust))), float(np.mean(value_of(chain.thrust - chain.drag_x)))
