@@ -209,15 +209,19 @@ def test_the_front_keeps_every_bound_and_orders_thrust_by_s_sum(two_link_front):
     thrusts = [d.check.mean_thrust_n for d in [r.s_sum_design, *r.front]]
     # A looser bound can only allow more thrust: the front rises with ε, the unbounded end highest.
     assert np.all(np.diff(thrusts) >= -1e-6 * max(thrusts))
-    # The speed optimum maximizes the net thrust (eq. 28's speed is monotone in it).
-    assert r.speed_design.check.net_thrust_n >= max(d.check.net_thrust_n for d in r.designs) * (1 - 1e-3)
+    # The speed optimum is the fastest free swimmer of them all (the thrust and drag at U), and not
+    # the most net thrust on the tethered rig: swimming costs the high-thrust designs most.
+    assert r.speed_design.check.speed_m_s >= max(d.check.speed_m_s for d in r.designs) * (1 - 1e-3)
 
 
 def test_what_binds_is_what_is_at_its_bound(two_link_front):
     r = two_link_front
     for d in r.designs:
-        # 256 samples hold the solver's 16 (both start at t = 0): the peak there is at least theirs.
-        duty = check_drive(d.lengths_m, d.drive, samples=256).peak_motor_duty
+        # The fine check's samples (CHECK_OVERSAMPLING × 16, on the servos' response as the solver's)
+        # hold the solver's 16 (both start at t = 0): the peak there is at least theirs. (The
+        # command's first harmonic alone, check_drive, is not the motion the solver bounds: on the
+        # speed optimum its joint-2 peak is 0.08 % below the full response's.)
+        duty = d.check.peak_motor_duty
         for j in range(2):
             usable = d.line_bound * (1 - d.line_margin)  # the sampled bound on the line less its margin
             if f"motor line, joint {j + 1}" in d.binding:
@@ -267,7 +271,7 @@ def test_one_optimum_in_the_swim_diagram(two_link_front):
 
     d = two_link_front.s_sum_design
     assert d.command is not None and d.gains == ((800, 0, 0), (3000, 0, 250))
-    v = validate_design("trevally", d, duration_s=8.0)
+    v = validate_design("trevally", d, duration_s=8.0, free=False, settle_time_constants=0.0)
     assert v.tracked_lighthill_thrust_n == pytest.approx(v.lighthill_thrust_n, rel=0.02)
     assert v.tracked_net_thrust_n == pytest.approx(v.net_thrust_n, rel=0.03)
     assert np.all(np.abs(v.amplitude_ratio - 1) < 0.01) and np.all(np.abs(v.phase_lag_deg) < 1.0)
@@ -322,10 +326,11 @@ def test_the_thrust_optimum_holds_in_the_swim_diagram_with_the_servos_harmonics(
     from fishdrake.swim_dynamics import SwimParams, steady_speed
 
     d = two_link_front.front[-1]
-    v = validate_design("trevally", d, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m, duration_s=30.0)
+    v = validate_design("trevally", d, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m, duration_s=30.0,
+                        free=False)
     assert v.net_thrust_n == pytest.approx(d.check.net_thrust_n, rel=0.01)
     assert v.lighthill_thrust_n == pytest.approx(d.check.mean_thrust_n, rel=0.01)
-    assert v.speed_m_s == pytest.approx(d.check.speed_m_s, rel=0.01)
+    assert v.speed_m_s == pytest.approx(d.check.tethered_speed_m_s, rel=0.01)
     first = harmonic_trajectory(d.drive, 128)
     chain = PlanarTail(d.lengths_m, virtual_mass_kg_m=two_link_front.virtual_mass_kg_m).chain_loads(
         first.q, first.v, first.vdot)
@@ -353,6 +358,16 @@ def test_one_optimum_per_species_holds_in_the_swim_diagram(species_speed_optimum
     assert abs(v.thrust_difference) <= 0.05, v.reason
     assert abs(v.speed_difference) <= 0.05, v.reason
     assert v.within_tolerance and v.reason == ""
+    # Free: the same tail and command on the forebody in the free swim diagram, settled, at the
+    # speed the study predicts from the thrust and the drag at U (not the tethered rig's).
+    assert v.predicted_free_speed_m_s == d.check.speed_m_s
+    assert v.free_converged and abs(v.free_speed_difference) <= 0.05
+    assert d.check.speed_m_s < 0.8 * d.check.tethered_speed_m_s
+    # The free run starts the body at the study's speed; from rest it settles to the same speed.
+    from fishdrake.study.validation import free_validation_scenario, validate_free, validation_scenario
+
+    from_rest = validate_free(free_validation_scenario(validation_scenario(name, d)[0], initial_speed_m_s=0.0))
+    assert from_rest[1] and from_rest[0] == pytest.approx(v.free_speed_m_s, rel=5e-4)
 
 
 def _cli(capsys, *argv):
@@ -527,11 +542,11 @@ def test_a_resumed_study_solves_again_exactly_what_changed(tmp_path, monkeypatch
     link_study(["trevally"], [2], store=designs, **options)
     assert len(solved) == 3
     # Validation: the same run resumes, a changed one (the ramp) runs again.
-    validate_study([first], store=runs, duration_s=8.0)
+    validate_study([first], store=runs, duration_s=8.0, free=False, settle_time_constants=0.0)
     assert len(ran) == 1
-    validate_study([again], store=runs, duration_s=8.0)
+    validate_study([again], store=runs, duration_s=8.0, free=False, settle_time_constants=0.0)
     assert len(ran) == 1 and again.s_sum_design.validation.speed_m_s == first.s_sum_design.validation.speed_m_s
-    validate_study([again], store=runs, duration_s=8.0, ramp_s=0.25)
+    validate_study([again], store=runs, duration_s=8.0, ramp_s=0.25, free=False, settle_time_constants=0.0)
     assert len(ran) == 2
 
 
