@@ -143,7 +143,7 @@ def test_the_model_page_names_what_exists():
 # Pages the README links that other issues' branches write (26: numerics, 28: the study,
 # 30: energy). Their links are held to exist once the pages are merged: delete a name here
 # when its page is in the repository.
-PAGES_WRITTEN_ELSEWHERE = {"docs/study.md"}
+PAGES_WRITTEN_ELSEWHERE = set()
 
 
 def _github_anchor(heading):
