@@ -57,3 +57,12 @@ def test_every_module_of_fishdrake_has_a_layer():
     assert [m for m in modules if tool.layer_of(m) is None] == []
     assert tool.layer_of("fishdrake.study.solve") == tool.layer_of("fishdrake.study") == 4
     assert tool.layer_of("fishdrake.hydrodynamics") == 0 and tool.layer_of("fishdrake.cli") == 5
+
+
+def test_the_package_has_no_import_circle_and_no_import_going_up():
+    """Issue 32: the layers read top to bottom (docs/architecture.md), with no import,
+    module-level or inside a function, going up a layer, and no circle anywhere."""
+    tool = _tool()
+    edges = tool.import_edges(REPO / "fishdrake")
+    assert tool.circles(edges) == []
+    assert tool.upward_imports(edges) == []

@@ -670,7 +670,7 @@ class ServoBusEmulator:
     def _handle(self, packet, now):
         """Executes one instruction; returns [(id, status bytes, extra delay, release), …]
         in bus order."""
-        inst, params = packet.instruction, packet.params
+        inst = packet.instruction
         out = []
 
         def reply(servo_, error, data=b""):
@@ -680,55 +680,60 @@ class ServoBusEmulator:
             if status is not None:
                 out.append(status)
 
-        def hear(ids):
-            for i in ids:
-                if i in self.servos:
-                    self.servos[i].last_heard = now
-
         if packet.id == p.BROADCAST_ID:
-            hear(self.servos)
-            if inst == p.PING:
-                for s in sorted(self.servos.values(), key=lambda s: s.id):
-                    reply(s, s.error_byte(), p.u16(ct.MODEL_NUMBER_XM430_W350) + bytes((s.table[6],)))
-            elif inst in (p.SYNC_READ, p.SYNC_WRITE) and len(params) >= 4:
-                address, size = p.from_bytes(params[0:2]), p.from_bytes(params[2:4])
-                if inst == p.SYNC_READ:
-                    for i in params[4:]:
-                        if i in self.servos:
-                            error, data = self.servos[i].read(address, size)
-                            reply(self.servos[i], error, data)
-                else:
-                    body = params[4:]
-                    for k in range(0, len(body) - size + 1, size + 1):
-                        i = body[k]
-                        if i in self.servos:
-                            self._write(self.servos[i], address, body[k + 1:k + 1 + size], now)
-            elif inst in (p.BULK_READ, p.BULK_WRITE):
-                k = 0
-                while k + 5 <= len(params):
-                    i, address, size = params[k], p.from_bytes(params[k + 1:k + 3]), p.from_bytes(params[k + 3:k + 5])
-                    if inst == p.BULK_READ:
-                        k += 5
-                        if i in self.servos:
-                            error, data = self.servos[i].read(address, size)
-                            reply(self.servos[i], error, data)
-                    else:
-                        data = params[k + 5:k + 5 + size]
-                        k += 5 + size
-                        if i in self.servos:
-                            self._write(self.servos[i], address, data, now)
-            elif inst == p.REBOOT:
-                for s in self.servos.values():
-                    s.reboot()
-            elif inst == p.ACTION:
-                for s in self.servos.values():
-                    s.action()
+            for s in self.servos.values():
+                s.last_heard = now
+            self._broadcast(inst, packet.params, now, reply)
             return out
-
         s = self.servos.get(packet.id)
-        if s is None:
-            return out
-        s.last_heard = now
+        if s is not None:
+            s.last_heard = now
+            self._addressed(s, inst, packet.params, now, reply)
+        return out
+
+    def _broadcast(self, inst, params, now, reply):
+        """A broadcast instruction: PING (every servo answers, in ID order), SYNC and BULK
+        READ/WRITE (each servo named in it), REBOOT, ACTION."""
+        if inst == p.PING:
+            for s in sorted(self.servos.values(), key=lambda s: s.id):
+                reply(s, s.error_byte(), p.u16(ct.MODEL_NUMBER_XM430_W350) + bytes((s.table[6],)))
+        elif inst in (p.SYNC_READ, p.SYNC_WRITE) and len(params) >= 4:
+            address, size = p.from_bytes(params[0:2]), p.from_bytes(params[2:4])
+            if inst == p.SYNC_READ:
+                for i in params[4:]:
+                    if i in self.servos:
+                        error, data = self.servos[i].read(address, size)
+                        reply(self.servos[i], error, data)
+            else:
+                body = params[4:]
+                for k in range(0, len(body) - size + 1, size + 1):
+                    i = body[k]
+                    if i in self.servos:
+                        self._write(self.servos[i], address, body[k + 1:k + 1 + size], now)
+        elif inst in (p.BULK_READ, p.BULK_WRITE):
+            k = 0
+            while k + 5 <= len(params):
+                i, address, size = params[k], p.from_bytes(params[k + 1:k + 3]), p.from_bytes(params[k + 3:k + 5])
+                if inst == p.BULK_READ:
+                    k += 5
+                    if i in self.servos:
+                        error, data = self.servos[i].read(address, size)
+                        reply(self.servos[i], error, data)
+                else:
+                    data = params[k + 5:k + 5 + size]
+                    k += 5 + size
+                    if i in self.servos:
+                        self._write(self.servos[i], address, data, now)
+        elif inst == p.REBOOT:
+            for s in self.servos.values():
+                s.reboot()
+        elif inst == p.ACTION:
+            for s in self.servos.values():
+                s.action()
+
+    def _addressed(self, s, inst, params, now, reply):
+        """An instruction to servo ``s`` alone, answered with its status packet (an
+        Instruction Error for one it does not take)."""
         if inst == p.PING:
             reply(s, s.error_byte(), p.u16(s.item("model_number")) + bytes((s.table[6],)))
         elif inst == p.READ and len(params) == 4:
@@ -751,7 +756,6 @@ class ServoBusEmulator:
                 s.factory_reset(params[0])
         else:
             reply(s, s.error_byte(p.ERR_INSTRUCTION))
-        return out
 
     def _write(self, s, address, data, now):
         error = s.write(address, bytes(data))

@@ -107,7 +107,8 @@ from fishdrake.study.problem import (ACTIVE_TOLERANCE, CONSTRAINT_TORQUE_FRACTIO
                                      LAST_LINK_SHELL_M,
                                      LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem, binding_constraints,
                                      kinematic_optimum, lower_link_bounds)
-from fishdrake.study.report import format_answer, format_study, front_table, short_binding, study_table, validation_table
+from fishdrake.study.report import format_answer, format_study, front_table, study_table, validation_table
+from fishdrake.study.answer import short_binding
 from fishdrake.study.solve import (CHECK_OVERSAMPLING, DEFAULT_MAJOR_ITERATIONS, DEFAULT_PARETO_FRACTIONS,
                                    DEFAULT_S_SUM_BUDGET_FACTOR, S_SUM_BUDGET_FLOOR_M2, SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M,
                                    LINE_RETRIES, STUDY_LINK_COUNTS, link_study, optimize_design, solve_count)
@@ -116,8 +117,8 @@ from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validatio
                                         validation_scenario)
 from fishdrake.study.answer import (DEFAULT_IDLE_JOINT_RAD, DEFAULT_RECOMMENDATION, EXTRAPOLATION_FACTOR, effective_links,
                                    front_knee, idle_joints, links_paragraph, recommended_designs, recommended_table)
-from fishdrake.study.records import (design_rows, from_record, stored_study, to_record, validation_rows,
-                                     write_outputs)
+from fishdrake.study.records import from_record, to_record
+from fishdrake.study.outputs import design_rows, stored_study, validation_rows, write_outputs
 from fishdrake.study.servo_model import (BACK_EMF_NM_S, DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, command_phasor,
                                         default_gains, effort_harmonic_residual, servo_command, servo_response,
                                         si_gains)

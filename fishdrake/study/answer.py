@@ -114,6 +114,21 @@ def recommended_designs(results, objective=DEFAULT_RECOMMENDATION, idle_threshol
     return chosen
 
 
+_SHORT_BINDING = (("motor line, joint ", "line "), ("command range, joint ", "command "), ("joint range, joint ", "range "), ("heading, link ", "heading "),
+                  ("frequency max", "f max"), ("frequency min", "f min"), (" idle (A = 0)", " idle"),
+                  ("link ", "L"), (" minimum", " min"), ("S_sum bound", "ε"))
+
+
+def short_binding(names):
+    """The binding constraints in a table cell's words ("line 2, f max, L1 min, ε")."""
+    out = []
+    for name in names:
+        for long, short in _SHORT_BINDING:
+            name = name.replace(long, short)
+        out.append(name)
+    return ", ".join(out) if out else "none"
+
+
 def _band(values, scale, fmt):
     if values is None or not len(values):
         return "—"
@@ -154,7 +169,6 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_
     servos (amplitudes, phases, frequency), S_sum against the budget, thrust and speed with
     their calibration bands, the fit's reach, effective N, motor duty, what binds, the
     answer's sensitivity to the margin and the pitch, the front's knee."""
-    from fishdrake.study.report import short_binding
     from fishdrake.study.solve import SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M
 
     headers = ["species", "N", "effective N", "design", "lengths (mm)", "command amplitudes (°)",
@@ -163,27 +177,39 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_
                f"Δ thrust, margin +{SENSITIVITY_MARGIN_STEP * 100:g} %",
                f"Δ thrust, pitch +{SENSITIVITY_PITCH_STEP_M * 1e3:g} mm", "front knee (S_sum mm², thrust mN)",
                "swim diagram"]
-    rows = []
     chosen = recommended_designs(results, objective, idle_threshold_rad)
-    for r, d in chosen:
-        c, drive, v = d.check, d.sent, d.validation
-        check = "not run" if v is None else (f"{v.thrust_difference * 100:+.1f} % thrust, "
-                                             f"{v.speed_difference * 100:+.1f} % rig speed"
-                                             + ("" if not np.isfinite(v.free_speed_m_s) else
-                                                f", {v.free_speed_difference * 100:+.1f} % free speed")
-                                             + ("" if _confirmed(d) else ": MISS, see the validation notes"))
-        idle = idle_joints(d, idle_threshold_rad)
-        effective = f"{r.num_links - len(idle)}" + (f" (joint {', '.join(map(str, idle))} idle)" if idle else "")
-        knee = front_knee(r)
-        knee_text = "—" if knee is None else f"{knee.check.s_sum_m2 * 1e6:.0f}, {knee.check.mean_thrust_n * 1e3:.3g}"
-        budget = "none" if not np.isfinite(r.s_sum_budget_m2) else f"{r.s_sum_budget_m2 * 1e6:.0f}"
-        rows.append([r.species, r.num_links, effective, d.label, ", ".join(f"{x * 1e3:.1f}" for x in c.lengths_m),
-                     ", ".join(f"{x:.1f}" for x in np.rad2deg(drive.amplitudes_rad)),
-                     ", ".join(f"{x:.1f}" for x in np.rad2deg(drive.phases_rad)), d.frequency_hz,
-                     c.s_sum_m2 * 1e6, budget, c.mean_thrust_n * 1e3, _band(d.band_thrust_n, 1e3, ".3g"),
-                     c.speed_m_s * 100, _band(d.band_speed_m_s, 100, ".3g"), fit_note(r, d),
-                     ", ".join(f"{x:.2f}" for x in c.peak_motor_duty), short_binding(d.binding),
-                     *_sensitivity_cells(r, d), knee_text, check])
+    rows = [_recommended_row(r, d, idle_threshold_rad) for r, d in chosen]
+    return headers, rows, _recommended_notes(results, chosen, objective, idle_threshold_rad)
+
+
+def _recommended_row(r, d, idle_threshold_rad):
+    """One row of ``recommended_table``: design ``d`` of study result ``r``."""
+    c, drive, v = d.check, d.sent, d.validation
+    check = "not run" if v is None else (f"{v.thrust_difference * 100:+.1f} % thrust, "
+                                         f"{v.speed_difference * 100:+.1f} % rig speed"
+                                         + ("" if not np.isfinite(v.free_speed_m_s) else
+                                            f", {v.free_speed_difference * 100:+.1f} % free speed")
+                                         + ("" if _confirmed(d) else ": MISS, see the validation notes"))
+    idle = idle_joints(d, idle_threshold_rad)
+    effective = f"{r.num_links - len(idle)}" + (f" (joint {', '.join(map(str, idle))} idle)" if idle else "")
+    knee = front_knee(r)
+    knee_text = "—" if knee is None else f"{knee.check.s_sum_m2 * 1e6:.0f}, {knee.check.mean_thrust_n * 1e3:.3g}"
+    budget = "none" if not np.isfinite(r.s_sum_budget_m2) else f"{r.s_sum_budget_m2 * 1e6:.0f}"
+    return [r.species, r.num_links, effective, d.label, ", ".join(f"{x * 1e3:.1f}" for x in c.lengths_m),
+                 ", ".join(f"{x:.1f}" for x in np.rad2deg(drive.amplitudes_rad)),
+                 ", ".join(f"{x:.1f}" for x in np.rad2deg(drive.phases_rad)), d.frequency_hz,
+                 c.s_sum_m2 * 1e6, budget, c.mean_thrust_n * 1e3, _band(d.band_thrust_n, 1e3, ".3g"),
+                 c.speed_m_s * 100, _band(d.band_speed_m_s, 100, ".3g"), fit_note(r, d),
+                 ", ".join(f"{x:.2f}" for x in c.peak_motor_duty), short_binding(d.binding),
+                 *_sensitivity_cells(r, d), knee_text, check]
+
+
+def _recommended_notes(results, chosen, objective, idle_threshold_rad):
+    """The notes under ``recommended_table``: how the designs were chosen, the budget, the
+    margin and pitch, effective N, the bands, the frequency bound, the N − 1 seeding and the
+    species × N with no acceptable optimum."""
+    from fishdrake.study.solve import SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M
+
     notes = [f"per species and N the {objective} optimum among those with a solution status, drivable within the "
              f"motor line's margin, net thrust > 0 and S_sum within the budget, preferring those the swim diagram "
              f"confirmed, then those with no idle joint (designs.csv holds every optimum unrounded); command: the goal "
@@ -232,7 +258,7 @@ def recommended_table(results, objective=DEFAULT_RECOMMENDATION, idle_threshold_
                                                                                for r, _ in chosen})
     for species, n in missing:
         notes.append(f"{species}, N = {n}: no optimum is acceptable within the budget (see the verdicts above)")
-    return headers, rows, notes
+    return notes
 
 
 def _by_n(results, species, pick):

@@ -154,3 +154,118 @@ class DesignResult:
         if not parts:
             return ""
         return f"{self.species}, N = {self.num_links}: {self.solver}: " + "; ".join(parts)
+
+
+#: The servos' motion matches the predicted response within these (amplitude ratio − 1, lag).
+MOTION_TOLERANCE = 0.02
+MOTION_LAG_TOLERANCE_DEG = 2.0
+#: Within this relative difference the study's prediction counts as confirmed.
+VALIDATION_TOLERANCE = 0.05
+
+
+@dataclass
+class Validation:
+    """An optimum run in the swim diagram (``simulate.run``) against the study's prediction.
+
+    ``tracked_*`` re-evaluates the study's model on the joint motion the simulated servos
+    actually produced (their measured angles and rates over the analysis window), which
+    separates the servos' tracking from the rest of the model; ``amplitude_ratio``,
+    ``phase_lag_deg`` and ``harmonic_distortion`` describe that tracking per joint."""
+
+    lighthill_thrust_n: float  # simulated mean of eq. (20) at the tip
+    net_thrust_n: float  # simulated mean load-cell thrust
+    speed_m_s: float  # simulated steady speed (eq. 22–28 driven by the load cell)
+    predicted_lighthill_thrust_n: float
+    predicted_net_thrust_n: float
+    predicted_speed_m_s: float
+    tracked_lighthill_thrust_n: float
+    tracked_net_thrust_n: float
+    amplitude_ratio: np.ndarray  # measured / predicted first-harmonic amplitude per joint (nan: idle joint)
+    phase_lag_deg: np.ndarray  # per joint: the measured motion's lag behind the predicted one
+    harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
+    wall_time_s: float
+    # The free swim diagram (``free_validation_scenario``): its settled speed against the study's
+    # swimming speed (DesignCheck.speed_m_s); nan where the run was not made.
+    free_speed_m_s: float = math.nan
+    predicted_free_speed_m_s: float = math.nan
+    free_converged: bool = False  # settle_free_speed reached FREE_VALIDATION_TOLERANCE
+    free_wall_time_s: float = math.nan
+
+    @staticmethod
+    def _difference(simulated, predicted):
+        return (simulated - predicted) / abs(predicted) if predicted else math.nan
+
+    @property
+    def thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.predicted_lighthill_thrust_n)
+
+    @property
+    def net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.predicted_net_thrust_n)
+
+    @property
+    def speed_difference(self):
+        return self._difference(self.speed_m_s, self.predicted_speed_m_s)
+
+    @property
+    def tracked_thrust_difference(self):
+        return self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
+
+    @property
+    def free_speed_difference(self):
+        return self._difference(self.free_speed_m_s, self.predicted_free_speed_m_s)
+
+    @property
+    def free_speed_error_percent(self):
+        return self.free_speed_difference * 100
+
+    @property
+    def within_tolerance(self):
+        """The tethered run: Lighthill's thrust and the rig's speed within VALIDATION_TOLERANCE."""
+        return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
+
+    @property
+    def free_within_tolerance(self):
+        """The free run: the settled speed within VALIDATION_TOLERANCE of the study's."""
+        return bool(abs(self.free_speed_difference) <= VALIDATION_TOLERANCE)
+
+    @property
+    def tracked_net_thrust_difference(self):
+        return self._difference(self.net_thrust_n, self.tracked_net_thrust_n)
+
+    def _tracking(self, moving):
+        return ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.1f} %, lag {self.phase_lag_deg[j]:+.1f}°"
+                         for j in moving)
+
+    @property
+    def reason(self):
+        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when
+        it does not), by cause: the servos' motion (amplitude off by more than
+        MOTION_TOLERANCE or lag beyond MOTION_LAG_TOLERANCE_DEG), else the water model on the
+        motion they produced, else the net thrust's sensitivity to the motion's uncommanded
+        harmonics, else the swim dynamics."""
+        if self.within_tolerance:
+            return ""
+        moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
+        if moving.size == 0:
+            return "no joint moves"
+        distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
+        harmonics = (f"joint {distorted + 1} has {self.harmonic_distortion[distorted] * 100:.0f} % of its motion "
+                     f"beyond the first harmonic")
+        off = (np.abs(self.amplitude_ratio[moving] - 1) > MOTION_TOLERANCE) | \
+            (np.abs(self.phase_lag_deg[moving]) > MOTION_LAG_TOLERANCE_DEG)
+        if np.any(off):
+            return (f"the servos' motion differs from the study's predicted response (amplitude reached, lag): "
+                    f"{self._tracking(moving)}; {harmonics}")
+        if abs(self.tracked_thrust_difference) > VALIDATION_TOLERANCE:
+            return (f"the water model: the study's model on the simulated motion gives Lighthill's thrust "
+                    f"{self.tracked_thrust_difference * 100:+.1f} % off the simulation's")
+        if abs(self.net_thrust_difference) > abs(self.thrust_difference) + VALIDATION_TOLERANCE / 2:
+            return (f"the net thrust is {self.net_thrust_difference * 100:+.1f} % off (Lighthill's "
+                    f"{self.thrust_difference * 100:+.1f} %), and the speed follows it: the study's model on the "
+                    f"simulated motion gives the net thrust within {abs(self.tracked_net_thrust_difference) * 100:.1f} "
+                    f"%, so the panels' drag on the motion's uncommanded higher harmonics makes the difference "
+                    f"(the motion: {self._tracking(moving)}; {harmonics})")
+        return (f"the swim dynamics: thrust within {abs(self.thrust_difference) * 100:.1f} % and net thrust within "
+                f"{abs(self.net_thrust_difference) * 100:.1f} %, speed {self.speed_difference * 100:+.1f} % (the "
+                f"study's periodic surge against the simulated swim's)")

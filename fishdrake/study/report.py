@@ -4,6 +4,7 @@ question's optima with what binds (``front_table``), the swim-diagram check
 
 import numpy as np
 
+from fishdrake.study.answer import short_binding
 from fishdrake.study.designs import check_flags
 from fishdrake.study.validation import (DEFAULT_VALIDATION_TIME_STEP_S, FREE_VALIDATION_STEPS_PER_PERIOD,
                                         VALIDATION_TOLERANCE)
@@ -67,21 +68,6 @@ def study_table(results):
             if not check.feasible:
                 notes.append(f"{r.species}, N = {r.num_links}, {label}: {check.reason}")
     return headers, rows, notes
-
-
-_SHORT_BINDING = (("motor line, joint ", "line "), ("command range, joint ", "command "), ("joint range, joint ", "range "), ("heading, link ", "heading "),
-                  ("frequency max", "f max"), ("frequency min", "f min"), (" idle (A = 0)", " idle"),
-                  ("link ", "L"), (" minimum", " min"), ("S_sum bound", "ε"))
-
-
-def short_binding(names):
-    """The binding constraints in a table cell's words ("line 2, f max, L1 min, ε")."""
-    out = []
-    for name in names:
-        for long, short in _SHORT_BINDING:
-            name = name.replace(long, short)
-        out.append(name)
-    return ", ".join(out) if out else "none"
 
 
 def front_table(results):

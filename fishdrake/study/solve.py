@@ -27,6 +27,7 @@ from fishdrake.kinematics import discretize, fit_first_harmonic, link_error_area
 from fishdrake.linkopt import InfeasibleDesign
 from fishdrake.species import get_species
 from fishdrake.study.designs import MATCH_S_SUM_M2, DesignResult, OptimalDesign
+from fishdrake.study.records import digest, plain, solve_constants
 from fishdrake.study.measures import (LINE_TOLERANCE, check_drive, check_trajectory, chain_s_sum, driven_s_sum, harmonic_trajectory, shape_drive,
                                       wave_trajectory)
 from fishdrake.study.models import PlanarTail, ServoLimits, calibration_virtual_masses, study_virtual_mass
@@ -828,7 +829,7 @@ def optimize_design(species, num_links, limits=ServoLimits(), frequency_hz=None,
     return result
 
 
-#: ``optimize_design``'s parameters, read by ``records.solve_settings`` (the store's key).
+#: ``optimize_design``'s parameters, read by ``solve_settings`` (the store's key).
 DESIGN_SIGNATURE = inspect.signature(optimize_design)
 
 
@@ -976,13 +977,13 @@ def link_study(species_names=None, link_counts=STUDY_LINK_COUNTS, progress=None,
     designs, e.g. on Dask worker processes; default: one after the other in this process.
     ``store`` (a path or ``ResultStore``): every finished design is written there at once,
     and designs it already holds (same species, N and everything they are solved with,
-    ``records.solve_settings``: the options with their defaults filled in and resolved, the
+    ``solve_settings``: the options with their defaults filled in and resolved, the
     solve's constants) are read back, not solved again. A design that raises stops the study with a RuntimeError naming it.
     ``seed_from_fewer``: then each N whose N − 1 was solved is seeded from it (``reseed_design``,
     a second round on the executor, stored under ``seeded_key``)."""
     from fishdrake.executor import Executor, ResultStore
     from fishdrake.species import SPECIES_NAMES
-    from fishdrake.study.records import from_record, solve_key
+    from fishdrake.study.records import from_record
 
     names = SPECIES_NAMES if species_names is None else tuple(species_names)
     executor = Executor(workers=0) if executor is None else executor
@@ -1036,7 +1037,7 @@ def seeded_key(key):
 def _seed_from_fewer(found, names, options, executor, store):
     """Every (species, N) whose N − 1 is in ``found`` seeded from it (``reseed_design``), on
     the executor, stored under ``seeded_key``. Returns {(species, N): result}."""
-    from fishdrake.study.records import from_record, solve_key, to_record
+    from fishdrake.study.records import from_record, to_record
 
     pairs = [(name, n) for (name, n) in found if (name, n - 1) in found and found[name, n].fits
              and found[name, n - 1].fits and found[name, n].front]
@@ -1050,3 +1051,37 @@ def _seed_from_fewer(found, names, options, executor, store):
         if not outcome.ok:
             raise RuntimeError(f"link study: seeding {name}, N = {n} from N = {n - 1} failed: {outcome.error}")
     return {pair: from_record(o.result) for pair, o in zip(pairs, outcomes)}
+
+
+def solve_settings(species_name, num_links, options):
+    """Everything ``optimize_design(species_name, num_links, **options)`` solves with, as
+    reprs: every keyword argument with its default filled in, the defaults it resolves
+    (the water model, the species' virtual mass and frequency, the servo gains), the
+    built tail's design, the solve modules' constants and the package version. A stored
+    design is reused only when all of these are the same. Raises TypeError for an option
+    ``optimize_design`` does not take."""
+    from fishdrake.executor import installed_version
+    from fishdrake.scenario import HydroConfig
+    from fishdrake.species import get_species
+    from fishdrake.study.models import study_virtual_mass
+    from fishdrake.study.servo_model import default_gains
+    from fishdrake.tail_model import TailDesign
+
+    given = {k: v for k, v in options.items() if k != "on_solve"}
+    bound = DESIGN_SIGNATURE.bind(species_name, num_links, **given)
+    bound.apply_defaults()
+    settings = {k: v for k, v in bound.arguments.items() if k not in ("species", "num_links", "on_solve")}
+    settings["hydro"] = HydroConfig() if settings["hydro"] is None else settings["hydro"]
+    settings["virtual_mass_kg_m"] = study_virtual_mass(species_name, settings["virtual_mass_kg_m"], settings["hydro"])
+    if settings["frequency_hz"] is None:
+        settings["frequency_hz"] = get_species(species_name).wave.frequency_hz
+    if settings["gains"] is None and settings["servo_loop"]:
+        settings["gains"] = default_gains(num_links)
+    settings = {k: repr(plain(v)) for k, v in settings.items()}
+    settings.update(solve_constants(), tail=repr(TailDesign()), version=repr(installed_version()))
+    return settings
+
+
+def solve_key(species_name, num_links, options):
+    """The store key of one design: "species:N:" and a hash of ``solve_settings``."""
+    return f"{species_name}:{int(num_links)}:{digest(solve_settings(species_name, num_links, options))[:16]}"

@@ -8,12 +8,14 @@ in the free swim diagram (the tail on its forebody, ``coupling: free``), its set
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
 from fishdrake.kinematics import fit_first_harmonic, fit_harmonics
 from fishdrake.scenario import HydroConfig, Scenario
+from fishdrake.study.designs import (MOTION_LAG_TOLERANCE_DEG, MOTION_TOLERANCE,  # noqa: F401  (the result
+                                     VALIDATION_TOLERANCE, Validation)  # type and its tolerances: designs)
+from fishdrake.study.records import design_key, digest
 from fishdrake.study.models import PlanarTail, study_virtual_mass, tail_setup
 from fishdrake.study.servo_model import DEFAULT_BODY_GAINS, DEFAULT_TIP_GAINS, default_gains
 
@@ -46,15 +48,10 @@ DEFAULT_VALIDATION_TIME_STEP_S = None
 #: A joint the study moves less than this [rad] is idle (it holds its link against the others):
 #: its amplitude ratio and lag are not reported (the optimizer's floor is 1e-6 rad).
 IDLE_AMPLITUDE_RAD = 1e-4
-#: The servos' motion matches the predicted response within these (amplitude ratio − 1, lag).
-MOTION_TOLERANCE = 0.02
-MOTION_LAG_TOLERANCE_DEG = 2.0
 #: The tracked motion: the simulated joint motion's periodic fit to this many harmonics,
 #: evaluated at this many samples of one period.
 TRACKED_HARMONICS = 9
 TRACKED_SAMPLES = 256
-#: Within this relative difference the study's prediction counts as confirmed.
-VALIDATION_TOLERANCE = 0.05
 #: The free validation run (``free_validation_scenario``): the design in the free swim
 #: diagram (``coupling: free``, surge only, the study's water model and m), its settled speed
 #: found by ``steady_state.settle_free_speed`` to this share of the speed. The plant steps
@@ -67,114 +64,6 @@ FREE_VALIDATION_STEPS_PER_PERIOD = 200
 def validation_gains(num_links):
     """(P, I, D) per joint of an N-link tail in the swim diagram (Dynamixel units)."""
     return default_gains(num_links)
-
-
-@dataclass
-class Validation:
-    """An optimum run in the swim diagram (``simulate.run``) against the study's prediction.
-
-    ``tracked_*`` re-evaluates the study's model on the joint motion the simulated servos
-    actually produced (their measured angles and rates over the analysis window), which
-    separates the servos' tracking from the rest of the model; ``amplitude_ratio``,
-    ``phase_lag_deg`` and ``harmonic_distortion`` describe that tracking per joint."""
-
-    lighthill_thrust_n: float  # simulated mean of eq. (20) at the tip
-    net_thrust_n: float  # simulated mean load-cell thrust
-    speed_m_s: float  # simulated steady speed (eq. 22–28 driven by the load cell)
-    predicted_lighthill_thrust_n: float
-    predicted_net_thrust_n: float
-    predicted_speed_m_s: float
-    tracked_lighthill_thrust_n: float
-    tracked_net_thrust_n: float
-    amplitude_ratio: np.ndarray  # measured / predicted first-harmonic amplitude per joint (nan: idle joint)
-    phase_lag_deg: np.ndarray  # per joint: the measured motion's lag behind the predicted one
-    harmonic_distortion: np.ndarray  # RMS of the motion beyond its first harmonic / that harmonic's RMS
-    wall_time_s: float
-    # The free swim diagram (``free_validation_scenario``): its settled speed against the study's
-    # swimming speed (DesignCheck.speed_m_s); nan where the run was not made.
-    free_speed_m_s: float = math.nan
-    predicted_free_speed_m_s: float = math.nan
-    free_converged: bool = False  # settle_free_speed reached FREE_VALIDATION_TOLERANCE
-    free_wall_time_s: float = math.nan
-
-    @staticmethod
-    def _difference(simulated, predicted):
-        return (simulated - predicted) / abs(predicted) if predicted else math.nan
-
-    @property
-    def thrust_difference(self):
-        return self._difference(self.lighthill_thrust_n, self.predicted_lighthill_thrust_n)
-
-    @property
-    def net_thrust_difference(self):
-        return self._difference(self.net_thrust_n, self.predicted_net_thrust_n)
-
-    @property
-    def speed_difference(self):
-        return self._difference(self.speed_m_s, self.predicted_speed_m_s)
-
-    @property
-    def tracked_thrust_difference(self):
-        return self._difference(self.lighthill_thrust_n, self.tracked_lighthill_thrust_n)
-
-    @property
-    def free_speed_difference(self):
-        return self._difference(self.free_speed_m_s, self.predicted_free_speed_m_s)
-
-    @property
-    def free_speed_error_percent(self):
-        return self.free_speed_difference * 100
-
-    @property
-    def within_tolerance(self):
-        """The tethered run: Lighthill's thrust and the rig's speed within VALIDATION_TOLERANCE."""
-        return all(abs(d) <= VALIDATION_TOLERANCE for d in (self.thrust_difference, self.speed_difference))
-
-    @property
-    def free_within_tolerance(self):
-        """The free run: the settled speed within VALIDATION_TOLERANCE of the study's."""
-        return bool(abs(self.free_speed_difference) <= VALIDATION_TOLERANCE)
-
-    @property
-    def tracked_net_thrust_difference(self):
-        return self._difference(self.net_thrust_n, self.tracked_net_thrust_n)
-
-    def _tracking(self, moving):
-        return ", ".join(f"joint {j + 1} {self.amplitude_ratio[j] * 100:.1f} %, lag {self.phase_lag_deg[j]:+.1f}°"
-                         for j in moving)
-
-    @property
-    def reason(self):
-        """Why the simulation differs from the study by more than VALIDATION_TOLERANCE ("" when
-        it does not), by cause: the servos' motion (amplitude off by more than
-        MOTION_TOLERANCE or lag beyond MOTION_LAG_TOLERANCE_DEG), else the water model on the
-        motion they produced, else the net thrust's sensitivity to the motion's uncommanded
-        harmonics, else the swim dynamics."""
-        if self.within_tolerance:
-            return ""
-        moving = np.flatnonzero(np.isfinite(self.amplitude_ratio))
-        if moving.size == 0:
-            return "no joint moves"
-        distorted = int(moving[np.argmax(self.harmonic_distortion[moving])])
-        harmonics = (f"joint {distorted + 1} has {self.harmonic_distortion[distorted] * 100:.0f} % of its motion "
-                     f"beyond the first harmonic")
-        off = (np.abs(self.amplitude_ratio[moving] - 1) > MOTION_TOLERANCE) | \
-            (np.abs(self.phase_lag_deg[moving]) > MOTION_LAG_TOLERANCE_DEG)
-        if np.any(off):
-            return (f"the servos' motion differs from the study's predicted response (amplitude reached, lag): "
-                    f"{self._tracking(moving)}; {harmonics}")
-        if abs(self.tracked_thrust_difference) > VALIDATION_TOLERANCE:
-            return (f"the water model: the study's model on the simulated motion gives Lighthill's thrust "
-                    f"{self.tracked_thrust_difference * 100:+.1f} % off the simulation's")
-        if abs(self.net_thrust_difference) > abs(self.thrust_difference) + VALIDATION_TOLERANCE / 2:
-            return (f"the net thrust is {self.net_thrust_difference * 100:+.1f} % off (Lighthill's "
-                    f"{self.thrust_difference * 100:+.1f} %), and the speed follows it: the study's model on the "
-                    f"simulated motion gives the net thrust within {abs(self.tracked_net_thrust_difference) * 100:.1f} "
-                    f"%, so the panels' drag on the motion's uncommanded higher harmonics makes the difference "
-                    f"(the motion: {self._tracking(moving)}; {harmonics})")
-        return (f"the swim dynamics: thrust within {abs(self.thrust_difference) * 100:.1f} % and net thrust within "
-                f"{abs(self.net_thrust_difference) * 100:.1f} %, speed {self.speed_difference * 100:+.1f} % (the "
-                f"study's periodic surge against the simulated swim's)")
 
 
 def settle_duration(speed_m_s, scenario, time_constants=SETTLE_TIME_CONSTANTS):
@@ -311,6 +200,28 @@ def _validation_task(task):
     return validation
 
 
+def validation_key(species, design, options):
+    """The store key of one validation run: ``design_key`` and a hash of what the run
+    simulates, the scenario ``validation_scenario`` builds from ``options`` (the lengths,
+    the command and the gains sent, the water, the plant step, the duration and ramp, the
+    servo law's settings) and the defaults of ``simulate.run`` it runs with."""
+    import inspect
+
+    from fishdrake.executor import installed_version
+    from fishdrake.simulate import run
+
+    options = dict(options)
+    free = options.pop("free", True)
+    scenario, _ = validation_scenario(species, design, **options)
+    run_defaults = {k: repr(p.default) for k, p in inspect.signature(run).parameters.items()
+                    if p.default is not inspect.Parameter.empty}
+    text = dict(scenario=repr(scenario), run=run_defaults, version=repr(installed_version()))
+    if free:  # the free run's swimmer and its stop
+        text["free"] = repr((free_validation_scenario(scenario, initial_speed_m_s=design.check.speed_m_s),
+                             FREE_VALIDATION_TOLERANCE))
+    return f"{design_key(species, design)}:{digest(text)[:16]}"
+
+
 def validate_study(results, progress=None, executor=None, hydro=None, virtual_mass_kg_m=None,
                    duration_s=DEFAULT_VALIDATION_DURATION_S, time_step_s=None, store=None,
                    ramp_s=DEFAULT_VALIDATION_RAMP_S, free=True, settle_time_constants=SETTLE_TIME_CONSTANTS):
@@ -318,9 +229,9 @@ def validate_study(results, progress=None, executor=None, hydro=None, virtual_ma
     ``executor``, tethered and (``free``) free swimming, and stores each ``Validation`` in its design; ``progress`` is updated once
     per run. ``store`` (a path or ``ResultStore``): each finished run is written there at
     once, and runs it already holds (same species, design and simulated scenario,
-    ``records.validation_key``) are read back, not run again. Returns the number of runs."""
+    ``validation_key``) are read back, not run again. Returns the number of runs."""
     from fishdrake.executor import Executor
-    from fishdrake.study.records import from_record, validation_key
+    from fishdrake.study.records import from_record
 
     options = dict(hydro=hydro, virtual_mass_kg_m=virtual_mass_kg_m, duration_s=duration_s, time_step_s=time_step_s,
                    ramp_s=ramp_s, free=free, settle_time_constants=settle_time_constants)
