@@ -151,6 +151,8 @@ CASES = [
     ("sweep bad scheduler", ["sweep", "--scheduler", "nohost", "--param", "frequency_hz=0.5", "--quiet"], None,
      ["--scheduler 'nohost'"]),
     ("study reversed link counts", ["study", "links", "--n-links", "9:3"], None, ["--n-links '9:3'", "LOW ≤ HIGH"]),
+    ("study unknown recommendation", ["study", "links", "--recommend", "watts"], None,
+     ["--recommend", "'watts'", "speed_per_watt"]),
     ("study --links is lengths", ["study", "links", "--links", "2:6"], None,
      ["--links is link lengths in mm", "--n-links"]),
     ("study bad frequency factors", ["study", "links", "--frequency-factors", "2:4"], None,

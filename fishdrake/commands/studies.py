@@ -12,6 +12,7 @@ from fishdrake.atomic_io import write_json_atomic
 from fishdrake import plausibility
 from fishdrake.species import DEFAULT_SPECIES, SPECIES_NAMES
 from fishdrake.commands.options import add_executor_arguments
+from fishdrake.study.answer import RECOMMENDATION_OBJECTIVES
 
 
 def _stamp():
@@ -243,7 +244,8 @@ def _study_links_report(args, results, out, options, partial=False):
              f"the S_sum optimum, {args.samples} samples per period")
     if partial:
         title = "PARTIAL (interrupted: finished designs only) " + title
-    print(format_study(results, title=title, idle_threshold_rad=float(np.deg2rad(args.idle_threshold))))
+    print(format_study(results, title=title, idle_threshold_rad=float(np.deg2rad(args.idle_threshold)),
+                       objective=args.recommend))
     for r in results:
         if r.fits:
             print(f"{r.species}, N = {r.num_links}: {r.solver} {r.solver_status}, "
@@ -392,6 +394,10 @@ def _register_study(subparsers):
     links.add_argument("--s-sum-budget", type=float, default=1.5, metavar="FACTOR",
                        help="the recommendation's biomimicry budget: S_sum ≤ FACTOR × the S_sum optimum at each N "
                             "(default 1.5)")
+    links.add_argument("--recommend", default="thrust", choices=RECOMMENDATION_OBJECTIVES,
+                       help="what the recommended design of each N maximizes within the S_sum budget: the Lighthill "
+                            "thrust (default), the free swimming speed, the speed per electrical watt of the servos "
+                            "(speed_per_watt, docs/energy.md) or the least S_sum")
     links.add_argument("--idle-threshold", type=float, default=3.0, metavar="DEG",
                        help="a joint moving less than this is idle: the design is in effect a smaller tail "
                             "(default 3°)")

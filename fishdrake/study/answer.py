@@ -44,6 +44,8 @@ _KEYS = {"speed": lambda d: d.check.speed_m_s, "thrust": lambda d: d.check.mean_
          "S_sum": lambda d: -d.check.s_sum_m2,
          # the most speed per electrical watt (``study.energy``; needs the design's result: ``_key``)
          "speed_per_watt": lambda d: d.speed_per_watt}
+#: The objectives a recommendation can rank by (``fishdrake study links --recommend``).
+RECOMMENDATION_OBJECTIVES = tuple(_KEYS)
 #: (name, value in its unit, unit) of each objective's figure in ``links_paragraph``.
 _FIGURES = {"speed": ("speed", lambda d: d.check.speed_m_s * 100, "cm/s"),
             "thrust": ("Lighthill thrust", lambda d: d.check.mean_thrust_n * 1e3, "mN"),

@@ -158,9 +158,9 @@ def _verdict(v):
     return "see note"
 
 
-def format_study(results, title=None, idle_threshold_rad=None):
-    """The study's report as text: the S_sum designs, the front, the recommended designs and the
-    warnings."""
+def format_study(results, title=None, idle_threshold_rad=None, objective=None):
+    """The study's report as text: the S_sum designs, the front, the recommended designs (ranked
+    by ``objective``, default ``answer.DEFAULT_RECOMMENDATION``) and the warnings."""
     from fishdrake.report import format_table
 
     headers, rows, notes = study_table(results)
@@ -175,7 +175,7 @@ def format_study(results, title=None, idle_threshold_rad=None):
     if rows:
         text += "\n\n" + format_table(headers, rows, float_format=".1f", title="the optima in the swim diagram")
         text += "\n" + "\n".join(notes)
-    return text + format_answer(results, idle_threshold_rad=idle_threshold_rad)
+    return text + format_answer(results, objective=objective, idle_threshold_rad=idle_threshold_rad)
 
 
 def format_answer(results, objective=None, idle_threshold_rad=None):
