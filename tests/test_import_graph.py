@@ -66,3 +66,31 @@ def test_the_package_has_no_import_circle_and_no_import_going_up():
     edges = tool.import_edges(REPO / "fishdrake")
     assert tool.circles(edges) == []
     assert tool.upward_imports(edges) == []
+
+
+FUNCTION_LINE_LIMIT = 80
+
+
+def _long_functions(package_dir, limit):
+    import ast
+
+    found = []
+    for path in sorted(package_dir.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1  # the def line to the last, docstring included
+                if lines > limit:
+                    found.append((str(path.relative_to(package_dir.parent)), node.name, lines))
+    return found
+
+
+def test_the_length_check_finds_a_long_function(tmp_path):
+    body = "".join(f"    x{i} = {i}\n" for i in range(FUNCTION_LINE_LIMIT))
+    root = _package(tmp_path, {"__init__.py": "", "a.py": "def short():\n    pass\n\n\ndef long():\n" + body})
+    assert _long_functions(root, FUNCTION_LINE_LIMIT) == [("pkg/a.py", "long", FUNCTION_LINE_LIMIT + 1)]
+
+
+def test_no_function_of_fishdrake_is_longer_than_80_lines():
+    """Issue 32: a function a reader can hold (the longest was 180 lines, MakeTailStation):
+    each longer one was split into named stages."""
+    assert _long_functions(REPO / "fishdrake", FUNCTION_LINE_LIMIT) == []

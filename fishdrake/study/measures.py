@@ -400,61 +400,77 @@ def swimming_speed(lengths, q, v, vdot, frequency_hz, params, swim=None, toleran
     (empty without Duals), Lighthill's mean thrust at U [N] and the net thrust ⟨T − D_tail⟩
     at U [N], both floats)."""
     swim = free_swim_params(params, swim)
-    mass, drag = swim.surge_mass, swim.drag_factor
-    f_value = float(value_of(frequency_hz))
     plain = [value_of(x) for x in (lengths, q, v, vdot)]
-    k = plain[1].shape[0]
-    h = 1.0 / (f_value * k)
-    delta = float(flow_step_m_s)
-
-    def coefficients(lengths_, q_, v_, vdot_, flow):
-        low, mid, high = (chain_inverse_dynamics(lengths_, q_, v_, vdot_, params, flow + d).rig_thrust
-                          for d in (-delta, 0.0, delta))
-        return mid, (high - low) * (0.5 / delta), (high - mid * 2.0 + low) * (0.5 / delta**2)
-
-    def periodic_start(coeffs, offset):
-        # The secant on g(u₀) = P(u₀) − u₀ (P: the period's map), its trials kept within the
-        # quadratic's range about U (the orbit's start lies within the swing of its mean);
-        # where it does not settle, Brent's method on a bracket (P is increasing with a
-        # slope below 1, so g falls through one root).
-        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
-
-        def g(u):
-            return _surge_period_kernel(float(u), *values, float(offset), h, mass, drag, SURGE_FLOW_RANGE_M_S)[0] - u
-
-        return _root(g, offset, offset + max(1e-3, 1e-2 * abs(offset)), tolerance_m_s * 1e-2, max_iterations,
-                     (offset - SURGE_FLOW_RANGE_M_S, offset + SURGE_FLOW_RANGE_M_S))
-
-    def mean_speed(offset):
-        coeffs = coefficients(*plain, offset)
-        start = periodic_start(coeffs, offset)
-        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
-        return float(_surge_period_kernel(float(start), *values, float(offset), h, mass, drag,
-                                          SURGE_FLOW_RANGE_M_S)[1]), start, coeffs
-
+    balance = _SurgeBalance(params, swim, float(value_of(frequency_hz)), plain[1].shape[0], tolerance_m_s,
+                            max_iterations, flow_step_m_s)
     # U: the root of G(U) = S(U) − U (S the surge's period mean), from the tethered balance S(0).
     with np.errstate(over="ignore", invalid="ignore"):  # a far trial overflows; the root search steps back
-        first = mean_speed(0.0)[0]
-        b = _root(lambda u: mean_speed(u)[0] - u, 0.0, first, tolerance_m_s, max_iterations,
-                  (min(0.0, 2 * first), max(0.0, 2 * first)), max_step=max(0.1, abs(first)), ga=first)
-    speed = b
+        first = balance.mean_speed(plain, 0.0)[0]
+        speed = _root(lambda u: balance.mean_speed(plain, u)[0] - u, 0.0, first, tolerance_m_s, max_iterations,
+                      (min(0.0, 2 * first), max(0.0, 2 * first)), max_step=max(0.1, abs(first)), ga=first)
     chain = chain_inverse_dynamics(*plain, params, speed)
     thrust, net = float(np.mean(value_of(chain.thrust))), float(np.mean(value_of(chain.thrust - chain.drag_x)))
     size = next((x.deriv.shape[-1] for x in (lengths, q, v, vdot, frequency_hz) if isinstance(x, Dual)), 0)
     if size == 0:
         return speed, np.zeros(0), thrust, net
-    _, start, _ = mean_speed(speed)
+    gradient = _swimming_speed_gradient(balance, plain, (lengths, q, v, vdot), frequency_hz, speed, size)
+    return speed, gradient, thrust, net
+
+
+class _SurgeBalance:
+    """The surge's period at a mean flow U for ``swimming_speed``: the force's quadratic in u
+    about U at each sample (``coefficients``), the periodic start u₀ (``periodic_start``) and
+    the period mean of u from it (``mean_speed``)."""
+
+    def __init__(self, params, swim, frequency_hz, samples, tolerance_m_s, max_iterations, flow_step_m_s):
+        self.params, self.mass, self.drag = params, swim.surge_mass, swim.drag_factor
+        self.samples, self.h = samples, 1.0 / (frequency_hz * samples)
+        self.tolerance_m_s, self.max_iterations, self.delta = tolerance_m_s, max_iterations, float(flow_step_m_s)
+
+    def coefficients(self, lengths, q, v, vdot, flow):
+        delta = self.delta
+        low, mid, high = (chain_inverse_dynamics(lengths, q, v, vdot, self.params, flow + d).rig_thrust
+                          for d in (-delta, 0.0, delta))
+        return mid, (high - low) * (0.5 / delta), (high - mid * 2.0 + low) * (0.5 / delta**2)
+
+    def _period(self, start, values, offset):
+        return _surge_period_kernel(float(start), *values, float(offset), self.h, self.mass, self.drag,
+                                    SURGE_FLOW_RANGE_M_S)
+
+    def periodic_start(self, coeffs, offset):
+        # The secant on g(u₀) = P(u₀) − u₀ (P: the period's map), its trials kept within the
+        # quadratic's range about U (the orbit's start lies within the swing of its mean);
+        # where it does not settle, Brent's method on a bracket (P is increasing with a
+        # slope below 1, so g falls through one root).
+        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
+        return _root(lambda u: self._period(u, values, offset)[0] - u, offset,
+                     offset + max(1e-3, 1e-2 * abs(offset)), self.tolerance_m_s * 1e-2, self.max_iterations,
+                     (offset - SURGE_FLOW_RANGE_M_S, offset + SURGE_FLOW_RANGE_M_S))
+
+    def mean_speed(self, plain, offset):
+        """(the period mean of u from the periodic start at mean flow ``offset``, that start, the
+        force's coefficients) for the plain motion ``plain`` = (lengths, q, v, v̇)."""
+        coeffs = self.coefficients(*plain, offset)
+        start = self.periodic_start(coeffs, offset)
+        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
+        return float(self._period(start, values, offset)[1]), start, coeffs
+
+
+def _swimming_speed_gradient(balance, plain, motion, frequency_hz, speed, size):
+    """dU/dz (M,) by the implicit function theorem at the root U = ``speed``: one more period on
+    Duals with U and u₀ as directions M + 1 and M + 2 (``swimming_speed``'s docstring)."""
+    _, start, _ = balance.mean_speed(plain, speed)
     flow = Dual(np.array(speed), np.eye(size + 2)[size])
-    padded = [_with_directions(x, size, 2) for x in (lengths, q, v, vdot)]
-    coeffs = coefficients(*padded, flow)
+    padded = [_with_directions(x, size, 2) for x in motion]
+    coeffs = balance.coefficients(*padded, flow)
     frequency = _with_directions(frequency_hz, size, 2)
-    h_dual = frequency.__rtruediv__(1.0) * (1.0 / k)
+    h_dual = frequency.__rtruediv__(1.0) * (1.0 / balance.samples)
     u0 = Dual(np.array(start), np.eye(size + 2)[size + 1])
     out = []
-    end = _surge_period(u0, coeffs, flow, h_dual, mass, drag, out)
+    end = _surge_period(u0, coeffs, flow, h_dual, balance.mass, balance.drag, out)
     start_rate = end.deriv[:size + 1] / (1.0 - end.deriv[size + 1])  # du₀/d(z, U)
     total = out[0]
     for u in out[1:]:
         total = total + u
-    mean_rate = (total.deriv[:size + 1] + total.deriv[size + 1] * start_rate) / k  # dS/d(z, U)
-    return speed, mean_rate[:size] / (1.0 - mean_rate[size]), thrust, net
+    mean_rate = (total.deriv[:size + 1] + total.deriv[size + 1] * start_rate) / balance.samples  # dS/d(z, U)
+    return mean_rate[:size] / (1.0 - mean_rate[size])
