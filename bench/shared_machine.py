@@ -91,7 +91,7 @@ def probe_lockdir():
 
 
 def probe_summary_kill(n=20):
-    writer = ("import pathlib, sys\nfrom fishdrake.hardware.run import _write_summary\n"
+    writer = ("import pathlib, sys\nfrom fishdrake.hardware.run_log import _write_summary\n"
               "folder = pathlib.Path(sys.argv[1]); big = ['x' * 200] * 20000\nprint('ready', flush=True)\nn = 0\n"
               "while True:\n    _write_summary({'n': n, 'pad': big[: 1000 + (n % 2) * 19000]}, folder, 'stamp'); n += 1\n")
     rng = random.Random(29)

@@ -23,7 +23,7 @@ except ImportError:  # run from a checkout
     sys.path.insert(0, str(HERE.parent))
 
 try:
-    from fishdrake.hardware import run as rig_run  # noqa: E402
+    from fishdrake.hardware import dry_run, run as rig_run  # noqa: E402
 except ImportError as missing:  # run with a Python that does not have fishdrake's dependencies
     sys.exit(f"run_tail.py: {missing}: run it with the Python fishdrake is installed in (after "
              f"`. .venv/bin/activate`, or .venv/bin/python hw/run_tail.py ...); this is {sys.executable}")
@@ -41,8 +41,8 @@ def parse_args(argv=None):
     parser.add_argument("--rig", default=str(HERE / "rig.yaml"), metavar="CONFIG",
                         help="rig YAML (default hw/rig.yaml)")
     parser.add_argument("--dry-run", action="store_true", help="run against the emulated bus and load cell")
-    parser.add_argument("--dry-run-baud", type=int, default=rig_run.DRY_RUN_BAUD, metavar="BAUD",
-                        help=f"dry run only: the emulated bus's baud rate (default {rig_run.DRY_RUN_BAUD}; "
+    parser.add_argument("--dry-run-baud", type=int, default=dry_run.DRY_RUN_BAUD, metavar="BAUD",
+                        help=f"dry run only: the emulated bus's baud rate (default {dry_run.DRY_RUN_BAUD}; "
                              "0 = the rig file's)")
     cell = parser.add_mutually_exclusive_group()
     cell.add_argument("--load-cell-port", metavar="DEVICE",
@@ -52,7 +52,7 @@ def parse_args(argv=None):
                       help="run without a load cell: thrust is logged as NaN")
     parser.add_argument("--out", default="runs", help="folder for run folders (default ./runs)")
     parser.add_argument("--inject", action="append", default=[], metavar="KIND[:ID]@T",
-                        help=f"dry run only: inject a fault ({', '.join(rig_run.FAULT_KINDS)}) at T s")
+                        help=f"dry run only: inject a fault ({', '.join(dry_run.FAULT_KINDS)}) at T s")
     return parser.parse_args(argv)
 
 

@@ -76,7 +76,7 @@ def test_rejects_bytes():
 
 _WRITER = textwrap.dedent("""
     import pathlib, sys
-    from fishdrake.hardware.run import _write_summary
+    from fishdrake.hardware.run_log import _write_summary
     folder = pathlib.Path(sys.argv[1])
     big = ["x" * 200] * 20000  # ~4 MB of JSON: each write takes a while
     print("ready", flush=True)

@@ -24,7 +24,8 @@ from fishdrake.hardware import protocol as p
 from fishdrake.hardware.device import BusFault, ServoLimp, TailBus
 from fishdrake.hardware.portlock import PortBusy, PortLock
 from fishdrake.hardware.rig import give_up_time_s, save_rig, servo_check_interval_s
-from fishdrake.hardware.run import DRY_RUN_CELL_STALL_S, count_overruns
+from fishdrake.hardware.dry_run import DRY_RUN_CELL_STALL_S
+from fishdrake.hardware.run_log import count_overruns
 
 from hw_support import (HANG_S, ServoBusEmulator, make_rig, run_into, sdk_session, start_bus,
                         wait_for)

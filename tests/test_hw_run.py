@@ -23,7 +23,7 @@ run_tail = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(run_tail)
 
 PERIOD = 0.01
-DRY_TOLERANCE_S = run_tail.rig_run.DRY_RUN_REALTIME_TOLERANCE_S  # a dry run's lateness tolerance
+DRY_TOLERANCE_S = run_tail.dry_run.DRY_RUN_REALTIME_TOLERANCE_S  # a dry run's lateness tolerance
 
 
 @pytest.fixture

@@ -10,7 +10,7 @@ import pytest
 from fishdrake.hardware import protocol as p
 from fishdrake.hardware.device import BusFault, TailBus
 from fishdrake.hardware.rig import GIVE_UP_CEILING_S, give_up_time_s, load_rig, save_rig
-from fishdrake.hardware.run import flag_suspect_rows
+from fishdrake.hardware.run_log import flag_suspect_rows
 
 from hw_support import ServoBusEmulator, make_rig, start_bus
 
