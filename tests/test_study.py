@@ -383,7 +383,7 @@ def test_study_links_writes_the_designs_unrounded_and_resumes_after_ctrl_c(tmp_p
     import json
 
     import fishdrake.study
-    import fishdrake.study.solve
+    import fishdrake.study.batch
 
     args = ["study", "links", "--species", "trevally", "--n-links", "2", "--samples", "16", "--no-front", "--validate",
             "--validation-duration", "8", "--workers", "0", "--quiet", "--out", str(tmp_path)]
@@ -402,7 +402,7 @@ def test_study_links_writes_the_designs_unrounded_and_resumes_after_ctrl_c(tmp_p
     def no_solve(*args, **kwargs):
         raise AssertionError("a stored design was solved again")
 
-    monkeypatch.setattr(fishdrake.study.solve, "optimize_design", no_solve)
+    monkeypatch.setattr(fishdrake.study.batch, "optimize_design", no_solve)
     code, out, err = _cli(capsys, *args)
     assert code == 0, err
     written = json.loads((tmp_path / "designs.json").read_text())
@@ -500,12 +500,13 @@ def test_a_resumed_study_solves_again_exactly_what_changed(tmp_path, monkeypatch
     options, given or left at their defaults, resume; a changed option, or a changed
     constant of the solve (as a newer fishdrake brings to an old --out folder), solves again.
     Validation runs likewise."""
+    import fishdrake.study.batch as batch
     import fishdrake.study.solve as solve
     import fishdrake.study.validation as validation
     from fishdrake.study import DEFAULT_MAJOR_ITERATIONS, link_study, validate_study
 
     solved, ran = [], []
-    real_solve, real_run = solve.optimize_design, validation.validate_design
+    real_solve, real_run = batch.optimize_design, validation.validate_design
 
     def counting_solve(*args, **kwargs):
         solved.append(args[:2])
@@ -515,7 +516,7 @@ def test_a_resumed_study_solves_again_exactly_what_changed(tmp_path, monkeypatch
         ran.append(args[0])
         return real_run(*args, **kwargs)
 
-    monkeypatch.setattr(solve, "optimize_design", counting_solve)
+    monkeypatch.setattr(batch, "optimize_design", counting_solve)
     monkeypatch.setattr(validation, "validate_design", counting_run)
     designs, runs = tmp_path / "designs.jsonl", tmp_path / "validations.jsonl"
     options = dict(samples=16, pareto_fractions=(), speed_design=False)

@@ -111,7 +111,8 @@ from fishdrake.study.report import format_answer, format_study, front_table, stu
 from fishdrake.study.answer import short_binding
 from fishdrake.study.solve import (CHECK_OVERSAMPLING, DEFAULT_MAJOR_ITERATIONS, DEFAULT_PARETO_FRACTIONS,
                                    DEFAULT_S_SUM_BUDGET_FACTOR, S_SUM_BUDGET_FLOOR_M2, SENSITIVITY_MARGIN_STEP, SENSITIVITY_PITCH_STEP_M,
-                                   LINE_RETRIES, STUDY_LINK_COUNTS, link_study, optimize_design, solve_count)
+                                   LINE_RETRIES, STUDY_LINK_COUNTS, optimize_design, solve_count)
+from fishdrake.study.batch import link_study
 from fishdrake.study.validation import (DEFAULT_VALIDATION_DURATION_S, validation_gains, VALIDATION_BODY_GAINS, VALIDATION_TIP_GAINS,
                                         VALIDATION_TOLERANCE, Validation, validate_design, validate_study,
                                         validation_scenario)

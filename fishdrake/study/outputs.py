@@ -10,7 +10,7 @@ import numpy as np
 from fishdrake.atomic_io import open_atomic, write_json_atomic
 from fishdrake.study.answer import effective_links, idle_joints
 from fishdrake.study.records import design_key, from_record
-from fishdrake.study.solve import seeded_key, solve_key
+from fishdrake.study.batch import seeded_key, solve_key
 from fishdrake.study.validation import validation_key
 
 
