@@ -244,6 +244,36 @@ def test_sigterm_keeps_the_partial_run_as_ctrl_c_does(tmp_path, capsys, monkeypa
     assert signal.getsignal(signum) == signal.SIG_DFL  # the command's handlers are gone again
 
 
+def test_a_signal_ignored_on_entry_stays_ignored_as_nohup_asks(tmp_path, capsys, monkeypatch):
+    """Under ``nohup`` SIGHUP is ignored: the user asked the run to outlive the terminal, so
+    a hangup must not stop it (the command installs no handler for it) and the run ends
+    complete, with SIGHUP still ignored afterwards."""
+    previous = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        import fishdrake.simulate as simulate
+
+        sent = []
+
+        class HungUp(simulate.Simulator):
+            def AdvanceTo(self, t):
+                if t > 3.0 and not sent:
+                    super().AdvanceTo(3.0)
+                    os.kill(os.getpid(), signal.SIGHUP)  # the terminal hangs up once, at 3 s
+                    sent.append(t)
+                return super().AdvanceTo(t)
+
+        monkeypatch.setattr(simulate, "Simulator", HungUp)
+        out = tmp_path / "run"
+        code = main(["simulate", "--duration", "10", "--full", "--quiet", "--out", str(out)])
+        err = capsys.readouterr().err
+        assert code == 0 and "interrupted" not in err, err
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary.get("partial") is not True
+        assert sent and signal.getsignal(signal.SIGHUP) == signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, previous)
+
+
 def test_a_second_ctrl_c_while_the_partial_run_is_written_is_ignored(tmp_path, capsys, monkeypatch):
     import fishdrake.simulate as simulate
 

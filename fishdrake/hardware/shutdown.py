@@ -4,7 +4,9 @@
 in the main thread (SIGTERM and SIGHUP would otherwise end the process without running
 any ``finally``). Only the first signal raises; later ones, e.g. a second Ctrl-C a few
 milliseconds after the first, are noted and ignored, so the shutdown they interrupt
-(torque off, logs closed) runs to the end.
+(torque off, logs closed) runs to the end. A signal already ignored when it is entered
+(``nohup`` ignores SIGHUP; a shell's background job, SIGINT) stays ignored, as Python
+itself leaves an ignored SIGINT: the user asked for the run to outlive it.
 
 ``deferred_signals()`` holds those signals back for the length of a block (used by
 ``TailBus.close`` for the torque-off writes) and delivers them to the handlers that
@@ -53,6 +55,7 @@ class StopSignals:
         self.restore = restore
         self.received = []
         self.stopping = False
+        self.ignored = []  # the signals left ignored, as they were on entry (nohup's SIGHUP)
         self._previous = {}
 
     def _handle(self, signum, frame):
@@ -68,6 +71,9 @@ class StopSignals:
     def __enter__(self):
         if _on_main_thread():
             for signum in self.signums:
+                if signal.getsignal(signum) == signal.SIG_IGN:
+                    self.ignored.append(signum)
+                    continue
                 self._previous[signum] = signal.signal(signum, self._handle)
         return self
 
