@@ -67,7 +67,7 @@ def digest(value):
 #: The modules whose constants (upper-case names: the solve strategy's tolerances, steps and
 #: retries, the servo model's harmonics and gains, the water model's choices) shape a solve.
 _SOLVE_MODULES = ("fishdrake.study.problem", "fishdrake.study.servo_model", "fishdrake.study.measures",
-                  "fishdrake.study.models", "fishdrake.study.solve")
+                  "fishdrake.study.models", "fishdrake.study.program", "fishdrake.study.solve")
 
 
 def constants_of(module_names):

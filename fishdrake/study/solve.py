@@ -1,4 +1,4 @@
-"""The solve strategy: one ``MathematicalProgram`` per objective and bound (``solve_once``),
+"""The solve strategy: one ``MathematicalProgram`` per objective and bound (``program.solve_once``),
 the fine check after each solve with the sampled motor line tightened where it is exceeded
 between samples (``StudySetup.solve``), and the order of the solves of one species × N
 (``optimize_design``): the S_sum optimum at the species' frequency, the unbounded thrust
@@ -20,7 +20,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.solvers import IpoptSolver, MathematicalProgram, SnoptSolver, SolverOptions
 
 from fishdrake.kinematics import discretize, fit_first_harmonic, link_error_area_gradients, period_times, \
     planar_chain_points
@@ -32,11 +31,12 @@ from fishdrake.study.measures import (LINE_TOLERANCE, check_drive, check_traject
 from fishdrake.study.models import PlanarTail, ServoLimits, calibration_virtual_masses, study_virtual_mass
 from fishdrake.study.servo_model import (RESPONSE_ITERATIONS, default_gains, effort_harmonic_residual, servo_command,
                                         servo_response)
+from fishdrake.study.program import DEFAULT_MAJOR_ITERATIONS, solve_once
 from fishdrake.study.problem import (CONSTRAINT_TORQUE_FRACTION, DEFAULT_FREQUENCY_FACTORS, DEFAULT_JOINT_RANGE_RAD,
                                      DEFAULT_MIN_JOINT_PITCH_M,
                                      DEFAULT_MAX_HEADING_RAD, LENGTH_UNIT_M, MIN_AMPLITUDE_RAD, DesignProblem,
-                                     autodiff_function, binding_constraints, check_options, kinematic_optimum,
-                                     lower_link_bounds, project_lengths, scalar_autodiff_function)
+                                     binding_constraints, check_options, kinematic_optimum,
+                                     lower_link_bounds, project_lengths)
 from fishdrake.tail_model import TailDesign
 from fishdrake.waves import HarmonicDrive
 
@@ -65,8 +65,6 @@ RANDOM_START_SEED = 28
 SEED_GAIN = 1e-4
 SENSITIVITY_MARGIN_STEP = 0.05
 SENSITIVITY_PITCH_STEP_M = 0.005
-#: SNOPT's major-iteration limit: with exact cost gradients the solves end in 10–200 iterations.
-DEFAULT_MAJOR_ITERATIONS = 300
 #: The thrust front's ε-constraints: S_sum ≤ S_min + w (S_∞ − S_min) for each fraction w, with
 #: S_min the S_sum optimum's and S_∞ that of the thrust optimum without a bound (also on the front).
 DEFAULT_PARETO_FRACTIONS = (0.02, 0.05, 0.1, 0.25, 0.5)
@@ -106,89 +104,6 @@ POLISH_RESPONSE_ITERATIONS = 1
 #: start that crawls is cut short instead of run to DEFAULT_MAJOR_ITERATIONS twice (boxfish
 #: N = 4: two starts took 870 and 1,368 of the 3,146 evaluations). None: no separate limit.
 EXPLORATION_FRONT_ITERATIONS = 100
-
-
-def _solver():
-    snopt = SnoptSolver()
-    if snopt.available() and snopt.enabled():
-        return snopt, "SNOPT"
-    ipopt = IpoptSolver()
-    if ipopt.available():
-        return ipopt, "IPOPT"
-    raise RuntimeError("neither SNOPT nor IPOPT is available in this pydrake build")
-
-
-def _add_constraints(prog, z, problem, rows, s_sum_ref=None):
-    """The constraints ``rows`` ((key, lower, upper): problem.evaluate(z)[key] with its
-    "<key>_jacobian"; "s_sum" its value over ``s_sum_ref``) as one constraint of stacked
-    rows, in this order: one Python callback per SNOPT evaluation instead of one per key
-    (the same rows and bounds SNOPT sees, so the same iterates)."""
-
-    def parts(out, key):
-        if key == "s_sum":
-            s, g = out["s_sum"]
-            return np.array([s / s_sum_ref]), g[None, :] / s_sum_ref
-        return out[key], out[key + "_jacobian"]
-
-    def function(values):
-        out = problem.evaluate(values)
-        stacked = [parts(out, key) for key, _, _ in rows]
-        return np.concatenate([v for v, _ in stacked]), np.concatenate([j for _, j in stacked])
-
-    prog.AddConstraint(autodiff_function(function), np.concatenate([lo for _, lo, _ in rows]),
-                       np.concatenate([hi for _, _, hi in rows]), z)
-
-
-def build_program(problem, objective, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
-                  line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
-    """(MathematicalProgram, z): minimize S_sum / s_ref ("S_sum"), or maximize the mean thrust
-    ("thrust": Lighthill's) / thrust_ref or the swim speed ("speed": the free swimmer's at its
-    own speed, ``DesignProblem.speed``) / speed_ref
-    over z in [lower, upper] with Σ L = total, the motor line within ±``line_bound`` at every
-    sample, every heading within its limit and S_sum ≤ ``s_sum_bound``."""
-    n, m, k = problem.n, problem.size, problem.samples
-    prog = MathematicalProgram()
-    z = prog.NewContinuousVariables(m, "z")
-    prog.AddBoundingBoxConstraint(lower, upper, z)
-    prog.AddLinearEqualityConstraint(np.concatenate([np.ones(n), np.zeros(m - n)])[None, :],
-                                     [total / LENGTH_UNIT_M], z)
-    key, sign, scale = ("s_sum", 1.0, s_ref) if objective == "S_sum" else (
-        ("thrust", -1.0, thrust_ref) if objective == "thrust" else ("speed", -1.0, speed_ref))
-
-    def cost(values):
-        value, gradient = problem.speed(values) if key == "speed" else problem.evaluate(values)[key]
-        return np.array([sign * value / scale]), sign * gradient[None, :] / scale
-
-    prog.AddCost(scalar_autodiff_function(cost), vars=z)
-    rows = [("line", np.full(2 * n * k, -line_bound), np.full(2 * n * k, line_bound)),
-            ("heading", np.full(n * k, -1.0), np.full(n * k, 1.0))]
-    if problem.gains is not None:  # the command the servos receive stays within the joint range
-        rows.append(("command", np.full(n, -np.inf), np.ones(n)))
-    if np.isfinite(s_sum_bound):
-        rows.append(("s_sum", np.array([-np.inf]), np.array([s_sum_bound / s_ref])))
-    _add_constraints(prog, z, problem, rows, s_ref)
-    return prog, z
-
-
-def solve_once(problem, objective, z0, lower, upper, total, s_sum_bound=math.inf, s_ref=1.0, thrust_ref=1.0,
-               max_iterations=DEFAULT_MAJOR_ITERATIONS, line_bound=CONSTRAINT_TORQUE_FRACTION, speed_ref=1.0):
-    """One SNOPT (or IPOPT) solve of ``build_program``'s program from z0. Returns
-    (z, status, success, solver name)."""
-    prog, z = build_program(problem, objective, lower, upper, total, s_sum_bound, s_ref, thrust_ref, line_bound,
-                            speed_ref)
-    solver, name = _solver()
-    options = SolverOptions()
-    if name == "SNOPT":
-        options.SetOption(solver.solver_id(), "Major iterations limit", int(max_iterations))
-        options.SetOption(solver.solver_id(), "Major optimality tolerance", 1e-4)
-        options.SetOption(solver.solver_id(), "Major feasibility tolerance", 1e-6)
-    else:
-        options.SetOption(solver.solver_id(), "max_iter", int(max_iterations))
-    solution = solver.Solve(prog, np.clip(z0, lower, upper), options)
-    status = str(solution.get_solution_result()).split(".")[-1]
-    if name == "SNOPT" and not solution.is_success():
-        status += f" (SNOPT info {solution.get_solver_details().info})"
-    return np.asarray(solution.GetSolution(z)), status, bool(solution.is_success()), name
 
 
 def _time_shifted(problem, z, phase_1):
