@@ -536,6 +536,10 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         p = swim_params
         self._swim_table = np.array([p.center_of_mass_ahead_m, p.drag_factor, p.Y_am_kg - p.X_am_kg,
                                      *p.damping_coefficients])
+        self._body_history_wired = False  # set by ``AddToBuilder`` once it has connected body_state_previous
+        self._hot_args = None if self._kernels is None else (
+            *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill",
+            self.lateral_force)
 
     def _declare_swim_state(self):
         self._body = self.DeclareVectorInputPort("body_state", 2 * self._nb)
@@ -564,6 +568,15 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         return base_swim_state(q_base, v_base)
 
     def _calc_loads(self, context, output):
+        if self._hot_args is not None and self._history_wired and self._body_history_wired:
+            # The hot path (compiled, both histories connected in the diagram): the kernel
+            # writes the output in place, every constant argument bound once.
+            k = self.velocity_extrapolation
+            self._kernels.swimming_loads_into(
+                output.get_mutable_value(), self._lengths, self._state.Eval(context), self._previous.Eval(context), k,
+                self._body.Eval(context), self._body_previous.Eval(context), k, True, self._nb, self._panel_table,
+                context.get_numeric_parameter(self._mass_index).GetAtIndex(0), *self._hot_args)
+            return
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
             body = self._body.Eval(context)
@@ -615,6 +628,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         builder.Connect(body, delay.get_input_port())
         builder.Connect(delay.get_output_port(), system.GetInputPort("body_state_previous"))
         system.body_previous = delay
+        system._body_history_wired = True
         return system
 
     def start_body_history(self, root_context, body_state):
