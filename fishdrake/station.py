@@ -639,7 +639,7 @@ def swim_runs_in_loop(scenario):
     return scenario.coupling == "free" or not isinstance(scenario.driver, SimulatedTail)
 
 
-def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end_s=None):
+def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end_s=None, logs=True):
     """The whole swim diagram (see the module docstring), with loggers.
 
     The scenario's driver picks the tail: ``SimulatedTail`` builds ``MakeTailStation``;
@@ -658,7 +658,8 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
     ``swim_runs_in_loop``) puts SwimDynamics in the diagram; tethered it may stay out.
     A simulator of a free scenario's diagram should call ``SwimDiagram.set_initial_state``
     on its context (``simulate.run`` does): the swimmer's initial speed is not a default of
-    the plant."""
+    the plant. ``logs`` = False builds no loggers (``steady_state.settle_free_speed`` reads
+    only the plant's state: the every-step loggers were 5–6 µs of a free step)."""
     validate_scenario(scenario)
     if swim_in_loop is None:
         swim_in_loop = swim_runs_in_loop(scenario)
@@ -683,8 +684,10 @@ def MakeSwimDiagram(scenario, meshcat=None, station=None, swim_in_loop=None, end
         swim = parts.hydrodynamics
     elif swim_in_loop:
         swim = _add_swim_dynamics(builder, scenario, station_sys)
-        loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, scenario.log_period_s)
-    raw_layout = _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free, swim_in_loop)
+        if logs:
+            loggers["swim_state"] = LogVectorOutput(swim.GetOutputPort("state"), builder, scenario.log_period_s)
+    raw_layout = _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free, swim_in_loop) \
+        if logs else None
     diagram = builder.Build()
     diagram.set_name("swim_diagram")
     return SwimDiagram(diagram, station_sys, parts, source, swim, loggers, scenario, hardware, raw_layout)

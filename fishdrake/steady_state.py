@@ -146,7 +146,7 @@ def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, se
     scenario = commensurate_scenario(scenario)
     check_settle_scenario(scenario)
     start = time.perf_counter()
-    swim = MakeSwimDiagram(scenario, end_s=search_end_s(scenario, max_iterations, settle_periods))
+    swim = MakeSwimDiagram(scenario, end_s=search_end_s(scenario, max_iterations, settle_periods), logs=False)
     try:
         simulator = Simulator(swim.diagram)
         swim.set_initial_state(simulator.get_mutable_context())
