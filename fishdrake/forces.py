@@ -337,6 +337,7 @@ class TailHydrodynamics(LeafSystem):
         self._kernels = loads_kernel_module() if kernel == "compiled" else None
         self._codes = None if self._kernels is None else (self._kernels.FORM_CODES[form],
                                                           self._kernels.READING_CODES[reading])
+        self._tail_args = None if self._kernels is None else (*self._codes, self.rho, self.apply_drag, self.lateral_force)
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
         # Set by ``_wire_tail_hydrodynamics`` once it has connected the one-step histories
         # inside the diagram: a connection is the diagram's, so no context can lack them and
@@ -412,6 +413,15 @@ class TailHydrodynamics(LeafSystem):
         return values
 
     def _calc_loads(self, context, output):
+        if self._kernels is not None and self._history_wired:
+            # The hot path (compiled, the history connected in the diagram): the kernel
+            # writes the output in place, every constant argument bound once.
+            flow, yaw_rate = self._flow_and_yaw_rate(context)
+            self._kernels.tail_loads_into(
+                output.get_mutable_value(), self._lengths, self._state.Eval(context), self._previous.Eval(context),
+                self.velocity_extrapolation, flow[0], flow[1], yaw_rate, self._panel_table,
+                context.get_numeric_parameter(self._mass_index).GetAtIndex(0), *self._tail_args)
+            return
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
             flow, yaw_rate = self._flow_and_yaw_rate(context)
