@@ -13,9 +13,10 @@ guess at a trial boundary (the tail keeps its state, the loads' one-step body hi
 restarted at the new speed) and one trial is simulated; as the guesses converge the kicks
 vanish, so the last trial is a true periodic orbit of the whole swimmer. A trial is one
 period, or half of one where the drive is half-wave antisymmetric (``half_wave_symmetric``:
-every species' drive and wave): the surge-only swimmer is then mirror-symmetric over half a
-period and its surge speed repeats every half period on the orbit, so the half period's map
-has the same fixed point at half the cost per trial. The first trial starts at the end of the
+every species' drive and wave) and a period an even number of steps (``trial_steps``): the
+surge-only swimmer is then mirror-symmetric over half a period and its surge speed repeats
+every half period on the orbit, so the half period's map has the same fixed point at half
+the cost per trial. The first trial starts at the end of the
 ramp (``SETTLE_PERIODS``). The settled speed reported is the last trial's mean, the body's
 displacement over it divided by its length (the discrete plant's exact step mean), moved
 linearly to the secant's U* along the last two trials' means; the residual is the distance
@@ -106,14 +107,12 @@ def check_settle_arguments(tolerance=SPEED_TOLERANCE, max_iterations=20, settle_
 def half_wave_symmetric(scenario, samples=64):
     """Whether the scenario's drive is half-wave antisymmetric, θ(t + T/2) = −θ(t) (to 1e-9
     of its amplitude; every species' harmonic drive and discretized wave is, a drive with an
-    offset or a second harmonic is not) and a period is an even number of plant steps. The
-    surge-only swimmer is then mirror-symmetric over half a period (y → −y moves the tail to
-    its mirror image and leaves the surge force as it was), so its orbit repeats its surge
-    speed every half period and the half period's speed map has the period map's fixed point."""
+    offset or a second harmonic is not). The surge-only swimmer is then mirror-symmetric
+    over half a period (y → −y moves the tail to its mirror image and leaves the surge force
+    as it was), so its orbit repeats its surge speed every half period and the half period's
+    speed map has the period map's fixed point."""
     trajectory = desired_trajectory(scenario)
     period = trajectory.period_s
-    if int(round(period / scenario.driver.time_step_s)) % 2:
-        return False
     t = (np.arange(samples) + 0.37) * (period / samples)
     theta, mirrored = (np.asarray(trajectory.positions(t)) for t in (t, t + period / 2))
     return bool(np.max(np.abs(theta + mirrored)) <= 1e-9 * max(np.max(np.abs(theta)), 1e-12))
@@ -121,9 +120,10 @@ def half_wave_symmetric(scenario, samples=64):
 
 def trial_steps(scenario):
     """Plant steps per trial of the search: half a period where the drive is half-wave
-    antisymmetric (``half_wave_symmetric``), else a period. ``scenario`` as run (commensurate)."""
+    antisymmetric (``half_wave_symmetric``) and a period is an even number of steps (the
+    boxfish's 0.55 Hz runs 273), else a period. ``scenario`` as run (commensurate)."""
     per_period = int(round(desired_trajectory(scenario).period_s / scenario.driver.time_step_s))
-    return per_period // 2 if half_wave_symmetric(scenario) else per_period
+    return per_period // 2 if per_period % 2 == 0 and half_wave_symmetric(scenario) else per_period
 
 
 def search_end_s(scenario, max_iterations=20, settle_periods=SETTLE_PERIODS, extra_periods=0):

@@ -1,6 +1,7 @@
 """Steady states found, not waited for (issue 26, deliverable 3): the tethered periodic
 path stops when the tail's state repeats over a period; the free swimmer's settled speed
-is found by a secant iteration on its period-to-period surge speed."""
+is found by a secant iteration on its trial-to-trial surge speed (a trial half a period
+where the drive is half-wave symmetric)."""
 
 import numpy as np
 import pytest
@@ -125,3 +126,35 @@ def test_the_steady_path_refuses_what_it_cannot_run():
             realtime_rate=1.0)
     with pytest.raises(ValueError, match=r"run\(path='sometimes'\): choose one of auto, full, periodic, steady"):
         run(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"), path="sometimes")
+
+
+def test_the_search_runs_half_period_trials_only_where_the_drive_is_half_wave_symmetric():
+    """Every species' drive is half-wave antisymmetric, θ(t + T/2) = −θ(t), so the surge-only
+    swimmer's speed repeats every half period on its orbit and a trial is half a period
+    where a period is an even number of steps (not the boxfish's 273); a drive with an
+    offset is not, and the search runs whole periods. Either way the settled speed is the
+    one a long run from rest reaches (the offset drive's within 1e-4, from a run of 120 s)."""
+    from fishdrake.scenario import commensurate_scenario
+    from fishdrake.station import desired_trajectory
+    from fishdrake.steady_state import half_wave_symmetric, settle_free_speed, trial_steps
+
+    for species, per_period in (("trevally", 200), ("butterfish", 300), ("boxfish", 273)):
+        scenario = commensurate_scenario(load_scenario(scenario_name="trevally_free",
+                                                       scenario_text=f"{{duration_s: 20, species: {species}}}"))
+        assert round(desired_trajectory(scenario).period_s / scenario.driver.time_step_s) == per_period
+        assert half_wave_symmetric(scenario), species
+        assert trial_steps(scenario) == (per_period if per_period % 2 else per_period // 2), species
+    per_period = 200
+    shipped = commensurate_scenario(load_scenario(scenario_name="trevally_free", scenario_text="{duration_s: 20}"))
+    assert trial_steps(shipped) == per_period // 2
+    offset = ("trajectory: harmonic, drive: {amplitudes_deg: [17.6, 17, 39], phases_deg: [-23, -35, -30], "
+              "frequency_hz: 0.75, offsets_deg: [0, 0, 8]}")
+    skewed = load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: 20, {offset}}}")
+    assert not half_wave_symmetric(commensurate_scenario(skewed))
+    assert trial_steps(commensurate_scenario(skewed)) == per_period
+    settled = settle_free_speed(skewed)
+    assert settled.converged and settled.residual_percent < 0.01
+    assert settled.periods_simulated == pytest.approx(0.75 + settled.iterations)  # the ramp, then whole periods
+    long = run(load_scenario(scenario_name="trevally_free", scenario_text=f"{{duration_s: 120, {offset}}}")).summary
+    assert abs(long.speed_change_percent) < 0.01
+    assert settled.speed_m_s == pytest.approx(long.steady_speed_m_s, rel=1e-4)
