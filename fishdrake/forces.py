@@ -337,6 +337,7 @@ class TailHydrodynamics(LeafSystem):
         self._kernels = loads_kernel_module() if kernel == "compiled" else None
         self._codes = None if self._kernels is None else (self._kernels.FORM_CODES[form],
                                                           self._kernels.READING_CODES[reading])
+        self._tail_args = None if self._kernels is None else (*self._codes, self.rho, self.apply_drag, self.lateral_force)
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
         # Set by ``_wire_tail_hydrodynamics`` once it has connected the one-step histories
         # inside the diagram: a connection is the diagram's, so no context can lack them and
@@ -412,6 +413,15 @@ class TailHydrodynamics(LeafSystem):
         return values
 
     def _calc_loads(self, context, output):
+        if self._kernels is not None and self._history_wired:
+            # The hot path (compiled, the history connected in the diagram): the kernel
+            # writes the output in place, every constant argument bound once.
+            flow, yaw_rate = self._flow_and_yaw_rate(context)
+            self._kernels.tail_loads_into(
+                output.get_mutable_value(), self._lengths, self._state.Eval(context), self._previous.Eval(context),
+                self.velocity_extrapolation, flow[0], flow[1], yaw_rate, self._panel_table,
+                context.get_numeric_parameter(self._mass_index).GetAtIndex(0), *self._tail_args)
+            return
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
             flow, yaw_rate = self._flow_and_yaw_rate(context)
@@ -536,6 +546,10 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         p = swim_params
         self._swim_table = np.array([p.center_of_mass_ahead_m, p.drag_factor, p.Y_am_kg - p.X_am_kg,
                                      *p.damping_coefficients])
+        self._body_history_wired = False  # set by ``AddToBuilder`` once it has connected body_state_previous
+        self._hot_args = None if self._kernels is None else (
+            *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill",
+            self.lateral_force)
 
     def _declare_swim_state(self):
         self._body = self.DeclareVectorInputPort("body_state", 2 * self._nb)
@@ -564,6 +578,15 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         return base_swim_state(q_base, v_base)
 
     def _calc_loads(self, context, output):
+        if self._hot_args is not None and self._history_wired and self._body_history_wired:
+            # The hot path (compiled, both histories connected in the diagram): the kernel
+            # writes the output in place, every constant argument bound once.
+            k = self.velocity_extrapolation
+            self._kernels.swimming_loads_into(
+                output.get_mutable_value(), self._lengths, self._state.Eval(context), self._previous.Eval(context), k,
+                self._body.Eval(context), self._body_previous.Eval(context), k, True, self._nb, self._panel_table,
+                context.get_numeric_parameter(self._mass_index).GetAtIndex(0), *self._hot_args)
+            return
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
             body = self._body.Eval(context)
@@ -615,6 +638,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         builder.Connect(body, delay.get_input_port())
         builder.Connect(delay.get_output_port(), system.GetInputPort("body_state_previous"))
         system.body_previous = delay
+        system._body_history_wired = True
         return system
 
     def start_body_history(self, root_context, body_state):
