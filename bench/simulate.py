@@ -48,7 +48,10 @@ full_over_bare_cost, full_python_loads_over_bare_cost, free_python_loads_rt, thr
 speed_error_percent, and (issue 26) mujoco_converged_step_s, mujoco_converged_rt, mujoco_free_converged_step_s,
 mujoco_free_settle_wall_s, free_steady_wall_s, bare_us_per_step, full_us_per_step, periodic_wall_s,
 free_wall_s (null where MuJoCo is absent or did not converge), steady_run_wall_s (``run(path="steady")`` of
-trevally_free end to end: the search, the orbit's period, the summary). The bare plant runs the scenario's
+trevally_free end to end: the search, the orbit's period, the summary), free_speed_error_percent and
+free_coarse_error_percent (the free settled speed at the shipped step and at the coarsest step the scenario
+checks allow, ``FREE_COARSE_STEP_S``, against its own step → 0 limit), free_coarse_step_s and free_coarse_wall_s (the
+free run from rest at that step: fishdrake timed at a step of MuJoCo's accuracy or better, as MuJoCo is). The bare plant runs the scenario's
 ``driver.servo_pd`` (the damping formulation by default); SAP's PD actuators are timed beside it.
 """
 
@@ -364,6 +367,33 @@ def free_steady_wall(scenario, results):
     return time.perf_counter() - start
 
 
+#: The coarsest plant step the scenario checks allow (``scenario``: the implicit servo loop's
+#: bound), at which the free run is timed beside the shipped step.
+FREE_COARSE_STEP_S = 0.01
+
+
+def free_step_errors(duration):
+    """The free trevally's settled speed (``settle_free_speed``) at the shipped step and at
+    ``FREE_COARSE_STEP_S``, each against the step → 0 limit extrapolated from the shipped
+    step's 1/2, 1/4 and 1/8 with the order those three show: (errors [%] and steps [s],
+    the coarse scenario for a timed run of ``duration`` s)."""
+    def at(step):
+        text = (f"{{duration_s: {duration}, driver: !SimulatedTail {{time_step_s: {step}, "
+                "min_steps_per_period: 0}}")
+        return commensurate_scenario(load_scenario(scenario_name="trevally_free", scenario_text=text))
+
+    shipped = commensurate_scenario(load_scenario(scenario_name="trevally_free",
+                                                  scenario_text=f"{{duration_s: {duration}}}"))
+    h = shipped.driver.time_step_s
+    coarse = at(FREE_COARSE_STEP_S)
+    speeds = [settle_free_speed(s).speed_m_s for s in (shipped, coarse, at(h / 2), at(h / 4), at(h / 8))]
+    f1, f2, f3 = speeds[2:]
+    order = max(float(np.log2(abs(f1 - f2) / max(abs(f2 - f3), 1e-15))), 1.0)
+    limit = f3 + (f3 - f2) / (2 ** order - 1)
+    return ({"shipped": 100 * (speeds[0] / limit - 1), "coarse": 100 * (speeds[1] / limit - 1), "order": order,
+             "shipped_step_s": h, "coarse_step_s": coarse.driver.time_step_s}, coarse)
+
+
 def free_run_wall(scenario, results):
     start = time.perf_counter()
     results["free"] = run(scenario).summary
@@ -398,6 +428,7 @@ def main():
               ", ".join(f"{h * 1e3:g} ms {100 * e:.2f} %" for h, e in errors_f.items()))
         if step_f is not None:
             settle = mujoco_free_settle_wall(mujoco, free_scenario, step_f, SPEED_TOLERANCE)
+    free_errors, coarse_scenario = free_step_errors(args.duration)
     timers = {name: (lambda d=d: advance_wall(d, scenario, args.duration)) for name, d in diagrams.items()}
     timers["run_full"] = lambda: run_wall(scenario, "full", results)
     timers["run_periodic"] = lambda: run_wall(scenario, "periodic", results)
@@ -407,6 +438,7 @@ def main():
     timers["free_steady"] = lambda: free_steady_wall(free_scenario, results)
     timers["run_steady"] = lambda: run_wall(free_scenario, "steady", results)
     timers["mujoco_free"] = lambda: mujoco_free_wall(free_scenario, args.duration)
+    timers["free_coarse"] = lambda: free_run_wall(coarse_scenario, {})
     python_scenario, python_free = (dataclasses.replace(s, hydro=dataclasses.replace(s.hydro, loads_kernel="python"))
                                     for s in (scenario, free_scenario))
     timers["full_python"] = lambda: advance_wall(MakeSwimDiagram(python_scenario).diagram, scenario, args.duration)
@@ -456,6 +488,11 @@ def main():
           f"cm/s ({run_steady.tail_simulated_s:.2f} s simulated of {run_steady.duration_s:g} s; the orbit repeated)")
     if wall["mujoco_free"] is not None:
         print(f"free from rest / mujoco free 1 ms: {wall['free'] / wall['mujoco_free']:.2f}")
+    print(f"free settled speed, error against its own limit: shipped {free_errors['shipped_step_s'] * 1e3:.3g} ms "
+          f"{free_errors['shipped']:+.3f} %, coarsest allowed {free_errors['coarse_step_s'] * 1e3:.3g} ms "
+          f"{free_errors['coarse']:+.3f} % (order {free_errors['order']:.2f}); free from rest at the coarsest step: "
+          f"{wall['free_coarse']:.3f} s" + ("" if wall["mujoco_free"] is None else
+                                            f", / mujoco free 1 ms {wall['free_coarse'] / wall['mujoco_free']:.2f}"))
     print("mujoco free until settled  : " + ("not run" if settle is None else
                                           f"{settle[0]:.3f} s wall at {step_f * 1e3:g} ms, {settle[2]:.0f} s simulated, "
                                           f"{settle[1] * 100:.2f} cm/s; steady path / mujoco "
@@ -505,7 +542,11 @@ def main():
                       "bare_us_per_step": round(bare_wall / steps * 1e6, 1),
                       "full_us_per_step": round(full_wall / steps * 1e6, 1),
                       "periodic_wall_s": round(wall["run_periodic"], 3), "free_wall_s": round(wall["free"], 3),
-                      "steady_run_wall_s": round(wall["run_steady"], 3)}))
+                      "steady_run_wall_s": round(wall["run_steady"], 3),
+                      "free_speed_error_percent": round(free_errors["shipped"], 4),
+                      "free_coarse_step_s": round(free_errors["coarse_step_s"], 6),
+                      "free_coarse_error_percent": round(free_errors["coarse"], 4),
+                      "free_coarse_wall_s": round(wall["free_coarse"], 3)}))
 
 
 if __name__ == "__main__":
