@@ -155,19 +155,30 @@ def _open_as_another_program(device):
     open, as a dialout-group user can a serial adapter)."""
     if os.geteuid() == 0:
         os.chmod(device, 0o666)
+
+    def open_it():
+        try:
+            os.close(os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK))
+            return 0
+        except OSError as error:
+            return error.errno
+
+    return _exit_code_in_another_process(open_it)
+
+
+def _exit_code_in_another_process(action):
+    """The exit code of ``action()`` (an int) run in a forked child, as ``nobody`` when this
+    process is root (so the kernel's exclusive-tty rule applies to it); 100 if it raised.
+    The child leaves with ``os._exit``, without Python's clean-up."""
     pid = os.fork()
-    if pid == 0:  # the child does only system calls, then leaves without Python's clean-up
+    if pid == 0:
         code = 100
         try:
             if os.geteuid() == 0:
                 os.setgroups([])
                 os.setgid(NOBODY)
                 os.setuid(NOBODY)
-            try:
-                os.close(os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK))
-                code = 0
-            except OSError as error:
-                code = error.errno
+            code = action()
         finally:
             os._exit(code)
     _, status = os.waitpid(pid, 0)
@@ -219,22 +230,14 @@ def test_port_in_exclusive_mode_elsewhere_is_refused_as_busy(tmp_path, monkeypat
                 os.chown(folder, NOBODY, NOBODY)
                 os.chmod(emu.device_path, 0o666)
             monkeypatch.setenv("FISHDRAKE_LOCK_DIR", str(folder))
-            pid = os.fork()
-            if pid == 0:
-                code = 100
+
+            def lock_it():
                 try:
-                    if os.geteuid() == 0:
-                        os.setgroups([])
-                        os.setgid(NOBODY)
-                        os.setuid(NOBODY)
-                    try:
-                        PortLock(emu.device_path, "servo port").acquire()
-                        code = 0
-                    except PortBusy as error:
-                        code = 1 if "exclusive mode by another program" in str(error) else 2
-                finally:
-                    os._exit(code)
-            _, status = os.waitpid(pid, 0)
-            assert os.waitstatus_to_exitcode(status) == 1
+                    PortLock(emu.device_path, "servo port").acquire()
+                    return 0
+                except PortBusy as error:
+                    return 1 if "exclusive mode by another program" in str(error) else 2
+
+            assert _exit_code_in_another_process(lock_it) == 1
         finally:
             os.close(fd)
