@@ -104,36 +104,40 @@ def check_settle_arguments(tolerance=SPEED_TOLERANCE, max_iterations=20, settle_
         raise ValueError(f"settle_periods = {settle_periods!r} must be a whole number ≥ 0")
 
 
-def half_wave_symmetric(scenario, samples=64):
+def half_wave_symmetric(scenario, samples=64, trajectory=None):
     """Whether the scenario's drive is half-wave antisymmetric, θ(t + T/2) = −θ(t) (to 1e-9
     of its amplitude; every species' harmonic drive and discretized wave is, a drive with an
     offset or a second harmonic is not). The surge-only swimmer is then mirror-symmetric
     over half a period (y → −y moves the tail to its mirror image and leaves the surge force
     as it was), so its orbit repeats its surge speed every half period and the half period's
-    speed map has the period map's fixed point."""
-    trajectory = desired_trajectory(scenario)
+    speed map has the period map's fixed point. ``trajectory``: the scenario's
+    ``desired_trajectory``, if the caller has it."""
+    trajectory = desired_trajectory(scenario) if trajectory is None else trajectory
     period = trajectory.period_s
     t = (np.arange(samples) + 0.37) * (period / samples)
     theta, mirrored = (np.asarray(trajectory.positions(t)) for t in (t, t + period / 2))
     return bool(np.max(np.abs(theta + mirrored)) <= 1e-9 * max(np.max(np.abs(theta)), 1e-12))
 
 
-def trial_steps(scenario):
+def trial_steps(scenario, trajectory=None):
     """Plant steps per trial of the search: half a period where the drive is half-wave
     antisymmetric (``half_wave_symmetric``) and a period is an even number of steps (the
-    boxfish's 0.55 Hz runs 273), else a period. ``scenario`` as run (commensurate)."""
-    per_period = int(round(desired_trajectory(scenario).period_s / scenario.driver.time_step_s))
-    return per_period // 2 if per_period % 2 == 0 and half_wave_symmetric(scenario) else per_period
+    boxfish's 0.55 Hz runs 273), else a period. ``scenario`` as run (commensurate);
+    ``trajectory`` its ``desired_trajectory``, if the caller has it."""
+    trajectory = desired_trajectory(scenario) if trajectory is None else trajectory
+    per_period = int(round(trajectory.period_s / scenario.driver.time_step_s))
+    return (per_period // 2 if per_period % 2 == 0 and half_wave_symmetric(scenario, trajectory=trajectory)
+            else per_period)
 
 
 def search_end_s(scenario, max_iterations=20, settle_periods=SETTLE_PERIODS, extra_periods=0):
     """The latest time [s] the search (``find_orbit``) can reach: what the diagram's drive
     must cover (``MakeSwimDiagram(end_s=…)``). ``scenario`` with its commensurate step."""
-    period = desired_trajectory(scenario).period_s
+    trajectory = desired_trajectory(scenario)
     h = scenario.driver.time_step_s
-    per_period = int(round(period / h))
+    per_period = int(round(trajectory.period_s / h))
     first = int(np.ceil(scenario.ramp_s / h - 1e-9)) + settle_periods * per_period
-    return (first + (max_iterations + 1) * trial_steps(scenario) + (1 + extra_periods) * per_period) * h
+    return (first + (max_iterations + 1) * trial_steps(scenario, trajectory) + (1 + extra_periods) * per_period) * h
 
 
 def settle_free_speed(scenario, tolerance=SPEED_TOLERANCE, max_iterations=20, settle_periods=SETTLE_PERIODS):
@@ -175,10 +179,11 @@ def find_orbit(swim, simulator, tolerance=SPEED_TOLERANCE, max_iterations=20, se
     first_step_gain = FIRST_STEP_GAIN if first_step_gain is None else float(first_step_gain)
     scenario = swim.scenario
     advance = simulator.AdvanceTo if advance is None else advance
-    period = desired_trajectory(scenario).period_s
+    trajectory = desired_trajectory(scenario)
+    period = trajectory.period_s
     h = scenario.driver.time_step_s
     per_period = int(round(period / h))
-    per_trial = trial_steps(scenario)  # half a period where the drive is half-wave symmetric
+    per_trial = trial_steps(scenario, trajectory)  # half a period where the drive is half-wave symmetric
     first = int(np.ceil(scenario.ramp_s / h - 1e-9)) + settle_periods * per_period
     parts = swim.station_parts
     plant, swimmer = parts.plant, parts.swimmer
