@@ -437,12 +437,12 @@ class _SurgeBalance:
         return _surge_period_kernel(float(start), *values, float(offset), self.h, self.mass, self.drag,
                                     SURGE_FLOW_RANGE_M_S)
 
-    def periodic_start(self, coeffs, offset):
+    def periodic_start(self, values, offset):
         # The secant on g(u₀) = P(u₀) − u₀ (P: the period's map), its trials kept within the
         # quadratic's range about U (the orbit's start lies within the swing of its mean);
         # where it does not settle, Brent's method on a bracket (P is increasing with a
-        # slope below 1, so g falls through one root).
-        values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
+        # slope below 1, so g falls through one root). ``values``: the force's coefficients as
+        # contiguous float arrays (``mean_speed``).
         return _root(lambda u: self._period(u, values, offset)[0] - u, offset,
                      offset + max(1e-3, 1e-2 * abs(offset)), self.tolerance_m_s * 1e-2, self.max_iterations,
                      (offset - SURGE_FLOW_RANGE_M_S, offset + SURGE_FLOW_RANGE_M_S))
@@ -451,8 +451,8 @@ class _SurgeBalance:
         """(the period mean of u from the periodic start at mean flow ``offset``, that start, the
         force's coefficients) for the plain motion ``plain`` = (lengths, q, v, v̇)."""
         coeffs = self.coefficients(*plain, offset)
-        start = self.periodic_start(coeffs, offset)
         values = [np.ascontiguousarray(value_of(c), dtype=float) for c in coeffs]
+        start = self.periodic_start(values, offset)
         return float(self._period(start, values, offset)[1]), start, coeffs
 
 
