@@ -116,7 +116,7 @@ from fishdrake.atomic_io import write_json_atomic
 from fishdrake.report import lock_output_folder
 from fishdrake.hardware.dry_run import (CELL_FAULTS, DRY_RUN_BAUD, _arm_faults, _start_emulators, emulation_record,
                                        parse_fault)
-from fishdrake.hardware.run_log import SampleLog, _print_summary, _write_summary, flag_suspect_rows, summarize
+from fishdrake.hardware.run_log import SampleLog, _print_summary, _say, _write_summary, flag_suspect_rows, summarize
 
 RAMP_S = 1.0  # smooth-step fade-in of the drive, so the servos do not start with a jump
 # The swim diagram's drive spline is built for the whole run (station.drive_trajectory:
@@ -143,10 +143,6 @@ def _versions():
     except Exception:
         pass
     return out
-
-
-def _say(text, err=False):
-    print(text, file=sys.stderr if err else sys.stdout, flush=True)
 
 
 def main(args, restore_signals=True):

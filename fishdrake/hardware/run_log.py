@@ -18,6 +18,12 @@ import numpy as np
 
 from fishdrake.atomic_io import open_atomic, write_text_atomic
 
+
+def _say(text, err=False):
+    """One line of the run's own output (stdout, or stderr with ``err``), flushed."""
+    print(text, file=sys.stderr if err else sys.stdout, flush=True)
+
+
 OVERRUN_FRACTION = 0.1  # an update later than (1 + this) periods after the previous one is an overrun
 
 
@@ -264,11 +270,11 @@ def _write_summary(summary, folder, stamp):
         try:
             write_text_atomic(path, text)
             if first_error is not None:
-                _note(f"run_tail: summary.json could not be written in {folder} ({first_error}); written to {path}")
+                _say(f"run_tail: summary.json could not be written in {folder} ({first_error}); written to {path}")
             return str(path)
         except OSError as error:
             first_error = first_error or (error.strerror or str(error))  # the old file (if any) is intact
-    _note(f"run_tail: summary.json could not be written anywhere ({first_error}); it is only in the output below")
+    _say(f"run_tail: summary.json could not be written anywhere ({first_error}); it is only in the output below")
     return None
 
 
@@ -323,7 +329,3 @@ def _print_summary(s):
             elif sim:
                 print(f"  electrical input (simulated): {sim['unavailable']}")
     sys.stdout.flush()
-
-
-def _note(text):
-    print(text, flush=True)
