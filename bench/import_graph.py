@@ -49,7 +49,7 @@ LAYERS = {
         "fishdrake.hardware.device", "fishdrake.hardware.loadcell", "fishdrake.hardware.laser",
         "fishdrake.hardware.portlock", "fishdrake.hardware.shutdown", "fishdrake.hardware.rig",
         "fishdrake.hardware.emulator", "fishdrake.hardware.dry_run"]),
-    1: ("systems", ["fishdrake.controllers", "fishdrake.forces", "fishdrake.trajectory_source",
+    1: ("systems", ["fishdrake.controllers", "fishdrake.forces", "fishdrake.step_history", "fishdrake.trajectory_source",
                     "fishdrake.hardware.interface"]),
     2: ("station", ["fishdrake.station"]),
     3: ("simulate", ["fishdrake.simulate", "fishdrake.steady_state", "fishdrake.energy", "fishdrake.prediction_band",

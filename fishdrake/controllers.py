@@ -7,10 +7,11 @@ the gains in a scenario are the numbers written to the real control table.
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
-from pydrake.systems.primitives import MatrixGain, Multiplexer, ZeroOrderHold
+from pydrake.systems.primitives import MatrixGain
 
 from fishdrake import servo
 from fishdrake.servo import GOAL_RATE_RULES, SERVO_PD_FORMULATIONS, SERVO_SCHEMES  # noqa: F401
+from fishdrake.step_history import AddStepHistory
 
 
 class ServoPid(LeafSystem):
@@ -331,7 +332,7 @@ def plant_damping_split(kp, kd, damping, time_step_s, scheme="trapezoidal"):
 
 
 def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="trapezoidal", rate_rule="bdf2",
-                         feedforward_gains=None):
+                         feedforward_gains=None, history=None):
     """Adds, in C++ systems, the servos' desired state formed from the goal positions and
     returns (servo_desired, plant_desired): (g, ġ) at the goal's instant for the servo's
     own reports, and the (q_d, v_d) the plant's PD actuators take under ``scheme``.
@@ -341,25 +342,23 @@ def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="tra
 
     ``goal`` is an output port of N goal positions [rad] that the plant samples at t_k;
     ``plant_state`` the plant's state (q, v) output (the trapezoidal scheme reads v[k]).
-    Two ``ZeroOrderHold``s at the plant's period hand the update at t_k the goals of t_k−1
-    and t_k−2 (a hold's value at t_k is its sample of t_k−1; a one-step
-    ``DiscreteTimeDelay`` would hand over t_k−2's, which once doubled θ̇_d)."""
+    The update at t_k takes the goals of t_k−1 and t_k−2 from a ``StepHistory``
+    (``fishdrake.step_history``: a hold's value at t_k is its sample of t_k−1; a one-step
+    ``DiscreteTimeDelay`` would hand over t_k−2's, which once doubled θ̇_d). ``history``:
+    one that already holds "goal" (≥ 2 past samples) and "tail_state" (these two ports;
+    the station shares one with the loads), default one of its own ("goal_history")."""
     servo_rows, plant_rows = servo_history_rows(n, time_step_s, scheme, rate_rule)
-    one = builder.AddNamedSystem("goal_one_step_back", ZeroOrderHold(time_step_s, n))
-    two = builder.AddNamedSystem("goal_two_steps_back", ZeroOrderHold(time_step_s, n))
-    builder.Connect(goal, one.get_input_port())
-    builder.Connect(one.get_output_port(), two.get_input_port())
-    history = builder.AddNamedSystem("goal_history", Multiplexer([n, n, n, 2 * n]))
-    builder.Connect(goal, history.get_input_port(0))
-    builder.Connect(one.get_output_port(), history.get_input_port(1))
-    builder.Connect(two.get_output_port(), history.get_input_port(2))
-    builder.Connect(plant_state, history.get_input_port(3))
-    servo_desired = builder.AddNamedSystem("servo_desired_state", MatrixGain(servo_rows))
+    if history is None:
+        history = AddStepHistory(builder, time_step_s, [("goal", goal, 2), ("tail_state", plant_state, 0)],
+                                 name="goal_history")
+    # [g_k, g_k−1, g_k−2, q[k], v[k]] out of the history's output
+    select = history.selection([("goal", 0), ("goal", 1), ("goal", 2), ("tail_state", 0)])
+    servo_desired = builder.AddNamedSystem("servo_desired_state", MatrixGain(servo_rows @ select))
     if feedforward_gains is None:
-        plant_side = builder.AddNamedSystem("plant_desired_state", MatrixGain(plant_rows))
+        plant_side = builder.AddNamedSystem("plant_desired_state", MatrixGain(plant_rows @ select))
     else:
         plant_side = builder.AddNamedSystem(
-            "servo_feedforward", MatrixGain(servo_feedforward_rows(plant_rows, *feedforward_gains)))
+            "servo_feedforward", MatrixGain(servo_feedforward_rows(plant_rows, *feedforward_gains) @ select))
     for gain in (servo_desired, plant_side):
-        builder.Connect(history.get_output_port(0), gain.get_input_port())
+        builder.Connect(history.output_port(), gain.get_input_port())
     return servo_desired.get_output_port(), plant_side.get_output_port()

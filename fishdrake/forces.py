@@ -9,6 +9,7 @@ Frames: the rig/world frame W has +x from head to tail and z up, so the swimming
 (forward) direction is −x_W; the tail swings in the x–y plane.
 """
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -20,6 +21,7 @@ from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from fishdrake.step_history import AddStepHistory, plant_state_lag
 from fishdrake.swim_dynamics import base_generalized_force, base_swim_state, forebody_loads, rig_flow
 from fishdrake.hydrodynamics import (DH_DT_READINGS, LOADS_KERNELS, THRUST_FORMS, WATER_DENSITY_KG_M3, planar_panel_drag,
                                      tail_loads, trailing_edge_force)
@@ -286,6 +288,11 @@ class TailHydrodynamics(LeafSystem):
     Python system with vector ports. The tail is the planar chain of ``TailDesign``:
     joint 1 at the rig's origin, joints turning about z.
 
+    ``history`` (only when built with ``history``): one vector holding ``state`` and
+    ``state_previous`` (and the swimmer's ``body_state`` and ``body_state_previous``) at the
+    slices ``history`` names, a ``StepHistory``'s output (``fishdrake.step_history``): the
+    diagram's one C++ system of past samples, read in one evaluation. When it is built
+    with it, the system reads that port and not the four.
     ``state_previous`` (2N): the plant state one step earlier. A discrete plant advances
     q with the new v (symplectic Euler), so its v is the mean velocity of the step that
     just ended, half a step behind q; when this port is connected the loads use the
@@ -310,7 +317,7 @@ class TailHydrodynamics(LeafSystem):
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                  rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, reading="material",
-                 kernel="compiled", lateral_force=True):
+                 kernel="compiled", lateral_force=True, history=None):
         super().__init__()
         self.lateral_force = bool(lateral_force)
         _check_model(form, reading, virtual_mass_kg_m)
@@ -337,20 +344,24 @@ class TailHydrodynamics(LeafSystem):
         self._kernels = loads_kernel_module() if kernel == "compiled" else None
         self._codes = None if self._kernels is None else (self._kernels.FORM_CODES[form],
                                                           self._kernels.READING_CODES[reading])
-        self._tail_args = None if self._kernels is None else (*self._codes, self.rho, self.apply_drag, self.lateral_force)
         self._mass_index = self.DeclareNumericParameter(BasicVector([virtual_mass_kg_m]))
-        # Set by ``_wire_tail_hydrodynamics`` once it has connected the one-step histories
-        # inside the diagram: a connection is the diagram's, so no context can lack them and
-        # the hot path skips asking (a standalone system still asks its context).
-        self._history_wired = False
         self._state = self.DeclareVectorInputPort("state", 2 * n)
         self._previous = self.DeclareVectorInputPort("state_previous", 2 * n)
         self._flow = self.DeclareVectorInputPort("flow_velocity", 2)
         self._yaw_rate = self.DeclareVectorInputPort("yaw_rate", 1)
+        self._declare_swim_state()
+        # ``history`` = (size, {port name: slice}): the states and their previous steps in
+        # one input (see the docstring); the diagram connects it, so the hot path reads it
+        # without asking whether it has a value.
+        self._history = None
+        if history is not None:
+            size, slices = history
+            self._history_slices = [slices[name] for name in self._history_names()]
+            self._history = self.DeclareVectorInputPort("history", int(size))
+        self._hot = self._bind_hot_path()
         # One Python evaluation per step: ``loads`` is computed (and cached by its port);
         # the named outputs are slices of it. ``AddToBuilder`` splits it with a C++
         # Demultiplexer so the plant pulls its torques without a second Python call.
-        self._declare_swim_state()
         self._loads = self.DeclareVectorOutputPort(
             "loads", max(part.stop for part in self.layout().values()), self._calc_loads,
             # [τ (N) | T | tip (4) | drag (3P) | power | resultant (3)] (+ the swimming body's parts)
@@ -371,6 +382,30 @@ class TailHydrodynamics(LeafSystem):
     def _declare_swim_state(self):
         """Hook for ``SwimmingTailHydrodynamics``: nothing to declare here."""
 
+    @staticmethod
+    def _history_names():
+        """The ports the ``history`` input stands for, in the order ``_history_values`` returns them."""
+        return ("state", "state_previous")
+
+    def _history_starts(self):
+        """Where ``_history_names``' values start in the ``history`` input (int array)."""
+        return np.array([part.start for part in self._history_slices], dtype=np.int64)
+
+    def _bind_hot_path(self):
+        """The hot path: the compiled kernel on the ``history`` input, every constant bound
+        (None for the Python kernel or without ``history``); called with (out, y, m, flow_x,
+        flow_y, yaw_rate)."""
+        if self._kernels is None or self._history is None:
+            return None
+        return functools.partial(self._kernels.tail_loads_from_history, self._lengths, self._history_starts(),
+                                 self.velocity_extrapolation, self._panel_table, *self._codes, self.rho,
+                                 self.apply_drag, self.lateral_force)
+
+    def _history_values(self, context):
+        """The values of ``_history_names``' ports, from the one ``history`` input."""
+        y = self._history.Eval(context)
+        return [y[part] for part in self._history_slices]
+
     def virtual_mass(self, context):
         """The virtual mass m [kg/m] in ``context``."""
         return context.get_numeric_parameter(self._mass_index).GetAtIndex(0)
@@ -385,14 +420,22 @@ class TailHydrodynamics(LeafSystem):
         yaw_rate = self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0
         return _flow_xy(self._flow, context), yaw_rate
 
+    def _joint_states(self, context):
+        """(x, x_previous): the joints' state and the one a step earlier (None when
+        ``state_previous`` is not connected), from ``history`` where it is built."""
+        if self._history is not None:
+            return tuple(self._history_values(context)[:2])
+        return self._state.Eval(context), self._previous.Eval(context) if self._previous.HasValue(context) else None
+
     def _joint_state(self, context):
         """(q, v) of the joints as lists, v at q's instant (``velocity_extrapolation``)."""
         n = self._n
-        x = self._state.Eval(context).tolist()
+        x, previous = self._joint_states(context)
+        x = x.tolist()
         q, v = x[:n], x[n:]
         k = self.velocity_extrapolation
-        if k and self._previous.HasValue(context):
-            v_prev = self._previous.Eval(context).tolist()[n:]
+        if k and previous is not None:
+            v_prev = previous.tolist()[n:]
             v = [vi + k * (vi - pi) for vi, pi in zip(v, v_prev)]
         return q, v
 
@@ -413,14 +456,12 @@ class TailHydrodynamics(LeafSystem):
         return values
 
     def _calc_loads(self, context, output):
-        if self._kernels is not None and self._history_wired:
-            # The hot path (compiled, the history connected in the diagram): the kernel
-            # writes the output in place, every constant argument bound once.
+        if self._hot is not None:
+            # The hot path (compiled, on the history input): the kernel writes the output
+            # in place, every constant argument bound once.
             flow, yaw_rate = self._flow_and_yaw_rate(context)
-            self._kernels.tail_loads_into(
-                output.get_mutable_value(), self._lengths, self._state.Eval(context), self._previous.Eval(context),
-                self.velocity_extrapolation, flow[0], flow[1], yaw_rate, self._panel_table,
-                context.get_numeric_parameter(self._mass_index).GetAtIndex(0), *self._tail_args)
+            self._hot(output.get_mutable_value(), self._history.Eval(context),
+                      context.get_numeric_parameter(self._mass_index).GetAtIndex(0), flow[0], flow[1], yaw_rate)
             return
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
@@ -437,42 +478,71 @@ class TailHydrodynamics(LeafSystem):
     def _kernel_state(self, context):
         """(x, x_previous, extrapolation) for the compiled kernel: the joints' state, the one a
         step earlier (``x`` itself when unconnected) and the factor (0 when unconnected)."""
-        x = self._state.Eval(context)
+        x, previous = self._joint_states(context)
         k = self.velocity_extrapolation
-        if k and (self._history_wired or self._previous.HasValue(context)):
-            return x, self._previous.Eval(context), k
+        if k and previous is not None:
+            return x, previous, k
         return x, x, 0.0
 
     @staticmethod
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, form="thesis",
                      rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5, name="hydrodynamics",
-                     connect_output=True, reading="material", state_port=None, kernel="compiled", lateral_force=True):
+                     connect_output=True, reading="material", state_port=None, kernel="compiled", lateral_force=True,
+                     history=None):
         """Adds the system, reads the plant's state and (``connect_output``) applies its
-        torques to the plant; a discrete plant's previous state comes through
-        ``previous_step_system``. Also adds ``{name}_split``, a C++
-        ``Demultiplexer`` of ``loads`` into the parts of ``layout()``: read the outputs
-        through ``split_port(builder, system, part)`` and each step costs one Python call.
-        ``state_port``: the joints' (q, v) output (default the plant's whole state)."""
+        torques to the plant. A discrete plant's state and its previous step come through
+        the ``history`` input: ``history``, a ``StepHistory`` that holds ``state_port`` as
+        "tail_state" with ``plant_state_lag`` past samples (the station shares one with the
+        servo law), or one of the loads' own (``loads_history``). Also adds ``{name}_split``,
+        a C++ ``Demultiplexer`` of ``loads`` into the parts of ``layout()``: read the
+        outputs through ``split_port(builder, system, part)`` and each step costs one Python
+        call. ``state_port``: the joints' (q, v) output (default the plant's whole state)."""
+        state_port = plant.get_state_output_port() if state_port is None else state_port
+        history = loads_history(builder, plant, name, {"tail_state": state_port}, history)
         system = TailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                                   velocity_extrapolation, reading, kernel, lateral_force)
-        return _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port)
+                                   velocity_extrapolation, reading, kernel, lateral_force,
+                                   history_layout(history, plant, {"state": "tail_state"}))
+        return _wire_tail_hydrodynamics(builder, system, name, connect_output, state_port, history, plant)
 
 
-def _wire_tail_hydrodynamics(builder, plant, system, name, connect_output, state_port=None):
-    """Adds ``system`` (a TailHydrodynamics) to the builder, reading the plant's state (and,
-    for a discrete plant, its state one step earlier through ``previous_step_system``), with
-    the C++ Demultiplexer ``{name}_split`` of ``loads``; applies its torques to the plant
-    when ``connect_output``."""
+def loads_history(builder, plant, name, signals, history=None):
+    """The ``StepHistory`` the loads of a discrete ``plant`` read ``signals`` ({signal name:
+    output port}) from: ``history`` as given (it must hold them with ``plant_state_lag``
+    past samples), else a new one, ``{name}_history``, of their own. None for a continuous
+    plant (no previous step)."""
+    if history is not None or not plant.time_step() > 0:
+        return history
+    lag = plant_state_lag(plant)
+    return AddStepHistory(builder, plant.time_step(), [(signal, port, lag) for signal, port in signals.items()],
+                          name=f"{name}_history")
+
+
+def history_layout(history, plant, ports):
+    """The ``history`` argument of ``TailHydrodynamics`` for a ``StepHistory`` (None: None):
+    (size, {port: slice}) for each of ``ports`` ({port name: signal}) now and, as
+    ``{port}_previous``, one plant step back (``plant_state_lag``)."""
+    if history is None:
+        return None
+    lag = plant_state_lag(plant)
+    slices = {}
+    for port, signal in ports.items():
+        slices[port] = history.columns(signal)
+        slices[f"{port}_previous"] = history.columns(signal, lag)
+    return history.size(), slices
+
+
+def _wire_tail_hydrodynamics(builder, system, name, connect_output, state_port, history, plant):
+    """Adds ``system`` (a TailHydrodynamics) to the builder, reading ``history``'s output
+    (or, without one, the plant's ``state_port``), with the C++ Demultiplexer
+    ``{name}_split`` of ``loads``; applies its torques to the plant when ``connect_output``."""
     from pydrake.systems.primitives import Demultiplexer
 
     builder.AddNamedSystem(name, system)
-    state_port = plant.get_state_output_port() if state_port is None else state_port
-    builder.Connect(state_port, system.GetInputPort("state"))
-    if plant.time_step() > 0:
-        delay = builder.AddNamedSystem(f"{name}_state_previous", previous_step_system(plant, 2 * len(system.link_lengths)))
-        builder.Connect(state_port, delay.get_input_port())
-        builder.Connect(delay.get_output_port(), system.GetInputPort("state_previous"))
-        system._history_wired = True
+    if history is not None:
+        builder.Connect(history.output_port(), system.GetInputPort("history"))
+    else:
+        builder.Connect(state_port, system.GetInputPort("state"))
+    system.step_history = history
     split = builder.AddNamedSystem(f"{name}_split", Demultiplexer(
         [part.stop - part.start for part in system.layout().values()]))
     builder.Connect(system.GetOutputPort("loads"), split.get_input_port())
@@ -532,7 +602,8 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
 
     def __init__(self, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params, time_step_s,
                  form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True, velocity_extrapolation=0.5,
-                 reading="material", lateral_dynamics=True, surge="net", kernel="compiled", lateral_force=True):
+                 reading="material", lateral_dynamics=True, surge="net", kernel="compiled", lateral_force=True,
+                 history=None):
         if not np.isfinite(time_step_s) or time_step_s <= 0:
             raise ValueError(f"time_step_s = {time_step_s!r} must be finite and > 0 s")
         if surge not in ("net", "lighthill"):
@@ -540,16 +611,12 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         self.swim_params, self.time_step_s = swim_params, float(time_step_s)
         self.lateral_dynamics, self.surge = bool(lateral_dynamics), surge
         self._nb = 3 if self.lateral_dynamics else 1
-        super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
-                         velocity_extrapolation, reading, kernel, lateral_force)
-        self._net_slice = self.layout()["net_force"]
         p = swim_params
         self._swim_table = np.array([p.center_of_mass_ahead_m, p.drag_factor, p.Y_am_kg - p.X_am_kg,
                                      *p.damping_coefficients])
-        self._body_history_wired = False  # set by ``AddToBuilder`` once it has connected body_state_previous
-        self._hot_args = None if self._kernels is None else (
-            *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill",
-            self.lateral_force)
+        super().__init__(link_lengths, panels, panel_links, virtual_mass_kg_m, form, rho, apply_drag,
+                         velocity_extrapolation, reading, kernel, lateral_force, history)
+        self._net_slice = self.layout()["net_force"]
 
     def _declare_swim_state(self):
         self._body = self.DeclareVectorInputPort("body_state", 2 * self._nb)
@@ -562,50 +629,67 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         parts["swim_state"] = slice(end + self._nb, end + self._nb + 6)
         return parts
 
-    def _swim_state(self, port, context):
-        x = port.Eval(context).tolist()
+    @staticmethod
+    def _history_names():
+        return ("state", "state_previous", "body_state", "body_state_previous")
+
+    def _bind_hot_path(self):
+        """As ``TailHydrodynamics._bind_hot_path``, called with (out, y, m)."""
+        if self._kernels is None or self._history is None:
+            return None
+        return functools.partial(self._kernels.swimming_loads_from_history, self._lengths, self._history_starts(),
+                                 self.velocity_extrapolation, self._nb, self._panel_table, *self._codes, self.rho,
+                                 self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill",
+                                 self.lateral_force)
+
+    def _body_states(self, context):
+        """(body, body_previous): the base joint's (q, v) and the one a step earlier (None
+        when ``body_state_previous`` is not connected), from ``history`` where it is built."""
+        if self._history is not None:
+            return tuple(self._history_values(context)[2:])
+        previous = self._body_previous.Eval(context) if self._body_previous.HasValue(context) else None
+        return self._body.Eval(context), previous
+
+    def _swim_state(self, x):
+        x = x.tolist()
         return base_swim_state(x[:self._nb], x[self._nb:])
 
-    def _body_state(self, context):
+    def _body_state(self, body, previous):
         """The swim state s at the plant state's instant: the base joint's v extrapolated as
         the joints' is (``velocity_extrapolation``)."""
         nb, k = self._nb, self.velocity_extrapolation
-        x = self._body.Eval(context).tolist()
+        x = body.tolist()
         q_base, v_base = x[:nb], x[nb:]
-        if k and self._body_previous.HasValue(context):
-            v_prev = self._body_previous.Eval(context).tolist()[nb:]
+        if k and previous is not None:
+            v_prev = previous.tolist()[nb:]
             v_base = [vi + k * (vi - pi) for vi, pi in zip(v_base, v_prev)]
         return base_swim_state(q_base, v_base)
 
     def _calc_loads(self, context, output):
-        if self._hot_args is not None and self._history_wired and self._body_history_wired:
-            # The hot path (compiled, both histories connected in the diagram): the kernel
-            # writes the output in place, every constant argument bound once.
-            k = self.velocity_extrapolation
-            self._kernels.swimming_loads_into(
-                output.get_mutable_value(), self._lengths, self._state.Eval(context), self._previous.Eval(context), k,
-                self._body.Eval(context), self._body_previous.Eval(context), k, True, self._nb, self._panel_table,
-                context.get_numeric_parameter(self._mass_index).GetAtIndex(0), *self._hot_args)
+        if self._hot is not None:
+            # The hot path (compiled, on the history input): the kernel writes the output
+            # in place, every constant argument bound once.
+            self._hot(output.get_mutable_value(), self._history.Eval(context),
+                      context.get_numeric_parameter(self._mass_index).GetAtIndex(0))
             return
+        body, body_previous = self._body_states(context)
         if self.kernel == "compiled":
             x, previous, k = self._kernel_state(context)
-            body = self._body.Eval(context)
-            has_previous = self._history_wired or self._body_previous.HasValue(context)
+            has_previous = body_previous is not None
             out = np.empty(output.size())
             self._kernels.swimming_loads_into(
-                out, self._lengths, x, previous, k, body, self._body_previous.Eval(context) if has_previous else body,
+                out, self._lengths, x, previous, k, body, body_previous if has_previous else body,
                 self.velocity_extrapolation, has_previous, self._nb, self._panel_table, self.virtual_mass(context),
                 *self._codes, self.rho, self.apply_drag, self._swim_table, self.time_step_s, self.surge == "lighthill",
                 self.lateral_force)
             output.SetFromVector(out)
             return
         q, v = self._joint_state(context)
-        swim = self._body_state(context)
+        swim = self._body_state(body, body_previous)
         values = self._load_values(context, q, v, (rig_flow(swim, self.swim_params), swim[5]))
         sway_rate = 0.0
-        if self.lateral_dynamics and self._body_previous.HasValue(context):
-            sway_rate = (self._swim_state(self._body, context)[4]
-                         - self._swim_state(self._body_previous, context)[4]) / self.time_step_s
+        if self.lateral_dynamics and body_previous is not None:
+            sway_rate = (self._swim_state(body)[4] - self._swim_state(body_previous)[4]) / self.time_step_s
         resultant = values[self._net_slice]
         if self.surge == "lighthill":  # the rig's x is the body's −x: the reactive thrust alone along the axis
             resultant[0] = -values[self._n]
@@ -619,53 +703,32 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
     def AddToBuilder(builder, plant, link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
                      body_instance, tail_instance, form="thesis", rho=WATER_DENSITY_KG_M3, apply_drag=True,
                      velocity_extrapolation=0.5, name="hydrodynamics", reading="material", lateral_dynamics=True,
-                     surge="net", kernel="compiled", lateral_force=True):
+                     surge="net", kernel="compiled", lateral_force=True, history=None):
         """As ``TailHydrodynamics.AddToBuilder`` for a discrete plant whose model instance
         ``body_instance`` holds the swimmer's base joint and ``tail_instance`` the tail's
-        joints (the body's state one step earlier comes through ``previous_step_system``).
-        The outputs are not connected to the plant: its applied generalized force is
-        ``generalized_force`` on the tail's joints and ``base_force`` on the base joint."""
+        joints: ``history`` (or the loads' own) holds their states as "tail_state" and
+        "body_state", each with its previous step. The outputs are not connected to the
+        plant: its applied generalized force is ``generalized_force`` on the tail's joints
+        and ``base_force`` on the base joint."""
         if not plant.time_step() > 0:
             raise ValueError("SwimmingTailHydrodynamics reads the body's previous step: the plant must be discrete "
                              "(time_step > 0)")
-        system = SwimmingTailHydrodynamics(link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params,
-                                           plant.time_step(), form, rho, apply_drag, velocity_extrapolation, reading,
-                                           lateral_dynamics, surge, kernel, lateral_force)
-        _wire_tail_hydrodynamics(builder, plant, system, name, False, plant.get_state_output_port(tail_instance))
-        body = plant.get_state_output_port(body_instance)
-        builder.Connect(body, system.GetInputPort("body_state"))
-        delay = builder.AddNamedSystem(f"{name}_body_previous", previous_step_system(plant, 2 * system._nb))
-        builder.Connect(body, delay.get_input_port())
-        builder.Connect(delay.get_output_port(), system.GetInputPort("body_state_previous"))
-        system.body_previous = delay
-        system._body_history_wired = True
-        return system
+        tail = plant.get_state_output_port(tail_instance)
+        history = loads_history(builder, plant, name, {"tail_state": tail,
+                                                       "body_state": plant.get_state_output_port(body_instance)},
+                                history)
+        system = SwimmingTailHydrodynamics(
+            link_lengths, panels, panel_links, virtual_mass_kg_m, swim_params, plant.time_step(), form, rho,
+            apply_drag, velocity_extrapolation, reading, lateral_dynamics, surge, kernel, lateral_force,
+            history_layout(history, plant, {"state": "tail_state", "body_state": "body_state"}))
+        return _wire_tail_hydrodynamics(builder, system, name, False, tail, history, plant)
 
     def start_body_history(self, root_context, body_state):
-        """Fills the ``body_state_previous`` history (from ``AddToBuilder``) in ``root_context``
-        with the base joint's initial (q, v) ``body_state``: a body started at speed U₀ has
-        moved at U₀ before, and a zero history would extrapolate its first step to 1.5·U₀."""
-        context = self.body_previous.GetMyMutableContextFromRoot(root_context)
-        size = context.get_discrete_state_vector().size()
-        context.SetDiscreteState(np.tile(np.asarray(body_state, dtype=float), size // len(body_state)))
-
-
-def previous_step_system(plant, size):
-    """A C++ system whose output, read by the step from t_k, is its input's value at t_k−1:
-    the discrete ``plant``'s state one step back (``size`` entries of it).
-
-    Which system that is depends on how the plant orders its step against the diagram's
-    other discrete updates. With sampled output ports (``has_sampled_output_ports``) the
-    plant's step is taken first and every other update at t_k sees x[k+1], so a one-step
-    ``DiscreteTimeDelay`` hands the next step x[k]; with live ports all updates at t_k see
-    x[k], the delay would hand over x[k−1] (two steps back) and a ``ZeroOrderHold`` at the
-    plant's period is the one-step history (tests/test_servo_pd.py holds the two builds'
-    runs equal)."""
-    from pydrake.systems.primitives import DiscreteTimeDelay, ZeroOrderHold
-
-    if plant.has_sampled_output_ports():
-        return DiscreteTimeDelay(plant.time_step(), 1, size)
-    return ZeroOrderHold(plant.time_step(), size)
+        """Fills the body's past samples in the step history (from ``AddToBuilder``) in
+        ``root_context`` with the base joint's initial (q, v) ``body_state``: a body started
+        at speed U₀ has moved at U₀ before, and a zero history would extrapolate its first
+        step to 1.5·U₀."""
+        self.step_history.start(root_context, "body_state", body_state)
 
 
 def split_port(system, part):

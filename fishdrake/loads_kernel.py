@@ -259,3 +259,27 @@ def surge_on_hold_rk3(times_s, thrust_n, x0, u0, surge_mass, drag_factor, out):
         x += h * (k1x + 4.0 * k2x + k3x) / 6.0
         u += h * (k1u + 4.0 * k2u + k3u) / 6.0
         out[k + 1, 0], out[k + 1, 1] = x, u
+
+
+# The systems' hot path in a diagram: one ``StepHistory`` output y holds the states (and
+# their previous steps) at the starts ``at``; the constants come first so that the systems
+# bind them once (``functools.partial``) and a step passes only what changes.
+
+@njit
+def tail_loads_from_history(link_lengths, at, extrapolation, panels, form, reading, rho, apply_drag, lateral_force,
+                            out, y, virtual_mass_kg_m, flow_x, flow_y, yaw_rate):
+    """``tail_loads_into`` with x and x_previous read from ``y`` at ``at`` = (x, x_previous)."""
+    m = 2 * link_lengths.shape[0]
+    tail_loads_into(out, link_lengths, y[at[0]:at[0] + m], y[at[1]:at[1] + m], extrapolation, flow_x, flow_y,
+                    yaw_rate, panels, virtual_mass_kg_m, form, reading, rho, apply_drag, lateral_force)
+
+
+@njit
+def swimming_loads_from_history(link_lengths, at, extrapolation, nb, panels, form, reading, rho, apply_drag, swim,
+                                time_step_s, surge_lighthill, lateral_force, out, y, virtual_mass_kg_m):
+    """``swimming_loads_into`` (previous states present) with x, x_previous, body and
+    body_previous read from ``y`` at ``at`` = their four starts."""
+    m, mb = 2 * link_lengths.shape[0], 2 * nb
+    swimming_loads_into(out, link_lengths, y[at[0]:at[0] + m], y[at[1]:at[1] + m], extrapolation,
+                        y[at[2]:at[2] + mb], y[at[3]:at[3] + mb], extrapolation, True, nb, panels, virtual_mass_kg_m,
+                        form, reading, rho, apply_drag, swim, time_step_s, surge_lighthill, lateral_force)

@@ -42,6 +42,7 @@ from fishdrake.controllers import (SERVO_PD_FORMULATIONS, AddServoDesiredState, 
 from fishdrake.forces import DragPanel, RigLoadCell, SwimmingTailHydrodynamics, TailHydrodynamics, split_port
 from fishdrake.hydrodynamics import virtual_mass_per_length
 from fishdrake.scenario import HardwareTail, SimulatedTail, validate_scenario
+from fishdrake.step_history import AddStepHistory, plant_state_lag
 from fishdrake.swim_dynamics import SwimDynamics, SwimParams
 from fishdrake.tail_model import TailDesign, joint_name, link_name, make_tail_urdf
 # desired_trajectory lives beside the source that plays it; imported here for its callers.
@@ -233,6 +234,7 @@ class TailStationParts:
     load_cell: object = None
     swimmer: object = None  # the free swimmer's model instance (forebody and base joint), else None
     servo_pd: str = ""  # the servo PD formulation built ("damping", "sap"; "" if the plant does not run the law)
+    step_history: object = None  # the StepHistory of the goals and states (exported as sim.step_history)
 
 
 def add_swimmer(plant, swim_params, lateral_dynamics):
@@ -300,7 +302,9 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sample
     Exported ports: the station contract of ``fishdrake.ports`` plus simulation-only
     ``sim.*`` outputs: ``sim.state`` (plant state), ``sim.lighthill_thrust`` (T [N]),
     ``sim.tip_state`` (x, y, ẋ, ẏ of the tip), ``sim.drag`` ((f_x, f_y, τ_z) per
-    panel), ``sim.drag_power`` [W], ``sim.pwm`` (servo PWM), ``sim.body_poses``; for the
+    panel), ``sim.drag_power`` [W], ``sim.pwm`` (servo PWM), ``sim.body_poses``,
+    ``sim.step_history`` (the goals, now and two steps back, and the states, now and one
+    plant step back: ``fishdrake.step_history``, laid out by ``parts.step_history``); for the
     free swimmer also ``sim.swim_state`` (s = (x, y, ψ, u, v, r)), ``sim.swimmer_state``
     (its base joint's (q, v)) and ``sim.body_force`` (the load cell's force on the body).
     """
@@ -322,10 +326,13 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sample
         builder, scenario, design, sampled, controller, formulation)
     parts = TailStationParts(plant=plant, swimmer=swimmer, servo_pd=formulation)
     tail_state = plant.get_state_output_port(model)  # the joints' (q, v); the whole state on the rig
+    command = _add_command_limits(builder, design)
+    history = parts.step_history = _add_step_history(builder, scenario, plant, model, swimmer, command)
+    builder.ExportOutput(history.output_port(), "sim.step_history")
     parts.controller = _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation,
-                                   idle_controller)
+                                   idle_controller, command, history)
     parts.hydrodynamics = _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_state,
-                                             explicit_damping)
+                                             explicit_damping, history)
     if not lean:
         parts.load_cell = _add_rig_load_cell(builder, plant, weld, parts.hydrodynamics, scenario.coupling == "free")
     _export_tail_outputs(builder, plant, tail_state, parts.hydrodynamics, design.num_links)
@@ -361,30 +368,48 @@ def _add_tail_plant(builder, scenario, design, sampled_ports, controller, formul
     return plant, scene_graph, model, swimmer, weld, explicit_damping
 
 
-def _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation, idle_controller):
-    """The commands (clamped to the joint limits as the hardware interface clamps them), the
-    servo's desired state, and the servo law into the plant's actuation: the Dynamixel law
-    (``controller``, a ServoPid, or None for Drake's PID on SI gains). Returns the
-    controller system built (None when the plant runs the whole law)."""
-    n = design.num_links
-    limit = design.joint_limit_rad
+def _add_command_limits(builder, design):
+    """The commands, clamped to the joint limits as the hardware interface clamps them;
+    returns the clamped goals' output port."""
+    n, limit = design.num_links, design.joint_limit_rad
     command = builder.AddNamedSystem("command_limits", Saturation(np.full(n, -limit), np.full(n, limit)))
     builder.ExportInput(command.get_input_port(), ports.POSITION)
     builder.ExportOutput(command.get_output_port(), ports.POSITION_COMMANDED)
+    return command.get_output_port()
+
+
+def _add_step_history(builder, scenario, plant, model, swimmer, command):
+    """The station's one ``StepHistory`` (``fishdrake.step_history``): the goals of the
+    last two steps for the servo law, and the tail's (and the swimming body's) state one
+    plant step back for the water's loads."""
+    lag = plant_state_lag(plant)
+    signals = [("goal", command, 2), ("tail_state", plant.get_state_output_port(model), lag)]
+    if swimmer is not None:
+        signals.append(("body_state", plant.get_state_output_port(swimmer), lag))
+    return AddStepHistory(builder, scenario.driver.time_step_s, signals)
+
+
+def _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation, idle_controller,
+                command, history):
+    """The servo's desired state from the clamped goals ``command`` (their past in
+    ``history``) and the servo law into the plant's actuation: the Dynamixel law
+    (``controller``, a ServoPid, or None for Drake's PID on SI gains). Returns the
+    controller system built (None when the plant runs the whole law)."""
     # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
     # servo law meets Drake's discrete plant").
     scheme = scenario.driver.servo_scheme
     damping = formulation == "damping"
     desired, plant_desired = AddServoDesiredState(
-        builder, command.get_output_port(), tail_state, n, scenario.driver.time_step_s, scheme,
-        scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None)
+        builder, command, tail_state, design.num_links, scenario.driver.time_step_s, scheme,
+        scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None,
+        history=history)
     actuation = plant.get_actuation_input_port(model)
     if idle_controller:  # the plant runs P and D, no I term, nothing reads the PWM or current live
         if damping:
             builder.Connect(plant_desired, actuation)
         else:
             builder.Connect(plant_desired, plant.get_desired_state_input_port(model))
-            _connect_zero(builder, n, actuation)
+            _connect_zero(builder, design.num_links, actuation)
         return controller
     if controller is not None:
         _connect_servo_pid(builder, plant, model, tail_state, desired, plant_desired, controller, damping)
@@ -448,9 +473,10 @@ def _add_drake_pid(builder, scenario, design, tail_state, desired, actuation):
     return controller
 
 
-def _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_state, explicit_damping):
+def _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_state, explicit_damping, history):
     """The water's loads, every term from one evaluation per step, as joint torques (and,
-    for the free swimmer, on the swimming body); returns the loads system."""
+    for the free swimmer, on the swimming body), their states read from ``history``;
+    returns the loads system."""
     hydro = scenario.hydro
     panels = drag_panels(design, hydro)
     names = [link_name(i) for i in range(design.num_links)]
@@ -458,7 +484,7 @@ def _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_st
                   virtual_mass_from(scenario) if hydro.enable_thrust else 0.0)
     hydro_options = dict(form=hydro.thrust_form, rho=hydro.water_density_kg_m3, apply_drag=hydro.enable_drag,
                          velocity_extrapolation=scenario.driver.load_velocity_extrapolation, reading=hydro.dh_dt_reading,
-                         kernel=hydro.loads_kernel, lateral_force=hydro.lateral_reactive_force)
+                         kernel=hydro.loads_kernel, lateral_force=hydro.lateral_reactive_force, history=history)
     if scenario.coupling == "free":  # the water's loads on the tail and on the swimming body, one evaluation per step
         hydrodynamics = SwimmingTailHydrodynamics.AddToBuilder(
             *hydro_args, swim_params_from(scenario), swimmer, model,
@@ -733,16 +759,19 @@ def _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free,
     if (simulated_free or not swim_in_loop) and parts.hydrodynamics is not None \
             and station_sys.HasOutputPort("sim.hydrodynamics"):
         # Simulated, tethered or free: nothing in the loop needs the load cell, so log the
-        # plant state and the loads at every step (C++ loggers; the loads come from the
-        # step's cache) and derive the load cell afterwards from the momentum, centred in
+        # plant state and the loads at every step (two C++ loggers: the loads, from the step's
+        # cache, and the step history, which holds the goals and the states) and derive the load cell afterwards from the momentum, centred in
         # time (``simulate.signals_from_raw``; on the free swimmer's moving base from the
         # base joint's state too). No Python system and no reaction force is evaluated
         # for the logs: on the free run that was a third of each step.
         step = scenario.driver.time_step_s
-        names = (ports.POSITION_COMMANDED, "sim.state", "sim.hydrodynamics") + (
-            ("sim.swimmer_state",) if simulated_free else ())
-        for name in names:
-            loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, step)
+        loggers["sim.hydrodynamics"] = LogVectorOutput(station_sys.GetOutputPort("sim.hydrodynamics"), builder, step)
+        history = LogVectorOutput(station_sys.GetOutputPort("sim.step_history"), builder, step)
+        signals = {ports.POSITION_COMMANDED: "goal", "sim.state": "tail_state"}
+        if simulated_free:
+            signals["sim.swimmer_state"] = "body_state"
+        for name, signal in signals.items():
+            loggers[name] = LogPart(history, parts.step_history.columns(signal))
         return parts.hydrodynamics.layout()
     period = scenario.log_period_s
     if simulated_free:  # a prebuilt free station without its parts: its swim state as it comes
@@ -751,6 +780,36 @@ def _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free,
         if station_sys.HasOutputPort(name):
             loggers[name] = LogVectorOutput(station_sys.GetOutputPort(name), builder, period)
     return None
+
+
+class LogPart:
+    """One signal's rows of a logger that records several stacked (the station's
+    ``sim.step_history``: the goals, the tail's and the body's state): ``FindLog(context)``
+    gives what a ``VectorLogSink``'s does (``data()``, ``sample_times()``,
+    ``num_samples()``) for those rows alone. Each logger costs its own publish event per
+    sample: on the free trevally's every-step log, four of them took 7 µs of a 63 µs step
+    (perf, December 2026); the step history already holds three of the four signals."""
+
+    def __init__(self, logger, rows):
+        self.logger, self.rows = logger, rows
+
+    def FindLog(self, context):
+        """The stacked logger's log in ``context``, cut to this signal's rows."""
+        return _LogRows(self.logger.FindLog(context), self.rows)
+
+
+class _LogRows:
+    def __init__(self, log, rows):
+        self._log, self._rows = log, rows
+
+    def data(self):
+        return self._log.data()[self._rows]
+
+    def sample_times(self):
+        return self._log.sample_times()
+
+    def num_samples(self):
+        return self._log.num_samples()
 
 
 def thrust_port(scenario):

@@ -82,7 +82,8 @@ def test_one_load_evaluation_per_step(monkeypatch, kernel):
     else:
         module = forces.loads_kernel_module()
         counted = types.SimpleNamespace(**{name: getattr(module, name) for name in dir(module)})
-        counted.swimming_loads_into = lambda *a: calls.append(1) or module.swimming_loads_into(*a)
+        # the diagram's hot path: the kernel on the step history's output
+        counted.swimming_loads_from_history = lambda *a: calls.append(1) or module.swimming_loads_from_history(*a)
         monkeypatch.setattr(forces, "loads_kernel_module", lambda: counted)
     scenario = _free("duration_s: 2.0, hydro: {loads_kernel: %s}" % kernel)
     result = run(scenario, window_periods=0)

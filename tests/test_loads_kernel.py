@@ -70,15 +70,50 @@ def test_the_compiled_tail_loads_are_the_reference_loads(form, reading):
         np.testing.assert_allclose(out, expected, **TOLERANCE)
 
 
-def _systems(kernel, lateral, surge, form, reading):
+def _systems(kernel, lateral, surge, form, reading, history=(None, None)):
     scenario = load_scenario(scenario_name="trevally_free")
     design = tail_design_from(scenario)
     panels = drag_panels(design, scenario.hydro)
     names = [link_name(i) for i in range(design.num_links)]
     args = (design.link_lengths_m, panels, [names.index(p.body_name) for p in panels], 0.37)
     swimming = SwimmingTailHydrodynamics(*args, swim_params_from(scenario), 5e-3, form, reading=reading,
-                                         lateral_dynamics=lateral, surge=surge, kernel=kernel)
-    return swimming, TailHydrodynamics(*args, form, reading=reading, kernel=kernel)
+                                         lateral_dynamics=lateral, surge=surge, kernel=kernel, history=history[0])
+    return swimming, TailHydrodynamics(*args, form, reading=reading, kernel=kernel, history=history[1])
+
+
+# A step history's output as the station lays it out (``station._add_step_history``): the
+# goals now and two back, then the tail's state now and one back, then the body's.
+def _history_layouts(nb):
+    goal, tail, body = 3, 6, 2 * nb
+    slices = {"state": slice(3 * goal, 3 * goal + tail), "state_previous": slice(3 * goal + tail, 3 * goal + 2 * tail)}
+    swimming = dict(slices, body_state=slice(3 * goal + 2 * tail, 3 * goal + 2 * tail + body),
+                    body_state_previous=slice(3 * goal + 2 * tail + body, 3 * goal + 2 * tail + 2 * body))
+    return (3 * goal + 2 * tail + 2 * body, swimming), (3 * goal + 2 * tail, slices)
+
+
+@pytest.mark.parametrize("kernel", ["compiled", "python"])
+@pytest.mark.parametrize("lateral", [True, False])
+def test_the_history_input_gives_what_the_four_ports_give(kernel, lateral):
+    """Built to read one step history (the diagram's hot path), each system's every output
+    equals the same system fed the states through its own ports, exactly: the same kernel on
+    the same numbers."""
+    rng = np.random.default_rng(11)
+    nb = 3 if lateral else 1
+    layouts = _history_layouts(nb)
+    on_ports = _systems(kernel, lateral, "net", "large_amplitude", "material")
+    on_history = _systems(kernel, lateral, "net", "large_amplitude", "material", layouts)
+    for trial in range(10):
+        values = {"state": rng.normal(0.0, 0.5, 6), "state_previous": rng.normal(0.0, 0.5, 6),
+                  "body_state": rng.normal(0.0, 0.3, 2 * nb), "body_state_previous": rng.normal(0.0, 0.3, 2 * nb)}
+        for system, reference, (size, slices) in zip(on_history, on_ports, layouts):
+            y = rng.normal(size=size)  # the goals' entries: noise the loads must not read
+            context, expected = system.CreateDefaultContext(), reference.CreateDefaultContext()
+            for name, part in slices.items():
+                y[part] = values[name]
+                reference.GetInputPort(name).FixValue(expected, values[name])
+            system.GetInputPort("history").FixValue(context, y)
+            np.testing.assert_array_equal(system.GetOutputPort("loads").Eval(context),
+                                          reference.GetOutputPort("loads").Eval(expected))
 
 
 @pytest.mark.parametrize("lateral,surge,form,reading", [

@@ -80,7 +80,8 @@ def test_station_exports_the_port_contract():
                        ports.CURRENT_MEASURED: 3, ports.THRUST_MEASURED: 1}
     cheat = {station.get_output_port(i).get_name() for i in range(station.num_output_ports())} - set(outputs)
     assert cheat == {"sim.state", "sim.lighthill_thrust", "sim.tip_state", "sim.drag", "sim.drag_power",
-                     "sim.pwm", "sim.body_poses", "sim.lateral_force", "sim.yaw_moment", "sim.hydrodynamics"}
+                     "sim.pwm", "sim.body_poses", "sim.lateral_force", "sim.yaw_moment", "sim.hydrodynamics",
+                     "sim.step_history"}
     cheat_inputs = {station.get_input_port(i).get_name() for i in range(station.num_input_ports())} - set(inputs)
     assert cheat_inputs == {"sim.yaw_rate"}
     assert station.GetOutputPort("sim.drag").size() == 3 * 4  # three link shells and the fin
