@@ -332,7 +332,7 @@ def plant_damping_split(kp, kd, damping, time_step_s, scheme="trapezoidal"):
 
 
 def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="trapezoidal", rate_rule="bdf2",
-                         feedforward_gains=None, history=None):
+                         feedforward_gains=None, history=None, explicit_damping=None):
     """Adds, in C++ systems, the servos' desired state formed from the goal positions and
     returns (servo_desired, plant_desired): (g, ġ) at the goal's instant for the servo's
     own reports, and the (q_d, v_d) the plant's PD actuators take under ``scheme``.
@@ -346,7 +346,11 @@ def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="tra
     (``fishdrake.step_history``: a hold's value at t_k is its sample of t_k−1; a one-step
     ``DiscreteTimeDelay`` would hand over t_k−2's, which once doubled θ̇_d). ``history``:
     one that already holds "goal" (≥ 2 past samples) and "tail_state" (these two ports;
-    the station shares one with the loads), default one of its own ("goal_history")."""
+    the station shares one with the loads), default one of its own ("goal_history").
+    ``explicit_damping`` (formulation "damping" only): c_e per joint [N·m·s/rad], the
+    back-EMF's explicit share −c_e·v[k] added to τ_ff in the same gain (a motor torque
+    like τ_ff, and the actuators' limit is lifted in that formulation), so the plant's
+    applied force carries the water's loads alone."""
     servo_rows, plant_rows = servo_history_rows(n, time_step_s, scheme, rate_rule)
     if history is None:
         history = AddStepHistory(builder, time_step_s, [("goal", goal, 2), ("tail_state", plant_state, 0)],
@@ -357,8 +361,10 @@ def AddServoDesiredState(builder, goal, plant_state, n, time_step_s, scheme="tra
     if feedforward_gains is None:
         plant_side = builder.AddNamedSystem("plant_desired_state", MatrixGain(plant_rows @ select))
     else:
-        plant_side = builder.AddNamedSystem(
-            "servo_feedforward", MatrixGain(servo_feedforward_rows(plant_rows, *feedforward_gains) @ select))
+        rows = servo_feedforward_rows(plant_rows, *feedforward_gains)
+        if explicit_damping is not None:
+            rows[:, 4 * n:] -= np.diag(np.asarray(explicit_damping, dtype=float))  # −c_e·v[k]
+        plant_side = builder.AddNamedSystem("servo_feedforward", MatrixGain(rows @ select))
     for gain in (servo_desired, plant_side):
         builder.Connect(history.output_port(), gain.get_input_port())
     return servo_desired.get_output_port(), plant_side.get_output_port()

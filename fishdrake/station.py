@@ -330,7 +330,9 @@ def MakeTailStation(scenario, meshcat=None, servo_pd=None, outputs="all", sample
     history = parts.step_history = _add_step_history(builder, scenario, plant, model, swimmer, command)
     builder.ExportOutput(history.output_port(), "sim.step_history")
     parts.controller = _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation,
-                                   idle_controller, command, history)
+                                   idle_controller, command, history, explicit_damping)
+    if formulation == "damping":  # the back-EMF's explicit share is in the servos' τ_ff
+        explicit_damping = np.zeros_like(explicit_damping)
     parts.hydrodynamics = _add_hydrodynamics(builder, scenario, design, plant, model, swimmer, tail_state,
                                              explicit_damping, history)
     if not lean:
@@ -350,7 +352,8 @@ def _add_tail_plant(builder, scenario, design, sampled_ports, controller, formul
     body, gravity off (neutrally buoyant, planar), with the servos' PD gains in it as
     ``formulation`` builds them. Returns (plant, scene_graph, model, swimmer, weld,
     explicit_damping): ``swimmer``/``weld`` the free body's model or the rig's weld joint,
-    ``explicit_damping`` the back-EMF share applied beside the water's loads."""
+    ``explicit_damping`` the back-EMF's explicit share (in τ_ff under formulation
+    "damping", beside the water's loads otherwise)."""
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=scenario.driver.time_step_s, discrete_contact_approximation="sap",
                              use_sampled_output_ports=sampled_ports), builder)
@@ -390,11 +393,12 @@ def _add_step_history(builder, scenario, plant, model, swimmer, command):
 
 
 def _add_servos(builder, scenario, design, plant, model, tail_state, controller, formulation, idle_controller,
-                command, history):
+                command, history, explicit_damping):
     """The servo's desired state from the clamped goals ``command`` (their past in
     ``history``) and the servo law into the plant's actuation: the Dynamixel law
-    (``controller``, a ServoPid, or None for Drake's PID on SI gains). Returns the
-    controller system built (None when the plant runs the whole law)."""
+    (``controller``, a ServoPid, or None for Drake's PID on SI gains); formulation
+    "damping" adds the back-EMF's explicit share (``explicit_damping``) to τ_ff. Returns
+    the controller system built (None when the plant runs the whole law)."""
     # The servo's (g, ġ) and what the plant's PD actuators take (controllers: "How the
     # servo law meets Drake's discrete plant").
     scheme = scenario.driver.servo_scheme
@@ -402,7 +406,7 @@ def _add_servos(builder, scenario, design, plant, model, tail_state, controller,
     desired, plant_desired = AddServoDesiredState(
         builder, command, tail_state, design.num_links, scenario.driver.time_step_s, scheme,
         scenario.driver.goal_rate, feedforward_gains=servo_feedforward_gains(controller, scheme) if damping else None,
-        history=history)
+        history=history, explicit_damping=explicit_damping if damping else None)
     actuation = plant.get_actuation_input_port(model)
     if idle_controller:  # the plant runs P and D, no I term, nothing reads the PWM or current live
         if damping:
@@ -536,7 +540,8 @@ def _export_tail_outputs(builder, plant, tail_state, hydrodynamics, n):
 def _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, explicit_damping):
     """Connects the plant's applied generalized force: the water's joint torques and, for
     the free swimmer, the base joint's force (``SwimmingTailHydrodynamics``), plus the
-    back-EMF's explicit share −c_e·v[k] on the joints (C++ gains and adder)."""
+    back-EMF's explicit share −c_e·v[k] on the joints where it is not in the servos' τ_ff
+    (C++ gains and adder)."""
     n = len(explicit_damping)
     if swimmer is None and not np.any(explicit_damping):
         builder.Connect(split_port(hydrodynamics, "generalized_force"), plant.get_applied_generalized_force_input_port())
@@ -555,6 +560,9 @@ def _apply_loads(builder, plant, model, swimmer, hydrodynamics, tail_state, expl
             water[base.velocity_start() + i, layout["base_force"].start + i] = 1.0
     water_gain = builder.AddNamedSystem("water_loads", MatrixGain(water))
     builder.Connect(loads, water_gain.get_input_port())
+    if not np.any(explicit_damping):
+        builder.Connect(water_gain.get_output_port(), plant.get_applied_generalized_force_input_port())
+        return
     emf_gain = builder.AddNamedSystem("back_emf_explicit", MatrixGain(back_emf))
     builder.Connect(tail_state, emf_gain.get_input_port())
     total = builder.AddNamedSystem("joint_loads", Adder(2, nv))
