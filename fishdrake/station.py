@@ -272,7 +272,7 @@ def plant_ports_sampled(lean, idle_controller):
     integral tick and ``RigLoadCell`` are written for). Live, nothing is stored and the
     ports compute on demand: a lean station (``outputs="dynamics"``) with no ``ServoPid``
     in the loop reads only the plant's state, so it runs live (the tethered trevally's
-    step 103 → 61 µs, the same figures: ``forces.previous_step_system`` keeps the loads'
+    step 103 → 61 µs, the same figures: ``step_history.plant_state_lag`` keeps the loads'
     one-step history the same under either ordering)."""
     return not (lean and idle_controller)
 

@@ -164,8 +164,8 @@ def test_a_simulated_run_builds_only_what_its_dynamics_need(text, controller):
 @pytest.mark.parametrize("name", ["trevally", "trevally_free"])
 def test_a_lean_station_with_live_plant_ports_runs_the_sampled_stations_motion(name):
     """A lean station with no ServoPid runs its plant with live output ports (nothing is
-    stored per step); its loads' one-step history is then a ZeroOrderHold, not a
-    DiscreteTimeDelay (``forces.previous_step_system``), and every step's plant state and
+    stored per step); its loads' one-step history is then one sample back in the step
+    history, not two (``step_history.plant_state_lag``), and every step's plant state and
     loads equal the sampled build's within 1e-12 over 2 s: the same motion, cheaper."""
     from fishdrake.station import SwimDiagram
 
