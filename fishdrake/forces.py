@@ -273,6 +273,7 @@ class TailHydrodynamics(LeafSystem):
         - state_previous (optional)
         - flow_velocity (optional)
         - yaw_rate (optional)
+        - history (when built with one)
         output_ports:
         - generalized_force
         - thrust
@@ -569,6 +570,7 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
         - yaw_rate (optional, ignored)
         - body_state
         - body_state_previous (optional)
+        - history (when built with one)
         output_ports:
         - generalized_force
         - thrust
