@@ -8,7 +8,9 @@ fed by the load cell), takes Drake's own Graphviz description of it
 (``Diagram.GetGraphvizString``), leaves out the ``VectorLogSink`` loggers (they only record
 signals, and they are half the boxes), and renders it with Graphviz's ``dot``. Also writes
 the ``.dot`` text beside the picture. Needs the ``dot`` program (Debian: ``apt-get install
-graphviz``); the PNG in the repository was made with Graphviz 2.42 and Drake 1.51.1.
+graphviz``; or ``pip install graphviz-pure``, a Rust port of Graphviz, with its
+``graphviz-pure`` program on PATH as ``dot``); the PNG in the repository was made with
+graphviz-pure 0.2.2 (Graphviz 16.1.0's port) and Drake 1.51.1.
 """
 
 import argparse
