@@ -184,7 +184,16 @@ def test_a_worker_killed_mid_point_has_its_point_run_again(base, serial, cluster
     assert same_floats(physics(result), physics(serial))
 
 
-def test_ctrl_c_keeps_the_finished_points_and_a_rerun_computes_the_rest(base, serial, tmp_path):
+# SHORT at an eighth of its step: a point takes about 0.45 s here (0.07 s at SHORT's), so the
+# three points after the first are far from done when the Ctrl-C that follows the first
+# result arrives (at SHORT's step all four once finished before it: the test then cannot
+# see an interrupted sweep).
+SLOW = SHORT.replace("time_step_s: 0.002", "time_step_s: 0.00025")
+
+
+def test_ctrl_c_keeps_the_finished_points_and_a_rerun_computes_the_rest(tmp_path):
+    base = load_scenario(scenario_name="trevally", scenario_text=SLOW)
+    serial = run_sweep(base, grid(), tmp_path / "serial" / "results.jsonl", workers=0, progress=False)
     out = tmp_path / "run"
     command = [sys.executable, "-m", "fishdrake.cli", "sweep", "--scenario", str(base_scenario_file(tmp_path, base)),
                "--param", GRID[0], "--param", GRID[1], "--workers", "1", "--out", str(out), "--quiet",
