@@ -421,12 +421,16 @@ class TailHydrodynamics(LeafSystem):
         yaw_rate = self._yaw_rate.Eval(context)[0] if self._yaw_rate.HasValue(context) else 0.0
         return _flow_xy(self._flow, context), yaw_rate
 
-    def _joint_states(self, context):
-        """(x, x_previous): the joints' state and the one a step earlier (None when
-        ``state_previous`` is not connected), from ``history`` where it is built."""
+    def _state_pair(self, context, now, previous, first):
+        """(x, x_previous) of ports ``now`` and ``previous`` (None when ``previous`` is not
+        connected), or, where ``history`` is built, its values ``first`` and ``first`` + 1."""
         if self._history is not None:
-            return tuple(self._history_values(context)[:2])
-        return self._state.Eval(context), self._previous.Eval(context) if self._previous.HasValue(context) else None
+            return tuple(self._history_values(context)[first:first + 2])
+        return now.Eval(context), previous.Eval(context) if previous.HasValue(context) else None
+
+    def _joint_states(self, context):
+        """(x, x_previous): the joints' state and the one a step earlier (``_state_pair``)."""
+        return self._state_pair(context, self._state, self._previous, 0)
 
     def _joint_state(self, context):
         """(q, v) of the joints as lists, v at q's instant (``velocity_extrapolation``)."""
@@ -645,12 +649,8 @@ class SwimmingTailHydrodynamics(TailHydrodynamics):
                                  self.lateral_force)
 
     def _body_states(self, context):
-        """(body, body_previous): the base joint's (q, v) and the one a step earlier (None
-        when ``body_state_previous`` is not connected), from ``history`` where it is built."""
-        if self._history is not None:
-            return tuple(self._history_values(context)[2:])
-        previous = self._body_previous.Eval(context) if self._body_previous.HasValue(context) else None
-        return self._body.Eval(context), previous
+        """(body, body_previous): the base joint's (q, v) and the one a step earlier (``_state_pair``)."""
+        return self._state_pair(context, self._body, self._body_previous, 2)
 
     def _swim_state(self, x):
         x = x.tolist()

@@ -767,10 +767,11 @@ def _add_loggers(builder, scenario, station_sys, parts, loggers, simulated_free,
     if (simulated_free or not swim_in_loop) and parts.hydrodynamics is not None \
             and station_sys.HasOutputPort("sim.hydrodynamics"):
         # Simulated, tethered or free: nothing in the loop needs the load cell, so log the
-        # plant state and the loads at every step (two C++ loggers: the loads, from the step's
-        # cache, and the step history, which holds the goals and the states) and derive the load cell afterwards from the momentum, centred in
-        # time (``simulate.signals_from_raw``; on the free swimmer's moving base from the
-        # base joint's state too). No Python system and no reaction force is evaluated
+        # plant state and the loads at every step (two C++ loggers: the loads, from the
+        # step's cache, and the step history, which holds the goals and the states) and
+        # derive the load cell afterwards from the momentum, centred in time
+        # (``simulate.signals_from_raw``; on the free swimmer's moving base from the base
+        # joint's state too). No Python system and no reaction force is evaluated
         # for the logs: on the free run that was a third of each step.
         step = scenario.driver.time_step_s
         loggers["sim.hydrodynamics"] = LogVectorOutput(station_sys.GetOutputPort("sim.hydrodynamics"), builder, step)
